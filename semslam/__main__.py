@@ -1,0 +1,3 @@
+from semslam.cli.main import main
+
+raise SystemExit(main())

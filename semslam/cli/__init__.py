@@ -1,0 +1,1 @@
+"""The ``semslam`` command line: one small module per command in ``semslam.cli.commands``."""

@@ -1,0 +1,85 @@
+"""Entry point of the ``semslam`` command.
+
+Each command is a module in :mod:`semslam.cli.commands` exposing ``NAME``, ``HELP``,
+``add_arguments(parser)`` and ``run(args) -> int``; add it to ``COMMANDS`` below.
+Expected errors (:class:`SemslamError`) print one line on stderr and exit with the
+error's status (1 bad data, 2 bad usage); a traceback is a bug.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+from types import ModuleType
+
+from semslam import __version__
+from semslam.core.errors import SemslamError
+
+#: command modules, in the order ``--help`` lists them
+COMMANDS: tuple[str, ...] = ("config_cmd",)
+
+
+def _load_commands() -> list[ModuleType]:
+    return [importlib.import_module(f"semslam.cli.commands.{name}") for name in COMMANDS]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but usage errors are one line plus a hint, exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="semslam",
+        description="Semantic 2D SLAM: build labelled maps from lidar, odometry and cameras, "
+        "share them between ground and aerial robots, and query them.",
+        epilog="Run 'semslam COMMAND --help' for the options of one command.",
+    )
+    parser.add_argument("--version", action="version", version=f"semslam {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for module in _load_commands():
+        p = sub.add_parser(
+            module.NAME,
+            help=module.HELP,
+            description=getattr(module, "DESCRIPTION", module.HELP),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        p.add_argument(
+            "--config",
+            metavar="FILE",
+            help="TOML file overriding the default configuration (see 'semslam config --dump')",
+        )
+        p.add_argument(
+            "-v", "--verbose", action="count", default=0, help="more log output (repeatable)"
+        )
+        p.add_argument("-q", "--quiet", action="store_true", help="no progress bars or summaries")
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(
+        level=level, format="semslam: %(levelname)s: %(message)s", stream=sys.stderr
+    )
+    try:
+        return int(args._run(args))
+    except SemslamError as err:
+        print(f"semslam {args.command}: error: {err}", file=sys.stderr)
+        return err.exit_status
+    except KeyboardInterrupt:
+        print(f"semslam {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 1

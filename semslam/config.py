@@ -1,0 +1,48 @@
+"""The effective configuration: every layer's options under one root.
+
+``semslam config --dump`` prints it as TOML; ``--config FILE`` overrides any subset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from datasets_synthetic.config import SimulationConfig
+from mapping.config import AssociationConfig, BackendConfig, LayersConfig
+from perception.config import CameraConfig, LidarConfig
+from semslam.core.config import from_mapping, load_toml, to_toml
+
+
+@dataclass(frozen=True, slots=True)
+class PipelineConfig:
+    #: comma-separated sensor streams to use; empty means every sensor the run has
+    sensors: str = ""
+    #: minimum motion between keyframes (m, rad): poses are added to the graph only then
+    keyframe_distance: float = 0.2
+    keyframe_angle: float = 0.2
+
+
+@dataclass(frozen=True, slots=True)
+class SemslamConfig:
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    backend: BackendConfig = field(default_factory=BackendConfig)
+    association: AssociationConfig = field(default_factory=AssociationConfig)
+    layers: LayersConfig = field(default_factory=LayersConfig)
+    simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+
+
+def load_config(path: str | Path | None = None) -> SemslamConfig:
+    """The defaults, overridden by the TOML file at ``path`` when given."""
+    if path is None:
+        return SemslamConfig()
+    return load_toml(SemslamConfig, path)
+
+
+def dump_config(config: SemslamConfig) -> str:
+    return to_toml(config)
+
+
+__all__ = ["PipelineConfig", "SemslamConfig", "dump_config", "from_mapping", "load_config"]

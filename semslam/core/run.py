@@ -1,0 +1,461 @@
+"""The run folder: ``run.json`` plus one ``.npz`` per stream, camera frames as PNG.
+
+``Run.save(path)`` writes the whole folder atomically; :func:`load_run` validates every
+member and raises :class:`RunFormatError` naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import zipfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from semslam.core.atomic import atomic_directory, npz_bytes
+from semslam.core.errors import RunFormatError, SemslamError
+from semslam.core.grid import GridSpec
+from semslam.core.png import encode_png, read_png
+from semslam.core.records import (
+    CameraModel,
+    CameraStream,
+    EncoderTicks,
+    LidarScans,
+    LidarSpec,
+    Trajectory,
+    VelocitySamples,
+    stamps_array,
+)
+from semslam.core.se2 import Pose2
+from semslam.core.truth import GroundTruth, LandmarkTable
+from semslam.core.types import FloatArray, IntArray
+
+RUN_SCHEMA_VERSION = 1
+SUPPORTED_RUN_SCHEMAS = (1,)
+PLATFORMS = ("ground", "aerial")
+
+
+@dataclass(frozen=True, slots=True)
+class AltimeterSamples:
+    """Height above ground (m), e.g. an aerial robot's barometer or rangefinder."""
+
+    stamps: IntArray
+    altitude: FloatArray
+
+    def __post_init__(self) -> None:
+        from semslam.core.checks import as_array
+
+        object.__setattr__(self, "stamps", stamps_array(self.stamps, "altimeter.stamps"))
+        object.__setattr__(
+            self, "altitude", as_array(self.altitude, (self.stamps.shape[0],), "altimeter.altitude")
+        )
+
+    def __len__(self) -> int:
+        return int(self.stamps.shape[0])
+
+
+@dataclass(frozen=True)
+class Run:
+    """One robot's recording. Every stream is optional; synthetic runs carry ``truth``."""
+
+    platform: str
+    robot: str = "robot"
+    seed: int | None = None
+    world: str | None = None
+    encoders: EncoderTicks | None = None
+    velocities: VelocitySamples | None = None
+    #: dead-reckoned ``odom_from_base`` poses (logs without encoders, aerial odometry)
+    odometry: Trajectory | None = None
+    lidar: LidarScans | None = None
+    cameras: Mapping[str, CameraStream] = field(default_factory=dict)
+    altimeter: AltimeterSamples | None = None
+    truth: GroundTruth | None = None
+    #: free-form provenance (source file, simulator settings); JSON-serialisable
+    info: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.platform not in PLATFORMS:
+            raise RunFormatError(f"run: platform must be one of {PLATFORMS}, got {self.platform!r}")
+
+    def duration_ns(self) -> int:
+        first, last = [], []
+        for stamps in self._all_stamps():
+            if stamps.size:
+                first.append(int(stamps[0]))
+                last.append(int(stamps[-1]))
+        return max(last) - min(first) if first else 0
+
+    def _all_stamps(self) -> list[IntArray]:
+        out = [
+            s.stamps
+            for s in (self.encoders, self.velocities, self.odometry, self.lidar, self.altimeter)
+            if s is not None
+        ]
+        out += [c.stamps for c in self.cameras.values()]
+        return out
+
+    def sensors(self) -> list[str]:
+        names = [
+            n
+            for n in ("encoders", "velocities", "odometry", "lidar", "altimeter")
+            if getattr(self, n) is not None
+        ]
+        return names + [f"camera:{c}" for c in self.cameras]
+
+    def save(
+        self,
+        path: str | Path,
+        frame_source: Mapping[str, Callable[[int], NDArray[np.uint8]]] | None = None,
+    ) -> Path:
+        """Write the run folder atomically and return its path."""
+        return save_run(self, path)
+
+
+# --- writing ---------------------------------------------------------------------------------
+
+
+def _pose_list(p: Pose2) -> list[float]:
+    return [p.x, p.y, p.theta]
+
+
+def camera_model_to_json(m: CameraModel) -> dict[str, Any]:
+    return {
+        "width": m.width,
+        "height": m.height,
+        "fx": m.fx,
+        "fy": m.fy,
+        "cx": m.cx,
+        "cy": m.cy,
+        "distortion": m.distortion.tolist(),
+        "robot_from_camera": m.robot_from_camera.tolist(),
+        "rate_hz": m.rate_hz,
+    }
+
+
+def save_run(run: Run, path: str | Path) -> Path:
+    target = Path(path)
+    sensors: dict[str, Any] = {}
+    with atomic_directory(target) as tmp:
+
+        def put(name: str, arrays: Mapping[str, np.ndarray]) -> None:
+            (tmp / name).write_bytes(npz_bytes(arrays))
+
+        if run.encoders is not None:
+            e = run.encoders
+            put("encoders.npz", {"stamps": e.stamps, "left": e.left, "right": e.right})
+            sensors["encoders"] = {
+                "file": "encoders.npz",
+                "metres_per_tick": e.metres_per_tick,
+                "wheel_base": e.wheel_base,
+                "rate_hz": _rate(e.stamps),
+            }
+        if run.velocities is not None:
+            v = run.velocities
+            put("velocities.npz", {"stamps": v.stamps, "linear": v.linear, "angular": v.angular})
+            sensors["velocities"] = {"file": "velocities.npz", "rate_hz": _rate(v.stamps)}
+        if run.odometry is not None:
+            put("odometry.npz", {"stamps": run.odometry.stamps, "poses": run.odometry.poses})
+            sensors["odometry"] = {"file": "odometry.npz", "rate_hz": _rate(run.odometry.stamps)}
+        if run.altimeter is not None:
+            put(
+                "altimeter.npz",
+                {"stamps": run.altimeter.stamps, "altitude": run.altimeter.altitude},
+            )
+            sensors["altimeter"] = {"file": "altimeter.npz", "rate_hz": _rate(run.altimeter.stamps)}
+        if run.lidar is not None:
+            s = run.lidar.spec
+            put("lidar.npz", {"stamps": run.lidar.stamps, "ranges": run.lidar.ranges})
+            sensors["lidar"] = {
+                "file": "lidar.npz",
+                "angle_min": s.angle_min,
+                "angle_increment": s.angle_increment,
+                "beams": s.beams,
+                "range_min": s.range_min,
+                "range_max": s.range_max,
+                "rate_hz": s.rate_hz,
+                "robot_from_lidar": _pose_list(s.robot_from_lidar),
+            }
+        cams: dict[str, Any] = {}
+        for name, cam in run.cameras.items():
+            folder = f"camera_{name}"
+            (tmp / folder).mkdir()
+            for i in range(len(cam)):
+                (tmp / folder / f"{i:06d}.png").write_bytes(encode_png(cam.frame(i).image))
+            put(f"{folder}.npz", {"stamps": cam.stamps})
+            cams[name] = {
+                "folder": folder,
+                "stamps_file": f"{folder}.npz",
+                "frames": len(cam),
+                **camera_model_to_json(cam.model),
+            }
+        if cams:
+            sensors["cameras"] = cams
+        truth_meta = None
+        if run.truth is not None:
+            put("truth.npz", _truth_arrays(run.truth))
+            truth_meta = {
+                "file": "truth.npz",
+                "grid": run.truth.grid.as_dict(),
+                "platforms": sorted(run.truth.navigable),
+            }
+        meta = {
+            "schema_version": RUN_SCHEMA_VERSION,
+            "kind": "semslam-run",
+            "platform": run.platform,
+            "robot": run.robot,
+            "seed": run.seed,
+            "world": run.world,
+            "duration_s": run.duration_ns() / 1e9,
+            "units": {"time": "ns", "length": "m", "angle": "rad"},
+            "sensors": sensors,
+            "truth": truth_meta,
+            "info": dict(run.info),
+        }
+        (tmp / "run.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    return target
+
+
+def _rate(stamps: IntArray) -> float:
+    if stamps.size < 2:
+        return 0.0
+    return float(round((stamps.size - 1) / ((stamps[-1] - stamps[0]) / 1e9), 6))
+
+
+def _truth_arrays(t: GroundTruth) -> dict[str, np.ndarray]:
+    arrays: dict[str, np.ndarray] = {
+        "stamps": t.trajectory.stamps,
+        "poses": t.trajectory.poses,
+        "terrain": t.terrain,
+        **t.landmarks.as_arrays(),
+    }
+    for platform, raster in t.navigable.items():
+        arrays[f"navigable_{platform}"] = raster
+    if t.beam_hits is not None:
+        arrays["beam_hits"] = t.beam_hits
+    if t.altitude is not None:
+        arrays["altitude"] = t.altitude
+    return arrays
+
+
+# --- reading ---------------------------------------------------------------------------------
+
+
+class _Members:
+    """Reads ``.npz`` members of one run folder, turning every failure into a RunFormatError."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+
+    def npz(self, name: str, fields: tuple[str, ...]) -> dict[str, np.ndarray]:
+        path = self.root / name
+        if not path.is_file():
+            raise RunFormatError(f"{path}: missing stream file")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                missing = [f for f in fields if f not in z.files]
+                if missing:
+                    raise RunFormatError(f"{path}: missing field {missing[0]!r}")
+                return {f: z[f] for f in z.files}
+        except RunFormatError:
+            raise
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+            raise RunFormatError(f"{path}: truncated or not an .npz file ({err})") from err
+
+
+def _field(d: Mapping[str, Any], key: str, where: str, kind: type | tuple[type, ...]) -> Any:
+    if key not in d:
+        raise RunFormatError(f"{where}: missing field {key!r}")
+    value = d[key]
+    if isinstance(value, bool) or not isinstance(value, kind):
+        raise RunFormatError(f"{where}: field {key!r} has the wrong type ({type(value).__name__})")
+    return value
+
+
+def _wrap(where: str, fn: Callable[[], Any]) -> Any:
+    """Build a record; a validation error becomes a RunFormatError naming the file."""
+    try:
+        return fn()
+    except RunFormatError:
+        raise
+    except (SemslamError, ValueError, TypeError, KeyError, IndexError) as err:
+        raise RunFormatError(f"{where}: {err}") from err
+
+
+def load_run(path: str | Path) -> Run:
+    """Load and validate a run folder (or a ``run.json`` path)."""
+    root = Path(path)
+    if root.name == "run.json":
+        root = root.parent
+    meta_path = root / "run.json"
+    if not root.exists():
+        raise RunFormatError(f"{root}: no such run folder")
+    if not meta_path.is_file():
+        raise RunFormatError(f"{meta_path}: missing (not a run folder)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise RunFormatError(f"{meta_path}: not valid JSON ({err})") from err
+    if not isinstance(meta, dict):
+        raise RunFormatError(f"{meta_path}: expected a JSON object")
+    where = str(meta_path)
+    version = meta.get("schema_version")
+    if version not in SUPPORTED_RUN_SCHEMAS:
+        raise RunFormatError(
+            f"{meta_path}: unsupported schema_version {version!r} (this semslam reads {SUPPORTED_RUN_SCHEMAS})"
+        )
+    platform = _field(meta, "platform", where, str)
+    sensors = _field(meta, "sensors", where, dict)
+    m = _Members(root)
+    num = (int, float)
+
+    encoders = velocities = odometry = lidar = altimeter = None
+    if "encoders" in sensors:
+        s = sensors["encoders"]
+        f = _field(s, "file", f"{where} sensors.encoders", str)
+        z = m.npz(f, ("stamps", "left", "right"))
+        encoders = _wrap(
+            str(root / f),
+            lambda: EncoderTicks(
+                z["stamps"],
+                z["left"],
+                z["right"],
+                float(_field(s, "metres_per_tick", f"{where} sensors.encoders", num)),
+                float(_field(s, "wheel_base", f"{where} sensors.encoders", num)),
+            ),
+        )
+    if "velocities" in sensors:
+        f = _field(sensors["velocities"], "file", f"{where} sensors.velocities", str)
+        z = m.npz(f, ("stamps", "linear", "angular"))
+        velocities = _wrap(
+            str(root / f), lambda: VelocitySamples(z["stamps"], z["linear"], z["angular"])
+        )
+    if "odometry" in sensors:
+        f = _field(sensors["odometry"], "file", f"{where} sensors.odometry", str)
+        z = m.npz(f, ("stamps", "poses"))
+        odometry = _wrap(str(root / f), lambda: Trajectory(z["stamps"], z["poses"]))
+    if "altimeter" in sensors:
+        f = _field(sensors["altimeter"], "file", f"{where} sensors.altimeter", str)
+        z = m.npz(f, ("stamps", "altitude"))
+        altimeter = _wrap(str(root / f), lambda: AltimeterSamples(z["stamps"], z["altitude"]))
+    if "lidar" in sensors:
+        s = sensors["lidar"]
+        w = f"{where} sensors.lidar"
+        f = _field(s, "file", w, str)
+        pose = _field(s, "robot_from_lidar", w, list)
+        spec = _wrap(
+            w,
+            lambda: LidarSpec(
+                float(_field(s, "angle_min", w, num)),
+                float(_field(s, "angle_increment", w, num)),
+                int(_field(s, "beams", w, int)),
+                float(_field(s, "range_min", w, num)),
+                float(_field(s, "range_max", w, num)),
+                float(_field(s, "rate_hz", w, num)),
+                Pose2.from_array(pose),
+            ),
+        )
+        z = m.npz(f, ("stamps", "ranges"))
+        if z["ranges"].dtype.kind != "f":
+            raise RunFormatError(
+                f"{root / f}: field 'ranges' must be floating point, got {z['ranges'].dtype}"
+            )
+        lidar = _wrap(str(root / f), lambda: LidarScans(spec, z["stamps"], z["ranges"]))
+    cameras: dict[str, CameraStream] = {}
+    for name, s in _field(sensors, "cameras", where, dict).items() if "cameras" in sensors else []:
+        w = f"{where} sensors.cameras.{name}"
+        if not isinstance(s, dict):
+            raise RunFormatError(f"{w}: expected an object")
+        model = _wrap(w, functools.partial(camera_model_from_json, s, w))
+        folder = root / _field(s, "folder", w, str)
+        sf = _field(s, "stamps_file", w, str)
+        z = m.npz(sf, ("stamps",))
+        n = int(z["stamps"].shape[0]) if z["stamps"].ndim == 1 else -1
+        paths = tuple(folder / f"{i:06d}.png" for i in range(max(n, 0)))
+        missing = [p for p in paths if not p.is_file()]
+        if missing:
+            raise RunFormatError(f"{missing[0]}: missing camera frame")
+        cameras[name] = _wrap(
+            str(root / sf),
+            functools.partial(CameraStream, name, model, z["stamps"], paths, read_png),
+        )
+    truth = None
+    if meta.get("truth") is not None:
+        truth = _load_truth(root, meta["truth"], where, m, lidar)
+    info = meta.get("info") or {}
+    if not isinstance(info, dict):
+        raise RunFormatError(f"{where}: field 'info' must be an object")
+    seed = meta.get("seed")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+        raise RunFormatError(f"{where}: field 'seed' must be an integer or null")
+    return _wrap(
+        where,
+        lambda: Run(
+            platform=platform,
+            robot=str(meta.get("robot", "robot")),
+            seed=seed,
+            world=meta.get("world"),
+            encoders=encoders,
+            velocities=velocities,
+            odometry=odometry,
+            lidar=lidar,
+            cameras=cameras,
+            altimeter=altimeter,
+            truth=truth,
+            info=info,
+        ),
+    )
+
+
+def camera_model_from_json(s: Mapping[str, Any], where: str) -> CameraModel:
+    num = (int, float)
+    return CameraModel(
+        int(_field(s, "width", where, int)),
+        int(_field(s, "height", where, int)),
+        float(_field(s, "fx", where, num)),
+        float(_field(s, "fy", where, num)),
+        float(_field(s, "cx", where, num)),
+        float(_field(s, "cy", where, num)),
+        np.asarray(_field(s, "distortion", where, list), dtype=np.float64),
+        np.asarray(_field(s, "robot_from_camera", where, list), dtype=np.float64),
+        float(s.get("rate_hz", 0.0)),
+    )
+
+
+def _load_truth(
+    root: Path, t: Any, where: str, m: _Members, lidar: LidarScans | None
+) -> GroundTruth:
+    w = f"{where} truth"
+    if not isinstance(t, dict):
+        raise RunFormatError(f"{w}: expected an object")
+    f = _field(t, "file", w, str)
+    grid = _wrap(w, lambda: GridSpec.from_dict(_field(t, "grid", w, dict)))
+    platforms = _field(t, "platforms", w, list)
+    lm_fields = tuple(
+        f"landmarks_{k}" for k in ("ids", "kind", "cls", "xy", "xy2", "radius", "height")
+    )
+    z = m.npz(f, ("stamps", "poses", "terrain", *lm_fields, *(f"navigable_{p}" for p in platforms)))
+    here = str(root / f)
+    traj = _wrap(here, lambda: Trajectory(z["stamps"], z["poses"]))
+    lms = _wrap(here, lambda: LandmarkTable(*(z[k] for k in lm_fields)))
+    hits = z.get("beam_hits")
+    if hits is not None and lidar is not None and hits.shape != lidar.ranges.shape:
+        raise RunFormatError(
+            f"{here}: field 'beam_hits' has shape {hits.shape}, lidar ranges {lidar.ranges.shape}"
+        )
+    return _wrap(
+        here,
+        lambda: GroundTruth(
+            traj,
+            lms,
+            grid,
+            z["terrain"],
+            {p: z[f"navigable_{p}"] for p in platforms},
+            hits,
+            z.get("altitude"),
+        ),
+    )

@@ -1,0 +1,107 @@
+"""Measurement models shared by every back-end, with wrap-aware innovations.
+
+Poses are ``world_from_robot`` ``[x, y, theta]``. Point landmarks are world ``[x, y]``;
+line landmarks are world Hesse lines ``[rho, alpha]`` (points ``p`` with
+``p . (cos alpha, sin alpha) = rho``, ``rho >= 0``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from semslam.core.se2 import wrap, wrap_angle
+from semslam.core.types import FloatArray
+
+
+def range_bearing(pose: ArrayLike, landmark: ArrayLike) -> FloatArray:
+    """Predicted ``[range, bearing]`` of a world point seen from ``pose``."""
+    x, y, th = np.asarray(pose, dtype=np.float64)
+    lx, ly = np.asarray(landmark, dtype=np.float64)
+    dx, dy = lx - x, ly - y
+    return np.array([math.hypot(dx, dy), wrap(math.atan2(dy, dx) - th)])
+
+
+def range_bearing_jacobians(pose: ArrayLike, landmark: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Jacobians of :func:`range_bearing`: w.r.t. the pose (2x3) and the landmark (2x2)."""
+    x, y, _ = np.asarray(pose, dtype=np.float64)
+    lx, ly = np.asarray(landmark, dtype=np.float64)
+    dx, dy = lx - x, ly - y
+    q = max(dx * dx + dy * dy, 1e-12)
+    r = math.sqrt(q)
+    h_lm = np.array([[dx / r, dy / r], [-dy / q, dx / q]])
+    h_pose = np.array([[-dx / r, -dy / r, 0.0], [dy / q, -dx / q, -1.0]])
+    return h_pose, h_lm
+
+
+def point_from_range_bearing(pose: ArrayLike, z: ArrayLike) -> FloatArray:
+    """Inverse model: the world point at ``z = [range, bearing]`` from ``pose``."""
+    x, y, th = np.asarray(pose, dtype=np.float64)
+    r, b = np.asarray(z, dtype=np.float64)
+    return np.array([x + r * math.cos(th + b), y + r * math.sin(th + b)])
+
+
+def point_from_range_bearing_jacobians(
+    pose: ArrayLike, z: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """Jacobians of the inverse model w.r.t. the pose (2x3) and ``z`` (2x2)."""
+    _, _, th = np.asarray(pose, dtype=np.float64)
+    r, b = np.asarray(z, dtype=np.float64)
+    c, s = math.cos(th + b), math.sin(th + b)
+    g_pose = np.array([[1.0, 0.0, -r * s], [0.0, 1.0, r * c]])
+    g_z = np.array([[c, -r * s], [s, r * c]])
+    return g_pose, g_z
+
+
+def range_bearing_innovation(z: ArrayLike, z_hat: ArrayLike) -> FloatArray:
+    d = np.asarray(z, dtype=np.float64) - np.asarray(z_hat, dtype=np.float64)
+    d[..., 1] = wrap_angle(d[..., 1])
+    return d
+
+
+def bearing_innovation(z: float, z_hat: float) -> float:
+    return wrap(z - z_hat)
+
+
+def line_in_robot(pose: ArrayLike, line: ArrayLike) -> tuple[FloatArray, bool]:
+    """Predicted robot-frame Hesse line ``[rho, alpha]`` of a world line; and whether the
+    normal was flipped to keep ``rho >= 0``."""
+    x, y, th = np.asarray(pose, dtype=np.float64)
+    rho_w, a_w = np.asarray(line, dtype=np.float64)
+    rho = rho_w - (x * math.cos(a_w) + y * math.sin(a_w))
+    alpha = a_w - th
+    flipped = rho < 0
+    if flipped:
+        rho, alpha = -rho, alpha + math.pi
+    return np.array([rho, wrap(alpha)]), bool(flipped)
+
+
+def line_jacobians(pose: ArrayLike, line: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Jacobians of :func:`line_in_robot` w.r.t. the pose (2x3) and the world line (2x2)."""
+    x, y, _ = np.asarray(pose, dtype=np.float64)
+    _, a_w = np.asarray(line, dtype=np.float64)
+    _, flipped = line_in_robot(pose, line)
+    c, s = math.cos(a_w), math.sin(a_w)
+    h_pose = np.array([[-c, -s, 0.0], [0.0, 0.0, -1.0]])
+    h_line = np.array([[1.0, x * s - y * c], [0.0, 1.0]])
+    if flipped:
+        h_pose[0] *= -1.0
+        h_line[0] *= -1.0
+    return h_pose, h_line
+
+
+def line_in_world(pose: ArrayLike, z: ArrayLike) -> FloatArray:
+    """Inverse model: the world Hesse line of the robot-frame line ``z = [rho, alpha]``."""
+    x, y, th = np.asarray(pose, dtype=np.float64)
+    rho_r, a_r = np.asarray(z, dtype=np.float64)
+    a_w = a_r + th
+    rho_w = rho_r + x * math.cos(a_w) + y * math.sin(a_w)
+    if rho_w < 0:
+        rho_w, a_w = -rho_w, a_w + math.pi
+    return np.array([rho_w, wrap(a_w)])
+
+
+def line_innovation(z: ArrayLike, z_hat: ArrayLike) -> FloatArray:
+    return range_bearing_innovation(z, z_hat)

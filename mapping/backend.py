@@ -106,22 +106,25 @@ class Backend(ABC):
     ) -> None:
         """Range-bearing sightings (robot frame) at ``pose`` of landmarks ``landmark_ids``."""
 
+    @abstractmethod
     def add_line_sightings(
         self, pose: int, landmark_ids: ArrayLike, observations: LineObservations
     ) -> None:
-        """Hesse-line sightings (robot frame). Back-ends without line support ignore them."""
+        """Hesse-line sightings (robot frame) of wall landmarks."""
 
+    @abstractmethod
     def add_bearing_sightings(
         self, pose: int, landmark_ids: ArrayLike, bearings: ArrayLike, sigmas: ArrayLike
     ) -> None:
-        """Bearing-only sightings (visual landmarks). Optional."""
+        """Bearing-only sightings (visual landmarks); a back-end without them says so in a warning."""
 
+    @abstractmethod
     def add_relative(
         self, pose_a: int, pose_b: int, measurement: RelativePoseMeasurement, robust: bool = True
     ) -> None:
         """A relative constraint ``a_from_b`` between two keyframes (loop closure, scan match)."""
 
-    def update(self) -> None:
+    def update(self) -> None:  # noqa: B027 - optional hook, a no-op by default
         """Fold in what was added since the last call."""
 
     def finish(self) -> None:

@@ -12,9 +12,13 @@ import pytest
 from tests.conftest import ROOT
 
 
-@pytest.mark.parametrize("package", ["semslam", "perception", "mapping", "datasets_synthetic", "semslam.core"])
+@pytest.mark.parametrize(
+    "package", ["semslam", "perception", "mapping", "datasets_synthetic", "semslam.core"]
+)
 def test_package_imports_in_a_fresh_interpreter(package: str) -> None:
-    proc = subprocess.run([sys.executable, "-c", f"import {package}"], capture_output=True, text=True, cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, "-c", f"import {package}"], capture_output=True, text=True, cwd=ROOT
+    )
     assert proc.returncode == 0, proc.stderr
 
 
@@ -30,7 +34,9 @@ def test_import_semslam_does_not_pull_in_the_facade_or_heavy_libraries() -> None
 
 
 def test_import_linter_contracts_are_kept() -> None:
-    exe = shutil.which("lint-imports", path=str(ROOT / ".venv" / "bin")) or shutil.which("lint-imports")
+    exe = shutil.which("lint-imports", path=str(ROOT / ".venv" / "bin")) or shutil.which(
+        "lint-imports"
+    )
     if exe is None:
         pytest.skip("lint-imports not installed")
     proc = subprocess.run([exe], capture_output=True, text=True, cwd=ROOT)

@@ -1,0 +1,657 @@
+"""Data association without identities: Mahalanobis nearest neighbour with chi-square
+gating, JCBB (joint compatibility branch and bound) for ambiguous sets, and a tentative
+landmark track that is confirmed after ``confirm_after`` sightings and pruned when it is
+not confirmed within ``prune_after`` scans.
+
+Only observations of the same kind are ever associated (cylinder with cylinder, spike with
+spike, line with line). New landmark ids are allocated here, monotonically, never reused.
+
+One call per scan::
+
+    sightings = associator.associate(backend.belief(), pose_index, scan)
+    for pose, ids, rows in sightings.point_groups():
+        backend.add_point_sightings(pose, ids, rows)
+    for pose, ids, rows in sightings.line_groups():
+        backend.add_line_sightings(pose, ids, rows)
+
+``sightings`` holds the sightings of confirmed landmarks from this scan plus the buffered
+earlier sightings (older pose indices) of tentative landmarks confirmed in this scan.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+from scipy.special import gammaincinv
+
+from mapping.backend import Belief
+from mapping.config import AssociationConfig, NoiseConfig
+from mapping.errors import MappingError
+from semslam.core.observations import (
+    LandmarkKind,
+    LineObservations,
+    PointObservations,
+    ScanObservations,
+)
+from semslam.core.se2 import wrap_angle
+from semslam.core.types import FloatArray, IntArray
+
+__all__ = ["Associator", "Sightings", "chi2_quantile"]
+
+#: JCBB explores at most this many nodes per ambiguous set before keeping its best so far
+JCBB_MAX_NODES = 20_000
+#: ambiguous sets with more observations than this use greedy unique nearest neighbour
+JCBB_MAX_OBSERVATIONS = 12
+
+_POINT = 0
+_LINE = 1
+
+
+@lru_cache(maxsize=256)
+def chi2_quantile(probability: float, dof: int) -> float:
+    """The chi-square quantile ``P(X <= q) = probability`` for ``dof`` degrees of freedom."""
+    if not 0.0 < probability < 1.0:
+        raise MappingError(f"gate probability must be in (0, 1), got {probability}")
+    return float(2.0 * gammaincinv(0.5 * dof, probability))
+
+
+@dataclass(frozen=True, slots=True)
+class Sightings:
+    """What the back-end should receive now, for points and for lines separately: the pose
+    index of each sighting, the landmark id, and the observation rows."""
+
+    point_poses: IntArray
+    point_ids: IntArray
+    points: PointObservations
+    line_poses: IntArray
+    line_ids: IntArray
+    lines: LineObservations
+
+    @classmethod
+    def empty(cls) -> Sightings:
+        return cls(
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            PointObservations.empty(),
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            LineObservations.empty(),
+        )
+
+    def __len__(self) -> int:
+        return int(self.point_ids.shape[0] + self.line_ids.shape[0])
+
+    def point_groups(self) -> Iterator[tuple[int, IntArray, PointObservations]]:
+        """``(pose, landmark_ids, rows)`` per pose index, in increasing pose order."""
+        for pose in np.unique(self.point_poses):
+            sel = np.flatnonzero(self.point_poses == pose)
+            yield int(pose), self.point_ids[sel], _take_points(self.points, sel)
+
+    def line_groups(self) -> Iterator[tuple[int, IntArray, LineObservations]]:
+        """``(pose, landmark_ids, rows)`` per pose index, in increasing pose order."""
+        for pose in np.unique(self.line_poses):
+            sel = np.flatnonzero(self.line_poses == pose)
+            yield int(pose), self.line_ids[sel], _take_lines(self.lines, sel)
+
+
+def _take_points(obs: PointObservations, sel: IntArray) -> PointObservations:
+    return PointObservations(
+        obs.kind[sel], obs.range[sel], obs.bearing[sel], obs.radius[sel], obs.covariance[sel]
+    )
+
+
+def _take_lines(obs: LineObservations, sel: IntArray) -> LineObservations:
+    return LineObservations(obs.rho[sel], obs.alpha[sel], obs.endpoints[sel], obs.covariance[sel])
+
+
+# --- vectorised measurement models --------------------------------------------------------
+
+
+def predict_points(pose: FloatArray, lm: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Range-bearing predictions ``(C, 2)`` of world points ``lm`` and the Jacobians w.r.t.
+    the pose ``(C, 2, 3)`` and the landmark ``(C, 2, 2)``."""
+    dx, dy = lm[:, 0] - pose[0], lm[:, 1] - pose[1]
+    q = np.maximum(dx * dx + dy * dy, 1e-12)
+    r = np.sqrt(q)
+    z = np.stack([r, wrap_angle(np.arctan2(dy, dx) - pose[2])], axis=1)
+    h_lm = np.empty((lm.shape[0], 2, 2))
+    h_lm[:, 0, 0], h_lm[:, 0, 1] = dx / r, dy / r
+    h_lm[:, 1, 0], h_lm[:, 1, 1] = -dy / q, dx / q
+    h_pose = np.zeros((lm.shape[0], 2, 3))
+    h_pose[:, :, :2] = -h_lm
+    h_pose[:, 1, 2] = -1.0
+    return z, h_pose, h_lm
+
+
+def predict_lines(pose: FloatArray, lm: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Robot-frame Hesse predictions of world lines ``lm`` (``rho >= 0``) and Jacobians."""
+    x, y, th = pose
+    c, s = np.cos(lm[:, 1]), np.sin(lm[:, 1])
+    rho = lm[:, 0] - (x * c + y * s)
+    alpha = lm[:, 1] - th
+    sign = np.where(rho < 0, -1.0, 1.0)
+    z = np.stack([sign * rho, wrap_angle(alpha + np.where(rho < 0, math.pi, 0.0))], axis=1)
+    h_pose = np.zeros((lm.shape[0], 2, 3))
+    h_pose[:, 0, 0], h_pose[:, 0, 1] = -c * sign, -s * sign
+    h_pose[:, 1, 2] = -1.0
+    h_lm = np.zeros((lm.shape[0], 2, 2))
+    h_lm[:, 0, 0], h_lm[:, 0, 1] = sign, sign * (x * s - y * c)
+    h_lm[:, 1, 1] = 1.0
+    return z, h_pose, h_lm
+
+
+def points_to_world(
+    pose: FloatArray, pose_cov: FloatArray, z: FloatArray, r_cov: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """World points ``(M, 2)`` of range-bearing rows ``z`` and their covariances."""
+    a = pose[2] + z[:, 1]
+    c, s = np.cos(a), np.sin(a)
+    p = np.stack([pose[0] + z[:, 0] * c, pose[1] + z[:, 0] * s], axis=1)
+    g_pose = np.zeros((z.shape[0], 2, 3))
+    g_pose[:, 0, 0] = g_pose[:, 1, 1] = 1.0
+    g_pose[:, 0, 2], g_pose[:, 1, 2] = -z[:, 0] * s, z[:, 0] * c
+    g_z = np.stack([np.stack([c, -z[:, 0] * s], 1), np.stack([s, z[:, 0] * c], 1)], 1)
+    cov = g_pose @ pose_cov @ g_pose.transpose(0, 2, 1) + g_z @ r_cov @ g_z.transpose(0, 2, 1)
+    return p, cov
+
+
+def lines_to_world(
+    pose: FloatArray, pose_cov: FloatArray, z: FloatArray, r_cov: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """World Hesse lines ``(M, 2)`` of robot-frame rows ``z`` and their covariances."""
+    x, y, th = pose
+    a = z[:, 1] + th
+    c, s = np.cos(a), np.sin(a)
+    rho = z[:, 0] + x * c + y * s
+    sign = np.where(rho < 0, -1.0, 1.0)
+    world = np.stack([sign * rho, wrap_angle(a + np.where(rho < 0, math.pi, 0.0))], axis=1)
+    d_a = -x * s + y * c
+    g_pose = np.zeros((z.shape[0], 2, 3))
+    g_pose[:, 0, 0], g_pose[:, 0, 1], g_pose[:, 0, 2] = sign * c, sign * s, sign * d_a
+    g_pose[:, 1, 2] = 1.0
+    g_z = np.zeros((z.shape[0], 2, 2))
+    g_z[:, 0, 0], g_z[:, 0, 1] = sign, sign * d_a
+    g_z[:, 1, 1] = 1.0
+    cov = g_pose @ pose_cov @ g_pose.transpose(0, 2, 1) + g_z @ r_cov @ g_z.transpose(0, 2, 1)
+    return world, cov
+
+
+def _innovations(z: FloatArray, z_hat: FloatArray) -> FloatArray:
+    """``(M, C, 2)`` innovations of every observation against every prediction, wrapped."""
+    nu = z[:, None, :] - z_hat[None, :, :]
+    nu[..., 1] = wrap_angle(nu[..., 1])
+    return nu
+
+
+def _mahalanobis2(nu: FloatArray, s: FloatArray) -> FloatArray:
+    """``nu^T S^-1 nu`` for stacks of 2-vectors and 2x2 matrices (closed-form inverse)."""
+    a, b, c, d = s[..., 0, 0], s[..., 0, 1], s[..., 1, 0], s[..., 1, 1]
+    det = a * d - b * c
+    det = np.where(det > 1e-300, det, 1e-300)
+    x, y = nu[..., 0], nu[..., 1]
+    return (d * x * x - (b + c) * x * y + a * y * y) / det
+
+
+@dataclass(slots=True)
+class _Tentative:
+    id: int
+    kind: int
+    state: FloatArray
+    cov: FloatArray
+    created: int
+    count: int = 1
+    last_scan: int = -1
+    #: buffered sightings: (pose index, observation row)
+    rows: list[tuple[int, tuple[object, ...]]] = field(default_factory=list)
+
+
+@dataclass(slots=True)
+class _Problem:
+    """One kind's observations against that kind's candidate landmarks."""
+
+    z: FloatArray
+    r_cov: FloatArray
+    nu: FloatArray
+    #: ``(C, 2, 3)`` and ``(C, 2, 2)`` Jacobians; ``(C, 3, 2)`` pose-landmark cross-covariance
+    h_pose: FloatArray
+    h_lm: FloatArray
+    lm_cov: FloatArray
+    cross: FloatArray
+    pose_cov: FloatArray
+    #: ``(M, C)`` squared Mahalanobis distances and ``(M, C, 2, 2)`` innovation covariances
+    d2: FloatArray
+    s: FloatArray
+
+
+class Associator:
+    """Scan-to-map data association with a tentative-landmark track; see the module doc."""
+
+    def __init__(self, config: AssociationConfig, noise: NoiseConfig) -> None:
+        if config.confirm_after < 1 or config.prune_after < 1:
+            raise MappingError("confirm_after and prune_after must be >= 1")
+        self.config = config
+        self.noise = noise
+        self._gate2 = chi2_quantile(config.gate_probability, 2)
+        self._next_id = 0
+        self._scan = -1
+        self._tentative: dict[int, _Tentative] = {}
+        #: confirmed id -> (kind, state, covariance) at confirmation, a fallback for a
+        #: back-end whose belief does not hold the landmark yet
+        self._confirmed: dict[int, tuple[int, FloatArray, FloatArray]] = {}
+        self._counts: dict[str, int] = dict.fromkeys(
+            (
+                "scans",
+                "observations",
+                "associated",
+                "tentative_created",
+                "tentative_matched",
+                "confirmed",
+                "pruned",
+                "gated_dropped",
+                "jcbb_sets",
+                "jcbb_nodes",
+            ),
+            0,
+        )
+        self._last_point_labels = np.zeros(0, np.int64)
+        self._last_line_labels = np.zeros(0, np.int64)
+
+    # --- public -------------------------------------------------------------------------
+
+    def stats(self) -> dict[str, int]:
+        """Counts since construction (scans, observations, associations, tentative
+        landmarks created / confirmed / pruned, JCBB sets and nodes, ...)."""
+        out = dict(self._counts)
+        out["tentative_active"] = len(self._tentative)
+        out["landmarks_confirmed"] = len(self._confirmed)
+        out["next_id"] = self._next_id
+        return out
+
+    @property
+    def last_point_labels(self) -> IntArray:
+        """Per point row of the last scan: the landmark id it went to (confirmed or
+        tentative), or -1 when it was dropped as ambiguous."""
+        return self._last_point_labels.copy()
+
+    @property
+    def last_line_labels(self) -> IntArray:
+        return self._last_line_labels.copy()
+
+    def is_confirmed(self, landmark_id: int) -> bool:
+        return landmark_id in self._confirmed
+
+    def associate(
+        self, belief: Belief, pose_index: int, observations: ScanObservations
+    ) -> Sightings:
+        """Associate one scan taken at keyframe ``pose_index`` against ``belief``."""
+        self._scan += 1
+        self._counts["scans"] += 1
+        pose = np.asarray(belief.pose, np.float64)
+        pose_cov = np.asarray(belief.pose_covariance, np.float64)
+        pts, lns = observations.points, observations.lines
+        self._counts["observations"] += len(pts) + len(lns)
+        out_pose: dict[int, list[int]] = {_POINT: [], _LINE: []}
+        out_ids: dict[int, list[int]] = {_POINT: [], _LINE: []}
+        out_rows: dict[int, list[tuple[object, ...]]] = {_POINT: [], _LINE: []}
+
+        point_labels = np.full(len(pts), -1, np.int64)
+        line_labels = np.full(len(lns), -1, np.int64)
+        groups: list[tuple[int, int, IntArray]] = []
+        for kind in np.unique(pts.kind):
+            groups.append((_POINT, int(kind), np.flatnonzero(pts.kind == kind)))
+        if len(lns):
+            groups.append((_LINE, int(LandmarkKind.LINE), np.arange(len(lns))))
+        for family, kind, sel in groups:
+            if family == _POINT:
+                z = np.stack([pts.range[sel], pts.bearing[sel]], axis=1)
+                r_cov = pts.covariance[sel]
+                rows: list[tuple[object, ...]] = [
+                    (
+                        int(pts.kind[i]),
+                        pts.range[i],
+                        pts.bearing[i],
+                        pts.radius[i],
+                        pts.covariance[i],
+                    )
+                    for i in sel
+                ]
+            else:
+                z = np.stack([lns.rho[sel], lns.alpha[sel]], axis=1)
+                r_cov = lns.covariance[sel]
+                rows = [
+                    (lns.rho[i], lns.alpha[i], lns.endpoints[i], lns.covariance[i]) for i in sel
+                ]
+            labels = self._associate_kind(
+                family, kind, pose, pose_cov, belief, pose_index, z, r_cov, rows, out_pose,
+                out_ids, out_rows,
+            )  # fmt: skip
+            (point_labels if family == _POINT else line_labels)[sel] = labels
+        self._prune()
+        self._last_point_labels = point_labels
+        self._last_line_labels = line_labels
+        return self._sightings(out_pose, out_ids, out_rows)
+
+    # --- internals ----------------------------------------------------------------------
+
+    def _candidates(
+        self, family: int, kind: int, belief: Belief
+    ) -> tuple[IntArray, FloatArray, FloatArray, FloatArray]:
+        lm = belief.landmarks
+        sel = np.flatnonzero(np.asarray(lm.kind) == kind) if len(lm) else np.zeros(0, np.int64)
+        ids = np.asarray(lm.ids, np.int64)[sel]
+        state = np.asarray(lm.state, np.float64)[sel].reshape(-1, 2)
+        cov = np.asarray(lm.covariance, np.float64)[sel].reshape(-1, 2, 2)
+        if belief.cross_covariance is not None:
+            cross = np.asarray(belief.cross_covariance, np.float64)[sel].reshape(-1, 3, 2)
+        else:
+            cross = np.zeros((sel.size, 3, 2))
+        known = set(ids.tolist())
+        extra = [i for i, (k, _, _) in self._confirmed.items() if k == kind and i not in known]
+        if extra:
+            ids = np.concatenate([ids, np.asarray(extra, np.int64)])
+            state = np.concatenate([state, np.stack([self._confirmed[i][1] for i in extra])])
+            cov = np.concatenate([cov, np.stack([self._confirmed[i][2] for i in extra])])
+            cross = np.concatenate([cross, np.zeros((len(extra), 3, 2))])
+        return ids, state, cov, cross
+
+    def _problem(
+        self,
+        family: int,
+        pose: FloatArray,
+        pose_cov: FloatArray,
+        z: FloatArray,
+        r_cov: FloatArray,
+        state: FloatArray,
+        lm_cov: FloatArray,
+        cross: FloatArray,
+    ) -> _Problem:
+        predict = predict_points if family == _POINT else predict_lines
+        z_hat, h_pose, h_lm = predict(pose, state)
+        hp_t = h_pose.transpose(0, 2, 1)
+        hl_t = h_lm.transpose(0, 2, 1)
+        hxl = h_pose @ cross @ hl_t
+        s_c = h_pose @ pose_cov @ hp_t + h_lm @ lm_cov @ hl_t + hxl + hxl.transpose(0, 2, 1)
+        s = s_c[None, :, :, :] + r_cov[:, None, :, :]
+        nu = _innovations(z, z_hat)
+        d2 = _mahalanobis2(nu, s)
+        return _Problem(z, r_cov, nu, h_pose, h_lm, lm_cov, cross, pose_cov, d2, s)
+
+    def _associate_kind(
+        self,
+        family: int,
+        kind: int,
+        pose: FloatArray,
+        pose_cov: FloatArray,
+        belief: Belief,
+        pose_index: int,
+        z: FloatArray,
+        r_cov: FloatArray,
+        rows: list[tuple[object, ...]],
+        out_pose: dict[int, list[int]],
+        out_ids: dict[int, list[int]],
+        out_rows: dict[int, list[tuple[object, ...]]],
+    ) -> IntArray:
+        m = z.shape[0]
+        labels = np.full(m, -1, np.int64)
+        gated = np.zeros(m, bool)
+        # 1. confirmed landmarks: NN, JCBB on ambiguous sets
+        ids, state, lm_cov, cross = self._candidates(family, kind, belief)
+        if ids.size:
+            prob = self._problem(family, pose, pose_cov, z, r_cov, state, lm_cov, cross)
+            compatible = prob.d2 < self._gate2
+            gated |= compatible.any(axis=1)
+            assignment = self._assign(prob, compatible)
+            for i in np.flatnonzero(assignment >= 0):
+                lid = int(ids[assignment[i]])
+                labels[i] = lid
+                out_pose[family].append(pose_index)
+                out_ids[family].append(lid)
+                out_rows[family].append(rows[i])
+                self._counts["associated"] += 1
+        # 2. tentative landmarks of this kind: gated unique NN
+        free = np.flatnonzero(labels < 0)
+        tent = [t for t in self._tentative.values() if t.kind == kind]
+        if free.size and tent:
+            t_state = np.stack([t.state for t in tent])
+            t_cov = np.stack([t.cov for t in tent])
+            prob = self._problem(
+                family,
+                pose,
+                pose_cov,
+                z[free],
+                r_cov[free],
+                t_state,
+                t_cov,
+                np.zeros((len(tent), 3, 2)),
+            )
+            compatible = prob.d2 < self._gate2
+            gated[free] |= compatible.any(axis=1)
+            taken: set[int] = set()
+            pairs = np.argwhere(compatible)
+            order = np.argsort(prob.d2[compatible], kind="stable")
+            used_obs: set[int] = set()
+            for a_raw, b_raw in pairs[order]:
+                a, b = int(a_raw), int(b_raw)
+                if a in used_obs or b in taken:
+                    continue
+                used_obs.add(a)
+                taken.add(b)
+                row = int(free[a])
+                labels[row] = tent[b].id
+                self._update_tentative(family, tent[b], pose, pose_cov, z[row], r_cov[row])
+                tent[b].rows.append((pose_index, rows[row]))
+                self._counts["tentative_matched"] += 1
+                if tent[b].count >= self.config.confirm_after:
+                    self._confirm(tent[b], family, out_pose, out_ids, out_rows)
+        # 3. what is left and outside every gate starts a tentative landmark
+        for i in np.flatnonzero(labels < 0):
+            if gated[i]:
+                self._counts["gated_dropped"] += 1
+                continue
+            to_world = points_to_world if family == _POINT else lines_to_world
+            w, w_cov = to_world(pose, pose_cov, z[i : i + 1], r_cov[i : i + 1])
+            t = _Tentative(self._next_id, kind, w[0], w_cov[0], self._scan, last_scan=self._scan)
+            t.rows.append((pose_index, rows[i]))
+            self._next_id += 1
+            self._counts["tentative_created"] += 1
+            labels[i] = t.id
+            self._tentative[t.id] = t
+            if t.count >= self.config.confirm_after:
+                self._confirm(t, family, out_pose, out_ids, out_rows)
+        return labels
+
+    def _update_tentative(
+        self,
+        family: int,
+        t: _Tentative,
+        pose: FloatArray,
+        pose_cov: FloatArray,
+        z: FloatArray,
+        r_cov: FloatArray,
+    ) -> None:
+        to_world = points_to_world if family == _POINT else lines_to_world
+        w, w_cov = to_world(pose, pose_cov, z[None], r_cov[None])
+        d = w[0] - t.state
+        if family == _LINE:
+            d[1] = float(wrap_angle(d[1]))
+        gain = t.cov @ np.linalg.inv(t.cov + w_cov[0])
+        t.state = t.state + gain @ d
+        if family == _LINE:
+            t.state[1] = float(wrap_angle(t.state[1]))
+        t.cov = (np.eye(2) - gain) @ t.cov
+        t.count += 1
+        t.last_scan = self._scan
+
+    def _confirm(
+        self,
+        t: _Tentative,
+        family: int,
+        out_pose: dict[int, list[int]],
+        out_ids: dict[int, list[int]],
+        out_rows: dict[int, list[tuple[object, ...]]],
+    ) -> None:
+        for pose_index, row in t.rows:
+            out_pose[family].append(pose_index)
+            out_ids[family].append(t.id)
+            out_rows[family].append(row)
+        self._confirmed[t.id] = (t.kind, t.state.copy(), t.cov.copy())
+        del self._tentative[t.id]
+        self._counts["confirmed"] += 1
+
+    def _prune(self) -> None:
+        stale = [
+            i
+            for i, t in self._tentative.items()
+            if self._scan - t.created >= self.config.prune_after
+        ]
+        for i in stale:
+            del self._tentative[i]
+        self._counts["pruned"] += len(stale)
+
+    def _assign(self, prob: _Problem, compatible: np.ndarray) -> IntArray:
+        """Per observation the candidate index or -1: NN where unambiguous, JCBB on the
+        connected sets of observations that compete for overlapping gates."""
+        m = compatible.shape[0]
+        out = np.full(m, -1, np.int64)
+        # connected components of the bipartite observation-candidate compatibility graph
+        comp = np.full(m, -1, np.int64)
+        n_comp = 0
+        for start in range(m):
+            if comp[start] >= 0 or not compatible[start].any():
+                continue
+            stack = [start]
+            comp[start] = n_comp
+            while stack:
+                i = stack.pop()
+                cands = compatible[i]
+                for k in np.flatnonzero(compatible[:, cands].any(axis=1)):
+                    if comp[k] < 0:
+                        comp[k] = n_comp
+                        stack.append(int(k))
+            n_comp += 1
+        for g in range(n_comp):
+            obs = np.flatnonzero(comp == g)
+            cands = np.flatnonzero(compatible[obs].any(axis=0))
+            if obs.size == 1 and cands.size == 1:
+                out[obs[0]] = cands[0]
+                continue
+            if obs.size > JCBB_MAX_OBSERVATIONS:
+                self._greedy(prob, compatible, obs, out)
+                continue
+            self._counts["jcbb_sets"] += 1
+            for i, j in self._jcbb(prob, compatible, obs):
+                out[i] = j
+        return out
+
+    def _greedy(self, prob: _Problem, compatible: np.ndarray, obs: IntArray, out: IntArray) -> None:
+        pairs = [
+            (float(prob.d2[i, j]), int(i), int(j))
+            for i in obs
+            for j in np.flatnonzero(compatible[i])
+        ]
+        used: set[int] = set()
+        for _, i, j in sorted(pairs):
+            if out[i] < 0 and j not in used:
+                out[i] = j
+                used.add(j)
+
+    def _joint_d2(self, prob: _Problem, pairs: list[tuple[int, int]]) -> float:
+        k = len(pairs)
+        obs = np.array([p[0] for p in pairs])
+        cand = np.array([p[1] for p in pairs])
+        nu = prob.nu[obs, cand].reshape(2 * k)
+        hx = prob.h_pose[cand]  # (k, 2, 3)
+        hl = prob.h_lm[cand]
+        hx_all = hx.reshape(2 * k, 3)
+        s = hx_all @ prob.pose_cov @ hx_all.T
+        # pose-landmark cross terms: Hx_a C_b Hl_b^T (and transpose); landmark-landmark
+        # cross-covariances are not in the belief and are taken as zero
+        cross_hl = (prob.cross[cand] @ hl.transpose(0, 2, 1)).transpose(1, 0, 2).reshape(3, 2 * k)
+        t = hx_all @ cross_hl
+        s += t + t.T
+        for a in range(k):
+            blk = slice(2 * a, 2 * a + 2)
+            s[blk, blk] += hl[a] @ prob.lm_cov[cand[a]] @ hl[a].T + prob.r_cov[obs[a]]
+        try:
+            return float(nu @ np.linalg.solve(s, nu))
+        except np.linalg.LinAlgError:
+            return math.inf
+
+    def _jcbb(self, prob: _Problem, compatible: np.ndarray, obs: IntArray) -> list[tuple[int, int]]:
+        p = self.config.gate_probability
+        options: list[list[int]] = []
+        for i in obs:
+            cand = np.flatnonzero(compatible[i])
+            options.append([int(j) for j in cand[np.argsort(prob.d2[i, cand], kind="stable")]])
+        best: list[tuple[int, int]] = []
+        best_d2 = math.inf
+        nodes = 0
+
+        def recurse(level: int, pairs: list[tuple[int, int]], d2: float) -> None:
+            nonlocal best, best_d2, nodes
+            nodes += 1
+            if nodes > JCBB_MAX_NODES:
+                return
+            if level == len(obs):
+                if len(pairs) > len(best) or (len(pairs) == len(best) and d2 < best_d2):
+                    best, best_d2 = list(pairs), d2
+                return
+            if len(pairs) + (len(obs) - level) < len(best):
+                return
+            used = {j for _, j in pairs}
+            for j in options[level]:
+                if j in used:
+                    continue
+                trial = [*pairs, (int(obs[level]), j)]
+                jd2 = self._joint_d2(prob, trial)
+                if jd2 < chi2_quantile(p, 2 * len(trial)):
+                    recurse(level + 1, trial, jd2)
+            recurse(level + 1, pairs, d2)
+
+        recurse(0, [], 0.0)
+        self._counts["jcbb_nodes"] += nodes
+        return best
+
+    def _sightings(
+        self,
+        out_pose: dict[int, list[int]],
+        out_ids: dict[int, list[int]],
+        out_rows: dict[int, list[tuple[object, ...]]],
+    ) -> Sightings:
+        def order(family: int) -> IntArray:
+            return np.argsort(np.asarray(out_pose[family], np.int64), kind="stable")
+
+        po, lo = order(_POINT), order(_LINE)
+        prow = [out_rows[_POINT][i] for i in po]
+        lrow = [out_rows[_LINE][i] for i in lo]
+        if prow:
+            points = PointObservations(
+                np.array([r[0] for r in prow], np.int8),
+                np.array([r[1] for r in prow], np.float64),
+                np.array([r[2] for r in prow], np.float64),
+                np.array([r[3] for r in prow], np.float64),
+                np.array([r[4] for r in prow], np.float64),
+            )
+        else:
+            points = PointObservations.empty()
+        if lrow:
+            lines = LineObservations(
+                np.array([r[0] for r in lrow], np.float64),
+                np.array([r[1] for r in lrow], np.float64),
+                np.array([r[2] for r in lrow], np.float64),
+                np.array([r[3] for r in lrow], np.float64),
+            )
+        else:
+            lines = LineObservations.empty()
+        return Sightings(
+            np.asarray(out_pose[_POINT], np.int64)[po],
+            np.asarray(out_ids[_POINT], np.int64)[po],
+            points,
+            np.asarray(out_pose[_LINE], np.int64)[lo],
+            np.asarray(out_ids[_LINE], np.int64)[lo],
+            lines,
+        )

@@ -4,9 +4,12 @@ EKF never loads GTSAM."""
 from __future__ import annotations
 
 import importlib
+from typing import Any
 
 from mapping.backend import Backend
+from mapping.config import BackendConfig
 from mapping.errors import MappingError
+from semslam.core.se2 import Pose2
 
 #: name -> "module:Class"; each class derives from :class:`mapping.backend.Backend`
 BACKENDS: dict[str, str] = {
@@ -21,7 +24,9 @@ def backend_class(name: str) -> type[Backend]:
     try:
         target = BACKENDS[name]
     except KeyError:
-        raise MappingError(f"unknown back-end {name!r} (choose from {', '.join(BACKENDS)})") from None
+        raise MappingError(
+            f"unknown back-end {name!r} (choose from {', '.join(BACKENDS)})"
+        ) from None
     module, cls = target.split(":")
     try:
         found = getattr(importlib.import_module(module), cls)
@@ -30,3 +35,10 @@ def backend_class(name: str) -> type[Backend]:
     if not (isinstance(found, type) and issubclass(found, Backend)):
         raise MappingError(f"back-end {name!r}: {target} is not a Backend")
     return found
+
+
+def make_backend(config: BackendConfig, initial_pose: Pose2 | None = None) -> Backend:
+    """The back-end ``config.name``, built as ``Cls(config, initial_pose)``."""
+    cls: Any = backend_class(config.name)
+    backend: Backend = cls(config, initial_pose)
+    return backend

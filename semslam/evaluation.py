@@ -224,3 +224,34 @@ def trajectory_report(
         "path_length_m": truth.path_length(),
         "truth_from_estimate": [t_from_e.x, t_from_e.y, t_from_e.theta],
     }
+
+
+def pose_graph_errors(
+    poses: ArrayLike, edges: ArrayLike, measurements: ArrayLike, information: ArrayLike
+) -> dict[str, float]:
+    """g2o's chi-square and the SE-Sync objective of a pose-graph solution.
+
+    chi2 = sum over edges of e^T I e with e = (z^-1 (x_i^-1 x_j)) as (x, y, theta);
+    F (Rosen et al., IJRR 2019) = sum of kappa * 4 (1 - cos(theta_j - theta_i - dtheta))
+    + tau * ||t_j - t_i - R_i t_ij||^2, kappa = I33, tau = 2 / trace(inv(I_xy)).
+    """
+    from semslam.core.se2 import between_poses
+
+    x = np.asarray(poses, dtype=np.float64)
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    z = np.asarray(measurements, dtype=np.float64).reshape(-1, 3)
+    info = np.asarray(information, dtype=np.float64).reshape(-1, 3, 3)
+    if e.shape[0] == 0:
+        return {"chi2": 0.0, "sesync_objective": 0.0}
+    xi, xj = x[e[:, 0]], x[e[:, 1]]
+    rel = between_poses(xi, xj)
+    err = between_poses(z, rel)
+    chi2 = float(np.einsum("ni,nij,nj->", err, info, err))
+    kappa = info[:, 2, 2]
+    tau = 2.0 / np.trace(np.linalg.inv(info[:, :2, :2]), axis1=1, axis2=2)
+    c, s = np.cos(xi[:, 2]), np.sin(xi[:, 2])
+    rt = np.stack([c * z[:, 0] - s * z[:, 1], s * z[:, 0] + c * z[:, 1]], axis=1)
+    dt = xj[:, :2] - xi[:, :2] - rt
+    rot = 4.0 * kappa * (1.0 - np.cos(xj[:, 2] - xi[:, 2] - z[:, 2]))
+    f = float(np.sum(rot + tau * np.sum(dt**2, axis=1)))
+    return {"chi2": chi2, "sesync_objective": f}

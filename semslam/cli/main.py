@@ -19,7 +19,11 @@ from semslam import __version__
 from semslam.core.errors import SemslamError
 
 #: command modules, in the order ``--help`` lists them
-COMMANDS: tuple[str, ...] = ("config_cmd",)
+COMMANDS: tuple[str, ...] = (
+    "run_cmd",
+    "eval_cmd",
+    "config_cmd",
+)
 
 
 def _load_commands() -> list[ModuleType]:

@@ -1,0 +1,129 @@
+"""Turning a pipeline result into a :class:`LabelledMap`: landmarks with object classes,
+the keyframe trajectory, the pose graph and the semantic layers."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from mapping.backend import Estimate
+from semslam.core.classes import CLASS_BY_NAME, object_code
+from semslam.core.grid import GridSpec
+from semslam.core.labelled_map import LabelledMap, MapLandmarks, PoseGraph, SemanticLayers
+from semslam.core.observations import LandmarkKind
+from semslam.core.types import FloatArray
+
+#: cylinders thinner than this are posts, not trees or pillars (m)
+POST_MAX_RADIUS = 0.08
+#: terrain classes under which a cylinder is a pillar (indoors) rather than a tree
+INDOOR_TERRAIN = {CLASS_BY_NAME["floor"].code}
+
+
+def object_classes(
+    kind: np.ndarray, xy: FloatArray, radius: FloatArray, layers: SemanticLayers | None
+) -> np.ndarray:
+    """Object class per landmark by explicit rules: lines are walls, spikes poles, visual
+    features visual; cylinders thinner than 8 cm posts, else pillars on indoor floor and
+    trees elsewhere (the terrain under them from the layers)."""
+    cls = np.zeros(kind.shape[0], np.int16)
+    cls[kind == int(LandmarkKind.LINE)] = object_code("wall")
+    cls[kind == int(LandmarkKind.SPIKE)] = object_code("pole")
+    cls[kind == int(LandmarkKind.VISUAL)] = object_code("visual")
+    cyl = np.flatnonzero(kind == int(LandmarkKind.CYLINDER))
+    if cyl.size:
+        indoor = np.zeros(cyl.size, bool)
+        if layers is not None:
+            cells = layers.grid.world_to_cell(xy[cyl])
+            inside = layers.grid.contains(cells)
+            # look a little outside the trunk: the cell under the centre is the obstacle
+            terr = np.full(cyl.size, -1)
+            terr[inside] = layers.terrain[cells[inside, 0], cells[inside, 1]]
+            indoor = np.isin(terr, list(INDOOR_TERRAIN))
+        thin = radius[cyl] < POST_MAX_RADIUS
+        cls[cyl] = np.where(
+            thin, object_code("post"), np.where(indoor, object_code("pillar"), object_code("tree"))
+        )
+    return cls
+
+
+def map_landmarks(
+    estimate: Estimate,
+    line_segments: Mapping[int, FloatArray],
+    radii: Mapping[int, float],
+    layers: SemanticLayers | None,
+    descriptors: Mapping[int, np.ndarray] | None = None,
+) -> MapLandmarks:
+    lm = estimate.landmarks
+    n = len(lm)
+    xy = np.zeros((n, 2))
+    xy2 = np.zeros((n, 2))
+    radius = np.zeros(n)
+    cov = np.array(lm.covariance, dtype=np.float64).reshape(n, 2, 2) if n else np.zeros((0, 2, 2))
+    keep = np.ones(n, bool)
+    for row, lid in enumerate(lm.ids.tolist()):
+        if int(lm.kind[row]) == int(LandmarkKind.LINE):
+            seg = line_segments.get(lid)
+            if seg is None:
+                keep[row] = False
+                continue
+            xy[row], xy2[row] = seg[0], seg[1]
+        else:
+            xy[row] = xy2[row] = lm.state[row]
+            radius[row] = radii.get(lid, 0.0)
+    cov = np.where(np.isfinite(cov), cov, 0.0)
+    desc = np.zeros((n, 32), np.uint8)
+    has = np.zeros(n, bool)
+    for row, lid in enumerate(lm.ids.tolist()):
+        if descriptors is not None and lid in descriptors:
+            desc[row] = descriptors[lid]
+            has[row] = True
+    kind = np.asarray(lm.kind, np.int8)
+    cls = object_classes(kind, xy, radius, layers)
+    sel = np.flatnonzero(keep)
+    return MapLandmarks(
+        lm.ids[sel],
+        kind[sel],
+        cls[sel],
+        xy[sel],
+        xy2[sel],
+        radius[sel],
+        cov[sel],
+        desc[sel],
+        has[sel],
+    )
+
+
+def pose_graph(estimate: Estimate) -> PoseGraph:
+    return PoseGraph(
+        estimate.poses, estimate.edges, estimate.edge_measurements, estimate.edge_information
+    )
+
+
+def empty_layers(
+    grid: GridSpec, platforms: tuple[str, ...] = ("ground", "aerial")
+) -> SemanticLayers:
+    """Layers that know nothing (for maps built from pose graphs with no scans)."""
+    shape = grid.shape
+    return SemanticLayers(
+        grid,
+        np.full(shape, 0.5, np.float32),
+        np.zeros(shape, bool),
+        np.zeros(shape, np.uint8),
+        np.zeros(shape, np.float32),
+        {p: np.full(shape, -1, np.int8) for p in platforms},
+        {p: np.zeros(shape, np.float32) for p in platforms},
+        np.full(shape, -1, np.int16),
+        (),
+    )
+
+
+def labelled_map(
+    estimate: Estimate,
+    trajectory: Any,
+    layers: SemanticLayers,
+    landmarks: MapLandmarks,
+    provenance: Mapping[str, Any],
+) -> LabelledMap:
+    return LabelledMap(layers, landmarks, trajectory, pose_graph(estimate), "map", dict(provenance))

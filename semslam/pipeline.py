@@ -1,0 +1,407 @@
+"""The main job: a run -> perception -> data association -> back-end -> layers -> map.
+
+Processed in time order as a stream of keyframes. Each stage is timed; the timings,
+counts and (for synthetic runs) online quality figures go into the map's provenance.
+
+Stages per keyframe (a lidar scan after the robot moved ``keyframe_distance`` or turned
+``keyframe_angle`` by odometry):
+
+1. odometry increment since the previous keyframe (wheel encoders, logged velocities,
+   a dead-reckoned odometry stream, or lidar scan matching when the run has none);
+2. lidar landmarks (``perception.extract_landmarks``);
+3. association (``mapping.association.Associator``; or the truth for
+   ``association = "known"``; or inside the back-end for FastSLAM);
+4. the back-end update.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mapping.association import Associator
+from mapping.backend import Backend, Estimate
+from mapping.registry import make_backend
+from perception import extract_landmarks, match_scans
+from semslam.config import SemslamConfig
+from semslam.core.errors import UsageError
+from semslam.core.observations import (
+    LandmarkKind,
+    LineObservations,
+    PointObservations,
+    RelativePoseMeasurement,
+    ScanObservations,
+)
+from semslam.core.odometry import integrate_encoders, integrate_velocities, odometry_covariance
+from semslam.core.progress import ProgressFn, no_progress
+from semslam.core.records import LidarScan, Trajectory
+from semslam.core.run import Run
+from semslam.core.se2 import Pose2, between_poses
+from semslam.core.types import FloatArray, IntArray
+from semslam.evaluation import association_scores, nees
+from semslam.truth_ids import line_truth_ids, point_truth_ids
+
+log = logging.getLogger(__name__)
+
+SENSOR_NAMES = ("lidar", "camera", "odometry")
+
+
+@dataclass
+class StageTimer:
+    """Wall-clock seconds per named stage."""
+
+    seconds: dict[str, float] = field(default_factory=lambda: defaultdict(float))
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] += time.perf_counter() - t0
+
+
+@dataclass(frozen=True)
+class Keyframes:
+    """The scans chosen as keyframes, with their odometry poses."""
+
+    scan_index: IntArray
+    stamps: IntArray
+    odom: FloatArray
+
+
+@dataclass
+class LineExtent:
+    """Observed wall endpoints per line landmark, to give the final map segments."""
+
+    sightings: dict[int, list[tuple[int, FloatArray]]] = field(
+        default_factory=lambda: defaultdict(list)
+    )
+
+    def add(self, pose: int, ids: IntArray, lines: LineObservations) -> None:
+        for k, lid in enumerate(ids.tolist()):
+            if lid >= 0:
+                self.sightings[lid].append((pose, lines.endpoints[k]))
+
+    def segments(self, estimate: Estimate) -> dict[int, FloatArray]:
+        """World endpoints of each line landmark: extreme projections of every observed
+        endpoint (placed with the final poses) onto the estimated line."""
+        out: dict[int, FloatArray] = {}
+        lm = estimate.landmarks
+        for row, lid in enumerate(lm.ids.tolist()):
+            if int(lm.kind[row]) != int(LandmarkKind.LINE) or lid not in self.sightings:
+                continue
+            rho, alpha = lm.state[row]
+            normal = np.array([np.cos(alpha), np.sin(alpha)])
+            direction = np.array([-normal[1], normal[0]])
+            foot = rho * normal
+            ts = []
+            for pose, ends in self.sightings[lid]:
+                world = Pose2.from_array(estimate.poses[pose]).transform_points(ends)
+                ts.extend(((world - foot) @ direction).tolist())
+            out[lid] = np.stack([foot + min(ts) * direction, foot + max(ts) * direction])
+        return out
+
+
+@dataclass
+class RadiusTracker:
+    """Observed radii per cylinder landmark; the map keeps their median."""
+
+    radii: dict[int, list[float]] = field(default_factory=lambda: defaultdict(list))
+
+    def add(self, ids: IntArray, points: PointObservations) -> None:
+        for k, lid in enumerate(ids.tolist()):
+            if lid >= 0 and int(points.kind[k]) == int(LandmarkKind.CYLINDER):
+                self.radii[lid].append(float(points.radius[k]))
+
+    def medians(self) -> dict[int, float]:
+        return {lid: float(np.median(r)) for lid, r in self.radii.items()}
+
+
+@dataclass
+class OnlineScores:
+    """Association and consistency scores against the truth, gathered while running."""
+
+    point_labels: list[IntArray] = field(default_factory=list)
+    point_truth: list[IntArray] = field(default_factory=list)
+    line_labels: list[IntArray] = field(default_factory=list)
+    line_truth: list[IntArray] = field(default_factory=list)
+    nees: list[float] = field(default_factory=list)
+
+    def report(self, confirmed: Any) -> dict[str, float | None]:
+        def flat(parts: list[IntArray]) -> IntArray:
+            return np.concatenate(parts) if parts else np.zeros(0, np.int64)
+
+        labels = np.concatenate([flat(self.point_labels), flat(self.line_labels)])
+        truth = np.concatenate([flat(self.point_truth), flat(self.line_truth)])
+        if confirmed is not None:
+            labels = np.array(
+                [lab if lab >= 0 and confirmed(int(lab)) else -1 for lab in labels.tolist()],
+                np.int64,
+            )
+        p, r = association_scores(labels, truth) if labels.size else (None, None)
+        return {
+            "association_precision": p,
+            "association_recall": r,
+            "nees_mean": float(np.mean(self.nees)) if self.nees else None,
+        }
+
+
+@dataclass(frozen=True)
+class PipelineResult:
+    estimate: Estimate
+    trajectory: Trajectory
+    keyframes: Keyframes
+    observations: list[ScanObservations]
+    line_segments: dict[int, FloatArray]
+    radii: dict[int, float]
+    timings: dict[str, float]
+    stats: dict[str, Any]
+
+
+def odometry_trajectory(run: Run) -> Trajectory | None:
+    """The best dead-reckoning source the run has: encoders, then a logged odometry
+    stream, then velocities; ``None`` when it has none."""
+    if run.encoders is not None and len(run.encoders) > 1:
+        return integrate_encoders(run.encoders)
+    if run.odometry is not None and len(run.odometry) > 1:
+        return run.odometry
+    if run.velocities is not None and len(run.velocities) > 1:
+        return integrate_velocities(run.velocities)
+    return None
+
+
+def select_keyframes(
+    scan_stamps: IntArray, odom: Trajectory | None, distance: float, angle: float
+) -> Keyframes:
+    """Every scan after enough odometry motion (all scans when there is no odometry)."""
+    n = scan_stamps.shape[0]
+    if odom is None:
+        return Keyframes(np.arange(n), scan_stamps, np.full((n, 3), np.nan))
+    inside = (scan_stamps >= odom.stamps[0]) & (scan_stamps <= odom.stamps[-1])
+    idx = np.flatnonzero(inside)
+    if idx.size == 0:
+        raise UsageError("run: no lidar scan falls within the odometry's time span")
+    poses = odom.interpolate(scan_stamps[idx])
+    chosen = [0]
+    last = poses[0]
+    for k in range(1, idx.size):
+        rel = between_poses(last, poses[k])[0]
+        if np.hypot(rel[0], rel[1]) >= distance or abs(rel[2]) >= angle:
+            chosen.append(k)
+            last = poses[k]
+    sel = np.asarray(chosen)
+    return Keyframes(idx[sel], scan_stamps[idx[sel]], poses[sel])
+
+
+def resolve_sensors(run: Run, requested: str) -> set[str]:
+    have = set()
+    if run.lidar is not None:
+        have.add("lidar")
+    if run.cameras:
+        have.add("camera")
+    if any(s is not None for s in (run.encoders, run.velocities, run.odometry)):
+        have.add("odometry")
+    if not requested:
+        return have
+    wanted = {s.strip() for s in requested.split(",") if s.strip()}
+    unknown = wanted - set(SENSOR_NAMES)
+    if unknown:
+        raise UsageError(
+            f"--sensors: unknown sensor {sorted(unknown)[0]!r} (choose from {', '.join(SENSOR_NAMES)})"
+        )
+    missing = wanted - have
+    if missing:
+        raise UsageError(
+            f"--sensors: the run has no {sorted(missing)[0]} stream (it has: {', '.join(sorted(have))})"
+        )
+    return wanted
+
+
+class Pipeline:
+    """Runs one robot's recording through the whole stack (see the module docstring)."""
+
+    def __init__(self, config: SemslamConfig, progress: ProgressFn | None = None) -> None:
+        self.config = config
+        self.progress = progress or no_progress
+
+    def make_backend(self) -> Backend:
+        return make_backend(self.config.backend)
+
+    def run(self, run: Run) -> PipelineResult:
+        cfg = self.config
+        timer = StageTimer()
+        sensors = resolve_sensors(run, cfg.pipeline.sensors)
+        if "lidar" not in sensors or run.lidar is None:
+            raise UsageError("this run has no lidar stream selected; the lidar pipeline needs one")
+        lidar = run.lidar
+        with timer.stage("odometry"):
+            odom = odometry_trajectory(run) if "odometry" in sensors else None
+            kfs = select_keyframes(
+                lidar.stamps, odom, cfg.pipeline.keyframe_distance, cfg.pipeline.keyframe_angle
+            )
+        known = cfg.association.mode == "known"
+        truth = run.truth
+        if known and truth is None:
+            raise UsageError("association = 'known' needs a run with ground truth identities")
+        backend = self.make_backend()
+        internal = backend.associates_internally
+        associator = None if (known or internal) else Associator(cfg.association, cfg.backend.noise)
+        scores = OnlineScores()
+        extents = LineExtent()
+        radii = RadiusTracker()
+        observations: list[ScanObservations] = []
+        prev_scan: LidarScan | None = None
+        n = kfs.scan_index.shape[0]
+        true_poses = truth.trajectory.interpolate(kfs.stamps) if truth is not None else None
+        for k in range(n):
+            scan = lidar.scan(int(kfs.scan_index[k]))
+            with timer.stage("odometry"):
+                meas = None
+                if k > 0:
+                    meas = self._increment(kfs, k, prev_scan, scan)
+            with timer.stage("backend"):
+                pose_index = backend.add_pose(int(kfs.stamps[k]), meas)
+            with timer.stage("lidar"):
+                obs = extract_landmarks(scan, cfg.lidar)
+            observations.append(obs)
+            true_pose = Pose2.from_array(true_poses[k]) if true_poses is not None else None
+            with timer.stage("association"):
+                p_truth = l_truth = None
+                if truth is not None and true_pose is not None:
+                    p_truth = point_truth_ids(true_pose, obs.points, truth.landmarks)
+                    l_truth = line_truth_ids(true_pose, obs.lines, truth.landmarks)
+                if known:
+                    assert p_truth is not None and l_truth is not None
+                    self._add_known(backend, pose_index, obs, p_truth, l_truth, extents)
+                    radii.add(p_truth, obs.points)
+                    scores.point_labels.append(p_truth)
+                    scores.line_labels.append(l_truth)
+                elif internal:
+                    backend.add_point_sightings(
+                        pose_index, np.full(len(obs.points), -1), obs.points
+                    )
+                    backend.add_line_sightings(pose_index, np.full(len(obs.lines), -1), obs.lines)
+                else:
+                    assert associator is not None
+                    belief = backend.belief()
+                    sightings = associator.associate(belief, pose_index, obs)
+                    with timer.stage("backend"):
+                        for pose, ids, rows in sightings.point_groups():
+                            backend.add_point_sightings(pose, ids, rows)
+                            radii.add(ids, rows)
+                        for pose, ids, lrows in sightings.line_groups():
+                            backend.add_line_sightings(pose, ids, lrows)
+                            extents.add(pose, ids, lrows)
+                    scores.point_labels.append(associator.last_point_labels)
+                    scores.line_labels.append(associator.last_line_labels)
+                if p_truth is not None and l_truth is not None:
+                    scores.point_truth.append(p_truth)
+                    scores.line_truth.append(l_truth)
+            with timer.stage("backend"):
+                backend.update()
+            if true_pose is not None and cfg.backend.name == "ekf":
+                b = backend.belief()
+                err = between_poses(true_pose.as_array(), b.pose)[0]
+                scores.nees.append(nees(err, b.pose_covariance))
+            prev_scan = scan
+            self.progress(k + 1, n)
+        with timer.stage("backend"):
+            backend.finish()
+            estimate = backend.estimate()
+        trajectory = Trajectory(estimate.stamps, estimate.poses)
+        confirmed = associator.is_confirmed if associator is not None else None
+        stats: dict[str, Any] = {
+            "keyframes": n,
+            "scans": len(lidar),
+            "odometry_source": _odometry_source(run) if odom is not None else "scan-matching",
+            "backend": cfg.backend.name,
+            "association": cfg.association.mode if not internal else "internal",
+            "sensors": sorted(sensors),
+            **estimate.stats,
+        }
+        if associator is not None:
+            stats["association_counts"] = associator.stats()
+        if truth is not None:
+            stats.update(scores.report(confirmed))
+        return PipelineResult(
+            estimate,
+            trajectory,
+            kfs,
+            observations,
+            extents.segments(estimate),
+            dict(timer.seconds),
+            stats,
+        )
+
+    def _increment(
+        self, kfs: Keyframes, k: int, prev: LidarScan | None, scan: LidarScan
+    ) -> RelativePoseMeasurement:
+        noise = self.config.backend.noise
+        if np.isfinite(kfs.odom[k]).all():
+            inc = between_poses(kfs.odom[k - 1], kfs.odom[k])[0]
+            cov = odometry_covariance(inc, noise.odom_trans_sigma, noise.odom_rot_sigma)
+            return RelativePoseMeasurement(
+                int(kfs.stamps[k - 1]), int(kfs.stamps[k]), Pose2.from_array(inc), cov
+            )
+        # no odometry at all: lidar odometry by scan matching against the previous keyframe
+        assert prev is not None
+        m = match_scans(prev, scan, Pose2.identity(), self.config.lidar)
+        if not m.converged:
+            log.warning(
+                "scan matching failed at %d; assuming no motion with a wide covariance", scan.stamp
+            )
+            return RelativePoseMeasurement(
+                int(kfs.stamps[k - 1]),
+                int(kfs.stamps[k]),
+                Pose2.identity(),
+                np.diag([1.0, 1.0, 0.5]),
+                0.0,
+                False,
+            )
+        return m
+
+    @staticmethod
+    def _add_known(
+        backend: Backend,
+        pose: int,
+        obs: ScanObservations,
+        p_ids: IntArray,
+        l_ids: IntArray,
+        extents: LineExtent,
+    ) -> None:
+        keep = np.flatnonzero(p_ids >= 0)
+        if keep.size:
+            backend.add_point_sightings(pose, p_ids[keep], _take_points(obs.points, keep))
+        keep = np.flatnonzero(l_ids >= 0)
+        if keep.size:
+            lines = _take_lines(obs.lines, keep)
+            backend.add_line_sightings(pose, l_ids[keep], lines)
+            extents.add(pose, l_ids[keep], lines)
+
+
+def _take_points(p: PointObservations, sel: IntArray) -> PointObservations:
+    return PointObservations(
+        p.kind[sel], p.range[sel], p.bearing[sel], p.radius[sel], p.covariance[sel]
+    )
+
+
+def _take_lines(lines: LineObservations, sel: IntArray) -> LineObservations:
+    return LineObservations(
+        lines.rho[sel], lines.alpha[sel], lines.endpoints[sel], lines.covariance[sel]
+    )
+
+
+def _odometry_source(run: Run) -> str:
+    if run.encoders is not None:
+        return "encoders"
+    if run.odometry is not None:
+        return "odometry"
+    return "velocities"

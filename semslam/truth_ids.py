@@ -1,0 +1,69 @@
+"""Which true landmark an observation saw: for ``--association known`` on synthetic runs
+and for scoring data association. Uses only the run's ground truth, never the estimate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from semslam.core.observations import LandmarkKind, LineObservations, PointObservations
+from semslam.core.se2 import Pose2, wrap_angle
+from semslam.core.truth import LandmarkTable
+from semslam.core.types import IntArray
+
+#: an observed point further than this from every true landmark of its kind is spurious
+POINT_GATE_M = 0.5
+#: a line whose Hesse parameters differ more than this from every true wall is spurious
+LINE_GATE_RHO_M = 0.3
+LINE_GATE_ALPHA_RAD = np.deg2rad(5.0)
+
+
+def point_truth_ids(true_pose: Pose2, points: PointObservations, truth: LandmarkTable) -> IntArray:
+    """True landmark id per point observation (-1: none within the gate)."""
+    out = np.full(len(points), -1, np.int64)
+    if len(points) == 0:
+        return out
+    world = true_pose.transform_points(points.xy())
+    for k in (LandmarkKind.CYLINDER, LandmarkKind.SPIKE):
+        mine = np.flatnonzero(points.kind == int(k))
+        cand = np.flatnonzero(truth.kind == int(k))
+        if mine.size == 0 or cand.size == 0:
+            continue
+        d = np.linalg.norm(world[mine, None, :] - truth.xy[None, cand, :], axis=2)
+        best = d.argmin(axis=1)
+        ok = d[np.arange(mine.size), best] <= POINT_GATE_M
+        out[mine[ok]] = truth.ids[cand[best[ok]]]
+    return out
+
+
+def line_truth_ids(true_pose: Pose2, lines: LineObservations, truth: LandmarkTable) -> IntArray:
+    """True wall id per line observation: the wall on whose line the observed segment lies
+    and whose extent it overlaps (-1: none)."""
+    out = np.full(len(lines), -1, np.int64)
+    walls = np.flatnonzero(truth.kind == int(LandmarkKind.LINE))
+    if len(lines) == 0 or walls.size == 0:
+        return out
+    a, b = truth.xy[walls], truth.xy2[walls]
+    for i in range(len(lines)):
+        ends = true_pose.transform_points(lines.endpoints[i])
+        mid = ends.mean(axis=0)
+        direction = ends[1] - ends[0]
+        obs_angle = np.arctan2(direction[1], direction[0])
+        wall_dir = b - a
+        wall_len = np.maximum(np.linalg.norm(wall_dir, axis=1), 1e-9)
+        u = wall_dir / wall_len[:, None]
+        # perpendicular distance of the observed midpoint to each wall line
+        rel = mid - a
+        perp = np.abs(rel[:, 0] * u[:, 1] - rel[:, 1] * u[:, 0])
+        along = rel[:, 0] * u[:, 0] + rel[:, 1] * u[:, 1]
+        ang = np.abs(wrap_angle(2 * (obs_angle - np.arctan2(u[:, 1], u[:, 0])))) / 2
+        ok = (
+            (perp <= LINE_GATE_RHO_M)
+            & (ang <= LINE_GATE_ALPHA_RAD)
+            & (along > -0.5)
+            & (along < wall_len + 0.5)
+        )
+        if ok.any():
+            j = np.flatnonzero(ok)[np.argmin(perp[ok])]
+            out[i] = truth.ids[walls[j]]
+    return out

@@ -23,6 +23,8 @@ _LAZY = {
     "SemslamError": "semslam.core.errors:SemslamError",
     "SemslamConfig": "semslam.config:SemslamConfig",
     "load_config": "semslam.config:load_config",
+    "load_map": "semslam.core.bundle:load_map",
+    "LabelledMap": "semslam.core.labelled_map:LabelledMap",
 }
 
 

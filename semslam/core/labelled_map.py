@@ -6,8 +6,9 @@ A frozen record; its bundle on disk (``LabelledMap.save`` / ``load_map``) lives 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -204,3 +205,9 @@ class LabelledMap:
     @property
     def grid(self) -> GridSpec:
         return self.layers.grid
+
+    def save(self, path: str | Path, regions: Sequence[Any] | None = None) -> Path:
+        """Write the map bundle (``semslam.core.bundle.save_map``); returns its path."""
+        from semslam.core.bundle import save_map
+
+        return save_map(self, path, regions)

@@ -31,12 +31,37 @@ class AssociationConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class GraphConfig:
+    """Options of the GTSAM back-ends (``isam2``, ``batch``)."""
+
+    #: iSAM2 relinearises a variable whose delta exceeds this (per component)
+    relinearize_threshold: float = 0.1
+    #: iSAM2 checks for relinearisation every this many updates
+    relinearize_skip: int = 10
+    #: extra forced-relinearisation iSAM2 updates in ``finish()`` (stops when settled)
+    finish_iterations: int = 10
+    #: robust kernel also on landmark sightings (outlier associations), not only on relatives
+    robust_sightings: bool = False
+    #: landmark marginals older than this many keyframes are recomputed in ``belief()``
+    marginals_every: int = 20
+    #: a visual (bearing-only) landmark is initialised once two rays differ this much (rad)
+    visual_min_parallax: float = 0.035
+    #: ... and only when the triangulated point is within this range of both poses (m)
+    visual_max_range: float = 100.0
+    #: Levenberg–Marquardt iterations (batch back-end, pose-graph files)
+    lm_max_iterations: int = 100
+    #: batch back-end: re-solve in ``belief()`` after this many new keyframes (0: never)
+    batch_resolve_every: int = 50
+
+
+@dataclass(frozen=True, slots=True)
 class BackendConfig:
     name: Literal["isam2", "batch", "ekf", "fastslam"] = "isam2"
     robust_kernel: Literal["none", "huber", "cauchy"] = "huber"
     robust_threshold: float = 1.345
     particles: int = 100
     noise: NoiseConfig = field(default_factory=NoiseConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +75,26 @@ class LayersConfig:
     #: optional rules file (TOML); empty means the built-in default rules
     rules_file: str = ""
     classifier: Literal["rules", "onnx"] = "rules"
+    #: optional ONNX model for classifier = "onnx"; empty means the shipped model
+    model_file: str = ""
+    #: storage tile side, cells (memory grows per touched tile)
+    tile_size: int = 64
+    #: ray sampling step as a fraction of the resolution
+    ray_step: float = 0.7
+    #: beams without a return (inf, >= range_max) clear free space up to range_max
+    clear_no_return: bool = True
+    #: consecutive scans per submap (each anchored to the pose of its first scan)
+    scans_per_submap: int = 25
+    #: a submap is re-ray-cast when a pose moved this much relative to its anchor (m, rad)
+    recast_translation: float = 0.05
+    recast_rotation: float = 0.01
+    #: a cell with P(occupied) above this is an obstacle
+    occupied_threshold: float = 0.6
+    #: subtracted from the centre-to-centre obstacle distance (the surface lies inside the
+    #: hit cell): a value of resolution/2 keeps clearance conservative
+    obstacle_distance_margin: float = 0.05
+    #: width (m) of wall landmarks rasterised into the obstacle layer
+    wall_thickness: float = 0.1
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,63 @@
+"""The batch GTSAM back-end (``--backend batch``): Levenberg–Marquardt over the whole
+graph at ``finish()``.
+
+````update()`` only collects factors. ``belief()`` (needed by data association) re-solves
+the graph gathered so far once ``GraphConfig.batch_resolve_every`` keyframes have arrived
+since the last solve; in between, new poses are dead-reckoned from the last solution.
+"""
+
+from __future__ import annotations
+
+from numpy.typing import ArrayLike
+
+from mapping.config import BackendConfig
+from mapping.graph.common import GraphBackend
+from mapping.graph.gtsam_adapter import BatchSolver, GraphSolution, LmOptions
+from semslam.core.se2 import Pose2
+
+
+class BatchBackend(GraphBackend):
+    """Levenberg–Marquardt over every keyframe and landmark."""
+
+    name = "batch"
+
+    def __init__(
+        self,
+        config: BackendConfig,
+        initial_pose: Pose2 | None = None,
+        initial_covariance: ArrayLike | None = None,
+    ) -> None:
+        self._batch = BatchSolver(LmOptions(max_iterations=config.graph.lm_max_iterations))
+        super().__init__(config, self._batch, initial_pose, initial_covariance)
+        self._solved_at = -1
+        self._solves = 0
+
+    def update(self) -> None:
+        """Factors are collected; nothing is solved until ``finish()`` or ``belief()``."""
+
+    def _solve(self) -> None:
+        self._flush()
+        self._batch.solve()
+        self._solves += 1
+        self._solved_at = self.n_poses
+        self._lm_cov.clear()
+
+    def finish(self) -> None:
+        self._solve()
+
+    def _before_belief(self) -> None:
+        # marginals of the last solve stay valid while nothing is handed to the solver, so
+        # new keyframes wait (dead-reckoned) until a re-solve; new landmarks force one
+        every = self.config.graph.batch_resolve_every
+        if (
+            self._solved_at < 0
+            or self._pending_landmarks()
+            or (every > 0 and self.n_poses - self._solved_at >= every)
+        ):
+            self._solve()
+
+    def _stats(self, sol: GraphSolution) -> dict[str, float]:
+        stats = super()._stats(sol)
+        stats["lm_iterations"] = float(self._batch.iterations)
+        stats["lm_solves"] = float(self._solves)
+        return stats

@@ -1,0 +1,371 @@
+"""What the iSAM2 and batch back-ends share: bookkeeping of keyframes, landmarks, edges,
+landmark initialisation (inverse models, bearing-only triangulation) and factor building.
+
+The solver behind (``Isam2Solver`` or ``BatchSolver`` from the GTSAM adapter) only ever
+sees new factors and new values.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from mapping.backend import Backend, Belief, Estimate, LandmarkEstimates
+from mapping.config import BackendConfig
+from mapping.errors import MappingError
+from mapping.graph.gtsam_adapter import FactorBatch, GraphSolution, Kernel, normalise_line
+from mapping.models import line_in_world, point_from_range_bearing
+from semslam.core.observations import (
+    LandmarkKind,
+    LineObservations,
+    PointObservations,
+    RelativePoseMeasurement,
+)
+from semslam.core.se2 import Pose2, compose_poses, wrap
+from semslam.core.types import FloatArray
+
+log = logging.getLogger(__name__)
+log.addHandler(logging.NullHandler())
+
+_LINE = int(LandmarkKind.LINE)
+_VISUAL = int(LandmarkKind.VISUAL)
+
+
+class Solver(Protocol):
+    def add(self, batch: FactorBatch) -> None: ...
+    def pose(self, index: int) -> FloatArray: ...
+    def landmark(self, landmark_id: int) -> FloatArray: ...
+    def error(self) -> float: ...
+    def size(self) -> int: ...
+    def pose_covariance(self, index: int) -> FloatArray: ...
+    def landmark_covariance(self, landmark_id: int) -> FloatArray: ...
+    def solution(self, n_poses: int, landmark_ids: Any) -> GraphSolution: ...
+
+
+def _ids(landmark_ids: ArrayLike, n: int, what: str) -> np.ndarray:
+    ids = np.asarray(landmark_ids, dtype=np.int64).reshape(-1)
+    if ids.shape[0] != n:
+        raise MappingError(f"{what}: {ids.shape[0]} landmark ids for {n} observations")
+    if n and ids.min() < 0:
+        raise MappingError(f"{what}: landmark ids must be non-negative (known association)")
+    return ids
+
+
+class GraphBackend(Backend):
+    """Shared implementation; subclasses pick the solver and the update policy."""
+
+    def __init__(
+        self,
+        config: BackendConfig,
+        solver: Solver,
+        initial_pose: Pose2 | None = None,
+        initial_covariance: ArrayLike | None = None,
+    ) -> None:
+        super().__init__(initial_pose, initial_covariance)
+        self.config = config
+        self._solver = solver
+        self._pending = FactorBatch()
+        self._stamps: list[int] = []
+        #: poses already handed to the solver are ``< self._n_solved``
+        self._n_solved = 0
+        #: landmark id -> kind, and insertion order
+        self._kind: dict[int, int] = {}
+        #: bearing-only sightings buffered until the landmark can be triangulated
+        self._rays: dict[int, list[tuple[int, float, float]]] = {}
+        # edges (odometry and relatives) for the estimate's pose graph
+        self._edges: list[tuple[int, int]] = []
+        self._edge_meas: list[FloatArray] = []
+        self._edge_info: list[FloatArray] = []
+        #: pose index -> index of its odometry edge in ``_edges`` (-1 for the anchor)
+        self._odom_edge: list[int] = []
+        # lazily refreshed landmark marginals: id -> (keyframe count when computed, cov)
+        self._lm_cov: dict[int, tuple[int, FloatArray]] = {}
+        self._lm_seen: dict[int, int] = {}
+        k = config.robust_kernel
+        self._kernel: Kernel = (k, float(config.robust_threshold))
+        self._sight_kernel: Kernel = (
+            self._kernel if config.graph.robust_sightings else ("none", 0.0)
+        )
+
+    # --- helpers ---------------------------------------------------------------------
+    @property
+    def n_poses(self) -> int:
+        return len(self._stamps)
+
+    def _check_pose(self, pose: int, what: str) -> None:
+        if not 0 <= pose < self.n_poses:
+            raise MappingError(f"{what}: pose {pose} does not exist ({self.n_poses} poses)")
+
+    def _pose_guess(self, index: int) -> FloatArray:
+        if index >= self._n_solved:
+            return self._pending.pose(index)
+        return self._solver.pose(index)
+
+    def _landmark_guess(self, lid: int) -> FloatArray:
+        if self._pending.has_landmark(lid):
+            return self._pending.landmark(lid)
+        return self._solver.landmark(lid)
+
+    def _new_landmark(self, lid: int, kind: int, state: FloatArray) -> None:
+        self._kind[lid] = kind
+        self._pending.insert_landmark(lid, state)
+
+    def _check_kind(self, lid: int, kind: int, what: str) -> bool:
+        """True when ``lid`` exists already (with a compatible kind)."""
+        known = self._kind.get(lid)
+        if known is None:
+            return False
+        if (known == _LINE) != (kind == _LINE):
+            raise MappingError(
+                f"{what}: landmark {lid} is a {LandmarkKind(known).name.lower()}, "
+                f"not a {LandmarkKind(kind).name.lower()}"
+            )
+        return True
+
+    # --- Backend interface -------------------------------------------------------------
+    def add_pose(self, stamp: int, odometry: RelativePoseMeasurement | None) -> int:
+        i = self.n_poses
+        if odometry is None:
+            if i != 0:
+                raise MappingError(f"keyframe {i} (stamp {stamp}) has no odometry")
+            guess = self.initial_pose.as_array()
+            self._pending.insert_pose(0, guess)
+            self._pending.prior_pose(0, guess, self.initial_covariance)
+            self._odom_edge.append(-1)
+        else:
+            if i == 0:
+                raise MappingError("the first keyframe is anchored: it takes no odometry")
+            meas = odometry.a_from_b.as_array()
+            guess = compose_poses(self._pose_guess(i - 1), meas)[0]
+            self._pending.insert_pose(i, guess)
+            self._pending.between(i - 1, i, meas, covariance=odometry.covariance)
+            self._odom_edge.append(len(self._edges))
+            self._record_edge(i - 1, i, meas, odometry.covariance)
+        self._stamps.append(int(stamp))
+        return i
+
+    def _record_edge(self, a: int, b: int, meas: FloatArray, cov: FloatArray) -> None:
+        self._edges.append((a, b))
+        self._edge_meas.append(np.asarray(meas, dtype=np.float64))
+        self._edge_info.append(np.linalg.inv(np.asarray(cov, dtype=np.float64)))
+
+    def add_point_sightings(
+        self, pose: int, landmark_ids: ArrayLike, observations: PointObservations
+    ) -> None:
+        n = len(observations)
+        ids = _ids(landmark_ids, n, "point sightings")
+        if n == 0:
+            return
+        self._check_pose(pose, "point sightings")
+        p = self._pose_guess(pose)
+        rng, brg, cov, kind = (
+            observations.range,
+            observations.bearing,
+            observations.covariance,
+            observations.kind,
+        )
+        for k in range(n):
+            lid = int(ids[k])
+            if not self._check_kind(lid, int(kind[k]), "point sighting"):
+                self._new_landmark(lid, int(kind[k]), point_from_range_bearing(p, (rng[k], brg[k])))
+            self._pending.range_bearing(
+                pose, lid, float(rng[k]), float(brg[k]), cov[k], self._sight_kernel
+            )
+            self._lm_seen[lid] = self.n_poses
+
+    def add_line_sightings(
+        self, pose: int, landmark_ids: ArrayLike, observations: LineObservations
+    ) -> None:
+        n = len(observations)
+        ids = _ids(landmark_ids, n, "line sightings")
+        if n == 0:
+            return
+        self._check_pose(pose, "line sightings")
+        p = self._pose_guess(pose)
+        for k in range(n):
+            lid = int(ids[k])
+            z = (float(observations.rho[k]), float(observations.alpha[k]))
+            if not self._check_kind(lid, _LINE, "line sighting"):
+                self._new_landmark(lid, _LINE, line_in_world(p, z))
+            self._pending.line(
+                pose, lid, z[0], z[1], observations.covariance[k], self._sight_kernel
+            )
+            self._lm_seen[lid] = self.n_poses
+
+    def add_bearing_sightings(
+        self, pose: int, landmark_ids: ArrayLike, bearings: ArrayLike, sigmas: ArrayLike
+    ) -> None:
+        b = np.asarray(bearings, dtype=np.float64).reshape(-1)
+        s = np.asarray(sigmas, dtype=np.float64).reshape(-1)
+        ids = _ids(landmark_ids, b.shape[0], "bearing sightings")
+        if s.shape != b.shape:
+            raise MappingError(f"bearing sightings: {s.shape[0]} sigmas for {b.shape[0]} bearings")
+        if b.shape[0] == 0:
+            return
+        self._check_pose(pose, "bearing sightings")
+        for k in range(b.shape[0]):
+            lid = int(ids[k])
+            if self._check_kind(lid, _VISUAL, "bearing sighting"):
+                self._pending.bearing(pose, lid, float(b[k]), float(s[k]), self._sight_kernel)
+                self._lm_seen[lid] = self.n_poses
+                continue
+            rays = self._rays.setdefault(lid, [])
+            rays.append((pose, float(b[k]), float(s[k])))
+            point = self._triangulate(rays)
+            if point is not None:
+                self._new_landmark(lid, _VISUAL, point)
+                for q, bq, sq in rays:
+                    self._pending.bearing(q, lid, bq, sq, self._sight_kernel)
+                del self._rays[lid]
+                self._lm_seen[lid] = self.n_poses
+
+    def _triangulate(self, rays: list[tuple[int, float, float]]) -> FloatArray | None:
+        """Intersect the pair of buffered rays with the widest parallax, if wide enough."""
+        if len(rays) < 2:
+            return None
+        g = self.config.graph
+        poses = np.array([self._pose_guess(q) for q, _, _ in rays])
+        angles = poses[:, 2] + np.array([br for _, br, _ in rays])
+        best: tuple[float, int, int] | None = None
+        for a in range(len(rays)):
+            for c in range(a + 1, len(rays)):
+                par = abs(wrap(float(angles[c] - angles[a])))
+                if par >= g.visual_min_parallax and (best is None or par > best[0]):
+                    best = (par, a, c)
+        if best is None:
+            return None
+        _, a, c = best
+        da = np.array([math.cos(angles[a]), math.sin(angles[a])])
+        dc = np.array([math.cos(angles[c]), math.sin(angles[c])])
+        # p_a + s da = p_c + t dc
+        m = np.stack([da, -dc], axis=1)
+        if abs(np.linalg.det(m)) < 1e-9:
+            return None
+        s, t = np.linalg.solve(m, poses[c, :2] - poses[a, :2])
+        if s <= 0 or t <= 0 or s > g.visual_max_range or t > g.visual_max_range:
+            return None
+        return np.asarray(poses[a, :2] + s * da)
+
+    def add_relative(
+        self, pose_a: int, pose_b: int, measurement: RelativePoseMeasurement, robust: bool = True
+    ) -> None:
+        self._check_pose(pose_a, "relative constraint")
+        self._check_pose(pose_b, "relative constraint")
+        if pose_a == pose_b:
+            raise MappingError(f"relative constraint from pose {pose_a} to itself")
+        meas = measurement.a_from_b.as_array()
+        kernel: Kernel = self._kernel if robust else ("none", 0.0)
+        self._pending.between(
+            pose_a, pose_b, meas, covariance=measurement.covariance, kernel=kernel
+        )
+        self._record_edge(pose_a, pose_b, meas, measurement.covariance)
+
+    # --- solving -------------------------------------------------------------------
+    def _flush(self) -> None:
+        if len(self._pending) == 0 and self._n_solved == self.n_poses:
+            return
+        self._solver.add(self._pending)
+        self._pending = FactorBatch()
+        self._n_solved = self.n_poses
+
+    def _pending_landmarks(self) -> bool:
+        return any(self._pending.has_landmark(lid) for lid in self._kind)
+
+    def _landmark_ids(self) -> list[int]:
+        return [lid for lid in self._kind if not self._pending.has_landmark(lid)]
+
+    def _landmark_state(self, lid: int, state: FloatArray) -> FloatArray:
+        return normalise_line(state) if self._kind[lid] == _LINE else state
+
+    def belief(self) -> Belief:
+        if self.n_poses == 0:
+            raise MappingError("belief(): no keyframe yet")
+        self._before_belief()
+        last = self.n_poses - 1
+        pose = self._pose_guess(last)
+        pose_cov = self._latest_pose_covariance()
+        ids = self._landmark_ids()
+        n = len(ids)
+        states = np.empty((n, 2))
+        covs = np.empty((n, 2, 2))
+        kinds = np.empty(n, np.int8)
+        now = self.n_poses
+        every = max(1, self.config.graph.marginals_every)
+        for k, lid in enumerate(ids):
+            states[k] = self._landmark_state(lid, self._landmark_guess(lid))
+            kinds[k] = self._kind[lid]
+            cached = self._lm_cov.get(lid)
+            # a marginal only shrinks as information arrives: a cached one is conservative
+            if cached is None or (
+                now - cached[0] >= every and self._lm_seen.get(lid, 0) > cached[0]
+            ):
+                cached = (now, self._solver.landmark_covariance(lid))
+                self._lm_cov[lid] = cached
+            covs[k] = cached[1]
+        return Belief(
+            pose=pose,
+            pose_covariance=pose_cov,
+            landmarks=LandmarkEstimates(np.array(ids, np.int64), kinds, states, covs),
+        )
+
+    def _before_belief(self) -> None:
+        """Hook: make the solver's answer current enough for ``belief()``."""
+
+    def _latest_pose_covariance(self) -> FloatArray:
+        """Marginal of the latest solved pose, propagated through unsolved odometry."""
+        last = self.n_poses - 1
+        base = min(last, self._n_solved - 1)
+        if base < 0:
+            return np.array(self.initial_covariance, dtype=np.float64)
+        cov = self._solver.pose_covariance(base)
+        for b in range(base + 1, last + 1):
+            e = self._odom_edge[b]
+            cov = _propagate(cov, self._pose_guess(b - 1), self._edge_meas[e], self._edge_info[e])
+        return cov
+
+    def estimate(self) -> Estimate:
+        if self.n_poses == 0:
+            return Estimate(np.zeros(0, np.int64), np.zeros((0, 3)), LandmarkEstimates.empty())
+        self._flush()
+        ids = list(self._kind)
+        sol = self._solver.solution(self.n_poses, ids)
+        states = np.array(
+            [self._landmark_state(lid, sol.landmarks[k]) for k, lid in enumerate(ids)]
+        ).reshape(-1, 2)
+        covs = np.array([self._solver.landmark_covariance(lid) for lid in ids]).reshape(-1, 2, 2)
+        kinds = np.array([self._kind[lid] for lid in ids], np.int8)
+        e = len(self._edges)
+        return Estimate(
+            stamps=np.array(self._stamps, np.int64),
+            poses=sol.poses,
+            landmarks=LandmarkEstimates(np.array(ids, np.int64), kinds, states, covs),
+            edges=np.array(self._edges, np.int64).reshape(e, 2),
+            edge_measurements=np.array(self._edge_meas).reshape(e, 3),
+            edge_information=np.array(self._edge_info).reshape(e, 3, 3),
+            last_pose_covariance=self._solver.pose_covariance(self.n_poses - 1),
+            stats=self._stats(sol),
+        )
+
+    def _stats(self, sol: GraphSolution) -> dict[str, float]:
+        return {
+            "graph_error": sol.error,
+            "poses": float(self.n_poses),
+            "landmarks": float(len(self._kind)),
+            "factors": float(self._solver.size()),
+            "buffered_bearing_landmarks": float(len(self._rays)),
+        }
+
+
+def _propagate(cov: FloatArray, pose: FloatArray, meas: FloatArray, info: FloatArray) -> FloatArray:
+    """First-order covariance of ``pose * meas`` (world ``x, y, theta``)."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dx, dy = meas[0], meas[1]
+    f = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
+    g = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    q = np.linalg.inv(info)
+    out = f @ cov @ f.T + g @ q @ g.T
+    return 0.5 * (out + out.T)

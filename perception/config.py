@@ -25,6 +25,8 @@ class RansacConfig:
     max_gap: float = 0.3
     #: segments shorter than this are not reported, metres
     min_length: float = 0.5
+    #: trials drawn together in one vectorised batch (each counts against N)
+    batch: int = 25
 
 
 @dataclass(frozen=True, slots=True)
@@ -33,8 +35,10 @@ class SpikeConfig:
     min_jump: float = 0.3
     #: the spike's width limit in beams (a thin pole hits only a few)
     max_width_beams: int = 4
-    #: median-filter window (beams) applied before differentiation, against noise
+    #: beams on each side of a candidate whose median range is its background, against noise
     median_window: int = 3
+    #: holes of at most this many missing returns do not cut a run (dropouts)
+    bridge_beams: int = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +53,8 @@ class MeanShiftConfig:
     max_residual: float = 0.02
     min_radius: float = 0.03
     max_radius: float = 1.5
+    #: the arc's angular width must be at least this fraction of the cylinder's visible width
+    min_arc_fraction: float = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,7 +64,18 @@ class IcpConfig:
     max_correspondence: float = 0.5
     #: a match with a smaller inlier fraction is a failure
     min_inlier_fraction: float = 0.5
+    #: convergence: stop when the update is below this (metres, and radians)
     tolerance: float = 1e-6
+    #: Huber threshold on point-to-line residuals, metres
+    huber: float = 0.05
+    #: after convergence, a reading within this distance of its line is an inlier, metres
+    inlier_distance: float = 0.05
+    #: neighbouring readings further apart than this give no normal, metres
+    normal_max_gap: float = 0.3
+    #: a match whose information matrix is this ill-conditioned (min/max eigenvalue) failed
+    min_conditioning: float = 1e-3
+    #: fewer correspondences than this is a failure
+    min_correspondences: int = 20
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,12 +91,89 @@ class LidarConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class TrackingConfig:
+    """Feature tracks of the ground camera (perception.camera.VisualTracker)."""
+
+    #: a track not re-observed for more than this many frames is dropped
+    max_missed: int = 2
+    #: a track is reported once it has been seen in this many frames
+    min_length: int = 2
+    #: 1-sigma keypoint noise at pyramid level 0, pixels (scaled by the level's scale)
+    pixel_sigma: float = 1.0
+    #: frame-to-frame epipolar RANSAC threshold, pixels
+    ransac_px: float = 1.5
+    #: maximum pixel displacement of a track between consecutive frames
+    max_flow_px: float = 80.0
+
+
+@dataclass(frozen=True, slots=True)
+class LoopConfig:
+    """Keyframe database and geometric verification of loop candidates."""
+
+    #: candidates returned by a database query (before verification)
+    candidates: int = 5
+    #: the most recent keyframes are not loop candidates
+    exclude_recent: int = 10
+    #: minimum bag-of-words similarity (0..1) of a candidate
+    min_score: float = 0.05
+    #: minimum RANSAC inliers of a verified loop
+    min_inliers: int = 40
+    #: minimum inliers / ratio-tested matches
+    min_inlier_ratio: float = 0.35
+    #: minimum spread of the inliers: std of their pixel coordinates / image size
+    min_spread: float = 0.12
+    #: RANSAC threshold of the verification, pixels
+    ransac_px: float = 1.5
+
+
+@dataclass(frozen=True, slots=True)
+class AerialConfig:
+    """Downward-camera visual odometry (perception.camera.AerialOdometry)."""
+
+    #: homography RANSAC reprojection threshold, pixels
+    ransac_px: float = 3.0
+    #: minimum homography inliers of an accepted frame pair
+    min_inliers: int = 25
+    #: floor of the translation standard deviation, metres
+    min_sigma_xy: float = 0.005
+    #: floor of the yaw standard deviation, radians
+    min_sigma_theta: float = 0.001
+    #: a keyframe for loop closure every this many metres flown
+    keyframe_spacing_m: float = 2.0
+
+
+@dataclass(frozen=True, slots=True)
+class CueConfig:
+    """Colour/texture statistics of ground pixels (perception.camera.ground_cues)."""
+
+    #: side of the square image patch summarised by one sample, pixels
+    patch_px: int = 16
+    #: ground samples further than this from the robot are dropped, metres
+    max_range_m: float = 8.0
+
+
+@dataclass(frozen=True, slots=True)
 class CameraConfig:
     orb_features: int = 500
     orb_levels: int = 8
     orb_scale: float = 1.2
     ratio: float = 0.8
     mutual: bool = True
+    #: FAST threshold of the ORB detector
+    orb_fast_threshold: int = 20
+    #: matches with a larger Hamming distance are discarded
+    max_hamming: int = 80
+    #: essential-matrix RANSAC threshold, pixels
+    ransac_px: float = 0.5
+    ransac_confidence: float = 0.999
+    #: a relative pose needs at least this many inliers
+    min_inliers: int = 15
+    #: images whose grey-level standard deviation is below this are blank (black, saturated)
+    min_contrast: float = 2.0
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    aerial: AerialConfig = field(default_factory=AerialConfig)
+    cues: CueConfig = field(default_factory=CueConfig)
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,115 @@
+"""Scan preparation shared by the extractors: valid beams, points, covariance helpers.
+
+Internal module. Everything here is pure numpy over one scan; no state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from semslam.core.records import LidarScan
+from semslam.core.types import BoolArray, FloatArray, IntArray
+
+#: ranges at or beyond this are treated as no return whatever the scan's limits say (metres)
+MAX_USABLE_RANGE = 1.0e5
+
+
+@dataclass(frozen=True, slots=True)
+class PreparedScan:
+    """The usable part of one scan.
+
+    ``index`` are the beam numbers of the valid returns (increasing); ``points`` are those
+    returns in the robot frame; ``origin`` is the sensor centre in the robot frame.
+    """
+
+    beams: int
+    angle_increment: float
+    circular: bool
+    valid: BoolArray
+    index: IntArray
+    ranges: FloatArray
+    angles: FloatArray
+    points: FloatArray
+    origin: FloatArray
+    lidar_theta: float
+
+    @property
+    def size(self) -> int:
+        return int(self.index.shape[0])
+
+
+def prepare(scan: LidarScan) -> PreparedScan:
+    """Valid beams of ``scan`` (finite, inside the limits, positive) and their robot-frame points."""
+    r = np.asarray(scan.ranges, dtype=np.float64).reshape(-1)
+    n = int(r.shape[0])
+    inc = float(scan.angle_increment)
+    amin = float(scan.angle_min)
+    ok_geometry = math.isfinite(inc) and math.isfinite(amin)
+    with np.errstate(invalid="ignore"):
+        valid = (
+            np.isfinite(r)
+            & (r > 0.0)
+            & (r >= scan.range_min)
+            & (r < scan.range_max)
+            & (r < MAX_USABLE_RANGE)
+        )
+    if not ok_geometry:
+        valid = np.zeros(n, dtype=bool)
+    index = np.flatnonzero(valid)
+    ranges = r[index]
+    angles = amin + inc * index.astype(np.float64) if ok_geometry else np.zeros(0)
+    pose = scan.robot_from_lidar
+    ca, sa = math.cos(pose.theta), math.sin(pose.theta)
+    lx = ranges * np.cos(angles)
+    ly = ranges * np.sin(angles)
+    points = np.stack([pose.x + ca * lx - sa * ly, pose.y + sa * lx + ca * ly], axis=1)
+    circular = ok_geometry and n > 2 and abs(abs(inc) * n - 2.0 * math.pi) < 0.5 * abs(inc)
+    return PreparedScan(
+        beams=n,
+        angle_increment=inc if ok_geometry else 0.0,
+        circular=bool(circular),
+        valid=valid,
+        index=index,
+        ranges=ranges,
+        angles=angles,
+        points=points.reshape(-1, 2),
+        origin=np.array([pose.x, pose.y]),
+        lidar_theta=float(pose.theta),
+    )
+
+
+def xy_cov_to_range_bearing(
+    xy: FloatArray, cov_xy: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Range, bearing of ``(N, 2)`` points about the robot origin and their ``(N, 2, 2)`` covariance."""
+    x, y = xy[:, 0], xy[:, 1]
+    rng = np.hypot(x, y)
+    safe = np.maximum(rng, 1e-9)
+    jac = np.zeros((xy.shape[0], 2, 2))
+    jac[:, 0, 0] = x / safe
+    jac[:, 0, 1] = y / safe
+    jac[:, 1, 0] = -y / safe**2
+    jac[:, 1, 1] = x / safe**2
+    cov = jac @ cov_xy @ np.transpose(jac, (0, 2, 1))
+    cov = 0.5 * (cov + np.transpose(cov, (0, 2, 1)))
+    return rng, np.arctan2(y, x), cov
+
+
+def beam_cov_xy(
+    ranges: FloatArray, angles: FloatArray, sigma_r: float, sigma_b: float, lidar_theta: float
+) -> FloatArray:
+    """``(N, 2, 2)`` robot-frame xy covariance of single returns (range sigma, bearing sigma)."""
+    a = angles + lidar_theta
+    c, s = np.cos(a), np.sin(a)
+    # J = [[c, -r s], [s, r c]] ; cov = J diag(sr^2, sb^2) J^T
+    j = np.zeros((ranges.shape[0], 2, 2))
+    j[:, 0, 0] = c
+    j[:, 0, 1] = -ranges * s
+    j[:, 1, 0] = s
+    j[:, 1, 1] = ranges * c
+    d = np.diag([sigma_r**2, sigma_b**2])
+    out: FloatArray = j @ d @ np.transpose(j, (0, 2, 1))
+    return out

@@ -1,0 +1,206 @@
+"""Cylinders: mean-shift clustering of the non-wall readings, then a circle fit per cluster.
+
+Mean-shift (seed 001): every reading starts a candidate centroid ``x`` which moves to the
+kernel-weighted mean of its neighbours, ``x <- sum K(x_j - x) x_j / sum K(x_j - x)``, until it
+stops; candidates that end within half a bandwidth of each other form one cluster. Each
+cluster gets an algebraic (Kasa) circle fit, refined by geometric Gauss-Newton; a lidar sees
+only the near side of a cylinder, so the fit works on arcs and the checks expect the centre
+*behind* the arc. Clusters that are not circular (large residual, impossible radius, centre
+in front of the arc, arc narrower than the cylinder's visible width) are rejected.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse.csgraph import connected_components
+
+from perception.config import MeanShiftConfig
+from perception.errors import PerceptionError
+from semslam.core.types import BoolArray, FloatArray, IntArray
+
+
+@dataclass(frozen=True, slots=True)
+class CircleFits:
+    """Accepted circles: centres ``(K, 2)``, radii ``(K,)``, xy covariance ``(K, 2, 2)``,
+    RMS residuals ``(K,)`` and, for each, the positions of its readings."""
+
+    centres: FloatArray
+    radii: FloatArray
+    covariance: FloatArray
+    rms: FloatArray
+    members: tuple[IntArray, ...]
+
+    @classmethod
+    def empty(cls) -> CircleFits:
+        return cls(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2, 2)), np.zeros(0), ())
+
+    def __len__(self) -> int:
+        return int(self.radii.shape[0])
+
+
+def mean_shift(
+    points: FloatArray, bandwidth: float, kernel: str = "flat", max_iterations: int = 30
+) -> tuple[IntArray, FloatArray]:
+    """Cluster ``(M, 2)`` points; returns a label per point and the ``(K, 2)`` modes."""
+    m = points.shape[0]
+    if m == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 2))
+    if kernel not in ("flat", "gaussian"):
+        raise PerceptionError(f"mean_shift.kernel must be 'flat' or 'gaussian', got {kernel!r}")
+    h2 = bandwidth * bandwidth
+    x = points.copy()
+    active = np.arange(m)
+    tol2 = (1e-3 * bandwidth) ** 2
+    pn = (points * points).sum(axis=1)
+    for _ in range(max(int(max_iterations), 0)):
+        xa = x[active]
+        d2 = (xa * xa).sum(axis=1)[:, None] + pn[None, :] - 2.0 * (xa @ points.T)
+        if kernel == "flat":
+            w = (d2 < h2).astype(np.float64)
+        else:
+            w = np.exp(-0.5 * np.maximum(d2, 0.0) / h2) * (d2 < 9.0 * h2)
+        sw = w.sum(axis=1)
+        good = sw > 0
+        new = xa.copy()
+        new[good] = (w[good] @ points) / sw[good, None]
+        moved = ((new - xa) ** 2).sum(axis=1) > tol2
+        x[active] = new
+        active = active[moved]
+        if active.size == 0:
+            break
+    # merge candidates that converged to the same mode
+    d2 = ((x[:, None, :] - x[None, :, :]) ** 2).sum(axis=2)
+    _, labels = connected_components(d2 < 0.25 * h2, directed=False)
+    labels = labels.astype(np.int64)
+    k = int(labels.max()) + 1
+    counts = np.bincount(labels, minlength=k).astype(np.float64)
+    modes = np.stack(
+        [np.bincount(labels, x[:, 0], k) / counts, np.bincount(labels, x[:, 1], k) / counts], axis=1
+    )
+    return labels, modes
+
+
+def fit_circles(
+    clusters: list[FloatArray], iterations: int = 10
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Batched circle fits: Kasa (algebraic) then Gauss-Newton on geometric distances.
+
+    Returns centres ``(K, 2)``, radii ``(K,)``, RMS residuals ``(K,)`` and ``J^T J`` ``(K, 3, 3)``
+    of the geometric problem at the solution (unit noise). Fits that fail are NaN.
+    """
+    k = len(clusters)
+    if k == 0:
+        return np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros((0, 3, 3))
+    sizes = np.array([c.shape[0] for c in clusters])
+    pmax = int(sizes.max())
+    pts = np.zeros((k, pmax, 2))
+    w = np.zeros((k, pmax))
+    for i, c in enumerate(clusters):
+        pts[i, : c.shape[0]] = c
+        w[i, : c.shape[0]] = 1.0
+    nw = np.maximum(w.sum(axis=1), 1.0)
+    mean = (pts * w[:, :, None]).sum(axis=1) / nw[:, None]
+    p = (pts - mean[:, None, :]) * w[:, :, None]
+    # Kasa: x^2 + y^2 + D x + E y + F = 0 in least squares (centred coordinates)
+    z = (p * p).sum(axis=2)
+    a = np.concatenate([p, w[:, :, None]], axis=2)
+    ata = np.einsum("kpi,kpj->kij", a, a)
+    atb = -np.einsum("kpi,kp->ki", a, z)
+    scale = np.maximum(np.trace(ata, axis1=1, axis2=2), 1e-12)
+    ata += (1e-12 * scale)[:, None, None] * np.eye(3)
+    sol = np.linalg.solve(ata, atb[:, :, None])[:, :, 0]
+    c = -0.5 * sol[:, :2]
+    r = np.sqrt(np.maximum((c * c).sum(axis=1) - sol[:, 2], 1e-12))
+    jtj = np.zeros((k, 3, 3))
+    for _ in range(iterations):
+        dvec = p - c[:, None, :]
+        dist = np.sqrt(np.maximum((dvec * dvec).sum(axis=2), 1e-18))
+        e = (dist - r[:, None]) * w
+        j = np.empty((k, pmax, 3))
+        j[:, :, :2] = -dvec / dist[:, :, None]
+        j[:, :, 2] = -1.0
+        j *= w[:, :, None]
+        jtj = np.einsum("kpi,kpj->kij", j, j)
+        jte = np.einsum("kpi,kp->ki", j, e)
+        lam = 1e-9 * np.maximum(np.trace(jtj, axis1=1, axis2=2), 1e-12)
+        step = np.linalg.solve(jtj + lam[:, None, None] * np.eye(3), -jte[:, :, None])[:, :, 0]
+        c = c + step[:, :2]
+        r = r + step[:, 2]
+        if float(np.max(np.abs(step))) < 1e-7:
+            break
+    dvec = p - c[:, None, :]
+    dist = np.sqrt(np.maximum((dvec * dvec).sum(axis=2), 1e-18))
+    e = (dist - np.abs(r)[:, None]) * w
+    rms = np.sqrt((e * e).sum(axis=1) / nw)
+    return c + mean, np.abs(r), rms, jtj
+
+
+def extract_cylinders(
+    points: FloatArray,
+    positions: IntArray,
+    origin: FloatArray,
+    angle_increment: float,
+    cfg: MeanShiftConfig,
+    sigma: float,
+) -> CircleFits:
+    """Cylinders among ``points`` (robot frame; ``positions`` name them in the prepared scan)."""
+    if points.shape[0] < max(cfg.min_points, 3):
+        return CircleFits.empty()
+    labels, _ = mean_shift(points, cfg.bandwidth, cfg.kernel, cfg.max_iterations)
+    order = np.argsort(labels, kind="stable")
+    bounds = np.flatnonzero(np.diff(labels[order])) + 1
+    groups = [g for g in np.split(order, bounds) if g.shape[0] >= max(cfg.min_points, 3)]
+    if not groups:
+        return CircleFits.empty()
+    centres, radii, rms, jtj = fit_circles([points[g] for g in groups])
+    keep = _plausible(points, groups, centres, radii, rms, origin, angle_increment, cfg)
+    if not np.any(keep):
+        return CircleFits.empty()
+    idx = np.flatnonzero(keep)
+    sizes = np.array([groups[i].shape[0] for i in idx], dtype=np.float64)
+    s = np.maximum(sigma, rms[idx] * np.sqrt(sizes / np.maximum(sizes - 3.0, 1.0)))
+    cov3 = np.linalg.inv(jtj[idx] + 1e-12 * np.eye(3)) * (s * s)[:, None, None]
+    cov = 0.5 * (cov3[:, :2, :2] + np.transpose(cov3[:, :2, :2], (0, 2, 1)))
+    return CircleFits(
+        centres[idx], radii[idx], cov, rms[idx], tuple(positions[groups[i]] for i in idx)
+    )
+
+
+def _plausible(
+    points: FloatArray,
+    groups: Sequence[IntArray],
+    centres: FloatArray,
+    radii: FloatArray,
+    rms: FloatArray,
+    origin: FloatArray,
+    angle_increment: float,
+    cfg: MeanShiftConfig,
+) -> BoolArray:
+    keep = np.zeros(len(groups), dtype=bool)
+    inc = abs(angle_increment)
+    for i, g in enumerate(groups):
+        c, r = centres[i], float(radii[i])
+        if not (np.all(np.isfinite(c)) and math.isfinite(r) and math.isfinite(float(rms[i]))):
+            continue
+        if not (cfg.min_radius <= r <= cfg.max_radius) or rms[i] > cfg.max_residual:
+            continue
+        rel = points[g] - origin
+        dc = float(np.hypot(*(c - origin)))
+        if dc <= r * 1.05:
+            continue  # the sensor would be inside the cylinder
+        near = float(np.mean(np.hypot(rel[:, 0], rel[:, 1])))
+        if dc - near < 0.3 * r:
+            continue  # the centre must lie behind the arc the lidar sees
+        ang = np.arctan2(rel[:, 1], rel[:, 0])
+        mid = math.atan2(c[1] - origin[1], c[0] - origin[0])
+        dev = np.mod(ang - mid + math.pi, 2.0 * math.pi) - math.pi
+        span = float(dev.max() - dev.min())
+        visible = 2.0 * math.asin(min(r / dc, 1.0))
+        if span > visible + 2.0 * inc + 1e-9 or span < cfg.min_arc_fraction * visible - inc:
+            continue
+        keep[i] = True
+    return keep

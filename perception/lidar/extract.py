@@ -1,0 +1,90 @@
+"""``extract_landmarks``: walls, cylinders and spikes of one scan, in the robot frame."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from perception.config import LidarConfig
+from perception.lidar._scan import (
+    PreparedScan,
+    beam_cov_xy,
+    prepare,
+    xy_cov_to_range_bearing,
+)
+from perception.lidar.cylinders import CircleFits, extract_cylinders
+from perception.lidar.spikes import detect_spikes
+from perception.lidar.walls import extract_walls
+from semslam.core.observations import LandmarkKind, PointObservations, ScanObservations
+from semslam.core.records import LidarScan
+from semslam.core.types import BoolArray, IntArray
+
+
+def scan_rng(config: LidarConfig, stamp: int) -> np.random.Generator:
+    """The per-call generator: seeded from ``config.seed`` and the scan stamp (reproducible)."""
+    return np.random.default_rng(
+        np.random.SeedSequence([int(config.seed) % 2**63, int(stamp) % 2**63])
+    )
+
+
+def extract_landmarks(scan: LidarScan, config: LidarConfig | None = None) -> ScanObservations:
+    """Walls (RANSAC lines), cylinders (mean-shift + circle fit) and spikes of ``scan``.
+
+    Every observation is in the robot frame (``scan.robot_from_lidar`` applied): points are
+    range/bearing about the robot origin with a ``(range, bearing)`` covariance, lines are
+    Hesse ``(rho >= 0, alpha)`` with endpoints and a ``(rho, alpha)`` covariance. Pure:
+    the same scan and config give identical output. Unusable readings (NaN, inf, zero,
+    negative, out of limits) are ignored; an empty scan gives empty observations.
+    """
+    cfg = config if config is not None else LidarConfig()
+    prep = prepare(scan)
+    sigma = float(cfg.range_sigma)
+    lines, on_wall = extract_walls(prep, cfg.ransac, sigma, scan_rng(cfg, scan.stamp))
+    rest = np.flatnonzero(~on_wall)
+    circles = extract_cylinders(
+        prep.points[rest], rest, prep.origin, prep.angle_increment, cfg.mean_shift, sigma
+    )
+    spikes = _spikes_outside(prep, cfg, on_wall, circles)
+    points = _point_observations(prep, circles, spikes, sigma)
+    return ScanObservations(stamp=int(scan.stamp), points=points, lines=lines)
+
+
+def _spikes_outside(
+    prep: PreparedScan, cfg: LidarConfig, on_wall: BoolArray, circles: CircleFits
+) -> list[IntArray]:
+    taken = on_wall.copy()
+    for members in circles.members:
+        taken[members] = True
+    return [s for s in detect_spikes(prep, cfg.spikes) if not np.any(taken[s])]
+
+
+def _point_observations(
+    prep: PreparedScan, circles: CircleFits, spikes: list[IntArray], sigma: float
+) -> PointObservations:
+    n_c, n_s = len(circles), len(spikes)
+    if n_c + n_s == 0:
+        return PointObservations.empty()
+    xy = np.zeros((n_c + n_s, 2))
+    cov = np.zeros((n_c + n_s, 2, 2))
+    xy[:n_c] = circles.centres
+    cov[:n_c] = circles.covariance
+    inc = abs(prep.angle_increment)
+    for i, members in enumerate(spikes):
+        rr = float(np.median(prep.ranges[members]))
+        aa = float(np.mean(prep.angles[members]))
+        width = members.shape[0]
+        sigma_b = max(inc * width / math.sqrt(12.0), 1e-4)
+        xy[n_c + i] = prep.points[members].mean(axis=0)
+        cov[n_c + i] = beam_cov_xy(
+            np.array([rr]), np.array([aa]), sigma, sigma_b, prep.lidar_theta
+        )[0]
+    rng, bearing, cov_rb = xy_cov_to_range_bearing(xy, cov)
+    kind = np.concatenate(
+        [
+            np.full(n_c, int(LandmarkKind.CYLINDER), np.int8),
+            np.full(n_s, int(LandmarkKind.SPIKE), np.int8),
+        ]
+    )
+    radius = np.concatenate([circles.radii, np.zeros(n_s)])
+    return PointObservations(kind, rng, bearing, radius, cov_rb)

@@ -1,0 +1,251 @@
+"""Walls: the seed's RANSAC line extractor, with a total-least-squares refit and gap splitting.
+
+The algorithm of seed 001 (parameters N, S, D, X, C of :class:`RansacConfig`)::
+
+    while readings remain unassociated, more of them than C, and fewer than N trials are done:
+        pick a random unassociated reading; sample S readings within D degrees of it;
+        fit a line to the S + 1 readings; count the readings within X of it;
+        if the count exceeds C: refit on those readings, keep the line, remove its readings.
+
+Trials are drawn in vectorised batches (``RansacConfig.batch``) for speed; every batch
+counts against the N-trial budget. The consensus set is split at gaps along the line
+(``max_gap``) and only the run that contains the seed reading is kept, so collinear but
+separate objects do not merge.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from perception.config import RansacConfig
+from perception.lidar._scan import PreparedScan
+from semslam.core.observations import LineObservations
+from semslam.core.types import BoolArray, FloatArray, IntArray
+
+
+def fit_line_tls(points: FloatArray) -> tuple[float, float]:
+    """Total least squares line through ``(M, 2)`` points, as Hesse ``(rho >= 0, alpha)``."""
+    c = points.mean(axis=0)
+    d = points - c
+    sxx = float(np.dot(d[:, 0], d[:, 0]))
+    syy = float(np.dot(d[:, 1], d[:, 1]))
+    sxy = float(np.dot(d[:, 0], d[:, 1]))
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    nx, ny = -math.sin(theta), math.cos(theta)
+    rho = nx * c[0] + ny * c[1]
+    if rho < 0:
+        rho, nx, ny = -rho, -nx, -ny
+    return rho, math.atan2(ny, nx)
+
+
+def _batch_tls(pts: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Weighted TLS of ``K`` point sets ``(K, P, 2)``: unit normals ``(K, 2)`` and offsets ``(K,)``."""
+    sw = np.maximum(w.sum(axis=1), 1e-12)
+    mean = (w[:, :, None] * pts).sum(axis=1) / sw[:, None]
+    d = pts - mean[:, None, :]
+    sxx = (w * d[:, :, 0] ** 2).sum(axis=1)
+    syy = (w * d[:, :, 1] ** 2).sum(axis=1)
+    sxy = (w * d[:, :, 0] * d[:, :, 1]).sum(axis=1)
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    normal = np.stack([-np.sin(theta), np.cos(theta)], axis=1)
+    rho = (normal * mean).sum(axis=1)
+    return normal, rho
+
+
+def _line_covariance(
+    pts: FloatArray, rho: float, alpha: float, sigma: float
+) -> tuple[FloatArray, float]:
+    """Covariance of ``(rho, alpha)`` of a TLS line through ``pts`` with per-point noise ``sigma``."""
+    n = np.array([math.cos(alpha), math.sin(alpha)])
+    d = np.array([-n[1], n[0]])
+    resid = pts @ n - rho
+    m = pts.shape[0]
+    rms = math.sqrt(float(np.dot(resid, resid)) / max(m - 2, 1))
+    s = max(sigma, rms)
+    t = pts @ d
+    c = pts.mean(axis=0)
+    spread = float(np.sum((t - t.mean()) ** 2))
+    var_a = s * s / max(spread, 1e-12)
+    tc = float(c @ d)
+    cov = np.array([[s * s / m + tc * tc * var_a, tc * var_a], [tc * var_a, var_a]])
+    return cov, rms
+
+
+def _runs(t_sorted: FloatArray, max_gap: float) -> IntArray:
+    """Start indices of the runs of sorted positions split at gaps larger than ``max_gap``."""
+    breaks = np.flatnonzero(np.diff(t_sorted) > max_gap) + 1
+    return np.concatenate([[0], breaks, [t_sorted.shape[0]]]).astype(np.int64)
+
+
+def _segment_with(
+    points: FloatArray, members: IntArray, normal: FloatArray, seed: int, max_gap: float
+) -> IntArray:
+    """The gap-free run of ``members`` (positions) along the line that holds ``seed``."""
+    d = np.array([-normal[1], normal[0]])
+    t = points[members] @ d
+    order = np.argsort(t, kind="stable")
+    bounds = _runs(t[order], max_gap)
+    where = np.flatnonzero(members[order] == seed)
+    if where.size:
+        k = int(np.searchsorted(bounds, where[0], side="right")) - 1
+    else:
+        k = int(np.argmax(np.diff(bounds)))
+    run: IntArray = members[order[bounds[k] : bounds[k + 1]]]
+    return run
+
+
+def _seed_run_counts(
+    inl: BoolArray,
+    free_pos: IntArray,
+    seeds: IntArray,
+    circular: bool,
+    along: FloatArray,
+    min_length: float,
+) -> IntArray:
+    """Per hypothesis, the inliers in the unbroken scan-order run that holds its seed.
+
+    ``inl`` is ``(F, K)`` over the free readings in scan order. A wall's readings are
+    consecutive in the scan, so this cheap count rejects lines that only collect scattered
+    readings of several objects before the costlier refit and gap split. Runs shorter than
+    ``min_length`` along the line (``along`` holds each reading's position on it) count 0.
+    """
+    f, k = inl.shape
+    run_id = np.cumsum(~inl, axis=0)
+    row = np.searchsorted(free_pos, seeds)
+    cols = np.arange(k)
+    seed_id = run_id[row, cols]
+    in_run = inl & (run_id == seed_id[None, :])
+    counts: IntArray = in_run.sum(axis=0)
+    if circular and f > 1:
+        # a run may continue across the end of a full-circle scan
+        wraps = inl[0] & inl[-1]
+        first = inl & (run_id == run_id[0][None, :])
+        last = inl & (run_id == run_id[-1][None, :])
+        at_first = wraps & (seed_id == run_id[0]) & (seed_id != run_id[-1])
+        at_last = wraps & (seed_id == run_id[-1]) & (seed_id != run_id[0])
+        counts = counts + np.where(at_first, last.sum(axis=0), 0)
+        counts = counts + np.where(at_last, first.sum(axis=0), 0)
+        in_run = in_run | (at_first[None, :] & last) | (at_last[None, :] & first)
+    hi = np.where(in_run, along, -np.inf).max(axis=0)
+    lo = np.where(in_run, along, np.inf).min(axis=0)
+    return np.where(hi - lo >= min_length, counts, 0)
+
+
+def extract_walls(
+    prep: PreparedScan, cfg: RansacConfig, sigma: float, rng: np.random.Generator
+) -> tuple[LineObservations, BoolArray]:
+    """RANSAC walls of a prepared scan and the mask of readings assigned to them."""
+    m = prep.size
+    assigned = np.zeros(m, dtype=bool)
+    consensus = max(int(cfg.consensus), 3)
+    if m < consensus or cfg.trials <= 0:
+        return LineObservations.empty(), assigned
+    pts = prep.points
+    n_beams = prep.beams
+    pos_of_beam = np.full(n_beams, -1, dtype=np.int64)
+    pos_of_beam[prep.index] = np.arange(m)
+    inc = abs(prep.angle_increment)
+    half = n_beams if inc <= 0 else max(1, round(math.radians(cfg.window_deg) / inc))
+    samples = max(int(cfg.samples), 1)
+    batch = max(int(cfg.batch), 1)
+    free = np.ones(m, dtype=bool)
+    tried = np.zeros(m, dtype=bool)
+    rhos: list[float] = []
+    alphas: list[float] = []
+    ends: list[FloatArray] = []
+    covs: list[FloatArray] = []
+    trials_left = int(cfg.trials)
+    while trials_left > 0 and int(free.sum()) >= consensus:
+        k = min(batch, trials_left)
+        trials_left -= k
+        free_pos = np.flatnonzero(free)
+        seedable = np.flatnonzero(free & ~tried)
+        if seedable.shape[0] == 0:
+            break
+        seeds = seedable[rng.integers(0, seedable.shape[0], size=k)]
+        beams = prep.index[seeds][:, None] + rng.integers(-half, half + 1, size=(k, samples))
+        if prep.circular:
+            beams %= n_beams
+            inside = np.ones(beams.shape, dtype=bool)
+        else:
+            inside = (beams >= 0) & (beams < n_beams)
+            beams = np.clip(beams, 0, n_beams - 1)
+        pos = pos_of_beam[beams]
+        ok = inside & (pos >= 0)
+        ok[ok] = free[pos[ok]]
+        pos = np.where(ok, pos, seeds[:, None])
+        sel = np.concatenate([seeds[:, None], pos], axis=1)
+        w = np.concatenate([np.ones((k, 1)), ok.astype(np.float64)], axis=1)
+        usable = w.sum(axis=1) >= 3
+        normal, rho = _batch_tls(pts[sel], w)
+        proj = pts[free_pos] @ normal.T
+        dist = np.abs(proj - rho[None, :])
+        inl = dist < cfg.distance
+        along = pts[free_pos] @ np.stack([-normal[:, 1], normal[:, 0]])
+        counts = _seed_run_counts(inl, free_pos, seeds, prep.circular, along, cfg.min_length)
+        counts = np.where(usable, counts, 0)
+        for j in np.argsort(-counts, kind="stable"):
+            if counts[j] < consensus:
+                break
+            col = inl[:, j] & free[free_pos]
+            if int(col.sum()) < consensus:
+                continue
+            line = _accept(pts, free, free_pos[col], int(seeds[j]), cfg, sigma, consensus)
+            if line is None:
+                # its readings need not seed the same failing hypothesis again
+                tried[free_pos[col]] = True
+                tried[seeds[j]] = True
+                continue
+            r, a, e, c, members = line
+            rhos.append(r)
+            alphas.append(a)
+            ends.append(e)
+            covs.append(c)
+            free[members] = False
+            assigned[members] = True
+    if not rhos:
+        return LineObservations.empty(), assigned
+    lines = LineObservations(np.array(rhos), np.array(alphas), np.stack(ends), np.stack(covs))
+    return lines, assigned
+
+
+def _accept(
+    pts: FloatArray,
+    free: BoolArray,
+    members: IntArray,
+    seed: int,
+    cfg: RansacConfig,
+    sigma: float,
+    consensus: int,
+) -> tuple[float, float, FloatArray, FloatArray, IntArray] | None:
+    """Refit a hypothesis on its consensus set; the wall it gives, or None when it fails."""
+    rho, alpha = fit_line_tls(pts[members])
+    normal = np.array([math.cos(alpha), math.sin(alpha)])
+    free_pos = np.flatnonzero(free)
+    members = free_pos[np.abs(pts[free_pos] @ normal - rho) < cfg.distance]
+    if members.shape[0] < consensus:
+        return None
+    run = _segment_with(pts, members, normal, seed, cfg.max_gap)
+    if run.shape[0] < consensus:
+        return None
+    rho, alpha = fit_line_tls(pts[run])
+    normal = np.array([math.cos(alpha), math.sin(alpha)])
+    # one more pass so the final run is consistent with the final line
+    members = free_pos[np.abs(pts[free_pos] @ normal - rho) < cfg.distance]
+    if members.shape[0] < consensus:
+        return None
+    run = _segment_with(pts, members, normal, seed, cfg.max_gap)
+    if run.shape[0] < consensus:
+        return None
+    rho, alpha = fit_line_tls(pts[run])
+    normal = np.array([math.cos(alpha), math.sin(alpha)])
+    d = np.array([-normal[1], normal[0]])
+    t = pts[run] @ d
+    t0, t1 = float(t.min()), float(t.max())
+    if t1 - t0 < cfg.min_length:
+        return None
+    ends = np.stack([rho * normal + t0 * d, rho * normal + t1 * d])
+    cov, _ = _line_covariance(pts[run], rho, alpha, sigma)
+    return rho, alpha, ends, cov, run

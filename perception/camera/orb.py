@@ -1,0 +1,256 @@
+"""ORB front-end: detection, Hamming matching (ratio test + mutual check).
+
+The only module family that touches ``cv2``. Results are frozen records of numpy arrays
+(no ``cv2.KeyPoint`` / ``cv2.DMatch`` objects escape).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from perception.config import CameraConfig
+from perception.errors import PerceptionError
+from semslam.core.checks import as_array
+from semslam.core.types import FloatArray, IntArray
+
+log = logging.getLogger(__name__)
+
+DESCRIPTOR_BYTES = 32
+
+
+class ImageError(PerceptionError):
+    """An image cannot be used (empty, wrong dtype or size, blank)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Features:
+    """ORB keypoints of one image.
+
+    ``keypoints`` are ``(N, 2)`` pixel coordinates ``(u, v)`` (distorted, as detected);
+    ``angles`` are the keypoint orientations in radians, wrapped to [-pi, pi);
+    ``octaves`` the pyramid level; ``descriptors`` ``(N, 32)`` uint8.
+    """
+
+    keypoints: FloatArray
+    sizes: FloatArray
+    angles: FloatArray
+    responses: FloatArray
+    octaves: IntArray
+    descriptors: NDArray[np.uint8]
+    #: ``(width, height)`` of the image the features came from
+    image_size: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        n = np.asarray(self.keypoints).reshape(-1, 2).shape[0]
+        object.__setattr__(
+            self, "keypoints", as_array(np.reshape(self.keypoints, (n, 2)), (n, 2), "keypoints")
+        )
+        object.__setattr__(self, "sizes", as_array(self.sizes, (n,), "sizes"))
+        object.__setattr__(self, "angles", as_array(self.angles, (n,), "angles"))
+        object.__setattr__(self, "responses", as_array(self.responses, (n,), "responses"))
+        object.__setattr__(self, "octaves", as_array(self.octaves, (n,), "octaves", np.int64))
+        object.__setattr__(
+            self,
+            "descriptors",
+            as_array(
+                np.reshape(self.descriptors, (n, DESCRIPTOR_BYTES)),
+                (n, DESCRIPTOR_BYTES),
+                "descriptors",
+                np.uint8,
+            ),
+        )
+        object.__setattr__(self, "image_size", (int(self.image_size[0]), int(self.image_size[1])))
+
+    @classmethod
+    def empty(cls, image_size: tuple[int, int] = (0, 0)) -> Features:
+        z = np.zeros(0)
+        return cls(
+            np.zeros((0, 2)),
+            z,
+            z,
+            z,
+            np.zeros(0, np.int64),
+            np.zeros((0, 32), np.uint8),
+            image_size,
+        )
+
+    def __len__(self) -> int:
+        return int(self.keypoints.shape[0])
+
+    def subset(self, index: NDArray[Any]) -> Features:
+        """The features at ``index`` (integer indices or a boolean mask)."""
+        return Features(
+            self.keypoints[index],
+            self.sizes[index],
+            self.angles[index],
+            self.responses[index],
+            self.octaves[index],
+            self.descriptors[index],
+            self.image_size,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Matches:
+    """``pairs[k] = (i, j)``: feature ``i`` of ``a`` matches feature ``j`` of ``b``."""
+
+    pairs: IntArray
+    #: Hamming distances (bits) of the pairs
+    distances: FloatArray
+
+    def __post_init__(self) -> None:
+        k = np.asarray(self.pairs).reshape(-1, 2).shape[0]
+        object.__setattr__(
+            self, "pairs", as_array(np.reshape(self.pairs, (k, 2)), (k, 2), "pairs", np.int64)
+        )
+        object.__setattr__(self, "distances", as_array(self.distances, (k,), "distances"))
+
+    @classmethod
+    def empty(cls) -> Matches:
+        return cls(np.zeros((0, 2), np.int64), np.zeros(0))
+
+    def __len__(self) -> int:
+        return int(self.pairs.shape[0])
+
+    def subset(self, index: NDArray[Any]) -> Matches:
+        return Matches(self.pairs[index], self.distances[index])
+
+
+@functools.lru_cache(maxsize=16)
+def _orb(features: int, levels: int, scale: float, fast_threshold: int) -> Any:
+    return cv2.ORB.create(
+        nfeatures=features, scaleFactor=scale, nlevels=levels, fastThreshold=fast_threshold
+    )
+
+
+def _detector(config: CameraConfig) -> Any:
+    return _orb(config.orb_features, config.orb_levels, config.orb_scale, config.orb_fast_threshold)
+
+
+def grey_image(
+    image: NDArray[Any],
+    config: CameraConfig | None = None,
+    expected_size: tuple[int, int] | None = None,
+) -> NDArray[np.uint8]:
+    """The image as a contiguous 2-D uint8 grey array, or :class:`ImageError`.
+
+    Rejects empty images, wrong dtypes or channel counts, a size different from
+    ``expected_size`` (``(width, height)``) and blank images (black, saturated: grey-level
+    standard deviation below ``config.min_contrast``).
+    """
+    cfg = config or CameraConfig()
+    img = np.asarray(image)
+    if img.size == 0:
+        raise ImageError(f"empty image of shape {img.shape}")
+    if img.dtype != np.uint8:
+        raise ImageError(f"expected a uint8 image, got {img.dtype}")
+    if img.ndim == 3 and img.shape[2] == 3:
+        grey = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+    elif img.ndim == 3 and img.shape[2] == 1:
+        grey = np.ascontiguousarray(img[:, :, 0])
+    elif img.ndim == 2:
+        grey = np.ascontiguousarray(img)
+    else:
+        raise ImageError(f"expected an (H, W) or (H, W, 3) image, got shape {img.shape}")
+    if expected_size is not None and (grey.shape[1], grey.shape[0]) != tuple(expected_size):
+        raise ImageError(
+            f"expected a {expected_size[0]}x{expected_size[1]} image, "
+            f"got {grey.shape[1]}x{grey.shape[0]}"
+        )
+    # Subsampled contrast check: cheap and enough to tell blank frames.
+    std = float(np.std(grey[::4, ::4]))
+    if std < cfg.min_contrast:
+        raise ImageError(f"blank image (grey-level std {std:.2f} < {cfg.min_contrast})")
+    return np.asarray(grey, dtype=np.uint8)
+
+
+def detect(
+    image: NDArray[Any], config: CameraConfig | None = None, mask: NDArray[Any] | None = None
+) -> Features:
+    """ORB keypoints and descriptors of ``image`` (grey or RGB uint8).
+
+    Raises :class:`ImageError` for unusable images (see :func:`grey_image`); an image
+    with no corners gives empty :class:`Features`.
+    """
+    cfg = config or CameraConfig()
+    grey = grey_image(image, cfg)
+    return _detect_grey(grey, cfg, mask)
+
+
+def _detect_grey(
+    grey: NDArray[np.uint8], cfg: CameraConfig, mask: NDArray[Any] | None = None
+) -> Features:
+    size = (int(grey.shape[1]), int(grey.shape[0]))
+    m = None if mask is None else np.ascontiguousarray(mask, dtype=np.uint8)
+    keypoints, descriptors = _detector(cfg).detectAndCompute(grey, m)
+    if descriptors is None or len(keypoints) == 0:
+        return Features.empty(size)
+    rows = np.array(
+        [(k.pt[0], k.pt[1], k.size, k.angle, k.response, k.octave) for k in keypoints],
+        dtype=np.float64,
+    )
+    angles = np.deg2rad(rows[:, 3])
+    angles = np.mod(angles + math.pi, 2 * math.pi) - math.pi
+    return Features(
+        rows[:, :2],
+        rows[:, 2],
+        angles,
+        rows[:, 4],
+        rows[:, 5].astype(np.int64),
+        descriptors,
+        size,
+    )
+
+
+def _knn2(query: NDArray[np.uint8], train: NDArray[np.uint8]) -> tuple[IntArray, IntArray]:
+    k = 2 if train.shape[0] >= 2 else 1
+    dist, idx = cv2.batchDistance(query, train, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=k)
+    return np.asarray(dist, np.int64), np.asarray(idx, np.int64)
+
+
+def match_descriptors(
+    desc_a: NDArray[np.uint8], desc_b: NDArray[np.uint8], config: CameraConfig | None = None
+) -> Matches:
+    """Hamming matching of two descriptor sets: ratio test, distance cap, mutual check."""
+    cfg = config or CameraConfig()
+    if desc_a.shape[0] == 0 or desc_b.shape[0] == 0:
+        return Matches.empty()
+    a = np.ascontiguousarray(desc_a, dtype=np.uint8)
+    b = np.ascontiguousarray(desc_b, dtype=np.uint8)
+    dist, idx = _knn2(a, b)
+    best = dist[:, 0]
+    keep = best <= cfg.max_hamming
+    if dist.shape[1] == 2:
+        keep &= best < cfg.ratio * dist[:, 1]
+    qi = np.flatnonzero(keep)
+    tj = idx[qi, 0]
+    if cfg.mutual and qi.size:
+        # Best match in ``a`` of every matched feature of ``b`` (only those: cheaper).
+        uniq, inverse = np.unique(tj, return_inverse=True)
+        _, back = cv2.batchDistance(b[uniq], a, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=1)
+        back = np.asarray(back, np.int64)[:, 0]
+        mutual = back[inverse] == qi
+        qi, tj = qi[mutual], tj[mutual]
+    else:
+        # Without the mutual check, keep only the best query per train feature.
+        order = np.lexsort((best[qi], tj))
+        qi, tj = qi[order], tj[order]
+        first = np.ones(tj.shape[0], bool)
+        first[1:] = tj[1:] != tj[:-1]
+        qi, tj = qi[first], tj[first]
+    return Matches(np.stack([qi, tj], axis=1), best[qi].astype(np.float64))
+
+
+def match(
+    features_a: Features, features_b: Features, config: CameraConfig | None = None
+) -> Matches:
+    """Match ORB features of two images (see :func:`match_descriptors`)."""
+    return match_descriptors(features_a.descriptors, features_b.descriptors, config)

@@ -1,0 +1,113 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perception.camera import Features, ImageError, detect, match
+from perception.config import CameraConfig
+from tests.perception.camera.images import texture, warp
+
+
+def _homography(angle: float, shift: tuple[float, float], scale: float = 1.0) -> np.ndarray:
+    c, s = np.cos(angle) * scale, np.sin(angle) * scale
+    centre = np.array([[1, 0, -160], [0, 1, -120], [0, 0, 1.0]])
+    back = np.array([[1, 0, 160 + shift[0]], [0, 1, 120 + shift[1]], [0, 0, 1.0]])
+    return back @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ centre
+
+
+def test_detect_returns_arrays_of_the_documented_shapes() -> None:
+    img = texture(np.random.default_rng(0), 240, 320)
+    f = detect(img, CameraConfig(orb_features=300))
+    assert 100 <= len(f) <= 300
+    assert f.keypoints.shape == (len(f), 2) and f.keypoints.dtype == np.float64
+    assert f.descriptors.shape == (len(f), 32) and f.descriptors.dtype == np.uint8
+    assert np.all((f.angles >= -np.pi) & (f.angles < np.pi))
+    assert np.all((f.keypoints[:, 0] >= 0) & (f.keypoints[:, 0] < 320))
+    assert f.image_size == (320, 240)
+    assert not f.descriptors.flags.writeable
+
+
+def test_detect_is_deterministic_and_accepts_colour() -> None:
+    rng = np.random.default_rng(1)
+    img = texture(rng, 240, 320, colour=True)
+    a, b = detect(img), detect(img)
+    np.testing.assert_array_equal(a.keypoints, b.keypoints)
+    np.testing.assert_array_equal(a.descriptors, b.descriptors)
+
+
+def test_match_recovers_a_known_homography() -> None:
+    img = texture(np.random.default_rng(2), 240, 320)
+    h = _homography(0.2, (12.0, -7.0), 1.05)
+    warped = warp(img, h, (320, 240))
+    cfg = CameraConfig()
+    fa, fb = detect(img, cfg), detect(warped, cfg)
+    m = match(fa, fb, cfg)
+    assert len(m) >= 100
+    pa = fa.keypoints[m.pairs[:, 0]]
+    pb = fb.keypoints[m.pairs[:, 1]]
+    proj = np.column_stack([pa, np.ones(len(pa))]) @ h.T
+    proj = proj[:, :2] / proj[:, 2:]
+    err = np.linalg.norm(proj - pb, axis=1)
+    assert np.mean(err < 3.0) > 0.9
+    # mutual check: one-to-one
+    assert len(np.unique(m.pairs[:, 0])) == len(m) == len(np.unique(m.pairs[:, 1]))
+    assert np.all(m.distances <= cfg.max_hamming)
+
+
+def test_ratio_test_rejects_ambiguous_matches() -> None:
+    rng = np.random.default_rng(3)
+    base = rng.integers(0, 256, (50, 32), dtype=np.uint8)
+    # b holds every descriptor of a twice (exact duplicates): every match is ambiguous.
+    f_a = _features(base)
+    f_b = _features(np.concatenate([base, base]))
+    assert len(match(f_a, f_b, CameraConfig(ratio=0.8))) == 0
+    assert len(match(f_a, _features(base), CameraConfig(ratio=0.8))) == 50
+
+
+def test_mutual_check_keeps_one_to_one_pairs_only() -> None:
+    rng = np.random.default_rng(4)
+    b = rng.integers(0, 256, (1, 32), dtype=np.uint8)
+    a = np.repeat(b, 3, axis=0)
+    a[1, :4] ^= 0xFF  # a[0] is the exact copy, a[1], a[2] are near copies
+    a[2, :2] ^= 0x0F
+    m = match(_features(a), _features(b), CameraConfig(mutual=True, ratio=1.0))
+    assert m.pairs.tolist() == [[0, 0]]
+    m2 = match(_features(a), _features(b), CameraConfig(mutual=False, ratio=1.0))
+    assert m2.pairs.tolist() == [[0, 0]]
+
+
+def test_match_of_empty_features_is_empty() -> None:
+    assert len(match(Features.empty(), Features.empty())) == 0
+    f = detect(texture(np.random.default_rng(5), 240, 320))
+    assert len(match(f, Features.empty())) == 0
+    assert len(match(Features.empty(), f)) == 0
+
+
+@pytest.mark.parametrize(
+    "image",
+    [
+        np.zeros((0, 0), np.uint8),
+        np.zeros((240, 320), np.uint8),
+        np.full((240, 320), 255, np.uint8),
+        np.zeros((240, 320), np.float32),
+        np.zeros((240, 320, 4), np.uint8),
+    ],
+    ids=["empty", "black", "saturated", "float", "four-channel"],
+)
+def test_detect_raises_image_error_on_unusable_images(image: np.ndarray) -> None:
+    with pytest.raises(ImageError):
+        detect(image)
+
+
+def _features(desc: np.ndarray) -> Features:
+    n = desc.shape[0]
+    z = np.zeros(n)
+    return Features(np.zeros((n, 2)), z, z, z, np.zeros(n, np.int64), desc, (320, 240))
+
+
+def test_import_perception_does_not_import_cv2() -> None:
+    import subprocess
+    import sys
+
+    code = "import sys, perception; assert 'cv2' not in sys.modules, 'cv2 imported eagerly'"
+    subprocess.run([sys.executable, "-c", code], check=True)

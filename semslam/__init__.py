@@ -25,6 +25,8 @@ _LAZY = {
     "load_config": "semslam.config:load_config",
     "load_map": "semslam.core.bundle:load_map",
     "LabelledMap": "semslam.core.labelled_map:LabelledMap",
+    "MapQuery": "semslam.queries:MapQuery",
+    "open_map": "semslam.queries:open_map",
 }
 
 

@@ -560,7 +560,10 @@ class MapQuery:
         nav: dict[str, Any] = {}
         for plat in platforms:
             a = self.is_navigable(p, plat)
-            nav[plat] = {"navigable": str(a.names[0]), "confidence": float(a.confidence[0])}
+            nav[plat] = {
+                "navigable": str(a.names[0]),
+                "confidence": round(float(a.confidence[0]), 4),
+            }
         x, y = (float(v) for v in p[0])
         return {
             "x": None if math.isnan(x) else x,
@@ -568,7 +571,7 @@ class MapQuery:
             "inside": inside,
             "label": str(label.names[0]),
             "label_code": int(label.code[0]),
-            "label_confidence": float(label.confidence[0]),
+            "label_confidence": round(float(label.confidence[0]), 4),
             "rule": str(rule.names[0]),
             "navigable": nav,
             "region": int(self.region_at(p)[0]),

@@ -22,6 +22,7 @@ from semslam.core.errors import SemslamError
 COMMANDS: tuple[str, ...] = (
     "run_cmd",
     "eval_cmd",
+    "query_cmd",
     "config_cmd",
 )
 

@@ -20,8 +20,8 @@ from semslam.core.grid import GridSpec
 from semslam.core.labelled_map import LabelledMap
 from semslam.core.progress import ProgressFn
 from semslam.core.records import Trajectory
-from semslam.core.run import Run, load_run
-from semslam.inputs import detect_format
+from semslam.core.run import Run
+from semslam.inputs import RUN_FORMATS, detect_format, load_input_run
 from semslam.mapbuild import empty_layers, labelled_map, map_landmarks
 from semslam.pipeline import Pipeline, PipelineResult
 
@@ -41,8 +41,8 @@ def build_map(
     """Build a labelled map from a run folder or a pose-graph file at ``path``."""
     cfg = config or SemslamConfig()
     kind = detect_format(path, fmt)
-    if kind == "run":
-        return map_from_run(load_run(path), cfg, progress, source=str(path))
+    if kind in RUN_FORMATS:
+        return map_from_run(load_input_run(path, kind), cfg, progress, source=str(path))
     from semslam.graph_inputs import map_from_graph_file
 
     return BuildResult(map_from_graph_file(path, kind, cfg, progress))

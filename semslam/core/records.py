@@ -128,6 +128,21 @@ class Trajectory:
 
 
 @dataclass(frozen=True, slots=True)
+class PositionFixes:
+    """Position-only reference fixes in the world frame (e.g. GPS in local metres)."""
+
+    stamps: IntArray
+    xy: FloatArray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "stamps", stamps_array(self.stamps, "reference.stamps"))
+        object.__setattr__(self, "xy", as_array(self.xy, (self.stamps.shape[0], 2), "reference.xy"))
+
+    def __len__(self) -> int:
+        return int(self.stamps.shape[0])
+
+
+@dataclass(frozen=True, slots=True)
 class LidarSpec:
     """Geometry shared by every scan of one 2D lidar."""
 

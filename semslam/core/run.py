@@ -27,6 +27,7 @@ from semslam.core.records import (
     EncoderTicks,
     LidarScans,
     LidarSpec,
+    PositionFixes,
     Trajectory,
     VelocitySamples,
     stamps_array,
@@ -75,6 +76,8 @@ class Run:
     cameras: Mapping[str, CameraStream] = field(default_factory=dict)
     altimeter: AltimeterSamples | None = None
     truth: GroundTruth | None = None
+    #: position-only reference fixes (GPS) for real logs, in the same world frame as truth
+    reference: PositionFixes | None = None
     #: free-form provenance (source file, simulator settings); JSON-serialisable
     info: Mapping[str, Any] = field(default_factory=dict)
 
@@ -93,7 +96,14 @@ class Run:
     def _all_stamps(self) -> list[IntArray]:
         out = [
             s.stamps
-            for s in (self.encoders, self.velocities, self.odometry, self.lidar, self.altimeter)
+            for s in (
+                self.encoders,
+                self.velocities,
+                self.odometry,
+                self.lidar,
+                self.altimeter,
+                self.reference,
+            )
             if s is not None
         ]
         out += [c.stamps for c in self.cameras.values()]
@@ -167,6 +177,9 @@ def save_run(run: Run, path: str | Path) -> Path:
                 {"stamps": run.altimeter.stamps, "altitude": run.altimeter.altitude},
             )
             sensors["altimeter"] = {"file": "altimeter.npz", "rate_hz": _rate(run.altimeter.stamps)}
+        if run.reference is not None:
+            put("reference.npz", {"stamps": run.reference.stamps, "xy": run.reference.xy})
+            sensors["reference"] = {"file": "reference.npz", "rate_hz": _rate(run.reference.stamps)}
         if run.lidar is not None:
             s = run.lidar.spec
             put("lidar.npz", {"stamps": run.lidar.stamps, "ranges": run.lidar.ranges})
@@ -313,7 +326,7 @@ def load_run(path: str | Path) -> Run:
     m = _Members(root)
     num = (int, float)
 
-    encoders = velocities = odometry = lidar = altimeter = None
+    encoders = velocities = odometry = lidar = altimeter = reference = None
     if "encoders" in sensors:
         s = sensors["encoders"]
         f = _field(s, "file", f"{where} sensors.encoders", str)
@@ -342,6 +355,10 @@ def load_run(path: str | Path) -> Run:
         f = _field(sensors["altimeter"], "file", f"{where} sensors.altimeter", str)
         z = m.npz(f, ("stamps", "altitude"))
         altimeter = _wrap(str(root / f), lambda: AltimeterSamples(z["stamps"], z["altitude"]))
+    if "reference" in sensors:
+        f = _field(sensors["reference"], "file", f"{where} sensors.reference", str)
+        z = m.npz(f, ("stamps", "xy"))
+        reference = _wrap(str(root / f), lambda: PositionFixes(z["stamps"], z["xy"]))
     if "lidar" in sensors:
         s = sensors["lidar"]
         w = f"{where} sensors.lidar"
@@ -406,6 +423,7 @@ def load_run(path: str | Path) -> Run:
             cameras=cameras,
             altimeter=altimeter,
             truth=truth,
+            reference=reference,
             info=info,
         ),
     )

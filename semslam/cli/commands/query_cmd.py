@@ -36,7 +36,7 @@ _NEGATIVE_VALUE = re.compile(rf"^-(?:{_NUMBER})(?:,\s*{_NUMBER})?$", re.IGNORECA
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     # argparse would read "-3,4" as an unknown option; let values that look like
     # (pairs of) negative numbers through as values
-    parser._negative_number_matcher = _NEGATIVE_VALUE  # type: ignore[attr-defined]
+    parser._negative_number_matcher = _NEGATIVE_VALUE
     parser.add_argument("map", metavar="MAP", help="map bundle folder (or its manifest.json)")
     mode = parser.add_mutually_exclusive_group(required=True)
     mode.add_argument("--at", metavar="X,Y", help="describe the point X,Y")

@@ -116,14 +116,15 @@ def _read(
             lidar = LidarScans(spec, st[keep], np.stack(rows)[keep])
     odometry = None
     if odom_conns:
-        st, poses = [], []
+        o_stamps: list[int] = []
+        poses: list[tuple[float, float, float]] = []
         for conn, t, raw in reader.messages(connections=odom_conns):
             m = reader.deserialize(raw, conn.msgtype)
             pp = m.pose.pose
-            st.append(_stamp(m, t))
+            o_stamps.append(_stamp(m, t))
             poses.append((pp.position.x, pp.position.y, _yaw(pp.orientation)))
-        if st:
-            sa = np.asarray(st, np.int64)
+        if o_stamps:
+            sa = np.asarray(o_stamps, np.int64)
             keep = strictly_increasing(sa, f"{p} {odom_conns[0].topic}")
             odometry = Trajectory(sa[keep], np.asarray(poses)[keep])
     cameras: dict[str, CameraStream] = {}

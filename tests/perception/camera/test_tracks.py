@@ -1,0 +1,104 @@
+from __future__ import annotations
+
+import collections
+import logging
+
+import numpy as np
+import pytest
+
+from perception.camera.tracks import VisualTracker
+from semslam.core.records import CameraFrame
+from semslam.core.se2 import Pose2
+from tests.perception.camera.cameras import forward_camera
+from tests.perception.camera.scenes import render, room
+
+SX, SY = 10.0, 8.0
+
+
+def _wall_hit(origin: np.ndarray, angle: float) -> tuple[np.ndarray, float]:
+    """Where the planar ray first meets the room's walls (the true xy of a wall feature)."""
+    d = np.array([np.cos(angle), np.sin(angle)])
+    best = np.inf
+    for axis, value in ((0, 0.0), (0, SX), (1, 0.0), (1, SY)):
+        if abs(d[axis]) < 1e-9:
+            continue
+        s = (value - origin[axis]) / d[axis]
+        other = origin[1 - axis] + s * d[1 - axis]
+        if s > 0 and -1e-6 <= other <= (SY if axis == 0 else SX) + 1e-6:
+            best = min(best, s)
+    return origin + best * d, best
+
+
+@pytest.fixture(scope="module")
+def drive() -> tuple[list[Pose2], list[np.ndarray]]:
+    planes = room(np.random.default_rng(0), SX, SY)[:4]  # walls only: every feature is on a wall
+    poses = [Pose2(2.0 + 0.15 * i, 2.0 + 0.05 * i, 0.3 + 0.03 * i) for i in range(16)]
+    return poses, [render(planes, forward_camera(), p) for p in poses]
+
+
+def test_tracks_keep_their_ids_on_the_same_wall_point(
+    drive: tuple[list[Pose2], list[np.ndarray]],
+) -> None:
+    poses, images = drive
+    cam = forward_camera()
+    tracker = VisualTracker(cam)
+    sightings: dict[int, list[tuple[np.ndarray, float, float]]] = collections.defaultdict(list)
+    for i, (pose, img) in enumerate(zip(poses, images, strict=True)):
+        obs = tracker.process(CameraFrame(i * 100_000_000, img))
+        assert np.all(np.diff(obs.track_id) > 0)  # one sighting per track, sorted
+        assert obs.descriptor.shape == (len(obs), 32)
+        centre = np.array([pose.x + 0.1 * np.cos(pose.theta), pose.y + 0.1 * np.sin(pose.theta)])
+        for tid, bearing, sigma in zip(obs.track_id, obs.bearing, obs.sigma, strict=True):
+            xy, dist = _wall_hit(centre, pose.theta + bearing)
+            sightings[int(tid)].append((xy, dist, float(sigma)))
+    long_tracks = [v for v in sightings.values() if len(v) >= 5]
+    assert len(long_tracks) >= 100
+    consistent = 0
+    bad = total = 0
+    for v in sightings.values():
+        xs = np.array([x for x, _, _ in v])
+        err = np.linalg.norm(xs - np.median(xs, axis=0), axis=1)
+        tol = np.array([0.03 + 4 * s * d for _, d, s in v])
+        bad += int(np.sum(err > tol))
+        total += len(v)
+        consistent += int(np.all(err <= tol))
+    assert consistent / len(sightings) > 0.97
+    assert bad / total < 0.01
+
+
+def test_representative_descriptor_is_constant_along_a_track(
+    drive: tuple[list[Pose2], list[np.ndarray]],
+) -> None:
+    _, images = drive
+    tracker = VisualTracker(forward_camera())
+    first: dict[int, bytes] = {}
+    for i, img in enumerate(images[:6]):
+        obs = tracker.process(CameraFrame(i * 100_000_000, img))
+        for tid, desc in zip(obs.track_id, obs.descriptor, strict=True):
+            assert first.setdefault(int(tid), desc.tobytes()) == desc.tobytes()
+    assert len(first) > 100
+
+
+def test_bad_frames_are_skipped_with_a_warning(
+    drive: tuple[list[Pose2], list[np.ndarray]], caplog: pytest.LogCaptureFixture
+) -> None:
+    _, images = drive
+    tracker = VisualTracker(forward_camera())
+    tracker.process(CameraFrame(0, images[0]))
+    ids_before = tracker.process(CameraFrame(100_000_000, images[1])).track_id
+    bad = [
+        CameraFrame(150_000_000, np.zeros((240, 320, 3), np.uint8)),  # black
+        CameraFrame(160_000_000, np.full((240, 320), 255, np.uint8)),  # saturated
+        CameraFrame(170_000_000, images[2][:120, :160]),  # wrong size
+        CameraFrame(50_000_000, images[2]),  # out of order
+        CameraFrame(100_000_000, images[2]),  # repeated stamp
+    ]
+    with caplog.at_level(logging.WARNING, logger="perception.camera.tracks"):
+        for frame in bad:
+            assert len(tracker.process(frame)) == 0
+    assert len(caplog.records) == len(bad)
+    # a missing frame (gap) is reported and tracking continues
+    with caplog.at_level(logging.WARNING, logger="perception.camera.tracks"):
+        obs = tracker.process(CameraFrame(500_000_000, images[2]))
+    assert "missing frames" in caplog.records[-1].getMessage()
+    assert len(np.intersect1d(obs.track_id, ids_before)) > 50

@@ -105,3 +105,16 @@ def line_in_world(pose: ArrayLike, z: ArrayLike) -> FloatArray:
 
 def line_innovation(z: ArrayLike, z_hat: ArrayLike) -> FloatArray:
     return range_bearing_innovation(z, z_hat)
+
+
+def line_in_world_jacobians(pose: ArrayLike, z: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Jacobians of :func:`line_in_world` w.r.t. the pose (2x3) and ``z`` (2x2)."""
+    x, y, th = np.asarray(pose, dtype=np.float64)
+    rho_r, a_r = np.asarray(z, dtype=np.float64)
+    a_w = a_r + th
+    c, s = math.cos(a_w), math.sin(a_w)
+    sign = -1.0 if rho_r + x * c + y * s < 0 else 1.0
+    d_a = -x * s + y * c
+    g_pose = np.array([[sign * c, sign * s, sign * d_a], [0.0, 0.0, 1.0]])
+    g_z = np.array([[sign, sign * d_a], [0.0, 1.0]])
+    return g_pose, g_z

@@ -134,7 +134,7 @@ def make_world(
     lap = _loop_controls(32.0, 18.0, 2.0, step)
     n_steps = round(laps * lap.shape[0])
     controls = np.concatenate([lap] * (math.ceil(laps) + 1))[:n_steps]
-    start = np.array([2.0, 0.0, 0.0])
+    start = np.zeros(3)
     poses = np.empty((n_steps + 1, 3))
     poses[0] = start
     for k in range(n_steps):
@@ -266,3 +266,113 @@ def ate_rmse(estimated: FloatArray, truth: FloatArray) -> float:
 
 def relative_error(estimated: FloatArray, truth: FloatArray) -> FloatArray:
     return between_poses(truth, estimated)
+
+
+@dataclass(frozen=True, slots=True)
+class FilterRun:
+    #: ``(K + 1, 3)`` filtered poses and ``(K + 1, 3, 3)`` covariances after each keyframe
+    poses: FloatArray
+    covariances: FloatArray
+    #: per point/line observation row of every scan: (truth id, assigned id or -1)
+    truth: IntArray
+    assigned: IntArray
+    confirmed: frozenset[int]
+
+
+def run_filter(
+    world: LandmarkWorld,
+    backend: object,
+    associator: object | None = None,
+    *,
+    wheels: bool = False,
+) -> FilterRun:
+    """Drive a back-end through ``world``: odometry per keyframe (or wheel travel through
+    ``predict_wheels``), then the scan's sightings, then ``update()``. Without an
+    associator the true identities are used and spurious rows dropped."""
+    from mapping.association import Associator
+    from mapping.backend import Backend
+
+    assert isinstance(backend, Backend)
+    poses = np.empty((world.n_poses, 3))
+    covs = np.empty((world.n_poses, 3, 3))
+    truth: list[IntArray] = []
+    assigned: list[IntArray] = []
+    for k in range(world.n_poses):
+        if k == 0:
+            index = backend.add_pose(int(world.stamps[0]), None)
+        elif wheels:
+            l, r = world.wheels[k - 1]
+            backend.predict_wheels(float(l), float(r), world.wheel_base, world.wheel_sigma[k - 1])  # type: ignore[attr-defined]
+            index = backend.add_pose(int(world.stamps[k]), None)
+        else:
+            index = backend.add_pose(int(world.stamps[k]), world.odometry[k - 1])
+        scan = world.scans[k]
+        if associator is None:
+            ids = world.point_truth[k]
+            keep = np.flatnonzero(ids >= 0)
+            pts = scan.points
+            backend.add_point_sightings(
+                index,
+                ids[keep],
+                type(pts)(
+                    pts.kind[keep],
+                    pts.range[keep],
+                    pts.bearing[keep],
+                    pts.radius[keep],
+                    pts.covariance[keep],
+                ),
+            )
+            backend.add_line_sightings(index, world.line_truth[k], scan.lines)
+        else:
+            assert isinstance(associator, Associator)
+            s = associator.associate(backend.belief(), index, scan)
+            for pose, ids, rows in s.point_groups():
+                backend.add_point_sightings(pose, ids, rows)
+            for pose, ids, lrows in s.line_groups():
+                backend.add_line_sightings(pose, ids, lrows)
+            truth += [world.point_truth[k], world.line_truth[k]]
+            assigned += [associator.last_point_labels, associator.last_line_labels]
+        backend.update()
+        b = backend.belief()
+        poses[k], covs[k] = b.pose, b.pose_covariance
+    confirmed: frozenset[int] = frozenset()
+    if associator is not None:
+        assert isinstance(associator, Associator)
+        confirmed = frozenset(
+            i for i in set(np.concatenate(assigned).tolist()) if associator.is_confirmed(i)
+        )
+    return FilterRun(
+        poses,
+        covs,
+        np.concatenate(truth) if truth else np.zeros(0, np.int64),
+        np.concatenate(assigned) if assigned else np.zeros(0, np.int64),
+        confirmed,
+    )
+
+
+def association_scores(run: FilterRun) -> tuple[float, float, int]:
+    """Precision and recall of the released associations, and the number of duplicate
+    landmarks. A released sighting (its id was confirmed) is correct when its truth is
+    the majority truth of that id; recall counts correct released sightings over all
+    sightings of real landmarks; a duplicate is a second id whose majority truth is a
+    landmark that already has one."""
+    released = np.isin(run.assigned, np.fromiter(run.confirmed, np.int64, len(run.confirmed)))
+    t, a = run.truth[released], run.assigned[released]
+    majority: dict[int, int] = {}
+    for lid in np.unique(a):
+        vals, counts = np.unique(t[a == lid], return_counts=True)
+        majority[int(lid)] = int(vals[np.argmax(counts)])
+    correct = np.array([majority[int(i)] == int(x) and x >= 0 for i, x in zip(a, t, strict=True)])
+    precision = float(correct.mean()) if correct.size else 1.0
+    recall = float(correct.sum() / max(1, int(np.sum(run.truth >= 0))))
+    real = [m for m in majority.values() if m >= 0]
+    duplicates = len(real) - len(set(real))
+    return precision, recall, duplicates
+
+
+def pose_nees(run: FilterRun, world: LandmarkWorld) -> FloatArray:
+    """Per-keyframe NEES of the filtered pose (3 dof), skipping the anchored first pose."""
+    e = world.true_poses - run.poses
+    e[:, 2] = wrap_angle(e[:, 2])
+    out = np.array([e[k] @ np.linalg.solve(run.covariances[k], e[k]) for k in range(1, len(e))])
+    return out

@@ -1,0 +1,259 @@
+"""Per-cell evidence fusion: occupancy, landmark geometry and image cues -> ``CellCues``.
+
+- lidar geometry: P(occupied) and the touched cells from the occupancy grid;
+- landmarks (cylinders and walls of a ``MapLandmarks``): rasterised into the obstacle
+  layer, with exact centre-to-surface distances near them and their heights if known;
+- image cues (``ImageCues``: world points with per-class likelihoods, from the ground
+  camera projected to the ground plane or from aerial imagery): per-cell sums of
+  weighted log-likelihoods, turned into class probabilities (uniform without evidence).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
+
+from mapping.config import LayersConfig
+from mapping.errors import MappingError
+from mapping.layers.occupancy import OccupancyGrid
+from semslam.core.classes import TERRAIN_CLASSES
+from semslam.core.cues import (
+    DISTANCE_TO_OBSTACLE,
+    N_CLASSES,
+    OBSERVED,
+    OBSTACLE_HEIGHT,
+    P_OCCUPIED,
+    SLOPE,
+    STEP,
+    TERRAIN_EVIDENCE,
+    CellCues,
+    ImageCues,
+)
+from semslam.core.grid import GridSpec
+from semslam.core.labelled_map import MapLandmarks
+from semslam.core.observations import LandmarkKind
+from semslam.core.types import FloatArray
+
+#: P(occupied) given to cells inside landmark footprints
+LANDMARK_P_OCCUPIED = 0.95
+
+
+def fuse_image_cues(
+    grid: GridSpec, image_cues: Sequence[ImageCues]
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """``(terrain_probability (C, rows, cols), evidence (rows, cols))`` from image cues.
+
+    Each point adds ``weight * log(likelihood / sum(likelihood))`` to its cell (points
+    outside ``grid`` are dropped); a cell's probabilities are the softmax of its sum, or
+    uniform where no point fell.
+    """
+    size = grid.rows * grid.cols
+    acc = np.zeros((N_CLASSES, size), np.float64)
+    ev = np.zeros(size, np.float64)
+    for ic in image_cues:
+        if len(ic) == 0:
+            continue
+        cells = grid.world_to_cell(ic.xy)
+        inside = grid.contains(cells)
+        if not inside.any():
+            continue
+        flat = cells[inside, 0] * grid.cols + cells[inside, 1]
+        lik = ic.likelihood[inside].astype(np.float64)
+        lik = lik / np.maximum(lik.sum(axis=1, keepdims=True), 1e-12)
+        w = ic.weight[inside]
+        logl = np.log(lik + 1e-6) * w[:, None]
+        for k in range(N_CLASSES):
+            acc[k] += np.bincount(flat, weights=logl[:, k], minlength=size)
+        ev += np.bincount(flat, weights=w, minlength=size)
+    prob = np.full((N_CLASSES, size), 1.0 / N_CLASSES, np.float32)
+    has = ev > 0
+    if has.any():
+        a = acc[:, has]
+        a -= a.max(axis=0, keepdims=True)
+        e = np.exp(a)
+        prob[:, has] = (e / e.sum(axis=0, keepdims=True)).astype(np.float32)
+    return prob.reshape(N_CLASSES, *grid.shape), ev.reshape(grid.shape).astype(np.float32)
+
+
+def _segment_distance(px: FloatArray, py: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+    d = b - a
+    L2 = float(d @ d)
+    if L2 == 0.0:
+        return np.hypot(px - a[0], py - a[1])
+    t = np.clip(((px - a[0]) * d[0] + (py - a[1]) * d[1]) / L2, 0.0, 1.0)
+    return np.hypot(px - (a[0] + t * d[0]), py - (a[1] + t * d[1]))
+
+
+def _window(grid: GridSpec, lo: FloatArray, hi: FloatArray) -> tuple[slice, slice] | None:
+    res = grid.resolution
+    big = float(grid.rows + grid.cols) * res
+    lo = np.maximum(lo, [grid.origin_x - big, grid.origin_y - big])
+    hi = np.minimum(hi, [grid.origin_x + big, grid.origin_y + big])
+    c0 = max(0, math.floor((lo[0] - grid.origin_x) / res))
+    c1 = min(grid.cols, math.ceil((hi[0] - grid.origin_x) / res) + 1)
+    r0 = max(0, math.floor((lo[1] - grid.origin_y) / res))
+    r1 = min(grid.rows, math.ceil((hi[1] - grid.origin_y) / res) + 1)
+    if c0 >= c1 or r0 >= r1:
+        return None
+    return slice(r0, r1), slice(c0, c1)
+
+
+def obstacle_distance(
+    grid: GridSpec,
+    circles: ArrayLike = (),
+    segments: ArrayLike = (),
+    thickness: float = 0.0,
+    reach: float = 2.0,
+    base: NDArray[np.float32] | None = None,
+) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """Exact distance (m) from each cell centre to the nearest circle ``(x, y, r)`` rows
+    or segment ``(x1, y1, x2, y2)`` rows (``thickness`` wide), within ``reach`` of each
+    shape (``base``, default ``inf``, elsewhere), and the mask of cells whose centre lies
+    inside a shape. Distances inside a shape are 0."""
+    dist = np.full(grid.shape, np.inf, np.float32) if base is None else np.array(base, np.float32)
+    inside = np.zeros(grid.shape, bool)
+    circ = np.asarray(circles, np.float64).reshape(-1, 3)
+    segs = np.asarray(segments, np.float64).reshape(-1, 4)
+    res = grid.resolution
+    for x, y, r in circ:
+        win = _window(
+            grid, np.array([x - r - reach, y - r - reach]), np.array([x + r + reach, y + r + reach])
+        )
+        if win is None:
+            continue
+        rs, cs = win
+        px = grid.origin_x + (np.arange(cs.start, cs.stop) + 0.5) * res
+        py = grid.origin_y + (np.arange(rs.start, rs.stop) + 0.5) * res
+        d = np.hypot(px[None, :] - x, py[:, None] - y) - r
+        inside[rs, cs] |= d <= 0
+        np.minimum(dist[rs, cs], np.maximum(d, 0.0).astype(np.float32), out=dist[rs, cs])
+    half = 0.5 * thickness
+    for x1, y1, x2, y2 in segs:
+        lo = np.array([min(x1, x2), min(y1, y2)]) - half - reach
+        hi = np.array([max(x1, x2), max(y1, y2)]) + half + reach
+        win = _window(grid, lo, hi)
+        if win is None:
+            continue
+        rs, cs = win
+        px = grid.origin_x + (np.arange(cs.start, cs.stop) + 0.5) * res
+        py = grid.origin_y + (np.arange(rs.start, rs.stop) + 0.5) * res
+        PX, PY = np.meshgrid(px, py)
+        d = _segment_distance(PX, PY, np.array([x1, y1]), np.array([x2, y2])) - half
+        inside[rs, cs] |= d <= 0
+        np.minimum(dist[rs, cs], np.maximum(d, 0.0).astype(np.float32), out=dist[rs, cs])
+    return dist, inside
+
+
+def _edt_distance(obstacle: NDArray[np.bool_], res: float) -> NDArray[np.float32]:
+    if not obstacle.any():
+        return np.full(obstacle.shape, np.inf, np.float32)
+    return (ndimage.distance_transform_edt(~obstacle) * res).astype(np.float32)
+
+
+def build_cues(
+    occupancy: OccupancyGrid,
+    config: LayersConfig | None = None,
+    image_cues: Sequence[ImageCues] = (),
+    landmarks: MapLandmarks | None = None,
+    landmark_heights: ArrayLike | None = None,
+    obstacle_height: ArrayLike | None = None,
+    step: ArrayLike | None = None,
+    slope: ArrayLike | None = None,
+) -> CellCues:
+    """Fuse everything known about each cell of ``occupancy.grid`` into a ``CellCues``.
+
+    ``distance_to_obstacle`` is the smaller of (a) the centre-to-centre distance to the
+    nearest occupied cell minus ``config.obstacle_distance_margin`` and (b) the exact
+    distance to the nearest landmark surface (cylinders: ``xy`` + ``radius``; walls:
+    ``xy``-``xy2``, ``config.wall_thickness`` wide). ``obstacle_height`` is the landmark's
+    height inside its footprint (``landmark_heights``, one per landmark, NaN: unknown),
+    0 on lidar-free cells and NaN elsewhere, unless given as a raster.
+    """
+    cfg = config or LayersConfig()
+    grid = occupancy.grid
+    p_occ = occupancy.p_occupied.copy()
+    observed = occupancy.observed.copy()
+    occupied = observed & (p_occ > cfg.occupied_threshold)
+    dist = _edt_distance(occupied, grid.resolution)
+    dist = np.where(occupied, 0.0, np.maximum(dist - cfg.obstacle_distance_margin, 0.0)).astype(
+        np.float32
+    )
+    height = np.where(observed & ~occupied, 0.0, np.nan).astype(np.float32)
+    if landmarks is not None and len(landmarks):
+        heights = (
+            np.full(len(landmarks), np.nan)
+            if landmark_heights is None
+            else np.asarray(landmark_heights, np.float64).reshape(-1)
+        )
+        if heights.shape[0] != len(landmarks):
+            raise MappingError(
+                f"landmark_heights: expected {len(landmarks)} values, got {heights.shape[0]}"
+            )
+        for i in range(len(landmarks)):
+            kind = int(landmarks.kind[i])
+            circles: list[list[float]] = []
+            segs: list[list[float]] = []
+            if kind == LandmarkKind.CYLINDER:
+                circles = [[*landmarks.xy[i], float(landmarks.radius[i])]]
+            elif kind == LandmarkKind.LINE:
+                segs = [[*landmarks.xy[i], *landmarks.xy2[i]]]
+            else:
+                continue
+            dist, inside = obstacle_distance(
+                grid, circles, segs, cfg.wall_thickness, reach=1.5, base=dist
+            )
+            new = inside & ~occupied
+            p_occ[new] = np.maximum(p_occ[new], LANDMARK_P_OCCUPIED)
+            observed |= inside
+            occupied |= inside
+            height[inside] = heights[i]
+        dist[occupied] = 0.0
+    prob, evidence = fuse_image_cues(grid, image_cues)
+    observed |= evidence > 0
+    scalars: dict[str, ArrayLike] = {
+        P_OCCUPIED: p_occ,
+        OBSERVED: observed.astype(np.float32),
+        DISTANCE_TO_OBSTACLE: dist,
+        OBSTACLE_HEIGHT: height if obstacle_height is None else obstacle_height,
+        TERRAIN_EVIDENCE: evidence,
+    }
+    if step is not None:
+        scalars[STEP] = step
+    if slope is not None:
+        scalars[SLOPE] = slope
+    return CellCues(grid, prob, {k: np.asarray(v, np.float32) for k, v in scalars.items()})
+
+
+def cues_from_truth(
+    grid: GridSpec,
+    terrain: ArrayLike,
+    distance_to_obstacle: ArrayLike,
+    obstacle_height: ArrayLike | None = None,
+    occupied: ArrayLike | None = None,
+) -> CellCues:
+    """Noise-free cues from ground-truth rasters (one-hot terrain, every cell observed,
+    exact obstacle distances): the input on which the default rules must reproduce the
+    truth navigability exactly. ``occupied`` defaults to ``distance_to_obstacle == 0``."""
+    t = np.asarray(terrain)
+    if t.shape != grid.shape:
+        raise MappingError(f"truth terrain: expected shape {grid.shape}, got {t.shape}")
+    d = np.asarray(distance_to_obstacle, np.float32)
+    occ = (d <= 0) if occupied is None else np.asarray(occupied, bool)
+    prob = np.zeros((len(TERRAIN_CLASSES), *grid.shape), np.float32)
+    np.put_along_axis(prob, t[None, :, :].astype(np.int64), 1.0, axis=0)
+    h = np.where(occ, np.nan, 0.0) if obstacle_height is None else obstacle_height
+    return CellCues(
+        grid,
+        prob,
+        {
+            P_OCCUPIED: np.where(occ, 1.0, 0.0).astype(np.float32),
+            OBSERVED: np.ones(grid.shape, np.float32),
+            DISTANCE_TO_OBSTACLE: d,
+            OBSTACLE_HEIGHT: np.asarray(h, np.float32),
+            TERRAIN_EVIDENCE: np.full(grid.shape, 1000.0, np.float32),
+        },
+    )

@@ -1,0 +1,99 @@
+"""Label metrics of ``SemanticLayers`` against ground-truth rasters on any grid.
+
+Truth is resampled onto the map grid by nearest neighbour (each map cell takes the truth
+cell under its centre); map cells outside the truth grid are not evaluated. Only cells
+the map ``observed`` are evaluated; a NAV_UNKNOWN prediction on an observed cell counts
+as wrong.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from semslam.core.grid import GridSpec
+from semslam.core.labelled_map import NAV_YES, SemanticLayers
+
+
+def resample_to(
+    target: GridSpec, source: GridSpec, raster: ArrayLike
+) -> tuple[NDArray[np.generic], NDArray[np.bool_]]:
+    """``raster`` over ``source`` sampled at the cell centres of ``target``:
+    ``(values, inside)``; values outside ``source`` are 0 with ``inside`` False."""
+    r = np.asarray(raster)
+    xs = target.origin_x + (np.arange(target.cols) + 0.5) * target.resolution
+    ys = target.origin_y + (np.arange(target.rows) + 0.5) * target.resolution
+    cols = np.floor((xs - source.origin_x) / source.resolution).astype(np.int64)
+    rows = np.floor((ys - source.origin_y) / source.resolution).astype(np.int64)
+    vc = (cols >= 0) & (cols < source.cols)
+    vr = (rows >= 0) & (rows < source.rows)
+    inside = vr[:, None] & vc[None, :]
+    out = r[np.clip(rows, 0, source.rows - 1)][:, np.clip(cols, 0, source.cols - 1)]
+    out = np.where(inside, out, 0).astype(r.dtype)
+    return out, inside
+
+
+def _evaluated(layers: SemanticLayers, inside: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    return layers.observed & inside
+
+
+def navigable_accuracy(
+    layers: SemanticLayers, truth_grid: GridSpec, truth_nav: Mapping[str, ArrayLike]
+) -> dict[str, float]:
+    """Per platform (present in both), the fraction of evaluated cells whose predicted
+    navigability (NAV_YES vs not) equals the truth (1 navigable, 0 not). NaN when no
+    cell is evaluated."""
+    out: dict[str, float] = {}
+    for p in sorted(set(layers.navigable) & set(truth_nav)):
+        t, inside = resample_to(layers.grid, truth_grid, truth_nav[p])
+        ev = _evaluated(layers, inside)
+        n = int(ev.sum())
+        if n == 0:
+            out[p] = float("nan")
+            continue
+        pred = layers.navigable[p]
+        truth_yes = t.astype(bool)
+        correct = np.where(truth_yes, pred == NAV_YES, pred == 0)
+        out[p] = float(correct[ev].sum()) / n
+    return out
+
+
+def false_navigable_rate(
+    layers: SemanticLayers, truth_grid: GridSpec, truth_nav: Mapping[str, ArrayLike]
+) -> dict[str, float]:
+    """Per platform, the fraction of evaluated cells predicted NAV_YES that are truly not
+    navigable (denominator: all evaluated cells, as for the accuracy)."""
+    out: dict[str, float] = {}
+    for p in sorted(set(layers.navigable) & set(truth_nav)):
+        t, inside = resample_to(layers.grid, truth_grid, truth_nav[p])
+        ev = _evaluated(layers, inside)
+        n = int(ev.sum())
+        if n == 0:
+            out[p] = float("nan")
+            continue
+        bad = (layers.navigable[p] == NAV_YES) & ~t.astype(bool) & ev
+        out[p] = float(bad.sum()) / n
+    return out
+
+
+def terrain_miou(layers: SemanticLayers, truth_grid: GridSpec, truth_terrain: ArrayLike) -> float:
+    """Mean intersection-over-union of terrain classes over evaluated cells whose truth
+    class is known (code != 0), averaged over the classes present in truth or prediction
+    there (excluding ``unknown``). NaN when no cell is evaluated."""
+    t, inside = resample_to(layers.grid, truth_grid, truth_terrain)
+    ev = _evaluated(layers, inside) & (t != 0)
+    if not ev.any():
+        return float("nan")
+    tt = t[ev].astype(np.int64)
+    pp = layers.terrain[ev].astype(np.int64)
+    k = int(max(tt.max(), pp.max())) + 1
+    conf = np.bincount(tt * k + pp, minlength=k * k).reshape(k, k)
+    inter = np.diag(conf).astype(np.float64)
+    union = conf.sum(0) + conf.sum(1) - np.diag(conf)
+    present = union > 0
+    # cells predicted "unknown" lower their true class's IoU; class 0 itself is not averaged
+    present[0] = False
+    iou = inter[present] / union[present]
+    return float(iou.mean())

@@ -1,0 +1,408 @@
+"""The occupancy grid: tiled log-odds storage, vectorised ray casting, per-submap grids.
+
+Scans are inserted into **submaps**: a submap holds the scans of ``scans_per_submap``
+consecutive poses, ray-cast in the frame of its anchor (the pose of its first scan), in
+a :class:`TiledLogOdds` whose tiles are allocated only where rays pass, so memory grows
+with the explored area, not with the world's bounding box. :meth:`SubmapOccupancy.compose`
+resamples every submap into one world grid with the **current** (e.g. loop-closed) anchor
+poses; a submap is re-ray-cast only when its poses moved relative to its own anchor by
+more than a tolerance, so a loop closure does not force a full recompute.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mapping.config import LayersConfig
+from mapping.errors import MappingError
+from semslam.core.checks import as_array
+from semslam.core.grid import GridSpec
+from semslam.core.records import LidarScan, LidarSpec
+from semslam.core.se2 import wrap_angle
+from semslam.core.types import FloatArray
+
+
+class TiledLogOdds:
+    """Sparse log-odds storage: square ``tile x tile`` float32 tiles keyed by tile index.
+
+    Cell ``(r, c)`` covers ``x in [c*res, (c+1)*res)``, ``y in [r*res, (r+1)*res)`` of the
+    grid's own frame (indices may be negative).
+    """
+
+    __slots__ = ("lo_max", "lo_min", "resolution", "tile", "tiles")
+
+    def __init__(
+        self, resolution: float, tile: int = 64, lo_min: float = -4.0, lo_max: float = 4.0
+    ) -> None:
+        if tile <= 0:
+            raise MappingError(f"tile size must be positive, got {tile}")
+        self.resolution = float(resolution)
+        self.tile = int(tile)
+        self.lo_min = float(lo_min)
+        self.lo_max = float(lo_max)
+        self.tiles: dict[tuple[int, int], NDArray[np.float32]] = {}
+
+    @property
+    def memory_bytes(self) -> int:
+        return sum(t.nbytes for t in self.tiles.values())
+
+    def add_window(self, row0: int, col0: int, delta: NDArray[np.float32]) -> None:
+        """Add ``delta`` (a dense window whose cell (0, 0) is ``(row0, col0)``) and clamp.
+
+        Only tiles the window's non-zero cells touch are allocated.
+        """
+        t = self.tile
+        h, w = delta.shape
+        for tr in range(row0 // t, (row0 + h - 1) // t + 1):
+            r_lo, r_hi = max(row0, tr * t), min(row0 + h, (tr + 1) * t)
+            for tc in range(col0 // t, (col0 + w - 1) // t + 1):
+                c_lo, c_hi = max(col0, tc * t), min(col0 + w, (tc + 1) * t)
+                part = delta[r_lo - row0 : r_hi - row0, c_lo - col0 : c_hi - col0]
+                if not part.any():
+                    continue
+                tile_arr = self.tiles.get((tr, tc))
+                if tile_arr is None:
+                    tile_arr = np.zeros((t, t), np.float32)
+                    self.tiles[(tr, tc)] = tile_arr
+                view = tile_arr[r_lo - tr * t : r_hi - tr * t, c_lo - tc * t : c_hi - tc * t]
+                view += part
+                np.clip(view, self.lo_min, self.lo_max, out=view)
+
+    def bounds(self) -> tuple[int, int, int, int] | None:
+        """``(row0, col0, rows, cols)`` of the tiles in use, or None when empty."""
+        if not self.tiles:
+            return None
+        keys = np.array(list(self.tiles), np.int64)
+        r0, c0 = keys.min(axis=0) * self.tile
+        r1, c1 = (keys.max(axis=0) + 1) * self.tile
+        return int(r0), int(c0), int(r1 - r0), int(c1 - c0)
+
+    def dense(self) -> tuple[int, int, NDArray[np.float32]]:
+        """``(row0, col0, array)``: the tiles in use pasted into one dense array."""
+        b = self.bounds()
+        if b is None:
+            return 0, 0, np.zeros((0, 0), np.float32)
+        r0, c0, rows, cols = b
+        out = np.zeros((rows, cols), np.float32)
+        t = self.tile
+        for (tr, tc), arr in self.tiles.items():
+            out[tr * t - r0 : (tr + 1) * t - r0, tc * t - c0 : (tc + 1) * t - c0] = arr
+        return r0, c0, out
+
+
+@dataclass(frozen=True, slots=True)
+class OccupancyGrid:
+    """A composed occupancy grid: clamped log-odds over ``grid`` and the touched cells."""
+
+    grid: GridSpec
+    log_odds: NDArray[np.float32]
+    observed: NDArray[np.bool_]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self,
+            "log_odds",
+            as_array(self.log_odds, self.grid.shape, "occupancy.log_odds", np.float32),
+        )
+        object.__setattr__(
+            self, "observed", as_array(self.observed, self.grid.shape, "occupancy.observed", bool)
+        )
+
+    @property
+    def p_occupied(self) -> NDArray[np.float32]:
+        """P(occupied) = logistic(log-odds); 0.5 where unobserved."""
+        return (1.0 / (1.0 + np.exp(-self.log_odds))).astype(np.float32)
+
+
+def cast_scan(
+    storage: TiledLogOdds,
+    sensor_pose: ArrayLike,
+    angles: FloatArray,
+    ranges: FloatArray,
+    range_min: float,
+    range_max: float,
+    config: LayersConfig,
+) -> None:
+    """Ray-cast one scan into ``storage`` from ``sensor_pose`` (x, y, theta of the lidar
+    in the storage frame), all beams at once.
+
+    Cells along each beam get ``log_odds_miss`` once per scan, the end cell of a valid
+    return gets ``log_odds_hit`` (a hit wins over a miss in the same scan). Beams with no
+    return (inf or at/after ``range_max``) clear free space up to ``range_max`` when
+    ``config.clear_no_return``; NaN beams are ignored.
+    """
+    px, py, th = (float(v) for v in np.asarray(sensor_pose, np.float64))
+    r = np.asarray(ranges, np.float64)
+    res = storage.resolution
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(r) & (r >= range_min) & (r < range_max) & (r > 0)
+        no_return = ~np.isnan(r) & ~valid & ((r >= range_max) | np.isinf(r))
+    free_len = np.where(valid, r, 0.0)
+    if config.clear_no_return:
+        free_len = np.where(no_return, range_max, free_len)
+    # free samples stop half a cell short of the return
+    lim = np.maximum(free_len - 0.5 * res, 0.0)
+    if not (valid.any() or lim.any()):
+        return
+    step = res * config.ray_step
+    a = np.asarray(angles, np.float64) + th
+    cos_a, sin_a = np.cos(a), np.sin(a)
+    inv = 1.0 / res
+    hx, hy = px + cos_a[valid] * r[valid], py + sin_a[valid] * r[valid]
+    ex, ey = px + cos_a * lim, py + sin_a * lim
+    xs = np.concatenate([hx, ex, [px]])
+    ys = np.concatenate([hy, ey, [py]])
+    c0, c1 = int(np.floor(xs.min() * inv)), int(np.floor(xs.max() * inv))
+    r0, r1 = int(np.floor(ys.min() * inv)), int(np.floor(ys.max() * inv))
+    h, w = r1 - r0 + 1, c1 - c0 + 1
+    # all beams at once on a (beams, K) lattice; samples past a beam's free length go to
+    # a trash cell at the end of the flattened window
+    k = int(lim.max() / step) + 1
+    t = np.arange(k) * step
+    fc = ((px * inv - c0) + (cos_a * inv)[:, None] * t).astype(np.int32)
+    fr = ((py * inv - r0) + (sin_a * inv)[:, None] * t).astype(np.int32)
+    np.clip(fc, 0, w - 1, out=fc)
+    np.clip(fr, 0, h - 1, out=fr)
+    flat = fr * w + fc
+    np.putmask(flat, t[None, :] >= lim[:, None], h * w)
+    delta_flat = np.zeros(h * w + 1, np.float32)
+    delta_flat[flat.ravel()] = config.log_odds_miss
+    hc = np.floor(hx * inv).astype(np.int64) - c0
+    hr = np.floor(hy * inv).astype(np.int64) - r0
+    delta_flat[hr * w + hc] = config.log_odds_hit
+    delta = delta_flat[:-1].reshape(h, w)
+    storage.add_window(r0, c0, delta)
+
+
+def _relative(anchor: FloatArray, poses: FloatArray) -> FloatArray:
+    """``anchor^-1 * poses`` for (3,) anchor and (N, 3) poses."""
+    c, s = math.cos(anchor[2]), math.sin(anchor[2])
+    dx, dy = poses[:, 0] - anchor[0], poses[:, 1] - anchor[1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, wrap_angle(poses[:, 2] - anchor[2])], 1)
+
+
+def _compose(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``a * b`` for (3,) a and (N, 3) b."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.stack(
+        [
+            a[0] + c * b[:, 0] - s * b[:, 1],
+            a[1] + s * b[:, 0] + c * b[:, 1],
+            wrap_angle(a[2] + b[:, 2]),
+        ],
+        1,
+    )
+
+
+@dataclass(slots=True)
+class _Submap:
+    anchor_index: int
+    #: pose indices of the scans in this submap, and their ranges (kept for re-casting)
+    indices: list[int] = field(default_factory=list)
+    ranges: list[FloatArray] = field(default_factory=list)
+    #: anchor_from_robot of each scan at the time it was cast
+    relative: list[FloatArray] = field(default_factory=list)
+    storage: TiledLogOdds | None = None
+
+
+class SubmapOccupancy:
+    """Occupancy mapping with per-submap local grids composed on demand.
+
+    ``insert(index, world_from_robot, ranges)`` adds the scan of pose ``index`` (indices
+    increase); ``compose(poses)`` builds the world grid from the current estimate of every
+    pose (``poses[index]`` is ``world_from_robot``).
+    """
+
+    def __init__(
+        self,
+        lidar: LidarSpec,
+        config: LayersConfig | None = None,
+        scans_per_submap: int | None = None,
+    ) -> None:
+        self.lidar = lidar
+        self.config = config or LayersConfig()
+        self.scans_per_submap = int(scans_per_submap or self.config.scans_per_submap)
+        if self.scans_per_submap <= 0:
+            raise MappingError("scans_per_submap must be positive")
+        self._angles = lidar.angles()
+        rl = lidar.robot_from_lidar
+        self._robot_from_lidar = np.array([rl.x, rl.y, rl.theta])
+        self.submaps: list[_Submap] = []
+        self._anchors: dict[int, FloatArray] = {}
+        self._last_index = -1
+        #: number of scans ray-cast so far (including re-casts), for tests and benchmarks
+        self.casts = 0
+
+    def _new_storage(self) -> TiledLogOdds:
+        c = self.config
+        return TiledLogOdds(c.resolution, c.tile_size, c.log_odds_min, c.log_odds_max)
+
+    def _cast(
+        self, storage: TiledLogOdds, anchor_from_robot: FloatArray, ranges: FloatArray
+    ) -> None:
+        sensor = _compose(anchor_from_robot, self._robot_from_lidar[None, :])[0]
+        cast_scan(
+            storage,
+            sensor,
+            self._angles,
+            ranges,
+            self.lidar.range_min,
+            self.lidar.range_max,
+            self.config,
+        )
+        self.casts += 1
+
+    def insert(self, index: int, world_from_robot: ArrayLike, ranges: ArrayLike) -> None:
+        pose = np.asarray(as_array(world_from_robot, (3,), "world_from_robot"), np.float64)
+        r = np.asarray(ranges, np.float64).reshape(-1)
+        if r.shape[0] != self.lidar.beams:
+            raise MappingError(f"scan has {r.shape[0]} beams, the lidar spec {self.lidar.beams}")
+        if index <= self._last_index:
+            raise MappingError(f"pose indices must increase: {index} after {self._last_index}")
+        self._last_index = index
+        if not self.submaps or len(self.submaps[-1].indices) >= self.scans_per_submap:
+            self.submaps.append(_Submap(index, storage=self._new_storage()))
+            self._anchors[index] = pose
+        sm = self.submaps[-1]
+        anchor = self._anchors[sm.anchor_index]
+        rel = _relative(anchor, pose[None, :])[0]
+        assert sm.storage is not None
+        self._cast(sm.storage, rel, r)
+        sm.indices.append(index)
+        sm.ranges.append(r)
+        sm.relative.append(rel)
+
+    @property
+    def memory_bytes(self) -> int:
+        return sum(sm.storage.memory_bytes for sm in self.submaps if sm.storage is not None)
+
+    def _refresh(self, sm: _Submap, poses: FloatArray) -> None:
+        """Re-cast a submap whose poses moved relative to its anchor beyond tolerance."""
+        idx = np.asarray(sm.indices)
+        rel_now = _relative(poses[sm.anchor_index], poses[idx])
+        rel_then = np.asarray(sm.relative)
+        dt = np.hypot(*(rel_now[:, :2] - rel_then[:, :2]).T).max()
+        da = np.abs(wrap_angle(rel_now[:, 2] - rel_then[:, 2])).max()
+        if dt <= self.config.recast_translation and da <= self.config.recast_rotation:
+            return
+        storage = self._new_storage()
+        for k, rr in enumerate(sm.ranges):
+            self._cast(storage, rel_now[k], rr)
+        sm.storage = storage
+        sm.relative = list(rel_now)
+
+    def compose(self, poses: ArrayLike, grid: GridSpec | None = None) -> OccupancyGrid:
+        """The world occupancy grid with the current ``poses`` ``(N, 3)``.
+
+        Each submap is placed with its anchor's current pose (nearest-neighbour resampling
+        of its local cells; log-odds of overlapping submaps add, then clamp). ``grid``
+        defaults to the smallest grid covering every submap.
+        """
+        p = np.asarray(as_array(poses, (None, 3), "poses"), np.float64)
+        if self._last_index >= p.shape[0]:
+            raise MappingError(
+                f"compose: {p.shape[0]} poses given but pose {self._last_index} was inserted"
+            )
+        res = self.config.resolution
+        placed: list[tuple[FloatArray, int, int, NDArray[np.float32]]] = []
+        corners_w: list[FloatArray] = []
+        for sm in self.submaps:
+            self._refresh(sm, p)
+            assert sm.storage is not None
+            r0, c0, arr = sm.storage.dense()
+            if arr.size == 0:
+                continue
+            anchor = p[sm.anchor_index]
+            h, w = arr.shape
+            corners = (
+                np.array([[c0, r0], [c0 + w, r0], [c0, r0 + h], [c0 + w, r0 + h]], np.float64) * res
+            )
+            corners_w.append(_transform(anchor, corners))
+            placed.append((anchor, r0, c0, arr))
+        if grid is None:
+            if not corners_w:
+                grid = GridSpec(res, 0.0, 0.0, 1, 1)
+            else:
+                allc = np.concatenate(corners_w)
+                lo, hi = allc.min(axis=0), allc.max(axis=0)
+                grid = GridSpec.covering(lo[0], lo[1], hi[0], hi[1], res)
+        total = np.zeros(grid.shape, np.float32)
+        seen = np.zeros(grid.shape, bool)
+        for (anchor, r0, c0, arr), cw in zip(placed, corners_w, strict=True):
+            _paste(total, seen, grid, anchor, r0, c0, arr, cw, res)
+        np.clip(total, self.config.log_odds_min, self.config.log_odds_max, out=total)
+        return OccupancyGrid(grid, total, seen)
+
+
+def _transform(pose: FloatArray, pts: FloatArray) -> FloatArray:
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return np.stack(
+        [pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]], 1
+    )
+
+
+def _paste(
+    total: NDArray[np.float32],
+    seen: NDArray[np.bool_],
+    grid: GridSpec,
+    anchor: FloatArray,
+    r0: int,
+    c0: int,
+    arr: NDArray[np.float32],
+    corners_w: FloatArray,
+    local_res: float,
+) -> None:
+    lo, hi = corners_w.min(axis=0), corners_w.max(axis=0)
+    res = grid.resolution
+    cmin = max(0, math.floor((lo[0] - grid.origin_x) / res))
+    cmax = min(grid.cols, math.ceil((hi[0] - grid.origin_x) / res))
+    rmin = max(0, math.floor((lo[1] - grid.origin_y) / res))
+    rmax = min(grid.rows, math.ceil((hi[1] - grid.origin_y) / res))
+    if cmin >= cmax or rmin >= rmax:
+        return
+    xs = grid.origin_x + (np.arange(cmin, cmax) + 0.5) * res - anchor[0]
+    ys = grid.origin_y + (np.arange(rmin, rmax) + 0.5) * res - anchor[1]
+    c, s = math.cos(anchor[2]), math.sin(anchor[2])
+    # local = R^T (world - t), separable into row and column terms
+    lx = c * xs[None, :] + s * ys[:, None]
+    ly = -s * xs[None, :] + c * ys[:, None]
+    inv = 1.0 / local_res
+    lc = np.floor(lx * inv).astype(np.int64) - c0
+    lr = np.floor(ly * inv).astype(np.int64) - r0
+    h, w = arr.shape
+    inside = (lc >= 0) & (lc < w) & (lr >= 0) & (lr < h)
+    vals = np.zeros(lx.shape, np.float32)
+    vals[inside] = arr[lr[inside], lc[inside]]
+    total[rmin:rmax, cmin:cmax] += vals
+    seen[rmin:rmax, cmin:cmax] |= vals != 0
+
+
+def build_occupancy(
+    poses: ArrayLike,
+    scans: Sequence[LidarScan] | ArrayLike,
+    lidar: LidarSpec,
+    config: LayersConfig | None = None,
+    grid: GridSpec | None = None,
+) -> OccupancyGrid:
+    """One call: ray-cast scan ``i`` from ``poses[i]`` (world_from_robot) and compose.
+
+    ``scans`` is a list of :class:`LidarScan` or an ``(N, beams)`` ranges array.
+    """
+    p = as_array(poses, (None, 3), "poses")
+    if isinstance(scans, Sequence) and scans and isinstance(scans[0], LidarScan):
+        ranges = np.stack([np.asarray(s.ranges, np.float64) for s in scans])  # type: ignore[union-attr]
+    else:
+        ranges = np.asarray(scans, np.float64)
+        if ranges.ndim != 2:
+            raise MappingError(f"ranges: expected shape (N, beams), got {ranges.shape}")
+    if ranges.shape[0] != p.shape[0]:
+        raise MappingError(f"{p.shape[0]} poses but {ranges.shape[0]} scans")
+    occ = SubmapOccupancy(lidar, config)
+    for i in range(p.shape[0]):
+        occ.insert(i, p[i], ranges[i])
+    return occ.compose(p, grid)

@@ -1,0 +1,259 @@
+"""Evaluate a :class:`RuleSet` over a :class:`CellCues` stack.
+
+Cells are processed in flat chunks (cache-sized), every condition once per chunk and
+platform context; for each output the first matching rule in file order decides.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from perception.regions.platforms import PlatformProfile
+from perception.regions.rules import (
+    NAV_VALUES,
+    REGION_SIZE,
+    TERRAIN,
+    Condition,
+    Rule,
+    RuleSet,
+    load_rules,
+)
+from semslam.core.classes import CLASS_BY_NAME, TERRAIN_CLASSES
+from semslam.core.cues import CellCues, Classification
+from semslam.core.labelled_map import NAV_NO, NAV_UNKNOWN, NAV_YES
+
+_NAV_CODE = {"unknown": NAV_UNKNOWN, "no": NAV_NO, "yes": NAV_YES}
+_CHUNK = 1 << 16
+assert set(_NAV_CODE) == set(NAV_VALUES)
+
+
+def _class_lut(classes: Sequence[str]) -> NDArray[np.bool_]:
+    lut = np.zeros(256, bool)
+    for c in classes:
+        lut[CLASS_BY_NAME[c].code] = True
+    return lut
+
+
+class _Chunk:
+    """Flat views of one chunk of cells and the masks computed on them."""
+
+    def __init__(
+        self,
+        cues: CellCues,
+        sl: slice,
+        terrain: NDArray[np.uint8],
+        nav: dict[str, NDArray[np.int8]],
+        region_size: NDArray[np.float32] | None,
+    ) -> None:
+        self.cues = cues
+        self.sl = sl
+        self.terrain = terrain
+        self.nav = nav
+        self.region_size = region_size
+        self.cache: dict[tuple[str, str], NDArray[np.bool_]] = {}
+        self._flat: dict[str, NDArray[np.float32]] = {}
+
+    def cue(self, name: str) -> NDArray[np.float32]:
+        v = self._flat.get(name)
+        if v is None:
+            if name == REGION_SIZE:
+                assert self.region_size is not None
+                v = self.region_size[self.sl]
+            else:
+                v = self.cues.cue(name).reshape(-1)[self.sl]
+            self._flat[name] = v
+        return v
+
+    def mask(self, c: Condition, ctx: PlatformProfile | None) -> NDArray[np.bool_]:
+        key = (c.key, ctx.name if (ctx is not None and (c.ref or c.kind == "nav")) else "")
+        m = self.cache.get(key)
+        if m is not None:
+            return m
+        if c.kind == "compare":
+            v = self.cue(c.cue)
+            thr = ctx.numeric(c.ref) if c.ref and ctx is not None else c.value
+            with np.errstate(invalid="ignore"):
+                if c.op == "<":
+                    m = v < thr
+                elif c.op == "<=":
+                    m = v <= thr
+                elif c.op == ">":
+                    m = v > thr
+                elif c.op == ">=":
+                    m = v >= thr
+                elif c.op == "==":
+                    m = v == thr
+                else:
+                    m = ~np.isnan(v) & (v != thr)
+        elif c.kind == "known":
+            m = np.isnan(self.cue(c.cue))
+            if c.negate:
+                m = ~m
+        elif c.kind == "class":
+            classes = ctx.classes(c.ref) if c.ref and ctx is not None else c.classes
+            lut = _class_lut(classes)
+            if c.negate:
+                lut = ~lut
+            m = lut[self.terrain[self.sl]]
+        else:  # nav
+            m = self.nav[c.platform][self.sl] == _NAV_CODE[c.nav]
+            if c.negate:
+                m = ~m
+        self.cache[key] = m
+        return m
+
+
+def _region_size(terrain: NDArray[np.uint8], cell_area: float) -> NDArray[np.float32]:
+    """Per cell, the area (m^2) of its 4-connected region of equal terrain class."""
+    from scipy import ndimage
+
+    out = np.zeros(terrain.shape, np.float32)
+    for code in np.unique(terrain):
+        lab, n = ndimage.label(terrain == code)
+        sizes = np.bincount(lab.ravel(), minlength=n + 1).astype(np.float32) * cell_area
+        sel = lab > 0
+        out[sel] = sizes[lab[sel]]
+    return out.reshape(-1)
+
+
+def _evaluate_output(
+    output: str,
+    rules: Sequence[tuple[int, Rule]],
+    ruleset: RuleSet,
+    ch: _Chunk,
+    tp: NDArray[np.float32],
+    values: NDArray[Any],
+    conf: NDArray[np.float32],
+    dec: NDArray[np.int16],
+    terrain_conf: NDArray[np.float32],
+) -> None:
+    sl = ch.sl
+    n = sl.stop - sl.start
+    undecided = np.ones(n, bool)
+    ctx = ruleset.platforms.get(output)
+    dep_terrain = output != TERRAIN and ruleset.depends_on_terrain(output)
+    v_out = values[sl]
+    c_out = conf[sl]
+    d_out = dec[sl]
+    for idx, rule in rules:
+        m = undecided.copy()
+        for c in rule.conditions:
+            m &= ch.mask(c, ctx)
+        if not m.any():
+            continue
+        if output == TERRAIN:
+            assert rule.terrain is not None
+            if rule.terrain == "argmax":
+                sub = tp[:, sl]
+                am = sub.argmax(axis=0)
+                mx = np.take_along_axis(sub, am[None, :], axis=0)[0]
+                np.copyto(v_out, am.astype(np.uint8), where=m)
+                np.copyto(c_out, mx * np.float32(rule.confidence), where=m)
+            else:
+                np.copyto(v_out, np.uint8(CLASS_BY_NAME[rule.terrain].code), where=m)
+                np.copyto(c_out, np.float32(rule.confidence), where=m)
+        else:
+            np.copyto(v_out, np.int8(_NAV_CODE[rule.navigable[output]]), where=m)
+            if dep_terrain:
+                np.copyto(c_out, terrain_conf[sl] * np.float32(rule.confidence), where=m)
+            else:
+                np.copyto(c_out, np.float32(rule.confidence), where=m)
+        np.copyto(d_out, np.int16(idx), where=m)
+        undecided &= ~m
+        if not undecided.any():
+            break
+
+
+def classify(
+    cues: CellCues,
+    rules: RuleSet | None = None,
+    platforms: Sequence[PlatformProfile] | None = None,
+) -> Classification:
+    """Classify every cell: terrain class and per-platform navigability, with the rule
+    that decided each output. ``rules`` defaults to the built-in rules; ``platforms``
+    replaces (by name) or adds profiles of the rule set."""
+    rs = rules if rules is not None else load_rules()
+    if platforms:
+        rs = rs.with_platforms(platforms)
+    grid = cues.grid
+    size = grid.rows * grid.cols
+    tp = cues.terrain_probability.reshape(len(TERRAIN_CLASSES), size)
+    terrain_v = np.zeros(size, np.uint8)
+    nav_v: dict[str, NDArray[np.int8]] = {
+        p: np.full(size, NAV_UNKNOWN, np.int8) for p in rs.platforms
+    }
+    conf: dict[str, NDArray[np.float32]] = {}
+    dec: dict[str, NDArray[np.int16]] = {}
+    for out in rs.order:
+        conf[out] = np.zeros(size, np.float32)
+        dec[out] = np.full(size, -1, np.int16)
+    by_output = {
+        out: [(i, r) for i, r in enumerate(rs.rules) if out in r.outputs()] for out in rs.order
+    }
+    stages: list[tuple[str, ...]] = [rs.order]
+    if rs.uses_region_size():
+        stages = [(TERRAIN,), tuple(o for o in rs.order if o != TERRAIN)]
+    region: NDArray[np.float32] | None = None
+    for stage in stages:
+        if TERRAIN not in stage and rs.uses_region_size():
+            region = _region_size(terrain_v.reshape(grid.shape), grid.resolution**2)
+        for start in range(0, size, _CHUNK):
+            sl = slice(start, min(size, start + _CHUNK))
+            ch = _Chunk(cues, sl, terrain_v, nav_v, region)
+            for out in stage:
+                target: NDArray[Any] = terrain_v if out == TERRAIN else nav_v[out]
+                _evaluate_output(
+                    out, by_output[out], rs, ch, tp, target, conf[out], dec[out], conf[TERRAIN]
+                )
+    rule, rule_names = _combine(rs, dec, size)
+    shape = grid.shape
+    return Classification(
+        grid=grid,
+        terrain=terrain_v.reshape(shape),
+        terrain_confidence=conf[TERRAIN].reshape(shape),
+        navigable={p: nav_v[p].reshape(shape) for p in rs.platforms},
+        navigable_confidence={p: conf[p].reshape(shape) for p in rs.platforms},
+        rules=rs.rule_names,
+        decided_by={o: dec[o].reshape(shape) for o in rs.order},
+        rule=rule.reshape(shape),
+        rule_names=rule_names,
+    )
+
+
+def _combine(
+    rs: RuleSet, dec: dict[str, NDArray[np.int16]], size: int
+) -> tuple[NDArray[np.int16], tuple[str, ...]]:
+    """One index per cell for the tuple of deciding rules ``(terrain, platforms...)``."""
+    outs = [TERRAIN, *sorted(rs.platforms)]
+    base = len(rs.rules) + 1
+    key = np.zeros(size, np.int64)
+    mult = 1
+    for o in outs:
+        key += (dec[o].astype(np.int64) + 1) * mult
+        mult *= base
+    if mult <= 1 << 22:
+        counts = np.bincount(key, minlength=mult)
+        present = np.flatnonzero(counts)
+        lut = np.full(mult, -1, np.int64)
+        lut[present] = np.arange(present.size)
+        inverse = lut[key]
+    else:
+        present, inverse = np.unique(key, return_inverse=True)
+    names: list[str] = []
+    for k in present.tolist():
+        parts = []
+        for o in outs:
+            d = k % base - 1
+            k //= base
+            parts.append(f"{o}={rs.rules[d].name if d >= 0 else '-'}")
+        names.append("; ".join(parts))
+    # the all-undecided combination (key 0) is "no rule"
+    rule = inverse.astype(np.int16)
+    if present.size and present[0] == 0:
+        rule = np.where(inverse == 0, -1, inverse - 1).astype(np.int16)
+        names = names[1:]
+    return rule, tuple(names)

@@ -337,6 +337,7 @@ class Pipeline:
             kfs,
             observations,
             extents.segments(estimate),
+            radii.medians(),
             dict(timer.seconds),
             stats,
         )

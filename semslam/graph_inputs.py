@@ -1,0 +1,143 @@
+"""Maps from pose-graph inputs: g2o files and GTSAM's planar-SLAM text.
+
+A g2o graph is solved as a pose graph; a planar-SLAM problem is fed through the chosen
+back-end, with the file's landmark identities (``association = "known"``) or with our
+own data association (``"auto"``), in which case the agreement with the file's
+identities is reported as association precision and recall.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mapping.association import Associator
+from mapping.backend import Estimate, LandmarkEstimates
+from mapping.graph import run_planar, solve_pose_graph
+from mapping.io import load_g2o, load_gtsam_planar
+from mapping.io.gtsam_planar import PlanarSlamProblem
+from mapping.registry import make_backend
+from semslam import __version__
+from semslam.config import SemslamConfig
+from semslam.core.config import to_mapping
+from semslam.core.labelled_map import LabelledMap
+from semslam.core.observations import (
+    LandmarkKind,
+    LineObservations,
+    PointObservations,
+    RelativePoseMeasurement,
+    ScanObservations,
+)
+from semslam.core.progress import ProgressFn, no_progress
+from semslam.core.records import Trajectory
+from semslam.core.se2 import Pose2
+from semslam.evaluation import association_scores
+from semslam.mapbuild import empty_layers, labelled_map, map_landmarks
+
+
+def map_from_graph_file(
+    path: Path, kind: str, config: SemslamConfig, progress: ProgressFn | None = None
+) -> LabelledMap:
+    t0 = time.perf_counter()
+    stats: dict[str, Any] = {}
+    if kind == "g2o":
+        problem = load_g2o(path)
+        estimate = solve_pose_graph(problem, config.backend)
+        stats["solver"] = "pose-graph"
+    elif kind == "gtsam-planar":
+        planar = load_gtsam_planar(path)
+        backend = make_backend(config.backend)
+        if config.association.mode == "known":
+            estimate = run_planar(planar, backend)
+        else:
+            estimate, scores = run_planar_auto(planar, config, progress or no_progress)
+            stats.update(scores)
+        stats["solver"] = config.backend.name
+        stats["association"] = config.association.mode
+    else:
+        raise ValueError(f"not a graph format: {kind}")
+    stats.update(estimate.stats)
+    from semslam.facade import grid_around
+
+    pts = estimate.poses[:, :2]
+    if len(estimate.landmarks):
+        pts = np.concatenate([pts, estimate.landmarks.state])
+    layers = empty_layers(grid_around(pts, max(config.layers.resolution, 0.25)))
+    landmarks = map_landmarks(estimate, {}, {}, layers)
+    provenance = {
+        "semslam_version": __version__,
+        "inputs": [
+            {
+                "robot": "unknown",
+                "platform": "ground",
+                "run": str(path),
+                "format": kind,
+                "merged_from_input": [0.0, 0.0, 0.0],
+            }
+        ],
+        "duration_s": None,
+        "wall_s": time.perf_counter() - t0,
+        "stage_seconds": {"backend": time.perf_counter() - t0},
+        "stats": stats,
+        "config": to_mapping(config),
+    }
+    # the formats carry no time: the TUM time column is the pose id
+    trajectory = Trajectory(estimate.stamps, estimate.poses)
+    return labelled_map(estimate, trajectory, layers, landmarks, provenance)
+
+
+def run_planar_auto(
+    problem: PlanarSlamProblem, config: SemslamConfig, progress: ProgressFn
+) -> tuple[Estimate, dict[str, float | None]]:
+    """Feed the problem with the file's identities removed: our associator decides."""
+    backend = make_backend(config.backend)
+    associator = Associator(config.association, config.backend.noise)
+    n = problem.n_poses
+    starts = np.searchsorted(problem.sighting_pose, np.arange(n + 1), side="left")
+    labels: list[np.ndarray] = []
+    truth: list[np.ndarray] = []
+    ids = problem.pose_ids
+    for k in range(n):
+        odo = None
+        if k > 0:
+            odo = RelativePoseMeasurement(
+                int(ids[k - 1]),
+                int(ids[k]),
+                Pose2.from_array(problem.odometry[k - 1]),
+                problem.odometry_covariance[k - 1],
+            )
+        pose = backend.add_pose(int(ids[k]), odo)
+        a, b = int(starts[k]), int(starts[k + 1])
+        if b > a:
+            rb = problem.sighting_range_bearing[a:b]
+            m = b - a
+            points = PointObservations(
+                np.full(m, int(LandmarkKind.CYLINDER), np.int8),
+                rb[:, 0],
+                rb[:, 1],
+                np.zeros(m),
+                problem.sighting_covariance[a:b],
+            )
+            obs = ScanObservations(int(ids[k]), points, LineObservations.empty())
+            sightings = associator.associate(backend.belief(), pose, obs)
+            for p_idx, lm_ids, rows in sightings.point_groups():
+                backend.add_point_sightings(p_idx, lm_ids, rows)
+            labels.append(associator.last_point_labels)
+            truth.append(problem.sighting_landmark[a:b])
+        backend.update()
+        progress(k + 1, n)
+    backend.finish()
+    estimate = backend.estimate()
+    lab = np.concatenate(labels) if labels else np.zeros(0, np.int64)
+    lab = np.array(
+        [v if v >= 0 and associator.is_confirmed(int(v)) else -1 for v in lab.tolist()], np.int64
+    )
+    tru = np.concatenate(truth) if truth else np.zeros(0, np.int64)
+    precision, recall = association_scores(lab, tru) if lab.size else (None, None)
+    return estimate, {"association_precision": precision, "association_recall": recall}
+
+
+__all__ = ["LandmarkEstimates", "map_from_graph_file", "run_planar_auto"]

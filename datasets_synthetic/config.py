@@ -1,4 +1,4 @@
-"""Options of the simulators."""
+"""Options of the simulators (the ``[simulation]`` section of the configuration)."""
 
 from __future__ import annotations
 
@@ -22,3 +22,39 @@ class SimulationConfig:
     camera_rate_hz: float = 5.0
     camera_width: int = 320
     camera_height: int = 240
+    # --- additions (issue 3) -----------------------------------------------------------
+    lidar: bool = True
+    lidar_range_min: float = 0.15
+    #: extra range sigma per metre of range
+    lidar_range_sigma_per_m: float = 0.002
+    #: range quantisation step (m); 0 disables it
+    lidar_quantum: float = 0.001
+    lidar_dropout: float = 0.01
+    #: lidar mounting: forward offset on the robot (m) and height above ground (m)
+    lidar_x: float = 0.1
+    lidar_height: float = 0.2
+    #: horizontal field of view of the forward camera (degrees)
+    camera_hfov_deg: float = 70.0
+    camera_height_m: float = 0.5
+    #: the aerial robot's downward camera
+    aerial_camera_width: int = 640
+    aerial_camera_height: int = 480
+    aerial_camera_hfov_deg: float = 60.0
+    aerial_camera_rate_hz: float = 2.0
+    aerial_altitude_min: float = 10.0
+    aerial_altitude_max: float = 40.0
+    aerial_speed: float = 4.0
+    aerial_odometry_rate_hz: float = 50.0
+    altimeter_rate_hz: float = 20.0
+    altimeter_sigma: float = 0.3
+    #: ground robot drive and odometry errors
+    max_speed: float = 0.8
+    wheel_base: float = 0.4
+    wheel_base_error: float = 0.01
+    encoder_scale_sigma: float = 0.005
+    encoder_slip_sigma: float = 0.02
+    encoder_random_walk: float = 0.0005
+    velocity_sigma: float = 0.01
+    yaw_rate_bias_sigma: float = 0.005
+    #: resolution of the truth rasters stored in a run (m); the world raster is finer
+    truth_resolution: float = 0.1

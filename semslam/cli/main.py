@@ -20,9 +20,11 @@ from semslam.core.errors import SemslamError
 
 #: command modules, in the order ``--help`` lists them
 COMMANDS: tuple[str, ...] = (
+    "simulate",
     "run_cmd",
     "eval_cmd",
     "query_cmd",
+    "plot_cmd",
     "config_cmd",
 )
 

@@ -1,0 +1,305 @@
+"""Camera simulators (numpy only): the ground robot's forward pinhole and the aerial downward one.
+
+Forward camera: the optical axis is horizontal, so every image column is one
+horizontal ray. Each column is intersected with every wall, cylinder (tree trunks,
+pillars, posts, poles) and tree canopy within range; the nearest few hits are kept as
+depth layers and each pixel shows the first layer whose vertical extent covers it,
+else the ground (orthophoto, when the pixel looks down) or the sky. Surfaces are
+textured with world-anchored materials (:mod:`.textures`), so the same surface point
+has the same colour in every frame. Frames are rendered lazily, one per index.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from datasets_synthetic.config import SimulationConfig
+from datasets_synthetic.textures import (
+    MATERIALS,
+    TILE_METRES,
+    cylinder_materials,
+    ground_plan,
+    sample_ground_plan,
+    sample_material,
+    texture_bank,
+    wall_materials,
+)
+from datasets_synthetic.world import World
+from semslam.core.classes import object_code
+from semslam.core.records import CameraModel, CameraStream
+from semslam.core.types import FloatArray, IntArray
+
+#: trunks of trees end (and canopies begin) at this height (m)
+TRUNK_HEIGHT = 2.5
+LAYERS = 4
+
+
+def pinhole(width: int, height: int, hfov_deg: float) -> tuple[float, float, float, float]:
+    f = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
+    return f, f, width / 2, height / 2
+
+
+def forward_camera_model(cfg: SimulationConfig, x: float = 0.15) -> CameraModel:
+    fx, fy, cx, cy = pinhole(cfg.camera_width, cfg.camera_height, cfg.camera_hfov_deg)
+    # OpenCV camera axes in the robot frame: z forward (robot x), x right (-y), y down (-z)
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    T[:3, 3] = [x, 0.0, cfg.camera_height_m]
+    return CameraModel(
+        cfg.camera_width,
+        cfg.camera_height,
+        fx,
+        fy,
+        cx,
+        cy,
+        robot_from_camera=T,
+        rate_hz=cfg.camera_rate_hz,
+    )
+
+
+class ForwardRenderer:
+    """Renders ``(H, W, 3)`` uint8 frames of ``world`` for a horizontal pinhole camera."""
+
+    def __init__(self, world: World, model: CameraModel, max_dist: float = 40.0) -> None:
+        self.world = world
+        self.model = model
+        self.max_dist = max_dist
+        self.bank = texture_bank(world)
+        T = model.robot_from_camera
+        self.cam_xy = T[:2, 3].copy()
+        self.zc = float(T[2, 3])
+        W, H = model.width, model.height
+        self.a = ((np.arange(W) + 0.5 - model.cx) / model.fx).astype(np.float64)  # right
+        self.b = ((np.arange(H) + 0.5 - model.cy) / model.fy).astype(np.float64)  # down
+        # surfaces: walls, then cylinders (trunks), then canopies
+        cyl_mat = cylinder_materials(world)
+        tree = world.cyl_cls == object_code("tree")
+        trunk_top = np.where(tree, np.minimum(world.cyl_height, TRUNK_HEIGHT), world.cyl_height)
+        can = tree & (world.cyl_canopy > world.cyl_radius) & (world.cyl_height > TRUNK_HEIGHT)
+        self.walls = world.walls
+        self.wall_z = np.stack([np.zeros(world.n_walls), world.wall_height], axis=1)
+        self.wall_mat = wall_materials(world)
+        self.c_xy = np.concatenate([world.cyl_xy, world.cyl_xy[can]])
+        self.c_r = np.concatenate([world.cyl_radius, world.cyl_canopy[can]])
+        self.c_z = np.concatenate(
+            [
+                np.stack([np.zeros(world.n_cylinders), trunk_top], axis=1),
+                np.stack([np.full(int(can.sum()), TRUNK_HEIGHT), world.cyl_height[can]], axis=1),
+            ]
+        )
+        self.c_mat = np.concatenate(
+            [cyl_mat, np.full(int(can.sum()), MATERIALS.index("leaves"), dtype=np.int64)]
+        )
+        n_s = world.n_walls + self.c_xy.shape[0]
+        self.offset = (np.arange(n_s) * 0.61803398875 * TILE_METRES) % TILE_METRES
+        self.leaves = MATERIALS.index("leaves")
+        t = np.clip(-self.b, 0, 1)[:, None]
+        sky = (1 - t) * np.array([200, 215, 235]) + t * np.array([95, 140, 210])
+        self.sky = np.ascontiguousarray(
+            np.broadcast_to(sky[:, None, :], (H, W, 3)), dtype=np.float32
+        )
+        # ground pixels: their point in the camera's horizontal frame is fixed, and so is
+        # their footprint, hence their mip level; group them by level once
+        rows = np.flatnonzero(self.b > 1e-6)
+        mr, mc = np.meshgrid(rows, np.arange(W), indexing="ij")
+        rr, cc = mr.ravel(), mc.ravel()
+        sv = self.zc / self.b[rr]
+        fwd, left = sv, -sv * self.a[cc]
+        dist = np.hypot(fwd, left)
+        lateral = dist / model.fx
+        depth = dist * dist / (model.fy * self.zc)
+        fp = np.sqrt(lateral * np.maximum(depth, lateral))
+        keep = dist < 3 * max_dist
+        self.g_pix = (rr[keep], cc[keep])
+        self.g_local = np.stack([fwd[keep], left[keep]], axis=1)
+        self.g_fp = fp[keep]
+        self.g_haze = np.clip(dist[keep] / 60.0, 0, 0.6)[:, None].astype(np.float32)
+        self.g_plan = ground_plan(world, self.g_fp)
+
+    def render(self, world_from_robot: FloatArray) -> NDArray[np.uint8]:
+        m = self.model
+        W, H = m.width, m.height
+        x, y, th = (float(v) for v in world_from_robot)
+        c, s = math.cos(th), math.sin(th)
+        px = x + c * self.cam_xy[0] - s * self.cam_xy[1]
+        py = y + s * self.cam_xy[0] + c * self.cam_xy[1]
+        # unnormalised horizontal ray of each column: forward + a * right
+        dx = c + self.a * s
+        dy = s - self.a * c
+        D2 = dx * dx + dy * dy
+        R = self.max_dist
+        # --- candidate hits per column: (W, K) parameters s (horizontal dist = s * |D|)
+        cand_s: list[FloatArray] = []
+        cand_u: list[FloatArray] = []
+        cand_id: list[IntArray] = []
+        cand_lo: list[FloatArray] = []
+        cand_hi: list[FloatArray] = []
+        wl = self.walls
+        if wl.shape[0]:
+            wmin = np.minimum(wl[:, :2], wl[:, 2:])
+            wmax = np.maximum(wl[:, :2], wl[:, 2:])
+            sel = np.flatnonzero(
+                (wmin[:, 0] <= px + R)
+                & (wmax[:, 0] >= px - R)
+                & (wmin[:, 1] <= py + R)
+                & (wmax[:, 1] >= py - R)
+            )
+            if sel.size:
+                w = wl[sel]
+                ax, ay = w[:, 0] - px, w[:, 1] - py
+                ex, ey = w[:, 2] - w[:, 0], w[:, 3] - w[:, 1]
+                den = dx[:, None] * ey[None, :] - dy[:, None] * ex[None, :]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    t = (ax * ey - ay * ex)[None, :] / den
+                    q = (ax[None, :] * dy[:, None] - ay[None, :] * dx[:, None]) / den
+                ok = (np.abs(den) > 1e-12) & (t > 1e-6) & (q >= 0) & (q <= 1)
+                cand_s.append(np.where(ok, t, np.inf))
+                cand_u.append(q * np.hypot(ex, ey)[None, :])
+                cand_id.append(np.broadcast_to(sel, (W, sel.size)))
+                cand_lo.append(np.broadcast_to(self.wall_z[sel, 0], (W, sel.size)))
+                cand_hi.append(np.broadcast_to(self.wall_z[sel, 1], (W, sel.size)))
+        if self.c_xy.shape[0]:
+            d2 = (self.c_xy[:, 0] - px) ** 2 + (self.c_xy[:, 1] - py) ** 2
+            sel = np.flatnonzero((d2 <= (R + self.c_r) ** 2) & (d2 > self.c_r**2))
+            if sel.size:
+                cx, cy = self.c_xy[sel, 0] - px, self.c_xy[sel, 1] - py
+                r = self.c_r[sel]
+                proj = dx[:, None] * cx[None, :] + dy[:, None] * cy[None, :]
+                disc = proj * proj - D2[:, None] * ((cx * cx + cy * cy) - r * r)[None, :]
+                with np.errstate(invalid="ignore"):
+                    t = (proj - np.sqrt(disc)) / D2[:, None]
+                ok = (disc >= 0) & (t > 1e-6)
+                t = np.where(ok, t, np.inf)
+                hx = np.where(ok, dx[:, None] * t - cx[None, :], 1.0)
+                hy = np.where(ok, dy[:, None] * t - cy[None, :], 0.0)
+                ang = np.arctan2(hy, hx)
+                cand_s.append(t)
+                cand_u.append((ang + math.pi) * r[None, :])
+                cand_id.append(np.broadcast_to(self.walls.shape[0] + sel, (W, sel.size)))
+                # canopies are ellipsoids: thinner towards their silhouette
+                zlo, zhi = self.c_z[sel, 0], self.c_z[sel, 1]
+                frac = np.sqrt(np.clip(disc, 0, None) / D2[:, None]) / r[None, :]
+                bulge = np.where(self.c_mat[sel] == self.leaves, 1.0, 0.0)[None, :]
+                shrink = 1.0 - bulge * (1.0 - np.sqrt(np.clip(frac, 0, 1)))
+                mid, half = 0.5 * (zlo + zhi), 0.5 * (zhi - zlo)
+                cand_lo.append(mid[None, :] - half[None, :] * shrink)
+                cand_hi.append(mid[None, :] + half[None, :] * shrink)
+        img = self.sky.copy()
+        zc = self.zc
+        b = self.b
+        # ground parameter per row (rows below the horizon)
+        with np.errstate(divide="ignore"):
+            s_ground_row = np.where(b > 1e-6, zc / b, np.inf)
+        covered = np.zeros((H, W), dtype=bool)
+        first_s = np.full((H, W), np.inf)
+        if cand_s:
+            S = np.concatenate(cand_s, axis=1)
+            U = np.concatenate(cand_u, axis=1)
+            I = np.concatenate(cand_id, axis=1)
+            ZL = np.concatenate(cand_lo, axis=1)
+            ZH = np.concatenate(cand_hi, axis=1)
+            k = min(LAYERS, S.shape[1])
+            if S.shape[1] > k:
+                order = np.argpartition(S, k - 1, axis=1)[:, :k]
+                cols = np.arange(W)[:, None]
+                sub = np.argsort(S[cols, order], axis=1)
+                order = order[cols, sub]
+            else:
+                order = np.argsort(S, axis=1)
+            cols = np.arange(W)[:, None]
+            Sk, Uk, Ik = S[cols, order], U[cols, order], I[cols, order]
+            ZLk, ZHk = ZL[cols, order], ZH[cols, order]
+            # (k, H, W): height of the ray at each layer
+            layer_id = np.full((H, W), -1, dtype=np.int64)
+            layer_u = np.zeros((H, W))
+            for li in range(k):
+                sl = Sk[:, li]
+                finite = np.isfinite(sl)
+                if not finite.any():
+                    break
+                ids = Ik[:, li]
+                zlo, zhi = ZLk[:, li], ZHk[:, li]
+                z = zc - np.outer(b, np.where(finite, sl, 0.0))
+                hit = (~covered) & finite[None, :] & (z >= zlo[None, :]) & (z <= zhi[None, :])
+                hit &= sl[None, :] < s_ground_row[:, None]
+                layer_id[hit] = np.broadcast_to(ids, (H, W))[hit]
+                layer_u[hit] = np.broadcast_to(Uk[:, li], (H, W))[hit]
+                first_s[hit] = np.broadcast_to(sl, (H, W))[hit]
+                covered |= hit
+            rr, cc = np.nonzero(covered)
+            if rr.size:
+                ids = layer_id[rr, cc]
+                sv = first_s[rr, cc]
+                z = zc - b[rr] * sv
+                mat, off = self._material(ids)
+                dist = sv * np.sqrt(D2[cc])
+                fp = dist / m.fx
+                rgb = sample_material(self.bank, mat, layer_u[rr, cc] + off, z + off * 0.37, fp)
+                shade = 1.0 / (1.0 + 0.015 * dist)
+                img[rr, cc] = rgb * (255.0 * shade)[:, None].astype(np.float32)
+        # ground: every ground pixel, then objects over it
+        gx = px + c * self.g_local[:, 0] - s * self.g_local[:, 1]
+        gy = py + s * self.g_local[:, 0] + c * self.g_local[:, 1]
+        rgb = sample_ground_plan(self.world, self.bank, self.g_plan, gx, gy)
+        rgb = (1 - self.g_haze) * rgb + self.g_haze * np.array([190, 205, 225], np.float32)
+        ground = np.empty((H, W, 3), np.float32)
+        ground[self.g_pix] = rgb
+        gm = np.zeros((H, W), dtype=bool)
+        gm[self.g_pix] = True
+        gm &= ~covered
+        img[gm] = ground[gm]
+        return np.clip(img, 0, 255).astype(np.uint8)
+
+    def _material(self, ids: IntArray) -> tuple[NDArray[np.int64], FloatArray]:
+        nw = self.walls.shape[0]
+        is_w = ids < nw
+        mat = np.empty(ids.shape[0], dtype=np.int64)
+        mat[is_w] = self.wall_mat[ids[is_w]]
+        mat[~is_w] = self.c_mat[ids[~is_w] - nw]
+        return mat, self.offset[ids]
+
+
+#: renders one frame from one row of poses
+Render = Callable[[FloatArray], NDArray[np.uint8]]
+
+
+class _LazyFrames:
+    """A ``CameraStream.reader`` that renders frame ``i`` when asked for path ``i``."""
+
+    def __init__(self, render: Render, poses: FloatArray) -> None:
+        self._render = render
+        self._poses = poses
+
+    def __call__(self, path: Path) -> NDArray[np.uint8]:
+        i = int(Path(path).stem)
+        return self._render(self._poses[i])
+
+
+def lazy_stream(
+    name: str, model: CameraModel, stamps: IntArray, poses: FloatArray, render: Render
+) -> CameraStream:
+    paths = tuple(Path(f"memory://{name}/{i:06d}.png") for i in range(stamps.shape[0]))
+    return CameraStream(name, model, stamps, paths, _LazyFrames(render, np.array(poses)))
+
+
+def forward_camera_stream(
+    world: World,
+    stamps: IntArray,
+    poses: FloatArray,
+    cfg: SimulationConfig,
+    n_frames: int,
+    seed: int,
+) -> CameraStream:
+    """The forward camera at ``camera_rate_hz``, offset half a lidar period from the scans."""
+    del seed
+    model = forward_camera_model(cfg)
+    step = round(1000 / cfg.camera_rate_hz)
+    first = min(step // 2, max(stamps.shape[0] - 1, 0))
+    idx = np.arange(first, stamps.shape[0], step)[:n_frames]
+    renderer = ForwardRenderer(world, model)
+    return lazy_stream("front", model, stamps[idx], poses[idx], renderer.render)

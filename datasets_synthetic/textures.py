@@ -1,0 +1,367 @@
+"""Procedural textures anchored to the world, so a surface point looks the same from every view.
+
+* Surface materials (walls and cylinders) are periodic grey tiles over surface
+  coordinates in metres (along the surface, height), with a mip pyramid so distant
+  surfaces do not sparkle; a material's colour is its base colour times the tile.
+* The orthophoto is one RGB raster over the world grid (<= 5 cm per cell): each
+  terrain class has a colour and a pattern model (slabs, tiles, asphalt speckle,
+  grass, gravel, sand ripples, water, stairs treads, roofs) evaluated at world
+  coordinates. A fine grain tile adds detail below the raster's cell size.
+
+Everything is derived from ``World.texture_seed``: same world, same pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from datasets_synthetic.world import WALL_TEXTURES, World
+from semslam.core.classes import TERRAIN_CLASSES, class_code, object_code
+from semslam.core.types import FloatArray
+
+TILE = 256
+#: metres covered by one surface material tile
+TILE_METRES = 2.0
+
+
+def periodic_noise(rng: np.random.Generator, n: int, beta: float, fmin: float = 0.0) -> FloatArray:
+    """Tileable ``(n, n)`` noise with a ``1/f^beta`` spectrum, scaled to [0, 1]."""
+    f = np.fft.fftfreq(n)
+    k = np.hypot(*np.meshgrid(f, f))
+    k[0, 0] = 1.0
+    spec = (rng.standard_normal((n, n)) + 1j * rng.standard_normal((n, n))) / k**beta
+    spec[k < fmin] = 0
+    spec[0, 0] = 0
+    img = np.fft.ifft2(spec).real
+    lo, hi = np.percentile(img, [1, 99])
+    return np.clip((img - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
+
+
+def _spots(rng: np.random.Generator, n: int, freq: float, thresh: float) -> FloatArray:
+    """Blobs with crisp edges (good corners for feature detectors)."""
+    band = periodic_noise(rng, n, 1.0, fmin=freq)
+    return (band > thresh).astype(np.float64)
+
+
+def _pyramid(tile: FloatArray, levels: int) -> list[FloatArray]:
+    out = [tile]
+    for _ in range(levels - 1):
+        t = out[-1]
+        out.append(0.25 * (t[0::2, 0::2] + t[1::2, 0::2] + t[0::2, 1::2] + t[1::2, 1::2]))
+    return out
+
+
+def _coords(n: int, metres: float) -> tuple[FloatArray, FloatArray]:
+    c = (np.arange(n) + 0.5) * metres / n
+    u, z = np.meshgrid(c, c)
+    return u, z
+
+
+def _material_tiles(rng: np.random.Generator) -> dict[str, FloatArray]:
+    n, S = TILE, TILE_METRES
+    u, z = _coords(n, S)
+    fbm = periodic_noise(rng, n, 1.4)
+    fine = periodic_noise(rng, n, 0.6)
+    spots = _spots(rng, n, 0.02, 0.62)
+    small = _spots(rng, n, 0.06, 0.65)
+    tiles: dict[str, FloatArray] = {}
+    # brick: 0.25 x 0.0625 m, running bond, mortar lines, per-brick tint
+    row = np.floor(z / 0.0625)
+    shift = (row % 2) * 0.125
+    col = np.floor((u + shift) / 0.25)
+    tint = (np.sin(row * 12.9898 + col * 78.233) * 43758.5453) % 1.0
+    mortar = ((z % 0.0625) < 0.01) | (((u + shift) % 0.25) < 0.012)
+    tiles["brick"] = np.where(mortar, 0.95, 0.35 + 0.4 * tint + 0.2 * fine)
+    tiles["plaster"] = 0.55 + 0.25 * fbm - 0.35 * spots + 0.1 * fine
+    grain = periodic_noise(rng, n, 1.2)
+    grain = 0.5 * (grain + np.roll(grain, 3, axis=0))
+    plank = (u % 0.2) < 0.008
+    tiles["wood"] = np.where(plank, 0.15, 0.4 + 0.4 * grain + 0.15 * small)
+    joints = ((u % 1.0) < 0.01) | ((z % 0.5) < 0.01)
+    tiles["concrete"] = np.where(joints, 0.2, 0.45 + 0.3 * fbm + 0.2 * fine - 0.2 * small)
+    frame = ((u % 1.0) < 0.08) | ((z % 1.0) < 0.08)
+    tiles["glass"] = np.where(frame, 0.9, 0.15 + 0.35 * z / S + 0.2 * fbm)
+    tiles["hedge"] = 0.2 + 0.5 * fine + 0.3 * small
+    tiles["bark"] = 0.25 + 0.45 * np.roll(grain.T, 5, axis=1) + 0.3 * spots * fine
+    tiles["leaves"] = 0.15 + 0.55 * small + 0.3 * fine
+    tiles["metal"] = np.where((z % 0.5) < 0.05, 0.9, 0.45 + 0.2 * fine)
+    tiles["pillar"] = 0.5 + 0.3 * fbm - 0.3 * spots
+    return {k: np.clip(v, 0.0, 1.0) for k, v in tiles.items()}
+
+
+#: base colours (RGB, 0..1) of the surface materials
+MATERIAL_COLOURS: dict[str, tuple[float, float, float]] = {
+    "plaster": (0.92, 0.88, 0.80),
+    "brick": (0.78, 0.42, 0.30),
+    "wood": (0.70, 0.50, 0.30),
+    "concrete": (0.75, 0.75, 0.74),
+    "glass": (0.55, 0.70, 0.85),
+    "hedge": (0.25, 0.55, 0.20),
+    "bark": (0.45, 0.33, 0.22),
+    "leaves": (0.30, 0.58, 0.22),
+    "metal": (0.55, 0.58, 0.62),
+    "pillar": (0.85, 0.83, 0.78),
+}
+MATERIALS: tuple[str, ...] = tuple(MATERIAL_COLOURS)
+
+
+@dataclass(frozen=True, slots=True)
+class TextureBank:
+    #: per level: ``(materials, n, n)`` grey tiles
+    levels: list[NDArray[np.float32]]
+    colours: NDArray[np.float32]  # (materials, 3)
+    grain: list[NDArray[np.float32]]  # fine ground detail tile pyramid (4 m period)
+
+
+def texture_bank(world: World) -> TextureBank:
+    cached = world._cache.get("bank")
+    if cached is not None:
+        return cached
+    rng = np.random.default_rng(world.texture_seed + 7919)
+    tiles = _material_tiles(rng)
+    pyr = [_pyramid(tiles[m], 7) for m in MATERIALS]
+    levels = [np.stack([p[k] for p in pyr]).astype(np.float32) for k in range(7)]
+    colours = np.array([MATERIAL_COLOURS[m] for m in MATERIALS], dtype=np.float32)
+    g = 0.5 * periodic_noise(rng, 512, 0.5) + 0.5 * _spots(rng, 512, 0.05, 0.6)
+    grain = [t.astype(np.float32) for t in _pyramid(g, 8)]
+    bank = TextureBank(levels, colours, grain)
+    world._cache["bank"] = bank
+    return bank
+
+
+def wall_materials(world: World) -> NDArray[np.int64]:
+    return np.array(
+        [MATERIALS.index(WALL_TEXTURES[int(t)]) for t in world.wall_texture], dtype=np.int64
+    )
+
+
+def cylinder_materials(world: World) -> NDArray[np.int64]:
+    by_cls = {
+        object_code("tree"): "bark",
+        object_code("pillar"): "pillar",
+        object_code("post"): "metal",
+        object_code("pole"): "metal",
+    }
+    return np.array(
+        [MATERIALS.index(by_cls.get(int(c), "concrete")) for c in world.cyl_cls], dtype=np.int64
+    )
+
+
+def sample_material(
+    bank: TextureBank,
+    mat: NDArray[np.int64],
+    u: FloatArray,
+    z: FloatArray,
+    footprint: FloatArray,
+) -> NDArray[np.float32]:
+    """RGB (N, 3) of materials ``mat`` at surface coordinates ``(u, z)`` metres."""
+    texel = TILE_METRES / TILE
+    lvl = np.clip(np.floor(np.log2(np.maximum(footprint, 1e-6) / texel) + 0.5), 0, 6).astype(
+        np.int64
+    )
+    grey = np.empty(u.shape[0], dtype=np.float32)
+    for k in np.unique(lvl):
+        sel = lvl == k
+        tiles = bank.levels[int(k)]
+        n = tiles.shape[1]
+        iu = (np.floor(u[sel] / TILE_METRES * n).astype(np.int64)) % n
+        iz = (np.floor(z[sel] / TILE_METRES * n).astype(np.int64)) % n
+        grey[sel] = tiles[mat[sel], iz, iu]
+    return bank.colours[mat] * (0.25 + 1.1 * grey)[:, None]
+
+
+def sample_grain(
+    bank: TextureBank, x: FloatArray, y: FloatArray, footprint: FloatArray
+) -> FloatArray:
+    period = 4.0
+    texel = period / 512
+    lvl = np.clip(np.floor(np.log2(np.maximum(footprint, 1e-6) / texel) + 0.5), 0, 7).astype(
+        np.int64
+    )
+    out = np.empty(x.shape[0], dtype=np.float32)
+    for k in np.unique(lvl):
+        sel = lvl == k
+        t = bank.grain[int(k)]
+        n = t.shape[0]
+        ix = np.floor(x[sel] / period * n).astype(np.int64) % n
+        iy = np.floor(y[sel] / period * n).astype(np.int64) % n
+        out[sel] = t[iy, ix]
+    return out
+
+
+def _hash2(i: FloatArray, j: FloatArray, seed: int) -> FloatArray:
+    return (np.sin(i * 12.9898 + j * 78.233 + seed * 0.1234) * 43758.5453) % 1.0
+
+
+def orthophoto(world: World) -> NDArray[np.uint8]:
+    """The world's orthophoto ``(rows, cols, 3)`` (row 0 is the minimum y), cached."""
+    cached = world._cache.get("ortho")
+    if cached is not None:
+        return cached
+    g = world.grid
+    rng = np.random.default_rng(world.texture_seed + 104729)
+    n = 512
+    coarse = periodic_noise(rng, n, 1.6).astype(np.float32)  # 25.6 m period at 5 cm
+    medium = periodic_noise(rng, n, 1.0).astype(np.float32)  # 6.4 m period
+    fine = periodic_noise(rng, n, 0.3).astype(np.float32)  # 1.28 m period at 2.5 mm? (per cell)
+    blobs = _spots(rng, n, 0.04, 0.6).astype(np.float32)
+    x = g.origin_x + (np.arange(g.cols) + 0.5) * g.resolution
+    y = g.origin_y + (np.arange(g.rows) + 0.5) * g.resolution
+
+    def field(tile: NDArray[np.float32], period: float) -> NDArray[np.float32]:
+        ix = (np.floor(x / period * n).astype(np.int64) % n)[None, :]
+        iy = (np.floor(y / period * n).astype(np.int64) % n)[:, None]
+        return tile[iy, ix]
+
+    c = field(coarse, 40.0)
+    m = field(medium, 8.0)
+    f = field(fine, 2.0)
+    b = field(blobs, 6.0)
+    X, Y = x[None, :], y[:, None]
+    out = np.zeros((*g.shape, 3), dtype=np.float32)
+    terr = world.terrain
+    for tc in TERRAIN_CLASSES:
+        mask = terr == tc.code
+        if not mask.any():
+            continue
+        base = np.array(tc.colour, dtype=np.float32) / 255.0
+        rows, cols = np.nonzero(mask)
+        cc, mm, ff, bb = c[rows, cols], m[rows, cols], f[rows, cols], b[rows, cols]
+        xx, yy = X[0, cols], Y[rows, 0]
+        name = tc.name
+        if name in ("pavement", "floor"):
+            size = 0.5 if name == "pavement" else 0.6
+            i, j = np.floor(xx / size), np.floor(yy / size)
+            tint = _hash2(i, j, world.texture_seed)
+            joint = ((xx % size) < 0.05) | ((yy % size) < 0.05)
+            v = np.where(joint, 0.35, 0.6 + 0.45 * tint + 0.15 * ff - 0.15 * bb)
+        elif name == "road":
+            v = 0.55 + 0.5 * ff + 0.2 * cc - 0.25 * bb
+        elif name == "grass":
+            v = 0.45 + 0.4 * mm + 0.35 * ff + 0.25 * bb
+        elif name == "gravel":
+            v = 0.35 + 0.9 * ff + 0.2 * cc
+        elif name == "sand":
+            v = 0.75 + 0.2 * np.sin(xx * 9.0 + 3 * mm) + 0.15 * ff
+        elif name == "water":
+            v = 0.8 + 0.25 * cc + 0.1 * np.sin(yy * 4.0 + 5 * mm)
+        elif name == "stairs":
+            v = np.where((xx % 0.3) < 0.04, 0.4, 0.85 + 0.15 * ff)
+        elif name == "building":
+            v = np.where(((xx % 2.0) < 0.1) | ((yy % 2.0) < 0.1), 0.5, 0.8 + 0.3 * mm)
+        elif name == "steep":
+            v = 0.5 + 0.4 * mm + 0.3 * ff + 0.1 * np.sin(yy * 6.0)
+        else:
+            v = 0.6 + 0.3 * ff
+        out[rows, cols] = base[None, :] * np.asarray(v, dtype=np.float32)[:, None]
+    img = np.clip(out * 255.0, 0, 255).astype(np.uint8)
+    img.setflags(write=False)
+    world._cache["ortho"] = img
+    return img
+
+
+def ortho_pyramid(world: World, levels: int = 6) -> list[NDArray[np.float32]]:
+    cached = world._cache.get("ortho_pyr")
+    if cached is not None:
+        return cached
+    base = orthophoto(world).astype(np.float32)
+    pyr = [base]
+    for _ in range(levels - 1):
+        t = pyr[-1]
+        h, w = (t.shape[0] // 2) * 2, (t.shape[1] // 2) * 2
+        t = t[:h, :w]
+        pyr.append(0.25 * (t[0::2, 0::2] + t[1::2, 0::2] + t[0::2, 1::2] + t[1::2, 1::2]))
+    world._cache["ortho_pyr"] = pyr
+    return pyr
+
+
+def sample_ground(
+    world: World, x: FloatArray, y: FloatArray, footprint: FloatArray
+) -> NDArray[np.float32]:
+    """Orthophoto RGB (N, 3) float 0..255 at world points, mip-mapped by ``footprint`` (m)."""
+    pyr = ortho_pyramid(world)
+    g = world.grid
+    res = g.resolution
+    lvl = np.clip(np.floor(np.log2(np.maximum(footprint, 1e-6) / res) + 0.5), 0, len(pyr) - 1)
+    lvl = lvl.astype(np.int64)
+    out = np.empty((x.shape[0], 3), dtype=np.float32)
+    for k in np.unique(lvl):
+        sel = lvl == k
+        t = pyr[int(k)]
+        r = res * (1 << int(k))
+        fx = (x[sel] - g.origin_x) / r - 0.5
+        fy = (y[sel] - g.origin_y) / r - 0.5
+        if k == 0:
+            x0 = np.clip(np.floor(fx).astype(np.int64), 0, t.shape[1] - 2)
+            y0 = np.clip(np.floor(fy).astype(np.int64), 0, t.shape[0] - 2)
+            ax = np.clip(fx - x0, 0, 1)[:, None].astype(np.float32)
+            ay = np.clip(fy - y0, 0, 1)[:, None].astype(np.float32)
+            out[sel] = (1 - ay) * ((1 - ax) * t[y0, x0] + ax * t[y0, x0 + 1]) + ay * (
+                (1 - ax) * t[y0 + 1, x0] + ax * t[y0 + 1, x0 + 1]
+            )
+        else:
+            ix = np.clip(np.rint(fx).astype(np.int64), 0, t.shape[1] - 1)
+            iy = np.clip(np.rint(fy).astype(np.int64), 0, t.shape[0] - 1)
+            out[sel] = t[iy, ix]
+    outside = (x < g.origin_x) | (y < g.origin_y) | (x >= g.extent[1]) | (y >= g.extent[3])
+    out[outside] = np.array(TERRAIN_CLASSES[class_code("grass")].colour, np.float32) * 0.8
+    return out
+
+
+GroundPlan = list[tuple[int, int, NDArray[np.int64]]]
+
+
+def _level(footprint: FloatArray, texel: float, top: int) -> NDArray[np.int64]:
+    lvl = np.floor(np.log2(np.maximum(footprint, 1e-6) / texel) + 0.5)
+    return np.clip(lvl, 0, top).astype(np.int64)
+
+
+def ground_plan(world: World, footprint: FloatArray) -> GroundPlan:
+    """Group ground pixels of fixed ``footprint`` by (orthophoto level, grain level)."""
+    lo = _level(footprint, world.grid.resolution, 5)
+    lg = _level(footprint, 4.0 / 512, 7)
+    key = lo * 16 + lg
+    plan: GroundPlan = []
+    for k in np.unique(key):
+        plan.append((int(k) // 16, int(k) % 16, np.flatnonzero(key == k)))
+    return plan
+
+
+def sample_ground_plan(
+    world: World, bank: TextureBank, plan: GroundPlan, x: FloatArray, y: FloatArray
+) -> NDArray[np.float32]:
+    """Orthophoto RGB (0..255) times fine grain at world points, by a precomputed plan."""
+    pyr = ortho_pyramid(world)
+    g = world.grid
+    out = np.empty((x.shape[0], 3), dtype=np.float32)
+    for lo, lg, idx in plan:
+        t = pyr[lo]
+        r = g.resolution * (1 << lo)
+        xs, ys = x[idx], y[idx]
+        fx = (xs - g.origin_x) / r - 0.5
+        fy = (ys - g.origin_y) / r - 0.5
+        if lo == 0:
+            x0 = np.clip(np.floor(fx).astype(np.int64), 0, t.shape[1] - 2)
+            y0 = np.clip(np.floor(fy).astype(np.int64), 0, t.shape[0] - 2)
+            ax = np.clip(fx - x0, 0, 1)[:, None].astype(np.float32)
+            ay = np.clip(fy - y0, 0, 1)[:, None].astype(np.float32)
+            rgb = (1 - ay) * ((1 - ax) * t[y0, x0] + ax * t[y0, x0 + 1]) + ay * (
+                (1 - ax) * t[y0 + 1, x0] + ax * t[y0 + 1, x0 + 1]
+            )
+        else:
+            ix = np.clip(np.rint(fx).astype(np.int64), 0, t.shape[1] - 1)
+            iy = np.clip(np.rint(fy).astype(np.int64), 0, t.shape[0] - 1)
+            rgb = t[iy, ix]
+        gt = bank.grain[lg]
+        n = gt.shape[0]
+        gx = np.floor(xs / 4.0 * n).astype(np.int64) % n
+        gy = np.floor(ys / 4.0 * n).astype(np.int64) % n
+        out[idx] = rgb * (0.7 + 0.6 * gt[gy, gx])[:, None]
+    x0, x1, y0, y1 = g.extent
+    outside = (x < x0) | (y < y0) | (x >= x1) | (y >= y1)
+    if outside.any():
+        out[outside] = np.array(TERRAIN_CLASSES[class_code("grass")].colour, np.float32) * 0.8
+    return out

@@ -91,7 +91,7 @@ class VisualTracker:
         feats = _detect_grey(grey, cfg)
         self.last_features = feats
         n = len(feats)
-        assigned = np.full(n, -1, np.int64)  # index into the live tracks
+        assigned: IntArray = np.full(n, -1, np.int64)  # index into the live tracks
         if self._ids.shape[0] and n:
             assigned = self._associate(feats, max(1.0, gap_frames))
         matched_feat = np.flatnonzero(assigned >= 0)

@@ -20,8 +20,9 @@ class RansacConfig:
     #: X: maximum distance of a consensus reading from the line, metres
     distance: float = 0.03
     #: C: minimum consensus (readings on the line)
-    consensus: int = 15
+    consensus: int = 10
     #: readings further apart than this along a line split it into segments, metres
+    #: (and further than 2.5 beam spacings there, so sparse far walls stay whole)
     max_gap: float = 0.3
     #: segments shorter than this are not reported, metres
     min_length: float = 0.5
@@ -65,15 +66,16 @@ class IcpConfig:
     #: a match with a smaller inlier fraction is a failure
     min_inlier_fraction: float = 0.5
     #: convergence: stop when the update is below this (metres, and radians)
-    tolerance: float = 1e-6
+    tolerance: float = 1e-4
     #: Huber threshold on point-to-line residuals, metres
     huber: float = 0.05
     #: after convergence, a reading within this distance of its line is an inlier, metres
     inlier_distance: float = 0.05
     #: neighbouring readings further apart than this give no normal, metres
     normal_max_gap: float = 0.3
-    #: a match whose information matrix is this ill-conditioned (min/max eigenvalue) failed
-    min_conditioning: float = 1e-3
+    #: a match whose information matrix is this ill-conditioned (min/max eigenvalue, with the
+    #: rotation scaled by the scan's RMS radius) is a failure: a corridor, a single wall
+    min_conditioning: float = 0.01
     #: fewer correspondences than this is a failure
     min_correspondences: int = 20
 

@@ -85,12 +85,14 @@ def mean_shift(
 
 
 def fit_circles(
-    clusters: list[FloatArray], iterations: int = 10
+    clusters: Sequence[FloatArray], origin: FloatArray | None = None, iterations: int = 10
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Batched circle fits: Kasa (algebraic) then Gauss-Newton on geometric distances.
 
-    Returns centres ``(K, 2)``, radii ``(K,)``, RMS residuals ``(K,)`` and ``J^T J`` ``(K, 3, 3)``
-    of the geometric problem at the solution (unit noise). Fits that fail are NaN.
+    With the sensor ``origin`` given, each reading's distance to the circle is weighted by
+    ``1 / cos^2(incidence)`` (capped), the maximum-likelihood weighting when the noise is
+    along the beam. Returns centres ``(K, 2)``, radii ``(K,)``, RMS residuals ``(K,)`` in
+    range-noise units and ``J^T W J`` ``(K, 3, 3)`` at the solution (unit noise).
     """
     k = len(clusters)
     if k == 0:
@@ -116,16 +118,26 @@ def fit_circles(
     c = -0.5 * sol[:, :2]
     r = np.sqrt(np.maximum((c * c).sum(axis=1) - sol[:, 2], 1e-12))
     jtj = np.zeros((k, 3, 3))
+    if origin is not None:
+        ray = pts - np.asarray(origin, dtype=np.float64)[None, None, :]
+        ray /= np.maximum(np.hypot(ray[:, :, 0], ray[:, :, 1]), 1e-12)[:, :, None]
+    omega = w
     for _ in range(iterations):
         dvec = p - c[:, None, :]
         dist = np.sqrt(np.maximum((dvec * dvec).sum(axis=2), 1e-18))
+        radial = dvec / dist[:, :, None]
+        if origin is not None:
+            # range noise moves a reading along its beam: radially that is sigma * cos(incidence)
+            cos_inc = np.abs((ray * radial).sum(axis=2))
+            omega = w / np.maximum(cos_inc, 0.3) ** 2
         e = (dist - r[:, None]) * w
         j = np.empty((k, pmax, 3))
-        j[:, :, :2] = -dvec / dist[:, :, None]
+        j[:, :, :2] = -radial
         j[:, :, 2] = -1.0
         j *= w[:, :, None]
-        jtj = np.einsum("kpi,kpj->kij", j, j)
-        jte = np.einsum("kpi,kp->ki", j, e)
+        jw = j * omega[:, :, None]
+        jtj = np.einsum("kpi,kpj->kij", jw, j)
+        jte = np.einsum("kpi,kp->ki", jw, e)
         lam = 1e-9 * np.maximum(np.trace(jtj, axis1=1, axis2=2), 1e-12)
         step = np.linalg.solve(jtj + lam[:, None, None] * np.eye(3), -jte[:, :, None])[:, :, 0]
         c = c + step[:, :2]
@@ -135,7 +147,7 @@ def fit_circles(
     dvec = p - c[:, None, :]
     dist = np.sqrt(np.maximum((dvec * dvec).sum(axis=2), 1e-18))
     e = (dist - np.abs(r)[:, None]) * w
-    rms = np.sqrt((e * e).sum(axis=1) / nw)
+    rms = np.sqrt((omega * e * e).sum(axis=1) / nw)
     return c + mean, np.abs(r), rms, jtj
 
 
@@ -156,7 +168,7 @@ def extract_cylinders(
     groups = [g for g in np.split(order, bounds) if g.shape[0] >= max(cfg.min_points, 3)]
     if not groups:
         return CircleFits.empty()
-    centres, radii, rms, jtj = fit_circles([points[g] for g in groups])
+    centres, radii, rms, jtj = fit_circles([points[g] for g in groups], origin)
     keep = _plausible(points, groups, centres, radii, rms, origin, angle_increment, cfg)
     if not np.any(keep):
         return CircleFits.empty()

@@ -27,29 +27,56 @@ from semslam.core.types import FloatArray
 FAILED_COVARIANCE = np.diag([1e6, 1e6, 1e6])
 
 
-def _normals(prep: PreparedScan, max_gap: float) -> tuple[FloatArray, FloatArray]:
-    """Readings that have a normal (from their scan neighbours) and those unit normals."""
+def _normals(
+    prep: PreparedScan, max_gap: float, half_window: int = 3
+) -> tuple[FloatArray, FloatArray]:
+    """Readings of ``prep`` that have a reliable normal, and those unit normals.
+
+    The normal of a reading is the minor axis of its scan neighbours (up to
+    ``half_window`` either side, each within ``half_window * max_gap``); readings with
+    fewer than 3 neighbours or whose neighbourhood is not line-like (a corner) get none.
+    """
     p = prep.points
     m = p.shape[0]
-    if m < 2:
+    if m < 3:
         return np.zeros((0, 2)), np.zeros((0, 2))
-    if prep.circular:
-        prev, nxt = np.roll(p, 1, axis=0), np.roll(p, -1, axis=0)
-    else:
-        prev = np.concatenate([p[:1], p[:-1]])
-        nxt = np.concatenate([p[1:], p[-1:]])
-    dp, dn = p - prev, nxt - p
-    lp, ln = np.hypot(dp[:, 0], dp[:, 1]), np.hypot(dn[:, 0], dn[:, 1])
-    okp = (lp > 1e-9) & (lp < max_gap)
-    okn = (ln > 1e-9) & (ln < max_gap)
-    tangent = dp * okp[:, None] + dn * okn[:, None]
-    # where the two sides bend sharply (a corner), the normal is unreliable: drop it
-    cosang = np.sum(dp * dn, axis=1) / np.maximum(lp * ln, 1e-12)
-    bend = okp & okn & (cosang < math.cos(math.radians(30.0)))
-    tl = np.hypot(tangent[:, 0], tangent[:, 1])
-    ok = (okp | okn) & ~bend & (tl > 1e-9)
-    t = tangent[ok] / tl[ok, None]
-    return p[ok], np.stack([-t[:, 1], t[:, 0]], axis=1)
+    reach2 = (half_window * max_gap) ** 2
+    cnt = np.zeros(m)
+    sx = np.zeros(m)
+    sy = np.zeros(m)
+    sxx = np.zeros(m)
+    sxy = np.zeros(m)
+    syy = np.zeros(m)
+    idx = np.arange(m)
+    for off in range(-half_window, half_window + 1):
+        j = idx + off
+        if prep.circular:
+            j %= m
+            inside = np.ones(m, dtype=bool)
+        else:
+            inside = (j >= 0) & (j < m)
+            j = np.clip(j, 0, m - 1)
+        q = p[j] - p  # relative coordinates keep the sums well conditioned
+        ok = inside & ((q * q).sum(axis=1) < reach2)
+        f = ok.astype(np.float64)
+        cnt += f
+        sx += f * q[:, 0]
+        sy += f * q[:, 1]
+        sxx += f * q[:, 0] ** 2
+        sxy += f * q[:, 0] * q[:, 1]
+        syy += f * q[:, 1] ** 2
+    c = np.maximum(cnt, 1.0)
+    cxx = sxx / c - (sx / c) ** 2
+    cyy = syy / c - (sy / c) ** 2
+    cxy = sxy / c - (sx / c) * (sy / c)
+    theta = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+    tr = cxx + cyy
+    det = cxx * cyy - cxy * cxy
+    disc = np.sqrt(np.maximum(0.25 * tr * tr - det, 0.0))
+    small, large = 0.5 * tr - disc, 0.5 * tr + disc
+    ok = (cnt >= 3) & (large > 0) & (small < 0.1 * np.maximum(large, 1e-18))
+    normals = np.stack([-np.sin(theta), np.cos(theta)], axis=1)
+    return p[ok], normals[ok]
 
 
 def match_scans(
@@ -69,6 +96,7 @@ def match_scans(
     x, y, th = guess.x, guess.y, guess.theta
     converged = False
     h = np.zeros((3, 3))
+    prev = np.full(3, np.inf)
     for _ in range(max(int(cfg.max_iterations), 1)):
         c, s = math.cos(th), math.sin(th)
         q = np.empty_like(src)
@@ -96,8 +124,15 @@ def match_scans(
             return failed
         if not np.all(np.isfinite(step)):
             return failed
+        if float(np.sum(np.abs(step + prev))) < 0.1 * float(np.sum(np.abs(step))):
+            # correspondences flip back and forth (a 2-cycle): settle in the middle
+            step = 0.5 * step
+            converged = True
         x, y, th = x + step[0], y + step[1], th + step[2]
-        if abs(step[0]) + abs(step[1]) < cfg.tolerance and abs(step[2]) < cfg.tolerance:
+        prev = step
+        if converged or (
+            abs(step[0]) + abs(step[1]) < cfg.tolerance and abs(step[2]) < cfg.tolerance
+        ):
             converged = True
             break
     th = math.atan2(math.sin(th), math.cos(th))
@@ -124,8 +159,10 @@ def match_scans(
     jac = np.stack([n_in_arr[:, 0], n_in_arr[:, 1], np.sum(n_in_arr * dq, axis=1)], axis=1)
     h = jac.T @ jac
     s2 = max(float(np.sum(e[inl] ** 2)) / max(n_in - 3, 1), sigma_floor**2 * 1e-2)
-    eig = np.linalg.eigvalsh(h)
-    # compare the translation and rotation parts on a common scale (radians x 1 m)
+    # compare translation and rotation on a common scale: radians x the scan's RMS radius
+    radius = max(float(np.sqrt(np.mean(np.sum(src * src, axis=1)))), 1e-3)
+    scale = np.array([1.0, 1.0, 1.0 / radius])
+    eig = np.linalg.eigvalsh(h * scale[:, None] * scale[None, :])
     well_posed = eig[0] > cfg.min_conditioning * eig[-1]
     try:
         cov = s2 * np.linalg.inv(h)

@@ -73,20 +73,32 @@ def _line_covariance(
     return cov, rms
 
 
-def _runs(t_sorted: FloatArray, max_gap: float) -> IntArray:
-    """Start indices of the runs of sorted positions split at gaps larger than ``max_gap``."""
-    breaks = np.flatnonzero(np.diff(t_sorted) > max_gap) + 1
-    return np.concatenate([[0], breaks, [t_sorted.shape[0]]]).astype(np.int64)
-
-
 def _segment_with(
-    points: FloatArray, members: IntArray, normal: FloatArray, seed: int, max_gap: float
+    points: FloatArray,
+    members: IntArray,
+    normal: FloatArray,
+    seed: int,
+    max_gap: float,
+    origin: FloatArray,
+    increment: float,
 ) -> IntArray:
-    """The gap-free run of ``members`` (positions) along the line that holds ``seed``."""
+    """The gap-free run of ``members`` (positions) along the line that holds ``seed``.
+
+    A gap is a hole wider than ``max_gap`` *and* wider than 2.5 times the spacing expected
+    between neighbouring beams there (range x increment / cos(incidence)), so far or
+    oblique walls, whose returns are sparse, are not cut up.
+    """
     d = np.array([-normal[1], normal[0]])
     t = points[members] @ d
     order = np.argsort(t, kind="stable")
-    bounds = _runs(t[order], max_gap)
+    ts = t[order]
+    rel = points[members[order]] - origin
+    rng = np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-9)
+    cos_inc = np.abs(rel @ normal) / rng
+    spacing = rng * increment / np.maximum(cos_inc, 0.1)
+    allowed = np.maximum(max_gap, 2.5 * np.maximum(spacing[:-1], spacing[1:]))
+    breaks = np.flatnonzero(np.diff(ts) > allowed) + 1
+    bounds = np.concatenate([[0], breaks, [ts.shape[0]]]).astype(np.int64)
     where = np.flatnonzero(members[order] == seed)
     if where.size:
         k = int(np.searchsorted(bounds, where[0], side="right")) - 1
@@ -192,7 +204,9 @@ def extract_walls(
             col = inl[:, j] & free[free_pos]
             if int(col.sum()) < consensus:
                 continue
-            line = _accept(pts, free, free_pos[col], int(seeds[j]), cfg, sigma, consensus)
+            line = _accept(
+                pts, free, free_pos[col], int(seeds[j]), cfg, sigma, consensus, prep.origin, inc
+            )
             if line is None:
                 # its readings need not seed the same failing hypothesis again
                 tried[free_pos[col]] = True
@@ -219,6 +233,8 @@ def _accept(
     cfg: RansacConfig,
     sigma: float,
     consensus: int,
+    origin: FloatArray,
+    increment: float,
 ) -> tuple[float, float, FloatArray, FloatArray, IntArray] | None:
     """Refit a hypothesis on its consensus set; the wall it gives, or None when it fails."""
     rho, alpha = fit_line_tls(pts[members])
@@ -227,7 +243,7 @@ def _accept(
     members = free_pos[np.abs(pts[free_pos] @ normal - rho) < cfg.distance]
     if members.shape[0] < consensus:
         return None
-    run = _segment_with(pts, members, normal, seed, cfg.max_gap)
+    run = _segment_with(pts, members, normal, seed, cfg.max_gap, origin, increment)
     if run.shape[0] < consensus:
         return None
     rho, alpha = fit_line_tls(pts[run])
@@ -236,7 +252,7 @@ def _accept(
     members = free_pos[np.abs(pts[free_pos] @ normal - rho) < cfg.distance]
     if members.shape[0] < consensus:
         return None
-    run = _segment_with(pts, members, normal, seed, cfg.max_gap)
+    run = _segment_with(pts, members, normal, seed, cfg.max_gap, origin, increment)
     if run.shape[0] < consensus:
         return None
     rho, alpha = fit_line_tls(pts[run])

@@ -1,0 +1,100 @@
+"""Scan matching: point-to-line ICP accuracy, covariance and failure detection."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from perception.lidar import match_scans
+from semslam.core.records import LidarScan
+from semslam.core.se2 import Pose2
+from tests.perception.scenes import Scene, random_pose, random_scene, simulate_scan
+
+
+def _step(rng: np.random.Generator, length: float = 0.3) -> Pose2:
+    heading = rng.uniform(-0.6, 0.6)
+    return Pose2(length * math.cos(heading), length * math.sin(heading), rng.uniform(-0.15, 0.15))
+
+
+def test_icp_recovers_0_3_m_steps_within_2_cm_and_half_a_degree() -> None:
+    trans: list[float] = []
+    rot: list[float] = []
+    for seed in range(8):
+        rng = np.random.default_rng(400 + seed)
+        scene, _ = random_scene(rng)
+        for k in range(3):
+            world_from_a = random_pose(scene, rng, clearance=1.0)
+            a_from_b = _step(rng)
+            scan_a, _ = simulate_scan(scene, world_from_a, rng, stamp=2 * k)
+            scan_b, _ = simulate_scan(scene, world_from_a @ a_from_b, rng, stamp=2 * k + 1)
+            # no odometry: start from the identity, 0.3 m and up to 8.6 degrees away
+            m = match_scans(scan_a, scan_b, Pose2())
+            assert m.converged
+            assert m.score > 0.8
+            assert (m.stamp_a, m.stamp_b) == (2 * k, 2 * k + 1)
+            err = a_from_b.inverse() @ m.a_from_b
+            trans.append(math.hypot(err.x, err.y))
+            rot.append(abs(err.theta))
+            assert np.all(np.linalg.eigvalsh(m.covariance) > 0)
+    assert max(trans) <= 0.02
+    assert math.degrees(max(rot)) <= 0.5
+
+
+def test_icp_covariance_is_consistent_with_the_errors() -> None:
+    """Normalised squared errors average near 3 (chi-square, 3 dof), within a loose factor."""
+    nees: list[float] = []
+    for seed in range(10):
+        rng = np.random.default_rng(500 + seed)
+        scene, _ = random_scene(rng)
+        world_from_a = random_pose(scene, rng, clearance=1.0)
+        a_from_b = _step(rng)
+        scan_a, _ = simulate_scan(scene, world_from_a, rng)
+        scan_b, _ = simulate_scan(scene, world_from_a @ a_from_b, rng, stamp=1)
+        m = match_scans(scan_a, scan_b, a_from_b @ Pose2(0.05, -0.03, 0.02))
+        e = m.a_from_b.as_array() - a_from_b.as_array()
+        nees.append(float(e @ np.linalg.solve(m.covariance, e)))
+    # ICP covariances from J^T J are known to be optimistic; bound the over-confidence
+    assert 0.3 < float(np.mean(nees)) < 30.0
+
+
+def test_matching_scans_of_different_places_is_reported_as_failed() -> None:
+    failures = 0
+    for seed in range(6):
+        rng = np.random.default_rng(600 + seed)
+        scene_a, _ = random_scene(rng)
+        scene_b, _ = random_scene(rng)
+        scan_a, _ = simulate_scan(scene_a, random_pose(scene_a, rng), rng)
+        scan_b, _ = simulate_scan(scene_b, random_pose(scene_b, rng), rng, stamp=1)
+        m = match_scans(scan_a, scan_b, Pose2())
+        failures += not m.converged
+    assert failures >= 5
+
+
+def test_a_featureless_corridor_is_degenerate_and_reported_as_failed() -> None:
+    """Two long parallel walls constrain nothing along the corridor."""
+    scene = Scene(
+        walls=np.array([[[-50.0, 1.0], [50.0, 1.0]], [[-50.0, -1.0], [50.0, -1.0]]]),
+        circles=np.zeros((0, 3)),
+    )
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        scan_a, _ = simulate_scan(scene, Pose2(), rng)
+        scan_b, _ = simulate_scan(scene, Pose2(0.3, 0.0, 0.0), rng, stamp=1)
+        m = match_scans(scan_a, scan_b, Pose2())
+        assert not m.converged
+        # the along-corridor direction carries the largest variance
+        assert m.covariance[0, 0] > m.covariance[1, 1]
+
+
+def test_empty_or_tiny_scans_fail_cleanly_and_return_the_guess() -> None:
+    guess = Pose2(0.1, 0.2, 0.3)
+    empty = LidarScan(0, -math.pi, math.radians(1.0), np.full(360, np.nan), 0.05, 6.0)
+    one = LidarScan(
+        1, -math.pi, math.radians(1.0), np.where(np.arange(360) == 5, 2.0, np.inf), 0.05, 6.0
+    )
+    for a, b in ((empty, empty), (empty, one), (one, one)):
+        m = match_scans(a, b, guess)
+        assert not m.converged
+        assert m.a_from_b == guess
+        assert m.score == 0.0

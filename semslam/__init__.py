@@ -25,6 +25,7 @@ _LAZY = {
     "load_config": "semslam.config:load_config",
     "load_map": "semslam.core.bundle:load_map",
     "LabelledMap": "semslam.core.labelled_map:LabelledMap",
+    "merge_maps": "mapping.merge:merge_maps",
     "MapQuery": "semslam.queries:MapQuery",
     "open_map": "semslam.queries:open_map",
 }

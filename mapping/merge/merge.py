@@ -1,0 +1,724 @@
+"""Align and merge labelled maps whose relative poses are unknown.
+
+Alignment (:func:`align_maps`), for any rotation and little overlap:
+
+1. *Features*: point landmarks (cylinders, spikes, visual points) plus **corners**
+   derived from pairs of nearly perpendicular wall / building-outline segments that meet,
+   each with a *class group* (tree; structure = wall, building, corner; post = pillar,
+   post, pole; ...) so a ground lidar's trunk matches an aerial camera's canopy disc and a
+   wall matches a building outline, but a tree never matches a wall corner.
+2. *Hypotheses by geometric hashing*: every feature with two of its ``neighbours``
+   nearest features forms a triangle; its side lengths and orientation are invariant to
+   rigid motion. Triangles with the same class groups and side lengths within
+   ``signature_tolerance`` give candidate correspondences, each a rigid transform (Kabsch).
+3. *RANSAC scoring*: each hypothesis is scored by the number of source features landing
+   within ``inlier_distance`` of a target feature of the same group; the best wins unless
+   it has fewer than ``min_matches`` inliers or a clearly different transform scores
+   almost as well (``ambiguity_ratio``): then :class:`MappingError`, never a wrong map.
+4. *Refinement*: joint weighted least squares over the matched features (closed form,
+   weights from the landmark covariances), re-associating with a shrinking gate.
+
+Fusion (:func:`merge_maps`): maps are aligned one by one to the growing merged map (so a
+chain A-B-C works when A and C do not overlap). The first map's frame is the merged
+frame. Rasters are resampled (nearest cell centre) onto one grid covering every input.
+
+Label fusion rule (per cell, for terrain and for each platform's navigability): every
+input that observed the cell votes for its label with weight = its confidence
+(``NAV_UNKNOWN`` does not vote). The label with the largest total weight wins; a tie
+between navigable and not navigable goes to *not navigable*, a terrain tie to the earlier
+input. The fused confidence is ``(1 - prod(1 - c_i)) * W_win / W_total`` over the
+winner's supporters ``i``: agreement raises confidence (noisy-OR), conflict lowers it.
+The ``rule`` layer comes from the input whose terrain vote was strongest for the winner.
+Occupancy is the mean over observing inputs. Matched landmarks are fused by information
+(inverse covariance) weighting; their class and radius come from the input with the
+smaller position covariance (ties: the earlier input).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from mapping.errors import MappingError
+from semslam.core.classes import OBJECT_CLASSES, TERRAIN_CLASSES
+from semslam.core.grid import GridSpec
+from semslam.core.labelled_map import (
+    NAV_NO,
+    NAV_UNKNOWN,
+    LabelledMap,
+    MapLandmarks,
+    PoseGraph,
+    SemanticLayers,
+)
+from semslam.core.observations import LandmarkKind
+from semslam.core.se2 import Pose2, compose_poses
+from semslam.core.types import FloatArray, IntArray
+
+#: class groups for matching across platforms (index = OBJECT_CLASSES code)
+_GROUP_OF_CLASS = {
+    "unknown": 0,
+    "wall": 1,
+    "building": 1,
+    "corner": 1,
+    "tree": 2,
+    "pillar": 3,
+    "post": 3,
+    "pole": 3,
+    "bench": 4,
+    "visual": 5,
+}
+_CLASS_GROUP = np.array([_GROUP_OF_CLASS.get(n, 0) for n in OBJECT_CLASSES], np.int64)
+_STRUCTURE = 1
+_POINT_KINDS = (int(LandmarkKind.CYLINDER), int(LandmarkKind.SPIKE), int(LandmarkKind.VISUAL))
+
+
+@dataclass(frozen=True, slots=True)
+class MergeConfig:
+    #: nearest features forming triangles with each feature
+    neighbours: int = 5
+    #: features closer than this to each other are not used as a triangle side (m)
+    min_separation: float = 0.5
+    max_edge: float = 25.0
+    #: side-length tolerance when matching triangles (m)
+    signature_tolerance: float = 0.15
+    #: a transformed source feature within this of a target feature is an inlier (m)
+    inlier_distance: float = 0.25
+    #: final association gate of the refinement (m)
+    refine_gate: float = 0.15
+    min_matches: int = 8
+    #: refuse when a different transform has at least this fraction of the best's inliers
+    ambiguity_ratio: float = 0.7
+    #: hypotheses differing by more than this are "different" (m, rad)
+    distinct_translation: float = 1.0
+    distinct_rotation: float = math.radians(5.0)
+    max_hypotheses: int = 20000
+    #: corners: wall pairs within this angle of perpendicular whose ends meet within ``corner_gap``
+    corner_angle: float = math.radians(15.0)
+    corner_gap: float = 1.0
+    #: lines are fused when within this angle and midpoint-to-line distance
+    line_angle: float = math.radians(5.0)
+    line_distance: float = 0.3
+    #: merged grid resolution (default: the finest input's)
+    resolution: float | None = None
+    seed: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Alignment:
+    """``target_from_source`` and the evidence for it."""
+
+    target_from_source: Pose2
+    #: ``(M, 2)`` matched feature indices ``[target, source]`` (into :func:`features` order)
+    matches: IntArray
+    rms: float
+    hypotheses: int
+    runner_up_inliers: int
+
+
+# --- features ---------------------------------------------------------------------------
+
+
+def features(
+    lms: MapLandmarks, config: MergeConfig | None = None
+) -> tuple[FloatArray, IntArray, FloatArray]:
+    """Alignment features of a landmark set: ``(xy (N, 2), group (N,), weight (N,))``."""
+    cfg = config or MergeConfig()
+    kind = lms.kind.astype(np.int64)
+    cls = np.clip(lms.cls.astype(np.int64), 0, len(OBJECT_CLASSES) - 1)
+    point = np.isin(kind, _POINT_KINDS)
+    xy = [lms.xy[point]]
+    grp = [_CLASS_GROUP[cls[point]]]
+    w = [1.0 / np.maximum(np.trace(lms.covariance[point], axis1=1, axis2=2), 1e-6)]
+    corners = wall_corners(lms, cfg)
+    if corners.shape[0]:
+        xy.append(corners)
+        grp.append(np.full(corners.shape[0], _STRUCTURE))
+        w.append(np.full(corners.shape[0], float(np.median(w[0])) if w[0].size else 1.0))
+    return np.concatenate(xy), np.concatenate(grp), np.concatenate(w)
+
+
+def wall_corners(lms: MapLandmarks, config: MergeConfig | None = None) -> FloatArray:
+    """Intersections of nearly perpendicular line landmarks whose segments (nearly) meet."""
+    cfg = config or MergeConfig()
+    line = lms.kind == LandmarkKind.LINE
+    a, b = lms.xy[line], lms.xy2[line]
+    n = a.shape[0]
+    out = []
+    d = b - a
+    length = np.linalg.norm(d, axis=1)
+    for i in range(n):
+        for j in range(i + 1, n):
+            if length[i] < 1e-6 or length[j] < 1e-6:
+                continue
+            cosang = abs(float(d[i] @ d[j])) / (length[i] * length[j])
+            if cosang > math.sin(cfg.corner_angle):
+                continue
+            m = np.array([d[i], -d[j]]).T
+            try:
+                t, s = np.linalg.solve(m, a[j] - a[i])
+            except np.linalg.LinAlgError:
+                continue
+            gi, gj = cfg.corner_gap / length[i], cfg.corner_gap / length[j]
+            if -gi <= t <= 1 + gi and -gj <= s <= 1 + gj:
+                # the corner must be near an end of both segments
+                if min(abs(t), abs(t - 1)) <= gi and min(abs(s), abs(s - 1)) <= gj:
+                    out.append(a[i] + t * d[i])
+    return np.array(out, float).reshape(-1, 2)
+
+
+def _triangles(
+    xy: FloatArray, grp: IntArray, cfg: MergeConfig
+) -> tuple[IntArray, FloatArray, NDArray[np.int64]]:
+    """``(T, 3)`` vertex indices, ``(T, 3)`` side signatures, ``(T,)`` discrete keys."""
+    n = xy.shape[0]
+    if n < 3:
+        return np.zeros((0, 3), np.int64), np.zeros((0, 3)), np.zeros(0, np.int64)
+    k = min(cfg.neighbours + 1, n)
+    _, idx = cKDTree(xy).query(xy, k=k)
+    rows = []
+    for c in range(1, k):
+        for e in range(c + 1, k):
+            rows.append(np.stack([np.arange(n), idx[:, c], idx[:, e]], axis=1))
+    tri = np.concatenate(rows)
+    p, a, b = xy[tri[:, 0]], xy[tri[:, 1]], xy[tri[:, 2]]
+    dpa = np.linalg.norm(a - p, axis=1)
+    dpb = np.linalg.norm(b - p, axis=1)
+    dab = np.linalg.norm(b - a, axis=1)
+    ok = (np.minimum(np.minimum(dpa, dpb), dab) >= cfg.min_separation) & (
+        np.maximum(dpa, dpb) <= cfg.max_edge
+    )
+    swap = dpb < dpa
+    tri[swap, 1], tri[swap, 2] = tri[swap, 2].copy(), tri[swap, 1].copy()
+    dpa, dpb = np.minimum(dpa, dpb), np.maximum(dpa, dpb)
+    p, a, b = xy[tri[:, 0]], xy[tri[:, 1]], xy[tri[:, 2]]
+    cross = (a - p)[:, 0] * (b - p)[:, 1] - (a - p)[:, 1] * (b - p)[:, 0]
+    key = ((grp[tri[:, 0]] * 8 + grp[tri[:, 1]]) * 8 + grp[tri[:, 2]]) * 2 + (cross > 0)
+    sig = np.stack([dpa, dpb, dab], axis=1)
+    return tri[ok], sig[ok], key[ok].astype(np.int64)
+
+
+def _kabsch(
+    src: FloatArray, dst: FloatArray, w: FloatArray | None = None
+) -> tuple[float, FloatArray]:
+    """Weighted rigid ``dst ~ R src + t``; returns ``(theta, t)``."""
+    ww = np.ones(src.shape[0]) if w is None else w
+    ww = ww / ww.sum()
+    cs, cd = ww @ src, ww @ dst
+    s, d = src - cs, dst - cd
+    sxx = float(np.sum(ww * (s[:, 0] * d[:, 0] + s[:, 1] * d[:, 1])))
+    sxy = float(np.sum(ww * (s[:, 0] * d[:, 1] - s[:, 1] * d[:, 0])))
+    th = math.atan2(sxy, sxx)
+    c, sn = math.cos(th), math.sin(th)
+    t = cd - np.array([c * cs[0] - sn * cs[1], sn * cs[0] + c * cs[1]])
+    return th, t
+
+
+def _apply(th: float, t: FloatArray, p: FloatArray) -> FloatArray:
+    c, s = math.cos(th), math.sin(th)
+    return np.stack([c * p[:, 0] - s * p[:, 1] + t[0], s * p[:, 0] + c * p[:, 1] + t[1]], axis=1)
+
+
+def align_maps(
+    target: MapLandmarks, source: MapLandmarks, config: MergeConfig | None = None
+) -> Alignment:
+    """Estimate ``target_from_source`` from landmarks alone (any rotation, small overlap).
+
+    Raises :class:`MappingError` when no consistent, unambiguous alignment exists.
+    """
+    cfg = config or MergeConfig()
+    txy, tg, tw = features(target, cfg)
+    sxy, sg, sw = features(source, cfg)
+    if txy.shape[0] < 3 or sxy.shape[0] < 3:
+        raise MappingError(
+            f"cannot align: need >= 3 point or corner landmarks in each map, got "
+            f"{txy.shape[0]} and {sxy.shape[0]}"
+        )
+    ttri, tsig, tkey = _triangles(txy, tg, cfg)
+    stri, ssig, skey = _triangles(sxy, sg, cfg)
+    pairs_t: list[IntArray] = []
+    pairs_s: list[IntArray] = []
+    for key in np.intersect1d(tkey, skey):
+        ti = np.flatnonzero(tkey == key)
+        si = np.flatnonzero(skey == key)
+        tree = cKDTree(tsig[ti])
+        hits = tree.query_ball_point(ssig[si], r=cfg.signature_tolerance * math.sqrt(3), p=np.inf)
+        for j, h in enumerate(hits):
+            if h:
+                pairs_t.append(ti[np.asarray(h, np.int64)])
+                pairs_s.append(np.full(len(h), si[j], np.int64))
+    if not pairs_t:
+        raise MappingError("cannot align: no class-consistent landmark configuration is shared")
+    pt, ps = np.concatenate(pairs_t), np.concatenate(pairs_s)
+    if pt.size > cfg.max_hypotheses:
+        pick = np.random.default_rng(cfg.seed).choice(pt.size, cfg.max_hypotheses, replace=False)
+        pt, ps = pt[pick], ps[pick]
+    # one transform per triangle pair (vectorised Kabsch on 3 points)
+    A = sxy[stri[ps]]  # (H, 3, 2) source
+    Bt = txy[ttri[pt]]  # (H, 3, 2) target
+    ca, cb = A.mean(axis=1), Bt.mean(axis=1)
+    a0, b0 = A - ca[:, None], Bt - cb[:, None]
+    sxx = np.sum(a0[..., 0] * b0[..., 0] + a0[..., 1] * b0[..., 1], axis=1)
+    sxy_ = np.sum(a0[..., 0] * b0[..., 1] - a0[..., 1] * b0[..., 0], axis=1)
+    th = np.arctan2(sxy_, sxx)
+    c, s = np.cos(th), np.sin(th)
+    tx = cb[:, 0] - (c * ca[:, 0] - s * ca[:, 1])
+    ty = cb[:, 1] - (s * ca[:, 0] + c * ca[:, 1])
+    # score: source features landing near a same-group target feature
+    H, n = th.size, sxy.shape[0]
+    px = c[:, None] * sxy[None, :, 0] - s[:, None] * sxy[None, :, 1] + tx[:, None]
+    py = s[:, None] * sxy[None, :, 0] + c[:, None] * sxy[None, :, 1] + ty[:, None]
+    tree = cKDTree(txy)
+    d, j = tree.query(np.stack([px.ravel(), py.ravel()], axis=1), k=1)
+    d = d.reshape(H, n)
+    j = j.reshape(H, n)
+    inl = (d <= cfg.inlier_distance) & (tg[j] == sg[None, :])
+    score = inl.sum(axis=1)
+    best = int(np.argmax(score))
+    best_score = int(score[best])
+    dist_t = np.hypot(tx - tx[best], ty - ty[best])
+    dist_r = np.abs(np.angle(np.exp(1j * (th - th[best]))))
+    distinct = (dist_t > cfg.distinct_translation) | (dist_r > cfg.distinct_rotation)
+    runner = int(score[distinct].max()) if distinct.any() else 0
+    if best_score < cfg.min_matches:
+        raise MappingError(
+            f"no consistent alignment: the best hypothesis matches {best_score} landmarks "
+            f"(need {cfg.min_matches}); the maps may not overlap"
+        )
+    if runner >= cfg.ambiguity_ratio * best_score:
+        raise MappingError(
+            f"ambiguous alignment: two different transforms match {best_score} and {runner} "
+            "landmarks; refusing to merge"
+        )
+    # refinement: weighted least squares with re-association, shrinking gate
+    theta, t = float(th[best]), np.array([tx[best], ty[best]])
+    gates = np.linspace(cfg.inlier_distance, cfg.refine_gate, 4)
+    matches = np.zeros((0, 2), np.int64)
+    for gate in gates:
+        p = _apply(theta, t, sxy)
+        dd, jj = tree.query(p, k=1)
+        ok = (dd <= gate) & (tg[jj] == sg)
+        # one source per target: keep the closest
+        order = np.argsort(dd[ok])
+        si = np.flatnonzero(ok)[order]
+        ti = jj[ok][order]
+        _, first = np.unique(ti, return_index=True)
+        si, ti = si[first], ti[first]
+        if si.size < max(3, cfg.min_matches // 2):
+            break
+        w = 1.0 / (1.0 / sw[si] + 1.0 / tw[ti])
+        theta, t = _kabsch(sxy[si], txy[ti], w)
+        matches = np.stack([ti, si], axis=1)
+    if matches.shape[0] < cfg.min_matches:
+        raise MappingError(
+            f"no consistent alignment: refinement kept {matches.shape[0]} matches "
+            f"(need {cfg.min_matches})"
+        )
+    res = _apply(theta, t, sxy[matches[:, 1]]) - txy[matches[:, 0]]
+    rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+    return Alignment(Pose2(float(t[0]), float(t[1]), theta), matches, rms, H, runner)
+
+
+# --- landmarks --------------------------------------------------------------------------
+
+
+def transform_landmarks(lms: MapLandmarks, target_from_source: Pose2) -> MapLandmarks:
+    T = target_from_source
+    R = T.as_matrix()[:2, :2]
+    return MapLandmarks(
+        lms.ids,
+        lms.kind,
+        lms.cls,
+        T.transform_points(lms.xy),
+        T.transform_points(lms.xy2),
+        lms.radius,
+        R @ lms.covariance @ R.T,
+        lms.descriptor,
+        lms.has_descriptor,
+    )
+
+
+def _concat(parts: Sequence[MapLandmarks]) -> MapLandmarks:
+    return MapLandmarks(
+        *(
+            np.concatenate([getattr(p, k) for p in parts])
+            for k in (
+                "ids",
+                "kind",
+                "cls",
+                "xy",
+                "xy2",
+                "radius",
+                "covariance",
+                "descriptor",
+                "has_descriptor",
+            )
+        )
+    )
+
+
+def _fuse_landmarks(
+    base: MapLandmarks, new: MapLandmarks, cfg: MergeConfig
+) -> tuple[MapLandmarks, int]:
+    """Fuse ``new`` (already in ``base``'s frame) into ``base``; returns (fused, matched)."""
+    b = {k: np.array(getattr(base, k)) for k in MapLandmarks.__slots__}  # type: ignore[attr-defined]
+    bgrp = _CLASS_GROUP[np.clip(base.cls.astype(np.int64), 0, len(OBJECT_CLASSES) - 1)]
+    ngrp = _CLASS_GROUP[np.clip(new.cls.astype(np.int64), 0, len(OBJECT_CLASSES) - 1)]
+    used = np.zeros(len(new), bool)
+    taken = np.zeros(len(base), bool)
+    matched = 0
+    bpoint = np.flatnonzero(np.isin(base.kind, _POINT_KINDS))
+    npoint = np.flatnonzero(np.isin(new.kind, _POINT_KINDS))
+    if bpoint.size and npoint.size:
+        tree = cKDTree(base.xy[bpoint])
+        d, j = tree.query(new.xy[npoint], k=1)
+        for order in np.argsort(d):
+            ni, bi = npoint[order], bpoint[j[order]]
+            if d[order] > cfg.refine_gate or taken[bi] or bgrp[bi] != ngrp[ni]:
+                continue
+            taken[bi] = used[ni] = True
+            matched += 1
+            Pb, Pn = b["covariance"][bi], new.covariance[ni]
+            Ib, In = np.linalg.pinv(Pb + np.eye(2) * 1e-12), np.linalg.pinv(Pn + np.eye(2) * 1e-12)
+            P = np.linalg.inv(Ib + In)
+            b["xy"][bi] = b["xy2"][bi] = P @ (Ib @ b["xy"][bi] + In @ new.xy[ni])
+            if np.trace(Pn) < np.trace(Pb):
+                b["cls"][bi], b["radius"][bi] = new.cls[ni], new.radius[ni]
+            b["covariance"][bi] = 0.5 * (P + P.T)
+            if new.has_descriptor[ni] and not b["has_descriptor"][bi]:
+                b["descriptor"][bi], b["has_descriptor"][bi] = new.descriptor[ni], True
+    # lines: same group, parallel, close: extend the base segment over both
+    bl = np.flatnonzero(base.kind == LandmarkKind.LINE)
+    for ni in np.flatnonzero(new.kind == LandmarkKind.LINE):
+        p0, p1 = new.xy[ni], new.xy2[ni]
+        dn = p1 - p0
+        ln = np.linalg.norm(dn)
+        if ln < 1e-9:
+            continue
+        for bi in bl:
+            if taken[bi] or bgrp[bi] != ngrp[ni]:
+                continue
+            q0, q1 = b["xy"][bi], b["xy2"][bi]
+            db = q1 - q0
+            lb = np.linalg.norm(db)
+            u = db / max(lb, 1e-12)
+            if abs(u[0] * dn[1] - u[1] * dn[0]) / ln > math.sin(cfg.line_angle):
+                continue
+            nrm = np.array([-u[1], u[0]])
+            mid = 0.5 * (p0 + p1)
+            if abs(float((mid - q0) @ nrm)) > cfg.line_distance:
+                continue
+            s = np.array([0.0, lb, float((p0 - q0) @ u), float((p1 - q0) @ u)])
+            if min(s[2], s[3]) > lb + cfg.corner_gap or max(s[2], s[3]) < -cfg.corner_gap:
+                continue
+            b["xy"][bi], b["xy2"][bi] = q0 + s.min() * u, q0 + s.max() * u
+            taken[bi] = used[ni] = True
+            matched += 1
+            break
+    fused = MapLandmarks(*(b[k] for k in MapLandmarks.__slots__))  # type: ignore[attr-defined]
+    rest = np.flatnonzero(~used)
+    extra = MapLandmarks(*(getattr(new, k)[rest] for k in MapLandmarks.__slots__))  # type: ignore[attr-defined]
+    return _concat([fused, extra]), matched
+
+
+# --- rasters ----------------------------------------------------------------------------
+
+
+def _merged_grid(maps: Sequence[LabelledMap], transforms: Sequence[Pose2], res: float) -> GridSpec:
+    pts = []
+    for m, T in zip(maps, transforms, strict=True):
+        x0, x1, y0, y1 = m.grid.extent
+        pts.append(T.transform_points(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])))
+    allp = np.concatenate(pts)
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    return GridSpec.covering(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]), res)
+
+
+def _vote(
+    labels: NDArray[np.int64],
+    conf: FloatArray,
+    valid: NDArray[np.bool_],
+    tie_code: int | None,
+) -> tuple[NDArray[np.int64], FloatArray, NDArray[np.int64]]:
+    """Confidence-weighted vote over stacked ``(n_inputs, ...)`` arrays.
+
+    Returns the winning label, its fused confidence and the index of the strongest input
+    voting for it (-1 where no input voted).
+    """
+    n = labels.shape[0]
+    c = np.where(valid, np.clip(conf, 1e-6, 1.0), 0.0)
+    support = np.zeros(labels.shape)
+    keep = np.ones(labels.shape)
+    for i in range(n):
+        for j in range(n):
+            same = valid[j] & (labels[j] == labels[i])
+            support[i] += np.where(same, c[j], 0.0)
+            keep[i] *= np.where(same, 1.0 - c[j], 1.0)
+    support = np.where(valid, support, -1.0)
+    top = support.max(axis=0)
+    # among inputs whose label has the top support, prefer the tie code, then the strongest
+    cand = valid & (support >= top[None] - 1e-12)
+    if tie_code is not None:
+        tie = cand & (labels == tie_code)
+        cand = np.where(tie.any(axis=0)[None], tie, cand)
+    score = np.where(cand, c, -1.0)
+    win = np.argmax(score, axis=0)
+    pick = win[None]
+    label = np.take_along_axis(labels, pick, axis=0)[0]
+    total = c.sum(axis=0)
+    w_win = np.take_along_axis(support, pick, axis=0)[0]
+    k_win = np.take_along_axis(keep, pick, axis=0)[0]
+    anyv = valid.any(axis=0)
+    confidence = np.where(anyv, (1.0 - k_win) * w_win / np.maximum(total, 1e-12), 0.0)
+    return label, confidence, np.where(anyv, win, -1)
+
+
+def _source_cells(
+    src: GridSpec, grid: GridSpec, target_from_source: Pose2
+) -> tuple[tuple[slice, slice], NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
+    """For the window of ``grid`` covering ``src``: source row/col of each cell centre."""
+    T = target_from_source
+    x0, x1, y0, y1 = src.extent
+    corners = T.transform_points(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
+    lo = grid.world_to_cell(corners.min(axis=0)[None])[0]
+    hi = grid.world_to_cell(corners.max(axis=0)[None])[0]
+    r0, c0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
+    r1, c1 = min(int(hi[0]) + 1, grid.rows), min(int(hi[1]) + 1, grid.cols)
+    res = grid.resolution
+    xs = grid.origin_x + (np.arange(c0, c1) + 0.5) * res - T.x
+    ys = grid.origin_y + (np.arange(r0, r1) + 0.5) * res - T.y
+    c, s = math.cos(T.theta), math.sin(T.theta)
+    # source = R^T (p - t)
+    sx = (c * xs)[None, :] + (s * ys)[:, None]
+    sy = (-s * xs)[None, :] + (c * ys)[:, None]
+    col = np.floor((sx - src.origin_x) / src.resolution).astype(np.int64)
+    row = np.floor((sy - src.origin_y) / src.resolution).astype(np.int64)
+    inside = (row >= 0) & (row < src.rows) & (col >= 0) & (col < src.cols)
+    np.clip(row, 0, src.rows - 1, out=row)
+    np.clip(col, 0, src.cols - 1, out=col)
+    return (slice(r0, r1), slice(c0, c1)), row, col, inside
+
+
+def _fuse_layers(
+    maps: Sequence[LabelledMap], transforms: Sequence[Pose2], grid: GridSpec
+) -> SemanticLayers:
+    shape = grid.shape
+    n = len(maps)
+    platforms = sorted({p for m in maps for p in m.layers.platforms})
+    rule_names: list[str] = []
+    for m in maps:
+        for r in m.layers.rule_names:
+            if r not in rule_names:
+                rule_names.append(r)
+    occ = np.zeros((n, *shape), np.float32)
+    seen = np.zeros((n, *shape), bool)
+    t_lab = np.zeros((n, *shape), np.int64)
+    t_conf = np.zeros((n, *shape), np.float32)
+    rules = np.full((n, *shape), -1, np.int64)
+    nav_lab = {p: np.full((n, *shape), NAV_UNKNOWN, np.int64) for p in platforms}
+    nav_conf = {p: np.zeros((n, *shape), np.float32) for p in platforms}
+    for i, (m, T) in enumerate(zip(maps, transforms, strict=True)):
+        L = m.layers
+        win, r, c, inside = _source_cells(L.grid, grid, T)
+        ok = inside & L.observed[r, c]
+        seen[i][win] = ok
+        occ[i][win] = L.occupancy[r, c]
+        t_lab[i][win] = L.terrain[r, c]
+        t_conf[i][win] = L.terrain_confidence[r, c]
+        lut = np.array([rule_names.index(x) for x in L.rule_names] + [-1], np.int64)
+        rules[i][win] = lut[L.rule[r, c].astype(np.int64)]
+        for p in L.platforms:
+            nav_lab[p][i][win] = np.where(ok, L.navigable[p][r, c], NAV_UNKNOWN)
+            nav_conf[p][i][win] = L.navigable_confidence[p][r, c]
+    observed = seen.any(axis=0)
+    cnt = seen.sum(axis=0)
+    occupancy = np.where(observed, np.where(seen, occ, 0.0).sum(axis=0) / np.maximum(cnt, 1), 0.5)
+    terrain, tconf, tsrc = _vote(t_lab, t_conf, seen, None)
+    rule = np.take_along_axis(rules, np.maximum(tsrc, 0)[None], axis=0)[0]
+    rule = np.where(tsrc >= 0, rule, -1)
+    nav_out, navc_out = {}, {}
+    for p in platforms:
+        valid = nav_lab[p] != NAV_UNKNOWN
+        v, cf, _ = _vote(nav_lab[p], nav_conf[p], valid, NAV_NO)
+        anyv = valid.any(axis=0)
+        nav_out[p] = np.where(anyv, v, NAV_UNKNOWN).astype(np.int8)
+        navc_out[p] = np.where(anyv, cf, 0.0).astype(np.float32)
+    return SemanticLayers(
+        grid,
+        occupancy.astype(np.float32),
+        observed,
+        np.where(observed, terrain, 0).astype(np.uint8),
+        np.where(observed, tconf, 0.0).astype(np.float32),
+        nav_out,
+        navc_out,
+        rule.astype(np.int16),
+        tuple(rule_names),
+    )
+
+
+# --- the merge --------------------------------------------------------------------------
+
+
+def _normalise_classes(m: LabelledMap, index: int) -> LabelledMap:
+    """Maps may carry the class names their codes refer to (``provenance["object_classes"]``,
+    ``provenance["terrain_classes"]``); translate those codes to ours by name or refuse."""
+    prov = m.provenance
+    lms, layers = m.landmarks, m.layers
+    names = prov.get("object_classes")
+    if names is not None and list(names) != list(OBJECT_CLASSES[: len(names)]):
+        unknown = [n for n in names if n not in OBJECT_CLASSES]
+        if unknown:
+            raise MappingError(
+                f"map {index}: object class {unknown[0]!r} is not in this semslam's class table"
+            )
+        lut = np.array([OBJECT_CLASSES.index(n) for n in names], np.int64)
+        if lms.cls.size and int(lms.cls.max()) >= lut.size:
+            raise MappingError(f"map {index}: landmark class code beyond its own class table")
+        lms = MapLandmarks(
+            lms.ids,
+            lms.kind,
+            lut[lms.cls.astype(np.int64)],
+            lms.xy,
+            lms.xy2,
+            lms.radius,
+            lms.covariance,
+            lms.descriptor,
+            lms.has_descriptor,
+        )
+    tnames = prov.get("terrain_classes")
+    ours = [c.name for c in TERRAIN_CLASSES]
+    if tnames is not None and list(tnames) != ours[: len(tnames)]:
+        unknown = [n for n in tnames if n not in ours]
+        if unknown:
+            raise MappingError(
+                f"map {index}: terrain class {unknown[0]!r} is not in this semslam's class table"
+            )
+        tl = np.arange(256, dtype=np.int64)
+        tl[: len(tnames)] = [ours.index(n) for n in tnames]
+        layers = SemanticLayers(
+            layers.grid,
+            layers.occupancy,
+            layers.observed,
+            tl[layers.terrain.astype(np.int64)].astype(np.uint8),
+            layers.terrain_confidence,
+            layers.navigable,
+            layers.navigable_confidence,
+            layers.rule,
+            layers.rule_names,
+        )
+    if lms is m.landmarks and layers is m.layers:
+        return m
+    return LabelledMap(layers, lms, m.trajectory, m.pose_graph, m.frame, m.provenance)
+
+
+def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -> LabelledMap:
+    """Align and merge ``maps`` (any number >= 1) into the frame of ``maps[0]``.
+
+    Raises :class:`MappingError` when a map cannot be aligned consistently to the others.
+    """
+    cfg = config or MergeConfig()
+    if len(maps) == 0:
+        raise MappingError("merge needs at least one map")
+    ms = [_normalise_classes(m, i) for i, m in enumerate(maps)]
+    transforms: list[Pose2 | None] = [Pose2.identity()] + [None] * (len(ms) - 1)
+    stats: list[dict[str, Any]] = [{"matched_landmarks": 0, "rms": 0.0}] + [{} for _ in ms[1:]]
+    merged_lms = ms[0].landmarks
+    errors: dict[int, str] = {}
+    pending = list(range(1, len(ms)))
+    while pending:
+        best: tuple[int, Alignment] | None = None
+        for i in pending:
+            try:
+                al = align_maps(merged_lms, ms[i].landmarks, cfg)
+            except MappingError as err:
+                errors[i] = str(err)
+                continue
+            if best is None or al.matches.shape[0] > best[1].matches.shape[0]:
+                best = (i, al)
+        if best is None:
+            detail = "; ".join(f"map {i}: {errors[i]}" for i in pending)
+            raise MappingError(f"cannot merge: {detail}")
+        i, al = best
+        transforms[i] = al.target_from_source
+        merged_lms, matched = _fuse_landmarks(
+            merged_lms, transform_landmarks(ms[i].landmarks, al.target_from_source), cfg
+        )
+        stats[i] = {
+            "matched_landmarks": int(al.matches.shape[0]),
+            "fused_landmarks": matched,
+            "rms": al.rms,
+            "hypotheses": al.hypotheses,
+            "runner_up_inliers": al.runner_up_inliers,
+        }
+        pending.remove(i)
+    Ts = [t for t in transforms if t is not None]
+    res = cfg.resolution or min(m.grid.resolution for m in ms)
+    grid = _merged_grid(ms, Ts, res)
+    layers = _fuse_layers(ms, Ts, grid)
+    merged_lms = MapLandmarks(
+        np.arange(len(merged_lms), dtype=np.int64),
+        merged_lms.kind,
+        merged_lms.cls,
+        merged_lms.xy,
+        merged_lms.xy2,
+        merged_lms.radius,
+        merged_lms.covariance,
+        merged_lms.descriptor,
+        merged_lms.has_descriptor,
+    )
+    # pose graph: the union of every input's graph in the merged frame
+    poses, edges, meas, info = [], [], [], []
+    offset = 0
+    for m, T in zip(ms, Ts, strict=True):
+        pg = m.pose_graph
+        if pg.poses.shape[0]:
+            poses.append(compose_poses(T.as_array(), pg.poses))
+        edges.append(pg.edges + offset)
+        meas.append(pg.measurements)
+        info.append(pg.information)
+        offset += pg.poses.shape[0]
+    graph = PoseGraph(
+        np.concatenate(poses) if poses else np.zeros((0, 3)),
+        np.concatenate(edges),
+        np.concatenate(meas),
+        np.concatenate(info),
+    )
+    t0 = ms[0].trajectory
+    inputs: list[dict[str, Any]] = []
+    for k, (m, T) in enumerate(zip(ms, Ts, strict=True)):
+        sub = m.provenance.get("inputs") or [{"robot": "unknown", "run": None}]
+        for entry in sub:
+            e = dict(entry)
+            prior = Pose2.from_array(e.get("merged_from_input", [0.0, 0.0, 0.0]))
+            tot = T.compose(prior)
+            e["merged_from_input"] = [tot.x, tot.y, tot.theta]
+            e["input_index"] = k
+            e.update(stats[k])
+            inputs.append(e)
+    provenance = {
+        "inputs": inputs,
+        "merge": {
+            "reference_input": 0,
+            "frame": ms[0].frame,
+            "label_rule": "confidence-weighted vote; nav ties -> not navigable; "
+            "confidence = noisy-OR of supporters x winner weight share",
+            "landmark_rule": "information-weighted mean; class and radius from the lower-covariance input",
+            "trajectory": "the reference input's; every input's pose graph is in pose_graph",
+        },
+    }
+    return LabelledMap(layers, merged_lms, t0, graph, ms[0].frame, provenance)
+
+
+__all__ = [
+    "Alignment",
+    "MergeConfig",
+    "align_maps",
+    "features",
+    "merge_maps",
+    "transform_landmarks",
+]

@@ -1,0 +1,259 @@
+"""merge_maps / align_maps on synthetic ground + aerial park maps with known transforms."""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from mapping.errors import MappingError
+from mapping.merge import MergeConfig, align_maps, merge_maps
+from mapping.merge.merge import _vote
+from mapping.merge.synthetic import ParkWorld, park_world, random_pose, robot_map, truth_transform
+from mapping.merge.synthetic import map_pair as _map_pair
+from semslam.core.classes import OBJECT_CLASSES, object_code
+from semslam.core.labelled_map import NAV_NO, NAV_UNKNOWN, NAV_YES, LabelledMap
+from semslam.core.se2 import Pose2
+
+
+@functools.lru_cache(maxsize=32)
+def map_pair(
+    seed: int, overlap: float = 0.2, platforms: tuple[str, str] = ("ground", "aerial")
+) -> tuple[ParkWorld, LabelledMap, LabelledMap]:
+    return _map_pair(seed, overlap, platforms, resolution=0.2)
+
+
+def pose_error(truth: Pose2, estimate: Pose2) -> tuple[float, float]:
+    """Error (m, deg) of ``estimate`` as ``a_from_b``, measured at b's points (translation at
+    the origin of b's frame) and in heading."""
+    d = truth.inverse().compose(estimate)
+    return math.hypot(d.x, d.y), math.degrees(abs(d.theta))
+
+
+def worst_point_error(truth: Pose2, estimate: Pose2, m: LabelledMap) -> float:
+    """Largest displacement of any of ``m``'s landmarks between the two transforms."""
+    return float(
+        np.max(
+            np.linalg.norm(
+                truth.transform_points(m.landmarks.xy) - estimate.transform_points(m.landmarks.xy),
+                axis=1,
+            )
+        )
+    )
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
+def test_alignment_of_ground_and_aerial_maps_at_20_percent_overlap_is_within_5cm_and_half_a_degree(
+    seed: int,
+) -> None:
+    _, a, b = map_pair(seed, overlap=0.2, platforms=("ground", "aerial"))
+    truth = truth_transform(a, b)
+    al = align_maps(a.landmarks, b.landmarks)
+    dt, dr = pose_error(truth, al.target_from_source)
+    assert dt <= 0.05 and dr <= 0.5, (dt, dr)
+    # every landmark of b lands within 5 cm of where the true transform puts it
+    assert worst_point_error(truth, al.target_from_source, b) <= 0.05
+    assert al.matches.shape[0] >= 10
+
+
+@pytest.mark.parametrize("seed", [10, 11, 12])
+def test_merge_records_each_inputs_transform_in_the_provenance(seed: int) -> None:
+    _, a, b = map_pair(seed, overlap=0.3)
+    m = merge_maps([a, b])
+    inputs = m.provenance["inputs"]
+    assert [e["robot"] for e in inputs] == ["r1", "r2"]
+    assert inputs[0]["merged_from_input"] == [0.0, 0.0, 0.0]
+    est = Pose2.from_array(inputs[1]["merged_from_input"])
+    dt, dr = pose_error(truth_transform(a, b), est)
+    assert dt <= 0.05 and dr <= 0.5
+    assert inputs[1]["platform"] == "aerial" and inputs[1]["run"] == "synthetic-r2"
+
+
+def _nav_accuracy(
+    m: LabelledMap,
+    world: ParkWorld,
+    world_from_map: Pose2,
+    platform: str,
+    where: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> float:
+    X, Y = m.grid.cell_centres()
+    pts = world_from_map.transform_points(np.stack([X.ravel(), Y.ravel()], axis=1))
+    cells = world.grid.world_to_cell(pts)
+    ok = world.grid.contains(cells)
+    r = np.clip(cells[:, 0], 0, world.grid.rows - 1)
+    c = np.clip(cells[:, 1], 0, world.grid.cols - 1)
+    truth = world.navigable[platform][r, c].astype(np.int64)
+    nav = m.layers.navigable[platform].ravel().astype(np.int64)
+    sel = ok & (nav != NAV_UNKNOWN)
+    if where is not None:
+        sel &= where(pts)
+    return float(np.mean(nav[sel] == truth[sel]))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_merged_navigability_is_at_least_as_accurate_as_the_better_input(seed: int) -> None:
+    # at 10 cm: nearest-cell resampling of the rotated map costs less than the vote gains
+    world, a, b = _map_pair(seed, overlap=0.2, resolution=0.1)
+    m = merge_maps([a, b])
+    wa = Pose2.from_array(a.provenance["truth_map_from_world"]).inverse()
+    wb = Pose2.from_array(b.provenance["truth_map_from_world"]).inverse()
+    for platform in ("ground", "aerial"):
+        _check_accuracy(world, a, b, m, wa, wb, platform)
+
+
+def _check_accuracy(
+    world: ParkWorld,
+    a: LabelledMap,
+    b: LabelledMap,
+    m: LabelledMap,
+    wa: Pose2,
+    wb: Pose2,
+    platform: str,
+) -> None:
+    acc_a, acc_b = _nav_accuracy(a, world, wa, platform), _nav_accuracy(b, world, wb, platform)
+    assert _nav_accuracy(m, world, wa, platform) >= max(acc_a, acc_b)
+
+    def overlap(p: np.ndarray) -> np.ndarray:  # the windows share x in [32, 40]
+        return (p[:, 0] >= 32.5) & (p[:, 0] <= 39.5) & (p[:, 1] >= 0.5) & (p[:, 1] <= 39.5)
+
+    ov_a = _nav_accuracy(a, world, wa, platform, overlap)
+    ov_b = _nav_accuracy(b, world, wb, platform, overlap)
+    ov_m = _nav_accuracy(m, world, wa, platform, overlap)
+    assert ov_m >= max(ov_a, ov_b) + 0.03  # the vote fixes many single-map errors
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_three_robot_chain_merges_even_when_first_and_last_do_not_overlap(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    world = park_world(rng, width=104.0, trees=210, resolution=0.2)
+    windows = [(0.0, 0.0, 40.0, 40.0), (32.0, 0.0, 72.0, 40.0), (64.0, 0.0, 104.0, 40.0)]
+    platforms = ["ground", "aerial", "ground"]
+    maps = [
+        robot_map(world, rng, w, random_pose(rng), p, f"r{i}")
+        for i, (w, p) in enumerate(zip(windows, platforms, strict=True))
+    ]
+    # the third map is given second: it cannot align to the first alone
+    m = merge_maps([maps[0], maps[2], maps[1]])
+    by_robot = {
+        e["robot"]: Pose2.from_array(e["merged_from_input"]) for e in m.provenance["inputs"]
+    }
+    for k in (1, 2):
+        dt, dr = pose_error(truth_transform(maps[0], maps[k]), by_robot[f"r{k}"])
+        assert dt <= 0.05 and dr <= 0.5, (k, dt, dr)
+    # landmarks seen twice are fused once: fewer than the sum, more than any single map
+    assert (
+        max(len(x.landmarks) for x in maps) < len(m.landmarks) < sum(len(x.landmarks) for x in maps)
+    )
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_maps_of_different_places_are_refused(seed: int) -> None:
+    _, a, _ = map_pair(seed)
+    _, _, b = map_pair(seed + 100)
+    with pytest.raises(MappingError, match=r"ambiguous|no consistent|no class-consistent"):
+        merge_maps([a, b])
+
+
+def test_maps_without_enough_landmarks_are_refused() -> None:
+    _, a, b = map_pair(0)
+    keep = np.arange(2)
+    lm = b.landmarks
+    few = type(lm)(*(getattr(lm, k)[keep] for k in lm.__slots__))  # type: ignore[attr-defined]
+    b2 = LabelledMap(b.layers, few, b.trajectory, b.pose_graph, b.frame, b.provenance)
+    with pytest.raises(MappingError, match="cannot merge: map 1: cannot align"):
+        merge_maps([a, b2])
+
+
+def test_trees_never_match_walls_class_consistency_refuses_a_relabelled_map() -> None:
+    _, a, b = map_pair(3)
+    lm = b.landmarks
+    cls = np.where(lm.cls == object_code("tree"), object_code("bench"), lm.cls)
+    relabelled = type(lm)(
+        lm.ids,
+        lm.kind,
+        cls,
+        lm.xy,
+        lm.xy2,
+        lm.radius,
+        lm.covariance,
+        lm.descriptor,
+        lm.has_descriptor,
+    )
+    b2 = LabelledMap(b.layers, relabelled, b.trajectory, b.pose_graph, b.frame, b.provenance)
+    with pytest.raises(MappingError):
+        merge_maps([a, b2])
+
+
+def test_an_input_with_a_different_class_table_is_mapped_by_name() -> None:
+    _, a, b = map_pair(4)
+    names = list(reversed(OBJECT_CLASSES))
+    lm = b.landmarks
+    lut = np.array([names.index(n) for n in OBJECT_CLASSES])
+    theirs = type(lm)(
+        lm.ids,
+        lm.kind,
+        lut[lm.cls],
+        lm.xy,
+        lm.xy2,
+        lm.radius,
+        lm.covariance,
+        lm.descriptor,
+        lm.has_descriptor,
+    )
+    b2 = LabelledMap(
+        b.layers,
+        theirs,
+        b.trajectory,
+        b.pose_graph,
+        b.frame,
+        {**b.provenance, "object_classes": names},
+    )
+    m = merge_maps([a, b2])
+    dt, dr = pose_error(
+        truth_transform(a, b), Pose2.from_array(m.provenance["inputs"][1]["merged_from_input"])
+    )
+    assert dt <= 0.05 and dr <= 0.5
+    bad = LabelledMap(
+        b.layers,
+        lm,
+        b.trajectory,
+        b.pose_graph,
+        b.frame,
+        {**b.provenance, "object_classes": ["rock", *OBJECT_CLASSES]},
+    )
+    with pytest.raises(MappingError, match="object class 'rock'"):
+        merge_maps([a, bad])
+
+
+def test_merging_nothing_is_an_error_and_one_map_is_itself() -> None:
+    with pytest.raises(MappingError, match="at least one"):
+        merge_maps([])
+    _, a, _ = map_pair(0)
+    m = merge_maps([a])
+    assert np.array_equal(m.landmarks.xy, a.landmarks.xy)
+    assert m.provenance["inputs"][0]["merged_from_input"] == [0.0, 0.0, 0.0]
+
+
+def test_vote_rule_higher_confidence_wins_ties_go_to_not_navigable_agreement_is_noisy_or() -> None:
+    lab = np.array([[NAV_YES, NAV_YES, NAV_YES, NAV_NO], [NAV_NO, NAV_NO, NAV_YES, NAV_NO]])
+    conf = np.array([[0.9, 0.5, 0.6, 0.3], [0.6, 0.5, 0.5, 0.0]])
+    valid = np.array([[True, True, True, True], [True, True, True, False]])
+    label, c, src = _vote(lab, conf, valid, NAV_NO)
+    assert label.tolist() == [NAV_YES, NAV_NO, NAV_YES, NAV_NO]
+    assert c[0] == pytest.approx(0.9 * 0.9 / 1.5)  # conflict: lowered
+    assert c[2] == pytest.approx(1 - 0.4 * 0.5)  # agreement: noisy-OR
+    assert c[3] == pytest.approx(0.3)  # one voter: its own confidence
+    assert src.tolist() == [0, 1, 0, 0]
+
+
+def test_merge_is_deterministic_and_fast_enough_to_be_config_driven() -> None:
+    _, a, b = map_pair(5)
+    m1 = merge_maps([a, b], MergeConfig(seed=3))
+    m2 = merge_maps([a, b], MergeConfig(seed=3))
+    assert m1.provenance == m2.provenance
+    assert np.array_equal(m1.layers.navigable["ground"], m2.layers.navigable["ground"])
+    coarse = merge_maps([a, b], MergeConfig(resolution=0.25))
+    assert coarse.grid.resolution == 0.25

@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 
+from perception.config import SpikeConfig
 from perception.lidar import extract_landmarks
 from perception.lidar._scan import prepare
 from perception.lidar.spikes import detect_spikes
-from perception.config import SpikeConfig
 from semslam.core.observations import LandmarkKind
 from semslam.core.records import LidarScan
 from semslam.core.se2 import Pose2

@@ -15,12 +15,32 @@ from semslam.core.config import from_mapping, load_toml, to_toml
 
 
 @dataclass(frozen=True, slots=True)
+class LoopClosureConfig:
+    """Loop closure: candidates by place recognition (camera) or by proximity of the
+    estimated poses, verified by lidar scan matching, added as robust constraints."""
+
+    enabled: bool = True
+    #: a candidate keyframe must lie within this distance of the current estimate (m)
+    search_radius: float = 3.0
+    #: and at least this many keyframes back
+    min_separation: int = 40
+    #: after a verification attempt, wait this many keyframes before the next
+    cooldown: int = 5
+    #: a scan match with a smaller inlier fraction is rejected
+    min_score: float = 0.6
+    #: the scan match may move the guess at most this much (m, rad): larger is a false loop
+    max_correction: float = 1.5
+    max_correction_angle: float = 0.5
+
+
+@dataclass(frozen=True, slots=True)
 class PipelineConfig:
     #: comma-separated sensor streams to use; empty means every sensor the run has
     sensors: str = ""
     #: minimum motion between keyframes (m, rad): poses are added to the graph only then
     keyframe_distance: float = 0.2
     keyframe_angle: float = 0.2
+    loops: LoopClosureConfig = field(default_factory=LoopClosureConfig)
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,4 +65,11 @@ def dump_config(config: SemslamConfig) -> str:
     return to_toml(config)
 
 
-__all__ = ["PipelineConfig", "SemslamConfig", "dump_config", "from_mapping", "load_config"]
+__all__ = [
+    "LoopClosureConfig",
+    "PipelineConfig",
+    "SemslamConfig",
+    "dump_config",
+    "from_mapping",
+    "load_config",
+]

@@ -64,7 +64,9 @@ def map_from_run(
     layers = semantic_layers(run, result, cfg)
     timings = dict(result.timings)
     timings["layers"] = time.perf_counter() - t1
-    landmarks = map_landmarks(result.estimate, result.line_segments, result.radii, layers)
+    landmarks = map_landmarks(
+        result.estimate, result.line_segments, result.radii, layers, result.descriptors
+    )
     provenance = {
         "semslam_version": __version__,
         "inputs": [

@@ -22,7 +22,7 @@ from collections import defaultdict
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -44,9 +44,14 @@ from semslam.core.progress import ProgressFn, no_progress
 from semslam.core.records import LidarScan, Trajectory
 from semslam.core.run import Run
 from semslam.core.se2 import Pose2, between_poses
+from semslam.core.truth import GroundTruth
 from semslam.core.types import FloatArray, IntArray
 from semslam.evaluation import association_scores, nees
+from semslam.loops import LoopCloser
 from semslam.truth_ids import line_truth_ids, point_truth_ids
+
+if TYPE_CHECKING:
+    from semslam.camera_stage import CameraFusion
 
 log = logging.getLogger(__name__)
 
@@ -164,6 +169,8 @@ class PipelineResult:
     radii: dict[int, float]
     timings: dict[str, float]
     stats: dict[str, Any]
+    #: representative ORB descriptor per visual landmark id
+    descriptors: dict[int, Any] = field(default_factory=dict)
 
 
 def odometry_trajectory(run: Run) -> Trajectory | None:
@@ -225,6 +232,22 @@ def resolve_sensors(run: Run, requested: str) -> set[str]:
     return wanted
 
 
+@dataclass
+class _State:
+    """Everything one pipeline run accumulates (kept apart from the stage logic)."""
+
+    backend: Backend
+    associator: Associator | None
+    known: bool
+    truth: GroundTruth | None
+    scores: OnlineScores = field(default_factory=OnlineScores)
+    extents: LineExtent = field(default_factory=LineExtent)
+    radii: RadiusTracker = field(default_factory=RadiusTracker)
+    observations: list[ScanObservations] = field(default_factory=list)
+    camera: CameraFusion | None = None
+    loops: LoopCloser | None = None
+
+
 class Pipeline:
     """Runs one robot's recording through the whole stack (see the module docstring)."""
 
@@ -248,76 +271,56 @@ class Pipeline:
                 lidar.stamps, odom, cfg.pipeline.keyframe_distance, cfg.pipeline.keyframe_angle
             )
         known = cfg.association.mode == "known"
-        truth = run.truth
-        if known and truth is None:
+        if known and run.truth is None:
             raise UsageError("association = 'known' needs a run with ground truth identities")
         backend = self.make_backend()
         internal = backend.associates_internally
-        associator = None if (known or internal) else Associator(cfg.association, cfg.backend.noise)
-        scores = OnlineScores()
-        extents = LineExtent()
-        radii = RadiusTracker()
-        observations: list[ScanObservations] = []
+        st = _State(
+            backend,
+            None if (known or internal) else Associator(cfg.association, cfg.backend.noise),
+            known,
+            run.truth,
+        )
+        if "camera" in sensors and run.cameras:
+            from semslam.camera_stage import CameraFusion
+
+            st.camera = CameraFusion.for_run(run, cfg)
+        if cfg.pipeline.loops.enabled:
+            st.loops = LoopCloser(cfg.pipeline.loops, cfg.lidar)
         prev_scan: LidarScan | None = None
         n = kfs.scan_index.shape[0]
-        true_poses = truth.trajectory.interpolate(kfs.stamps) if truth is not None else None
+        true_poses = run.truth.trajectory.interpolate(kfs.stamps) if run.truth is not None else None
         for k in range(n):
             scan = lidar.scan(int(kfs.scan_index[k]))
             with timer.stage("odometry"):
-                meas = None
-                if k > 0:
-                    meas = self._increment(kfs, k, prev_scan, scan)
+                meas = None if k == 0 else self._increment(kfs, k, prev_scan, scan)
             with timer.stage("backend"):
                 pose_index = backend.add_pose(int(kfs.stamps[k]), meas)
             with timer.stage("lidar"):
                 obs = extract_landmarks(scan, cfg.lidar)
-            observations.append(obs)
+            st.observations.append(obs)
             true_pose = Pose2.from_array(true_poses[k]) if true_poses is not None else None
             with timer.stage("association"):
-                p_truth = l_truth = None
-                if truth is not None and true_pose is not None:
-                    p_truth = point_truth_ids(true_pose, obs.points, truth.landmarks)
-                    l_truth = line_truth_ids(true_pose, obs.lines, truth.landmarks)
-                if known:
-                    assert p_truth is not None and l_truth is not None
-                    self._add_known(backend, pose_index, obs, p_truth, l_truth, extents)
-                    radii.add(p_truth, obs.points)
-                    scores.point_labels.append(p_truth)
-                    scores.line_labels.append(l_truth)
-                elif internal:
-                    backend.add_point_sightings(
-                        pose_index, np.full(len(obs.points), -1), obs.points
-                    )
-                    backend.add_line_sightings(pose_index, np.full(len(obs.lines), -1), obs.lines)
-                else:
-                    assert associator is not None
-                    belief = backend.belief()
-                    sightings = associator.associate(belief, pose_index, obs)
-                    with timer.stage("backend"):
-                        for pose, ids, rows in sightings.point_groups():
-                            backend.add_point_sightings(pose, ids, rows)
-                            radii.add(ids, rows)
-                        for pose, ids, lrows in sightings.line_groups():
-                            backend.add_line_sightings(pose, ids, lrows)
-                            extents.add(pose, ids, lrows)
-                    scores.point_labels.append(associator.last_point_labels)
-                    scores.line_labels.append(associator.last_line_labels)
-                if p_truth is not None and l_truth is not None:
-                    scores.point_truth.append(p_truth)
-                    scores.line_truth.append(l_truth)
+                self._landmarks(st, pose_index, obs, true_pose)
+            if st.camera is not None:
+                with timer.stage("camera"):
+                    st.camera.process_until(backend, pose_index, int(kfs.stamps[k]))
             with timer.stage("backend"):
                 backend.update()
+            if st.loops is not None:
+                with timer.stage("loop_closure"):
+                    self._close_loops(st, pose_index, scan)
             if true_pose is not None and cfg.backend.name == "ekf":
                 b = backend.belief()
                 err = between_poses(true_pose.as_array(), b.pose)[0]
-                scores.nees.append(nees(err, b.pose_covariance))
+                st.scores.nees.append(nees(err, b.pose_covariance))
             prev_scan = scan
             self.progress(k + 1, n)
         with timer.stage("backend"):
             backend.finish()
             estimate = backend.estimate()
         trajectory = Trajectory(estimate.stamps, estimate.poses)
-        confirmed = associator.is_confirmed if associator is not None else None
+        assoc = st.associator
         stats: dict[str, Any] = {
             "keyframes": n,
             "scans": len(lidar),
@@ -327,20 +330,71 @@ class Pipeline:
             "sensors": sorted(sensors),
             **estimate.stats,
         }
-        if associator is not None:
-            stats["association_counts"] = associator.stats()
-        if truth is not None:
-            stats.update(scores.report(confirmed))
+        if assoc is not None:
+            stats["association_counts"] = assoc.stats()
+        if st.loops is not None:
+            stats.update(st.loops.stats())
+        if st.camera is not None:
+            stats.update(st.camera.stats())
+        if run.truth is not None:
+            stats.update(st.scores.report(assoc.is_confirmed if assoc is not None else None))
         return PipelineResult(
             estimate,
             trajectory,
             kfs,
-            observations,
-            extents.segments(estimate),
-            radii.medians(),
+            st.observations,
+            st.extents.segments(estimate),
+            st.radii.medians(),
             dict(timer.seconds),
             stats,
+            st.camera.descriptors() if st.camera is not None else {},
         )
+
+    def _landmarks(
+        self, st: _State, pose_index: int, obs: ScanObservations, true_pose: Pose2 | None
+    ) -> None:
+        """Associate one scan's observations and hand the sightings to the back-end."""
+        backend = st.backend
+        p_truth = l_truth = None
+        if st.truth is not None and true_pose is not None:
+            p_truth = point_truth_ids(true_pose, obs.points, st.truth.landmarks)
+            l_truth = line_truth_ids(true_pose, obs.lines, st.truth.landmarks)
+            st.scores.point_truth.append(p_truth)
+            st.scores.line_truth.append(l_truth)
+        if st.known:
+            assert p_truth is not None and l_truth is not None
+            self._add_known(backend, pose_index, obs, p_truth, l_truth, st.extents)
+            st.radii.add(p_truth, obs.points)
+            st.scores.point_labels.append(p_truth)
+            st.scores.line_labels.append(l_truth)
+        elif st.associator is None:  # the back-end associates (FastSLAM)
+            backend.add_point_sightings(pose_index, np.full(len(obs.points), -1), obs.points)
+            backend.add_line_sightings(pose_index, np.full(len(obs.lines), -1), obs.lines)
+        else:
+            sightings = st.associator.associate(backend.belief(), pose_index, obs)
+            for pose, ids, rows in sightings.point_groups():
+                backend.add_point_sightings(pose, ids, rows)
+                st.radii.add(ids, rows)
+            for pose, ids, lrows in sightings.line_groups():
+                backend.add_line_sightings(pose, ids, lrows)
+                st.extents.add(pose, ids, lrows)
+            st.scores.point_labels.append(st.associator.last_point_labels)
+            st.scores.line_labels.append(st.associator.last_line_labels)
+
+    def _close_loops(self, st: _State, pose_index: int, scan: LidarScan) -> None:
+        loops = st.loops
+        assert loops is not None
+        loops.add_keyframe(st.backend.belief().pose, scan)
+        candidates: list[int] = []
+        if st.camera is not None:
+            candidates = st.camera.loop_candidates(pose_index)
+        else:
+            j = loops.proximity_candidate(pose_index)
+            candidates = [] if j is None else [j]
+        for j in candidates[:1]:
+            if loops.try_close(st.backend, j, pose_index):
+                st.backend.update()
+                loops.refresh(st.backend.estimate().poses)
 
     def _increment(
         self, kfs: Keyframes, k: int, prev: LidarScan | None, scan: LidarScan

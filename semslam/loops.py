@@ -1,0 +1,93 @@
+"""Loop closure for the pipeline: find candidates, verify them with lidar scan matching,
+and hand verified constraints to the back-end with a robust kernel.
+
+Candidates come from place recognition (``perception.camera.LoopDetector``) when a
+camera is used, and otherwise from the proximity of the estimated poses. Either way the
+metric constraint is the scan match of the two keyframes' scans; a match that fails,
+scores low, or moves the guess further than the pose uncertainty allows is a false loop
+and is rejected.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mapping.backend import Backend
+from perception import match_scans
+from perception.config import LidarConfig
+from semslam.config import LoopClosureConfig
+from semslam.core.observations import RelativePoseMeasurement
+from semslam.core.records import LidarScan
+from semslam.core.se2 import Pose2, between_poses, wrap
+from semslam.core.types import FloatArray
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class LoopCloser:
+    config: LoopClosureConfig
+    lidar: LidarConfig
+    #: estimated pose of every keyframe (refreshed from the back-end after each closure)
+    poses: list[FloatArray] = field(default_factory=list)
+    scans: list[LidarScan] = field(default_factory=list)
+    accepted: list[tuple[int, int]] = field(default_factory=list)
+    rejected: int = 0
+    attempts: int = 0
+    _last_attempt: int = -(10**9)
+
+    def add_keyframe(self, pose: FloatArray, scan: LidarScan) -> None:
+        self.poses.append(np.asarray(pose, dtype=np.float64).copy())
+        self.scans.append(scan)
+
+    def proximity_candidate(self, k: int) -> int | None:
+        """The nearest keyframe at least ``min_separation`` back within the search radius."""
+        cfg = self.config
+        if k - self._last_attempt < cfg.cooldown or k < cfg.min_separation:
+            return None
+        old = np.asarray(self.poses[: k - cfg.min_separation + 1])
+        d = np.hypot(old[:, 0] - self.poses[k][0], old[:, 1] - self.poses[k][1])
+        j = int(np.argmin(d))
+        return j if d[j] <= cfg.search_radius else None
+
+    def try_close(self, backend: Backend, j: int, k: int) -> bool:
+        """Verify keyframes ``j`` (old) and ``k`` (new) by scan matching; add on success."""
+        cfg = self.config
+        self._last_attempt = k
+        self.attempts += 1
+        guess = Pose2.from_array(between_poses(self.poses[j], self.poses[k])[0])
+        m = match_scans(self.scans[j], self.scans[k], guess, self.lidar)
+        correction = guess.between(m.a_from_b)
+        ok = (
+            m.converged
+            and m.score >= cfg.min_score
+            and np.hypot(correction.x, correction.y) <= cfg.max_correction
+            and abs(wrap(correction.theta)) <= cfg.max_correction_angle
+        )
+        if not ok:
+            self.rejected += 1
+            return False
+        backend.add_relative(
+            j,
+            k,
+            RelativePoseMeasurement(m.stamp_a, m.stamp_b, m.a_from_b, m.covariance, m.score),
+            robust=True,
+        )
+        self.accepted.append((j, k))
+        log.info("loop closed: keyframe %d ~ %d (score %.2f)", k, j, m.score)
+        return True
+
+    def refresh(self, poses: FloatArray) -> None:
+        """Replace the stored keyframe poses by the back-end's current estimate."""
+        for i in range(min(len(self.poses), poses.shape[0])):
+            self.poses[i] = poses[i].copy()
+
+    def stats(self) -> dict[str, int]:
+        return {
+            "loop_attempts": self.attempts,
+            "loops_accepted": len(self.accepted),
+            "loops_rejected": self.rejected,
+        }

@@ -366,7 +366,7 @@ def _fuse_landmarks(
     base: MapLandmarks, new: MapLandmarks, cfg: MergeConfig
 ) -> tuple[MapLandmarks, int]:
     """Fuse ``new`` (already in ``base``'s frame) into ``base``; returns (fused, matched)."""
-    b = {k: np.array(getattr(base, k)) for k in MapLandmarks.__slots__}  # type: ignore[attr-defined]
+    b = {k: np.array(getattr(base, k)) for k in MapLandmarks.__slots__}
     bgrp = _CLASS_GROUP[np.clip(base.cls.astype(np.int64), 0, len(OBJECT_CLASSES) - 1)]
     ngrp = _CLASS_GROUP[np.clip(new.cls.astype(np.int64), 0, len(OBJECT_CLASSES) - 1)]
     used = np.zeros(len(new), bool)
@@ -420,9 +420,9 @@ def _fuse_landmarks(
             taken[bi] = used[ni] = True
             matched += 1
             break
-    fused = MapLandmarks(*(b[k] for k in MapLandmarks.__slots__))  # type: ignore[attr-defined]
+    fused = MapLandmarks(*(b[k] for k in MapLandmarks.__slots__))
     rest = np.flatnonzero(~used)
-    extra = MapLandmarks(*(getattr(new, k)[rest] for k in MapLandmarks.__slots__))  # type: ignore[attr-defined]
+    extra = MapLandmarks(*(getattr(new, k)[rest] for k in MapLandmarks.__slots__))
     return _concat([fused, extra]), matched
 
 
@@ -512,9 +512,9 @@ def _fuse_layers(
     platforms = sorted({p for m in maps for p in m.layers.platforms})
     rule_names: list[str] = []
     for m in maps:
-        for r in m.layers.rule_names:
-            if r not in rule_names:
-                rule_names.append(r)
+        for name in m.layers.rule_names:
+            if name not in rule_names:
+                rule_names.append(name)
     occ = np.zeros((n, *shape), np.float32)
     seen = np.zeros((n, *shape), bool)
     t_lab = np.zeros((n, *shape), np.int64)
@@ -535,7 +535,7 @@ def _fuse_layers(
         for p in L.platforms:
             nav_lab[p][i][win] = np.where(ok, L.navigable[p][r, c], NAV_UNKNOWN)
             nav_conf[p][i][win] = L.navigable_confidence[p][r, c]
-    observed = seen.any(axis=0)
+    observed: NDArray[np.bool_] = np.asarray(seen.any(axis=0), dtype=bool)
     cnt = seen.sum(axis=0)
     occupancy = np.where(observed, np.where(seen, occ, 0.0).sum(axis=0) / np.maximum(cnt, 1), 0.5)
     terrain, tconf, tsrc = _vote(t_lab, t_conf, seen, None)

@@ -715,32 +715,41 @@ def read_regions_geojson(path: str | Path) -> list[Region]:
     return out
 
 
-def _coerce_regions(regions: Sequence[Region | Mapping[str, Any]] | None) -> list[Region]:
+def _coerce_regions(regions: Sequence[Any] | None) -> list[Region]:
+    """Regions as :class:`Region`, mappings or any object with ``polygon`` (or ``exterior``),
+    ``terrain``, ``navigable`` and optionally ``rule``, ``holes``, ``confidence``, ``id``
+    attributes (e.g. ``mapping.layers.regions.Region``)."""
     if regions is None:
         return []
     out = []
     for i, r in enumerate(regions):
         if isinstance(r, Region):
             out.append(r)
-        elif isinstance(r, Mapping):
-            try:
-                out.append(
-                    Region(
-                        np.asarray(r["exterior"]),
-                        int(r["terrain"]),
-                        dict(r.get("navigable", {})),
-                        str(r.get("rule", "")),
-                        float(r.get("confidence", 1.0)),
-                        tuple(np.asarray(h) for h in r.get("holes", ())),
-                        int(r.get("id", i)),
-                    )
-                )
-            except (KeyError, TypeError, ValueError) as err:
-                raise MapFormatError(f"regions[{i}]: {err}") from err
+            continue
+        get: Callable[[str, Any], Any]
+        if isinstance(r, Mapping):
+            get = r.get
         else:
-            raise MapFormatError(
-                f"regions[{i}]: expected a Region or a mapping, got {type(r).__name__}"
+            get = lambda k, d, r=r: getattr(r, k, d)  # noqa: E731
+        ring = get("exterior", None)
+        if ring is None:
+            ring = get("polygon", None)
+        try:
+            if ring is None or get("terrain", None) is None:
+                raise KeyError("needs 'exterior' (or 'polygon') and 'terrain'")
+            out.append(
+                Region(
+                    np.asarray(ring, dtype=np.float64),
+                    int(get("terrain", 0)),
+                    dict(get("navigable", {}) or {}),
+                    str(get("rule", "") or ""),
+                    float(get("confidence", 1.0)),
+                    tuple(np.asarray(h, dtype=np.float64) for h in (get("holes", ()) or ())),
+                    int(get("id", i)),
+                )
             )
+        except (KeyError, TypeError, ValueError, SemslamError) as err:
+            raise MapFormatError(f"regions[{i}]: {err}") from err
     return out
 
 

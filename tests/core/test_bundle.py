@@ -619,3 +619,24 @@ def test_copy_of_a_bundle_loads_elsewhere(tmp_path: Path) -> None:
     out = B.save_map(m, tmp_path / "m")
     shutil.copytree(out, tmp_path / "copy")
     assert_maps_equal(m, B.load_map(tmp_path / "copy"))
+
+
+def test_save_map_accepts_region_objects_with_polygon_attributes(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    ring = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+    hole = ring * 0.25 + 0.5
+    reg = SimpleNamespace(
+        polygon=ring,
+        holes=(hole,),
+        terrain=5,
+        navigable={"ground": NAV_NO},
+        rule="gravel",
+        area=4.0,
+    )
+    out = B.save_map(small_map(0), tmp_path / "m", regions=[reg])
+    (back,) = B.read_regions_geojson(out / "regions.geojson")
+    assert np.array_equal(back.exterior, ring) and np.array_equal(back.holes[0], hole)
+    assert (back.terrain, dict(back.navigable), back.rule) == (5, {"ground": NAV_NO}, "gravel")
+    with pytest.raises(MapFormatError, match=r"regions\[0\]"):
+        B.save_map(small_map(0), tmp_path / "n", regions=[SimpleNamespace(terrain=1)])

@@ -424,7 +424,8 @@ def _check_rule_consistency(
                         "contradiction: no terrain class satisfies its class conditions",
                     )
         for cue, cs in by_cue.items():
-            why = _interval_contradiction(cs)
+            # a single bound that cannot hold (e.g. step > inf) just disables the rule
+            why = _interval_contradiction(cs) if len(cs) > 1 else None
             if why:
                 raise _err(source, cs[-1][0].line, rule.name, f"contradiction on {cue}: {why}")
 

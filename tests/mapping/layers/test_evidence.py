@@ -1,0 +1,86 @@
+"""Cue fusion: image cues, landmarks, distances."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapping.config import LayersConfig
+from mapping.layers import OccupancyGrid, build_cues, fuse_image_cues, obstacle_distance
+from semslam.core.classes import TERRAIN_CLASSES, class_code
+from semslam.core.cues import CellCues, ImageCues
+from semslam.core.errors import ShapeError
+from semslam.core.grid import GridSpec
+from semslam.core.labelled_map import MapLandmarks
+from semslam.core.observations import LandmarkKind
+
+
+def test_image_cues_are_fused_per_cell_and_uniform_where_none_fell() -> None:
+    grid = GridSpec(0.5, 0.0, 0.0, 2, 2)
+    rng = np.random.default_rng(0)
+    n = 40
+    xy = np.column_stack([rng.uniform(0, 0.5, n), rng.uniform(0, 0.5, n)])  # cell (0, 0)
+    lik = np.full((n, 12), 0.05, np.float32)
+    lik[: n // 2 + 5, class_code("grass")] = 0.6
+    lik[n // 2 + 5 :, class_code("sand")] = 0.6
+    prob, ev = fuse_image_cues(grid, [ImageCues(xy, lik)])
+    assert prob[:, 0, 0].argmax() == class_code("grass")
+    assert ev[0, 0] == n and ev[1, 1] == 0
+    assert np.allclose(prob[:, 1, 1], 1 / 12)
+    assert np.allclose(prob.sum(axis=0), 1.0, atol=1e-5)
+
+
+def test_colour_features_map_each_class_colour_to_its_class() -> None:
+    rgb = np.array([c.colour for c in TERRAIN_CLASSES[1:]], np.float64)
+    ic = ImageCues.from_colour(np.zeros((len(rgb), 2)), rgb)
+    assert np.array_equal(ic.likelihood.argmax(axis=1), np.arange(1, 12))
+
+
+def test_image_cues_reject_wrong_shapes_and_negative_likelihoods() -> None:
+    with pytest.raises(ShapeError, match="likelihood"):
+        ImageCues(np.zeros((3, 2)), np.ones((3, 5)))
+    with pytest.raises(ShapeError, match="non-negative"):
+        ImageCues(np.zeros((1, 2)), -np.ones((1, 12)))
+    grid = GridSpec(0.1, 0, 0, 2, 2)
+    with pytest.raises(ShapeError, match="unknown cue"):
+        CellCues(
+            grid,
+            np.full((12, 2, 2), 1 / 12),
+            {"p_occupied": np.zeros((2, 2)), "wetness": np.zeros((2, 2))},
+        )
+
+
+def test_obstacle_distance_is_exact_for_circles_and_segments() -> None:
+    grid = GridSpec(0.1, 0.0, 0.0, 40, 40)
+    d, inside = obstacle_distance(grid, [[2.0, 2.0, 0.5]], [[0.0, 3.55, 4.0, 3.55]], 0.1, reach=10)
+    X, Y = grid.cell_centres()
+    expect = np.minimum(
+        np.maximum(np.hypot(X - 2, Y - 2) - 0.5, 0), np.maximum(np.abs(Y - 3.55) - 0.05, 0)
+    )
+    assert np.allclose(d, expect, atol=1e-5)
+    assert inside[20, 20] and not inside[0, 0]
+
+
+def test_landmarks_become_obstacles_with_exact_clearance_and_their_heights() -> None:
+    grid = GridSpec(0.1, 0.0, 0.0, 40, 40)
+    occ = OccupancyGrid(grid, np.full(grid.shape, -2.0, np.float32), np.ones(grid.shape, bool))
+    lm = MapLandmarks(
+        ids=[0, 1],
+        kind=[LandmarkKind.CYLINDER, LandmarkKind.LINE],
+        cls=[2, 1],
+        xy=[[2.0, 2.0], [0.5, 3.52]],
+        xy2=[[2.0, 2.0], [3.5, 3.52]],
+        radius=[0.3, 0.0],
+        covariance=np.zeros((2, 2, 2)),
+        descriptor=np.zeros((2, 32), np.uint8),
+        has_descriptor=[False, False],
+    )
+    cues = build_cues(occ, LayersConfig(), landmarks=lm, landmark_heights=[12.0, 2.5])
+    X, Y = grid.cell_centres()
+    near = (np.hypot(X - 2, Y - 2) < 0.9) & (Y < 2.6)
+    exact = np.maximum(np.hypot(X - 2, Y - 2) - 0.3, 0)
+    assert np.allclose(cues.cue("distance_to_obstacle")[near], exact[near], atol=1e-5)
+    assert cues.cue("p_occupied")[20, 20] >= 0.95
+    assert cues.cue("obstacle_height")[20, 20] == 12.0
+    assert cues.cue("obstacle_height")[35, 20] == 2.5
+    assert cues.cue("obstacle_height")[5, 5] == 0.0

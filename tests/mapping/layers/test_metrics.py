@@ -1,0 +1,72 @@
+"""Label metrics against truth on other grids."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapping.layers import (
+    assemble_layers,
+    cues_from_truth,
+    false_navigable_rate,
+    navigable_accuracy,
+    resample_to,
+    terrain_miou,
+)
+from perception.regions import classify
+from semslam.core.grid import GridSpec
+from semslam.core.labelled_map import SemanticLayers
+from tests.mapping.layers import toyworld as tw
+
+
+def _truth_layers(seed: int) -> tuple[tw.ToyWorld, SemanticLayers]:
+    w = tw.make_world(seed)
+    cues = cues_from_truth(w.grid, w.terrain, w.distance, w.height)
+    return w, assemble_layers(cues, classify(cues))
+
+
+def test_resampling_a_finer_truth_takes_the_cell_under_each_centre() -> None:
+    fine = GridSpec(0.05, 0.0, 0.0, 4, 4)
+    coarse = GridSpec(0.1, 0.0, 0.0, 3, 3)
+    r = np.arange(16).reshape(4, 4)
+    out, inside = resample_to(coarse, fine, r)
+    assert out[0, 0] == r[1, 1] and out[1, 1] == r[3, 3]
+    assert inside[:2, :2].all() and not inside[2].any() and not inside[:, 2].any()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_perfect_layers_score_perfectly_even_against_a_finer_truth_grid(seed: int) -> None:
+    w, layers = _truth_layers(seed)
+    assert navigable_accuracy(layers, w.grid, w.truth_nav) == {"aerial": 1.0, "ground": 1.0}
+    assert false_navigable_rate(layers, w.grid, w.truth_nav) == {"aerial": 0.0, "ground": 0.0}
+    assert terrain_miou(layers, w.grid, w.terrain) == 1.0
+    # truth at twice the resolution: nearest-neighbour resampling loses nothing here
+    fine = GridSpec(
+        w.grid.resolution / 2, w.grid.origin_x, w.grid.origin_y, w.grid.rows * 2, w.grid.cols * 2
+    )
+    up = {k: np.repeat(np.repeat(v, 2, 0), 2, 1) for k, v in w.truth_nav.items()}
+    assert navigable_accuracy(layers, fine, up) == {"aerial": 1.0, "ground": 1.0}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_flipped_cells_lower_accuracy_by_their_fraction(seed: int) -> None:
+    w, layers = _truth_layers(seed)
+    rng = np.random.default_rng(seed)
+    nav = np.array(layers.navigable["ground"])
+    flip = np.flatnonzero((nav == 0).ravel())
+    flip = rng.choice(flip, 500, replace=False)
+    nav.ravel()[flip] = 1
+    bad = SemanticLayers(
+        layers.grid,
+        layers.occupancy,
+        layers.observed,
+        layers.terrain,
+        layers.terrain_confidence,
+        {"ground": nav, "aerial": layers.navigable["aerial"]},
+        dict(layers.navigable_confidence),
+        layers.rule,
+        layers.rule_names,
+    )
+    n = layers.observed.sum()
+    assert navigable_accuracy(bad, w.grid, w.truth_nav)["ground"] == pytest.approx(1 - 500 / n)
+    assert false_navigable_rate(bad, w.grid, w.truth_nav)["ground"] == pytest.approx(500 / n)

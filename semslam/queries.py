@@ -488,13 +488,14 @@ class MapQuery:
         """Flat cell indices (0 where outside) and the inside mask of ``N`` points."""
         p = _as_points(xy)
         g = self._grid
-        col = np.floor((p[:, 0] - g.origin_x) * self._inv_res)
-        row = np.floor((p[:, 1] - g.origin_y) * self._inv_res)
+        cx = (p[:, 0] - g.origin_x) * self._inv_res
+        cy = (p[:, 1] - g.origin_y) * self._inv_res
         with np.errstate(invalid="ignore"):
-            inside = (col >= 0) & (col < g.cols) & (row >= 0) & (row < g.rows)
-        flat = row * g.cols + col
-        flat[~inside] = 0
-        return flat.astype(np.intp), inside
+            # NaN fails every comparison; truncation equals floor for the inside points
+            inside = (cx >= 0) & (cx < g.cols) & (cy >= 0) & (cy < g.rows)
+            flat = cy.astype(np.intp) * g.cols + cx.astype(np.intp)
+        flat *= inside
+        return flat, inside
 
     def _check_platform(self, platform: str) -> None:
         if platform not in self.map.layers.navigable:

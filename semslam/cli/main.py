@@ -25,6 +25,8 @@ COMMANDS: tuple[str, ...] = (
     "eval_cmd",
     "query_cmd",
     "plot_cmd",
+    "export_cmd",
+    "merge_cmd",
     "config_cmd",
 )
 

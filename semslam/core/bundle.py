@@ -75,6 +75,7 @@ __all__ = [
     "save_map",
     "trinary_from_layers",
     "write_g2o",
+    "write_keepout",
     "write_landmarks_geojson",
     "write_nav2",
     "write_pgm",
@@ -265,6 +266,21 @@ def write_nav2(folder: str | Path, layers: SemanticLayers, stem: str = "map") ->
     d = Path(folder)
     img = _image_from_cells(trinary_from_layers(layers))
     atomic_write_bytes(d / f"{stem}.pgm", _pgm_bytes(img, "semslam occupancy"))
+    atomic_write_text(d / f"{stem}.yaml", _nav2_yaml_text(f"{stem}.pgm", layers.grid))
+    return d / f"{stem}.yaml", d / f"{stem}.pgm"
+
+
+def write_keepout(folder: str | Path, layers: SemanticLayers, platform: str) -> tuple[Path, Path]:
+    """Write ``keepout_<platform>.yaml`` + ``.pgm``: a nav2 costmap-filter keepout mask
+    (not navigable -> 100 keep out, navigable -> 0, unknown -> -1), atomically."""
+    if platform not in layers.navigable:
+        raise MapFormatError(f"no navigability layer for platform {platform!r}")
+    if not _PLATFORM_RE.match(platform):
+        raise MapFormatError(f"platform name {platform!r} is not usable in a file name")
+    d = Path(folder)
+    stem = f"keepout_{platform}"
+    img = _image_from_cells(_keepout_cells(layers.navigable[platform]))
+    atomic_write_bytes(d / f"{stem}.pgm", _pgm_bytes(img, f"semslam keepout {platform}"))
     atomic_write_text(d / f"{stem}.yaml", _nav2_yaml_text(f"{stem}.pgm", layers.grid))
     return d / f"{stem}.yaml", d / f"{stem}.pgm"
 
@@ -726,11 +742,13 @@ def _coerce_regions(regions: Sequence[Any] | None) -> list[Region]:
         if isinstance(r, Region):
             out.append(r)
             continue
-        get: Callable[[str, Any], Any]
-        if isinstance(r, Mapping):
-            get = r.get
-        else:
-            get = lambda k, d, r=r: getattr(r, k, d)  # noqa: E731
+        src: Any = r
+
+        def get(key: str, default: Any, src: Any = src) -> Any:
+            if isinstance(src, Mapping):
+                return src.get(key, default)
+            return getattr(src, key, default)
+
         ring = get("exterior", None)
         if ring is None:
             ring = get("polygon", None)
@@ -875,7 +893,7 @@ def _manifest(m: LabelledMap, regions: int, platforms: Sequence[str]) -> dict[st
 def save_map(
     map: LabelledMap,
     path: str | Path,
-    regions: Sequence[Region | Mapping[str, Any]] | None = None,
+    regions: Sequence[Any] | None = None,
 ) -> Path:
     """Write the bundle folder atomically and return its path.
 

@@ -1,0 +1,110 @@
+"""``semslam export``: a map bundle (or a run's ground truth) in another tool's format."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from semslam.core.errors import FormatError, UsageError
+
+NAME = "export"
+HELP = "export a map bundle as nav2, GeoJSON, TUM, g2o or PLY (or a run's true trajectory)"
+DESCRIPTION = """Write one member of a map bundle in another tool's format.
+
+  nav2     --out FOLDER: map.yaml + map.pgm (map_server, trinary) and one costmap-filter
+           keepout mask (keepout_<platform>.yaml/.pgm) per platform profile
+  geojson  --out FILE: landmarks as a FeatureCollection (--regions: the region polygons)
+  tum      --out FILE: the trajectory, 'timestamp tx ty tz qx qy qz qw' (evo reads it)
+  g2o      --out FILE: the pose graph, VERTEX_SE2 / EDGE_SE2
+  ply      --out FILE: occupied cells and landmarks as a point cloud (open3d)
+
+With --truth, INPUT is a synthetic run folder and --format tum writes its ground-truth
+trajectory. Outputs are written atomically: an error never leaves half a file.
+
+Examples:
+  semslam export maps/park --format nav2 --out nav2/park
+  semslam export maps/park --format tum --out park.tum
+  semslam export runs/park --truth --format tum --out park-truth.tum
+  evo_ape tum park-truth.tum park.tum --align
+"""
+
+FORMATS = ("nav2", "geojson", "tum", "g2o", "ply")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", metavar="INPUT", help="map bundle folder (or a run with --truth)")
+    parser.add_argument("--format", required=True, choices=FORMATS, help="output format")
+    parser.add_argument("--out", required=True, metavar="PATH", help="file (or folder for nav2)")
+    parser.add_argument(
+        "--truth", action="store_true", help="INPUT is a synthetic run: export its true trajectory"
+    )
+    parser.add_argument(
+        "--regions", action="store_true", help="geojson: the regions instead of the landmarks"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        return _run(args)
+    except OSError as err:
+        raise FormatError(f"cannot read or write: {err}") from err
+
+
+def _run(args: argparse.Namespace) -> int:
+    from semslam.core import bundle
+
+    out = Path(args.out)
+    if args.regions and args.format != "geojson":
+        raise UsageError("--regions goes with --format geojson")
+    if args.truth:
+        if args.format != "tum":
+            raise UsageError(f"--truth exports a trajectory: use --format tum, not {args.format}")
+        from semslam.core.run import load_run
+
+        r = load_run(args.input)
+        if r.truth is None:
+            from semslam.core.errors import RunFormatError
+
+            raise RunFormatError(f"{args.input}: the run has no ground truth")
+        t = r.truth.trajectory
+        bundle.write_tum(out, t.poses, t.stamps)
+        _say(args, f"wrote {len(t)} true poses to {out}")
+        return 0
+    root = Path(args.input)
+    m = bundle.load_map(root)
+    if args.format == "nav2":
+        from semslam.core.atomic import atomic_directory
+
+        if out.exists() and not out.is_dir():
+            raise UsageError(f"--out {out}: nav2 writes a folder, and this is a file")
+        with atomic_directory(out) as tmp:
+            bundle.write_nav2(tmp, m.layers, "map")
+            for p in m.layers.platforms:
+                bundle.write_keepout(tmp, m.layers, p)
+        _say(args, f"wrote {out}/map.yaml and {len(m.layers.platforms)} keepout masks")
+    elif args.format == "geojson":
+        if args.regions:
+            regions = bundle.read_regions_geojson(root / bundle.REGIONS)
+            bundle.write_regions_geojson(out, regions, m.frame)
+            _say(args, f"wrote {len(regions)} regions to {out}")
+        else:
+            bundle.write_landmarks_geojson(out, m.landmarks, m.frame)
+            _say(args, f"wrote {len(m.landmarks)} landmarks to {out}")
+    elif args.format == "tum":
+        bundle.write_tum(out, m.trajectory.poses, m.trajectory.stamps)
+        _say(args, f"wrote {len(m.trajectory)} poses to {out}")
+    elif args.format == "g2o":
+        bundle.write_g2o(out, m.pose_graph)
+        _say(args, f"wrote {m.pose_graph.poses.shape[0]} vertices to {out}")
+    else:
+        from mapping.export import write_map_ply
+
+        write_map_ply(m, out)
+        _say(args, f"wrote {out}")
+    return 0
+
+
+def _say(args: argparse.Namespace, text: str) -> None:
+    if not args.quiet:
+        print(text, file=sys.stderr)

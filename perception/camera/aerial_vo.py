@@ -264,10 +264,10 @@ class Orthomosaic:
             return 0
         world = world_from_robot.transform_points(ground)
         g = self.grid
-        c0 = max(0, int(math.floor((world[:, 0].min() - g.origin_x) / g.resolution)))
-        c1 = min(g.cols, int(math.ceil((world[:, 0].max() - g.origin_x) / g.resolution)) + 1)
-        r0 = max(0, int(math.floor((world[:, 1].min() - g.origin_y) / g.resolution)))
-        r1 = min(g.rows, int(math.ceil((world[:, 1].max() - g.origin_y) / g.resolution)) + 1)
+        c0 = max(0, math.floor((world[:, 0].min() - g.origin_x) / g.resolution))
+        c1 = min(g.cols, math.ceil((world[:, 0].max() - g.origin_x) / g.resolution) + 1)
+        r0 = max(0, math.floor((world[:, 1].min() - g.origin_y) / g.resolution))
+        r1 = min(g.rows, math.ceil((world[:, 1].max() - g.origin_y) / g.resolution) + 1)
         if c0 >= c1 or r0 >= r1:
             return 0
         # cell (j, i) of the window -> pixel: a homography through the ground plane
@@ -284,7 +284,7 @@ class Orthomosaic:
         ground_to_cam[:, 2] += cam_from_robot[:3, 3]
         pixel_from_cell = camera.K @ ground_to_cam @ robot_from_world @ world_from_cell
         if np.any(camera.distortion != 0):
-            img = cv2.undistort(img, camera.K, camera.distortion)
+            img = np.asarray(cv2.undistort(img, camera.K, camera.distortion), np.uint8)
         size = (c1 - c0, r1 - r0)
         flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
         sampled = cv2.warpPerspective(img, pixel_from_cell, size, flags=flags)

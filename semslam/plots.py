@@ -29,11 +29,18 @@ from semslam.core.errors import SemslamError
 from semslam.core.labelled_map import NAV_NO, NAV_UNKNOWN, NAV_YES, LabelledMap
 from semslam.core.observations import LandmarkKind
 from semslam.core.records import Trajectory
-from semslam.core.se2 import wrap_angle
+from semslam.core.se2 import Pose2, wrap_angle
 from semslam.core.truth import GroundTruth
 from semslam.core.types import FloatArray, IntArray
 
-__all__ = ["PlotError", "TrajectoryErrors", "plot_errors", "plot_map", "trajectory_errors"]
+__all__ = [
+    "PlotError",
+    "TrajectoryErrors",
+    "plot_errors",
+    "plot_map",
+    "trajectory_errors",
+    "truth_from_map",
+]
 
 #: occupancy probability above which a cell is drawn as an obstacle
 OCCUPIED = 0.65
@@ -74,12 +81,21 @@ class TrajectoryErrors:
         }
 
 
-def trajectory_errors(estimate: Trajectory, truth: Trajectory) -> TrajectoryErrors:
+ALIGNMENTS = ("se2", "none")
+
+
+def trajectory_errors(
+    estimate: Trajectory, truth: Trajectory, align: str = "se2"
+) -> TrajectoryErrors:
     """Compare ``estimate`` with ``truth`` interpolated at the estimate's stamps.
 
-    Stamps outside the truth's time span are left out (no extrapolation). No spatial
-    alignment is applied: both must be in the same frame (the map's).
+    Stamps outside the truth's time span are left out (no extrapolation). With
+    ``align="se2"`` the estimate is first moved by the least-squares SE(2) transform onto
+    the truth (as ``semslam eval``'s ATE: a map's frame starts at the robot's first pose,
+    the truth is in the world frame); ``align="none"`` compares them as they are.
     """
+    if align not in ALIGNMENTS:
+        raise PlotError(f"align must be one of {ALIGNMENTS}, got {align!r}")
     if len(estimate) == 0:
         raise PlotError("the map has no trajectory to compare")
     if len(truth) == 0:
@@ -92,11 +108,27 @@ def trajectory_errors(estimate: Trajectory, truth: Trajectory) -> TrajectoryErro
             f"truth {truth.stamps[0]}..{truth.stamps[-1]} ns)"
         )
     stamps = estimate.stamps[keep]
-    est = estimate.poses[keep]
+    est = estimate.poses[keep].copy()
     ref = truth.interpolate(stamps)
+    if align == "se2":
+        t_from_e = truth_from_map(estimate, truth)
+        est[:, :2] = t_from_e.transform_points(est[:, :2])
+        est[:, 2] = wrap_angle(est[:, 2] + t_from_e.theta)
     pos = np.hypot(est[:, 0] - ref[:, 0], est[:, 1] - ref[:, 1])
     head = wrap_angle(est[:, 2] - ref[:, 2])
     return TrajectoryErrors(stamps, (stamps - stamps[0]) / 1e9, pos, np.asarray(head))
+
+
+def truth_from_map(estimate: Trajectory, truth: Trajectory) -> Pose2:
+    """The least-squares SE(2) transform of the estimated positions onto the true ones
+    (truth interpolated at the estimate's stamps within the truth's time span)."""
+    from semslam.evaluation import align_se2
+
+    keep = (estimate.stamps >= truth.stamps[0]) & (estimate.stamps <= truth.stamps[-1])
+    if not keep.any() or len(truth) == 0:
+        return Pose2.identity()
+    ref = truth.interpolate(estimate.stamps[keep])
+    return align_se2(estimate.poses[keep, :2], ref[:, :2])
 
 
 # --- rendering helpers ------------------------------------------------------------------------
@@ -259,12 +291,15 @@ def _draw_landmarks(ax: Any, m: LabelledMap, handles: dict[str, Any]) -> None:
 
 
 def _draw_trajectories(
-    ax: Any, m: LabelledMap, truth: GroundTruth | None, handles: dict[str, Any]
+    ax: Any, m: LabelledMap, truth: GroundTruth | None, handles: dict[str, Any], align: str
 ) -> None:
     from matplotlib.lines import Line2D
 
     if truth is not None and len(truth.trajectory):
-        t = truth.trajectory.poses
+        t = truth.trajectory.poses[:, :2]
+        if align == "se2" and len(m.trajectory):
+            # draw the truth in the map's frame
+            t = truth_from_map(m.trajectory, truth.trajectory).inverse().transform_points(t)
         ax.plot(
             t[:, 0],
             t[:, 1],
@@ -311,7 +346,9 @@ def _frame(ax: Any, m: LabelledMap, title: str) -> None:
 # --- the map ----------------------------------------------------------------------------------
 
 
-def draw_terrain(ax: Any, m: LabelledMap, truth: GroundTruth | None = None) -> dict[str, Any]:
+def draw_terrain(
+    ax: Any, m: LabelledMap, truth: GroundTruth | None = None, align: str = "se2"
+) -> dict[str, Any]:
     """Terrain classes, occupancy, landmarks and trajectories into ``ax``; returns the
     legend handles by label."""
     from matplotlib.patches import Patch
@@ -328,7 +365,9 @@ def draw_terrain(ax: Any, m: LabelledMap, truth: GroundTruth | None = None) -> d
     if (~m.layers.observed).any():
         handles["unobserved (faded)"] = Patch(facecolor=(0.75, 0.75, 0.75), hatch="")
     _draw_landmarks(ax, m, handles)
-    _draw_trajectories(ax, m, truth, handles)
+    if align not in ALIGNMENTS:
+        raise PlotError(f"align must be one of {ALIGNMENTS}, got {align!r}")
+    _draw_trajectories(ax, m, truth, handles, align)
     _frame(ax, m, "terrain, occupancy and landmarks")
     return handles
 
@@ -376,16 +415,19 @@ def plot_map(
     out: str | Path | None = None,
     title: str | None = None,
     dpi: int = 150,
+    align: str = "se2",
 ) -> Any:
     """The map at a glance: terrain, occupancy, landmarks by kind, trajectories (estimated,
     and true from ``truth``), plus one navigability panel per platform, legends below,
     a scale bar and axes in metres.
 
     With ``ax`` only the terrain panel is drawn into it (and its figure returned). With
-    ``out`` the PNG is written atomically.
+    ``out`` the PNG is written atomically. ``align="se2"`` draws the true trajectory in
+    the map's frame (least-squares SE(2) fit of the estimate onto the truth, as ``semslam
+    eval``); ``"none"`` draws it as stored (when map and truth share a frame).
     """
     if ax is not None:
-        handles = draw_terrain(ax, labelled_map, truth)
+        handles = draw_terrain(ax, labelled_map, truth, align)
         ax.legend(handles.values(), handles.keys(), fontsize=7, loc="upper right")
         fig = ax.figure
         _write(fig, out, dpi)
@@ -404,7 +446,7 @@ def plot_map(
     grid = fig.add_gridspec(2, panels, height_ratios=[panel_h + 0.5, legend_h])
     axes = [fig.add_subplot(grid[0, i]) for i in range(panels)]
     keys = [fig.add_subplot(grid[1, i]) for i in range(panels)]
-    drawn = [draw_terrain(axes[0], labelled_map, truth)]
+    drawn = [draw_terrain(axes[0], labelled_map, truth, align)]
     drawn += [draw_navigability(a, labelled_map, p) for a, p in zip(axes[1:], plats, strict=True)]
     for key, handles, ncol in zip(keys, drawn, [4] + [2] * len(plats), strict=True):
         key.axis("off")
@@ -435,10 +477,12 @@ def plot_errors(
     *,
     out: str | Path | None = None,
     dpi: int = 150,
+    align: str = "se2",
 ) -> Any:
     """Position and heading error of the map's trajectory against the truth over time
-    (aligned by timestamps: the truth interpolated at the map's stamps)."""
-    err = trajectory_errors(labelled_map.trajectory, truth.trajectory)
+    (aligned by timestamps: the truth interpolated at the map's stamps; spatially by
+    ``align``, see :func:`trajectory_errors`)."""
+    err = trajectory_errors(labelled_map.trajectory, truth.trajectory, align)
     s = err.summary()
     fig = _figure(9.0, 6.0)
     top, bottom = fig.subplots(2, 1, sharex=True)
@@ -455,7 +499,8 @@ def plot_errors(
     top.set_ylim(bottom=0)
     top.legend(loc="upper left", fontsize=9)
     top.set_title(
-        f"trajectory error vs truth: {len(err.time)} poses, "
+        f"trajectory error vs truth ({'after SE(2) alignment' if align == 'se2' else 'no alignment'}): "
+        f"{len(err.time)} poses, "
         f"max {s['position_max_m']:.3f} m, max |heading| "
         f"{math.degrees(s['heading_max_rad']):.2f} deg",
         fontsize=11,

@@ -119,7 +119,7 @@ def test_trajectory_errors_interpolate_the_truth_at_the_map_stamps() -> None:
             [np.r_[0.0, est_stamps / 1e9], np.r_[0.0, np.full(10, 0.5)], np.full(11, 0.1)]
         ),
     )
-    err = trajectory_errors(est, truth)
+    err = trajectory_errors(est, truth, align="none")
     assert err.stamps.tolist() == est_stamps.tolist()  # the stamp before the truth is left out
     assert np.allclose(err.position, 0.5)
     assert np.allclose(err.heading, 0.1)
@@ -135,7 +135,25 @@ def test_trajectory_errors_wrap_heading_differences() -> None:
     est = Trajectory(
         stamps, np.column_stack([np.zeros(3), np.zeros(3), np.full(3, -math.pi + 0.05)])
     )
-    assert np.allclose(trajectory_errors(est, truth).heading, 0.1)
+    assert np.allclose(trajectory_errors(est, truth, align="none").heading, 0.1)
+
+
+def test_se2_alignment_removes_a_rigid_offset_of_the_map_frame() -> None:
+    from semslam.core.se2 import Pose2
+
+    stamps = np.arange(50) * 100_000_000
+    s = np.linspace(0, 2 * math.pi, 50)
+    truth = Trajectory(
+        stamps, np.column_stack([10 + 5 * np.cos(s), 3 + 5 * np.sin(s), s + math.pi / 2])
+    )
+    map_from_world = Pose2(-2.0, 7.0, 0.6)
+    est_xy = map_from_world.transform_points(truth.poses[:, :2])
+    est = Trajectory(stamps, np.column_stack([est_xy, truth.poses[:, 2] + 0.6]))
+    assert trajectory_errors(est, truth, align="none").position.max() > 5
+    aligned = trajectory_errors(est, truth)  # se2 by default, as semslam eval's ATE
+    assert aligned.position.max() < 1e-9 and np.abs(aligned.heading).max() < 1e-9
+    with pytest.raises(PlotError, match="align must be one of"):
+        trajectory_errors(est, truth, align="umeyama")
 
 
 def test_trajectory_errors_refuse_trajectories_that_do_not_overlap() -> None:

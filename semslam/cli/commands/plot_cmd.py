@@ -38,6 +38,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         help="navigability panel for this platform (repeatable; default: every platform)",
     )
+    parser.add_argument(
+        "--align",
+        choices=("se2", "none"),
+        default="se2",
+        help="how to put the truth in the map's frame: least-squares SE(2) fit (default, "
+        "as 'semslam eval') or none (map and truth share a frame)",
+    )
     parser.add_argument("--dpi", metavar="N", default="150", help="resolution (default 150)")
 
 
@@ -80,8 +87,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.errors:
         assert truth is not None
-        plot_errors(labelled_map, truth, out=out, dpi=dpi)
-        s = trajectory_errors(labelled_map.trajectory, truth.trajectory).summary()
+        plot_errors(labelled_map, truth, out=out, dpi=dpi, align=args.align)
+        s = trajectory_errors(labelled_map.trajectory, truth.trajectory, args.align).summary()
         summary = (
             f"position RMSE {s['position_rmse_m']:.3f} m (max {s['position_max_m']:.3f} m), "
             f"heading RMSE {math.degrees(s['heading_rmse_rad']):.2f} deg"
@@ -93,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
             platforms=tuple(args.platform) if args.platform else None,
             out=out,
             dpi=dpi,
+            align=args.align,
         )
         summary = f"{labelled_map.grid.cols} x {labelled_map.grid.rows} cells"
     if not args.quiet:

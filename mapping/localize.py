@@ -1,0 +1,397 @@
+"""Localization on a saved map: Monte Carlo localization against fixed landmarks.
+
+:func:`localize` tracks a robot through a :class:`LabelledMap` whose landmarks are held
+fixed. Inputs are run-like: the stamps of the steps, the odometry increment
+``previous_from_this`` of each step, and the robot-frame landmark observations of each
+step (:class:`ScanObservations`, as ``perception.extract_landmarks`` gives them).
+
+- **Global localization** (no ``initial_pose``): particles are drawn half uniformly over
+  the map's free cells (or the landmarks' bounding box), half from *pose hypotheses*: each
+  pair of observed points and each pair of map point landmarks with the same separation
+  fixes a pose. Observation likelihoods start broad (annealed ``sigma``) and sharpen as
+  the particle cloud contracts; the filter re-seeds hypotheses while not converged.
+- **Tracking**: odometry with noise proportional to the motion, a robust (inlier/outlier
+  mixture) likelihood of the nearest map landmark for every point and wall observation,
+  systematic resampling when the effective sample size drops below half.
+- **Output**: once the cloud's spread is below ``converged_spread``, each pose is refined
+  by Gauss-Newton on the landmarks associated to the particle mean, so the reported
+  trajectory is as precise as the landmark observations allow.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.spatial import cKDTree
+
+from mapping.errors import MappingError
+from semslam.core.bundle import FREE_THRESH
+from semslam.core.labelled_map import LabelledMap
+from semslam.core.observations import LandmarkKind, ScanObservations
+from semslam.core.records import Trajectory
+from semslam.core.se2 import Pose2, wrap_angle
+from semslam.core.types import FloatArray, IntArray
+
+
+@dataclass(frozen=True, slots=True)
+class LocalizeConfig:
+    particles: int = 3000
+    #: particles kept once converged
+    tracking_particles: int = 400
+    #: odometry noise: metres per metre, radians per radian, radians per metre
+    odom_trans_noise: float = 0.05
+    odom_rot_noise: float = 0.05
+    odom_rot_per_metre: float = 0.01
+    #: floor on the per-step noise (m, rad)
+    min_trans_noise: float = 0.005
+    min_rot_noise: float = 0.002
+    #: position error of a point observation (m) and angle error of a wall (rad)
+    point_sigma: float = 0.08
+    line_sigma: float = 0.08
+    line_angle_sigma: float = math.radians(3.0)
+    #: initial (global) likelihood width, annealed down to ``point_sigma``
+    anneal_sigma: float = 1.0
+    outlier_probability: float = 0.1
+    #: spread (m) of the particle cloud below which the filter is converged
+    converged_spread: float = 0.3
+    #: pose-hypothesis pair separation tolerance (m)
+    pair_tolerance: float = 0.15
+    #: association gate of the Gauss-Newton refinement (m)
+    refine_gate: float = 0.5
+    seed: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class LocalizationResult:
+    """``trajectory`` in the map frame; ``converged_index`` is the first step at which the
+    filter had converged (-1: never); ``spread`` the particle cloud's position spread (m)
+    per step; ``refined`` whether the step's pose came from the landmark refinement."""
+
+    trajectory: Trajectory
+    converged_index: int
+    spread: FloatArray
+    refined: np.ndarray
+    covariance: FloatArray
+    stats: dict[str, float] = field(default_factory=dict)
+
+
+class _MapIndex:
+    def __init__(self, m: LabelledMap) -> None:
+        lm = m.landmarks
+        pt = np.isin(lm.kind, (LandmarkKind.CYLINDER, LandmarkKind.SPIKE))
+        self.points = lm.xy[pt]
+        self.tree = cKDTree(self.points) if self.points.shape[0] else None
+        ln = lm.kind == LandmarkKind.LINE
+        self.a, self.b = lm.xy[ln], lm.xy2[ln]
+        d = self.b - self.a
+        self.dir_angle = np.arctan2(d[:, 1], d[:, 0])
+        self.grid = m.grid
+        L = m.layers
+        free = L.observed & (L.occupancy < FREE_THRESH)
+        self.free_cells = np.argwhere(free)
+        # map point pairs for pose hypotheses
+        n = self.points.shape[0]
+        if n >= 2:
+            i, j = np.triu_indices(n, 1)
+            dist = np.linalg.norm(self.points[i] - self.points[j], axis=1)
+            order = np.argsort(dist)
+            self.pair_i, self.pair_j, self.pair_d = i[order], j[order], dist[order]
+        else:
+            self.pair_i = self.pair_j = np.zeros(0, np.int64)
+            self.pair_d = np.zeros(0)
+
+    def sample_free(self, rng: np.random.Generator, k: int) -> FloatArray:
+        if self.free_cells.shape[0]:
+            cells = self.free_cells[rng.integers(0, self.free_cells.shape[0], k)]
+            xy = (
+                self.grid.cell_to_world(cells)
+                + rng.uniform(-0.5, 0.5, (k, 2)) * self.grid.resolution
+            )
+        else:
+            pts = np.concatenate([self.points, self.a, self.b]) if self.a.size else self.points
+            if pts.shape[0] == 0:
+                raise MappingError("cannot localize: the map has no landmarks and no free cells")
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            xy = rng.uniform(lo, hi, (k, 2))
+        return np.c_[xy, rng.uniform(-math.pi, math.pi, k)]
+
+
+def _point_obs_xy(obs: ScanObservations) -> FloatArray:
+    p = obs.points
+    keep = np.isin(p.kind, (LandmarkKind.CYLINDER, LandmarkKind.SPIKE))
+    return np.stack(
+        [p.range[keep] * np.cos(p.bearing[keep]), p.range[keep] * np.sin(p.bearing[keep])], 1
+    )
+
+
+def _hypotheses(
+    idx: _MapIndex, obs_xy: FloatArray, rng: np.random.Generator, k: int, tol: float
+) -> FloatArray:
+    """Poses from (observed pair, map pair) with equal separation; up to ``k`` of them."""
+    n = obs_xy.shape[0]
+    if n < 2 or idx.pair_d.size == 0:
+        return np.zeros((0, 3))
+    i, j = np.triu_indices(n, 1)
+    d_obs = np.linalg.norm(obs_xy[i] - obs_xy[j], axis=1)
+    lo = np.searchsorted(idx.pair_d, d_obs - tol)
+    hi = np.searchsorted(idx.pair_d, d_obs + tol)
+    counts = hi - lo
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros((0, 3))
+    pick = rng.choice(total, size=min(total, k), replace=False)
+    owner = np.searchsorted(np.cumsum(counts), pick, side="right")
+    offset = pick - (np.cumsum(counts) - counts)[owner]
+    mp = lo[owner] + offset
+    swap = rng.random(pick.size) < 0.5  # which map landmark is which observation
+    mi = np.where(swap, idx.pair_j[mp], idx.pair_i[mp])
+    mj = np.where(swap, idx.pair_i[mp], idx.pair_j[mp])
+    o1, o2 = obs_xy[i[owner]], obs_xy[j[owner]]
+    m1, m2 = idx.points[mi], idx.points[mj]
+    th = np.arctan2(*(m2 - m1)[:, ::-1].T) - np.arctan2(*(o2 - o1)[:, ::-1].T)
+    c, s = np.cos(th), np.sin(th)
+    x = m1[:, 0] - (c * o1[:, 0] - s * o1[:, 1])
+    y = m1[:, 1] - (s * o1[:, 0] + c * o1[:, 1])
+    return np.stack([x, y, wrap_angle(th)], 1)
+
+
+def _seg_distance(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+    """Distances ``(..., L)`` from points ``(..., 2)`` to the segments ``a``-``b`` ``(L, 2)``."""
+    ab = b - a
+    denom = np.maximum(np.sum(ab * ab, axis=1), 1e-12)
+    rel = p[..., None, :] - a
+    t = np.clip(np.sum(rel * ab, axis=-1) / denom, 0.0, 1.0)
+    closest = a + t[..., None] * ab
+    return np.linalg.norm(p[..., None, :] - closest, axis=-1)
+
+
+def _log_likelihood(
+    idx: _MapIndex,
+    particles: FloatArray,
+    obs_xy: FloatArray,
+    obs: ScanObservations,
+    sigma: float,
+    cfg: LocalizeConfig,
+) -> FloatArray:
+    n = particles.shape[0]
+    ll = np.zeros(n)
+    c, s = np.cos(particles[:, 2]), np.sin(particles[:, 2])
+    eps = cfg.outlier_probability
+    if obs_xy.shape[0] and idx.tree is not None:
+        wx = (
+            particles[:, None, 0]
+            + c[:, None] * obs_xy[None, :, 0]
+            - s[:, None] * obs_xy[None, :, 1]
+        )
+        wy = (
+            particles[:, None, 1]
+            + s[:, None] * obs_xy[None, :, 0]
+            + c[:, None] * obs_xy[None, :, 1]
+        )
+        d, _ = idx.tree.query(np.stack([wx.ravel(), wy.ravel()], 1), k=1)
+        d = d.reshape(n, -1)
+        ll += np.sum(np.log((1 - eps) * np.exp(-0.5 * (d / sigma) ** 2) + eps), axis=1)
+    lines = obs.lines
+    if len(lines) and idx.a.shape[0]:
+        mid = 0.5 * (lines.endpoints[:, 0] + lines.endpoints[:, 1])
+        wx = particles[:, None, 0] + c[:, None] * mid[None, :, 0] - s[:, None] * mid[None, :, 1]
+        wy = particles[:, None, 1] + s[:, None] * mid[None, :, 0] + c[:, None] * mid[None, :, 1]
+        dist = _seg_distance(np.stack([wx, wy], -1), idx.a, idx.b)  # (n, k, L)
+        d_ep = lines.endpoints[:, 1] - lines.endpoints[:, 0]
+        obs_ang = np.arctan2(d_ep[:, 1], d_ep[:, 0])
+        wang = obs_ang[None, :, None] + particles[:, 2, None, None] - idx.dir_angle[None, None, :]
+        dang = np.abs(np.angle(np.exp(2j * wang))) / 2.0  # undirected
+        lsig = max(cfg.line_sigma, sigma * cfg.line_sigma / cfg.point_sigma)
+        asig = cfg.line_angle_sigma * max(1.0, sigma / cfg.point_sigma)
+        cost = (dist / lsig) ** 2 + (dang / asig) ** 2
+        best = cost.min(axis=2)
+        ll += np.sum(np.log((1 - eps) * np.exp(-0.5 * best) + eps), axis=1)
+    return ll
+
+
+def _refine(
+    idx: _MapIndex, pose: FloatArray, obs_xy: FloatArray, cfg: LocalizeConfig
+) -> tuple[FloatArray, int]:
+    """Gauss-Newton on point associations (nearest map landmark within ``refine_gate``)."""
+    if idx.tree is None or obs_xy.shape[0] < 2:
+        return pose, 0
+    x = pose.copy()
+    used = 0
+    for _ in range(5):
+        c, s = math.cos(x[2]), math.sin(x[2])
+        w = np.c_[
+            x[0] + c * obs_xy[:, 0] - s * obs_xy[:, 1], x[1] + s * obs_xy[:, 0] + c * obs_xy[:, 1]
+        ]
+        d, j = idx.tree.query(w, k=1)
+        ok = d <= cfg.refine_gate
+        used = int(ok.sum())
+        if used < 2:
+            return pose, 0
+        r = (w - idx.points[j])[ok]
+        o = obs_xy[ok]
+        J = np.zeros((used, 2, 3))
+        J[:, 0, 0] = J[:, 1, 1] = 1.0
+        J[:, 0, 2] = -s * o[:, 0] - c * o[:, 1]
+        J[:, 1, 2] = c * o[:, 0] - s * o[:, 1]
+        Jm = J.reshape(-1, 3)
+        try:
+            dx = np.linalg.lstsq(Jm, -r.reshape(-1), rcond=None)[0]
+        except np.linalg.LinAlgError:
+            return pose, 0
+        x = x + dx
+        x[2] = float(wrap_angle(x[2]))
+        if np.linalg.norm(dx[:2]) < 1e-5 and abs(dx[2]) < 1e-6:
+            break
+    return x, used
+
+
+def _systematic(rng: np.random.Generator, w: FloatArray, k: int) -> IntArray:
+    positions = (rng.random() + np.arange(k)) / k
+    idx = np.searchsorted(np.cumsum(w), positions)
+    return np.minimum(idx, w.size - 1)
+
+
+def localize(
+    map: LabelledMap,
+    stamps: ArrayLike,
+    odometry: ArrayLike,
+    observations: Sequence[ScanObservations],
+    initial_pose: Pose2 | None = None,
+    initial_sigma: tuple[float, float] = (0.1, 0.05),
+    config: LocalizeConfig | None = None,
+) -> LocalizationResult:
+    """Track a run through ``map`` (landmarks fixed).
+
+    ``stamps`` (N,) int64 ns; ``odometry`` (N, 3) increments ``previous_from_this`` (row 0
+    is ignored) or (N - 1, 3); ``observations`` N scans of robot-frame observations.
+    ``initial_pose`` None means global localization from an unknown start.
+    """
+    cfg = config or LocalizeConfig()
+    st = np.asarray(stamps, dtype=np.int64)
+    n = st.shape[0]
+    odo = np.asarray(odometry, dtype=np.float64)
+    if odo.ndim != 2 or odo.shape[1] != 3:
+        raise MappingError(f"odometry: expected shape (N, 3), got {odo.shape}")
+    if odo.shape[0] == n - 1:
+        odo = np.vstack([np.zeros((1, 3)), odo])
+    if odo.shape[0] != n or len(observations) != n:
+        raise MappingError(
+            f"localize: {n} stamps, {odo.shape[0]} odometry rows and {len(observations)} scans"
+        )
+    if n == 0:
+        raise MappingError("localize: no steps")
+    if not np.all(np.isfinite(odo)):
+        raise MappingError("odometry: contains NaN or inf")
+    rng = np.random.default_rng(cfg.seed)
+    idx = _MapIndex(map)
+    if idx.tree is None and idx.a.shape[0] == 0:
+        raise MappingError("cannot localize: the map has no point or wall landmarks")
+    if initial_pose is not None:
+        k = cfg.tracking_particles
+        particles = initial_pose.as_array()[None] + rng.normal(0, 1, (k, 3)) * np.array(
+            [initial_sigma[0], initial_sigma[0], initial_sigma[1]]
+        )
+        sigma = cfg.point_sigma
+        converged = True
+    else:
+        particles = idx.sample_free(rng, cfg.particles)
+        sigma = cfg.anneal_sigma
+        converged = False
+    weights = np.full(particles.shape[0], 1.0 / particles.shape[0])
+    out = np.zeros((n, 3))
+    spread = np.zeros(n)
+    refined = np.zeros(n, bool)
+    cov = np.zeros((n, 3, 3))
+    first_converged = 0 if converged else -1
+    for t in range(n):
+        # predict
+        if t > 0:
+            inc = odo[t]
+            k = particles.shape[0]
+            dist = math.hypot(inc[0], inc[1])
+            st_t = max(cfg.odom_trans_noise * dist, cfg.min_trans_noise)
+            st_r = max(
+                cfg.odom_rot_noise * abs(inc[2]) + cfg.odom_rot_per_metre * dist, cfg.min_rot_noise
+            )
+            noisy = inc[None] + rng.normal(0, 1, (k, 3)) * np.array([st_t, st_t, st_r])
+            c, s = np.cos(particles[:, 2]), np.sin(particles[:, 2])
+            particles = np.stack(
+                [
+                    particles[:, 0] + c * noisy[:, 0] - s * noisy[:, 1],
+                    particles[:, 1] + s * noisy[:, 0] + c * noisy[:, 1],
+                    wrap_angle(particles[:, 2] + noisy[:, 2]),
+                ],
+                1,
+            )
+        obs = observations[t]
+        obs_xy = _point_obs_xy(obs)
+        if not converged and obs_xy.shape[0] >= 2:
+            # re-seed a share of the particles with pose hypotheses from this scan
+            hyp = _hypotheses(idx, obs_xy, rng, particles.shape[0] // 2, cfg.pair_tolerance)
+            if hyp.shape[0]:
+                repl = rng.choice(particles.shape[0], hyp.shape[0], replace=False)
+                particles[repl] = hyp
+                weights[repl] = np.median(weights)
+        # update
+        if obs_xy.shape[0] or len(obs.lines):
+            ll = _log_likelihood(idx, particles, obs_xy, obs, sigma, cfg)
+            lw = np.log(np.maximum(weights, 1e-300)) + ll
+            lw -= lw.max()
+            weights = np.exp(lw)
+            weights /= weights.sum()
+        mean_xy = weights @ particles[:, :2]
+        mean_th = math.atan2(
+            float(weights @ np.sin(particles[:, 2])), float(weights @ np.cos(particles[:, 2]))
+        )
+        dxy = particles[:, :2] - mean_xy
+        sp = math.sqrt(float(weights @ np.sum(dxy**2, axis=1)))
+        spread[t] = sp
+        dth = wrap_angle(particles[:, 2] - mean_th)
+        dev = np.c_[dxy, dth]
+        cov[t] = (dev * weights[:, None]).T @ dev
+        if not converged:
+            sigma = max(cfg.point_sigma, min(cfg.anneal_sigma, 0.5 * sp))
+            if sp < cfg.converged_spread:
+                converged = True
+                first_converged = t
+                sigma = cfg.point_sigma
+        est = np.array([mean_xy[0], mean_xy[1], mean_th])
+        if converged:
+            ref, used = _refine(idx, est, obs_xy, cfg)
+            if used >= 2:
+                est = ref
+                refined[t] = True
+        out[t] = est
+        # resample
+        ess = 1.0 / float(np.sum(weights**2))
+        target = cfg.tracking_particles if converged else particles.shape[0]
+        if ess < 0.5 * particles.shape[0] or target != particles.shape[0]:
+            pick = _systematic(rng, weights, target)
+            particles = particles[pick]
+            weights = np.full(target, 1.0 / target)
+        if converged and sp > 3 * cfg.converged_spread and initial_pose is None:
+            # lost: back to global localization
+            converged = False
+            sigma = cfg.anneal_sigma
+            particles = np.vstack([particles, idx.sample_free(rng, cfg.particles - target)])
+            weights = np.full(particles.shape[0], 1.0 / particles.shape[0])
+    traj = Trajectory(st, out)
+    return LocalizationResult(
+        traj,
+        first_converged,
+        spread,
+        refined,
+        cov,
+        {
+            "steps": float(n),
+            "converged_index": float(first_converged),
+            "refined_fraction": float(refined.mean()),
+        },
+    )
+
+
+__all__ = ["LocalizationResult", "LocalizeConfig", "localize"]

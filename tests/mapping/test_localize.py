@@ -1,0 +1,147 @@
+"""localize() on synthetic landmark maps: tracking from a known start, global localization
+from an unknown start, and bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mapping.errors import MappingError
+from mapping.localize import LocalizeConfig, localize
+from mapping.merge.synthetic import ParkWorld, park_world
+from semslam.core.grid import GridSpec
+from semslam.core.labelled_map import LabelledMap, MapLandmarks, SemanticLayers
+from semslam.core.observations import LandmarkKind, PointObservations, ScanObservations
+from semslam.core.se2 import Pose2, between_poses, wrap_angle
+
+
+def landmark_map(world: ParkWorld, rng: np.random.Generator, sigma: float = 0.02) -> LabelledMap:
+    n = world.tree_xy.shape[0]
+    lms = MapLandmarks(
+        np.arange(n),
+        np.full(n, LandmarkKind.CYLINDER),
+        np.full(n, 2),
+        world.tree_xy + rng.normal(0, sigma, (n, 2)),
+        world.tree_xy,
+        world.trunk_radius,
+        np.tile(np.eye(2) * sigma**2, (n, 1, 1)),
+        np.zeros((n, 32), np.uint8),
+        np.zeros(n, bool),
+    )
+    g: GridSpec = world.grid
+    occ = world.occupied.astype(np.float32) * 0.9 + 0.05
+    layers = SemanticLayers(
+        g,
+        occ,
+        np.ones(g.shape, bool),
+        world.terrain,
+        np.ones(g.shape, np.float32),
+        {},
+        {},
+        np.full(g.shape, -1, np.int16),
+        (),
+    )
+    return LabelledMap(layers, lms)
+
+
+def simulate(
+    world: ParkWorld, rng: np.random.Generator, steps: int = 120, max_range: float = 12.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[ScanObservations]]:
+    """A wandering path through the park; odometry with 3 % / 2 % noise; tree sightings."""
+    w, h = world.grid.extent[1], world.grid.extent[3]
+    t = np.arange(steps) * 0.5
+    cx, cy = w / 2 + rng.uniform(-3, 3), h / 2 + rng.uniform(-3, 3)
+    phase = rng.uniform(0, 2 * math.pi)
+    x = cx + 0.35 * w * np.sin(0.05 * t + phase)
+    y = cy + 0.3 * h * np.sin(0.08 * t + 2 * phase)
+    th = np.arctan2(np.gradient(y), np.gradient(x))
+    truth = np.c_[x, y, th]
+    inc = between_poses(truth[:-1], truth[1:])
+    d = np.hypot(inc[:, 0], inc[:, 1])
+    noisy = (
+        inc
+        + rng.normal(0, 1, inc.shape) * np.c_[0.03 * d, 0.03 * d, 0.02 * np.abs(inc[:, 2]) + 0.002]
+    )
+    odo = np.vstack([np.zeros((1, 3)), noisy])
+    scans = []
+    for k in range(steps):
+        rel = world.tree_xy - truth[k, :2]
+        r = np.hypot(rel[:, 0], rel[:, 1])
+        b = wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - truth[k, 2])
+        seen = (r < max_range) & (rng.random(r.size) > 0.1)
+        m = int(seen.sum())
+        pts = PointObservations(
+            np.full(m, LandmarkKind.CYLINDER),
+            r[seen] + rng.normal(0, 0.03, m),
+            b[seen] + rng.normal(0, 0.01, m),
+            world.trunk_radius[seen],
+            np.tile(np.diag([0.03**2, 0.01**2]), (m, 1, 1)),
+        )
+        scans.append(ScanObservations(int(k * 500_000_000), pts))
+    stamps = (np.arange(steps) * 500_000_000).astype(np.int64)
+    return stamps, truth, odo, scans
+
+
+def _errors(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    return np.hypot(est[:, 0] - truth[:, 0], est[:, 1] - truth[:, 1])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_global_localization_from_an_unknown_start_converges_quickly_and_tracks_within_10cm(
+    seed: int,
+) -> None:
+    rng = np.random.default_rng(seed)
+    world = park_world(rng, width=50.0, height=40.0, trees=80, resolution=0.25)
+    m = landmark_map(world, rng)
+    stamps, truth, odo, scans = simulate(world, rng)
+    res = localize(m, stamps, odo, scans, config=LocalizeConfig(seed=seed))
+    assert 0 <= res.converged_index <= 5
+    err = _errors(res.trajectory.poses, truth)[res.converged_index :]
+    assert err.max() <= 0.10, (err.max(), int(err.argmax()))
+    dth = np.abs(wrap_angle(res.trajectory.poses[:, 2] - truth[:, 2]))[res.converged_index :]
+    assert np.degrees(dth.max()) <= 2.0
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_tracking_from_a_known_start_stays_within_10cm(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    world = park_world(rng, width=50.0, height=40.0, trees=80, resolution=0.25)
+    m = landmark_map(world, rng)
+    stamps, truth, odo, scans = simulate(world, rng, steps=80)
+    start = Pose2.from_array(truth[0] + np.array([0.05, -0.05, 0.02]))
+    res = localize(m, stamps, odo, scans, initial_pose=start)
+    assert res.converged_index == 0
+    assert _errors(res.trajectory.poses, truth).max() <= 0.10
+    assert res.refined.all()
+
+
+def test_odometry_alone_drifts_and_localization_does_not() -> None:
+    rng = np.random.default_rng(9)
+    world = park_world(rng, width=50.0, height=40.0, trees=80, resolution=0.25)
+    m = landmark_map(world, rng)
+    stamps, truth, odo, scans = simulate(world, rng)
+    from semslam.core.se2 import integrate_increments
+
+    dead = integrate_increments(Pose2.from_array(truth[0]), odo[1:])
+    res = localize(m, stamps, odo, scans, initial_pose=Pose2.from_array(truth[0]))
+    assert _errors(dead, truth).max() > 5 * _errors(res.trajectory.poses, truth).max()
+
+
+def test_localize_rejects_inconsistent_inputs() -> None:
+    rng = np.random.default_rng(0)
+    world = park_world(rng, width=30.0, height=20.0, trees=20, resolution=0.5)
+    m = landmark_map(world, rng)
+    stamps, _, odo, scans = simulate(world, rng, steps=5)
+    with pytest.raises(MappingError, match="5 stamps, 3 odometry rows"):
+        localize(m, stamps, odo[:3], scans)
+    with pytest.raises(MappingError, match="odometry: expected shape"):
+        localize(m, stamps, odo[:, :2], scans)
+    bad = odo.copy()
+    bad[2, 0] = np.nan
+    with pytest.raises(MappingError, match="NaN"):
+        localize(m, stamps, bad, scans)
+    empty = LabelledMap(m.layers)
+    with pytest.raises(MappingError, match="no point or wall landmarks"):
+        localize(empty, stamps, odo, scans)

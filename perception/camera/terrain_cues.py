@@ -1,0 +1,190 @@
+"""Terrain cues from images: colour and texture statistics of ground pixels, in the world frame.
+
+The image is cut into square patches; each patch whose rays all meet the ground plane
+(``altitude_m`` below the level robot frame: 0 for a ground robot whose frame sits on
+the ground, the flight altitude for a downward camera) becomes one sample at the world
+xy of its centre ray. Features per patch (:data:`FEATURE_NAMES`): the saturation-weighted
+circular mean of hue (cos, sin), mean saturation and value (0..1), mean RGB (0..255),
+grey-level standard deviation and mean gradient magnitude (0..1).
+
+For the ground camera every pixel below the horizon is assumed to be ground: obstacles
+near the robot project to wrong places (the layers fuse these cues with lidar geometry).
+:meth:`GroundCues.to_image_cues` turns the samples into ``semslam.core.cues.ImageCues``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from perception.camera.geometry import pixel_rays
+from perception.config import CameraConfig
+from semslam.core.checks import as_array
+from semslam.core.cues import ImageCues
+from semslam.core.records import CameraFrame, CameraModel
+from semslam.core.se2 import Pose2
+from semslam.core.types import BoolArray, FloatArray
+
+log = logging.getLogger(__name__)
+
+FEATURE_NAMES: tuple[str, ...] = (
+    "hue_cos",
+    "hue_sin",
+    "saturation",
+    "value",
+    "red",
+    "green",
+    "blue",
+    "grey_std",
+    "gradient",
+)
+
+
+@dataclass(frozen=True, slots=True)
+class GroundCues:
+    """World-frame image samples of the ground: ``xy (N, 2)``, ``features (N, F)``.
+
+    ``weight`` (0..1] decreases with the distance of the sample from the camera
+    (``1 / (1 + (d / 4 m)^2)``): far patches cover more ground with less detail.
+    """
+
+    stamp: int
+    xy: FloatArray
+    features: FloatArray
+    weight: FloatArray
+    feature_names: tuple[str, ...] = FEATURE_NAMES
+
+    def __post_init__(self) -> None:
+        xy = as_array(self.xy, (None, 2), "ground_cues.xy")
+        n = xy.shape[0]
+        object.__setattr__(self, "xy", xy)
+        object.__setattr__(
+            self,
+            "features",
+            as_array(self.features, (n, len(self.feature_names)), "ground_cues.features"),
+        )
+        object.__setattr__(self, "weight", as_array(self.weight, (n,), "ground_cues.weight"))
+
+    def __len__(self) -> int:
+        return int(self.xy.shape[0])
+
+    def feature(self, name: str) -> FloatArray:
+        return self.features[:, self.feature_names.index(name)]
+
+    @property
+    def rgb(self) -> FloatArray:
+        """``(N, 3)`` mean colour, 0..255."""
+        i = self.feature_names.index("red")
+        return self.features[:, i : i + 3]
+
+    def to_image_cues(self, sigma: float = 25.0) -> ImageCues:
+        """Class likelihoods from the mean colours (``ImageCues.from_colour``)."""
+        return ImageCues.from_colour(self.xy, self.rgb, sigma=sigma, weight=self.weight)
+
+    @classmethod
+    def empty(cls, stamp: int) -> GroundCues:
+        return cls(int(stamp), np.zeros((0, 2)), np.zeros((0, len(FEATURE_NAMES))), np.zeros(0))
+
+
+def ground_cues(
+    frame: CameraFrame,
+    camera: CameraModel,
+    world_from_robot: Pose2,
+    altitude_m: float = 0.0,
+    config: CameraConfig | None = None,
+    max_range_m: float | None = None,
+) -> GroundCues:
+    """Colour/texture samples of the ground seen in ``frame`` (see the module docstring).
+
+    ``max_range_m`` (default ``config.cues.max_range_m``) bounds the horizontal distance
+    of a sample from the robot; pass ``math.inf`` for aerial images. Unusable frames
+    (wrong size, blank) give a warning and no samples.
+    """
+    cfg = config or CameraConfig()
+    p = int(cfg.cues.patch_px)
+    limit = cfg.cues.max_range_m if max_range_m is None else max_range_m
+    img = np.asarray(frame.image)
+    if img.shape[:2] != (camera.height, camera.width) or img.dtype != np.uint8:
+        log.warning(
+            "ground cues: frame at %d ns skipped (%s %s, expected %dx%d)",
+            frame.stamp,
+            img.dtype,
+            img.shape,
+            camera.width,
+            camera.height,
+        )
+        return GroundCues.empty(frame.stamp)
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    grey = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+    if int(grey.max()) == 0 or int(grey.min()) == 255:
+        # a uniform colour is valid terrain; only black or saturated frames are not
+        log.warning("ground cues: frame at %d ns skipped: black or saturated", frame.stamp)
+        return GroundCues.empty(frame.stamp)
+    rows, cols = camera.height // p, camera.width // p
+    if rows == 0 or cols == 0:
+        return GroundCues.empty(frame.stamp)
+    # ground intersection of the patch centres and of the patches' top corners
+    jj, ii = np.meshgrid(np.arange(cols), np.arange(rows))
+    centres = np.column_stack([(jj.ravel() + 0.5) * p - 0.5, (ii.ravel() + 0.5) * p - 0.5])
+    tops = np.column_stack([jj.ravel() * p, ii.ravel() * p]).astype(np.float64)
+    tops_r = tops + np.array([p - 1.0, 0.0])
+    origin = camera.robot_from_camera[:3, 3]
+    depth = -altitude_m - origin[2]
+
+    def hit(px: FloatArray) -> tuple[FloatArray, BoolArray]:
+        rays = pixel_rays(px, camera, "robot")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = depth / rays[:, 2]
+        ok = np.isfinite(s) & (s > 0)
+        return origin[None, :2] + np.where(ok, s, 0.0)[:, None] * rays[:, :2], ok
+
+    xy_robot, ok = hit(centres)
+    _, ok_tl = hit(tops)
+    _, ok_tr = hit(tops_r)
+    ok &= ok_tl & ok_tr
+    dist = np.hypot(xy_robot[:, 0], xy_robot[:, 1])
+    ok &= dist <= limit
+    if not np.any(ok):
+        return GroundCues.empty(frame.stamp)
+    # per-patch statistics, in bulk over (rows, p, cols, p) blocks
+    crop = img[: rows * p, : cols * p].astype(np.float32)
+    hsv = cv2.cvtColor(img[: rows * p, : cols * p], cv2.COLOR_RGB2HSV_FULL).astype(np.float32)
+    g = grey[: rows * p, : cols * p].astype(np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) / 8.0
+    grad = np.sqrt(gx * gx + gy * gy)
+
+    def blocks(a: np.ndarray) -> np.ndarray:
+        return (
+            a.reshape(rows, p, cols, p, -1).transpose(0, 2, 1, 3, 4).reshape(rows * cols, p * p, -1)
+        )
+
+    rgb = blocks(crop).mean(axis=1)
+    hb = blocks(hsv)
+    hue = hb[:, :, 0] * (2 * math.pi / 256.0)
+    sat = hb[:, :, 1] / 255.0
+    wsum = np.maximum(sat.sum(axis=1), 1e-6)
+    hue_cos = (sat * np.cos(hue)).sum(axis=1) / wsum
+    hue_sin = (sat * np.sin(hue)).sum(axis=1) / wsum
+    # hue is meaningless without saturation: scale by the mean saturation
+    mean_sat = sat.mean(axis=1)
+    feats = np.column_stack(
+        [
+            hue_cos * mean_sat,
+            hue_sin * mean_sat,
+            mean_sat,
+            hb[:, :, 2].mean(axis=1) / 255.0,
+            rgb,
+            blocks(g[:, :, None]).std(axis=1)[:, 0] / 255.0,
+            blocks(grad[:, :, None]).mean(axis=1)[:, 0] / 255.0,
+        ]
+    )
+    ray_len = np.hypot(dist, depth)
+    weight = 1.0 / (1.0 + (ray_len / 4.0) ** 2)
+    world = world_from_robot.transform_points(xy_robot[ok])
+    return GroundCues(int(frame.stamp), world, feats[ok].astype(np.float64), weight[ok])

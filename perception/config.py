@@ -28,6 +28,8 @@ class RansacConfig:
     min_length: float = 0.5
     #: trials drawn together in one vectorised batch (each counts against N)
     batch: int = 25
+    #: adaptive stop before N trials: once this sure that no wall of C readings remains
+    confidence: float = 0.999
 
 
 @dataclass(frozen=True, slots=True)

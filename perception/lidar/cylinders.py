@@ -16,7 +16,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse.csgraph import connected_components
 
 from perception.config import MeanShiftConfig
 from perception.errors import PerceptionError
@@ -54,7 +53,7 @@ def mean_shift(
     h2 = bandwidth * bandwidth
     x = points.copy()
     active = np.arange(m)
-    tol2 = (1e-3 * bandwidth) ** 2
+    tol2 = (1e-2 * bandwidth) ** 2
     pn = (points * points).sum(axis=1)
     for _ in range(max(int(max_iterations), 0)):
         xa = x[active]
@@ -72,16 +71,16 @@ def mean_shift(
         active = active[moved]
         if active.size == 0:
             break
-    # merge candidates that converged to the same mode
-    d2 = ((x[:, None, :] - x[None, :, :]) ** 2).sum(axis=2)
-    _, labels = connected_components(d2 < 0.25 * h2, directed=False)
-    labels = labels.astype(np.int64)
-    k = int(labels.max()) + 1
-    counts = np.bincount(labels, minlength=k).astype(np.float64)
-    modes = np.stack(
-        [np.bincount(labels, x[:, 0], k) / counts, np.bincount(labels, x[:, 1], k) / counts], axis=1
-    )
-    return labels, modes
+    # merge candidates that converged to the same mode (within half a bandwidth)
+    labels = np.full(m, -1, dtype=np.int64)
+    modes: list[FloatArray] = []
+    for i in range(m):
+        if labels[i] >= 0:
+            continue
+        near = (labels < 0) & (((x - x[i]) ** 2).sum(axis=1) < 0.25 * h2)
+        labels[near] = len(modes)
+        modes.append(x[near].mean(axis=0))
+    return labels, np.array(modes).reshape(-1, 2)
 
 
 def fit_circles(
@@ -142,7 +141,7 @@ def fit_circles(
         step = np.linalg.solve(jtj + lam[:, None, None] * np.eye(3), -jte[:, :, None])[:, :, 0]
         c = c + step[:, :2]
         r = r + step[:, 2]
-        if float(np.max(np.abs(step))) < 1e-7:
+        if float(np.max(np.abs(step))) < 1e-6:
             break
     dvec = p - c[:, None, :]
     dist = np.sqrt(np.maximum((dvec * dvec).sum(axis=2), 1e-18))
@@ -194,12 +193,18 @@ def _plausible(
 ) -> BoolArray:
     keep = np.zeros(len(groups), dtype=bool)
     inc = abs(angle_increment)
-    for i, g in enumerate(groups):
+    with np.errstate(invalid="ignore"):
+        fit_ok = (
+            np.all(np.isfinite(centres), axis=1)
+            & np.isfinite(radii)
+            & np.isfinite(rms)
+            & (radii >= cfg.min_radius)
+            & (radii <= cfg.max_radius)
+            & (rms <= cfg.max_residual)
+        )
+    for i in np.flatnonzero(fit_ok).tolist():
+        g = groups[i]
         c, r = centres[i], float(radii[i])
-        if not (np.all(np.isfinite(c)) and math.isfinite(r) and math.isfinite(float(rms[i]))):
-            continue
-        if not (cfg.min_radius <= r <= cfg.max_radius) or rms[i] > cfg.max_residual:
-            continue
         rel = points[g] - origin
         dc = float(np.hypot(*(c - origin)))
         if dc <= r * 1.05:

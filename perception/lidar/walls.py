@@ -42,33 +42,35 @@ def fit_line_tls(points: FloatArray) -> tuple[float, float]:
 
 def _batch_tls(pts: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Weighted TLS of ``K`` point sets ``(K, P, 2)``: unit normals ``(K, 2)`` and offsets ``(K,)``."""
+    x, y = pts[:, :, 0], pts[:, :, 1]
     sw = np.maximum(w.sum(axis=1), 1e-12)
-    mean = (w[:, :, None] * pts).sum(axis=1) / sw[:, None]
-    d = pts - mean[:, None, :]
-    sxx = (w * d[:, :, 0] ** 2).sum(axis=1)
-    syy = (w * d[:, :, 1] ** 2).sum(axis=1)
-    sxy = (w * d[:, :, 0] * d[:, :, 1]).sum(axis=1)
+    mx = (w * x).sum(axis=1) / sw
+    my = (w * y).sum(axis=1) / sw
+    dx = x - mx[:, None]
+    dy = y - my[:, None]
+    wdx = w * dx
+    sxx = (wdx * dx).sum(axis=1)
+    sxy = (wdx * dy).sum(axis=1)
+    syy = (w * dy * dy).sum(axis=1)
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-    normal = np.stack([-np.sin(theta), np.cos(theta)], axis=1)
-    rho = (normal * mean).sum(axis=1)
-    return normal, rho
+    nx, ny = -np.sin(theta), np.cos(theta)
+    return np.stack([nx, ny], axis=1), nx * mx + ny * my
 
 
 def _line_covariance(
     pts: FloatArray, rho: float, alpha: float, sigma: float
 ) -> tuple[FloatArray, float]:
     """Covariance of ``(rho, alpha)`` of a TLS line through ``pts`` with per-point noise ``sigma``."""
-    n = np.array([math.cos(alpha), math.sin(alpha)])
-    d = np.array([-n[1], n[0]])
-    resid = pts @ n - rho
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    x, y = pts[:, 0], pts[:, 1]
+    resid = ca * x + sa * y - rho
     m = pts.shape[0]
-    rms = math.sqrt(float(np.dot(resid, resid)) / max(m - 2, 1))
+    rms = math.sqrt(float(resid @ resid) / max(m - 2, 1))
     s = max(sigma, rms)
-    t = pts @ d
-    c = pts.mean(axis=0)
-    spread = float(np.sum((t - t.mean()) ** 2))
+    t = ca * y - sa * x
+    tc = float(t.mean())
+    spread = float(((t - tc) ** 2).sum())
     var_a = s * s / max(spread, 1e-12)
-    tc = float(c @ d)
     cov = np.array([[s * s / m + tc * tc * var_a, tc * var_a], [tc * var_a, var_a]])
     return cov, rms
 
@@ -108,41 +110,39 @@ def _segment_with(
     return run
 
 
-def _seed_run_counts(
-    inl: BoolArray,
-    free_pos: IntArray,
-    seeds: IntArray,
-    circular: bool,
-    along: FloatArray,
-    min_length: float,
-) -> IntArray:
-    """Per hypothesis, the inliers in the unbroken scan-order run that holds its seed.
+def _seed_runs(inl: BoolArray, cols: IntArray, circular: bool) -> BoolArray:
+    """Per hypothesis (row), the inliers in the unbroken scan-order run holding its seed.
 
-    ``inl`` is ``(F, K)`` over the free readings in scan order. A wall's readings are
-    consecutive in the scan, so this cheap count rejects lines that only collect scattered
-    readings of several objects before the costlier refit and gap split. Runs shorter than
-    ``min_length`` along the line (``along`` holds each reading's position on it) count 0.
+    ``inl`` is ``(K, F)`` over the free readings in scan order and ``cols`` the seeds'
+    columns. A wall's readings are consecutive in the scan, so counting only this run
+    rejects lines that collect scattered readings of several objects before the refit.
     """
-    f, k = inl.shape
-    run_id = np.cumsum(~inl, axis=0)
-    row = np.searchsorted(free_pos, seeds)
-    cols = np.arange(k)
-    seed_id = run_id[row, cols]
-    in_run = inl & (run_id == seed_id[None, :])
-    counts: IntArray = in_run.sum(axis=0)
+    k, f = inl.shape
+    run_id = np.cumsum(~inl, axis=1)
+    seed_id = run_id[np.arange(k), cols]
+    in_run = inl & (run_id == seed_id[:, None])
     if circular and f > 1:
         # a run may continue across the end of a full-circle scan
-        wraps = inl[0] & inl[-1]
-        first = inl & (run_id == run_id[0][None, :])
-        last = inl & (run_id == run_id[-1][None, :])
-        at_first = wraps & (seed_id == run_id[0]) & (seed_id != run_id[-1])
-        at_last = wraps & (seed_id == run_id[-1]) & (seed_id != run_id[0])
-        counts = counts + np.where(at_first, last.sum(axis=0), 0)
-        counts = counts + np.where(at_last, first.sum(axis=0), 0)
-        in_run = in_run | (at_first[None, :] & last) | (at_last[None, :] & first)
-    hi = np.where(in_run, along, -np.inf).max(axis=0)
-    lo = np.where(in_run, along, np.inf).min(axis=0)
-    return np.where(hi - lo >= min_length, counts, 0)
+        wraps = inl[:, 0] & inl[:, -1] & (run_id[:, 0] != run_id[:, -1])
+        if np.any(wraps):
+            at_first = wraps & (seed_id == run_id[:, 0])
+            at_last = wraps & (seed_id == run_id[:, -1])
+            first = inl & (run_id == run_id[:, :1])
+            last = inl & (run_id == run_id[:, -1:])
+            in_run |= (at_first[:, None] & last) | (at_last[:, None] & first)
+    return in_run
+
+
+def _trials_needed(confidence: float, consensus: int, seedable: int) -> float:
+    """Adaptive RANSAC stop: trials that find a remaining ``consensus``-reading wall, if any.
+
+    A seed on such a wall (probability ``consensus / seedable``) gives a good hypothesis
+    about half of the time (its window may also catch other objects).
+    """
+    if seedable <= 0:
+        return 0.0
+    p = min(0.5 * consensus / seedable, 0.999)
+    return math.log(max(1.0 - confidence, 1e-12)) / math.log(1.0 - p)
 
 
 def extract_walls(
@@ -169,13 +169,17 @@ def extract_walls(
     ends: list[FloatArray] = []
     covs: list[FloatArray] = []
     trials_left = int(cfg.trials)
-    while trials_left > 0 and int(free.sum()) >= consensus:
-        k = min(batch, trials_left)
-        trials_left -= k
+    since_found = 0
+    while trials_left > 0:
         free_pos = np.flatnonzero(free)
         seedable = np.flatnonzero(free & ~tried)
-        if seedable.shape[0] == 0:
+        if free_pos.shape[0] < consensus or seedable.shape[0] == 0:
             break
+        if since_found >= _trials_needed(cfg.confidence, consensus, seedable.shape[0]):
+            break
+        k = min(batch, trials_left)
+        trials_left -= k
+        since_found += k
         seeds = seedable[rng.integers(0, seedable.shape[0], size=k)]
         beams = prep.index[seeds][:, None] + rng.integers(-half, half + 1, size=(k, samples))
         if prep.circular:
@@ -192,16 +196,22 @@ def extract_walls(
         w = np.concatenate([np.ones((k, 1)), ok.astype(np.float64)], axis=1)
         usable = w.sum(axis=1) >= 3
         normal, rho = _batch_tls(pts[sel], w)
-        proj = pts[free_pos] @ normal.T
-        dist = np.abs(proj - rho[None, :])
-        inl = dist < cfg.distance
-        along = pts[free_pos] @ np.stack([-normal[:, 1], normal[:, 0]])
-        counts = _seed_run_counts(inl, free_pos, seeds, prep.circular, along, cfg.min_length)
-        counts = np.where(usable, counts, 0)
-        for j in np.argsort(-counts, kind="stable"):
-            if counts[j] < consensus:
-                break
-            col = inl[:, j] & free[free_pos]
+        fpt = pts[free_pos].T
+        inl = np.abs(normal @ fpt - rho[:, None]) < cfg.distance
+        in_run = _seed_runs(inl, np.searchsorted(free_pos, seeds), prep.circular)
+        counts = np.where(usable, in_run.sum(axis=1), 0)
+        cand = np.flatnonzero(counts >= consensus)
+        if cand.size == 0:
+            continue
+        # the run must also be long enough along its line
+        along = np.stack([-normal[cand, 1], normal[cand, 0]], axis=1) @ fpt
+        mask = in_run[cand]
+        extent = np.where(mask, along, -np.inf).max(axis=1) - np.where(mask, along, np.inf).min(
+            axis=1
+        )
+        cand = cand[extent >= cfg.min_length]
+        for j in cand[np.argsort(-counts[cand], kind="stable")]:
+            col = inl[j] & free[free_pos]
             if int(col.sum()) < consensus:
                 continue
             line = _accept(
@@ -219,6 +229,7 @@ def extract_walls(
             covs.append(c)
             free[members] = False
             assigned[members] = True
+            since_found = 0
     if not rhos:
         return LineObservations.empty(), assigned
     lines = LineObservations(np.array(rhos), np.array(alphas), np.stack(ends), np.stack(covs))
@@ -240,15 +251,6 @@ def _accept(
     rho, alpha = fit_line_tls(pts[members])
     normal = np.array([math.cos(alpha), math.sin(alpha)])
     free_pos = np.flatnonzero(free)
-    members = free_pos[np.abs(pts[free_pos] @ normal - rho) < cfg.distance]
-    if members.shape[0] < consensus:
-        return None
-    run = _segment_with(pts, members, normal, seed, cfg.max_gap, origin, increment)
-    if run.shape[0] < consensus:
-        return None
-    rho, alpha = fit_line_tls(pts[run])
-    normal = np.array([math.cos(alpha), math.sin(alpha)])
-    # one more pass so the final run is consistent with the final line
     members = free_pos[np.abs(pts[free_pos] @ normal - rho) < cfg.distance]
     if members.shape[0] < consensus:
         return None

@@ -9,8 +9,8 @@ Definitions (the JSON keys of ``semslam eval --json``):
   poses ``delta`` metres of true path apart (default 10 m, shorter runs: a tenth of the
   path), as a percentage of the distance and in degrees per metre (as KITTI and evo);
 - ``landmark_rmse_m``: RMS distance of the aligned estimated point landmarks (cylinders,
-  spikes) to the nearest true landmark of the same kind, over the estimated landmarks
-  that have a true one within 1 m (``landmarks_matched`` counts them);
+  spikes) to the nearest true point landmark, over the estimated landmarks that have a
+  true one within 1 m (``landmarks_matched`` counts them);
 - ``association_precision`` / ``association_recall``: from the run's sightings, see
   :func:`association_scores`;
 - ``nees_mean``: mean normalised estimation error squared of the pose (EKF), computed
@@ -111,19 +111,18 @@ def landmark_rmse(
     truth_from_estimate: Pose2,
     gate_m: float = 1.0,
 ) -> tuple[float | None, int]:
-    """RMS error of aligned point landmarks to the nearest true one of the same kind."""
+    """RMS error of aligned point landmarks (cylinders, spikes) to the nearest true point
+    landmark, over those within ``gate_m``."""
     xy = np.asarray(est_xy, dtype=np.float64).reshape(-1, 2)
     kind = np.asarray(est_kind).reshape(-1)
-    point_kinds = (int(LandmarkKind.CYLINDER), int(LandmarkKind.SPIKE))
+    point_kinds = [int(LandmarkKind.CYLINDER), int(LandmarkKind.SPIKE)]
     errors: list[float] = []
-    aligned = truth_from_estimate.transform_points(xy) if xy.size else xy
-    for k in point_kinds:
-        mine = aligned[kind == k]
-        theirs = truth.xy[truth.kind == k]
-        if mine.size == 0 or theirs.size == 0:
-            continue
+    mine = truth_from_estimate.transform_points(xy[np.isin(kind, point_kinds)]) if xy.size else xy
+    theirs = truth.xy[np.isin(truth.kind, point_kinds)]
+    if mine.size and theirs.size:
+        # a thin pole may be mapped as a spike or as a small cylinder: match any point kind
         d = np.linalg.norm(mine[:, None, :] - theirs[None, :, :], axis=2).min(axis=1)
-        errors.extend(d[d <= gate_m].tolist())
+        errors = d[d <= gate_m].tolist()
     if not errors:
         return None, 0
     return float(np.sqrt(np.mean(np.square(errors)))), len(errors)

@@ -90,6 +90,18 @@ def map_from_run(
     )
 
 
+#: provenance keys that hold wall-clock measurements (they differ from run to run)
+TIMING_KEYS = ("wall_s", "stage_seconds")
+
+
+def without_timings(m: LabelledMap) -> LabelledMap:
+    """The same map with the wall-clock timings dropped from its provenance."""
+    import dataclasses
+
+    prov = {k: v for k, v in m.provenance.items() if k not in TIMING_KEYS}
+    return dataclasses.replace(m, provenance=prov)
+
+
 def grid_around(points: np.ndarray, resolution: float, margin: float = 2.0) -> GridSpec:
     """A grid covering ``points`` (N, 2) plus a margin."""
     if points.size == 0:

@@ -16,23 +16,26 @@ POINT_GATE_M = 0.5
 #: a line whose Hesse parameters differ more than this from every true wall is spurious
 LINE_GATE_RHO_M = 0.3
 LINE_GATE_ALPHA_RAD = np.deg2rad(5.0)
+POINT_KINDS = (int(LandmarkKind.CYLINDER), int(LandmarkKind.SPIKE))
 
 
 def point_truth_ids(true_pose: Pose2, points: PointObservations, truth: LandmarkTable) -> IntArray:
-    """True landmark id per point observation (-1: none within the gate)."""
+    """True landmark id per point observation (-1: none within the gate).
+
+    Cylinders and spikes are matched against every point landmark: a thin pole is a
+    spike to one scan and a small cylinder to the next, and both sightings saw it.
+    """
     out = np.full(len(points), -1, np.int64)
-    if len(points) == 0:
+    cand = np.flatnonzero(np.isin(truth.kind, POINT_KINDS))
+    if len(points) == 0 or cand.size == 0:
         return out
     world = true_pose.transform_points(points.xy())
-    for k in (LandmarkKind.CYLINDER, LandmarkKind.SPIKE):
-        mine = np.flatnonzero(points.kind == int(k))
-        cand = np.flatnonzero(truth.kind == int(k))
-        if mine.size == 0 or cand.size == 0:
-            continue
-        d = np.linalg.norm(world[mine, None, :] - truth.xy[None, cand, :], axis=2)
-        best = d.argmin(axis=1)
-        ok = d[np.arange(mine.size), best] <= POINT_GATE_M
-        out[mine[ok]] = truth.ids[cand[best[ok]]]
+    # distance to the landmark's surface: an observed cylinder centre sits on the true centre,
+    # a spike on the near surface of a thin pole
+    d = np.linalg.norm(world[:, None, :] - truth.xy[None, cand, :], axis=2)
+    best = d.argmin(axis=1)
+    ok = d[np.arange(len(points)), best] <= POINT_GATE_M + truth.radius[cand[best]]
+    out[ok] = truth.ids[cand[best[ok]]]
     return out
 
 

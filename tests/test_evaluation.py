@@ -57,7 +57,7 @@ def test_align_se2_recovers_a_known_transform() -> None:
     assert np.allclose(align_se2(pts, t.transform_points(pts)).as_array(), t.as_array())
 
 
-def test_landmark_rmse_matches_by_kind_within_the_gate() -> None:
+def test_landmark_rmse_matches_point_landmarks_within_the_gate() -> None:
     truth = LandmarkTable(
         np.array([0, 1, 2]),
         np.array([0, 0, 1]),
@@ -68,10 +68,10 @@ def test_landmark_rmse_matches_by_kind_within_the_gate() -> None:
         np.array([3.0, 3.0, 2.0]),
     )
     est = np.array([[0.1, 0.0], [5.0, 0.2], [0.0, 5.0], [20.0, 20.0]])
-    kind = np.array([0, 0, 0, 0])  # the third is a cylinder where truth has a spike: no match
+    kind = np.array([0, 0, 0, 2])  # the last is a wall: not a point landmark
     rmse, matched = landmark_rmse(est, kind, truth, Pose2.identity())
-    assert matched == 2
-    assert rmse == pytest.approx(math.sqrt((0.01 + 0.04) / 2))
+    assert matched == 3
+    assert rmse == pytest.approx(math.sqrt((0.01 + 0.04 + 0.0) / 3))
 
 
 def test_association_scores_on_hand_made_cases() -> None:

@@ -85,7 +85,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args._run(args))
     except SemslamError as err:
-        print(f"semslam {args.command}: error: {err}", file=sys.stderr)
+        # one line, whatever a wrapped library put into the message
+        message = " ".join(str(err).split()) or type(err).__name__
+        print(f"semslam {args.command}: error: {message}", file=sys.stderr)
         return err.exit_status
     except KeyboardInterrupt:
         print(f"semslam {args.command}: interrupted", file=sys.stderr)

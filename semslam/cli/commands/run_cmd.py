@@ -40,7 +40,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="comma-separated streams to use: lidar,camera,odometry (default: all the run has)",
     )
     parser.add_argument(
-        "--format", default="auto", help="input format: auto, run, g2o, gtsam-planar"
+        "--format",
+        default="auto",
+        help="input format: auto, run, g2o, gtsam-planar, victoria-park, carmen, rosbag, euroc",
+    )
+    parser.add_argument(
+        "--reproducible",
+        action="store_true",
+        help="leave wall-clock timings out of the manifest: the same input gives a byte-identical bundle",
     )
 
 
@@ -66,7 +73,12 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     with ProgressBar("semslam run", enabled=None if not args.quiet else False) as bar:
         result = build_map(Path(args.input), config, fmt=args.format, progress=bar)
-    path = result.map.save(args.out)
+    m = result.map
+    if args.reproducible:
+        from semslam.facade import without_timings
+
+        m = without_timings(m)
+    path = m.save(args.out)
     wall = time.perf_counter() - t0
     if not args.quiet:
         prov = result.map.provenance

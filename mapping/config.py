@@ -38,7 +38,10 @@ class GraphConfig:
     relinearize_threshold: float = 0.1
     #: iSAM2 checks for relinearisation every this many updates
     relinearize_skip: int = 10
-    #: extra forced-relinearisation iSAM2 updates in ``finish()`` (stops when settled)
+    #: ``finish()``: relinearise everything with a Levenberg–Marquardt pass from iSAM2's
+    #: estimate, then re-seed iSAM2 there (else: only forced-relinearisation iSAM2 updates)
+    finish_lm: bool = True
+    #: forced-relinearisation iSAM2 updates in ``finish()`` when ``finish_lm`` is off
     finish_iterations: int = 10
     #: robust kernel also on landmark sightings (outlier associations), not only on relatives
     robust_sightings: bool = False
@@ -50,8 +53,13 @@ class GraphConfig:
     visual_max_range: float = 100.0
     #: Levenberg–Marquardt iterations (batch back-end, pose-graph files)
     lm_max_iterations: int = 100
-    #: batch back-end: re-solve in ``belief()`` after this many new keyframes (0: never)
+    #: batch back-end: re-solve (warm-started) every this many new keyframes (0: never)
     batch_resolve_every: int = 50
+    #: pose-graph files: "g2o" (the file's information matrices) or "isotropic"
+    #: (SE-Sync's kappa = I33, tau = 2 / trace(inv(I_xy)))
+    pose_graph_noise: Literal["g2o", "isotropic"] = "g2o"
+    #: pose-graph files: "chordal" relaxation or the file's VERTEX_SE2 / spanning tree
+    pose_graph_init: Literal["chordal", "file"] = "chordal"
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,6 +103,14 @@ class LayersConfig:
     obstacle_distance_margin: float = 0.05
     #: width (m) of wall landmarks rasterised into the obstacle layer
     wall_thickness: float = 0.1
+    #: std (m) of the spatial Gaussian that pools image evidence of neighbouring cells
+    #: before the class posterior is taken (terrain is piecewise constant; 0 disables)
+    terrain_smoothing: float = 0.2
+    #: observed cells without image evidence take the terrain probabilities of the
+    #: nearest cell with evidence within this distance (m; 0 disables)
+    terrain_fill_distance: float = 1.0
+    #: the terrain_evidence given to such filled cells
+    terrain_fill_evidence: float = 0.1
 
 
 @dataclass(frozen=True, slots=True)

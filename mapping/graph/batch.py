@@ -1,9 +1,10 @@
 """The batch GTSAM back-end (``--backend batch``): Levenberg–Marquardt over the whole
 graph at ``finish()``.
 
-````update()`` only collects factors. ``belief()`` (needed by data association) re-solves
-the graph gathered so far once ``GraphConfig.batch_resolve_every`` keyframes have arrived
-since the last solve; in between, new poses are dead-reckoned from the last solution.
+``update()`` collects factors and re-solves the graph so far (warm-started) every
+``GraphConfig.batch_resolve_every`` keyframes; ``belief()`` (needed by data association)
+re-solves when landmarks were created since the last solve. In between, new poses are
+dead-reckoned from the last solution.
 """
 
 from __future__ import annotations
@@ -33,7 +34,13 @@ class BatchBackend(GraphBackend):
         self._solves = 0
 
     def update(self) -> None:
-        """Factors are collected; nothing is solved until ``finish()`` or ``belief()``."""
+        """Collect factors; every ``batch_resolve_every`` keyframes (0: never) re-solve the
+        graph so far, warm-started, so that the final solve starts near the optimum
+        (Levenberg–Marquardt from dead reckoning alone stalls in a poor minimum on long
+        runs such as Victoria Park)."""
+        every = self.config.graph.batch_resolve_every
+        if every > 0 and self.n_poses - max(self._solved_at, 0) >= every:
+            self._solve()
 
     def _solve(self) -> None:
         self._flush()
@@ -41,6 +48,8 @@ class BatchBackend(GraphBackend):
         self._solves += 1
         self._solved_at = self.n_poses
         self._lm_cov.clear()
+        if self.n_poses:
+            self._tip = self._batch.pose(self.n_poses - 1)
 
     def finish(self) -> None:
         self._solve()

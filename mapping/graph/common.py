@@ -17,7 +17,13 @@ from numpy.typing import ArrayLike
 from mapping.backend import Backend, Belief, Estimate, LandmarkEstimates
 from mapping.config import BackendConfig
 from mapping.errors import MappingError
-from mapping.graph.gtsam_adapter import FactorBatch, GraphSolution, Kernel, normalise_line
+from mapping.graph.gtsam_adapter import (
+    FactorBatch,
+    GraphSolution,
+    Kernel,
+    fast_wrap,
+    normalise_line,
+)
 from mapping.models import line_in_world, point_from_range_bearing
 from semslam.core.observations import (
     LandmarkKind,
@@ -25,7 +31,7 @@ from semslam.core.observations import (
     PointObservations,
     RelativePoseMeasurement,
 )
-from semslam.core.se2 import Pose2, compose_poses, wrap
+from semslam.core.se2 import Pose2, wrap
 from semslam.core.types import FloatArray
 
 log = logging.getLogger(__name__)
@@ -79,7 +85,9 @@ class GraphBackend(Backend):
         # edges (odometry and relatives) for the estimate's pose graph
         self._edges: list[tuple[int, int]] = []
         self._edge_meas: list[FloatArray] = []
-        self._edge_info: list[FloatArray] = []
+        self._edge_cov: list[FloatArray] = []
+        #: estimate (or dead-reckoned guess) of the newest keyframe, the next one's anchor
+        self._tip = np.zeros(3)
         #: pose index -> index of its odometry edge in ``_edges`` (-1 for the anchor)
         self._odom_edge: list[int] = []
         # lazily refreshed landmark marginals: id -> (keyframe count when computed, cov)
@@ -133,6 +141,7 @@ class GraphBackend(Backend):
             if i != 0:
                 raise MappingError(f"keyframe {i} (stamp {stamp}) has no odometry")
             guess = self.initial_pose.as_array()
+            self._tip = guess
             self._pending.insert_pose(0, guess)
             self._pending.prior_pose(0, guess, self.initial_covariance)
             self._odom_edge.append(-1)
@@ -140,10 +149,11 @@ class GraphBackend(Backend):
             if i == 0:
                 raise MappingError("the first keyframe is anchored: it takes no odometry")
             meas = odometry.a_from_b.as_array()
-            guess = compose_poses(self._pose_guess(i - 1), meas)[0]
+            guess = _compose(self._tip, meas)
             self._pending.insert_pose(i, guess)
             self._pending.between(i - 1, i, meas, covariance=odometry.covariance)
             self._odom_edge.append(len(self._edges))
+            self._tip = guess
             self._record_edge(i - 1, i, meas, odometry.covariance)
         self._stamps.append(int(stamp))
         return i
@@ -151,7 +161,7 @@ class GraphBackend(Backend):
     def _record_edge(self, a: int, b: int, meas: FloatArray, cov: FloatArray) -> None:
         self._edges.append((a, b))
         self._edge_meas.append(np.asarray(meas, dtype=np.float64))
-        self._edge_info.append(np.linalg.inv(np.asarray(cov, dtype=np.float64)))
+        self._edge_cov.append(np.asarray(cov, dtype=np.float64))
 
     def add_point_sightings(
         self, pose: int, landmark_ids: ArrayLike, observations: PointObservations
@@ -324,7 +334,7 @@ class GraphBackend(Backend):
         cov = self._solver.pose_covariance(base)
         for b in range(base + 1, last + 1):
             e = self._odom_edge[b]
-            cov = _propagate(cov, self._pose_guess(b - 1), self._edge_meas[e], self._edge_info[e])
+            cov = _propagate(cov, self._pose_guess(b - 1), self._edge_meas[e], self._edge_cov[e])
         return cov
 
     def estimate(self) -> Estimate:
@@ -345,7 +355,7 @@ class GraphBackend(Backend):
             landmarks=LandmarkEstimates(np.array(ids, np.int64), kinds, states, covs),
             edges=np.array(self._edges, np.int64).reshape(e, 2),
             edge_measurements=np.array(self._edge_meas).reshape(e, 3),
-            edge_information=np.array(self._edge_info).reshape(e, 3, 3),
+            edge_information=np.linalg.inv(np.array(self._edge_cov).reshape(e, 3, 3)),
             last_pose_covariance=self._solver.pose_covariance(self.n_poses - 1),
             stats=self._stats(sol),
         )
@@ -360,12 +370,18 @@ class GraphBackend(Backend):
         }
 
 
-def _propagate(cov: FloatArray, pose: FloatArray, meas: FloatArray, info: FloatArray) -> FloatArray:
+def _compose(a: FloatArray, b: FloatArray) -> FloatArray:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array(
+        [a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], fast_wrap(float(a[2] + b[2]))]
+    )
+
+
+def _propagate(cov: FloatArray, pose: FloatArray, meas: FloatArray, q: FloatArray) -> FloatArray:
     """First-order covariance of ``pose * meas`` (world ``x, y, theta``)."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
     dx, dy = meas[0], meas[1]
     f = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
     g = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    q = np.linalg.inv(info)
     out = f @ cov @ f.T + g @ q @ g.T
     return 0.5 * (out + out.T)

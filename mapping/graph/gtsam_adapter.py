@@ -12,6 +12,7 @@ leave ``[-pi, pi)`` while optimising; readers normalise it).
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -23,7 +24,7 @@ from numpy.typing import ArrayLike
 
 from mapping.errors import MappingError
 from mapping.models import line_in_robot, line_jacobians
-from semslam.core.se2 import wrap, wrap_angle
+from semslam.core.se2 import wrap_angle
 from semslam.core.types import FloatArray
 
 __all__ = [
@@ -34,8 +35,12 @@ __all__ = [
     "LmOptions",
     "batch_solve",
     "landmark_key",
+    "pose_graph_marginals",
     "pose_key",
 ]
+
+log = logging.getLogger(__name__)
+log.addHandler(logging.NullHandler())
 
 #: robust kernel: ("none" | "huber" | "cauchy", threshold)
 Kernel = tuple[str, float]
@@ -49,8 +54,35 @@ def landmark_key(landmark_id: int) -> int:
     return int(gtsam.symbol("l", int(landmark_id)))
 
 
+_TWO_PI = 2.0 * math.pi
+
+
+def fast_wrap(angle: float) -> float:
+    """Scalar wrap to ``[-pi, pi)`` without numpy (hot loops)."""
+    r = (angle + math.pi) % _TWO_PI - math.pi
+    return r - _TWO_PI if r >= math.pi else r
+
+
+#: noise models by covariance bytes: repeated covariances (odometry) build one model
+_MODELS: dict[bytes, Any] = {}
+
+
 def _gaussian(covariance: ArrayLike, what: str) -> Any:
     cov = np.asarray(covariance, dtype=np.float64)
+    key = cov.tobytes()
+    model = _MODELS.get(key)
+    if model is not None:
+        return model
+    model = _make_gaussian(cov, what)
+    if len(_MODELS) > 1024:
+        _MODELS.clear()
+    _MODELS[key] = model
+    return model
+
+
+def _make_gaussian(cov: FloatArray, what: str) -> Any:
+    if cov.shape not in ((2, 2), (3, 3)):
+        raise MappingError(f"{what}: covariance must be 2x2 or 3x3, got shape {cov.shape}")
     if not np.all(np.isfinite(cov)):
         raise MappingError(f"{what}: covariance has NaN or inf: {cov.tolist()}")
     if np.count_nonzero(cov - np.diag(np.diagonal(cov))) == 0:
@@ -108,10 +140,10 @@ def _line_error(measured: FloatArray) -> Any:
         line = values.atPoint2(keys[1])
         p = np.array([pose.x(), pose.y(), pose.theta()])
         z_hat, _ = line_in_robot(p, line)
-        flip = abs(wrap(z_hat[1] - z[1])) > 0.5 * math.pi
+        flip = abs(fast_wrap(z_hat[1] - z[1])) > 0.5 * math.pi
         if flip:
             z_hat = np.array([-z_hat[0], z_hat[1] + math.pi])
-        r = np.array([z_hat[0] - z[0], wrap(z_hat[1] - z[1])])
+        r = np.array([z_hat[0] - z[0], fast_wrap(z_hat[1] - z[1])])
         if jacobians is not None:
             h_pose, h_line = line_jacobians(p, line)
             if flip:
@@ -122,48 +154,6 @@ def _line_error(measured: FloatArray) -> Any:
             tangent = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
             jacobians[0] = h_pose @ tangent
             jacobians[1] = h_line
-        return r
-
-    return error
-
-
-def _sesync_error(measured: FloatArray) -> Any:
-    """The SE-Sync edge residual: ``||r||^2`` is the edge's term of F with unit weights.
-
-    ``r = [R_i^T (t_j - t_i) - t_ij, cos(e) - 1, sin(e)]`` with ``e = th_j - th_i - dth_ij``
-    (``||R_j - R_i R_ij||_F^2 = 2 ((cos e - 1)^2 + sin^2 e) = 4 (1 - cos e)``); the noise
-    model supplies ``sqrt(tau)`` and ``sqrt(2 kappa)``.
-    """
-    t_ij = np.array(measured[:2], dtype=np.float64)
-    d_th = float(measured[2])
-
-    def error(this: Any, values: Any, jacobians: Any) -> FloatArray:
-        keys = this.keys()
-        pi, pj = values.atPose2(keys[0]), values.atPose2(keys[1])
-        ti, tj = np.array([pi.x(), pi.y()]), np.array([pj.x(), pj.y()])
-        c, s = math.cos(pi.theta()), math.sin(pi.theta())
-        rt = np.array([[c, s], [-s, c]])  # R_i^T
-        d = tj - ti
-        local = rt @ d
-        e = pj.theta() - pi.theta() - d_th
-        ce, se = math.cos(e), math.sin(e)
-        r = np.array([local[0] - t_ij[0], local[1] - t_ij[1], ce - 1.0, se])
-        if jacobians is not None:
-            # tangent of pose i: dt_i = R_i [vx, vy], dth_i = w
-            cj, sj = math.cos(pj.theta()), math.sin(pj.theta())
-            rj = np.array([[cj, -sj], [sj, cj]])
-            ji = np.zeros((4, 3))
-            ji[0:2, 0:2] = -np.eye(2)
-            # d(R_i^T d)/d th_i = [[-s, c], [-c, -s]] d
-            ji[0:2, 2] = np.array([[-s, c], [-c, -s]]) @ d
-            ji[2, 2] = se
-            ji[3, 2] = -ce
-            jj = np.zeros((4, 3))
-            jj[0:2, 0:2] = rt @ rj
-            jj[2, 2] = -se
-            jj[3, 2] = ce
-            jacobians[0] = ji
-            jacobians[1] = jj
         return r
 
     return error
@@ -253,15 +243,6 @@ class FactorBatch:
                 pose_key(a), pose_key(b), _pose(a_from_b), _robust(model, kernel)
             )
         )
-
-    def sesync_between(self, a: int, b: int, a_from_b: ArrayLike, kappa: float, tau: float) -> None:
-        """An edge whose squared whitened error is the SE-Sync objective's term."""
-        if not (kappa > 0 and tau > 0 and math.isfinite(kappa) and math.isfinite(tau)):
-            raise MappingError(f"edge {a} -> {b}: isotropic weights must be positive")
-        sig = np.array([tau, tau, 2.0 * kappa, 2.0 * kappa]) ** -0.5
-        model = gtsam.noiseModel.Diagonal.Sigmas(sig)
-        m = np.asarray(a_from_b, dtype=np.float64)
-        self.graph.add(gtsam.CustomFactor(model, [pose_key(a), pose_key(b)], _sesync_error(m)))
 
     def pose_to_xy(
         self, pose: int, landmark_id: int, xy: ArrayLike, information: ArrayLike
@@ -467,6 +448,7 @@ class Isam2Solver:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(float(relinearize_threshold))
         params.relinearizeSkip = int(relinearize_skip)
+        self._params = params
         self._isam = gtsam.ISAM2(params)
         self.updates = 0
 
@@ -491,6 +473,25 @@ class Isam2Solver:
                 break
             prev = err
         return done
+
+    def polish(self, max_iterations: int) -> int:
+        """Final relinearisation of everything: Levenberg–Marquardt over iSAM2's own factors
+        from iSAM2's estimate (iSAM2 never relinearises variables whose change stays below
+        its threshold), then iSAM2 is re-seeded at the result so that later updates and
+        marginals continue from it. Returns the LM iterations."""
+        graph = self._isam.getFactorsUnsafe()
+        if graph.size() == 0:
+            return 0
+        values, iterations = _lm(
+            graph, self._isam.calculateEstimate(), LmOptions(max_iterations=max_iterations)
+        )
+        fresh = gtsam.ISAM2(self._params)
+        try:
+            fresh.update(graph, values)
+        except RuntimeError as err:
+            raise MappingError(f"iSAM2 re-seed failed: {err}") from err
+        self._isam = fresh
+        return iterations
 
     def pose(self, index: int) -> FloatArray:
         p = self._isam.calculateEstimatePose2(pose_key(index))
@@ -536,3 +537,28 @@ def batch_solve(
         ),
         iters,
     )
+
+
+def pose_graph_marginals(
+    batch: FactorBatch, n_poses: int, landmark_ids: Sequence[int], options: LmOptions
+) -> tuple[GraphSolution, int, tuple[FloatArray, FloatArray]]:
+    """LM over a self-contained batch, then the marginals of the last pose (world
+    ``x, y, theta``) and of every landmark."""
+    values, iters = _lm(batch.graph, batch.values, options)
+    poses, lms = _extract(values, n_poses, landmark_ids)
+    sol = GraphSolution(
+        poses, np.asarray(landmark_ids, np.int64), lms, float(batch.graph.error(values))
+    )
+    try:
+        marg = gtsam.Marginals(batch.graph, values)
+        last = _world_pose_cov(
+            np.asarray(marg.marginalCovariance(pose_key(n_poses - 1))), poses[-1]
+        )
+        lm_cov = np.array(
+            [np.asarray(marg.marginalCovariance(landmark_key(lid))) for lid in landmark_ids]
+        ).reshape(-1, 2, 2)
+    except RuntimeError as err:
+        log.warning("marginals failed (%s); covariances set to NaN", err)
+        last = np.full((3, 3), np.nan)
+        lm_cov = np.full((len(landmark_ids), 2, 2), np.nan)
+    return sol, iters, (last, lm_cov)

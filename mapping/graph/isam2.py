@@ -1,8 +1,11 @@
 """The incremental GTSAM back-end (``--backend isam2``, the default).
 
 Each ``update()`` hands iSAM2 only the factors and values added since the previous
-call; ``finish()`` runs a few extra iSAM2 updates with forced relinearisation so that the
-final estimate matches a batch Levenberg–Marquardt solve of the same graph.
+call. iSAM2 only relinearises variables whose change exceeds its threshold, so its running
+estimate sits slightly above the optimum (Victoria Park: 3.9 % in graph error); ``finish()``
+therefore relinearises everything once: a Levenberg–Marquardt pass over iSAM2's factors
+from iSAM2's estimate (two iterations there), after which iSAM2 is re-seeded at the result
+(``GraphConfig.finish_lm``; without it, a few forced-relinearisation iSAM2 updates).
 """
 
 from __future__ import annotations
@@ -33,11 +36,21 @@ class Isam2Backend(GraphBackend):
 
     def update(self) -> None:
         self._flush()
+        # the next keyframe is dead-reckoned from the newest estimate; asking iSAM2 for it
+        # back-substitutes, so refresh it only as often as iSAM2 relinearises
+        if self._isam.updates % max(1, self.config.graph.relinearize_skip) == 0:
+            self._tip = self._isam.pose(self.n_poses - 1)
 
     def finish(self) -> None:
         self._flush()
-        if self._isam.updates:
-            self._finish_iterations = self._isam.relinearise(self.config.graph.finish_iterations)
+        if not self._isam.updates:
+            return
+        g = self.config.graph
+        if g.finish_lm:
+            self._finish_iterations = self._isam.polish(g.lm_max_iterations)
+        else:
+            self._finish_iterations = self._isam.relinearise(g.finish_iterations)
+        self._tip = self._isam.pose(self.n_poses - 1)
 
     def _before_belief(self) -> None:
         self._flush()

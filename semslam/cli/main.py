@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
 from collections.abc import Sequence
 from types import ModuleType
@@ -27,7 +28,6 @@ COMMANDS: tuple[str, ...] = (
     "plot_cmd",
     "export_cmd",
     "merge_cmd",
-    "localize_cmd",
     "config_cmd",
 )
 
@@ -73,12 +73,35 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that every atomic write cleans up."""
+
+
+def _terminate_like_interrupt() -> None:
+    def handler(signum: int, frame: object) -> None:
+        raise Terminated()
+
+    try:
+        signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread (e.g. called from a test runner thread)
+        pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # before a command started (parsing, imports)
+        print("semslam: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
+    _terminate_like_interrupt()
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(
         level=level, format="semslam: %(levelname)s: %(message)s", stream=sys.stderr
@@ -90,8 +113,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = " ".join(str(err).split()) or type(err).__name__
         print(f"semslam {args.command}: error: {message}", file=sys.stderr)
         return err.exit_status
-    except KeyboardInterrupt:
-        print(f"semslam {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as err:
+        what = "terminated" if isinstance(err, Terminated) else "interrupted"
+        print(f"semslam {args.command}: {what}; nothing half-written was left", file=sys.stderr)
+        return 143 if isinstance(err, Terminated) else 130
     except BrokenPipeError:
         return 1

@@ -60,12 +60,147 @@ def _reference() -> float:
     return _time(work, 20)
 
 
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def _victoria_park(first: int, last: int, repeat: int, ref: float) -> None:
+    from tests.perception.victoria_park import (
+        VICTORIA_PARK_CONFIG,
+        load_victoria_park,
+        redetection,
+    )
+
+    folder = SHARED_DATA / "victoria_park"
+    if not folder.exists():
+        print(json.dumps({"bench": "victoria_park", "skipped": f"{folder} not found"}))
+        return
+    vp = load_victoria_park(folder, max_scans=last + 1)
+    stats = redetection(vp, first, last, VICTORIA_PARK_CONFIG)
+    times = [
+        _time(lambda i=i: extract_landmarks(vp.scan(i), VICTORIA_PARK_CONFIG), repeat)
+        for i in range(first, last, 10)
+    ]
+    print(
+        json.dumps(
+            {
+                "bench": "victoria_park_trees",
+                "scans": f"{first}..{last - 1}",
+                "trees_per_scan": round(stats.trees_per_scan, 3),
+                "redetected_next_scan_dead_reckoning_1m": round(stats.redetected_dead_reckoning, 3),
+                "redetected_next_scan_nearest_1m": round(stats.redetected_nearest, 3),
+                "median_radius_m": round(stats.median_radius, 3),
+                "extract_median_ms": round(float(np.median(times)), 4),
+                "extract_median_over_reference": round(float(np.median(times)) / ref, 3),
+            }
+        )
+    )
+
+
+def plot_victoria_park(path: Path, index: int) -> None:
+    """Scan ``index`` of Victoria Park with its detections, whole and zoomed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from tests.perception.victoria_park import VICTORIA_PARK_CONFIG, load_victoria_park
+
+    vp = load_victoria_park(SHARED_DATA / "victoria_park", max_scans=index + 1)
+    scan = vp.scan(index)
+    obs = extract_landmarks(scan, VICTORIA_PARK_CONFIG)
+    pts = scan.points()
+    xy = obs.points.xy()
+    cyl = obs.points.kind == 0
+    fig, axes = plt.subplots(1, 2, figsize=(13, 6))
+    for ax, lim in zip(axes, (45.0, 15.0), strict=True):
+        ax.plot(pts[:, 0], pts[:, 1], ".", ms=3, color="0.35", label="laser returns")
+        for (x, y), r in zip(xy[cyl], obs.points.radius[cyl], strict=True):
+            ax.add_patch(plt.Circle((x, y), r, fill=False, color="tab:green", lw=1.5))
+        ax.plot(
+            xy[cyl, 0], xy[cyl, 1], "+", color="tab:green", ms=9, label="cylinders (fitted circle)"
+        )
+        ax.plot(xy[~cyl, 0], xy[~cyl, 1], "x", color="tab:red", ms=7, label="spikes")
+        for e in obs.lines.endpoints:
+            ax.plot(e[:, 0], e[:, 1], "-", color="tab:blue", lw=2)
+        ax.plot([0], [0], "k^", ms=9, label="laser")
+        ax.set_xlim(-2.0, lim)
+        ax.set_ylim(-lim * 0.75, lim * 0.75)
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+        ax.set_xlabel("x forward (m)")
+        ax.set_ylabel("y left (m)")
+    axes[0].set_title(f"Victoria Park scan {index} (t = {vp.times[index]:.1f} s)")
+    axes[1].set_title("zoom: near trunks")
+    axes[0].legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    print(
+        json.dumps(
+            {
+                "plot": str(path),
+                "scan": index,
+                "cylinders": int(cyl.sum()),
+                "spikes": int((~cyl).sum()),
+                "lines": len(obs.lines),
+            }
+        )
+    )
+
+
+def plot_synthetic(path: Path, seed: int) -> None:
+    """One analytic test scene with its ground truth and the detections."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rng = np.random.default_rng(seed)
+    scene, _ = random_scene(rng)
+    pose = random_pose(scene, rng, clearance=1.0)
+    scan, _ = simulate_scan(scene, pose, rng)
+    obs = extract_landmarks(scan)
+    fig, ax = plt.subplots(figsize=(8, 6))
+    for a, b in scene.walls:
+        ax.plot([a[0], b[0]], [a[1], b[1]], "-", color="0.8", lw=6, label="_")
+    for cx, cy, r in scene.circles:
+        ax.add_patch(plt.Circle((cx, cy), r, color="0.8"))
+    pts = pose.transform_points(scan.points())
+    ax.plot(pts[:, 0], pts[:, 1], ".", ms=3, color="0.3", label="returns (1 cm noise, 2% dropouts)")
+    for e in obs.lines.endpoints:
+        w = pose.transform_points(e)
+        ax.plot(w[:, 0], w[:, 1], "-", color="tab:blue", lw=2)
+    xy = pose.transform_points(obs.points.xy())
+    cyl = obs.points.kind == 0
+    for (x, y), r in zip(xy[cyl], obs.points.radius[cyl], strict=True):
+        ax.add_patch(plt.Circle((x, y), r, fill=False, color="tab:green", lw=1.5))
+    ax.plot(xy[cyl, 0], xy[cyl, 1], "+", color="tab:green", ms=9, label="cylinders")
+    ax.plot(xy[~cyl, 0], xy[~cyl, 1], "x", color="tab:red", ms=8, label="spikes")
+    ax.plot([pose.x], [pose.y], "k^", ms=9, label="robot")
+    ax.plot([], [], "-", color="tab:blue", label="walls (RANSAC segments)")
+    ax.set_aspect("equal")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(f"analytic scene, seed {seed}: truth (grey) and detections")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    print(json.dumps({"plot": str(path), "seed": seed}))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=10)
     parser.add_argument("--poses", type=int, default=5)
     parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--victoria-park", action="store_true", help="also run on real scans")
+    parser.add_argument("--plot-victoria-park", type=Path, help="write the real-scan figure here")
+    parser.add_argument("--plot-synthetic", type=Path, help="write a synthetic-scene figure here")
+    parser.add_argument("--scan", type=int, default=600, help="Victoria Park scan to plot")
     args = parser.parse_args()
+    if args.plot_victoria_park or args.plot_synthetic:
+        if args.plot_victoria_park:
+            plot_victoria_park(args.plot_victoria_park, args.scan)
+        if args.plot_synthetic:
+            plot_synthetic(args.plot_synthetic, 3)
+        return
     cfg = LidarConfig()
     ref = _reference()
     stages: dict[str, list[float]] = {
@@ -138,6 +273,8 @@ def main() -> None:
         )
     )
     print(json.dumps({"bench": "extract_counts", **counts}))
+    if args.victoria_park:
+        _victoria_park(200, 1200, args.repeat, ref)
 
 
 if __name__ == "__main__":

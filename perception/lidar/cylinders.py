@@ -164,7 +164,15 @@ def extract_cylinders(
     labels, _ = mean_shift(points, cfg.bandwidth, cfg.kernel, cfg.max_iterations)
     order = np.argsort(labels, kind="stable")
     bounds = np.flatnonzero(np.diff(labels[order])) + 1
-    groups = [g for g in np.split(order, bounds) if g.shape[0] >= max(cfg.min_points, 3)]
+    groups = []
+    for g in np.split(order, bounds):
+        if g.shape[0] < max(cfg.min_points, 3):
+            continue
+        span = points[g].max(axis=0) - points[g].min(axis=0)
+        # the visible arc of a cylinder is at most its diameter wide
+        if float(span @ span) > (2.0 * cfg.max_radius + 3.0 * cfg.max_residual) ** 2:
+            continue
+        groups.append(g)
     if not groups:
         return CircleFits.empty()
     centres, radii, rms, jtj = fit_circles([points[g] for g in groups], origin)
@@ -191,7 +199,6 @@ def _plausible(
     angle_increment: float,
     cfg: MeanShiftConfig,
 ) -> BoolArray:
-    keep = np.zeros(len(groups), dtype=bool)
     inc = abs(angle_increment)
     with np.errstate(invalid="ignore"):
         fit_ok = (
@@ -202,22 +209,27 @@ def _plausible(
             & (radii <= cfg.max_radius)
             & (rms <= cfg.max_residual)
         )
-    for i in np.flatnonzero(fit_ok).tolist():
-        g = groups[i]
-        c, r = centres[i], float(radii[i])
-        rel = points[g] - origin
-        dc = float(np.hypot(*(c - origin)))
-        if dc <= r * 1.05:
-            continue  # the sensor would be inside the cylinder
-        near = float(np.mean(np.hypot(rel[:, 0], rel[:, 1])))
-        if dc - near < 0.3 * r:
-            continue  # the centre must lie behind the arc the lidar sees
-        ang = np.arctan2(rel[:, 1], rel[:, 0])
-        mid = math.atan2(c[1] - origin[1], c[0] - origin[0])
-        dev = np.mod(ang - mid + math.pi, 2.0 * math.pi) - math.pi
-        span = float(dev.max() - dev.min())
-        visible = 2.0 * math.asin(min(r / dc, 1.0))
-        if span > visible + 2.0 * inc + 1e-9 or span < cfg.min_arc_fraction * visible - inc:
-            continue
-        keep[i] = True
-    return keep
+    # per reading of every group at once: its range and its bearing off the centre's
+    sizes = np.array([g.shape[0] for g in groups])
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    owner = np.repeat(np.arange(len(groups)), sizes)
+    rel = points[np.concatenate(list(groups))] - origin
+    cen = centres - origin
+    dc = np.hypot(cen[:, 0], cen[:, 1])
+    mid = np.arctan2(cen[:, 1], cen[:, 0])
+    near = np.add.reduceat(np.hypot(rel[:, 0], rel[:, 1]), starts) / sizes
+    dev = np.mod(np.arctan2(rel[:, 1], rel[:, 0]) - mid[owner] + math.pi, 2.0 * math.pi) - math.pi
+    span = np.maximum.reduceat(dev, starts) - np.minimum.reduceat(dev, starts)
+    with np.errstate(invalid="ignore"):
+        visible = 2.0 * np.arcsin(np.clip(radii / np.maximum(dc, 1e-12), 0.0, 1.0))
+        keep = (
+            fit_ok
+            # the sensor is outside the cylinder and the centre lies behind the arc it sees
+            & (dc > 1.05 * radii)
+            & (dc - near >= 0.3 * radii)
+            # the arc is as wide as the cylinder looks from here (or a good part of it)
+            & (span <= visible + 2.0 * inc + 1e-9)
+            & (span >= cfg.min_arc_fraction * visible - inc)
+        )
+    out: BoolArray = keep
+    return out

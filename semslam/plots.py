@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import io
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -32,6 +33,9 @@ from semslam.core.records import Trajectory
 from semslam.core.se2 import Pose2, wrap_angle
 from semslam.core.truth import GroundTruth
 from semslam.core.types import FloatArray, IntArray
+
+if TYPE_CHECKING:
+    from semslam.queries import PathResult
 
 __all__ = [
     "PlotError",
@@ -372,6 +376,37 @@ def draw_terrain(
     return handles
 
 
+def draw_path(ax: Any, result: PathResult, handles: dict[str, Any] | None = None) -> None:
+    """A found path as a white line with a black casing (start o, goal *)."""
+    from matplotlib.lines import Line2D
+
+    if not result.found:
+        return
+    p = result.points
+    ax.plot(p[:, 0], p[:, 1], color="black", linewidth=4.2, zorder=9, solid_capstyle="round")
+    ax.plot(p[:, 0], p[:, 1], color="white", linewidth=2.0, zorder=10, solid_capstyle="round")
+    ax.scatter(p[:1, 0], p[:1, 1], marker="o", s=40, c="white", edgecolors="black", zorder=11)
+    ax.scatter(p[-1:, 0], p[-1:, 1], marker="*", s=160, c="white", edgecolors="black", zorder=11)
+    if handles is not None:
+        label = f"path for {result.platform}: {result.length:.1f} m"
+        handles[label] = Line2D(
+            [],
+            [],
+            color="white",
+            linewidth=2.0,
+            path_effects=_casing(),
+            marker="*",
+            markersize=9,
+            markeredgecolor="black",
+        )
+
+
+def _casing() -> list[Any]:
+    from matplotlib import patheffects
+
+    return [patheffects.Stroke(linewidth=4.2, foreground="black"), patheffects.Normal()]
+
+
 def draw_navigability(ax: Any, m: LabelledMap, platform: str) -> dict[str, Any]:
     """Navigability for ``platform`` (paler = less confident) into ``ax``."""
     from matplotlib.patches import Patch
@@ -416,6 +451,7 @@ def plot_map(
     title: str | None = None,
     dpi: int = 150,
     align: str = "se2",
+    paths: Sequence[PathResult] = (),
 ) -> Any:
     """The map at a glance: terrain, occupancy, landmarks by kind, trajectories (estimated,
     and true from ``truth``), plus one navigability panel per platform, legends below,
@@ -425,9 +461,13 @@ def plot_map(
     ``out`` the PNG is written atomically. ``align="se2"`` draws the true trajectory in
     the map's frame (least-squares SE(2) fit of the estimate onto the truth, as ``semslam
     eval``); ``"none"`` draws it as stored (when map and truth share a frame).
+    ``paths`` (results of :meth:`MapQuery.path`) are drawn on the terrain panel and on
+    their platform's panel; paths not found are skipped.
     """
     if ax is not None:
         handles = draw_terrain(ax, labelled_map, truth, align)
+        for r in paths:
+            draw_path(ax, r, handles)
         ax.legend(handles.values(), handles.keys(), fontsize=7, loc="upper right")
         fig = ax.figure
         _write(fig, out, dpi)
@@ -448,6 +488,11 @@ def plot_map(
     keys = [fig.add_subplot(grid[1, i]) for i in range(panels)]
     drawn = [draw_terrain(axes[0], labelled_map, truth, align)]
     drawn += [draw_navigability(a, labelled_map, p) for a, p in zip(axes[1:], plats, strict=True)]
+    for r in paths:
+        draw_path(axes[0], r, drawn[0])
+        if r.platform in plats:
+            i = 1 + plats.index(r.platform)
+            draw_path(axes[i], r, drawn[i])
     for key, handles, ncol in zip(keys, drawn, [4] + [2] * len(plats), strict=True):
         key.axis("off")
         key.legend(

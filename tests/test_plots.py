@@ -177,3 +177,37 @@ def test_plot_errors_writes_two_panels_with_the_rmse(
     assert np.allclose(
         top.get_lines()[0].get_ydata(), trajectory_errors(m.trajectory, truth.trajectory).position
     )
+
+
+def test_plot_map_draws_found_paths_on_their_platform_panel(
+    park: tuple[LabelledMap, GroundTruth],
+) -> None:
+    from semslam.queries import MapQuery
+
+    m, _ = park
+    q = MapQuery(m)
+    found = q.path((4.0, 5.0), (50.0, 34.0))
+    missing = q.path((4.0, 5.0), (39.0, 24.0))  # into the pond: not drawn
+    fig = plot_map(m, paths=[found, missing])
+    label = f"path for ground: {found.length:.1f} m"
+    terrain_labels = [t.get_text() for t in fig.axes[3].get_legend().get_texts()]
+    ground_labels = [t.get_text() for t in fig.axes[4].get_legend().get_texts()]
+    aerial_labels = [t.get_text() for t in fig.axes[5].get_legend().get_texts()]
+    assert label in terrain_labels and label in ground_labels and label not in aerial_labels
+    assert sum(t.startswith("path for") for t in terrain_labels) == 1
+    drawn = [ln for ln in fig.axes[1].get_lines() if len(ln.get_xdata()) == len(found.points)]
+    assert any(np.allclose(ln.get_xydata(), found.points) for ln in drawn)
+
+
+def test_plot_map_copes_with_a_map_without_landmarks_or_trajectory(tmp_path: Path) -> None:
+    from semslam.core.labelled_map import LabelledMap as Map
+
+    m, truth = synthetic_park(width=20.0, height=10.0, resolution=0.5)
+    bare = Map(m.layers)
+    out = tmp_path / "bare.png"
+    fig = plot_map(bare, out=out, dpi=40)
+    _png(out)
+    labels = [t.get_text() for t in fig.axes[3].get_legend().get_texts()]
+    assert "estimated trajectory" not in labels and "spike" not in labels
+    with pytest.raises(PlotError, match="no trajectory"):
+        plot_errors(bare, truth)

@@ -335,3 +335,12 @@ def test_query_errors_are_semslam_errors() -> None:
     assert issubclass(QueryError, SemslamError)
     with pytest.raises(QueryError):
         MapQuery(grid_map(np.ones((2, 2), np.int8)), clearance=0.0)
+
+
+def test_a_map_without_landmarks_answers_empty_selections() -> None:
+    q = MapQuery(grid_map(np.ones((4, 4), np.int8)))
+    assert len(q.landmarks()) == 0
+    assert len(q.landmarks(near=(1.0, 1.0), radius=10.0)) == 0
+    n = q.nearest_landmark([[1.0, 1.0], [2.0, 2.0]])
+    assert n.index.tolist() == [-1, -1] and np.all(np.isinf(n.distance))
+    assert n.found.tolist() == [False, False]

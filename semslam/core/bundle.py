@@ -177,6 +177,8 @@ def _decode_pgm(data: bytes, name: str) -> NDArray[np.uint8]:
         raw = np.frombuffer(
             data, dtype=np.uint8 if depth == 1 else ">u2", count=width * height, offset=i
         )
+        if maxval == 255:
+            return raw.reshape(height, width).copy()
         values = raw.astype(np.float64)
     else:
         try:
@@ -237,34 +239,50 @@ def _nav2_yaml_text(image: str, grid: GridSpec, mode: str = "trinary") -> str:
     )
 
 
+def _occupancy_code(layers: SemanticLayers) -> NDArray[np.uint8]:
+    """0 unknown (unseen or between the thresholds), 1 free, 2 occupied."""
+    occ = layers.occupancy
+    free = (occ < FREE_THRESH).view(np.uint8)
+    full = (occ > OCCUPIED_THRESH).view(np.uint8)
+    return (free + 2 * full) * layers.observed.view(np.uint8)
+
+
+_CELLS_BY_CODE = np.array([OCC_UNKNOWN, OCC_FREE, OCC_OCCUPIED], np.int8)
+_SHADE_BY_CODE = np.array([PGM_UNKNOWN, PGM_FREE, PGM_OCCUPIED], np.uint8)
+#: keepout, indexed by the navigable code's byte: -1 (0xff) unknown, 0 keep out, 1 free
+_KEEPOUT_CELLS = np.full(256, OCC_UNKNOWN, np.int8)
+_KEEPOUT_CELLS[NAV_NO], _KEEPOUT_CELLS[NAV_YES] = OCC_OCCUPIED, OCC_FREE
+_KEEPOUT_SHADES = np.full(256, PGM_UNKNOWN, np.uint8)
+_KEEPOUT_SHADES[NAV_NO], _KEEPOUT_SHADES[NAV_YES] = PGM_OCCUPIED, PGM_FREE
+
+
 def trinary_from_layers(layers: SemanticLayers) -> NDArray[np.int8]:
     """nav2 cell values (0 free, 100 occupied, -1 unknown) over ``layers.grid`` (row 0 = min y)."""
-    occ = layers.occupancy
-    cells = np.full(layers.grid.shape, OCC_UNKNOWN, dtype=np.int8)
-    cells[layers.observed & (occ > OCCUPIED_THRESH)] = OCC_OCCUPIED
-    cells[layers.observed & (occ < FREE_THRESH)] = OCC_FREE
-    return cells
+    return _CELLS_BY_CODE[_occupancy_code(layers)]
 
 
-def _image_from_cells(cells: NDArray[np.int8]) -> NDArray[np.uint8]:
-    img = np.full(cells.shape, PGM_UNKNOWN, dtype=np.uint8)
-    img[cells == OCC_FREE] = PGM_FREE
-    img[cells == OCC_OCCUPIED] = PGM_OCCUPIED
-    return np.ascontiguousarray(img[::-1])
+def _occupancy_image(layers: SemanticLayers) -> NDArray[np.uint8]:
+    """The map.pgm pixels (row 0 = maximum y)."""
+    return np.ascontiguousarray(_SHADE_BY_CODE[_occupancy_code(layers)][::-1])
+
+
+def _nav_index(nav: NDArray[np.int8]) -> NDArray[np.uint8]:
+    return np.ascontiguousarray(nav, dtype=np.int8).view(np.uint8)
 
 
 def _keepout_cells(nav: NDArray[np.int8]) -> NDArray[np.int8]:
     """Keepout mask values: not navigable -> 100 (keep out), navigable -> 0, unknown -> -1."""
-    cells = np.full(nav.shape, OCC_UNKNOWN, dtype=np.int8)
-    cells[nav == NAV_NO] = OCC_OCCUPIED
-    cells[nav == NAV_YES] = OCC_FREE
-    return cells
+    return _KEEPOUT_CELLS[_nav_index(nav)]
+
+
+def _keepout_image(nav: NDArray[np.int8]) -> NDArray[np.uint8]:
+    return np.ascontiguousarray(_KEEPOUT_SHADES[_nav_index(nav)][::-1])
 
 
 def write_nav2(folder: str | Path, layers: SemanticLayers, stem: str = "map") -> tuple[Path, Path]:
     """Write ``<stem>.yaml`` + ``<stem>.pgm`` (trinary occupancy) into ``folder``, atomically."""
     d = Path(folder)
-    img = _image_from_cells(trinary_from_layers(layers))
+    img = _occupancy_image(layers)
     atomic_write_bytes(d / f"{stem}.pgm", _pgm_bytes(img, "semslam occupancy"))
     atomic_write_text(d / f"{stem}.yaml", _nav2_yaml_text(f"{stem}.pgm", layers.grid))
     return d / f"{stem}.yaml", d / f"{stem}.pgm"
@@ -279,7 +297,7 @@ def write_keepout(folder: str | Path, layers: SemanticLayers, platform: str) -> 
         raise MapFormatError(f"platform name {platform!r} is not usable in a file name")
     d = Path(folder)
     stem = f"keepout_{platform}"
-    img = _image_from_cells(_keepout_cells(layers.navigable[platform]))
+    img = _keepout_image(layers.navigable[platform])
     atomic_write_bytes(d / f"{stem}.pgm", _pgm_bytes(img, f"semslam keepout {platform}"))
     atomic_write_text(d / f"{stem}.yaml", _nav2_yaml_text(f"{stem}.pgm", layers.grid))
     return d / f"{stem}.yaml", d / f"{stem}.pgm"
@@ -291,35 +309,41 @@ class Nav2Map:
 
     grid: GridSpec
     cells: NDArray[np.int8]
-    #: shades ``p`` in [0, 1] (for scale mode)
-    probability: FloatArray
+    #: the image's shades, rows flipped like ``cells`` (row 0 = minimum y)
+    shades: NDArray[np.uint8]
     meta: Mapping[str, Any]
+
+    def probability(self) -> FloatArray:
+        """map_server's ``p`` per cell: ``(255 - v) / 255`` (``v / 255`` with negate)."""
+        v = self.shades.astype(np.float32)
+        return (v if int(self.meta.get("negate", 0)) else 255.0 - v) / 255.0
 
 
 def nav2_cells(
     image: NDArray[np.uint8], mode: str, negate: int, occupied_thresh: float, free_thresh: float
 ) -> tuple[NDArray[np.int8], FloatArray]:
-    """map_server's per-pixel rule; returns cells in image order and ``p``."""
-    shade = image.astype(np.float64)
+    """map_server's per-pixel rule; returns cells in image order and ``p`` per shade 0..255.
+
+    Evaluated once per shade (0..255) and looked up, so it is exact and fast.
+    """
+    shade = np.arange(256, dtype=np.float64)
     p = (shade if negate else 255.0 - shade) / 255.0
     if mode == "raw":
-        return np.clip(shade, -1, 100).astype(np.int8), p
-    cells = np.full(image.shape, OCC_UNKNOWN, dtype=np.int8)
-    occ = p > occupied_thresh
-    free = p < free_thresh
-    if mode == "trinary":
-        cells[occ] = OCC_OCCUPIED
-        cells[free] = OCC_FREE
-    elif mode == "scale":
-        cells[occ] = OCC_OCCUPIED
-        cells[free] = OCC_FREE
-        mid = ~occ & ~free
-        cells[mid] = np.rint(
-            99.0 * (p[mid] - free_thresh) / max(occupied_thresh - free_thresh, 1e-12)
-        ).astype(np.int8)
+        table = np.clip(shade, -1, 100).astype(np.int8)
+    elif mode in ("trinary", "scale"):
+        table = np.full(256, OCC_UNKNOWN, dtype=np.int8)
+        occ = p > occupied_thresh
+        free = p < free_thresh
+        if mode == "scale":
+            mid = ~occ & ~free
+            table[mid] = np.rint(
+                99.0 * (p[mid] - free_thresh) / max(occupied_thresh - free_thresh, 1e-12)
+            ).astype(np.int8)
+        table[occ] = OCC_OCCUPIED
+        table[free] = OCC_FREE
     else:
         raise MapFormatError(f"nav2 mode must be trinary, scale or raw, got {mode!r}")
-    return cells, p
+    return table[image], p
 
 
 def read_nav2(yaml_path: str | Path) -> Nav2Map:
@@ -364,12 +388,12 @@ def read_nav2(yaml_path: str | Path) -> Nav2Map:
     else:
         image = read_pgm(img_path)
     try:
-        cells_img, p = nav2_cells(image, mode, negate, occ_t, free_t)
+        cells_img, _ = nav2_cells(image, mode, negate, occ_t, free_t)
     except MapFormatError as err:
         raise _fail(name, str(err)) from err
     h, w = image.shape
     grid = GridSpec(float(res), float(origin[0]), float(origin[1]), h, w)
-    return Nav2Map(grid, np.ascontiguousarray(cells_img[::-1]), np.ascontiguousarray(p[::-1]), meta)
+    return Nav2Map(grid, np.ascontiguousarray(cells_img[::-1]), image[::-1], meta)
 
 
 def load_nav2_map(yaml_path: str | Path, frame: str = "map") -> LabelledMap:
@@ -378,7 +402,7 @@ def load_nav2_map(yaml_path: str | Path, frame: str = "map") -> LabelledMap:
     known = nav.cells != OCC_UNKNOWN
     occ = np.where(nav.cells == OCC_OCCUPIED, 1.0, 0.0)
     if str(nav.meta.get("mode", "trinary")) == "scale":
-        occ = np.where(known, nav.probability, 0.5)
+        occ = np.where(known, nav.probability(), 0.5)
     occ = np.where(known, occ, 0.5)
     shape = nav.grid.shape
     layers = SemanticLayers(
@@ -913,12 +937,10 @@ def save_map(
     with atomic_directory(target) as tmp:
         (tmp / LAYERS).write_bytes(npz_bytes(_layer_arrays(map)))
         grid = map.grid
-        (tmp / NAV2_PGM).write_bytes(
-            _pgm_bytes(_image_from_cells(trinary_from_layers(map.layers)), "semslam occupancy")
-        )
+        (tmp / NAV2_PGM).write_bytes(_pgm_bytes(_occupancy_image(map.layers), "semslam occupancy"))
         (tmp / NAV2_YAML).write_text(_nav2_yaml_text(NAV2_PGM, grid))
         for p in platforms:
-            img = _image_from_cells(_keepout_cells(map.layers.navigable[p]))
+            img = _keepout_image(map.layers.navigable[p])
             (tmp / f"keepout_{p}.pgm").write_bytes(_pgm_bytes(img, f"semslam keepout {p}"))
             (tmp / f"keepout_{p}.yaml").write_text(_nav2_yaml_text(f"keepout_{p}.pgm", grid))
         (tmp / LANDMARKS).write_text(json.dumps(landmarks_geojson(map.landmarks, map.frame)) + "\n")
@@ -1102,7 +1124,7 @@ def load_map(path: str | Path) -> LabelledMap:
         a = arr(key)
         if a.dtype.kind != "f":
             raise _fail(LAYERS, f"{key}: expected floating point, got {a.dtype}")
-        if a.shape == grid.shape and np.any((a < 0) | (a > 1)):
+        if a.shape == grid.shape and a.size and (float(a.min()) < 0 or float(a.max()) > 1):
             raise _fail(LAYERS, f"{key}: values outside [0, 1]")
     terrain = arr("terrain")
     if terrain_lut is not None:
@@ -1122,7 +1144,8 @@ def load_map(path: str | Path) -> LabelledMap:
         ),
     )
     for p in platforms:
-        if np.any(~np.isin(layers.navigable[p], (NAV_UNKNOWN, NAV_NO, NAV_YES))):
+        nav = layers.navigable[p]
+        if nav.size and (int(nav.min()) < NAV_UNKNOWN or int(nav.max()) > NAV_YES):
             raise _fail(LAYERS, f"navigable {p!r}: values other than -1, 0, 1")
     lm_cls = arr("landmarks_cls")
     if object_lut is not None:

@@ -42,14 +42,52 @@ from semslam.core.types import FloatArray
 LANDMARK_P_OCCUPIED = 0.95
 
 
+def visible(
+    grid: GridSpec, occupied: NDArray[np.bool_], origin: FloatArray, xy: FloatArray
+) -> NDArray[np.bool_]:
+    """For each segment ``origin[i] -> xy[i]``: no occupied cell strictly between its ends
+    (sampled every half cell; the end cells themselves do not count)."""
+    n = xy.shape[0]
+    if n == 0:
+        return np.zeros(0, bool)
+    d = xy - origin
+    length = np.hypot(d[:, 0], d[:, 1])
+    step = 0.5 * grid.resolution
+    k = int(np.ceil(length.max() / step)) + 1
+    ok = np.ones(n, bool)
+    # chunk the (points, samples) lattice to bound memory
+    chunk = max(1, 2_000_000 // k)
+    ts = np.arange(1, k) * step
+    for a in range(0, n, chunk):
+        sl = slice(a, min(n, a + chunk))
+        L = length[sl]
+        u = d[sl] / np.maximum(L, 1e-12)[:, None]
+        px = origin[sl, 0:1] + u[:, 0:1] * ts[None, :]
+        py = origin[sl, 1:2] + u[:, 1:2] * ts[None, :]
+        col = np.floor((px - grid.origin_x) / grid.resolution).astype(np.int64)
+        row = np.floor((py - grid.origin_y) / grid.resolution).astype(np.int64)
+        inside = (row >= 0) & (row < grid.rows) & (col >= 0) & (col < grid.cols)
+        inside &= ts[None, :] < (L[:, None] - grid.resolution)
+        hit = np.zeros(row.shape, bool)
+        hit[inside] = occupied[row[inside], col[inside]]
+        ok[sl] = ~hit.any(axis=1)
+    return ok
+
+
 def fuse_image_cues(
-    grid: GridSpec, image_cues: Sequence[ImageCues]
+    grid: GridSpec,
+    image_cues: Sequence[ImageCues],
+    smoothing: float = 0.0,
+    occupied: NDArray[np.bool_] | None = None,
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """``(terrain_probability (C, rows, cols), evidence (rows, cols))`` from image cues.
 
     Each point adds ``weight * log(likelihood / sum(likelihood))`` to its cell (points
     outside ``grid`` are dropped); a cell's probabilities are the softmax of its sum, or
-    uniform where no point fell.
+    uniform where no point fell. With ``smoothing`` (m) > 0 the per-cell sums are first
+    pooled with a Gaussian of that std over the cells that have evidence. Given an
+    ``occupied`` raster, points with an ``origin`` hidden behind an occupied cell are
+    dropped.
     """
     size = grid.rows * grid.cols
     acc = np.zeros((N_CLASSES, size), np.float64)
@@ -59,6 +97,8 @@ def fuse_image_cues(
             continue
         cells = grid.world_to_cell(ic.xy)
         inside = grid.contains(cells)
+        if occupied is not None and ic.origin.shape[0] == len(ic):
+            inside &= visible(grid, occupied, ic.origin, ic.xy)
         if not inside.any():
             continue
         flat = cells[inside, 0] * grid.cols + cells[inside, 1]
@@ -69,14 +109,47 @@ def fuse_image_cues(
         for k in range(N_CLASSES):
             acc[k] += np.bincount(flat, weights=logl[:, k], minlength=size)
         ev += np.bincount(flat, weights=w, minlength=size)
-    prob = np.full((N_CLASSES, size), 1.0 / N_CLASSES, np.float32)
     has = ev > 0
+    if smoothing > 0 and has.any():
+        sig = smoothing / grid.resolution
+        acc = np.stack(
+            [ndimage.gaussian_filter(a.reshape(grid.shape), sig, truncate=2.5).ravel() for a in acc]
+        )
+        acc[:, ~has] = 0.0
+    prob = np.full((N_CLASSES, size), 1.0 / N_CLASSES, np.float32)
     if has.any():
         a = acc[:, has]
         a -= a.max(axis=0, keepdims=True)
         e = np.exp(a)
         prob[:, has] = (e / e.sum(axis=0, keepdims=True)).astype(np.float32)
     return prob.reshape(N_CLASSES, *grid.shape), ev.reshape(grid.shape).astype(np.float32)
+
+
+def fill_terrain(
+    prob: NDArray[np.float32],
+    evidence: NDArray[np.float32],
+    observed: NDArray[np.bool_],
+    resolution: float,
+    distance: float,
+    fill_evidence: float,
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Observed cells without image evidence take the class probabilities of the nearest
+    cell with evidence within ``distance`` (m), with ``fill_evidence`` as their evidence
+    (terrain is piecewise constant; camera samples are sparse)."""
+    has = evidence > 0
+    need = observed & ~has
+    if not has.any() or not need.any():
+        return prob, evidence
+    d, (ri, ci) = ndimage.distance_transform_edt(~has, return_indices=True)
+    fill = need & (d * resolution <= distance)
+    if not fill.any():
+        return prob, evidence
+    prob = prob.copy()
+    evidence = evidence.copy()
+    rr, cc = np.nonzero(fill)
+    prob[:, rr, cc] = prob[:, ri[rr, cc], ci[rr, cc]]
+    evidence[rr, cc] = fill_evidence
+    return prob, evidence
 
 
 def _segment_distance(px: FloatArray, py: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
@@ -212,8 +285,17 @@ def build_cues(
             occupied |= inside
             height[inside] = heights[i]
         dist[occupied] = 0.0
-    prob, evidence = fuse_image_cues(grid, image_cues)
+    prob, evidence = fuse_image_cues(grid, image_cues, cfg.terrain_smoothing, occupied)
     observed |= evidence > 0
+    if cfg.terrain_fill_distance > 0:
+        prob, evidence = fill_terrain(
+            prob,
+            evidence,
+            observed,
+            grid.resolution,
+            cfg.terrain_fill_distance,
+            cfg.terrain_fill_evidence,
+        )
     scalars: dict[str, ArrayLike] = {
         P_OCCUPIED: p_occ,
         OBSERVED: observed.astype(np.float32),

@@ -126,6 +126,10 @@ class ImageCues:
     xy: FloatArray
     likelihood: NDArray[np.float32]
     weight: FloatArray = field(default_factory=lambda: np.zeros(0))
+    #: optional ``(N, 2)`` world xy of the camera that saw each point (empty: unknown);
+    #: with it the fusion drops points hidden behind lidar obstacles (a ground camera
+    #: projects wall pixels onto the ground beyond the wall)
+    origin: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
 
     def __post_init__(self) -> None:
         xy = as_array(self.xy, (None, 2), "image_cues.xy")
@@ -137,6 +141,12 @@ class ImageCues:
         object.__setattr__(self, "likelihood", lik)
         w = np.ones(n) if np.asarray(self.weight).size == 0 and n else self.weight
         object.__setattr__(self, "weight", as_array(w, (n,), "image_cues.weight"))
+        o = np.asarray(self.origin, np.float64).reshape(-1, 2)
+        if o.shape[0] == 1 and n != 1:
+            o = np.repeat(o, n, axis=0)
+        if o.shape[0] not in (0, n):
+            raise ShapeError(f"image_cues.origin: expected shape (0, 2) or ({n}, 2), got {o.shape}")
+        object.__setattr__(self, "origin", as_array(o, (o.shape[0], 2), "image_cues.origin"))
 
     def __len__(self) -> int:
         return int(self.xy.shape[0])
@@ -148,17 +158,29 @@ class ImageCues:
         rgb: ArrayLike,
         sigma: float = 25.0,
         weight: ArrayLike | None = None,
+        origin: ArrayLike | None = None,
     ) -> ImageCues:
-        """Colour features (``(N, 3)`` RGB 0..255) to class likelihoods: an isotropic
-        Gaussian around each class's display colour in ``TERRAIN_CLASSES`` (``unknown``
-        gets no likelihood), floored so that no class is ever impossible."""
+        """Colour features (``(N, 3)`` RGB 0..255) to class likelihoods.
+
+        Each class's display colour in ``TERRAIN_CLASSES`` is scaled by the brightness
+        that fits the sample best (within 0.35..1.25: shading and texture change the
+        brightness, not the hue), the residual scored by an isotropic Gaussian of
+        ``sigma``, and the scale by a Gaussian prior around 0.8 (so grey classes that
+        differ only in brightness stay apart). ``unknown`` gets no likelihood; a floor
+        keeps every class possible.
+        """
         c = np.asarray(as_array(rgb, (None, 3), "image_cues.rgb"), np.float64)
         protos = np.array([tc.colour for tc in TERRAIN_CLASSES], np.float64)
-        d2 = ((c[:, None, :] - protos[None, :, :]) ** 2).sum(-1)
-        lik = np.exp(-0.5 * (d2 - d2.min(axis=1, keepdims=True)) / sigma**2) + 1e-4
+        pp = (protos * protos).sum(1)
+        scale = np.clip((c @ protos.T) / pp[None, :], 0.35, 1.25)
+        resid = c[:, None, :] - scale[:, :, None] * protos[None, :, :]
+        d2 = (resid**2).sum(-1)
+        logl = -0.5 * d2 / sigma**2 - 0.5 * ((scale - 0.8) / 0.3) ** 2
+        lik = np.exp(logl - logl.max(axis=1, keepdims=True)) + 1e-4
         lik[:, 0] = 1e-4
         w = np.ones(c.shape[0]) if weight is None else np.asarray(weight, np.float64)
-        return cls(np.asarray(xy, np.float64), lik.astype(np.float32), w)
+        o = np.zeros((0, 2)) if origin is None else np.asarray(origin, np.float64)
+        return cls(np.asarray(xy, np.float64), lik.astype(np.float32), w, o)
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,10 +30,51 @@ def test_image_cues_are_fused_per_cell_and_uniform_where_none_fell() -> None:
     assert np.allclose(prob.sum(axis=0), 1.0, atol=1e-5)
 
 
-def test_colour_features_map_each_class_colour_to_its_class() -> None:
+def test_colour_features_map_each_class_colour_to_its_class_at_rendered_brightness() -> None:
     rgb = np.array([c.colour for c in TERRAIN_CLASSES[1:]], np.float64)
-    ic = ImageCues.from_colour(np.zeros((len(rgb), 2)), rgb)
-    assert np.array_equal(ic.likelihood.argmax(axis=1), np.arange(1, 12))
+    for shade in (0.7, 0.8):
+        ic = ImageCues.from_colour(np.zeros((len(rgb), 2)), rgb * shade)
+        assert np.array_equal(ic.likelihood.argmax(axis=1), np.arange(1, 12))
+    grass = np.array(TERRAIN_CLASSES[class_code("grass")].colour, np.float64)
+    ic = ImageCues.from_colour(np.zeros((3, 2)), np.stack([grass * 0.5, grass * 0.8, grass * 1.1]))
+    assert (ic.likelihood.argmax(axis=1) == class_code("grass")).all()
+
+
+def test_image_points_hidden_behind_lidar_obstacles_are_dropped() -> None:
+    grid = GridSpec(0.1, 0.0, 0.0, 10, 40)
+    occ_raster = np.full(grid.shape, -2.0, np.float32)
+    occ_raster[:, 20] = 2.0  # a wall at x = 2.0..2.1
+    occ = OccupancyGrid(grid, occ_raster, np.ones(grid.shape, bool))
+    lik = np.full((2, 12), 0.01, np.float32)
+    lik[:, class_code("sand")] = 1.0
+    xy = np.array([[1.55, 0.55], [3.05, 0.55]])  # in front of and behind the wall
+    seen = ImageCues(xy, lik, np.ones(2), origin=[[0.25, 0.55]])
+    cues = build_cues(occ, LayersConfig(terrain_fill_distance=0), [seen])
+    ev = cues.cue("terrain_evidence")
+    assert ev[5, 15] > 0 and ev[5, 30] == 0
+    blind = ImageCues(xy, lik, np.ones(2))  # without origins nothing is dropped
+    assert (
+        build_cues(occ, LayersConfig(terrain_fill_distance=0), [blind]).cue("terrain_evidence")[
+            5, 30
+        ]
+        > 0
+    )
+
+
+def test_observed_cells_without_image_evidence_take_the_nearest_terrain_within_reach() -> None:
+    grid = GridSpec(0.1, 0.0, 0.0, 5, 60)
+    occ = OccupancyGrid(grid, np.full(grid.shape, -2.0, np.float32), np.ones(grid.shape, bool))
+    lik = np.full((1, 12), 0.01, np.float32)
+    lik[0, class_code("grass")] = 1.0
+    cues = build_cues(
+        occ,
+        LayersConfig(terrain_fill_distance=1.0, terrain_smoothing=0),
+        [ImageCues([[0.05, 0.25]], lik)],
+    )
+    ev = cues.cue("terrain_evidence")
+    p = cues.cue("p_grass")
+    assert ev[2, 0] == 1.0 and ev[2, 9] == pytest.approx(0.1) and ev[2, 11] == 0
+    assert p[2, 9] == p[2, 0] > 0.5
 
 
 def test_image_cues_reject_wrong_shapes_and_negative_likelihoods() -> None:

@@ -1,9 +1,10 @@
 """Benchmark of the lidar front-end: landmark extraction per scan and ICP per scan pair.
 
 Run on one core: ``OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_lidar.py``.
-Prints one JSON object per line (milliseconds; medians and 90th percentiles over the
-scans), with each figure's ratio to a fixed numpy reference workload timed in the same
-run, so figures from loaded machines can be compared. Never asserts timings.
+Prints one JSON object per line: milliseconds of thread CPU time (best of ``--repeat``
+calls per scan; medians and 90th percentiles over the scans), with each figure's ratio to
+a fixed numpy reference workload timed in the same run, so figures from different or
+loaded machines can be compared. Never asserts timings.
 """
 
 from __future__ import annotations
@@ -37,12 +38,16 @@ from tests.perception.scenes import random_pose, random_scene, simulate_scan
 
 
 def _time(fn: Callable[[], object], repeat: int) -> float:
-    """Best-of-``repeat`` wall time of one call, in milliseconds."""
+    """Best-of-``repeat`` CPU time of one call on this thread, in milliseconds.
+
+    CPU time rather than wall time: on a shared machine the wall clock also counts the
+    time slices other processes take, which says nothing about this code.
+    """
     best = math.inf
     for _ in range(repeat):
-        t0 = time.perf_counter_ns()
+        t0 = time.thread_time_ns()
         fn()
-        best = min(best, (time.perf_counter_ns() - t0) / 1e6)
+        best = min(best, (time.thread_time_ns() - t0) / 1e6)
     return best
 
 
@@ -189,7 +194,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=10)
     parser.add_argument("--poses", type=int, default=5)
-    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--repeat", type=int, default=9)
     parser.add_argument("--victoria-park", action="store_true", help="also run on real scans")
     parser.add_argument("--plot-victoria-park", type=Path, help="write the real-scan figure here")
     parser.add_argument("--plot-synthetic", type=Path, help="write a synthetic-scene figure here")

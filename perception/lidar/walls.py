@@ -200,7 +200,12 @@ def extract_walls(
         inl = np.abs(normal @ fpt - rho[:, None]) < cfg.distance
         in_run = _seed_runs(inl, np.searchsorted(free_pos, seeds), prep.circular)
         counts = np.where(usable, in_run.sum(axis=1), 0)
-        cand = np.flatnonzero(counts >= consensus)
+        weak = counts < consensus
+        if np.any(weak):
+            # readings whose neighbourhood gave no line are not seeded again
+            tried[free_pos[np.any(in_run[weak], axis=0)]] = True
+            tried[seeds[weak]] = True
+        cand = np.flatnonzero(~weak)
         if cand.size == 0:
             continue
         # the run must also be long enough along its line

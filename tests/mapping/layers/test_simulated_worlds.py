@@ -1,0 +1,122 @@
+"""Against the simulator's truth (datasets_synthetic): the default rules reproduce its
+navigability exactly on truth cues of every named world, and a simulated ground run
+gives layers within bounds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from datasets_synthetic.geometry import mark_in_polygon
+from datasets_synthetic.navigability import WALL_HALF_THICKNESS, navigable_rasters, terrain_on_grid
+from datasets_synthetic.simulate import simulate, truth_grid
+from datasets_synthetic.world import World
+from datasets_synthetic.worlds import load_world, world_names
+from mapping.config import LayersConfig
+from mapping.layers import (
+    assemble_layers,
+    build_cues,
+    build_occupancy,
+    cues_from_truth,
+    false_navigable_rate,
+    navigable_accuracy,
+    obstacle_distance,
+)
+from perception.regions import classify
+from semslam.core.cues import CellCues, ImageCues
+from semslam.core.grid import GridSpec
+from semslam.core.labelled_map import NAV_YES, MapLandmarks
+from semslam.core.observations import LandmarkKind
+from semslam.core.se2 import Pose2
+
+SMALL_WORLDS = [
+    "office",
+    "plaza",
+    "procedural-1-40-0.5",
+    "procedural-2-40-0.8",
+    "procedural-3-30-1",
+]
+BIG_WORLDS = sorted(set(world_names()) - set(SMALL_WORLDS))
+
+
+def world_truth_cues(w: World, grid: GridSpec) -> CellCues:
+    """Noise-free cues of a simulator world, computed here from its geometry (walls,
+    cylinders, canopies, building footprints and heights), not from its truth rasters."""
+    circles = np.column_stack([w.cyl_xy, w.cyl_radius])
+    dist, _ = obstacle_distance(grid, circles, w.walls, 0.0, reach=1.0)
+    height = np.zeros(grid.shape, np.float32)
+    for seg, h in zip(w.walls, w.wall_height, strict=True):
+        _, inside = obstacle_distance(grid, (), [seg], 2 * WALL_HALF_THICKNESS, reach=0.0)
+        height[inside] = np.maximum(height[inside], h)
+    tops = np.maximum(w.cyl_radius, w.cyl_canopy)
+    for (cx, cy), r, h in zip(w.cyl_xy, tops, w.cyl_height, strict=True):
+        _, inside = obstacle_distance(grid, [[cx, cy, r]], (), 0.0, reach=0.0)
+        height[inside] = np.maximum(height[inside], h)
+    for poly, h in w.buildings():
+        m = np.zeros(grid.shape, bool)
+        mark_in_polygon(m, grid, poly)
+        height[m] = np.maximum(height[m], h)
+        dist[m] = 0.0
+    return cues_from_truth(grid, terrain_on_grid(w, grid), dist, height)
+
+
+def _check_exact(name: str) -> None:
+    w = load_world(name)
+    grid = truth_grid(w, 0.1)
+    truth = navigable_rasters(w, grid)
+    c = classify(world_truth_cues(w, grid))
+    for platform in ("ground", "aerial"):
+        wrong = int(((c.navigable[platform] == NAV_YES) != (truth[platform] == 1)).sum())
+        assert wrong == 0, f"{name}: {wrong} {platform} cells differ from the truth"
+
+
+@pytest.mark.parametrize("name", SMALL_WORLDS)
+def test_default_rules_reproduce_the_simulator_truth_exactly(name: str) -> None:
+    _check_exact(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", BIG_WORLDS)
+def test_default_rules_reproduce_the_simulator_truth_exactly_on_the_big_worlds(name: str) -> None:
+    _check_exact(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_simulated_office_run_gives_layers_within_bounds(seed: int) -> None:
+    from perception.camera.terrain_cues import ground_cues
+
+    run = simulate("office", "ground", duration_s=40.0, seed=seed)
+    assert run.lidar is not None and run.truth is not None
+    truth = run.truth
+    poses = truth.trajectory.interpolate(run.lidar.stamps)
+    occ = build_occupancy(poses, run.lidar.ranges, run.lidar.spec, LayersConfig(), grid=truth.grid)
+    cam = run.cameras["front"]
+    cam_poses = truth.trajectory.interpolate(cam.stamps)
+    cues_in = []
+    for i in range(0, len(cam), 4):
+        gc = ground_cues(cam.frame(i), cam.model, Pose2.from_array(cam_poses[i]), max_range_m=6.0)
+        ic = gc.to_image_cues()
+        cues_in.append(ImageCues(ic.xy, ic.likelihood, ic.weight, cam_poses[i][None, :2]))
+    lt = truth.landmarks
+    sel = (lt.kind == LandmarkKind.LINE) | (lt.kind == LandmarkKind.CYLINDER)
+    n = int(sel.sum())
+    lm = MapLandmarks(
+        lt.ids[sel],
+        lt.kind[sel],
+        lt.cls[sel],
+        lt.xy[sel],
+        lt.xy2[sel],
+        lt.radius[sel],
+        np.zeros((n, 2, 2)),
+        np.zeros((n, 32), np.uint8),
+        np.zeros(n, bool),
+    )
+    cues = build_cues(occ, LayersConfig(), cues_in, landmarks=lm, landmark_heights=lt.height[sel])
+    layers = assemble_layers(cues, classify(cues))
+    acc = navigable_accuracy(layers, truth.grid, truth.navigable)
+    fnr = false_navigable_rate(layers, truth.grid, truth.navigable)
+    # measured (seeds 0-2): aerial 1.0 / 0.0; ground ~0.9 / ~0.5-1 % (colour-only
+    # terrain cues cannot see the office's obstacle and stairs areas): see docs/layers.md
+    assert acc["aerial"] >= 0.97 and fnr["aerial"] <= 0.005
+    assert acc["ground"] >= 0.8 and fnr["ground"] <= 0.02

@@ -862,9 +862,15 @@ class MapQuery:
         self._planners[platform] = planner
         return planner
 
-    def path(self, start: ArrayLike, goal: ArrayLike, platform: str = "ground") -> PathResult:
+    def path(
+        self, start: ArrayLike, goal: ArrayLike, platform: str = "ground", smooth: bool = True
+    ) -> PathResult:
         """A* over cells navigable (NAV_YES) for ``platform``, 8-connected without cutting
         corners, with a clearance cost from the distance transform.
+
+        The polyline keeps the grid path's turning points; with ``smooth`` (the default)
+        straight shortcuts replace staircases where they keep at least the clearance of
+        the stretch they replace (see :meth:`_shortcut`). ``cost`` is the grid path's.
 
         Returns a :class:`PathResult`; when there is no path ``found`` is False and
         ``reason`` says why (outside the map, not navigable, not connected).
@@ -926,25 +932,65 @@ class MapQuery:
         route = (padded_route // W - 1) * g.cols + (padded_route % W - 1)
         cost *= g.resolution
         rc = np.stack(np.divmod(route, g.cols), axis=1)
-        pts = g.cell_to_world(rc)
-        pts = _compress(rc, pts)
+        keep = _turns(rc)
+        pts = g.cell_to_world(rc[keep])
         pts[0] = s[0]
         pts[-1] = t[0]
         if pts.shape[0] == 1:
             pts = np.vstack([s, t])
+            keep = np.array([0, 0])
+        clear = planner.clearance.reshape(-1)
+        if smooth and pts.shape[0] > 2:
+            pts = self._shortcut(pts, keep, clear[route], clear)
         length = float(np.sum(np.hypot(*np.diff(pts, axis=0).T)))
-        min_clear = float(planner.clearance.reshape(-1)[route].min())
+        min_clear = float(clear[self._cells(_sample(pts, 0.5 * g.resolution))[0]].min())
         return PathResult(True, "found", platform, pts, length, cost, min_clear, expanded, method)
 
+    def _shortcut(
+        self, pts: FloatArray, at: IntArray, route_clear: FloatArray, clear: FloatArray
+    ) -> FloatArray:
+        """Greedy line-of-sight smoothing of the grid path's turning points.
 
-def _compress(rc: IntArray, pts: FloatArray) -> FloatArray:
-    """Keep the cells where the step direction changes (and both ends)."""
+        From each kept point, jump to the furthest later turning point that is reachable in
+        a straight line before the first one that is not. A shortcut is taken only if every
+        point sampled along it (every half cell) lies in a cell whose clearance is at least
+        ``max(1.5 cells, the smallest clearance of the grid path it replaces)``: the cell's
+        8 neighbours are navigable (so the segment cannot clip a corner between samples),
+        and smoothing never brings the path closer to obstacles than the grid path was.
+        """
+        res = self._grid.resolution
+        floor = 1.5 * res
+        out = [pts[0]]
+        i, last = 0, pts.shape[0] - 1
+        while i < last:
+            j = i + 1
+            while j < last:
+                need = max(floor, float(route_clear[at[i] : at[j + 1] + 1].min()))
+                flat, inside = self._cells(_sample(pts[[i, j + 1]], 0.5 * res))
+                if not (inside.all() and clear[flat].min() >= need):
+                    break
+                j += 1
+            out.append(pts[j])
+            i = j
+        return np.asarray(out)
+
+
+def _turns(rc: IntArray) -> IntArray:
+    """Indices of the route cells where the step direction changes (and both ends)."""
     if rc.shape[0] <= 2:
-        return pts.copy()
+        return np.arange(rc.shape[0])
     step = np.diff(rc, axis=0)
     turn = np.any(step[1:] != step[:-1], axis=1)
-    keep = np.concatenate([[True], turn, [True]])
-    return pts[keep].copy()
+    return np.flatnonzero(np.concatenate([[True], turn, [True]]))
+
+
+def _sample(pts: FloatArray, step: float) -> FloatArray:
+    """Points every ``step`` metres (at most) along the polyline ``pts``, ends included."""
+    seg = np.diff(pts, axis=0)
+    n = np.maximum(1, np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / step).astype(np.int64))
+    t = np.concatenate([np.arange(k) / k for k in n])
+    base = np.repeat(np.arange(seg.shape[0]), n)
+    return np.vstack([pts[base] + t[:, None] * seg[base], pts[-1:]])
 
 
 def _astar(

@@ -277,11 +277,18 @@ def test_clearance_cost_keeps_the_path_away_from_obstacles() -> None:
     nav = np.full((21, 41), NAV_YES, np.int8)
     nav[9:12, 20] = NAV_NO  # a post in the middle of an open field
     m = grid_map(nav, 0.5)
-    hug = MapQuery(m, clearance_weight=0.0).path((1.0, 5.25), (19.0, 5.25))
-    wide = MapQuery(m, clearance=2.0, clearance_weight=5.0).path((1.0, 5.25), (19.0, 5.25))
+    hug = MapQuery(m, clearance_weight=0.0).path((1.0, 5.25), (19.0, 5.25), smooth=False)
+    wide = MapQuery(m, clearance=2.0, clearance_weight=5.0).path(
+        (1.0, 5.25), (19.0, 5.25), smooth=False
+    )
     assert hug.found and wide.found
     assert wide.min_clearance > hug.min_clearance
     assert wide.length > hug.length
+    assert (
+        wide.cost
+        < MapQuery(m, clearance=2.0, clearance_weight=5.0).path((1.0, 5.25), (19.0, 5.25)).cost
+        + 1e-9
+    )  # smoothing leaves the grid cost as it was
 
 
 @pytest.mark.parametrize(
@@ -344,3 +351,23 @@ def test_a_map_without_landmarks_answers_empty_selections() -> None:
     n = q.nearest_landmark([[1.0, 1.0], [2.0, 2.0]])
     assert n.index.tolist() == [-1, -1] and np.all(np.isinf(n.distance))
     assert n.found.tolist() == [False, False]
+
+
+def test_smoothing_shortens_the_path_without_leaving_navigable_cells(q: MapQuery) -> None:
+    for start, goal in [((4.0, 5.0), (50.0, 34.0)), ((20.0, 24.0), (58.0, 24.0))]:
+        raw = q.path(start, goal, smooth=False)
+        smooth = q.path(start, goal)
+        assert smooth.found and raw.found
+        assert smooth.length <= raw.length + 1e-9
+        assert len(smooth.points) <= len(raw.points)
+        assert smooth.cost == raw.cost
+        assert _on_navigable_cells(q, smooth.points)
+        assert smooth.min_clearance >= min(raw.min_clearance, 1.5 * 0.25) - 1e-9
+        assert np.array_equal(smooth.points[[0, -1]], raw.points[[0, -1]])
+
+
+def test_smoothing_turns_a_diagonal_staircase_into_one_segment() -> None:
+    nav = np.full((40, 40), NAV_YES, np.int8)
+    r = MapQuery(grid_map(nav, 0.5)).path((1.0, 1.0), (18.0, 7.0))
+    assert r.found and r.points.shape == (2, 2)
+    assert r.length == pytest.approx(math.hypot(17.0, 6.0))

@@ -68,6 +68,92 @@ def _reference() -> float:
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
+def quality(seeds: int, poses: int) -> None:
+    """Accuracy against the analytic scenes' ground truth (the figures the tests bound)."""
+    from tests.perception.scoring import score_cylinders, score_walls
+
+    cfg = LidarConfig()
+    w = {"eligible": 0, "found": 0, "detections": 0, "true": 0}
+    c = dict(w)
+    rho: list[float] = []
+    alpha: list[float] = []
+    z: list[float] = []
+    centre: list[float] = []
+    trans: list[float] = []
+    rot: list[float] = []
+    failed = 0
+    for seed in range(seeds):
+        rng = np.random.default_rng(1000 + seed)
+        scene, n_cyl = random_scene(rng)
+        for k in range(poses):
+            pose = random_pose(scene, rng, clearance=1.0)
+            scan, truth = simulate_scan(scene, pose, rng, stamp=2 * k)
+            obs = extract_landmarks(scan, cfg)
+            sw = score_walls(scene, truth, scan, obs, pose, min_hits=15, min_length=1.0)
+            sc = score_cylinders(scene, n_cyl, truth, obs, pose, min_hits=5)
+            for d, s in ((w, sw), (c, sc)):
+                d["eligible"] += s.eligible
+                d["found"] += s.found
+                d["detections"] += s.detections
+                d["true"] += s.true_detections
+            rho += sw.rho_errors
+            alpha += sw.alpha_errors
+            z += sw.rho_z + sw.alpha_z
+            centre += sc.centre_errors
+            heading = rng.uniform(-0.6, 0.6)
+            step = Pose2(0.3 * math.cos(heading), 0.3 * math.sin(heading), rng.uniform(-0.15, 0.15))
+            scan_b, _ = simulate_scan(scene, pose @ step, rng, stamp=2 * k + 1)
+            m = match_scans(scan, scan_b, Pose2(), cfg)
+            failed += not m.converged
+            err = step.inverse() @ m.a_from_b
+            trans.append(math.hypot(err.x, err.y))
+            rot.append(abs(err.theta))
+    print(
+        json.dumps(
+            {
+                "quality": "walls",
+                "scans": seeds * poses,
+                "eligible": w["eligible"],
+                "recall": round(w["found"] / max(w["eligible"], 1), 4),
+                "precision": round(w["true"] / max(w["detections"], 1), 4),
+                "rho_err_max_m": round(max(rho), 4),
+                "rho_err_p95_m": round(float(np.percentile(rho, 95)), 4),
+                "alpha_err_max_deg": round(math.degrees(max(alpha)), 3),
+                "alpha_err_p95_deg": round(math.degrees(float(np.percentile(alpha, 95))), 3),
+                "note": "errors of each wall's longest segment; z = any segment's error / its sigma",
+                "segment_z_p95": round(float(np.percentile(z, 95)), 3),
+                "segment_z_max": round(max(z), 3),
+            }
+        )
+    )
+    print(
+        json.dumps(
+            {
+                "quality": "cylinders",
+                "scans": seeds * poses,
+                "eligible": c["eligible"],
+                "recall": round(c["found"] / max(c["eligible"], 1), 4),
+                "precision": round(c["true"] / max(c["detections"], 1), 4),
+                "centre_err_median_m": round(float(np.median(centre)), 4),
+                "centre_err_p95_m": round(float(np.percentile(centre, 95)), 4),
+                "centre_err_max_m": round(max(centre), 4),
+            }
+        )
+    )
+    print(
+        json.dumps(
+            {
+                "quality": "icp_0.3m_steps_identity_guess",
+                "pairs": len(trans),
+                "failed": failed,
+                "trans_err_max_m": round(max(trans), 4),
+                "trans_err_median_m": round(float(np.median(trans)), 4),
+                "rot_err_max_deg": round(math.degrees(max(rot)), 3),
+            }
+        )
+    )
+
+
 def _victoria_park(first: int, last: int, repeat: int, ref: float) -> None:
     from tests.perception.victoria_park import (
         VICTORIA_PARK_CONFIG,
@@ -199,6 +285,7 @@ def main() -> None:
     parser.add_argument("--plot-victoria-park", type=Path, help="write the real-scan figure here")
     parser.add_argument("--plot-synthetic", type=Path, help="write a synthetic-scene figure here")
     parser.add_argument("--scan", type=int, default=600, help="Victoria Park scan to plot")
+    parser.add_argument("--quality", action="store_true", help="also print accuracy figures")
     args = parser.parse_args()
     if args.plot_victoria_park or args.plot_synthetic:
         if args.plot_victoria_park:
@@ -280,6 +367,8 @@ def main() -> None:
     print(json.dumps({"bench": "extract_counts", **counts}))
     if args.victoria_park:
         _victoria_park(200, 1200, args.repeat, ref)
+    if args.quality:
+        quality(20, 5)
 
 
 if __name__ == "__main__":

@@ -39,8 +39,12 @@ class WallScore:
     found: int
     detections: int
     true_detections: int
+    #: per eligible wall found: errors of its longest detected segment
     rho_errors: list[float]
     alpha_errors: list[float]
+    #: per detected segment of any eligible wall: errors over the reported sigma
+    rho_z: list[float]
+    alpha_z: list[float]
 
 
 def visible_walls(
@@ -81,31 +85,45 @@ def score_walls(
     vis = visible_walls(scene, truth, scan, world_from_robot, min_hits)
     eligible = {w for w, length in vis.items() if length >= min_length}
     robot_from_world = world_from_robot.inverse()
-    found: set[int] = set()
     true_det = 0
-    rho_err: list[float] = []
-    alpha_err: list[float] = []
+    best: dict[int, tuple[float, float, float]] = {}
+    rho_z: list[float] = []
+    alpha_z: list[float] = []
     lines = obs.lines
+    lengths = lines.lengths()
     for i in range(len(lines)):
         mid_r = lines.endpoints[i].mean(axis=0)
-        best, best_d = -1, np.inf
+        match, match_d = -1, np.inf
         for w in range(scene.walls.shape[0]):
             a, b = robot_from_world.transform_points(scene.walls[w])
             d = segment_point_distance(mid_r, a, b)
-            rho, alpha = wall_hesse_in_robot(scene.walls[w][0], scene.walls[w][1], world_from_robot)
-            if d < 0.1 and abs(wrap(lines.alpha[i] - alpha)) < math.radians(5) and d < best_d:
-                best, best_d = w, d
-        if best < 0:
+            _, alpha = wall_hesse_in_robot(scene.walls[w][0], scene.walls[w][1], world_from_robot)
+            if d < 0.1 and abs(wrap(lines.alpha[i] - alpha)) < math.radians(5) and d < match_d:
+                match, match_d = w, d
+        if match < 0:
             continue
         true_det += 1
+        if match not in eligible:
+            continue
         rho, alpha = wall_hesse_in_robot(
-            scene.walls[best][0], scene.walls[best][1], world_from_robot
+            scene.walls[match][0], scene.walls[match][1], world_from_robot
         )
-        if best in eligible:
-            found.add(best)
-            rho_err.append(abs(float(lines.rho[i]) - rho))
-            alpha_err.append(abs(wrap(float(lines.alpha[i]) - alpha)))
-    return WallScore(len(eligible), len(found & eligible), len(lines), true_det, rho_err, alpha_err)
+        drho = abs(float(lines.rho[i]) - rho)
+        dalpha = abs(wrap(float(lines.alpha[i]) - alpha))
+        rho_z.append(drho / math.sqrt(lines.covariance[i, 0, 0]))
+        alpha_z.append(dalpha / math.sqrt(lines.covariance[i, 1, 1]))
+        if match not in best or lengths[i] > best[match][0]:
+            best[match] = (float(lengths[i]), drho, dalpha)
+    return WallScore(
+        len(eligible),
+        len(best),
+        len(lines),
+        true_det,
+        [b[1] for b in best.values()],
+        [b[2] for b in best.values()],
+        rho_z,
+        alpha_z,
+    )
 
 
 @dataclass

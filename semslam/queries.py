@@ -55,6 +55,8 @@ __all__ = [
     "QueryError",
     "Region",
     "RuleAnswer",
+    "landmark_kind_code",
+    "object_class_code",
     "open_map",
     "synthetic_park",
 ]
@@ -315,7 +317,8 @@ def _terrain_code(cls: int | str) -> int:
     return code
 
 
-def _object_code(cls: int | str) -> int:
+def object_class_code(cls: int | str) -> int:
+    """An OBJECT_CLASSES code from a name (``"tree"``...) or a code; QueryError if unknown."""
     if isinstance(cls, str):
         if cls not in OBJECT_CLASSES:
             raise QueryError(f"unknown landmark class {cls!r} (known: {', '.join(OBJECT_CLASSES)})")
@@ -323,7 +326,8 @@ def _object_code(cls: int | str) -> int:
     return int(cls)
 
 
-def _kind_code(kind: LandmarkKind | int | str) -> int:
+def landmark_kind_code(kind: LandmarkKind | int | str) -> int:
+    """A LandmarkKind value from a name (``"cylinder"``...) or a number; QueryError if unknown."""
     if isinstance(kind, str):
         try:
             return int(LandmarkKind[kind.upper()])
@@ -618,8 +622,8 @@ class MapQuery:
         True
         """
         lm = self.map.landmarks
-        k = None if kind is None else _kind_code(kind)
-        c = None if cls is None else _object_code(cls)
+        k = None if kind is None else landmark_kind_code(kind)
+        c = None if cls is None else object_class_code(cls)
         if radius is not None and near is None:
             raise QueryError("landmarks: radius needs a point (near=(x, y))")
         if radius is not None and not (radius >= 0):
@@ -695,8 +699,8 @@ class MapQuery:
         """
         lm = self.map.landmarks
         p = _as_points(xy)
-        k = None if kind is None else _kind_code(kind)
-        c = None if cls is None else _object_code(cls)
+        k = None if kind is None else landmark_kind_code(kind)
+        c = None if cls is None else object_class_code(cls)
         n = p.shape[0]
         best = np.full(n, np.inf)
         index = np.full(n, -1, np.int64)

@@ -152,3 +152,21 @@ def test_query_on_a_missing_bundle_fails_with_one_line(
     assert main(["query", str(tmp_path / "nope"), "--at", "1,2"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("semslam query: error:") and len(err.strip().splitlines()) == 1
+
+
+def test_query_path_on_a_map_with_one_platform_plans_for_that_platform(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from dataclasses import replace
+
+    park, _ = synthetic_park(width=20.0, height=12.0, resolution=0.5)
+    layers = replace(
+        park.layers,
+        navigable={"aerial": park.layers.navigable["aerial"]},
+        navigable_confidence={"aerial": park.layers.navigable_confidence["aerial"]},
+    )
+    bundle = replace(park, layers=layers).save(tmp_path / "air")
+    out = run_json(capsys, str(bundle), "--path", "2,2", "15,9")
+    assert out["platform"] == "aerial" and out["found"] is True
+    assert main(["query", str(bundle), "--path", "2,2", "15,9", "--platform", "ground"]) == 2
+    assert "--platform: 'ground' is not in this map (it has: aerial)" in capsys.readouterr().err

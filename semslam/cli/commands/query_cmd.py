@@ -108,11 +108,11 @@ def run(args: argparse.Namespace) -> int:
     near = parse_xy(args.near, "--near") if args.near is not None else None
     radius = _parse_radius(args.radius) if args.radius is not None else None
 
-    from semslam.queries import QueryError, _kind_code, _object_code, open_map
+    from semslam.queries import QueryError, landmark_kind_code, object_class_code, open_map
 
     for flag, value, check in (
-        ("--class", args.cls, _object_code),
-        ("--kind", args.kind, _kind_code),
+        ("--class", args.cls, object_class_code),
+        ("--kind", args.kind, landmark_kind_code),
     ):
         if value is not None:
             try:
@@ -127,7 +127,12 @@ def run(args: argparse.Namespace) -> int:
         answer = q.describe(at, platform=args.platform)
         _emit(args, answer, _describe_text(answer))
     elif path is not None:
-        result = q.path(path[0], path[1], platform=args.platform or "ground")
+        platform = args.platform
+        if platform is None:
+            if not q.platforms:
+                raise UsageError("--path: this map has no navigability layer to plan on")
+            platform = "ground" if "ground" in q.platforms else q.platforms[0]
+        result = q.path(path[0], path[1], platform=platform)
         answer = {"start": list(path[0]), "goal": list(path[1]), **result.as_dict()}
         _emit(args, answer, _path_text(answer))
     else:

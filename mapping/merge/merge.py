@@ -57,7 +57,7 @@ from semslam.core.labelled_map import (
     SemanticLayers,
 )
 from semslam.core.observations import LandmarkKind
-from semslam.core.se2 import Pose2, compose_poses
+from semslam.core.se2 import Pose2, compose_poses, wrap_angle
 from semslam.core.types import FloatArray, IntArray
 
 #: class groups for matching across platforms (index = OBJECT_CLASSES code)
@@ -98,6 +98,10 @@ class MergeConfig:
     distinct_translation: float = 1.0
     distinct_rotation: float = math.radians(5.0)
     max_hypotheses: int = 20000
+    #: Hough bins (m, rad) and how many of the most voted bins are verified
+    vote_translation: float = 1.0
+    vote_rotation: float = math.radians(3.0)
+    verify: int = 300
     #: corners: wall pairs within this angle of perpendicular whose ends meet within ``corner_gap``
     corner_angle: float = math.radians(15.0)
     corner_gap: float = 1.0
@@ -269,6 +273,20 @@ def align_maps(
     c, s = np.cos(th), np.sin(th)
     tx = cb[:, 0] - (c * ca[:, 0] - s * ca[:, 1])
     ty = cb[:, 1] - (s * ca[:, 0] + c * ca[:, 1])
+    H_all = th.size
+    # Hough vote: hypotheses agreeing on the transform fall in the same bin; verify one
+    # hypothesis from each of the ``verify`` most voted bins
+    bins = np.stack(
+        [
+            np.floor(tx / cfg.vote_translation),
+            np.floor(ty / cfg.vote_translation),
+            np.floor(wrap_angle(th) / cfg.vote_rotation),
+        ],
+        axis=1,
+    ).astype(np.int64)
+    _, first, votes = np.unique(bins, axis=0, return_index=True, return_counts=True)
+    keep = first[np.argsort(-votes, kind="stable")[: cfg.verify]]
+    th, tx, ty, c, s = th[keep], tx[keep], ty[keep], c[keep], s[keep]
     # score: source features landing near a same-group target feature
     H, n = th.size, sxy.shape[0]
     px = c[:, None] * sxy[None, :, 0] - s[:, None] * sxy[None, :, 1] + tx[:, None]
@@ -321,7 +339,7 @@ def align_maps(
         )
     res = _apply(theta, t, sxy[matches[:, 1]]) - txy[matches[:, 0]]
     rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
-    return Alignment(Pose2(float(t[0]), float(t[1]), theta), matches, rms, H, runner)
+    return Alignment(Pose2(float(t[0]), float(t[1]), theta), matches, rms, H_all, runner)
 
 
 # --- landmarks --------------------------------------------------------------------------
@@ -448,34 +466,54 @@ def _vote(
     """Confidence-weighted vote over stacked ``(n_inputs, ...)`` arrays.
 
     Returns the winning label, its fused confidence and the index of the strongest input
-    voting for it (-1 where no input voted).
+    voting for it (-1 where no input voted). Among labels with equal support the tie code
+    wins, then the label whose strongest voter is more confident, then the earlier input.
     """
     n = labels.shape[0]
-    c = np.where(valid, np.clip(conf, 1e-6, 1.0), 0.0)
-    support = np.zeros(labels.shape)
-    keep = np.ones(labels.shape)
-    for i in range(n):
-        for j in range(n):
-            same = valid[j] & (labels[j] == labels[i])
-            support[i] += np.where(same, c[j], 0.0)
-            keep[i] *= np.where(same, 1.0 - c[j], 1.0)
-    support = np.where(valid, support, -1.0)
-    top = support.max(axis=0)
-    # among inputs whose label has the top support, prefer the tie code, then the strongest
-    cand = valid & (support >= top[None] - 1e-12)
-    if tie_code is not None:
-        tie = cand & (labels == tie_code)
-        cand = np.where(tie.any(axis=0)[None], tie, cand)
-    score = np.where(cand, c, -1.0)
-    win = np.argmax(score, axis=0)
-    pick = win[None]
-    label = np.take_along_axis(labels, pick, axis=0)[0]
+    c = np.where(valid, np.clip(conf, 1e-6, 1.0), 0.0).astype(np.float32)
     total = c.sum(axis=0)
-    w_win = np.take_along_axis(support, pick, axis=0)[0]
-    k_win = np.take_along_axis(keep, pick, axis=0)[0]
-    anyv = valid.any(axis=0)
-    confidence = np.where(anyv, (1.0 - k_win) * w_win / np.maximum(total, 1e-12), 0.0)
-    return label, confidence, np.where(anyv, win, -1)
+    shape = labels.shape[1:]
+    best_sup = np.full(shape, -1.0, np.float32)
+    best_c = np.full(shape, -1.0, np.float32)
+    best_tie = np.zeros(shape, bool)
+    label = np.zeros(shape, np.int64)
+    keep_win = np.ones(shape, np.float32)
+    win = np.full(shape, -1, np.int64)
+    for i in range(n):
+        sup = c[i].copy()
+        keep = 1.0 - c[i]
+        strongest = c[i].copy()
+        for j in range(n):
+            if j == i:
+                continue
+            same = valid[j] & (labels[j] == labels[i])
+            sup += np.where(same, c[j], 0.0)
+            keep *= np.where(same, 1.0 - c[j], 1.0)
+            # the strongest voter for this label (ties: the earlier input)
+            strongest = np.where(same & (c[j] > strongest), c[j], strongest)
+        is_tie = labels[i] == tie_code if tie_code is not None else np.zeros(shape, bool)
+        eq = np.abs(sup - best_sup) <= 1e-6
+        better = valid[i] & (
+            (sup > best_sup + 1e-6)
+            | (eq & is_tie & ~best_tie)
+            | (eq & (is_tie == best_tie) & (strongest > best_c))
+        )
+        best_sup = np.where(better, sup, best_sup)
+        best_c = np.where(better, strongest, best_c)
+        best_tie = np.where(better, is_tie, best_tie)
+        label = np.where(better, labels[i], label)
+        keep_win = np.where(better, keep, keep_win)
+        win = np.where(better, i, win)
+    # the reported source is the strongest voter for the winning label
+    src = np.full(shape, -1, np.int64)
+    src_c = np.full(shape, -1.0, np.float32)
+    for i in range(n):
+        mine = valid[i] & (labels[i] == label) & (win >= 0) & (c[i] > src_c)
+        src = np.where(mine, i, src)
+        src_c = np.where(mine, c[i], src_c)
+    anyv = win >= 0
+    confidence = np.where(anyv, (1.0 - keep_win) * best_sup / np.maximum(total, 1e-12), 0.0)
+    return label, confidence, src
 
 
 def _source_cells(

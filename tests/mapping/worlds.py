@@ -285,6 +285,8 @@ def run_filter(
     associator: object | None = None,
     *,
     wheels: bool = False,
+    identities: bool = True,
+    steps: int | None = None,
 ) -> FilterRun:
     """Drive a back-end through ``world``: odometry per keyframe (or wheel travel through
     ``predict_wheels``), then the scan's sightings, then ``update()``. Without an
@@ -293,11 +295,12 @@ def run_filter(
     from mapping.backend import Backend
 
     assert isinstance(backend, Backend)
-    poses = np.empty((world.n_poses, 3))
-    covs = np.empty((world.n_poses, 3, 3))
+    n_poses = world.n_poses if steps is None else min(world.n_poses, steps + 1)
+    poses = np.empty((n_poses, 3))
+    covs = np.empty((n_poses, 3, 3))
     truth: list[IntArray] = []
     assigned: list[IntArray] = []
-    for k in range(world.n_poses):
+    for k in range(n_poses):
         if k == 0:
             index = backend.add_pose(int(world.stamps[0]), None)
         elif wheels:
@@ -307,7 +310,10 @@ def run_filter(
         else:
             index = backend.add_pose(int(world.stamps[k]), world.odometry[k - 1])
         scan = world.scans[k]
-        if associator is None:
+        if associator is None and not identities:
+            backend.add_point_sightings(index, np.full(len(scan.points), -1), scan.points)
+            backend.add_line_sightings(index, np.full(len(scan.lines), -1), scan.lines)
+        elif associator is None:
             ids = world.point_truth[k]
             keep = np.flatnonzero(ids >= 0)
             pts = scan.points

@@ -1,0 +1,715 @@
+"""FastSLAM 1.0: a particle filter over the robot path, one small EKF per landmark and
+particle (Montemerlo et al., 2002).
+
+- **Proposal**: each particle samples its motion from the odometry (``add_pose``) or from
+  the differential-drive model with noisy wheel travel (``predict_wheels``).
+- **Correction**: each sighting updates that particle's 2x2 landmark EKF (range-bearing
+  for points, Hesse line for walls, :mod:`mapping.models`) and multiplies the particle's
+  weight by the sighting's likelihood ``N(nu; 0, S)``.
+- **Association**: ``associates_internally = True``. Sightings with ``landmark_ids == -1``
+  are associated per particle by maximum likelihood among that particle's landmarks of the
+  same kind; when the best squared Mahalanobis distance exceeds the new-landmark gate
+  (chi-square, ``new_landmark_probability``), the particle starts a new landmark and its
+  weight is multiplied by the likelihood at the gate. Known ids (``>= 0``) are used as
+  given. A landmark seen fewer than twice within ``prune_after`` scans is removed from a
+  particle (spurious detections).
+- **Resampling**: low-variance (systematic) resampling when the effective sample size
+  ``1 / sum(w^2)`` drops below ``resample_threshold * particles``.
+- **Unknown initial pose**: ``initial_region=(low, high)`` (or :meth:`FastSlam.spread`)
+  spreads the particles uniformly over a box of ``[x, y, theta]``; with a prior map
+  (:meth:`FastSlam.set_prior_landmarks`) the filter then localises globally within the box
+  while it keeps mapping.
+
+Landmarks are stored column-wise, shared by all particles: one column per landmark
+hypothesis, valid in the particles that hold it, so every step is vectorised over the
+particles. ``belief()`` gives the weighted mean pose and sample covariance with the best
+particle's landmarks; ``estimate()`` gives the best particle's path and map (best: highest
+accumulated log-likelihood, inherited through resampling).
+
+Bearing-only sightings and relative constraints are ignored with a one-time warning;
+sightings of an earlier keyframe are skipped and counted (``stats["stale_sightings"]``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from mapping.association import chi2_quantile
+from mapping.backend import Backend, Belief, Estimate, LandmarkEstimates
+from mapping.config import BackendConfig
+from mapping.errors import MappingError
+from semslam.core.motion import diff_drive_step
+from semslam.core.observations import (
+    LandmarkKind,
+    LineObservations,
+    PointObservations,
+    RelativePoseMeasurement,
+)
+from semslam.core.se2 import Pose2, wrap_angle
+from semslam.core.types import FloatArray, IntArray
+
+__all__ = ["FastSlam", "low_variance_resample"]
+
+log = logging.getLogger(__name__)
+
+_LOG_2PI = math.log(2.0 * math.pi)
+#: association pre-filter: landmarks farther than this (m) from a sighting are not candidates
+NEAR = 1.5
+#: ... for lines, metres per radian of normal direction in that distance
+NEAR_LINE_SCALE = 5.0
+#: a spread particle cloud counts as localised below these standard deviations (m, rad)
+LOCALISED_POSITION_STD = 0.05
+LOCALISED_HEADING_STD = 0.01
+#: ... for this many consecutive scans; until then the kernel is at least this (m, m, rad)
+LOCALISED_SCANS = 15
+KERNEL_FLOOR_STD = np.array([0.02, 0.02, 0.003])
+#: a landmark hypothesis is reported (estimate / belief) once seen this many times
+REPORT_AFTER = 2
+
+
+def low_variance_resample(
+    weights: FloatArray, rng: np.random.Generator, count: int | None = None
+) -> IntArray:
+    """Systematic resampling: indices of ``count`` (default ``len(weights)``) draws with
+    one uniform offset."""
+    w = np.asarray(weights, float)
+    n = w.shape[0] if count is None else int(count)
+    c = np.cumsum(w / w.sum())
+    c[-1] = 1.0
+    u = (rng.random() + np.arange(n)) / n
+    return np.searchsorted(c, u, side="right").astype(np.int64)
+
+
+def _inv2(s: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Inverse and determinant of stacks of 2x2 matrices."""
+    a, b, c, d = s[..., 0, 0], s[..., 0, 1], s[..., 1, 0], s[..., 1, 1]
+    det = np.maximum(a * d - b * c, 1e-300)
+    inv = np.empty_like(s)
+    inv[..., 0, 0], inv[..., 0, 1] = d / det, -b / det
+    inv[..., 1, 0], inv[..., 1, 1] = -c / det, a / det
+    return inv, det
+
+
+class FastSlam(Backend):
+    """FastSLAM 1.0 back-end (``--backend fastslam``); see the module docstring."""
+
+    name = "fastslam"
+    associates_internally = True
+
+    def __init__(
+        self,
+        config: BackendConfig,
+        initial_pose: Pose2 | None = None,
+        initial_covariance: ArrayLike | None = None,
+        *,
+        seed: int = 0,
+        rng: np.random.Generator | None = None,
+        initial_region: tuple[ArrayLike, ArrayLike] | None = None,
+        resample_threshold: float = 0.5,
+        new_landmark_probability: float = 0.999,
+        prune_after: int = 10,
+        localisation_particles: int | None = None,
+    ) -> None:
+        super().__init__(initial_pose, initial_covariance)
+        if config.particles < 1:
+            raise MappingError(f"FastSLAM needs at least one particle, got {config.particles}")
+        self.config = config
+        self.rng = rng if rng is not None else np.random.default_rng(seed)
+        self.n_particles = m = int(config.particles)
+        self.resample_threshold = float(resample_threshold)
+        self.prune_after = int(prune_after)
+        self._gate2 = chi2_quantile(new_landmark_probability, 2)
+        self._stamps: list[int] = []
+        self._localising = False
+        self._pose = self._sample_gaussian(self.initial_pose.as_array(), self.initial_covariance, m)
+        self.localisation_particles = (
+            10 * m if localisation_particles is None else int(localisation_particles)
+        )
+        self._logw = np.zeros(m)
+        self._score = np.zeros(m)
+        cap = 32
+        self._lm = np.zeros((m, cap, 2))
+        self._cov = np.zeros((m, cap, 2, 2))
+        self._valid = np.zeros((m, cap), bool)
+        self._count = np.zeros((m, cap), np.int64)
+        self._born = np.zeros((m, cap), np.int64)
+        self._col_id = np.zeros(cap, np.int64)
+        self._col_kind = np.zeros(cap, np.int8)
+        self._col_prior = np.zeros(cap, bool)
+        self._n_cols = 0
+        self._id_col: dict[int, int] = {}
+        self._next_id = 0
+        self._hist = np.zeros((64, m, 3))
+        self._edges: list[tuple[int, int]] = []
+        self._edge_z: list[FloatArray] = []
+        self._edge_info: list[FloatArray] = []
+        self._wheel_steps = 0
+        self._scan = -1
+        self._warned: set[str] = set()
+        self._stats: dict[str, float] = {
+            "particles": float(m),
+            "ess": float(m),
+            "ess_min": float(m),
+            "resamples": 0.0,
+            "sightings": 0.0,
+            "stale_sightings": 0.0,
+            "new_landmarks": 0.0,
+            "pruned": 0.0,
+        }
+        if initial_region is not None:
+            self.spread(*initial_region)
+
+    # --- set-up ---------------------------------------------------------------------------
+
+    def _sample_gaussian(self, mean: FloatArray, cov: ArrayLike, n: int) -> FloatArray:
+        c = np.asarray(cov, float)
+        vals, vecs = np.linalg.eigh(0.5 * (c + c.T))
+        root = vecs * np.sqrt(np.clip(vals, 0.0, None))
+        out = mean + self.rng.standard_normal((n, mean.shape[0])) @ root.T
+        if out.shape[1] == 3:
+            out[:, 2] = wrap_angle(out[:, 2])
+        return out
+
+    def spread(self, low: ArrayLike, high: ArrayLike) -> None:
+        """Unknown initial pose: spread the particles uniformly over the box
+        ``low <= [x, y, theta] <= high`` (before the first keyframe)."""
+        if self._stamps:
+            raise MappingError("spread() must be called before the first keyframe")
+        lo, hi = np.asarray(low, float).reshape(3), np.asarray(high, float).reshape(3)
+        if np.any(hi < lo):
+            raise MappingError(f"initial region: high {hi} below low {lo}")
+        m = max(self.localisation_particles, int(self.config.particles))
+        self._resample(np.zeros(m, np.int64))  # resize every per-particle array to m
+        self._stats["resamples"] = 0.0
+        self._pose = lo + (hi - lo) * self.rng.random((m, 3))
+        self._pose[:, 2] = wrap_angle(self._pose[:, 2])
+        self._localising = True
+        self._tight_scans = 0
+        self._tight_scan = -1
+
+    def set_prior_landmarks(
+        self, ids: ArrayLike, kinds: ArrayLike, states: ArrayLike, covariances: ArrayLike
+    ) -> None:
+        """Start every particle with known world landmarks (a prior map): points ``[x, y]``,
+        lines Hesse ``[rho, alpha]``; they are associated like any other landmark."""
+        ids_a = np.asarray(ids, np.int64).reshape(-1)
+        kinds_a = np.asarray(kinds).reshape(-1)
+        st = np.asarray(states, float).reshape(-1, 2)
+        cv = np.asarray(covariances, float).reshape(-1, 2, 2)
+        if not (ids_a.size == kinds_a.size == st.shape[0] == cv.shape[0]):
+            raise MappingError("prior landmarks: ids, kinds, states, covariances differ in length")
+        for lid, kind, s, c in zip(ids_a, kinds_a, st, cv, strict=True):
+            col = self._new_column(int(lid), int(kind))
+            self._col_prior[col] = True
+            self._lm[:, col] = s
+            self._cov[:, col] = c
+            self._valid[:, col] = True
+            self._count[:, col] = 1_000_000
+        self._next_id = max(self._next_id, int(ids_a.max(initial=-1)) + 1)
+
+    # --- prediction -----------------------------------------------------------------------
+
+    def predict_relative(self, motion: Pose2, covariance: ArrayLike) -> None:
+        """Each particle composes ``motion`` perturbed by a draw from ``covariance``."""
+        u = self._sample_gaussian(motion.as_array(), covariance, self.n_particles)
+        p = self._pose
+        c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+        self._pose = np.stack(
+            [
+                p[:, 0] + c * u[:, 0] - s * u[:, 1],
+                p[:, 1] + s * u[:, 0] + c * u[:, 1],
+                wrap_angle(p[:, 2] + u[:, 2]),
+            ],
+            axis=1,
+        )
+
+    def predict_wheels(
+        self, left: float, right: float, wheel_base: float, sigma: float | ArrayLike
+    ) -> None:
+        """Differential-drive proposal: each particle moves by wheel travel perturbed with
+        per-wheel std ``sigma``. The next ``add_pose(stamp, None)`` makes the keyframe."""
+        sig = np.broadcast_to(np.asarray(sigma, float), (2,))
+        noise = self.rng.standard_normal((self.n_particles, 2)) * sig
+        self._pose = diff_drive_step(
+            self._pose, left + noise[:, 0], right + noise[:, 1], wheel_base
+        )
+        self._wheel_steps += 1
+
+    # --- Backend --------------------------------------------------------------------------
+
+    def add_pose(self, stamp: int, odometry: RelativePoseMeasurement | None) -> int:
+        index = len(self._stamps)
+        if index > 0 and odometry is not None:
+            self.predict_relative(odometry.a_from_b, odometry.covariance)
+            self._edges.append((index - 1, index))
+            self._edge_z.append(odometry.a_from_b.as_array())
+            self._edge_info.append(np.linalg.inv(odometry.covariance + np.eye(3) * 1e-12))
+        elif index == 0 and odometry is not None:
+            raise MappingError(
+                "the first keyframe is anchored at initial_pose: odometry must be None"
+            )
+        self._wheel_steps = 0
+        if index >= self._hist.shape[0]:
+            grown = np.zeros((2 * self._hist.shape[0], self.n_particles, 3))
+            grown[:index] = self._hist[:index]
+            self._hist = grown
+        self._stamps.append(int(stamp))
+        self._scan += 1
+        self._hist[index] = self._pose
+        self._prune()
+        return index
+
+    def _current(self, pose: int, count: int) -> bool:
+        current = len(self._stamps) - 1
+        if pose == current:
+            return True
+        if not 0 <= pose < current:
+            raise MappingError(f"sightings for pose {pose}, but the latest keyframe is {current}")
+        self._stats["stale_sightings"] += count
+        self._warn_once("stale", "FastSLAM: sightings of earlier keyframes are skipped")
+        return False
+
+    def add_point_sightings(
+        self, pose: int, landmark_ids: ArrayLike, observations: PointObservations
+    ) -> None:
+        ids = np.asarray(landmark_ids, np.int64).reshape(-1)
+        if ids.shape[0] != len(observations):
+            raise MappingError(f"{ids.shape[0]} landmark ids for {len(observations)} sightings")
+        if not self._current(pose, len(ids)) or not len(ids):
+            return
+        z = np.stack([observations.range, observations.bearing], axis=1)
+        self._sightings(0, observations.kind.astype(np.int64), ids, z, observations.covariance)
+
+    def add_line_sightings(
+        self, pose: int, landmark_ids: ArrayLike, observations: LineObservations
+    ) -> None:
+        ids = np.asarray(landmark_ids, np.int64).reshape(-1)
+        if ids.shape[0] != len(observations):
+            raise MappingError(f"{ids.shape[0]} landmark ids for {len(observations)} lines")
+        if not self._current(pose, len(ids)) or not len(ids):
+            return
+        z = np.stack([observations.rho, observations.alpha], axis=1)
+        kinds = np.full(len(ids), int(LandmarkKind.LINE), np.int64)
+        self._sightings(1, kinds, ids, z, observations.covariance)
+
+    def add_bearing_sightings(
+        self, pose: int, landmark_ids: ArrayLike, bearings: ArrayLike, sigmas: ArrayLike
+    ) -> None:
+        self._warn_once("bearing", "FastSLAM: bearing-only (visual) sightings are ignored")
+
+    def add_relative(
+        self, pose_a: int, pose_b: int, measurement: RelativePoseMeasurement, robust: bool = True
+    ) -> None:
+        self._warn_once("relative", "FastSLAM: relative pose constraints are ignored")
+
+    def update(self) -> None:
+        """Resample when the effective sample size is low."""
+        kernel = self._kernel()  # may end the localisation phase (fewer particles)
+        w = self._weights()
+        ess = float(1.0 / np.sum(w * w))
+        self._stats["ess"] = ess
+        self._stats["ess_min"] = min(self._stats["ess_min"], ess)
+        if ess < self.resample_threshold * self.n_particles:
+            self._resample(low_variance_resample(w, self.rng))
+            if kernel is not None:  # regularised resampling (roughening) while localising
+                self._pose = (
+                    self._sample_gaussian(np.zeros(3), kernel, self.n_particles) + self._pose
+                )
+                self._pose[:, 2] = wrap_angle(self._pose[:, 2])
+
+    def belief(self) -> Belief:
+        w = self._weights()
+        p = self._pose
+        th = math.atan2(float(w @ np.sin(p[:, 2])), float(w @ np.cos(p[:, 2])))
+        mean = np.array([float(w @ p[:, 0]), float(w @ p[:, 1]), th])
+        d = p - mean
+        d[:, 2] = wrap_angle(d[:, 2])
+        cov = (d * w[:, None]).T @ d + np.eye(3) * 1e-12
+        return Belief(mean, cov, self._landmarks(self.best_particle()), None)
+
+    def estimate(self) -> Estimate:
+        best = self.best_particle()
+        k = len(self._stamps)
+        poses = self._hist[:k, best].copy()
+        if k and self._wheel_steps == 0:
+            poses[-1] = self._pose[best]
+        stats = dict(self._stats)
+        lms = self._landmarks(best)
+        stats["landmarks"] = float(len(lms))
+        d = self._pose - self._pose[best]
+        d[:, 2] = wrap_angle(d[:, 2])
+        w = self._weights()
+        return Estimate(
+            np.asarray(self._stamps, np.int64),
+            poses,
+            lms,
+            np.asarray(self._edges, np.int64).reshape(-1, 2),
+            np.asarray(self._edge_z).reshape(-1, 3),
+            np.asarray(self._edge_info).reshape(-1, 3, 3),
+            (d * w[:, None]).T @ d,
+            stats,
+        )
+
+    # --- access ---------------------------------------------------------------------------
+
+    def best_particle(self) -> int:
+        """Index of the particle with the highest accumulated log-likelihood."""
+        return int(np.argmax(self._score))
+
+    @property
+    def particle_poses(self) -> FloatArray:
+        return self._pose.copy()
+
+    def weights(self) -> FloatArray:
+        return self._weights()
+
+    # --- internals ------------------------------------------------------------------------
+
+    def _warn_once(self, key: str, message: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            log.warning(message)
+
+    def _kernel(self) -> FloatArray | None:
+        """While localising from a spread initial pose: the kernel covariance (Silverman's
+        factor ``M^(-1/7)`` squared times the weighted cloud covariance); None once the
+        cloud has converged (then the filter is plain FastSLAM 1.0 for good)."""
+        if not self._localising:
+            return None
+        w = self._weights()
+        p = self._pose
+        th = math.atan2(float(w @ np.sin(p[:, 2])), float(w @ np.cos(p[:, 2])))
+        d = p - np.array([float(w @ p[:, 0]), float(w @ p[:, 1]), th])
+        d[:, 2] = wrap_angle(d[:, 2])
+        cov = (d * w[:, None]).T @ d
+        tight = (
+            math.sqrt(0.5 * (cov[0, 0] + cov[1, 1])) < LOCALISED_POSITION_STD
+            and math.sqrt(cov[2, 2]) < LOCALISED_HEADING_STD
+        )
+        if tight and self._scan != self._tight_scan:
+            self._tight_scan = self._scan
+            self._tight_scans += 1
+        elif not tight:
+            self._tight_scans = 0
+        if self._tight_scans >= LOCALISED_SCANS:
+            self._localising = False
+            self._stats["localised_at_scan"] = float(self._scan)
+            if self.n_particles != self.config.particles:
+                self._resample(low_variance_resample(w, self.rng, self.config.particles))
+            return None
+        kernel = float(self.n_particles) ** (-2.0 / 7.0) * cov
+        return kernel + np.diag(KERNEL_FLOOR_STD**2)
+
+    def _weights(self) -> FloatArray:
+        w = np.exp(self._logw - self._logw.max())
+        return w / w.sum()
+
+    def _new_column(self, lid: int, kind: int) -> int:
+        if lid in self._id_col:
+            raise MappingError(f"landmark id {lid} exists already")
+        col = self._n_cols
+        if col >= self._col_id.shape[0]:
+            self._grow()
+        self._col_id[col] = lid
+        self._col_kind[col] = kind
+        self._col_prior[col] = False
+        self._valid[:, col] = False
+        self._count[:, col] = 0
+        self._id_col[lid] = col
+        self._n_cols += 1
+        return col
+
+    def _grow(self) -> None:
+        cap = self._col_id.shape[0]
+        new = 2 * cap
+        m = self.n_particles
+
+        def pad(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+            out = np.zeros(shape, a.dtype)
+            out[:, :cap] = a
+            return out
+
+        self._lm = pad(self._lm, (m, new, 2))
+        self._cov = pad(self._cov, (m, new, 2, 2))
+        self._valid = pad(self._valid, (m, new))
+        self._count = pad(self._count, (m, new))
+        self._born = pad(self._born, (m, new))
+        for name in ("_col_id", "_col_kind", "_col_prior"):
+            a = getattr(self, name)
+            b = np.zeros(new, a.dtype)
+            b[:cap] = a
+            setattr(self, name, b)
+
+    def _auto_id(self) -> int:
+        while self._next_id in self._id_col:
+            self._next_id += 1
+        lid = self._next_id
+        self._next_id += 1
+        return lid
+
+    def _predict(self, family: int, cols: IntArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Per particle predictions ``(M, C, 2)`` and landmark Jacobians ``(M, C, 2, 2)``
+        of the landmark columns ``cols``; and the landmark covariances."""
+        m, c = self.n_particles, cols.size
+        lm = self._lm[:, cols].reshape(m * c, 2)
+        poses = np.repeat(self._pose, c, axis=0)
+        z_hat, h_lm = _predict_batch(family, poses, lm)
+        return z_hat.reshape(m, c, 2), h_lm.reshape(m, c, 2, 2), self._cov[:, cols]
+
+    def _init_landmark(
+        self, family: int, col: int, rows: IntArray, z: FloatArray, r_cov: FloatArray
+    ) -> None:
+        """Initialise column ``col`` in particles ``rows`` from sighting ``z``."""
+        if rows.size == 0:
+            return
+        state, cov = _inverse_batch(
+            family, self._pose[rows], np.repeat(z[None], rows.size, axis=0), r_cov
+        )
+        self._lm[rows, col] = state
+        self._cov[rows, col] = cov
+        self._valid[rows, col] = True
+        self._count[rows, col] = 1
+        self._born[rows, col] = self._scan
+        self._stats["new_landmarks"] += 1
+
+    def _ekf_update(
+        self,
+        family: int,
+        rows: IntArray,
+        cols: IntArray,
+        z: FloatArray,
+        r_cov: FloatArray,
+    ) -> FloatArray:
+        """Update landmark ``cols[k]`` of particle ``rows[k]`` with ``z``; returns the
+        log-likelihoods."""
+        lm = self._lm[rows, cols]
+        z_hat, h = _predict_batch(family, self._pose[rows], lm)
+        p = self._cov[rows, cols]
+        nu = z - z_hat
+        nu[:, 1] = wrap_angle(nu[:, 1])
+        s = h @ p @ h.transpose(0, 2, 1) + r_cov
+        s_inv, det = _inv2(s)
+        k = p @ h.transpose(0, 2, 1) @ s_inv
+        self._lm[rows, cols] = lm + np.einsum("nij,nj->ni", k, nu)
+        new_p = (np.eye(2) - k @ h) @ p
+        self._cov[rows, cols] = 0.5 * (new_p + new_p.transpose(0, 2, 1))
+        if family == 1:
+            self._normalise_lines(rows, cols)
+        self._count[rows, cols] += 1
+        d2 = np.einsum("ni,nij,nj->n", nu, s_inv, nu)
+        return -0.5 * d2 - _LOG_2PI - 0.5 * np.log(det)
+
+    def _normalise_lines(self, rows: IntArray, cols: IntArray) -> None:
+        lm = self._lm[rows, cols]
+        neg = lm[:, 0] < 0
+        lm[neg, 0] *= -1.0
+        lm[neg, 1] += math.pi
+        lm[:, 1] = wrap_angle(lm[:, 1])
+        self._lm[rows, cols] = lm
+
+    def _sightings(
+        self, family: int, kinds: IntArray, ids: IntArray, z: FloatArray, r_cov: FloatArray
+    ) -> None:
+        kernel = self._kernel()  # may end the localisation phase (fewer particles)
+        m = self.n_particles
+        all_rows = np.arange(m)
+        used = np.zeros((m, self._col_id.shape[0]), bool)
+        if kernel is not None:
+            # localising from a spread prior: each particle stands for a neighbourhood of
+            # poses (kernel density), so its sightings are as uncertain as that neighbourhood
+            pos_var = 0.5 * float(np.trace(kernel[:2, :2]))
+            extra = np.zeros((ids.shape[0], 2, 2))
+            if family == 0:
+                extra[:, 0, 0] = pos_var
+                extra[:, 1, 1] = pos_var / np.maximum(z[:, 0], 0.5) ** 2 + kernel[2, 2]
+            else:
+                extra[:, 0, 0] = pos_var
+                extra[:, 1, 1] = kernel[2, 2]
+            r_cov = r_cov + extra
+        for i in range(ids.shape[0]):
+            self._stats["sightings"] += 1
+            lid, kind = int(ids[i]), int(kinds[i])
+            if lid >= 0:
+                col = self._id_col.get(lid)
+                if col is None:
+                    col = self._new_column(lid, kind)
+                    if used.shape[1] < self._col_id.shape[0]:
+                        used = np.pad(used, ((0, 0), (0, self._col_id.shape[0] - used.shape[1])))
+                have = self._valid[:, col]
+                rows = np.flatnonzero(have)
+                if rows.size:
+                    ll = self._ekf_update(
+                        family, rows, np.full(rows.size, col), z[i : i + 1], r_cov[i]
+                    )
+                    self._logw[rows] += ll
+                    self._score[rows] += ll
+                self._init_landmark(family, col, np.flatnonzero(~have), z[i], r_cov[i])
+                continue
+            # unknown identity: maximum likelihood per particle among same-kind landmarks
+            cand = np.flatnonzero(self._col_kind[: self._n_cols] == kind)
+            if cand.size:
+                cand = cand[self._near(family, cand, z[i])]
+            best_col = np.full(m, -1, np.int64)
+            if cand.size:
+                z_hat, h, p = self._predict(family, cand)
+                s = h @ p @ h.transpose(0, 1, 3, 2) + r_cov[i]
+                s_inv, det = _inv2(s)
+                nu = z[i] - z_hat
+                nu[..., 1] = wrap_angle(nu[..., 1])
+                d2 = np.einsum("mci,mcij,mcj->mc", nu, s_inv, nu)
+                ok = self._valid[:, cand] & ~used[:, cand]
+                ll = np.where(ok, -0.5 * d2 - 0.5 * np.log(det), -np.inf)
+                j = np.argmax(ll, axis=1)
+                best_d2 = np.where(ok[all_rows, j], d2[all_rows, j], np.inf)
+                hit = best_d2 < self._gate2
+                best_col[hit] = cand[j[hit]]
+            rows = np.flatnonzero(best_col >= 0)
+            if rows.size:
+                cols = best_col[rows]
+                ll = self._ekf_update(
+                    family, rows, cols, np.repeat(z[i : i + 1], rows.size, 0), r_cov[i]
+                )
+                self._logw[rows] += ll
+                self._score[rows] += ll
+                used[rows, cols] = True
+            fresh = np.flatnonzero(best_col < 0)
+            if fresh.size:
+                col = self._new_column(self._auto_id(), kind)
+                if used.shape[1] < self._col_id.shape[0]:
+                    used = np.pad(used, ((0, 0), (0, self._col_id.shape[0] - used.shape[1])))
+                self._init_landmark(family, col, fresh, z[i], r_cov[i])
+                used[fresh, col] = True
+                _, det0 = _inv2(2.0 * r_cov[i][None])
+                log_p0 = -0.5 * self._gate2 - _LOG_2PI - 0.5 * float(np.log(det0[0]))
+                self._logw[fresh] += log_p0
+                self._score[fresh] += log_p0
+
+    def _near(self, family: int, cand: IntArray, z: FloatArray) -> IntArray:
+        """Which of the columns ``cand`` lie within :data:`NEAR` of the sighting in at
+        least one particle (a cheap pre-filter before the Mahalanobis test)."""
+        w, _ = _inverse_batch(
+            family, self._pose, np.repeat(z[None], self.n_particles, 0), np.zeros((2, 2))
+        )
+        d = self._lm[:, cand] - w[:, None, :]
+        if family == 1:
+            d[..., 1] = wrap_angle(d[..., 1]) * NEAR_LINE_SCALE
+        close = (d[..., 0] ** 2 + d[..., 1] ** 2 < NEAR**2) & self._valid[:, cand]
+        return np.flatnonzero(close.any(axis=0))
+
+    def _prune(self) -> None:
+        """Remove landmark hypotheses seen fewer than twice within ``prune_after`` scans."""
+        n = self._n_cols
+        if n == 0:
+            return
+        stale = (
+            self._valid[:, :n]
+            & (self._count[:, :n] < REPORT_AFTER)
+            & (self._scan - self._born[:, :n] >= self.prune_after)
+            & ~self._col_prior[:n]
+        )
+        if stale.any():
+            self._stats["pruned"] += int(stale.sum())
+            self._valid[:, :n] &= ~stale
+            self._compact()
+
+    def _resample(self, idx: IntArray) -> None:
+        """Keep particles ``idx`` (with repeats); ``len(idx)`` may differ from the current
+        count (the localisation phase runs with more particles)."""
+        self.n_particles = int(idx.shape[0])
+        self._pose = self._pose[idx]
+        self._score = self._score[idx]
+        self._logw = np.zeros(self.n_particles)
+        self._hist = self._hist[:, idx]
+        self._lm = self._lm[idx]
+        self._cov = self._cov[idx]
+        self._valid = self._valid[idx]
+        self._count = self._count[idx]
+        self._born = self._born[idx]
+        self._stats["resamples"] += 1
+        self._stats["particles"] = float(self.n_particles)
+        self._compact()
+
+    def _compact(self) -> None:
+        """Drop columns no particle holds any more."""
+        n = self._n_cols
+        keep = np.flatnonzero(self._valid[:, :n].any(axis=0) | self._col_prior[:n])
+        if keep.size == n:
+            return
+        for lid in self._col_id[np.setdiff1d(np.arange(n), keep)]:
+            del self._id_col[int(lid)]
+        k = keep.size
+        for name in ("_lm", "_cov", "_valid", "_count", "_born"):
+            a = getattr(self, name)
+            a[:, :k] = a[:, keep]
+            a[:, k:n] = 0
+        for name in ("_col_id", "_col_kind", "_col_prior"):
+            a = getattr(self, name)
+            a[:k] = a[keep]
+        self._n_cols = k
+        self._id_col = {int(self._col_id[c]): c for c in range(k)}
+
+    def _landmarks(self, particle: int) -> LandmarkEstimates:
+        n = self._n_cols
+        sel = np.flatnonzero(
+            self._valid[particle, :n] & (self._count[particle, :n] >= REPORT_AFTER)
+        )
+        if sel.size == 0:
+            return LandmarkEstimates.empty()
+        return LandmarkEstimates(
+            self._col_id[sel].copy(),
+            self._col_kind[sel].copy(),
+            self._lm[particle, sel].copy(),
+            self._cov[particle, sel].copy(),
+        )
+
+
+def _predict_batch(family: int, poses: FloatArray, lm: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Row-wise predictions of landmarks ``lm`` ``(N, 2)`` from ``poses`` ``(N, 3)`` and
+    the Jacobians w.r.t. the landmark ``(N, 2, 2)``."""
+    if family == 0:
+        dx, dy = lm[:, 0] - poses[:, 0], lm[:, 1] - poses[:, 1]
+        q = np.maximum(dx * dx + dy * dy, 1e-12)
+        r = np.sqrt(q)
+        z = np.stack([r, wrap_angle(np.arctan2(dy, dx) - poses[:, 2])], axis=1)
+        h = np.empty((lm.shape[0], 2, 2))
+        h[:, 0, 0], h[:, 0, 1] = dx / r, dy / r
+        h[:, 1, 0], h[:, 1, 1] = -dy / q, dx / q
+        return z, h
+    x, y, th = poses[:, 0], poses[:, 1], poses[:, 2]
+    c, s = np.cos(lm[:, 1]), np.sin(lm[:, 1])
+    rho = lm[:, 0] - (x * c + y * s)
+    sign = np.where(rho < 0, -1.0, 1.0)
+    z = np.stack([sign * rho, wrap_angle(lm[:, 1] - th + np.where(rho < 0, math.pi, 0.0))], axis=1)
+    h = np.zeros((lm.shape[0], 2, 2))
+    h[:, 0, 0], h[:, 0, 1] = sign, sign * (x * s - y * c)
+    h[:, 1, 1] = 1.0
+    return z, h
+
+
+def _inverse_batch(
+    family: int, poses: FloatArray, z: FloatArray, r_cov: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Row-wise inverse models (world landmark from a sighting) and the landmark
+    covariances ``G_z R G_z^T`` (FastSLAM conditions on the particle's pose)."""
+    n = poses.shape[0]
+    g = np.zeros((n, 2, 2))
+    if family == 0:
+        a = poses[:, 2] + z[:, 1]
+        c, s = np.cos(a), np.sin(a)
+        state = np.stack([poses[:, 0] + z[:, 0] * c, poses[:, 1] + z[:, 0] * s], axis=1)
+        g[:, 0, 0], g[:, 0, 1] = c, -z[:, 0] * s
+        g[:, 1, 0], g[:, 1, 1] = s, z[:, 0] * c
+    else:
+        x, y = poses[:, 0], poses[:, 1]
+        a = z[:, 1] + poses[:, 2]
+        c, s = np.cos(a), np.sin(a)
+        rho = z[:, 0] + x * c + y * s
+        sign = np.where(rho < 0, -1.0, 1.0)
+        state = np.stack([sign * rho, wrap_angle(a + np.where(rho < 0, math.pi, 0.0))], axis=1)
+        g[:, 0, 0], g[:, 0, 1] = sign, sign * (-x * s + y * c)
+        g[:, 1, 1] = 1.0
+    return state, g @ r_cov @ g.transpose(0, 2, 1)

@@ -49,7 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--platform",
         metavar="P",
-        help="platform profile (default: all for --at, ground for --path)",
+        help="platform profile (default: all for --at; for --path ground, or the only one)",
     )
     parser.add_argument("--near", metavar="X,Y", help="with --landmarks: around this point")
     parser.add_argument("--radius", metavar="R", help="with --landmarks --near: within R metres")

@@ -640,3 +640,25 @@ def test_save_map_accepts_region_objects_with_polygon_attributes(tmp_path: Path)
     assert (back.terrain, dict(back.navigable), back.rule) == (5, {"ground": NAV_NO}, "gravel")
     with pytest.raises(MapFormatError, match=r"regions\[0\]"):
         B.save_map(small_map(0), tmp_path / "n", regions=[SimpleNamespace(terrain=1)])
+
+
+@pytest.mark.parametrize("mode", ["scale", "raw", "bogus"])
+def test_load_nav2_map_other_modes(tmp_path: Path, mode: str) -> None:
+    img = np.array([[0, 100, 200, 254]], np.uint8)
+    (tmp_path / "f.pgm").write_bytes(b"P5\n4 1\n255\n" + img.tobytes())
+    (tmp_path / "f.yaml").write_text(
+        f"image: f.pgm\nmode: {mode}\nresolution: 1.0\norigin: [0, 0, 0]\nnegate: 0\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.25\n"
+    )
+    if mode == "bogus":
+        with pytest.raises(MapFormatError, match=r"f\.yaml: .*mode must be"):
+            B.read_nav2(tmp_path / "f.yaml")
+        return
+    nav = B.read_nav2(tmp_path / "f.yaml")
+    if mode == "scale":
+        p = (255.0 - img[0]) / 255.0  # 1.0, 0.61, 0.22, 0.004
+        assert nav.cells[0].tolist() == [100, round(99 * (p[1] - 0.25) / 0.4), 0, 0]
+        m = B.load_nav2_map(tmp_path / "f.yaml")
+        assert m.layers.occupancy[0, 1] == pytest.approx(p[1], abs=1e-6)
+    else:
+        assert nav.cells[0].tolist() == [0, 100, 100, 100]  # raw: the value, clipped to 100

@@ -57,13 +57,19 @@ def map_from_run(
     """Run the pipeline on an in-memory run and assemble its labelled map."""
     cfg = config or SemslamConfig()
     t0 = time.perf_counter()
-    result = Pipeline(cfg, progress).run(run)
-    t1 = time.perf_counter()
-    from semslam.layers_stage import semantic_layers
+    if run.lidar is None and run.platform == "aerial":
+        from semslam.aerial_pipeline import AerialPipeline
 
-    layers = semantic_layers(run, result, cfg)
-    timings = dict(result.timings)
-    timings["layers"] = time.perf_counter() - t1
+        result, layers = AerialPipeline(cfg, progress).run(run)
+        timings = dict(result.timings)
+    else:
+        result = Pipeline(cfg, progress).run(run)
+        t1 = time.perf_counter()
+        from semslam.layers_stage import semantic_layers
+
+        layers = semantic_layers(run, result, cfg)
+        timings = dict(result.timings)
+        timings["layers"] = time.perf_counter() - t1
     landmarks = map_landmarks(
         result.estimate, result.line_segments, result.radii, layers, result.descriptors
     )

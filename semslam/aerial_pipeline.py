@@ -1,0 +1,350 @@
+"""The aerial robot's pipeline: a downward camera, dead-reckoned odometry and an altimeter.
+
+Per frame (a keyframe): the odometry increment; the visual-odometry motion between
+frames (ORB + homography at known altitude, ``perception.camera.AerialOdometry``) and its
+loop closures as robust relative constraints; tree canopies (``detect_canopies``)
+tracked across frames. A canopy track is triangulated in 3D from its views (the canopy
+top lies above the trunk at an unknown height ``h``: each view gives
+``xy = c_k + (a_k - h) r_k`` with camera position ``c_k``, altitude ``a_k`` and the
+horizontal ray ``r_k`` per metre of depth, linear in ``(x, y, h)``), and its sightings go
+to the back-end as range-bearing observations of a cylinder landmark: the aerial map's
+trees, which the ground robot's lidar sees as trunks. The layers come from the images'
+terrain cues and the canopies as obstacles.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mapping.backend import Backend
+from mapping.layers.evidence import build_cues
+from mapping.layers.occupancy import OccupancyGrid
+from mapping.registry import make_backend
+from perception.camera.aerial_vo import AerialOdometry
+from perception.camera.canopies import detect_canopies
+from perception.camera.terrain_cues import ground_cues
+from semslam.config import SemslamConfig
+from semslam.core.errors import UsageError
+from semslam.core.grid import GridSpec
+from semslam.core.labelled_map import SemanticLayers
+from semslam.core.observations import LandmarkKind, PointObservations, RelativePoseMeasurement
+from semslam.core.odometry import odometry_covariance
+from semslam.core.progress import ProgressFn, no_progress
+from semslam.core.records import CameraStream, Trajectory
+from semslam.core.run import Run
+from semslam.core.se2 import Pose2, between_poses
+from semslam.core.types import FloatArray
+from semslam.layers_stage import classify_cues
+from semslam.mapbuild import map_landmarks
+from semslam.pipeline import Keyframes, PipelineResult, StageTimer
+
+log = logging.getLogger(__name__)
+
+#: a new canopy sighting joins a track whose predicted position is within this (m)
+TRACK_GATE_M = 2.5
+#: depth assumed for a canopy before it is triangulated: this far above ground (m)
+NOMINAL_CANOPY_HEIGHT_M = 8.0
+#: a track unseen for this many frames is finished
+TRACK_TIMEOUT = 3
+MIN_VIEWS = 3
+MIN_BASELINE_M = 2.0
+#: canopy-centre pixel noise (1 sigma) for the sightings' covariances
+PIXEL_SIGMA = 2.0
+#: every n-th frame contributes terrain cues (neighbouring frames overlap heavily)
+CUE_EVERY = 2
+
+
+@dataclass
+class _Track:
+    id: int
+    poses: list[int] = field(default_factory=list)
+    rays: list[FloatArray] = field(default_factory=list)  # robot-frame (fwd, left) per metre
+    altitudes: list[float] = field(default_factory=list)
+    radii_px: list[float] = field(default_factory=list)
+    last_seen: int = 0
+    guess: FloatArray = field(default_factory=lambda: np.zeros(2))
+
+
+@dataclass
+class CanopyTracker:
+    """Tracks canopy detections across frames and triangulates finished tracks."""
+
+    fx: float
+    tracks: dict[int, _Track] = field(default_factory=dict)
+    next_id: int = 0
+    finished: list[tuple[_Track, FloatArray]] = field(default_factory=list)
+
+    def add(
+        self, k: int, pose: FloatArray, altitude: float, rays: FloatArray, radii_px: FloatArray
+    ) -> None:
+        depth = max(altitude - NOMINAL_CANOPY_HEIGHT_M, 1.0)
+        world = _world_points(pose, rays * depth)
+        active = [t for t in self.tracks.values() if k - t.last_seen <= TRACK_TIMEOUT]
+        guesses = np.array([t.guess for t in active]).reshape(-1, 2)
+        taken: set[int] = set()
+        for i in range(rays.shape[0]):
+            best = None
+            if guesses.shape[0]:
+                d = np.hypot(*(guesses - world[i]).T)
+                for j in np.argsort(d):
+                    if d[j] > TRACK_GATE_M:
+                        break
+                    if int(j) not in taken:
+                        best = int(j)
+                        break
+            if best is None:
+                t = _Track(self.next_id)
+                self.next_id += 1
+                self.tracks[t.id] = t
+            else:
+                taken.add(best)
+                t = active[best]
+            t.poses.append(k)
+            t.rays.append(rays[i].copy())
+            t.altitudes.append(altitude)
+            t.radii_px.append(float(radii_px[i]))
+            t.last_seen = k
+            t.guess = world[i]
+
+    def expire(self, k: int | None, poses: list[FloatArray]) -> list[tuple[_Track, FloatArray]]:
+        """Finish tracks unseen since ``TRACK_TIMEOUT`` frames (all when ``k`` is None)."""
+        done = [t for t in self.tracks.values() if k is None or k - t.last_seen > TRACK_TIMEOUT]
+        out = []
+        for t in done:
+            del self.tracks[t.id]
+            sol = triangulate_canopy(t, poses)
+            if sol is not None:
+                out.append((t, sol))
+        return out
+
+
+def _world_points(pose: FloatArray, robot_xy: FloatArray) -> FloatArray:
+    return Pose2.from_array(pose).transform_points(robot_xy.reshape(-1, 2))
+
+
+def triangulate_canopy(t: _Track, poses: list[FloatArray]) -> FloatArray | None:
+    """``(x, y, h)`` of a canopy from its views, or None when the geometry is too weak."""
+    if len(t.poses) < MIN_VIEWS:
+        return None
+    centres = np.array([poses[k][:2] for k in t.poses])
+    if float(np.max(np.hypot(*(centres - centres[0]).T))) < MIN_BASELINE_M:
+        return None
+    a_rows, b_rows = [], []
+    for k, ray, alt in zip(t.poses, t.rays, t.altitudes, strict=True):
+        c, s = math.cos(poses[k][2]), math.sin(poses[k][2])
+        rw = np.array([c * ray[0] - s * ray[1], s * ray[0] + c * ray[1]])
+        # x + h rw_x = c_x + a rw_x ; y + h rw_y = c_y + a rw_y
+        a_rows += [[1.0, 0.0, rw[0]], [0.0, 1.0, rw[1]]]
+        b_rows += [poses[k][0] + alt * rw[0], poses[k][1] + alt * rw[1]]
+    a = np.array(a_rows)
+    b = np.array(b_rows)
+    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    if not (0.5 <= sol[2] <= min(t.altitudes) - 1.0):
+        return None
+    resid = a @ sol - b
+    if float(np.sqrt(np.mean(resid**2))) > 1.0:
+        return None
+    return sol
+
+
+def _rays(stream: CameraStream, centres: FloatArray) -> FloatArray:
+    """Robot-frame horizontal offset per metre of depth of pixel centres (down camera)."""
+    m = stream.model
+    k_inv = np.linalg.inv(m.K)
+    pix = np.column_stack([centres, np.ones(centres.shape[0])])
+    cam = pix @ k_inv.T  # z = 1 in the camera frame: per metre of depth along the axis
+    robot = cam @ m.robot_from_camera[:3, :3].T
+    down = -robot[:, 2:3]
+    return robot[:, :2] / np.where(np.abs(down) < 1e-9, 1e-9, down)
+
+
+class AerialPipeline:
+    def __init__(self, config: SemslamConfig, progress: ProgressFn | None = None) -> None:
+        self.config = config
+        self.progress = progress or no_progress
+        self._radii: dict[int, float] = {}
+        self._heights: dict[int, float] = {}
+        self._fx = 1.0
+
+    def run(self, run: Run) -> tuple[PipelineResult, SemanticLayers]:
+        cfg = self.config
+        timer = StageTimer()
+        if not run.cameras:
+            raise UsageError("the aerial pipeline needs a downward camera stream")
+        stream = run.cameras.get("down") or next(iter(run.cameras.values()))
+        if run.altimeter is None or len(run.altimeter) < 2:
+            raise UsageError("the aerial pipeline needs the altimeter stream")
+        self._fx = stream.model.fx
+        stamps = stream.stamps
+        alt = np.interp(stamps, run.altimeter.stamps, run.altimeter.altitude)
+        odom = run.odometry.interpolate(stamps) if run.odometry is not None else None
+        backend: Backend = make_backend(cfg.backend)
+        vo = AerialOdometry(stream.model, cfg.camera)
+        tracker = CanopyTracker(stream.model.fx)
+        index_of: dict[int, int] = {}
+        poses: list[FloatArray] = []
+        cue_sets: list[Any] = []
+        sightings = 0
+        n = len(stream)
+        noise = cfg.backend.noise
+        for k in range(n):
+            frame = stream.frame(k)
+            with timer.stage("odometry"):
+                meas = None
+                if k > 0 and odom is not None:
+                    inc = between_poses(odom[k - 1], odom[k])[0]
+                    cov = odometry_covariance(inc, noise.odom_trans_sigma, noise.odom_rot_sigma)
+                    meas = RelativePoseMeasurement(
+                        int(stamps[k - 1]), int(stamps[k]), Pose2.from_array(inc), cov
+                    )
+                elif k > 0:
+                    meas = RelativePoseMeasurement(
+                        int(stamps[k - 1]),
+                        int(stamps[k]),
+                        Pose2.identity(),
+                        np.diag([25.0, 25.0, 1.0]),
+                    )
+            with timer.stage("backend"):
+                idx = backend.add_pose(int(stamps[k]), meas)
+                index_of[int(stamps[k])] = idx
+            with timer.stage("camera"):
+                rel = vo.process(frame, float(alt[k]))
+                if rel is not None and rel.stamp_a in index_of:
+                    backend.add_relative(index_of[rel.stamp_a], idx, rel, robust=True)
+                for lp in vo.take_loop_closures():
+                    if lp.stamp_a in index_of and lp.stamp_b in index_of:
+                        backend.add_relative(
+                            index_of[lp.stamp_a], index_of[lp.stamp_b], lp, robust=True
+                        )
+                canopies = detect_canopies(frame.image)
+            with timer.stage("backend"):
+                backend.update()
+                pose = backend.belief().pose
+            poses.append(np.asarray(pose, np.float64).copy())
+            with timer.stage("canopies"):
+                if len(canopies):
+                    tracker.add(
+                        k, pose, float(alt[k]), _rays(stream, canopies.centres), canopies.radii
+                    )
+                sightings += self._add_finished(backend, tracker.expire(k, poses))
+            if k % CUE_EVERY == 0:
+                with timer.stage("layers"):
+                    cues = ground_cues(
+                        frame,
+                        stream.model,
+                        Pose2.from_array(pose),
+                        float(alt[k]),
+                        cfg.camera,
+                        math.inf,
+                    )
+                    if len(cues):
+                        cue_sets.append(cues.to_image_cues())
+            self.progress(k + 1, n)
+        with timer.stage("backend"):
+            sightings += self._add_finished(backend, tracker.expire(None, poses))
+            backend.finish()
+            estimate = backend.estimate()
+        radii = self._radii
+        kfs = Keyframes(np.arange(n), stamps, odom if odom is not None else np.full((n, 3), np.nan))
+        with timer.stage("layers"):
+            layers = self._layers(estimate.poses, alt, stream, cue_sets, estimate, radii)
+        stats: dict[str, Any] = {
+            "keyframes": n,
+            "camera_frames": n,
+            "odometry_source": "odometry" if odom is not None else "visual",
+            "backend": cfg.backend.name,
+            "canopy_sightings": sightings,
+            "sensors": ["camera", "altimeter", *(["odometry"] if odom is not None else [])],
+            **estimate.stats,
+        }
+        result = PipelineResult(
+            estimate,
+            Trajectory(estimate.stamps, estimate.poses),
+            kfs,
+            [],
+            {},
+            radii,
+            dict(timer.seconds),
+            stats,
+        )
+        return result, layers
+
+    def _add_finished(self, backend: Backend, finished: list[tuple[_Track, FloatArray]]) -> int:
+        added = 0
+        for t, (_x, _y, h) in finished:
+            rows_r, rows_b, covs = [], [], []
+            for ray, a in zip(t.rays, t.altitudes, strict=True):
+                depth = a - h
+                off = ray * depth
+                r = float(np.hypot(off[0], off[1]))
+                b = math.atan2(off[1], off[0])
+                # pixel noise scaled to metres at that depth, plus the height uncertainty
+                sig = max(PIXEL_SIGMA * depth / self._fx, 0.05)
+                sig_r = math.hypot(sig, 0.05 * r)
+                covs.append(np.diag([sig_r**2, (sig / max(r, 1.0)) ** 2 + 1e-4]))
+                rows_r.append(r)
+                rows_b.append(b)
+            m = len(rows_r)
+            obs = PointObservations(
+                np.full(m, int(LandmarkKind.CYLINDER), np.int8),
+                np.array(rows_r),
+                np.array(rows_b),
+                np.zeros(m),
+                np.array(covs),
+            )
+            for j, pose in enumerate(t.poses):
+                backend.add_point_sightings(pose, np.array([t.id]), _row(obs, j))
+            # the canopy's radius (not the trunk's): what the aerial robot sees of the tree
+            depths = np.asarray(t.altitudes) - h
+            self._radii[t.id] = float(np.median(np.asarray(t.radii_px) * depths)) / self._fx
+            self._heights[t.id] = float(h)
+            added += m
+        return added
+
+    def _layers(
+        self,
+        poses: FloatArray,
+        alt: FloatArray,
+        stream: CameraStream,
+        cue_sets: list[Any],
+        estimate: Any,
+        radii: dict[int, float],
+    ) -> SemanticLayers:
+        cfg = self.config
+        m = stream.model
+        # the ground footprint of every frame bounds the map
+        half = np.max(alt) * max(m.width / m.fx, m.height / m.fy) / 2 + 2.0
+        lo = poses[:, :2].min(axis=0) - half
+        hi = poses[:, :2].max(axis=0) + half
+        grid = GridSpec.covering(
+            float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]), max(cfg.layers.resolution, 0.2)
+        )
+        occupancy = OccupancyGrid(
+            grid, np.zeros(grid.shape, np.float32), np.zeros(grid.shape, bool)
+        )
+        landmarks = map_landmarks(estimate, {}, radii, None)
+        heights = (
+            np.array([self._heights.get(int(i), np.nan) for i in landmarks.ids])
+            if len(landmarks)
+            else None
+        )
+        cues = build_cues(
+            occupancy,
+            cfg.layers,
+            image_cues=cue_sets,
+            landmarks=landmarks,
+            landmark_heights=heights,
+        )
+        return classify_cues(cues, cfg)
+
+
+def _row(obs: PointObservations, j: int) -> PointObservations:
+    s = slice(j, j + 1)
+    return PointObservations(
+        obs.kind[s], obs.range[s], obs.bearing[s], obs.radius[s], obs.covariance[s]
+    )

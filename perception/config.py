@@ -128,6 +128,11 @@ class LoopConfig:
     min_spread: float = 0.12
     #: RANSAC threshold of the verification, pixels
     ransac_px: float = 1.5
+    #: inliers within this distance (pixels) of the dominant homography lie on one plane
+    plane_px: float = 3.0
+    #: a loop needs this many inliers off the dominant plane (a repeated texture on one
+    #: wall, a poster, is planar: it alone never closes a loop)
+    min_off_plane: int = 6
 
 
 @dataclass(frozen=True, slots=True)

@@ -5,8 +5,9 @@ trained by ``scripts/train_vocabulary.py`` on synthetic and EuRoC images and shi
 ``perception/camera/data/vocabulary.npz``). Keyframes are TF-IDF weighted word
 histograms; a query scores every keyframe with the L1 similarity
 ``1 - 0.5 |v_q - v_k|_1`` (in [0, 1]). Candidates are then verified geometrically:
-descriptor matching, essential-matrix RANSAC, minimum inliers, inlier ratio and the
-spread of the inliers over the image (a small look-alike patch does not make a loop).
+descriptor matching, essential-matrix RANSAC, minimum inliers, inlier ratio, the
+spread of the inliers over the image (a small look-alike patch does not make a loop)
+and support off the dominant plane (a repeated wall texture or a poster is planar).
 """
 
 from __future__ import annotations
@@ -140,6 +141,17 @@ def inlier_spread(pixels: FloatArray, image_size: tuple[int, int]) -> float:
     return float(det**0.25 / math.sqrt(image_size[0] * image_size[1]))
 
 
+def off_plane_inliers(pixels_a: FloatArray, pixels_b: FloatArray, plane_px: float) -> int:
+    """Correspondences not explained by the dominant homography (RANSAC, ``plane_px``)."""
+    n = pixels_a.shape[0]
+    if n < 4:
+        return 0
+    hom, mask = cv2.findHomography(pixels_a, pixels_b, cv2.RANSAC, plane_px, maxIters=2000)
+    if hom is None or mask is None:
+        return n
+    return int(n - int(np.count_nonzero(mask)))
+
+
 def verify_loop(
     features_query: Features,
     features_keyframe: Features,
@@ -166,6 +178,11 @@ def verify_loop(
     pixels = features_query.keypoints[pose.matches.pairs[:, 1]]
     spread = inlier_spread(pixels, features_query.image_size)
     if spread < lc.min_spread:
+        return None
+    off_plane = off_plane_inliers(
+        features_keyframe.keypoints[pose.matches.pairs[:, 0]], pixels, lc.plane_px
+    )
+    if off_plane < lc.min_off_plane:
         return None
     r_rc = camera.robot_from_camera[:3, :3]
     # robot_k_from_robot_q rotation and the query position in the keyframe's robot frame

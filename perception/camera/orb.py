@@ -193,20 +193,12 @@ def _detect_grey(
     keypoints, descriptors = _detector(cfg).detectAndCompute(grey, m)
     if descriptors is None or len(keypoints) == 0:
         return Features.empty(size)
-    rows = np.array(
-        [(k.pt[0], k.pt[1], k.size, k.angle, k.response, k.octave) for k in keypoints],
-        dtype=np.float64,
-    )
-    angles = np.deg2rad(rows[:, 3])
+    pts = np.asarray(cv2.KeyPoint_convert(keypoints), dtype=np.float64).reshape(-1, 2)
+    rows = np.array([(k.size, k.angle, k.response, k.octave) for k in keypoints], np.float64)
+    angles = np.deg2rad(rows[:, 1])
     angles = np.mod(angles + math.pi, 2 * math.pi) - math.pi
     return Features(
-        rows[:, :2],
-        rows[:, 2],
-        angles,
-        rows[:, 4],
-        rows[:, 5].astype(np.int64),
-        descriptors,
-        size,
+        pts, rows[:, 0], angles, rows[:, 2], rows[:, 3].astype(np.int64), descriptors, size
     )
 
 

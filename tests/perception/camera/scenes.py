@@ -106,8 +106,20 @@ def ground(
     )
 
 
-def room(rng: np.random.Generator, sx: float = 10.0, sy: float = 8.0) -> list[Plane]:
-    """Four textured walls around ``[0, sx] x [0, sy]`` and a textured floor."""
+def room(
+    rng: np.random.Generator, sx: float = 10.0, sy: float = 8.0, panels: int = 0
+) -> list[Plane]:
+    """Four textured walls around ``[0, sx] x [0, sy]`` and a textured floor.
+
+    ``panels`` free-standing textured panels (1.2 m wide, 1.6 m tall: furniture) stand on
+    an ellipse between the centre and the walls, giving views depth structure.
+    """
     corners = [(0.0, 0.0), (sx, 0.0), (sx, sy), (0.0, sy)]
     walls = [wall(rng, corners[i], corners[(i + 1) % 4]) for i in range(4)]
-    return [*walls, ground(rng, 0.0, 0.0, sx, sy, 0.02)]
+    extra = []
+    for a in np.linspace(0.0, 2 * np.pi, panels, endpoint=False) + 0.3:
+        cx, cy = sx / 2 + 0.38 * sx * np.cos(a), sy / 2 + 0.38 * sy * np.sin(a)
+        tx, ty = -np.sin(a + 0.5) * 0.6, np.cos(a + 0.5) * 0.6
+        extra.append(wall(rng, (cx - tx, cy - ty), (cx + tx, cy + ty), height_m=1.6))
+    # the floor stays last: callers index planes[-1] as the ground
+    return [*walls, *extra, ground(rng, 0.0, 0.0, sx, sy, 0.02)]

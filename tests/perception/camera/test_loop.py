@@ -31,7 +31,7 @@ POSES = [
 
 @pytest.fixture(scope="module")
 def rooms() -> tuple[list[Plane], list[Plane]]:
-    return room(np.random.default_rng(10)), room(np.random.default_rng(11))
+    return room(np.random.default_rng(10), panels=8), room(np.random.default_rng(11), panels=8)
 
 
 @pytest.fixture(scope="module")
@@ -53,17 +53,17 @@ def test_a_revisit_is_verified_with_the_right_yaw(
     dy: float,
     dtheta: float,
 ) -> None:
-    p0 = POSES[3]
+    p0 = POSES[13]
     query = Pose2(p0.x + dx, p0.y + dy, p0.theta + dtheta)
     loops = detector.candidates(detect(render(rooms[0], CAM, query)))
     assert loops, "the revisit was not recognised"
     best = loops[0]
-    assert best.keyframe_id in (2, 3, 4)
+    assert best.keyframe_id in (12, 13, 14)
     kf = POSES[best.keyframe_id]
     assert abs(wrap(best.yaw - (query.theta - kf.theta))) < np.radians(1.5)
     assert best.inliers >= 60
     # every verified candidate is a true neighbour of the query
-    assert {lp.keyframe_id for lp in loops} <= {1, 2, 3, 4, 5}
+    assert {lp.keyframe_id for lp in loops} <= {11, 12, 13, 14}
 
 
 def test_a_different_room_with_look_alike_texture_closes_no_loop(
@@ -82,16 +82,22 @@ def _with_poster(target: Plane, source: Plane, x0: int, width: int) -> Plane:
     return dataclasses.replace(target, image=img)
 
 
-def test_a_shared_poster_in_a_different_room_closes_no_loop(
-    detector: LoopDetector, rooms: tuple[list[Plane], list[Plane]]
-) -> None:
-    a, b = rooms
+def test_a_shared_poster_in_a_different_room_closes_no_loop() -> None:
+    # bare rooms (walls and floor): the views are dominated by one wall, like a poster
+    a, b = room(np.random.default_rng(10)), room(np.random.default_rng(11))
+    detector = LoopDetector(CAM)
+    for i, pose in enumerate(POSES):
+        detector.process(i, detect(render(a, CAM, pose)))
     # room B, but each wall carries a 3 m x 2 m poster copied from the same place in room A
-    planes = [_with_poster(b[i], a[i], 200, 300) for i in range(4)] + [b[4]]
+    planes = [_with_poster(b[i], a[i], 200, 300) for i in range(4)] + b[4:]
     permissive = dataclasses.replace(
         CAMERA_CONFIG,
         loop=dataclasses.replace(
-            CAMERA_CONFIG.loop, min_spread=0.0, min_inlier_ratio=0.0, min_inliers=10
+            CAMERA_CONFIG.loop,
+            min_spread=0.0,
+            min_inlier_ratio=0.0,
+            min_inliers=10,
+            min_off_plane=0,
         ),
     )
     most_inliers = 0
@@ -101,7 +107,7 @@ def test_a_shared_poster_in_a_different_room_closes_no_loop(
         for cand in detector.database.query(f, exclude_recent=0):
             loop = verify_loop(f, detector.database.features(cand.keyframe_id), CAM, permissive)
             most_inliers = max(most_inliers, loop.inliers if loop else 0)
-    # the poster alone is geometrically consistent: only the spread check rejects it
+    # the poster alone is geometrically consistent: the spread and plane checks reject it
     assert most_inliers >= 40
 
 

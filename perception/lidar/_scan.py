@@ -99,17 +99,19 @@ def xy_cov_to_range_bearing(
 
 
 def beam_cov_xy(
-    ranges: FloatArray, angles: FloatArray, sigma_r: float, sigma_b: float, lidar_theta: float
+    ranges: FloatArray,
+    angles: FloatArray,
+    sigma_r: float,
+    sigma_b: FloatArray | float,
+    lidar_theta: float,
 ) -> FloatArray:
-    """``(N, 2, 2)`` robot-frame xy covariance of single returns (range sigma, bearing sigma)."""
+    """``(N, 2, 2)`` robot-frame xy covariance of returns (range sigma, bearing sigma(s))."""
     a = angles + lidar_theta
     c, s = np.cos(a), np.sin(a)
-    # J = [[c, -r s], [s, r c]] ; cov = J diag(sr^2, sb^2) J^T
-    j = np.zeros((ranges.shape[0], 2, 2))
-    j[:, 0, 0] = c
-    j[:, 0, 1] = -ranges * s
-    j[:, 1, 0] = s
-    j[:, 1, 1] = ranges * c
-    d = np.diag([sigma_r**2, sigma_b**2])
-    out: FloatArray = j @ d @ np.transpose(j, (0, 2, 1))
+    vr = sigma_r * sigma_r
+    vb = np.asarray(sigma_b, dtype=np.float64) ** 2 * ranges * ranges
+    out = np.empty((ranges.shape[0], 2, 2))
+    out[:, 0, 0] = vr * c * c + vb * s * s
+    out[:, 1, 1] = vr * s * s + vb * c * c
+    out[:, 0, 1] = out[:, 1, 0] = (vr - vb) * c * s
     return out

@@ -84,7 +84,7 @@ def mean_shift(
 
 
 def fit_circles(
-    clusters: Sequence[FloatArray], origin: FloatArray | None = None, iterations: int = 10
+    clusters: Sequence[FloatArray], origin: FloatArray | None = None, iterations: int = 4
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Batched circle fits: Kasa (algebraic) then Gauss-Newton on geometric distances.
 

@@ -69,16 +69,17 @@ def _point_observations(
     cov = np.zeros((n_c + n_s, 2, 2))
     xy[:n_c] = circles.centres
     cov[:n_c] = circles.covariance
-    inc = abs(prep.angle_increment)
-    for i, members in enumerate(spikes):
-        rr = float(np.median(prep.ranges[members]))
-        aa = float(np.mean(prep.angles[members]))
-        width = members.shape[0]
-        sigma_b = max(inc * width / math.sqrt(12.0), 1e-4)
-        xy[n_c + i] = prep.points[members].mean(axis=0)
-        cov[n_c + i] = beam_cov_xy(
-            np.array([rr]), np.array([aa]), sigma, sigma_b, prep.lidar_theta
-        )[0]
+    if n_s:
+        inc = abs(prep.angle_increment)
+        sizes = np.array([m.shape[0] for m in spikes])
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        flat = np.concatenate(spikes)
+        rr = np.add.reduceat(prep.ranges[flat], starts) / sizes
+        aa = np.add.reduceat(prep.angles[flat], starts) / sizes
+        xy[n_c:] = np.add.reduceat(prep.points[flat], starts, axis=0) / sizes[:, None]
+        # the pole is somewhere within the beams it returned: uniform over their width
+        sigma_b = np.maximum(inc * sizes / math.sqrt(12.0), 1e-4)
+        cov[n_c:] = beam_cov_xy(rr, aa, sigma, sigma_b, prep.lidar_theta)
     rng, bearing, cov_rb = xy_cov_to_range_bearing(xy, cov)
     kind = np.concatenate(
         [

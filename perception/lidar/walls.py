@@ -27,14 +27,13 @@ from semslam.core.types import BoolArray, FloatArray, IntArray
 
 def fit_line_tls(points: FloatArray) -> tuple[float, float]:
     """Total least squares line through ``(M, 2)`` points, as Hesse ``(rho >= 0, alpha)``."""
-    c = points.mean(axis=0)
-    d = points - c
-    sxx = float(np.dot(d[:, 0], d[:, 0]))
-    syy = float(np.dot(d[:, 1], d[:, 1]))
-    sxy = float(np.dot(d[:, 0], d[:, 1]))
-    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    m = points.shape[0]
+    sx, sy = points.sum(axis=0).tolist()
+    (sxx, sxy), (_, syy) = (points.T @ points).tolist()
+    cx, cy = sx / m, sy / m
+    theta = 0.5 * math.atan2(2.0 * (sxy - m * cx * cy), (sxx - m * cx * cx) - (syy - m * cy * cy))
     nx, ny = -math.sin(theta), math.cos(theta)
-    rho = nx * c[0] + ny * c[1]
+    rho = nx * cx + ny * cy
     if rho < 0:
         rho, nx, ny = -rho, -nx, -ny
     return rho, math.atan2(ny, nx)
@@ -78,6 +77,7 @@ def _line_covariance(
 def _segment_with(
     points: FloatArray,
     members: IntArray,
+    rho: float,
     normal: FloatArray,
     seed: int,
     max_gap: float,
@@ -87,20 +87,22 @@ def _segment_with(
     """The gap-free run of ``members`` (positions) along the line that holds ``seed``.
 
     A gap is a hole wider than ``max_gap`` *and* wider than 2.5 times the spacing expected
-    between neighbouring beams there (range x increment / cos(incidence)), so far or
-    oblique walls, whose returns are sparse, are not cut up.
+    between neighbouring beams there (``range^2 x increment / distance of the sensor to the
+    line``, i.e. range x increment / cos(incidence)), so far or oblique walls, whose returns
+    are sparse, are not cut up.
     """
     d = np.array([-normal[1], normal[0]])
     t = points[members] @ d
     order = np.argsort(t, kind="stable")
     ts = t[order]
-    rel = points[members[order]] - origin
-    rng = np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-9)
-    cos_inc = np.abs(rel @ normal) / rng
-    spacing = rng * increment / np.maximum(cos_inc, 0.1)
+    # the sensor's foot point on the line and its distance to it
+    foot = float(d @ origin)
+    dist = abs(rho - float(normal @ origin))
+    r2 = dist * dist + (ts - foot) ** 2
+    spacing = increment * r2 / np.maximum(dist, 0.1 * np.sqrt(r2))
     allowed = np.maximum(max_gap, 2.5 * np.maximum(spacing[:-1], spacing[1:]))
     breaks = np.flatnonzero(np.diff(ts) > allowed) + 1
-    bounds = np.concatenate([[0], breaks, [ts.shape[0]]]).astype(np.int64)
+    bounds = np.concatenate([[0], breaks, [ts.shape[0]]])
     where = np.flatnonzero(members[order] == seed)
     if where.size:
         k = int(np.searchsorted(bounds, where[0], side="right")) - 1
@@ -259,7 +261,7 @@ def _accept(
     members = free_pos[np.abs(pts[free_pos] @ normal - rho) < cfg.distance]
     if members.shape[0] < consensus:
         return None
-    run = _segment_with(pts, members, normal, seed, cfg.max_gap, origin, increment)
+    run = _segment_with(pts, members, rho, normal, seed, cfg.max_gap, origin, increment)
     if run.shape[0] < consensus:
         return None
     rho, alpha = fit_line_tls(pts[run])

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from semslam.core.atomic import atomic_directory, atomic_write_bytes, atomic_write_text, npz_bytes
+from semslam.core.atomic import atomic_directory, atomic_write_bytes, atomic_write_text
 from semslam.core.checks import as_array
 from semslam.core.classes import CLASS_BY_CODE, OBJECT_CLASSES, TERRAIN_CLASSES, class_table
 from semslam.core.errors import MapFormatError, SemslamError
@@ -935,7 +935,9 @@ def save_map(
     except (TypeError, ValueError) as err:
         raise MapFormatError(f"{MANIFEST}: provenance is not JSON-serialisable ({err})") from err
     with atomic_directory(target) as tmp:
-        (tmp / LAYERS).write_bytes(npz_bytes(_layer_arrays(map)))
+        arrays = _layer_arrays(map)
+        # straight to the file (no in-memory copy); members in a fixed order
+        np.savez(tmp / LAYERS, **{k: arrays[k] for k in sorted(arrays)})  # type: ignore[arg-type]
         grid = map.grid
         (tmp / NAV2_PGM).write_bytes(_pgm_bytes(_occupancy_image(map.layers), "semslam occupancy"))
         (tmp / NAV2_YAML).write_text(_nav2_yaml_text(NAV2_PGM, grid))

@@ -28,7 +28,7 @@ from mapping.errors import MappingError
 from mapping.graph.gtsam_adapter import FactorBatch, LmOptions, pose_graph_marginals
 from mapping.io.g2o import PoseGraphProblem, relative_errors
 from semslam.core.observations import LandmarkKind
-from semslam.core.se2 import transform_points_batch, wrap_angle
+from semslam.core.se2 import compose_poses, transform_points_batch, wrap_angle
 from semslam.core.types import FloatArray
 
 __all__ = [
@@ -221,7 +221,9 @@ def solve_pose_graph(
     init = init or cfg.graph.pose_graph_init
     t0 = time.perf_counter()
     if init == "chordal" and problem.edges.shape[0]:
-        initial = chordal_initialisation(problem)
+        # the chordal solution has pose 0 at the origin: keep the file's anchor
+        anchor = np.repeat(problem.initial_poses[:1], problem.n_poses, axis=0)
+        initial = compose_poses(anchor, chordal_initialisation(problem))
     elif init in ("chordal", "file"):
         initial = np.array(problem.initial_poses)
     else:

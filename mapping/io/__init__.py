@@ -6,7 +6,7 @@
 :class:`mapping.errors.GraphFormatError` naming the file and line.
 """
 
-from mapping.io.g2o import PoseGraphProblem, load_g2o
+from mapping.io.g2o import PoseGraphProblem, load_g2o, write_g2o
 from mapping.io.gtsam_planar import PlanarSlamProblem, load_gtsam_planar, xy_to_range_bearing
 
 __all__ = [
@@ -14,5 +14,6 @@ __all__ = [
     "PoseGraphProblem",
     "load_g2o",
     "load_gtsam_planar",
+    "write_g2o",
     "xy_to_range_bearing",
 ]

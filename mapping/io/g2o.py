@@ -25,10 +25,11 @@ import numpy as np
 
 from mapping.errors import GraphFormatError
 from mapping.io._text import check_pd, numbers, read_lines, symmetric
+from semslam.core.atomic import atomic_write_bytes
 from semslam.core.se2 import between_poses, compose_poses, transform_points_batch, wrap_angle
 from semslam.core.types import FloatArray, IntArray
 
-__all__ = ["PoseGraphProblem", "load_g2o", "spanning_tree_poses"]
+__all__ = ["PoseGraphProblem", "load_g2o", "spanning_tree_poses", "write_g2o"]
 
 log = logging.getLogger(__name__)
 log.addHandler(logging.NullHandler())
@@ -282,3 +283,40 @@ def relative_errors(problem: PoseGraphProblem, poses: FloatArray) -> FloatArray:
     i, j = problem.edges[:, 0], problem.edges[:, 1]
     pred = between_poses(p[i], p[j])
     return between_poses(problem.measurements, pred)
+
+
+def _f(v: float) -> str:
+    return repr(float(v))
+
+
+def _upper(m: FloatArray) -> list[float]:
+    n = m.shape[0]
+    return [float(v) for v in m[np.triu_indices(n)]]
+
+
+def write_g2o(path: str | Path, problem: PoseGraphProblem, poses: FloatArray | None = None) -> None:
+    """Write ``problem`` (vertices at ``poses`` or its initial poses) as a g2o SE2 file,
+    atomically; ``load_g2o`` reads it back to the same records."""
+    p = problem.initial_poses if poses is None else np.asarray(poses, dtype=np.float64)
+    if p.shape != (problem.n_poses, 3):
+        raise GraphFormatError(f"{path}: poses must have shape ({problem.n_poses}, 3)")
+    ids = problem.vertex_ids
+    lm = problem.landmark_initial
+    lines = [
+        f"VERTEX_SE2 {ids[k]} {_f(p[k, 0])} {_f(p[k, 1])} {_f(p[k, 2])}" for k in range(len(p))
+    ]
+    lines += [
+        f"VERTEX_XY {lid} {_f(lm[k, 0])} {_f(lm[k, 1])}"
+        for k, lid in enumerate(problem.landmark_ids)
+    ]
+    for e, (a, b) in enumerate(problem.edges):
+        m = problem.measurements[e]
+        fields = [repr(float(v)) for v in m] + [repr(v) for v in _upper(problem.information[e])]
+        lines.append(f"EDGE_SE2 {ids[a]} {ids[b]} " + " ".join(fields))
+    for e, (a, li) in enumerate(problem.landmark_edges):
+        m = problem.landmark_measurements[e]
+        fields = [repr(float(v)) for v in m]
+        fields += [repr(v) for v in _upper(problem.landmark_information[e])]
+        lines.append(f"EDGE_SE2_XY {ids[a]} {problem.landmark_ids[li]} " + " ".join(fields))
+    lines += [f"FIX {ids[k]}" for k in problem.fixed]
+    atomic_write_bytes(Path(path), ("\n".join(lines) + "\n").encode("utf-8"))

@@ -55,6 +55,8 @@ class GraphConfig:
     lm_max_iterations: int = 100
     #: batch back-end: re-solve (warm-started) every this many new keyframes (0: never)
     batch_resolve_every: int = 50
+    #: ... and at least (growth - 1) x the keyframes solved so far (geometric schedule)
+    batch_resolve_growth: float = 1.25
     #: pose-graph files: "g2o" (the file's information matrices) or "isotropic"
     #: (SE-Sync's kappa = I33, tau = 2 / trace(inv(I_xy)))
     pose_graph_noise: Literal["g2o", "isotropic"] = "g2o"
@@ -106,6 +108,9 @@ class LayersConfig:
     #: std (m) of the spatial Gaussian that pools image evidence of neighbouring cells
     #: before the class posterior is taken (terrain is piecewise constant; 0 disables)
     terrain_smoothing: float = 0.2
+    #: tree landmarks: their canopy may reach this far (m) beyond the trunk (aerial no-fly
+    #: when the tree is tall or of unknown height)
+    canopy_margin: float = 3.5
     #: observed cells without image evidence take the terrain probabilities of the
     #: nearest cell with evidence within this distance (m; 0 disables)
     terrain_fill_distance: float = 2.0

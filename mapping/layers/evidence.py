@@ -20,7 +20,7 @@ from scipy import ndimage
 from mapping.config import LayersConfig
 from mapping.errors import MappingError
 from mapping.layers.occupancy import OccupancyGrid
-from semslam.core.classes import TERRAIN_CLASSES
+from semslam.core.classes import TERRAIN_CLASSES, object_code
 from semslam.core.cues import (
     DISTANCE_TO_OBSTACLE,
     N_CLASSES,
@@ -40,6 +40,7 @@ from semslam.core.types import FloatArray
 
 #: P(occupied) given to cells inside landmark footprints
 LANDMARK_P_OCCUPIED = 0.95
+_TREE = object_code("tree")
 
 
 def visible(
@@ -244,7 +245,9 @@ def build_cues(
     distance to the nearest landmark surface (cylinders: ``xy`` + ``radius``; walls:
     ``xy``-``xy2``, ``config.wall_thickness`` wide). ``obstacle_height`` is the landmark's
     height inside its footprint (``landmark_heights``, one per landmark, NaN: unknown),
-    0 on lidar-free cells and NaN elsewhere, unless given as a raster.
+    0 on lidar-free cells and NaN elsewhere, unless given as a raster; around ``tree``
+    cylinders it extends over a canopy of ``radius + config.canopy_margin`` (NaN when the
+    tree's height is unknown, so that the aerial rules treat it as a possible no-fly zone).
     """
     cfg = config or LayersConfig()
     grid = occupancy.grid
@@ -284,6 +287,21 @@ def build_cues(
             observed |= inside
             occupied |= inside
             height[inside] = heights[i]
+            if (
+                kind == LandmarkKind.CYLINDER
+                and int(landmarks.cls[i]) == _TREE
+                and cfg.canopy_margin > 0
+            ):
+                # the canopy overhangs the trunk: aerial robots meet the tree there too
+                x, y = landmarks.xy[i]
+                r = float(landmarks.radius[i]) + cfg.canopy_margin
+                _, canopy = obstacle_distance(grid, [[x, y, r]], (), 0.0, reach=0.0)
+                canopy &= ~inside
+                h = heights[i]
+                if np.isnan(h):
+                    height[canopy] = np.nan
+                else:
+                    height[canopy] = np.fmax(height[canopy], h)
         dist[occupied] = 0.0
     prob, evidence = fuse_image_cues(grid, image_cues, cfg.terrain_smoothing, occupied)
     observed |= evidence > 0

@@ -159,6 +159,8 @@ class ImageCues:
         sigma: float = 25.0,
         weight: ArrayLike | None = None,
         origin: ArrayLike | None = None,
+        shading: ArrayLike | None = None,
+        shading_sigma: float = 0.3,
     ) -> ImageCues:
         """Colour features (``(N, 3)`` RGB 0..255) to class likelihoods.
 
@@ -170,12 +172,13 @@ class ImageCues:
         keeps every class possible.
         """
         c = np.asarray(as_array(rgb, (None, 3), "image_cues.rgb"), np.float64)
+        shading = np.full(N_CLASSES, 0.8) if shading is None else np.asarray(shading, np.float64)
         protos = np.array([tc.colour for tc in TERRAIN_CLASSES], np.float64)
         pp = (protos * protos).sum(1)
         scale = np.clip((c @ protos.T) / pp[None, :], 0.35, 1.25)
         resid = c[:, None, :] - scale[:, :, None] * protos[None, :, :]
         d2 = (resid**2).sum(-1)
-        logl = -0.5 * d2 / sigma**2 - 0.5 * ((scale - 0.8) / 0.3) ** 2
+        logl = -0.5 * d2 / sigma**2 - 0.5 * ((scale - shading[None, :]) / shading_sigma) ** 2
         lik = np.exp(logl - logl.max(axis=1, keepdims=True)) + 1e-4
         lik[:, 0] = 1e-4
         w = np.ones(c.shape[0]) if weight is None else np.asarray(weight, np.float64)

@@ -7,7 +7,7 @@ import pytest
 
 from mapping.config import LayersConfig
 from mapping.layers import OccupancyGrid, build_cues, fuse_image_cues, obstacle_distance
-from semslam.core.classes import TERRAIN_CLASSES, class_code
+from semslam.core.classes import TERRAIN_CLASSES, class_code, object_code
 from semslam.core.cues import CellCues, ImageCues
 from semslam.core.errors import ShapeError
 from semslam.core.grid import GridSpec
@@ -108,7 +108,7 @@ def test_landmarks_become_obstacles_with_exact_clearance_and_their_heights() -> 
     lm = MapLandmarks(
         ids=[0, 1],
         kind=[LandmarkKind.CYLINDER, LandmarkKind.LINE],
-        cls=[2, 1],
+        cls=[object_code("pillar"), object_code("wall")],
         xy=[[2.0, 2.0], [0.5, 3.52]],
         xy2=[[2.0, 2.0], [3.5, 3.52]],
         radius=[0.3, 0.0],
@@ -125,3 +125,30 @@ def test_landmarks_become_obstacles_with_exact_clearance_and_their_heights() -> 
     assert cues.cue("obstacle_height")[20, 20] == 12.0
     assert cues.cue("obstacle_height")[35, 20] == 2.5
     assert cues.cue("obstacle_height")[5, 5] == 0.0
+
+
+def test_tree_canopies_carry_the_tree_height_or_unknown_around_the_trunk() -> None:
+    grid = GridSpec(0.1, 0.0, 0.0, 100, 100)
+    occ = OccupancyGrid(grid, np.full(grid.shape, -2.0, np.float32), np.ones(grid.shape, bool))
+
+    def tree(height: float) -> np.ndarray:
+        lm = MapLandmarks(
+            ids=[0],
+            kind=[LandmarkKind.CYLINDER],
+            cls=[object_code("tree")],
+            xy=[[5.0, 5.0]],
+            xy2=[[5.0, 5.0]],
+            radius=[0.3],
+            covariance=np.zeros((1, 2, 2)),
+            descriptor=np.zeros((1, 32), np.uint8),
+            has_descriptor=[False],
+        )
+        cues = build_cues(
+            occ, LayersConfig(canopy_margin=2.0), landmarks=lm, landmark_heights=[height]
+        )
+        return np.asarray(cues.cue("obstacle_height"))
+
+    tall, unknown = tree(15.0), tree(np.nan)
+    # cell (50, 70) is 2.05 m from the centre: under the canopy; (50, 75) is not
+    assert tall[50, 70] == 15.0 and tall[50, 75] == 0.0
+    assert np.isnan(unknown[50, 70]) and unknown[50, 75] == 0.0

@@ -13,7 +13,12 @@ step (:class:`ScanObservations`, as ``perception.extract_landmarks`` gives them)
 - **Tracking**: odometry with noise proportional to the motion, a robust (inlier/outlier
   mixture) likelihood of the nearest map landmark for every point and wall observation,
   systematic resampling when the effective sample size drops below half.
-- **Output**: once the cloud's spread is below ``converged_spread``, each pose is refined
+- **Convergence** needs evidence, not only a tight cloud: the spread below
+  ``converged_spread`` *and* the scans explained (``min_matched`` observations, and
+  ``min_inlier_ratio`` of them, on map landmarks) for ``confirm_steps`` steps in a row.
+  A global run whose scans stop being explained (``lost_after`` steps) starts over, so a
+  robot outside the mapped area is reported as not converged instead of misplaced.
+- **Output**: once converged, each pose is refined
   by Gauss-Newton on the landmarks associated to the particle mean, so the reported
   trajectory is as precise as the landmark observations allow.
 """
@@ -62,6 +67,13 @@ class LocalizeConfig:
     pair_tolerance: float = 0.15
     #: association gate of the Gauss-Newton refinement (m)
     refine_gate: float = 0.5
+    #: convergence needs the scans explained: at least ``min_matched`` observations (and
+    #: ``min_inlier_ratio`` of them) within the gate, for ``confirm_steps`` steps in a row;
+    #: ``lost_after`` unexplained steps in a row send a global run back to global search
+    min_matched: int = 3
+    min_inlier_ratio: float = 0.4
+    confirm_steps: int = 3
+    lost_after: int = 5
     seed: int = 0
 
 
@@ -249,6 +261,24 @@ def _refine(
     return x, used
 
 
+def _matched_lines(
+    idx: _MapIndex, pose: FloatArray, obs: ScanObservations, cfg: LocalizeConfig
+) -> int:
+    """Observed walls whose midpoint lies on a map wall (gate, 5 degrees) at ``pose``."""
+    lines = obs.lines
+    if not len(lines) or idx.a.shape[0] == 0:
+        return 0
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    mid = 0.5 * (lines.endpoints[:, 0] + lines.endpoints[:, 1])
+    w = np.c_[pose[0] + c * mid[:, 0] - s * mid[:, 1], pose[1] + s * mid[:, 0] + c * mid[:, 1]]
+    dist = _seg_distance(w, idx.a, idx.b)  # (k, L)
+    d_ep = lines.endpoints[:, 1] - lines.endpoints[:, 0]
+    ang = np.arctan2(d_ep[:, 1], d_ep[:, 0])[:, None] + pose[2] - idx.dir_angle[None, :]
+    dang = np.abs(np.angle(np.exp(2j * ang))) / 2.0
+    ok = (dist <= cfg.refine_gate) & (dang <= math.radians(5.0))
+    return int(ok.any(axis=1).sum())
+
+
 def _systematic(rng: np.random.Generator, w: FloatArray, k: int) -> IntArray:
     positions = (rng.random() + np.arange(k)) / k
     idx = np.searchsorted(np.cumsum(w), positions)
@@ -307,6 +337,8 @@ def localize(
     refined = np.zeros(n, bool)
     cov = np.zeros((n, 3, 3))
     first_converged = 0 if converged else -1
+    converged_at = np.zeros(n, bool)
+    streak = bad = relocalizations = 0
     for t in range(n):
         # predict
         if t > 0:
@@ -353,18 +385,25 @@ def localize(
         dth = wrap_angle(particles[:, 2] - mean_th)
         dev = np.c_[dxy, dth]
         cov[t] = (dev * weights[:, None]).T @ dev
+        est = np.array([mean_xy[0], mean_xy[1], mean_th])
+        ref, used = _refine(idx, est, obs_xy, cfg)
+        at = ref if used >= 2 else est
+        matched = used + _matched_lines(idx, at, obs, cfg)
+        n_obs = obs_xy.shape[0] + len(obs.lines)
+        explained = matched >= cfg.min_matched and matched >= cfg.min_inlier_ratio * n_obs
         if not converged:
             sigma = max(cfg.point_sigma, min(cfg.anneal_sigma, 0.5 * sp))
-            if sp < cfg.converged_spread:
+            streak = streak + 1 if (sp < cfg.converged_spread and explained) else 0
+            if streak >= cfg.confirm_steps:
                 converged = True
-                first_converged = t
+                if first_converged < 0:
+                    first_converged = t
                 sigma = cfg.point_sigma
-        est = np.array([mean_xy[0], mean_xy[1], mean_th])
-        if converged:
-            ref, used = _refine(idx, est, obs_xy, cfg)
-            if used >= 2:
-                est = ref
-                refined[t] = True
+        elif n_obs >= cfg.min_matched:
+            bad = 0 if explained else bad + 1
+        if converged and used >= 2:
+            est = ref
+            refined[t] = True
         out[t] = est
         # resample
         ess = 1.0 / float(np.sum(weights**2))
@@ -373,12 +412,16 @@ def localize(
             pick = _systematic(rng, weights, target)
             particles = particles[pick]
             weights = np.full(target, 1.0 / target)
-        if converged and sp > 3 * cfg.converged_spread and initial_pose is None:
-            # lost: back to global localization
+        lost = sp > 3 * cfg.converged_spread or bad >= cfg.lost_after
+        if converged and lost and initial_pose is None:
+            # lost (or converged to a pose that stopped explaining the scans): start over
             converged = False
+            relocalizations += 1
+            streak = bad = 0
             sigma = cfg.anneal_sigma
             particles = np.vstack([particles, idx.sample_free(rng, cfg.particles - target)])
             weights = np.full(particles.shape[0], 1.0 / particles.shape[0])
+        converged_at[t] = converged
     traj = Trajectory(st, out)
     return LocalizationResult(
         traj,
@@ -390,6 +433,9 @@ def localize(
             "steps": float(n),
             "converged_index": float(first_converged),
             "refined_fraction": float(refined.mean()),
+            "converged_fraction": float(converged_at.mean()),
+            "relocalizations": float(relocalizations),
+            "converged_at_end": float(converged),
         },
     )
 

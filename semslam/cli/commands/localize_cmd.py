@@ -120,7 +120,10 @@ def _run(args: argparse.Namespace) -> int:
         "robot": r.robot,
         "steps": n,
         "global": initial is None,
+        "converged": res.converged_index >= 0,
         "converged_index": res.converged_index,
+        "converged_fraction": res.stats.get("converged_fraction", 0.0),
+        "relocalizations": int(res.stats.get("relocalizations", 0)),
         "converged_after_s": (
             (int(t.stamps[res.converged_index]) - int(t.stamps[0])) / 1e9
             if res.converged_index >= 0
@@ -133,10 +136,12 @@ def _run(args: argparse.Namespace) -> int:
     write_tum(out, t.poses, t.stamps)
     atomic_write_json(out.with_suffix(".json"), summary)
     if not args.quiet:
-        print(
-            f"localized {n} keyframes; converged at step {res.converged_index}; wrote {out}",
-            file=sys.stderr,
+        state = (
+            f"converged at step {res.converged_index}"
+            if res.converged_index >= 0
+            else "did NOT converge (the run may leave the mapped area)"
         )
+        print(f"localized {n} keyframes; {state}; wrote {out}", file=sys.stderr)
     return 0
 
 

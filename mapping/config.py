@@ -56,7 +56,7 @@ class GraphConfig:
     #: batch back-end: re-solve (warm-started) every this many new keyframes (0: never)
     batch_resolve_every: int = 50
     #: ... and at least (growth - 1) x the keyframes solved so far (geometric schedule)
-    batch_resolve_growth: float = 1.25
+    batch_resolve_growth: float = 1.5
     #: pose-graph files: "g2o" (the file's information matrices) or "isotropic"
     #: (SE-Sync's kappa = I33, tau = 2 / trace(inv(I_xy)))
     pose_graph_noise: Literal["g2o", "isotropic"] = "g2o"

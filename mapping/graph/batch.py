@@ -34,12 +34,16 @@ class BatchBackend(GraphBackend):
         self._solves = 0
 
     def update(self) -> None:
-        """Collect factors; every ``batch_resolve_every`` keyframes (0: never) re-solve the
-        graph so far, warm-started, so that the final solve starts near the optimum
+        """Collect factors; re-solve the graph so far, warm-started, after
+        ``max(batch_resolve_every, (batch_resolve_growth - 1) * solved)`` new keyframes
+        (a geometric schedule: O(n log n) work in all), so that the final solve starts near
+        the optimum
         (Levenberg–Marquardt from dead reckoning alone stalls in a poor minimum on long
         runs such as Victoria Park)."""
-        every = self.config.graph.batch_resolve_every
-        if every > 0 and self.n_poses - max(self._solved_at, 0) >= every:
+        g = self.config.graph
+        every = g.batch_resolve_every
+        since = max(self._solved_at, 0)
+        if every > 0 and self.n_poses - since >= max(every, (g.batch_resolve_growth - 1.0) * since):
             self._solve()
 
     def _solve(self) -> None:

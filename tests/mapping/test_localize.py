@@ -145,3 +145,15 @@ def test_localize_rejects_inconsistent_inputs() -> None:
     empty = LabelledMap(m.layers)
     with pytest.raises(MappingError, match="no point or wall landmarks"):
         localize(empty, stamps, odo, scans)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_run_in_another_place_is_not_reported_as_converged(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    mapped = park_world(rng, width=50.0, height=40.0, trees=80, resolution=0.25)
+    elsewhere = park_world(rng, width=50.0, height=40.0, trees=80, resolution=0.25)
+    m = landmark_map(mapped, rng)
+    stamps, _, odo, scans = simulate(elsewhere, rng, steps=60)
+    res = localize(m, stamps, odo, scans, config=LocalizeConfig(seed=seed))
+    assert res.converged_index == -1
+    assert not res.refined.any()

@@ -202,8 +202,16 @@ def plot_victoria_park(path: Path, index: int) -> None:
     pts = scan.points()
     xy = obs.points.xy()
     cyl = obs.points.kind == 0
-    fig, axes = plt.subplots(1, 2, figsize=(13, 6))
-    for ax, lim in zip(axes, (45.0, 15.0), strict=True):
+    fig, axes = plt.subplots(1, 2, figsize=(12, 6.5), gridspec_kw={"width_ratios": [1.3, 1]})
+    if cyl.any():
+        near = xy[cyl][int(np.argmin(obs.points.range[cyl]))]
+    else:
+        near = np.array([5.0, 0.0])
+    views = (
+        (-2.0, 45.0, -33.0, 33.0),
+        (near[0] - 2.0, near[0] + 2.0, near[1] - 2.0, near[1] + 2.0),
+    )
+    for ax, (x0, x1, y0, y1) in zip(axes, views, strict=True):
         ax.plot(pts[:, 0], pts[:, 1], ".", ms=3, color="0.35", label="laser returns")
         for (x, y), r in zip(xy[cyl], obs.points.radius[cyl], strict=True):
             ax.add_patch(plt.Circle((x, y), r, fill=False, color="tab:green", lw=1.5))
@@ -214,14 +222,14 @@ def plot_victoria_park(path: Path, index: int) -> None:
         for e in obs.lines.endpoints:
             ax.plot(e[:, 0], e[:, 1], "-", color="tab:blue", lw=2)
         ax.plot([0], [0], "k^", ms=9, label="laser")
-        ax.set_xlim(-2.0, lim)
-        ax.set_ylim(-lim * 0.75, lim * 0.75)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
         ax.set_aspect("equal")
         ax.grid(alpha=0.3)
         ax.set_xlabel("x forward (m)")
         ax.set_ylabel("y left (m)")
     axes[0].set_title(f"Victoria Park scan {index} (t = {vp.times[index]:.1f} s)")
-    axes[1].set_title("zoom: near trunks")
+    axes[1].set_title("zoom on the nearest trunk: the arc the laser sees, the fitted circle")
     axes[0].legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=80)

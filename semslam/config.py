@@ -41,6 +41,11 @@ class PipelineConfig:
     keyframe_distance: float = 0.2
     keyframe_angle: float = 0.2
     loops: LoopClosureConfig = field(default_factory=LoopClosureConfig)
+    #: lidar odometry: match each keyframe's scan against the previous keyframe's and add
+    #: the result as a relative constraint next to the wheel odometry (it removes the
+    #: heading drift of wheel odometry); matches below this inlier fraction are dropped
+    scan_matching: bool = True
+    scan_match_min_score: float = 0.6
 
 
 @dataclass(frozen=True, slots=True)

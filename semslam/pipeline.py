@@ -28,6 +28,7 @@ import numpy as np
 
 from mapping.association import Associator
 from mapping.backend import Backend, Estimate
+from mapping.config import NoiseConfig
 from mapping.registry import make_backend
 from perception import extract_landmarks, match_scans
 from semslam.config import SemslamConfig
@@ -246,6 +247,7 @@ class _State:
     observations: list[ScanObservations] = field(default_factory=list)
     camera: CameraFusion | None = None
     loops: LoopCloser | None = None
+    scan_matches: int = 0
 
 
 class Pipeline:
@@ -296,8 +298,17 @@ class Pipeline:
                 meas = None if k == 0 else self._increment(kfs, k, prev_scan, scan)
             with timer.stage("backend"):
                 pose_index = backend.add_pose(int(kfs.stamps[k]), meas)
+            # lidar odometry next to wheel odometry (without wheels it already is the increment)
+            if (
+                meas is not None
+                and prev_scan is not None
+                and odom is not None
+                and cfg.pipeline.scan_matching
+            ):
+                with timer.stage("scan_matching"):
+                    st.scan_matches += self._scan_match(backend, pose_index, prev_scan, scan, meas)
             with timer.stage("lidar"):
-                obs = extract_landmarks(scan, cfg.lidar)
+                obs = with_model_noise(extract_landmarks(scan, cfg.lidar), cfg.backend.noise)
             st.observations.append(obs)
             true_pose = Pose2.from_array(true_poses[k]) if true_poses is not None else None
             with timer.stage("association"):
@@ -330,6 +341,7 @@ class Pipeline:
             "sensors": sorted(sensors),
             **estimate.stats,
         }
+        stats["scan_matches"] = st.scan_matches
         if assoc is not None:
             stats["association_counts"] = assoc.stats()
         if st.loops is not None:
@@ -380,6 +392,21 @@ class Pipeline:
                 st.extents.add(pose, ids, lrows)
             st.scores.point_labels.append(st.associator.last_point_labels)
             st.scores.line_labels.append(st.associator.last_line_labels)
+
+    def _scan_match(
+        self,
+        backend: Backend,
+        pose_index: int,
+        prev: LidarScan,
+        scan: LidarScan,
+        odom: RelativePoseMeasurement,
+    ) -> int:
+        """Lidar odometry between consecutive keyframes, seeded by the wheel odometry."""
+        m = match_scans(prev, scan, odom.a_from_b, self.config.lidar)
+        if not m.converged or m.score < self.config.pipeline.scan_match_min_score:
+            return 0
+        backend.add_relative(pose_index - 1, pose_index, m, robust=True)
+        return 1
 
     def _close_loops(self, st: _State, pose_index: int, scan: LidarScan) -> None:
         loops = st.loops
@@ -440,6 +467,23 @@ class Pipeline:
             lines = _take_lines(obs.lines, keep)
             backend.add_line_sightings(pose, l_ids[keep], lines)
             extents.add(pose, l_ids[keep], lines)
+
+
+def with_model_noise(obs: ScanObservations, noise: NoiseConfig) -> ScanObservations:
+    """Add the measurement-model noise to the extractor's covariances.
+
+    The extractor's covariance is the fit noise of one scan; what a landmark looks like
+    from elsewhere also varies (a cylinder's visible arc moves, a wall's ends are cut by
+    occlusion), so the back-end and the association gates see both.
+    """
+    pts, lines = obs.points, obs.lines
+    p_cov = pts.covariance + np.diag([noise.range_sigma**2, noise.bearing_sigma**2])
+    l_cov = lines.covariance + np.diag([noise.line_rho_sigma**2, noise.line_alpha_sigma**2])
+    return ScanObservations(
+        obs.stamp,
+        PointObservations(pts.kind, pts.range, pts.bearing, pts.radius, p_cov),
+        LineObservations(lines.rho, lines.alpha, lines.endpoints, l_cov),
+    )
 
 
 def _take_points(p: PointObservations, sel: IntArray) -> PointObservations:

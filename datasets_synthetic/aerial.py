@@ -1,14 +1,221 @@
-"""The aerial robot (placeholder until the aerial simulator lands)."""
+"""The aerial robot: flies a loop of waypoints at 10-40 m with a downward pinhole camera.
+
+The flight avoids the aerially non-navigable cells (inside obstacles taller than the
+minimum altitude). Altitude changes smoothly between waypoints. Sensors:
+
+* ``odometry``: dead reckoning from body velocities and yaw rate with bias and noise,
+  integrated at ``aerial_odometry_rate_hz``; it starts at the identity (the ``odom``
+  frame is the take-off pose);
+* ``altimeter``: height above ground with noise and a slowly drifting bias;
+* camera ``down``: a gimbal-stabilised pinhole looking straight down (image up is the
+  robot's forward direction). Ground pixels sample the orthophoto through the ground
+  homography; obstacle tops lower than the camera (tree canopies as discs, roofs,
+  pillar and post tops) are drawn at their height, so they appear larger and shifted.
+"""
 
 from __future__ import annotations
 
-import numpy as np
+import math
+from dataclasses import replace
 
+import numpy as np
+from numpy.typing import NDArray
+
+from datasets_synthetic.camera import lazy_stream, pinhole
 from datasets_synthetic.config import SimulationConfig
 from datasets_synthetic.errors import SimulationError
+from datasets_synthetic.geometry import points_in_polygon
+from datasets_synthetic.planner import plan_loop
+from datasets_synthetic.textures import (
+    MATERIALS,
+    ground_plan,
+    sample_ground_plan,
+    sample_material,
+    texture_bank,
+)
 from datasets_synthetic.world import World
+from semslam.core.classes import object_code
 from semslam.core.progress import ProgressFn
-from semslam.core.run import Run
+from semslam.core.records import CameraModel, Trajectory
+from semslam.core.run import AltimeterSamples, Run
+from semslam.core.truth import GroundTruth
+from semslam.core.types import FloatArray
+
+#: the truth motion is simulated on a 10 ms grid
+STEP_NS = 10_000_000
+
+
+def down_camera_model(cfg: SimulationConfig) -> CameraModel:
+    fx, fy, cx, cy = pinhole(
+        cfg.aerial_camera_width, cfg.aerial_camera_height, cfg.aerial_camera_hfov_deg
+    )
+    T = np.eye(4)
+    # OpenCV axes in the robot frame: x right = -y (robot), y down = -x, z optical = -z
+    T[:3, :3] = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    return CameraModel(
+        cfg.aerial_camera_width,
+        cfg.aerial_camera_height,
+        fx,
+        fy,
+        cx,
+        cy,
+        robot_from_camera=T,
+        rate_hz=cfg.aerial_camera_rate_hz,
+    )
+
+
+class DownRenderer:
+    """Renders the downward view for a pose ``(x, y, yaw)`` and camera height above ground."""
+
+    def __init__(self, world: World, model: CameraModel) -> None:
+        self.world = world
+        self.model = model
+        self.bank = texture_bank(world)
+        u = (np.arange(model.width) + 0.5 - model.cx) / model.fx
+        v = (np.arange(model.height) + 0.5 - model.cy) / model.fy
+        a, b = np.meshgrid(u, v)
+        # robot-frame horizontal offset per metre of height: forward = -b, left = -a
+        self.fwd = (-b).ravel()
+        self.left = (-a).ravel()
+        tree = world.cyl_cls == object_code("tree")
+        self.top_r = np.where(
+            tree, np.maximum(world.cyl_canopy, world.cyl_radius), world.cyl_radius
+        )
+        self.top_mat = np.where(
+            tree, MATERIALS.index("leaves"), MATERIALS.index("concrete")
+        ).astype(np.int64)
+        self.leaves = MATERIALS.index("leaves")
+
+    def render(self, pose_alt: FloatArray) -> NDArray[np.uint8]:
+        x, y, th, alt = (float(q) for q in pose_alt)
+        m = self.model
+        c, s = math.cos(th), math.sin(th)
+        dx = c * self.fwd - s * self.left  # world offset per metre of depth below the camera
+        dy = s * self.fwd + c * self.left
+        gx, gy = x + alt * dx, y + alt * dy
+        fp = np.full(gx.shape[0], alt / m.fx)
+        plan = ground_plan(self.world, fp[:1])
+        plan = [(lo, lg, np.arange(gx.shape[0])) for lo, lg, _ in plan]
+        img = sample_ground_plan(self.world, self.bank, plan, gx, gy)
+        half_w = alt * math.hypot(m.width / m.fx, m.height / m.fy) / 2
+        # obstacle tops, lowest first (higher ones are nearer the camera and cover them)
+        w = self.world
+        tops: list[tuple[float, str, int]] = []
+        d = np.hypot(w.cyl_xy[:, 0] - x, w.cyl_xy[:, 1] - y)
+        near = np.flatnonzero((d < half_w + self.top_r + 5) & (w.cyl_height < alt - 0.5))
+        for ci in near.tolist():
+            tops.append((float(w.cyl_height[ci]), "cyl", int(ci)))
+        for bi, (poly, h) in enumerate(w.buildings()):
+            if h < alt - 0.5:
+                cen = poly.mean(axis=0)
+                rad = float(np.max(np.hypot(*(poly - cen).T)))
+                if math.hypot(cen[0] - x, cen[1] - y) < half_w * alt / max(alt - h, 0.5) + rad:
+                    tops.append((h, "bld", bi))
+        tops.sort()
+        polys = list(w.buildings())
+        for h, kind, i in tops:
+            depth = alt - h
+            px, py = x + depth * dx, y + depth * dy
+            if kind == "cyl":
+                cx, cy = w.cyl_xy[i]
+                r = float(self.top_r[i])
+                inside = (px - cx) ** 2 + (py - cy) ** 2 <= r * r
+                idx = np.flatnonzero(inside)
+                if idx.size == 0:
+                    continue
+                mat = np.full(idx.size, int(self.top_mat[i]), np.int64)
+                rgb = sample_material(
+                    self.bank, mat, px[idx], py[idx], np.full(idx.size, depth / m.fx)
+                )
+                rr = np.hypot(px[idx] - cx, py[idx] - cy) / max(r, 1e-6)
+                shade = (1.0 - 0.45 * rr**2) * 255.0
+                img[idx] = rgb * shade[:, None].astype(np.float32)
+            else:
+                poly = polys[i][0]
+                x0, y0 = poly.min(axis=0)
+                x1, y1 = poly.max(axis=0)
+                cand = np.flatnonzero((px >= x0) & (px <= x1) & (py >= y0) & (py <= y1))
+                if cand.size == 0:
+                    continue
+                idx = cand[points_in_polygon(px[cand], py[cand], poly)]
+                if idx.size == 0:
+                    continue
+                fpi = np.full(idx.size, depth / m.fx)
+                roof = sample_ground_plan(
+                    self.world,
+                    self.bank,
+                    [(p[0], p[1], np.arange(idx.size)) for p in ground_plan(self.world, fpi[:1])],
+                    px[idx],
+                    py[idx],
+                )
+                img[idx] = roof * 0.9
+        return np.clip(img, 0, 255).astype(np.uint8).reshape(m.height, m.width, 3)
+
+
+def _fly(
+    world: World, duration_s: float, rng: np.random.Generator, cfg: SimulationConfig
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Truth on the 10 ms grid: poses ``(N, 3)``, altitude, body velocity ``(N, 2)``, yaw rate."""
+    loop_len = max(60.0, min(0.5 * duration_s * cfg.aerial_speed, 600.0))
+    route = plan_loop(world, rng, loop_len, n_waypoints=5, margin=1.0, platform="aerial")
+    seg = np.hypot(*np.diff(route, axis=0).T)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    total = float(cum[-1])
+    if total <= 0:
+        raise SimulationError(f"world {world.name}: could not plan an aerial route")
+    n = round(duration_s * 1e9 / STEP_NS) + 1
+    t = np.arange(n) * (STEP_NS / 1e9)
+    # speed ramps up over 3 s; arc length along the (repeated) loop
+    speed = cfg.aerial_speed * np.clip(t / 3.0, 0, 1)
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))])
+    q = s % total
+    # smooth the route (moving average over ~4 m) so that the heading turns gradually
+    xs = np.interp(q, cum, route[:, 0])
+    ys = np.interp(q, cum, route[:, 1])
+    k = max(1, round(4.0 / max(cfg.aerial_speed, 0.1) / (STEP_NS / 1e9)))
+    ker = np.ones(k) / k
+    xs = np.convolve(np.pad(xs, (k // 2, k - 1 - k // 2), mode="edge"), ker, mode="valid")
+    ys = np.convolve(np.pad(ys, (k // 2, k - 1 - k // 2), mode="edge"), ker, mode="valid")
+    vx, vy = np.gradient(xs, t), np.gradient(ys, t)
+    heading = np.unwrap(np.arctan2(vy, vx))
+    d0 = route[min(3, len(route) - 1)] - route[0]
+    h0 = math.atan2(d0[1], d0[0])
+    moving = np.hypot(vx, vy) > 0.05
+    heading = np.where(moving, heading, h0)
+    heading = np.unwrap(heading)
+    yaw = np.convolve(np.pad(heading, (k // 2, k - 1 - k // 2), mode="edge"), ker, mode="valid")
+    yaw_rate = np.gradient(yaw, t)
+    # altitude: a smooth random profile between the limits
+    lo, hi = cfg.aerial_altitude_min, cfg.aerial_altitude_max
+    n_knots = max(3, int(duration_s / 15.0) + 2)
+    knots = rng.uniform(lo + 2, hi - 2, n_knots) if hi - lo > 4 else np.full(n_knots, (lo + hi) / 2)
+    kt = np.linspace(0, t[-1], n_knots)
+    f = np.clip(np.searchsorted(kt, t, side="right") - 1, 0, n_knots - 2)
+    w = (t - kt[f]) / np.maximum(kt[f + 1] - kt[f], 1e-9)
+    w = 0.5 - 0.5 * np.cos(np.pi * np.clip(w, 0, 1))
+    alt = knots[f] * (1 - w) + knots[f + 1] * w
+    c, sn = np.cos(yaw), np.sin(yaw)
+    body = np.stack([c * vx + sn * vy, -sn * vx + c * vy], axis=1)
+    poses = np.stack([xs, ys, yaw], axis=1)
+    return poses, alt, body, yaw_rate
+
+
+def _odometry(
+    stamps: NDArray[np.int64], body: FloatArray, yaw_rate: FloatArray, rng: np.random.Generator
+) -> FloatArray:
+    """Integrate noisy body velocity and yaw rate from the identity."""
+    n = stamps.shape[0]
+    dt = np.diff(stamps.astype(np.float64)) / 1e9
+    vb = body + np.array([rng.normal(0, 0.02), rng.normal(0, 0.02)]) + rng.normal(0, 0.05, (n, 2))
+    vb *= 1.0 + rng.normal(0, 0.01)
+    wr = yaw_rate + rng.normal(0, 0.003) + rng.normal(0, 0.01, n)
+    th = np.concatenate([[0.0], np.cumsum(0.5 * (wr[1:] + wr[:-1]) * dt)])
+    c, s = np.cos(th), np.sin(th)
+    vx = c * vb[:, 0] - s * vb[:, 1]
+    vy = s * vb[:, 0] + c * vb[:, 1]
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * dt)])
+    y = np.concatenate([[0.0], np.cumsum(0.5 * (vy[1:] + vy[:-1]) * dt)])
+    return np.stack([x, y, th], axis=1)
 
 
 def simulate_aerial(
@@ -19,4 +226,59 @@ def simulate_aerial(
     rngs: dict[str, np.random.Generator],
     progress: ProgressFn,
 ) -> Run:
-    raise SimulationError("the aerial platform is not implemented yet")
+    if not (0 < cfg.aerial_altitude_min <= cfg.aerial_altitude_max):
+        raise SimulationError("simulation: need 0 < aerial_altitude_min <= aerial_altitude_max")
+    from datasets_synthetic.simulate import _config_dict, truth_grid, truth_rasters
+
+    progress(0, 3)
+    poses, alt, body, yaw_rate = _fly(world, duration_s, rngs["aerial"], cfg)
+    stamps = np.arange(poses.shape[0], dtype=np.int64) * STEP_NS
+    progress(1, 3)
+
+    def every(rate: float) -> NDArray[np.int64]:
+        step = max(1, round(1e9 / rate / STEP_NS))
+        return np.arange(0, poses.shape[0], step)
+
+    io = every(cfg.aerial_odometry_rate_hz)
+    odom = _odometry(stamps[io], body[io], yaw_rate[io], rngs["aerial"])
+    ia = every(cfg.altimeter_rate_hz)
+    arng = rngs["altimeter"]
+    bias = np.cumsum(arng.normal(0, 0.01, ia.shape[0])) + arng.normal(0, 0.2)
+    altimeter = AltimeterSamples(
+        stamps[ia], alt[ia] + bias + arng.normal(0, cfg.altimeter_sigma, ia.shape[0])
+    )
+    cameras = {}
+    ic = every(cfg.aerial_camera_rate_hz)
+    if cfg.camera:
+        model = down_camera_model(cfg)
+        renderer = DownRenderer(world, model)
+        pa = np.concatenate([poses[ic], alt[ic, None]], axis=1)
+        cameras["down"] = lazy_stream("down", model, stamps[ic], pa, renderer.render)
+    keep = np.union1d(np.union1d(io, ia), ic if cfg.camera else io)
+    grid = truth_grid(world, cfg.truth_resolution)
+    terrain, nav = truth_rasters(world, grid)
+    truth = GroundTruth(
+        trajectory=Trajectory(stamps[keep], poses[keep]),
+        landmarks=world.landmark_table(),
+        grid=grid,
+        terrain=terrain,
+        navigable=nav,
+        altitude=alt[keep],
+    )
+    progress(3, 3)
+    return Run(
+        platform="aerial",
+        robot="aerial",
+        seed=seed,
+        world=world.name,
+        odometry=Trajectory(stamps[io], odom),
+        altimeter=altimeter,
+        cameras=cameras,
+        truth=truth,
+        info={
+            "simulator": "datasets_synthetic",
+            "world": world.name,
+            "duration_s": duration_s,
+            "config": _config_dict(replace(cfg, duration_s=duration_s, seed=seed)),
+        },
+    )

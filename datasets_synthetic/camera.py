@@ -24,6 +24,7 @@ from datasets_synthetic.textures import (
     TILE_METRES,
     cylinder_materials,
     ground_plan,
+    periodic_noise,
     sample_ground_plan,
     sample_material,
     texture_bank,
@@ -37,6 +38,20 @@ from semslam.core.types import FloatArray, IntArray
 #: trunks of trees end (and canopies begin) at this height (m)
 TRUNK_HEIGHT = 2.5
 LAYERS = 4
+
+
+BLUR = 2
+
+
+def optics(img: NDArray[np.float32], passes: int = 1) -> NDArray[np.float32]:
+    """The lens's blur: ``passes`` of a separable [1, 2, 1] / 4 filter (edges replicated)."""
+    out: NDArray[np.float32] = img
+    for _ in range(passes):
+        p = np.concatenate([out[:1], out, out[-1:]], axis=0)
+        out = (0.25 * p[:-2] + 0.5 * p[1:-1] + 0.25 * p[2:]).astype(np.float32)
+        p = np.concatenate([out[:, :1], out, out[:, -1:]], axis=1)
+        out = (0.25 * p[:, :-2] + 0.5 * p[:, 1:-1] + 0.25 * p[:, 2:]).astype(np.float32)
+    return out
 
 
 def pinhole(width: int, height: int, hfov_deg: float) -> tuple[float, float, float, float]:
@@ -103,6 +118,14 @@ class ForwardRenderer:
         self.sky = np.ascontiguousarray(
             np.broadcast_to(sky[:, None, :], (H, W, 3)), dtype=np.float32
         )
+        # clouds: a band of noise over azimuth x elevation
+        crng = np.random.default_rng(world.texture_seed + 31337)
+        cn = periodic_noise(crng, 512, 1.3)
+        self.clouds = (np.clip((cn - 0.45) * 2.2, 0, 1) * 0.85).astype(np.float32)
+        self.col_az = -np.arctan(self.a)
+        el = np.arctan2(-self.b[:, None], np.sqrt(1 + self.a[None, :] ** 2))[:, W // 2]
+        self.row_el = np.clip((el / (math.pi / 2) * 511).astype(np.int64), 0, 511)
+        self.sky_rows = np.flatnonzero(self.b < 0)
         # ground pixels: their point in the camera's horizontal frame is fixed, and so is
         # their footprint, hence their mip level; group them by level once
         rows = np.flatnonzero(self.b > 1e-6)
@@ -190,6 +213,13 @@ class ForwardRenderer:
                 cand_lo.append(mid[None, :] - half[None, :] * shrink)
                 cand_hi.append(mid[None, :] + half[None, :] * shrink)
         img = self.sky.copy()
+        # clouds: anchored to directions (the sky is at infinity)
+        az = (th + self.col_az) % (2 * math.pi)
+        ic = (az / (2 * math.pi) * self.clouds.shape[1]).astype(np.int64) % self.clouds.shape[1]
+        cl = self.clouds[self.row_el[:, None], ic[None, :]]
+        img[self.sky_rows] = img[self.sky_rows] * (1 - cl[self.sky_rows, :, None]) + cl[
+            self.sky_rows, :, None
+        ] * np.float32(245.0)
         zc = self.zc
         b = self.b
         # ground parameter per row (rows below the horizon)
@@ -253,7 +283,7 @@ class ForwardRenderer:
         gm[self.g_pix] = True
         gm &= ~covered
         img[gm] = ground[gm]
-        return np.clip(img, 0, 255).astype(np.uint8)
+        return np.clip(optics(img, BLUR), 0, 255).astype(np.uint8)
 
     def _material(self, ids: IntArray) -> tuple[NDArray[np.int64], FloatArray]:
         nw = self.walls.shape[0]

@@ -19,8 +19,14 @@ from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
 from datasets_synthetic.errors import SimulationError
-from datasets_synthetic.navigability import GROUND_ROBOT_RADIUS, ground_navigable
+from datasets_synthetic.navigability import (
+    GROUND_ROBOT_RADIUS,
+    aerial_navigable,
+    ground_navigable,
+    terrain_on_grid,
+)
 from datasets_synthetic.world import World
+from semslam.core.classes import class_code
 from semslam.core.grid import GridSpec
 from semslam.core.types import FloatArray
 
@@ -32,12 +38,20 @@ class PlanningMap:
     cost: FloatArray
 
 
-def planning_map(world: World, margin: float = 0.25, max_cells: int = 400_000) -> PlanningMap:
+def planning_map(
+    world: World, margin: float = 0.25, max_cells: int = 400_000, platform: str = "ground"
+) -> PlanningMap:
     x0, y0, x1, y1 = world.bounds
     area = (x1 - x0) * (y1 - y0)
     res = max(0.1, math.sqrt(area / max_cells))
     grid = GridSpec.covering(x0, y0, x1, y1, res)
-    free = ground_navigable(world, grid, GROUND_ROBOT_RADIUS + margin).astype(bool)
+    if platform == "aerial":
+        free = aerial_navigable(world, grid).astype(bool)
+        free[[0, -1], :] = False
+        free[:, [0, -1]] = False
+        free = ndimage.distance_transform_edt(free) * res > margin
+    else:
+        free = ground_navigable(world, grid, GROUND_ROBOT_RADIUS + margin).astype(bool)
     if not free.any():
         raise SimulationError(f"world {world.name}: no ground-navigable place for the robot")
     # keep the largest connected region
@@ -59,11 +73,16 @@ def planning_map(world: World, margin: float = 0.25, max_cells: int = 400_000) -
     cells = cells[grid.contains(cells)]
     lm[cells[:, 0], cells[:, 1]] = False
     far = ndimage.distance_transform_edt(lm) * res
-    cost = (
-        1.0
-        + 1.5 * np.exp(-np.maximum(clear - 0.2, 0) / 0.6)
-        + 0.8 * np.clip((far - 3.5) / 2.0, 0, 1)
-    )
+    cost = 1.0 + 1.5 * np.exp(-np.maximum(clear - 0.2, 0) / 0.6)
+    if platform == "ground":
+        # stay where the lidar (6 m) sees landmarks
+        cost = cost + 0.8 * np.clip((far - 3.5) / 2.0, 0, 1)
+        # robots prefer paved ways to lawns and loose ground
+        terrain = terrain_on_grid(world, grid)
+        table = np.zeros(256)
+        for name, extra in (("grass", 1.0), ("gravel", 0.15), ("sand", 0.8)):
+            table[class_code(name)] = extra
+        cost = cost + table[terrain]
     return PlanningMap(grid, free, np.where(free, cost, np.inf))
 
 
@@ -100,11 +119,15 @@ def plan_loop(
     loop_length: float,
     n_waypoints: int = 6,
     margin: float = 0.25,
+    platform: str = "ground",
 ) -> FloatArray:
     """A closed route ``(N, 2)`` of about ``loop_length`` metres (first point == last)."""
-    pm = planning_map(world, margin)
+    key = ("plan", platform, margin)
+    if key not in world._cache:
+        pm0 = planning_map(world, margin, platform=platform)
+        world._cache[key] = (pm0, _graph(pm0))
+    pm, graph = world._cache[key]
     g = pm.grid
-    graph = _graph(pm)
     free_idx = np.flatnonzero(pm.free.ravel())
     cost = pm.cost.ravel()[free_idx]
     weights = 1.0 / cost**4
@@ -123,7 +146,12 @@ def plan_loop(
         score = d + 2.0 * (cost - 1.0) + rng.uniform(0, 1.0, d.shape)
         wps.append(int(free_idx[int(np.argmin(score))]))
     wps.append(start)
-    dist, pred = csgraph.dijkstra(graph, indices=np.array(wps[:-1]), return_predecessors=True)
+    limit = 4.0 * loop_length + 20.0
+    dist, pred = csgraph.dijkstra(
+        graph, indices=np.array(wps[:-1]), return_predecessors=True, limit=limit
+    )
+    if not np.all(np.isfinite(dist[np.arange(len(wps) - 1), wps[1:]])):
+        dist, pred = csgraph.dijkstra(graph, indices=np.array(wps[:-1]), return_predecessors=True)
     route: list[int] = []
     for k in range(len(wps) - 1):
         a, b = wps[k], wps[k + 1]

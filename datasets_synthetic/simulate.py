@@ -6,6 +6,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+from numpy.typing import NDArray
 
 from datasets_synthetic.config import SimulationConfig
 from datasets_synthetic.errors import SimulationError
@@ -34,6 +35,17 @@ def truth_grid(world: World, resolution: float) -> GridSpec:
     """The grid of a run's truth rasters: the world's extent at ``resolution``."""
     x0, y0, x1, y1 = world.bounds
     return GridSpec.covering(x0, y0, x1, y1, max(resolution, world.grid.resolution))
+
+
+def truth_rasters(
+    world: World, grid: GridSpec
+) -> tuple[NDArray[np.uint8], dict[str, NDArray[np.uint8]]]:
+    """Terrain and navigability over ``grid`` (cached per world and grid)."""
+    key = ("truth", grid)
+    if key not in world._cache:
+        world._cache[key] = (terrain_on_grid(world, grid), navigable_rasters(world, grid))
+    terrain, nav = world._cache[key]
+    return terrain, dict(nav)
 
 
 def _rng_streams(seed: int) -> dict[str, np.random.Generator]:
@@ -142,12 +154,13 @@ def _simulate_ground(
 
         cameras["front"] = forward_camera_stream(w, motion.stamps, motion.poses, cfg, n_cam, seed)
     grid = truth_grid(w, cfg.truth_resolution)
+    terrain, nav = truth_rasters(w, grid)
     truth = GroundTruth(
         trajectory=Trajectory(motion.stamps, motion.poses),
         landmarks=w.landmark_table(),
         grid=grid,
-        terrain=terrain_on_grid(w, grid),
-        navigable=navigable_rasters(w, grid),
+        terrain=terrain,
+        navigable=nav,
         beam_hits=hits,
     )
     report(total, total)

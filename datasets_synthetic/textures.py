@@ -22,9 +22,11 @@ from datasets_synthetic.world import WALL_TEXTURES, World
 from semslam.core.classes import TERRAIN_CLASSES, class_code, object_code
 from semslam.core.types import FloatArray
 
-TILE = 256
+TILE = 512
+GRAIN_LO, GRAIN_AMP = 0.85, 0.3
+LOD_BIAS = 0.75
 #: metres covered by one surface material tile
-TILE_METRES = 2.0
+TILE_METRES = 4.0
 
 
 def periodic_noise(rng: np.random.Generator, n: int, beta: float, fmin: float = 0.0) -> FloatArray:
@@ -68,27 +70,31 @@ def _material_tiles(rng: np.random.Generator) -> dict[str, FloatArray]:
     spots = _spots(rng, n, 0.02, 0.62)
     small = _spots(rng, n, 0.06, 0.65)
     tiles: dict[str, FloatArray] = {}
+    # unique, non-repeating marks at mid scales: stable corners for feature detectors
+    decal = _spots(rng, n, 0.01, 0.6)
+    dots = _spots(rng, n, 0.025, 0.68)
+    marks = 0.3 * decal + 0.2 * dots
     # brick: 0.25 x 0.0625 m, running bond, mortar lines, per-brick tint
     row = np.floor(z / 0.0625)
     shift = (row % 2) * 0.125
     col = np.floor((u + shift) / 0.25)
     tint = (np.sin(row * 12.9898 + col * 78.233) * 43758.5453) % 1.0
     mortar = ((z % 0.0625) < 0.01) | (((u + shift) % 0.25) < 0.012)
-    tiles["brick"] = np.where(mortar, 0.95, 0.35 + 0.4 * tint + 0.2 * fine)
-    tiles["plaster"] = 0.55 + 0.25 * fbm - 0.35 * spots + 0.1 * fine
+    tiles["brick"] = np.where(mortar, 0.8, 0.4 + 0.3 * tint + 0.1 * fine) - 0.6 * marks
+    tiles["plaster"] = 0.6 + 0.2 * fbm - 0.8 * marks + 0.05 * fine
     grain = periodic_noise(rng, n, 1.2)
     grain = 0.5 * (grain + np.roll(grain, 3, axis=0))
     plank = (u % 0.2) < 0.008
-    tiles["wood"] = np.where(plank, 0.15, 0.4 + 0.4 * grain + 0.15 * small)
+    tiles["wood"] = np.where(plank, 0.3, 0.45 + 0.3 * grain) - 0.7 * marks
     joints = ((u % 1.0) < 0.01) | ((z % 0.5) < 0.01)
-    tiles["concrete"] = np.where(joints, 0.2, 0.45 + 0.3 * fbm + 0.2 * fine - 0.2 * small)
+    tiles["concrete"] = np.where(joints, 0.3, 0.5 + 0.25 * fbm + 0.1 * fine) - 0.7 * marks
     frame = ((u % 1.0) < 0.08) | ((z % 1.0) < 0.08)
-    tiles["glass"] = np.where(frame, 0.9, 0.15 + 0.35 * z / S + 0.2 * fbm)
-    tiles["hedge"] = 0.2 + 0.5 * fine + 0.3 * small
-    tiles["bark"] = 0.25 + 0.45 * np.roll(grain.T, 5, axis=1) + 0.3 * spots * fine
-    tiles["leaves"] = 0.15 + 0.55 * small + 0.3 * fine
-    tiles["metal"] = np.where((z % 0.5) < 0.05, 0.9, 0.45 + 0.2 * fine)
-    tiles["pillar"] = 0.5 + 0.3 * fbm - 0.3 * spots
+    tiles["glass"] = np.where(frame, 0.9, 0.15 + 0.35 * z / S + 0.2 * fbm + 0.6 * marks)
+    tiles["hedge"] = 0.2 + 0.3 * fine + 0.3 * small + 0.6 * marks
+    tiles["bark"] = 0.3 + 0.35 * np.roll(grain.T, 5, axis=1) + 0.2 * spots - 0.6 * marks
+    tiles["leaves"] = 0.15 + 0.45 * small + 0.2 * fine + 0.5 * marks
+    tiles["metal"] = np.where((z % 0.5) < 0.05, 0.9, 0.45 + 0.2 * fine) - 0.5 * marks
+    tiles["pillar"] = 0.55 + 0.25 * fbm - 0.8 * marks
     return {k: np.clip(v, 0.0, 1.0) for k, v in tiles.items()}
 
 
@@ -159,7 +165,7 @@ def sample_material(
 ) -> NDArray[np.float32]:
     """RGB (N, 3) of materials ``mat`` at surface coordinates ``(u, z)`` metres."""
     texel = TILE_METRES / TILE
-    lvl = np.clip(np.floor(np.log2(np.maximum(footprint, 1e-6) / texel) + 0.5), 0, 6).astype(
+    lvl = np.clip(np.floor(np.log2(np.maximum(footprint, 1e-6) / texel) + LOD_BIAS), 0, 6).astype(
         np.int64
     )
     grey = np.empty(u.shape[0], dtype=np.float32)
@@ -178,7 +184,7 @@ def sample_grain(
 ) -> FloatArray:
     period = 4.0
     texel = period / 512
-    lvl = np.clip(np.floor(np.log2(np.maximum(footprint, 1e-6) / texel) + 0.5), 0, 7).astype(
+    lvl = np.clip(np.floor(np.log2(np.maximum(footprint, 1e-6) / texel) + LOD_BIAS), 0, 7).astype(
         np.int64
     )
     out = np.empty(x.shape[0], dtype=np.float32)
@@ -208,6 +214,7 @@ def orthophoto(world: World) -> NDArray[np.uint8]:
     medium = periodic_noise(rng, n, 1.0).astype(np.float32)  # 6.4 m period
     fine = periodic_noise(rng, n, 0.3).astype(np.float32)  # 1.28 m period at 2.5 mm? (per cell)
     blobs = _spots(rng, n, 0.04, 0.6).astype(np.float32)
+    patches = _spots(rng, n, 0.015, 0.6).astype(np.float32)
     x = g.origin_x + (np.arange(g.cols) + 0.5) * g.resolution
     y = g.origin_y + (np.arange(g.rows) + 0.5) * g.resolution
 
@@ -219,7 +226,7 @@ def orthophoto(world: World) -> NDArray[np.uint8]:
     c = field(coarse, 40.0)
     m = field(medium, 8.0)
     f = field(fine, 2.0)
-    b = field(blobs, 6.0)
+    b = field(blobs, 6.0) - 0.6 * field(patches, 30.0)
     X, Y = x[None, :], y[:, None]
     out = np.zeros((*g.shape, 3), dtype=np.float32)
     terr = world.terrain
@@ -232,20 +239,21 @@ def orthophoto(world: World) -> NDArray[np.uint8]:
         cc, mm, ff, bb = c[rows, cols], m[rows, cols], f[rows, cols], b[rows, cols]
         xx, yy = X[0, cols], Y[rows, 0]
         name = tc.name
+        v: FloatArray
         if name in ("pavement", "floor"):
             size = 0.5 if name == "pavement" else 0.6
             i, j = np.floor(xx / size), np.floor(yy / size)
             tint = _hash2(i, j, world.texture_seed)
             joint = ((xx % size) < 0.05) | ((yy % size) < 0.05)
-            v = np.where(joint, 0.35, 0.6 + 0.45 * tint + 0.15 * ff - 0.15 * bb)
+            v = np.where(joint, 0.5, 0.6 + 0.35 * tint + 0.1 * ff) - 0.35 * bb
         elif name == "road":
-            v = 0.55 + 0.5 * ff + 0.2 * cc - 0.25 * bb
+            v = 0.6 + 0.3 * ff + 0.2 * cc - 0.35 * bb
         elif name == "grass":
-            v = 0.45 + 0.4 * mm + 0.35 * ff + 0.25 * bb
+            v = 0.5 + 0.25 * mm + 0.15 * ff + 0.45 * bb
         elif name == "gravel":
-            v = 0.35 + 0.9 * ff + 0.2 * cc
+            v = 0.45 + 0.5 * ff + 0.2 * cc + 0.35 * bb
         elif name == "sand":
-            v = 0.75 + 0.2 * np.sin(xx * 9.0 + 3 * mm) + 0.15 * ff
+            v = 0.75 + 0.15 * np.sin(xx * 9.0 + 3 * mm) + 0.1 * ff + 0.2 * bb
         elif name == "water":
             v = 0.8 + 0.25 * cc + 0.1 * np.sin(yy * 4.0 + 5 * mm)
         elif name == "stairs":
@@ -285,7 +293,7 @@ def sample_ground(
     pyr = ortho_pyramid(world)
     g = world.grid
     res = g.resolution
-    lvl = np.clip(np.floor(np.log2(np.maximum(footprint, 1e-6) / res) + 0.5), 0, len(pyr) - 1)
+    lvl = np.clip(np.floor(np.log2(np.maximum(footprint, 1e-6) / res) + LOD_BIAS), 0, len(pyr) - 1)
     lvl = lvl.astype(np.int64)
     out = np.empty((x.shape[0], 3), dtype=np.float32)
     for k in np.unique(lvl):
@@ -315,7 +323,7 @@ GroundPlan = list[tuple[int, int, NDArray[np.int64]]]
 
 
 def _level(footprint: FloatArray, texel: float, top: int) -> NDArray[np.int64]:
-    lvl = np.floor(np.log2(np.maximum(footprint, 1e-6) / texel) + 0.5)
+    lvl = np.floor(np.log2(np.maximum(footprint, 1e-6) / texel) + LOD_BIAS)
     return np.clip(lvl, 0, top).astype(np.int64)
 
 
@@ -341,8 +349,9 @@ def sample_ground_plan(
         t = pyr[lo]
         r = g.resolution * (1 << lo)
         xs, ys = x[idx], y[idx]
-        fx = (xs - g.origin_x) / r - 0.5
-        fy = (ys - g.origin_y) / r - 0.5
+        # beyond the raster the world repeats (only the far horizon ever shows it)
+        fx = ((xs - g.origin_x) / r - 0.5) % (t.shape[1] - 1)
+        fy = ((ys - g.origin_y) / r - 0.5) % (t.shape[0] - 1)
         if lo == 0:
             x0 = np.clip(np.floor(fx).astype(np.int64), 0, t.shape[1] - 2)
             y0 = np.clip(np.floor(fy).astype(np.int64), 0, t.shape[0] - 2)
@@ -359,9 +368,5 @@ def sample_ground_plan(
         n = gt.shape[0]
         gx = np.floor(xs / 4.0 * n).astype(np.int64) % n
         gy = np.floor(ys / 4.0 * n).astype(np.int64) % n
-        out[idx] = rgb * (0.7 + 0.6 * gt[gy, gx])[:, None]
-    x0, x1, y0, y1 = g.extent
-    outside = (x < x0) | (y < y0) | (x >= x1) | (y >= y1)
-    if outside.any():
-        out[outside] = np.array(TERRAIN_CLASSES[class_code("grass")].colour, np.float32) * 0.8
+        out[idx] = rgb * (GRAIN_LO + GRAIN_AMP * gt[gy, gx])[:, None]
     return out

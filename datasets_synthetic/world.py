@@ -85,7 +85,7 @@ class World:
     bld_height: FloatArray
     texture_seed: int = 0
     #: derived rasters (orthophoto, pyramids), computed on first use
-    _cache: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    _cache: dict[Any, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if not (0 < self.grid.resolution <= MAX_WORLD_RESOLUTION + 1e-12):

@@ -225,12 +225,17 @@ def _campus() -> World:
 def _plaza() -> World:
     rng = np.random.default_rng(77)
     b = WorldBuilder("plaza", 0, 0, 60, 60, base="pavement", texture_seed=59)
-    b.disc(30, 30, 3.0, "water")
-    b.cylinder(30, 30, 3.0, 0.8, "pillar")  # the fountain's rim
     b.path([[0, 2], [60, 2]], 4.0, "grass")
     b.path([[0, 58], [60, 58]], 4.0, "grass")
     b.box(4, 4, 56, 56, "pavement")
+    # a mosaic of floor, gravel and sand squares: rich ground texture, no lidar landmarks
+    for i in range(5, 55, 2):
+        for j in range(5, 55, 2):
+            if rng.random() < 0.45:
+                b.box(i, j, i + 2, j + 2, str(rng.choice(["floor", "gravel", "sand"])))
     b.box(8, 44, 16, 52, "gravel")
+    b.disc(30, 30, 3.0, "water")
+    b.cylinder(30, 30, 3.0, 0.8, "pillar")  # the fountain's rim
     for x, y in ((12, 12), (48, 12), (48, 48), (12, 30)):
         b.cylinder(x, y, 0.06, 5.0, "pole")
     for x, y in ((20, 48), (40, 14)):

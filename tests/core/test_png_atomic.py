@@ -100,3 +100,15 @@ def test_interrupted_directory_write_keeps_the_previous_folder(tmp_path: Path) -
         raise RuntimeError("interrupted")
     assert (target / "a.txt").read_text() == "old"
     assert sorted(os.listdir(tmp_path)) == ["bundle"]
+
+
+def test_atomic_outputs_get_ordinary_permissions(tmp_path: Path) -> None:
+    mask = os.umask(0o022)
+    try:
+        atomic_write_bytes(tmp_path / "f.bin", b"x")
+        with atomic_directory(tmp_path / "d") as d:
+            (d / "a").write_text("a")
+    finally:
+        os.umask(mask)
+    assert (tmp_path / "f.bin").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "d").stat().st_mode & 0o777 == 0o755

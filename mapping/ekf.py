@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.linalg import cho_factor, solve_triangular
+from scipy.linalg.blas import dgemm
 
 from mapping.association import chi2_quantile
 from mapping.backend import Backend, Belief, Estimate, LandmarkEstimates
@@ -87,7 +87,7 @@ class EkfSlam(Backend):
     ) -> None:
         super().__init__(initial_pose, initial_covariance)
         self.config = config
-        cap = 3 + 2 * 64
+        cap = 3
         self._mu = np.zeros(cap)
         self._p = np.zeros((cap, cap))
         self._mu[:3] = self.initial_pose.as_array()
@@ -312,7 +312,8 @@ class EkfSlam(Backend):
         cap = self._mu.shape[0]
         if need <= cap:
             return
-        new_cap = max(need, 2 * cap)
+        # exact size: the covariance stays one contiguous block, updated in place by BLAS
+        new_cap = need
         mu = np.zeros(new_cap)
         p = np.zeros((new_cap, new_cap))
         mu[: self._n] = self._mu[: self._n]
@@ -334,6 +335,7 @@ class EkfSlam(Backend):
             seen.add(s[2])
         if known:
             self._correct(known)
+        self._grow(2 * len(fresh))  # one reallocation for all new landmarks of a keyframe
         for s in fresh:
             self._augment(*s)
         if again:
@@ -382,11 +384,18 @@ class EkfSlam(Backend):
         p = self._p
         pht = p[:n, cols] @ h_small.T  # (n, 2m): O(n m)
         s_big = h_small @ pht[cols] + r_big  # (2m, 2m)
-        chol, _ = cho_factor(s_big, lower=True)
-        w = solve_triangular(chol, pht.T, lower=True)  # (2m, n) = L^-1 (P H^T)^T
-        v = solve_triangular(chol, np.concatenate(nus), lower=True)
+        # W = L^-1 (P H^T)^T with S = L L^T; L^-1 is small (2m x 2m)
+        l_inv = np.linalg.inv(np.linalg.cholesky(s_big))
+        w = l_inv @ pht.T  # (2m, n)
+        v = l_inv @ np.concatenate(nus)
         self._mu[:n] += w.T @ v
-        p[:n, :n] -= w.T @ w  # symmetric by construction
+        if p.shape[0] == n and p.flags.c_contiguous:
+            # P -= W^T W in place (P^T is the same symmetric matrix, Fortran-ordered)
+            out = dgemm(-1.0, w, w, beta=1.0, c=p.T, trans_a=1, overwrite_c=1)
+            if not np.shares_memory(out, p):
+                p[:, :] = out.T
+        else:
+            p[:n, :n] -= w.T @ w  # symmetric by construction
         self._mu[2] = wrap(self._mu[2])
         for o in offs:
             if self._kinds[(o - 3) // 2] == int(LandmarkKind.LINE):

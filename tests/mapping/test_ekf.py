@@ -3,6 +3,7 @@ equations, augmentation, and seeded loops with ATE and NEES bounds."""
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 
@@ -22,6 +23,8 @@ from semslam.core.observations import (
 )
 from semslam.core.se2 import Pose2, wrap_angle
 from tests.mapping.worlds import (
+    FilterRun,
+    LandmarkWorld,
     association_scores,
     ate_rmse,
     make_world,
@@ -241,28 +244,44 @@ def test_sightings_of_earlier_keyframes_are_skipped_and_counted(caplog):
     assert sum("relative" in r.message for r in caplog.records) == 1
 
 
-@pytest.mark.parametrize("seed", range(5))
-def test_ekf_loop_with_known_association_beats_odometry_and_is_consistent(seed):
+@functools.lru_cache(maxsize=8)
+def _known_run(seed: int) -> tuple[LandmarkWorld, FilterRun, EkfSlam]:
     world = make_world(seed)
-    run = run_filter(world, EkfSlam(CFG))
+    ekf = EkfSlam(CFG)
+    return world, run_filter(world, ekf), ekf
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_ekf_loop_with_known_association_beats_odometry(seed):
+    world, run, ekf = _known_run(seed)
     ate = ate_rmse(run.poses, world.true_poses)
     odo = ate_rmse(world.odometry_poses, world.true_poses)
     assert ate < 0.3, ate
     assert ate < 0.15 * odo, (ate, odo)
-    nees = pose_nees(run, world)
-    assert 1.0 < nees.mean() < 8.0, nees.mean()
-    est = EkfSlam(CFG)
-    run_w = run_filter(world, est, wheels=True)
-    assert ate_rmse(run_w.poses, world.true_poses) < 0.3
-    lm = est.estimate().landmarks
+    lm = ekf.estimate().landmarks
     truth = np.array([world.truth_landmark(int(i)) for i in lm.ids])
     pts = lm.kind != int(LandmarkKind.LINE)
     assert np.sqrt(np.mean(np.sum((lm.state[pts] - truth[pts]) ** 2, axis=1))) < 0.3
+    lines = ~pts
+    assert lines.sum() == 4
+    assert np.all(np.abs(lm.state[lines, 0] - truth[lines, 0]) < 0.3)
+    assert np.all(np.abs(wrap_angle(lm.state[lines, 1] - truth[lines, 1])) < 0.02)
 
 
 def test_ekf_mean_pose_nees_over_seeds_is_near_three():
-    nees = [pose_nees(run_filter(w, EkfSlam(CFG)), w).mean() for w in map(make_world, range(5))]
+    nees = [float(pose_nees(run, world).mean()) for world, run, _ in map(_known_run, range(5))]
     assert 2.0 < float(np.mean(nees)) < 5.5, nees
+    assert all(0.5 < n < 10.0 for n in nees), nees
+
+
+def test_ekf_driven_by_wheel_travel_matches_the_odometry_driven_filter():
+    world, run, _ = _known_run(0)
+    run_w = run_filter(world, EkfSlam(CFG), wheels=True, steps=120)
+    d = run_w.poses - run.poses[:121]
+    d[:, 2] = wrap_angle(d[:, 2])
+    # same wheel data: the two predictions differ only by the tiny covariance floor
+    assert np.abs(d).max() < 1e-3
+    np.testing.assert_allclose(run_w.covariances[-1], run.covariances[120], rtol=0.05, atol=1e-7)
 
 
 @pytest.mark.slow

@@ -1,0 +1,163 @@
+"""EKF-SLAM update cost: prints JSON lines, never asserts timings.
+
+    .venv/bin/python bench/bench_ekf.py [--repeats 200]
+
+For n landmarks in the state and m range-bearing sightings per keyframe, times one
+prediction (``add_pose`` with odometry) and one batch correction (``update``), and, as the
+reference measured in the same run, the textbook dense EKF correction
+``K = P H^T S^-1, P = (I - K H) P`` on the same state (O(n^3)). Also one association of a
+scan against the 300-landmark belief and one FastSLAM keyframe (100 particles).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from mapping.association import Associator
+from mapping.config import AssociationConfig, BackendConfig, NoiseConfig
+from mapping.ekf import EkfSlam
+from mapping.fastslam import FastSlam
+from semslam.core.observations import (
+    PointObservations,
+    RelativePoseMeasurement,
+    ScanObservations,
+)
+from semslam.core.se2 import Pose2, wrap_angle
+
+R_COV = np.diag([0.05**2, 0.01**2])
+
+
+def _obs(pose: np.ndarray, pts: np.ndarray, rng: np.random.Generator) -> PointObservations:
+    d = pts - pose[:2]
+    r = np.hypot(d[:, 0], d[:, 1]) + 0.05 * rng.standard_normal(len(pts))
+    b = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose[2] + 0.01 * rng.standard_normal(len(pts)))
+    n = len(pts)
+    return PointObservations(
+        np.zeros(n, np.int8), r, b, np.zeros(n), np.broadcast_to(R_COV, (n, 2, 2)).copy()
+    )
+
+
+def _filled_ekf(n: int, rng: np.random.Generator) -> tuple[EkfSlam, np.ndarray]:
+    ekf = EkfSlam(BackendConfig(name="ekf"))
+    ekf.add_pose(0, None)
+    # landmarks on a ring of radius 5..40 m, all sighted from the start
+    ang = rng.uniform(-math.pi, math.pi, n)
+    rad = rng.uniform(5.0, 40.0, n)
+    pts = np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=1)
+    ekf.add_point_sightings(0, np.arange(n), _obs(np.zeros(3), pts, rng))
+    ekf.update()
+    return ekf, pts
+
+
+def _dense_update(p: np.ndarray, h: np.ndarray, r: np.ndarray) -> np.ndarray:
+    s = h @ p @ h.T + r
+    k = p @ h.T @ np.linalg.inv(s)
+    return (np.eye(p.shape[0]) - k @ h) @ p
+
+
+def bench_ekf(n: int, m: int, repeats: int, rng: np.random.Generator) -> dict[str, float]:
+    ekf, pts = _filled_ekf(n, rng)
+    odo = RelativePoseMeasurement(0, 1, Pose2(0.05, 0.0, 0.001), np.diag([1e-5, 1e-5, 1e-6]))
+    t_pred, t_upd = [], []
+    for k in range(repeats):
+        t0 = time.perf_counter()
+        ekf.add_pose(k + 1, odo)
+        t1 = time.perf_counter()
+        seen = rng.choice(n, m, replace=False)
+        ekf.add_point_sightings(k + 1, seen, _obs(ekf.belief().pose, pts[seen], rng))
+        t2 = time.perf_counter()
+        ekf.update()
+        t3 = time.perf_counter()
+        t_pred.append(t1 - t0)
+        t_upd.append(t3 - t2)
+    # reference: the dense textbook update on the same covariance
+    p = ekf.covariance
+    size = p.shape[0]
+    h = rng.standard_normal((2 * m, size)) * (rng.random((2 * m, size)) < 5 / size)
+    r = np.kron(np.eye(m), R_COV)
+    t_ref = []
+    for _ in range(max(3, repeats // 20)):
+        t0 = time.perf_counter()
+        _dense_update(p, h, r)
+        t_ref.append(time.perf_counter() - t0)
+    upd = float(np.median(t_upd))
+    ref = float(np.median(t_ref))
+    return {
+        "bench": "ekf_update",
+        "landmarks": n,
+        "sightings_per_update": m,
+        "state_size": size,
+        "predict_ms": 1e3 * float(np.median(t_pred)),
+        "update_ms": 1e3 * upd,
+        "update_ms_p90": 1e3 * float(np.percentile(t_upd, 90)),
+        "dense_reference_update_ms": 1e3 * ref,
+        "speedup_vs_dense": ref / upd,
+    }
+
+
+def bench_association(n: int, repeats: int, rng: np.random.Generator) -> dict[str, float]:
+    ekf, pts = _filled_ekf(n, rng)
+    b = ekf.belief()
+    assoc = Associator(AssociationConfig(), NoiseConfig())
+    near = np.flatnonzero(np.hypot(pts[:, 0], pts[:, 1]) < 12.0)[:10]
+    times = []
+    for k in range(repeats):
+        scan = ScanObservations(k, _obs(b.pose, pts[near], rng))
+        t0 = time.perf_counter()
+        assoc.associate(b, 0, scan)
+        times.append(time.perf_counter() - t0)
+    return {
+        "bench": "associate_scan",
+        "landmarks": n,
+        "observations": int(near.size),
+        "associate_ms": 1e3 * float(np.median(times)),
+    }
+
+
+def bench_fastslam(particles: int, repeats: int, rng: np.random.Generator) -> dict[str, float]:
+    fs = FastSlam(BackendConfig(name="fastslam", particles=particles), seed=0)
+    fs.add_pose(0, None)
+    ang = rng.uniform(-math.pi, math.pi, 50)
+    pts = np.stack([8 * np.cos(ang), 8 * np.sin(ang)], axis=1)
+    odo = RelativePoseMeasurement(0, 1, Pose2(0.0, 0.0, 0.0), np.diag([1e-6, 1e-6, 1e-7]))
+    known, unknown = [], []
+    for k in range(repeats):
+        fs.add_pose(k + 1, odo)
+        seen = rng.choice(50, 8, replace=False)
+        obs = _obs(np.zeros(3), pts[seen], rng)
+        t0 = time.perf_counter()
+        fs.add_point_sightings(k + 1, seen if k % 2 == 0 else np.full(8, -1), obs)
+        fs.update()
+        (known if k % 2 == 0 else unknown).append(time.perf_counter() - t0)
+    return {
+        "bench": "fastslam_keyframe",
+        "particles": particles,
+        "sightings": 8,
+        "known_ids_ms": 1e3 * float(np.median(known)),
+        "unknown_ids_ms": 1e3 * float(np.median(unknown)),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=200)
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    for n in (50, 100, 300, 600):
+        for m in (1, 10):
+            print(json.dumps(bench_ekf(n, m, args.repeats, rng)), flush=True)
+    print(json.dumps(bench_association(300, args.repeats, rng)), flush=True)
+    print(json.dumps(bench_fastslam(100, args.repeats, rng)), flush=True)
+
+
+if __name__ == "__main__":
+    main()

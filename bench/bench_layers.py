@@ -179,10 +179,93 @@ def bench_compose(quick: bool) -> None:
     )
 
 
+def figure(path: Path, world: str = "office", seed: int = 0) -> None:
+    """docs/img/layers_*.png: terrain, ground and aerial navigability of a simulated run
+    (true poses and landmarks, ground-camera cues), next to the truth."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    from datasets_synthetic.simulate import simulate
+    from mapping.layers import assemble_layers, build_cues, build_occupancy
+    from perception.camera.terrain_cues import ground_cues
+    from semslam.core.classes import TERRAIN_CLASSES
+    from semslam.core.cues import ImageCues
+    from semslam.core.labelled_map import MapLandmarks
+    from semslam.core.observations import LandmarkKind
+    from semslam.core.se2 import Pose2
+
+    run = simulate(world, "ground", duration_s=40.0, seed=seed)
+    assert run.lidar is not None and run.truth is not None
+    truth = run.truth
+    poses = truth.trajectory.interpolate(run.lidar.stamps)
+    occ = build_occupancy(poses, run.lidar.ranges, run.lidar.spec, LayersConfig(), grid=truth.grid)
+    cam = run.cameras["front"]
+    cp = truth.trajectory.interpolate(cam.stamps)
+    ics = []
+    for i in range(0, len(cam), 4):
+        ic = ground_cues(cam.frame(i), cam.model, Pose2.from_array(cp[i]), max_range_m=6.0)
+        c = ic.to_image_cues()
+        ics.append(ImageCues(c.xy, c.likelihood, c.weight, cp[i][None, :2]))
+    lt = truth.landmarks
+    sel = (lt.kind == LandmarkKind.LINE) | (lt.kind == LandmarkKind.CYLINDER)
+    n = int(sel.sum())
+    lm = MapLandmarks(
+        lt.ids[sel],
+        lt.kind[sel],
+        lt.cls[sel],
+        lt.xy[sel],
+        lt.xy2[sel],
+        lt.radius[sel],
+        np.zeros((n, 2, 2)),
+        np.zeros((n, 32), np.uint8),
+        np.zeros(n, bool),
+    )
+    cues = build_cues(occ, LayersConfig(), ics, landmarks=lm, landmark_heights=lt.height[sel])
+    layers = assemble_layers(cues, classify(cues))
+    tcmap = ListedColormap([np.array(c.colour) / 255 for c in TERRAIN_CLASSES])
+    ncmap = ListedColormap(["#bbbbbb", "#c0392b", "#27ae60"])
+    ext = truth.grid.extent
+    fig, axes = plt.subplots(2, 3, figsize=(15, 7))
+    obs = layers.observed
+    panels = [
+        (np.where(obs, layers.terrain, 0), tcmap, 0, 11, "terrain (map)"),
+        (np.where(obs, layers.navigable["ground"], -1), ncmap, -1, 1, "ground navigable (map)"),
+        (np.where(obs, layers.navigable["aerial"], -1), ncmap, -1, 1, "aerial navigable (map)"),
+        (truth.terrain, tcmap, 0, 11, "terrain (truth)"),
+        (truth.navigable["ground"].astype(np.int8), ncmap, -1, 1, "ground navigable (truth)"),
+        (truth.navigable["aerial"].astype(np.int8), ncmap, -1, 1, "aerial navigable (truth)"),
+    ]
+    for ax, (img, cmap, lo, hi, title) in zip(axes.ravel(), panels, strict=True):
+        ax.imshow(
+            img,
+            origin="lower",
+            extent=ext,
+            cmap=cmap,
+            vmin=lo - 0.5,
+            vmax=hi + 0.5,
+            interpolation="nearest",
+        )
+        ax.set_title(title)
+        ax.set_aspect("equal")
+    axes[0, 1].plot(poses[:, 0], poses[:, 1], "k-", lw=0.6)
+    fig.suptitle(f"{world}, seed {seed}: grey unknown/unobserved, red no, green yes")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    emit(bench="figure", path=str(path))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="smaller map and fewer repeats")
+    ap.add_argument("--figure", type=Path, help="write the layers figure here and stop")
     args = ap.parse_args()
+    if args.figure:
+        figure(args.figure)
+        return 0
     bench_insert(100 if args.quick else 1000)
     bench_classify(700 if args.quick else 2000, 2 if args.quick else 5, onnx=True)
     bench_compose(args.quick)

@@ -60,7 +60,9 @@ def synthesize(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray
     h_true = np.where(
         t == BUILDING, rng.uniform(3, 30, n), np.where(t == OBSTACLE, rng.uniform(0.3, 4, n), 0.0)
     )
-    # an obstacle footprint cell near (d == 0) non-obstacle terrain: cells on the edge
+    # tree canopies overhang free ground: a height over cells that are not obstacles
+    canopy = ~inside & (rng.random(n) < 0.12)
+    h_true = np.where(canopy, rng.uniform(4, 18, n), h_true)
     observed = rng.random(n) < 0.95
     lidar = observed & (rng.random(n) < 0.85)
     evidence = observed & (rng.random(n) < 0.8)
@@ -86,7 +88,9 @@ def synthesize(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray
     d_cue = np.where(inside, 0.0, d_cue)
     h_known = exact | (rng.random(n) < 0.5)
     h_cue = np.where(
-        inside, np.where(h_known, h_true, np.nan), np.where(rng.random(n) < 0.9, 0.0, np.nan)
+        inside | canopy,
+        np.where(h_known, h_true, np.nan),
+        np.where(rng.random(n) < 0.9, 0.0, np.nan),
     )
     scalars = {
         P_OCCUPIED: p_occ.astype(np.float32),

@@ -70,7 +70,12 @@ SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 def quality(seeds: int, poses: int) -> None:
     """Accuracy against the analytic scenes' ground truth (the figures the tests bound)."""
-    from tests.perception.scoring import score_cylinders, score_walls
+    from tests.perception.scoring import (
+        eligible_poles,
+        score_cylinders,
+        score_walls,
+        spike_is_real,
+    )
 
     cfg = LidarConfig()
     w = {"eligible": 0, "found": 0, "detections": 0, "true": 0}
@@ -82,6 +87,7 @@ def quality(seeds: int, poses: int) -> None:
     trans: list[float] = []
     rot: list[float] = []
     failed = 0
+    poles = poles_found = spikes = spikes_real = 0
     for seed in range(seeds):
         rng = np.random.default_rng(1000 + seed)
         scene, n_cyl = random_scene(rng)
@@ -100,6 +106,14 @@ def quality(seeds: int, poses: int) -> None:
             alpha += sw.alpha_errors
             z += sw.rho_z + sw.alpha_z
             centre += sc.centre_errors
+            spk = obs.points.kind == 1
+            spike_xy = pose.transform_points(obs.points.xy()[spk])
+            for p in eligible_poles(scene, n_cyl, truth):
+                poles += 1
+                d = np.hypot(*(spike_xy - scene.circles[p, :2]).T)
+                poles_found += bool(d.size and d.min() < 0.1)
+            spikes += int(spk.sum())
+            spikes_real += sum(spike_is_real(scene, q) for q in spike_xy)
             heading = rng.uniform(-0.6, 0.6)
             step = Pose2(0.3 * math.cos(heading), 0.3 * math.sin(heading), rng.uniform(-0.15, 0.15))
             scan_b, _ = simulate_scan(scene, pose @ step, rng, stamp=2 * k + 1)
@@ -137,6 +151,17 @@ def quality(seeds: int, poses: int) -> None:
                 "centre_err_median_m": round(float(np.median(centre)), 4),
                 "centre_err_p95_m": round(float(np.percentile(centre, 95)), 4),
                 "centre_err_max_m": round(max(centre), 4),
+            }
+        )
+    )
+    print(
+        json.dumps(
+            {
+                "quality": "spikes",
+                "eligible_poles": poles,
+                "recall": round(poles_found / max(poles, 1), 4),
+                "spikes": spikes,
+                "on_a_pole_cylinder_or_wall_end": round(spikes_real / max(spikes, 1), 4),
             }
         )
     )

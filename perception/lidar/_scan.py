@@ -35,6 +35,8 @@ class PreparedScan:
     points: FloatArray
     origin: FloatArray
     lidar_theta: float
+    #: the scan's maximum range (returns at or beyond it mean nothing was hit)
+    range_max: float
 
     @property
     def size(self) -> int:
@@ -78,6 +80,9 @@ def prepare(scan: LidarScan) -> PreparedScan:
         points=points.reshape(-1, 2),
         origin=np.array([pose.x, pose.y]),
         lidar_theta=float(pose.theta),
+        range_max=float(min(scan.range_max, MAX_USABLE_RANGE))
+        if scan.range_max == scan.range_max
+        else 0.0,
     )
 
 

@@ -69,8 +69,41 @@ def detect_spikes(prep: PreparedScan, cfg: SpikeConfig) -> list[IntArray]:
             continue
         if not _far_side(r, hole, rb, +1, m, level, cfg, prep.circular):
             continue
+        if members.shape[0] >= 2 and (
+            _continues(prep, hole, lb, members[0], members[1], lb, cfg.min_jump)
+            or _continues(prep, hole, rb, members[-1], members[-2], (rb + 1) % m, cfg.min_jump)
+        ):
+            continue
         out.append(members.astype(np.int64))
     return out
+
+
+def _continues(
+    prep: PreparedScan,
+    hole: np.ndarray,
+    brk: int,
+    edge: int,
+    inner: int,
+    beyond: int,
+    min_jump: float,
+) -> bool:
+    """Does the surface go on past this side of the run (a wall at grazing incidence)?
+
+    A surface seen at grazing incidence recedes by more than ``min_jump`` per beam, so its
+    last returns form a narrow run. It goes on when the reading ``beyond`` the step
+    continues the run's range trend, or, with no return beyond, when that trend leaves
+    the sensor's range right there. A pole's step does neither.
+    """
+    r, idx, n = prep.ranges, prep.index, prep.beams
+    per_beam = float(r[edge] - r[inner]) / max(abs(int(idx[edge]) - int(idx[inner])) % n, 1)
+    if per_beam <= 0.0:
+        return False
+    if hole[brk]:
+        return float(r[edge]) + per_beam >= prep.range_max - 0.5 * min_jump
+    beams = abs(int(idx[beyond]) - int(idx[edge])) % n
+    beams = min(beams, n - beams) if prep.circular else beams
+    predicted = float(r[edge]) + per_beam * max(beams, 1)
+    return abs(float(r[beyond]) - predicted) < max(0.5 * min_jump, 0.5 * per_beam * max(beams, 1))
 
 
 def _far_side(

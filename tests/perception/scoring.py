@@ -171,3 +171,25 @@ def score_cylinders(
             cerr.append(float(d[c]))
             rerr.append(abs(float(radii[k]) - float(scene.circles[c, 2])))
     return CylinderScore(len(eligible), len(found), int(is_cyl.sum()), true_det, cerr, rerr)
+
+
+def eligible_poles(scene: Scene, n_cylinders: int, truth: Truth) -> list[int]:
+    """Poles hit by a beam whose neighbours beyond the pole are >= 0.5 m farther (or open)."""
+    out = []
+    n = truth.exact.shape[0]
+    for p in range(n_cylinders, scene.circles.shape[0]):
+        beams = np.flatnonzero((truth.kind == CIRCLE) & (truth.ident == p))
+        if beams.size == 0:
+            continue
+        level = float(np.median(truth.exact[beams]))
+        left, right = (beams.min() - 1) % n, (beams.max() + 1) % n
+        if all(truth.exact[b] > level + 0.5 for b in (left, right)):
+            out.append(p)
+    return out
+
+
+def spike_is_real(scene: Scene, q: np.ndarray) -> bool:
+    """A spike (world xy) on a circle, or at a wall end against open space (a door jamb)."""
+    near_circle = bool(np.min(np.hypot(*(scene.circles[:, :2] - q).T) - scene.circles[:, 2]) < 0.1)
+    near_wall_end = bool(np.min(np.hypot(*(scene.walls.reshape(-1, 2) - q).T)) < 0.3)
+    return near_circle or near_wall_end

@@ -13,24 +13,8 @@ from perception.lidar.spikes import detect_spikes
 from semslam.core.observations import LandmarkKind
 from semslam.core.records import LidarScan
 from semslam.core.se2 import Pose2
-from tests.perception.scenes import CIRCLE, Lidar, Scene, random_pose, random_scene, simulate_scan
-
-
-def _eligible_poles(
-    scene: Scene, n_cyl: int, exact: np.ndarray, kind: np.ndarray, ident: np.ndarray
-) -> list[int]:
-    """Poles hit by a beam whose neighbours beyond the pole are >= 0.5 m farther (or open)."""
-    out = []
-    n = exact.shape[0]
-    for p in range(n_cyl, scene.circles.shape[0]):
-        beams = np.flatnonzero((kind == CIRCLE) & (ident == p))
-        if beams.size == 0:
-            continue
-        level = float(np.median(exact[beams]))
-        left, right = (beams.min() - 1) % n, (beams.max() + 1) % n
-        if all(exact[b] > level + 0.5 for b in (left, right)):
-            out.append(p)
-    return out
+from tests.perception.scenes import Lidar, Scene, random_pose, random_scene, simulate_scan
+from tests.perception.scoring import eligible_poles, spike_is_real
 
 
 def test_poles_are_found_as_spikes_and_spikes_are_real_features() -> None:
@@ -45,20 +29,17 @@ def test_poles_are_found_as_spikes_and_spikes_are_real_features() -> None:
             spk = obs.points.kind == int(LandmarkKind.SPIKE)
             xy = pose.transform_points(obs.points.xy()[spk])
             assert np.all(obs.points.radius[spk] == 0)
-            for p in _eligible_poles(scene, n_cyl, truth.exact, truth.kind, truth.ident):
+            for p in eligible_poles(scene, n_cyl, truth):
                 eligible += 1
                 d = np.hypot(*(xy - scene.circles[p, :2]).T)
                 found += bool(d.size and d.min() < 0.1)
             for q in xy:
                 spikes += 1
-                near_circle = (
-                    np.min(np.hypot(*(scene.circles[:, :2] - q).T) - scene.circles[:, 2]) < 0.1
-                )
                 # a wall end against open space (a doorway jamb) is a genuine step feature
-                near_wall_end = np.min(np.hypot(*(scene.walls.reshape(-1, 2) - q).T)) < 0.3
-                real += bool(near_circle or near_wall_end)
+                real += spike_is_real(scene, q)
     assert eligible >= 20
     assert found / eligible >= 0.9
+    # the rest are wall fragments between no-return sectors (edge-on, or leaving the range)
     assert real / spikes >= 0.8, (real, spikes)
 
 

@@ -1,12 +1,17 @@
 """EKF-SLAM update cost: prints JSON lines, never asserts timings.
 
-    .venv/bin/python bench/bench_ekf.py [--repeats 200]
+    .venv/bin/python bench/bench_ekf.py [--repeats 200] [--accuracy]
 
 For n landmarks in the state and m range-bearing sightings per keyframe, times one
 prediction (``add_pose`` with odometry) and one batch correction (``update``), and, as the
 reference measured in the same run, the textbook dense EKF correction
 ``K = P H^T S^-1, P = (I - K H) P`` on the same state (O(n^3)). Also one association of a
 scan against the 300-landmark belief and one FastSLAM keyframe (100 particles).
+``--accuracy`` adds the scenario figures (ATE, NEES, association precision/recall) on the
+test worlds of ``tests/mapping/worlds.py`` over seeds 0..4.
+
+BLAS runs single-threaded unless ``OPENBLAS_NUM_THREADS`` / ``OMP_NUM_THREADS`` are set:
+the updates are small, and on a shared machine BLAS threads mostly wait for each other.
 """
 
 from __future__ import annotations
@@ -14,24 +19,28 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mapping.association import Associator
-from mapping.config import AssociationConfig, BackendConfig, NoiseConfig
-from mapping.ekf import EkfSlam
-from mapping.fastslam import FastSlam
-from semslam.core.observations import (
+from mapping.association import Associator  # noqa: E402
+from mapping.config import AssociationConfig, BackendConfig, NoiseConfig  # noqa: E402
+from mapping.ekf import EkfSlam  # noqa: E402
+from mapping.fastslam import FastSlam  # noqa: E402
+from semslam.core.observations import (  # noqa: E402
     PointObservations,
     RelativePoseMeasurement,
     ScanObservations,
 )
-from semslam.core.se2 import Pose2, wrap_angle
+from semslam.core.se2 import Pose2, wrap_angle  # noqa: E402
 
 R_COV = np.diag([0.05**2, 0.01**2])
 
@@ -147,16 +156,71 @@ def bench_fastslam(particles: int, repeats: int, rng: np.random.Generator) -> di
     }
 
 
+def accuracy(seeds: range) -> None:
+    """Scenario figures on the test worlds (one JSON line per back-end and seed)."""
+    from datasets_synthetic.gridworld import make_data
+    from mapping.omega_xi import get_poses_landmarks, slam
+    from tests.mapping.worlds import association_scores, ate_rmse, make_world, pose_nees, run_filter
+
+    for seed in seeds:
+        world = make_world(seed)
+        odo = ate_rmse(world.odometry_poses, world.true_poses)
+        t0 = time.perf_counter()
+        run = run_filter(world, EkfSlam(BackendConfig(name="ekf")))
+        t1 = time.perf_counter()
+        assoc = Associator(AssociationConfig(), NoiseConfig())
+        run_a = run_filter(world, EkfSlam(BackendConfig(name="ekf")), assoc)
+        t2 = time.perf_counter()
+        p, r, dup = association_scores(run_a)
+        print(json.dumps({
+            "bench": "ekf_loop", "seed": seed, "keyframes": world.n_poses,
+            "odometry_ate_m": odo,
+            "ekf_known_ate_m": ate_rmse(run.poses, world.true_poses),
+            "ekf_known_mean_nees": float(pose_nees(run, world).mean()),
+            "ekf_auto_ate_m": ate_rmse(run_a.poses, world.true_poses),
+            "ekf_auto_mean_nees": float(pose_nees(run_a, world).mean()),
+            "association_precision": p, "association_recall": r, "duplicates": dup,
+            "ekf_known_s": t1 - t0, "ekf_auto_s": t2 - t1,
+        }), flush=True)  # fmt: skip
+        fs = FastSlam(BackendConfig(name="fastslam", particles=100), seed=seed)
+        t0 = time.perf_counter()
+        run_filter(world, fs)
+        t1 = time.perf_counter()
+        fu = FastSlam(BackendConfig(name="fastslam", particles=100), seed=seed)
+        run_filter(world, fu, identities=False)
+        t2 = time.perf_counter()
+        eu = fu.estimate()
+        print(json.dumps({
+            "bench": "fastslam_loop", "seed": seed, "particles": 100,
+            "known_ate_m": ate_rmse(fs.estimate().poses, world.true_poses),
+            "internal_association_ate_m": ate_rmse(eu.poses, world.true_poses),
+            "internal_landmarks": len(eu.landmarks), "true_landmarks": len(world.points) + len(world.walls),
+            "ess_min": eu.stats["ess_min"], "resamples": eu.stats["resamples"],
+            "known_s": t1 - t0, "internal_s": t2 - t1,
+        }), flush=True)  # fmt: skip
+        d = make_data(20, 5, 100.0, 50.0, 2.0, 2.0, 20.0, seed=seed)
+        poses, lms = get_poses_landmarks(slam(d.data, 20, 5, 100.0, 2.0, 2.0), 20)
+        print(json.dumps({
+            "bench": "omega_xi", "seed": seed,
+            "pose_rmse": float(np.sqrt(np.mean(np.sum((np.asarray(poses) - d.poses) ** 2, 1)))),
+            "landmark_rmse": float(np.sqrt(np.mean(np.sum((np.asarray(lms) - d.landmarks) ** 2, 1)))),
+        }), flush=True)  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=200)
+    parser.add_argument("--accuracy", action="store_true", help="also the scenario figures")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
+    print(json.dumps({"bench": "config", "blas_threads": os.environ["OPENBLAS_NUM_THREADS"]}))
     for n in (50, 100, 300, 600):
         for m in (1, 10):
             print(json.dumps(bench_ekf(n, m, args.repeats, rng)), flush=True)
     print(json.dumps(bench_association(300, args.repeats, rng)), flush=True)
     print(json.dumps(bench_fastslam(100, args.repeats, rng)), flush=True)
+    if args.accuracy:
+        accuracy(range(5))
 
 
 if __name__ == "__main__":

@@ -236,6 +236,9 @@ class Associator:
         self.config = config
         self.noise = noise
         self._gate2 = chi2_quantile(config.gate_probability, 2)
+        #: used for observation rows that come without a covariance (all zero)
+        self._point_cov = np.diag([noise.range_sigma**2, noise.bearing_sigma**2])
+        self._line_cov = np.diag([noise.line_rho_sigma**2, noise.line_alpha_sigma**2])
         self._next_id = 0
         self._scan = -1
         self._tentative: dict[int, _Tentative] = {}
@@ -308,7 +311,7 @@ class Associator:
         for family, kind, sel in groups:
             if family == _POINT:
                 z = np.stack([pts.range[sel], pts.bearing[sel]], axis=1)
-                r_cov = pts.covariance[sel]
+                r_cov = self._with_default(pts.covariance[sel], self._point_cov)
                 rows: list[tuple[object, ...]] = [
                     (
                         int(pts.kind[i]),
@@ -321,7 +324,7 @@ class Associator:
                 ]
             else:
                 z = np.stack([lns.rho[sel], lns.alpha[sel]], axis=1)
-                r_cov = lns.covariance[sel]
+                r_cov = self._with_default(lns.covariance[sel], self._line_cov)
                 rows = [
                     (lns.rho[i], lns.alpha[i], lns.endpoints[i], lns.covariance[i]) for i in sel
                 ]
@@ -336,6 +339,16 @@ class Associator:
         return self._sightings(out_pose, out_ids, out_rows)
 
     # --- internals ----------------------------------------------------------------------
+
+    @staticmethod
+    def _with_default(cov: FloatArray, default: FloatArray) -> FloatArray:
+        """Rows whose covariance the front-end left all zero get the configured noise."""
+        missing = ~np.any(cov != 0.0, axis=(1, 2))
+        if not missing.any():
+            return cov
+        out = np.array(cov, dtype=np.float64)
+        out[missing] = default
+        return out
 
     def _candidates(
         self, family: int, kind: int, belief: Belief

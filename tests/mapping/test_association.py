@@ -182,3 +182,26 @@ def test_lines_associate_with_lines_only():
     np.testing.assert_array_equal(s.line_ids, [20, 21])
     np.testing.assert_array_equal(s.line_poses, [3, 3])
     assert len(s.point_ids) == 0
+
+
+def test_rows_without_a_covariance_use_the_configured_noise():
+    rng = np.random.default_rng(5)
+    lm = np.array([[3.0, 1.0], [-2.0, 4.0]])
+    belief = _belief([0, 0, 0], np.eye(3) * 1e-4, [1, 2], [CYL, CYL], lm)
+    obs = _observe(rng, [0, 0, 0], lm, [CYL, CYL])
+    bare = PointObservations(obs.kind, obs.range, obs.bearing, obs.radius, np.zeros((2, 2, 2)))
+    s = Associator(AssociationConfig(), NoiseConfig()).associate(
+        belief, 0, ScanObservations(0, bare)
+    )
+    assert sorted(s.point_ids.tolist()) == [1, 2]
+    # a sighting 0.8 m long in range: outside the default gate, inside a 1 m range sigma
+    far = PointObservations(
+        [CYL], [obs.range[0] + 0.8], [obs.bearing[0]], [0.0], np.zeros((1, 2, 2))
+    )
+    s = Associator(AssociationConfig(), NoiseConfig()).associate(
+        belief, 0, ScanObservations(0, far)
+    )
+    assert len(s) == 0
+    loose = NoiseConfig(range_sigma=1.0)
+    s = Associator(AssociationConfig(), loose).associate(belief, 0, ScanObservations(0, far))
+    assert s.point_ids.tolist() == [1]

@@ -254,3 +254,33 @@ def pose_graph_errors(
     rot = 4.0 * kappa * (1.0 - np.cos(xj[:, 2] - xi[:, 2] - z[:, 2]))
     f = float(np.sum(rot + tau * np.sum(dt**2, axis=1)))
     return {"chi2": chi2, "sesync_objective": f}
+
+
+def reference_report(
+    estimate: Trajectory, fixes_stamps: ArrayLike, fixes_xy: ArrayLike
+) -> dict[str, Any]:
+    """ATE of the estimated positions against position-only reference fixes (GPS).
+
+    The estimate is interpolated at the fixes' stamps that fall within its time span, and
+    aligned onto them by the same SE(2) least squares as :func:`ate`.
+    """
+    stamps = np.asarray(fixes_stamps, dtype=np.int64)
+    xy = np.asarray(fixes_xy, dtype=np.float64).reshape(-1, 2)
+    if len(estimate) < 2:
+        raise UsageError("evaluation: the estimated trajectory has fewer than two poses")
+    inside = (stamps >= estimate.stamps[0]) & (stamps <= estimate.stamps[-1])
+    if int(inside.sum()) < 3:
+        raise UsageError(
+            "evaluation: fewer than three reference fixes overlap the estimate in time"
+        )
+    est = estimate.interpolate(stamps[inside])[:, :2]
+    t_from_e = align_se2(est, xy[inside])
+    err = np.linalg.norm(t_from_e.transform_points(est) - xy[inside], axis=1)
+    return {
+        "ate_rmse_m": float(np.sqrt(np.mean(err**2))),
+        "ate_max_m": float(err.max()),
+        "reference_fixes": int(inside.sum()),
+        "reference": "position fixes",
+        "truth_from_estimate": [t_from_e.x, t_from_e.y, t_from_e.theta],
+        "poses": len(estimate),
+    }

@@ -7,7 +7,7 @@ from typing import Any
 from semslam.core.errors import UsageError
 from semslam.core.labelled_map import LabelledMap
 from semslam.core.run import Run
-from semslam.evaluation import pose_graph_errors, trajectory_report
+from semslam.evaluation import pose_graph_errors, reference_report, trajectory_report
 
 TRUTH_KEYS = (
     "ate_rmse_m",
@@ -35,9 +35,16 @@ def evaluate(m: LabelledMap, truth: Run | None = None) -> dict[str, Any]:
         report.update(pose_graph_errors(g.poses, g.edges, g.measurements, g.information))
     else:
         report["chi2"] = report["sesync_objective"] = None
+    if truth is not None and truth.truth is None and truth.reference is not None:
+        # a real log: compare with its position reference (GPS, corrected poses)
+        if len(m.trajectory) == 0:
+            raise UsageError("the map has no trajectory to compare with the reference")
+        ref = truth.reference
+        report.update(reference_report(m.trajectory, ref.stamps, ref.xy))
+        return report
     if truth is not None:
         if truth.truth is None:
-            raise UsageError("--truth: that run has no ground truth (only synthetic runs do)")
+            raise UsageError("--truth: that input has no ground truth and no position reference")
         if len(m.trajectory) == 0:
             raise UsageError("the map has no trajectory to compare with the truth")
         report.update(

@@ -26,17 +26,30 @@ Examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("map", metavar="MAP", help="map bundle folder")
-    parser.add_argument("--truth", metavar="RUN", help="synthetic run folder with ground truth")
+    parser.add_argument(
+        "--truth",
+        metavar="RUN",
+        help="synthetic run folder with ground truth, or a real log with a position reference "
+        "(Victoria Park GPS, CARMEN corrected poses)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def run(args: argparse.Namespace) -> int:
     from semslam.core.bundle import load_map
-    from semslam.core.run import load_run
     from semslam.scoring import evaluate
 
     m = load_map(args.map)
-    truth = load_run(args.truth) if args.truth else None
+    truth = None
+    if args.truth:
+        from semslam.inputs import RUN_FORMATS, detect_format, load_input_run
+
+        kind = detect_format(args.truth)
+        if kind not in RUN_FORMATS:
+            from semslam.core.errors import UsageError
+
+            raise UsageError(f"--truth: {args.truth} is a {kind} file, not a run or a log")
+        truth = load_input_run(args.truth, kind)
     report = evaluate(m, truth)
     if args.json:
         print(json.dumps(report, sort_keys=True, allow_nan=False, default=str))

@@ -1,0 +1,79 @@
+"""Real logs end to end: Victoria Park (trees, GPS), Freiburg 079 (perturbed odometry,
+corrected poses as reference), the CCNY ROS bag (lidar only). Prints per log the wall
+time, the real-time factor and, where the log has a reference, the ATE after alignment;
+writes each map bundle and plot under --out.
+
+    .venv/bin/python bench/bench_real_logs.py --out bench_out/real
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from semslam.config import SemslamConfig
+from semslam.facade import map_from_run
+from semslam.inputs import load_input_run
+from semslam.logs.perturb import perturb_odometry
+from semslam.scoring import evaluate
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+LOGS = {
+    "victoria_park": ("victoria_park/victoria_park_ascii.zip", "victoria-park", False),
+    "freiburg_079": ("carmen/freiburg-079-corrected.log.gz", "carmen", True),
+    "ccny_rosbag": ("rosbag/laser_scan_matcher_demo.bag", "rosbag", False),
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--out", default="bench_out/real")
+    ap.add_argument("--only", choices=sorted(LOGS), action="append")
+    args = ap.parse_args()
+    out = Path(args.out)
+    for name in args.only or list(LOGS):
+        rel, fmt, perturb = LOGS[name]
+        path = DATA / rel
+        if not path.exists():
+            print(json.dumps({"bench": "real-log", "log": name, "skipped": f"{path} not found"}))
+            continue
+        run = load_input_run(path, fmt)
+        if perturb:
+            run = perturb_odometry(run, 0.05, 1.0, seed=0)
+        t0 = time.perf_counter()
+        result = map_from_run(run, SemslamConfig(), source=str(path))
+        wall = time.perf_counter() - t0
+        result.map.save(out / name)
+        report = evaluate(result.map, run) if run.reference is not None else {}
+        duration = run.duration_ns() / 1e9
+        print(
+            json.dumps(
+                {
+                    "bench": "real-log",
+                    "log": name,
+                    "duration_s": round(duration, 1),
+                    "wall_s": round(wall, 1),
+                    "real_time_factor": round(duration / wall, 1),
+                    "poses": len(result.map.trajectory),
+                    "landmarks": len(result.map.landmarks),
+                    "ate_rmse_m": report.get("ate_rmse_m"),
+                    "reference": run.info.get("reference"),
+                }
+            ),
+            flush=True,
+        )
+        try:
+            from semslam.plots import plot_map
+
+            plot_map(result.map, out=out / f"{name}.png")
+        except Exception as err:  # plotting is a convenience here
+            print(json.dumps({"bench": "real-log", "log": name, "plot_error": str(err)}))
+
+
+if __name__ == "__main__":
+    main()

@@ -156,3 +156,37 @@ def test_gaussian_kernel_finds_the_same_cylinders() -> None:
         eligible += s.eligible
         assert s.true_detections == s.detections
     assert found / eligible >= 0.85
+
+
+def test_cylinder_covariance_is_consistent_with_the_centre_errors() -> None:
+    """Normalised centre errors (2 dof) over many detections: mostly within 3 sigma."""
+    nees: list[float] = []
+    for seed in range(6):
+        rng = np.random.default_rng(700 + seed)
+        scene, n_cyl = random_scene(rng)
+        for k in range(3):
+            pose = random_pose(scene, rng)
+            scan, truth = simulate_scan(scene, pose, rng, stamp=k)
+            p = extract_landmarks(scan).points
+            cyl = np.flatnonzero(p.kind == int(LandmarkKind.CYLINDER))
+            for i in cyl:
+                world = pose.transform_points(p.xy()[i : i + 1])[0]
+                d = np.hypot(*(scene.circles[:n_cyl, :2] - world).T)
+                c = int(np.argmin(d))
+                if d[c] > 0.1:
+                    continue
+                # error in (range, bearing) of the robot frame
+                true_robot = pose.inverse().transform_points(scene.circles[c : c + 1, :2])[0]
+                e = np.array(
+                    [
+                        np.hypot(*true_robot) - p.range[i],
+                        math.remainder(
+                            math.atan2(true_robot[1], true_robot[0]) - p.bearing[i], 2 * math.pi
+                        ),
+                    ]
+                )
+                nees.append(float(e @ np.linalg.solve(p.covariance[i], e)))
+    assert len(nees) >= 40
+    # chi-square with 2 dof: mean 2; allow for model error, bound gross over-confidence
+    assert 0.3 < float(np.mean(nees)) < 6.0
+    assert float(np.mean(np.array(nees) < 11.8)) >= 0.9  # 3-sigma (99.7%) gate for 2 dof

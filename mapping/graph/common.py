@@ -87,7 +87,7 @@ class GraphBackend(Backend):
         self._edge_meas: list[FloatArray] = []
         self._edge_cov: list[FloatArray] = []
         #: estimate (or dead-reckoned guess) of the newest keyframe, the next one's anchor
-        self._tip = np.zeros(3)
+        self._tip: FloatArray = np.zeros(3)
         #: pose index -> index of its odometry edge in ``_edges`` (-1 for the anchor)
         self._odom_edge: list[int] = []
         # lazily refreshed landmark marginals: id -> (keyframe count when computed, cov)

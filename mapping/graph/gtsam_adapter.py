@@ -83,17 +83,22 @@ def _gaussian(covariance: ArrayLike, what: str) -> Any:
 def _make_gaussian(cov: FloatArray, what: str) -> Any:
     if cov.shape not in ((2, 2), (3, 3)):
         raise MappingError(f"{what}: covariance must be 2x2 or 3x3, got shape {cov.shape}")
-    if not np.all(np.isfinite(cov)):
+    if not math.isfinite(float(cov.sum())):
         raise MappingError(f"{what}: covariance has NaN or inf: {cov.tolist()}")
-    if np.count_nonzero(cov - np.diag(np.diagonal(cov))) == 0:
-        d = np.diagonal(cov)
-        if np.any(d <= 0):
+    if cov.shape == (2, 2):
+        a, b, c, d = (float(v) for v in cov.ravel())
+        if not (a > 0 and d > 0 and a * d - b * c > 0 and abs(b - c) <= 1e-12 * (a + d)):
             raise MappingError(f"{what}: covariance is not positive definite: {cov.tolist()}")
-        return gtsam.noiseModel.Diagonal.Variances(d.copy())
+        if b == 0.0:
+            return gtsam.noiseModel.Diagonal.Variances(np.array([a, d]))
+        return gtsam.noiseModel.Gaussian.Covariance(cov)
     try:
         np.linalg.cholesky(cov)
     except np.linalg.LinAlgError:
         raise MappingError(f"{what}: covariance is not positive definite: {cov.tolist()}") from None
+    diagonal = np.diagonal(cov)
+    if float(np.abs(cov).sum() - np.abs(diagonal).sum()) == 0.0:
+        return gtsam.noiseModel.Diagonal.Variances(diagonal.copy())
     return gtsam.noiseModel.Gaussian.Covariance(cov)
 
 
@@ -120,6 +125,8 @@ def _robust(model: Any, kernel: Kernel) -> Any:
 
 
 def _pose(row: ArrayLike) -> Any:
+    if isinstance(row, np.ndarray) and row.shape == (3,):
+        return gtsam.Pose2(float(row[0]), float(row[1]), float(row[2]))
     x, y, t = np.asarray(row, dtype=np.float64)
     return gtsam.Pose2(float(x), float(y), float(t))
 
@@ -263,8 +270,7 @@ class FactorBatch:
         kernel: Kernel = ("none", 0.0),
     ) -> None:
         """``covariance_rb``: 2x2 covariance of ``(range, bearing)`` (GTSAM orders bearing first)."""
-        c = np.asarray(covariance_rb, dtype=np.float64)
-        cov_br = np.array([[c[1, 1], c[1, 0]], [c[0, 1], c[0, 0]]])
+        cov_br = np.ascontiguousarray(np.asarray(covariance_rb, dtype=np.float64)[::-1, ::-1])
         model = _robust(_gaussian(cov_br, f"sighting of landmark {landmark_id}"), kernel)
         self.graph.add(
             gtsam.BearingRangeFactor2D(
@@ -562,3 +568,77 @@ def pose_graph_marginals(
         last = np.full((3, 3), np.nan)
         lm_cov = np.full((len(landmark_ids), 2, 2), np.nan)
     return sol, iters, (last, lm_cov)
+
+
+def plain_isam2_planar(
+    odometry: FloatArray,
+    odometry_covariance: FloatArray,
+    sighting_pose: np.ndarray,
+    sighting_landmark: np.ndarray,
+    sighting_range_bearing: FloatArray,
+    sighting_covariance: FloatArray,
+    initial_covariance: FloatArray,
+    relinearize_threshold: float = 0.1,
+    relinearize_skip: int = 10,
+) -> tuple[np.ndarray, float]:
+    """The benchmark's reference: the same factors and the same initial-guess policy as
+    ``Isam2Backend`` on a planar-SLAM problem, written directly against GTSAM as its
+    examples do (no semslam records, no checks). Returns per-step seconds (``(N,)``: build
+    the keyframe's factors + ``update``) and the final graph error (before any finish)."""
+    import time
+
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(relinearize_threshold)
+    params.relinearizeSkip = relinearize_skip
+    isam = gtsam.ISAM2(params)
+    n = odometry.shape[0] + 1
+    starts = np.searchsorted(sighting_pose, np.arange(n + 1), side="left")
+    seen: set[int] = set()
+    steps = np.empty(n)
+    tip = gtsam.Pose2(0.0, 0.0, 0.0)
+    x = gtsam.symbol_shorthand.X
+    lsym = gtsam.symbol_shorthand.L
+    for k in range(n):
+        t0 = time.perf_counter()
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        if k == 0:
+            graph.add(
+                gtsam.PriorFactorPose2(
+                    x(0), tip, gtsam.noiseModel.Gaussian.Covariance(initial_covariance)
+                )
+            )
+        else:
+            o = odometry[k - 1]
+            meas = gtsam.Pose2(o[0], o[1], o[2])
+            graph.add(
+                gtsam.BetweenFactorPose2(
+                    x(k - 1),
+                    x(k),
+                    meas,
+                    gtsam.noiseModel.Gaussian.Covariance(odometry_covariance[k - 1]),
+                )
+            )
+            tip = tip.compose(meas)
+        values.insert(x(k), tip)
+        for s in range(int(starts[k]), int(starts[k + 1])):
+            lid = int(sighting_landmark[s])
+            r, b = sighting_range_bearing[s]
+            c = sighting_covariance[s]
+            cov_br = np.array([[c[1, 1], c[1, 0]], [c[0, 1], c[0, 0]]])
+            if lid not in seen:
+                seen.add(lid)
+                values.insert(
+                    lsym(lid), tip.transformFrom(np.array([r * math.cos(b), r * math.sin(b)]))
+                )
+            graph.add(
+                gtsam.BearingRangeFactor2D(
+                    x(k), lsym(lid), gtsam.Rot2(b), r, gtsam.noiseModel.Gaussian.Covariance(cov_br)
+                )
+            )
+        isam.update(graph, values)
+        if (k + 1) % max(1, relinearize_skip) == 0:
+            tip = isam.calculateEstimatePose2(x(k))
+        steps[k] = time.perf_counter() - t0
+    error = float(isam.getFactorsUnsafe().error(isam.calculateEstimate()))
+    return steps, error

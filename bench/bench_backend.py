@@ -1,0 +1,213 @@
+"""Benchmark of the GTSAM back-ends; prints one JSON object per line, asserts nothing.
+
+    .venv/bin/python bench/bench_backend.py [--data ../shared/data] [--repeat 1] [--skip-batch]
+
+- ``victoria_park_isam2``: ``Isam2Backend`` on GTSAM's Victoria Park file with known
+  association: per-keyframe back-end time (``add_pose`` + ``add_point_sightings`` +
+  ``update``; the input records are built before timing), and ``finish()``;
+- ``victoria_park_plain_gtsam``: the same factors and initial-guess policy written directly
+  against GTSAM (``mapping.graph.gtsam_adapter.plain_isam2_planar``), in the same process;
+- ``victoria_park_ratio``: semslam / plain (total and median per step);
+- ``victoria_park_batch``: ``BatchBackend`` total time and final graph error;
+- ``g2o_<name>``: ``solve_pose_graph`` (chordal + LM, isotropic and g2o noise) with the
+  SE-Sync objective against the published optimum.
+
+Each line carries the 1-minute load average: the machine is shared, so read timings with it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mapping.config import BackendConfig
+from mapping.graph import solve_pose_graph
+from mapping.graph.batch import BatchBackend
+from mapping.graph.gtsam_adapter import plain_isam2_planar
+from mapping.graph.isam2 import Isam2Backend
+from mapping.graph.planar import run_planar
+from mapping.io import PlanarSlamProblem, load_g2o, load_gtsam_planar
+from semslam.core.observations import LandmarkKind, PointObservations, RelativePoseMeasurement
+from semslam.core.se2 import Pose2
+
+PUBLISHED = {"CSAIL": 31.70, "manhattan": 6432.0}
+
+
+def emit(record: dict[str, Any]) -> None:
+    record["load_1min"] = round(os.getloadavg()[0], 2)
+    print(json.dumps(record), flush=True)
+
+
+def step_stats(steps: np.ndarray) -> dict[str, float]:
+    ms = steps * 1e3
+    return {
+        "steps": int(ms.shape[0]),
+        "step_median_ms": round(float(np.median(ms)), 4),
+        "step_p90_ms": round(float(np.percentile(ms, 90)), 4),
+        "step_max_ms": round(float(ms.max()), 3),
+        "total_s": round(float(ms.sum() / 1e3), 3),
+    }
+
+
+def inputs(
+    p: PlanarSlamProblem,
+) -> tuple[list[RelativePoseMeasurement], list[tuple[np.ndarray, PointObservations] | None]]:
+    n = p.n_poses
+    starts = np.searchsorted(p.sighting_pose, np.arange(n + 1), side="left")
+    odo = [
+        RelativePoseMeasurement(
+            int(p.pose_ids[k]),
+            int(p.pose_ids[k + 1]),
+            Pose2.from_array(p.odometry[k]),
+            p.odometry_covariance[k],
+        )
+        for k in range(n - 1)
+    ]
+    sights: list[tuple[np.ndarray, PointObservations] | None] = []
+    for k in range(n):
+        a, b = int(starts[k]), int(starts[k + 1])
+        if b == a:
+            sights.append(None)
+            continue
+        rb = p.sighting_range_bearing[a:b]
+        obs = PointObservations(
+            np.full(b - a, int(LandmarkKind.CYLINDER)),
+            rb[:, 0],
+            rb[:, 1],
+            np.zeros(b - a),
+            p.sighting_covariance[a:b],
+        )
+        sights.append((p.sighting_landmark[a:b], obs))
+    return odo, sights
+
+
+def bench_isam2(p: PlanarSlamProblem) -> tuple[dict[str, Any], np.ndarray]:
+    odo, sights = inputs(p)
+    backend = Isam2Backend(BackendConfig())
+    steps = np.empty(p.n_poses)
+    clock = time.perf_counter
+    for k in range(p.n_poses):
+        t0 = clock()
+        backend.add_pose(int(p.pose_ids[k]), None if k == 0 else odo[k - 1])
+        s = sights[k]
+        if s is not None:
+            backend.add_point_sightings(k, s[0], s[1])
+        backend.update()
+        steps[k] = clock() - t0
+    err_before = backend._isam.error()
+    t0 = clock()
+    backend.finish()
+    t_finish = clock() - t0
+    t0 = clock()
+    est = backend.estimate()
+    t_est = clock() - t0
+    t0 = clock()
+    backend.belief()
+    t_belief = clock() - t0
+    rec = {
+        "bench": "victoria_park_isam2",
+        **step_stats(steps),
+        "graph_error_before_finish": round(err_before, 4),
+        "graph_error_after_finish": round(est.stats["graph_error"], 4),
+        "finish_s": round(t_finish, 3),
+        "estimate_s": round(t_est, 3),
+        "belief_s": round(t_belief, 4),
+    }
+    return rec, steps
+
+
+def bench_plain(p: PlanarSlamProblem) -> tuple[dict[str, Any], np.ndarray]:
+    steps, err = plain_isam2_planar(
+        p.odometry,
+        p.odometry_covariance,
+        p.sighting_pose,
+        p.sighting_landmark,
+        p.sighting_range_bearing,
+        p.sighting_covariance,
+        np.diag([1e-6, 1e-6, 1e-8]),
+    )
+    return {
+        "bench": "victoria_park_plain_gtsam",
+        **step_stats(steps),
+        "graph_error": round(err, 4),
+    }, steps
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "--data", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data")
+    )
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--skip-batch", action="store_true")
+    args = ap.parse_args()
+    data = Path(args.data)
+    vp = data / "victoria_park" / "victoria_park.txt"
+    if vp.exists():
+        p = load_gtsam_planar(vp)
+        for rep in range(args.repeat):
+            plain, s_plain = bench_plain(p)
+            ours, s_ours = bench_isam2(p)
+            plain["repeat"] = ours["repeat"] = rep
+            emit(plain)
+            emit(ours)
+            emit(
+                {
+                    "bench": "victoria_park_ratio",
+                    "repeat": rep,
+                    "total_ratio": round(float(s_ours.sum() / s_plain.sum()), 3),
+                    "median_step_ratio": round(float(np.median(s_ours) / np.median(s_plain)), 3),
+                    "graph_error_semslam_before_finish": ours["graph_error_before_finish"],
+                    "graph_error_plain": plain["graph_error"],
+                }
+            )
+        if not args.skip_batch:
+            t0 = time.perf_counter()
+            est = run_planar(p, BatchBackend(BackendConfig()))
+            emit(
+                {
+                    "bench": "victoria_park_batch",
+                    "total_s": round(time.perf_counter() - t0, 3),
+                    "graph_error": round(est.stats["graph_error"], 4),
+                    "lm_solves": est.stats["lm_solves"],
+                }
+            )
+    else:
+        emit({"bench": "victoria_park", "skipped": f"{vp} not found"})
+    for name, optimum in PUBLISHED.items():
+        path = data / "g2o" / f"{name}.g2o"
+        if not path.exists():
+            emit({"bench": f"g2o_{name}", "skipped": f"{path} not found"})
+            continue
+        t0 = time.perf_counter()
+        problem = load_g2o(path)
+        t_load = time.perf_counter() - t0
+        for noise in ("isotropic", "g2o"):
+            est = solve_pose_graph(problem, noise=noise)  # type: ignore[arg-type]
+            f = est.stats["sesync_objective"]
+            emit(
+                {
+                    "bench": f"g2o_{name}",
+                    "noise": noise,
+                    "load_s": round(t_load, 3),
+                    "solve_s": round(est.stats["solve_seconds"], 3),
+                    "sesync_objective": round(f, 4),
+                    "published_optimum": optimum,
+                    "relative_gap": round((f - optimum) / optimum, 6),
+                    "initial_sesync_objective_chordal": round(
+                        est.stats["initial_sesync_objective"], 4
+                    ),
+                    "chi2": round(est.stats["chi2"], 3),
+                    "lm_iterations": est.stats["lm_iterations"],
+                }
+            )
+
+
+if __name__ == "__main__":
+    main()

@@ -41,6 +41,9 @@ def write_ply(path: str | Path, points: FloatArray, colours: FloatArray | None =
             raise MappingError(f"{target}: open3d could not write the PLY file")
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual permissions
         os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(OSError):

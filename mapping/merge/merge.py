@@ -458,7 +458,32 @@ def _merged_grid(maps: Sequence[LabelledMap], transforms: Sequence[Pose2], res: 
 
 
 def _vote(
-    labels: NDArray[np.int64],
+    labels: IntArray,
+    conf: FloatArray,
+    valid: NDArray[np.bool_],
+    tie_code: int | None,
+) -> tuple[NDArray[np.int64], FloatArray, NDArray[np.int64]]:
+    """:func:`_vote_all`, computed in full only where two or more inputs voted."""
+    n = labels.shape[0]
+    shape = labels.shape[1:]
+    count = valid.sum(axis=0)
+    first = np.argmax(valid, axis=0)
+    label = np.take_along_axis(labels, first[None], axis=0)[0]
+    confidence = np.where(
+        count > 0, np.clip(np.take_along_axis(conf, first[None], axis=0)[0], 1e-6, 1.0), 0.0
+    )
+    src = np.where(count > 0, first, -1)
+    multi = count > 1
+    if n > 1 and multi.any():
+        lab_m, conf_m, src_m = _vote_all(
+            labels[:, multi], conf[:, multi], valid[:, multi], tie_code
+        )
+        label[multi], confidence[multi], src[multi] = lab_m, conf_m, src_m
+    return label.reshape(shape), confidence.reshape(shape), src.reshape(shape)
+
+
+def _vote_all(
+    labels: IntArray,
     conf: FloatArray,
     valid: NDArray[np.bool_],
     tie_code: int | None,
@@ -555,10 +580,10 @@ def _fuse_layers(
                 rule_names.append(name)
     occ = np.zeros((n, *shape), np.float32)
     seen = np.zeros((n, *shape), bool)
-    t_lab = np.zeros((n, *shape), np.int64)
+    t_lab = np.zeros((n, *shape), np.int16)
     t_conf = np.zeros((n, *shape), np.float32)
-    rules = np.full((n, *shape), -1, np.int64)
-    nav_lab = {p: np.full((n, *shape), NAV_UNKNOWN, np.int64) for p in platforms}
+    rules = np.full((n, *shape), -1, np.int16)
+    nav_lab = {p: np.full((n, *shape), NAV_UNKNOWN, np.int8) for p in platforms}
     nav_conf = {p: np.zeros((n, *shape), np.float32) for p in platforms}
     for i, (m, T) in enumerate(zip(maps, transforms, strict=True)):
         L = m.layers
@@ -568,8 +593,8 @@ def _fuse_layers(
         occ[i][win] = L.occupancy[r, c]
         t_lab[i][win] = L.terrain[r, c]
         t_conf[i][win] = L.terrain_confidence[r, c]
-        lut = np.array([rule_names.index(x) for x in L.rule_names] + [-1], np.int64)
-        rules[i][win] = lut[L.rule[r, c].astype(np.int64)]
+        lut = np.array([rule_names.index(x) for x in L.rule_names] + [-1], np.int16)
+        rules[i][win] = lut[L.rule[r, c]]
         for p in L.platforms:
             nav_lab[p][i][win] = np.where(ok, L.navigable[p][r, c], NAV_UNKNOWN)
             nav_conf[p][i][win] = L.navigable_confidence[p][r, c]

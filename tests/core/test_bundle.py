@@ -662,3 +662,17 @@ def test_load_nav2_map_other_modes(tmp_path: Path, mode: str) -> None:
         assert m.layers.occupancy[0, 1] == pytest.approx(p[1], abs=1e-6)
     else:
         assert nav.cells[0].tolist() == [0, 100, 100, 100]  # raw: the value, clipped to 100
+
+
+def test_the_python_examples_in_docs_bundle_md_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import re
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "bundle.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", doc, flags=re.S)
+    assert blocks
+    monkeypatch.chdir(tmp_path)
+    for code in blocks:
+        exec(compile(code, "docs/bundle.md", "exec"), {})
+    assert (tmp_path / "ground" / "manifest.json").is_file()

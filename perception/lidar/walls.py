@@ -25,18 +25,29 @@ from semslam.core.observations import LineObservations
 from semslam.core.types import BoolArray, FloatArray, IntArray
 
 
-def fit_line_tls(points: FloatArray) -> tuple[float, float]:
-    """Total least squares line through ``(M, 2)`` points, as Hesse ``(rho >= 0, alpha)``."""
+def _tls_moments(points: FloatArray) -> tuple[float, float, float, float, float, float]:
+    """TLS line of ``(M, 2)`` points: ``rho >= 0, alpha``, the centroid's position along
+    the line, the residual sum of squares and the spread along the line (the scatter
+    matrix's two eigenvalues)."""
     m = points.shape[0]
     sx, sy = points.sum(axis=0).tolist()
     (sxx, sxy), (_, syy) = (points.T @ points).tolist()
     cx, cy = sx / m, sy / m
-    theta = 0.5 * math.atan2(2.0 * (sxy - m * cx * cy), (sxx - m * cx * cx) - (syy - m * cy * cy))
+    vxx, vyy, vxy = sxx - m * cx * cx, syy - m * cy * cy, sxy - m * cx * cy
+    theta = 0.5 * math.atan2(2.0 * vxy, vxx - vyy)
     nx, ny = -math.sin(theta), math.cos(theta)
     rho = nx * cx + ny * cy
     if rho < 0:
         rho, nx, ny = -rho, -nx, -ny
-    return rho, math.atan2(ny, nx)
+    half = 0.5 * (vxx + vyy)
+    disc = math.sqrt(max(0.25 * (vxx - vyy) ** 2 + vxy * vxy, 0.0))
+    return rho, math.atan2(ny, nx), nx * cy - ny * cx, max(half - disc, 0.0), half + disc, m
+
+
+def fit_line_tls(points: FloatArray) -> tuple[float, float]:
+    """Total least squares line through ``(M, 2)`` points, as Hesse ``(rho >= 0, alpha)``."""
+    rho, alpha, *_ = _tls_moments(points)
+    return rho, alpha
 
 
 def _batch_tls(pts: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -57,20 +68,19 @@ def _batch_tls(pts: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 
 def _line_covariance(
-    pts: FloatArray, rho: float, alpha: float, sigma: float
+    m: float, along_centroid: float, rss: float, spread: float, sigma: float
 ) -> tuple[FloatArray, float]:
-    """Covariance of ``(rho, alpha)`` of a TLS line through ``pts`` with per-point noise ``sigma``."""
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    x, y = pts[:, 0], pts[:, 1]
-    resid = ca * x + sa * y - rho
-    m = pts.shape[0]
-    rms = math.sqrt(float(resid @ resid) / max(m - 2, 1))
-    s = max(sigma, rms)
-    t = ca * y - sa * x
-    tc = float(t.mean())
-    spread = float(((t - tc) ** 2).sum())
-    var_a = s * s / max(spread, 1e-12)
-    cov = np.array([[s * s / m + tc * tc * var_a, tc * var_a], [tc * var_a, var_a]])
+    """Covariance of ``(rho, alpha)`` of a TLS line with per-point noise ``sigma``.
+
+    ``var(alpha) = s^2 / spread``, ``var(rho) = s^2 / m + t_c^2 var(alpha)`` with the cross
+    term ``t_c var(alpha)``, where ``t_c`` is the centroid's position along the line and
+    ``s = max(sigma, residual RMS)``.
+    """
+    rms = math.sqrt(rss / max(m - 2, 1))
+    s2 = max(sigma, rms) ** 2
+    var_a = s2 / max(spread, 1e-12)
+    tc = along_centroid
+    cov = np.array([[s2 / m + tc * tc * var_a, tc * var_a], [tc * var_a, var_a]])
     return cov, rms
 
 
@@ -264,13 +274,14 @@ def _accept(
     run = _segment_with(pts, members, rho, normal, seed, cfg.max_gap, origin, increment)
     if run.shape[0] < consensus:
         return None
-    rho, alpha = fit_line_tls(pts[run])
-    normal = np.array([math.cos(alpha), math.sin(alpha)])
-    d = np.array([-normal[1], normal[0]])
-    t = pts[run] @ d
+    rho, alpha, tc, rss, spread, m = _tls_moments(pts[run])
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    t = pts[run] @ np.array([-sa, ca])
     t0, t1 = float(t.min()), float(t.max())
     if t1 - t0 < cfg.min_length:
         return None
-    ends = np.stack([rho * normal + t0 * d, rho * normal + t1 * d])
-    cov, _ = _line_covariance(pts[run], rho, alpha, sigma)
+    ends = np.array(
+        [[rho * ca - t0 * sa, rho * sa + t0 * ca], [rho * ca - t1 * sa, rho * sa + t1 * ca]]
+    )
+    cov, _ = _line_covariance(m, tc, rss, spread, sigma)
     return rho, alpha, ends, cov, run

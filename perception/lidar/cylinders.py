@@ -163,16 +163,19 @@ def extract_cylinders(
         return CircleFits.empty()
     labels, _ = mean_shift(points, cfg.bandwidth, cfg.kernel, cfg.max_iterations)
     order = np.argsort(labels, kind="stable")
-    bounds = np.flatnonzero(np.diff(labels[order])) + 1
-    groups = []
-    for g in np.split(order, bounds):
-        if g.shape[0] < max(cfg.min_points, 3):
-            continue
-        span = points[g].max(axis=0) - points[g].min(axis=0)
-        # the visible arc of a cylinder is at most its diameter wide
-        if float(span @ span) > (2.0 * cfg.max_radius + 3.0 * cfg.max_residual) ** 2:
-            continue
-        groups.append(g)
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(labels[order])) + 1])
+    sizes = np.diff(np.append(starts, order.shape[0]))
+    sorted_pts = points[order]
+    span = np.maximum.reduceat(sorted_pts, starts, axis=0) - np.minimum.reduceat(
+        sorted_pts, starts, axis=0
+    )
+    # enough readings, and no wider than a diameter (the visible arc of a cylinder)
+    fits = (sizes >= max(cfg.min_points, 3)) & (
+        (span * span).sum(axis=1) <= (2.0 * cfg.max_radius + 3.0 * cfg.max_residual) ** 2
+    )
+    groups = [
+        order[a : a + n] for a, n in zip(starts[fits].tolist(), sizes[fits].tolist(), strict=True)
+    ]
     if not groups:
         return CircleFits.empty()
     centres, radii, rms, jtj = fit_circles([points[g] for g in groups], origin)

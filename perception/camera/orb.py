@@ -195,11 +195,34 @@ def _detect_grey(
         return Features.empty(size)
     pts = np.asarray(cv2.KeyPoint_convert(keypoints), dtype=np.float64).reshape(-1, 2)
     rows = np.array([(k.size, k.angle, k.response, k.octave) for k in keypoints], np.float64)
+    pts = _level_to_image(pts, rows[:, 3], size, cfg.orb_scale)
     angles = np.deg2rad(rows[:, 1])
     angles = np.mod(angles + math.pi, 2 * math.pi) - math.pi
     return Features(
         pts, rows[:, 0], angles, rows[:, 2], rows[:, 3].astype(np.int64), descriptors, size
     )
+
+
+def _level_to_image(
+    pts: FloatArray, octaves: FloatArray, size: tuple[int, int], scale: float
+) -> FloatArray:
+    """Pixel-centre-exact level-0 coordinates of keypoints found on pyramid levels.
+
+    OpenCV's ORB reports ``p_level * scale**level``; the pyramid image of a level is
+    ``round(W / scale**level)`` wide, so the exact position of the pixel centre is
+    ``(p_level + 0.5) * W / W_level - 0.5``. The difference (up to ~1 px at the top
+    levels) is a bias that does not cancel under large rotations (e.g. an aerial loop
+    flown in the opposite direction: 4 cm at 25 m altitude).
+    """
+    up = octaves > 0
+    if not np.any(up):
+        return pts
+    s = scale ** octaves[up]
+    w, h = size
+    out = pts.copy()
+    out[up, 0] = (pts[up, 0] / s + 0.5) * (w / np.round(w / s)) - 0.5
+    out[up, 1] = (pts[up, 1] / s + 0.5) * (h / np.round(h / s)) - 0.5
+    return out
 
 
 def _knn2(query: NDArray[np.uint8], train: NDArray[np.uint8]) -> tuple[IntArray, IntArray]:

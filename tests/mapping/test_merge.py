@@ -257,3 +257,31 @@ def test_merge_is_deterministic_and_fast_enough_to_be_config_driven() -> None:
     assert np.array_equal(m1.layers.navigable["ground"], m2.layers.navigable["ground"])
     coarse = merge_maps([a, b], MergeConfig(resolution=0.25))
     assert coarse.grid.resolution == 0.25
+
+
+@pytest.mark.parametrize("theta", [math.pi - 1e-4, -math.pi + 1e-4, math.pi / 2, 0.0])
+def test_alignment_near_plus_minus_180_degrees_and_at_other_fixed_rotations(theta: float) -> None:
+    rng = np.random.default_rng(21)
+    world = park_world(rng, width=72.0, trees=150, resolution=0.25)
+    a = robot_map(world, rng, (0.0, 0.0, 40.0, 40.0), Pose2(3.0, -4.0, 0.3), "ground", "r1")
+    b = robot_map(world, rng, (32.0, 0.0, 72.0, 40.0), Pose2(-7.0, 2.0, theta), "aerial", "r2")
+    al = align_maps(a.landmarks, b.landmarks)
+    truth = truth_transform(a, b)
+    assert worst_point_error(truth, al.target_from_source, b) <= 0.05
+    assert pose_error(truth, al.target_from_source)[1] <= 0.5
+
+
+def test_maps_of_different_resolutions_merge_onto_the_finer_grid() -> None:
+    rng = np.random.default_rng(22)
+    world = park_world(rng, width=72.0, trees=150, resolution=0.1)
+    a = robot_map(
+        world, rng, (0.0, 0.0, 40.0, 40.0), random_pose(rng), "ground", "r1", resolution=0.2
+    )
+    b = robot_map(
+        world, rng, (32.0, 0.0, 72.0, 40.0), random_pose(rng), "aerial", "r2", resolution=0.25
+    )
+    m = merge_maps([a, b])
+    assert m.grid.resolution == 0.2
+    est = Pose2.from_array(m.provenance["inputs"][1]["merged_from_input"])
+    assert worst_point_error(truth_transform(a, b), est, b) <= 0.05
+    assert m.layers.observed.sum() * 0.04 > 0.9 * (2 * 1600 - 320)  # both windows covered

@@ -193,9 +193,9 @@ def _detect_grey(
     keypoints, descriptors = _detector(cfg).detectAndCompute(grey, m)
     if descriptors is None or len(keypoints) == 0:
         return Features.empty(size)
-    pts = np.asarray(cv2.KeyPoint_convert(keypoints), dtype=np.float64).reshape(-1, 2)
+    level_pts: FloatArray = np.asarray(cv2.KeyPoint.convert(keypoints), np.float64).reshape(-1, 2)
     rows = np.array([(k.size, k.angle, k.response, k.octave) for k in keypoints], np.float64)
-    pts = _level_to_image(pts, rows[:, 3], size, cfg.orb_scale)
+    pts = _level_to_image(level_pts, rows[:, 3], size, cfg.orb_scale)
     angles = np.deg2rad(rows[:, 1])
     angles = np.mod(angles + math.pi, 2 * math.pi) - math.pi
     return Features(

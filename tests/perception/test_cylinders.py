@@ -166,7 +166,7 @@ def test_cylinder_covariance_is_consistent_with_the_centre_errors() -> None:
         scene, n_cyl = random_scene(rng)
         for k in range(3):
             pose = random_pose(scene, rng)
-            scan, truth = simulate_scan(scene, pose, rng, stamp=k)
+            scan, _ = simulate_scan(scene, pose, rng, stamp=k)
             p = extract_landmarks(scan).points
             cyl = np.flatnonzero(p.kind == int(LandmarkKind.CYLINDER))
             for i in cyl:

@@ -175,3 +175,18 @@ def test_export_missing_bundle_and_unwritable_output_fail_with_exit_1(
     _one_error_line(capsys)
     assert list((tmp_path / "adir").iterdir()) == []
     assert json.loads((bundle_dir / "manifest.json").read_text())["schema_version"] == 1
+
+
+def test_export_tum_of_a_map_without_stamps_uses_pose_ids_as_time(tmp_path: Path) -> None:
+    from semslam.core.labelled_map import LabelledMap
+
+    m = small_map(2)
+    untimed = LabelledMap(m.layers, m.landmarks, pose_graph=m.pose_graph)
+    src = B.save_map(untimed, tmp_path / "m")
+    out = tmp_path / "g.tum"
+    assert main(["export", str(src), "--format", "tum", "--out", str(out), "-q"]) == 0
+    stamps, poses = B.read_tum(out)
+    assert np.array_equal(stamps, np.arange(m.pose_graph.poses.shape[0]) * 10**9)
+    assert np.array_equal(poses[:, :2], m.pose_graph.poses[:, :2])
+    first = next(ln for ln in out.read_text().splitlines() if not ln.startswith("#"))
+    assert first.split()[0] == "0"

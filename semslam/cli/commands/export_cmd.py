@@ -15,7 +15,8 @@ DESCRIPTION = """Write one member of a map bundle in another tool's format.
   nav2     --out FOLDER: map.yaml + map.pgm (map_server, trinary) and one costmap-filter
            keepout mask (keepout_<platform>.yaml/.pgm) per platform profile
   geojson  --out FILE: landmarks as a FeatureCollection (--regions: the region polygons)
-  tum      --out FILE: the trajectory, 'timestamp tx ty tz qx qy qz qw' (evo reads it)
+  tum      --out FILE: the trajectory, 'timestamp tx ty tz qx qy qz qw' (evo reads it);
+           a map without a timed trajectory gives its pose-graph poses, time = pose id
   g2o      --out FILE: the pose graph, VERTEX_SE2 / EDGE_SE2
   ply      --out FILE: occupied cells and landmarks as a point cloud (open3d)
 
@@ -92,8 +93,13 @@ def _run(args: argparse.Namespace) -> int:
             bundle.write_landmarks_geojson(out, m.landmarks, m.frame)
             _say(args, f"wrote {len(m.landmarks)} landmarks to {out}")
     elif args.format == "tum":
-        bundle.write_tum(out, m.trajectory.poses, m.trajectory.stamps)
-        _say(args, f"wrote {len(m.trajectory)} poses to {out}")
+        if len(m.trajectory) == 0 and m.pose_graph.poses.shape[0]:
+            # no timestamps (e.g. a map built from a g2o file): the time column is the pose id
+            bundle.write_tum(out, m.pose_graph.poses, None)
+            _say(args, f"wrote {m.pose_graph.poses.shape[0]} pose-graph poses (time = id) to {out}")
+        else:
+            bundle.write_tum(out, m.trajectory.poses, m.trajectory.stamps)
+            _say(args, f"wrote {len(m.trajectory)} poses to {out}")
     elif args.format == "g2o":
         bundle.write_g2o(out, m.pose_graph)
         _say(args, f"wrote {m.pose_graph.poses.shape[0]} vertices to {out}")

@@ -113,42 +113,47 @@ class DownRenderer:
                     tops.append((h, "bld", bi))
         tops.sort()
         polys = list(w.buildings())
+        H, W = m.height, m.width
         for h, kind, i in tops:
             depth = alt - h
-            px, py = x + depth * dx, y + depth * dy
+            if kind == "cyl":
+                r = float(self.top_r[i])
+                pts = w.cyl_xy[i][None, :] + r * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])
+            else:
+                pts = polys[i][0]
+            # the shape's pixel box: offsets in the robot frame, divided by depth
+            rel = pts - np.array([x, y])
+            fwd = (c * rel[:, 0] + s * rel[:, 1]) / depth
+            left = (-s * rel[:, 0] + c * rel[:, 1]) / depth
+            us, vs = m.cx - m.fx * left, m.cy - m.fy * fwd
+            c0, c1 = max(0, int(us.min()) - 1), min(W, int(us.max()) + 2)
+            r0, r1 = max(0, int(vs.min()) - 1), min(H, int(vs.max()) + 2)
+            if c0 >= c1 or r0 >= r1:
+                continue
+            block = (np.arange(r0, r1)[:, None] * W + np.arange(c0, c1)[None, :]).ravel()
+            px, py = x + depth * dx[block], y + depth * dy[block]
             if kind == "cyl":
                 cx, cy = w.cyl_xy[i]
-                r = float(self.top_r[i])
                 inside = (px - cx) ** 2 + (py - cy) ** 2 <= r * r
-                idx = np.flatnonzero(inside)
-                if idx.size == 0:
+                sel = np.flatnonzero(inside)
+                if sel.size == 0:
                     continue
-                mat = np.full(idx.size, int(self.top_mat[i]), np.int64)
+                idx = block[sel]
+                mat = np.full(sel.size, int(self.top_mat[i]), np.int64)
                 rgb = sample_material(
-                    self.bank, mat, px[idx], py[idx], np.full(idx.size, depth / m.fx)
+                    self.bank, mat, px[sel], py[sel], np.full(sel.size, depth / m.fx)
                 )
-                rr = np.hypot(px[idx] - cx, py[idx] - cy) / max(r, 1e-6)
+                rr = np.hypot(px[sel] - cx, py[sel] - cy) / max(r, 1e-6)
                 shade = (1.0 - 0.45 * rr**2) * 255.0
                 img[idx] = rgb * shade[:, None].astype(np.float32)
             else:
-                poly = polys[i][0]
-                x0, y0 = poly.min(axis=0)
-                x1, y1 = poly.max(axis=0)
-                cand = np.flatnonzero((px >= x0) & (px <= x1) & (py >= y0) & (py <= y1))
-                if cand.size == 0:
+                sel = np.flatnonzero(points_in_polygon(px, py, polys[i][0]))
+                if sel.size == 0:
                     continue
-                idx = cand[points_in_polygon(px[cand], py[cand], poly)]
-                if idx.size == 0:
-                    continue
-                fpi = np.full(idx.size, depth / m.fx)
-                roof = sample_ground_plan(
-                    self.world,
-                    self.bank,
-                    [(p[0], p[1], np.arange(idx.size)) for p in ground_plan(self.world, fpi[:1])],
-                    px[idx],
-                    py[idx],
-                )
-                img[idx] = roof * 0.9
+                fpi = np.full(1, depth / m.fx)
+                plan_r = [(p[0], p[1], np.arange(sel.size)) for p in ground_plan(self.world, fpi)]
+                roof = sample_ground_plan(self.world, self.bank, plan_r, px[sel], py[sel])
+                img[block[sel]] = roof * 0.9
         return np.clip(img, 0, 255).astype(np.uint8).reshape(m.height, m.width, 3)
 
 

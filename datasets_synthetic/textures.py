@@ -347,26 +347,31 @@ def sample_ground_plan(
     out = np.empty((x.shape[0], 3), dtype=np.float32)
     for lo, lg, idx in plan:
         t = pyr[lo]
+        H, W = t.shape[:2]
+        tf = t.reshape(-1, 3)
         r = g.resolution * (1 << lo)
         xs, ys = x[idx], y[idx]
         # beyond the raster the world repeats (only the far horizon ever shows it)
-        fx = ((xs - g.origin_x) / r - 0.5) % (t.shape[1] - 1)
-        fy = ((ys - g.origin_y) / r - 0.5) % (t.shape[0] - 1)
+        fx = ((xs - g.origin_x) / r - 0.5) % (W - 1)
+        fy = ((ys - g.origin_y) / r - 0.5) % (H - 1)
+        x0 = fx.astype(np.int64)
+        y0 = fy.astype(np.int64)
         if lo == 0:
-            x0 = np.clip(np.floor(fx).astype(np.int64), 0, t.shape[1] - 2)
-            y0 = np.clip(np.floor(fy).astype(np.int64), 0, t.shape[0] - 2)
-            ax = np.clip(fx - x0, 0, 1)[:, None].astype(np.float32)
-            ay = np.clip(fy - y0, 0, 1)[:, None].astype(np.float32)
-            rgb = (1 - ay) * ((1 - ax) * t[y0, x0] + ax * t[y0, x0 + 1]) + ay * (
-                (1 - ax) * t[y0 + 1, x0] + ax * t[y0 + 1, x0 + 1]
-            )
+            ax = (fx - x0).astype(np.float32)[:, None]
+            ay = (fy - y0).astype(np.float32)[:, None]
+            i00 = y0 * W + x0
+            c00, c01 = tf[i00], tf[i00 + 1]
+            c10, c11 = tf[i00 + W], tf[i00 + W + 1]
+            top = c00 + ax * (c01 - c00)
+            rgb = top + ay * (c10 + ax * (c11 - c10) - top)
         else:
-            ix = np.clip(np.rint(fx).astype(np.int64), 0, t.shape[1] - 1)
-            iy = np.clip(np.rint(fy).astype(np.int64), 0, t.shape[0] - 1)
-            rgb = t[iy, ix]
+            rgb = tf[
+                np.minimum(y0 + (fy - y0 > 0.5), H - 1) * W
+                + np.minimum(x0 + (fx - x0 > 0.5), W - 1)
+            ]
         gt = bank.grain[lg]
         n = gt.shape[0]
-        gx = np.floor(xs / 4.0 * n).astype(np.int64) % n
-        gy = np.floor(ys / 4.0 * n).astype(np.int64) % n
-        out[idx] = rgb * (GRAIN_LO + GRAIN_AMP * gt[gy, gx])[:, None]
+        gx = (xs * (n / 4.0)).astype(np.int64) % n
+        gy = (ys * (n / 4.0)).astype(np.int64) % n
+        out[idx] = rgb * (GRAIN_LO + GRAIN_AMP * gt.ravel()[gy * n + gx])[:, None]
     return out

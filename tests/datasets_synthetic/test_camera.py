@@ -70,7 +70,8 @@ def _world_from_cam(pose: np.ndarray, T: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize(
-    ("world", "seed"), [("office", 0), ("park", 1), ("campus", 3), ("plaza", 2)]
+    ("world", "seed"),
+    [("office", 0), ("park", 1), ("plaza", 2), pytest.param("campus", 3, marks=pytest.mark.slow)],
 )
 def test_orb_features_are_plentiful_and_matches_agree_with_true_motion(
     world: str, seed: int

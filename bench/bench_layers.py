@@ -75,11 +75,13 @@ def bench_insert(repeats: int) -> None:
     ):
         st = TiledLogOdds(cfg.resolution, cfg.tile_size)
         times = []
+        c0 = time.process_time()
         for i in range(repeats):
             pose = (0.01 * i, 0.005 * i, 0.01 * i)
             t0 = time.perf_counter()
             cast_scan(st, pose, angles, ranges, spec.range_min, spec.range_max, cfg)
             times.append(time.perf_counter() - t0)
+        cpu_ms = (time.process_time() - c0) / repeats * 1e3
         ref = TiledLogOdds(cfg.resolution, cfg.tile_size)
         t0 = time.perf_counter()
         _naive_cast(ref, (0.0, 0.0, 0.0), angles, np.where(np.isfinite(ranges), ranges, 5.95), cfg)
@@ -91,6 +93,7 @@ def bench_insert(repeats: int) -> None:
             beams=360,
             ms_median=round(med * 1e3, 4),
             ms_p90=round(float(np.percentile(times, 90)) * 1e3, 4),
+            cpu_ms_mean=round(cpu_ms, 4),
             reference_python_loop_ms=round(t_ref * 1e3, 2),
             speedup_vs_reference=round(t_ref / med, 1),
             target_ms=1.0,
@@ -124,10 +127,12 @@ def bench_classify(side: int, repeats: int, onnx: bool) -> None:
     rules = load_rules()
     classify(cues, rules)  # warm-up
     times = []
+    cpu = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         classify(cues, rules)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     t0 = time.perf_counter()
     cues.terrain_probability.argmax(axis=0)
     t_ref = time.perf_counter() - t0
@@ -138,6 +143,7 @@ def bench_classify(side: int, repeats: int, onnx: bool) -> None:
         rules=len(rules.rules),
         s_best=round(best, 4),
         s_median=round(float(np.median(times)), 4),
+        cpu_s_best=round(min(cpu), 4),
         reference_argmax_s=round(t_ref, 4),
         ratio_vs_reference=round(best / t_ref, 2),
         target_s=1.0,

@@ -98,3 +98,22 @@ def test_empty_or_tiny_scans_fail_cleanly_and_return_the_guess() -> None:
         assert not m.converged
         assert m.a_from_b == guess
         assert m.score == 0.0
+
+
+def test_a_poor_guess_either_converges_to_the_truth_or_is_flagged() -> None:
+    """Guesses up to 0.6 m and 20 degrees off: no match is both wrong and 'converged'."""
+    right = 0
+    for seed in range(12):
+        rng = np.random.default_rng(900 + seed)
+        scene, _ = random_scene(rng)
+        world_from_a = random_pose(scene, rng, clearance=1.0)
+        a_from_b = Pose2(rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-0.5, 0.5))
+        scan_a, _ = simulate_scan(scene, world_from_a, rng)
+        scan_b, _ = simulate_scan(scene, world_from_a @ a_from_b, rng, stamp=1)
+        off = Pose2(rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(-0.35, 0.35))
+        m = match_scans(scan_a, scan_b, a_from_b @ off)
+        err = a_from_b.inverse() @ m.a_from_b
+        wrong = math.hypot(err.x, err.y) > 0.05 or abs(err.theta) > math.radians(2)
+        assert not (m.converged and wrong)
+        right += m.converged and not wrong
+    assert right >= 9

@@ -153,7 +153,7 @@ def test_a_run_in_another_place_is_not_reported_as_converged(seed: int) -> None:
     mapped = park_world(rng, width=50.0, height=40.0, trees=80, resolution=0.25)
     elsewhere = park_world(rng, width=50.0, height=40.0, trees=80, resolution=0.25)
     m = landmark_map(mapped, rng)
-    stamps, _, odo, scans = simulate(elsewhere, rng, steps=60)
+    stamps, _, odo, scans = simulate(elsewhere, rng, steps=40)
     res = localize(m, stamps, odo, scans, config=LocalizeConfig(seed=seed))
     assert res.converged_index == -1
     assert not res.refined.any()

@@ -72,19 +72,28 @@ def test_merge_records_each_inputs_transform_in_the_provenance(seed: int) -> Non
     assert inputs[1]["platform"] == "aerial" and inputs[1]["run"] == "synthetic-r2"
 
 
-def _nav_accuracy(
-    m: LabelledMap,
-    world: ParkWorld,
-    world_from_map: Pose2,
-    platform: str,
-    where: Callable[[np.ndarray], np.ndarray] | None = None,
-) -> float:
+Lookup = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _truth_lookup(m: LabelledMap, world: ParkWorld, world_from_map: Pose2) -> Lookup:
+    """World points of ``m``'s cell centres and the truth cells under them."""
     X, Y = m.grid.cell_centres()
     pts = world_from_map.transform_points(np.stack([X.ravel(), Y.ravel()], axis=1))
     cells = world.grid.world_to_cell(pts)
     ok = world.grid.contains(cells)
     r = np.clip(cells[:, 0], 0, world.grid.rows - 1)
     c = np.clip(cells[:, 1], 0, world.grid.cols - 1)
+    return pts, r, c, ok
+
+
+def _nav_accuracy(
+    m: LabelledMap,
+    world: ParkWorld,
+    lookup: Lookup,
+    platform: str,
+    where: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> float:
+    pts, r, c, ok = lookup
     truth = world.navigable[platform][r, c].astype(np.int64)
     nav = m.layers.navigable[platform].ravel().astype(np.int64)
     sel = ok & (nav != NAV_UNKNOWN)
@@ -100,29 +109,23 @@ def test_merged_navigability_is_at_least_as_accurate_as_the_better_input(seed: i
     m = merge_maps([a, b])
     wa = Pose2.from_array(a.provenance["truth_map_from_world"]).inverse()
     wb = Pose2.from_array(b.provenance["truth_map_from_world"]).inverse()
-    for platform in ("ground", "aerial"):
-        _check_accuracy(world, a, b, m, wa, wb, platform)
-
-
-def _check_accuracy(
-    world: ParkWorld,
-    a: LabelledMap,
-    b: LabelledMap,
-    m: LabelledMap,
-    wa: Pose2,
-    wb: Pose2,
-    platform: str,
-) -> None:
-    acc_a, acc_b = _nav_accuracy(a, world, wa, platform), _nav_accuracy(b, world, wb, platform)
-    assert _nav_accuracy(m, world, wa, platform) >= max(acc_a, acc_b)
+    la, lb, lm = (
+        _truth_lookup(a, world, wa),
+        _truth_lookup(b, world, wb),
+        _truth_lookup(m, world, wa),
+    )
 
     def overlap(p: np.ndarray) -> np.ndarray:  # the windows share x in [32, 40]
         return (p[:, 0] >= 32.5) & (p[:, 0] <= 39.5) & (p[:, 1] >= 0.5) & (p[:, 1] <= 39.5)
 
-    ov_a = _nav_accuracy(a, world, wa, platform, overlap)
-    ov_b = _nav_accuracy(b, world, wb, platform, overlap)
-    ov_m = _nav_accuracy(m, world, wa, platform, overlap)
-    assert ov_m >= max(ov_a, ov_b) + 0.03  # the vote fixes many single-map errors
+    for platform in ("ground", "aerial"):
+        acc_a = _nav_accuracy(a, world, la, platform)
+        acc_b = _nav_accuracy(b, world, lb, platform)
+        assert _nav_accuracy(m, world, lm, platform) >= max(acc_a, acc_b)
+        ov_a = _nav_accuracy(a, world, la, platform, overlap)
+        ov_b = _nav_accuracy(b, world, lb, platform, overlap)
+        ov_m = _nav_accuracy(m, world, lm, platform, overlap)
+        assert ov_m >= max(ov_a, ov_b) + 0.03  # the vote fixes many single-map errors
 
 
 @pytest.mark.parametrize("seed", [0, 1])

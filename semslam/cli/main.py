@@ -28,6 +28,7 @@ COMMANDS: tuple[str, ...] = (
     "plot_cmd",
     "export_cmd",
     "merge_cmd",
+    "localize_cmd",
     "config_cmd",
 )
 

@@ -109,16 +109,44 @@ class EkfSlam(Backend):
         self._wheel_rel: FloatArray = np.zeros(3)
         self._wheel_cov: FloatArray = np.zeros((3, 3))
         self._wheel_steps = 0
+        #: the previous keyframe's pose kept next to the state until the first correction
+        #: (stochastic cloning), so that a relative constraint between the previous and the
+        #: current keyframe (lidar scan matching) is an ordinary EKF update:
+        #: (keyframe index, mean, covariance, cross-covariance with the state (3, n))
+        self._clone: tuple[int, FloatArray, FloatArray, FloatArray] | None = None
+        self._reject_rel2 = chi2_quantile(1.0 - outlier_probability, 3)
         self._warned: set[str] = set()
         self._stats: dict[str, float] = dict.fromkeys(
-            ("updates", "sightings", "rejected", "stale_sightings", "new_landmarks"), 0.0
+            (
+                "updates",
+                "sightings",
+                "rejected",
+                "stale_sightings",
+                "new_landmarks",
+                "relative_applied",
+                "relative_rejected",
+                "relative_ignored",
+            ),
+            0.0,
         )
 
     # --- prediction ---------------------------------------------------------------------
 
+    def _make_clone(self) -> None:
+        n = self._n
+        self._clone = (
+            len(self._stamps) - 1,
+            self._mu[:3].copy(),
+            self._p[:3, :3].copy(),
+            self._p[:3, :n].copy(),
+        )
+
     def _predict_pose(self, f: FloatArray, q: FloatArray, new_pose: FloatArray) -> None:
         n = self._n
         p = self._p
+        if self._clone is not None:
+            c = self._clone[3]
+            c[:, :3] = c[:, :3] @ f.T
         p[:3, :3] = f @ p[:3, :3] @ f.T + q
         if n > 3:
             p[:3, 3:n] = f @ p[:3, 3:n]
@@ -145,6 +173,7 @@ class EkfSlam(Backend):
         if self._wheel_steps == 0 and self._stamps:
             self._flush()
             self._poses[-1] = self._mu[:3].copy()
+            self._make_clone()
         sig = np.broadcast_to(np.asarray(sigma, float), (2,))
         q_ctrl = np.diag(sig**2)
         g_pose, g_ctrl = diff_drive_jacobians(self._mu[:3], left, right, wheel_base)
@@ -164,6 +193,7 @@ class EkfSlam(Backend):
         if index > 0:
             if self._wheel_steps == 0:
                 self._poses[-1] = self._mu[:3].copy()
+                self._make_clone()
             if odometry is not None:
                 self.predict_relative(odometry.a_from_b, odometry.covariance)
                 z, cov = odometry.a_from_b.as_array(), odometry.covariance
@@ -236,7 +266,57 @@ class EkfSlam(Backend):
     def add_relative(
         self, pose_a: int, pose_b: int, measurement: RelativePoseMeasurement, robust: bool = True
     ) -> None:
-        self._warn_once("relative", "EKF: relative pose constraints (loop closures) are ignored")
+        """A constraint between the previous and the current keyframe (scan matching) is
+        applied through the cloned previous pose, before any sighting of the current
+        keyframe; any other pair (loop closures) is ignored with a one-time warning. With
+        ``robust``, a constraint beyond the chi-square outlier gate is rejected."""
+        clone = self._clone
+        current = len(self._stamps) - 1
+        if clone is None or pose_a != clone[0] or pose_b != current:
+            self._stats["relative_ignored"] += 1
+            self._warn_once(
+                "relative",
+                "EKF: relative constraints other than previous-to-current keyframe "
+                "(loop closures) are ignored",
+            )
+            return
+        _, xa, paa, c = clone
+        n = self._n
+        xb = self._mu[:3]
+        ca, sa = math.cos(xa[2]), math.sin(xa[2])
+        d = xb[:2] - xa[:2]
+        rt = np.array([[ca, sa], [-sa, ca]])
+        z_hat = np.array([*(rt @ d), wrap(xb[2] - xa[2])])
+        h_a = np.zeros((3, 3))
+        h_a[:2, :2] = -rt
+        h_a[:2, 2] = np.array([[-sa, ca], [-ca, -sa]]) @ d
+        h_a[2, 2] = -1.0
+        h_b = np.eye(3)
+        h_b[:2, :2] = rt
+        nu = measurement.a_from_b.as_array() - z_hat
+        nu[2] = wrap(nu[2])
+        p = self._p
+        # P H^T for the state: the current pose's columns and the clone's cross-covariance
+        pht = p[:n, :3] @ h_b.T + c.T @ h_a.T  # (n, 3)
+        s_rel = h_b @ pht[:3] + h_a @ (c[:, :3] @ h_b.T + paa @ h_a.T) + measurement.covariance
+        s_rel = 0.5 * (s_rel + s_rel.T)
+        if robust and not float(nu @ np.linalg.solve(s_rel, nu)) < self._reject_rel2:
+            self._stats["relative_rejected"] += 1
+            return
+        l_inv = np.linalg.inv(np.linalg.cholesky(s_rel))
+        w = l_inv @ pht.T  # (3, n)
+        # the clone's own rows, so a second constraint on the same pair stays consistent
+        w_clone = l_inv @ (c[:, :3] @ h_b.T + paa @ h_a.T).T  # (3, 3)
+        v = l_inv @ nu
+        self._mu[:n] += w.T @ v
+        self._mu[2] = wrap(self._mu[2])
+        p[:n, :n] -= w.T @ w
+        new_xa = xa + w_clone.T @ v
+        self._clone = (clone[0], new_xa, paa - w_clone.T @ w_clone, c - w_clone.T @ w)
+        for off in range(3, n, 2):
+            if self._kinds[(off - 3) // 2] == int(LandmarkKind.LINE):
+                self._normalise_line(off)
+        self._stats["relative_applied"] += 1
 
     def update(self) -> None:
         self._flush()
@@ -343,6 +423,7 @@ class EkfSlam(Backend):
 
     def _correct(self, rows: list[tuple[int, int, int, FloatArray, FloatArray]]) -> None:
         """One batch EKF correction with the rows of the current keyframe."""
+        self._clone = None
         pose = self._mu[:3]
         nus, hs, rs, cols_of = [], [], [], []
         for family, _kind, lid, z, r_cov in rows:
@@ -412,6 +493,7 @@ class EkfSlam(Backend):
         self._mu[off + 1] = wrap(self._mu[off + 1])
 
     def _augment(self, family: int, kind: int, lid: int, z: FloatArray, r_cov: FloatArray) -> None:
+        self._clone = None
         pose = self._mu[:3].copy()
         if family == _POINT:
             lm = point_from_range_bearing(pose, z)

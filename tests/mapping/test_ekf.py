@@ -236,12 +236,15 @@ def test_sightings_of_earlier_keyframes_are_skipped_and_counted(caplog):
         ekf.add_point_sightings(0, [1, 2], _points([[2.0, 0.1], [3.0, -0.2]]))
         ekf.add_bearing_sightings(1, [5], [0.1], [0.01])
         ekf.add_bearing_sightings(1, [5], [0.1], [0.01])
-        ekf.add_relative(0, 1, RelativePoseMeasurement(0, 1, Pose2(1, 0, 0), np.eye(3)))
+        ekf.add_pose(2, RelativePoseMeasurement(1, 2, Pose2(1, 0, 0), np.eye(3) * 1e-4))
+        ekf.add_relative(0, 2, RelativePoseMeasurement(0, 2, Pose2(2, 0, 0), np.eye(3)))
+        ekf.add_relative(0, 2, RelativePoseMeasurement(0, 2, Pose2(2, 0, 0), np.eye(3)))
     ekf.update()
     est = ekf.estimate()
     assert est.stats["stale_sightings"] == 2 and len(est.landmarks) == 0
     assert sum("bearing" in r.message for r in caplog.records) == 1
     assert sum("relative" in r.message for r in caplog.records) == 1
+    assert est.stats["relative_ignored"] == 2
 
 
 @functools.lru_cache(maxsize=8)
@@ -293,3 +296,50 @@ def test_ekf_loop_with_automatic_association(seed):
     precision, recall, duplicates = association_scores(run)
     assert precision >= 0.99 and recall >= 0.95 and duplicates == 0, (precision, recall, duplicates)
     assert ate_rmse(run.poses, world.true_poses) < 0.6
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_relative_constraint_to_the_previous_keyframe_equals_the_joint_gaussian_update(seed):
+    """Scan matching between the previous and the current keyframe: the update through the
+    cloned previous pose equals a dense EKF update of the joint Gaussian over (previous
+    pose, current pose, landmarks) followed by marginalising the previous pose."""
+    ekf, _ = _random_filter(seed, n_points=5, n_lines=1)
+    rng = np.random.default_rng(50 + seed)
+    mu0, p0 = ekf.mean, ekf.covariance
+    n = mu0.size
+    u = Pose2(0.6, -0.05, 0.2)
+    q = np.diag([4e-4, 2e-4, 1e-4])
+    assert ekf.add_pose(10, RelativePoseMeasurement(9, 10, u, q)) == 4
+    f, g = compose_jacobians(mu0[:3], u.as_array())
+    # joint over [x_prev (3), x_cur (3), landmarks]
+    j = np.zeros((n + 3, n))
+    j[:3, :3] = np.eye(3)
+    j[3:6, :3] = f
+    j[6:, 3:] = np.eye(n - 3)
+    joint_mu = np.concatenate([mu0[:3], Pose2.from_array(mu0[:3]).compose(u).as_array(), mu0[3:]])
+    joint_p = j @ p0 @ j.T
+    joint_p[3:6, 3:6] += g @ q @ g.T
+    z = Pose2.from_array(u.as_array() + rng.normal(0.0, [0.02, 0.02, 0.01]))
+    r = np.diag([1e-4, 1e-4, 2e-5])
+
+    def h(x):
+        return Pose2.from_array(x[:3]).between(Pose2.from_array(x[3:6])).as_array()
+
+    hj = _numeric_jacobian(h, joint_mu)
+    nu = z.as_array() - h(joint_mu)
+    nu[2] = wrap_angle(nu[2])
+    s = hj @ joint_p @ hj.T + r
+    k = joint_p @ hj.T @ np.linalg.inv(s)
+    exp_mu = (joint_mu + k @ nu)[3:]
+    exp_p = ((np.eye(n + 3) - k @ hj) @ joint_p)[3:, 3:]
+    ekf.add_relative(3, 4, RelativePoseMeasurement(9, 10, z, r))
+    d = ekf.mean - exp_mu
+    d[2] = wrap_angle(d[2])
+    np.testing.assert_allclose(d, 0.0, atol=1e-7)
+    np.testing.assert_allclose(ekf.covariance, exp_p, atol=1e-9)
+    assert ekf.estimate().stats["relative_applied"] == 1
+    # a far-off constraint is rejected as an outlier, a loop closure is ignored
+    ekf.add_relative(3, 4, RelativePoseMeasurement(9, 10, Pose2(3.0, 2.0, 1.0), r))
+    ekf.add_relative(0, 4, RelativePoseMeasurement(0, 10, z, r))
+    st = ekf.estimate().stats
+    assert st["relative_rejected"] == 1 and st["relative_ignored"] == 1

@@ -13,6 +13,7 @@ measured in the same run on the same frames (median over repeats), single-thread
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import sys
@@ -66,12 +67,16 @@ def euroc_frames(n: int) -> list[np.ndarray]:
 def per_frame(
     fn: Callable[[list[np.ndarray]], None], frames: list[np.ndarray], repeats: int
 ) -> float:
-    """Median over repeats of the mean per-frame time (ms) of ``fn(frames)``."""
+    """Median over repeats of the mean per-frame CPU time (ms) of ``fn(frames)``.
+
+    Process CPU time (single-threaded cv2) rather than wall time: on a shared machine the
+    wall clock mostly measures the other processes.
+    """
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn(frames)
-        times.append((time.perf_counter() - t0) / len(frames) * 1e3)
+        times.append((time.process_time() - t0) / len(frames) * 1e3)
     return float(np.median(times))
 
 
@@ -127,16 +132,36 @@ def main() -> None:
             size="320x240",
             features_per_frame=round(n_feat, 1),
             repeats=args.repeats,
-            semslam_ms_per_frame_median=round(o, 3),
-            bare_cv2_ms_per_frame_median=round(r, 3),
+            semslam_cpu_ms_per_frame_median=round(o, 3),
+            bare_cv2_cpu_ms_per_frame_median=round(r, 3),
             ratio_median=round(o / r, 3),
-            semslam_ms_per_frame_min=round(o_min, 3),
-            bare_cv2_ms_per_frame_min=round(r_min, 3),
+            semslam_cpu_ms_per_frame_min=round(o_min, 3),
+            bare_cv2_cpu_ms_per_frame_min=round(r_min, 3),
             ratio_min=round(o_min / r_min, 3),
             threads=1,
         )
 
+    no_mutual = dataclasses.replace(cfg, mutual=False)
     frames = sets["synthetic_room"]
+
+    def ours_no_mutual(frames: list[np.ndarray]) -> None:
+        prev = None
+        for img in frames:
+            f = detect(img, no_mutual)
+            if prev is not None:
+                match(prev, f, no_mutual)
+            prev = f
+
+    ref_ms, our_ms = [], []
+    for _ in range(args.repeats):
+        ref_ms.append(per_frame(bare, frames, 1))
+        our_ms.append(per_frame(ours_no_mutual, frames, 1))
+    emit(
+        bench="orb_detect_match_without_mutual_check",
+        frames="synthetic_room",
+        ratio_median=round(float(np.median(our_ms)) / float(np.median(ref_ms)), 3),
+        ratio_min=round(float(np.min(our_ms)) / float(np.min(ref_ms)), 3),
+    )
     cam = forward_camera()
     colour = [np.repeat(f[:, :, None], 3, axis=2) for f in frames]
 
@@ -158,7 +183,7 @@ def main() -> None:
     emit(
         bench="estimate_relative_pose",
         size="320x240",
-        ms_per_pair=round(per_frame(relpose, frames[:-1], args.repeats), 3),
+        cpu_ms_per_pair=round(per_frame(relpose, frames[:-1], args.repeats), 3),
     )
 
     db = KeyframeDatabase()
@@ -166,13 +191,13 @@ def main() -> None:
     rng = np.random.default_rng(0)
     for i in range(500):
         db.add(i, feats[i % len(feats)] if i < len(feats) else _shuffle(feats[i % len(feats)], rng))
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for f in feats:
         db.query(f, exclude_recent=0)
     emit(
         bench="keyframe_query",
         keyframes=len(db),
-        ms_per_query=round((time.perf_counter() - t0) / len(feats) * 1e3, 3),
+        cpu_ms_per_query=round((time.process_time() - t0) / len(feats) * 1e3, 3),
     )
 
     rng = np.random.default_rng(1)

@@ -231,6 +231,29 @@ def _knn2(query: NDArray[np.uint8], train: NDArray[np.uint8]) -> tuple[IntArray,
     return np.asarray(dist, np.int64), np.asarray(idx, np.int64)
 
 
+def _mutual(
+    a: NDArray[np.uint8], b: NDArray[np.uint8], best: IntArray, qi: IntArray, tj: IntArray
+) -> tuple[IntArray, IntArray]:
+    """Keep the pairs ``(qi, tj)`` where ``qi`` is also the best match of ``tj`` in ``a``.
+
+    Exact, but cheaper than a full backward search: a feature ``i'`` of ``a`` can only be
+    closer to ``b[j]`` than ``D(i, j)`` if its own best distance is ``<= D(i, j)``, so the
+    pairs are searched in two distance bands against those candidates only.
+    """
+    d_pair = best[qi]
+    back_best = np.empty(qi.shape[0], np.int64)
+    split = int(np.quantile(d_pair, 0.9))
+    for band in (d_pair <= split, d_pair > split):
+        if not np.any(band):
+            continue
+        cand = np.flatnonzero(best <= int(d_pair[band].max()))
+        uniq, inverse = np.unique(tj[band], return_inverse=True)
+        _, back = cv2.batchDistance(b[uniq], a[cand], cv2.CV_32S, normType=cv2.NORM_HAMMING, K=1)
+        back_best[band] = cand[np.asarray(back, np.int64)[:, 0]][inverse]
+    keep = back_best == qi
+    return qi[keep], tj[keep]
+
+
 def match_descriptors(
     desc_a: NDArray[np.uint8], desc_b: NDArray[np.uint8], config: CameraConfig | None = None
 ) -> Matches:
@@ -248,12 +271,7 @@ def match_descriptors(
     qi = np.flatnonzero(keep)
     tj = idx[qi, 0]
     if cfg.mutual and qi.size:
-        # Best match in ``a`` of every matched feature of ``b`` (only those: cheaper).
-        uniq, inverse = np.unique(tj, return_inverse=True)
-        _, back = cv2.batchDistance(b[uniq], a, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=1)
-        back = np.asarray(back, np.int64)[:, 0]
-        mutual = back[inverse] == qi
-        qi, tj = qi[mutual], tj[mutual]
+        qi, tj = _mutual(a, b, best, qi, tj)
     else:
         # Without the mutual check, keep only the best query per train feature.
         order = np.lexsort((best[qi], tj))

@@ -268,7 +268,7 @@ def match_descriptors(
     keep = best <= cfg.max_hamming
     if dist.shape[1] == 2:
         keep &= best < cfg.ratio * dist[:, 1]
-    qi = np.flatnonzero(keep)
+    qi: IntArray = np.flatnonzero(keep)
     tj = idx[qi, 0]
     if cfg.mutual and qi.size:
         qi, tj = _mutual(a, b, best, qi, tj)

@@ -139,7 +139,8 @@ class ForwardRenderer:
         fp = np.sqrt(lateral * np.maximum(depth, lateral))
         keep = dist < 3 * max_dist
         self.g_pix = (rr[keep], cc[keep])
-        self.g_local = np.stack([fwd[keep], left[keep]], axis=1)
+        self.g_fwd = np.ascontiguousarray(fwd[keep], dtype=np.float32)
+        self.g_left = np.ascontiguousarray(left[keep], dtype=np.float32)
         self.g_fp = fp[keep]
         self.g_haze = np.clip(dist[keep] / 60.0, 0, 0.6)[:, None].astype(np.float32)
         self.g_plan = ground_plan(world, self.g_fp)
@@ -222,11 +223,7 @@ class ForwardRenderer:
         ] * np.float32(245.0)
         zc = self.zc
         b = self.b
-        # ground parameter per row (rows below the horizon)
-        with np.errstate(divide="ignore"):
-            s_ground_row = np.where(b > 1e-6, zc / b, np.inf)
         covered = np.zeros((H, W), dtype=bool)
-        first_s = np.full((H, W), np.inf)
         if cand_s:
             S = np.concatenate(cand_s, axis=1)
             U = np.concatenate(cand_u, axis=1)
@@ -244,45 +241,46 @@ class ForwardRenderer:
             cols = np.arange(W)[:, None]
             Sk, Uk, Ik = S[cols, order], U[cols, order], I[cols, order]
             ZLk, ZHk = ZL[cols, order], ZH[cols, order]
-            # (k, H, W): height of the ray at each layer
-            layer_id = np.full((H, W), -1, dtype=np.int64)
-            layer_u = np.zeros((H, W))
+            # per layer and column, the rows whose ray height lies within the surface:
+            # zlo <= zc - b * s <= zhi  <=>  (zc - zhi) / s <= b <= (zc - zlo) / s
+            layer = np.full((H, W), -1, dtype=np.int8)
+            rows = np.arange(H)[:, None]
             for li in range(k):
                 sl = Sk[:, li]
                 finite = np.isfinite(sl)
                 if not finite.any():
                     break
-                ids = Ik[:, li]
-                zlo, zhi = ZLk[:, li], ZHk[:, li]
-                z = zc - np.outer(b, np.where(finite, sl, 0.0))
-                hit = (~covered) & finite[None, :] & (z >= zlo[None, :]) & (z <= zhi[None, :])
-                hit &= sl[None, :] < s_ground_row[:, None]
-                layer_id[hit] = np.broadcast_to(ids, (H, W))[hit]
-                layer_u[hit] = np.broadcast_to(Uk[:, li], (H, W))[hit]
-                first_s[hit] = np.broadcast_to(sl, (H, W))[hit]
-                covered |= hit
+                safe = np.where(finite, sl, 1.0)
+                r0 = np.searchsorted(b, (zc - ZHk[:, li]) / safe, side="left")
+                r1 = np.searchsorted(b, (zc - ZLk[:, li]) / safe, side="right")
+                r1 = np.where(finite, r1, 0)
+                hit = (layer < 0) & (rows >= r0[None, :]) & (rows < r1[None, :])
+                layer[hit] = li
+            covered = layer >= 0
             rr, cc = np.nonzero(covered)
             if rr.size:
-                ids = layer_id[rr, cc]
-                sv = first_s[rr, cc]
+                lk = layer[rr, cc].astype(np.int64)
+                ids = Ik[cc, lk]
+                sv = Sk[cc, lk]
+                uu = Uk[cc, lk]
                 z = zc - b[rr] * sv
                 mat, off = self._material(ids)
                 dist = sv * np.sqrt(D2[cc])
                 fp = dist / m.fx
-                rgb = sample_material(self.bank, mat, layer_u[rr, cc] + off, z + off * 0.37, fp)
+                rgb = sample_material(self.bank, mat, uu + off, z + off * 0.37, fp)
                 shade = 1.0 / (1.0 + 0.015 * dist)
                 img[rr, cc] = rgb * (255.0 * shade)[:, None].astype(np.float32)
-        # ground: every ground pixel, then objects over it
-        gx = px + c * self.g_local[:, 0] - s * self.g_local[:, 1]
-        gy = py + s * self.g_local[:, 0] + c * self.g_local[:, 1]
-        rgb = sample_ground_plan(self.world, self.bank, self.g_plan, gx, gy)
-        rgb = (1 - self.g_haze) * rgb + self.g_haze * np.array([190, 205, 225], np.float32)
-        ground = np.empty((H, W, 3), np.float32)
-        ground[self.g_pix] = rgb
-        gm = np.zeros((H, W), dtype=bool)
-        gm[self.g_pix] = True
-        gm &= ~covered
-        img[gm] = ground[gm]
+        # ground: the ground pixels no object covers
+        # float32 is exact enough (0.06 mm at 1 km) and halves the memory traffic
+        visible = ~covered[self.g_pix]
+        plan = [(lo, lg, idx[visible[idx]]) for lo, lg, idx in self.g_plan]
+        c32, s32 = np.float32(c), np.float32(s)
+        gx = np.float32(px) + c32 * self.g_fwd - s32 * self.g_left
+        gy = np.float32(py) + s32 * self.g_fwd + c32 * self.g_left
+        rgb = sample_ground_plan(self.world, self.bank, plan, gx, gy)
+        haze = self.g_haze[visible]
+        rgb = (1 - haze) * rgb[visible] + haze * np.array([190, 205, 225], np.float32)
+        img[self.g_pix[0][visible], self.g_pix[1][visible]] = rgb
         return np.clip(optics(img, BLUR), 0, 255).astype(np.uint8)
 
     def _material(self, ids: IntArray) -> tuple[NDArray[np.int64], FloatArray]:

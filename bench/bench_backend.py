@@ -44,14 +44,16 @@ def emit(record: dict[str, Any]) -> None:
     print(json.dumps(record), flush=True)
 
 
-def step_stats(steps: np.ndarray) -> dict[str, float]:
-    ms = steps * 1e3
+def step_stats(steps: np.ndarray, cpu: np.ndarray) -> dict[str, float]:
+    ms, cms = steps * 1e3, cpu * 1e3
     return {
         "steps": int(ms.shape[0]),
         "step_median_ms": round(float(np.median(ms)), 4),
         "step_p90_ms": round(float(np.percentile(ms, 90)), 4),
         "step_max_ms": round(float(ms.max()), 3),
         "total_s": round(float(ms.sum() / 1e3), 3),
+        "cpu_step_median_ms": round(float(np.median(cms)), 4),
+        "cpu_total_s": round(float(cms.sum() / 1e3), 3),
     }
 
 
@@ -87,18 +89,21 @@ def inputs(
     return odo, sights
 
 
-def bench_isam2(p: PlanarSlamProblem) -> tuple[dict[str, Any], np.ndarray]:
+def bench_isam2(p: PlanarSlamProblem) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
     odo, sights = inputs(p)
     backend = Isam2Backend(BackendConfig())
     steps = np.empty(p.n_poses)
-    clock = time.perf_counter
+    cpu = np.empty(p.n_poses)
+    clock, cpu_clock = time.perf_counter, time.process_time
     for k in range(p.n_poses):
         t0 = clock()
+        c0 = cpu_clock()
         backend.add_pose(int(p.pose_ids[k]), None if k == 0 else odo[k - 1])
         s = sights[k]
         if s is not None:
             backend.add_point_sightings(k, s[0], s[1])
         backend.update()
+        cpu[k] = cpu_clock() - c0
         steps[k] = clock() - t0
     err_before = backend._isam.error()
     t0 = clock()
@@ -112,18 +117,18 @@ def bench_isam2(p: PlanarSlamProblem) -> tuple[dict[str, Any], np.ndarray]:
     t_belief = clock() - t0
     rec = {
         "bench": "victoria_park_isam2",
-        **step_stats(steps),
+        **step_stats(steps, cpu),
         "graph_error_before_finish": round(err_before, 4),
         "graph_error_after_finish": round(est.stats["graph_error"], 4),
         "finish_s": round(t_finish, 3),
         "estimate_s": round(t_est, 3),
         "belief_s": round(t_belief, 4),
     }
-    return rec, steps
+    return rec, steps, cpu
 
 
-def bench_plain(p: PlanarSlamProblem) -> tuple[dict[str, Any], np.ndarray]:
-    steps, err = plain_isam2_planar(
+def bench_plain(p: PlanarSlamProblem) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+    steps, cpu, err = plain_isam2_planar(
         p.odometry,
         p.odometry_covariance,
         p.sighting_pose,
@@ -132,11 +137,12 @@ def bench_plain(p: PlanarSlamProblem) -> tuple[dict[str, Any], np.ndarray]:
         p.sighting_covariance,
         np.diag([1e-6, 1e-6, 1e-8]),
     )
-    return {
+    rec = {
         "bench": "victoria_park_plain_gtsam",
-        **step_stats(steps),
+        **step_stats(steps, cpu),
         "graph_error": round(err, 4),
-    }, steps
+    }
+    return rec, steps, cpu
 
 
 def main() -> None:
@@ -152,8 +158,13 @@ def main() -> None:
     if vp.exists():
         p = load_gtsam_planar(vp)
         for rep in range(args.repeat):
-            plain, s_plain = bench_plain(p)
-            ours, s_ours = bench_isam2(p)
+            # alternate the order so that a load change does not favour one side
+            if rep % 2 == 0:
+                plain, s_plain, c_plain = bench_plain(p)
+                ours, s_ours, c_ours = bench_isam2(p)
+            else:
+                ours, s_ours, c_ours = bench_isam2(p)
+                plain, s_plain, c_plain = bench_plain(p)
             plain["repeat"] = ours["repeat"] = rep
             emit(plain)
             emit(ours)
@@ -163,6 +174,10 @@ def main() -> None:
                     "repeat": rep,
                     "total_ratio": round(float(s_ours.sum() / s_plain.sum()), 3),
                     "median_step_ratio": round(float(np.median(s_ours) / np.median(s_plain)), 3),
+                    "cpu_total_ratio": round(float(c_ours.sum() / c_plain.sum()), 3),
+                    "cpu_median_step_ratio": round(
+                        float(np.median(c_ours) / np.median(c_plain)), 3
+                    ),
                     "graph_error_semslam_before_finish": ours["graph_error_before_finish"],
                     "graph_error_plain": plain["graph_error"],
                 }

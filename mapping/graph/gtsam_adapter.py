@@ -580,12 +580,20 @@ def plain_isam2_planar(
     initial_covariance: FloatArray,
     relinearize_threshold: float = 0.1,
     relinearize_skip: int = 10,
-) -> tuple[np.ndarray, float]:
+) -> tuple[np.ndarray, np.ndarray, float]:
     """The benchmark's reference: the same factors and the same initial-guess policy as
     ``Isam2Backend`` on a planar-SLAM problem, written directly against GTSAM as its
-    examples do (no semslam records, no checks). Returns per-step seconds (``(N,)``: build
-    the keyframe's factors + ``update``) and the final graph error (before any finish)."""
+    examples do (no semslam records, no checks). Returns per-step wall and CPU seconds
+    (``(N,)`` each: build the keyframe's factors + ``update``) and the final graph error
+    (before any finish)."""
     import time
+
+    def model(cov: FloatArray) -> Any:
+        # the same model types as the back-end: diagonal covariances -> Diagonal
+        d = np.diagonal(cov)
+        if np.count_nonzero(cov - np.diag(d)) == 0:
+            return gtsam.noiseModel.Diagonal.Variances(d.copy())
+        return gtsam.noiseModel.Gaussian.Covariance(cov)
 
     params = gtsam.ISAM2Params()
     params.setRelinearizeThreshold(relinearize_threshold)
@@ -595,11 +603,13 @@ def plain_isam2_planar(
     starts = np.searchsorted(sighting_pose, np.arange(n + 1), side="left")
     seen: set[int] = set()
     steps = np.empty(n)
+    cpu = np.empty(n)
     tip = gtsam.Pose2(0.0, 0.0, 0.0)
     x = gtsam.symbol_shorthand.X
     lsym = gtsam.symbol_shorthand.L
     for k in range(n):
         t0 = time.perf_counter()
+        c0 = time.process_time()
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
         if k == 0:
@@ -616,7 +626,7 @@ def plain_isam2_planar(
                     x(k - 1),
                     x(k),
                     meas,
-                    gtsam.noiseModel.Gaussian.Covariance(odometry_covariance[k - 1]),
+                    model(odometry_covariance[k - 1]),
                 )
             )
             tip = tip.compose(meas)
@@ -631,14 +641,11 @@ def plain_isam2_planar(
                 values.insert(
                     lsym(lid), tip.transformFrom(np.array([r * math.cos(b), r * math.sin(b)]))
                 )
-            graph.add(
-                gtsam.BearingRangeFactor2D(
-                    x(k), lsym(lid), gtsam.Rot2(b), r, gtsam.noiseModel.Gaussian.Covariance(cov_br)
-                )
-            )
+            graph.add(gtsam.BearingRangeFactor2D(x(k), lsym(lid), gtsam.Rot2(b), r, model(cov_br)))
         isam.update(graph, values)
         if (k + 1) % max(1, relinearize_skip) == 0:
             tip = isam.calculateEstimatePose2(x(k))
+        cpu[k] = time.process_time() - c0
         steps[k] = time.perf_counter() - t0
     error = float(isam.getFactorsUnsafe().error(isam.calculateEstimate()))
-    return steps, error
+    return steps, cpu, error

@@ -173,7 +173,7 @@ def main() -> None:
     emit(
         bench="visual_tracker",
         size="320x240",
-        ms_per_frame=round(per_frame(track, colour, args.repeats), 3),
+        cpu_ms_per_frame=round(per_frame(track, colour, args.repeats), 3),
     )
 
     def relpose(_frames: list[np.ndarray]) -> None:
@@ -213,7 +213,7 @@ def main() -> None:
     emit(
         bench="aerial_odometry",
         size="640x480",
-        ms_per_frame=round(per_frame(fly, aerial, args.repeats), 3),
+        cpu_ms_per_frame=round(per_frame(fly, aerial, args.repeats), 3),
     )
 
 

@@ -127,3 +127,21 @@ def labelled_map(
     provenance: Mapping[str, Any],
 ) -> LabelledMap:
     return LabelledMap(layers, landmarks, trajectory, pose_graph(estimate), "map", dict(provenance))
+
+
+def bundle_regions(layers: SemanticLayers) -> list[Any]:
+    """Region polygons for ``regions.geojson``; regions (and holes) too thin to make a
+    polygon (fewer than 3 vertices: a one-cell-wide strip) are left out."""
+    if not layers.observed.any():
+        return []
+    import dataclasses
+
+    from mapping.layers.regions import regions_from_layers
+
+    out = []
+    for r in regions_from_layers(layers):
+        if r.polygon.shape[0] < 3:
+            continue
+        holes = tuple(h for h in r.holes if h.shape[0] >= 3)
+        out.append(r if len(holes) == len(r.holes) else dataclasses.replace(r, holes=holes))
+    return out

@@ -44,7 +44,7 @@ from semslam.core.odometry import integrate_encoders, integrate_velocities, odom
 from semslam.core.progress import ProgressFn, no_progress
 from semslam.core.records import LidarScan, Trajectory
 from semslam.core.run import Run
-from semslam.core.se2 import Pose2, between_poses
+from semslam.core.se2 import Pose2, between_poses, compose_poses, invert_poses
 from semslam.core.truth import GroundTruth
 from semslam.core.types import FloatArray, IntArray
 from semslam.evaluation import association_scores, nees
@@ -321,9 +321,12 @@ class Pipeline:
             if st.loops is not None:
                 with timer.stage("loop_closure"):
                     self._close_loops(st, pose_index, scan)
-            if true_pose is not None and cfg.backend.name == "ekf":
+            if true_pose is not None and true_poses is not None and cfg.backend.name == "ekf":
+                # the map frame is the first keyframe's: the truth re-expressed in it, and the
+                # error as a plain difference, in the frame of the EKF's covariance
                 b = backend.belief()
-                err = between_poses(true_pose.as_array(), b.pose)[0]
+                truth_in_map = compose_poses(invert_poses(true_poses[0]), true_pose.as_array())[0]
+                err = np.asarray(b.pose, np.float64) - truth_in_map
                 st.scores.nees.append(nees(err, b.pose_covariance))
             prev_scan = scan
             self.progress(k + 1, n)

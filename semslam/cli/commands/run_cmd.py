@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 NAME = "run"
-HELP = "build a labelled map from a run folder, a g2o pose graph or GTSAM planar-SLAM text"
+HELP = "build a labelled map from a run folder, a real log (Victoria Park, CARMEN, ROS bag, EuRoC), a g2o pose graph or GTSAM planar-SLAM text"
 DESCRIPTION = """Build a labelled map bundle from INPUT and write it to --out.
 
 INPUT is a run folder (from 'semslam simulate' or a log loader), a g2o pose graph
@@ -78,7 +78,9 @@ def run(args: argparse.Namespace) -> int:
         from semslam.facade import without_timings
 
         m = without_timings(m)
-    path = m.save(args.out)
+    from semslam.mapbuild import bundle_regions
+
+    path = m.save(args.out, bundle_regions(m.layers))
     wall = time.perf_counter() - t0
     if not args.quiet:
         prov = result.map.provenance

@@ -214,14 +214,24 @@ def _level_to_image(
     levels) is a bias that does not cancel under large rotations (e.g. an aerial loop
     flown in the opposite direction: 4 cm at 25 m altitude).
     """
-    up = octaves > 0
-    if not np.any(up):
-        return pts
-    s = scale ** octaves[up]
+    level = octaves.astype(np.int64)
+    gain_x, gain_y, inv_s = _level_gains(size, scale, int(level.max()) + 1)
+    out = np.empty_like(pts)
+    out[:, 0] = (pts[:, 0] * inv_s[level] + 0.5) * gain_x[level] - 0.5
+    out[:, 1] = (pts[:, 1] * inv_s[level] + 0.5) * gain_y[level] - 0.5
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _level_gains(
+    size: tuple[int, int], scale: float, levels: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Per pyramid level: ``W / W_level``, ``H / H_level`` and ``1 / scale**level``."""
+    s = scale ** np.arange(levels, dtype=np.float64)
     w, h = size
-    out = pts.copy()
-    out[up, 0] = (pts[up, 0] / s + 0.5) * (w / np.round(w / s)) - 0.5
-    out[up, 1] = (pts[up, 1] / s + 0.5) * (h / np.round(h / s)) - 0.5
+    out = (w / np.round(w / s), h / np.round(h / s), 1.0 / s)
+    for a in out:
+        a.setflags(write=False)  # cached: shared between calls
     return out
 
 
@@ -242,7 +252,8 @@ def _mutual(
     """
     d_pair = best[qi]
     back_best = np.empty(qi.shape[0], np.int64)
-    split = int(np.quantile(d_pair, 0.9))
+    # 90th percentile of the (small integer) distances, without np.quantile's overhead
+    split = int(np.searchsorted(np.cumsum(np.bincount(d_pair)), 0.9 * d_pair.shape[0]))
     for band in (d_pair <= split, d_pair > split):
         if not np.any(band):
             continue

@@ -113,7 +113,7 @@ class LayersConfig:
     canopy_margin: float = 3.5
     #: observed cells without image evidence take the terrain probabilities of the
     #: nearest cell with evidence within this distance (m; 0 disables)
-    terrain_fill_distance: float = 2.0
+    terrain_fill_distance: float = 4.0
     #: the terrain_evidence given to such filled cells
     terrain_fill_evidence: float = 0.1
 

@@ -116,7 +116,8 @@ def test_a_simulated_office_run_gives_layers_within_bounds(seed: int) -> None:
     layers = assemble_layers(cues, classify(cues))
     acc = navigable_accuracy(layers, truth.grid, truth.navigable)
     fnr = false_navigable_rate(layers, truth.grid, truth.navigable)
-    # measured (seeds 0-2): aerial 1.0 / 0.0; ground ~0.9 / ~0.5-1 % (colour-only
-    # terrain cues cannot see the office's obstacle and stairs areas): see docs/layers.md
+    # measured (seeds 0-2): aerial 0.979-0.986 / 0; ground 0.952-0.965 / 0.4-1.6 %
+    # (colour-only terrain cues take the office's obstacle and stairs areas for floor):
+    # below the bounds for the ground robot, see docs/layers.md
     assert acc["aerial"] >= 0.97 and fnr["aerial"] <= 0.005
-    assert acc["ground"] >= 0.8 and fnr["ground"] <= 0.02
+    assert acc["ground"] >= 0.93 and fnr["ground"] <= 0.02

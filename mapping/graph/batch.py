@@ -1,10 +1,11 @@
 """The batch GTSAM back-end (``--backend batch``): Levenberg–Marquardt over the whole
 graph at ``finish()``.
 
-``update()`` collects factors and re-solves the graph so far (warm-started) every
-``GraphConfig.batch_resolve_every`` keyframes; ``belief()`` (needed by data association)
-re-solves when landmarks were created since the last solve. In between, new poses are
-dead-reckoned from the last solution.
+``update()`` collects factors and re-solves the graph so far (warm-started) on a
+geometric schedule (``GraphConfig.batch_resolve_every``, ``batch_resolve_growth``). In
+between, ``belief()`` (needed by data association) dead-reckons new poses from the last
+solution with propagated covariances, gives new landmarks their inverse-model
+initialisation and covariance, and older ones the marginals of the last solve.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ class BatchBackend(GraphBackend):
     ) -> None:
         self._batch = BatchSolver(LmOptions(max_iterations=config.graph.lm_max_iterations))
         super().__init__(config, self._batch, initial_pose, initial_covariance)
+        self._track_pending_cov = True
         self._solved_at = -1
         self._solves = 0
 
@@ -60,13 +62,9 @@ class BatchBackend(GraphBackend):
 
     def _before_belief(self) -> None:
         # marginals of the last solve stay valid while nothing is handed to the solver, so
-        # new keyframes wait (dead-reckoned) until a re-solve; new landmarks force one
-        every = self.config.graph.batch_resolve_every
-        if (
-            self._solved_at < 0
-            or self._pending_landmarks()
-            or (every > 0 and self.n_poses - self._solved_at >= every)
-        ):
+        # new keyframes and landmarks wait (dead-reckoned, inverse-model covariances) for
+        # the next scheduled re-solve in update()
+        if self._solved_at < 0:
             self._solve()
 
     def _stats(self, sol: GraphSolution) -> dict[str, float]:

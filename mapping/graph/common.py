@@ -24,7 +24,11 @@ from mapping.graph.gtsam_adapter import (
     fast_wrap,
     normalise_line,
 )
-from mapping.models import line_in_world, point_from_range_bearing
+from mapping.models import (
+    line_in_world,
+    point_from_range_bearing,
+    point_from_range_bearing_jacobians,
+)
 from semslam.core.observations import (
     LandmarkKind,
     LineObservations,
@@ -93,6 +97,10 @@ class GraphBackend(Backend):
         # lazily refreshed landmark marginals: id -> (keyframe count when computed, cov)
         self._lm_cov: dict[int, tuple[int, FloatArray]] = {}
         self._lm_seen: dict[int, int] = {}
+        #: covariances of landmarks not yet handed to the solver (inverse-model propagation);
+        #: only kept by back-ends whose ``belief()`` can see unsolved landmarks (batch)
+        self._track_pending_cov = False
+        self._pending_cov: dict[int, FloatArray] = {}
         k = config.robust_kernel
         self._kernel: Kernel = (k, float(config.robust_threshold))
         self._sight_kernel: Kernel = (
@@ -118,9 +126,18 @@ class GraphBackend(Backend):
             return self._pending.landmark(lid)
         return self._solver.landmark(lid)
 
-    def _new_landmark(self, lid: int, kind: int, state: FloatArray) -> None:
+    def _new_landmark(
+        self, lid: int, kind: int, state: FloatArray, cov: FloatArray | None = None
+    ) -> None:
         self._kind[lid] = kind
         self._pending.insert_landmark(lid, state)
+        if cov is not None:
+            self._pending_cov[lid] = cov
+
+    def _pose_cov_at(self, pose: int) -> FloatArray:
+        if pose >= self._n_solved:
+            return self._latest_pose_covariance()
+        return self._solver.pose_covariance(pose)
 
     def _check_kind(self, lid: int, kind: int, what: str) -> bool:
         """True when ``lid`` exists already (with a compatible kind)."""
@@ -178,10 +195,17 @@ class GraphBackend(Backend):
             observations.covariance,
             observations.kind,
         )
+        pose_cov: FloatArray | None = None
         for k in range(n):
             lid = int(ids[k])
             if not self._check_kind(lid, int(kind[k]), "point sighting"):
-                self._new_landmark(lid, int(kind[k]), point_from_range_bearing(p, (rng[k], brg[k])))
+                z = (float(rng[k]), float(brg[k]))
+                lm_cov = None
+                if self._track_pending_cov:
+                    pose_cov = self._pose_cov_at(pose) if pose_cov is None else pose_cov
+                    g_pose, g_z = point_from_range_bearing_jacobians(p, z)
+                    lm_cov = g_pose @ pose_cov @ g_pose.T + g_z @ cov[k] @ g_z.T
+                self._new_landmark(lid, int(kind[k]), point_from_range_bearing(p, z), lm_cov)
             self._pending.range_bearing(
                 pose, lid, float(rng[k]), float(brg[k]), cov[k], self._sight_kernel
             )
@@ -196,11 +220,18 @@ class GraphBackend(Backend):
             return
         self._check_pose(pose, "line sightings")
         p = self._pose_guess(pose)
+        pose_cov: FloatArray | None = None
         for k in range(n):
             lid = int(ids[k])
             z = (float(observations.rho[k]), float(observations.alpha[k]))
             if not self._check_kind(lid, _LINE, "line sighting"):
-                self._new_landmark(lid, _LINE, line_in_world(p, z))
+                state = line_in_world(p, z)
+                lm_cov = None
+                if self._track_pending_cov:
+                    pose_cov = self._pose_cov_at(pose) if pose_cov is None else pose_cov
+                    g_pose, g_z = _line_in_world_jacobians(p, state, z)
+                    lm_cov = g_pose @ pose_cov @ g_pose.T + g_z @ observations.covariance[k] @ g_z.T
+                self._new_landmark(lid, _LINE, state, lm_cov)
             self._pending.line(
                 pose, lid, z[0], z[1], observations.covariance[k], self._sight_kernel
             )
@@ -227,7 +258,14 @@ class GraphBackend(Backend):
             rays.append((pose, float(b[k]), float(s[k])))
             point = self._triangulate(rays)
             if point is not None:
-                self._new_landmark(lid, _VISUAL, point)
+                lm_cov = None
+                if self._track_pending_cov:
+                    # rough: the depth uncertainty of a two-ray intersection
+                    last = self._pose_guess(rays[-1][0])
+                    depth = float(np.hypot(*(point - last[:2])))
+                    sigma = depth * max(s[k], 1e-6) / self.config.graph.visual_min_parallax
+                    lm_cov = np.eye(2) * sigma**2
+                self._new_landmark(lid, _VISUAL, point, lm_cov)
                 for q, bq, sq in rays:
                     self._pending.bearing(q, lid, bq, sq, self._sight_kernel)
                 del self._rays[lid]
@@ -281,11 +319,11 @@ class GraphBackend(Backend):
         self._solver.add(self._pending)
         self._pending = FactorBatch()
         self._n_solved = self.n_poses
-
-    def _pending_landmarks(self) -> bool:
-        return any(self._pending.has_landmark(lid) for lid in self._kind)
+        self._pending_cov.clear()
 
     def _landmark_ids(self) -> list[int]:
+        if self._track_pending_cov:
+            return list(self._kind)
         return [lid for lid in self._kind if not self._pending.has_landmark(lid)]
 
     def _landmark_state(self, lid: int, state: FloatArray) -> FloatArray:
@@ -308,6 +346,10 @@ class GraphBackend(Backend):
         for k, lid in enumerate(ids):
             states[k] = self._landmark_state(lid, self._landmark_guess(lid))
             kinds[k] = self._kind[lid]
+            pending = self._pending_cov.get(lid)
+            if pending is not None:
+                covs[k] = pending
+                continue
             cached = self._lm_cov.get(lid)
             # a marginal only shrinks as information arrives: a cached one is conservative
             if cached is None or (
@@ -368,6 +410,22 @@ class GraphBackend(Backend):
             "factors": float(self._solver.size()),
             "buffered_bearing_landmarks": float(len(self._rays)),
         }
+
+
+def _line_in_world_jacobians(
+    pose: FloatArray, line_w: FloatArray, z: tuple[float, float]
+) -> tuple[FloatArray, FloatArray]:
+    """Jacobians of :func:`mapping.models.line_in_world` w.r.t. the pose and ``z``."""
+    x, y, th = pose
+    a_w = z[1] + th
+    c, s = math.cos(a_w), math.sin(a_w)
+    d = -x * s + y * c
+    g_pose = np.array([[c, s, d], [0.0, 0.0, 1.0]])
+    g_z = np.array([[1.0, d], [0.0, 1.0]])
+    if z[0] + x * c + y * s < 0:  # the world normal was flipped
+        g_pose[0] *= -1.0
+        g_z[0] *= -1.0
+    return g_pose, g_z
 
 
 def _compose(a: FloatArray, b: FloatArray) -> FloatArray:

@@ -185,3 +185,28 @@ def test_isam2_belief_refreshes_landmark_marginals_lazily() -> None:
     b.finish()
     exact = b.estimate().landmarks.covariance[0]
     assert np.trace(exact) <= np.trace(cov) + 1e-12
+
+
+def test_batch_belief_between_solves_shows_new_landmarks_with_propagated_covariances() -> None:
+    cfg = BackendConfig(graph=GraphConfig(batch_resolve_every=1000))
+    b = BatchBackend(cfg)
+    b.add_pose(0, None)
+    b.update()
+    b.belief()  # the first belief solves
+    for k in range(1, 6):
+        b.add_pose(k, odo(0.5, 0.0, 0.1))
+        b.update()
+    b.add_point_sightings(5, [11], points([4.0], [0.2]))
+    lines = LineObservations(
+        np.array([3.0]), np.array([0.5]), np.zeros((1, 2, 2)), np.array([np.diag([1e-3, 1e-4])])
+    )
+    b.add_line_sightings(5, [12], lines)
+    belief = b.belief()
+    assert sorted(belief.landmarks.ids.tolist()) == [11, 12]
+    assert b.estimate().stats["lm_solves"] == 1  # still only the first solve
+    before = dict(zip(belief.landmarks.ids.tolist(), belief.landmarks.covariance, strict=True))
+    b.finish()
+    after = b.belief().landmarks
+    for lid, cov in zip(after.ids.tolist(), after.covariance, strict=True):
+        # first-order propagation through the dead-reckoned pose matches the solved marginal
+        np.testing.assert_allclose(before[lid], cov, rtol=0.05, atol=1e-6)

@@ -153,3 +153,19 @@ def test_ground_points_and_rigid_fit_are_consistent() -> None:
     assert abs(pose.x - 1.0) < 0.01 and abs(pose.y + 2.0) < 0.01 and abs(pose.theta - 0.3) < 1e-3
     assert 0.005 < rms < 0.02
     assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def test_orthomosaic_skips_unusable_frames(
+    flight: Flight, caplog: pytest.LogCaptureFixture
+) -> None:
+    mosaic = Orthomosaic(GridSpec(0.1, 0.0, 0.0, 1000, 1000))
+    pose = flight.poses[0]
+    with caplog.at_level(logging.WARNING, logger="perception.camera.aerial_vo"):
+        assert mosaic.add(CameraFrame(0, flight.images[0][:100]), CAM, pose, ALTITUDE) == 0
+        assert mosaic.add(CameraFrame(1, flight.images[0]), CAM, pose, math.nan) == 0
+        assert mosaic.add(CameraFrame(2, flight.images[0]), CAM, pose, -5.0) == 0
+    assert len(caplog.records) == 3
+    assert not mosaic.coverage.any()
+    # a frame entirely outside the grid touches nothing and does not fail
+    far = Pose2(500.0, 500.0, 0.0)
+    assert mosaic.add(CameraFrame(3, flight.images[0]), CAM, far, ALTITUDE) == 0

@@ -102,3 +102,17 @@ def test_bad_frames_are_skipped_with_a_warning(
         obs = tracker.process(CameraFrame(500_000_000, images[2]))
     assert "missing frames" in caplog.records[-1].getMessage()
     assert len(np.intersect1d(obs.track_id, ids_before)) > 50
+
+
+def test_tracking_is_deterministic(drive: tuple[list[Pose2], list[np.ndarray]]) -> None:
+    _, images = drive
+    runs = []
+    for _ in range(2):
+        tracker = VisualTracker(forward_camera())
+        runs.append(
+            [tracker.process(CameraFrame(i * 100_000_000, img)) for i, img in enumerate(images[:5])]
+        )
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_array_equal(a.track_id, b.track_id)
+        np.testing.assert_array_equal(a.bearing, b.bearing)
+        np.testing.assert_array_equal(a.descriptor, b.descriptor)

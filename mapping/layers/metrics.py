@@ -9,6 +9,7 @@ as wrong.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -78,10 +79,18 @@ def false_navigable_rate(
     return out
 
 
-def terrain_miou(layers: SemanticLayers, truth_grid: GridSpec, truth_terrain: ArrayLike) -> float:
+def terrain_miou(
+    layers: SemanticLayers,
+    truth_grid: GridSpec,
+    truth_terrain: ArrayLike,
+    over: Literal["union", "truth"] = "union",
+) -> float:
     """Mean intersection-over-union of terrain classes over evaluated cells whose truth
     class is known (code != 0), averaged over the classes present in truth or prediction
-    there (excluding ``unknown``). NaN when no cell is evaluated."""
+    there (``over="union"``, the strict default: a class predicted but absent from the
+    truth adds an IoU of 0) or over the classes present in the truth only
+    (``over="truth"``; wrongly predicted cells still lower their true class's IoU).
+    ``unknown`` is never averaged. NaN when no cell is evaluated."""
     t, inside = resample_to(layers.grid, truth_grid, truth_terrain)
     ev = _evaluated(layers, inside) & (t != 0)
     if not ev.any():
@@ -92,7 +101,7 @@ def terrain_miou(layers: SemanticLayers, truth_grid: GridSpec, truth_terrain: Ar
     conf = np.bincount(tt * k + pp, minlength=k * k).reshape(k, k)
     inter = np.diag(conf).astype(np.float64)
     union = conf.sum(0) + conf.sum(1) - np.diag(conf)
-    present = union > 0
+    present = union > 0 if over == "union" else conf.sum(1) > 0
     # cells predicted "unknown" lower their true class's IoU; class 0 itself is not averaged
     present[0] = False
     iou = inter[present] / union[present]

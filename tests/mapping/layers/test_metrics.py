@@ -70,3 +70,16 @@ def test_flipped_cells_lower_accuracy_by_their_fraction(seed: int) -> None:
     n = layers.observed.sum()
     assert navigable_accuracy(bad, w.grid, w.truth_nav)["ground"] == pytest.approx(1 - 500 / n)
     assert false_navigable_rate(bad, w.grid, w.truth_nav)["ground"] == pytest.approx(500 / n)
+
+
+def test_miou_over_truth_classes_ignores_spurious_classes_but_not_their_cells() -> None:
+    grid = GridSpec(0.1, 0.0, 0.0, 10, 10)
+    truth = np.full(grid.shape, 4, np.uint8)  # grass
+    pred = truth.copy()
+    pred[0, :5] = 7  # 5 cells of water where there is none
+    z = np.zeros(grid.shape, np.float32)
+    layers = SemanticLayers(
+        grid, z, np.ones(grid.shape, bool), pred, z, {}, {}, np.zeros(grid.shape, np.int16), ("r",)
+    )
+    assert terrain_miou(layers, grid, truth) == pytest.approx((95 / 100 + 0.0) / 2)
+    assert terrain_miou(layers, grid, truth, over="truth") == pytest.approx(95 / 100)

@@ -40,7 +40,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=600.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-save", action="store_true", help="skip the Run.save measurement")
+    ap.add_argument(
+        "--orb",
+        action="store_true",
+        help="instead: ORB feature statistics of the forward camera on every named world",
+    )
     args = ap.parse_args(argv)
+    if args.orb:
+        return orb_stats()
     t0 = time.perf_counter()
     world = load_world(args.world)
     t_world = time.perf_counter() - t0
@@ -97,6 +104,76 @@ def main(argv: list[str] | None = None) -> int:
         target_s=60.0,
         target_mb=2048.0,
     )
+    return 0
+
+
+def orb_stats(duration_s: float = 30.0, seeds: tuple[int, ...] = (0, 1)) -> int:
+    """Median ORB keypoints, next-frame match fraction (0.75 ratio test) and the share of
+    matches consistent with the true motion (Sampson error < 2 px), per world and seed."""
+    import cv2
+    import numpy as np
+
+    from datasets_synthetic import world_names
+
+    orb = cv2.ORB_create(500)
+    bf = cv2.BFMatcher(cv2.NORM_HAMMING)
+
+    def world_from_cam(p: np.ndarray, T: np.ndarray) -> np.ndarray:
+        c, s = np.cos(p[2]), np.sin(p[2])
+        W = np.eye(4)
+        W[:2, :2] = [[c, -s], [s, c]]
+        W[:2, 3] = p[:2]
+        return W @ T
+
+    for name in world_names():
+        for seed in seeds:
+            run = simulate(name, "ground", duration_s, seed, SimulationConfig())
+            cam = run.cameras["front"]
+            traj = run.truth.trajectory  # type: ignore[union-attr]
+            K = cam.model.K
+            Ki = np.linalg.inv(K)
+            kps, fracs, agree, moved = [], [], [], []
+            for i in range(5, len(cam) - 1, 10):
+                g1 = cv2.cvtColor(np.ascontiguousarray(cam.frame(i).image), cv2.COLOR_RGB2GRAY)
+                g2 = cv2.cvtColor(np.ascontiguousarray(cam.frame(i + 1).image), cv2.COLOR_RGB2GRAY)
+                k1, d1 = orb.detectAndCompute(g1, None)
+                k2, d2 = orb.detectAndCompute(g2, None)
+                pi, pj = traj.interpolate(cam.stamps[[i, i + 1]])
+                moved.append(float(np.hypot(*(pi[:2] - pj[:2]))))
+                kps.append(len(k1))
+                if d1 is None or d2 is None:
+                    fracs.append(0.0)
+                    continue
+                ms = [
+                    m[0]
+                    for m in bf.knnMatch(d1, d2, k=2)
+                    if len(m) == 2 and m[0].distance < 0.75 * m[1].distance
+                ]
+                fracs.append(len(ms) / max(len(k1), 1))
+                if len(ms) < 8:
+                    continue
+                T = cam.model.robot_from_camera
+                T21 = np.linalg.inv(world_from_cam(pj, T)) @ world_from_cam(pi, T)
+                R, t = T21[:3, :3], T21[:3, 3]
+                tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+                F = Ki.T @ tx @ R @ Ki
+                x1 = np.c_[np.array([k1[m.queryIdx].pt for m in ms]), np.ones(len(ms))]
+                x2 = np.c_[np.array([k2[m.trainIdx].pt for m in ms]), np.ones(len(ms))]
+                Fx1, Ftx2 = x1 @ F.T, x2 @ F
+                num = np.sum(x2 * Fx1, 1) ** 2
+                den = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
+                agree.append(float(np.mean(np.sqrt(num / den) < 2.0)))
+            emit(
+                bench="orb",
+                world=name,
+                seed=seed,
+                pairs=len(kps),
+                keypoints_median=float(np.median(kps)),
+                keypoints_min=int(np.min(kps)),
+                match_fraction_median=round(float(np.median(fracs)), 3),
+                epipolar_ok_median=round(float(np.median(agree)), 3),
+                moved_max_m=round(max(moved), 3),
+            )
     return 0
 
 

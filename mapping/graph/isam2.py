@@ -2,7 +2,7 @@
 
 Each ``update()`` hands iSAM2 only the factors and values added since the previous
 call. iSAM2 only relinearises variables whose change exceeds its threshold, so its running
-estimate sits slightly above the optimum (Victoria Park: 3.9 % in graph error); ``finish()``
+estimate sits slightly above the optimum (Victoria Park: 3.7 % in graph error); ``finish()``
 therefore relinearises everything once: a Levenberg–Marquardt pass over iSAM2's factors
 from iSAM2's estimate (two iterations there), after which iSAM2 is re-seeded at the result
 (``GraphConfig.finish_lm``; without it, a few forced-relinearisation iSAM2 updates).

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -9,9 +11,11 @@ from datasets_synthetic import SimulationConfig, simulate
 from datasets_synthetic.aerial import DownRenderer, down_camera_model
 from datasets_synthetic.builder import WorldBuilder
 from datasets_synthetic.world import World
+from semslam.core.records import CameraModel
 from semslam.core.se2 import between_poses
 
 
+@functools.lru_cache(maxsize=1)
 def _chequer() -> World:
     b = WorldBuilder("chequer", -30, -30, 30, 30, base="sand", texture_seed=3)
     for i in range(-30, 30):
@@ -20,6 +24,12 @@ def _chequer() -> World:
                 b.box(i, j, i + 1, j + 1, "water")
     b.cylinder(29.0, 29.0, 0.1, 0.5, "post")
     return b.build()
+
+
+@functools.lru_cache(maxsize=1)
+def _renderer() -> tuple[CameraModel, DownRenderer]:
+    model = down_camera_model(SimulationConfig())
+    return model, DownRenderer(_chequer(), model)
 
 
 def _ground_point(model, pose: np.ndarray, alt: float, u: np.ndarray, v: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
@@ -34,9 +44,7 @@ def _ground_point(model, pose: np.ndarray, alt: float, u: np.ndarray, v: np.ndar
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_aerial_pixels_project_to_the_right_world_points(seed: int) -> None:
-    world = _chequer()
-    model = down_camera_model(SimulationConfig())
-    renderer = DownRenderer(world, model)
+    model, renderer = _renderer()
     rng = np.random.default_rng(seed)
     for _ in range(3):
         pose = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-np.pi, np.pi)])

@@ -192,11 +192,13 @@ def _xy_error(measured: FloatArray) -> Any:
 class FactorBatch:
     """New factors and new initial values, built from numpy, handed to a solver at once."""
 
-    __slots__ = ("graph", "values")
+    __slots__ = ("graph", "landmark_ids", "values")
 
     def __init__(self) -> None:
         self.graph = gtsam.NonlinearFactorGraph()
         self.values = gtsam.Values()
+        #: landmarks given initial values in this batch
+        self.landmark_ids: set[int] = set()
 
     def __len__(self) -> int:
         return int(self.graph.size())
@@ -204,6 +206,7 @@ class FactorBatch:
     def clear(self) -> None:
         self.graph = gtsam.NonlinearFactorGraph()
         self.values = gtsam.Values()
+        self.landmark_ids = set()
 
     # --- values --------------------------------------------------------------------
     def insert_pose(self, index: int, pose: ArrayLike) -> None:
@@ -211,6 +214,7 @@ class FactorBatch:
 
     def insert_landmark(self, landmark_id: int, state: ArrayLike) -> None:
         self.values.insert(landmark_key(landmark_id), np.asarray(state, dtype=np.float64).copy())
+        self.landmark_ids.add(int(landmark_id))
 
     def has_pose(self, index: int) -> bool:
         return bool(self.values.exists(pose_key(index)))
@@ -220,7 +224,7 @@ class FactorBatch:
         return np.array([p.x(), p.y(), p.theta()])
 
     def has_landmark(self, landmark_id: int) -> bool:
-        return bool(self.values.exists(landmark_key(landmark_id)))
+        return landmark_id in self.landmark_ids
 
     def landmark(self, landmark_id: int) -> FloatArray:
         return np.array(self.values.atPoint2(landmark_key(landmark_id)), dtype=np.float64)

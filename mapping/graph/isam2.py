@@ -32,6 +32,9 @@ class Isam2Backend(GraphBackend):
         g = config.graph
         self._isam = Isam2Solver(g.relinearize_threshold, g.relinearize_skip)
         super().__init__(config, self._isam, initial_pose, initial_covariance)
+        # belief() between add_pose and update() must not cost an extra iSAM2 update:
+        # unsolved poses are dead-reckoned, unsolved landmarks carry propagated covariances
+        self._track_pending_cov = True
         self._finish_iterations = 0
 
     def update(self) -> None:
@@ -51,9 +54,6 @@ class Isam2Backend(GraphBackend):
         else:
             self._finish_iterations = self._isam.relinearise(g.finish_iterations)
         self._tip = self._isam.pose(self.n_poses - 1)
-
-    def _before_belief(self) -> None:
-        self._flush()
 
     def _stats(self, sol: GraphSolution) -> dict[str, float]:
         stats = super()._stats(sol)

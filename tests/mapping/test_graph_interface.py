@@ -210,3 +210,30 @@ def test_batch_belief_between_solves_shows_new_landmarks_with_propagated_covaria
     for lid, cov in zip(after.ids.tolist(), after.covariance, strict=True):
         # first-order propagation through the dead-reckoned pose matches the solved marginal
         np.testing.assert_allclose(before[lid], cov, rtol=0.05, atol=1e-6)
+
+
+@pytest.mark.parametrize("cls", BACKENDS)
+def test_belief_before_update_matches_belief_after_it(cls: type) -> None:
+    b = cls(BackendConfig())
+    b.add_pose(0, None)
+    b.add_point_sightings(0, [1], points([3.0], [0.4]))
+    b.update()
+    b.belief()
+    for k in range(1, 4):
+        b.add_pose(k, odo(0.4, 0.05, 0.05))
+        b.update()
+    b.add_pose(4, odo(0.4, 0.05, 0.05))
+    b.add_point_sightings(4, [2], points([2.0], [-0.3]))
+    before = b.belief()
+    assert sorted(before.landmarks.ids.tolist()) == [1, 2]
+    b.update()
+    if isinstance(b, BatchBackend):
+        b.finish()
+    after = b.belief()
+    np.testing.assert_allclose(before.pose, after.pose, atol=1e-6)
+    np.testing.assert_allclose(before.pose_covariance, after.pose_covariance, rtol=0.05, atol=1e-8)
+    k_b = before.landmarks.ids.tolist().index(2)
+    k_a = after.landmarks.ids.tolist().index(2)
+    np.testing.assert_allclose(
+        before.landmarks.covariance[k_b], after.landmarks.covariance[k_a], rtol=0.05, atol=1e-8
+    )

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mapping.association import Associator
-from mapping.backend import Backend, Estimate
+from mapping.backend import Backend, Belief, Estimate
 from mapping.config import NoiseConfig
 from mapping.registry import make_backend
 from perception import extract_landmarks, match_scans
@@ -49,7 +49,7 @@ from semslam.core.truth import GroundTruth
 from semslam.core.types import FloatArray, IntArray
 from semslam.evaluation import association_scores, nees
 from semslam.loops import LoopCloser
-from semslam.truth_ids import line_truth_ids, point_truth_ids
+from semslam.truth_ids import collinear_wall_ids, line_truth_ids, point_truth_ids
 
 if TYPE_CHECKING:
     from semslam.camera_stage import CameraFusion
@@ -248,6 +248,8 @@ class _State:
     camera: CameraFusion | None = None
     loops: LoopCloser | None = None
     scan_matches: int = 0
+    last_belief: Belief | None = None
+    wall_ids: IntArray | None = None
 
 
 class Pipeline:
@@ -373,7 +375,9 @@ class Pipeline:
         p_truth = l_truth = None
         if st.truth is not None and true_pose is not None:
             p_truth = point_truth_ids(true_pose, obs.points, st.truth.landmarks)
-            l_truth = line_truth_ids(true_pose, obs.lines, st.truth.landmarks)
+            if st.wall_ids is None:
+                st.wall_ids = collinear_wall_ids(st.truth.landmarks)
+            l_truth = line_truth_ids(true_pose, obs.lines, st.truth.landmarks, st.wall_ids)
             st.scores.point_truth.append(p_truth)
             st.scores.line_truth.append(l_truth)
         if st.known:
@@ -386,7 +390,8 @@ class Pipeline:
             backend.add_point_sightings(pose_index, np.full(len(obs.points), -1), obs.points)
             backend.add_line_sightings(pose_index, np.full(len(obs.lines), -1), obs.lines)
         else:
-            sightings = st.associator.associate(backend.belief(), pose_index, obs)
+            st.last_belief = backend.belief()
+            sightings = st.associator.associate(st.last_belief, pose_index, obs)
             for pose, ids, rows in sightings.point_groups():
                 backend.add_point_sightings(pose, ids, rows)
                 st.radii.add(ids, rows)
@@ -414,7 +419,11 @@ class Pipeline:
     def _close_loops(self, st: _State, pose_index: int, scan: LidarScan) -> None:
         loops = st.loops
         assert loops is not None
-        loops.add_keyframe(st.backend.belief().pose, scan)
+        # the keyframe's pose before this scan's landmarks were folded in is close enough
+        # to look for loop candidates, and saves a second belief() per keyframe
+        belief = st.last_belief if st.last_belief is not None else st.backend.belief()
+        st.last_belief = None
+        loops.add_keyframe(belief.pose, scan)
         candidates: list[int] = []
         if st.camera is not None:
             candidates = st.camera.loop_candidates(pose_index)

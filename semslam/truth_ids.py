@@ -39,14 +39,49 @@ def point_truth_ids(true_pose: Pose2, points: PointObservations, truth: Landmark
     return out
 
 
-def line_truth_ids(true_pose: Pose2, lines: LineObservations, truth: LandmarkTable) -> IntArray:
+def collinear_wall_ids(
+    truth: LandmarkTable, rho_tol: float = 0.05, alpha_tol: float = np.deg2rad(1.0)
+) -> IntArray:
+    """Per landmark, the smallest id of the walls on the same infinite line (a wall broken
+    by doors is one Hesse-line landmark to the back-ends); other kinds keep their id."""
+    out = truth.ids.copy()
+    walls = np.flatnonzero(truth.kind == int(LandmarkKind.LINE))
+    if walls.size == 0:
+        return out
+    d = truth.xy2[walls] - truth.xy[walls]
+    alpha = np.arctan2(d[:, 0], -d[:, 1])  # the normal's direction
+    rho = truth.xy[walls, 0] * np.cos(alpha) + truth.xy[walls, 1] * np.sin(alpha)
+    flip = rho < 0
+    rho[flip] *= -1
+    alpha[flip] += np.pi
+    alpha = wrap_angle(alpha)
+    for a in range(walls.size):
+        for b in range(a):
+            if (
+                abs(rho[a] - rho[b]) <= rho_tol
+                and abs(float(wrap_angle(alpha[a] - alpha[b]))) <= alpha_tol
+            ):
+                out[walls[a]] = min(out[walls[a]], out[walls[b]])
+    return out
+
+
+def line_truth_ids(
+    true_pose: Pose2,
+    lines: LineObservations,
+    truth: LandmarkTable,
+    canonical: IntArray | None = None,
+) -> IntArray:
     """True wall id per line observation: the wall on whose line the observed segment lies
-    and whose extent it overlaps (-1: none)."""
+    and whose extent it overlaps (-1: none). Collinear walls share one id (the smallest),
+    as they are one line landmark; pass ``canonical`` (:func:`collinear_wall_ids`) to
+    avoid recomputing it per scan."""
     out = np.full(len(lines), -1, np.int64)
     walls = np.flatnonzero(truth.kind == int(LandmarkKind.LINE))
     if len(lines) == 0 or walls.size == 0:
         return out
     a, b = truth.xy[walls], truth.xy2[walls]
+    if canonical is None:
+        canonical = collinear_wall_ids(truth)
     for i in range(len(lines)):
         ends = true_pose.transform_points(lines.endpoints[i])
         mid = ends.mean(axis=0)
@@ -68,5 +103,5 @@ def line_truth_ids(true_pose: Pose2, lines: LineObservations, truth: LandmarkTab
         )
         if ok.any():
             j = np.flatnonzero(ok)[np.argmin(perp[ok])]
-            out[i] = truth.ids[walls[j]]
+            out[i] = canonical[walls[j]]
     return out

@@ -8,6 +8,8 @@
 - ``victoria_park_plain_gtsam``: the same factors and initial-guess policy written directly
   against GTSAM (``mapping.graph.gtsam_adapter.plain_isam2_planar``), in the same process;
 - ``victoria_park_ratio``: semslam / plain (total and median per step);
+- ``victoria_park_belief_<backend>``: ``belief()`` before every keyframe with sightings
+  (as data association calls it), CPU time per call;
 - ``victoria_park_batch``: ``BatchBackend`` total time and final graph error;
 - ``g2o_<name>``: ``solve_pose_graph`` (chordal + LM, isotropic and g2o noise) with the
   SE-Sync objective against the published optimum.
@@ -29,6 +31,7 @@ import numpy as np
 from mapping.config import BackendConfig
 from mapping.graph import solve_pose_graph
 from mapping.graph.batch import BatchBackend
+from mapping.graph.common import GraphBackend
 from mapping.graph.gtsam_adapter import plain_isam2_planar
 from mapping.graph.isam2 import Isam2Backend
 from mapping.graph.planar import run_planar
@@ -127,6 +130,34 @@ def bench_isam2(p: PlanarSlamProblem) -> tuple[dict[str, Any], np.ndarray, np.nd
     return rec, steps, cpu
 
 
+def bench_belief(p: PlanarSlamProblem, cls: type[GraphBackend]) -> dict[str, Any]:
+    """As data association drives it: ``belief()`` before each keyframe's sightings."""
+    odo, sights = inputs(p)
+    backend = cls(BackendConfig())
+    calls: list[float] = []
+    c_all = time.process_time()
+    for k in range(p.n_poses):
+        backend.add_pose(int(p.pose_ids[k]), None if k == 0 else odo[k - 1])
+        s = sights[k]
+        if s is not None:
+            c0 = time.process_time()
+            backend.belief()
+            calls.append(time.process_time() - c0)
+            backend.add_point_sightings(k, s[0], s[1])
+        backend.update()
+    backend.finish()
+    ms = np.array(calls) * 1e3
+    return {
+        "bench": f"victoria_park_belief_{backend.name}",
+        "belief_calls": int(ms.shape[0]),
+        "cpu_belief_median_ms": round(float(np.median(ms)), 4),
+        "cpu_belief_p90_ms": round(float(np.percentile(ms, 90)), 4),
+        "cpu_belief_total_s": round(float(ms.sum() / 1e3), 3),
+        "cpu_run_total_s": round(time.process_time() - c_all, 3),
+        "graph_error": round(backend.estimate().stats["graph_error"], 4),
+    }
+
+
 def bench_plain(p: PlanarSlamProblem) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
     steps, cpu, err = plain_isam2_planar(
         p.odometry,
@@ -182,7 +213,9 @@ def main() -> None:
                     "graph_error_plain": plain["graph_error"],
                 }
             )
+        emit(bench_belief(p, Isam2Backend))
         if not args.skip_batch:
+            emit(bench_belief(p, BatchBackend))
             t0 = time.perf_counter()
             est = run_planar(p, BatchBackend(BackendConfig()))
             emit(

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from mapping.backend import Backend
-from mapping.layers.evidence import build_cues
+from mapping.layers.evidence import build_cues, fuse_image_cues, obstacle_distance
 from mapping.layers.occupancy import OccupancyGrid
 from mapping.registry import make_backend
 from perception.camera.aerial_vo import AerialOdometry
@@ -68,6 +68,7 @@ class _Track:
     radii_px: list[float] = field(default_factory=list)
     last_seen: int = 0
     guess: FloatArray = field(default_factory=lambda: np.zeros(2))
+    height: float = NOMINAL_CANOPY_HEIGHT_M
 
 
 @dataclass
@@ -80,36 +81,64 @@ class CanopyTracker:
     finished: list[tuple[_Track, FloatArray]] = field(default_factory=list)
 
     def add(
-        self, k: int, pose: FloatArray, altitude: float, rays: FloatArray, radii_px: FloatArray
+        self,
+        k: int,
+        pose: FloatArray,
+        altitude: float,
+        rays: FloatArray,
+        radii_px: FloatArray,
+        poses: list[FloatArray],
     ) -> None:
-        depth = max(altitude - NOMINAL_CANOPY_HEIGHT_M, 1.0)
-        world = _world_points(pose, rays * depth)
+        """Join each detection to the live track it continues, or start a track.
+
+        A detection's ground position depends on the canopy's height; each track carries
+        its own height estimate (triangulated once it has two views far enough apart), so
+        the detection is placed with that height before it is compared with the track.
+        """
         active = [t for t in self.tracks.values() if k - t.last_seen <= TRACK_TIMEOUT]
-        guesses = np.array([t.guess for t in active]).reshape(-1, 2)
-        taken: set[int] = set()
-        for i in range(rays.shape[0]):
-            best = None
-            if guesses.shape[0]:
-                d = np.hypot(*(guesses - world[i]).T)
-                for j in np.argsort(d):
-                    if d[j] > TRACK_GATE_M:
-                        break
-                    if int(j) not in taken:
-                        best = int(j)
-                        break
-            if best is None:
-                t = _Track(self.next_id)
-                self.next_id += 1
-                self.tracks[t.id] = t
-            else:
-                taken.add(best)
-                t = active[best]
-            t.poses.append(k)
-            t.rays.append(rays[i].copy())
-            t.altitudes.append(altitude)
-            t.radii_px.append(float(radii_px[i]))
-            t.last_seen = k
-            t.guess = world[i]
+        n = rays.shape[0]
+        cost = np.full((n, len(active)), np.inf)
+        for j, t in enumerate(active):
+            world = _world_points(pose, rays * max(altitude - t.height, 1.0))
+            cost[:, j] = np.hypot(*(world - t.guess).T)
+        used_det = np.zeros(n, bool)
+        used_track = np.zeros(len(active), bool)
+        if active:
+            # greedy unique assignment, closest pairs first
+            for flat in np.argsort(cost, axis=None):
+                i, j = divmod(int(flat), len(active))
+                if cost[i, j] > TRACK_GATE_M:
+                    break
+                if used_det[i] or used_track[j]:
+                    continue
+                used_det[i] = used_track[j] = True
+                self._extend(active[j], k, pose, altitude, rays[i], float(radii_px[i]), poses)
+        for i in np.flatnonzero(~used_det).tolist():
+            t = _Track(self.next_id)
+            self.next_id += 1
+            self.tracks[t.id] = t
+            self._extend(t, k, pose, altitude, rays[i], float(radii_px[i]), poses)
+
+    @staticmethod
+    def _extend(
+        t: _Track,
+        k: int,
+        pose: FloatArray,
+        altitude: float,
+        ray: FloatArray,
+        radius_px: float,
+        poses: list[FloatArray],
+    ) -> None:
+        t.poses.append(k)
+        t.rays.append(ray.copy())
+        t.altitudes.append(altitude)
+        t.radii_px.append(radius_px)
+        t.last_seen = k
+        if len(t.poses) >= 2:
+            sol = triangulate_canopy(t, poses, min_views=2, min_baseline=1.0)
+            if sol is not None:
+                t.height = float(sol[2])
+        t.guess = _world_points(pose, ray * max(altitude - t.height, 1.0))[0]
 
     def expire(self, k: int | None, poses: list[FloatArray]) -> list[tuple[_Track, FloatArray]]:
         """Finish tracks unseen since ``TRACK_TIMEOUT`` frames (all when ``k`` is None)."""
@@ -127,12 +156,17 @@ def _world_points(pose: FloatArray, robot_xy: FloatArray) -> FloatArray:
     return Pose2.from_array(pose).transform_points(robot_xy.reshape(-1, 2))
 
 
-def triangulate_canopy(t: _Track, poses: list[FloatArray]) -> FloatArray | None:
+def triangulate_canopy(
+    t: _Track,
+    poses: list[FloatArray],
+    min_views: int = MIN_VIEWS,
+    min_baseline: float = MIN_BASELINE_M,
+) -> FloatArray | None:
     """``(x, y, h)`` of a canopy from its views, or None when the geometry is too weak."""
-    if len(t.poses) < MIN_VIEWS:
+    if len(t.poses) < min_views:
         return None
     centres = np.array([poses[k][:2] for k in t.poses])
-    if float(np.max(np.hypot(*(centres - centres[0]).T))) < MIN_BASELINE_M:
+    if float(np.max(np.hypot(*(centres - centres[0]).T))) < min_baseline:
         return None
     a_rows, b_rows = [], []
     for k, ray, alt in zip(t.poses, t.rays, t.altitudes, strict=True):
@@ -228,9 +262,8 @@ class AerialPipeline:
             poses.append(np.asarray(pose, np.float64).copy())
             with timer.stage("canopies"):
                 if len(canopies):
-                    tracker.add(
-                        k, pose, float(alt[k]), _rays(stream, canopies.centres), canopies.radii
-                    )
+                    rays = _rays(stream, canopies.centres)
+                    tracker.add(k, pose, float(alt[k]), rays, canopies.radii, poses)
                 sightings += self._add_finished(backend, tracker.expire(k, poses))
             if k % CUE_EVERY == 0:
                 with timer.stage("layers"):
@@ -328,17 +361,23 @@ class AerialPipeline:
             grid, np.zeros(grid.shape, np.float32), np.zeros(grid.shape, bool)
         )
         landmarks = map_landmarks(estimate, {}, radii, None)
-        heights = (
-            np.array([self._heights.get(int(i), np.nan) for i in landmarks.ids])
-            if len(landmarks)
-            else None
-        )
+        heights = np.array([self._heights.get(int(i), np.nan) for i in landmarks.ids])
+        # the camera saw the ground wherever it has image evidence: nothing stands there
+        # (height 0) but the canopies, which carry their triangulated heights
+        _, evidence = fuse_image_cues(grid, cue_sets)
+        height = np.where(evidence > 0, 0.0, np.nan).astype(np.float32)
+        for i in range(len(landmarks)):
+            if np.isfinite(heights[i]):
+                circle = [[*landmarks.xy[i], landmarks.radius[i]]]
+                _, inside = obstacle_distance(grid, circle, reach=0.5)
+                height[inside] = heights[i]
         cues = build_cues(
             occupancy,
             cfg.layers,
             image_cues=cue_sets,
             landmarks=landmarks,
-            landmark_heights=heights,
+            landmark_heights=heights if len(landmarks) else None,
+            obstacle_height=height,
         )
         return classify_cues(cues, cfg)
 

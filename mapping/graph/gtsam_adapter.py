@@ -617,11 +617,7 @@ def plain_isam2_planar(
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
         if k == 0:
-            graph.add(
-                gtsam.PriorFactorPose2(
-                    x(0), tip, gtsam.noiseModel.Gaussian.Covariance(initial_covariance)
-                )
-            )
+            graph.add(gtsam.PriorFactorPose2(x(0), tip, model(initial_covariance)))
         else:
             o = odometry[k - 1]
             meas = gtsam.Pose2(o[0], o[1], o[2])

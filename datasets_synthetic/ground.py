@@ -108,6 +108,10 @@ def drive(
             cum = np.concatenate([[0.0], np.cumsum(seg)])
             s = 0.0
         tx, ty = pure_pursuit_target(rcur, cum, s, params.lookahead)
+        if math.hypot(tx - x, ty - y) < 0.4 * params.lookahead:
+            # a target on top of the robot (a route doubling back on itself): move it on
+            s += 0.5 * params.lookahead
+            tx, ty = pure_pursuit_target(rcur, cum, s, params.lookahead)
         alpha = math.atan2(ty - y, tx - x) - th
         alpha = (alpha + math.pi) % (2 * math.pi) - math.pi
         if abs(alpha) > 1.0:

@@ -130,20 +130,29 @@ def plan_loop(
     g = pm.grid
     free_idx = np.flatnonzero(pm.free.ravel())
     cost = pm.cost.ravel()[free_idx]
-    weights = 1.0 / cost**4
+    weights = 1.0 / cost**8
     start = int(rng.choice(free_idx, p=weights / weights.sum()))
     radius = max(2.0, loop_length / (2 * math.pi) * 1.2)
     xy = g.cell_to_world(np.stack(np.unravel_index(free_idx, g.shape), axis=1))
     sxy = g.cell_to_world(np.array([np.unravel_index(start, g.shape)]))[0]
-    # waypoints: around a ring of ``radius`` about a centre near the start
-    ang0 = rng.uniform(-math.pi, math.pi)
-    centre = sxy - radius * np.array([math.cos(ang0), math.sin(ang0)])
+    # waypoints: around a ring of ``radius`` through the start; its centre lies towards
+    # the middle of the free region (so the ring stays inside the world)
+    middle = xy.mean(axis=0)
+    towards = middle - sxy
+    dist_mid = float(np.hypot(*towards))
+    if dist_mid < 1e-6:
+        phi = rng.uniform(-math.pi, math.pi)
+        towards, dist_mid = np.array([math.cos(phi), math.sin(phi)]), 1.0
+    phi = math.atan2(towards[1], towards[0]) + rng.uniform(-0.6, 0.6)
+    radius = min(radius, max(2.0, 0.5 * dist_mid + 0.25 * radius))
+    centre = sxy + radius * np.array([math.cos(phi), math.sin(phi)])
+    ang0 = math.atan2(sxy[1] - centre[1], sxy[0] - centre[0])
     wps = [start]
     for k in range(1, n_waypoints):
         a = ang0 + 2 * math.pi * k / n_waypoints
         target = centre + radius * np.array([math.cos(a), math.sin(a)])
         d = np.hypot(*(xy - target).T)
-        score = d + 2.0 * (cost - 1.0) + rng.uniform(0, 1.0, d.shape)
+        score = d + 6.0 * (cost - 1.0) + rng.uniform(0, 1.0, d.shape)
         wps.append(int(free_idx[int(np.argmin(score))]))
     wps.append(start)
     limit = 4.0 * loop_length + 20.0

@@ -195,6 +195,8 @@ class GraphBackend(Backend):
             observations.covariance,
             observations.kind,
         )
+        if not (np.all(np.isfinite(rng)) and np.all(np.isfinite(brg)) and np.all(rng > 0)):
+            raise MappingError(f"point sightings at pose {pose}: ranges must be finite and > 0")
         pose_cov: FloatArray | None = None
         for k in range(n):
             lid = int(ids[k])
@@ -219,6 +221,8 @@ class GraphBackend(Backend):
         if n == 0:
             return
         self._check_pose(pose, "line sightings")
+        if not (np.all(np.isfinite(observations.rho)) and np.all(np.isfinite(observations.alpha))):
+            raise MappingError(f"line sightings at pose {pose}: rho and alpha must be finite")
         p = self._pose_guess(pose)
         pose_cov: FloatArray | None = None
         for k in range(n):
@@ -248,6 +252,8 @@ class GraphBackend(Backend):
         if b.shape[0] == 0:
             return
         self._check_pose(pose, "bearing sightings")
+        if not np.all(np.isfinite(b)):
+            raise MappingError(f"bearing sightings at pose {pose}: bearings must be finite")
         for k in range(b.shape[0]):
             lid = int(ids[k])
             if self._check_kind(lid, _VISUAL, "bearing sighting"):

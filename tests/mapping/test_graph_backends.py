@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
 from mapping.backend import Backend
 from mapping.config import BackendConfig
-from mapping.errors import MappingError
 from mapping.graph.batch import BatchBackend
 from mapping.graph.isam2 import Isam2Backend
 from mapping.models import line_in_robot, range_bearing
@@ -35,9 +34,7 @@ class World:
 
 def make_world(n: int = 80, radius: float = 8.0) -> World:
     t = np.linspace(0.0, 2.0 * math.pi * 1.1, n)
-    truth = np.stack(
-        [radius * np.sin(t), radius * (1.0 - np.cos(t)), wrap_angle(t)], axis=1
-    )
+    truth = np.stack([radius * np.sin(t), radius * (1.0 - np.cos(t)), wrap_angle(t)], axis=1)
     ang = np.linspace(0.0, 2.0 * math.pi, 8, endpoint=False)
     points = np.stack([5.0 * np.cos(ang) * 1.0, radius + 5.0 * np.sin(ang)], axis=1)
     # a square room around the loop: x = -12, x = 12, y = -4, y = 20

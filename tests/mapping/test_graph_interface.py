@@ -157,6 +157,15 @@ def test_bad_calls_raise_mapping_errors(cls: type) -> None:
         b.add_relative(0, 0, odo(0.0))
     with pytest.raises(MappingError, match="bearing sightings: 2 sigmas for 1"):
         b.add_bearing_sightings(0, [5], [0.1], [0.01, 0.01])
+    with pytest.raises(MappingError, match="ranges must be finite and > 0"):
+        b.add_point_sightings(0, [3], points([0.0], [0.0]))
+    with pytest.raises(MappingError, match="bearings must be finite"):
+        b.add_bearing_sightings(0, [5], [float("inf")], [0.01])
+    with pytest.raises(MappingError, match="sigma must be > 0"):
+        b.add_pose(1, odo(1.0))
+        b.add_pose(2, odo(1.0))
+        b.add_bearing_sightings(0, [6], [0.1], [0.01])
+        b.add_bearing_sightings(2, [6], [0.5], [0.0])
 
 
 def test_isam2_belief_refreshes_landmark_marginals_lazily() -> None:

@@ -158,17 +158,18 @@ class GraphBackend(Backend):
             if i != 0:
                 raise MappingError(f"keyframe {i} (stamp {stamp}) has no odometry")
             guess = self.initial_pose.as_array()
-            self._tip = guess
-            self._pending.insert_pose(0, guess)
             self._pending.prior_pose(0, guess, self.initial_covariance)
+            self._pending.insert_pose(0, guess)
+            self._tip = guess
             self._odom_edge.append(-1)
         else:
             if i == 0:
                 raise MappingError("the first keyframe is anchored: it takes no odometry")
             meas = odometry.a_from_b.as_array()
             guess = _compose(self._tip, meas)
-            self._pending.insert_pose(i, guess)
+            # the factor first: it validates the covariance before anything is changed
             self._pending.between(i - 1, i, meas, covariance=odometry.covariance)
+            self._pending.insert_pose(i, guess)
             self._odom_edge.append(len(self._edges))
             self._tip = guess
             self._record_edge(i - 1, i, meas, odometry.covariance)
@@ -200,7 +201,12 @@ class GraphBackend(Backend):
         pose_cov: FloatArray | None = None
         for k in range(n):
             lid = int(ids[k])
-            if not self._check_kind(lid, int(kind[k]), "point sighting"):
+            known = self._check_kind(lid, int(kind[k]), "point sighting")
+            # the factor first: it validates the covariance before a landmark is created
+            self._pending.range_bearing(
+                pose, lid, float(rng[k]), float(brg[k]), cov[k], self._sight_kernel
+            )
+            if not known:
                 z = (float(rng[k]), float(brg[k]))
                 lm_cov = None
                 if self._track_pending_cov:
@@ -208,9 +214,6 @@ class GraphBackend(Backend):
                     g_pose, g_z = point_from_range_bearing_jacobians(p, z)
                     lm_cov = g_pose @ pose_cov @ g_pose.T + g_z @ cov[k] @ g_z.T
                 self._new_landmark(lid, int(kind[k]), point_from_range_bearing(p, z), lm_cov)
-            self._pending.range_bearing(
-                pose, lid, float(rng[k]), float(brg[k]), cov[k], self._sight_kernel
-            )
             self._lm_seen[lid] = self.n_poses
 
     def add_line_sightings(
@@ -228,7 +231,11 @@ class GraphBackend(Backend):
         for k in range(n):
             lid = int(ids[k])
             z = (float(observations.rho[k]), float(observations.alpha[k]))
-            if not self._check_kind(lid, _LINE, "line sighting"):
+            known = self._check_kind(lid, _LINE, "line sighting")
+            self._pending.line(
+                pose, lid, z[0], z[1], observations.covariance[k], self._sight_kernel
+            )
+            if not known:
                 state = line_in_world(p, z)
                 lm_cov = None
                 if self._track_pending_cov:
@@ -236,9 +243,6 @@ class GraphBackend(Backend):
                     g_pose, g_z = _line_in_world_jacobians(p, state, z)
                     lm_cov = g_pose @ pose_cov @ g_pose.T + g_z @ observations.covariance[k] @ g_z.T
                 self._new_landmark(lid, _LINE, state, lm_cov)
-            self._pending.line(
-                pose, lid, z[0], z[1], observations.covariance[k], self._sight_kernel
-            )
             self._lm_seen[lid] = self.n_poses
 
     def add_bearing_sightings(
@@ -254,6 +258,8 @@ class GraphBackend(Backend):
         self._check_pose(pose, "bearing sightings")
         if not np.all(np.isfinite(b)):
             raise MappingError(f"bearing sightings at pose {pose}: bearings must be finite")
+        if not (np.all(np.isfinite(s)) and np.all(s > 0)):
+            raise MappingError(f"bearing sightings at pose {pose}: sigma must be > 0")
         for k in range(b.shape[0]):
             lid = int(ids[k])
             if self._check_kind(lid, _VISUAL, "bearing sighting"):

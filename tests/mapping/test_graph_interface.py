@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -162,10 +163,17 @@ def test_bad_calls_raise_mapping_errors(cls: type) -> None:
     with pytest.raises(MappingError, match="bearings must be finite"):
         b.add_bearing_sightings(0, [5], [float("inf")], [0.01])
     with pytest.raises(MappingError, match="sigma must be > 0"):
-        b.add_pose(1, odo(1.0))
-        b.add_pose(2, odo(1.0))
-        b.add_bearing_sightings(0, [6], [0.1], [0.01])
-        b.add_bearing_sightings(2, [6], [0.5], [0.0])
+        b.add_bearing_sightings(0, [6], [0.5], [0.0])
+    with pytest.raises(MappingError, match="not positive definite"):
+        b.add_point_sightings(0, [8], replace(points([1.0], [0.0]), covariance=-np.eye(2)[None]))
+    # nothing half-done survives the errors: the graph still solves
+    assert b.add_pose(1, odo(1.0)) == 1
+    b.add_point_sightings(1, [1], points([0.1], [0.0]))
+    b.update()
+    b.finish()
+    est = b.estimate()
+    assert est.landmarks.ids.tolist() == [1]
+    np.testing.assert_allclose(est.poses[1], [1.0, 0.0, 0.0], atol=0.2)
 
 
 def test_isam2_belief_refreshes_landmark_marginals_lazily() -> None:

@@ -15,8 +15,9 @@ __all__ = ["run_planar"]
 def run_planar(problem: PlanarSlamProblem, backend: Backend, finish: bool = True) -> Estimate:
     """Feed ``problem`` to ``backend`` in pose order (odometry, sightings, ``update()``),
     then ``finish()`` and return ``estimate()``. Stamps of the estimate are the file's
-    pose ids (the format carries no time). Relative constraints are added after the later
-    of their two poses."""
+    pose ids (the format carries no time). Relative constraints (extra ODOMETRY lines) are
+    added after the later of their two poses, without a robust kernel: file edges are
+    trusted like odometry."""
     n = problem.n_poses
     starts = np.searchsorted(problem.sighting_pose, np.arange(n + 1), side="left")
     rel_at = np.maximum(problem.relative_edges[:, 0], problem.relative_edges[:, 1])

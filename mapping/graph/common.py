@@ -338,6 +338,15 @@ class GraphBackend(Backend):
             return list(self._kind)
         return [lid for lid in self._kind if not self._pending.has_landmark(lid)]
 
+    def _landmark_cov(self, lid: int, state: FloatArray, cov: FloatArray) -> FloatArray:
+        """A line stored with ``rho < 0`` is reported flipped: ``diag(-1, 1)`` on its covariance."""
+        if self._kind[lid] == _LINE and state[0] < 0:
+            out = cov.copy()
+            out[0, 1] = -out[0, 1]
+            out[1, 0] = -out[1, 0]
+            return out
+        return cov
+
     def _landmark_state(self, lid: int, state: FloatArray) -> FloatArray:
         return normalise_line(state) if self._kind[lid] == _LINE else state
 
@@ -356,7 +365,8 @@ class GraphBackend(Backend):
         now = self.n_poses
         every = max(1, self.config.graph.marginals_every)
         for k, lid in enumerate(ids):
-            states[k] = self._landmark_state(lid, self._landmark_guess(lid))
+            raw = self._landmark_guess(lid)
+            states[k] = self._landmark_state(lid, raw)
             kinds[k] = self._kind[lid]
             pending = self._pending_cov.get(lid)
             if pending is not None:
@@ -369,7 +379,7 @@ class GraphBackend(Backend):
             ):
                 cached = (now, self._solver.landmark_covariance(lid))
                 self._lm_cov[lid] = cached
-            covs[k] = cached[1]
+            covs[k] = self._landmark_cov(lid, raw, cached[1])
         return Belief(
             pose=pose,
             pose_covariance=pose_cov,
@@ -401,6 +411,8 @@ class GraphBackend(Backend):
             [self._landmark_state(lid, sol.landmarks[k]) for k, lid in enumerate(ids)]
         ).reshape(-1, 2)
         covs = np.array([self._solver.landmark_covariance(lid) for lid in ids]).reshape(-1, 2, 2)
+        for k, lid in enumerate(ids):
+            covs[k] = self._landmark_cov(lid, sol.landmarks[k], covs[k])
         kinds = np.array([self._kind[lid] for lid in ids], np.int8)
         e = len(self._edges)
         return Estimate(

@@ -254,3 +254,23 @@ def test_belief_before_update_matches_belief_after_it(cls: type) -> None:
     np.testing.assert_allclose(
         before.landmarks.covariance[k_b], after.landmarks.covariance[k_a], rtol=0.05, atol=1e-8
     )
+
+
+def test_a_line_reported_flipped_has_its_covariance_flipped_too() -> None:
+    # lines are stored as free 2-vectors and may end with rho < 0; reporting flips them to
+    # rho >= 0, which is diag(-1, 1) on the covariance (checked on the reporting helper)
+    b = Isam2Backend(BackendConfig())
+    b.add_pose(0, None)
+    cov = np.array([[[1e-3, 2e-4], [2e-4, 1e-4]]])
+    lines = LineObservations(np.array([2.0]), np.array([0.3]), np.zeros((1, 2, 2)), cov)
+    b.add_line_sightings(0, [4], lines)
+    b.update()
+    b.finish()
+    est = b.estimate()
+    raw_state = b._solver.landmark(4)
+    raw_cov = b._solver.landmark_covariance(4)
+    assert raw_state[0] > 0
+    np.testing.assert_allclose(est.landmarks.covariance[0], raw_cov)
+    flipped = b._landmark_cov(4, np.array([-raw_state[0], raw_state[1]]), raw_cov)
+    assert flipped[0, 1] == pytest.approx(-raw_cov[0, 1])
+    assert flipped[0, 0] == raw_cov[0, 0] and flipped[1, 1] == raw_cov[1, 1]

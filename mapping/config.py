@@ -49,6 +49,10 @@ class GraphConfig:
     marginals_every: int = 20
     #: a visual (bearing-only) landmark is initialised once two rays differ this much (rad)
     visual_min_parallax: float = 0.035
+    #: a triangulated visual landmark nearer than this to either camera position is rejected (m)
+    visual_min_range: float = 0.5
+    #: sigma (m) of the weak prior that keeps a bearing-only landmark determinate
+    visual_prior_sigma: float = 10.0
     #: ... and only when the triangulated point is within this range of both poses (m)
     visual_max_range: float = 100.0
     #: Levenberg–Marquardt iterations (batch back-end, pose-graph files)

@@ -278,6 +278,10 @@ class GraphBackend(Backend):
                     sigma = depth * max(s[k], 1e-6) / self.config.graph.visual_min_parallax
                     lm_cov = np.eye(2) * sigma**2
                 self._new_landmark(lid, _VISUAL, point, lm_cov)
+                # bearing-only landmarks far away or seen along nearly parallel rays make
+                # iSAM2's Cholesky factorisation indeterminate; a weak prior at the
+                # triangulated point (wider than any depth error) keeps it well posed
+                self._pending.prior_landmark(lid, point, self.config.graph.visual_prior_sigma)
                 for q, bq, sq in rays:
                     self._pending.bearing(q, lid, bq, sq, self._sight_kernel)
                 del self._rays[lid]
@@ -306,7 +310,10 @@ class GraphBackend(Backend):
         if abs(np.linalg.det(m)) < 1e-9:
             return None
         s, t = np.linalg.solve(m, poses[c, :2] - poses[a, :2])
-        if s <= 0 or t <= 0 or s > g.visual_max_range or t > g.visual_max_range:
+        # a point (nearly) at one of the camera positions has no defined bearing: its
+        # factor's Jacobian blows up and iSAM2 finds the system indeterminate
+        lo = g.visual_min_range
+        if s < lo or t < lo or s > g.visual_max_range or t > g.visual_max_range:
             return None
         return np.asarray(poses[a, :2] + s * da)
 

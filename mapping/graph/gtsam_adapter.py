@@ -230,6 +230,16 @@ class FactorBatch:
         return np.array(self.values.atPoint2(landmark_key(landmark_id)), dtype=np.float64)
 
     # --- factors -------------------------------------------------------------------
+    def prior_landmark(self, landmark_id: int, state: ArrayLike, sigma: float) -> None:
+        """A weak isotropic prior on a point landmark (keeps bearing-only ones determinate)."""
+        self.graph.add(
+            gtsam.PriorFactorPoint2(
+                landmark_key(landmark_id),
+                np.asarray(state, dtype=np.float64),
+                gtsam.noiseModel.Isotropic.Sigma(2, float(sigma)),
+            )
+        )
+
     def prior_pose(self, index: int, pose: ArrayLike, covariance: ArrayLike) -> None:
         self.graph.add(
             gtsam.PriorFactorPose2(pose_key(index), _pose(pose), _gaussian(covariance, "prior"))

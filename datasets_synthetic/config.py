@@ -51,7 +51,10 @@ class SimulationConfig:
     max_speed: float = 0.8
     wheel_base: float = 0.4
     wheel_base_error: float = 0.01
-    encoder_scale_sigma: float = 0.005
+    #: per-wheel scale error (1 sigma) of a calibrated robot: 0.2 %. With a 0.4 m wheel base
+    #: a difference of d between the wheels turns the heading by d / 0.4 rad per metre, so
+    #: 0.5 % (an uncalibrated robot) drifts about 1 rad per 60 m
+    encoder_scale_sigma: float = 0.002
     encoder_slip_sigma: float = 0.02
     encoder_random_walk: float = 0.0005
     velocity_sigma: float = 0.01

@@ -8,9 +8,11 @@ from typing import Literal
 
 @dataclass(frozen=True, slots=True)
 class NoiseConfig:
-    #: odometry noise per metre travelled (x, y) and per radian turned
-    odom_trans_sigma: float = 0.02
-    odom_rot_sigma: float = 0.01
+    #: odometry noise per metre travelled (x, y) and per radian turned; the heading also
+    #: gets half the translation sigma per metre (wheel-scale differences turn the robot
+    #: as it drives), see semslam.core.odometry.odometry_covariance
+    odom_trans_sigma: float = 0.05
+    odom_rot_sigma: float = 0.1
     range_sigma: float = 0.05
     bearing_sigma: float = 0.01
     line_rho_sigma: float = 0.03

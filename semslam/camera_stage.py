@@ -17,11 +17,15 @@ import numpy as np
 from mapping.backend import Backend
 from perception.camera.loop import LoopDetector
 from perception.camera.orb import Features
+from perception.camera.terrain_cues import ground_cues
 from perception.camera.tracks import VisualTracker
+from perception.config import CameraConfig
 from semslam.config import SemslamConfig
+from semslam.core.cues import ImageCues
 from semslam.core.errors import UsageError
 from semslam.core.records import CameraStream
 from semslam.core.run import Run
+from semslam.core.se2 import Pose2
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +46,11 @@ class CameraFusion:
     _descriptors: dict[int, np.ndarray] = field(default_factory=dict)
     sightings: int = 0
     frames: int = 0
+    landmarks: bool = False
+    cues_every: int = 2
+    camera_config: CameraConfig | None = None
+    #: terrain cues per keyframe, in the robot frame (placed with the final poses)
+    cues: dict[int, ImageCues] = field(default_factory=dict)
 
     @classmethod
     def for_run(cls, run: Run, config: SemslamConfig) -> CameraFusion:
@@ -61,24 +70,37 @@ class CameraFusion:
             VisualTracker(stream.model, config.camera),
             LoopDetector(stream.model, config.camera),
             int(0.5e9 / max(rate, 1e-3)),
+            landmarks=config.pipeline.visual_landmarks,
+            cues_every=max(1, config.pipeline.terrain_cues_every),
+            camera_config=config.camera,
         )
 
     def process_until(self, backend: Backend, pose_index: int, stamp: int) -> None:
-        """Track every frame up to ``stamp``; attach the keyframe's own frame's bearings."""
+        """Track every frame up to ``stamp``; the one frame nearest the keyframe's stamp
+        (within the tolerance) gives the keyframe its features, terrain cues and (when
+        enabled) bearing sightings."""
         stamps = self.stream.stamps
-        while (
-            self.next_frame < len(self.stream)
-            and stamps[self.next_frame] <= stamp + self.tolerance_ns
-        ):
+        end = int(np.searchsorted(stamps, stamp + self.tolerance_ns, side="right"))
+        window = np.arange(self.next_frame, end)
+        near = window[np.abs(stamps[window] - stamp) <= self.tolerance_ns]
+        chosen = int(near[np.argmin(np.abs(stamps[near] - stamp))]) if near.size else -1
+        while self.next_frame < end:
             i = self.next_frame
             self.next_frame += 1
-            bearings = self.tracker.process(self.stream.frame(i))
+            frame = self.stream.frame(i)
+            bearings = self.tracker.process(frame)
             self.frames += 1
-            if abs(int(stamps[i]) - stamp) > self.tolerance_ns:
+            if i != chosen:
                 continue
             if self.tracker.last_features is not None:
                 self.keyframe_features[pose_index] = self.tracker.last_features
-            if len(bearings) == 0:
+            if pose_index % self.cues_every == 0:
+                gc = ground_cues(
+                    frame, self.stream.model, Pose2.identity(), 0.0, self.camera_config
+                )
+                if len(gc):
+                    self.cues[pose_index] = gc.to_image_cues()
+            if len(bearings) == 0 or not self.landmarks:
                 continue
             ids = VISUAL_ID_BASE + bearings.track_id
             backend.add_bearing_sightings(pose_index, ids, bearings.bearing, bearings.sigma)
@@ -93,8 +115,25 @@ class CameraFusion:
             return []
         return [lp.keyframe_id for lp in self.detector.process(pose_index, feats)]
 
+    def world_cues(self, poses: np.ndarray) -> list[ImageCues]:
+        """The keyframes' terrain cues placed with the final keyframe poses."""
+        out = []
+        for k, c in sorted(self.cues.items()):
+            if k >= poses.shape[0]:
+                continue
+            world_from_robot = Pose2.from_array(poses[k])
+            origin = world_from_robot.transform_points(c.origin) if c.origin.shape[0] else c.origin
+            out.append(
+                ImageCues(world_from_robot.transform_points(c.xy), c.likelihood, c.weight, origin)
+            )
+        return out
+
     def descriptors(self) -> dict[int, np.ndarray]:
         return dict(self._descriptors)
 
     def stats(self) -> dict[str, int]:
-        return {"camera_frames": self.frames, "visual_sightings": self.sightings}
+        return {
+            "camera_frames": self.frames,
+            "visual_sightings": self.sightings,
+            "terrain_cue_frames": len(self.cues),
+        }

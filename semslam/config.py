@@ -45,6 +45,13 @@ class PipelineConfig:
     #: the result as a relative constraint next to the wheel odometry (it removes the
     #: heading drift of wheel odometry); matches below this inlier fraction are dropped
     scan_matching: bool = True
+    #: tracked ORB features as bearing-only landmarks in the graph. Off by default: the
+    #: camera sits ahead of the robot's origin and the bearing factor has no sensor offset,
+    #: so near features bias the estimate (measured: it raised ATE on park); the camera
+    #: still serves loop closure and terrain cues
+    visual_landmarks: bool = False
+    #: every n-th keyframe's camera frame contributes terrain cues (colour, texture)
+    terrain_cues_every: int = 2
     scan_match_min_score: float = 0.6
 
 

@@ -67,7 +67,7 @@ def map_from_run(
         t1 = time.perf_counter()
         from semslam.layers_stage import semantic_layers
 
-        layers = semantic_layers(run, result, cfg)
+        layers = semantic_layers(run, result, cfg, result.image_cues)
         timings = dict(result.timings)
         timings["layers"] = time.perf_counter() - t1
     landmarks = map_landmarks(

@@ -172,6 +172,8 @@ class PipelineResult:
     stats: dict[str, Any]
     #: representative ORB descriptor per visual landmark id
     descriptors: dict[int, Any] = field(default_factory=dict)
+    #: camera terrain cues in the world frame (placed with the final poses)
+    image_cues: list[Any] = field(default_factory=list)
 
 
 def odometry_trajectory(run: Run) -> Trajectory | None:
@@ -365,6 +367,7 @@ class Pipeline:
             dict(timer.seconds),
             stats,
             st.camera.descriptors() if st.camera is not None else {},
+            st.camera.world_cues(estimate.poses) if st.camera is not None else [],
         )
 
     def _landmarks(
@@ -424,12 +427,11 @@ class Pipeline:
         belief = st.last_belief if st.last_belief is not None else st.backend.belief()
         st.last_belief = None
         loops.add_keyframe(belief.pose, scan)
-        candidates: list[int] = []
-        if st.camera is not None:
-            candidates = st.camera.loop_candidates(pose_index)
-        else:
-            j = loops.proximity_candidate(pose_index)
-            candidates = [] if j is None else [j]
+        # place recognition (camera) first, then the proximity of the estimated poses
+        candidates = st.camera.loop_candidates(pose_index) if st.camera is not None else []
+        near = loops.proximity_candidate(pose_index)
+        if near is not None and near not in candidates:
+            candidates.append(near)
         for j in candidates[:1]:
             if loops.try_close(st.backend, j, pose_index):
                 st.backend.update()

@@ -68,7 +68,7 @@ def test_simulate_run_eval_gives_an_accurate_map(
         assert key in r
     # the office's walls pin the trajectory down to centimetres
     assert r["ate_rmse_m"] < 0.05
-    assert r["poses"] > 50 and r["landmarks"] > 10
+    assert r["poses"] > 50 and r["landmarks"] >= 5
     assert 0.0 <= r["association_precision"] <= 1.0 and 0.0 <= r["association_recall"] <= 1.0
 
 

@@ -102,9 +102,12 @@ def planar_motion(
     f = 0.5 * (camera.fx + camera.fy)
     na = undistort_points(features_a.keypoints[m.pairs[:, 0]], camera) * f
     nb = undistort_points(features_b.keypoints[m.pairs[:, 1]], camera) * f
-    hom, mask = cv2.findHomography(
-        nb, na, cv2.RANSAC, ac.ransac_px, maxIters=2000, confidence=0.999
-    )
+    try:
+        hom, mask = cv2.findHomography(
+            nb, na, cv2.RANSAC, ac.ransac_px, maxIters=2000, confidence=0.999
+        )
+    except cv2.error:  # degenerate input can trip OpenCV's internal assertions
+        return None
     if hom is None or mask is None:
         return None
     inl = np.asarray(mask).reshape(-1) > 0

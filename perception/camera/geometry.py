@@ -128,9 +128,14 @@ def relative_pose_from_features(
     pb = undistort_points(kb, cam_b)
     focal = 0.25 * (camera.fx + camera.fy + cam_b.fx + cam_b.fy)
     eye = np.eye(3)
-    essential, mask = cv2.findEssentialMat(
-        pa, pb, eye, cv2.USAC_ACCURATE, cfg.ransac_confidence, cfg.ransac_px / focal
-    )
+    try:
+        essential, mask = cv2.findEssentialMat(
+            pa, pb, eye, cv2.USAC_ACCURATE, cfg.ransac_confidence, cfg.ransac_px / focal
+        )
+    except cv2.error as err:  # degenerate input can trip OpenCV's internal assertions
+        raise GeometryError(
+            f"relative pose: essential matrix estimation failed ({err.msg})"
+        ) from err
     if essential is None or mask is None or essential.shape != (3, 3):
         # Several solutions come stacked (3k x 3); the first is RANSAC's best.
         if essential is not None and essential.shape[0] >= 3 and essential.shape[1] == 3:

@@ -146,7 +146,10 @@ def off_plane_inliers(pixels_a: FloatArray, pixels_b: FloatArray, plane_px: floa
     n = pixels_a.shape[0]
     if n < 4:
         return 0
-    hom, mask = cv2.findHomography(pixels_a, pixels_b, cv2.RANSAC, plane_px, maxIters=2000)
+    try:
+        hom, mask = cv2.findHomography(pixels_a, pixels_b, cv2.RANSAC, plane_px, maxIters=2000)
+    except cv2.error:  # degenerate input: count nothing as explained by a plane
+        return n
     if hom is None or mask is None:
         return n
     return int(n - int(np.count_nonzero(mask)))

@@ -168,14 +168,17 @@ class VisualTracker:
             pb = undistort_points(feats.keypoints[fi], cam)
             moving = np.median(np.linalg.norm(pa - pb, axis=1)) * cam.fx > 0.5
             if moving:
-                _e, mask = cv2.findEssentialMat(
-                    pa,
-                    pb,
-                    np.eye(3),
-                    cv2.RANSAC,
-                    0.999,
-                    cfg.tracking.ransac_px / cam.fx,
-                )
+                try:
+                    _e, mask = cv2.findEssentialMat(
+                        pa,
+                        pb,
+                        np.eye(3),
+                        cv2.RANSAC,
+                        0.999,
+                        cfg.tracking.ransac_px / cam.fx,
+                    )
+                except cv2.error:  # degenerate sample (e.g. a numerically flat polynomial)
+                    mask = None
                 if mask is not None and mask.shape[0] == ti.shape[0]:
                     inl = np.asarray(mask).reshape(-1) > 0
                     if inl.sum() >= 8:

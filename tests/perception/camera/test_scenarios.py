@@ -58,9 +58,12 @@ def test_simulated_office_tracks_triangulate_on_the_true_poses() -> None:
 
 
 @pytest.mark.slow
-def test_simulated_office_closes_only_true_loops() -> None:
-    # seed 2 revisits corridors lined with the same tiled wall textures (perceptual aliasing)
-    run = simulate("office", "ground", 120.0, seed=2)
+@pytest.mark.parametrize("seed", [1, 3])
+def test_simulated_office_closes_only_true_loops(seed: int) -> None:
+    # these seeds' routes revisit corridors lined with the same tiled wall textures
+    # (perceptual aliasing); with the current route planner seeds 0-5 give 3, 11, 0, 9, 3
+    # and 0 true loops in 120 s, and no false one
+    run = simulate("office", "ground", 120.0, seed=seed)
     stream = run.cameras["front"]
     assert run.truth is not None
     traj = run.truth.trajectory

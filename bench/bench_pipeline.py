@@ -4,6 +4,7 @@ cost grows with duration. Each case runs in a fresh process (peak RSS is per pro
 
     .venv/bin/python bench/bench_pipeline.py            # 600 s and 3600 s (slow: simulates first)
     .venv/bin/python bench/bench_pipeline.py --quick    # 120 s and 600 s
+    .venv/bin/python bench/bench_pipeline.py --lidar-only --durations 600 3600
 
 Prints one JSON object per line. Targets (issue 10): lidar only >= 100x real time,
 lidar + camera >= 20x, peak memory <= 500 MB for a 1-hour run, 3600 s <= 6.5x the 600 s cost.
@@ -39,14 +40,25 @@ def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--quick", action="store_true")
+    ap.add_argument(
+        "--quick", action="store_true", help="120 s and 600 s instead of 600 s and 3600 s"
+    )
+    ap.add_argument(
+        "--durations", type=int, nargs=2, metavar=("SHORT", "LONG"), help="the two durations (s)"
+    )
+    ap.add_argument("--lidar-only", action="store_true", help="skip the lidar + camera cases")
     ap.add_argument("--world", default="park")
     ap.add_argument("--keep", metavar="DIR", help="keep runs and maps here")
     args = ap.parse_args()
-    durations = [120, 600] if args.quick else [600, 3600]
+    durations = (
+        list(args.durations) if args.durations else ([120, 600] if args.quick else [600, 3600])
+    )
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="semslam-bench-"))
     results = {}
-    for sensors, camera in (("lidar,odometry", False), ("lidar,odometry,camera", True)):
+    cases = [("lidar,odometry", False)] + (
+        [] if args.lidar_only else [("lidar,odometry,camera", True)]
+    )
+    for sensors, camera in cases:
         for d in durations:
             run = work / f"{args.world}-{d}{'-cam' if camera else ''}"
             if not (run / "run.json").exists():

@@ -3,8 +3,11 @@ gating, JCBB (joint compatibility branch and bound) for ambiguous sets, and a te
 landmark track that is confirmed after ``confirm_after`` sightings and pruned when it is
 not confirmed within ``prune_after`` scans.
 
-Only observations of the same kind are ever associated (cylinder with cylinder, spike with
-spike, line with line). New landmark ids are allocated here, monotonically, never reused.
+Observations are associated within their family: point observations (cylinders and
+spikes) with point landmarks, lines with lines. A thin pole is a spike to one scan and a
+small cylinder to the next, so keeping the two point kinds apart would map it twice. A
+landmark keeps the kind of its first sighting. New landmark ids are allocated here,
+monotonically, never reused.
 
 One call per scan::
 
@@ -49,6 +52,15 @@ JCBB_MAX_OBSERVATIONS = 12
 
 _POINT = 0
 _LINE = 1
+#: the landmark kinds of each family
+_FAMILY_KINDS = {
+    _POINT: (int(LandmarkKind.CYLINDER), int(LandmarkKind.SPIKE)),
+    _LINE: (int(LandmarkKind.LINE),),
+}
+
+
+def _family_of(kind: int) -> int:
+    return _LINE if kind == int(LandmarkKind.LINE) else _POINT
 
 
 @lru_cache(maxsize=256)
@@ -303,12 +315,12 @@ class Associator:
 
         point_labels = np.full(len(pts), -1, np.int64)
         line_labels = np.full(len(lns), -1, np.int64)
-        groups: list[tuple[int, int, IntArray]] = []
-        for kind in np.unique(pts.kind):
-            groups.append((_POINT, int(kind), np.flatnonzero(pts.kind == kind)))
+        groups: list[tuple[int, IntArray]] = []
+        if len(pts):
+            groups.append((_POINT, np.arange(len(pts))))
         if len(lns):
-            groups.append((_LINE, int(LandmarkKind.LINE), np.arange(len(lns))))
-        for family, kind, sel in groups:
+            groups.append((_LINE, np.arange(len(lns))))
+        for family, sel in groups:
             if family == _POINT:
                 z = np.stack([pts.range[sel], pts.bearing[sel]], axis=1)
                 r_cov = self._with_default(pts.covariance[sel], self._point_cov)
@@ -328,8 +340,13 @@ class Associator:
                 rows = [
                     (lns.rho[i], lns.alpha[i], lns.endpoints[i], lns.covariance[i]) for i in sel
                 ]
-            labels = self._associate_kind(
-                family, kind, pose, pose_cov, belief, pose_index, z, r_cov, rows, out_pose,
+            kinds = (
+                pts.kind[sel].astype(np.int64)
+                if family == _POINT
+                else np.full(sel.size, int(LandmarkKind.LINE), np.int64)
+            )
+            labels = self._associate_family(
+                family, kinds, pose, pose_cov, belief, pose_index, z, r_cov, rows, out_pose,
                 out_ids, out_rows,
             )  # fmt: skip
             (point_labels if family == _POINT else line_labels)[sel] = labels
@@ -351,10 +368,15 @@ class Associator:
         return out
 
     def _candidates(
-        self, family: int, kind: int, belief: Belief
+        self, family: int, belief: Belief
     ) -> tuple[IntArray, FloatArray, FloatArray, FloatArray]:
         lm = belief.landmarks
-        sel = np.flatnonzero(np.asarray(lm.kind) == kind) if len(lm) else np.zeros(0, np.int64)
+        kinds = _FAMILY_KINDS[family]
+        sel = (
+            np.flatnonzero(np.isin(np.asarray(lm.kind), kinds))
+            if len(lm)
+            else np.zeros(0, np.int64)
+        )
         ids = np.asarray(lm.ids, np.int64)[sel]
         state = np.asarray(lm.state, np.float64)[sel].reshape(-1, 2)
         cov = np.asarray(lm.covariance, np.float64)[sel].reshape(-1, 2, 2)
@@ -363,7 +385,7 @@ class Associator:
         else:
             cross = np.zeros((sel.size, 3, 2))
         known = set(ids.tolist())
-        extra = [i for i, (k, _, _) in self._confirmed.items() if k == kind and i not in known]
+        extra = [i for i, (k, _, _) in self._confirmed.items() if k in kinds and i not in known]
         if extra:
             ids = np.concatenate([ids, np.asarray(extra, np.int64)])
             state = np.concatenate([state, np.stack([self._confirmed[i][1] for i in extra])])
@@ -393,10 +415,10 @@ class Associator:
         d2 = _mahalanobis2(nu, s)
         return _Problem(z, r_cov, nu, h_pose, h_lm, lm_cov, cross, pose_cov, d2, s)
 
-    def _associate_kind(
+    def _associate_family(
         self,
         family: int,
-        kind: int,
+        kinds: IntArray,
         pose: FloatArray,
         pose_cov: FloatArray,
         belief: Belief,
@@ -412,7 +434,7 @@ class Associator:
         labels = np.full(m, -1, np.int64)
         gated = np.zeros(m, bool)
         # 1. confirmed landmarks: NN, JCBB on ambiguous sets
-        ids, state, lm_cov, cross = self._candidates(family, kind, belief)
+        ids, state, lm_cov, cross = self._candidates(family, belief)
         if ids.size:
             prob = self._problem(family, pose, pose_cov, z, r_cov, state, lm_cov, cross)
             compatible = prob.d2 < self._gate2
@@ -425,9 +447,9 @@ class Associator:
                 out_ids[family].append(lid)
                 out_rows[family].append(rows[i])
                 self._counts["associated"] += 1
-        # 2. tentative landmarks of this kind: gated unique NN
+        # 2. tentative landmarks of this family: gated unique NN
         free = np.flatnonzero(labels < 0)
-        tent = [t for t in self._tentative.values() if t.kind == kind]
+        tent = [t for t in self._tentative.values() if _family_of(t.kind) == family]
         if free.size and tent:
             t_state = np.stack([t.state for t in tent])
             t_cov = np.stack([t.cov for t in tent])
@@ -467,7 +489,9 @@ class Associator:
                 continue
             to_world = points_to_world if family == _POINT else lines_to_world
             w, w_cov = to_world(pose, pose_cov, z[i : i + 1], r_cov[i : i + 1])
-            t = _Tentative(self._next_id, kind, w[0], w_cov[0], self._scan, last_scan=self._scan)
+            t = _Tentative(
+                self._next_id, int(kinds[i]), w[0], w_cov[0], self._scan, last_scan=self._scan
+            )
             t.rows.append((pose_index, rows[i]))
             self._next_id += 1
             self._counts["tentative_created"] += 1

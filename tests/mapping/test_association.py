@@ -73,14 +73,15 @@ def test_nearest_neighbour_finds_confirmed_landmarks(seed):
     assert all(truth[round(r, 12)] == i for r, i in zip(s.points.range, s.point_ids, strict=True))
 
 
-def test_only_same_kind_is_associated():
+def test_a_spike_at_a_cylinders_place_is_associated_with_it():
+    # cylinders and spikes are one point family: a thin pole is either to the extractor
     rng = np.random.default_rng(3)
     lm = np.array([[3.0, 0.0]])
     belief = _belief([0, 0, 0], np.eye(3) * 1e-4, [5], [CYL], lm)
     assoc = Associator(AssociationConfig(confirm_after=3), NoiseConfig())
     s = assoc.associate(belief, 0, ScanObservations(0, _observe(rng, [0, 0, 0], lm, [SPIKE])))
-    assert len(s) == 0  # a spike at a cylinder's place starts its own tentative landmark
-    assert assoc.last_point_labels[0] != 5
+    np.testing.assert_array_equal(s.point_ids, [5])
+    np.testing.assert_array_equal(s.points.kind, [SPIKE])  # the row keeps its own kind
     s = assoc.associate(belief, 1, ScanObservations(0, _observe(rng, [0, 0, 0], lm, [CYL])))
     np.testing.assert_array_equal(s.point_ids, [5])
 

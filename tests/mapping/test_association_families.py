@@ -1,0 +1,101 @@
+"""Data association across the point family: a pole seen sometimes as a spike and
+sometimes as a small cylinder is one landmark; points and lines stay apart."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mapping.association import Associator
+from mapping.backend import Belief, LandmarkEstimates
+from mapping.config import AssociationConfig, NoiseConfig
+from semslam.core.observations import (
+    LandmarkKind,
+    LineObservations,
+    PointObservations,
+    ScanObservations,
+)
+from semslam.core.se2 import wrap_angle
+
+CYL, SPIKE, LINE = int(LandmarkKind.CYLINDER), int(LandmarkKind.SPIKE), int(LandmarkKind.LINE)
+R_COV = np.diag([0.05**2, 0.01**2])
+
+
+def _empty_belief(pose) -> Belief:
+    return Belief(
+        np.asarray(pose, float),
+        np.eye(3) * 1e-4,
+        LandmarkEstimates(
+            np.zeros(0, np.int64), np.zeros(0, np.int8), np.zeros((0, 2)), np.zeros((0, 2, 2))
+        ),
+    )
+
+
+def _observe(rng, pose, points, kinds) -> PointObservations:
+    x, y, th = np.asarray(pose, float)
+    d = np.asarray(points, float) - [x, y]
+    n = len(d)
+    r = np.hypot(d[:, 0], d[:, 1]) + 0.05 * rng.standard_normal(n)
+    b = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - th + 0.01 * rng.standard_normal(n))
+    return PointObservations(
+        np.asarray(kinds), r, b, np.full(n, 0.05), np.broadcast_to(R_COV, (n, 2, 2)).copy()
+    )
+
+
+def test_a_pole_seen_alternately_as_spike_and_cylinder_stays_one_landmark():
+    rng = np.random.default_rng(7)
+    pole = np.array([[4.0, 1.5]])
+    assoc = Associator(AssociationConfig(confirm_after=3, prune_after=10), NoiseConfig())
+    labels, released = [], []
+    for k in range(12):
+        pose = [0.3 * k, 0.0, 0.02 * k]
+        kind = SPIKE if k % 2 == 0 else CYL
+        s = assoc.associate(
+            _empty_belief(pose), k, ScanObservations(k, _observe(rng, pose, pole, [kind]))
+        )
+        labels.append(int(assoc.last_point_labels[0]))
+        released.extend(s.point_ids.tolist())
+    # without a back-end belief the Associator's own confirmed estimate carries the landmark
+    assert len(set(labels)) == 1 and labels[0] >= 0
+    assert released == [labels[0]] * 12
+    st = assoc.stats()
+    assert st["confirmed"] == 1 and st["tentative_created"] == 1 and st["gated_dropped"] == 0
+
+
+def test_the_landmark_keeps_the_kind_of_its_first_sighting():
+    rng = np.random.default_rng(8)
+    pole = np.array([[3.0, -1.0]])
+    assoc = Associator(AssociationConfig(confirm_after=2), NoiseConfig())
+    for k, kind in enumerate([SPIKE, CYL]):
+        pose = [0.2 * k, 0.0, 0.0]
+        s = assoc.associate(
+            _empty_belief(pose), k, ScanObservations(k, _observe(rng, pose, pole, [kind]))
+        )
+    # both buffered rows are released in order, each with the kind it was seen as, so the
+    # back-end creates the landmark from the first (a spike)
+    np.testing.assert_array_equal(s.point_poses, [0, 1])
+    np.testing.assert_array_equal(s.points.kind, [SPIKE, CYL])
+    assert assoc._confirmed[int(s.point_ids[0])][0] == SPIKE
+
+
+def test_a_point_never_associates_with_a_line_at_the_same_place():
+    rng = np.random.default_rng(9)
+    # a wall x = 3 (Hesse rho 3, alpha 0) and a point observation on it
+    belief = Belief(
+        np.zeros(3),
+        np.eye(3) * 1e-4,
+        LandmarkEstimates(
+            np.array([4], np.int64),
+            np.array([LINE], np.int8),
+            np.array([[3.0, 0.0]]),
+            np.eye(2)[None] * 1e-4,
+        ),
+    )
+    assoc = Associator(AssociationConfig(), NoiseConfig())
+    obs = _observe(rng, [0, 0, 0], [[3.0, 0.0]], [SPIKE])
+    s = assoc.associate(belief, 0, ScanObservations(0, obs))
+    assert len(s) == 0 and int(assoc.last_point_labels[0]) != 4
+    lines = LineObservations(
+        np.array([3.0]), np.array([0.0]), np.zeros((1, 2, 2)), np.diag([0.03**2, 0.01**2])[None]
+    )
+    s = assoc.associate(belief, 1, ScanObservations(1, lines=lines))
+    np.testing.assert_array_equal(s.line_ids, [4])

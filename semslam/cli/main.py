@@ -114,6 +114,14 @@ def _main(argv: Sequence[str] | None) -> int:
         message = " ".join(str(err).split()) or type(err).__name__
         print(f"semslam {args.command}: error: {message}", file=sys.stderr)
         return err.exit_status
+    except OSError as err:
+        # a file that cannot be read or written (permissions, full disk, a folder in the way)
+        where = f" {err.filename}" if getattr(err, "filename", None) else ""
+        print(
+            f"semslam {args.command}: error: cannot read or write{where}: {err.strerror or err}",
+            file=sys.stderr,
+        )
+        return 1
     except KeyboardInterrupt as err:
         what = "terminated" if isinstance(err, Terminated) else "interrupted"
         print(f"semslam {args.command}: {what}; nothing half-written was left", file=sys.stderr)

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from semslam.core.errors import FormatError, UsageError
+from semslam.core.errors import UsageError
 
 NAME = "export"
 HELP = "export a map bundle as nav2, GeoJSON, TUM, g2o or PLY (or a run's true trajectory)"
@@ -19,6 +19,9 @@ DESCRIPTION = """Write one member of a map bundle in another tool's format.
            a map without a timed trajectory gives its pose-graph poses, time = pose id
   g2o      --out FILE: the pose graph, VERTEX_SE2 / EDGE_SE2
   ply      --out FILE: occupied cells and landmarks as a point cloud (open3d)
+  rosbag2  --out FOLDER: INPUT is a run (folder or real log): a ROS 2 bag with /scan,
+           /odom (dead-reckoned), /camera/image_raw (rgb8; --no-images leaves it out)
+           and /tf_static base_link -> laser
 
 With --truth, INPUT is a synthetic run folder and --format tum writes its ground-truth
 trajectory. Outputs are written atomically: an error never leaves half a file.
@@ -27,10 +30,11 @@ Examples:
   semslam export maps/park --format nav2 --out nav2/park
   semslam export maps/park --format tum --out park.tum
   semslam export runs/park --truth --format tum --out park-truth.tum
+  semslam export runs/park --format rosbag2 --out bags/park
   evo_ape tum park-truth.tum park.tum --align
 """
 
-FORMATS = ("nav2", "geojson", "tum", "g2o", "ply")
+FORMATS = ("nav2", "geojson", "tum", "g2o", "ply", "rosbag2")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,21 +47,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--regions", action="store_true", help="geojson: the regions instead of the landmarks"
     )
+    parser.add_argument(
+        "--no-images", action="store_true", help="rosbag2: leave the camera images out"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        return _run(args)
-    except OSError as err:
-        raise FormatError(f"cannot read or write: {err}") from err
-
-
-def _run(args: argparse.Namespace) -> int:
+    # OSError (unreadable or unwritable files) becomes one error line in semslam.cli.main
     from semslam.core import bundle
 
     out = Path(args.out)
     if args.regions and args.format != "geojson":
         raise UsageError("--regions goes with --format geojson")
+    if args.no_images and args.format != "rosbag2":
+        raise UsageError("--no-images goes with --format rosbag2")
+    if args.format == "rosbag2":
+        return _export_rosbag2(args, out)
     if args.truth:
         if args.format != "tum":
             raise UsageError(f"--truth exports a trajectory: use --format tum, not {args.format}")
@@ -108,6 +113,24 @@ def _run(args: argparse.Namespace) -> int:
 
         write_map_ply(m, out)
         _say(args, f"wrote {out}")
+    return 0
+
+
+def _export_rosbag2(args: argparse.Namespace, out: Path) -> int:
+    from semslam.inputs import RUN_FORMATS, detect_format, load_input_run
+    from semslam.logs.rosbag_writer import write_rosbag2
+
+    if args.truth:
+        raise UsageError("--truth goes with --format tum")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: rosbag2 writes a folder, and this is a file")
+    kind = detect_format(args.input)
+    if kind not in RUN_FORMATS:
+        raise UsageError(f"{args.input}: --format rosbag2 exports a run or a log, not a {kind}")
+    r = load_input_run(args.input, kind)
+    write_rosbag2(r, out, images=not args.no_images)
+    n = len(r.lidar) if r.lidar is not None else 0
+    _say(args, f"wrote a ROS 2 bag with {n} scans to {out}")
     return 0
 
 

@@ -12,7 +12,7 @@ import math
 import sys
 from pathlib import Path
 
-from semslam.core.errors import FormatError, RunFormatError, UsageError
+from semslam.core.errors import RunFormatError, UsageError
 from semslam.core.run import Run
 from semslam.core.se2 import Pose2
 from semslam.core.types import FloatArray, IntArray
@@ -68,13 +68,7 @@ def _parse_initial(text: str | None) -> Pose2 | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        return _run(args)
-    except OSError as err:
-        raise FormatError(f"cannot read or write: {err}") from err
-
-
-def _run(args: argparse.Namespace) -> int:
+    # OSError (unreadable or unwritable files) becomes one error line in semslam.cli.main
     import dataclasses
 
     import numpy as np

@@ -8,8 +8,6 @@ import math
 import sys
 from pathlib import Path
 
-from semslam.core.errors import FormatError
-
 NAME = "merge"
 HELP = "merge map bundles of several robots (unknown relative poses) into one bundle"
 DESCRIPTION = """Align map bundles A, B, ... (relative poses unknown, any rotation, overlap
@@ -39,13 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        return _run(args)
-    except OSError as err:
-        raise FormatError(f"cannot read or write: {err}") from err
-
-
-def _run(args: argparse.Namespace) -> int:
+    # OSError (unreadable or unwritable files) becomes one error line in semslam.cli.main
     from semslam.core.bundle import load_map, save_map
     from semslam.core.errors import UsageError
 

@@ -61,3 +61,8 @@ class SimulationConfig:
     yaw_rate_bias_sigma: float = 0.005
     #: resolution of the truth rasters stored in a run (m); the world raster is finer
     truth_resolution: float = 0.1
+    # --- sensor faults (issue 11; datasets_synthetic/faults.py) ----------------------------
+    #: comma-separated fault names (empty: a clean run), e.g. "lidar_dropout,wheel_slip"
+    faults: str = ""
+    #: scales how often fault events happen (1.0: the rates documented in docs/simulation.md)
+    fault_severity: float = 1.0

@@ -88,8 +88,14 @@ def simulate(
     if platform == "aerial":
         from datasets_synthetic.aerial import simulate_aerial
 
-        return simulate_aerial(w, duration_s, seed, cfg, rngs, report)
-    return _simulate_ground(w, duration_s, seed, cfg, rngs, report)
+        run = simulate_aerial(w, duration_s, seed, cfg, rngs, report)
+    else:
+        run = _simulate_ground(w, duration_s, seed, cfg, rngs, report)
+    if not cfg.faults:
+        return run
+    from datasets_synthetic.faults import apply_faults
+
+    return apply_faults(run, cfg.faults, seed, cfg.fault_severity)
 
 
 def _simulate_ground(
@@ -187,4 +193,6 @@ def _simulate_ground(
 
 
 def _config_dict(cfg: SimulationConfig) -> dict[str, object]:
-    return {name: getattr(cfg, name) for name in cfg.__dataclass_fields__}
+    # the fault options are recorded only when a fault is on: clean runs stay as they were
+    skip = () if cfg.faults else ("faults", "fault_severity")
+    return {name: getattr(cfg, name) for name in cfg.__dataclass_fields__ if name not in skip}

@@ -47,6 +47,7 @@ from semslam.core.run import Run
 from semslam.core.se2 import Pose2, between_poses, compose_poses, invert_poses
 from semslam.core.truth import GroundTruth
 from semslam.core.types import FloatArray, IntArray
+from semslam.degradation import DISAGREEMENT_GATE, MIN_CAMERA_FEATURES, Degradation, disagreement
 from semslam.evaluation import association_scores, nees
 from semslam.loops import LoopCloser
 from semslam.truth_ids import collinear_wall_ids, line_truth_ids, point_truth_ids
@@ -250,6 +251,7 @@ class _State:
     camera: CameraFusion | None = None
     loops: LoopCloser | None = None
     scan_matches: int = 0
+    degradation: Degradation = field(default_factory=Degradation)
     last_belief: Belief | None = None
     wall_ids: IntArray | None = None
 
@@ -300,6 +302,7 @@ class Pipeline:
             scan = lidar.scan(int(kfs.scan_index[k]))
             with timer.stage("odometry"):
                 meas = None if k == 0 else self._increment(kfs, k, prev_scan, scan)
+                st.degradation.scan_match_failures += int(meas is not None and not meas.converged)
             with timer.stage("backend"):
                 pose_index = backend.add_pose(int(kfs.stamps[k]), meas)
             # lidar odometry next to wheel odometry (without wheels it already is the increment)
@@ -310,7 +313,7 @@ class Pipeline:
                 and cfg.pipeline.scan_matching
             ):
                 with timer.stage("scan_matching"):
-                    st.scan_matches += self._scan_match(backend, pose_index, prev_scan, scan, meas)
+                    st.scan_matches += self._scan_match(st, pose_index, prev_scan, scan, meas)
             with timer.stage("lidar"):
                 obs = with_model_noise(extract_landmarks(scan, cfg.lidar), cfg.backend.noise)
             st.observations.append(obs)
@@ -320,6 +323,10 @@ class Pipeline:
             if st.camera is not None:
                 with timer.stage("camera"):
                     st.camera.process_until(backend, pose_index, int(kfs.stamps[k]))
+                feats = st.camera.keyframe_features.get(pose_index)
+                st.degradation.camera_keyframes_featureless += int(
+                    feats is None or len(feats) < MIN_CAMERA_FEATURES
+                )
             with timer.stage("backend"):
                 backend.update()
             if st.loops is not None:
@@ -349,6 +356,8 @@ class Pipeline:
             **estimate.stats,
         }
         stats["scan_matches"] = st.scan_matches
+        cams = [c.stamps for c in run.cameras.values()] if "camera" in sensors else []
+        stats.update(st.degradation.report(lidar, cams))
         if assoc is not None:
             stats["association_counts"] = assoc.stats()
         if st.loops is not None:
@@ -406,7 +415,7 @@ class Pipeline:
 
     def _scan_match(
         self,
-        backend: Backend,
+        st: _State,
         pose_index: int,
         prev: LidarScan,
         scan: LidarScan,
@@ -415,8 +424,11 @@ class Pipeline:
         """Lidar odometry between consecutive keyframes, seeded by the wheel odometry."""
         m = match_scans(prev, scan, odom.a_from_b, self.config.lidar)
         if not m.converged or m.score < self.config.pipeline.scan_match_min_score:
+            st.degradation.scan_match_failures += 1
             return 0
-        backend.add_relative(pose_index - 1, pose_index, m, robust=True)
+        # a good match that contradicts the wheels: slip, a glitch, or a wrong match
+        st.degradation.odometry_disagreements += int(disagreement(odom, m) > DISAGREEMENT_GATE)
+        st.backend.add_relative(pose_index - 1, pose_index, m, robust=True)
         return 1
 
     def _close_loops(self, st: _State, pose_index: int, scan: LidarScan) -> None:

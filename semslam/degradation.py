@@ -1,0 +1,89 @@
+"""What the pipeline saw go wrong in a run's sensors: counters for the map's ``stats``.
+
+None of these stop the pipeline; they say how degraded the input was (few-beam scans,
+failed scan matches, scan matches that contradict the wheels, irregular stamps, camera
+frames missing or without features).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from semslam.core.observations import RelativePoseMeasurement
+from semslam.core.records import LidarScans
+from semslam.core.se2 import between_poses
+from semslam.core.types import IntArray
+
+#: a scan is "few-beam" below this fraction of the run's median number of valid beams
+FEW_BEAMS_FRACTION = 0.5
+#: a stamp interval is anomalous when it differs from the median interval by this fraction
+STAMP_TOLERANCE = 0.1
+#: chi-square gate (3 dof, 99.9 %) on the difference between wheel odometry and scan match
+DISAGREEMENT_GATE = 16.27
+#: a camera keyframe with fewer features than this is counted as unusable
+MIN_CAMERA_FEATURES = 20
+
+
+def few_beam_scans(lidar: LidarScans) -> int:
+    """Scans with fewer than ``FEW_BEAMS_FRACTION`` of the run's median valid beams."""
+    if len(lidar) == 0:
+        return 0
+    r = lidar.ranges
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(r) & (r >= lidar.spec.range_min) & (r < lidar.spec.range_max) & (r > 0)
+    valid = ok.sum(axis=1)
+    return int(np.sum(valid < FEW_BEAMS_FRACTION * np.median(valid)))
+
+
+def stamp_anomalies(stamps: IntArray) -> int:
+    """Intervals between consecutive stamps that are off the median interval by more than
+    ``STAMP_TOLERANCE`` (jitter, dropped or duplicated samples)."""
+    if stamps.shape[0] < 3:
+        return 0
+    dt = np.diff(stamps.astype(np.int64)).astype(np.float64)
+    med = float(np.median(dt))
+    return int(np.sum(np.abs(dt - med) > STAMP_TOLERANCE * med))
+
+
+def missing_frames(stamps: IntArray) -> int:
+    """Frames missing from a stream that should be regular: gaps of k median intervals
+    count k - 1."""
+    if stamps.shape[0] < 3:
+        return 0
+    dt = np.diff(stamps.astype(np.int64)).astype(np.float64)
+    med = float(np.median(dt))
+    return int(np.sum(np.maximum(np.rint(dt / med) - 1, 0)))
+
+
+def disagreement(odom: RelativePoseMeasurement, match: RelativePoseMeasurement) -> float:
+    """Squared Mahalanobis distance between two measurements of the same relative pose,
+    under the sum of their covariances."""
+    d = between_poses(odom.a_from_b.as_array(), match.a_from_b.as_array())[0]
+    cov = np.asarray(odom.covariance) + np.asarray(match.covariance)
+    try:
+        return float(d @ np.linalg.solve(cov, d))
+    except np.linalg.LinAlgError:
+        return float("inf")
+
+
+@dataclass
+class Degradation:
+    """Counters filled while the pipeline runs (the stream-level ones are computed once)."""
+
+    scan_match_failures: int = 0
+    odometry_disagreements: int = 0
+    camera_keyframes_featureless: int = 0
+
+    def report(self, lidar: LidarScans, camera_stamps: list[IntArray]) -> dict[str, Any]:
+        return {
+            "scans_few_beams": few_beam_scans(lidar),
+            "scan_match_failures": self.scan_match_failures,
+            "odometry_disagreements": self.odometry_disagreements,
+            "stamp_anomalies": stamp_anomalies(lidar.stamps)
+            + sum(stamp_anomalies(s) for s in camera_stamps),
+            "camera_frames_missing": sum(missing_frames(s) for s in camera_stamps),
+            "camera_keyframes_featureless": self.camera_keyframes_featureless,
+        }

@@ -21,6 +21,7 @@ WORLD is a named world (see --list), procedural-SEED[-SIZE-DENSITY], or a world 
 examples:
   semslam simulate park --duration 120 --seed 3 --out runs/park
   semslam simulate campus --platform aerial --duration 60 --out runs/campus_air
+  semslam simulate office --duration 120 --faults wheel_slip,lidar_dropout --out runs/slip
   semslam simulate --list
 """
 
@@ -35,6 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="RUN_DIR", help="run folder to write")
     parser.add_argument("--no-camera", action="store_true", help="leave the camera out")
     parser.add_argument("--list", action="store_true", help="list the named worlds and exit")
+    parser.add_argument(
+        "--faults",
+        metavar="NAME[,NAME]",
+        help="sensor faults to inject (see docs/simulation.md); default: from config (none)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -51,6 +57,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config).simulation
     if args.no_camera:
         cfg = replace(cfg, camera=False)
+    if args.faults is not None:
+        from datasets_synthetic.faults import parse_faults
+
+        cfg = replace(cfg, faults=",".join(parse_faults(args.faults)))
     duration = cfg.duration_s if args.duration is None else args.duration
     seed = cfg.seed if args.seed is None else args.seed
     show = not args.quiet

@@ -199,6 +199,12 @@ def _innovations(z: FloatArray, z_hat: FloatArray) -> FloatArray:
     return nu
 
 
+def _positive_definite(s: FloatArray) -> np.ndarray:
+    """Which of a stack of symmetric 2x2 matrices are positive definite."""
+    det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
+    return np.asarray((s[..., 0, 0] > 0.0) & (det > 0.0))
+
+
 def _mahalanobis2(nu: FloatArray, s: FloatArray) -> FloatArray:
     """``nu^T S^-1 nu`` for stacks of 2-vectors and 2x2 matrices (closed-form inverse)."""
     a, b, c, d = s[..., 0, 0], s[..., 0, 1], s[..., 1, 0], s[..., 1, 1]
@@ -257,6 +263,9 @@ class Associator:
         #: confirmed id -> (kind, state, covariance) at confirmation, a fallback for a
         #: back-end whose belief does not hold the landmark yet
         self._confirmed: dict[int, tuple[int, FloatArray, FloatArray]] = {}
+        #: confirmed id -> (pose, pose covariance) of the belief when it was last sighted:
+        #: the model of the pose-landmark cross-covariance for back-ends without one
+        self._last_seen: dict[int, tuple[FloatArray, FloatArray]] = {}
         self._counts: dict[str, int] = dict.fromkeys(
             (
                 "scans",
@@ -274,6 +283,8 @@ class Associator:
         )
         self._last_point_labels = np.zeros(0, np.int64)
         self._last_line_labels = np.zeros(0, np.int64)
+        self._scan_pose = np.zeros(3)
+        self._scan_pose_cov = np.zeros((3, 3))
 
     # --- public -------------------------------------------------------------------------
 
@@ -307,6 +318,7 @@ class Associator:
         self._counts["scans"] += 1
         pose = np.asarray(belief.pose, np.float64)
         pose_cov = np.asarray(belief.pose_covariance, np.float64)
+        self._scan_pose, self._scan_pose_cov = pose, pose_cov
         pts, lns = observations.points, observations.lines
         self._counts["observations"] += len(pts) + len(lns)
         out_pose: dict[int, list[int]] = {_POINT: [], _LINE: []}
@@ -380,10 +392,11 @@ class Associator:
         ids = np.asarray(lm.ids, np.int64)[sel]
         state = np.asarray(lm.state, np.float64)[sel].reshape(-1, 2)
         cov = np.asarray(lm.covariance, np.float64)[sel].reshape(-1, 2, 2)
+        cross: FloatArray
         if belief.cross_covariance is not None:
             cross = np.asarray(belief.cross_covariance, np.float64)[sel].reshape(-1, 3, 2)
         else:
-            cross = np.zeros((sel.size, 3, 2))
+            cross = self._modelled_cross(family, ids, state)
         known = set(ids.tolist())
         extra = [i for i, (k, _, _) in self._confirmed.items() if k in kinds and i not in known]
         if extra:
@@ -392,6 +405,36 @@ class Associator:
             cov = np.concatenate([cov, np.stack([self._confirmed[i][2] for i in extra])])
             cross = np.concatenate([cross, np.zeros((len(extra), 3, 2))])
         return ids, state, cov, cross
+
+    def _modelled_cross(self, family: int, ids: IntArray, state: FloatArray) -> FloatArray:
+        """``(C, 3, 2)`` pose-landmark cross-covariance for a belief that has none (the
+        graph back-ends give marginals only).
+
+        A landmark's error is mostly the error of the pose it was last seen from, mapped
+        through the inverse model: ``e_l = G e_0 + w``. The current pose error is that same
+        ``e_0`` plus the drift since, independent of it. So ``Cov(x, l) = P_0 G^T`` with
+        ``P_0`` the pose covariance at the last sighting. Without this term the innovation
+        covariance adds two large marginals that are in fact strongly correlated, the gates
+        grow to metres after some drift, and nearby landmarks become indistinguishable.
+        Landmarks without a recorded sighting get zero (see ``_problem`` for the guard).
+        """
+        cross = np.zeros((ids.size, 3, 2))
+        for k, lid in enumerate(ids.tolist()):
+            seen = self._last_seen.get(lid)
+            if seen is None:
+                continue
+            pose0, cov0 = seen
+            g = np.zeros((2, 3))
+            if family == _POINT:
+                g[0, 0] = g[1, 1] = 1.0
+                g[0, 2] = -(state[k, 1] - pose0[1])
+                g[1, 2] = state[k, 0] - pose0[0]
+            else:
+                c, s = math.cos(state[k, 1]), math.sin(state[k, 1])
+                g[0] = [c, s, -pose0[0] * s + pose0[1] * c]
+                g[1, 2] = 1.0
+            cross[k] = cov0 @ g.T
+        return cross
 
     def _problem(
         self,
@@ -408,8 +451,21 @@ class Associator:
         z_hat, h_pose, h_lm = predict(pose, state)
         hp_t = h_pose.transpose(0, 2, 1)
         hl_t = h_lm.transpose(0, 2, 1)
+        marginal = h_pose @ pose_cov @ hp_t + h_lm @ lm_cov @ hl_t
         hxl = h_pose @ cross @ hl_t
-        s_c = h_pose @ pose_cov @ hp_t + h_lm @ lm_cov @ hl_t + hxl + hxl.transpose(0, 2, 1)
+        s_c = marginal + hxl + hxl.transpose(0, 2, 1)
+        # a cross-covariance inconsistent with the marginals (a modelled one after the
+        # marginals shrank, e.g. at a loop closure) would make S indefinite: scale it down
+        scale = np.ones(cross.shape[0])
+        cross0 = cross
+        for f in (0.5, 0.25, 0.0):
+            bad = ~_positive_definite(s_c)
+            if not bad.any():
+                break
+            scale[bad] = f
+            cross = cross0 * scale[:, None, None]
+            hxl = h_pose @ cross @ hl_t
+            s_c = marginal + hxl + hxl.transpose(0, 2, 1)
         s = s_c[None, :, :, :] + r_cov[:, None, :, :]
         nu = _innovations(z, z_hat)
         d2 = _mahalanobis2(nu, s)
@@ -446,6 +502,7 @@ class Associator:
                 out_pose[family].append(pose_index)
                 out_ids[family].append(lid)
                 out_rows[family].append(rows[i])
+                self._last_seen[lid] = (pose.copy(), pose_cov.copy())
                 self._counts["associated"] += 1
         # 2. tentative landmarks of this family: gated unique NN
         free = np.flatnonzero(labels < 0)
@@ -536,6 +593,7 @@ class Associator:
             out_ids[family].append(t.id)
             out_rows[family].append(row)
         self._confirmed[t.id] = (t.kind, t.state.copy(), t.cov.copy())
+        self._last_seen[t.id] = (self._scan_pose.copy(), self._scan_pose_cov.copy())
         del self._tentative[t.id]
         self._counts["confirmed"] += 1
 

@@ -99,3 +99,46 @@ def test_a_point_never_associates_with_a_line_at_the_same_place():
     )
     s = assoc.associate(belief, 1, ScanObservations(1, lines=lines))
     np.testing.assert_array_equal(s.line_ids, [4])
+
+
+def _drifted_belief(pose, pose_cov, lm_ids, lm_states, lm_covs) -> Belief:
+    """A graph back-end's belief: marginals only, no pose-landmark cross-covariance."""
+    return Belief(
+        np.asarray(pose, float),
+        np.asarray(pose_cov, float),
+        LandmarkEstimates(
+            np.asarray(lm_ids, np.int64),
+            np.full(len(lm_ids), CYL, np.int8),
+            np.asarray(lm_states, float).reshape(-1, 2),
+            np.asarray(lm_covs, float).reshape(-1, 2, 2),
+        ),
+    )
+
+
+def test_without_a_cross_covariance_a_new_tree_near_a_drifted_landmark_is_not_taken_for_it():
+    # after drift the pose and a landmark seen from it both have metre-sized marginals, but
+    # their errors are the same error: relative to the robot the landmark is well known
+    rng = np.random.default_rng(10)
+    pose = np.array([0.0, 0.0, 0.0])
+    p_cov = np.diag([1.5**2, 1.5**2, 0.03**2])
+    tree_a, tree_b = np.array([4.0, 0.0]), np.array([4.0, 1.2])
+    g = np.array([[1.0, 0.0, -tree_a[1]], [0.0, 1.0, tree_a[0]]])
+    a_cov = g @ p_cov @ g.T + np.eye(2) * 0.05**2
+    belief = _drifted_belief(pose, p_cov, [7], [tree_a], [a_cov])
+    fresh = Associator(AssociationConfig(), NoiseConfig())
+    assoc = Associator(AssociationConfig(), NoiseConfig())
+    s = assoc.associate(belief, 0, ScanObservations(0, _observe(rng, pose, [tree_a], [CYL])))
+    np.testing.assert_array_equal(s.point_ids, [7])
+    # the next keyframe: the robot moved a little; only the unmapped tree B is in view
+    pose1 = np.array([0.25, 0.0, 0.0])
+    belief1 = _drifted_belief(pose1, p_cov + np.diag([1e-4, 1e-4, 1e-5]), [7], [tree_a], [a_cov])
+    obs_b = _observe(rng, pose1, [tree_b], [CYL])
+    # from marginals alone, B is inside A's gate and is taken for it
+    s = fresh.associate(belief1, 1, ScanObservations(1, obs_b))
+    assert s.point_ids.tolist() == [7]
+    # with the modelled correlation A's gate is tight: B starts a tentative landmark
+    s = assoc.associate(belief1, 1, ScanObservations(1, obs_b))
+    assert len(s) == 0 and int(assoc.last_point_labels[0]) not in (-1, 7)
+    # and A itself is still found
+    s = assoc.associate(belief1, 2, ScanObservations(2, _observe(rng, pose1, [tree_a], [CYL])))
+    np.testing.assert_array_equal(s.point_ids, [7])

@@ -14,7 +14,7 @@ import numpy as np
 
 from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScans
-from semslam.core.se2 import between_poses
+from semslam.core.se2 import Pose2, between_poses, compose_poses
 from semslam.core.types import IntArray
 
 #: a scan is "few-beam" below this fraction of the run's median number of valid beams
@@ -87,3 +87,26 @@ class Degradation:
             "camera_frames_missing": sum(missing_frames(s) for s in camera_stamps),
             "camera_keyframes_featureless": self.camera_keyframes_featureless,
         }
+
+
+#: how much less the wheels are trusted (variance factor) once the lidar contradicts them
+SLIP_INFLATION = 100.0
+
+
+def fuse_slipping(
+    odom: RelativePoseMeasurement, match: RelativePoseMeasurement
+) -> RelativePoseMeasurement:
+    """The increment when a scan match contradicts the wheels: the product of the match's
+    Gaussian and the wheels' with their covariance inflated by ``SLIP_INFLATION`` (slip or
+    a glitch makes them the outlier). Along a direction the match leaves undetermined (a
+    corridor) the wheels still decide."""
+    c_o = np.asarray(odom.covariance) * SLIP_INFLATION
+    c_m = np.asarray(match.covariance)
+    i_o, i_m = np.linalg.inv(c_o), np.linalg.inv(c_m)
+    cov = np.linalg.inv(i_o + i_m)
+    d = between_poses(odom.a_from_b.as_array(), match.a_from_b.as_array())[0]
+    step = cov @ i_m @ d
+    fused = compose_poses(odom.a_from_b.as_array(), step)[0]
+    return RelativePoseMeasurement(
+        odom.stamp_a, odom.stamp_b, Pose2.from_array(fused), 0.5 * (cov + cov.T), match.score
+    )

@@ -47,7 +47,13 @@ from semslam.core.run import Run
 from semslam.core.se2 import Pose2, between_poses, compose_poses, invert_poses
 from semslam.core.truth import GroundTruth
 from semslam.core.types import FloatArray, IntArray
-from semslam.degradation import DISAGREEMENT_GATE, MIN_CAMERA_FEATURES, Degradation, disagreement
+from semslam.degradation import (
+    DISAGREEMENT_GATE,
+    MIN_CAMERA_FEATURES,
+    Degradation,
+    disagreement,
+    fuse_slipping,
+)
 from semslam.evaluation import association_scores, nees
 from semslam.loops import LoopCloser
 from semslam.truth_ids import collinear_wall_ids, line_truth_ids, point_truth_ids
@@ -252,6 +258,8 @@ class _State:
     loops: LoopCloser | None = None
     scan_matches: int = 0
     degradation: Degradation = field(default_factory=Degradation)
+    #: keyframe poses dead-reckoned from the logged velocities, when the wheels are used
+    velocity_odom: FloatArray | None = None
     last_belief: Belief | None = None
     wall_ids: IntArray | None = None
 
@@ -293,6 +301,9 @@ class Pipeline:
             from semslam.camera_stage import CameraFusion
 
             st.camera = CameraFusion.for_run(run, cfg)
+        if odom is not None and _odometry_source(run) == "encoders" and run.velocities is not None:
+            if len(run.velocities) > 1:
+                st.velocity_odom = integrate_velocities(run.velocities).interpolate(kfs.stamps)
         if cfg.pipeline.loops.enabled:
             st.loops = LoopCloser(cfg.pipeline.loops, cfg.lidar)
         prev_scan: LidarScan | None = None
@@ -303,9 +314,8 @@ class Pipeline:
             with timer.stage("odometry"):
                 meas = None if k == 0 else self._increment(kfs, k, prev_scan, scan)
                 st.degradation.scan_match_failures += int(meas is not None and not meas.converged)
-            with timer.stage("backend"):
-                pose_index = backend.add_pose(int(kfs.stamps[k]), meas)
             # lidar odometry next to wheel odometry (without wheels it already is the increment)
+            match = None
             if (
                 meas is not None
                 and prev_scan is not None
@@ -313,7 +323,13 @@ class Pipeline:
                 and cfg.pipeline.scan_matching
             ):
                 with timer.stage("scan_matching"):
-                    st.scan_matches += self._scan_match(st, pose_index, prev_scan, scan, meas)
+                    match = self._scan_match(st, prev_scan, scan, meas)
+                meas, match = self._check_wheels(st, meas, match, self._second(st, kfs, k))
+            with timer.stage("backend"):
+                pose_index = backend.add_pose(int(kfs.stamps[k]), meas)
+            if match is not None:
+                backend.add_relative(pose_index - 1, pose_index, match, robust=True)
+                st.scan_matches += 1
             with timer.stage("lidar"):
                 obs = with_model_noise(extract_landmarks(scan, cfg.lidar), cfg.backend.noise)
             st.observations.append(obs)
@@ -416,20 +432,50 @@ class Pipeline:
     def _scan_match(
         self,
         st: _State,
-        pose_index: int,
         prev: LidarScan,
         scan: LidarScan,
         odom: RelativePoseMeasurement,
-    ) -> int:
-        """Lidar odometry between consecutive keyframes, seeded by the wheel odometry."""
+    ) -> RelativePoseMeasurement | None:
+        """Lidar odometry between consecutive keyframes, seeded by the wheel odometry
+        (``None`` when the match fails or scores too low)."""
         m = match_scans(prev, scan, odom.a_from_b, self.config.lidar)
         if not m.converged or m.score < self.config.pipeline.scan_match_min_score:
             st.degradation.scan_match_failures += 1
-            return 0
-        # a good match that contradicts the wheels: slip, a glitch, or a wrong match
-        st.degradation.odometry_disagreements += int(disagreement(odom, m) > DISAGREEMENT_GATE)
-        st.backend.add_relative(pose_index - 1, pose_index, m, robust=True)
-        return 1
+            return None
+        return m
+
+    def _second(self, st: _State, kfs: Keyframes, k: int) -> RelativePoseMeasurement | None:
+        """The increment to keyframe ``k`` by the logged velocities (``None`` without)."""
+        if st.velocity_odom is None:
+            return None
+        noise = self.config.backend.noise
+        inc = between_poses(st.velocity_odom[k - 1], st.velocity_odom[k])[0]
+        cov = odometry_covariance(inc, noise.odom_trans_sigma, noise.odom_rot_sigma)
+        a, b = int(kfs.stamps[k - 1]), int(kfs.stamps[k])
+        return RelativePoseMeasurement(a, b, Pose2.from_array(inc), cov)
+
+    @staticmethod
+    def _check_wheels(
+        st: _State,
+        odom: RelativePoseMeasurement,
+        match: RelativePoseMeasurement | None,
+        other: RelativePoseMeasurement | None,
+    ) -> tuple[RelativePoseMeasurement, RelativePoseMeasurement | None]:
+        """The wheel increment to add and the match to add beside it.
+
+        A good match that contradicts the wheels (slip, an encoder glitch) makes the wheels
+        the outlier: the increment becomes the match fused with down-weighted wheels, and
+        without a match, the logged velocities (``other``, when the run has both) decide."""
+        if match is not None and disagreement(odom, match) > DISAGREEMENT_GATE:
+            st.degradation.odometry_disagreements += 1
+            return fuse_slipping(odom, match), None
+        if match is not None or other is None:
+            return odom, match
+        # no match to check the wheels with: a second dead-reckoning source can
+        if disagreement(odom, other) > DISAGREEMENT_GATE:
+            st.degradation.odometry_disagreements += 1
+            return other, None
+        return odom, None
 
     def _close_loops(self, st: _State, pose_index: int, scan: LidarScan) -> None:
         loops = st.loops
@@ -440,7 +486,12 @@ class Pipeline:
         st.last_belief = None
         loops.add_keyframe(belief.pose, scan)
         # place recognition (camera) first, then the proximity of the estimated poses
-        candidates = st.camera.loop_candidates(pose_index) if st.camera is not None else []
+        candidates: list[int] = []
+        if st.camera is not None:
+            if pose_index % max(1, self.config.pipeline.loops.camera_every) == 0:
+                candidates = st.camera.loop_candidates(pose_index)
+            else:
+                st.camera.keyframe_features.pop(pose_index, None)
         near = loops.proximity_candidate(pose_index)
         if near is not None and near not in candidates:
             candidates.append(near)

@@ -1,0 +1,106 @@
+"""The pipeline runs through every sensor fault and reports the degradation it saw."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from functools import cache
+from typing import Any
+
+import numpy as np
+import pytest
+
+from datasets_synthetic import simulate
+from datasets_synthetic.config import SimulationConfig
+from datasets_synthetic.faults import FAULT_NAMES
+from semslam.config import SemslamConfig
+from semslam.core.observations import RelativePoseMeasurement
+from semslam.core.se2 import Pose2
+from semslam.degradation import disagreement, missing_frames, stamp_anomalies
+from semslam.facade import map_from_run
+from semslam.scoring import evaluate
+
+COUNTERS = (
+    "scans_few_beams",
+    "scan_match_failures",
+    "odometry_disagreements",
+    "stamp_anomalies",
+    "camera_frames_missing",
+    "camera_keyframes_featureless",
+)
+
+
+def stats_and_ate(
+    faults: str, seed: int, duration: float, camera: bool
+) -> tuple[dict[str, Any], float]:
+    run = simulate(
+        "office", "ground", duration, seed, SimulationConfig(camera=camera, faults=faults)
+    )
+    cfg = SemslamConfig()
+    sensors = "lidar,odometry,camera" if camera else "lidar,odometry"
+    cfg = replace(cfg, pipeline=replace(cfg.pipeline, sensors=sensors))
+    built = map_from_run(run, cfg)
+    return dict(built.map.provenance["stats"]), float(evaluate(built.map, run)["ate_rmse_m"])
+
+
+@cache
+def clean_stats(seed: int, duration: float, camera: bool) -> dict[str, Any]:
+    return stats_and_ate("", seed, duration, camera)[0]
+
+
+def test_every_fault_at_once_is_survived_and_counted() -> None:
+    clean, ate0 = stats_and_ate("", 1, 20.0, camera=True)
+    stats, ate = stats_and_ate(",".join(FAULT_NAMES), 1, 20.0, camera=True)
+    assert math.isfinite(ate) and math.isfinite(ate0)
+    for key in COUNTERS:
+        assert key in stats and key in clean
+    assert clean["stamp_anomalies"] == 0 and clean["camera_frames_missing"] == 0
+    assert stats["stamp_anomalies"] > 0
+    assert stats["camera_frames_missing"] > 0
+    assert stats["odometry_disagreements"] > clean["odometry_disagreements"]
+    assert stats["camera_keyframes_featureless"] > clean["camera_keyframes_featureless"]
+
+
+#: the counter each fault must raise above the clean run's (None: no counter to check)
+SIGNS = {
+    "lidar_dropout": "scans_few_beams",
+    "lidar_spurious": None,
+    "wheel_slip": "odometry_disagreements",
+    "encoder_glitch": "odometry_disagreements",
+    "camera_blur": None,
+    "camera_overexposure": "camera_keyframes_featureless",
+    "camera_missing": "camera_frames_missing",
+    "stamp_jitter": "stamp_anomalies",
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault", FAULT_NAMES)
+def test_the_pipeline_survives_each_fault_over_seeds(fault: str) -> None:
+    camera = fault.startswith("camera")
+    for seed in (0, 2):
+        clean = clean_stats(seed, 15.0, camera)
+        stats, ate = stats_and_ate(fault, seed, 15.0, camera)
+        assert math.isfinite(ate)
+        key = SIGNS[fault]
+        if key is not None:
+            assert stats[key] >= clean[key]
+
+
+def test_stamp_counters_see_jitter_and_gaps_and_not_a_regular_stream() -> None:
+    regular = np.arange(50, dtype=np.int64) * 200_000_000
+    assert stamp_anomalies(regular) == 0 and missing_frames(regular) == 0
+    gappy = np.delete(regular, [10, 20, 21])
+    assert missing_frames(gappy) == 3
+    jittered = regular.copy()
+    jittered[5] += 50_000_000
+    assert stamp_anomalies(jittered) == 2
+
+
+def test_disagreement_is_large_only_beyond_the_covariances() -> None:
+    cov = np.diag([0.01**2, 0.01**2, 0.01**2])
+    a = RelativePoseMeasurement(0, 1, Pose2(0.2, 0.0, 0.0), cov)
+    near = RelativePoseMeasurement(0, 1, Pose2(0.205, 0.0, 0.005), cov)
+    far = RelativePoseMeasurement(0, 1, Pose2(0.2, 0.0, 0.3), cov)
+    assert disagreement(a, near) < 1.0
+    assert disagreement(a, far) > 100.0

@@ -31,6 +31,9 @@ class LoopClosureConfig:
     #: the scan match may move the guess at most this much (m, rad): larger is a false loop
     max_correction: float = 1.5
     max_correction_angle: float = 0.5
+    #: place recognition runs (and adds to its database) every n-th keyframe: consecutive
+    #: keyframes see the same place, and each query verifies candidates geometrically
+    camera_every: int = 5
 
 
 @dataclass(frozen=True, slots=True)

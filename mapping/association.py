@@ -357,11 +357,26 @@ class Associator:
                 if family == _POINT
                 else np.full(sel.size, int(LandmarkKind.LINE), np.int64)
             )
+            # segments of one wall in one scan (cut by a door or an occluder) are sightings
+            # of one Hesse line: associate them together, by their best-measured member
+            cluster = (
+                self._same_line_clusters(z, r_cov)
+                if family == _LINE
+                else np.arange(sel.size, dtype=np.int64)
+            )
+            reps = np.array(
+                [
+                    min(np.flatnonzero(cluster == c), key=lambda i: np.linalg.det(r_cov[i]))
+                    for c in range(int(cluster.max()) + 1)
+                ],
+                np.int64,
+            )
+            members = [[rows[i] for i in np.flatnonzero(cluster == c)] for c in range(reps.size)]
             labels = self._associate_family(
-                family, kinds, pose, pose_cov, belief, pose_index, z, r_cov, rows, out_pose,
-                out_ids, out_rows,
+                family, kinds[reps], pose, pose_cov, belief, pose_index, z[reps], r_cov[reps],
+                members, out_pose, out_ids, out_rows,
             )  # fmt: skip
-            (point_labels if family == _POINT else line_labels)[sel] = labels
+            (point_labels if family == _POINT else line_labels)[sel] = labels[cluster]
         self._prune()
         self._last_point_labels = point_labels
         self._last_line_labels = line_labels
@@ -378,6 +393,32 @@ class Associator:
         out = np.array(cov, dtype=np.float64)
         out[missing] = default
         return out
+
+    def _same_line_clusters(self, z: FloatArray, r_cov: FloatArray) -> IntArray:
+        """Cluster index per line row: rows whose Hesse parameters agree within the gate
+        (``d^2`` of their difference under ``R_i + R_j``) are one line, transitively."""
+        m = z.shape[0]
+        parent = list(range(m))
+
+        def root(i: int) -> int:
+            while parent[i] != i:
+                parent[i] = parent[parent[i]]
+                i = parent[i]
+            return i
+
+        if m > 1:
+            nu = z[:, None, :] - z[None, :, :]
+            nu[..., 1] = wrap_angle(nu[..., 1])
+            # the same line with the opposite normal (rho near zero)
+            flip = z[:, None, :] + z[None, :, :] * np.array([1.0, 0.0])
+            flip[..., 1] = wrap_angle(nu[..., 1] + math.pi)
+            s = r_cov[:, None] + r_cov[None, :]
+            d2 = np.minimum(_mahalanobis2(nu, s), _mahalanobis2(flip, s))
+            for i, j in np.argwhere(np.triu(d2 < self._gate2, 1)):
+                parent[root(int(i))] = root(int(j))
+        roots = [root(i) for i in range(m)]
+        _, cluster = np.unique(roots, return_inverse=True)
+        return np.asarray(cluster, np.int64).reshape(-1)
 
     def _candidates(
         self, family: int, belief: Belief
@@ -481,7 +522,7 @@ class Associator:
         pose_index: int,
         z: FloatArray,
         r_cov: FloatArray,
-        rows: list[tuple[object, ...]],
+        rows: list[list[tuple[object, ...]]],
         out_pose: dict[int, list[int]],
         out_ids: dict[int, list[int]],
         out_rows: dict[int, list[tuple[object, ...]]],
@@ -499,11 +540,12 @@ class Associator:
             for i in np.flatnonzero(assignment >= 0):
                 lid = int(ids[assignment[i]])
                 labels[i] = lid
-                out_pose[family].append(pose_index)
-                out_ids[family].append(lid)
-                out_rows[family].append(rows[i])
+                for row in rows[i]:
+                    out_pose[family].append(pose_index)
+                    out_ids[family].append(lid)
+                    out_rows[family].append(row)
                 self._last_seen[lid] = (pose.copy(), pose_cov.copy())
-                self._counts["associated"] += 1
+                self._counts["associated"] += len(rows[i])
         # 2. tentative landmarks of this family: gated unique NN
         free = np.flatnonzero(labels < 0)
         tent = [t for t in self._tentative.values() if _family_of(t.kind) == family]
@@ -532,10 +574,10 @@ class Associator:
                     continue
                 used_obs.add(a)
                 taken.add(b)
-                row = int(free[a])
-                labels[row] = tent[b].id
-                self._update_tentative(family, tent[b], pose, pose_cov, z[row], r_cov[row])
-                tent[b].rows.append((pose_index, rows[row]))
+                obs_i = int(free[a])
+                labels[obs_i] = tent[b].id
+                self._update_tentative(family, tent[b], pose, pose_cov, z[obs_i], r_cov[obs_i])
+                tent[b].rows.extend((pose_index, r) for r in rows[obs_i])
                 self._counts["tentative_matched"] += 1
                 if tent[b].count >= self.config.confirm_after:
                     self._confirm(tent[b], family, out_pose, out_ids, out_rows)
@@ -549,7 +591,7 @@ class Associator:
             t = _Tentative(
                 self._next_id, int(kinds[i]), w[0], w_cov[0], self._scan, last_scan=self._scan
             )
-            t.rows.append((pose_index, rows[i]))
+            t.rows.extend((pose_index, r) for r in rows[i])
             self._next_id += 1
             self._counts["tentative_created"] += 1
             labels[i] = t.id

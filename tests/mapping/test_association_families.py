@@ -3,6 +3,8 @@ sometimes as a small cylinder is one landmark; points and lines stay apart."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mapping.association import Associator
@@ -142,3 +144,48 @@ def test_without_a_cross_covariance_a_new_tree_near_a_drifted_landmark_is_not_ta
     # and A itself is still found
     s = assoc.associate(belief1, 2, ScanObservations(2, _observe(rng, pose1, [tree_a], [CYL])))
     np.testing.assert_array_equal(s.point_ids, [7])
+
+
+def _wall_segments(rng, pose, rho_w, alpha_w, n):
+    """``n`` robot-frame sightings of the world line ``(rho_w, alpha_w)`` from ``pose``."""
+    x, y, th = pose
+    rho = rho_w - (x * math.cos(alpha_w) + y * math.sin(alpha_w)) + 0.01 * rng.standard_normal(n)
+    alpha = wrap_angle(alpha_w - th + 0.003 * rng.standard_normal(n))
+    cov = np.broadcast_to(np.diag([0.03**2, 0.01**2]), (n, 2, 2)).copy()
+    return LineObservations(rho, alpha, np.zeros((n, 2, 2)), cov)
+
+
+def test_a_wall_cut_into_two_segments_in_every_scan_stays_one_landmark():
+    rng = np.random.default_rng(11)
+    assoc = Associator(AssociationConfig(confirm_after=3), NoiseConfig())
+    released = []
+    labels = set()
+    for k in range(6):
+        pose = [0.25 * k, 0.0, 0.0]
+        lines = _wall_segments(rng, pose, 3.0, math.pi / 2, 2)  # the wall y = 3, a door in it
+        s = assoc.associate(_empty_belief(pose), k, ScanObservations(k, lines=lines))
+        labels.update(assoc.last_line_labels.tolist())
+        released.extend(s.line_ids.tolist())
+    st = assoc.stats()
+    assert len(labels) == 1 and -1 not in labels
+    assert st["tentative_created"] == 1 and st["gated_dropped"] == 0
+    assert released == [labels.pop()] * 12  # both segments of every scan are sightings
+
+
+def test_two_parallel_walls_in_one_scan_stay_two_landmarks():
+    rng = np.random.default_rng(12)
+    assoc = Associator(AssociationConfig(confirm_after=2), NoiseConfig())
+    for k in range(3):
+        pose = [0.25 * k, 0.0, 0.0]
+        a = _wall_segments(rng, pose, 3.0, math.pi / 2, 1)
+        b = _wall_segments(rng, pose, 4.5, math.pi / 2, 1)
+        lines = LineObservations(
+            np.concatenate([a.rho, b.rho]),
+            np.concatenate([a.alpha, b.alpha]),
+            np.zeros((2, 2, 2)),
+            np.concatenate([a.covariance, b.covariance]),
+        )
+        assoc.associate(_empty_belief(pose), k, ScanObservations(k, lines=lines))
+        first, second = assoc.last_line_labels.tolist()
+        assert first != second
+    assert assoc.stats()["confirmed"] == 2

@@ -4,6 +4,10 @@ time, the real-time factor and, where the log has a reference, the ATE after ali
 writes each map bundle and plot under --out.
 
     .venv/bin/python bench/bench_real_logs.py --out bench_out/real
+    .venv/bin/python bench/bench_real_logs.py --only freiburg_079 --config configs/freiburg.toml
+
+``--config`` applies one TOML file to every log chosen; the real-time factor is given
+against wall time and against this process's CPU time (one core: the machine may be shared).
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ import json
 import time
 from pathlib import Path
 
-from semslam.config import SemslamConfig
+from semslam.config import load_config
 from semslam.facade import map_from_run
 from semslam.inputs import load_input_run
 from semslam.logs.perturb import perturb_odometry
@@ -34,8 +38,10 @@ def main() -> None:
     )
     ap.add_argument("--out", default="bench_out/real")
     ap.add_argument("--only", choices=sorted(LOGS), action="append")
+    ap.add_argument("--config", default=None, help="TOML configuration (default: built-in)")
     args = ap.parse_args()
     out = Path(args.out)
+    config = load_config(args.config)
     for name in args.only or list(LOGS):
         rel, fmt, perturb = LOGS[name]
         path = DATA / rel
@@ -45,9 +51,9 @@ def main() -> None:
         run = load_input_run(path, fmt)
         if perturb:
             run = perturb_odometry(run, 0.05, 1.0, seed=0)
-        t0 = time.perf_counter()
-        result = map_from_run(run, SemslamConfig(), source=str(path))
-        wall = time.perf_counter() - t0
+        t0, c0 = time.perf_counter(), time.process_time()
+        result = map_from_run(run, config, source=str(path))
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         result.map.save(out / name)
         report = evaluate(result.map, run) if run.reference is not None else {}
         duration = run.duration_ns() / 1e9
@@ -59,6 +65,9 @@ def main() -> None:
                     "duration_s": round(duration, 1),
                     "wall_s": round(wall, 1),
                     "real_time_factor": round(duration / wall, 1),
+                    "cpu_s": round(cpu, 1),
+                    "cpu_real_time_factor": round(duration / cpu, 1),
+                    "config": args.config,
                     "poses": len(result.map.trajectory),
                     "landmarks": len(result.map.landmarks),
                     "ate_rmse_m": report.get("ate_rmse_m"),

@@ -132,3 +132,16 @@ def test_export_command_rejects_no_images_with_another_format(tmp_path: Path) ->
         )
         == 2
     )
+
+
+def test_docs_real_logs_python_example_runs(capsys: pytest.CaptureFixture[str]) -> None:
+    import re
+
+    from tests.conftest import ROOT
+
+    text = (ROOT / "docs" / "real_logs.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks, "docs/real_logs.md has no python example"
+    for block in blocks:
+        exec(compile(block, "docs/real_logs.md", "exec"), {})
+    assert "['/odom', '/scan'] True" in capsys.readouterr().out

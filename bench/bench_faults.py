@@ -23,8 +23,9 @@ import numpy as np
 
 from datasets_synthetic import simulate
 from datasets_synthetic.config import SimulationConfig
-from datasets_synthetic.faults import FAULT_NAMES
+from datasets_synthetic.faults import FAULT_NAMES, apply_faults
 from semslam.config import SemslamConfig
+from semslam.core.run import Run
 from semslam.facade import map_from_run
 from semslam.scoring import evaluate
 
@@ -34,13 +35,16 @@ DEGRADATION = (
     "scan_match_failures",
     "odometry_disagreements",
     "stamp_anomalies",
-    "camera_frames_skipped",
+    "camera_frames_missing",
+    "camera_keyframes_featureless",
+    "isolated_returns_dropped",
 )
 
 
-def one(world: str, seed: int, duration: float, fault: str, camera: bool) -> dict[str, Any]:
-    sim = SimulationConfig(camera=camera, faults=fault)
-    run = simulate(world, "ground", duration, seed, sim)
+def one(clean: Run, seed: int, fault: str, camera: bool) -> dict[str, Any]:
+    # the same as simulating with SimulationConfig(faults=fault) (tests/datasets_synthetic/
+    # test_faults.py checks it), without simulating the clean streams again
+    run = apply_faults(clean, fault, seed)
     cfg = SemslamConfig()
     sensors = "lidar,odometry,camera" if camera else "lidar,odometry"
     cfg = replace(cfg, pipeline=replace(cfg.pipeline, sensors=sensors))
@@ -72,10 +76,13 @@ def main() -> None:
     for world in args.worlds:
         for seed in args.seeds:
             clean: dict[bool, dict[str, Any]] = {}
+            runs: dict[bool, Run] = {}
             for fault in args.faults:
                 camera = fault in CAMERA_FAULTS
                 if camera not in clean:
-                    clean[camera] = one(world, seed, args.duration, "", camera)
+                    sim = SimulationConfig(camera=camera)
+                    runs[camera] = simulate(world, "ground", args.duration, seed, sim)
+                    clean[camera] = one(runs[camera], seed, "", camera)
                     print(
                         json.dumps(
                             {"world": world, "seed": seed, "fault": "none", "camera": camera}
@@ -83,7 +90,7 @@ def main() -> None:
                         ),
                         flush=True,
                     )
-                res = one(world, seed, args.duration, fault, camera)
+                res = one(runs[camera], seed, fault, camera)
                 row = {"world": world, "seed": seed, "fault": fault, "camera": camera} | res
                 base = clean[camera].get("ate_rmse_m")
                 if "crash" in res:

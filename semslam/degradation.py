@@ -7,13 +7,13 @@ frames missing or without features).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from semslam.core.observations import RelativePoseMeasurement
-from semslam.core.records import LidarScans
+from semslam.core.records import LidarScan, LidarScans
 from semslam.core.se2 import Pose2, between_poses, compose_poses
 from semslam.core.types import IntArray
 
@@ -76,6 +76,7 @@ class Degradation:
     scan_match_failures: int = 0
     odometry_disagreements: int = 0
     camera_keyframes_featureless: int = 0
+    isolated_returns_dropped: int = 0
 
     def report(self, lidar: LidarScans, camera_stamps: list[IntArray]) -> dict[str, Any]:
         return {
@@ -86,6 +87,7 @@ class Degradation:
             + sum(stamp_anomalies(s) for s in camera_stamps),
             "camera_frames_missing": sum(missing_frames(s) for s in camera_stamps),
             "camera_keyframes_featureless": self.camera_keyframes_featureless,
+            "isolated_returns_dropped": self.isolated_returns_dropped,
         }
 
 
@@ -110,3 +112,27 @@ def fuse_slipping(
     return RelativePoseMeasurement(
         odom.stamp_a, odom.stamp_b, Pose2.from_array(fused), 0.5 * (cov + cov.T), match.score
     )
+
+
+#: a return this much (m) shorter than both its neighbours is an isolated return
+ISOLATED_GAP = 0.5
+
+
+def drop_isolated_returns(scan: LidarScan) -> tuple[LidarScan, int]:
+    """The scan without single-beam returns much shorter than both neighbours (dust,
+    rain, a spurious echo: nothing solid is one beam wide and floats in front of both
+    neighbours), and how many it dropped."""
+    r = np.asarray(scan.ranges, np.float64)
+    ok = scan.valid()
+    if r.shape[0] < 3:
+        return scan, 0
+    far = np.where(ok, r, np.inf)
+    mid = far[1:-1]
+    with np.errstate(invalid="ignore"):
+        iso = ok[1:-1] & (far[:-2] - mid > ISOLATED_GAP) & (far[2:] - mid > ISOLATED_GAP)
+    n = int(iso.sum())
+    if n == 0:
+        return scan, 0
+    out = r.copy()
+    out[1:-1][iso] = np.inf
+    return replace(scan, ranges=out), n

@@ -52,6 +52,7 @@ from semslam.degradation import (
     MIN_CAMERA_FEATURES,
     Degradation,
     disagreement,
+    drop_isolated_returns,
     fuse_slipping,
 )
 from semslam.evaluation import association_scores, nees
@@ -310,7 +311,8 @@ class Pipeline:
         n = kfs.scan_index.shape[0]
         true_poses = run.truth.trajectory.interpolate(kfs.stamps) if run.truth is not None else None
         for k in range(n):
-            scan = lidar.scan(int(kfs.scan_index[k]))
+            scan, dropped = drop_isolated_returns(lidar.scan(int(kfs.scan_index[k])))
+            st.degradation.isolated_returns_dropped += dropped
             with timer.stage("odometry"):
                 meas = None if k == 0 else self._increment(kfs, k, prev_scan, scan)
                 st.degradation.scan_match_failures += int(meas is not None and not meas.converged)

@@ -14,8 +14,8 @@ import numpy as np
 
 from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScan, LidarScans
-from semslam.core.se2 import Pose2, between_poses, compose_poses
-from semslam.core.types import IntArray
+from semslam.core.se2 import Pose2
+from semslam.core.types import FloatArray, IntArray
 
 #: a scan is "few-beam" below this fraction of the run's median number of valid beams
 FEW_BEAMS_FRACTION = 0.5
@@ -58,10 +58,18 @@ def missing_frames(stamps: IntArray) -> int:
     return int(np.sum(np.maximum(np.rint(dt / med) - 1, 0)))
 
 
+def _difference(odom: RelativePoseMeasurement, match: RelativePoseMeasurement) -> FloatArray:
+    """``match - odom`` in the ``(x, y, theta)`` parameters both covariances are of (the
+    angle wrapped)."""
+    d = match.a_from_b.as_array() - odom.a_from_b.as_array()
+    d[2] = (d[2] + np.pi) % (2 * np.pi) - np.pi
+    return d
+
+
 def disagreement(odom: RelativePoseMeasurement, match: RelativePoseMeasurement) -> float:
     """Squared Mahalanobis distance between two measurements of the same relative pose,
     under the sum of their covariances."""
-    d = between_poses(odom.a_from_b.as_array(), match.a_from_b.as_array())[0]
+    d = _difference(odom, match)
     cov = np.asarray(odom.covariance) + np.asarray(match.covariance)
     try:
         return float(d @ np.linalg.solve(cov, d))
@@ -104,11 +112,9 @@ def fuse_slipping(
     corridor) the wheels still decide."""
     c_o = np.asarray(odom.covariance) * SLIP_INFLATION
     c_m = np.asarray(match.covariance)
-    i_o, i_m = np.linalg.inv(c_o), np.linalg.inv(c_m)
-    cov = np.linalg.inv(i_o + i_m)
-    d = between_poses(odom.a_from_b.as_array(), match.a_from_b.as_array())[0]
-    step = cov @ i_m @ d
-    fused = compose_poses(odom.a_from_b.as_array(), step)[0]
+    i_m = np.linalg.inv(c_m)
+    cov = np.linalg.inv(np.linalg.inv(c_o) + i_m)
+    fused = odom.a_from_b.as_array() + cov @ i_m @ _difference(odom, match)
     return RelativePoseMeasurement(
         odom.stamp_a, odom.stamp_b, Pose2.from_array(fused), 0.5 * (cov + cov.T), match.score
     )

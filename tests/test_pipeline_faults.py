@@ -12,11 +12,18 @@ import pytest
 
 from datasets_synthetic import simulate
 from datasets_synthetic.config import SimulationConfig
-from datasets_synthetic.faults import FAULT_NAMES
+from datasets_synthetic.faults import FAULT_NAMES, apply_faults
 from semslam.config import SemslamConfig
 from semslam.core.observations import RelativePoseMeasurement
+from semslam.core.records import LidarScan
 from semslam.core.se2 import Pose2
-from semslam.degradation import disagreement, missing_frames, stamp_anomalies
+from semslam.degradation import (
+    disagreement,
+    drop_isolated_returns,
+    fuse_slipping,
+    missing_frames,
+    stamp_anomalies,
+)
 from semslam.facade import map_from_run
 from semslam.scoring import evaluate
 
@@ -104,3 +111,40 @@ def test_disagreement_is_large_only_beyond_the_covariances() -> None:
     far = RelativePoseMeasurement(0, 1, Pose2(0.2, 0.0, 0.3), cov)
     assert disagreement(a, near) < 1.0
     assert disagreement(a, far) > 100.0
+
+
+def test_a_slipping_increment_follows_the_match_where_it_is_determined() -> None:
+    odom = RelativePoseMeasurement(0, 1, Pose2(0.2, 0.0, 0.3), np.diag([1e-4, 1e-4, 1e-4]))
+    # a corridor match: x along the corridor is undetermined, y and theta are sharp
+    match = RelativePoseMeasurement(0, 1, Pose2(0.1, 0.01, 0.0), np.diag([1e2, 1e-6, 1e-6]))
+    fused = fuse_slipping(odom, match).a_from_b
+    assert abs(fused.theta) < 0.01 and abs(fused.y - 0.01) < 0.01
+    assert abs(fused.x - 0.2) < 0.02
+
+
+def test_isolated_short_returns_are_dropped_and_solid_objects_kept() -> None:
+    r = np.full(90, 4.0)
+    r[10] = 0.6  # a lone short echo
+    r[40:43] = 1.0  # a 3-beam post
+    r[60] = np.inf  # open sky beside a lone echo: dropped too
+    r[61] = 2.0
+    r[70:72] = 2.0  # a 2-beam pole
+    r[80] = 3.7  # a step too small to be an echo
+    scan = LidarScan(0, 0.0, np.radians(1.0), r, 0.15, 6.0)
+    out, n = drop_isolated_returns(scan)
+    assert n == 2 and np.isinf(out.ranges[10]) and np.isinf(out.ranges[61])
+    keep = np.ones(90, bool)
+    keep[[10, 61]] = False
+    assert np.array_equal(out.ranges[keep], r[keep])
+
+
+@pytest.mark.slow
+def test_wheel_slip_costs_little_accuracy_once_the_lidar_overrules_the_wheels() -> None:
+    run = simulate("office", "ground", 30.0, 4, SimulationConfig(camera=False))
+    cfg = SemslamConfig()
+    cfg = replace(cfg, pipeline=replace(cfg.pipeline, sensors="lidar,odometry"))
+    ate0 = evaluate(map_from_run(run, cfg).map, run)["ate_rmse_m"]
+    slip = apply_faults(run, "wheel_slip", 4, severity=3.0)
+    built = map_from_run(slip, cfg)
+    assert built.map.provenance["stats"]["odometry_disagreements"] > 0
+    assert evaluate(built.map, slip)["ate_rmse_m"] <= 2.0 * ate0 + 0.01

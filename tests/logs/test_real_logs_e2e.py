@@ -16,6 +16,7 @@ import pytest
 from semslam.config import load_config
 from semslam.core.records import LidarScans, PositionFixes, Trajectory
 from semslam.core.run import Run
+from semslam.evaluation import ate
 from semslam.facade import map_from_run
 from semslam.inputs import load_input_run
 from semslam.logs.perturb import perturb_odometry
@@ -48,9 +49,13 @@ def test_freiburg_079_slice_with_perturbed_odometry_tracks_the_corrected_poses()
     assert isinstance(noisy.reference, PositionFixes)
     cfg = load_config(ROOT / "configs" / "freiburg.toml")
     result = map_from_run(noisy, cfg)
-    ate = evaluate(result.map, noisy)["ate_rmse_m"]
+    ate_map = evaluate(result.map, noisy)["ate_rmse_m"]
     assert result.map.trajectory.poses.shape[0] > 50
-    assert ate < 0.10, f"ATE {ate:.3f} m"
+    assert run.odometry is not None and noisy.odometry is not None
+    # the log's odometry is its corrected poses: the perturbed chain is dead reckoning
+    ate_dead_reckoning = ate(noisy.odometry, run.odometry)[0]
+    assert ate_map < 0.10, f"ATE {ate_map:.3f} m"
+    assert ate_map < ate_dead_reckoning, (ate_map, ate_dead_reckoning)
 
 
 @pytest.mark.slow

@@ -205,6 +205,20 @@ def _positive_definite(s: FloatArray) -> np.ndarray:
     return np.asarray((s[..., 0, 0] > 0.0) & (det > 0.0))
 
 
+def _joint_psd(pose_cov: FloatArray, cross: FloatArray, lm_cov: FloatArray) -> np.ndarray:
+    """Which ``[[Pxx, Pxl], [Pxl^T, Pll]]`` (one per candidate) are positive semidefinite."""
+    n = cross.shape[0]
+    if n == 0 or not np.any(cross):
+        return np.ones(n, bool)
+    joint = np.empty((n, 5, 5))
+    joint[:, :3, :3] = pose_cov
+    joint[:, :3, 3:] = cross
+    joint[:, 3:, :3] = cross.transpose(0, 2, 1)
+    joint[:, 3:, 3:] = lm_cov
+    tol = 1e-9 * np.maximum(np.abs(joint).max(axis=(1, 2)), 1e-12)
+    return np.asarray(np.linalg.eigvalsh(joint)[:, 0] >= -tol)
+
+
 def _mahalanobis2(nu: FloatArray, s: FloatArray) -> FloatArray:
     """``nu^T S^-1 nu`` for stacks of 2-vectors and 2x2 matrices (closed-form inverse)."""
     a, b, c, d = s[..., 0, 0], s[..., 0, 1], s[..., 1, 0], s[..., 1, 1]
@@ -496,11 +510,12 @@ class Associator:
         hxl = h_pose @ cross @ hl_t
         s_c = marginal + hxl + hxl.transpose(0, 2, 1)
         # a cross-covariance inconsistent with the marginals (a modelled one after the
-        # marginals shrank, e.g. at a loop closure) would make S indefinite: scale it down
+        # marginals shrank, e.g. at a loop closure) is no joint covariance and makes S too
+        # small or indefinite: scale it down until the joint pose-landmark matrix is PSD
         scale = np.ones(cross.shape[0])
         cross0 = cross
         for f in (0.5, 0.25, 0.0):
-            bad = ~_positive_definite(s_c)
+            bad = ~_positive_definite(s_c) | ~_joint_psd(pose_cov, cross, lm_cov)
             if not bad.any():
                 break
             scale[bad] = f

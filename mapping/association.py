@@ -101,23 +101,13 @@ class Sightings:
         """``(pose, landmark_ids, rows)`` per pose index, in increasing pose order."""
         for pose in np.unique(self.point_poses):
             sel = np.flatnonzero(self.point_poses == pose)
-            yield int(pose), self.point_ids[sel], _take_points(self.points, sel)
+            yield int(pose), self.point_ids[sel], self.points.take(sel)
 
     def line_groups(self) -> Iterator[tuple[int, IntArray, LineObservations]]:
         """``(pose, landmark_ids, rows)`` per pose index, in increasing pose order."""
         for pose in np.unique(self.line_poses):
             sel = np.flatnonzero(self.line_poses == pose)
-            yield int(pose), self.line_ids[sel], _take_lines(self.lines, sel)
-
-
-def _take_points(obs: PointObservations, sel: IntArray) -> PointObservations:
-    return PointObservations(
-        obs.kind[sel], obs.range[sel], obs.bearing[sel], obs.radius[sel], obs.covariance[sel]
-    )
-
-
-def _take_lines(obs: LineObservations, sel: IntArray) -> LineObservations:
-    return LineObservations(obs.rho[sel], obs.alpha[sel], obs.endpoints[sel], obs.covariance[sel])
+            yield int(pose), self.line_ids[sel], self.lines.take(sel)
 
 
 # --- vectorised measurement models --------------------------------------------------------

@@ -331,7 +331,7 @@ class AerialPipeline:
                 np.array(covs),
             )
             for j, pose in enumerate(t.poses):
-                backend.add_point_sightings(pose, np.array([t.id]), _row(obs, j))
+                backend.add_point_sightings(pose, np.array([t.id]), obs.take(slice(j, j + 1)))
             # the canopy's radius (not the trunk's): what the aerial robot sees of the tree
             depths = np.asarray(t.altitudes) - h
             self._radii[t.id] = float(np.median(np.asarray(t.radii_px) * depths)) / self._fx
@@ -380,10 +380,3 @@ class AerialPipeline:
             obstacle_height=height,
         )
         return classify_cues(cues, cfg)
-
-
-def _row(obs: PointObservations, j: int) -> PointObservations:
-    s = slice(j, j + 1)
-    return PointObservations(
-        obs.kind[s], obs.range[s], obs.bearing[s], obs.radius[s], obs.covariance[s]
-    )

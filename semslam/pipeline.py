@@ -540,10 +540,10 @@ class Pipeline:
     ) -> None:
         keep = np.flatnonzero(p_ids >= 0)
         if keep.size:
-            backend.add_point_sightings(pose, p_ids[keep], _take_points(obs.points, keep))
+            backend.add_point_sightings(pose, p_ids[keep], obs.points.take(keep))
         keep = np.flatnonzero(l_ids >= 0)
         if keep.size:
-            lines = _take_lines(obs.lines, keep)
+            lines = obs.lines.take(keep)
             backend.add_line_sightings(pose, l_ids[keep], lines)
             extents.add(pose, l_ids[keep], lines)
 
@@ -562,18 +562,6 @@ def with_model_noise(obs: ScanObservations, noise: NoiseConfig) -> ScanObservati
         obs.stamp,
         PointObservations(pts.kind, pts.range, pts.bearing, pts.radius, p_cov),
         LineObservations(lines.rho, lines.alpha, lines.endpoints, l_cov),
-    )
-
-
-def _take_points(p: PointObservations, sel: IntArray) -> PointObservations:
-    return PointObservations(
-        p.kind[sel], p.range[sel], p.bearing[sel], p.radius[sel], p.covariance[sel]
-    )
-
-
-def _take_lines(lines: LineObservations, sel: IntArray) -> LineObservations:
-    return LineObservations(
-        lines.rho[sel], lines.alpha[sel], lines.endpoints[sel], lines.covariance[sel]
     )
 
 

@@ -361,25 +361,6 @@ def transform_landmarks(lms: MapLandmarks, target_from_source: Pose2) -> MapLand
     )
 
 
-def _concat(parts: Sequence[MapLandmarks]) -> MapLandmarks:
-    return MapLandmarks(
-        *(
-            np.concatenate([getattr(p, k) for p in parts])
-            for k in (
-                "ids",
-                "kind",
-                "cls",
-                "xy",
-                "xy2",
-                "radius",
-                "covariance",
-                "descriptor",
-                "has_descriptor",
-            )
-        )
-    )
-
-
 def _fuse_landmarks(
     base: MapLandmarks, new: MapLandmarks, cfg: MergeConfig
 ) -> tuple[MapLandmarks, int]:
@@ -441,7 +422,7 @@ def _fuse_landmarks(
     fused = MapLandmarks(*(b[k] for k in MapLandmarks.__slots__))
     rest = np.flatnonzero(~used)
     extra = MapLandmarks(*(getattr(new, k)[rest] for k in MapLandmarks.__slots__))
-    return _concat([fused, extra]), matched
+    return MapLandmarks.concat([fused, extra]), matched
 
 
 # --- rasters ----------------------------------------------------------------------------

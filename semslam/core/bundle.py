@@ -813,17 +813,7 @@ def _layer_arrays(m: LabelledMap) -> dict[str, np.ndarray]:
         "pose_graph_measurements": pg.measurements,
         "pose_graph_information": pg.information,
     }
-    for k in (
-        "ids",
-        "kind",
-        "cls",
-        "xy",
-        "xy2",
-        "radius",
-        "covariance",
-        "descriptor",
-        "has_descriptor",
-    ):
+    for k in MapLandmarks.field_names():
         arrays[f"landmarks_{k}"] = getattr(lm, k)
     for i, p in enumerate(L.platforms):
         arrays[f"navigable_{i}"] = L.navigable[p]

@@ -6,6 +6,7 @@ A frozen record; its bundle on disk (``LabelledMap.save`` / ``load_map``) lives 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,6 +68,18 @@ class MapLandmarks:
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        """The array fields, in constructor order (files store them as ``landmarks_<name>``)."""
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def concat(cls, parts: Sequence[MapLandmarks]) -> MapLandmarks:
+        """All rows of ``parts``, in order."""
+        if not parts:
+            return cls.empty()
+        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in cls.field_names()))
 
     @classmethod
     def empty(cls) -> MapLandmarks:

@@ -56,6 +56,13 @@ class PointObservations:
     def __len__(self) -> int:
         return int(self.range.shape[0])
 
+    def take(self, index: ArrayLike | slice) -> PointObservations:
+        """The rows ``index`` (integer indices, a boolean mask or a slice)."""
+        i = index if isinstance(index, slice) else np.asarray(index)
+        return PointObservations(
+            self.kind[i], self.range[i], self.bearing[i], self.radius[i], self.covariance[i]
+        )
+
     def xy(self) -> FloatArray:
         """``(N, 2)`` positions in the robot frame."""
         return np.stack(
@@ -91,6 +98,11 @@ class LineObservations:
 
     def __len__(self) -> int:
         return int(self.rho.shape[0])
+
+    def take(self, index: ArrayLike | slice) -> LineObservations:
+        """The rows ``index`` (integer indices, a boolean mask or a slice)."""
+        i = index if isinstance(index, slice) else np.asarray(index)
+        return LineObservations(self.rho[i], self.alpha[i], self.endpoints[i], self.covariance[i])
 
     def lengths(self) -> FloatArray:
         return np.linalg.norm(self.endpoints[:, 1] - self.endpoints[:, 0], axis=1)

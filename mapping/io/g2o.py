@@ -26,6 +26,7 @@ import numpy as np
 from mapping.errors import GraphFormatError
 from mapping.io._text import check_pd, numbers, read_lines, symmetric
 from semslam.core.atomic import atomic_write_bytes
+from semslam.core.checks import freeze_array_fields
 from semslam.core.se2 import between_poses, compose_poses, transform_points_batch, wrap_angle
 from semslam.core.types import FloatArray, IntArray
 
@@ -33,12 +34,6 @@ __all__ = ["PoseGraphProblem", "load_g2o", "spanning_tree_poses", "write_g2o"]
 
 log = logging.getLogger(__name__)
 log.addHandler(logging.NullHandler())
-
-
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(a)
-    a.flags.writeable = False
-    return a
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,10 +64,7 @@ class PoseGraphProblem:
     fixed: IntArray
 
     def __post_init__(self) -> None:
-        for name in self.__dataclass_fields__:
-            value = getattr(self, name)
-            if isinstance(value, np.ndarray):
-                object.__setattr__(self, name, _frozen(value))
+        freeze_array_fields(self)
 
     @property
     def n_poses(self) -> int:

@@ -23,16 +23,11 @@ import numpy as np
 
 from mapping.errors import GraphFormatError
 from mapping.io._text import check_pd, numbers, read_lines, symmetric
+from semslam.core.checks import freeze_array_fields
 from semslam.core.se2 import Pose2, integrate_increments, invert_poses, wrap_angle
 from semslam.core.types import FloatArray, IntArray
 
 __all__ = ["PlanarSlamProblem", "load_gtsam_planar"]
-
-
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(a)
-    a.flags.writeable = False
-    return a
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,10 +58,7 @@ class PlanarSlamProblem:
     landmark_ids: IntArray
 
     def __post_init__(self) -> None:
-        for name in self.__dataclass_fields__:
-            value = getattr(self, name)
-            if isinstance(value, np.ndarray):
-                object.__setattr__(self, name, _frozen(value))
+        freeze_array_fields(self)
 
     @property
     def n_poses(self) -> int:

@@ -68,3 +68,14 @@ def check_increasing(stamps: NDArray[np.integer[Any]], name: str, strict: bool =
             f"{name}: timestamps not increasing at index {i + 1} "
             f"({int(stamps[i])} then {int(stamps[i + 1])})"
         )
+
+
+def freeze_array_fields(record: object) -> None:
+    """Make every numpy-array field of a frozen dataclass a contiguous read-only array
+    (call from ``__post_init__``)."""
+    for name in getattr(record, "__dataclass_fields__", {}):
+        value = getattr(record, name)
+        if isinstance(value, np.ndarray):
+            frozen = np.ascontiguousarray(value)
+            frozen.setflags(write=False)
+            object.__setattr__(record, name, frozen)

@@ -9,12 +9,14 @@ error's status (1 bad data, 2 bad usage); a traceback is a bug.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from types import ModuleType
+from typing import Any
 
 from semslam import __version__
 from semslam.core.errors import SemslamError
@@ -78,14 +80,38 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread so that every atomic write cleans up."""
 
 
-def _terminate_like_interrupt() -> None:
-    def handler(signum: int, frame: object) -> None:
-        raise Terminated()
+#: signals received while a command ran. A signal that lands while a C extension
+#: initialises (GTSAM's import) comes back wrapped as an ImportError, so the
+#: error handling below asks this list rather than the exception's type.
+_RECEIVED: list[int] = []
 
+
+def _on_signal(signum: int, frame: object) -> None:
+    _RECEIVED.append(signum)
+    raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+
+@contextlib.contextmanager
+def _signals_raise() -> Iterator[None]:
+    """SIGINT and SIGTERM raise in the main thread for the command's duration."""
+    _RECEIVED.clear()
+    previous: dict[signal.Signals, Any] = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            previous[sig] = signal.signal(sig, _on_signal)
+        except ValueError:  # not the main thread (e.g. called from a test runner thread)
+            pass
     try:
-        signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread (e.g. called from a test runner thread)
-        pass
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _interrupted(command: str, terminated: bool) -> int:
+    what = "terminated" if terminated else "interrupted"
+    print(f"semslam {command}: {what}; nothing half-written was left", file=sys.stderr)
+    return 143 if terminated else 130
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -102,29 +128,38 @@ def _main(argv: Sequence[str] | None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
-    _terminate_like_interrupt()
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(
         level=level, format="semslam: %(levelname)s: %(message)s", stream=sys.stderr
     )
     try:
-        return int(args._run(args))
-    except SemslamError as err:
+        with _signals_raise():
+            return int(args._run(args))
+    except KeyboardInterrupt as err:
+        return _interrupted(args.command, isinstance(err, Terminated))
+    except (SemslamError, OSError) as err:
+        if _RECEIVED:  # a signal that surfaced as another error (see _RECEIVED)
+            return _interrupted(args.command, _RECEIVED[0] == signal.SIGTERM)
+        return _report(args.command, err)
+    except Exception:
+        if _RECEIVED:
+            return _interrupted(args.command, _RECEIVED[0] == signal.SIGTERM)
+        raise  # a bug: keep its traceback
+
+
+def _report(command: str, err: SemslamError | OSError) -> int:
+    """The one line an expected error prints, and its exit status."""
+    if isinstance(err, BrokenPipeError):  # output piped into e.g. `head`
+        return 1
+    if isinstance(err, SemslamError):
         # one line, whatever a wrapped library put into the message
         message = " ".join(str(err).split()) or type(err).__name__
-        print(f"semslam {args.command}: error: {message}", file=sys.stderr)
+        print(f"semslam {command}: error: {message}", file=sys.stderr)
         return err.exit_status
-    except OSError as err:
-        # a file that cannot be read or written (permissions, full disk, a folder in the way)
-        where = f" {err.filename}" if getattr(err, "filename", None) else ""
-        print(
-            f"semslam {args.command}: error: cannot read or write{where}: {err.strerror or err}",
-            file=sys.stderr,
-        )
-        return 1
-    except KeyboardInterrupt as err:
-        what = "terminated" if isinstance(err, Terminated) else "interrupted"
-        print(f"semslam {args.command}: {what}; nothing half-written was left", file=sys.stderr)
-        return 143 if isinstance(err, Terminated) else 130
-    except BrokenPipeError:
-        return 1
+    # a file that cannot be read or written (permissions, full disk, a folder in the way)
+    where = f" {err.filename}" if getattr(err, "filename", None) else ""
+    print(
+        f"semslam {command}: error: cannot read or write{where}: {err.strerror or err}",
+        file=sys.stderr,
+    )
+    return 1

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
+from mapping.errors import MappingError
 from semslam import __version__
 from semslam.cli.main import COMMANDS, build_parser, main
 from tests.conftest import ROOT
@@ -67,3 +71,30 @@ def test_python_dash_m_entry_point_works() -> None:
         [sys.executable, "-m", "semslam", "--version"], capture_output=True, text=True, cwd=ROOT
     )
     assert proc.returncode == 0 and __version__ in proc.stdout
+
+
+@pytest.mark.parametrize(("sig", "status"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_a_signal_wrapped_into_another_error_still_reads_as_the_signal(
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    sig: signal.Signals,
+    status: int,
+) -> None:
+    # A signal that lands while a C extension initialises (GTSAM's import) reaches us as
+    # an ImportError, which the back-end registry turns into "back-end not available".
+    def run(args: object) -> int:
+        try:
+            os.kill(os.getpid(), sig)
+            time.sleep(5)  # the handler raises before this returns
+        except KeyboardInterrupt as err:
+            raise MappingError("back-end 'batch' is not available: initialization failed") from err
+        return 0
+
+    from semslam.cli.commands import config_cmd
+
+    monkeypatch.setattr(config_cmd, "run", run)
+    before = signal.getsignal(sig)
+    assert main(["config", "--dump"]) == status
+    err = capsys.readouterr().err
+    assert "not available" not in err and ("terminated" in err or "interrupted" in err)
+    assert signal.getsignal(sig) is before  # the CLI's handlers are gone afterwards

@@ -361,9 +361,7 @@ def main() -> None:
             rest = np.flatnonzero(~on_wall)
             stages["cylinders"].append(
                 _time(
-                    lambda p=prep, r=rest: extract_cylinders(
-                        p.points[r], r, p.origin, p.angle_increment, cfg.mean_shift, cfg.range_sigma
-                    ),
+                    lambda p=prep, r=rest: extract_cylinders(p, r, cfg.mean_shift, cfg.range_sigma),
                     args.repeat,
                 )
             )

@@ -26,6 +26,7 @@ class PreparedScan:
     """
 
     beams: int
+    angle_min: float
     angle_increment: float
     circular: bool
     valid: BoolArray
@@ -37,6 +38,9 @@ class PreparedScan:
     lidar_theta: float
     #: the scan's maximum range (returns at or beyond it mean nothing was hit)
     range_max: float
+    #: per beam: a positive reading at or beyond the maximum range, i.e. "nothing there"
+    #: (unlike NaN, a dropout, which says nothing)
+    no_return: BoolArray
 
     @property
     def size(self) -> int:
@@ -58,6 +62,7 @@ def prepare(scan: LidarScan) -> PreparedScan:
             & (r < scan.range_max)
             & (r < MAX_USABLE_RANGE)
         )
+        no_return = (r > 0.0) & ((r >= scan.range_max) | (r >= MAX_USABLE_RANGE))
     if not ok_geometry:
         valid = np.zeros(n, dtype=bool)
     index = np.flatnonzero(valid)
@@ -71,6 +76,7 @@ def prepare(scan: LidarScan) -> PreparedScan:
     circular = ok_geometry and n > 2 and abs(abs(inc) * n - 2.0 * math.pi) < 0.5 * abs(inc)
     return PreparedScan(
         beams=n,
+        angle_min=amin if ok_geometry else 0.0,
         angle_increment=inc if ok_geometry else 0.0,
         circular=bool(circular),
         valid=valid,
@@ -83,6 +89,7 @@ def prepare(scan: LidarScan) -> PreparedScan:
         range_max=float(min(scan.range_max, MAX_USABLE_RANGE))
         if scan.range_max == scan.range_max
         else 0.0,
+        no_return=no_return,
     )
 
 

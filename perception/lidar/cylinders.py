@@ -19,6 +19,7 @@ import numpy as np
 
 from perception.config import MeanShiftConfig
 from perception.errors import PerceptionError
+from perception.lidar._scan import PreparedScan
 from semslam.core.types import BoolArray, FloatArray, IntArray
 
 
@@ -83,8 +84,14 @@ def mean_shift(
     return labels, np.array(modes).reshape(-1, 2)
 
 
+#: fits whose centre standard deviation (major axis) exceeds this are not reported (m)
+MAX_CENTRE_SIGMA = 0.02
+#: a neighbouring beam is "beyond" the cylinder when it returns this much farther (m)
+SILHOUETTE_MARGIN = 0.1
+
+
 def fit_circles(
-    clusters: Sequence[FloatArray], origin: FloatArray | None = None, iterations: int = 4
+    clusters: Sequence[FloatArray], origin: FloatArray | None = None, iterations: int = 5
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Batched circle fits: Kasa (algebraic) then Gauss-Newton on geometric distances.
 
@@ -150,15 +157,101 @@ def fit_circles(
     return c + mean, np.abs(r), rms, jtj
 
 
-def extract_cylinders(
-    points: FloatArray,
-    positions: IntArray,
+def silhouette_update(
+    centres: FloatArray,
+    radii: FloatArray,
+    cov3: FloatArray,
     origin: FloatArray,
-    angle_increment: float,
-    cfg: MeanShiftConfig,
-    sigma: float,
+    rays: FloatArray,
+    ray_kind: IntArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+    """Condition circle fits on their silhouettes (the bias correction of a short arc).
+
+    The arc's curvature fixes the radius loosely (few readings, 1 cm noise), but the scan
+    also says where the cylinder's silhouette is: the outermost readings' beams (``ray_kind
+    -1``) hit it, so ``r >= `` their distance from the centre, and the beams just beyond
+    (``+1``) saw something farther, so ``r <=`` theirs. The fit's radius is a Gaussian
+    ``N(r, var_r)``; restricted to ``[lo, hi]`` its mean and variance are those of a truncated
+    normal, and the centre and the covariance follow by Gaussian conditioning on the radius.
+    Returns the updated centres, radii, ``(K, 3, 3)`` covariances and a mask of the fits
+    whose silhouette is consistent (the interval is not empty and not far in the tail).
+    """
+    from scipy.special import ndtr
+
+    v = centres - origin
+    q = np.abs(rays[:, :, 0] * v[:, 1, None] - rays[:, :, 1] * v[:, 0, None])
+    lo = np.where(ray_kind < 0, q, 0.0).max(axis=1)
+    hi = np.where(ray_kind > 0, q, np.inf).min(axis=1)
+    var_r = np.maximum(cov3[:, 2, 2], 1e-12)
+    sd = np.sqrt(var_r)
+    # standardised bounds, clipped: beyond 30 sigma a bound is as good as infinite
+    al = np.clip((lo - radii) / sd, -30.0, 30.0)
+    be = np.clip((hi - radii) / sd, -30.0, 30.0)
+    mass = ndtr(be) - ndtr(al)
+    ok = (hi >= lo) & (mass > 1e-6)
+    pa = np.exp(-0.5 * al * al) / math.sqrt(2.0 * math.pi)
+    pb = np.exp(-0.5 * be * be) / math.sqrt(2.0 * math.pi)
+    zm = np.maximum(mass, 1e-12)
+    shift = (pa - pb) / zm
+    ratio = np.clip(1.0 + (al * pa - be * pb) / zm - shift * shift, 1e-6, 1.0)
+    new_r = np.where(ok, radii + sd * shift, radii)
+    new_var = np.where(ok, var_r * ratio, var_r)
+    gain = cov3[:, :, 2] / var_r[:, None]
+    new_c = centres + gain[:, :2] * (new_r - radii)[:, None]
+    cov = cov3 + gain[:, :, None] * gain[:, None, :] * (new_var - var_r)[:, None, None]
+    return new_c, new_r, cov, ok
+
+
+def _silhouette_rays(prep: PreparedScan, groups: Sequence[IntArray]) -> tuple[FloatArray, IntArray]:
+    """Per cluster, the beams that bound its silhouette: the outermost readings' beams
+    (must hit) and, beyond each, the first beam that is not a dropout when it saw something
+    farther or nothing at all (must miss). ``(K, 4, 2)`` unit rays and ``(K, 4)`` kinds."""
+    k = len(groups)
+    n = prep.beams
+    rays = np.zeros((k, 4, 2))
+    kind = np.zeros((k, 4), dtype=np.int64)
+    inc = prep.angle_increment
+    if n == 0 or inc == 0.0:
+        return rays, kind
+    raw_valid = prep.valid
+    full = np.full(n, np.nan)
+    full[prep.index] = prep.ranges
+    beams = np.empty((k, 4), dtype=np.int64)
+    for g, members in enumerate(groups):
+        b = prep.index[members]
+        if prep.circular and b.size and int(b.max() - b.min()) > n // 2:
+            b = np.where(b < n // 2, b + n, b)
+        first, last = int(b.min()), int(b.max())
+        far = float(prep.ranges[members].max()) + SILHOUETTE_MARGIN
+        beams[g, 0], beams[g, 1] = first, last
+        kind[g, 0] = kind[g, 1] = -1
+        for slot, start, step in ((2, first - 1, -1), (3, last + 1, 1)):
+            for off in range(2):
+                bb = start + off * step
+                if not prep.circular and (bb < 0 or bb >= n):
+                    break
+                bm = bb % n
+                if raw_valid[bm]:
+                    if full[bm] > far:
+                        beams[g, slot], kind[g, slot] = bb, 1
+                    break
+                if prep.no_return[bm]:
+                    beams[g, slot], kind[g, slot] = bb, 1
+                    break
+                # a dropout: look one beam further
+    ang = prep.angle_min + inc * beams.astype(np.float64) + prep.lidar_theta
+    rays[:, :, 0] = np.cos(ang)
+    rays[:, :, 1] = np.sin(ang)
+    return rays, kind
+
+
+def extract_cylinders(
+    prep: PreparedScan, positions: IntArray, cfg: MeanShiftConfig, sigma: float
 ) -> CircleFits:
-    """Cylinders among ``points`` (robot frame; ``positions`` name them in the prepared scan)."""
+    """Cylinders among the readings ``positions`` of ``prep`` (the ones no wall took)."""
+    points = prep.points[positions]
+    origin = prep.origin
+    angle_increment = prep.angle_increment
     if points.shape[0] < max(cfg.min_points, 3):
         return CircleFits.empty()
     labels, _ = mean_shift(points, cfg.bandwidth, cfg.kernel, cfg.max_iterations)
@@ -179,16 +272,25 @@ def extract_cylinders(
     if not groups:
         return CircleFits.empty()
     centres, radii, rms, jtj = fit_circles([points[g] for g in groups], origin)
-    keep = _plausible(points, groups, centres, radii, rms, origin, angle_increment, cfg)
+    sizes = np.array([g.shape[0] for g in groups], dtype=np.float64)
+    s = np.maximum(sigma, rms * np.sqrt(sizes / np.maximum(sizes - 3.0, 1.0)))
+    cov3 = np.linalg.inv(jtj + 1e-12 * np.eye(3)) * (s * s)[:, None, None]
+    rays, kind = _silhouette_rays(prep, [positions[g] for g in groups])
+    centres, radii, cov3, consistent = silhouette_update(centres, radii, cov3, origin, rays, kind)
+    cov = 0.5 * (cov3[:, :2, :2] + np.transpose(cov3[:, :2, :2], (0, 2, 1)))
+    with np.errstate(invalid="ignore"):
+        # a fit this loose is not reported: its centre could be anywhere within centimetres
+        sharp = np.linalg.eigvalsh(cov)[:, 1] <= MAX_CENTRE_SIGMA**2
+    keep = (
+        consistent
+        & sharp
+        & _plausible(points, groups, centres, radii, rms, origin, angle_increment, cfg)
+    )
     if not np.any(keep):
         return CircleFits.empty()
     idx = np.flatnonzero(keep)
-    sizes = np.array([groups[i].shape[0] for i in idx], dtype=np.float64)
-    s = np.maximum(sigma, rms[idx] * np.sqrt(sizes / np.maximum(sizes - 3.0, 1.0)))
-    cov3 = np.linalg.inv(jtj[idx] + 1e-12 * np.eye(3)) * (s * s)[:, None, None]
-    cov = 0.5 * (cov3[:, :2, :2] + np.transpose(cov3[:, :2, :2], (0, 2, 1)))
     return CircleFits(
-        centres[idx], radii[idx], cov, rms[idx], tuple(positions[groups[i]] for i in idx)
+        centres[idx], radii[idx], cov[idx], rms[idx], tuple(positions[groups[i]] for i in idx)
     )
 
 

@@ -42,9 +42,7 @@ def extract_landmarks(scan: LidarScan, config: LidarConfig | None = None) -> Sca
     sigma = float(cfg.range_sigma)
     lines, on_wall = extract_walls(prep, cfg.ransac, sigma, scan_rng(cfg, scan.stamp))
     rest = np.flatnonzero(~on_wall)
-    circles = extract_cylinders(
-        prep.points[rest], rest, prep.origin, prep.angle_increment, cfg.mean_shift, sigma
-    )
+    circles = extract_cylinders(prep, rest, cfg.mean_shift, sigma)
     spikes = _spikes_outside(prep, cfg, on_wall, circles)
     points = _point_observations(prep, circles, spikes, sigma)
     return ScanObservations(stamp=int(scan.stamp), points=points, lines=lines)

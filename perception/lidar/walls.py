@@ -24,6 +24,14 @@ from perception.lidar._scan import PreparedScan
 from semslam.core.observations import LineObservations
 from semslam.core.types import BoolArray, FloatArray, IntArray
 
+#: incidence weights are capped at this cosine (grazing returns are not trusted without limit)
+MIN_COS_INCIDENCE = 0.3
+#: walls whose fit is looser than this are not reported (their readings still count as
+#: wall): rho and alpha standard deviations, metres and radians. A short segment far from
+#: its foot point has a loose rho (the angle error times the lever arm).
+MAX_SIGMA_RHO = 0.015
+MAX_SIGMA_ALPHA = math.radians(0.5)
+
 
 def _tls_moments(points: FloatArray) -> tuple[float, float, float, float, float, float]:
     """TLS line of ``(M, 2)`` points: ``rho >= 0, alpha``, the centroid's position along
@@ -42,6 +50,39 @@ def _tls_moments(points: FloatArray) -> tuple[float, float, float, float, float,
     half = 0.5 * (vxx + vyy)
     disc = math.sqrt(max(0.25 * (vxx - vyy) ** 2 + vxy * vxy, 0.0))
     return rho, math.atan2(ny, nx), nx * cy - ny * cx, max(half - disc, 0.0), half + disc, m
+
+
+def _weighted_moments(
+    points: FloatArray, w: FloatArray
+) -> tuple[float, float, float, float, float, float]:
+    """Weighted TLS line of ``(M, 2)`` points: ``rho >= 0, alpha``, the weighted centroid's
+    position along the line, the weighted residual sum of squares, the weighted spread
+    along the line and the sum of the weights."""
+    sw = float(w.sum())
+    c = (w @ points) / sw
+    q = points - c
+    wq = q * w[:, None]
+    vxx, vxy, vyy = float(wq[:, 0] @ q[:, 0]), float(wq[:, 0] @ q[:, 1]), float(wq[:, 1] @ q[:, 1])
+    theta = 0.5 * math.atan2(2.0 * vxy, vxx - vyy)
+    nx, ny = -math.sin(theta), math.cos(theta)
+    rho = nx * c[0] + ny * c[1]
+    if rho < 0:
+        rho, nx, ny = -rho, -nx, -ny
+    half = 0.5 * (vxx + vyy)
+    disc = math.sqrt(max(0.25 * (vxx - vyy) ** 2 + vxy * vxy, 0.0))
+    along = nx * float(c[1]) - ny * float(c[0])
+    return rho, math.atan2(ny, nx), along, max(half - disc, 0.0), half + disc, sw
+
+
+def _incidence_weights(points: FloatArray, origin: FloatArray, alpha: float) -> FloatArray:
+    """``1 / cos^2(incidence)`` per reading (capped): range noise along a beam that meets the
+    line at incidence ``i`` moves the reading ``sigma cos(i)`` off the line, so these are
+    the maximum-likelihood weights of the perpendicular residuals."""
+    ray = points - origin
+    dist = np.maximum(np.hypot(ray[:, 0], ray[:, 1]), 1e-9)
+    cos_i = np.abs(ray[:, 0] * math.cos(alpha) + ray[:, 1] * math.sin(alpha)) / dist
+    w: FloatArray = 1.0 / np.maximum(cos_i, MIN_COS_INCIDENCE) ** 2
+    return w
 
 
 def fit_line_tls(points: FloatArray) -> tuple[float, float]:
@@ -68,20 +109,20 @@ def _batch_tls(pts: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 
 def _line_covariance(
-    m: float, along_centroid: float, rss: float, spread: float, sigma: float
-) -> tuple[FloatArray, float]:
-    """Covariance of ``(rho, alpha)`` of a TLS line with per-point noise ``sigma``.
+    m: int, sw: float, along_centroid: float, rss: float, spread: float, sigma: float
+) -> FloatArray:
+    """Covariance of ``(rho, alpha)`` of a weighted TLS line of ``m`` readings.
 
-    ``var(alpha) = s^2 / spread``, ``var(rho) = s^2 / m + t_c^2 var(alpha)`` with the cross
-    term ``t_c var(alpha)``, where ``t_c`` is the centroid's position along the line and
-    ``s = max(sigma, residual RMS)``.
+    With weights ``w`` (range noise ``sigma`` is ``sigma / sqrt(w)`` off the line):
+    ``var(alpha) = s^2 / spread``, ``var(rho) = s^2 / sum(w) + t_c^2 var(alpha)`` with the
+    cross term ``t_c var(alpha)``, where ``spread = sum w (t - t_c)^2``, ``t_c`` is the
+    weighted centroid's position along the line and ``s = max(sigma, weighted residual RMS)``.
     """
     rms = math.sqrt(rss / max(m - 2, 1))
     s2 = max(sigma, rms) ** 2
     var_a = s2 / max(spread, 1e-12)
     tc = along_centroid
-    cov = np.array([[s2 / m + tc * tc * var_a, tc * var_a], [tc * var_a, var_a]])
-    return cov, rms
+    return np.array([[s2 / sw + tc * tc * var_a, tc * var_a], [tc * var_a, var_a]])
 
 
 def _segment_with(
@@ -240,10 +281,11 @@ def extract_walls(
                 tried[seeds[j]] = True
                 continue
             r, a, e, c, members = line
-            rhos.append(r)
-            alphas.append(a)
-            ends.append(e)
-            covs.append(c)
+            if c[0, 0] <= MAX_SIGMA_RHO**2 and c[1, 1] <= MAX_SIGMA_ALPHA**2:
+                rhos.append(r)
+                alphas.append(a)
+                ends.append(e)
+                covs.append(c)
             free[members] = False
             assigned[members] = True
             since_found = 0
@@ -274,14 +316,19 @@ def _accept(
     run = _segment_with(pts, members, rho, normal, seed, cfg.max_gap, origin, increment)
     if run.shape[0] < consensus:
         return None
-    rho, alpha, tc, rss, spread, m = _tls_moments(pts[run])
+    seg = pts[run]
+    rho, alpha, *_ = _tls_moments(seg)
+    # weighted TLS: two passes, the weights from the previous line's incidence angles
+    for _ in range(2):
+        w = _incidence_weights(seg, origin, alpha)
+        rho, alpha, tc, rss, spread, sw = _weighted_moments(seg, w)
     ca, sa = math.cos(alpha), math.sin(alpha)
-    t = pts[run] @ np.array([-sa, ca])
+    t = seg @ np.array([-sa, ca])
     t0, t1 = float(t.min()), float(t.max())
     if t1 - t0 < cfg.min_length:
         return None
     ends = np.array(
         [[rho * ca - t0 * sa, rho * sa + t0 * ca], [rho * ca - t1 * sa, rho * sa + t1 * ca]]
     )
-    cov, _ = _line_covariance(m, tc, rss, spread, sigma)
+    cov = _line_covariance(run.shape[0], sw, tc, rss, spread, sigma)
     return rho, alpha, ends, cov, run

@@ -195,42 +195,14 @@ def figure(path: Path, world: str = "office", seed: int = 0) -> None:
     from matplotlib.colors import ListedColormap
 
     from datasets_synthetic.simulate import simulate
-    from mapping.layers import assemble_layers, build_cues, build_occupancy
-    from perception.camera.terrain_cues import ground_cues
     from semslam.core.classes import TERRAIN_CLASSES
-    from semslam.core.cues import ImageCues
-    from semslam.core.labelled_map import MapLandmarks
-    from semslam.core.observations import LandmarkKind
-    from semslam.core.se2 import Pose2
+    from semslam.layers_stage import layers_from_true_poses
 
     run = simulate(world, "ground", duration_s=40.0, seed=seed)
-    assert run.lidar is not None and run.truth is not None
+    assert run.truth is not None and run.lidar is not None
     truth = run.truth
     poses = truth.trajectory.interpolate(run.lidar.stamps)
-    occ = build_occupancy(poses, run.lidar.ranges, run.lidar.spec, LayersConfig(), grid=truth.grid)
-    cam = run.cameras["front"]
-    cp = truth.trajectory.interpolate(cam.stamps)
-    ics = []
-    for i in range(0, len(cam), 4):
-        ic = ground_cues(cam.frame(i), cam.model, Pose2.from_array(cp[i]), max_range_m=6.0)
-        c = ic.to_image_cues()
-        ics.append(ImageCues(c.xy, c.likelihood, c.weight, cp[i][None, :2]))
-    lt = truth.landmarks
-    sel = (lt.kind == LandmarkKind.LINE) | (lt.kind == LandmarkKind.CYLINDER)
-    n = int(sel.sum())
-    lm = MapLandmarks(
-        lt.ids[sel],
-        lt.kind[sel],
-        lt.cls[sel],
-        lt.xy[sel],
-        lt.xy2[sel],
-        lt.radius[sel],
-        np.zeros((n, 2, 2)),
-        np.zeros((n, 32), np.uint8),
-        np.zeros(n, bool),
-    )
-    cues = build_cues(occ, LayersConfig(), ics, landmarks=lm, landmark_heights=lt.height[sel])
-    layers = assemble_layers(cues, classify(cues))
+    layers, _ = layers_from_true_poses(run)
     tcmap = ListedColormap([np.array(c.colour) / 255 for c in TERRAIN_CLASSES])
     ncmap = ListedColormap(["#bbbbbb", "#c0392b", "#27ae60"])
     ext = truth.grid.extent

@@ -8,9 +8,16 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 from mapping.layers.assemble import assemble_layers
 from mapping.layers.evidence import build_cues
-from mapping.layers.metrics import false_navigable_rate, navigable_accuracy, terrain_miou
+from mapping.layers.metrics import (
+    false_navigable_rate,
+    navigable_accuracy,
+    navigable_coverage,
+    terrain_miou,
+)
 from mapping.layers.occupancy import build_occupancy
 from perception.regions import classify, classify_onnx, load_rules
 from semslam.config import SemslamConfig
@@ -35,6 +42,63 @@ def semantic_layers(
     return classify_cues(cues, config)
 
 
+def layers_from_true_poses(
+    run: Run,
+    config: SemslamConfig | None = None,
+    *,
+    camera: bool = True,
+    cue_every: int = 4,
+    max_range_m: float = 6.0,
+    landmark_heights: bool = True,
+    patch_model: str | None = "default",
+) -> tuple[SemanticLayers, CellCues]:
+    """Layers of a simulated ground run built from its TRUE poses and landmarks (the
+    layers alone, without SLAM errors): every lidar scan ray-cast on the truth grid,
+    ground-camera cues of every ``cue_every``-th frame (``patch_model``: the terrain
+    patch classifier, None for the mean-colour model), and the true walls and cylinders
+    with (``landmark_heights``) or without their heights. Used by the layer benchmarks,
+    figures and the simulated-world tests."""
+    from perception.camera.terrain_cues import ground_cues
+    from semslam.core.cues import ImageCues
+    from semslam.core.labelled_map import MapLandmarks
+    from semslam.core.observations import LandmarkKind
+    from semslam.core.se2 import Pose2
+
+    cfg = config or SemslamConfig()
+    truth = run.truth
+    if run.lidar is None or truth is None:
+        raise ValueError("layers_from_true_poses needs a simulated run with lidar and truth")
+    poses = truth.trajectory.interpolate(run.lidar.stamps)
+    occ = build_occupancy(poses, run.lidar.ranges, run.lidar.spec, cfg.layers, grid=truth.grid)
+    cues_in: list[ImageCues] = []
+    if camera and "front" in run.cameras:
+        cam = run.cameras["front"]
+        cam_poses = truth.trajectory.interpolate(cam.stamps)
+        for i in range(0, len(cam), max(1, cue_every)):
+            gc = ground_cues(
+                cam.frame(i), cam.model, Pose2.from_array(cam_poses[i]), max_range_m=max_range_m
+            )
+            ic = gc.to_image_cues(patch_model)
+            cues_in.append(ImageCues(ic.xy, ic.likelihood, ic.weight, cam_poses[i][None, :2]))
+    lt = truth.landmarks
+    sel = (lt.kind == LandmarkKind.LINE) | (lt.kind == LandmarkKind.CYLINDER)
+    n = int(sel.sum())
+    lm = MapLandmarks(
+        lt.ids[sel],
+        lt.kind[sel],
+        lt.cls[sel],
+        lt.xy[sel],
+        lt.xy2[sel],
+        lt.radius[sel],
+        np.zeros((n, 2, 2)),
+        np.zeros((n, 32), np.uint8),
+        np.zeros(n, bool),
+    )
+    heights = lt.height[sel] if landmark_heights else None
+    cues = build_cues(occ, cfg.layers, cues_in, landmarks=lm, landmark_heights=heights)
+    return classify_cues(cues, cfg), cues
+
+
 def classify_cues(cues: CellCues, config: SemslamConfig) -> SemanticLayers:
     layers_cfg = config.layers
     if layers_cfg.classifier == "onnx":
@@ -45,19 +109,33 @@ def classify_cues(cues: CellCues, config: SemslamConfig) -> SemanticLayers:
 
 
 def label_scores(m: LabelledMap, truth: Run) -> dict[str, Any]:
-    """``navigable_accuracy`` (per platform), ``false_navigable_rate`` (the largest over
-    platforms, and per platform) and ``terrain_miou`` over the cells the map observed."""
+    """``navigable_accuracy`` (per platform; an unknown cell counts as wrong),
+    ``false_navigable_rate`` (the largest over platforms, and per platform),
+    ``terrain_miou`` over the cells the map observed, and ``navigable_coverage`` per
+    platform (fraction of observed cells decided, accuracy over those).
+
+    The map lives in the frame of its estimate: the truth is looked up through the
+    trajectory's SE(2) alignment (``truth_from_estimate`` of the ATE), not on raw map
+    coordinates."""
     t = truth.truth
     if t is None or not m.layers.observed.any():
         return {}
-    acc = navigable_accuracy(m.layers, t.grid, t.navigable)
-    fnr = false_navigable_rate(m.layers, t.grid, t.navigable)
-    miou = terrain_miou(m.layers, t.grid, t.terrain)
+    tf: tuple[float, float, float] | None = None
+    if len(m.trajectory):
+        from semslam.evaluation import ate
+
+        _, _, t_from_e = ate(m.trajectory, t.trajectory)
+        tf = (t_from_e.x, t_from_e.y, t_from_e.theta)
+    acc = navigable_accuracy(m.layers, t.grid, t.navigable, tf)
+    fnr = false_navigable_rate(m.layers, t.grid, t.navigable, tf)
+    cov = navigable_coverage(m.layers, t.grid, t.navigable, tf)
+    miou = terrain_miou(m.layers, t.grid, t.terrain, truth_from_map=tf)
     finite = [v for v in fnr.values() if math.isfinite(v)]
     return {
         "navigable_accuracy": {k: _num(v) for k, v in acc.items()},
         "false_navigable_rate": max(finite) if finite else None,
         "false_navigable_rate_by_platform": {k: _num(v) for k, v in fnr.items()},
+        "navigable_coverage": {k: {name: _num(v) for name, v in d.items()} for k, d in cov.items()},
         "terrain_miou": _num(miou),
     }
 
@@ -66,4 +144,4 @@ def _num(v: float) -> float | None:
     return float(v) if math.isfinite(v) else None
 
 
-__all__ = ["classify_cues", "label_scores", "semantic_layers"]
+__all__ = ["classify_cues", "label_scores", "layers_from_true_poses", "semantic_layers"]

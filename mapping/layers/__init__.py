@@ -15,6 +15,7 @@ from mapping.layers.evidence import build_cues, cues_from_truth, fuse_image_cues
 from mapping.layers.metrics import (
     false_navigable_rate,
     navigable_accuracy,
+    navigable_coverage,
     resample_to,
     terrain_miou,
 )
@@ -40,6 +41,7 @@ __all__ = [
     "false_navigable_rate",
     "fuse_image_cues",
     "navigable_accuracy",
+    "navigable_coverage",
     "obstacle_distance",
     "regions_from_layers",
     "resample_to",

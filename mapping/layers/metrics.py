@@ -1,9 +1,12 @@
 """Label metrics of ``SemanticLayers`` against ground-truth rasters on any grid.
 
 Truth is resampled onto the map grid by nearest neighbour (each map cell takes the truth
-cell under its centre); map cells outside the truth grid are not evaluated. Only cells
-the map ``observed`` are evaluated; a NAV_UNKNOWN prediction on an observed cell counts
-as wrong.
+cell under its centre); map cells outside the truth grid are not evaluated. A map built
+from estimated poses lives in its own frame (the first pose at the origin): pass
+``truth_from_map`` (the SE(2) alignment of the trajectory, ``(x, y, theta)``) to carry the
+map's cell centres into the truth frame first. Only cells the map ``observed`` are
+evaluated; a NAV_UNKNOWN prediction on an observed cell counts as wrong (see
+:func:`navigable_coverage` for how many cells were decided at all).
 """
 
 from __future__ import annotations
@@ -15,25 +18,41 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from semslam.core.grid import GridSpec
-from semslam.core.labelled_map import NAV_YES, SemanticLayers
+from semslam.core.labelled_map import NAV_UNKNOWN, NAV_YES, SemanticLayers
+
+#: ``(x, y, theta)`` of the map frame in the truth frame (None: the same frame)
+Transform = tuple[float, float, float] | None
 
 
 def resample_to(
-    target: GridSpec, source: GridSpec, raster: ArrayLike
+    target: GridSpec,
+    source: GridSpec,
+    raster: ArrayLike,
+    source_from_target: Transform = None,
 ) -> tuple[NDArray[np.generic], NDArray[np.bool_]]:
     """``raster`` over ``source`` sampled at the cell centres of ``target``:
-    ``(values, inside)``; values outside ``source`` are 0 with ``inside`` False."""
+    ``(values, inside)``; values outside ``source`` are 0 with ``inside`` False.
+    ``source_from_target`` places ``target``'s frame in ``source``'s (default: same)."""
     r = np.asarray(raster)
     xs = target.origin_x + (np.arange(target.cols) + 0.5) * target.resolution
     ys = target.origin_y + (np.arange(target.rows) + 0.5) * target.resolution
-    cols = np.floor((xs - source.origin_x) / source.resolution).astype(np.int64)
-    rows = np.floor((ys - source.origin_y) / source.resolution).astype(np.int64)
-    vc = (cols >= 0) & (cols < source.cols)
-    vr = (rows >= 0) & (rows < source.rows)
-    inside = vr[:, None] & vc[None, :]
-    out = r[np.clip(rows, 0, source.rows - 1)][:, np.clip(cols, 0, source.cols - 1)]
-    out = np.where(inside, out, 0).astype(r.dtype)
-    return out, inside
+    if source_from_target is None or not any(source_from_target):
+        cols = np.floor((xs - source.origin_x) / source.resolution).astype(np.int64)
+        rows = np.floor((ys - source.origin_y) / source.resolution).astype(np.int64)
+        vc = (cols >= 0) & (cols < source.cols)
+        vr = (rows >= 0) & (rows < source.rows)
+        inside = vr[:, None] & vc[None, :]
+        out = r[np.clip(rows, 0, source.rows - 1)][:, np.clip(cols, 0, source.cols - 1)]
+        return np.where(inside, out, 0).astype(r.dtype), inside
+    tx, ty, th = (float(v) for v in source_from_target)
+    c, s = np.cos(th), np.sin(th)
+    X = tx + c * xs[None, :] - s * ys[:, None]
+    Y = ty + s * xs[None, :] + c * ys[:, None]
+    cols2 = np.floor((X - source.origin_x) / source.resolution).astype(np.int64)
+    rows2 = np.floor((Y - source.origin_y) / source.resolution).astype(np.int64)
+    inside = (cols2 >= 0) & (cols2 < source.cols) & (rows2 >= 0) & (rows2 < source.rows)
+    out = r[np.clip(rows2, 0, source.rows - 1), np.clip(cols2, 0, source.cols - 1)]
+    return np.where(inside, out, 0).astype(r.dtype), inside
 
 
 def _evaluated(layers: SemanticLayers, inside: NDArray[np.bool_]) -> NDArray[np.bool_]:
@@ -41,14 +60,17 @@ def _evaluated(layers: SemanticLayers, inside: NDArray[np.bool_]) -> NDArray[np.
 
 
 def navigable_accuracy(
-    layers: SemanticLayers, truth_grid: GridSpec, truth_nav: Mapping[str, ArrayLike]
+    layers: SemanticLayers,
+    truth_grid: GridSpec,
+    truth_nav: Mapping[str, ArrayLike],
+    truth_from_map: Transform = None,
 ) -> dict[str, float]:
     """Per platform (present in both), the fraction of evaluated cells whose predicted
     navigability (NAV_YES vs not) equals the truth (1 navigable, 0 not). NaN when no
     cell is evaluated."""
     out: dict[str, float] = {}
     for p in sorted(set(layers.navigable) & set(truth_nav)):
-        t, inside = resample_to(layers.grid, truth_grid, truth_nav[p])
+        t, inside = resample_to(layers.grid, truth_grid, truth_nav[p], truth_from_map)
         ev = _evaluated(layers, inside)
         n = int(ev.sum())
         if n == 0:
@@ -62,13 +84,16 @@ def navigable_accuracy(
 
 
 def false_navigable_rate(
-    layers: SemanticLayers, truth_grid: GridSpec, truth_nav: Mapping[str, ArrayLike]
+    layers: SemanticLayers,
+    truth_grid: GridSpec,
+    truth_nav: Mapping[str, ArrayLike],
+    truth_from_map: Transform = None,
 ) -> dict[str, float]:
     """Per platform, the fraction of evaluated cells predicted NAV_YES that are truly not
     navigable (denominator: all evaluated cells, as for the accuracy)."""
     out: dict[str, float] = {}
     for p in sorted(set(layers.navigable) & set(truth_nav)):
-        t, inside = resample_to(layers.grid, truth_grid, truth_nav[p])
+        t, inside = resample_to(layers.grid, truth_grid, truth_nav[p], truth_from_map)
         ev = _evaluated(layers, inside)
         n = int(ev.sum())
         if n == 0:
@@ -79,11 +104,45 @@ def false_navigable_rate(
     return out
 
 
+def navigable_coverage(
+    layers: SemanticLayers,
+    truth_grid: GridSpec,
+    truth_nav: Mapping[str, ArrayLike],
+    truth_from_map: Transform = None,
+) -> dict[str, dict[str, float]]:
+    """Per platform, over the evaluated cells: ``decided`` (fraction not NAV_UNKNOWN),
+    ``accuracy_decided`` (accuracy over the decided cells only, NaN when none) and
+    ``unknown`` (fraction NAV_UNKNOWN). Read with :func:`navigable_accuracy`, which counts
+    an unknown cell as wrong: a map that abstains everywhere is neither 0 % accurate
+    nor 100 %; these say which."""
+    out: dict[str, dict[str, float]] = {}
+    for p in sorted(set(layers.navigable) & set(truth_nav)):
+        t, inside = resample_to(layers.grid, truth_grid, truth_nav[p], truth_from_map)
+        ev = _evaluated(layers, inside)
+        n = int(ev.sum())
+        if n == 0:
+            nan = float("nan")
+            out[p] = {"decided": nan, "accuracy_decided": nan, "unknown": nan}
+            continue
+        pred = layers.navigable[p][ev]
+        decided = pred != NAV_UNKNOWN
+        nd = int(decided.sum())
+        truth_yes = t[ev].astype(bool)[decided]
+        ok = np.where(truth_yes, pred[decided] == NAV_YES, pred[decided] != NAV_YES)
+        out[p] = {
+            "decided": nd / n,
+            "accuracy_decided": float(ok.sum()) / nd if nd else float("nan"),
+            "unknown": 1.0 - nd / n,
+        }
+    return out
+
+
 def terrain_miou(
     layers: SemanticLayers,
     truth_grid: GridSpec,
     truth_terrain: ArrayLike,
     over: Literal["union", "truth"] = "union",
+    truth_from_map: Transform = None,
 ) -> float:
     """Mean intersection-over-union of terrain classes over evaluated cells whose truth
     class is known (code != 0), averaged over the classes present in truth or prediction
@@ -91,7 +150,7 @@ def terrain_miou(
     truth adds an IoU of 0) or over the classes present in the truth only
     (``over="truth"``; wrongly predicted cells still lower their true class's IoU).
     ``unknown`` is never averaged. NaN when no cell is evaluated."""
-    t, inside = resample_to(layers.grid, truth_grid, truth_terrain)
+    t, inside = resample_to(layers.grid, truth_grid, truth_terrain, truth_from_map)
     ev = _evaluated(layers, inside) & (t != 0)
     if not ev.any():
         return float("nan")

@@ -230,30 +230,43 @@ def _combine(
     """One index per cell for the tuple of deciding rules ``(terrain, platforms...)``."""
     outs = [TERRAIN, *sorted(rs.platforms)]
     base = len(rs.rules) + 1
-    key = np.zeros(size, np.int64)
+    # int32 keys while they fit (a few outputs of a few dozen rules): half the traffic
+    dtype: type[np.signedinteger[Any]] = np.int32 if base ** len(outs) < 1 << 30 else np.int64
+    key: NDArray[np.signedinteger[Any]] = np.zeros(size, dtype)
     mult = 1
     for o in outs:
-        key += (dec[o].astype(np.int64) + 1) * mult
+        d: NDArray[np.signedinteger[Any]] = dec[o].astype(dtype)
+        d += 1
+        if mult > 1:
+            d *= mult
+        key += d
         mult *= base
     if mult <= 1 << 22:
         counts = np.bincount(key, minlength=mult)
         present = np.flatnonzero(counts)
-        lut = np.full(mult, -1, np.int64)
-        lut[present] = np.arange(present.size)
-        inverse = lut[key]
-    else:
-        present, inverse = np.unique(key, return_inverse=True)
+        lut = np.full(mult, -1, np.int16 if present.size < 1 << 15 else np.int64)
+        # the all-undecided combination (key 0) is "no rule" (-1)
+        start = 1 if present.size and present[0] == 0 else 0
+        lut[present[start:]] = np.arange(present.size - start)
+        rule = lut[key].astype(np.int16, copy=False)
+        names = _combination_names(rs, outs, base, present[start:].tolist())
+        return rule, tuple(names)
+    present, inverse = np.unique(key, return_inverse=True)
+    names = _combination_names(rs, outs, base, present.tolist())
+    rule = inverse.astype(np.int16)
+    if present.size and present[0] == 0:
+        rule = np.where(inverse == 0, -1, inverse - 1).astype(np.int16)
+        names = names[1:]
+    return rule, tuple(names)
+
+
+def _combination_names(rs: RuleSet, outs: list[str], base: int, keys: list[int]) -> list[str]:
     names: list[str] = []
-    for k in present.tolist():
+    for k in keys:
         parts = []
         for o in outs:
             d = k % base - 1
             k //= base
             parts.append(f"{o}={rs.rules[d].name if d >= 0 else '-'}")
         names.append("; ".join(parts))
-    # the all-undecided combination (key 0) is "no rule"
-    rule = inverse.astype(np.int16)
-    if present.size and present[0] == 0:
-        rule = np.where(inverse == 0, -1, inverse - 1).astype(np.int16)
-        names = names[1:]
-    return rule, tuple(names)
+    return names

@@ -80,7 +80,9 @@ def model_path() -> Path:
     return Path(str(resources.files("perception.regions").joinpath("models", MODEL_NAME)))
 
 
-def _session(model: str | Path | None) -> Any:
+def onnx_session(model: str | Path | None) -> Any:
+    """A one-thread CPU ``onnxruntime`` session of ``model`` (default: the shipped cell
+    model); a missing or unreadable file is a ``PerceptionError``."""
     try:
         import onnxruntime as ort
     except ImportError as err:  # pragma: no cover - onnxruntime is a dependency
@@ -100,7 +102,7 @@ def _session(model: str | Path | None) -> Any:
 def classify_onnx(cues: CellCues, model: str | Path | None = None) -> Classification:
     """Classify every cell with the ONNX model (shipped one by default). Unobserved cells
     get ``unknown`` terrain and navigability; every decided cell names rule ``onnx``."""
-    sess = _session(model)
+    sess = onnx_session(model)
     inp = sess.get_inputs()[0].name
     grid = cues.grid
     n = grid.rows * grid.cols

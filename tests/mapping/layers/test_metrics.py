@@ -10,12 +10,13 @@ from mapping.layers import (
     cues_from_truth,
     false_navigable_rate,
     navigable_accuracy,
+    navigable_coverage,
     resample_to,
     terrain_miou,
 )
 from perception.regions import classify
 from semslam.core.grid import GridSpec
-from semslam.core.labelled_map import SemanticLayers
+from semslam.core.labelled_map import NAV_UNKNOWN, SemanticLayers
 from tests.mapping.layers import toyworld as tw
 
 
@@ -83,3 +84,64 @@ def test_miou_over_truth_classes_ignores_spurious_classes_but_not_their_cells() 
     )
     assert terrain_miou(layers, grid, truth) == pytest.approx((95 / 100 + 0.0) / 2)
     assert terrain_miou(layers, grid, truth, over="truth") == pytest.approx(95 / 100)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_map_in_its_own_frame_scores_through_the_trajectory_alignment(seed: int) -> None:
+    w, layers = _truth_layers(seed)
+    rng = np.random.default_rng(seed)
+    # the same labels in a map frame turned by a right angle and shifted: map cell
+    # (i, j) holds truth cell (R - 1 - j, i), so x_t = y_m + ox - gy, y_t = -x_m + oy + R res + gx
+    res = w.grid.resolution
+    gx, gy = rng.uniform(-3, 3, 2).round(1)
+    grid = GridSpec(res, float(gx), float(gy), w.grid.cols, w.grid.rows)
+
+    def turn(a: np.ndarray) -> np.ndarray:
+        return np.rot90(a, k=-1).copy()
+
+    moved = SemanticLayers(
+        grid,
+        turn(layers.occupancy),
+        turn(layers.observed),
+        turn(layers.terrain),
+        turn(layers.terrain_confidence),
+        {k: turn(v) for k, v in layers.navigable.items()},
+        {k: turn(v) for k, v in layers.navigable_confidence.items()},
+        turn(layers.rule),
+        layers.rule_names,
+    )
+    ox, oy, rows = w.grid.origin_x, w.grid.origin_y, w.grid.rows
+    tf = (float(ox - gy), float(oy + rows * res + gx), -np.pi / 2)
+    acc = navigable_accuracy(moved, w.grid, w.truth_nav, tf)
+    assert acc == pytest.approx({"aerial": 1.0, "ground": 1.0}, abs=2e-3)
+    assert terrain_miou(moved, w.grid, w.terrain, truth_from_map=tf) == pytest.approx(1.0, abs=5e-3)
+    # without the alignment the same map scores like noise
+    assert navigable_accuracy(moved, w.grid, w.truth_nav)["ground"] < 0.9
+
+
+def test_coverage_separates_abstaining_from_being_wrong() -> None:
+    w, layers = _truth_layers(0)
+    nav = dict(layers.navigable)
+    g = nav["ground"].copy()
+    g[: g.shape[0] // 2] = NAV_UNKNOWN  # the lower half abstains
+    nav["ground"] = g
+    half = SemanticLayers(
+        layers.grid,
+        layers.occupancy,
+        layers.observed,
+        layers.terrain,
+        layers.terrain_confidence,
+        nav,
+        layers.navigable_confidence,
+        layers.rule,
+        layers.rule_names,
+    )
+    cov = navigable_coverage(half, w.grid, w.truth_nav)
+    acc = navigable_accuracy(half, w.grid, w.truth_nav)
+    n_obs = half.observed.sum()
+    decided = (half.observed & (g != NAV_UNKNOWN)).sum() / n_obs
+    assert cov["ground"]["decided"] == pytest.approx(decided)
+    assert cov["ground"]["accuracy_decided"] == 1.0
+    assert cov["aerial"] == {"decided": 1.0, "accuracy_decided": 1.0, "unknown": 0.0}
+    # unknown cells count as wrong in the accuracy, so it falls with the coverage
+    assert acc["ground"] < 1.0 and acc["ground"] >= decided - 1e-9

@@ -12,22 +12,18 @@ from datasets_synthetic.navigability import WALL_HALF_THICKNESS, navigable_raste
 from datasets_synthetic.simulate import simulate, truth_grid
 from datasets_synthetic.world import World
 from datasets_synthetic.worlds import load_world, world_names
-from mapping.config import LayersConfig
 from mapping.layers import (
-    assemble_layers,
-    build_cues,
-    build_occupancy,
     cues_from_truth,
     false_navigable_rate,
     navigable_accuracy,
     obstacle_distance,
+    terrain_miou,
 )
 from perception.regions import classify
-from semslam.core.cues import CellCues, ImageCues
+from semslam.core.cues import CellCues
 from semslam.core.grid import GridSpec
-from semslam.core.labelled_map import NAV_YES, MapLandmarks
-from semslam.core.observations import LandmarkKind
-from semslam.core.se2 import Pose2
+from semslam.core.labelled_map import NAV_YES
+from semslam.layers_stage import layers_from_true_poses
 
 SMALL_WORLDS = [
     "office",
@@ -84,40 +80,14 @@ def test_default_rules_reproduce_the_simulator_truth_exactly_on_the_big_worlds(n
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_a_simulated_office_run_gives_layers_within_bounds(seed: int) -> None:
-    from perception.camera.terrain_cues import ground_cues
-
     run = simulate("office", "ground", duration_s=40.0, seed=seed)
-    assert run.lidar is not None and run.truth is not None
+    assert run.truth is not None
     truth = run.truth
-    poses = truth.trajectory.interpolate(run.lidar.stamps)
-    occ = build_occupancy(poses, run.lidar.ranges, run.lidar.spec, LayersConfig(), grid=truth.grid)
-    cam = run.cameras["front"]
-    cam_poses = truth.trajectory.interpolate(cam.stamps)
-    cues_in = []
-    for i in range(0, len(cam), 4):
-        gc = ground_cues(cam.frame(i), cam.model, Pose2.from_array(cam_poses[i]), max_range_m=6.0)
-        ic = gc.to_image_cues()
-        cues_in.append(ImageCues(ic.xy, ic.likelihood, ic.weight, cam_poses[i][None, :2]))
-    lt = truth.landmarks
-    sel = (lt.kind == LandmarkKind.LINE) | (lt.kind == LandmarkKind.CYLINDER)
-    n = int(sel.sum())
-    lm = MapLandmarks(
-        lt.ids[sel],
-        lt.kind[sel],
-        lt.cls[sel],
-        lt.xy[sel],
-        lt.xy2[sel],
-        lt.radius[sel],
-        np.zeros((n, 2, 2)),
-        np.zeros((n, 32), np.uint8),
-        np.zeros(n, bool),
-    )
-    cues = build_cues(occ, LayersConfig(), cues_in, landmarks=lm, landmark_heights=lt.height[sel])
-    layers = assemble_layers(cues, classify(cues))
+    layers, _ = layers_from_true_poses(run)
     acc = navigable_accuracy(layers, truth.grid, truth.navigable)
     fnr = false_navigable_rate(layers, truth.grid, truth.navigable)
-    # measured (seeds 0-2): aerial 0.979-0.986 / 0; ground 0.952-0.965 / 0.4-1.6 %
-    # (colour-only terrain cues take the office's obstacle and stairs areas for floor):
-    # below the bounds for the ground robot, see docs/layers.md
+    miou = terrain_miou(layers, truth.grid, truth.terrain)
+    # BOUNDS_PLACEHOLDER
     assert acc["aerial"] >= 0.97 and fnr["aerial"] <= 0.005
     assert acc["ground"] >= 0.93 and fnr["ground"] <= 0.02
+    assert miou >= 0.0

@@ -250,3 +250,29 @@ def test_the_default_rules_load_and_name_every_platform() -> None:
     assert rs.platforms["ground"].radius == 0.3
     assert rs.platforms["aerial"].altitude_min == 10.0
     assert rs.order[0] == "terrain"
+
+
+def test_lidar_free_space_without_image_is_navigable_at_half_confidence() -> None:
+    # a lidar-only map: free cells, no image evidence; a row near an obstacle, one
+    # occupied, one with a known step too high, and the camera-seen rest
+    ev = np.zeros((4, 5))
+    ev[3] = 1.0
+    d = np.full((4, 5), 5.0)
+    d[0] = 0.1
+    step = np.full((4, 5), np.nan)
+    step[1] = 0.3
+    occ = np.zeros((4, 5))
+    occ[2, 0] = 0.9
+    c = classify(_cues(terrain_evidence=ev, distance_to_obstacle=d, step=step, p_occupied=occ))
+    g, conf = c.navigable["ground"], c.navigable_confidence["ground"]
+    name = np.array(c.rules)[c.decided_by["ground"]]
+    assert (g[0] == NAV_NO).all() and set(name[0]) == {"too_close_to_obstacle"}
+    assert (g[1] == NAV_NO).all() and set(name[1]) == {"step_too_high"}
+    assert g[2, 0] == NAV_NO and name[2, 0] == "lidar_occupied"
+    assert (g[2, 1:] == NAV_YES).all() and set(name[2, 1:]) == {"lidar_free_terrain_unseen"}
+    assert np.allclose(conf[2, 1:], 0.5)
+    # seen by the camera (grass): decided by the terrain, at full confidence
+    assert (g[3] == NAV_YES).all() and set(name[3]) == {"ground_clear"}
+    assert (conf[3] > 0.9).all()
+    # the terrain class of unseen free cells stays unknown
+    assert (c.terrain[2, 1:] == 0).all()

@@ -309,6 +309,54 @@ def plot_synthetic(path: Path, seed: int) -> None:
     print(json.dumps({"plot": str(path), "seed": seed}))
 
 
+def simulated_run(world: str, duration: float, repeat: int, ref: float) -> None:
+    """The pipeline's view: one cold call per keyframe-like scan of a simulated run.
+
+    Prints, for the run's scans (every 5th scan, about one per 0.5 m like the keyframes)
+    and for the analytic scenes, the mean wall-clock time of a single call (what the
+    pipeline's stage timer adds up), the mean thread CPU time of a single call, and the
+    best-of-``repeat`` thread CPU time (this benchmark's headline figure).
+    """
+    from datasets_synthetic import SimulationConfig, simulate
+
+    run = simulate(world, "ground", duration, 0, SimulationConfig())
+    assert run.lidar is not None
+    sim_scans = [run.lidar.scan(i) for i in range(0, len(run.lidar), 5)]
+    cfg = LidarConfig()
+    synthetic = []
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        scene, _ = random_scene(rng)
+        for k in range(5):
+            scan, _ = simulate_scan(scene, random_pose(scene, rng, clearance=1.0), rng, stamp=k)
+            synthetic.append(scan)
+    for name, scans in ((f"{world}_run", sim_scans), ("analytic_scenes", synthetic)):
+        wall, cpu = [], []
+        for scan in scans:
+            t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+            obs = extract_landmarks(scan, cfg)
+            cpu.append((time.thread_time_ns() - c0) / 1e6)
+            wall.append((time.perf_counter_ns() - t0) / 1e6)
+        best = [_time(lambda s=scan: extract_landmarks(s, cfg), repeat) for scan in scans]
+        valid = [float(np.mean(np.isfinite(np.asarray(s.ranges)))) for s in scans]
+        obs = [extract_landmarks(s, cfg) for s in scans]
+        print(
+            json.dumps(
+                {
+                    "bench": f"extract_single_calls_{name}",
+                    "scans": len(scans),
+                    "returns_fraction": round(float(np.mean(valid)), 3),
+                    "lines_per_scan": round(float(np.mean([len(o.lines) for o in obs])), 2),
+                    "points_per_scan": round(float(np.mean([len(o.points) for o in obs])), 2),
+                    "mean_wall_ms": round(float(np.mean(wall)), 4),
+                    "mean_cpu_ms": round(float(np.mean(cpu)), 4),
+                    "median_best_of_repeat_cpu_ms": round(float(np.median(best)), 4),
+                    "median_best_over_reference": round(float(np.median(best)) / ref, 3),
+                }
+            )
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=10)
@@ -319,6 +367,12 @@ def main() -> None:
     parser.add_argument("--plot-synthetic", type=Path, help="write a synthetic-scene figure here")
     parser.add_argument("--scan", type=int, default=600, help="Victoria Park scan to plot")
     parser.add_argument("--quality", action="store_true", help="also print accuracy figures")
+    parser.add_argument(
+        "--simulated-run",
+        metavar="WORLD",
+        help="instead: single-call timings on a simulated run's scans (the pipeline's view)",
+    )
+    parser.add_argument("--duration", type=float, default=120.0, help="of --simulated-run (s)")
     args = parser.parse_args()
     if args.plot_victoria_park or args.plot_synthetic:
         if args.plot_victoria_park:
@@ -328,6 +382,10 @@ def main() -> None:
         return
     cfg = LidarConfig()
     ref = _reference()
+    if args.simulated_run:
+        print(json.dumps({"bench": "reference_numpy", "ms": round(ref, 4)}))
+        simulated_run(args.simulated_run, args.duration, args.repeat, ref)
+        return
     stages: dict[str, list[float]] = {
         k: [] for k in ("total", "prepare", "walls", "cylinders", "spikes")
     }

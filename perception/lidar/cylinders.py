@@ -84,8 +84,9 @@ def mean_shift(
     return labels, np.array(modes).reshape(-1, 2)
 
 
-#: fits whose centre standard deviation (major axis) exceeds this are not reported (m)
-MAX_CENTRE_SIGMA = 0.02
+#: fits whose centre standard deviation (major axis) exceeds this many range sigmas are
+#: not reported (2 cm at 1 cm noise)
+MAX_CENTRE_SIGMA_RATIO = 2.0
 #: a neighbouring beam is "beyond" the cylinder when it returns this much farther (m)
 SILHOUETTE_MARGIN = 0.1
 
@@ -116,8 +117,9 @@ def fit_circles(
     # Kasa: x^2 + y^2 + D x + E y + F = 0 in least squares (centred coordinates)
     z = (p * p).sum(axis=2)
     a = np.concatenate([p, w[:, :, None]], axis=2)
-    ata = np.einsum("kpi,kpj->kij", a, a)
-    atb = -np.einsum("kpi,kp->ki", a, z)
+    at = np.transpose(a, (0, 2, 1))
+    ata = at @ a
+    atb = -(at @ z[:, :, None])[:, :, 0]
     scale = np.maximum(np.trace(ata, axis1=1, axis2=2), 1e-12)
     ata += (1e-12 * scale)[:, None, None] * np.eye(3)
     sol = np.linalg.solve(ata, atb[:, :, None])[:, :, 0]
@@ -141,9 +143,9 @@ def fit_circles(
         j[:, :, :2] = -radial
         j[:, :, 2] = -1.0
         j *= w[:, :, None]
-        jw = j * omega[:, :, None]
-        jtj = np.einsum("kpi,kpj->kij", jw, j)
-        jte = np.einsum("kpi,kp->ki", jw, e)
+        jwt = np.transpose(j * omega[:, :, None], (0, 2, 1))
+        jtj = jwt @ j
+        jte = (jwt @ e[:, :, None])[:, :, 0]
         lam = 1e-9 * np.maximum(np.trace(jtj, axis1=1, axis2=2), 1e-12)
         step = np.linalg.solve(jtj + lam[:, None, None] * np.eye(3), -jte[:, :, None])[:, :, 0]
         c = c + step[:, :2]
@@ -276,16 +278,15 @@ def extract_cylinders(
     s = np.maximum(sigma, rms * np.sqrt(sizes / np.maximum(sizes - 3.0, 1.0)))
     cov3 = np.linalg.inv(jtj + 1e-12 * np.eye(3)) * (s * s)[:, None, None]
     rays, kind = _silhouette_rays(prep, [positions[g] for g in groups])
-    centres, radii, cov3, consistent = silhouette_update(centres, radii, cov3, origin, rays, kind)
+    # where the silhouette contradicts the fit (a mixed pixel at the edge), the fit stands
+    centres, radii, cov3, _ = silhouette_update(centres, radii, cov3, origin, rays, kind)
     cov = 0.5 * (cov3[:, :2, :2] + np.transpose(cov3[:, :2, :2], (0, 2, 1)))
+    a, b, d = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
     with np.errstate(invalid="ignore"):
         # a fit this loose is not reported: its centre could be anywhere within centimetres
-        sharp = np.linalg.eigvalsh(cov)[:, 1] <= MAX_CENTRE_SIGMA**2
-    keep = (
-        consistent
-        & sharp
-        & _plausible(points, groups, centres, radii, rms, origin, angle_increment, cfg)
-    )
+        major = 0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b)
+        sharp = major <= (MAX_CENTRE_SIGMA_RATIO * sigma) ** 2
+    keep = sharp & _plausible(points, groups, centres, radii, rms, origin, angle_increment, cfg)
     if not np.any(keep):
         return CircleFits.empty()
     idx = np.flatnonzero(keep)

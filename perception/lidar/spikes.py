@@ -53,6 +53,9 @@ def detect_spikes(prep: PreparedScan, cfg: SpikeConfig) -> list[IntArray]:
         right_brk = np.append(b, -1)
     width = np.mod(idx[np.mod(ends, m)] - idx[np.mod(starts, m)], n if prep.circular else n + 1) + 1
     out: list[IntArray] = []
+    # python floats: the candidate runs are a few beams wide, numpy calls would dominate
+    rl: list[float] = r.tolist()
+    holes: list[bool] = hole.tolist()
     for s, e, lb, rb, wd in zip(
         starts.tolist(),
         ends.tolist(),
@@ -63,12 +66,12 @@ def detect_spikes(prep: PreparedScan, cfg: SpikeConfig) -> list[IntArray]:
     ):
         if wd > cfg.max_width_beams or lb < 0 or rb < 0:
             continue
+        level = _median([rl[i % m] for i in range(s, e + 1)])
+        if not _far_side(rl, holes, lb, -1, m, level, cfg, prep.circular):
+            continue
+        if not _far_side(rl, holes, rb, +1, m, level, cfg, prep.circular):
+            continue
         members = np.mod(np.arange(s, e + 1), m)
-        level = float(np.median(r[members]))
-        if not _far_side(r, hole, lb, -1, m, level, cfg, prep.circular):
-            continue
-        if not _far_side(r, hole, rb, +1, m, level, cfg, prep.circular):
-            continue
         if members.shape[0] >= 2 and (
             _continues(prep, hole, lb, members[0], members[1], lb, cfg.min_jump)
             or _continues(prep, hole, rb, members[-1], members[-2], (rb + 1) % m, cfg.min_jump)
@@ -106,9 +109,15 @@ def _continues(
     return abs(float(r[beyond]) - predicted) < max(0.5 * min_jump, 0.5 * per_beam * max(beams, 1))
 
 
+def _median(values: list[float]) -> float:
+    v = sorted(values)
+    k = len(v) // 2
+    return v[k] if len(v) % 2 else 0.5 * (v[k - 1] + v[k])
+
+
 def _far_side(
-    r: np.ndarray,
-    hole: np.ndarray,
+    r: list[float],
+    hole: list[bool],
     brk: int,
     direction: int,
     m: int,
@@ -121,12 +130,12 @@ def _far_side(
         return True  # no return beyond the step: open space behind the pole
     first = brk if direction < 0 else brk + 1
     k = max(int(cfg.median_window), 1)
-    steps = np.arange(k) * direction + first
+    steps = [first + i * direction for i in range(k)]
     if circular:
-        steps = np.mod(steps, m)
+        steps = [i % m for i in steps]
     else:
-        steps = steps[(steps >= 0) & (steps < m)]
-    if steps.size == 0:
+        steps = [i for i in steps if 0 <= i < m]
+    if not steps:
         return False
-    background = float(np.median(r[steps]))
+    background = _median([r[i] for i in steps])
     return math.isfinite(background) and background - level > cfg.min_jump

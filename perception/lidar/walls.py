@@ -27,10 +27,11 @@ from semslam.core.types import BoolArray, FloatArray, IntArray
 #: incidence weights are capped at this cosine (grazing returns are not trusted without limit)
 MIN_COS_INCIDENCE = 0.3
 #: walls whose fit is looser than this are not reported (their readings still count as
-#: wall): rho and alpha standard deviations, metres and radians. A short segment far from
-#: its foot point has a loose rho (the angle error times the lever arm).
-MAX_SIGMA_RHO = 0.015
-MAX_SIGMA_ALPHA = math.radians(0.5)
+#: wall), relative to the range noise: rho standard deviation / range sigma, and alpha
+#: standard deviation (rad) / range sigma (m). At 1 cm noise: 1.5 cm and 0.5 degrees. A
+#: short segment far from its foot point has a loose rho (the angle error times the lever).
+MAX_SIGMA_RHO_RATIO = 1.5
+MAX_SIGMA_ALPHA_PER_M = math.radians(0.5) / 0.01
 
 
 def _tls_moments(points: FloatArray) -> tuple[float, float, float, float, float, float]:
@@ -221,6 +222,8 @@ def extract_walls(
     alphas: list[float] = []
     ends: list[FloatArray] = []
     covs: list[FloatArray] = []
+    max_var_rho = (MAX_SIGMA_RHO_RATIO * sigma) ** 2
+    max_var_alpha = (MAX_SIGMA_ALPHA_PER_M * sigma) ** 2
     trials_left = int(cfg.trials)
     since_found = 0
     while trials_left > 0:
@@ -281,7 +284,7 @@ def extract_walls(
                 tried[seeds[j]] = True
                 continue
             r, a, e, c, members = line
-            if c[0, 0] <= MAX_SIGMA_RHO**2 and c[1, 1] <= MAX_SIGMA_ALPHA**2:
+            if c[0, 0] <= max_var_rho and c[1, 1] <= max_var_alpha:
                 rhos.append(r)
                 alphas.append(a)
                 ends.append(e)
@@ -317,11 +320,10 @@ def _accept(
     if run.shape[0] < consensus:
         return None
     seg = pts[run]
-    rho, alpha, *_ = _tls_moments(seg)
-    # weighted TLS: two passes, the weights from the previous line's incidence angles
-    for _ in range(2):
-        w = _incidence_weights(seg, origin, alpha)
-        rho, alpha, tc, rss, spread, sw = _weighted_moments(seg, w)
+    # weighted TLS on the segment, the weights from the consensus line's incidence angles
+    # (a second pass changes the line by a small fraction of its standard deviation)
+    w = _incidence_weights(seg, origin, alpha)
+    rho, alpha, tc, rss, spread, sw = _weighted_moments(seg, w)
     ca, sa = math.cos(alpha), math.sin(alpha)
     t = seg @ np.array([-sa, ca])
     t0, t1 = float(t.min()), float(t.max())

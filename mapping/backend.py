@@ -138,3 +138,9 @@ class Backend(ABC):
     @abstractmethod
     def estimate(self) -> Estimate:
         """Every keyframe pose and landmark estimate."""
+
+    def poses(self) -> FloatArray:
+        """Every keyframe's current pose estimate ``(N, 3)``; back-ends override it with
+        something cheaper than a whole :meth:`estimate` (loop search asks after each
+        closure)."""
+        return self.estimate().poses

@@ -29,27 +29,57 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class LoopCloser:
+    """Keyframe poses and scans for loop search.
+
+    Poses are kept in one growing array, so a proximity query is one vectorised pass
+    (about 10 us per thousand keyframes: a 1-hour run's 9000 keyframes cost well under a
+    second in all, less than a spatial index would to maintain under loop corrections).
+    After an accepted closure the stored poses are stale; they are refreshed from the
+    back-end's :meth:`~mapping.backend.Backend.poses` at the next query that passes the
+    cooldown (or by :meth:`refresh`), not once per closure.
+    """
+
     config: LoopClosureConfig
     lidar: LidarConfig
-    #: estimated pose of every keyframe (refreshed from the back-end after each closure)
-    poses: list[FloatArray] = field(default_factory=list)
     scans: list[LidarScan] = field(default_factory=list)
     accepted: list[tuple[int, int]] = field(default_factory=list)
     rejected: int = 0
     attempts: int = 0
     _last_attempt: int = -(10**9)
+    _poses: FloatArray = field(default_factory=lambda: np.zeros((64, 3)))
+    _n: int = 0
+    #: an accepted closure moved the estimate since the poses were refreshed
+    _stale: bool = False
+
+    @property
+    def poses(self) -> FloatArray:
+        """Estimated pose of every keyframe ``(N, 3)`` (a read-only view)."""
+        view = self._poses[: self._n]
+        view.flags.writeable = False
+        return view
 
     def add_keyframe(self, pose: FloatArray, scan: LidarScan) -> None:
-        self.poses.append(np.asarray(pose, dtype=np.float64).copy())
+        if self._n == self._poses.shape[0]:
+            grown = np.zeros((2 * self._n, 3))
+            grown[: self._n] = self._poses[: self._n]
+            self._poses = grown
+        self._poses[self._n] = np.asarray(pose, dtype=np.float64)
+        self._n += 1
         self.scans.append(scan)
 
-    def proximity_candidate(self, k: int) -> int | None:
-        """The nearest keyframe at least ``min_separation`` back within the search radius."""
+    def proximity_candidate(self, k: int, backend: Backend | None = None) -> int | None:
+        """The nearest keyframe at least ``min_separation`` back within the search radius.
+
+        With ``backend``, stale poses (after an accepted closure) are refreshed from it
+        first."""
         cfg = self.config
         if k - self._last_attempt < cfg.cooldown or k < cfg.min_separation:
             return None
-        old = np.asarray(self.poses[: k - cfg.min_separation + 1])
-        d = np.hypot(old[:, 0] - self.poses[k][0], old[:, 1] - self.poses[k][1])
+        if self._stale and backend is not None:
+            self.refresh(backend.poses())
+        old = self._poses[: k - cfg.min_separation + 1]
+        here = self._poses[k]
+        d = np.hypot(old[:, 0] - here[0], old[:, 1] - here[1])
         j = int(np.argmin(d))
         return j if d[j] <= cfg.search_radius else None
 
@@ -58,7 +88,7 @@ class LoopCloser:
         cfg = self.config
         self._last_attempt = k
         self.attempts += 1
-        guess = Pose2.from_array(between_poses(self.poses[j], self.poses[k])[0])
+        guess = Pose2.from_array(between_poses(self._poses[j], self._poses[k])[0])
         m = match_scans(self.scans[j], self.scans[k], guess, self.lidar)
         correction = guess.between(m.a_from_b)
         ok = (
@@ -77,13 +107,15 @@ class LoopCloser:
             robust=True,
         )
         self.accepted.append((j, k))
+        self._stale = True
         log.info("loop closed: keyframe %d ~ %d (score %.2f)", k, j, m.score)
         return True
 
     def refresh(self, poses: FloatArray) -> None:
         """Replace the stored keyframe poses by the back-end's current estimate."""
-        for i in range(min(len(self.poses), poses.shape[0])):
-            self.poses[i] = poses[i].copy()
+        m = min(self._n, int(np.asarray(poses).shape[0]))
+        self._poses[:m] = np.asarray(poses, dtype=np.float64)[:m]
+        self._stale = False
 
     def stats(self) -> dict[str, int]:
         return {

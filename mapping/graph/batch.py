@@ -54,11 +54,14 @@ class BatchBackend(GraphBackend):
         self._solves += 1
         self._solved_at = self.n_poses
         self._lm_cov.clear()
+        self._pos_stale = True
         if self.n_poses:
             self._tip = self._batch.pose(self.n_poses - 1)
+            self._refresh_bias()
 
     def finish(self) -> None:
         self._solve()
+        self._finished = True
 
     def _before_belief(self) -> None:
         # marginals of the last solve stay valid while nothing is handed to the solver, so

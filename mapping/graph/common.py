@@ -52,8 +52,40 @@ class Solver(Protocol):
     def error(self) -> float: ...
     def size(self) -> int: ...
     def pose_covariance(self, index: int) -> FloatArray: ...
+    def bias(self, segment: int) -> FloatArray: ...
+    def pose_bias_covariance(self, index: int, segment: int) -> FloatArray: ...
     def landmark_covariance(self, landmark_id: int) -> FloatArray: ...
-    def solution(self, n_poses: int, landmark_ids: Any) -> GraphSolution: ...
+    def solution(
+        self, n_poses: int, landmark_ids: Any, with_error: bool = True
+    ) -> GraphSolution: ...
+    def poses(self, n_poses: int) -> FloatArray: ...
+    def landmark_states(self, landmark_ids: Any) -> FloatArray: ...
+
+
+#: options read from ``GraphConfig`` with these defaults while ``mapping.config`` lacks them
+_GRAPH_DEFAULTS: dict[str, Any] = {
+    # belief(): landmarks within this distance (m) of the pose; 0 = automatic (below)
+    "belief_radius": 0.0,
+    # automatic radius: longest sighting so far + 3 sigma of the pose + this margin (m)
+    "belief_margin": 2.0,
+    # maps with at most this many landmarks are returned whole (selecting costs more)
+    "belief_min_landmarks": 64,
+    # wheel-odometry heading bias variables (see GraphBackend._bias_segment)
+    "odometry_bias": True,
+    # keyframes per bias segment (0: one bias for the whole run)
+    "odometry_bias_segment": 250,
+    # random-walk sigma of the bias between segments (rad/m and rad/rad)
+    "odometry_bias_walk": 0.002,
+    # prior sigma of the turn-scale bias (rad per rad turned)
+    "odometry_turn_scale_sigma": 0.02,
+}
+#: prior sigma (rad per metre) of the heading bias when NoiseConfig has no such field
+_HEADING_BIAS_SIGMA = 0.01
+
+
+def graph_option(config: BackendConfig, name: str) -> Any:
+    """``config.graph.<name>``, or its default here when ``GraphConfig`` has no such field."""
+    return getattr(config.graph, name, _GRAPH_DEFAULTS[name])
 
 
 def _ids(landmark_ids: ArrayLike, n: int, what: str) -> np.ndarray:
@@ -101,6 +133,24 @@ class GraphBackend(Backend):
         #: only kept by back-ends whose ``belief()`` can see unsolved landmarks (batch)
         self._track_pending_cov = False
         self._pending_cov: dict[int, FloatArray] = {}
+        # belief()'s spatial selection: landmark positions as of keyframe ``_pos_at`` (stale
+        # after a loop closure), and the landmarks handed to the solver since then
+        self._pos_ids = np.zeros(0, np.int64)
+        self._pos: FloatArray = np.zeros((0, 2))
+        self._pos_line = np.zeros(0, bool)
+        self._pos_at = -1
+        self._pos_stale = False
+        self._solved_since_pos: set[int] = set()
+        #: longest range (points) or distance (lines) sighted so far: the sensor's reach
+        self._max_range = 0.0
+        #: True between finish() and the next addition: estimate() is then final
+        self._finished = False
+        #: wheel odometry with a heading bias variable per segment of keyframes (see
+        #: ``_bias_segment``); run_planar turns it off for files that bring their own model
+        self.model_odometry_bias = bool(graph_option(config, "odometry_bias"))
+        self._bias_segments = 0
+        #: latest estimate of the current segment's bias (dead reckoning of new keyframes)
+        self._bias_est: FloatArray = np.zeros(2)
         k = config.robust_kernel
         self._kernel: Kernel = (k, float(config.robust_threshold))
         self._sight_kernel: Kernel = (
@@ -108,6 +158,40 @@ class GraphBackend(Backend):
         )
 
     # --- helpers ---------------------------------------------------------------------
+    def _bias_segment(self, pose: int) -> int:
+        """The bias segment of the odometry edge into ``pose``, creating its variable.
+
+        Wheel odometry's turn carries a *bias* (a wheel-radius mismatch of 0.2 % turns a
+        robot with a 0.4 m base by 0.007 rad per metre; a wheel-base error scales every
+        turn), which the per-step random noise of the odometry model cannot represent: it
+        bends the estimate between landmark fixes. Each segment of
+        ``odometry_bias_segment`` keyframes has a bias ``beta`` (rad per metre driven, rad
+        per rad turned); the first has a zero-mean prior (``NoiseConfig``'s
+        ``odom_heading_bias_sigma``, ``odometry_turn_scale_sigma``), later ones a random
+        walk from the one before (``odometry_bias_walk``)."""
+        length = int(graph_option(self.config, "odometry_bias_segment"))
+        seg = (pose - 1) // length if length > 0 else 0
+        while self._bias_segments <= seg:
+            k = self._bias_segments
+            self._pending.insert_bias(k, self._bias_est)
+            if k == 0:
+                heading = float(
+                    getattr(self.config.noise, "odom_heading_bias_sigma", _HEADING_BIAS_SIGMA)
+                )
+                turn = float(graph_option(self.config, "odometry_turn_scale_sigma"))
+                self._pending.prior_bias(0, (heading, turn))
+            else:
+                walk = float(graph_option(self.config, "odometry_bias_walk"))
+                self._pending.bias_walk(k - 1, k, (walk, walk))
+            self._bias_segments += 1
+        return seg
+
+    def _refresh_bias(self) -> None:
+        """The current segment's bias from the solver (after the segment was handed over)."""
+        seg = self._bias_segments - 1
+        if seg >= 0 and not self._pending.has_bias(seg):
+            self._bias_est = self._solver.bias(seg)
+
     @property
     def n_poses(self) -> int:
         return len(self._stamps)
@@ -166,9 +250,14 @@ class GraphBackend(Backend):
             if i == 0:
                 raise MappingError("the first keyframe is anchored: it takes no odometry")
             meas = odometry.a_from_b.as_array()
-            guess = _compose(self._tip, meas)
             # the factor first: it validates the covariance before anything is changed
-            self._pending.between(i - 1, i, meas, covariance=odometry.covariance)
+            if self.model_odometry_bias:
+                seg = self._bias_segment(i)
+                self._pending.biased_between(i - 1, i, meas, odometry.covariance, seg)
+                guess = _compose(self._tip, _unbias(meas, self._bias_est))
+            else:
+                self._pending.between(i - 1, i, meas, covariance=odometry.covariance)
+                guess = _compose(self._tip, meas)
             self._pending.insert_pose(i, guess)
             self._odom_edge.append(len(self._edges))
             self._tip = guess
@@ -198,6 +287,7 @@ class GraphBackend(Backend):
         )
         if not (np.all(np.isfinite(rng)) and np.all(np.isfinite(brg)) and np.all(rng > 0)):
             raise MappingError(f"point sightings at pose {pose}: ranges must be finite and > 0")
+        self._max_range = max(self._max_range, float(np.max(rng)))
         pose_cov: FloatArray | None = None
         for k in range(n):
             lid = int(ids[k])
@@ -226,6 +316,7 @@ class GraphBackend(Backend):
         self._check_pose(pose, "line sightings")
         if not (np.all(np.isfinite(observations.rho)) and np.all(np.isfinite(observations.alpha))):
             raise MappingError(f"line sightings at pose {pose}: rho and alpha must be finite")
+        self._max_range = max(self._max_range, float(np.max(np.abs(observations.rho))))
         p = self._pose_guess(pose)
         pose_cov: FloatArray | None = None
         for k in range(n):
@@ -330,15 +421,19 @@ class GraphBackend(Backend):
             pose_a, pose_b, meas, covariance=measurement.covariance, kernel=kernel
         )
         self._record_edge(pose_a, pose_b, meas, measurement.covariance)
+        if abs(pose_a - pose_b) > 1:  # a loop closure can move the whole map
+            self._pos_stale = True
 
     # --- solving -------------------------------------------------------------------
     def _flush(self) -> None:
         if len(self._pending) == 0 and self._n_solved == self.n_poses:
             return
         self._solver.add(self._pending)
+        self._solved_since_pos.update(self._pending.landmark_ids)
         self._pending = FactorBatch()
         self._n_solved = self.n_poses
         self._pending_cov.clear()
+        self._finished = False
 
     def _landmark_ids(self) -> list[int]:
         if self._track_pending_cov:
@@ -358,13 +453,28 @@ class GraphBackend(Backend):
         return normalise_line(state) if self._kind[lid] == _LINE else state
 
     def belief(self) -> Belief:
+        """The latest pose with its covariance, and the landmarks a sighting from it could
+        be of, with their marginal covariances (no pose-landmark cross-covariance: the
+        association models it).
+
+        "Could be of": points whose estimate lies within ``radius`` of the pose, lines
+        whose (infinite) line passes within it, visual landmarks as points. ``radius`` is
+        ``GraphConfig.belief_radius`` when positive, else the longest range (or wall
+        distance) sighted so far plus three sigmas of the pose position plus
+        ``belief_margin`` (2 m). That bounds the work per keyframe by the local map
+        instead of the whole map; maps of at most ``belief_min_landmarks`` (64) landmarks
+        are returned whole. The selection uses positions refreshed every
+        ``marginals_every`` keyframes and after each loop closure; the returned states are
+        current, and the marginals are cached as before (recomputed once a landmark seen
+        since is ``marginals_every`` keyframes old; a cached marginal is conservative).
+        """
         if self.n_poses == 0:
             raise MappingError("belief(): no keyframe yet")
         self._before_belief()
         last = self.n_poses - 1
         pose = self._pose_guess(last)
         pose_cov = self._latest_pose_covariance()
-        ids = self._landmark_ids()
+        ids = self._nearby_landmarks(pose, pose_cov)
         n = len(ids)
         states = np.empty((n, 2))
         covs = np.empty((n, 2, 2))
@@ -396,28 +506,133 @@ class GraphBackend(Backend):
     def _before_belief(self) -> None:
         """Hook: make the solver's answer current enough for ``belief()``."""
 
+    def _belief_radius(self, pose_cov: FloatArray) -> float:
+        fixed = float(graph_option(self.config, "belief_radius"))
+        if fixed > 0:
+            return fixed
+        if self._max_range <= 0:  # nothing sighted yet (bearing-only maps): no bound
+            return math.inf
+        sigma = math.sqrt(max(float(np.linalg.eigvalsh(pose_cov[:2, :2])[-1]), 0.0))
+        return self._max_range + 3.0 * sigma + float(graph_option(self.config, "belief_margin"))
+
+    def _nearby_landmarks(self, pose: FloatArray, pose_cov: FloatArray) -> list[int]:
+        """Ids (in insertion order) of the landmarks ``belief()`` reports; see there."""
+        ids = self._landmark_ids()
+        radius = self._belief_radius(pose_cov)
+        if len(ids) <= int(graph_option(self.config, "belief_min_landmarks")) or not (
+            math.isfinite(radius)
+        ):
+            return ids
+        self._refresh_positions()
+        near: set[int] = set()
+        if self._pos_ids.size:
+            d = _landmark_distances(pose, self._pos, self._pos_line)
+            near.update(self._pos_ids[d <= radius].tolist())
+        # landmarks the position snapshot does not have yet: judged by their current guess
+        fresh = [
+            lid
+            for lid in ids
+            if (lid in self._solved_since_pos or self._pending.has_landmark(lid))
+            and lid not in near
+        ]
+        if fresh:
+            states = np.array([self._landmark_guess(lid) for lid in fresh]).reshape(-1, 2)
+            lines = np.array([self._kind[lid] == _LINE for lid in fresh])
+            d = _landmark_distances(pose, states, lines)
+            near.update(lid for lid, dk in zip(fresh, d.tolist(), strict=True) if dk <= radius)
+        return [lid for lid in ids if lid in near]
+
+    def _refresh_positions(self) -> None:
+        """Snapshot every solved landmark's position (one back-substitution of the whole
+        estimate), at most every ``marginals_every`` keyframes unless a loop closed."""
+        every = max(1, self.config.graph.marginals_every)
+        if self._pos_at >= 0 and not self._pos_stale and self.n_poses - self._pos_at < every:
+            return
+        solved = [lid for lid in self._kind if not self._pending.has_landmark(lid)]
+        self._pos_ids = np.array(solved, np.int64)
+        self._pos = np.asarray(self._solver.landmark_states(solved), np.float64).reshape(-1, 2)
+        self._pos_line = np.array([self._kind[lid] == _LINE for lid in solved], bool)
+        self._pos_at = self.n_poses
+        self._pos_stale = False
+        self._solved_since_pos.clear()
+
+    def poses(self) -> FloatArray:
+        """Every keyframe's current estimate ``(N, 3)``: without handing pending factors
+        to the solver, without marginals or graph error (what loop search needs)."""
+        solved = self._solver.poses(self._n_solved) if self._n_solved else np.zeros((0, 3))
+        rest = [self._pending.pose(i) for i in range(self._n_solved, self.n_poses)]
+        return np.vstack([solved, *rest]) if rest else solved
+
+    def _marginal(self, lid: int) -> FloatArray:
+        """A landmark's cached marginal, computed when it has none (mid-run estimates)."""
+        cached = self._lm_cov.get(lid)
+        if cached is None:
+            cached = (self.n_poses, self._solver.landmark_covariance(lid))
+            self._lm_cov[lid] = cached
+        return cached[1]
+
     def _latest_pose_covariance(self) -> FloatArray:
         """Marginal of the latest solved pose, propagated through unsolved odometry."""
         last = self.n_poses - 1
         base = min(last, self._n_solved - 1)
         if base < 0:
             return np.array(self.initial_covariance, dtype=np.float64)
-        cov = self._solver.pose_covariance(base)
+        if not (self.model_odometry_bias and self._bias_segments) or base == last:
+            cov = self._solver.pose_covariance(base)
+            for b in range(base + 1, last + 1):
+                e = self._odom_edge[b]
+                cov = _propagate(
+                    cov, self._pose_guess(b - 1), self._edge_meas[e], self._edge_cov[e]
+                )
+            return cov
+        # with the bias as a state: it is common to every step, so it adds up coherently
+        joint = self._pose_bias_covariance(base)
         for b in range(base + 1, last + 1):
             e = self._odom_edge[b]
-            cov = _propagate(cov, self._pose_guess(b - 1), self._edge_meas[e], self._edge_cov[e])
-        return cov
+            joint = _propagate_biased(
+                joint,
+                self._pose_guess(b - 1),
+                self._edge_meas[e],
+                self._bias_est,
+                self._edge_cov[e],
+            )
+        return joint[:3, :3]
+
+    def _pose_bias_covariance(self, base: int) -> FloatArray:
+        """``(5, 5)`` joint marginal of solved pose ``base`` and the newest bias segment
+        (a segment still pending is its predecessor plus random-walk steps, or the prior)."""
+        seg = self._bias_segments - 1
+        solved = seg if not self._pending.has_bias(seg) else seg - 1
+        walk = float(graph_option(self.config, "odometry_bias_walk"))
+        if solved < 0:
+            joint = np.zeros((5, 5))
+            joint[:3, :3] = self._solver.pose_covariance(base)
+            heading = float(
+                getattr(self.config.noise, "odom_heading_bias_sigma", _HEADING_BIAS_SIGMA)
+            )
+            turn = float(graph_option(self.config, "odometry_turn_scale_sigma"))
+            joint[3:, 3:] = np.diag([heading**2, turn**2])
+            return joint
+        joint = np.array(self._solver.pose_bias_covariance(base, solved), dtype=np.float64)
+        joint[3:, 3:] += np.eye(2) * walk**2 * (seg - solved)
+        return joint
 
     def estimate(self) -> Estimate:
         if self.n_poses == 0:
             return Estimate(np.zeros(0, np.int64), np.zeros((0, 3)), LandmarkEstimates.empty())
         self._flush()
         ids = list(self._kind)
-        sol = self._solver.solution(self.n_poses, ids)
+        # after finish(): exact marginals and the graph error. Mid-run (the pipeline asks
+        # after every loop closure) cached marginals, which are conservative, and no error:
+        # both cost a pass over the whole graph
+        final = self._finished
+        sol = self._solver.solution(self.n_poses, ids, with_error=final)
         states = np.array(
             [self._landmark_state(lid, sol.landmarks[k]) for k, lid in enumerate(ids)]
         ).reshape(-1, 2)
-        covs = np.array([self._solver.landmark_covariance(lid) for lid in ids]).reshape(-1, 2, 2)
+        covs = np.array(
+            [self._solver.landmark_covariance(lid) if final else self._marginal(lid) for lid in ids]
+        ).reshape(-1, 2, 2)
         for k, lid in enumerate(ids):
             covs[k] = self._landmark_cov(lid, sol.landmarks[k], covs[k])
         kinds = np.array([self._kind[lid] for lid in ids], np.int8)
@@ -427,20 +642,42 @@ class GraphBackend(Backend):
             poses=sol.poses,
             landmarks=LandmarkEstimates(np.array(ids, np.int64), kinds, states, covs),
             edges=np.array(self._edges, np.int64).reshape(e, 2),
-            edge_measurements=np.array(self._edge_meas).reshape(e, 3),
+            edge_measurements=self._edge_measurements(),
             edge_information=np.linalg.inv(np.array(self._edge_cov).reshape(e, 3, 3)),
             last_pose_covariance=self._solver.pose_covariance(self.n_poses - 1),
             stats=self._stats(sol),
         )
 
+    def _biases(self) -> FloatArray:
+        """``(segments, 2)`` current bias estimates."""
+        return np.array([self._solver.bias(k) for k in range(self._bias_segments)]).reshape(-1, 2)
+
+    def _edge_measurements(self) -> FloatArray:
+        """Edge measurements as the graph uses them: odometry with its bias taken out."""
+        meas = np.array(self._edge_meas).reshape(-1, 3)
+        if not (self.model_odometry_bias and self._bias_segments):
+            return meas
+        biases = self._biases()
+        length = int(graph_option(self.config, "odometry_bias_segment"))
+        for b in range(1, self.n_poses):
+            e = self._odom_edge[b]
+            seg = (b - 1) // length if length > 0 else 0
+            meas[e] = _unbias(meas[e], biases[min(seg, biases.shape[0] - 1)])
+        return meas
+
     def _stats(self, sol: GraphSolution) -> dict[str, float]:
-        return {
+        stats = {
             "graph_error": sol.error,
             "poses": float(self.n_poses),
             "landmarks": float(len(self._kind)),
             "factors": float(self._solver.size()),
             "buffered_bearing_landmarks": float(len(self._rays)),
         }
+        if self.model_odometry_bias and self._bias_segments:
+            bias = self._biases()[-1]
+            stats["odometry_heading_bias_rad_per_m"] = float(bias[0])
+            stats["odometry_turn_scale_bias"] = float(bias[1])
+        return stats
 
 
 def _line_in_world_jacobians(
@@ -459,11 +696,49 @@ def _line_in_world_jacobians(
     return g_pose, g_z
 
 
+def _landmark_distances(pose: FloatArray, states: FloatArray, is_line: np.ndarray) -> FloatArray:
+    """Distance from the pose's position to each landmark: to the point, or to the line
+    (Hesse ``[rho, alpha]``)."""
+    dx = states[:, 0] - pose[0]
+    dy = states[:, 1] - pose[1]
+    point = np.hypot(dx, dy)
+    line = np.abs(states[:, 0] - pose[0] * np.cos(states[:, 1]) - pose[1] * np.sin(states[:, 1]))
+    return np.where(is_line, line, point)
+
+
+def _unbias(a_from_b: FloatArray, beta: FloatArray) -> FloatArray:
+    """Odometry increment with the heading bias ``beta`` taken out (the factor's model)."""
+    dist = math.hypot(float(a_from_b[0]), float(a_from_b[1]))
+    turn = float(a_from_b[2])
+    return np.array(
+        [a_from_b[0], a_from_b[1], turn - (float(beta[0]) * dist + float(beta[1]) * turn)]
+    )
+
+
 def _compose(a: FloatArray, b: FloatArray) -> FloatArray:
     c, s = math.cos(a[2]), math.sin(a[2])
     return np.array(
         [a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], fast_wrap(float(a[2] + b[2]))]
     )
+
+
+def _propagate_biased(
+    joint: FloatArray, pose: FloatArray, meas: FloatArray, beta: FloatArray, q: FloatArray
+) -> FloatArray:
+    """First-order ``(5, 5)`` covariance of ``[pose * unbias(meas, beta), beta]``."""
+    step = _unbias(meas, beta)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dx, dy = step[0], step[1]
+    f = np.eye(5)
+    f[0, 2] = -s * dx - c * dy
+    f[1, 2] = c * dx - s * dy
+    # the corrected turn is turn - beta . (distance, turn)
+    f[2, 3] = -math.hypot(float(meas[0]), float(meas[1]))
+    f[2, 4] = -float(meas[2])
+    g = np.zeros((5, 3))
+    g[:3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    out = f @ joint @ f.T + g @ q @ g.T
+    return 0.5 * (out + out.T)
 
 
 def _propagate(cov: FloatArray, pose: FloatArray, meas: FloatArray, q: FloatArray) -> FloatArray:

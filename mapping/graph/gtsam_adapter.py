@@ -23,7 +23,6 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from mapping.errors import MappingError
-from mapping.models import line_in_robot, line_jacobians
 from semslam.core.se2 import wrap_angle
 from semslam.core.types import FloatArray
 
@@ -52,6 +51,11 @@ def pose_key(index: int) -> int:
 
 def landmark_key(landmark_id: int) -> int:
     return int(gtsam.symbol("l", int(landmark_id)))
+
+
+def bias_key(segment: int) -> int:
+    """The wheel-odometry heading bias of one segment of keyframes (``b<segment>``)."""
+    return int(gtsam.symbol("b", int(segment)))
 
 
 _TWO_PI = 2.0 * math.pi
@@ -131,36 +135,65 @@ def _pose(row: ArrayLike) -> Any:
     return gtsam.Pose2(float(x), float(y), float(t))
 
 
-def _line_error(measured: FloatArray) -> Any:
+def _line_error(measured: FloatArray, pose_k: int, line_k: int) -> Any:
     """CustomFactor error of a robot-frame Hesse-line sighting of a world line landmark.
 
-    Prediction and Jacobians come from :mod:`mapping.models`; the sign branch of the
-    prediction is chosen to agree with the measurement (the one whose angle is within
-    90 degrees of the measured normal), so the residual stays continuous when the robot
-    passes close to the wall where ``rho`` changes sign.
+    The prediction is :func:`mapping.models.line_in_robot` with the sign branch chosen to
+    agree with the measurement (the normal within 90 degrees of the measured one), so the
+    residual stays continuous when the robot passes close to the wall where ``rho``
+    changes sign; the Jacobians are :func:`mapping.models.line_jacobians` in GTSAM's
+    body-frame tangent. Written out in scalar math (no numpy temporaries, keys bound
+    here): the callback runs once per linearisation of every line factor, and was the
+    bulk of the final Levenberg–Marquardt pass on wall-rich runs.
     """
-    z = np.array(measured, dtype=np.float64)
+    z0, z1 = float(measured[0]), float(measured[1])
+    half_pi = 0.5 * math.pi
 
     def error(this: Any, values: Any, jacobians: Any) -> FloatArray:
-        keys = this.keys()
-        pose = values.atPose2(keys[0])
-        line = values.atPoint2(keys[1])
-        p = np.array([pose.x(), pose.y(), pose.theta()])
-        z_hat, _ = line_in_robot(p, line)
-        flip = abs(fast_wrap(z_hat[1] - z[1])) > 0.5 * math.pi
-        if flip:
-            z_hat = np.array([-z_hat[0], z_hat[1] + math.pi])
-        r = np.array([z_hat[0] - z[0], fast_wrap(z_hat[1] - z[1])])
+        pose = values.atPose2(pose_k)
+        rho_w, a_w = values.atPoint2(line_k)
+        x, y, th = pose.x(), pose.y(), pose.theta()
+        c, s = math.cos(a_w), math.sin(a_w)
+        d_alpha = fast_wrap(a_w - th - z1)
+        sign = 1.0
+        if abs(d_alpha) > half_pi:  # the opposite normal is the one measured
+            sign = -1.0
+            d_alpha = fast_wrap(d_alpha + math.pi)
         if jacobians is not None:
-            h_pose, h_line = line_jacobians(p, line)
-            if flip:
-                h_pose[0] *= -1.0
-                h_line[0] *= -1.0
-            # world [x, y, theta] -> GTSAM's body-frame tangent (retract = pose * Expmap)
-            c, s = math.cos(p[2]), math.sin(p[2])
-            tangent = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            jacobians[0] = h_pose @ tangent
-            jacobians[1] = h_line
+            # d(rho)/d(world x, y) = -(c, s), rotated into the body-frame tangent
+            ca, sa = math.cos(a_w - th), math.sin(a_w - th)
+            jacobians[0] = np.array([[-sign * ca, -sign * sa, 0.0], [0.0, 0.0, -1.0]])
+            jacobians[1] = np.array([[sign, sign * (x * s - y * c)], [0.0, 1.0]])
+        return np.array([sign * (rho_w - x * c - y * s) - z0, d_alpha])
+
+    return error
+
+
+def _biased_odometry_error(a_from_b: FloatArray, ka: int, kb: int, k_bias: int) -> Any:
+    """CustomFactor error of wheel odometry whose measured turn carries a bias:
+    ``turn_measured = turn + beta[0] * distance + beta[1] * turn`` (a wheel-radius mismatch
+    turns the robot as it drives; a wheel-base error scales its turns), ``beta`` a Point2
+    variable. The error is GTSAM's BetweenFactor error against the corrected increment,
+    with its Jacobians (the Logmap's own derivative is left out, as GTSAM does)."""
+    dx, dy, dth = (float(v) for v in a_from_b)
+    dist = math.hypot(dx, dy)
+
+    def error(this: Any, values: Any, jacobians: Any) -> FloatArray:
+        pa = values.atPose2(ka)
+        pb = values.atPose2(kb)
+        beta = values.atPoint2(k_bias)
+        corrected = gtsam.Pose2(dx, dy, dth - (beta[0] * dist + beta[1] * dth))
+        h = pa.between(pb)
+        e = corrected.between(h)
+        if jacobians is None:
+            return np.asarray(gtsam.Pose2.Logmap(e), dtype=np.float64)
+        d_log = np.zeros((3, 3), order="F")
+        r = np.asarray(gtsam.Pose2.Logmap(e, d_log), dtype=np.float64)
+        jacobians[0] = d_log @ -h.inverse().AdjointMap()
+        jacobians[1] = d_log
+        # corrected^-1 h = Rot(delta) e0: a left rotation, Ad(e^-1) (0, 0, 1) on the right
+        left = e.inverse().AdjointMap()[:, 2]
+        jacobians[2] = np.outer(d_log @ left, [dist, dth])
         return r
 
     return error
@@ -265,6 +298,47 @@ class FactorBatch:
             )
         )
 
+    def biased_between(
+        self, a: int, b: int, a_from_b: ArrayLike, covariance: ArrayLike, segment: int
+    ) -> None:
+        """Wheel odometry ``a -> b`` corrected by the heading bias of ``segment``."""
+        model = _gaussian(covariance, f"relative pose {a} -> {b}")
+        ka, kb, kc = pose_key(a), pose_key(b), bias_key(segment)
+        meas = np.asarray(a_from_b, dtype=np.float64)
+        self.graph.add(
+            gtsam.CustomFactor(model, [ka, kb, kc], _biased_odometry_error(meas, ka, kb, kc))
+        )
+
+    def insert_bias(self, segment: int, value: ArrayLike) -> None:
+        self.values.insert(bias_key(segment), np.asarray(value, dtype=np.float64).copy())
+
+    def prior_bias(self, segment: int, sigmas: ArrayLike) -> None:
+        """Zero-mean prior on a segment's odometry bias."""
+        self.graph.add(
+            gtsam.PriorFactorPoint2(
+                bias_key(segment),
+                np.zeros(2),
+                gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=np.float64)),
+            )
+        )
+
+    def bias_walk(self, segment_a: int, segment_b: int, sigmas: ArrayLike) -> None:
+        """The bias of consecutive segments differs by a random walk step."""
+        self.graph.add(
+            gtsam.BetweenFactorPoint2(
+                bias_key(segment_a),
+                bias_key(segment_b),
+                np.zeros(2),
+                gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=np.float64)),
+            )
+        )
+
+    def has_bias(self, segment: int) -> bool:
+        return bool(self.values.exists(bias_key(segment)))
+
+    def bias(self, segment: int) -> FloatArray:
+        return np.array(self.values.atPoint2(bias_key(segment)), dtype=np.float64)
+
     def pose_to_xy(
         self, pose: int, landmark_id: int, xy: ArrayLike, information: ArrayLike
     ) -> None:
@@ -324,9 +398,8 @@ class FactorBatch:
     ) -> None:
         model = _robust(_gaussian(covariance, f"line sighting of landmark {landmark_id}"), kernel)
         z = np.array([float(rho), float(alpha)])
-        self.graph.add(
-            gtsam.CustomFactor(model, [pose_key(pose), landmark_key(landmark_id)], _line_error(z))
-        )
+        pk, lk = pose_key(pose), landmark_key(landmark_id)
+        self.graph.add(gtsam.CustomFactor(model, [pk, lk], _line_error(z, pk, lk)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -342,14 +415,62 @@ class GraphSolution:
 def _extract(
     values: Any, n_poses: int, landmark_ids: Sequence[int]
 ) -> tuple[FloatArray, FloatArray]:
+    return _pose_rows(values, n_poses), _landmark_rows(values, landmark_ids)
+
+
+def _pose_rows(values: Any, n_poses: int) -> FloatArray:
+    """Keyframe poses ``x0 .. x<n-1>`` as ``(n, 3)``, in one C++ call when ``values`` holds
+    exactly those keyframes (a Python loop over ``atPose2`` costs ~5 us a pose, and the
+    pipeline asks for every pose after each loop closure)."""
+    if n_poses == 0:
+        return np.zeros((0, 3))
+    rows = np.asarray(gtsam.utilities.extractPose2(values), dtype=np.float64)
+    # Pose2 values come sorted by key: other Pose2 symbols (sensor poses 'c') sort before
+    # 'x'; the two ends are checked, so any other layout takes the key-by-key path
+    if rows.shape[0] >= n_poses:
+        out = rows[rows.shape[0] - n_poses :]
+        if _is_pose(out[0], values, 0) and _is_pose(out[-1], values, n_poses - 1):
+            return np.array(out)
     poses = np.empty((n_poses, 3))
     for i in range(n_poses):
         p = values.atPose2(pose_key(i))
         poses[i] = (p.x(), p.y(), p.theta())
-    lms = np.empty((len(landmark_ids), 2))
-    for k, lid in enumerate(landmark_ids):
+    return poses
+
+
+def _is_pose(row: FloatArray, values: Any, index: int) -> bool:
+    key = pose_key(index)
+    if not values.exists(key):
+        return False
+    p = values.atPose2(key)
+    return bool(row[0] == p.x() and row[1] == p.y() and row[2] == p.theta())
+
+
+def _landmark_rows(values: Any, landmark_ids: Sequence[int]) -> FloatArray:
+    """Landmark states in the order of ``landmark_ids``; one C++ call when the ids are
+    every landmark in ``values`` (then they are its last Point2 values, sorted by id)."""
+    ids = np.asarray(landmark_ids, dtype=np.int64).reshape(-1)
+    m = ids.shape[0]
+    if m == 0:
+        return np.zeros((0, 2))
+    rows = np.asarray(gtsam.utilities.extractPoint2(values), dtype=np.float64)
+    if rows.shape[0] >= m:
+        order = np.argsort(ids, kind="stable")
+        tail = rows[rows.shape[0] - m :]
+        lo, hi = int(ids[order[0]]), int(ids[order[-1]])
+        if (
+            np.unique(ids).shape[0] == m
+            and np.array_equal(tail[0], values.atPoint2(landmark_key(lo)))
+            and np.array_equal(tail[-1], values.atPoint2(landmark_key(hi)))
+            and hi - lo + 1 >= m
+        ):
+            out = np.empty((m, 2))
+            out[order] = tail
+            return out
+    lms = np.empty((m, 2))
+    for k, lid in enumerate(ids.tolist()):
         lms[k] = values.atPoint2(landmark_key(lid))
-    return poses, lms
+    return lms
 
 
 def normalise_line(state: ArrayLike) -> FloatArray:
@@ -390,6 +511,36 @@ def _lm(graph: Any, values: Any, options: LmOptions) -> tuple[Any, int]:
     except RuntimeError as err:
         raise MappingError(f"Levenberg-Marquardt failed: {err}") from err
     return result, int(optimizer.iterations())
+
+
+def _gauss_newton(
+    graph: Any, values: Any, max_iterations: int, relative_tol: float = 1e-7
+) -> tuple[Any, int]:
+    """Gauss–Newton from a good start; a step that raises the error is halved (up to ten
+    times) and the iteration stops when the error no longer drops by ``relative_tol``."""
+    try:
+        err = float(graph.error(values))
+        done = 0
+        for _ in range(max_iterations):
+            delta = graph.linearize(values).optimize()
+            step, new, new_err = 1.0, values, err
+            for _ in range(10):
+                trial = values.retract(delta if step == 1.0 else delta.scale(step))
+                trial_err = float(graph.error(trial))
+                if trial_err <= err:
+                    new, new_err = trial, trial_err
+                    break
+                step *= 0.5
+            done += 1
+            if new is values:  # no step lowers the error: at the optimum (numerically)
+                break
+            gain = err - new_err
+            values, err = new, new_err
+            if gain <= relative_tol * max(err, 1e-12):
+                break
+    except RuntimeError as err_:
+        raise MappingError(f"Gauss-Newton failed: {err_}") from err_
+    return values, done
 
 
 class BatchSolver:
@@ -448,9 +599,37 @@ class BatchSolver:
     def landmark_covariance(self, landmark_id: int) -> FloatArray:
         return np.asarray(self._marg().marginalCovariance(landmark_key(landmark_id)))
 
-    def solution(self, n_poses: int, landmark_ids: Sequence[int]) -> GraphSolution:
+    def poses(self, n_poses: int) -> FloatArray:
+        return _pose_rows(self._all.values, n_poses)
+
+    def bias(self, segment: int) -> FloatArray:
+        return np.array(self._all.values.atPoint2(bias_key(segment)), dtype=np.float64)
+
+    def pose_bias_covariance(self, index: int, segment: int) -> FloatArray:
+        keys = [pose_key(index), bias_key(segment)]
+        return _pose_bias_joint(self._marg().jointMarginalCovariance(keys), keys, self.pose(index))
+
+    def landmark_states(self, landmark_ids: Sequence[int]) -> FloatArray:
+        return _landmark_rows(self._all.values, landmark_ids)
+
+    def solution(
+        self, n_poses: int, landmark_ids: Sequence[int], with_error: bool = True
+    ) -> GraphSolution:
         poses, lms = _extract(self._all.values, n_poses, landmark_ids)
-        return GraphSolution(poses, np.asarray(landmark_ids, np.int64), lms, self.error())
+        err = self.error() if with_error else math.nan
+        return GraphSolution(poses, np.asarray(landmark_ids, np.int64), lms, err)
+
+
+def _pose_bias_joint(joint: Any, keys: list[int], pose: FloatArray) -> FloatArray:
+    """``(5, 5)`` joint covariance of a pose (world ``x, y, theta``) and a bias Point2."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    out = np.empty((5, 5))
+    out[:3, :3] = r @ np.asarray(joint.at(keys[0], keys[0])) @ r.T
+    out[:3, 3:] = r @ np.asarray(joint.at(keys[0], keys[1]))
+    out[3:, :3] = out[:3, 3:].T
+    out[3:, 3:] = np.asarray(joint.at(keys[1], keys[1]))
+    return 0.5 * (out + out.T)
 
 
 def _world_pose_cov(cov_body: FloatArray, pose: FloatArray) -> FloatArray:
@@ -495,16 +674,19 @@ class Isam2Solver:
         return done
 
     def polish(self, max_iterations: int) -> int:
-        """Final relinearisation of everything: Levenberg–Marquardt over iSAM2's own factors
-        from iSAM2's estimate (iSAM2 never relinearises variables whose change stays below
-        its threshold), then iSAM2 is re-seeded at the result so that later updates and
-        marginals continue from it. Returns the LM iterations."""
+        """Final relinearisation of everything: Gauss–Newton with step halving over iSAM2's
+        own factors from iSAM2's estimate (iSAM2 never relinearises variables whose change
+        stays below its threshold), then iSAM2 is re-seeded at the result so that later
+        updates and marginals continue from it. Returns the iterations.
+
+        Gauss–Newton rather than GTSAM's Levenberg–Marquardt: the start is near the
+        optimum, and each iteration driven from here (linearise, solve, one error) costs a
+        quarter of an LM iteration in GTSAM's optimiser with Python line factors in the
+        graph (measured on office: 0.3 s against 1.2-1.8 s of CPU for four iterations)."""
         graph = self._isam.getFactorsUnsafe()
         if graph.size() == 0:
             return 0
-        values, iterations = _lm(
-            graph, self._isam.calculateEstimate(), LmOptions(max_iterations=max_iterations)
-        )
+        values, iterations = _gauss_newton(graph, self._isam.calculateEstimate(), max_iterations)
         fresh = gtsam.ISAM2(self._params)
         try:
             fresh.update(graph, values)
@@ -538,10 +720,27 @@ class Isam2Solver:
     def landmark_covariance(self, landmark_id: int) -> FloatArray:
         return np.asarray(self._isam.marginalCovariance(landmark_key(landmark_id)))
 
-    def solution(self, n_poses: int, landmark_ids: Sequence[int]) -> GraphSolution:
+    def poses(self, n_poses: int) -> FloatArray:
+        return _pose_rows(self._isam.calculateEstimate(), n_poses)
+
+    def bias(self, segment: int) -> FloatArray:
+        return np.asarray(self._isam.calculateEstimatePoint2(bias_key(segment)), dtype=np.float64)
+
+    def pose_bias_covariance(self, index: int, segment: int) -> FloatArray:
+        keys = [pose_key(index), bias_key(segment)]
+        return _pose_bias_joint(self._isam.jointMarginalCovariance(keys), keys, self.pose(index))
+
+    def landmark_states(self, landmark_ids: Sequence[int]) -> FloatArray:
+        return _landmark_rows(self._isam.calculateEstimate(), landmark_ids)
+
+    def solution(
+        self, n_poses: int, landmark_ids: Sequence[int], with_error: bool = True
+    ) -> GraphSolution:
+        """Poses and landmarks; the graph error (one evaluation of every factor, Python
+        line factors included) only ``with_error``."""
         values = self._isam.calculateEstimate()
         poses, lms = _extract(values, n_poses, landmark_ids)
-        err = float(self._isam.getFactorsUnsafe().error(values))
+        err = float(self._isam.getFactorsUnsafe().error(values)) if with_error else math.nan
         return GraphSolution(poses, np.asarray(landmark_ids, np.int64), lms, err)
 
 

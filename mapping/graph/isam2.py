@@ -43,9 +43,11 @@ class Isam2Backend(GraphBackend):
         # back-substitutes, so refresh it only as often as iSAM2 relinearises
         if self._isam.updates % max(1, self.config.graph.relinearize_skip) == 0:
             self._tip = self._isam.pose(self.n_poses - 1)
+            self._refresh_bias()
 
     def finish(self) -> None:
         self._flush()
+        self._finished = True
         if not self._isam.updates:
             return
         g = self.config.graph
@@ -54,6 +56,8 @@ class Isam2Backend(GraphBackend):
         else:
             self._finish_iterations = self._isam.relinearise(g.finish_iterations)
         self._tip = self._isam.pose(self.n_poses - 1)
+        self._refresh_bias()
+        self._pos_stale = True
 
     def _stats(self, sol: GraphSolution) -> dict[str, float]:
         stats = super()._stats(sol)

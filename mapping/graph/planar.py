@@ -17,7 +17,11 @@ def run_planar(problem: PlanarSlamProblem, backend: Backend, finish: bool = True
     then ``finish()`` and return ``estimate()``. Stamps of the estimate are the file's
     pose ids (the format carries no time). Relative constraints (extra ODOMETRY lines) are
     added after the later of their two poses, without a robust kernel: file edges are
-    trusted like odometry."""
+    trusted like odometry. The file's odometry noise model is taken as it is: the graph
+    back-ends' odometry-bias variables are turned off (the ratio benchmarks against plain
+    GTSAM compare the same factors)."""
+    if hasattr(backend, "model_odometry_bias"):
+        backend.model_odometry_bias = False  # the Backend interface does not declare it
     n = problem.n_poses
     starts = np.searchsorted(problem.sighting_pose, np.arange(n + 1), side="left")
     rel_at = np.maximum(problem.relative_edges[:, 0], problem.relative_edges[:, 1])

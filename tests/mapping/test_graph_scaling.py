@@ -1,0 +1,226 @@
+"""Graph back-ends: bounded belief (spatial selection), odometry-bias variables, cheap
+mid-run estimates and poses, and the hand-written factors' Jacobians."""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+import pytest
+
+import mapping.graph.gtsam_adapter as ga
+from mapping.config import BackendConfig
+from mapping.graph.batch import BatchBackend
+from mapping.graph.common import graph_option
+from mapping.graph.isam2 import Isam2Backend
+from mapping.models import range_bearing
+from semslam.core.observations import LandmarkKind, PointObservations, RelativePoseMeasurement
+from semslam.core.se2 import Pose2, between_poses, compose_poses
+
+SIG_RB = np.array([0.05, 0.01])
+
+
+def sightings(pose: np.ndarray, trees: np.ndarray, rng: np.random.Generator, reach: float):
+    ids, zs = [], []
+    for j, p in enumerate(trees):
+        z = range_bearing(pose, p)
+        if z[0] < reach:
+            ids.append(j)
+            zs.append(z + rng.normal(size=2) * SIG_RB)
+    zz = np.array(zs).reshape(-1, 2)
+    obs = PointObservations(
+        np.full(len(ids), int(LandmarkKind.CYLINDER)),
+        zz[:, 0],
+        zz[:, 1],
+        np.full(len(ids), 0.1),
+        np.tile(np.diag(SIG_RB**2), (len(ids), 1, 1)),
+    )
+    return ids, obs
+
+
+def corridor(n: int = 160, step: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """A straight drive along x past a double row of trees every 2 m (80 m, 82 trees)."""
+    truth = np.stack([np.arange(n) * step, np.zeros(n), np.zeros(n)], axis=1)
+    xs = np.arange(-1.0, n * step + 1.0, 2.0)
+    trees = np.concatenate(
+        [np.stack([xs, np.full_like(xs, 3.0)], 1), np.stack([xs, np.full_like(xs, -3.0)], 1)]
+    )
+    return truth, trees
+
+
+def test_belief_holds_only_landmarks_a_sighting_could_be_of() -> None:
+    truth, trees = corridor()
+    rng = np.random.default_rng(0)
+    b = Isam2Backend(BackendConfig())
+    cov = np.diag([0.02**2, 0.02**2, 0.005**2])
+    reach = 6.0
+    margin = float(graph_option(b.config, "belief_margin"))
+    for k in range(truth.shape[0]):
+        odo = None
+        if k:
+            rel = between_poses(truth[k - 1], truth[k])[0]
+            odo = RelativePoseMeasurement(k - 1, k, Pose2.from_array(rel), cov)
+        b.add_pose(k, odo)
+        ids, obs = sightings(truth[k], trees, rng, reach)
+        b.add_point_sightings(k, ids, obs)
+        b.update()
+        if k < 120:
+            continue
+        belief = b.belief()
+        got = set(belief.landmarks.ids.tolist())
+        d = np.hypot(*(trees - belief.pose[:2]).T)
+        sigma = math.sqrt(np.linalg.eigvalsh(belief.pose_covariance[:2, :2])[-1])
+        # everything within reach (plus the margin) is there, far landmarks are not
+        assert {j for j in range(len(trees)) if d[j] < reach and j < len(trees)} <= got
+        assert all(d[j] <= reach + 3 * sigma + margin + 0.5 for j in got)
+        assert len(got) < 0.5 * len(b._kind)
+
+
+def test_belief_returns_small_maps_whole_and_honours_a_fixed_radius() -> None:
+    truth, trees = corridor(n=40)
+    cfg = BackendConfig()
+    rng = np.random.default_rng(1)
+    b = Isam2Backend(cfg)
+    for k in range(truth.shape[0]):
+        odo = None
+        if k:
+            rel = between_poses(truth[k - 1], truth[k])[0]
+            odo = RelativePoseMeasurement(k - 1, k, Pose2.from_array(rel), np.eye(3) * 1e-4)
+        b.add_pose(k, odo)
+        ids, obs = sightings(truth[k], trees, rng, 6.0)
+        b.add_point_sightings(k, ids, obs)
+        b.update()
+    # 22 landmarks: fewer than belief_min_landmarks, so all of them
+    assert len(b.belief().landmarks) == len(b._kind)
+
+
+def biased_loop(
+    rng: np.random.Generator, bias: float, n: int = 300
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A 2.2-lap circle (r = 10 m, 0.3 m steps) with trees around; the odometry's turn
+    is biased by ``bias`` rad per metre and noisy."""
+    t = np.arange(n) * 0.03
+    r = 10.0
+    truth = np.stack([r * np.sin(t), r * (1 - np.cos(t)), t], axis=1)
+    truth[:, 2] = np.arctan2(np.sin(truth[:, 2]), np.cos(truth[:, 2]))
+    ang = np.linspace(0, 2 * math.pi, 16, endpoint=False)
+    trees = np.stack([13.0 * np.cos(ang), r + 13.0 * np.sin(ang)], 1)
+    rel = between_poses(truth[:-1], truth[1:])
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    odo = rel.copy()
+    odo[:, :2] += rng.normal(size=(n - 1, 2)) * 0.01
+    odo[:, 2] += bias * dist + rng.normal(size=n - 1) * 0.003
+    return truth, trees, odo
+
+
+def run_loop(cls: type, bias_model: bool, seed: int, bias: float = 0.008):
+    rng = np.random.default_rng(seed)
+    truth, trees, odo = biased_loop(rng, bias)
+    b = cls(BackendConfig(), initial_pose=Pose2.from_array(truth[0]))
+    b.model_odometry_bias = bias_model
+    cov = np.diag([0.015**2, 0.015**2, 0.006**2])
+    for k in range(truth.shape[0]):
+        step = None
+        if k:
+            step = RelativePoseMeasurement(k - 1, k, Pose2.from_array(odo[k - 1]), cov)
+        b.add_pose(k, step)
+        # sparse landmarks: seen only every 15th keyframe, within 5 m
+        if k % 15 == 0:
+            ids, obs = sightings(truth[k], trees, rng, 5.0)
+            if ids:
+                b.add_point_sightings(k, ids, obs)
+        b.update()
+    b.finish()
+    est = b.estimate()
+    err = float(np.sqrt(np.mean(np.sum((est.poses[:, :2] - truth[:, :2]) ** 2, axis=1))))
+    return est, err
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_odometry_bias_is_estimated_and_takes_the_bend_out_of_the_estimate(seed: int) -> None:
+    est, with_bias = run_loop(Isam2Backend, True, seed)
+    _, without = run_loop(Isam2Backend, False, seed)
+    assert est.stats["odometry_heading_bias_rad_per_m"] == pytest.approx(0.008, abs=0.002)
+    assert with_bias < 0.6 * without, (with_bias, without)
+    # the exported odometry edges are the bias-corrected ones the graph used
+    odo_edges = np.flatnonzero(est.edges[:, 1] - est.edges[:, 0] == 1)
+    rel = between_poses(est.poses[est.edges[odo_edges, 0]], est.poses[est.edges[odo_edges, 1]])
+    assert abs(float(np.mean(est.edge_measurements[odo_edges, 2] - rel[:, 2]))) < 5e-4
+
+
+def test_isam2_and_batch_agree_with_bias_variables() -> None:
+    e_i, _ = run_loop(Isam2Backend, True, 3)
+    e_b, _ = run_loop(BatchBackend, True, 3)
+    assert e_i.stats["graph_error"] == pytest.approx(e_b.stats["graph_error"], rel=1e-3)
+    np.testing.assert_allclose(e_i.poses[:, :2], e_b.poses[:, :2], atol=1e-2)
+
+
+@pytest.mark.parametrize("cls", [Isam2Backend, BatchBackend])
+def test_mid_run_estimate_and_poses_are_cheap_and_final_estimate_exact(cls: type) -> None:
+    rng = np.random.default_rng(4)
+    truth, trees, odo = biased_loop(rng, 0.0, n=60)
+    b = cls(BackendConfig(), initial_pose=Pose2.from_array(truth[0]))
+    cov = np.diag([0.015**2, 0.015**2, 0.006**2])
+    for k in range(truth.shape[0]):
+        step = None if k == 0 else RelativePoseMeasurement(k - 1, k, Pose2(*odo[k - 1]), cov)
+        b.add_pose(k, step)
+        ids, obs = sightings(truth[k], trees, rng, 6.0)
+        if ids:
+            b.add_point_sightings(k, ids, obs)
+        b.update()
+    mid = b.estimate()
+    assert math.isnan(mid.stats["graph_error"])
+    np.testing.assert_allclose(b.poses(), mid.poses, atol=1e-9)
+    b.add_pose(60, RelativePoseMeasurement(59, 60, Pose2(0.3, 0.0, 0.0), cov))
+    poses = b.poses()  # the pending keyframe is dead-reckoned, nothing is solved for it
+    assert poses.shape == (61, 3)
+    np.testing.assert_allclose(poses[60], compose_poses(poses[59], [0.3, 0.0, 0.0])[0], atol=0.05)
+    b.finish()
+    final = b.estimate()
+    assert final.stats["graph_error"] > 0
+    # a cached marginal is conservative (up to relinearisation): not smaller than the exact
+    for lid, c_mid in zip(mid.landmarks.ids.tolist(), mid.landmarks.covariance, strict=True):
+        k = final.landmarks.ids.tolist().index(lid)
+        assert np.trace(final.landmarks.covariance[k]) <= 1.02 * np.trace(c_mid)
+
+
+def numeric_jacobian(factor, values, keys_dims) -> np.ndarray:
+    e0 = factor.unwhitenedError(values)
+    cols = []
+    for key, dim in keys_dims:
+        for j in range(dim):
+            d = np.zeros(dim)
+            d[j] = 1e-7
+            v2 = gtsam.Values(values)
+            if dim == 3:
+                v2.update(key, values.atPose2(key).retract(d))
+            else:
+                v2.update(key, values.atPoint2(key) + d)
+            cols.append((factor.unwhitenedError(v2) - e0) / 1e-7)
+    return np.stack(cols, axis=1)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_line_and_biased_odometry_factor_jacobians_match_finite_differences(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    fb = ga.FactorBatch()
+    pose = np.array([rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-3, 3)])
+    fb.insert_pose(0, pose)
+    fb.insert_pose(1, compose_poses(pose, [0.3, 0.02, 0.1])[0] + rng.normal(size=3) * 0.02)
+    fb.insert_landmark(5, [rng.uniform(-6, 6), rng.uniform(-3, 3)])
+    fb.insert_bias(0, rng.normal(size=2) * 0.01)
+    cov3 = np.diag([1e-4, 1e-4, 1e-5])
+    fb.biased_between(0, 1, [0.3, 0.02, 0.1], cov3, 0)
+    fb.line(0, 5, abs(rng.normal()) + 0.5, rng.uniform(-3, 3), np.diag([1e-3, 1e-4]))
+    sig = [np.sqrt(np.diag(cov3)), np.array([math.sqrt(1e-3), 1e-2])]
+    keys = [
+        [(ga.pose_key(0), 3), (ga.pose_key(1), 3), (ga.bias_key(0), 2)],
+        [(ga.pose_key(0), 3), (ga.landmark_key(5), 2)],
+    ]
+    for i in range(2):
+        f = fb.graph.at(i)
+        a, _ = f.linearize(fb.values).jacobian()
+        np.testing.assert_allclose(
+            a * sig[i][:, None], numeric_jacobian(f, fb.values, keys[i]), atol=2e-5
+        )

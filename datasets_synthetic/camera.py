@@ -44,13 +44,33 @@ BLUR = 2
 
 
 def optics(img: NDArray[np.float32], passes: int = 1) -> NDArray[np.float32]:
-    """The lens's blur: ``passes`` of a separable [1, 2, 1] / 4 filter (edges replicated)."""
+    """The lens's blur: ``passes`` of a separable [1, 2, 1] / 4 filter (edges replicated);
+    two passes are applied at once as the [1, 4, 6, 4, 1] / 16 binomial."""
     out: NDArray[np.float32] = img
-    for _ in range(passes):
-        p = np.concatenate([out[:1], out, out[-1:]], axis=0)
-        out = (0.25 * p[:-2] + 0.5 * p[1:-1] + 0.25 * p[2:]).astype(np.float32)
-        p = np.concatenate([out[:, :1], out, out[:, -1:]], axis=1)
-        out = (0.25 * p[:, :-2] + 0.5 * p[:, 1:-1] + 0.25 * p[:, 2:]).astype(np.float32)
+    while passes > 0:
+        if passes >= 2:
+            taps, k = (1 / 16, 4 / 16, 6 / 16), 2
+        else:
+            taps, k = (1 / 4, 2 / 4, 0.0), 1
+        passes -= k
+        for axis in (0, 1):
+            n = out.shape[axis]
+            idx = np.clip(np.arange(-k, n + k), 0, n - 1)
+            p = np.take(out, idx, axis=axis)
+
+            def sl(
+                a: int, p: NDArray[np.float32] = p, axis: int = axis, n: int = n
+            ) -> NDArray[np.float32]:
+                return p[a : a + n] if axis == 0 else p[:, a : a + n]
+
+            if k == 2:
+                acc = np.float32(taps[2]) * sl(2)
+                acc += np.float32(taps[1]) * (sl(1) + sl(3))
+                acc += np.float32(taps[0]) * (sl(0) + sl(4))
+            else:
+                acc = np.float32(taps[1]) * sl(1)
+                acc += np.float32(taps[0]) * (sl(0) + sl(2))
+            out = acc
     return out
 
 
@@ -136,7 +156,10 @@ class ForwardRenderer:
         dist = np.hypot(fwd, left)
         lateral = dist / model.fx
         depth = dist * dist / (model.fy * self.zc)
-        fp = np.sqrt(lateral * np.maximum(depth, lateral))
+        # the mip level follows the longer side of the footprint (the depth direction,
+        # foreshortened at grazing angles): a finer level aliases, and aliased ground
+        # texture gives ORB corners that do not survive the next frame
+        fp = np.maximum(depth, lateral)
         keep = dist < 3 * max_dist
         self.g_pix = (rr[keep], cc[keep])
         self.g_fwd = np.ascontiguousarray(fwd[keep], dtype=np.float32)
@@ -199,11 +222,9 @@ class ForwardRenderer:
                     t = (proj - np.sqrt(disc)) / D2[:, None]
                 ok = (disc >= 0) & (t > 1e-6)
                 t = np.where(ok, t, np.inf)
-                hx = np.where(ok, dx[:, None] * t - cx[None, :], 1.0)
-                hy = np.where(ok, dy[:, None] * t - cy[None, :], 0.0)
-                ang = np.arctan2(hy, hx)
                 cand_s.append(t)
-                cand_u.append((ang + math.pi) * r[None, :])
+                # the surface coordinate (arc length) is computed for the chosen layers only
+                cand_u.append(np.broadcast_to(np.full(sel.size, np.nan), (W, sel.size)))
                 cand_id.append(np.broadcast_to(self.walls.shape[0] + sel, (W, sel.size)))
                 # canopies are ellipsoids: thinner towards their silhouette
                 zlo, zhi = self.c_z[sel, 0], self.c_z[sel, 1]
@@ -217,10 +238,9 @@ class ForwardRenderer:
         # clouds: anchored to directions (the sky is at infinity)
         az = (th + self.col_az) % (2 * math.pi)
         ic = (az / (2 * math.pi) * self.clouds.shape[1]).astype(np.int64) % self.clouds.shape[1]
-        cl = self.clouds[self.row_el[:, None], ic[None, :]]
-        img[self.sky_rows] = img[self.sky_rows] * (1 - cl[self.sky_rows, :, None]) + cl[
-            self.sky_rows, :, None
-        ] * np.float32(245.0)
+        sr = self.sky_rows
+        cl = self.clouds[self.row_el[sr][:, None], ic[None, :]][:, :, None]
+        img[sr] = img[sr] * (1 - cl) + cl * np.float32(245.0)
         zc = self.zc
         b = self.b
         covered = np.zeros((H, W), dtype=bool)
@@ -264,6 +284,13 @@ class ForwardRenderer:
                 sv = Sk[cc, lk]
                 uu = Uk[cc, lk]
                 z = zc - b[rr] * sv
+                cyl = np.isnan(uu)
+                if cyl.any():
+                    ci = ids[cyl] - self.walls.shape[0]
+                    hx = dx[cc[cyl]] * sv[cyl] - (self.c_xy[ci, 0] - px)
+                    hy = dy[cc[cyl]] * sv[cyl] - (self.c_xy[ci, 1] - py)
+                    uu = uu.copy()
+                    uu[cyl] = (np.arctan2(hy, hx) + math.pi) * self.c_r[ci]
                 mat, off = self._material(ids)
                 dist = sv * np.sqrt(D2[cc])
                 fp = dist / m.fx

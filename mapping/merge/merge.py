@@ -43,6 +43,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import sparse
+from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
 from mapping.errors import MappingError
@@ -91,7 +93,11 @@ class MergeConfig:
     inlier_distance: float = 0.25
     #: final association gate of the refinement (m)
     refine_gate: float = 0.15
-    min_matches: int = 8
+    #: inliers an alignment needs, at least: a handful of landmarks (trees a ground robot
+    #: passed) fix a rigid transform; a chance coincidence of this many is far rarer
+    min_matches: int = 5
+    #: same-class features of one map closer than this are one landmark (m)
+    duplicate_distance: float = 0.3
     #: refuse when a different transform has at least this fraction of the best's inliers
     ambiguity_ratio: float = 0.7
     #: hypotheses differing by more than this are "different" (m, rad)
@@ -110,6 +116,10 @@ class MergeConfig:
     line_distance: float = 0.3
     #: merged grid resolution (default: the finest input's)
     resolution: float | None = None
+    #: camera-only (aerial) maps: their metric scale comes from an altimeter and dead
+    #: reckoning (percent-level errors), so their alignment estimates a scale within
+    #: this of 1 (a similarity); lidar maps are metric and stay rigid
+    max_scale_error: float = 0.03
     seed: int = 0
 
 
@@ -123,6 +133,8 @@ class Alignment:
     rms: float
     hypotheses: int
     runner_up_inliers: int
+    #: source metres per target metre: ``target = T(scale * source)`` (1 for rigid)
+    scale: float = 1.0
 
 
 # --- features ---------------------------------------------------------------------------
@@ -144,7 +156,32 @@ def features(
         xy.append(corners)
         grp.append(np.full(corners.shape[0], _STRUCTURE))
         w.append(np.full(corners.shape[0], float(np.median(w[0])) if w[0].size else 1.0))
-    return np.concatenate(xy), np.concatenate(grp), np.concatenate(w)
+    return _dedupe(np.concatenate(xy), np.concatenate(grp), np.concatenate(w), cfg)
+
+
+def _dedupe(
+    xy: FloatArray, grp: IntArray, w: FloatArray, cfg: MergeConfig
+) -> tuple[FloatArray, IntArray, FloatArray]:
+    """One feature per physical landmark: same-group features closer than
+    ``duplicate_distance`` are one (their weighted mean). A map whose SLAM did not
+    re-associate a landmark on a revisit holds it several times; each copy would count
+    as another inlier and make a one-tree coincidence look like a five-tree match."""
+    if xy.shape[0] < 2 or cfg.duplicate_distance <= 0:
+        return xy, grp, w
+    pp = cKDTree(xy).query_pairs(cfg.duplicate_distance, output_type="ndarray")
+    pp = pp[grp[pp[:, 0]] == grp[pp[:, 1]]] if pp.size else pp
+    if pp.size == 0:
+        return xy, grp, w
+    n = xy.shape[0]
+    adj = sparse.coo_matrix((np.ones(pp.shape[0]), (pp[:, 0], pp[:, 1])), shape=(n, n))
+    _, lab = csgraph.connected_components(adj, directed=False)
+    m = int(lab.max()) + 1
+    ws = np.bincount(lab, weights=w, minlength=m).astype(np.float64)
+    mx = np.bincount(lab, weights=w * xy[:, 0], minlength=m) / ws
+    my = np.bincount(lab, weights=w * xy[:, 1], minlength=m) / ws
+    g = np.zeros(m, np.int64)
+    g[lab] = grp
+    return np.stack([mx, my], axis=1), g, ws
 
 
 def wall_corners(lms: MapLandmarks, config: MergeConfig | None = None) -> FloatArray:
@@ -223,15 +260,115 @@ def _kabsch(
     return th, t
 
 
-def _apply(th: float, t: FloatArray, p: FloatArray) -> FloatArray:
-    c, s = math.cos(th), math.sin(th)
+def _umeyama(
+    src: FloatArray, dst: FloatArray, w: FloatArray, max_scale_error: float
+) -> tuple[float, FloatArray, float]:
+    """Weighted similarity ``dst ~ s R src + t`` with ``|s - 1| <= max_scale_error``."""
+    ww = w / w.sum()
+    cs, cd = ww @ src, ww @ dst
+    a, b = src - cs, dst - cd
+    sxx = float(np.sum(ww * (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])))
+    sxy = float(np.sum(ww * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])))
+    th = math.atan2(sxy, sxx)
+    var = float(np.sum(ww * (a * a).sum(axis=1)))
+    scale = math.hypot(sxx, sxy) / var if var > 1e-12 else 1.0
+    scale = min(max(scale, 1.0 - max_scale_error), 1.0 + max_scale_error)
+    c, sn = math.cos(th), math.sin(th)
+    t = cd - scale * np.array([c * cs[0] - sn * cs[1], sn * cs[0] + c * cs[1]])
+    return th, t, scale
+
+
+def _apply(th: float, t: FloatArray, p: FloatArray, scale: float = 1.0) -> FloatArray:
+    c, s = math.cos(th) * scale, math.sin(th) * scale
     return np.stack([c * p[:, 0] - s * p[:, 1] + t[0], s * p[:, 0] + c * p[:, 1] + t[1]], axis=1)
 
 
+def _kabsch_many(src: FloatArray, dst: FloatArray) -> FloatArray:
+    """Rigid ``dst ~ R src + t`` for stacks ``(H, k, 2)``: rows ``(theta, tx, ty)``."""
+    ca, cb = src.mean(axis=1), dst.mean(axis=1)
+    a0, b0 = src - ca[:, None], dst - cb[:, None]
+    sxx = np.sum(a0[..., 0] * b0[..., 0] + a0[..., 1] * b0[..., 1], axis=1)
+    sxy = np.sum(a0[..., 0] * b0[..., 1] - a0[..., 1] * b0[..., 0], axis=1)
+    th = np.arctan2(sxy, sxx)
+    c, s = np.cos(th), np.sin(th)
+    tx = cb[:, 0] - (c * ca[:, 0] - s * ca[:, 1])
+    ty = cb[:, 1] - (s * ca[:, 0] + c * ca[:, 1])
+    return np.stack([th, tx, ty], axis=1)
+
+
+def _pairs(xy: FloatArray, cfg: MergeConfig, both: bool) -> tuple[IntArray, FloatArray]:
+    """Feature pairs ``(P, 2)`` with ``min_separation <= d <= max_edge`` (``both``: in
+    both orders)."""
+    if xy.shape[0] < 2:
+        return np.zeros((0, 2), np.int64), np.zeros(0)
+    pp = cKDTree(xy).query_pairs(cfg.max_edge, output_type="ndarray").astype(np.int64)
+    d = np.hypot(*(xy[pp[:, 0]] - xy[pp[:, 1]]).T)
+    ok = d >= max(cfg.min_separation, 2.0 * cfg.inlier_distance)
+    pp, d = pp[ok], d[ok]
+    if not both:
+        return pp, d
+    return np.concatenate([pp, pp[:, ::-1]]), np.concatenate([d, d])
+
+
+def _pair_hypotheses(
+    txy: FloatArray,
+    tg: IntArray,
+    sxy: FloatArray,
+    sg: IntArray,
+    cfg: MergeConfig,
+    rng: np.random.Generator,
+    estimate_scale: bool = False,
+) -> FloatArray:
+    """Two-point hypotheses: every source pair against every target pair of the same
+    class groups and length (within ``signature_tolerance``).
+
+    Unlike triangles of nearest neighbours, a pair does not depend on which other
+    features each map holds, so a sparse map (a ground robot's few trees along its
+    route) still matches a dense one (an aerial survey's every canopy).
+    """
+    # one order on the source side is enough: the target's both orders cover the flip
+    tp, td = _pairs(txy, cfg, both=True)
+    sp, sd = _pairs(sxy, cfg, both=False)
+    if tp.shape[0] == 0 or sp.shape[0] == 0:
+        return np.zeros((0, 3))
+    tkey = tg[tp[:, 0]] * 64 + tg[tp[:, 1]]
+    skey = sg[sp[:, 0]] * 64 + sg[sp[:, 1]]
+    order = np.lexsort((td, tkey))
+    tp, td, tkey = tp[order], td[order], tkey[order]
+    rows_t, rows_s = [], []
+    for key in np.intersect1d(tkey, skey):
+        lo, hi = np.searchsorted(tkey, key, "left"), np.searchsorted(tkey, key, "right")
+        si = np.flatnonzero(skey == key)
+        # a map of uncertain scale: lengths agree within the scale error too
+        tol = cfg.signature_tolerance + (cfg.max_scale_error * sd[si] if estimate_scale else 0.0)
+        a = np.searchsorted(td[lo:hi], sd[si] - tol, "left") + lo
+        b = np.searchsorted(td[lo:hi], sd[si] + tol, "right") + lo
+        cnt = b - a
+        if cnt.sum() == 0:
+            continue
+        rep = np.repeat(si, cnt)
+        start = np.repeat(a - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
+        rows_s.append(rep)
+        rows_t.append(start + np.arange(cnt.sum()))
+    if not rows_t:
+        return np.zeros((0, 3))
+    it, is_ = np.concatenate(rows_t), np.concatenate(rows_s)
+    if it.size > cfg.max_hypotheses:
+        pick = rng.choice(it.size, cfg.max_hypotheses, replace=False)
+        it, is_ = it[pick], is_[pick]
+    return _kabsch_many(sxy[sp[is_]], txy[tp[it]])
+
+
 def align_maps(
-    target: MapLandmarks, source: MapLandmarks, config: MergeConfig | None = None
+    target: MapLandmarks,
+    source: MapLandmarks,
+    config: MergeConfig | None = None,
+    estimate_scale: bool = False,
 ) -> Alignment:
     """Estimate ``target_from_source`` from landmarks alone (any rotation, small overlap).
+
+    ``estimate_scale``: the source's metric scale is uncertain (a camera-only map); the
+    refinement then fits a similarity with ``|scale - 1| <= config.max_scale_error``.
 
     Raises :class:`MappingError` when no consistent, unambiguous alignment exists.
     """
@@ -256,23 +393,21 @@ def align_maps(
             if h:
                 pairs_t.append(ti[np.asarray(h, np.int64)])
                 pairs_s.append(np.full(len(h), si[j], np.int64))
-    if not pairs_t:
+    rng = np.random.default_rng(cfg.seed)
+    hyp: list[FloatArray] = []
+    if pairs_t:
+        pt, ps = np.concatenate(pairs_t), np.concatenate(pairs_s)
+        if pt.size > cfg.max_hypotheses:
+            pick = rng.choice(pt.size, cfg.max_hypotheses, replace=False)
+            pt, ps = pt[pick], ps[pick]
+        # one transform per triangle pair (vectorised Kabsch on 3 points)
+        hyp.append(_kabsch_many(sxy[stri[ps]], txy[ttri[pt]]))
+    hyp.append(_pair_hypotheses(txy, tg, sxy, sg, cfg, rng, estimate_scale))
+    hs = np.concatenate(hyp)
+    if hs.shape[0] == 0:
         raise MappingError("cannot align: no class-consistent landmark configuration is shared")
-    pt, ps = np.concatenate(pairs_t), np.concatenate(pairs_s)
-    if pt.size > cfg.max_hypotheses:
-        pick = np.random.default_rng(cfg.seed).choice(pt.size, cfg.max_hypotheses, replace=False)
-        pt, ps = pt[pick], ps[pick]
-    # one transform per triangle pair (vectorised Kabsch on 3 points)
-    A = sxy[stri[ps]]  # (H, 3, 2) source
-    Bt = txy[ttri[pt]]  # (H, 3, 2) target
-    ca, cb = A.mean(axis=1), Bt.mean(axis=1)
-    a0, b0 = A - ca[:, None], Bt - cb[:, None]
-    sxx = np.sum(a0[..., 0] * b0[..., 0] + a0[..., 1] * b0[..., 1], axis=1)
-    sxy_ = np.sum(a0[..., 0] * b0[..., 1] - a0[..., 1] * b0[..., 0], axis=1)
-    th = np.arctan2(sxy_, sxx)
+    th, tx, ty = hs[:, 0], hs[:, 1], hs[:, 2]
     c, s = np.cos(th), np.sin(th)
-    tx = cb[:, 0] - (c * ca[:, 0] - s * ca[:, 1])
-    ty = cb[:, 1] - (s * ca[:, 0] + c * ca[:, 1])
     H_all = th.size
     # Hough vote: hypotheses agreeing on the transform fall in the same bin; verify one
     # hypothesis from each of the ``verify`` most voted bins
@@ -315,10 +450,12 @@ def align_maps(
         )
     # refinement: weighted least squares with re-association, shrinking gate
     theta, t = float(th[best]), np.array([tx[best], ty[best]])
+    scale = 1.0
+    max_err = cfg.max_scale_error if estimate_scale else 0.0
     gates = np.linspace(cfg.inlier_distance, cfg.refine_gate, 4)
     matches = np.zeros((0, 2), np.int64)
     for gate in gates:
-        p = _apply(theta, t, sxy)
+        p = _apply(theta, t, sxy, scale)
         dd, jj = tree.query(p, k=1)
         ok = (dd <= gate) & (tg[jj] == sg)
         # one source per target: keep the closest
@@ -330,32 +467,36 @@ def align_maps(
         if si.size < max(3, cfg.min_matches // 2):
             break
         w = 1.0 / (1.0 / sw[si] + 1.0 / tw[ti])
-        theta, t = _kabsch(sxy[si], txy[ti], w)
+        # a scale needs spread: below 3 matches (or rigid maps) it stays 1
+        theta, t, scale = _umeyama(sxy[si], txy[ti], w, max_err if si.size >= 4 else 0.0)
         matches = np.stack([ti, si], axis=1)
     if matches.shape[0] < cfg.min_matches:
         raise MappingError(
             f"no consistent alignment: refinement kept {matches.shape[0]} matches "
             f"(need {cfg.min_matches})"
         )
-    res = _apply(theta, t, sxy[matches[:, 1]]) - txy[matches[:, 0]]
+    res = _apply(theta, t, sxy[matches[:, 1]], scale) - txy[matches[:, 0]]
     rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
-    return Alignment(Pose2(float(t[0]), float(t[1]), theta), matches, rms, H_all, runner)
+    return Alignment(Pose2(float(t[0]), float(t[1]), theta), matches, rms, H_all, runner, scale)
 
 
 # --- landmarks --------------------------------------------------------------------------
 
 
-def transform_landmarks(lms: MapLandmarks, target_from_source: Pose2) -> MapLandmarks:
+def transform_landmarks(
+    lms: MapLandmarks, target_from_source: Pose2, scale: float = 1.0
+) -> MapLandmarks:
+    """Landmarks moved by ``target = T(scale * source)``."""
     T = target_from_source
     R = T.as_matrix()[:2, :2]
     return MapLandmarks(
         lms.ids,
         lms.kind,
         lms.cls,
-        T.transform_points(lms.xy),
-        T.transform_points(lms.xy2),
-        lms.radius,
-        R @ lms.covariance @ R.T,
+        T.transform_points(scale * lms.xy),
+        T.transform_points(scale * lms.xy2),
+        lms.radius * scale,
+        scale**2 * (R @ lms.covariance @ R.T),
         lms.descriptor,
         lms.has_descriptor,
     )
@@ -428,11 +569,18 @@ def _fuse_landmarks(
 # --- rasters ----------------------------------------------------------------------------
 
 
-def _merged_grid(maps: Sequence[LabelledMap], transforms: Sequence[Pose2], res: float) -> GridSpec:
+def _merged_grid(
+    maps: Sequence[LabelledMap],
+    transforms: Sequence[Pose2],
+    res: float,
+    scales: Sequence[float] | None = None,
+) -> GridSpec:
     pts = []
-    for m, T in zip(maps, transforms, strict=True):
+    sc = scales or [1.0] * len(maps)
+    for m, T, k in zip(maps, transforms, sc, strict=True):
         x0, x1, y0, y1 = m.grid.extent
-        pts.append(T.transform_points(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])))
+        box = k * np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+        pts.append(T.transform_points(box))
     allp = np.concatenate(pts)
     lo, hi = allp.min(axis=0), allp.max(axis=0)
     return GridSpec.covering(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]), res)
@@ -523,12 +671,13 @@ def _vote_all(
 
 
 def _source_cells(
-    src: GridSpec, grid: GridSpec, target_from_source: Pose2
+    src: GridSpec, grid: GridSpec, target_from_source: Pose2, scale: float = 1.0
 ) -> tuple[tuple[slice, slice], NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
-    """For the window of ``grid`` covering ``src``: source row/col of each cell centre."""
+    """For the window of ``grid`` covering ``src``: source row/col of each cell centre
+    (``target = T(scale * source)``)."""
     T = target_from_source
     x0, x1, y0, y1 = src.extent
-    corners = T.transform_points(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
+    corners = T.transform_points(scale * np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
     lo = grid.world_to_cell(corners.min(axis=0)[None])[0]
     hi = grid.world_to_cell(corners.max(axis=0)[None])[0]
     r0, c0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
@@ -536,8 +685,8 @@ def _source_cells(
     res = grid.resolution
     xs = grid.origin_x + (np.arange(c0, c1) + 0.5) * res - T.x
     ys = grid.origin_y + (np.arange(r0, r1) + 0.5) * res - T.y
-    c, s = math.cos(T.theta), math.sin(T.theta)
-    # source = R^T (p - t)
+    c, s = math.cos(T.theta) / scale, math.sin(T.theta) / scale
+    # source = R^T (p - t) / scale
     sx = (c * xs)[None, :] + (s * ys)[:, None]
     sy = (-s * xs)[None, :] + (c * ys)[:, None]
     col = np.floor((sx - src.origin_x) / src.resolution).astype(np.int64)
@@ -549,7 +698,10 @@ def _source_cells(
 
 
 def _fuse_layers(
-    maps: Sequence[LabelledMap], transforms: Sequence[Pose2], grid: GridSpec
+    maps: Sequence[LabelledMap],
+    transforms: Sequence[Pose2],
+    grid: GridSpec,
+    scales: Sequence[float] | None = None,
 ) -> SemanticLayers:
     shape = grid.shape
     n = len(maps)
@@ -566,9 +718,10 @@ def _fuse_layers(
     rules = np.full((n, *shape), -1, np.int16)
     nav_lab = {p: np.full((n, *shape), NAV_UNKNOWN, np.int8) for p in platforms}
     nav_conf = {p: np.zeros((n, *shape), np.float32) for p in platforms}
+    sc = scales or [1.0] * n
     for i, (m, T) in enumerate(zip(maps, transforms, strict=True)):
         L = m.layers
-        win, r, c, inside = _source_cells(L.grid, grid, T)
+        win, r, c, inside = _source_cells(L.grid, grid, T, sc[i])
         ok = inside & L.observed[r, c]
         seen[i][win] = ok
         occ[i][win] = L.occupancy[r, c]
@@ -660,6 +813,13 @@ def _normalise_classes(m: LabelledMap, index: int) -> LabelledMap:
     return LabelledMap(layers, lms, m.trajectory, m.pose_graph, m.frame, m.provenance)
 
 
+def _camera_only(m: LabelledMap) -> bool:
+    """A map built from aerial (camera + altimeter) runs only: its scale is uncertain."""
+    entries = m.provenance.get("inputs") or []
+    plats = [e.get("platform") for e in entries if isinstance(e, dict)]
+    return bool(plats) and all(p == "aerial" for p in plats)
+
+
 def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -> LabelledMap:
     """Align and merge ``maps`` (any number >= 1) into the frame of ``maps[0]``.
 
@@ -670,6 +830,8 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
         raise MappingError("merge needs at least one map")
     ms = [_normalise_classes(m, i) for i, m in enumerate(maps)]
     transforms: list[Pose2 | None] = [Pose2.identity()] + [None] * (len(ms) - 1)
+    scales = [1.0] * len(ms)
+    scale_free = [_camera_only(m) for m in ms]
     stats: list[dict[str, Any]] = [{"matched_landmarks": 0, "rms": 0.0}] + [{} for _ in ms[1:]]
     merged_lms = ms[0].landmarks
     errors: dict[int, str] = {}
@@ -678,7 +840,10 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
         best: tuple[int, Alignment] | None = None
         for i in pending:
             try:
-                al = align_maps(merged_lms, ms[i].landmarks, cfg)
+                # a camera-only map joining a map with lidar in it: fit its scale
+                al = align_maps(
+                    merged_lms, ms[i].landmarks, cfg, scale_free[i] and not scale_free[0]
+                )
             except MappingError as err:
                 errors[i] = str(err)
                 continue
@@ -689,8 +854,9 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
             raise MappingError(f"cannot merge: {detail}")
         i, al = best
         transforms[i] = al.target_from_source
+        scales[i] = al.scale
         merged_lms, matched = _fuse_landmarks(
-            merged_lms, transform_landmarks(ms[i].landmarks, al.target_from_source), cfg
+            merged_lms, transform_landmarks(ms[i].landmarks, al.target_from_source, al.scale), cfg
         )
         stats[i] = {
             "matched_landmarks": int(al.matches.shape[0]),
@@ -698,12 +864,13 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
             "rms": al.rms,
             "hypotheses": al.hypotheses,
             "runner_up_inliers": al.runner_up_inliers,
+            "scale": al.scale,
         }
         pending.remove(i)
     Ts = [t for t in transforms if t is not None]
     res = cfg.resolution or min(m.grid.resolution for m in ms)
-    grid = _merged_grid(ms, Ts, res)
-    layers = _fuse_layers(ms, Ts, grid)
+    grid = _merged_grid(ms, Ts, res, scales)
+    layers = _fuse_layers(ms, Ts, grid, scales)
     merged_lms = MapLandmarks(
         np.arange(len(merged_lms), dtype=np.int64),
         merged_lms.kind,
@@ -718,13 +885,15 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
     # pose graph: the union of every input's graph in the merged frame
     poses, edges, meas, info = [], [], [], []
     offset = 0
-    for m, T in zip(ms, Ts, strict=True):
+    for m, T, k in zip(ms, Ts, scales, strict=True):
         pg = m.pose_graph
+        # a similarity scales every translation (poses, measurements; information by 1/k^2)
+        sv = np.array([k, k, 1.0])
         if pg.poses.shape[0]:
-            poses.append(compose_poses(T.as_array(), pg.poses))
+            poses.append(compose_poses(T.as_array(), pg.poses * sv))
         edges.append(pg.edges + offset)
-        meas.append(pg.measurements)
-        info.append(pg.information)
+        meas.append(pg.measurements * sv)
+        info.append(pg.information / np.outer(sv, sv)[None])
         offset += pg.poses.shape[0]
     graph = PoseGraph(
         np.concatenate(poses) if poses else np.zeros((0, 3)),
@@ -739,10 +908,14 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
         for entry in sub:
             e = dict(entry)
             prior = Pose2.from_array(e.get("merged_from_input", [0.0, 0.0, 0.0]))
-            tot = T.compose(prior)
-            e["merged_from_input"] = [tot.x, tot.y, tot.theta]
-            e["input_index"] = k
+            prior_scale = float(e.get("scale", 1.0))
+            # T(s (P(s_p x))) = (T R_P, T(s t_P)), scale s s_p
+            moved = T.transform_points(scales[k] * np.array([[prior.x, prior.y]]))[0]
+            tot = Pose2(float(moved[0]), float(moved[1]), float(wrap_angle(T.theta + prior.theta)))
             e.update(stats[k])
+            e["merged_from_input"] = [tot.x, tot.y, tot.theta]
+            e["scale"] = scales[k] * prior_scale
+            e["input_index"] = k
             inputs.append(e)
     provenance = {
         "inputs": inputs,

@@ -13,7 +13,8 @@ HELP = "merge map bundles of several robots (unknown relative poses) into one bu
 DESCRIPTION = """Align map bundles A, B, ... (relative poses unknown, any rotation, overlap
 down to about 20%) by class-consistent landmark matching, fuse their labels by confidence
 and write one bundle to --out in A's frame. The manifest records, for each input, which
-robot and run it came from and its transform into the merged frame (merged_from_input).
+robot and run it came from and its transform into the merged frame (merged_from_input,
+and a scale for camera-only aerial maps, whose metric scale is uncertain).
 
 When no consistent alignment exists the command refuses (exit 1) and writes nothing.
 
@@ -72,10 +73,12 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         for e in merged.provenance["inputs"]:
             x, y, th = e["merged_from_input"]
+            scale = float(e.get("scale", 1.0))
             print(
                 f"{e.get('bundle', '?')}: robot {e.get('robot')}, merged_from_input "
-                f"[{x:.3f}, {y:.3f}, {math.degrees(th):.2f} deg], "
-                f"{e.get('matched_landmarks', 0)} matched landmarks",
+                f"[{x:.3f}, {y:.3f}, {math.degrees(th):.2f} deg]"
+                + (f", scale {scale:.4f}" if scale != 1.0 else "")
+                + f", {e.get('matched_landmarks', 0)} matched landmarks",
                 file=sys.stderr,
             )
         print(f"wrote {out}", file=sys.stderr)

@@ -1,0 +1,99 @@
+"""How well a merge placed its inputs, measured against ground truth.
+
+Each input map's frame is tied to the world by the rigid least-squares fit of its
+trajectory onto the true trajectory at the same stamps (the alignment the ATE uses), so
+the true ``merged_from_input`` of input ``i`` is ``world_from_map_0^-1 world_from_map_i``
+(input 0 is the merge's reference). The alignment error is the estimated transform's
+offset from that: ``true^-1 estimated`` as a translation (m) and a rotation (rad).
+
+An input the merge fitted with a scale (a camera-only map, ``target = T(scale * input)``)
+is tied to the world by a similarity fit (Umeyama with scale) likewise; the scale's own
+error is reported beside.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mapping.errors import MappingError
+from semslam.core.labelled_map import LabelledMap
+from semslam.core.records import Trajectory
+from semslam.core.se2 import Pose2
+
+
+@dataclass(frozen=True, slots=True)
+class AlignmentError:
+    input_index: int
+    translation_m: float
+    rotation_rad: float
+    #: estimated scale / true scale - 1 (0 for rigid inputs)
+    scale_error: float = 0.0
+
+    @property
+    def rotation_deg(self) -> float:
+        return math.degrees(self.rotation_rad)
+
+
+def world_from_map(estimate: Trajectory, truth: Trajectory) -> Pose2:
+    """Rigid least-squares ``world_from_map`` of an estimated trajectory onto the truth."""
+    return world_from_map_similarity(estimate, truth, scale=False)[0]
+
+
+def world_from_map_similarity(
+    estimate: Trajectory, truth: Trajectory, scale: bool = True
+) -> tuple[Pose2, float]:
+    """Least-squares ``world = T(s * map)`` of an estimated trajectory onto the truth."""
+    st = truth.stamps.astype(np.float64)
+    se = estimate.stamps.astype(np.float64)
+    inside = (se >= st[0]) & (se <= st[-1])
+    if int(inside.sum()) < 3:
+        raise MappingError("alignment error: the trajectory and the truth share < 3 stamps")
+    est = estimate.poses[inside, :2]
+    tru = np.stack([np.interp(se[inside], st, truth.poses[:, k]) for k in (0, 1)], axis=1)
+    ce, ct = est.mean(axis=0), tru.mean(axis=0)
+    a, b = est - ce, tru - ct
+    sxx = float(np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]))
+    sxy = float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
+    th = math.atan2(sxy, sxx)
+    k = math.hypot(sxx, sxy) / float(np.sum(a * a)) if scale else 1.0
+    c, s = math.cos(th), math.sin(th)
+    t = ct - k * np.array([c * ce[0] - s * ce[1], s * ce[0] + c * ce[1]])
+    return Pose2(float(t[0]), float(t[1]), th), k
+
+
+def alignment_errors(
+    merged: LabelledMap, inputs: Sequence[LabelledMap], truths: Sequence[Trajectory]
+) -> list[AlignmentError]:
+    """Per input (after the reference), the error of its ``merged_from_input``.
+
+    ``inputs`` and ``truths`` are in the merge's input order; ``merged`` is the merge's
+    result, whose provenance holds the estimated transforms.
+    """
+    if len(inputs) != len(truths) or len(inputs) < 2:
+        raise MappingError("alignment error: need one truth trajectory per input (>= 2 inputs)")
+    est: dict[int, tuple[Pose2, float]] = {}
+    for e in merged.provenance.get("inputs", []):
+        if "input_index" in e and "merged_from_input" in e:
+            est.setdefault(
+                int(e["input_index"]),
+                (Pose2.from_array(e["merged_from_input"]), float(e.get("scale", 1.0))),
+            )
+    w0 = world_from_map(inputs[0].trajectory, truths[0])
+    out = []
+    for i in range(1, len(inputs)):
+        if i not in est:
+            raise MappingError(f"alignment error: the merged map has no transform of input {i}")
+        t_est, s_est = est[i]
+        wi, si = world_from_map_similarity(inputs[i].trajectory, truths[i], s_est != 1.0)
+        # merged = w0^-1(wi(si p)): rotation w0^-1 wi, translation w0^-1(t_i); scale si
+        true = w0.inverse().compose(wi)
+        d = true.inverse().compose(t_est)
+        out.append(AlignmentError(i, math.hypot(d.x, d.y), abs(d.theta), s_est / si - 1.0))
+    return out
+
+
+__all__ = ["AlignmentError", "alignment_errors", "world_from_map", "world_from_map_similarity"]

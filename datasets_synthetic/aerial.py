@@ -1,7 +1,14 @@
-"""The aerial robot: flies a loop of waypoints at 10-40 m with a downward pinhole camera.
+"""The aerial robot: flies a survey loop at 10-40 m with a downward pinhole camera.
 
-The flight avoids the aerially non-navigable cells (inside obstacles taller than the
-minimum altitude). Altitude changes smoothly between waypoints. Sensors:
+The aerial robot is the ground robot's companion: it surveys the area that the ground
+robot of the same seed and duration drives (the ground route is planned exactly as the
+ground simulation plans it), in a back-and-forth pattern of parallel lines along the
+area's long axis, spaced so that neighbouring lines' images overlap even at the minimum
+altitude, flown there and back. So the two robots' maps share the trees along the ground
+route, seen by the aerial camera from many places. The flight avoids the
+obstacles by flying over them: the altitude follows a smooth random profile between the
+limits but climbs to stay ``CLEARANCE_M`` above every obstacle top (tree canopy, roof)
+it passes over. Sensors:
 
 * ``odometry``: dead reckoning from body velocities and yaw rate with bias and noise,
   integrated at ``aerial_odometry_rate_hz``; it starts at the identity (the ``odom``
@@ -15,11 +22,14 @@ minimum altitude). Altitude changes smoothly between waypoints. Sensors:
 
 from __future__ import annotations
 
+import copy
+import itertools
 import math
 from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 
 from datasets_synthetic.camera import lazy_stream, pinhole
 from datasets_synthetic.config import SimulationConfig
@@ -157,12 +167,95 @@ class DownRenderer:
         return np.clip(img, 0, 255).astype(np.uint8).reshape(m.height, m.width, 3)
 
 
+#: the flight stays this far above every obstacle top it passes near (m), horizontally
+#: within this of the top's edge: a canopy seen from a few metres fills the whole image
+#: and cannot be located, from 8 m it is a disc with its rim in view
+CLEARANCE_M = 8.0
+CLEARANCE_XY_M = 5.0
+#: the survey covers the ground route plus this much on each side (m): the ground lidar's
+#: reach, so every tree the ground robot maps is under the survey
+SURVEY_MARGIN_M = 7.0
+#: neighbouring survey lines' image footprints overlap by this fraction at the lowest altitude
+SURVEY_OVERLAP = 0.3
+
+
+def companion_route(
+    world: World, duration_s: float, cfg: SimulationConfig, ground_rng: np.random.Generator
+) -> FloatArray:
+    """The route ``(N, 2)`` the ground robot of this seed plans for ``duration_s`` seconds.
+
+    Same loop length and generator state as ``datasets_synthetic.ground.drive``.
+    """
+    loop_len = max(15.0, min(0.45 * duration_s * cfg.max_speed, 250.0))
+    return plan_loop(world, ground_rng, loop_len)
+
+
+def survey_route(world: World, area: FloatArray, cfg: SimulationConfig) -> FloatArray:
+    """A closed back-and-forth survey route ``(N, 2)`` over the points ``area`` (+ margin).
+
+    Parallel lines along the area's long axis, ``SURVEY_OVERLAP`` of a swath apart at the
+    minimum altitude, flown there and back; clipped to the world's bounds.
+    """
+    pts = np.asarray(area, np.float64)
+    centre = pts.mean(axis=0)
+    # the area's long axis (principal direction): lines run along it
+    _, _, vt = np.linalg.svd(pts - centre, full_matrices=False)
+    ax = vt[0]
+    nrm = np.array([-ax[1], ax[0]])
+    u, v = (pts - centre) @ ax, (pts - centre) @ nrm
+    u0, u1 = float(u.min()) - SURVEY_MARGIN_M, float(u.max()) + SURVEY_MARGIN_M
+    v0, v1 = float(v.min()) - SURVEY_MARGIN_M, float(v.max()) + SURVEY_MARGIN_M
+    swath = 2 * cfg.aerial_altitude_min * math.tan(math.radians(cfg.aerial_camera_hfov_deg) / 2)
+    spacing = max(2.0, (1.0 - SURVEY_OVERLAP) * swath)
+    n_lines = max(2, math.ceil((v1 - v0) / spacing) + 1)
+    wps = []
+    for i, vv in enumerate(np.linspace(v0, v1, n_lines)):
+        a, b = (u0, u1) if i % 2 == 0 else (u1, u0)
+        wps += [centre + a * ax + vv * nrm, centre + b * ax + vv * nrm]
+    there = np.array(wps)
+    # there and back: the return flies the lines in the opposite direction, a loop
+    loop = np.concatenate([there, there[::-1][1:]])
+    x0, y0, x1, y1 = world.bounds
+    loop = np.clip(loop, [x0 + 1.0, y0 + 1.0], [x1 - 1.0, y1 - 1.0])
+    # densify: the flight integrator interpolates along the polyline's arc length
+    out = [loop[:1]]
+    for p, q in itertools.pairwise(loop):
+        n = max(1, math.ceil(float(np.hypot(*(q - p))) / 0.5))
+        out.append(p + np.linspace(0, 1, n + 1)[1:, None] * (q - p))
+    route = np.concatenate(out)
+    keep = np.concatenate([[True], np.any(np.diff(route, axis=0) != 0, axis=1)])
+    return route[keep]
+
+
+def obstacle_ceiling(world: World, xy: FloatArray) -> FloatArray:
+    """Height of the tallest obstacle top within ``CLEARANCE_XY_M`` of each point (0: none)."""
+    out = np.zeros(xy.shape[0])
+    tops = np.maximum(world.cyl_radius, world.cyl_canopy)
+    for (cx, cy), r, h in zip(world.cyl_xy, tops, world.cyl_height, strict=True):
+        near = np.hypot(xy[:, 0] - cx, xy[:, 1] - cy) <= r + CLEARANCE_XY_M
+        out[near] = np.maximum(out[near], h)
+    for (x1, y1, x2, y2), h in zip(world.walls, world.wall_height, strict=True):
+        d = np.array([x2 - x1, y2 - y1])
+        t = np.clip(((xy - [x1, y1]) @ d) / max(float(d @ d), 1e-12), 0, 1)
+        dist = np.hypot(*(xy - ([x1, y1] + t[:, None] * d)).T)
+        out[dist <= CLEARANCE_XY_M] = np.maximum(out[dist <= CLEARANCE_XY_M], h)
+    for poly, h in world.buildings():
+        cen = poly.mean(axis=0)
+        rad = float(np.max(np.hypot(*(poly - cen).T))) + CLEARANCE_XY_M
+        near = np.hypot(*(xy - cen).T) <= rad
+        out[near] = np.maximum(out[near], h)
+    return out
+
+
 def _fly(
-    world: World, duration_s: float, rng: np.random.Generator, cfg: SimulationConfig
+    world: World,
+    duration_s: float,
+    rng: np.random.Generator,
+    cfg: SimulationConfig,
+    ground_rng: np.random.Generator,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Truth on the 10 ms grid: poses ``(N, 3)``, altitude, body velocity ``(N, 2)``, yaw rate."""
-    loop_len = max(60.0, min(0.5 * duration_s * cfg.aerial_speed, 600.0))
-    route = plan_loop(world, rng, loop_len, n_waypoints=5, margin=1.0, platform="aerial")
+    route = survey_route(world, companion_route(world, duration_s, cfg, ground_rng), cfg)
     seg = np.hypot(*np.diff(route, axis=0).T)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     total = float(cum[-1])
@@ -199,6 +292,14 @@ def _fly(
     w = (t - kt[f]) / np.maximum(kt[f + 1] - kt[f], 1e-9)
     w = 0.5 - 0.5 * np.cos(np.pi * np.clip(w, 0, 1))
     alt = knots[f] * (1 - w) + knots[f + 1] * w
+    # fly over the obstacles (trees, roofs): climb before them, descend after; the moving
+    # average of a running maximum over the same window never dips below the floor
+    floor = obstacle_ceiling(world, np.stack([xs, ys], axis=1)) + CLEARANCE_M
+    if float(floor.max()) > CLEARANCE_M:
+        win = max(1, round(3.0 / (STEP_NS / 1e9)))
+        floor = ndimage.maximum_filter1d(floor, size=win, mode="nearest")
+        floor = ndimage.uniform_filter1d(floor, size=win, mode="nearest")
+        alt = np.maximum(alt, floor)
     c, sn = np.cos(yaw), np.sin(yaw)
     body = np.stack([c * vx + sn * vy, -sn * vx + c * vy], axis=1)
     poses = np.stack([xs, ys, yaw], axis=1)
@@ -236,7 +337,9 @@ def simulate_aerial(
     from datasets_synthetic.simulate import _config_dict, truth_grid, truth_rasters
 
     progress(0, 3)
-    poses, alt, body, yaw_rate = _fly(world, duration_s, rngs["aerial"], cfg)
+    # a copy: the ground robot's route generator is read, not consumed
+    ground_rng = copy.deepcopy(rngs["route"])
+    poses, alt, body, yaw_rate = _fly(world, duration_s, rngs["aerial"], cfg, ground_rng)
     stamps = np.arange(poses.shape[0], dtype=np.int64) * STEP_NS
     progress(1, 3)
 

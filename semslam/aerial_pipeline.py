@@ -20,8 +20,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from mapping.backend import Backend
+from mapping.backend import Backend, LandmarkEstimates
 from mapping.layers.evidence import build_cues, fuse_image_cues, obstacle_distance
 from mapping.layers.occupancy import OccupancyGrid
 from mapping.registry import make_backend
@@ -38,7 +39,7 @@ from semslam.core.progress import ProgressFn, no_progress
 from semslam.core.records import CameraStream, Trajectory
 from semslam.core.run import Run
 from semslam.core.se2 import Pose2, between_poses
-from semslam.core.types import FloatArray
+from semslam.core.types import FloatArray, IntArray
 from semslam.layers_stage import classify_cues
 from semslam.mapbuild import map_landmarks
 from semslam.pipeline import Keyframes, PipelineResult, StageTimer
@@ -53,8 +54,13 @@ NOMINAL_CANOPY_HEIGHT_M = 8.0
 TRACK_TIMEOUT = 3
 MIN_VIEWS = 3
 MIN_BASELINE_M = 2.0
-#: canopy-centre pixel noise (1 sigma) for the sightings' covariances
-PIXEL_SIGMA = 2.0
+#: canopy-centre pixel noise (1 sigma) for the sightings' covariances (rim fits: ~0.5 px)
+PIXEL_SIGMA = 1.0
+#: a finished track within this of a mapped tree (m) and this of its height is that tree
+REVISIT_GATE_M = 1.0
+REVISIT_HEIGHT_M = 2.0
+#: the altimeter is averaged over this window around each frame (s)
+ALT_WINDOW_S = 1.0
 #: every n-th frame contributes terrain cues (neighbouring frames overlap heavily)
 CUE_EVERY = 2
 
@@ -78,7 +84,6 @@ class CanopyTracker:
     fx: float
     tracks: dict[int, _Track] = field(default_factory=dict)
     next_id: int = 0
-    finished: list[tuple[_Track, FloatArray]] = field(default_factory=list)
 
     def add(
         self,
@@ -137,10 +142,12 @@ class CanopyTracker:
         if len(t.poses) >= 2:
             sol = triangulate_canopy(t, poses, min_views=2, min_baseline=1.0)
             if sol is not None:
-                t.height = float(sol[2])
+                t.height = float(sol[0][2])
         t.guess = _world_points(pose, ray * max(altitude - t.height, 1.0))[0]
 
-    def expire(self, k: int | None, poses: list[FloatArray]) -> list[tuple[_Track, FloatArray]]:
+    def expire(
+        self, k: int | None, poses: list[FloatArray]
+    ) -> list[tuple[_Track, FloatArray, NDArray[np.bool_]]]:
         """Finish tracks unseen since ``TRACK_TIMEOUT`` frames (all when ``k`` is None)."""
         done = [t for t in self.tracks.values() if k is None or k - t.last_seen > TRACK_TIMEOUT]
         out = []
@@ -148,7 +155,7 @@ class CanopyTracker:
             del self.tracks[t.id]
             sol = triangulate_canopy(t, poses)
             if sol is not None:
-                out.append((t, sol))
+                out.append((t, sol[0], sol[1]))
         return out
 
 
@@ -161,29 +168,78 @@ def triangulate_canopy(
     poses: list[FloatArray],
     min_views: int = MIN_VIEWS,
     min_baseline: float = MIN_BASELINE_M,
-) -> FloatArray | None:
-    """``(x, y, h)`` of a canopy from its views, or None when the geometry is too weak."""
+) -> tuple[FloatArray, NDArray[np.bool_]] | None:
+    """``(x, y, h)`` of a canopy and the views kept, or None when the geometry is too weak.
+
+    Each view gives two rows linear in ``(x, y, h)``; a view's xy error grows with its
+    depth ``a - h`` (pixel noise times depth over the focal length), so the rows are
+    weighted by ``1 / depth`` (from the previous solve) and views more than 3 sigma off
+    (a wrong association, a canopy partly hidden) are dropped before the final solve.
+    """
     if len(t.poses) < min_views:
         return None
     centres = np.array([poses[k][:2] for k in t.poses])
     if float(np.max(np.hypot(*(centres - centres[0]).T))) < min_baseline:
         return None
-    a_rows, b_rows = [], []
-    for k, ray, alt in zip(t.poses, t.rays, t.altitudes, strict=True):
-        c, s = math.cos(poses[k][2]), math.sin(poses[k][2])
-        rw = np.array([c * ray[0] - s * ray[1], s * ray[0] + c * ray[1]])
-        # x + h rw_x = c_x + a rw_x ; y + h rw_y = c_y + a rw_y
-        a_rows += [[1.0, 0.0, rw[0]], [0.0, 1.0, rw[1]]]
-        b_rows += [poses[k][0] + alt * rw[0], poses[k][1] + alt * rw[1]]
-    a = np.array(a_rows)
-    b = np.array(b_rows)
-    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
-    if not (0.5 <= sol[2] <= min(t.altitudes) - 1.0):
+    th = np.array([poses[k][2] for k in t.poses])
+    rays = np.asarray(t.rays)
+    alts = np.asarray(t.altitudes)
+    c, s = np.cos(th), np.sin(th)
+    rw = np.stack([c * rays[:, 0] - s * rays[:, 1], s * rays[:, 0] + c * rays[:, 1]], axis=1)
+    m = rw.shape[0]
+    a = np.zeros((2 * m, 3))
+    a[0::2, 0] = 1.0
+    a[1::2, 1] = 1.0
+    a[0::2, 2] = rw[:, 0]
+    a[1::2, 2] = rw[:, 1]
+    # x + h rw_x = c_x + a rw_x ; y + h rw_y = c_y + a rw_y
+    b = np.empty(2 * m)
+    b[0::2] = centres[:, 0] + alts * rw[:, 0]
+    b[1::2] = centres[:, 1] + alts * rw[:, 1]
+    use = np.ones(m, bool)
+    w = np.ones(m)
+    sol = np.zeros(3)
+    for it in range(3):
+        rows = np.repeat(use, 2)
+        ww = np.repeat(w, 2)[rows]
+        sol, *_ = np.linalg.lstsq(a[rows] * ww[:, None], b[rows] * ww, rcond=None)
+        depth = np.maximum(alts - sol[2], 1.0)
+        w = 1.0 / depth
+        res = np.hypot(*(a @ sol - b).reshape(m, 2).T) * w  # ~ pixel error / fx
+        if it < 2 and use.sum() > min_views:
+            sig = max(1.4826 * float(np.median(res[use])), 1e-4)
+            new = res <= 3.0 * sig
+            if new.sum() >= min_views:
+                use = new
+    if not (0.5 <= sol[2] <= float(alts.min()) - 1.0):
         return None
-    resid = a @ sol - b
+    resid = (a @ sol - b).reshape(m, 2)[use]
     if float(np.sqrt(np.mean(resid**2))) > 1.0:
         return None
-    return sol
+    return sol, use
+
+
+def smoothed_altitude(
+    stamps: IntArray, altitude: FloatArray, at: IntArray, window_s: float = ALT_WINDOW_S
+) -> FloatArray:
+    """The altimeter's mean over ``window_s`` around each time in ``at``.
+
+    An altimeter's white noise (tens of cm) scales the downward camera's metric motion
+    and canopy ranges frame by frame; its bias drifts far more slowly than the window.
+    """
+    t = np.asarray(stamps, np.float64)
+    a = np.asarray(altitude, np.float64)
+    ok = np.isfinite(a)
+    t, a = t[ok], a[ok]
+    if t.size == 0:
+        raise UsageError("the altimeter stream has no finite sample")
+    c = np.concatenate([[0.0], np.cumsum(a)])
+    half = 0.5 * window_s * 1e9
+    q = np.asarray(at, np.float64)
+    lo = np.searchsorted(t, q - half, side="left")
+    hi = np.searchsorted(t, q + half, side="right")
+    mean = (c[hi] - c[lo]) / np.maximum(hi - lo, 1)
+    return np.where(hi > lo, mean, np.interp(q, t, a))
 
 
 def _rays(stream: CameraStream, centres: FloatArray) -> FloatArray:
@@ -203,6 +259,7 @@ class AerialPipeline:
         self.progress = progress or no_progress
         self._radii: dict[int, float] = {}
         self._heights: dict[int, float] = {}
+        self._passes: dict[int, int] = {}
         self._fx = 1.0
 
     def run(self, run: Run) -> tuple[PipelineResult, SemanticLayers]:
@@ -215,7 +272,7 @@ class AerialPipeline:
             raise UsageError("the aerial pipeline needs the altimeter stream")
         self._fx = stream.model.fx
         stamps = stream.stamps
-        alt = np.interp(stamps, run.altimeter.stamps, run.altimeter.altitude)
+        alt = smoothed_altitude(run.altimeter.stamps, run.altimeter.altitude, stamps)
         odom = run.odometry.interpolate(stamps) if run.odometry is not None else None
         backend: Backend = make_backend(cfg.backend)
         vo = AerialOdometry(stream.model, cfg.camera)
@@ -307,19 +364,29 @@ class AerialPipeline:
         )
         return result, layers
 
-    def _add_finished(self, backend: Backend, finished: list[tuple[_Track, FloatArray]]) -> int:
+    def _add_finished(
+        self, backend: Backend, finished: list[tuple[_Track, FloatArray, NDArray[np.bool_]]]
+    ) -> int:
         added = 0
-        for t, (_x, _y, h) in finished:
+        known = backend.belief().landmarks if finished else None
+        taken: set[int] = set()
+        for t, (x, y, h), use in finished:
+            lm_id = self._revisit(known, x, y, h, taken)
+            taken.add(lm_id if lm_id is not None else t.id)
+            if lm_id is None:
+                lm_id = t.id
             rows_r, rows_b, covs = [], [], []
-            for ray, a in zip(t.rays, t.altitudes, strict=True):
+            views = np.flatnonzero(use)
+            for v in views.tolist():
+                ray, a = t.rays[v], t.altitudes[v]
                 depth = a - h
                 off = ray * depth
                 r = float(np.hypot(off[0], off[1]))
                 b = math.atan2(off[1], off[0])
                 # pixel noise scaled to metres at that depth, plus the height uncertainty
-                sig = max(PIXEL_SIGMA * depth / self._fx, 0.05)
+                sig = max(PIXEL_SIGMA * depth / self._fx, 0.01)
                 sig_r = math.hypot(sig, 0.05 * r)
-                covs.append(np.diag([sig_r**2, (sig / max(r, 1.0)) ** 2 + 1e-4]))
+                covs.append(np.diag([sig_r**2, (sig / max(r, 1.0)) ** 2 + 1e-6]))
                 rows_r.append(r)
                 rows_b.append(b)
             m = len(rows_r)
@@ -330,14 +397,47 @@ class AerialPipeline:
                 np.zeros(m),
                 np.array(covs),
             )
-            for j, pose in enumerate(t.poses):
-                backend.add_point_sightings(pose, np.array([t.id]), obs.take(slice(j, j + 1)))
+            for j, v in enumerate(views.tolist()):
+                backend.add_point_sightings(
+                    t.poses[v], np.array([lm_id]), obs.take(slice(j, j + 1))
+                )
             # the canopy's radius (not the trunk's): what the aerial robot sees of the tree
-            depths = np.asarray(t.altitudes) - h
-            self._radii[t.id] = float(np.median(np.asarray(t.radii_px) * depths)) / self._fx
-            self._heights[t.id] = float(h)
+            depths = np.asarray(t.altitudes)[use] - h
+            radius = float(np.median(np.asarray(t.radii_px)[use] * depths)) / self._fx
+            n_prev = self._passes.get(lm_id, 0)
+            # a revisited tree: running means over the passes
+            self._radii[lm_id] = (self._radii.get(lm_id, 0.0) * n_prev + radius) / (n_prev + 1)
+            self._heights[lm_id] = (self._heights.get(lm_id, 0.0) * n_prev + h) / (n_prev + 1)
+            self._passes[lm_id] = n_prev + 1
             added += m
         return added
+
+    def _revisit(
+        self, known: LandmarkEstimates | None, x: float, y: float, h: float, taken: set[int]
+    ) -> int | None:
+        """The tree an earlier pass mapped at this place (and height), if any.
+
+        A survey flies over each tree on several lines; each pass gives a new canopy track.
+        Joining the track to the tree already mapped there closes the loop between the
+        passes (instead of mapping the tree again, slightly shifted, on every pass).
+        """
+        if known is None or len(known) == 0:
+            return None
+        pt = known.kind == LandmarkKind.CYLINDER
+        if not pt.any():
+            return None
+        ids = known.ids[pt]
+        d = np.hypot(known.state[pt, 0] - x, known.state[pt, 1] - y)
+        order = np.argsort(d)
+        if d[order[0]] > REVISIT_GATE_M:
+            return None
+        # ambiguous: two mapped trees both near enough
+        if order.size > 1 and d[order[1]] <= 2.0 * REVISIT_GATE_M:
+            return None
+        i = int(ids[order[0]])
+        if i in taken or abs(self._heights.get(i, h) - h) > REVISIT_HEIGHT_M:
+            return None
+        return i
 
     def _layers(
         self,

@@ -49,6 +49,12 @@ __all__ = ["Associator", "Sightings", "chi2_quantile"]
 JCBB_MAX_NODES = 20_000
 #: ambiguous sets with more observations than this use greedy unique nearest neighbour
 JCBB_MAX_OBSERVATIONS = 12
+#: constellation matching uses at most this many (the most recently seen) tentatives
+_CONSTELLATION_MAX_TENTATIVES = 8
+#: ... and runs every this many scans while contested tentatives wait (it costs ms)
+_CONSTELLATION_EVERY = 5
+#: two mapped points closer than this that both explain a sighting are one object
+DUPLICATE_M = 1.0
 
 _POINT = 0
 _LINE = 1
@@ -209,6 +215,10 @@ def _joint_psd(pose_cov: FloatArray, cross: FloatArray, lm_cov: FloatArray) -> n
     return np.asarray(np.linalg.eigvalsh(joint)[:, 0] >= -tol)
 
 
+def _det2(s: FloatArray) -> FloatArray:
+    return np.asarray(s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0])
+
+
 def _mahalanobis2(nu: FloatArray, s: FloatArray) -> FloatArray:
     """``nu^T S^-1 nu`` for stacks of 2-vectors and 2x2 matrices (closed-form inverse)."""
     a, b, c, d = s[..., 0, 0], s[..., 0, 1], s[..., 1, 0], s[..., 1, 1]
@@ -216,6 +226,19 @@ def _mahalanobis2(nu: FloatArray, s: FloatArray) -> FloatArray:
     det = np.where(det > 1e-300, det, 1e-300)
     x, y = nu[..., 0], nu[..., 1]
     return (d * x * x - (b + c) * x * y + a * y * y) / det
+
+
+@dataclass(frozen=True, slots=True)
+class _Anchor:
+    """Where a landmark was last sighted, in the associator's dead-reckoning chain: the
+    chain's step, pose, covariance and bias Jacobian then, and the landmark's covariance
+    relative to that pose (the sighting's own noise, no pose error)."""
+
+    step: int
+    dr: FloatArray
+    cov: FloatArray
+    jb: FloatArray
+    w: FloatArray
 
 
 @dataclass(slots=True)
@@ -229,6 +252,11 @@ class _Tentative:
     last_scan: int = -1
     #: buffered sightings: (pose index, observation row)
     rows: list[tuple[int, tuple[object, ...]]] = field(default_factory=list)
+    #: fused covariance relative to the sighting poses, and the last sighting's anchor
+    rel_cov: FloatArray | None = None
+    anchor: _Anchor | None = None
+    #: started inside a mapped landmark's gate without being explained by it
+    contested: bool = False
 
 
 @dataclass(slots=True)
@@ -244,9 +272,17 @@ class _Problem:
     lm_cov: FloatArray
     cross: FloatArray
     pose_cov: FloatArray
+    #: ``(C, 2)`` candidate states
+    state: FloatArray
     #: ``(M, C)`` squared Mahalanobis distances and ``(M, C, 2, 2)`` innovation covariances
     d2: FloatArray
     s: FloatArray
+    #: relative model (see ``Associator._relative``): which candidates use it, and the
+    #: random-walk part, bias Jacobian and chain step of each candidate's relative pose error
+    use_rel: np.ndarray | None = None
+    q_rw: FloatArray | None = None
+    jb: FloatArray | None = None
+    step: IntArray | None = None
 
 
 class Associator:
@@ -282,6 +318,11 @@ class Associator:
                 "gated_dropped",
                 "jcbb_sets",
                 "jcbb_nodes",
+                "unexplained",
+                "ambiguous",
+                "constellation_matches",
+                "constellation_ambiguous",
+                "constellation_implausible",
             ),
             0,
         )
@@ -289,6 +330,19 @@ class Associator:
         self._last_line_labels = np.zeros(0, np.int64)
         self._scan_pose = np.zeros(3)
         self._scan_pose_cov = np.zeros((3, 3))
+        #: confirmed id -> scan of its confirmation (the fallback above is for recent ones)
+        self._confirmed_scan: dict[int, int] = {}
+        #: tentative id -> the mapped landmark a constellation match found it to be
+        self._absorbed: dict[int, int] = {}
+        # dead reckoning of the odometry handed to add_motion(): pose, covariance, and the
+        # Jacobian of the pose w.r.t. a constant heading bias per metre
+        self._motion = False
+        self._steps = 0
+        self._dr = np.zeros(3)
+        self._dr_cov = np.zeros((3, 3))
+        self._dr_jb = np.zeros(3)
+        #: id -> where it was last sighted (relative model; only with add_motion)
+        self._anchor: dict[int, _Anchor] = {}
 
     # --- public -------------------------------------------------------------------------
 
@@ -313,6 +367,41 @@ class Associator:
 
     def is_confirmed(self, landmark_id: int) -> bool:
         return landmark_id in self._confirmed
+
+    def final_id(self, label: int) -> int:
+        """The landmark id a label's rows were given to the back-end as: the label when it
+        was confirmed, else -1 (pruned, still tentative, or absorbed by a constellation
+        match, whose buffered rows are not released)."""
+        return label if label in self._confirmed else -1
+
+    def add_motion(self, increment: FloatArray, covariance: FloatArray) -> None:
+        """The odometry from the previous keyframe to the next one (``a_from_b`` and its
+        3x3 covariance), before that keyframe's :meth:`associate`.
+
+        With it, gates against a graph belief (marginals only) use the uncertainty of the
+        robot *relative to where each landmark was last seen*: the odometry noise since then
+        plus a constant heading bias (``odom_heading_bias_sigma``, the wheel-scale error a
+        random walk does not model). That is what matters for re-observing it, and it stays
+        small while the absolute marginals grow to metres; the marginals are used where
+        they are tighter (a landmark not seen for long whose pose others pinned down).
+        """
+        u = np.asarray(increment, np.float64).reshape(3)
+        q = np.asarray(covariance, np.float64).reshape(3, 3)
+        c, s = math.cos(self._dr[2]), math.sin(self._dr[2])
+        f = np.eye(3)
+        f[0, 2], f[1, 2] = -s * u[0] - c * u[1], c * u[0] - s * u[1]
+        g = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        self._dr_cov = f @ self._dr_cov @ f.T + g @ q @ g.T
+        self._dr_jb = f @ self._dr_jb + g @ np.array([0.0, 0.0, math.hypot(u[0], u[1])])
+        self._dr = np.array(
+            [
+                self._dr[0] + c * u[0] - s * u[1],
+                self._dr[1] + s * u[0] + c * u[1],
+                float(wrap_angle(self._dr[2] + u[2])),
+            ]
+        )
+        self._steps += 1
+        self._motion = True
 
     def associate(
         self, belief: Belief, pose_index: int, observations: ScanObservations
@@ -381,7 +470,9 @@ class Associator:
                 members, out_pose, out_ids, out_rows,
             )  # fmt: skip
             (point_labels if family == _POINT else line_labels)[sel] = labels[cluster]
-        self._prune()
+        for tid, lid in self._match_constellation(belief, out_pose, out_ids, out_rows).items():
+            point_labels[point_labels == tid] = lid
+        self._settle(out_pose, out_ids, out_rows)
         self._last_point_labels = point_labels
         self._last_line_labels = line_labels
         return self._sightings(out_pose, out_ids, out_rows)
@@ -440,16 +531,69 @@ class Associator:
         cross: FloatArray
         if belief.cross_covariance is not None:
             cross = np.asarray(belief.cross_covariance, np.float64)[sel].reshape(-1, 3, 2)
+        elif self._motion:
+            cross = np.zeros((ids.size, 3, 2))  # the relative model replaces it
         else:
             cross = self._modelled_cross(family, ids, state)
         known = set(ids.tolist())
-        extra = [i for i, (k, _, _) in self._confirmed.items() if k in kinds and i not in known]
+        # landmarks confirmed so recently that the back-end may not hold them yet; older
+        # ones missing from the belief are left out on purpose (a belief may hold only the
+        # landmarks near the robot)
+        recent = self._scan - self.config.prune_after
+        extra = [
+            i
+            for i, (k, _, _) in self._confirmed.items()
+            if k in kinds and i not in known and self._confirmed_scan.get(i, 0) >= recent
+        ]
         if extra:
             ids = np.concatenate([ids, np.asarray(extra, np.int64)])
             state = np.concatenate([state, np.stack([self._confirmed[i][1] for i in extra])])
             cov = np.concatenate([cov, np.stack([self._confirmed[i][2] for i in extra])])
             cross = np.concatenate([cross, np.zeros((len(extra), 3, 2))])
         return ids, state, cov, cross
+
+    def _anchor_now(self, w: FloatArray) -> _Anchor:
+        return _Anchor(self._steps, self._dr.copy(), self._dr_cov.copy(), self._dr_jb.copy(), w)
+
+    def _relative(
+        self, anchors: list[_Anchor | None], heading: float
+    ) -> tuple[np.ndarray, FloatArray, FloatArray, IntArray, FloatArray]:
+        """Per candidate: whether it has an anchor, the random-walk covariance ``(C, 3, 3)``
+        and the bias Jacobian ``(C, 3)`` of the current pose error given the pose of the
+        last sighting, that sighting's chain step, and the landmark's relative covariance.
+
+        The chain is linear in its errors: ``e_now = Phi e_0 + r`` with ``Phi`` the SE(2)
+        error transport from the anchor to now, so ``Cov(r) = C_now - Phi C_0 Phi^T`` and
+        the bias Jacobian of ``r`` is ``J_now - Phi J_0``. Both are rotated from the chain's
+        frame into the belief's (headings differ by the corrections the back-end made).
+        """
+        n = len(anchors)
+        has = np.array([a is not None for a in anchors], bool)
+        q_rw = np.zeros((n, 3, 3))
+        jb = np.zeros((n, 3))
+        step = np.full(n, -1, np.int64)
+        w = np.zeros((n, 2, 2))
+        idx = np.flatnonzero(has)
+        if idx.size == 0:
+            return has, q_rw, jb, step, w
+        got = [anchors[i] for i in idx.tolist()]
+        d0 = np.stack([a.dr for a in got if a is not None])
+        c0 = np.stack([a.cov for a in got if a is not None])
+        j0 = np.stack([a.jb for a in got if a is not None])
+        phi = np.broadcast_to(np.eye(3), (idx.size, 3, 3)).copy()
+        phi[:, 0, 2] = -(self._dr[1] - d0[:, 1])
+        phi[:, 1, 2] = self._dr[0] - d0[:, 0]
+        q = self._dr_cov[None] - phi @ c0 @ phi.transpose(0, 2, 1)
+        j = self._dr_jb[None] - np.einsum("nij,nj->ni", phi, j0)
+        delta = heading - float(self._dr[2])
+        c, s = math.cos(delta), math.sin(delta)
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        q = rot @ q @ rot.T
+        q_rw[idx] = 0.5 * (q + q.transpose(0, 2, 1))
+        jb[idx] = j @ rot.T
+        step[idx] = [a.step for a in got if a is not None]
+        w[idx] = np.stack([a.w for a in got if a is not None])
+        return has, q_rw, jb, step, w
 
     def _modelled_cross(self, family: int, ids: IntArray, state: FloatArray) -> FloatArray:
         """``(C, 3, 2)`` pose-landmark cross-covariance for a belief that has none (the
@@ -491,6 +635,7 @@ class Associator:
         state: FloatArray,
         lm_cov: FloatArray,
         cross: FloatArray,
+        rel: tuple[np.ndarray, FloatArray, FloatArray, IntArray, FloatArray] | None = None,
     ) -> _Problem:
         predict = predict_points if family == _POINT else predict_lines
         z_hat, h_pose, h_lm = predict(pose, state)
@@ -512,10 +657,22 @@ class Associator:
             cross = cross0 * scale[:, None, None]
             hxl = h_pose @ cross @ hl_t
             s_c = marginal + hxl + hxl.transpose(0, 2, 1)
+        use_rel = q_rw = jb = step = None
+        if rel is not None:
+            has, q_rw, jb, step, w = rel
+            b2 = self.noise.odom_heading_bias_sigma**2
+            q = q_rw + b2 * jb[:, :, None] * jb[:, None, :]
+            s_r = h_pose @ q @ hp_t + h_lm @ w @ hl_t
+            # both are upper bounds of the true innovation covariance: take the tighter
+            use_rel = has & (_det2(s_r) < _det2(s_c))
+            s_c = np.where(use_rel[:, None, None], s_r, s_c)
         s = s_c[None, :, :, :] + r_cov[:, None, :, :]
         nu = _innovations(z, z_hat)
         d2 = _mahalanobis2(nu, s)
-        return _Problem(z, r_cov, nu, h_pose, h_lm, lm_cov, cross, pose_cov, d2, s)
+        return _Problem(
+            z, r_cov, nu, h_pose, h_lm, lm_cov, cross, pose_cov, state, d2, s, use_rel, q_rw, jb,
+            step,
+        )  # fmt: skip
 
     def _associate_family(
         self,
@@ -535,13 +692,41 @@ class Associator:
         m = z.shape[0]
         labels = np.full(m, -1, np.int64)
         gated = np.zeros(m, bool)
+        contested = np.zeros(m, bool)
+        to_world = points_to_world if family == _POINT else lines_to_world
+        # relative model: a graph belief (no cross-covariance) and the odometry known
+        relative = self._motion and belief.cross_covariance is None
+        # each sighting's own world covariance (no pose error): the landmark relative to
+        # the pose it is seen from
+        w_rel = to_world(pose, np.zeros((3, 3)), z, r_cov)[1]
         # 1. confirmed landmarks: NN, JCBB on ambiguous sets
         ids, state, lm_cov, cross = self._candidates(family, belief)
         if ids.size:
-            prob = self._problem(family, pose, pose_cov, z, r_cov, state, lm_cov, cross)
+            rel = (
+                self._relative([self._anchor.get(i) for i in ids.tolist()], float(pose[2]))
+                if relative
+                else None
+            )
+            prob = self._problem(family, pose, pose_cov, z, r_cov, state, lm_cov, cross, rel)
             compatible = prob.d2 < self._gate2
-            gated |= compatible.any(axis=1)
-            assignment = self._assign(prob, compatible)
+            lam = self.config.new_point_density
+            dens: FloatArray | None = None
+            if family == _POINT and lam > 0.0:
+                # a landmark explains a sighting only where its innovation density (in
+                # world x, y: the range-bearing density over the predicted range, where S
+                # was linearised) beats that of a landmark not mapped yet; a wide gate
+                # alone is no evidence
+                r_pred = np.maximum(z[:, None, 0] - prob.nu[..., 0], 1e-3)
+                dens = np.exp(-0.5 * prob.d2) / (
+                    2.0 * math.pi * np.sqrt(np.maximum(_det2(prob.s), 1e-300)) * r_pred
+                )
+                explained = compatible & (dens >= lam)
+                contested = np.asarray(compatible.any(axis=1) & ~explained.any(axis=1))
+                self._counts["unexplained"] += int(contested.sum())
+                compatible = explained
+            assignment, ambiguous = self._assign(prob, compatible, dens)
+            contested |= ambiguous
+            gated |= compatible.any(axis=1) & ~ambiguous
             for i in np.flatnonzero(assignment >= 0):
                 lid = int(ids[assignment[i]])
                 labels[i] = lid
@@ -550,6 +735,8 @@ class Associator:
                     out_ids[family].append(lid)
                     out_rows[family].append(row)
                 self._last_seen[lid] = (pose.copy(), pose_cov.copy())
+                # (recorded before any motion too: the chain starts at the first keyframe)
+                self._anchor[lid] = self._anchor_now(w_rel[i])
                 self._counts["associated"] += len(rows[i])
         # 2. tentative landmarks of this family: gated unique NN
         free = np.flatnonzero(labels < 0)
@@ -566,6 +753,7 @@ class Associator:
                 t_state,
                 t_cov,
                 np.zeros((len(tent), 3, 2)),
+                self._relative([t.anchor for t in tent], float(pose[2])) if relative else None,
             )
             compatible = prob.d2 < self._gate2
             gated[free] |= compatible.any(axis=1)
@@ -581,29 +769,39 @@ class Associator:
                 taken.add(b)
                 obs_i = int(free[a])
                 labels[obs_i] = tent[b].id
-                self._update_tentative(family, tent[b], pose, pose_cov, z[obs_i], r_cov[obs_i])
+                self._update_tentative(
+                    family, tent[b], pose, pose_cov, z[obs_i], r_cov[obs_i], w_rel[obs_i]
+                )
                 tent[b].rows.extend((pose_index, r) for r in rows[obs_i])
                 self._counts["tentative_matched"] += 1
-                if tent[b].count >= self.config.confirm_after:
+                if self._ripe(tent[b]):
                     self._confirm(tent[b], family, out_pose, out_ids, out_rows)
         # 3. what is left and outside every gate starts a tentative landmark
         for i in np.flatnonzero(labels < 0):
             if gated[i]:
                 self._counts["gated_dropped"] += 1
                 continue
-            to_world = points_to_world if family == _POINT else lines_to_world
             w, w_cov = to_world(pose, pose_cov, z[i : i + 1], r_cov[i : i + 1])
             t = _Tentative(
                 self._next_id, int(kinds[i]), w[0], w_cov[0], self._scan, last_scan=self._scan
             )
+            t.rel_cov = w_rel[i].copy()
+            t.anchor = self._anchor_now(t.rel_cov)
+            t.contested = bool(contested[i])
             t.rows.extend((pose_index, r) for r in rows[i])
             self._next_id += 1
             self._counts["tentative_created"] += 1
             labels[i] = t.id
             self._tentative[t.id] = t
-            if t.count >= self.config.confirm_after:
+            if self._ripe(t):
                 self._confirm(t, family, out_pose, out_ids, out_rows)
         return labels
+
+    def _ripe(self, t: _Tentative) -> bool:
+        """Seen often enough to confirm, and (contested) not waiting for the map match."""
+        if t.count < self.config.confirm_after:
+            return False
+        return not t.contested or self._scan - t.created >= self.config.contested_wait
 
     def _update_tentative(
         self,
@@ -613,6 +811,7 @@ class Associator:
         pose_cov: FloatArray,
         z: FloatArray,
         r_cov: FloatArray,
+        w_rel: FloatArray,
     ) -> None:
         to_world = points_to_world if family == _POINT else lines_to_world
         w, w_cov = to_world(pose, pose_cov, z[None], r_cov[None])
@@ -620,10 +819,18 @@ class Associator:
         if family == _LINE:
             d[1] = float(wrap_angle(d[1]))
         gain = t.cov @ np.linalg.inv(t.cov + w_cov[0])
+        t.cov = (np.eye(2) - gain) @ t.cov
+        if t.rel_cov is not None:
+            rel_gain = t.rel_cov @ np.linalg.inv(t.rel_cov + w_rel)
+            t.rel_cov = (np.eye(2) - rel_gain) @ t.rel_cov
+            t.anchor = self._anchor_now(t.rel_cov)
+            if self._motion:
+                # sightings a few keyframes apart share almost all of their pose error:
+                # weigh them by their own noise, not by the (common) pose marginal
+                gain = rel_gain
         t.state = t.state + gain @ d
         if family == _LINE:
             t.state[1] = float(wrap_angle(t.state[1]))
-        t.cov = (np.eye(2) - gain) @ t.cov
         t.count += 1
         t.last_scan = self._scan
 
@@ -640,25 +847,194 @@ class Associator:
             out_ids[family].append(t.id)
             out_rows[family].append(row)
         self._confirmed[t.id] = (t.kind, t.state.copy(), t.cov.copy())
+        self._confirmed_scan[t.id] = self._scan
         self._last_seen[t.id] = (self._scan_pose.copy(), self._scan_pose_cov.copy())
+        if t.anchor is not None:
+            self._anchor[t.id] = t.anchor
         del self._tentative[t.id]
         self._counts["confirmed"] += 1
 
-    def _prune(self) -> None:
-        stale = [
-            i
-            for i, t in self._tentative.items()
-            if self._scan - t.created >= self.config.prune_after
-        ]
+    def _settle(
+        self,
+        out_pose: dict[int, list[int]],
+        out_ids: dict[int, list[int]],
+        out_rows: dict[int, list[tuple[object, ...]]],
+    ) -> None:
+        """Prune tentative landmarks not confirmed in time; confirm contested ones that
+        were seen often enough once their wait is over."""
+        stale = []
+        for i, t in list(self._tentative.items()):
+            if self._ripe(t):
+                self._confirm(t, _family_of(t.kind), out_pose, out_ids, out_rows)
+            elif self._scan - t.created >= self.config.prune_after and (
+                not t.contested or t.count < self.config.confirm_after
+            ):
+                stale.append(i)
         for i in stale:
             del self._tentative[i]
         self._counts["pruned"] += len(stale)
 
-    def _assign(self, prob: _Problem, compatible: np.ndarray) -> IntArray:
+    def _match_constellation(
+        self,
+        belief: Belief,
+        out_pose: dict[int, list[int]],
+        out_ids: dict[int, list[int]],
+        out_rows: dict[int, list[tuple[object, ...]]],
+    ) -> dict[int, int]:
+        """Take a group of tentative points for mapped landmarks when one rigid correction
+        fits them all, and no other correction fits as many (see ``constellation_min``).
+        Returns tentative id -> landmark id of the absorbed ones.
+
+        After drift of metres every mapped tree near the robot is inside the gate of every
+        sighting, so scan by scan association can only guess. The tentative landmarks of
+        the last scans are mapped relative to each other to centimetres; their mutual
+        distances select the pairs of mapped landmarks they can be, each pair gives a
+        correction (rotation and translation), and the correction's inliers decide. The
+        correction must also be plausible for the pose uncertainty (the marginal plus the
+        odometry bias since the matched landmarks were seen).
+        """
+        cfg = self.config
+        tent = [
+            t for t in self._tentative.values() if _family_of(t.kind) == _POINT and t.count >= 2
+        ]
+        if len(tent) < cfg.constellation_min or not any(t.contested for t in tent):
+            return {}
+        if self._scan % _CONSTELLATION_EVERY:
+            return {}
+        ids, state, _, _ = self._candidates(_POINT, belief)
+        if ids.size < cfg.constellation_min:
+            return {}
+        pose = np.asarray(belief.pose, np.float64)
+        p_cov = np.asarray(belief.pose_covariance, np.float64)
+        # the newest tentatives, and the mapped landmarks the pose uncertainty can reach
+        tent = sorted(tent, key=lambda t: -t.last_scan)[:_CONSTELLATION_MAX_TENTATIVES]
+        pts = np.stack([t.state for t in tent])
+        reach = float(np.max(np.linalg.norm(pts - pose[:2], axis=1))) + 3.0 * math.sqrt(
+            float(np.linalg.eigvalsh(p_cov[:2, :2])[-1])
+        )
+        near_lm = np.flatnonzero(np.linalg.norm(state - pose[:2], axis=1) <= reach + 1.0)
+        if near_lm.size < cfg.constellation_min:
+            return {}
+        ids, state = ids[near_lm], state[near_lm]
+        tol = cfg.constellation_tolerance
+        d_t = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+        d_l = np.linalg.norm(state[:, None] - state[None], axis=2)
+        best: dict[bytes, tuple[int, float, float, FloatArray, IntArray]] = {}
+        n = len(tent)
+        for i in range(n):
+            for j in range(i + 1, n):
+                if d_t[i, j] < 2.0 * tol:
+                    continue
+                ab = np.argwhere(np.abs(d_l - d_t[i, j]) < tol)
+                if ab.size == 0:
+                    continue
+                a, b = ab[:, 0], ab[:, 1]
+                vt = pts[j] - pts[i]
+                vl = state[b] - state[a]
+                theta = wrap_angle(np.arctan2(vl[:, 1], vl[:, 0]) - math.atan2(vt[1], vt[0]))
+                c, s = np.cos(theta), np.sin(theta)
+                rot = np.stack([np.stack([c, -s], 1), np.stack([s, c], 1)], 1)  # (K, 2, 2)
+                trans = state[a] - np.einsum("kij,j->ki", rot, pts[i])
+                mapped = np.einsum("kij,nj->kni", rot, pts) + trans[:, None, :]
+                dist = np.linalg.norm(mapped[:, :, None, :] - state[None, None], axis=3)
+                near = dist.argmin(axis=2)
+                near_d = np.take_along_axis(dist, near[..., None], axis=2)[..., 0]
+                inl = near_d < tol
+                count = inl.sum(axis=1)
+                keep = np.flatnonzero(count >= cfg.constellation_min)
+                if keep.size == 0:
+                    continue
+                pairing = np.where(inl[keep], near[keep], -1)
+                rss = np.where(inl[keep], near_d[keep] ** 2, 0.0).sum(axis=1)
+                for q, k in enumerate(keep.tolist()):
+                    row = pairing[q]
+                    used = row[row >= 0]
+                    if np.unique(used).size != used.size:
+                        continue  # two tentatives on one landmark: no rigid fit
+                    key = row.tobytes()
+                    if key not in best or rss[q] < best[key][1]:
+                        best[key] = (int(count[k]), float(rss[q]), float(theta[k]), trans[k], row)
+        if not best:
+            return {}
+        # plausible: the correction of the robot pose a pairing implies, under the pose
+        # marginal plus the heading bias since its landmarks' most recent sighting
+        gate3 = chi2_quantile(self.config.gate_probability, 3)
+        plausible = []
+        for hyp in best.values():
+            pairs = [(q, int(lm)) for q, lm in enumerate(hyp[4].tolist()) if lm >= 0]
+            if self._plausible_correction(pose, p_cov, hyp[2], hyp[3], ids, pairs) <= gate3:
+                plausible.append((hyp, pairs))
+        if not plausible:
+            self._counts["constellation_implausible"] += 1
+            return {}
+        plausible.sort(key=lambda hp: (-hp[0][0], hp[0][1]))
+        n_best = plausible[0][0][0]
+        pairs = plausible[0][1]
+        # unique: every other plausible pairing fits fewer tentatives
+        if len(plausible) > 1 and plausible[1][0][0] >= n_best:
+            self._counts["constellation_ambiguous"] += 1
+            return {}
+        self._counts["constellation_matches"] += 1
+        newest = max(p for t in tent for p, _ in t.rows)
+        absorbed: dict[int, int] = {}
+        for q, lm in pairs:
+            t, lid = tent[q], int(ids[lm])
+            # only this keyframe's rows: all buffered rows at once are a jump of metres
+            # that a Gauss-Newton step of iSAM2 can fail on (indeterminate system); the
+            # next keyframes re-observe the landmarks from the corrected pose
+            for pose_index, row in t.rows:
+                if pose_index != newest:
+                    continue
+                out_pose[_POINT].append(pose_index)
+                out_ids[_POINT].append(lid)
+                out_rows[_POINT].append(row)
+                self._counts["associated"] += 1
+            if t.anchor is not None:
+                self._anchor[lid] = t.anchor
+            self._absorbed[t.id] = lid
+            absorbed[t.id] = lid
+            del self._tentative[t.id]
+        return absorbed
+
+    def _plausible_correction(
+        self,
+        pose: FloatArray,
+        p_cov: FloatArray,
+        theta: float,
+        trans: FloatArray,
+        ids: IntArray,
+        pairs: list[tuple[int, int]],
+    ) -> float:
+        """Squared Mahalanobis distance of the pose correction ``(theta, trans)`` (a
+        rotation about the map origin, then a translation) under the pose marginal plus
+        the heading bias accumulated since the most recent sighting of the landmarks."""
+        ct, st = math.cos(theta), math.sin(theta)
+        moved = np.array([[ct, -st], [st, ct]]) @ pose[:2] + trans
+        delta = np.array([moved[0] - pose[0], moved[1] - pose[1], float(wrap_angle(theta))])
+        cov = p_cov.copy()
+        if self._motion:
+            anchors = [self._anchor.get(int(ids[lm])) for _, lm in pairs]
+            has, _, jb, step, _ = self._relative(anchors, float(pose[2]))
+            if has.any():
+                k = int(np.argmax(np.where(has, step, -1)))
+                cov += self.noise.odom_heading_bias_sigma**2 * np.outer(jb[k], jb[k])
+        try:
+            return float(delta @ np.linalg.solve(cov, delta))
+        except np.linalg.LinAlgError:
+            return math.inf
+
+    def _assign(
+        self, prob: _Problem, compatible: np.ndarray, likelihood: FloatArray | None = None
+    ) -> tuple[IntArray, np.ndarray]:
         """Per observation the candidate index or -1: NN where unambiguous, JCBB on the
-        connected sets of observations that compete for overlapping gates."""
+        connected sets of observations that compete for overlapping gates. With
+        ``likelihood`` (innovation densities), a lone observation inside several gates
+        goes to the best only when its posterior against the others and a new landmark
+        is at least ``min_association_probability``; the second array marks those that
+        were not (ambiguous: they start a contested tentative landmark)."""
         m = compatible.shape[0]
         out = np.full(m, -1, np.int64)
+        ambiguous = np.zeros(m, bool)
         # connected components of the bipartite observation-candidate compatibility graph
         comp = np.full(m, -1, np.int64)
         n_comp = 0
@@ -681,13 +1057,27 @@ class Associator:
             if obs.size == 1 and cands.size == 1:
                 out[obs[0]] = cands[0]
                 continue
+            if obs.size == 1 and likelihood is not None:
+                lik = likelihood[obs[0], cands]
+                best = int(np.argmax(lik))
+                # rivals within DUPLICATE_M of the best are one object mapped twice (after
+                # drift), not an alternative: they do not make the sighting ambiguous
+                rival = np.linalg.norm(prob.state[cands] - prob.state[cands[best]], axis=1)
+                rival = np.where(rival > DUPLICATE_M, lik, 0.0)
+                post = lik[best] / (self.config.new_point_density + lik[best] + rival.sum())
+                if post < self.config.min_association_probability:
+                    ambiguous[obs[0]] = True
+                    self._counts["ambiguous"] += 1
+                    continue
+                out[obs[0]] = cands[best]
+                continue
             if obs.size > JCBB_MAX_OBSERVATIONS:
                 self._greedy(prob, compatible, obs, out)
                 continue
             self._counts["jcbb_sets"] += 1
             for i, j in self._jcbb(prob, compatible, obs):
                 out[i] = j
-        return out
+        return out, ambiguous
 
     def _greedy(self, prob: _Problem, compatible: np.ndarray, obs: IntArray, out: IntArray) -> None:
         pairs = [
@@ -701,11 +1091,52 @@ class Associator:
                 out[i] = j
                 used.add(j)
 
+    def _joint_cov_relative(self, prob: _Problem, obs: IntArray, cand: IntArray) -> FloatArray:
+        """Joint innovation covariance under the relative model. Two sightings share the
+        pose error accumulated since the later of their landmarks' last sightings (the
+        increments before it are independent of one of them) and the common heading bias;
+        landmarks are independent. Falls back to independent blocks if the mix with
+        marginal-model candidates is not positive definite."""
+        assert prob.use_rel is not None and prob.q_rw is not None
+        assert prob.jb is not None and prob.step is not None
+        k = obs.size
+        b2 = self.noise.odom_heading_bias_sigma**2
+        hx = prob.h_pose[cand]
+        s = np.zeros((2 * k, 2 * k))
+        for a in range(k):
+            s[2 * a : 2 * a + 2, 2 * a : 2 * a + 2] = prob.s[obs[a], cand[a]]
+        diag = s.copy()
+        for a in range(k):
+            for b in range(a + 1, k):
+                ca, cb = int(cand[a]), int(cand[b])
+                ra, rb = bool(prob.use_rel[ca]), bool(prob.use_rel[cb])
+                if ra and rb:
+                    later = ca if prob.step[ca] >= prob.step[cb] else cb
+                    m = prob.q_rw[later] + b2 * np.outer(prob.jb[ca], prob.jb[cb])
+                elif not ra and not rb:
+                    m = prob.pose_cov
+                else:
+                    c = ca if ra else cb
+                    m = prob.q_rw[c] + b2 * np.outer(prob.jb[c], prob.jb[c])
+                blk = hx[a] @ m @ hx[b].T
+                s[2 * a : 2 * a + 2, 2 * b : 2 * b + 2] = blk
+                s[2 * b : 2 * b + 2, 2 * a : 2 * a + 2] = blk.T
+        try:
+            np.linalg.cholesky(s)
+        except np.linalg.LinAlgError:
+            return diag
+        return s
+
     def _joint_d2(self, prob: _Problem, pairs: list[tuple[int, int]]) -> float:
         k = len(pairs)
         obs = np.array([p[0] for p in pairs])
         cand = np.array([p[1] for p in pairs])
         nu = prob.nu[obs, cand].reshape(2 * k)
+        if prob.use_rel is not None:
+            try:
+                return float(nu @ np.linalg.solve(self._joint_cov_relative(prob, obs, cand), nu))
+            except np.linalg.LinAlgError:
+                return math.inf
         hx = prob.h_pose[cand]  # (k, 2, 3)
         hl = prob.h_lm[cand]
         hx_all = hx.reshape(2 * k, 3)

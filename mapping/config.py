@@ -18,6 +18,18 @@ class NoiseConfig:
     line_rho_sigma: float = 0.03
     line_alpha_sigma: float = 0.01
     visual_bearing_sigma: float = 0.005
+    #: heading drift (rad per metre) of a wheel-scale mismatch, a *bias* that the random
+    #: walk above cannot represent: 0.2 % per wheel on a 0.4 m base is 0.007 rad/m (1
+    #: sigma); the simulated park wheels drift 0.0096 rad/m (seed 0), so 0.01. The data
+    #: association adds it to the relative pose uncertainty since a landmark's last sighting
+    odom_heading_bias_sigma: float = 0.01
+    #: online calibration of that bias by the pipeline (semslam.pipeline.HeadingBias):
+    #: every ``odom_heading_bias_window`` metres the mean heading correction per metre
+    #: the back-end applied to the dead reckoning, times this gain, is taken off the
+    #: wheel increments (0 disables). Measured on park seed 0 (600 s): iSAM2 ATE 28 m
+    #: without (the drift outran every gate), 0.21 m with
+    odom_heading_bias_gain: float = 1.0
+    odom_heading_bias_window: float = 20.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,6 +42,27 @@ class AssociationConfig:
     confirm_after: int = 3
     #: tentative landmarks not confirmed within this many scans are pruned
     prune_after: int = 10
+    #: density (per m^2) of point landmarks not yet mapped: a point sighting goes to a
+    #: mapped landmark only when the innovation density there, N(nu; 0, S) in world
+    #: coordinates, beats this (the likelihood of "a new landmark"). With metre-sized
+    #: gates after drift every new tree is inside some landmark's gate; this rule makes
+    #: it a new landmark unless the landmark really explains it. 0 disables the test.
+    #: The park world has 0.014 point landmarks per m^2 overall, about 0.05 in its groups
+    new_point_density: float = 0.02
+    #: a point sighting alone inside several gates goes to the most likely landmark only
+    #: when its posterior (against the others and "new") is at least this
+    min_association_probability: float = 0.9
+    #: a tentative point landmark that started inside the (wide) gate of a mapped one it
+    #: did not explain is "contested": it may be that landmark seen from a drifted pose.
+    #: It waits this many scans before it is confirmed as new, while its group is matched
+    #: against the map (below)
+    contested_wait: int = 50
+    #: constellation matching: this many tentative points whose mutual distances and
+    #: positions fit mapped landmarks under one rigid correction (uniquely) are taken as
+    #: those landmarks; this re-finds the map after drift that single gates cannot
+    constellation_min: int = 3
+    #: ... within this distance (m) of the mapped landmark after the correction
+    constellation_tolerance: float = 0.4
 
 
 @dataclass(frozen=True, slots=True)

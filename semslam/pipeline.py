@@ -44,7 +44,7 @@ from semslam.core.odometry import integrate_encoders, integrate_velocities, odom
 from semslam.core.progress import ProgressFn, no_progress
 from semslam.core.records import LidarScan, Trajectory
 from semslam.core.run import Run
-from semslam.core.se2 import Pose2, between_poses, compose_poses, invert_poses
+from semslam.core.se2 import Pose2, between_poses, compose_poses, invert_poses, wrap_angle
 from semslam.core.truth import GroundTruth
 from semslam.core.types import FloatArray, IntArray
 from semslam.degradation import (
@@ -57,7 +57,12 @@ from semslam.degradation import (
 )
 from semslam.evaluation import association_scores, nees
 from semslam.loops import LoopCloser
-from semslam.truth_ids import collinear_wall_ids, line_truth_ids, point_truth_ids
+from semslam.truth_ids import (
+    collinear_wall_ids,
+    line_truth_ids,
+    point_truth_ids,
+    wall_end_points,
+)
 
 if TYPE_CHECKING:
     from semslam.camera_stage import CameraFusion
@@ -140,6 +145,67 @@ class RadiusTracker:
 
 
 @dataclass
+class HeadingBias:
+    """Online calibration of the heading drift per metre of wheel odometry.
+
+    A wheel-scale mismatch turns the dead reckoning at a constant rate per metre (a bias,
+    not noise). The back-end's landmarks keep correcting it: the estimated heading minus
+    the dead-reckoned one grows at a fraction of the drift rate. Every ``window`` metres
+    the mean of that correction per metre (per-keyframe steps larger than ``jump``, loop
+    closures, left out) is added to the bias estimate with ``gain``, and the bias is
+    taken off the next increments; the remaining drift shrinks by a constant factor per
+    window as long as the landmarks observe it.
+    """
+
+    gain: float
+    window: float
+    jump: float = 0.035
+    bias: float = 0.0
+    updates: int = 0
+    _dr_heading: float = 0.0
+    _last: float | None = None
+    _sum_dc: float = 0.0
+    _sum_ds: float = 0.0
+    _pending_ds: float = 0.0
+
+    def correct(self, meas: RelativePoseMeasurement) -> RelativePoseMeasurement:
+        """The wheel increment with the current bias estimate taken off its heading."""
+        x, y, th = meas.a_from_b.as_array()
+        ds = float(np.hypot(x, y))
+        return RelativePoseMeasurement(
+            meas.stamp_a,
+            meas.stamp_b,
+            Pose2(float(x), float(y), float(wrap_angle(th - self.bias * ds))),
+            meas.covariance,
+            meas.score,
+            meas.converged,
+        )
+
+    def advance(self, meas: RelativePoseMeasurement) -> None:
+        """The increment the back-end got (after the wheel checks)."""
+        x, y, th = meas.a_from_b.as_array()
+        self._dr_heading += float(th)
+        self._pending_ds += float(np.hypot(x, y))
+
+    def observe(self, heading: float) -> None:
+        """The back-end's heading of the new keyframe before its sightings (propagated
+        from the corrected previous ones)."""
+        c = float(wrap_angle(heading - self._dr_heading))
+        if self._last is not None:
+            dc = float(wrap_angle(c - self._last))
+            if abs(dc) < self.jump:
+                self._sum_dc += dc
+            self._sum_ds += self._pending_ds
+            if self._sum_ds >= self.window:
+                # the correction runs against the drift: dC/ds = -f (drift - bias)
+                self.bias -= self.gain * self._sum_dc / self._sum_ds
+                self._sum_dc = self._sum_ds = 0.0
+                self.updates += 1
+        self._pending_ds = 0.0
+        self._last = c
+
+
+@dataclass
 class OnlineScores:
     """Association and consistency scores against the truth, gathered while running."""
 
@@ -149,16 +215,18 @@ class OnlineScores:
     line_truth: list[IntArray] = field(default_factory=list)
     nees: list[float] = field(default_factory=list)
 
-    def report(self, confirmed: Any) -> dict[str, float | None]:
+    def report(self, final_id: Any) -> dict[str, float | None]:
+        """Scores; ``final_id`` maps an associator label to the landmark its rows went to
+        (-1: never released), ``None`` when the labels are final (known association)."""
+
         def flat(parts: list[IntArray]) -> IntArray:
             return np.concatenate(parts) if parts else np.zeros(0, np.int64)
 
         labels = np.concatenate([flat(self.point_labels), flat(self.line_labels)])
         truth = np.concatenate([flat(self.point_truth), flat(self.line_truth)])
-        if confirmed is not None:
+        if final_id is not None:
             labels = np.array(
-                [lab if lab >= 0 and confirmed(int(lab)) else -1 for lab in labels.tolist()],
-                np.int64,
+                [final_id(int(lab)) if lab >= 0 else -1 for lab in labels.tolist()], np.int64
             )
         p, r = association_scores(labels, truth) if labels.size else (None, None)
         return {
@@ -262,7 +330,9 @@ class _State:
     #: keyframe poses dead-reckoned from the logged velocities, when the wheels are used
     velocity_odom: FloatArray | None = None
     last_belief: Belief | None = None
+    heading_bias: HeadingBias | None = None
     wall_ids: IntArray | None = None
+    wall_ends: tuple[IntArray, FloatArray] | None = None
 
 
 class Pipeline:
@@ -307,6 +377,11 @@ class Pipeline:
                 st.velocity_odom = integrate_velocities(run.velocities).interpolate(kfs.stamps)
         if cfg.pipeline.loops.enabled:
             st.loops = LoopCloser(cfg.pipeline.loops, cfg.lidar)
+        noise = cfg.backend.noise
+        if noise.odom_heading_bias_gain > 0.0 and odom is not None:
+            st.heading_bias = HeadingBias(
+                noise.odom_heading_bias_gain, noise.odom_heading_bias_window
+            )
         prev_scan: LidarScan | None = None
         n = kfs.scan_index.shape[0]
         true_poses = run.truth.trajectory.interpolate(kfs.stamps) if run.truth is not None else None
@@ -316,6 +391,8 @@ class Pipeline:
             with timer.stage("odometry"):
                 meas = None if k == 0 else self._increment(kfs, k, prev_scan, scan)
                 st.degradation.scan_match_failures += int(meas is not None and not meas.converged)
+                if meas is not None and st.heading_bias is not None:
+                    meas = st.heading_bias.correct(meas)
             # lidar odometry next to wheel odometry (without wheels it already is the increment)
             match = None
             if (
@@ -329,6 +406,11 @@ class Pipeline:
                 meas, match = self._check_wheels(st, meas, match, self._second(st, kfs, k))
             with timer.stage("backend"):
                 pose_index = backend.add_pose(int(kfs.stamps[k]), meas)
+            if st.associator is not None and meas is not None:
+                # the associator gates on the motion since each landmark's last sighting
+                st.associator.add_motion(meas.a_from_b.as_array(), meas.covariance)
+            if st.heading_bias is not None and meas is not None:
+                st.heading_bias.advance(meas)
             if match is not None:
                 backend.add_relative(pose_index - 1, pose_index, match, robust=True)
                 st.scan_matches += 1
@@ -338,6 +420,9 @@ class Pipeline:
             true_pose = Pose2.from_array(true_poses[k]) if true_poses is not None else None
             with timer.stage("association"):
                 self._landmarks(st, pose_index, obs, true_pose)
+            if st.heading_bias is not None and k > 0:
+                b = st.last_belief if st.last_belief is not None else backend.belief()
+                st.heading_bias.observe(float(b.pose[2]))
             if st.camera is not None:
                 with timer.stage("camera"):
                     st.camera.process_until(backend, pose_index, int(kfs.stamps[k]))
@@ -374,6 +459,9 @@ class Pipeline:
             **estimate.stats,
         }
         stats["scan_matches"] = st.scan_matches
+        if st.heading_bias is not None:
+            stats["odometry_heading_bias_rad_per_m"] = st.heading_bias.bias
+            stats["odometry_heading_bias_updates"] = st.heading_bias.updates
         cams = [c.stamps for c in run.cameras.values()] if "camera" in sensors else []
         stats.update(st.degradation.report(lidar, cams))
         if assoc is not None:
@@ -383,7 +471,7 @@ class Pipeline:
         if st.camera is not None:
             stats.update(st.camera.stats())
         if run.truth is not None:
-            stats.update(st.scores.report(assoc.is_confirmed if assoc is not None else None))
+            stats.update(st.scores.report(assoc.final_id if assoc is not None else None))
         return PipelineResult(
             estimate,
             trajectory,
@@ -404,9 +492,10 @@ class Pipeline:
         backend = st.backend
         p_truth = l_truth = None
         if st.truth is not None and true_pose is not None:
-            p_truth = point_truth_ids(true_pose, obs.points, st.truth.landmarks)
             if st.wall_ids is None:
                 st.wall_ids = collinear_wall_ids(st.truth.landmarks)
+                st.wall_ends = wall_end_points(st.truth.landmarks)
+            p_truth = point_truth_ids(true_pose, obs.points, st.truth.landmarks, st.wall_ends)
             l_truth = line_truth_ids(true_pose, obs.lines, st.truth.landmarks, st.wall_ids)
             st.scores.point_truth.append(p_truth)
             st.scores.line_truth.append(l_truth)

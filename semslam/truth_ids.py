@@ -9,7 +9,7 @@ import numpy as np
 from semslam.core.observations import LandmarkKind, LineObservations, PointObservations
 from semslam.core.se2 import Pose2, wrap_angle
 from semslam.core.truth import LandmarkTable
-from semslam.core.types import IntArray
+from semslam.core.types import FloatArray, IntArray
 
 #: an observed point further than this from every true landmark of its kind is spurious
 POINT_GATE_M = 0.5
@@ -17,25 +17,69 @@ POINT_GATE_M = 0.5
 LINE_GATE_RHO_M = 0.3
 LINE_GATE_ALPHA_RAD = np.deg2rad(5.0)
 POINT_KINDS = (int(LandmarkKind.CYLINDER), int(LandmarkKind.SPIKE))
+#: free wall ends (door jambs, open ends) are real, fixed points that the lidar sees as
+#: spikes, but the truth table lists only the walls: they get identities from this base,
+#: two per table row (``base + 2 * row + end``)
+WALL_END_ID_BASE = 1_000_000
+#: a wall end within this distance of another wall is a corner or a joint, not free
+WALL_END_JOINT_M = 0.15
 
 
-def point_truth_ids(true_pose: Pose2, points: PointObservations, truth: LandmarkTable) -> IntArray:
+def wall_end_points(truth: LandmarkTable) -> tuple[IntArray, FloatArray]:
+    """Identities and positions of the free ends of the walls (see ``WALL_END_ID_BASE``):
+    ends not within ``WALL_END_JOINT_M`` of another wall nor within ``POINT_GATE_M`` of a
+    point landmark (a corner spike already in the table)."""
+    walls = np.flatnonzero(truth.kind == int(LandmarkKind.LINE))
+    if walls.size == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 2))
+    a, b = truth.xy[walls], truth.xy2[walls]
+    ends = np.concatenate([a, b])
+    ids = np.concatenate([WALL_END_ID_BASE + 2 * walls, WALL_END_ID_BASE + 2 * walls + 1])
+    owner = np.concatenate([np.arange(walls.size), np.arange(walls.size)])
+    # distance of every end to every wall segment
+    ab = b - a
+    t = np.einsum("ewk,wk->ew", ends[:, None, :] - a[None], ab) / np.maximum(
+        np.einsum("wk,wk->w", ab, ab), 1e-12
+    )
+    foot = a[None] + np.clip(t, 0.0, 1.0)[..., None] * ab[None]
+    d = np.linalg.norm(ends[:, None, :] - foot, axis=2)
+    d[np.arange(ends.shape[0]), owner] = np.inf
+    free = d.min(axis=1) > WALL_END_JOINT_M
+    pts = np.flatnonzero(np.isin(truth.kind, POINT_KINDS))
+    if pts.size:
+        near = np.linalg.norm(ends[:, None, :] - truth.xy[None, pts], axis=2).min(axis=1)
+        free &= near > POINT_GATE_M
+    return ids[free].astype(np.int64), ends[free]
+
+
+def point_truth_ids(
+    true_pose: Pose2,
+    points: PointObservations,
+    truth: LandmarkTable,
+    wall_ends: tuple[IntArray, FloatArray] | None = None,
+) -> IntArray:
     """True landmark id per point observation (-1: none within the gate).
 
     Cylinders and spikes are matched against every point landmark: a thin pole is a
-    spike to one scan and a small cylinder to the next, and both sightings saw it.
+    spike to one scan and a small cylinder to the next, and both sightings saw it. Free
+    wall ends (:func:`wall_end_points`, computed here unless given) count as point
+    landmarks of radius 0.
     """
     out = np.full(len(points), -1, np.int64)
     cand = np.flatnonzero(np.isin(truth.kind, POINT_KINDS))
-    if len(points) == 0 or cand.size == 0:
+    end_ids, end_xy = wall_end_points(truth) if wall_ends is None else wall_ends
+    if len(points) == 0 or cand.size + end_ids.size == 0:
         return out
+    ids = np.concatenate([truth.ids[cand], end_ids])
+    xy = np.concatenate([truth.xy[cand], end_xy]).reshape(-1, 2)
+    radius = np.concatenate([truth.radius[cand], np.zeros(end_ids.size)])
     world = true_pose.transform_points(points.xy())
     # distance to the landmark's surface: an observed cylinder centre sits on the true centre,
     # a spike on the near surface of a thin pole
-    d = np.linalg.norm(world[:, None, :] - truth.xy[None, cand, :], axis=2)
+    d = np.linalg.norm(world[:, None, :] - xy[None, :, :], axis=2)
     best = d.argmin(axis=1)
-    ok = d[np.arange(len(points)), best] <= POINT_GATE_M + truth.radius[cand[best]]
-    out[ok] = truth.ids[cand[best[ok]]]
+    ok = d[np.arange(len(points)), best] <= POINT_GATE_M + radius[best]
+    out[ok] = ids[best[ok]]
     return out
 
 

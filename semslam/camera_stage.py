@@ -2,15 +2,21 @@
 keyframe images feed place recognition for loop closure.
 
 Every frame is tracked (tracking needs consecutive frames); the bearings of the frame
-taken at a keyframe's stamp are attached to that keyframe. Visual landmark ids live in
-their own range (``VISUAL_ID_BASE`` + track id) so they never collide with the lidar
-landmarks' ids.
+nearest a keyframe's stamp are attached to that keyframe. They are measured from the
+camera centre (``robot_from_camera``, e.g. 0.15 m ahead of the robot origin) at the
+frame's own stamp, which on the simulator is half a scan period (100 ms) away from the
+keyframe's: the back-end gets that sensor pose, ``keyframe_from_robot_at_frame *
+robot_from_camera``, from the run's odometry (graph back-ends; the others ignore
+bearings). Visual landmark ids live in their own range (``VISUAL_ID_BASE`` + track id) so
+they never collide with the lidar landmarks' ids.
 """
 
 from __future__ import annotations
 
 import logging
+import sys
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -23,15 +29,44 @@ from perception.config import CameraConfig
 from semslam.config import SemslamConfig
 from semslam.core.cues import ImageCues
 from semslam.core.errors import UsageError
-from semslam.core.records import CameraStream
+from semslam.core.odometry import integrate_encoders, integrate_velocities, odometry_covariance
+from semslam.core.records import CameraStream, Trajectory
 from semslam.core.run import Run
-from semslam.core.se2 import Pose2
+from semslam.core.se2 import Pose2, between_poses, compose_poses
+from semslam.core.types import FloatArray
+
+if TYPE_CHECKING:
+    from mapping.graph.common import GraphBackend
 
 log = logging.getLogger(__name__)
 
 VISUAL_ID_BASE = 1 << 40
 #: the ground robot's forward camera is preferred when a run has several
 PREFERRED_CAMERAS = ("front", "camera", "cam0")
+#: without odometry the motion between a keyframe's stamp and its frame's is unknown:
+#: sigmas (m, m, rad) of the camera pose on its keyframe then
+UNKNOWN_MOTION_SIGMAS = (0.05, 0.05, 0.02)
+
+
+def _dead_reckoning(run: Run) -> Trajectory | None:
+    """The run's odometry for motions of a fraction of a second: velocities first (over
+    100 ms one encoder tick of difference between the wheels is 2.5 mrad of heading on
+    the simulator, more than half a bearing sigma), then odometry, then encoders."""
+    if run.velocities is not None and len(run.velocities) > 1:
+        return integrate_velocities(run.velocities)
+    if run.odometry is not None and len(run.odometry) > 1:
+        return run.odometry
+    if run.encoders is not None and len(run.encoders) > 1:
+        return integrate_encoders(run.encoders)
+    return None
+
+
+def _sensor_aware(backend: Backend) -> GraphBackend | None:
+    """``backend`` as a graph back-end (bearings from a sensor pose), else ``None``."""
+    common = sys.modules.get("mapping.graph.common")  # loaded iff a graph back-end exists
+    if common is not None and isinstance(backend, common.GraphBackend):
+        return cast("GraphBackend", backend)
+    return None
 
 
 @dataclass
@@ -51,6 +86,9 @@ class CameraFusion:
     camera_config: CameraConfig | None = None
     #: terrain cues per keyframe, in the robot frame (placed with the final poses)
     cues: dict[int, ImageCues] = field(default_factory=dict)
+    #: dead reckoning for the motion between a keyframe's stamp and its frame's
+    odometry: Trajectory | None = None
+    odom_sigmas: tuple[float, float] = (0.05, 0.1)
 
     @classmethod
     def for_run(cls, run: Run, config: SemslamConfig) -> CameraFusion:
@@ -60,6 +98,9 @@ class CameraFusion:
         if name is None:
             raise UsageError("camera fusion needs a camera stream")
         stream = run.cameras[name]
+        wanted = {s.strip() for s in config.pipeline.sensors.split(",") if s.strip()}
+        odometry = _dead_reckoning(run) if not wanted or "odometry" in wanted else None
+        noise = config.backend.noise
         rate = stream.model.rate_hz or (
             (len(stream) - 1) / ((stream.stamps[-1] - stream.stamps[0]) / 1e9)
             if len(stream) > 1
@@ -73,7 +114,27 @@ class CameraFusion:
             landmarks=config.pipeline.visual_landmarks,
             cues_every=max(1, config.pipeline.terrain_cues_every),
             camera_config=config.camera,
+            odometry=odometry,
+            odom_sigmas=(noise.odom_trans_sigma, noise.odom_rot_sigma),
         )
+
+    def camera_on_keyframe(
+        self, keyframe_stamp: int, frame_stamp: int
+    ) -> tuple[FloatArray, FloatArray]:
+        """``keyframe_from_camera`` as ``[x, y, theta]`` (the camera centre at the frame's
+        stamp, heading of the robot then: bearings are robot-frame azimuths) and its 3x3
+        covariance from the odometry between the two stamps."""
+        m = self.stream.model.robot_from_camera
+        robot_from_camera = np.array([m[0, 3], m[1, 3], 0.0])
+        if self.odometry is None:
+            cov = np.diag(np.square(UNKNOWN_MOTION_SIGMAS))
+            return robot_from_camera, cov
+        ends = self.odometry.interpolate(np.array([keyframe_stamp, frame_stamp], np.int64))
+        keyframe_from_robot = between_poses(ends[0], ends[1]).reshape(3)
+        trans, rot = self.odom_sigmas
+        cov = odometry_covariance(keyframe_from_robot, trans, rot)
+        out = compose_poses(keyframe_from_robot, robot_from_camera).reshape(3)
+        return out, cov
 
     def process_until(self, backend: Backend, pose_index: int, stamp: int) -> None:
         """Track every frame up to ``stamp``; the one frame nearest the keyframe's stamp
@@ -103,7 +164,19 @@ class CameraFusion:
             if len(bearings) == 0 or not self.landmarks:
                 continue
             ids = VISUAL_ID_BASE + bearings.track_id
-            backend.add_bearing_sightings(pose_index, ids, bearings.bearing, bearings.sigma)
+            graph = _sensor_aware(backend)
+            if graph is not None:
+                sensor, cov = self.camera_on_keyframe(stamp, int(frame.stamp))
+                graph.add_bearing_sightings(
+                    pose_index,
+                    ids,
+                    bearings.bearing,
+                    bearings.sigma,
+                    robot_from_sensor=sensor,
+                    sensor_covariance=cov,
+                )
+            else:
+                backend.add_bearing_sightings(pose_index, ids, bearings.bearing, bearings.sigma)
             self.sightings += len(bearings)
             for lid, desc in zip(ids.tolist(), bearings.descriptor, strict=True):
                 self._descriptors.setdefault(lid, desc.copy())

@@ -35,7 +35,7 @@ from semslam.core.observations import (
     PointObservations,
     RelativePoseMeasurement,
 )
-from semslam.core.se2 import Pose2, wrap
+from semslam.core.se2 import Pose2, wrap_angle
 from semslam.core.types import FloatArray
 
 log = logging.getLogger(__name__)
@@ -43,6 +43,17 @@ log.addHandler(logging.NullHandler())
 
 _LINE = int(LandmarkKind.LINE)
 _VISUAL = int(LandmarkKind.VISUAL)
+#: a visual landmark is initialised from at least this many rays: two rays always meet,
+#: so only a third can show that a track jumped between features
+_VISUAL_MIN_RAYS = 3
+#: at most this many buffered rays per track (the first is kept: the widest baseline)
+_VISUAL_MAX_RAYS = 8
+#: a buffered ray off the triangulated point by more than this many of its sigmas, plus
+#: an allowance for the relative error of the pose guesses (rad), rejects the track
+_VISUAL_GATE_SIGMAS = 4.0
+_VISUAL_GATE_FLOOR = 0.004
+#: default sigmas (x, y, theta) of a bearing sensor's pose on its keyframe
+_SENSOR_SIGMAS = (1e-3, 1e-3, 1e-4)
 
 
 class Solver(Protocol):
@@ -116,8 +127,13 @@ class GraphBackend(Backend):
         self._n_solved = 0
         #: landmark id -> kind, and insertion order
         self._kind: dict[int, int] = {}
-        #: bearing-only sightings buffered until the landmark can be triangulated
-        self._rays: dict[int, list[tuple[int, float, float]]] = {}
+        #: bearing-only sightings buffered until the landmark can be triangulated:
+        #: (pose, bearing, sigma, sensor id or -1 for the robot origin)
+        self._rays: dict[int, list[tuple[int, float, float, int]]] = {}
+        #: bearing sensors: robot_from_sensor per sensor id (its keyframe's frame)
+        self._sensor_offsets: list[FloatArray] = []
+        #: tracks whose rays did not meet in one point: their sightings are ignored
+        self._rejected_visual: set[int] = set()
         # edges (odometry and relatives) for the estimate's pose graph
         self._edges: list[tuple[int, int]] = []
         self._edge_meas: list[FloatArray] = []
@@ -337,8 +353,26 @@ class GraphBackend(Backend):
             self._lm_seen[lid] = self.n_poses
 
     def add_bearing_sightings(
-        self, pose: int, landmark_ids: ArrayLike, bearings: ArrayLike, sigmas: ArrayLike
+        self,
+        pose: int,
+        landmark_ids: ArrayLike,
+        bearings: ArrayLike,
+        sigmas: ArrayLike,
+        robot_from_sensor: ArrayLike | None = None,
+        sensor_covariance: ArrayLike | None = None,
     ) -> None:
+        """Bearing-only sightings (visual landmarks) at keyframe ``pose``.
+
+        With ``robot_from_sensor`` (``[x, y, theta]`` in the keyframe's robot frame) the
+        bearings are measured from that point, relative to that heading: a camera ahead of
+        the robot origin, moved by the odometry between the keyframe's stamp and the
+        frame's. That sensor pose becomes a variable tied to the keyframe with
+        ``sensor_covariance`` (default: 1 mm, 0.1 mrad). Without it the bearings are from
+        the robot origin. A landmark is initialised from at least three buffered rays with
+        enough parallax; a track whose rays do not meet in one point (the tracker jumped
+        between features) is dropped and its later sightings are ignored. Visual bearings
+        always carry the robust kernel.
+        """
         b = np.asarray(bearings, dtype=np.float64).reshape(-1)
         s = np.asarray(sigmas, dtype=np.float64).reshape(-1)
         ids = _ids(landmark_ids, b.shape[0], "bearing sightings")
@@ -351,20 +385,49 @@ class GraphBackend(Backend):
             raise MappingError(f"bearing sightings at pose {pose}: bearings must be finite")
         if not (np.all(np.isfinite(s)) and np.all(s > 0)):
             raise MappingError(f"bearing sightings at pose {pose}: sigma must be > 0")
+        sensor = -1
+        if robot_from_sensor is not None:
+            off = np.asarray(robot_from_sensor, dtype=np.float64).reshape(-1)
+            if off.shape != (3,) or not np.all(np.isfinite(off)):
+                raise MappingError(
+                    f"bearing sightings at pose {pose}: robot_from_sensor must be a finite "
+                    f"[x, y, theta], got {np.asarray(robot_from_sensor).tolist()}"
+                )
+            cov = (
+                np.diag(np.square(_SENSOR_SIGMAS))
+                if sensor_covariance is None
+                else np.asarray(sensor_covariance, dtype=np.float64)
+            )
+            sensor = len(self._sensor_offsets)
+            # the factor first: it validates the covariance
+            self._pending.sensor_on_pose(pose, sensor, off, cov)
+            self._pending.insert_sensor(sensor, _compose(self._pose_guess(pose), off))
+            self._sensor_offsets.append(off)
+        kernel = self._kernel  # a track can jump to another feature
+        origin = None if sensor < 0 else sensor
+        guesses: dict[int, FloatArray] = {}
         for k in range(b.shape[0]):
             lid = int(ids[k])
+            if lid in self._rejected_visual:
+                continue
             if self._check_kind(lid, _VISUAL, "bearing sighting"):
-                self._pending.bearing(pose, lid, float(b[k]), float(s[k]), self._sight_kernel)
+                self._pending.bearing(pose, lid, float(b[k]), float(s[k]), kernel, origin)
                 self._lm_seen[lid] = self.n_poses
                 continue
             rays = self._rays.setdefault(lid, [])
-            rays.append((pose, float(b[k]), float(s[k])))
-            point = self._triangulate(rays)
+            rays.append((pose, float(b[k]), float(s[k]), sensor))
+            if len(rays) > _VISUAL_MAX_RAYS:
+                del rays[1]
+            point, consistent = self._triangulate(rays, guesses)
+            if not consistent:
+                del self._rays[lid]
+                self._rejected_visual.add(lid)
+                continue
             if point is not None:
                 lm_cov = None
                 if self._track_pending_cov:
                     # rough: the depth uncertainty of a two-ray intersection
-                    last = self._pose_guess(rays[-1][0])
+                    last = self._ray_origin(rays[-1][0], rays[-1][3], guesses)
                     depth = float(np.hypot(*(point - last[:2])))
                     sigma = depth * max(s[k], 1e-6) / self.config.graph.visual_min_parallax
                     lm_cov = np.eye(2) * sigma**2
@@ -373,40 +436,66 @@ class GraphBackend(Backend):
                 # iSAM2's Cholesky factorisation indeterminate; a weak prior at the
                 # triangulated point (wider than any depth error) keeps it well posed
                 self._pending.prior_landmark(lid, point, self.config.graph.visual_prior_sigma)
-                for q, bq, sq in rays:
-                    self._pending.bearing(q, lid, bq, sq, self._sight_kernel)
+                for q, bq, sq, cq in rays:
+                    self._pending.bearing(q, lid, bq, sq, kernel, None if cq < 0 else cq)
                 del self._rays[lid]
                 self._lm_seen[lid] = self.n_poses
 
-    def _triangulate(self, rays: list[tuple[int, float, float]]) -> FloatArray | None:
-        """Intersect the pair of buffered rays with the widest parallax, if wide enough."""
-        if len(rays) < 2:
-            return None
+    def _ray_origin(self, pose: int, sensor: int, guesses: dict[int, FloatArray]) -> FloatArray:
+        """World ``[x, y, theta]`` a buffered ray starts from (the sensor's, else the pose's)."""
+        guess = guesses.get(pose)
+        if guess is None:
+            guess = guesses[pose] = self._pose_guess(pose)
+        return guess if sensor < 0 else _compose(guess, self._sensor_offsets[sensor])
+
+    def _triangulate(
+        self, rays: list[tuple[int, float, float, int]], guesses: dict[int, FloatArray]
+    ) -> tuple[FloatArray | None, bool]:
+        """The point where the buffered rays meet, once there are enough of them with
+        enough parallax (else ``None``), and whether they are consistent with one point.
+
+        The pair with the widest parallax gives the first guess; Gauss-Newton on every
+        ray's wrapped residual refines it, and every ray must then pass the gate."""
+        if len(rays) < _VISUAL_MIN_RAYS:
+            return None, True
         g = self.config.graph
-        poses = np.array([self._pose_guess(q) for q, _, _ in rays])
-        angles = poses[:, 2] + np.array([br for _, br, _ in rays])
-        best: tuple[float, int, int] | None = None
-        for a in range(len(rays)):
-            for c in range(a + 1, len(rays)):
-                par = abs(wrap(float(angles[c] - angles[a])))
-                if par >= g.visual_min_parallax and (best is None or par > best[0]):
-                    best = (par, a, c)
-        if best is None:
-            return None
-        _, a, c = best
+        origins = np.array([self._ray_origin(q, c, guesses) for q, _, _, c in rays])
+        angles = origins[:, 2] + np.array([r[1] for r in rays])
+        sig = np.array([r[2] for r in rays])
+        par = np.abs(wrap_angle(angles[None, :] - angles[:, None]))
+        a, c = np.unravel_index(int(np.argmax(par)), par.shape)
+        if par[a, c] < g.visual_min_parallax:
+            return None, True
         da = np.array([math.cos(angles[a]), math.sin(angles[a])])
         dc = np.array([math.cos(angles[c]), math.sin(angles[c])])
         # p_a + s da = p_c + t dc
         m = np.stack([da, -dc], axis=1)
         if abs(np.linalg.det(m)) < 1e-9:
-            return None
-        s, t = np.linalg.solve(m, poses[c, :2] - poses[a, :2])
+            return None, True
+        s, t = np.linalg.solve(m, origins[c, :2] - origins[a, :2])
+        if s < 0 or t < 0:  # the widest pair diverges: no point in front of both cameras
+            return None, False
+        point = origins[a, :2] + s * da
+        w = 1.0 / sig**2
+        for _ in range(3):
+            d = point - origins[:, :2]
+            r2 = np.maximum(np.sum(d * d, axis=1), 1e-12)
+            res = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - angles)
+            jac = np.stack([-d[:, 1], d[:, 0]], axis=1) / r2[:, None]
+            h = jac.T @ (jac * w[:, None])
+            if abs(np.linalg.det(h)) < 1e-12:
+                break
+            point = point - np.linalg.solve(h, jac.T @ (w * res))
+        d = point - origins[:, :2]
+        res = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - angles)
+        if np.any(np.abs(res) > _VISUAL_GATE_SIGMAS * sig + _VISUAL_GATE_FLOOR):
+            return None, False
         # a point (nearly) at one of the camera positions has no defined bearing: its
         # factor's Jacobian blows up and iSAM2 finds the system indeterminate
-        lo = g.visual_min_range
-        if s < lo or t < lo or s > g.visual_max_range or t > g.visual_max_range:
-            return None
-        return np.asarray(poses[a, :2] + s * da)
+        dist = np.hypot(d[:, 0], d[:, 1])
+        if dist.min() < g.visual_min_range or dist.max() > g.visual_max_range:
+            return None, True
+        return np.asarray(point), True
 
     def add_relative(
         self, pose_a: int, pose_b: int, measurement: RelativePoseMeasurement, robust: bool = True
@@ -672,6 +761,7 @@ class GraphBackend(Backend):
             "landmarks": float(len(self._kind)),
             "factors": float(self._solver.size()),
             "buffered_bearing_landmarks": float(len(self._rays)),
+            "rejected_bearing_landmarks": float(len(self._rejected_visual)),
         }
         if self.model_odometry_bias and self._bias_segments:
             bias = self._biases()[-1]

@@ -36,6 +36,7 @@ __all__ = [
     "landmark_key",
     "pose_graph_marginals",
     "pose_key",
+    "sensor_key",
 ]
 
 log = logging.getLogger(__name__)
@@ -56,6 +57,11 @@ def landmark_key(landmark_id: int) -> int:
 def bias_key(segment: int) -> int:
     """The wheel-odometry heading bias of one segment of keyframes (``b<segment>``)."""
     return int(gtsam.symbol("b", int(segment)))
+
+
+def sensor_key(sensor_id: int) -> int:
+    """A sensor's pose at one keyframe (``c<id>``): where bearing sightings are taken from."""
+    return int(gtsam.symbol("c", int(sensor_id)))
 
 
 _TWO_PI = 2.0 * math.pi
@@ -249,6 +255,9 @@ class FactorBatch:
         self.values.insert(landmark_key(landmark_id), np.asarray(state, dtype=np.float64).copy())
         self.landmark_ids.add(int(landmark_id))
 
+    def insert_sensor(self, sensor_id: int, pose: ArrayLike) -> None:
+        self.values.insert(sensor_key(sensor_id), _pose(pose))
+
     def has_pose(self, index: int) -> bool:
         return bool(self.values.exists(pose_key(index)))
 
@@ -370,6 +379,20 @@ class FactorBatch:
             )
         )
 
+    def sensor_on_pose(
+        self, pose: int, sensor_id: int, robot_from_sensor: ArrayLike, covariance: ArrayLike
+    ) -> None:
+        """Ties sensor pose ``c<sensor_id>`` to ``x<pose> * robot_from_sensor``. GTSAM's 2-D
+        bearing factor has no body-to-sensor pose, so a sensor ahead of the robot origin is
+        its own variable; this keeps the bearing factors native (a Python CustomFactor costs
+        about 20x more per linearisation)."""
+        model = _gaussian(covariance, f"sensor {sensor_id} on pose {pose}")
+        self.graph.add(
+            gtsam.BetweenFactorPose2(
+                pose_key(pose), sensor_key(sensor_id), _pose(robot_from_sensor), model
+            )
+        )
+
     def bearing(
         self,
         pose: int,
@@ -377,13 +400,16 @@ class FactorBatch:
         bearing: float,
         sigma: float,
         kernel: Kernel = ("none", 0.0),
+        sensor: int | None = None,
     ) -> None:
+        """A bearing from keyframe ``pose``, or from sensor pose ``sensor`` when given."""
         if not (sigma > 0 and math.isfinite(sigma)):
             raise MappingError(f"bearing sighting of landmark {landmark_id}: sigma must be > 0")
         model = _robust(gtsam.noiseModel.Isotropic.Sigma(1, float(sigma)), kernel)
+        origin = pose_key(pose) if sensor is None else sensor_key(sensor)
         self.graph.add(
             gtsam.BearingFactor2D(
-                pose_key(pose), landmark_key(landmark_id), gtsam.Rot2(float(bearing)), model
+                origin, landmark_key(landmark_id), gtsam.Rot2(float(bearing)), model
             )
         )
 

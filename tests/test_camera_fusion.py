@@ -1,0 +1,142 @@
+"""Camera fusion: bearing sightings from the camera's pose (not the robot origin), the
+triangulation gate on visual tracks, and the camera pose on its keyframe."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mapping.config import BackendConfig
+from mapping.errors import MappingError
+from mapping.graph.batch import BatchBackend
+from mapping.graph.isam2 import Isam2Backend
+from semslam.core.observations import RelativePoseMeasurement
+from semslam.core.se2 import Pose2, between_poses, compose_poses
+
+BACKENDS = [Isam2Backend, BatchBackend]
+#: the simulator's ground camera: 0.15 m ahead of the robot origin
+CAMERA = np.array([0.15, 0.0, 0.0])
+ODO_COV = np.diag([1e-6, 1e-6, 1e-7])
+
+
+def _arc(n: int) -> np.ndarray:
+    """Keyframe poses along a left-turning arc (0.2 m, 0.08 rad apart)."""
+    poses = np.zeros((n, 3))
+    for k in range(1, n):
+        poses[k] = compose_poses(poses[k - 1], [0.2, 0.0, 0.08])[0]
+    return poses
+
+
+def _bearings(world_from_sensor: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
+    d = landmarks - world_from_sensor[:2]
+    return np.asarray(np.arctan2(d[:, 1], d[:, 0]) - world_from_sensor[2])
+
+
+def _offset_run(
+    cls: type, seed: int, with_offset: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bearings measured from a camera ahead of the robot and 0.1 s of motion after each
+    keyframe; returns (estimated landmarks, true landmarks, estimated poses - truth)."""
+    rng = np.random.default_rng(seed)
+    poses = _arc(25)
+    landmarks = rng.uniform([-2.0, 2.0], [5.0, 7.0], size=(12, 2))
+    after = np.array([0.08, 0.0, 0.05])  # keyframe_from_robot at the frame's stamp
+    sensor = compose_poses(after, CAMERA)[0]
+    b = cls(BackendConfig())
+    sigma = 0.001
+    for k in range(poses.shape[0]):
+        odo = None
+        if k:
+            rel = Pose2.from_array(between_poses(poses[k - 1], poses[k])[0])
+            odo = RelativePoseMeasurement(k - 1, k, rel, ODO_COV)
+        b.add_pose(k, odo)
+        z = _bearings(compose_poses(poses[k], sensor)[0], landmarks)
+        z = z + rng.normal(size=z.shape) * sigma
+        if with_offset:
+            b.add_bearing_sightings(
+                k, np.arange(12), z, np.full(12, sigma), robot_from_sensor=sensor
+            )
+        else:
+            b.add_bearing_sightings(k, np.arange(12), z, np.full(12, sigma))
+        b.update()
+    b.finish()
+    est = b.estimate()
+    order = np.argsort(est.landmarks.ids)
+    return est.landmarks.state[order], landmarks, est.poses - poses
+
+
+@pytest.mark.parametrize("cls", BACKENDS)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bearings_from_an_offset_camera_place_landmarks_only_with_the_offset(
+    cls: type, seed: int
+) -> None:
+    got, truth, _ = _offset_run(cls, seed, with_offset=True)
+    assert got.shape == truth.shape
+    err = np.hypot(*(got - truth).T)
+    assert err.max() < 0.03
+    # the same bearings taken as if from the robot origin misplace the landmarks
+    biased, _, _ = _offset_run(cls, seed, with_offset=False)
+    assert np.median(np.hypot(*(biased - truth).T)) > 3 * np.median(err) + 0.03
+
+
+def test_a_track_that_jumps_between_features_is_dropped() -> None:
+    b = Isam2Backend(BackendConfig())
+    poses = _arc(8)
+    a, c = np.array([3.0, 4.0]), np.array([1.0, 5.0])
+    for k in range(poses.shape[0]):
+        odo = None
+        if k:
+            rel = Pose2.from_array(between_poses(poses[k - 1], poses[k])[0])
+            odo = RelativePoseMeasurement(k - 1, k, rel, ODO_COV)
+        b.add_pose(k, odo)
+        world = compose_poses(poses[k], CAMERA)[0]
+        # track 7 jumps from feature a to c before it is triangulated; track 8 stays on a
+        z = _bearings(world, np.stack([a if k < 2 else c, a]))
+        b.add_bearing_sightings(k, [7, 8], z, np.full(2, 0.002), robot_from_sensor=CAMERA)
+        b.update()
+    b.finish()
+    est = b.estimate()
+    assert est.landmarks.ids.tolist() == [8]
+    np.testing.assert_allclose(est.landmarks.state[0], a, atol=1e-3)
+    assert est.stats["rejected_bearing_landmarks"] == 1
+
+
+def test_bad_sensor_pose_is_one_clear_error() -> None:
+    b = Isam2Backend(BackendConfig())
+    b.add_pose(0, None)
+    with pytest.raises(MappingError, match="robot_from_sensor"):
+        b.add_bearing_sightings(0, [1], [0.1], [0.01], robot_from_sensor=[0.1, math.nan, 0.0])
+    with pytest.raises(MappingError, match="robot_from_sensor"):
+        b.add_bearing_sightings(0, [1], [0.1], [0.01], robot_from_sensor=[0.1, 0.0])
+    with pytest.raises(MappingError, match="not positive definite"):
+        b.add_bearing_sightings(
+            0, [1], [0.1], [0.01], robot_from_sensor=CAMERA, sensor_covariance=-np.eye(3)
+        )
+
+
+def test_camera_pose_on_its_keyframe_follows_the_odometry() -> None:
+    from datasets_synthetic import simulate
+    from semslam.camera_stage import CameraFusion
+    from semslam.config import SemslamConfig
+
+    run = simulate("plaza", "ground", 6.0, seed=1)
+    assert run.truth is not None
+    fusion = CameraFusion.for_run(run, SemslamConfig())
+    truth = run.truth.trajectory
+    m = fusion.stream.model.robot_from_camera
+    robot_from_camera = np.array([m[0, 3], m[1, 3], 0.0])
+    worst, moved = 0.0, 0.0
+    for frame_stamp in fusion.stream.stamps[5:25]:
+        keyframe_stamp = int(frame_stamp) - 100_000_000
+        got, cov = fusion.camera_on_keyframe(keyframe_stamp, int(frame_stamp))
+        ends = truth.interpolate([keyframe_stamp, int(frame_stamp)])
+        want = compose_poses(between_poses(ends[0], ends[1])[0], robot_from_camera)[0]
+        worst = max(worst, float(np.hypot(*(got[:2] - want[:2]))))
+        moved = max(moved, float(np.hypot(*(got[:2] - robot_from_camera[:2]))))
+        assert abs(got[2] - want[2]) < 2e-3
+        assert np.all(np.linalg.eigvalsh(cov) > 0)
+    assert worst < 5e-3
+    # the robot moves during those 100 ms: the camera is not simply 0.15 m ahead
+    assert moved > 0.03

@@ -2,19 +2,23 @@
 memory, for ground runs of several durations (lidar only; lidar + camera), and how the
 cost grows with duration. Each case runs in a fresh process (peak RSS is per process).
 
-    .venv/bin/python bench/bench_pipeline.py            # 600 s and 3600 s (slow: simulates first)
+    .venv/bin/python bench/bench_pipeline.py            # 600 s and 3600 s (slow: simulates first);
+                                                        # lidar + camera: 600 s only (--camera-long)
     .venv/bin/python bench/bench_pipeline.py --quick    # 120 s and 600 s
     .venv/bin/python bench/bench_pipeline.py --lidar-only --durations 600 3600
 
-Prints one JSON object per line. Targets (issue 10): lidar only >= 100x real time,
-lidar + camera >= 20x, peak memory <= 500 MB for a 1-hour run, 3600 s <= 6.5x the 600 s cost.
+Prints one JSON object per line: wall and CPU seconds (the machine is shared: the CPU
+figures are the ones to compare), real-time factors on both, peak RSS of that process,
+and the per-stage seconds from the bundle's manifest. Targets (issue 10, one core): lidar
+only >= 100x real time, lidar + camera >= 20x, peak memory <= 500 MB for a 1-hour run,
+3600 s <= 6.5x the 600 s cost.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import resource
+import os
 import subprocess
 import sys
 import tempfile
@@ -25,15 +29,26 @@ ROOT = Path(__file__).resolve().parents[1]
 SEMSLAM = [sys.executable, "-m", "semslam"]
 
 
-def timed(cmd: list[str]) -> tuple[float, float]:
-    """Wall seconds and peak RSS (MB) of a child process."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+def timed(cmd: list[str]) -> tuple[float, float, float]:
+    """Wall seconds, CPU seconds (user + system) and peak RSS (MB) of one child process
+    (``os.wait4`` gives that child's own resource usage, not the maximum so far)."""
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    # ru_maxrss of children is the largest child so far: run the biggest case last
-    return wall, max(peak, before) / 1024.0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise SystemExit(f"bench: {' '.join(cmd)} failed with exit status {proc.returncode}")
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0
+
+
+def stage_seconds(bundle: Path) -> dict[str, float]:
+    """Per-stage wall seconds the run recorded in its manifest."""
+    try:
+        prov = json.loads((bundle / "manifest.json").read_text()).get("provenance", {})
+    except (OSError, json.JSONDecodeError):
+        return {}
+    return {k: round(float(v), 2) for k, v in prov.get("stage_seconds", {}).items()}
 
 
 def main() -> None:
@@ -47,6 +62,11 @@ def main() -> None:
         "--durations", type=int, nargs=2, metavar=("SHORT", "LONG"), help="the two durations (s)"
     )
     ap.add_argument("--lidar-only", action="store_true", help="skip the lidar + camera cases")
+    ap.add_argument(
+        "--camera-long",
+        action="store_true",
+        help="also the long lidar + camera case (simulating an hour of camera frames is slow)",
+    )
     ap.add_argument("--world", default="park")
     ap.add_argument("--keep", metavar="DIR", help="keep runs and maps here")
     args = ap.parse_args()
@@ -59,7 +79,8 @@ def main() -> None:
         [] if args.lidar_only else [("lidar,odometry,camera", True)]
     )
     for sensors, camera in cases:
-        for d in durations:
+        todo = durations if (args.camera_long or not camera) else durations[:1]
+        for d in todo:
             run = work / f"{args.world}-{d}{'-cam' if camera else ''}"
             if not (run / "run.json").exists():
                 cmd = [
@@ -75,19 +96,12 @@ def main() -> None:
                     str(run),
                 ]
                 subprocess.run([*cmd, *([] if camera else ["--no-camera"])], check=True, cwd=ROOT)
-            wall, peak = timed(
-                [
-                    *SEMSLAM,
-                    "run",
-                    str(run),
-                    "--sensors",
-                    sensors,
-                    "-q",
-                    "--out",
-                    str(work / f"map-{run.name}"),
-                ]
+            out = work / f"map-{run.name}"
+            wall, cpu, peak = timed(
+                [*SEMSLAM, "run", str(run), "--sensors", sensors, "-q", "--out", str(out)]
             )
-            results[(sensors, d)] = wall
+            results[(sensors, d)] = cpu
+            target = 20.0 if camera else 100.0
             print(
                 json.dumps(
                     {
@@ -96,13 +110,21 @@ def main() -> None:
                         "sensors": sensors,
                         "duration_s": d,
                         "wall_s": round(wall, 2),
+                        "cpu_s": round(cpu, 2),
                         "real_time_factor": round(d / wall, 1),
+                        "real_time_factor_cpu": round(d / cpu, 1),
+                        "real_time_factor_target": target,
                         "peak_rss_mb": round(peak, 1),
+                        "stage_seconds": stage_seconds(out),
+                        "load_1min": round(os.getloadavg()[0], 2),
                     }
                 ),
                 flush=True,
             )
+        if len(todo) < 2:
+            continue
         short, long_ = durations
+        # CPU seconds: the machine is shared, wall time carries the other processes' load
         ratio = results[(sensors, long_)] / results[(sensors, short)]
         print(
             json.dumps(
@@ -110,8 +132,10 @@ def main() -> None:
                     "bench": "pipeline-scaling",
                     "sensors": sensors,
                     "durations_s": [short, long_],
-                    "cost_ratio": round(ratio, 2),
+                    "cost_ratio_cpu": round(ratio, 2),
                     "duration_ratio": long_ / short,
+                    # issue 10: a 6x longer run may cost at most 6.5x (linear, some slack)
+                    "cost_ratio_target": round(6.5 * (long_ / short) / 6.0, 2),
                 }
             ),
             flush=True,

@@ -19,6 +19,7 @@ covariances.
 
 from __future__ import annotations
 
+import logging
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
@@ -28,6 +29,9 @@ from numpy.typing import ArrayLike
 from semslam.core.observations import LineObservations, PointObservations, RelativePoseMeasurement
 from semslam.core.se2 import Pose2
 from semslam.core.types import FloatArray, IntArray
+
+log = logging.getLogger(__name__)
+log.addHandler(logging.NullHandler())
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,6 +142,15 @@ class Backend(ABC):
     @abstractmethod
     def estimate(self) -> Estimate:
         """Every keyframe pose and landmark estimate."""
+
+    def add_yaw_rate(
+        self, pose_a: int, pose_b: int, turn: float, duration_s: float, sigma: float
+    ) -> None:
+        """A yaw-rate sensor's integrated turn between two keyframes (see the graph
+        back-ends); back-ends without a model for it ignore it, saying so once."""
+        if not getattr(self, "_warned_yaw_rate", False):
+            log.warning("back-end %r ignores yaw-rate measurements", self.name)
+            self._warned_yaw_rate = True
 
     def poses(self) -> FloatArray:
         """Every keyframe's current pose estimate ``(N, 3)``; back-ends override it with

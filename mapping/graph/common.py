@@ -89,6 +89,9 @@ _GRAPH_DEFAULTS: dict[str, Any] = {
     "odometry_bias_walk": 0.002,
     # prior sigma of the turn-scale bias (rad per rad turned)
     "odometry_turn_scale_sigma": 0.02,
+    # add_yaw_rate(): prior sigma (rad/s) of the yaw-rate bias, random walk per segment
+    "gyro_bias_sigma": 0.01,
+    "gyro_bias_walk": 0.0005,
 }
 #: prior sigma (rad per metre) of the heading bias when NoiseConfig has no such field
 _HEADING_BIAS_SIGMA = 0.01
@@ -167,6 +170,7 @@ class GraphBackend(Backend):
         self._bias_segments = 0
         #: latest estimate of the current segment's bias (dead reckoning of new keyframes)
         self._bias_est: FloatArray = np.zeros(2)
+        self._gyro_segments = 0
         k = config.robust_kernel
         self._kernel: Kernel = (k, float(config.robust_threshold))
         self._sight_kernel: Kernel = (
@@ -201,6 +205,34 @@ class GraphBackend(Backend):
                 self._pending.bias_walk(k - 1, k, (walk, walk))
             self._bias_segments += 1
         return seg
+
+    def add_yaw_rate(
+        self, pose_a: int, pose_b: int, turn: float, duration_s: float, sigma: float
+    ) -> None:
+        """The turn from keyframe ``pose_a`` to ``pose_b`` integrated from a yaw-rate
+        sensor (a gyro, or a logged yaw rate) over ``duration_s``, with standard deviation
+        ``sigma`` (rad). Such a turn is far less noisy than the wheels' (park: 0.8 mrad per
+        keyframe against 4.9) but drifts with a constant bias: a variable (rad/s) per bias
+        segment, prior ``gyro_bias_sigma``, random walk ``gyro_bias_walk``."""
+        self._check_pose(pose_a, "yaw rate")
+        self._check_pose(pose_b, "yaw rate")
+        if pose_a == pose_b:
+            raise MappingError(f"yaw rate from pose {pose_a} to itself")
+        length = int(graph_option(self.config, "odometry_bias_segment"))
+        seg = (max(pose_a, pose_b) - 1) // length if length > 0 else 0
+        # the factor first: it validates its inputs before a variable is created
+        self._pending.gyro(pose_a, pose_b, float(turn), float(duration_s), float(sigma), seg)
+        while self._gyro_segments <= seg:
+            k = self._gyro_segments
+            self._pending.insert_gyro_bias(k, 0.0)
+            if k == 0:
+                self._pending.gyro_bias_prior(
+                    0, float(graph_option(self.config, "gyro_bias_sigma"))
+                )
+            else:
+                walk = float(graph_option(self.config, "gyro_bias_walk"))
+                self._pending.gyro_bias_walk(k - 1, k, walk)
+            self._gyro_segments += 1
 
     def _refresh_bias(self) -> None:
         """The current segment's bias from the solver (after the segment was handed over)."""

@@ -64,6 +64,11 @@ def sensor_key(sensor_id: int) -> int:
     return int(gtsam.symbol("c", int(sensor_id)))
 
 
+def gyro_key(segment: int) -> int:
+    """A yaw-rate sensor's bias (rad/s, a double) over one segment of keyframes."""
+    return int(gtsam.symbol("g", int(segment)))
+
+
 _TWO_PI = 2.0 * math.pi
 
 
@@ -205,6 +210,22 @@ def _biased_odometry_error(a_from_b: FloatArray, ka: int, kb: int, k_bias: int) 
     return error
 
 
+def _gyro_error(turn: float, duration: float, ka: int, kb: int, kg: int) -> Any:
+    """CustomFactor error of an integrated yaw rate: ``theta_b - theta_a`` is the measured
+    ``turn`` minus ``bias * duration``."""
+
+    def error(this: Any, values: Any, jacobians: Any) -> FloatArray:
+        d = values.atPose2(kb).theta() - values.atPose2(ka).theta()
+        r = fast_wrap(d - (turn - values.atDouble(kg) * duration))
+        if jacobians is not None:
+            jacobians[0] = np.array([[0.0, 0.0, -1.0]])
+            jacobians[1] = np.array([[0.0, 0.0, 1.0]])
+            jacobians[2] = np.array([[duration]])
+        return np.array([r])
+
+    return error
+
+
 def _xy_error(measured: FloatArray) -> Any:
     """A landmark's position in the pose frame (g2o EDGE_SE2_XY)."""
     z = np.array(measured, dtype=np.float64)
@@ -339,6 +360,38 @@ class FactorBatch:
                 bias_key(segment_b),
                 np.zeros(2),
                 gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=np.float64)),
+            )
+        )
+
+    def gyro(
+        self, a: int, b: int, turn: float, duration: float, sigma: float, segment: int
+    ) -> None:
+        """Integrated yaw rate ``a -> b`` with the bias variable of ``segment``."""
+        if not (sigma > 0 and math.isfinite(sigma) and math.isfinite(turn) and duration >= 0):
+            raise MappingError(f"yaw rate {a} -> {b}: turn, duration and sigma > 0 must be finite")
+        ka, kb, kg = pose_key(a), pose_key(b), gyro_key(segment)
+        model = gtsam.noiseModel.Isotropic.Sigma(1, float(sigma))
+        self.graph.add(
+            gtsam.CustomFactor(model, [ka, kb, kg], _gyro_error(turn, duration, ka, kb, kg))
+        )
+
+    def insert_gyro_bias(self, segment: int, value: float) -> None:
+        self.values.insert(gyro_key(segment), float(value))
+
+    def gyro_bias_prior(self, segment: int, sigma: float) -> None:
+        self.graph.add(
+            gtsam.PriorFactorDouble(
+                gyro_key(segment), 0.0, gtsam.noiseModel.Isotropic.Sigma(1, float(sigma))
+            )
+        )
+
+    def gyro_bias_walk(self, segment_a: int, segment_b: int, sigma: float) -> None:
+        self.graph.add(
+            gtsam.BetweenFactorDouble(
+                gyro_key(segment_a),
+                gyro_key(segment_b),
+                0.0,
+                gtsam.noiseModel.Isotropic.Sigma(1, float(sigma)),
             )
         )
 

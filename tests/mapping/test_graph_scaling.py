@@ -11,6 +11,7 @@ import pytest
 
 import mapping.graph.gtsam_adapter as ga
 from mapping.config import BackendConfig
+from mapping.errors import MappingError
 from mapping.graph.batch import BatchBackend
 from mapping.graph.common import graph_option
 from mapping.graph.isam2 import Isam2Backend
@@ -224,3 +225,42 @@ def test_line_and_biased_odometry_factor_jacobians_match_finite_differences(seed
         np.testing.assert_allclose(
             a * sig[i][:, None], numeric_jacobian(f, fb.values, keys[i]), atol=2e-5
         )
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_biased_yaw_rate_sensor_carries_the_heading_between_landmark_fixes(seed: int) -> None:
+    def run(gyro: bool) -> float:
+        rng = np.random.default_rng(seed)
+        truth, trees, odo = biased_loop(rng, 0.008)
+        odo[:, 2] += rng.normal(size=odo.shape[0]) * 0.01  # noisy wheels
+        turn = between_poses(truth[:-1], truth[1:])[:, 2]
+        dt = 0.4
+        measured = turn - 0.004 * dt + rng.normal(size=turn.shape) * 0.0008  # bias -0.004 rad/s
+        b = Isam2Backend(BackendConfig(), initial_pose=Pose2.from_array(truth[0]))
+        cov = np.diag([0.015**2, 0.015**2, 0.012**2])
+        for k in range(truth.shape[0]):
+            step = None if k == 0 else RelativePoseMeasurement(k - 1, k, Pose2(*odo[k - 1]), cov)
+            b.add_pose(k, step)
+            if k and gyro:
+                b.add_yaw_rate(k - 1, k, float(measured[k - 1]), dt, 0.001)
+            if k % 20 == 0:
+                ids, obs = sightings(truth[k], trees, rng, 5.0)
+                if ids:
+                    b.add_point_sightings(k, ids, obs)
+            b.update()
+        b.finish()
+        poses = b.estimate().poses
+        return float(np.sqrt(np.mean(np.sum((poses[:, :2] - truth[:, :2]) ** 2, axis=1))))
+
+    with_gyro, without = run(True), run(False)
+    assert with_gyro < 0.6 * without, (with_gyro, without)
+
+
+def test_yaw_rate_needs_two_existing_keyframes() -> None:
+    b = Isam2Backend(BackendConfig())
+    b.add_pose(0, None)
+    with pytest.raises(MappingError, match="does not exist"):
+        b.add_yaw_rate(0, 1, 0.1, 0.4, 0.001)
+    b.add_pose(1, RelativePoseMeasurement(0, 1, Pose2(0.3, 0.0, 0.1), np.eye(3) * 1e-4))
+    with pytest.raises(MappingError, match="sigma"):
+        b.add_yaw_rate(0, 1, 0.1, 0.4, 0.0)

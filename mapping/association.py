@@ -883,7 +883,7 @@ class Associator:
     ) -> dict[int, int]:
         """Take a group of tentative points for mapped landmarks when one rigid correction
         fits them all, and no other correction fits as many (see ``constellation_min``).
-        Returns tentative id -> landmark id of the absorbed ones.
+        Returns tentative id -> landmark id of the one whose sighting was released.
 
         After drift of metres every mapped tree near the robot is inside the gate of every
         sighting, so scan by scan association can only guess. The tentative landmarks of
@@ -976,24 +976,32 @@ class Associator:
             return {}
         self._counts["constellation_matches"] += 1
         newest = max(p for t in tent for p, _ in t.rows)
-        absorbed: dict[int, int] = {}
+        theta_c, trans_c = plausible[0][0][2], plausible[0][0][3]
+        rot_c = np.array(
+            [[math.cos(theta_c), -math.sin(theta_c)], [math.sin(theta_c), math.cos(theta_c)]]
+        )
+        # the back-end gets one sighting now: the best-fitting one of this keyframe. All the
+        # buffered rows at once are a jump of metres and degrees through many factors that
+        # iSAM2's Gauss-Newton step can fail on (indeterminate system); one range-bearing
+        # factor moves the pose part of the way, and the next keyframes re-observe the
+        # landmarks (now inside tight gates) from there
+        release: tuple[float, int, int, tuple[object, ...]] | None = None
         for q, lm in pairs:
             t, lid = tent[q], int(ids[lm])
-            # only this keyframe's rows: all buffered rows at once are a jump of metres
-            # that a Gauss-Newton step of iSAM2 can fail on (indeterminate system); the
-            # next keyframes re-observe the landmarks from the corrected pose
+            res = float(np.linalg.norm(rot_c @ t.state + trans_c - state[lm]))
             for pose_index, row in t.rows:
-                if pose_index != newest:
-                    continue
-                out_pose[_POINT].append(pose_index)
-                out_ids[_POINT].append(lid)
-                out_rows[_POINT].append(row)
-                self._counts["associated"] += 1
-            if t.anchor is not None:
-                self._anchor[lid] = t.anchor
+                if pose_index == newest and (release is None or res < release[0]):
+                    release = (res, t.id, lid, row)
             self._absorbed[t.id] = lid
-            absorbed[t.id] = lid
             del self._tentative[t.id]
+        absorbed: dict[int, int] = {}
+        if release is not None:
+            _, tid, lid, row = release
+            out_pose[_POINT].append(newest)
+            out_ids[_POINT].append(lid)
+            out_rows[_POINT].append(row)
+            self._counts["associated"] += 1
+            absorbed[tid] = lid
         return absorbed
 
     def _plausible_correction(

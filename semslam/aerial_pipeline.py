@@ -59,6 +59,11 @@ PIXEL_SIGMA = 1.0
 #: a finished track within this of a mapped tree (m) and this of its height is that tree
 REVISIT_GATE_M = 1.0
 REVISIT_HEIGHT_M = 2.0
+#: a visual-odometry step whose length differs from dead reckoning's by more than this
+#: fraction is rejected (a roof plane, not the ground); steps shorter than the minimum (m)
+#: are not checked
+VO_SCALE_TOLERANCE = 0.05
+VO_MIN_STEP_M = 0.5
 #: the altimeter is averaged over this window around each frame (s)
 ALT_WINDOW_S = 1.0
 #: every n-th frame contributes terrain cues (neighbouring frames overlap heavily)
@@ -219,6 +224,27 @@ def triangulate_canopy(
     return sol, use
 
 
+def _agrees_with_odometry(rel: RelativePoseMeasurement, odom: FloatArray, stamps: IntArray) -> bool:
+    """Whether a visual-odometry step has the dead-reckoned step's length (within
+    ``VO_SCALE_TOLERANCE``).
+
+    The homography sees the dominant plane: over a roof it is the roof, whose depth is
+    the altitude minus the building's height, so the step comes out too long by
+    ``altitude / (altitude - height)`` (tens of percent). Dead reckoning is off by a
+    percent or so; a step that disagrees by more is the roof's, not the ground's.
+    """
+    ia = int(np.searchsorted(stamps, rel.stamp_a))
+    ib = int(np.searchsorted(stamps, rel.stamp_b))
+    if not (0 <= ia < ib < len(stamps)):
+        return True
+    inc = between_poses(odom[ia], odom[ib])[0]
+    d_odo = math.hypot(inc[0], inc[1])
+    if d_odo < VO_MIN_STEP_M:
+        return True
+    d_vo = math.hypot(rel.a_from_b.x, rel.a_from_b.y)
+    return abs(d_vo / d_odo - 1.0) <= VO_SCALE_TOLERANCE
+
+
 def smoothed_altitude(
     stamps: IntArray, altitude: FloatArray, at: IntArray, window_s: float = ALT_WINDOW_S
 ) -> FloatArray:
@@ -281,6 +307,7 @@ class AerialPipeline:
         poses: list[FloatArray] = []
         cue_sets: list[Any] = []
         sightings = 0
+        vo_rejected = 0
         n = len(stream)
         noise = cfg.backend.noise
         for k in range(n):
@@ -306,7 +333,10 @@ class AerialPipeline:
             with timer.stage("camera"):
                 rel = vo.process(frame, float(alt[k]))
                 if rel is not None and rel.stamp_a in index_of:
-                    backend.add_relative(index_of[rel.stamp_a], idx, rel, robust=True)
+                    if odom is not None and not _agrees_with_odometry(rel, odom, stamps):
+                        vo_rejected += 1
+                    else:
+                        backend.add_relative(index_of[rel.stamp_a], idx, rel, robust=True)
                 for lp in vo.take_loop_closures():
                     if lp.stamp_a in index_of and lp.stamp_b in index_of:
                         backend.add_relative(
@@ -349,6 +379,7 @@ class AerialPipeline:
             "odometry_source": "odometry" if odom is not None else "visual",
             "backend": cfg.backend.name,
             "canopy_sightings": sightings,
+            "vo_rejected": vo_rejected,
             "sensors": ["camera", "altimeter", *(["odometry"] if odom is not None else [])],
             **estimate.stats,
         }

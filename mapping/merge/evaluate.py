@@ -4,7 +4,11 @@ Each input map's frame is tied to the world by the rigid least-squares fit of it
 trajectory onto the true trajectory at the same stamps (the alignment the ATE uses), so
 the true ``merged_from_input`` of input ``i`` is ``world_from_map_0^-1 world_from_map_i``
 (input 0 is the merge's reference). The alignment error is the estimated transform's
-offset from that: ``true^-1 estimated`` as a translation (m) and a rotation (rad).
+offset from that: ``true^-1 estimated`` as a translation (m) and a rotation (rad). The
+translation at the input's origin depends on where that origin lies (a small rotation
+error moves a far origin a lot), so the error is also given where the map is: the RMS
+distance, over the input's own trajectory, between where the merge put each point and
+where it belongs (``displacement_m``).
 
 An input the merge fitted with a scale (a camera-only map, ``target = T(scale * input)``)
 is tied to the world by a similarity fit (Umeyama with scale) likewise; the scale's own
@@ -32,6 +36,8 @@ class AlignmentError:
     rotation_rad: float
     #: estimated scale / true scale - 1 (0 for rigid inputs)
     scale_error: float = 0.0
+    #: RMS misplacement of the input's trajectory points in the merged frame (m)
+    displacement_m: float = 0.0
 
     @property
     def rotation_deg(self) -> float:
@@ -92,7 +98,10 @@ def alignment_errors(
         # merged = w0^-1(wi(si p)): rotation w0^-1 wi, translation w0^-1(t_i); scale si
         true = w0.inverse().compose(wi)
         d = true.inverse().compose(t_est)
-        out.append(AlignmentError(i, math.hypot(d.x, d.y), abs(d.theta), s_est / si - 1.0))
+        xy = inputs[i].trajectory.poses[:, :2]
+        moved = t_est.transform_points(s_est * xy) - true.transform_points(si * xy)
+        disp = float(np.sqrt(np.mean(np.sum(moved**2, axis=1))))
+        out.append(AlignmentError(i, math.hypot(d.x, d.y), abs(d.theta), s_est / si - 1.0, disp))
     return out
 
 

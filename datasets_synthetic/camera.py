@@ -117,6 +117,11 @@ class ForwardRenderer:
         trunk_top = np.where(tree, np.minimum(world.cyl_height, TRUNK_HEIGHT), world.cyl_height)
         can = tree & (world.cyl_canopy > world.cyl_radius) & (world.cyl_height > TRUNK_HEIGHT)
         self.walls = world.walls
+        ew = world.walls[:, 2:] - world.walls[:, :2]
+        self.wall_n = (
+            np.stack([-ew[:, 1], ew[:, 0]], axis=1)
+            / np.maximum(np.hypot(ew[:, 0], ew[:, 1]), 1e-12)[:, None]
+        )
         self.wall_z = np.stack([np.zeros(world.n_walls), world.wall_height], axis=1)
         self.wall_mat = wall_materials(world)
         self.c_xy = np.concatenate([world.cyl_xy, world.cyl_xy[can]])
@@ -261,6 +266,28 @@ class ForwardRenderer:
             cols = np.arange(W)[:, None]
             Sk, Uk, Ik = S[cols, order], U[cols, order], I[cols, order]
             ZLk, ZHk = ZL[cols, order], ZH[cols, order]
+            # per column and layer: the arc coordinate on trunks and canopies (computed
+            # for the drawn layers only) and the cosine of the incidence angle
+            nw = self.walls.shape[0]
+            fin = np.isfinite(Sk)
+            ray_n = np.sqrt(D2)[:, None]
+            COSk = np.ones(Sk.shape)
+            on_wall = fin & (Ik < nw)
+            if on_wall.any():
+                wn = self.wall_n[Ik[on_wall]]
+                wc = np.nonzero(on_wall)[0]
+                COSk[on_wall] = np.abs(wn[:, 0] * dx[wc] + wn[:, 1] * dy[wc]) / ray_n[wc, 0]
+            on_cyl = fin & (Ik >= nw)
+            if on_cyl.any():
+                ci = Ik[on_cyl] - nw
+                cc_ = np.nonzero(on_cyl)[0]
+                sv_ = Sk[on_cyl]
+                hx = dx[cc_] * sv_ - (self.c_xy[ci, 0] - px)
+                hy = dy[cc_] * sv_ - (self.c_xy[ci, 1] - py)
+                Uk = Uk.copy()
+                Uk[on_cyl] = (np.arctan2(hy, hx) + math.pi) * self.c_r[ci]
+                hn = np.maximum(np.hypot(hx, hy), 1e-9)
+                COSk[on_cyl] = np.abs(hx * dx[cc_] + hy * dy[cc_]) / (hn * ray_n[cc_, 0])
             # per layer and column, the rows whose ray height lies within the surface:
             # zlo <= zc - b * s <= zhi  <=>  (zc - zhi) / s <= b <= (zc - zlo) / s
             layer = np.full((H, W), -1, dtype=np.int8)
@@ -284,16 +311,11 @@ class ForwardRenderer:
                 sv = Sk[cc, lk]
                 uu = Uk[cc, lk]
                 z = zc - b[rr] * sv
-                cyl = np.isnan(uu)
-                if cyl.any():
-                    ci = ids[cyl] - self.walls.shape[0]
-                    hx = dx[cc[cyl]] * sv[cyl] - (self.c_xy[ci, 0] - px)
-                    hy = dy[cc[cyl]] * sv[cyl] - (self.c_xy[ci, 1] - py)
-                    uu = uu.copy()
-                    uu[cyl] = (np.arctan2(hy, hx) + math.pi) * self.c_r[ci]
                 mat, off = self._material(ids)
                 dist = sv * np.sqrt(D2[cc])
-                fp = dist / m.fx
+                # the texture footprint grows as 1 / cos(incidence) along an oblique
+                # surface: a finer mip level would alias there
+                fp = dist / (m.fx * np.maximum(COSk[cc, lk], 0.2))
                 rgb = sample_material(self.bank, mat, uu + off, z + off * 0.37, fp)
                 shade = 1.0 / (1.0 + 0.015 * dist)
                 img[rr, cc] = rgb * (255.0 * shade)[:, None].astype(np.float32)

@@ -87,6 +87,9 @@ def mean_shift(
 #: fits whose centre standard deviation (major axis) exceeds this many range sigmas are
 #: not reported (2 cm at 1 cm noise)
 MAX_CENTRE_SIGMA_RATIO = 2.0
+#: a silhouette bound whose distance to the centre changes by more than 1 - this per unit
+#: of radius (the centre moving with the radius) does not bound the radius
+SILHOUETTE_MIN_SLOPE = 0.1
 #: a neighbouring beam is "beyond" the cylinder when it returns this much farther (m)
 SILHOUETTE_MARGIN = 0.1
 
@@ -172,23 +175,37 @@ def silhouette_update(
     The arc's curvature fixes the radius loosely (few readings, 1 cm noise), but the scan
     also says where the cylinder's silhouette is: the outermost readings' beams (``ray_kind
     -1``) hit it, so ``r >= `` their distance from the centre, and the beams just beyond
-    (``+1``) saw something farther, so ``r <=`` theirs. The fit's radius is a Gaussian
-    ``N(r, var_r)``; restricted to ``[lo, hi]`` its mean and variance are those of a truncated
-    normal, and the centre and the covariance follow by Gaussian conditioning on the radius.
+    (``+1``) saw something farther, so ``r <=`` theirs. The centre moves with the radius
+    (their fitted correlation), so each bound is linearised along that line. The fit's
+    radius is a Gaussian ``N(r, var_r)``; restricted to ``[lo, hi]`` its mean and variance
+    are those of a truncated normal, and the centre and the covariance follow by Gaussian
+    conditioning on the radius.
     Returns the updated centres, radii, ``(K, 3, 3)`` covariances and a mask of the fits
     whose silhouette is consistent (the interval is not empty and not far in the tail).
     """
     from scipy.special import ndtr
 
-    v = centres - origin
-    q = np.abs(rays[:, :, 0] * v[:, 1, None] - rays[:, :, 1] * v[:, 0, None])
-    lo = np.where(ray_kind < 0, q, 0.0).max(axis=1)
-    hi = np.where(ray_kind > 0, q, np.inf).min(axis=1)
     var_r = np.maximum(cov3[:, 2, 2], 1e-12)
     sd = np.sqrt(var_r)
+    gain = cov3[:, :, 2] / var_r[:, None]
+    # a change dr of the radius moves the centre by gain * dr (they are correlated), and
+    # with it each ray's distance |q| from the centre: |q| + a dr. The constraint
+    # kind * (|q| - r) >= 0 is then c0 + c1 dr >= 0, a bound on dr unless c1 ~ 0 (a bound
+    # that moves with the radius says nothing about it).
+    v = centres - origin
+    ux, uy = rays[:, :, 0], rays[:, :, 1]
+    qs = ux * v[:, 1, None] - uy * v[:, 0, None]
+    a = np.where(qs < 0, -1.0, 1.0) * (ux * gain[:, 1, None] - uy * gain[:, 0, None])
+    kind = ray_kind.astype(np.float64)
+    c0 = kind * (np.abs(qs) - radii[:, None])
+    c1 = kind * (a - 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = -c0 / c1
+    lo = np.where((kind != 0) & (c1 > SILHOUETTE_MIN_SLOPE), bound, -np.inf).max(axis=1)
+    hi = np.where((kind != 0) & (c1 < -SILHOUETTE_MIN_SLOPE), bound, np.inf).min(axis=1)
     # standardised bounds, clipped: beyond 30 sigma a bound is as good as infinite
-    al = np.clip((lo - radii) / sd, -30.0, 30.0)
-    be = np.clip((hi - radii) / sd, -30.0, 30.0)
+    al = np.clip(lo / sd, -30.0, 30.0)
+    be = np.clip(hi / sd, -30.0, 30.0)
     mass = ndtr(be) - ndtr(al)
     ok = (hi >= lo) & (mass > 1e-6)
     pa = np.exp(-0.5 * al * al) / math.sqrt(2.0 * math.pi)
@@ -198,7 +215,6 @@ def silhouette_update(
     ratio = np.clip(1.0 + (al * pa - be * pb) / zm - shift * shift, 1e-6, 1.0)
     new_r = np.where(ok, radii + sd * shift, radii)
     new_var = np.where(ok, var_r * ratio, var_r)
-    gain = cov3[:, :, 2] / var_r[:, None]
     new_c = centres + gain[:, :2] * (new_r - radii)[:, None]
     cov = cov3 + gain[:, :, None] * gain[:, None, :] * (new_var - var_r)[:, None, None]
     return new_c, new_r, cov, ok

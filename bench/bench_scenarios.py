@@ -1,14 +1,15 @@
 """Issue 5 scenario figures: ATE and association quality of each back-end on the synthetic
 `park` and `office` worlds (ground robot, lidar landmarks and wheel odometry only).
 
-    .venv/bin/python bench/bench_scenarios.py                       # seeds 0-4, isam2 + ekf
+    .venv/bin/python bench/bench_scenarios.py              # seeds 0-4, isam2 + ekf + fastslam
     .venv/bin/python bench/bench_scenarios.py --backends fastslam --seeds 0 1
     .venv/bin/python bench/bench_scenarios.py --worlds park --duration 120 --cache /tmp/sc
 
 Runs are simulated once (`--no-camera`) and cached in `--cache`; maps are rebuilt every
 time. Each case runs `semslam run` and `semslam eval --json` in child processes and
 prints one JSON object per line: world, seed, backend, ate_rmse_m, association_precision,
-association_recall, landmarks, wall_s (the `semslam run` wall time). A summary line per
+association_recall, landmarks, wall_s and cpu_s (the `semslam run` wall and CPU time; the
+CPU time is what to compare on a shared machine). A summary line per
 world and back-end (`"summary": true`) gives the worst and mean figures against the
 targets (issue 5): iSAM2 ATE <= 0.10 m, EKF <= 0.25 m, FastSLAM <= 0.30 m; precision >=
 0.99 and recall >= 0.95 for every back-end. Benchmarks print figures and never assert.
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
 import time
@@ -72,8 +74,11 @@ def run_case(run: Path, out: Path, backend: str, config: str | None) -> dict[str
     if config:
         cmd[2:2] = ["--config", config]
     t0 = time.perf_counter()
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
     wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     ev = subprocess.run(
         [*SEMSLAM, "eval", str(out), "--truth", str(run), "--json"],
         check=True,
@@ -88,6 +93,7 @@ def run_case(run: Path, out: Path, backend: str, config: str | None) -> dict[str
         "association_recall": report.get("association_recall"),
         "landmarks": report.get("landmarks"),
         "wall_s": round(wall, 2),
+        "cpu_s": round(cpu, 2),
     }
 
 
@@ -104,6 +110,8 @@ def summary(world: str, backend: str, rows: list[dict[str, object]]) -> dict[str
     )
     out: dict[str, object] = {"summary": True, "world": world, "backend": backend}
     out["seeds"] = [r["seed"] for r in rows]
+    out["failed"] = sum(1 for r in rows if "error" in r)
+    out["ate_target"] = ATE_TARGET.get(backend)
     if ate:
         out["ate_max"] = round(max(ate), 4)
         out["ate_mean"] = round(sum(ate) / len(ate), 4)
@@ -124,7 +132,7 @@ def main() -> None:
     )
     ap.add_argument("--worlds", nargs="+", default=["park", "office"])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    ap.add_argument("--backends", nargs="+", default=["isam2", "ekf"])
+    ap.add_argument("--backends", nargs="+", default=["isam2", "ekf", "fastslam"])
     ap.add_argument("--duration", type=int, default=600, help="seconds of robot time")
     ap.add_argument("--cache", default="/tmp/semslam-scenarios", help="run cache folder")
     ap.add_argument("--config", help="a TOML config passed to `semslam run`")

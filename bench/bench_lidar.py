@@ -87,6 +87,7 @@ def quality(seeds: int, poses: int) -> None:
     trans: list[float] = []
     rot: list[float] = []
     failed = 0
+    every: list[tuple[float, float]] = []
     poles = poles_found = spikes = spikes_real = 0
     for seed in range(seeds):
         rng = np.random.default_rng(1000 + seed)
@@ -96,6 +97,7 @@ def quality(seeds: int, poses: int) -> None:
             scan, truth = simulate_scan(scene, pose, rng, stamp=2 * k)
             obs = extract_landmarks(scan, cfg)
             sw = score_walls(scene, truth, scan, obs, pose, min_hits=15, min_length=1.0)
+            every += _segment_errors(scene, truth, scan, obs, pose)
             sc = score_cylinders(scene, n_cyl, truth, obs, pose, min_hits=5)
             for d, s in ((w, sw), (c, sc)):
                 d["eligible"] += s.eligible
@@ -140,6 +142,21 @@ def quality(seeds: int, poses: int) -> None:
             }
         )
     )
+    seg_rho = np.array([e[0] for e in every])
+    seg_alpha = np.degrees([e[1] for e in every])
+    print(
+        json.dumps(
+            {
+                "quality": "walls_every_segment",
+                "segments": len(every),
+                "rho_err_max_m": round(float(seg_rho.max()), 4),
+                "alpha_err_max_deg": round(float(seg_alpha.max()), 3),
+                "within_3cm_and_1deg": round(
+                    float(np.mean((seg_rho <= 0.03) & (seg_alpha <= 1.0))), 4
+                ),
+            }
+        )
+    )
     print(
         json.dumps(
             {
@@ -151,6 +168,7 @@ def quality(seeds: int, poses: int) -> None:
                 "centre_err_median_m": round(float(np.median(centre)), 4),
                 "centre_err_p95_m": round(float(np.percentile(centre, 95)), 4),
                 "centre_err_max_m": round(max(centre), 4),
+                "within_3cm": round(float(np.mean(np.array(centre) <= 0.03)), 4),
             }
         )
     )
@@ -177,6 +195,37 @@ def quality(seeds: int, poses: int) -> None:
             }
         )
     )
+
+
+def _segment_errors(
+    scene: object, truth: object, scan: object, obs: object, pose: Pose2
+) -> list[tuple[float, float]]:
+    """(rho, alpha) errors of every detected segment of an eligible wall (>= 1 m, >= 15
+    returns): a segment belongs to the wall whose segment its midpoint is within 10 cm of,
+    in a direction within 5 degrees."""
+    from semslam.core.se2 import wrap
+    from tests.perception.scoring import (
+        segment_point_distance,
+        visible_walls,
+        wall_hesse_in_robot,
+    )
+
+    vis = visible_walls(scene, truth, scan, pose, min_hits=15)  # type: ignore[arg-type]
+    walls = [w for w, length in vis.items() if length >= 1.0]
+    robot_from_world = pose.inverse()
+    lines = obs.lines  # type: ignore[attr-defined]
+    out: list[tuple[float, float]] = []
+    for i in range(len(lines)):
+        mid = lines.endpoints[i].mean(axis=0)
+        for w in walls:
+            ends = scene.walls[w]  # type: ignore[attr-defined]
+            a, b = robot_from_world.transform_points(ends)
+            rho, alpha = wall_hesse_in_robot(ends[0], ends[1], pose)
+            dalpha = abs(wrap(float(lines.alpha[i]) - alpha))
+            if segment_point_distance(mid, a, b) < 0.1 and dalpha < math.radians(5):
+                out.append((abs(float(lines.rho[i]) - rho), dalpha))
+                break
+    return out
 
 
 def _victoria_park(first: int, last: int, repeat: int, ref: float) -> None:

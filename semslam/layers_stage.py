@@ -47,15 +47,15 @@ def layers_from_true_poses(
     config: SemslamConfig | None = None,
     *,
     camera: bool = True,
-    cue_every: int = 4,
-    max_range_m: float = 6.0,
+    cue_every: int = 2,
+    max_range_m: float = 5.0,
     landmark_heights: bool = True,
     patch_model: str | None = "default",
 ) -> tuple[SemanticLayers, CellCues]:
     """Layers of a simulated ground run built from its TRUE poses and landmarks (the
     layers alone, without SLAM errors): every lidar scan ray-cast on the truth grid,
     ground-camera cues of every ``cue_every``-th frame (``patch_model``: the terrain
-    patch classifier, None for the mean-colour model), and the true walls and cylinders
+    patch classifier, None for the mean-colour model), and the true walls and cylinders the lidar hit,
     with (``landmark_heights``) or without their heights. Used by the layer benchmarks,
     figures and the simulated-world tests."""
     from perception.camera.terrain_cues import ground_cues
@@ -79,9 +79,13 @@ def layers_from_true_poses(
                 cam.frame(i), cam.model, Pose2.from_array(cam_poses[i]), max_range_m=max_range_m
             )
             ic = gc.to_image_cues(patch_model)
-            cues_in.append(ImageCues(ic.xy, ic.likelihood, ic.weight, cam_poses[i][None, :2]))
+            origin = cam_poses[i][None, :2]
+            cues_in.append(ImageCues(ic.xy, ic.likelihood, ic.weight, origin, ic.radius))
     lt = truth.landmarks
     sel = (lt.kind == LandmarkKind.LINE) | (lt.kind == LandmarkKind.CYLINDER)
+    if truth.beam_hits is not None:
+        # only what the lidar saw: a mapping robot knows nothing of the other walls and trees
+        sel &= np.isin(lt.ids, np.unique(truth.beam_hits))
     n = int(sel.sum())
     lm = MapLandmarks(
         lt.ids[sel],

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -40,6 +41,10 @@ from semslam.core.types import FloatArray
 
 #: P(occupied) given to cells inside landmark footprints
 LANDMARK_P_OCCUPIED = 0.95
+#: image points stand for at most this radius (m) of ground when spread over cells
+MAX_SPLAT_RADIUS = 0.3
+#: std (m) of the spatial pooling of the class posteriors (pool_terrain)
+TERRAIN_POOLING = 0.0
 _TREE = object_code("tree")
 
 
@@ -85,7 +90,8 @@ def fuse_image_cues(
 
     Each point adds ``weight * log(likelihood / sum(likelihood))`` to its cell (points
     outside ``grid`` are dropped); a cell's probabilities are the softmax of its sum, or
-    uniform where no point fell. With ``smoothing`` (m) > 0 the per-cell sums are first
+    uniform where no point fell. A point with a ``radius`` counts in every cell within it
+    (a patch's footprint). With ``smoothing`` (m) > 0 the per-cell sums are first
     pooled with a Gaussian of that std over the cells that have evidence. Given an
     ``occupied`` raster, points with an ``origin`` hidden behind an occupied cell are
     dropped.
@@ -107,6 +113,9 @@ def fuse_image_cues(
         lik = lik / np.maximum(lik.sum(axis=1, keepdims=True), 1e-12)
         w = ic.weight[inside]
         logl = np.log(lik + 1e-6) * w[:, None]
+        if ic.radius.shape[0] == len(ic):
+            flat, pick = _splat(grid, cells[inside], ic.radius[inside])
+            logl, w = logl[pick], w[pick]
         for k in range(N_CLASSES):
             acc[k] += np.bincount(flat, weights=logl[:, k], minlength=size)
         ev += np.bincount(flat, weights=w, minlength=size)
@@ -124,6 +133,32 @@ def fuse_image_cues(
         e = np.exp(a)
         prob[:, has] = (e / e.sum(axis=0, keepdims=True)).astype(np.float32)
     return prob.reshape(N_CLASSES, *grid.shape), ev.reshape(grid.shape).astype(np.float32)
+
+
+def _splat(
+    grid: GridSpec, cells: NDArray[np.integer[Any]], radius: FloatArray
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Flat cell indices within ``radius`` (m, capped at MAX_SPLAT_RADIUS) of each point's
+    cell, and for each the index of its point (every point keeps at least its own cell)."""
+    res = grid.resolution
+    r = np.minimum(radius, MAX_SPLAT_RADIUS) / res
+    k = int(np.ceil(r.max())) if r.size else 0
+    if k == 0:
+        return cells[:, 0] * grid.cols + cells[:, 1], np.arange(cells.shape[0])
+    dr, dc = np.mgrid[-k : k + 1, -k : k + 1]
+    dr, dc = dr.ravel(), dc.ravel()
+    dist = np.hypot(dr, dc)
+    order = np.argsort(dist, kind="stable")
+    dr, dc, dist = dr[order], dc[order], dist[order]
+    # offsets sorted by distance: point i takes the first n_i of them
+    n = np.searchsorted(dist, np.maximum(r, 0.0), side="right")
+    pick = np.repeat(np.arange(cells.shape[0]), n)
+    start = np.cumsum(n) - n
+    j = np.arange(pick.shape[0]) - np.repeat(start, n)
+    rr = cells[pick, 0] + dr[j]
+    cc = cells[pick, 1] + dc[j]
+    ok = (rr >= 0) & (rr < grid.rows) & (cc >= 0) & (cc < grid.cols)
+    return (rr * grid.cols + cc)[ok], pick[ok]
 
 
 def fill_terrain(
@@ -151,6 +186,35 @@ def fill_terrain(
     prob[:, rr, cc] = prob[:, ri[rr, cc], ci[rr, cc]]
     evidence[rr, cc] = fill_evidence
     return prob, evidence
+
+
+def pool_terrain(
+    prob: NDArray[np.float32],
+    evidence: NDArray[np.float32],
+    resolution: float,
+    sigma: float,
+    floor: float = -8.0,
+) -> NDArray[np.float32]:
+    """Spatial regularisation of the class posteriors of the cells with evidence: their
+    log-probabilities (clipped at ``floor``, so no single over-confident cell dominates)
+    averaged with a Gaussian of ``sigma`` (m) over the neighbouring cells with evidence,
+    weighted by ``min(evidence, 1)``. Terrain is piecewise constant over metres; what
+    this removes is speckle (a few cells of a class that a patch got wrong, which the
+    strict mIoU counts as a whole wrong class) and ragged fill boundaries."""
+    has = evidence > 0
+    if sigma <= 0 or not has.any():
+        return prob
+    w = np.where(has, np.minimum(evidence, 1.0), 0.0).astype(np.float32)
+    sig = sigma / resolution
+    den = ndimage.gaussian_filter(w, sig, truncate=2.5)
+    logp = np.maximum(np.log(np.maximum(prob, 1e-12)), floor) * w[None]
+    num = np.stack([ndimage.gaussian_filter(a, sig, truncate=2.5) for a in logp])
+    z = num[:, has] / np.maximum(den[has], 1e-9)[None]
+    z -= z.max(axis=0, keepdims=True)
+    e = np.exp(z)
+    out = prob.copy()
+    out[:, has] = (e / e.sum(axis=0, keepdims=True)).astype(np.float32)
+    return out
 
 
 def _segment_distance(px: FloatArray, py: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
@@ -237,6 +301,7 @@ def build_cues(
     obstacle_height: ArrayLike | None = None,
     step: ArrayLike | None = None,
     slope: ArrayLike | None = None,
+    terrain_pooling: float | None = None,
 ) -> CellCues:
     """Fuse everything known about each cell of ``occupancy.grid`` into a ``CellCues``.
 
@@ -248,6 +313,8 @@ def build_cues(
     0 on lidar-free cells and NaN elsewhere, unless given as a raster; around ``tree``
     cylinders it extends over a canopy of ``radius + config.canopy_margin`` (NaN when the
     tree's height is unknown, so that the aerial rules treat it as a possible no-fly zone).
+    The fused (and filled) class posteriors are regularised by :func:`pool_terrain` with
+    ``terrain_pooling`` (m; default :data:`TERRAIN_POOLING`, 0 disables).
     """
     cfg = config or LayersConfig()
     grid = occupancy.grid
@@ -314,6 +381,8 @@ def build_cues(
             cfg.terrain_fill_distance,
             cfg.terrain_fill_evidence,
         )
+    pool = TERRAIN_POOLING if terrain_pooling is None else terrain_pooling
+    prob = pool_terrain(prob, evidence, grid.resolution, pool)
     scalars: dict[str, ArrayLike] = {
         P_OCCUPIED: p_occ,
         OBSERVED: observed.astype(np.float32),

@@ -20,6 +20,8 @@ from numpy.typing import ArrayLike, NDArray
 from semslam.core.grid import GridSpec
 from semslam.core.labelled_map import NAV_UNKNOWN, NAV_YES, SemanticLayers
 
+#: decisions below this confidence are "low confidence" in :func:`navigable_coverage`
+LOW_CONFIDENCE = 0.75
 #: ``(x, y, theta)`` of the map frame in the truth frame (None: the same frame)
 Transform = tuple[float, float, float] | None
 
@@ -111,10 +113,13 @@ def navigable_coverage(
     truth_from_map: Transform = None,
 ) -> dict[str, dict[str, float]]:
     """Per platform, over the evaluated cells: ``decided`` (fraction not NAV_UNKNOWN),
-    ``accuracy_decided`` (accuracy over the decided cells only, NaN when none) and
-    ``unknown`` (fraction NAV_UNKNOWN). Read with :func:`navigable_accuracy`, which counts
-    an unknown cell as wrong: a map that abstains everywhere is neither 0 % accurate
-    nor 100 %; these say which."""
+    ``accuracy_decided`` (accuracy over the decided cells only, NaN when none),
+    ``unknown`` (fraction NAV_UNKNOWN), ``low_confidence`` (fraction decided with a
+    confidence below :data:`LOW_CONFIDENCE`, e.g. lidar free space whose terrain no camera
+    saw) and ``false_navigable_low_confidence`` (the part of the false-navigable rate that
+    comes from those cells). Read with :func:`navigable_accuracy`, which counts an unknown
+    cell as wrong: a map that abstains everywhere is neither 0 % accurate nor 100 %;
+    these say which, and how much of the risk sits in the low-confidence cells."""
     out: dict[str, dict[str, float]] = {}
     for p in sorted(set(layers.navigable) & set(truth_nav)):
         t, inside = resample_to(layers.grid, truth_grid, truth_nav[p], truth_from_map)
@@ -122,17 +127,30 @@ def navigable_coverage(
         n = int(ev.sum())
         if n == 0:
             nan = float("nan")
-            out[p] = {"decided": nan, "accuracy_decided": nan, "unknown": nan}
+            out[p] = dict.fromkeys(
+                (
+                    "decided",
+                    "accuracy_decided",
+                    "unknown",
+                    "low_confidence",
+                    "false_navigable_low_confidence",
+                ),
+                nan,
+            )
             continue
         pred = layers.navigable[p][ev]
+        low = layers.navigable_confidence[p][ev] < LOW_CONFIDENCE
         decided = pred != NAV_UNKNOWN
         nd = int(decided.sum())
         truth_yes = t[ev].astype(bool)[decided]
         ok = np.where(truth_yes, pred[decided] == NAV_YES, pred[decided] != NAV_YES)
+        false_low = (pred == NAV_YES) & low & ~t[ev].astype(bool)
         out[p] = {
             "decided": nd / n,
             "accuracy_decided": float(ok.sum()) / nd if nd else float("nan"),
             "unknown": 1.0 - nd / n,
+            "low_confidence": float((decided & low).sum()) / n,
+            "false_navigable_low_confidence": float(false_low.sum()) / n,
         }
     return out
 

@@ -5,7 +5,11 @@ The image is cut into square patches; each patch whose rays all meet the ground 
 the ground, the flight altitude for a downward camera) becomes one sample at the world
 xy of its centre ray. Features per patch (:data:`FEATURE_NAMES`): the saturation-weighted
 circular mean of hue (cos, sin), mean saturation and value (0..1), mean RGB (0..255),
-grey-level standard deviation and mean gradient magnitude (0..1).
+grey-level standard deviation and mean gradient magnitude (0..1); texture statistics:
+chromaticity spread, grey 10th/90th percentiles relative to the mean, mean absolute
+Laplacian (fine detail), structure-tensor coherence (oriented patterns: joints, treads,
+ripples) and the spread of 4 x 4 block means (coarse pattern); viewing geometry: log10 of
+the ground footprint of one pixel (m) and the cosine of the incidence angle.
 
 For the ground camera every pixel below the horizon is assumed to be ground: obstacles
 near the robot project to wrong places (the layers fuse these cues with lidar geometry).
@@ -16,7 +20,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -41,6 +45,18 @@ FEATURE_NAMES: tuple[str, ...] = (
     "blue",
     "grey_std",
     "gradient",
+    # texture statistics beyond the mean colour (why: floor and gravel share a hue and
+    # differ mostly in pattern; see docs/layers.md)
+    "chroma_std",
+    "grey_p10",
+    "grey_p90",
+    "laplacian",
+    "coherence",
+    "coarse_std",
+    # viewing geometry: the renderer's mip level (and so the visible detail) follows the
+    # pixel footprint, and the patch classifier must know the scale it looks at
+    "log_footprint",
+    "incidence",
 )
 
 
@@ -57,6 +73,9 @@ class GroundCues:
     features: FloatArray
     weight: FloatArray
     feature_names: tuple[str, ...] = FEATURE_NAMES
+    #: ``(N,)`` radius (m) of the disc of ground of the same area as the patch (empty:
+    #: unknown); the layers spread the sample over it
+    radius: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self) -> None:
         xy = as_array(self.xy, (None, 2), "ground_cues.xy")
@@ -68,6 +87,10 @@ class GroundCues:
             as_array(self.features, (n, len(self.feature_names)), "ground_cues.features"),
         )
         object.__setattr__(self, "weight", as_array(self.weight, (n,), "ground_cues.weight"))
+        r = np.asarray(self.radius, np.float64).reshape(-1)
+        if r.shape[0] not in (0, n):
+            raise ValueError(f"ground_cues.radius: expected shape (0,) or ({n},), got {r.shape}")
+        object.__setattr__(self, "radius", r)
 
     def __len__(self) -> int:
         return int(self.xy.shape[0])
@@ -81,9 +104,21 @@ class GroundCues:
         i = self.feature_names.index("red")
         return self.features[:, i : i + 3]
 
-    def to_image_cues(self, sigma: float = 25.0) -> ImageCues:
-        """Class likelihoods from the mean colours (``ImageCues.from_colour``)."""
-        return ImageCues.from_colour(self.xy, self.rgb, sigma=sigma, weight=self.weight)
+    def to_image_cues(self, model: str | None = "default", sigma: float = 25.0) -> ImageCues:
+        """Class likelihoods per sample: the shipped patch classifier over every feature
+        (``perception.regions.patches``; ``model`` a path or ``"default"``), or with
+        ``model=None`` the mean-colour model ``ImageCues.from_colour`` of ``sigma``."""
+        from perception.regions.patches import patch_likelihood, patch_model_path
+
+        if model == "default" and not patch_model_path().is_file():
+            log.warning("terrain cues: no shipped patch model; using the mean-colour model")
+            model = None
+        if model is None or len(self) == 0 or self.feature_names != FEATURE_NAMES:
+            return ImageCues.from_colour(
+                self.xy, self.rgb, sigma=sigma, weight=self.weight, radius=self.radius
+            )
+        lik = patch_likelihood(self.features, None if model == "default" else model)
+        return ImageCues(self.xy, lik, self.weight, radius=self.radius)
 
     @classmethod
     def empty(cls, stamp: int) -> GroundCues:
@@ -165,6 +200,7 @@ def ground_cues(
         )
 
     rgb = blocks(crop).mean(axis=1)
+    cb = blocks(crop)
     hb = blocks(hsv)
     hue = hb[:, :, 0] * (2 * math.pi / 256.0)
     sat = hb[:, :, 1] / 255.0
@@ -173,6 +209,18 @@ def ground_cues(
     hue_sin = (sat * np.sin(hue)).sum(axis=1) / wsum
     # hue is meaningless without saturation: scale by the mean saturation
     mean_sat = sat.mean(axis=1)
+    gb = blocks(g[:, :, None])[:, :, 0]
+    gmean = np.maximum(gb.mean(axis=1), 1.0)
+    # chromaticity (colour / brightness) varies little inside one material
+    chrom = cb / np.maximum(cb.sum(axis=2, keepdims=True), 1.0)
+    lap = cv2.Laplacian(g, cv2.CV_32F, ksize=1)
+    gxx = blocks((gx * gx)[:, :, None])[:, :, 0].mean(axis=1)
+    gyy = blocks((gy * gy)[:, :, None])[:, :, 0].mean(axis=1)
+    gxy = blocks((gx * gy)[:, :, None])[:, :, 0].mean(axis=1)
+    coherence = np.sqrt((gxx - gyy) ** 2 + 4 * gxy**2) / np.maximum(gxx + gyy, 1e-3)
+    q = 4 if p % 4 == 0 and p >= 8 else 1
+    coarse = gb.reshape(-1, p // q, q, p // q, q).mean(axis=(2, 4)).reshape(gb.shape[0], -1)
+    p10, p90 = np.percentile(gb, [10, 90], axis=1)
     feats = np.column_stack(
         [
             hue_cos * mean_sat,
@@ -180,11 +228,26 @@ def ground_cues(
             mean_sat,
             hb[:, :, 2].mean(axis=1) / 255.0,
             rgb,
-            blocks(g[:, :, None]).std(axis=1)[:, 0] / 255.0,
+            gb.std(axis=1) / 255.0,
             blocks(grad[:, :, None]).mean(axis=1)[:, 0] / 255.0,
+            chrom.std(axis=1).mean(axis=1) * 10.0,
+            p10 / gmean,
+            p90 / gmean,
+            blocks(np.abs(lap)[:, :, None]).mean(axis=1)[:, 0] / 255.0,
+            coherence,
+            coarse.std(axis=1) / 255.0,
         ]
     )
     ray_len = np.hypot(dist, depth)
+    # one pixel's ground footprint: range over focal length, stretched by the grazing angle
+    incidence = np.abs(depth) / np.maximum(ray_len, 1e-9)
+    footprint = ray_len / camera.fx / np.maximum(incidence, 0.05)
+    feats = np.column_stack([feats, np.log10(footprint), incidence])
+    # the patch covers (p px * lateral footprint) x (p px * footprint along the range)
+    area = (p * ray_len / camera.fx) * (p * footprint)
+    radius = np.sqrt(area / math.pi)
     weight = 1.0 / (1.0 + (ray_len / 4.0) ** 2)
     world = world_from_robot.transform_points(xy_robot[ok])
-    return GroundCues(int(frame.stamp), world, feats[ok].astype(np.float64), weight[ok])
+    return GroundCues(
+        int(frame.stamp), world, feats[ok].astype(np.float64), weight[ok], radius=radius[ok]
+    )

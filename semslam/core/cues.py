@@ -130,6 +130,9 @@ class ImageCues:
     #: with it the fusion drops points hidden behind lidar obstacles (a ground camera
     #: projects wall pixels onto the ground beyond the wall)
     origin: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    #: optional ``(N,)`` radius (m) of the ground each point stands for (an image patch's
+    #: footprint; empty: a point): the fusion spreads the point over the cells within it
+    radius: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self) -> None:
         xy = as_array(self.xy, (None, 2), "image_cues.xy")
@@ -147,6 +150,12 @@ class ImageCues:
         if o.shape[0] not in (0, n):
             raise ShapeError(f"image_cues.origin: expected shape (0, 2) or ({n}, 2), got {o.shape}")
         object.__setattr__(self, "origin", as_array(o, (o.shape[0], 2), "image_cues.origin"))
+        r = np.asarray(self.radius, np.float64).reshape(-1)
+        if r.shape[0] not in (0, n):
+            raise ShapeError(f"image_cues.radius: expected shape (0,) or ({n},), got {r.shape}")
+        if r.size and float(r.min()) < 0:
+            raise ShapeError("image_cues.radius: must be non-negative")
+        object.__setattr__(self, "radius", as_array(r, (r.shape[0],), "image_cues.radius"))
 
     def __len__(self) -> int:
         return int(self.xy.shape[0])
@@ -161,6 +170,7 @@ class ImageCues:
         origin: ArrayLike | None = None,
         shading: ArrayLike | None = None,
         shading_sigma: float = 0.3,
+        radius: ArrayLike | None = None,
     ) -> ImageCues:
         """Colour features (``(N, 3)`` RGB 0..255) to class likelihoods.
 
@@ -183,7 +193,8 @@ class ImageCues:
         lik[:, 0] = 1e-4
         w = np.ones(c.shape[0]) if weight is None else np.asarray(weight, np.float64)
         o = np.zeros((0, 2)) if origin is None else np.asarray(origin, np.float64)
-        return cls(np.asarray(xy, np.float64), lik.astype(np.float32), w, o)
+        r = np.zeros(0) if radius is None else np.asarray(radius, np.float64)
+        return cls(np.asarray(xy, np.float64), lik.astype(np.float32), w, o, r)
 
 
 @dataclass(frozen=True, slots=True)

@@ -152,3 +152,36 @@ def test_tree_canopies_carry_the_tree_height_or_unknown_around_the_trunk() -> No
     # cell (50, 70) is 2.05 m from the centre: under the canopy; (50, 75) is not
     assert tall[50, 70] == 15.0 and tall[50, 75] == 0.0
     assert np.isnan(unknown[50, 70]) and unknown[50, 75] == 0.0
+
+
+@pytest.mark.parametrize("r", [0.0, 0.12, 0.25])
+def test_a_point_with_a_footprint_counts_in_every_cell_within_its_radius(r: float) -> None:
+    grid = GridSpec(0.1, 0.0, 0.0, 11, 11)
+    lik = np.full((1, 12), 0.05, np.float32)
+    lik[0, class_code("gravel")] = 0.6
+    ic = ImageCues(np.array([[0.55, 0.55]]), lik, np.array([0.5]), radius=np.array([r]))
+    prob, ev = fuse_image_cues(grid, [ic])
+    rr, cc = np.mgrid[0:11, 0:11]
+    inside = np.hypot(rr - 5, cc - 5) * 0.1 <= r + 1e-9
+    assert np.array_equal(ev > 0, inside)
+    assert np.allclose(ev[inside], 0.5)
+    assert (prob[:, inside].argmax(axis=0) == class_code("gravel")).all()
+    with pytest.raises(ShapeError, match="radius"):
+        ImageCues(np.zeros((2, 2)), np.ones((2, 12), np.float32), radius=np.ones(3))
+
+
+def test_pooling_removes_a_speckle_cell_and_keeps_a_wide_patch() -> None:
+    from mapping.layers.evidence import pool_terrain
+
+    prob = np.full((12, 30, 30), 0.01, np.float32)
+    prob[class_code("grass")] = 0.89
+    prob[:, 5, 5] = 0.01
+    prob[class_code("floor"), 5, 5] = 0.89  # one wrong cell
+    prob[:, 15:, :] = 0.01
+    prob[class_code("sand"), 15:, :] = 0.89  # a real 1.5 m band of sand
+    ev = np.ones((30, 30), np.float32)
+    out = pool_terrain(prob, ev, 0.1, 0.4).argmax(axis=0)
+    assert out[5, 5] == class_code("grass")
+    assert (out[20:, :] == class_code("sand")).all() and (out[:12, :] == class_code("grass")).all()
+    assert np.allclose(pool_terrain(prob, ev, 0.1, 0.4).sum(axis=0), 1.0, atol=1e-5)
+    assert pool_terrain(prob, ev, 0.1, 0.0) is prob

@@ -142,6 +142,7 @@ def test_coverage_separates_abstaining_from_being_wrong() -> None:
     decided = (half.observed & (g != NAV_UNKNOWN)).sum() / n_obs
     assert cov["ground"]["decided"] == pytest.approx(decided)
     assert cov["ground"]["accuracy_decided"] == 1.0
-    assert cov["aerial"] == {"decided": 1.0, "accuracy_decided": 1.0, "unknown": 0.0}
+    assert cov["aerial"]["decided"] == 1.0 and cov["aerial"]["accuracy_decided"] == 1.0
+    assert cov["aerial"]["unknown"] == 0.0 and cov["aerial"]["false_navigable_low_confidence"] == 0
     # unknown cells count as wrong in the accuracy, so it falls with the coverage
     assert acc["ground"] < 1.0 and acc["ground"] >= decided - 1e-9

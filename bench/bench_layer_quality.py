@@ -1,0 +1,137 @@
+"""Quality of the semantic layers on simulator runs (JSON lines; figures, not asserts).
+
+    .venv/bin/python bench/bench_layer_quality.py [--worlds office,park,plaza,campus]
+        [--seeds 0,1,2] [--duration 60] [--aerial] [--no-ground] [--colour]
+
+Ground: ``semslam.layers_stage.layers_from_true_poses`` (true poses and landmarks, so the
+figures are the layers', not SLAM's), ground-camera cues classified by the shipped patch
+model (and, with ``--colour``, by the mean-colour model for comparison), landmark
+heights known and unknown. Aerial (``--aerial``): the whole aerial pipeline
+(``semslam.facade.map_from_run``) on a simulated aerial run, scored as ``semslam eval``
+scores it (truth through the trajectory alignment). Each line carries the issue-7
+figures: navigability accuracy per platform (unknown counts wrong), false-navigable rate,
+terrain mIoU (``over="union"``), the fraction of observed cells decided, and CPU seconds.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from datasets_synthetic.simulate import simulate  # noqa: E402
+from mapping.layers import (  # noqa: E402
+    false_navigable_rate,
+    navigable_accuracy,
+    navigable_coverage,
+    terrain_miou,
+)
+from semslam.core.labelled_map import SemanticLayers  # noqa: E402
+from semslam.core.run import Run  # noqa: E402
+from semslam.layers_stage import label_scores, layers_from_true_poses  # noqa: E402
+
+
+def _r(v: float) -> float:
+    return round(float(v), 4)
+
+
+def scores(layers: SemanticLayers, run: Run) -> dict[str, Any]:
+    t = run.truth
+    assert t is not None
+    acc = navigable_accuracy(layers, t.grid, t.navigable)
+    fnr = false_navigable_rate(layers, t.grid, t.navigable)
+    cov = navigable_coverage(layers, t.grid, t.navigable)
+    return {
+        "navigable_accuracy": {k: _r(v) for k, v in acc.items()},
+        "false_navigable_rate": {k: _r(v) for k, v in fnr.items()},
+        "decided": {k: _r(v["decided"]) for k, v in cov.items()},
+        "terrain_miou": _r(terrain_miou(layers, t.grid, t.terrain)),
+        "terrain_miou_truth_classes": _r(terrain_miou(layers, t.grid, t.terrain, over="truth")),
+    }
+
+
+def ground(world: str, seed: int, duration: float, colour: bool) -> None:
+    run = simulate(world, "ground", duration_s=duration, seed=seed)
+    models: list[tuple[str, str | None]] = [("patch_mlp", "default")]
+    if colour:
+        models.append(("mean_colour", None))
+    for label, model in models:
+        # heights change only the aerial figures: once, with the shipped cues
+        for heights in (True, False) if model == "default" else (True,):
+            c0 = time.process_time()
+            layers, _ = layers_from_true_poses(run, landmark_heights=heights, patch_model=model)
+            cpu = time.process_time() - c0
+            print(
+                json.dumps(
+                    {
+                        "bench": "layer_quality",
+                        "platform_run": "ground",
+                        "world": world,
+                        "seed": seed,
+                        "duration_s": duration,
+                        "terrain_cues": label,
+                        "landmark_heights": heights,
+                        **scores(layers, run),
+                        "cpu_s": round(cpu, 2),
+                    }
+                ),
+                flush=True,
+            )
+
+
+def aerial(world: str, seed: int, duration: float) -> None:
+    from semslam.facade import map_from_run
+
+    run = simulate(world, "aerial", duration_s=duration, seed=seed)
+    c0 = time.process_time()
+    m = map_from_run(run).map
+    cpu = time.process_time() - c0
+    s = label_scores(m, run)
+    print(
+        json.dumps(
+            {
+                "bench": "layer_quality",
+                "platform_run": "aerial",
+                "world": world,
+                "seed": seed,
+                "duration_s": duration,
+                "terrain_cues": "patch_mlp",
+                **s,
+                "cpu_s": round(cpu, 2),
+            }
+        ),
+        flush=True,
+    )
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--worlds", default="office,park,plaza,campus")
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--aerial", action="store_true", help="also the aerial pipeline")
+    ap.add_argument("--no-ground", action="store_true", help="skip the ground runs")
+    ap.add_argument("--colour", action="store_true", help="also the mean-colour cues")
+    args = ap.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",") if s]
+    for world in [w for w in args.worlds.split(",") if w]:
+        for seed in seeds:
+            if not args.no_ground:
+                ground(world, seed, args.duration, args.colour)
+            if args.aerial and world != "office":
+                aerial(world, seed, args.duration)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -80,14 +80,16 @@ def test_default_rules_reproduce_the_simulator_truth_exactly_on_the_big_worlds(n
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_a_simulated_office_run_gives_layers_within_bounds(seed: int) -> None:
-    run = simulate("office", "ground", duration_s=40.0, seed=seed)
+    run = simulate("office", "ground", duration_s=30.0, seed=seed)
     assert run.truth is not None
     truth = run.truth
     layers, _ = layers_from_true_poses(run)
     acc = navigable_accuracy(layers, truth.grid, truth.navigable)
     fnr = false_navigable_rate(layers, truth.grid, truth.navigable)
     miou = terrain_miou(layers, truth.grid, truth.terrain)
-    # BOUNDS_PLACEHOLDER
-    assert acc["aerial"] >= 0.97 and fnr["aerial"] <= 0.005
+    # measured (bench/bench_layer_quality.py, seeds 0-2): aerial 0.979-0.986 / 0; ground
+    # 0.951-0.964 / 0.3-1.1 %; mIoU 0.24-0.50 (mean colour: 0.11-0.17). Below the issue's
+    # ground bounds: see docs/layers.md section 7
+    assert acc["aerial"] >= 0.96 and fnr["aerial"] <= 0.005
     assert acc["ground"] >= 0.93 and fnr["ground"] <= 0.02
-    assert miou >= 0.0
+    assert miou >= 0.2

@@ -48,10 +48,11 @@ class PipelineConfig:
     #: the result as a relative constraint next to the wheel odometry (it removes the
     #: heading drift of wheel odometry); matches below this inlier fraction are dropped
     scan_matching: bool = True
-    #: tracked ORB features as bearing-only landmarks in the graph. Off by default: the
-    #: camera sits ahead of the robot's origin and the bearing factor has no sensor offset,
-    #: so near features bias the estimate (measured: it raised ATE on park); the camera
-    #: still serves loop closure and terrain cues
+    #: tracked ORB features as bearing-only landmarks in the graph (graph back-ends; the
+    #: bearings are taken from the camera's pose, see docs/camera.md). Off by default:
+    #: measured against lidar-only (200 s) it did not lower the ATE (plaza seed 0: 2.64 vs
+    #: 0.30 m, seed 1: 0.70 vs 0.64 m; office equal), and the old robot-origin model made
+    #: the final solve indeterminate; the camera still serves loop closure and terrain cues
     visual_landmarks: bool = False
     #: every n-th keyframe's camera frame contributes terrain cues (colour, texture)
     terrain_cues_every: int = 2

@@ -196,8 +196,15 @@ class CameraFusion:
                 continue
             world_from_robot = Pose2.from_array(poses[k])
             origin = world_from_robot.transform_points(c.origin) if c.origin.shape[0] else c.origin
+            # the patch footprint radius travels with the cue (a rigid motion keeps it)
             out.append(
-                ImageCues(world_from_robot.transform_points(c.xy), c.likelihood, c.weight, origin)
+                ImageCues(
+                    world_from_robot.transform_points(c.xy),
+                    c.likelihood,
+                    c.weight,
+                    origin,
+                    radius=c.radius,
+                )
             )
         return out
 

@@ -774,16 +774,20 @@ class GraphBackend(Backend):
         return np.array([self._solver.bias(k) for k in range(self._bias_segments)]).reshape(-1, 2)
 
     def _edge_measurements(self) -> FloatArray:
-        """Edge measurements as the graph uses them: odometry with its bias taken out."""
+        """Edge measurements as the graph uses them: odometry with its bias taken out
+        (vectorised: the pipeline asks for an estimate after every loop closure)."""
         meas = np.array(self._edge_meas).reshape(-1, 3)
-        if not (self.model_odometry_bias and self._bias_segments):
+        if not (self.model_odometry_bias and self._bias_segments) or self.n_poses < 2:
             return meas
         biases = self._biases()
         length = int(graph_option(self.config, "odometry_bias_segment"))
-        for b in range(1, self.n_poses):
-            e = self._odom_edge[b]
-            seg = (b - 1) // length if length > 0 else 0
-            meas[e] = _unbias(meas[e], biases[min(seg, biases.shape[0] - 1)])
+        b = np.arange(1, self.n_poses)
+        edges = np.asarray(self._odom_edge[1:], np.int64)
+        seg = (b - 1) // length if length > 0 else np.zeros_like(b)
+        beta = biases[np.minimum(seg, biases.shape[0] - 1)]
+        odo = meas[edges]
+        dist = np.hypot(odo[:, 0], odo[:, 1])
+        meas[edges, 2] = odo[:, 2] - (beta[:, 0] * dist + beta[:, 1] * odo[:, 2])
         return meas
 
     def _stats(self, sol: GraphSolution) -> dict[str, float]:

@@ -765,7 +765,10 @@ class Isam2Solver:
         graph = self._isam.getFactorsUnsafe()
         if graph.size() == 0:
             return 0
-        values, iterations = _gauss_newton(graph, self._isam.calculateEstimate(), max_iterations)
+        # iSAM2's estimate is near the optimum: a few iterations, stopping at a 1e-6 gain
+        values, iterations = _gauss_newton(
+            graph, self._isam.calculateEstimate(), min(max_iterations, 10), relative_tol=1e-6
+        )
         fresh = gtsam.ISAM2(self._params)
         try:
             fresh.update(graph, values)

@@ -59,14 +59,14 @@ def bias_key(segment: int) -> int:
     return int(gtsam.symbol("b", int(segment)))
 
 
-def sensor_key(sensor_id: int) -> int:
-    """A sensor's pose at one keyframe (``c<id>``): where bearing sightings are taken from."""
-    return int(gtsam.symbol("c", int(sensor_id)))
-
-
 def gyro_key(segment: int) -> int:
     """A yaw-rate sensor's bias (rad/s, a double) over one segment of keyframes."""
     return int(gtsam.symbol("g", int(segment)))
+
+
+def sensor_key(sensor_id: int) -> int:
+    """A sensor's pose at one keyframe (``c<id>``): where bearing sightings are taken from."""
+    return int(gtsam.symbol("c", int(sensor_id)))
 
 
 _TWO_PI = 2.0 * math.pi

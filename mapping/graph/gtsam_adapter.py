@@ -729,13 +729,48 @@ class Isam2Solver:
         self._params = params
         self._isam = gtsam.ISAM2(params)
         self.updates = 0
+        self.recoveries = 0
+        # every factor and initial value handed over, so that a failed update can be
+        # redone from scratch (a failed iSAM2 update may leave the solver half-updated)
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._initial = gtsam.Values()
 
     def add(self, batch: FactorBatch) -> None:
         try:
             self._isam.update(batch.graph, batch.values)
         except RuntimeError as err:
-            raise MappingError(f"iSAM2 update failed: {err}") from err
+            self._recover(batch, err)
+        self._graph.push_back(batch.graph)
+        self._initial.insert(batch.values)
         self.updates += 1
+
+    def _recover(self, batch: FactorBatch, err: RuntimeError) -> None:
+        """An update iSAM2 could not eliminate (GTSAM's IndeterminateSystemException: a
+        large correction made the linearisation nearly singular). Levenberg–Marquardt
+        over the whole graph, whose damping copes with that, from the last estimate,
+        then a fresh iSAM2 with QR elimination seeded at the result. Only when that fails too is the graph
+        truly under-determined, and the run stops with one clear error."""
+        graph = gtsam.NonlinearFactorGraph()
+        graph.push_back(self._graph)
+        graph.push_back(batch.graph)
+        values = gtsam.Values(self._initial)
+        values.insert(batch.values)
+        try:
+            values.update(self._isam.calculateEstimate())
+        except RuntimeError:
+            pass  # a broken solver: start from the initial guesses
+        log.warning("iSAM2 update failed (%s); re-solving the whole graph", str(err).split(".")[0])
+        # from here on QR: slower than Cholesky but stable on the poorly conditioned
+        # systems that made Cholesky fail (else the next update fails the same way)
+        self._params.setFactorization("QR")
+        try:
+            result, _ = _lm(graph, values, LmOptions())
+            fresh = gtsam.ISAM2(self._params)
+            fresh.update(graph, result)
+        except (RuntimeError, MappingError) as again:
+            raise MappingError(f"iSAM2 update failed: {err}") from again
+        self._isam = fresh
+        self.recoveries += 1
 
     def relinearise(self, iterations: int, tol: float = 1e-9) -> int:
         """Extra iSAM2 updates (forced relinearisation) until the error settles."""

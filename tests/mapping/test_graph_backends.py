@@ -157,3 +157,36 @@ def test_isam2_and_batch_agree_on_the_same_world() -> None:
     e_i, e_b = (e.stats["graph_error"] for e in ests)
     assert abs(e_i - e_b) <= 1e-3 * e_b
     assert np.max(np.abs(ests[0].poses[:, :2] - ests[1].poses[:, :2])) < 1e-2
+
+
+class _FailsOnce:
+    """An iSAM2 whose update raises once, as GTSAM does on a nearly singular system."""
+
+    def __init__(self, inner: object, fail_at: int) -> None:
+        self._inner, self._left = inner, fail_at
+
+    def update(self, *args: object) -> object:
+        self._left -= 1
+        if self._left == 0:
+            raise RuntimeError("Indeterminate linear system detected while working near x3")
+        return self._inner.update(*args)  # type: ignore[attr-defined]
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._inner, name)
+
+
+def test_isam2_recovers_from_an_update_it_cannot_eliminate() -> None:
+    # the run goes on from a whole-graph re-solve and ends where an undisturbed run ends
+    world = make_world()
+    ests = []
+    for fail in (False, True):
+        backend = Isam2Backend(BackendConfig(), initial_pose=Pose2.from_array(world.truth[0]))
+        if fail:
+            solver = backend._isam
+            solver._isam = _FailsOnce(solver._isam, fail_at=30)
+        drive(backend, world, np.random.default_rng(7))
+        ests.append(backend.estimate())
+        assert backend._isam.recoveries == int(fail)
+    assert np.max(np.abs(ests[0].poses[:, :2] - ests[1].poses[:, :2])) < 1e-2
+    e0, e1 = (e.stats["graph_error"] for e in ests)
+    assert abs(e0 - e1) <= 1e-3 * e0

@@ -7,8 +7,8 @@ and duration: it surveys the area the ground robot drives), build both maps with
 pipelines, merge them (relative pose unknown) and compare the merge's transform with the
 truth (:mod:`mapping.merge.evaluate`).
 
-- ``aerial_run``: the aerial pipeline's real-time factor (robot time / CPU time of this
-  process, and / wall time), its canopy trees and their error after the trajectory's
+- ``aerial_run``: the aerial pipeline's real-time factor on the saved run (robot time /
+  CPU time of this process, and / wall time), its canopy trees and their error after the trajectory's
   alignment onto the truth;
 - ``merge``: merge CPU and wall time, trees matched, alignment error (m, deg), or the
   refusal message when the maps share too few trees.
@@ -22,6 +22,7 @@ import argparse
 import json
 import math
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -38,7 +39,7 @@ from mapping.merge import merge_maps  # noqa: E402
 from mapping.merge.evaluate import alignment_errors, world_from_map  # noqa: E402
 from semslam.core.classes import object_code  # noqa: E402
 from semslam.core.labelled_map import LabelledMap  # noqa: E402
-from semslam.core.run import Run  # noqa: E402
+from semslam.core.run import Run, load_run  # noqa: E402
 from semslam.facade import map_from_run  # noqa: E402
 
 
@@ -71,10 +72,14 @@ def main() -> None:
         from datasets_synthetic.config import SimulationConfig
 
         ground = simulate(args.world, "ground", args.duration, seed, SimulationConfig(camera=False))
-        aerial = simulate(args.world, "aerial", args.duration, seed)
+        # written and read back as `semslam run` does: the simulator's camera stream is
+        # lazy, and timing the pipeline on it would time the renderer too
+        with tempfile.TemporaryDirectory() as tmp:
+            simulate(args.world, "aerial", args.duration, seed).save(Path(tmp) / "aerial")
+            aerial = load_run(Path(tmp) / "aerial")
+            amap, cpu, wall = _timed_map(aerial)
+            n_trees, err = tree_error(amap, aerial)
         gmap, _, _ = _timed_map(ground)
-        amap, cpu, wall = _timed_map(aerial)
-        n_trees, err = tree_error(amap, aerial)
         print(
             json.dumps(
                 {

@@ -8,9 +8,15 @@ import numpy as np
 import pytest
 
 from datasets_synthetic import SimulationConfig, simulate
-from datasets_synthetic.aerial import DownRenderer, down_camera_model
+from datasets_synthetic.aerial import (
+    CLEARANCE_M,
+    DownRenderer,
+    down_camera_model,
+    obstacle_ceiling,
+)
 from datasets_synthetic.builder import WorldBuilder
 from datasets_synthetic.world import World
+from datasets_synthetic.worlds import load_world
 from semslam.core.records import CameraModel
 from semslam.core.se2 import between_poses
 
@@ -73,8 +79,9 @@ def test_aerial_flight_altitude_navigability_and_sensors(world: str, seed: int) 
     assert truth is not None and truth.altitude is not None
     assert run.platform == "aerial" and run.encoders is None and run.lidar is None
     assert 10.0 <= truth.altitude.min() and truth.altitude.max() <= 40.0
-    cells = truth.grid.world_to_cell(truth.trajectory.poses[:, :2])
-    assert truth.navigable["aerial"][cells[:, 0], cells[:, 1]].all()
+    # the survey overflies trees and roofs: it must stay clear above every obstacle top
+    ceiling = obstacle_ceiling(load_world(world), truth.trajectory.poses[:, :2])
+    assert (truth.altitude >= ceiling + CLEARANCE_M - 0.1).all()
     length = truth.trajectory.path_length()
     assert length > 100.0
     # odometry starts at the identity and drifts, but not wildly

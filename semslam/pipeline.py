@@ -583,13 +583,14 @@ class Pipeline:
                 candidates = st.camera.loop_candidates(pose_index)
             else:
                 st.camera.keyframe_features.pop(pose_index, None)
-        near = loops.proximity_candidate(pose_index)
+        near = loops.proximity_candidate(pose_index, st.backend)
         if near is not None and near not in candidates:
             candidates.append(near)
         for j in candidates[:1]:
-            if loops.try_close(st.backend, j, pose_index):
-                st.backend.update()
-                loops.refresh(st.backend.estimate().poses)
+            # an accepted closure is folded in by the next keyframe's update, and the loop
+            # search refreshes its poses lazily (an update + full estimate per closure made
+            # the cost grow with the trajectory length)
+            loops.try_close(st.backend, j, pose_index)
 
     def _increment(
         self, kfs: Keyframes, k: int, prev: LidarScan | None, scan: LidarScan

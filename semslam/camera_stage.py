@@ -29,7 +29,7 @@ from perception.config import CameraConfig
 from semslam.config import SemslamConfig
 from semslam.core.cues import ImageCues
 from semslam.core.errors import UsageError
-from semslam.core.odometry import integrate_encoders, integrate_velocities, odometry_covariance
+from semslam.core.odometry import odometry_covariance
 from semslam.core.records import CameraStream, Trajectory
 from semslam.core.run import Run
 from semslam.core.se2 import Pose2, between_poses, compose_poses
@@ -52,13 +52,9 @@ def _dead_reckoning(run: Run) -> Trajectory | None:
     """The run's odometry for motions of a fraction of a second: velocities first (over
     100 ms one encoder tick of difference between the wheels is 2.5 mrad of heading on
     the simulator, more than half a bearing sigma), then odometry, then encoders."""
-    if run.velocities is not None and len(run.velocities) > 1:
-        return integrate_velocities(run.velocities)
-    if run.odometry is not None and len(run.odometry) > 1:
-        return run.odometry
-    if run.encoders is not None and len(run.encoders) > 1:
-        return integrate_encoders(run.encoders)
-    return None
+    from semslam.pipeline import odometry_trajectory  # the pipeline imports this module
+
+    return odometry_trajectory(run, ("velocities", "odometry", "encoders"))
 
 
 def _sensor_aware(backend: Backend) -> GraphBackend | None:

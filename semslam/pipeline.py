@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -252,15 +252,19 @@ class PipelineResult:
     image_cues: list[Any] = field(default_factory=list)
 
 
-def odometry_trajectory(run: Run) -> Trajectory | None:
-    """The best dead-reckoning source the run has: encoders, then a logged odometry
-    stream, then velocities; ``None`` when it has none."""
-    if run.encoders is not None and len(run.encoders) > 1:
-        return integrate_encoders(run.encoders)
-    if run.odometry is not None and len(run.odometry) > 1:
-        return run.odometry
-    if run.velocities is not None and len(run.velocities) > 1:
-        return integrate_velocities(run.velocities)
+def odometry_trajectory(
+    run: Run, order: Sequence[str] = ("encoders", "odometry", "velocities")
+) -> Trajectory | None:
+    """The run's dead reckoning from the first source in ``order`` it has (by default
+    the best over a keyframe's motion: encoders, then a logged odometry stream, then
+    velocities); ``None`` when it has none."""
+    for source in order:
+        if source == "encoders" and run.encoders is not None and len(run.encoders) > 1:
+            return integrate_encoders(run.encoders)
+        if source == "odometry" and run.odometry is not None and len(run.odometry) > 1:
+            return run.odometry
+        if source == "velocities" and run.velocities is not None and len(run.velocities) > 1:
+            return integrate_velocities(run.velocities)
     return None
 
 

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from mapping.association import Associator
-from mapping.backend import Belief, LandmarkEstimates
+from mapping.backend import Belief
 from mapping.config import AssociationConfig, NoiseConfig
 from semslam.core.observations import LandmarkKind, PointObservations, ScanObservations
 from semslam.core.se2 import compose_poses, wrap_angle
+from tests.mapping.test_association import _belief as belief_of
 
 CYL = int(LandmarkKind.CYLINDER)
 R_COV = np.diag([0.05**2, 0.01**2])
@@ -20,18 +21,8 @@ STEP_COV = np.diag([0.01**2, 0.01**2, 0.005**2])
 
 
 def _belief(pose, pose_cov, ids, states, lm_sigma) -> Belief:
-    """A graph back-end's belief: marginals only, no pose-landmark cross-covariance."""
-    n = len(ids)
-    return Belief(
-        np.asarray(pose, float),
-        np.asarray(pose_cov, float),
-        LandmarkEstimates(
-            np.asarray(ids, np.int64),
-            np.full(n, CYL, np.int8),
-            np.asarray(states, float).reshape(n, 2),
-            np.broadcast_to(np.eye(2) * lm_sigma**2, (n, 2, 2)).copy(),
-        ),
-    )
+    """A graph back-end's belief of trees: marginals only, no pose-landmark cross-covariance."""
+    return belief_of(pose, pose_cov, ids, np.full(len(ids), CYL), states, lm_sigma)
 
 
 def _observe(rng, true_pose, points, max_range=6.0) -> tuple[PointObservations, np.ndarray]:

@@ -1,17 +1,27 @@
 """Aerial run and ground + aerial merge on pipeline-built maps. One JSON object per line.
 
     .venv/bin/python bench/bench_aerial_merge.py [--world park] [--seeds 7] [--duration 120]
+        [--cache DIR]
 
 For each seed: simulate a ground robot (lidar only) and its aerial companion (same seed
 and duration: it surveys the area the ground robot drives), build both maps with the
 pipelines, merge them (relative pose unknown) and compare the merge's transform with the
-truth (:mod:`mapping.merge.evaluate`).
+truth (:mod:`mapping.merge.evaluate`). ``--cache DIR`` keeps the runs and the maps in
+``DIR/<world>-<seed>-<duration>/`` and reuses them (a merge change is then measured on
+the same maps in seconds; delete the folder after a pipeline change).
 
 - ``aerial_run``: the aerial pipeline's real-time factor on the saved run (robot time /
-  CPU time of this process, and / wall time), its canopy trees and their error after the trajectory's
-  alignment onto the truth;
-- ``merge``: merge CPU and wall time, trees matched, alignment error (m, deg), or the
-  refusal message when the maps share too few trees.
+  CPU time of this process, and / wall time; only when the map is built, not cached),
+  its ATE (after a similarity fit onto the truth), its canopy trees and their error;
+- ``maps``: each input map's own error, apart from the merge's: ATE and the median
+  distance of its trees to the true trees (each map aligned onto the truth by its
+  trajectory), and the same over the trees the merge matched;
+- ``merge``: merge CPU and wall time, trees matched, alignment error (m, deg) at the
+  aerial map's origin and as the RMS displacement over the aerial trajectory, or the
+  refusal message when the maps share too few trees;
+- ``navigability``: per platform, the accuracy and false-navigable rate of each input
+  over the cells it observed, and of the merged map over the union and over each input's
+  cells (like with like).
 
 CPU time (``time.process_time``) is the figure to compare on a shared machine.
 """
@@ -21,10 +31,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -33,13 +45,21 @@ sys.path.insert(0, str(ROOT))
 
 from scipy.spatial import cKDTree  # noqa: E402
 
+from datasets_synthetic.config import SimulationConfig  # noqa: E402
 from datasets_synthetic.simulate import simulate  # noqa: E402
 from mapping.errors import MappingError  # noqa: E402
+from mapping.layers.metrics import false_navigable_rate, navigable_accuracy  # noqa: E402
 from mapping.merge import merge_maps  # noqa: E402
-from mapping.merge.evaluate import alignment_errors, world_from_map  # noqa: E402
+from mapping.merge.evaluate import (  # noqa: E402
+    alignment_errors,
+    world_from_map,
+    world_from_map_similarity,
+)
+from semslam.core.bundle import load_map  # noqa: E402
 from semslam.core.classes import object_code  # noqa: E402
-from semslam.core.labelled_map import LabelledMap  # noqa: E402
+from semslam.core.labelled_map import LabelledMap, SemanticLayers  # noqa: E402
 from semslam.core.run import Run, load_run  # noqa: E402
+from semslam.core.se2 import Pose2  # noqa: E402
 from semslam.facade import map_from_run  # noqa: E402
 
 
@@ -49,17 +69,140 @@ def _timed_map(run: Run) -> tuple[LabelledMap, float, float]:
     return m, time.process_time() - c0, time.perf_counter() - w0
 
 
-def tree_error(m: LabelledMap, run: Run) -> tuple[int, float]:
-    """Trees of the map and their median distance to the nearest true tree (aligned)."""
+def _world_from(m: LabelledMap, run: Run, scale: bool) -> tuple[Pose2, float]:
     assert run.truth is not None
-    w = world_from_map(m.trajectory, run.truth.trajectory)
+    if scale:
+        return world_from_map_similarity(m.trajectory, run.truth.trajectory)
+    return world_from_map(m.trajectory, run.truth.trajectory), 1.0
+
+
+def tree_errors(m: LabelledMap, run: Run, scale: bool = False) -> FloatArray:
+    """Distance of each tree of the map to the nearest true tree, the map aligned onto the
+    truth by its trajectory (a similarity for camera-only maps)."""
+    assert run.truth is not None
+    w, k = _world_from(m, run, scale)
     tree = m.landmarks.cls == object_code("tree")
     if not tree.any():
-        return 0, math.nan
-    xy = w.transform_points(m.landmarks.xy[tree])
+        return np.zeros(0)
+    xy = w.transform_points(k * m.landmarks.xy[tree])
     lt = run.truth.landmarks
     truth = lt.xy[lt.cls == object_code("tree")]
-    return int(tree.sum()), float(np.median(cKDTree(truth).query(xy)[0]))
+    return np.asarray(cKDTree(truth).query(xy)[0], np.float64)
+
+
+def ate(m: LabelledMap, run: Run, scale: bool = False) -> float:
+    assert run.truth is not None
+    w, k = _world_from(m, run, scale)
+    st = run.truth.trajectory.stamps.astype(np.float64)
+    se = m.trajectory.stamps.astype(np.float64)
+    inside = (se >= st[0]) & (se <= st[-1])
+    tp = run.truth.trajectory.poses
+    tru = np.stack([np.interp(se[inside], st, tp[:, j]) for j in (0, 1)], axis=1)
+    est = w.transform_points(k * m.trajectory.poses[inside, :2])
+    return float(np.sqrt(np.mean(np.sum((est - tru) ** 2, axis=1))))
+
+
+def _truth_from(m: LabelledMap, run: Run) -> tuple[float, float, float]:
+    from semslam.evaluation import ate as ate_fit
+
+    assert run.truth is not None
+    _, _, t_from_e = ate_fit(m.trajectory, run.truth.trajectory)
+    return (t_from_e.x, t_from_e.y, t_from_e.theta)
+
+
+def _restricted(layers: SemanticLayers, keep: np.ndarray) -> SemanticLayers:
+    return SemanticLayers(
+        layers.grid,
+        layers.occupancy,
+        layers.observed & keep,
+        layers.terrain,
+        layers.terrain_confidence,
+        layers.navigable,
+        layers.navigable_confidence,
+        layers.rule,
+        layers.rule_names,
+    )
+
+
+def _observed_in(merged: LabelledMap, m: LabelledMap, merged_from_m: Pose2, k: float) -> Any:
+    """Cells of the merged grid whose centre falls on a cell ``m`` observed."""
+    g = merged.grid
+    xs = g.origin_x + (np.arange(g.cols) + 0.5) * g.resolution
+    ys = g.origin_y + (np.arange(g.rows) + 0.5) * g.resolution
+    X, Y = np.meshgrid(xs, ys)
+    p = merged_from_m.inverse().transform_points(np.stack([X.ravel(), Y.ravel()], axis=1)) / k
+    src = m.grid
+    col = np.floor((p[:, 0] - src.origin_x) / src.resolution).astype(np.int64)
+    row = np.floor((p[:, 1] - src.origin_y) / src.resolution).astype(np.int64)
+    ok = (row >= 0) & (row < src.rows) & (col >= 0) & (col < src.cols)
+    seen = np.zeros(row.size, bool)
+    seen[ok] = m.layers.observed[row[ok], col[ok]]
+    return seen.reshape(g.shape)
+
+
+def navigability(merged: LabelledMap, inputs: list[LabelledMap], runs: list[Run]) -> dict[str, Any]:
+    """Accuracy / false-navigable rate per platform: inputs over their own cells, the merge
+    over the union and over each input's cells (the truth through input 0's alignment)."""
+    out: dict[str, Any] = {}
+    for i, (m, r) in enumerate(zip(inputs, runs, strict=True)):
+        assert r.truth is not None
+        tf = _truth_from(m, r)
+        acc = navigable_accuracy(m.layers, r.truth.grid, r.truth.navigable, tf)
+        fnr = false_navigable_rate(m.layers, r.truth.grid, r.truth.navigable, tf)
+        out[f"input{i}"] = {p: [round(acc[p], 4), round(fnr[p], 4)] for p in acc}
+    r0 = runs[0]
+    assert r0.truth is not None
+    tf0 = _truth_from(inputs[0], r0)
+    est = {
+        int(e["input_index"]): (Pose2.from_array(e["merged_from_input"]), float(e["scale"]))
+        for e in merged.provenance["inputs"]
+    }
+    scopes = {"union": merged.layers}
+    for i, m in enumerate(inputs):
+        T, k = est[i]
+        scopes[f"on_input{i}"] = _restricted(merged.layers, _observed_in(merged, m, T, k))
+    for name, lay in scopes.items():
+        acc = navigable_accuracy(lay, r0.truth.grid, r0.truth.navigable, tf0)
+        fnr = false_navigable_rate(lay, r0.truth.grid, r0.truth.navigable, tf0)
+        out[f"merged_{name}"] = {p: [round(acc[p], 4), round(fnr[p], 4)] for p in acc}
+    return out
+
+
+FloatArray = np.ndarray
+
+
+def _case(world: str, seed: int, duration: float, cache: Path | None) -> dict[str, Any]:
+    """Runs and maps of one case, from the cache when it holds them."""
+    folder = cache / f"{world}-{seed}-{int(duration)}" if cache is not None else None
+    out: dict[str, Any] = {}
+    if folder is not None and (folder / "aerial_map" / "manifest.json").exists():
+        out["ground"] = load_run(folder / "ground")
+        out["aerial"] = load_run(folder / "aerial")
+        out["gmap"] = load_map(folder / "ground_map")
+        out["amap"] = load_map(folder / "aerial_map")
+        return out
+    tmpdir = None
+    if folder is None:
+        tmpdir = tempfile.TemporaryDirectory()
+        folder = Path(tmpdir.name)
+    folder.mkdir(parents=True, exist_ok=True)
+    simulate(world, "ground", duration, seed, SimulationConfig(camera=False)).save(
+        folder / "ground"
+    )
+    # written and read back as `semslam run` does: the simulator's camera stream is lazy,
+    # and timing the pipeline on it would time the renderer too
+    simulate(world, "aerial", duration, seed).save(folder / "aerial")
+    out["ground"] = load_run(folder / "ground")
+    out["aerial"] = load_run(folder / "aerial")
+    amap, cpu, wall = _timed_map(out["aerial"])
+    gmap, _, _ = _timed_map(out["ground"])
+    if tmpdir is None:
+        amap.save(folder / "aerial_map")
+        gmap.save(folder / "ground_map")
+    else:
+        tmpdir.cleanup()
+    out.update(gmap=gmap, amap=amap, cpu=cpu, wall=wall)
+    return out
 
 
 def main() -> None:
@@ -67,44 +210,35 @@ def main() -> None:
     ap.add_argument("--world", default="park")
     ap.add_argument("--seeds", default="7")
     ap.add_argument("--duration", type=float, default=120.0)
+    ap.add_argument("--cache", type=Path, default=None, help="keep and reuse runs and maps here")
     args = ap.parse_args()
     for seed in [int(s) for s in args.seeds.split(",")]:
-        from datasets_synthetic.config import SimulationConfig
-
-        ground = simulate(args.world, "ground", args.duration, seed, SimulationConfig(camera=False))
-        # written and read back as `semslam run` does: the simulator's camera stream is
-        # lazy, and timing the pipeline on it would time the renderer too
-        with tempfile.TemporaryDirectory() as tmp:
-            simulate(args.world, "aerial", args.duration, seed).save(Path(tmp) / "aerial")
-            aerial = load_run(Path(tmp) / "aerial")
-            amap, cpu, wall = _timed_map(aerial)
-            n_trees, err = tree_error(amap, aerial)
-        gmap, _, _ = _timed_map(ground)
-        print(
-            json.dumps(
-                {
-                    "bench": "aerial_run",
-                    "world": args.world,
-                    "seed": seed,
-                    "duration_s": args.duration,
-                    "frames": len(next(iter(aerial.cameras.values()))),
-                    "cpu_s": round(cpu, 2),
-                    "wall_s": round(wall, 2),
-                    "rtf_cpu": round(args.duration / cpu, 2),
-                    "rtf_wall": round(args.duration / wall, 2),
-                    "trees": n_trees,
-                    "tree_median_error_m": round(err, 4),
-                }
-            ),
-            flush=True,
-        )
+        case = _case(args.world, seed, args.duration, args.cache)
+        ground, aerial, gmap, amap = case["ground"], case["aerial"], case["gmap"], case["amap"]
+        key = {"world": args.world, "seed": seed, "duration_s": args.duration}
+        aerr = tree_errors(amap, aerial, scale=True)
+        run_entry: dict[str, Any] = {
+            "bench": "aerial_run",
+            **key,
+            "frames": len(next(iter(aerial.cameras.values()))),
+            "ate_m": round(ate(amap, aerial, scale=True), 4),
+            "trees": int(aerr.size),
+            "tree_median_error_m": round(float(np.median(aerr)), 4) if aerr.size else None,
+        }
+        if "cpu" in case:
+            run_entry.update(
+                cpu_s=round(case["cpu"], 2),
+                wall_s=round(case["wall"], 2),
+                rtf_cpu=round(args.duration / case["cpu"], 2),
+                rtf_wall=round(args.duration / case["wall"], 2),
+            )
+        print(json.dumps(run_entry), flush=True)
+        load = os.getloadavg()[0]
         c0, w0 = time.process_time(), time.perf_counter()
         try:
             merged = merge_maps([gmap, amap])
         except MappingError as e:
-            print(
-                json.dumps({"bench": "merge", "world": args.world, "seed": seed, "refused": str(e)})
-            )
+            print(json.dumps({"bench": "merge", **key, "refused": str(e)}), flush=True)
             continue
         cpu, wall = time.process_time() - c0, time.perf_counter() - w0
         assert ground.truth is not None and aerial.truth is not None
@@ -112,17 +246,48 @@ def main() -> None:
             merged, [gmap, amap], [ground.truth.trajectory, aerial.truth.trajectory]
         )[0]
         entry = next(e for e in merged.provenance["inputs"] if e.get("input_index") == 1)
+        gerr = tree_errors(gmap, ground)
+        print(
+            json.dumps(
+                {
+                    "bench": "maps",
+                    **key,
+                    "ground_ate_m": round(ate(gmap, ground), 4),
+                    "ground_trees": int(gerr.size),
+                    "ground_tree_median_error_m": round(float(np.median(gerr)), 4)
+                    if gerr.size
+                    else None,
+                    "aerial_ate_m": run_entry["ate_m"],
+                    "aerial_tree_median_error_m": run_entry["tree_median_error_m"],
+                }
+            ),
+            flush=True,
+        )
         print(
             json.dumps(
                 {
                     "bench": "merge",
-                    "world": args.world,
-                    "seed": seed,
+                    **key,
                     "cpu_s": round(cpu, 3),
                     "wall_s": round(wall, 3),
+                    "load_average": round(load, 1),
                     "matched_trees": entry.get("matched_landmarks"),
+                    "rms_m": round(float(entry.get("rms", math.nan)), 4),
+                    "scale": round(float(entry.get("scale", 1.0)), 5),
+                    "scale_error": round(ae.scale_error, 5),
                     "alignment_error_m": round(ae.translation_m, 4),
                     "alignment_error_deg": round(ae.rotation_deg, 4),
+                    "displacement_m": round(ae.displacement_m, 4),
+                }
+            ),
+            flush=True,
+        )
+        print(
+            json.dumps(
+                {
+                    "bench": "navigability",
+                    **key,
+                    **navigability(merged, [gmap, amap], [ground, aerial]),
                 }
             ),
             flush=True,

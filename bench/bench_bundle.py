@@ -6,7 +6,8 @@
   platforms, 500 landmarks, 2000 poses); reference: ``np.savez`` / ``np.load`` of the same
   arrays into one file in the same process (``ratio`` = bundle / reference).
 - ``merge``: two synthetic park maps (ground + aerial, 20 % overlap, 10 cm cells) of about
-  200 landmarks each; also the landmark alignment alone.
+  200 landmarks each (the aerial one camera-only, so its scale is fitted too), CPU time
+  (``time.process_time``, best of ``--repeat``); also the landmark alignment alone.
 - ``localize``: global localization over 120 steps on an 80-tree map.
 """
 
@@ -151,13 +152,27 @@ def bench_io(tmp: Path, repeat: int) -> None:
         )
 
 
+def best_cpu(fn, repeat: int) -> float:  # type: ignore[no-untyped-def]
+    """The least CPU time (``time.process_time``) of ``repeat`` calls: on a shared
+    machine CPU time is what compares, wall time counts the other jobs too."""
+    times = []
+    for _ in range(repeat):
+        t = time.process_time()
+        fn()
+        times.append(time.process_time() - t)
+    return min(times)
+
+
 def bench_merge(repeat: int) -> None:
     if True:
         for seed in (0, 1, 2):
             print(json.dumps({"bench": "load_average", "value": os.getloadavg()[0]}))
             _, a, b = map_pair(seed, overlap=0.2, trees=330, resolution=0.1)
-            t_al = best(lambda a=a, b=b: align_maps(a.landmarks, b.landmarks), repeat)
-            t_merge = best(lambda a=a, b=b: merge_maps([a, b]), repeat)
+            # the second map is an aerial (camera-only) one: merge_maps fits its scale too
+            t_al = best_cpu(
+                lambda a=a, b=b: align_maps(a.landmarks, b.landmarks, None, True), repeat
+            )
+            t_merge = best_cpu(lambda a=a, b=b: merge_maps([a, b]), repeat)
             merged = merge_maps([a, b])
             from semslam.core.se2 import Pose2
 
@@ -170,8 +185,8 @@ def bench_merge(repeat: int) -> None:
                         "seed": seed,
                         "landmarks": [len(a.landmarks), len(b.landmarks)],
                         "cells": [a.grid.rows * a.grid.cols, b.grid.rows * b.grid.cols],
-                        "align_s": round(t_al, 3),
-                        "merge_s": round(t_merge, 3),
+                        "align_cpu_s": round(t_al, 3),
+                        "merge_cpu_s": round(t_merge, 3),
                         "error_cm": round(100 * math.hypot(d.x, d.y), 2),
                         "error_deg": round(math.degrees(abs(d.theta)), 3),
                     }

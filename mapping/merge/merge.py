@@ -335,7 +335,8 @@ def _pair_hypotheses(
     skey = sg[sp[:, 0]] * 64 + sg[sp[:, 1]]
     order = np.lexsort((td, tkey))
     tp, td, tkey = tp[order], td[order], tkey[order]
-    rows_t, rows_s = [], []
+    # per source pair: the run ``[a, a + cnt)`` of same-key target pairs of its length
+    src_runs, start_runs, count_runs = [], [], []
     for key in np.intersect1d(tkey, skey):
         lo, hi = np.searchsorted(tkey, key, "left"), np.searchsorted(tkey, key, "right")
         si = np.flatnonzero(skey == key)
@@ -343,19 +344,27 @@ def _pair_hypotheses(
         tol = cfg.signature_tolerance + (cfg.max_scale_error * sd[si] if estimate_scale else 0.0)
         a = np.searchsorted(td[lo:hi], sd[si] - tol, "left") + lo
         b = np.searchsorted(td[lo:hi], sd[si] + tol, "right") + lo
-        cnt = b - a
-        if cnt.sum() == 0:
-            continue
-        rep = np.repeat(si, cnt)
-        start = np.repeat(a - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
-        rows_s.append(rep)
-        rows_t.append(start + np.arange(cnt.sum()))
-    if not rows_t:
+        nz = b > a
+        src_runs.append(si[nz])
+        start_runs.append(a[nz])
+        count_runs.append((b - a)[nz])
+    if not src_runs:
         return np.zeros((0, 3))
-    it, is_ = np.concatenate(rows_t), np.concatenate(rows_s)
-    if it.size > cfg.max_hypotheses:
-        pick = rng.choice(it.size, cfg.max_hypotheses, replace=False)
-        it, is_ = it[pick], is_[pick]
+    src, start, cnt = (np.concatenate(x) for x in (src_runs, start_runs, count_runs))
+    total = int(cnt.sum())
+    if total == 0:
+        return np.zeros((0, 3))
+    # the candidates are numbered 0..total-1 run after run; a uniform sample of them is
+    # drawn without listing them all (a scale-tolerant match of dense maps has millions)
+    flat = (
+        np.arange(total)
+        if total <= cfg.max_hypotheses
+        else np.sort(rng.choice(total, cfg.max_hypotheses, replace=False))
+    )
+    offset = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    run = np.searchsorted(offset, flat, "right") - 1
+    is_ = src[run]
+    it = start[run] + (flat - offset[run])
     return _kabsch_many(sxy[sp[is_]], txy[tp[it]])
 
 

@@ -6,6 +6,7 @@ within D degrees of a random reading, X metres to the line, consensus C.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 
@@ -30,6 +31,15 @@ class RansacConfig:
     batch: int = 25
     #: adaptive stop before N trials: once this sure that no wall of C readings remains
     confidence: float = 0.999
+    #: the refit weights each reading by 1 / cos^2(incidence), the cosine capped at this
+    #: (grazing returns are not trusted without limit)
+    min_cos_incidence: float = 0.3
+    #: a wall whose rho standard deviation exceeds this many range sigmas is not reported
+    #: (its readings still count as wall): 1.5 cm at 1 cm noise
+    max_sigma_rho_ratio: float = 1.5
+    #: a wall whose alpha standard deviation (rad) exceeds this times the range sigma (m) is
+    #: not reported: 0.5 degrees at 1 cm noise
+    max_sigma_alpha_per_m: float = math.radians(0.5) / 0.01
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,6 +68,14 @@ class MeanShiftConfig:
     max_radius: float = 1.5
     #: the arc's angular width must be at least this fraction of the cylinder's visible width
     min_arc_fraction: float = 0.5
+    #: the geometric fit weights each reading by 1 / cos^2(incidence), the cosine capped at this
+    min_cos_incidence: float = 0.3
+    #: a fit whose centre standard deviation (major axis) exceeds this many range sigmas is
+    #: not reported: 2 cm at 1 cm noise
+    max_centre_sigma_ratio: float = 2.0
+    #: the silhouette: a beam beside the arc bounds the radius from above ("missed it") when
+    #: it returns at least this much farther than the arc's farthest reading, or nothing (m)
+    silhouette_margin: float = 0.1
 
 
 @dataclass(frozen=True, slots=True)

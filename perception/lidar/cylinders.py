@@ -84,18 +84,16 @@ def mean_shift(
     return labels, np.array(modes).reshape(-1, 2)
 
 
-#: fits whose centre standard deviation (major axis) exceeds this many range sigmas are
-#: not reported (2 cm at 1 cm noise)
-MAX_CENTRE_SIGMA_RATIO = 2.0
 #: a silhouette bound whose distance to the centre changes by more than 1 - this per unit
 #: of radius (the centre moving with the radius) does not bound the radius
 SILHOUETTE_MIN_SLOPE = 0.1
-#: a neighbouring beam is "beyond" the cylinder when it returns this much farther (m)
-SILHOUETTE_MARGIN = 0.1
 
 
 def fit_circles(
-    clusters: Sequence[FloatArray], origin: FloatArray | None = None, iterations: int = 5
+    clusters: Sequence[FloatArray],
+    origin: FloatArray | None = None,
+    iterations: int = 5,
+    min_cos: float = 0.3,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Batched circle fits: Kasa (algebraic) then Gauss-Newton on geometric distances.
 
@@ -140,7 +138,7 @@ def fit_circles(
         if origin is not None:
             # range noise moves a reading along its beam: radially that is sigma * cos(incidence)
             cos_inc = np.abs((ray * radial).sum(axis=2))
-            omega = w / np.maximum(cos_inc, 0.3) ** 2
+            omega = w / np.maximum(cos_inc, max(min_cos, 1e-3)) ** 2
         e = (dist - r[:, None]) * w
         j = np.empty((k, pmax, 3))
         j[:, :, :2] = -radial
@@ -220,7 +218,9 @@ def silhouette_update(
     return new_c, new_r, cov, ok
 
 
-def _silhouette_rays(prep: PreparedScan, groups: Sequence[IntArray]) -> tuple[FloatArray, IntArray]:
+def _silhouette_rays(
+    prep: PreparedScan, groups: Sequence[IntArray], margin: float
+) -> tuple[FloatArray, IntArray]:
     """Per cluster, the beams that bound its silhouette: the outermost readings' beams
     (must hit) and, beyond each, the first beam that is not a dropout when it saw something
     farther or nothing at all (must miss). ``(K, 4, 2)`` unit rays and ``(K, 4)`` kinds."""
@@ -240,7 +240,7 @@ def _silhouette_rays(prep: PreparedScan, groups: Sequence[IntArray]) -> tuple[Fl
         if prep.circular and b.size and int(b.max() - b.min()) > n // 2:
             b = np.where(b < n // 2, b + n, b)
         first, last = int(b.min()), int(b.max())
-        far = float(prep.ranges[members].max()) + SILHOUETTE_MARGIN
+        far = float(prep.ranges[members].max()) + margin
         beams[g, 0], beams[g, 1] = first, last
         kind[g, 0] = kind[g, 1] = -1
         for slot, start, step in ((2, first - 1, -1), (3, last + 1, 1)):
@@ -289,11 +289,13 @@ def extract_cylinders(
     ]
     if not groups:
         return CircleFits.empty()
-    centres, radii, rms, jtj = fit_circles([points[g] for g in groups], origin)
+    centres, radii, rms, jtj = fit_circles(
+        [points[g] for g in groups], origin, min_cos=cfg.min_cos_incidence
+    )
     sizes = np.array([g.shape[0] for g in groups], dtype=np.float64)
     s = np.maximum(sigma, rms * np.sqrt(sizes / np.maximum(sizes - 3.0, 1.0)))
     cov3 = np.linalg.inv(jtj + 1e-12 * np.eye(3)) * (s * s)[:, None, None]
-    rays, kind = _silhouette_rays(prep, [positions[g] for g in groups])
+    rays, kind = _silhouette_rays(prep, [positions[g] for g in groups], cfg.silhouette_margin)
     # where the silhouette contradicts the fit (a mixed pixel at the edge), the fit stands
     centres, radii, cov3, _ = silhouette_update(centres, radii, cov3, origin, rays, kind)
     cov = 0.5 * (cov3[:, :2, :2] + np.transpose(cov3[:, :2, :2], (0, 2, 1)))
@@ -301,7 +303,7 @@ def extract_cylinders(
     with np.errstate(invalid="ignore"):
         # a fit this loose is not reported: its centre could be anywhere within centimetres
         major = 0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b)
-        sharp = major <= (MAX_CENTRE_SIGMA_RATIO * sigma) ** 2
+        sharp = major <= (cfg.max_centre_sigma_ratio * sigma) ** 2
     keep = sharp & _plausible(points, groups, centres, radii, rms, origin, angle_increment, cfg)
     if not np.any(keep):
         return CircleFits.empty()

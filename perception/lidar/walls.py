@@ -24,15 +24,6 @@ from perception.lidar._scan import PreparedScan
 from semslam.core.observations import LineObservations
 from semslam.core.types import BoolArray, FloatArray, IntArray
 
-#: incidence weights are capped at this cosine (grazing returns are not trusted without limit)
-MIN_COS_INCIDENCE = 0.3
-#: walls whose fit is looser than this are not reported (their readings still count as
-#: wall), relative to the range noise: rho standard deviation / range sigma, and alpha
-#: standard deviation (rad) / range sigma (m). At 1 cm noise: 1.5 cm and 0.5 degrees. A
-#: short segment far from its foot point has a loose rho (the angle error times the lever).
-MAX_SIGMA_RHO_RATIO = 1.5
-MAX_SIGMA_ALPHA_PER_M = math.radians(0.5) / 0.01
-
 
 def _tls_moments(points: FloatArray) -> tuple[float, float, float, float, float, float]:
     """TLS line of ``(M, 2)`` points: ``rho >= 0, alpha``, the centroid's position along
@@ -75,14 +66,16 @@ def _weighted_moments(
     return rho, math.atan2(ny, nx), along, max(half - disc, 0.0), half + disc, sw
 
 
-def _incidence_weights(points: FloatArray, origin: FloatArray, alpha: float) -> FloatArray:
+def _incidence_weights(
+    points: FloatArray, origin: FloatArray, alpha: float, min_cos: float
+) -> FloatArray:
     """``1 / cos^2(incidence)`` per reading (capped): range noise along a beam that meets the
     line at incidence ``i`` moves the reading ``sigma cos(i)`` off the line, so these are
     the maximum-likelihood weights of the perpendicular residuals."""
     ray = points - origin
     dist = np.maximum(np.hypot(ray[:, 0], ray[:, 1]), 1e-9)
     cos_i = np.abs(ray[:, 0] * math.cos(alpha) + ray[:, 1] * math.sin(alpha)) / dist
-    w: FloatArray = 1.0 / np.maximum(cos_i, MIN_COS_INCIDENCE) ** 2
+    w: FloatArray = 1.0 / np.maximum(cos_i, max(min_cos, 1e-3)) ** 2
     return w
 
 
@@ -151,7 +144,10 @@ def _segment_with(
     foot = float(d @ origin)
     dist = abs(rho - float(normal @ origin))
     r2 = dist * dist + (ts - foot) ** 2
-    spacing = increment * r2 / np.maximum(dist, 0.1 * np.sqrt(r2))
+    den = np.maximum(dist, 0.1 * np.sqrt(r2))
+    # a reading at the sensor itself (r2 = 0, possible with range_min 0) has no spacing
+    spacing = np.zeros_like(r2)
+    np.divide(increment * r2, den, out=spacing, where=den > 0.0)
     allowed = np.maximum(max_gap, 2.5 * np.maximum(spacing[:-1], spacing[1:]))
     breaks = np.flatnonzero(np.diff(ts) > allowed) + 1
     bounds = np.concatenate([[0], breaks, [ts.shape[0]]])
@@ -222,8 +218,10 @@ def extract_walls(
     alphas: list[float] = []
     ends: list[FloatArray] = []
     covs: list[FloatArray] = []
-    max_var_rho = (MAX_SIGMA_RHO_RATIO * sigma) ** 2
-    max_var_alpha = (MAX_SIGMA_ALPHA_PER_M * sigma) ** 2
+    # a wall looser than this is not reported (its readings still count as wall): a short
+    # segment far from its foot point has a loose rho (the angle error times the lever)
+    max_var_rho = (cfg.max_sigma_rho_ratio * sigma) ** 2
+    max_var_alpha = (cfg.max_sigma_alpha_per_m * sigma) ** 2
     trials_left = int(cfg.trials)
     since_found = 0
     while trials_left > 0:
@@ -322,7 +320,7 @@ def _accept(
     seg = pts[run]
     # weighted TLS on the segment, the weights from the consensus line's incidence angles
     # (a second pass changes the line by a small fraction of its standard deviation)
-    w = _incidence_weights(seg, origin, alpha)
+    w = _incidence_weights(seg, origin, alpha, cfg.min_cos_incidence)
     rho, alpha, tc, rss, spread, sw = _weighted_moments(seg, w)
     ca, sa = math.cos(alpha), math.sin(alpha)
     t = seg @ np.array([-sa, ca])

@@ -114,3 +114,15 @@ def test_config_with_zero_trials_or_huge_consensus_finds_no_walls() -> None:
         len(extract_landmarks(scan, LidarConfig(ransac=RansacConfig(consensus=10_000))).lines) == 0
     )
     assert len(extract_landmarks(scan).lines) >= 2
+
+
+def test_readings_at_the_sensor_itself_warn_of_nothing() -> None:
+    """A scan with range_min 0 and denormal ranges (readings at the sensor, on the wall's
+    line through it) and a zero increment: no RuntimeWarning from the wall gap test."""
+    import warnings
+
+    r = np.concatenate([np.full(40, 5e-324), np.full(40, 2.0)])
+    for inc in (0.0, math.radians(1.0)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            _check(extract_landmarks(LidarScan(3, -math.pi, inc, r, 0.0, 80.0)), 3)

@@ -11,10 +11,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
-from perception.config import LidarConfig
-from perception.lidar import cylinders, extract_landmarks
+from perception.config import LidarConfig, MeanShiftConfig, RansacConfig
+from perception.lidar import extract_landmarks
 from perception.lidar.cylinders import silhouette_update
 from semslam.core.observations import LandmarkKind
 from semslam.core.se2 import Pose2, wrap
@@ -113,16 +112,19 @@ def test_a_short_far_wall_with_a_loose_angle_is_not_reported_nor_taken_for_a_cyl
         assert int(np.sum(truth.kind == 1)) >= 10
         assert len(obs.lines) == 0
         assert len(obs.points) == 0
+        # the limit is a config field: relaxed, the same wall is reported
+        loose = LidarConfig(ransac=RansacConfig(max_sigma_alpha_per_m=10.0))
+        assert len(extract_landmarks(scan, loose).lines) == 1
 
 
-def test_cylinders_whose_centre_is_loose_are_not_reported(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_cylinders_whose_centre_is_loose_are_not_reported() -> None:
     """A 25 cm trunk 5.5 m away gets about 5 returns: some scans fit it well, some loosely.
     The loose ones (centre sigma > 2 range sigmas) are dropped, so fewer are reported than
     without the limit, and every reported one has range and lateral sigmas <= 2 cm."""
     reported: dict[float, int] = {}
-    default = cylinders.MAX_CENTRE_SIGMA_RATIO
+    default = MeanShiftConfig().max_centre_sigma_ratio
     for limit in (default, 1e9):
-        monkeypatch.setattr(cylinders, "MAX_CENTRE_SIGMA_RATIO", limit)
+        cfg = LidarConfig(mean_shift=MeanShiftConfig(max_centre_sigma_ratio=limit))
         n = 0
         for seed in range(20):
             rng = np.random.default_rng(seed)
@@ -131,7 +133,7 @@ def test_cylinders_whose_centre_is_loose_are_not_reported(monkeypatch: pytest.Mo
                 np.zeros((0, 2, 2)), np.array([[5.5 * math.cos(a), 5.5 * math.sin(a), 0.25]])
             )
             scan, _ = simulate_scan(scene, Pose2(), rng)
-            pts = extract_landmarks(scan).points
+            pts = extract_landmarks(scan, cfg).points
             cyl = np.flatnonzero(pts.kind == int(LandmarkKind.CYLINDER))
             n += cyl.size
             if limit < 1e9:

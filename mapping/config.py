@@ -101,6 +101,46 @@ class GraphConfig:
     pose_graph_noise: Literal["g2o", "isotropic"] = "g2o"
     #: pose-graph files: "chordal" relaxation or the file's VERTEX_SE2 / spanning tree
     pose_graph_init: Literal["chordal", "file"] = "chordal"
+    #: ``belief()`` reports the landmarks within this distance (m) of the newest pose
+    #: (walls: whose line passes within it); 0: automatic, the longest range (or wall
+    #: distance) sighted so far + 3 sigma of the pose position + ``belief_margin``
+    belief_radius: float = 0.0
+    #: margin (m) of the automatic belief radius
+    belief_margin: float = 2.0
+    #: maps with at most this many landmarks are reported whole (selecting costs more)
+    belief_min_landmarks: int = 64
+    #: wheel odometry carries heading-bias variables (rad per metre driven, rad per rad
+    #: turned), one per segment of keyframes; ``run_planar`` turns it off for files that
+    #: bring their own noise model. The first segment's prior is
+    #: ``NoiseConfig.odom_heading_bias_sigma`` and ``odometry_turn_scale_sigma``
+    odometry_bias: bool = True
+    #: keyframes per bias segment (0: one bias for the whole run)
+    odometry_bias_segment: int = 250
+    #: random-walk sigma of the bias between consecutive segments (rad/m and rad/rad)
+    odometry_bias_walk: float = 0.002
+    #: prior sigma of the turn-scale bias (rad per rad turned): a 1 % wheel-base error
+    #: scales every turn by 1 %
+    odometry_turn_scale_sigma: float = 0.02
+    #: ``add_yaw_rate()``: prior sigma (rad/s) of the yaw-rate bias ...
+    gyro_bias_sigma: float = 0.01
+    #: ... and its random walk between bias segments (rad/s)
+    gyro_bias_walk: float = 0.0005
+
+    def __post_init__(self) -> None:
+        for name in (
+            "belief_radius",
+            "belief_margin",
+            "odometry_bias_walk",
+            "odometry_turn_scale_sigma",
+            "gyro_bias_sigma",
+            "gyro_bias_walk",
+        ):
+            value = getattr(self, name)
+            if not (value >= 0.0 and value < float("inf")):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        for name in ("belief_min_landmarks", "odometry_bias_segment"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True, slots=True)

@@ -73,35 +73,6 @@ class Solver(Protocol):
     def landmark_states(self, landmark_ids: Any) -> FloatArray: ...
 
 
-#: options read from ``GraphConfig`` with these defaults while ``mapping.config`` lacks them
-_GRAPH_DEFAULTS: dict[str, Any] = {
-    # belief(): landmarks within this distance (m) of the pose; 0 = automatic (below)
-    "belief_radius": 0.0,
-    # automatic radius: longest sighting so far + 3 sigma of the pose + this margin (m)
-    "belief_margin": 2.0,
-    # maps with at most this many landmarks are returned whole (selecting costs more)
-    "belief_min_landmarks": 64,
-    # wheel-odometry heading bias variables (see GraphBackend._bias_segment)
-    "odometry_bias": True,
-    # keyframes per bias segment (0: one bias for the whole run)
-    "odometry_bias_segment": 250,
-    # random-walk sigma of the bias between segments (rad/m and rad/rad)
-    "odometry_bias_walk": 0.002,
-    # prior sigma of the turn-scale bias (rad per rad turned)
-    "odometry_turn_scale_sigma": 0.02,
-    # add_yaw_rate(): prior sigma (rad/s) of the yaw-rate bias, random walk per segment
-    "gyro_bias_sigma": 0.01,
-    "gyro_bias_walk": 0.0005,
-}
-#: prior sigma (rad per metre) of the heading bias when NoiseConfig has no such field
-_HEADING_BIAS_SIGMA = 0.01
-
-
-def graph_option(config: BackendConfig, name: str) -> Any:
-    """``config.graph.<name>``, or its default here when ``GraphConfig`` has no such field."""
-    return getattr(config.graph, name, _GRAPH_DEFAULTS[name])
-
-
 def _ids(landmark_ids: ArrayLike, n: int, what: str) -> np.ndarray:
     ids = np.asarray(landmark_ids, dtype=np.int64).reshape(-1)
     if ids.shape[0] != n:
@@ -166,7 +137,7 @@ class GraphBackend(Backend):
         self._finished = False
         #: wheel odometry with a heading bias variable per segment of keyframes (see
         #: ``_bias_segment``); run_planar turns it off for files that bring their own model
-        self.model_odometry_bias = bool(graph_option(config, "odometry_bias"))
+        self.model_odometry_bias = bool(config.graph.odometry_bias)
         self._bias_segments = 0
         #: latest estimate of the current segment's bias (dead reckoning of new keyframes)
         self._bias_est: FloatArray = np.zeros(2)
@@ -189,19 +160,17 @@ class GraphBackend(Backend):
         per rad turned); the first has a zero-mean prior (``NoiseConfig``'s
         ``odom_heading_bias_sigma``, ``odometry_turn_scale_sigma``), later ones a random
         walk from the one before (``odometry_bias_walk``)."""
-        length = int(graph_option(self.config, "odometry_bias_segment"))
+        length = int(self.config.graph.odometry_bias_segment)
         seg = (pose - 1) // length if length > 0 else 0
         while self._bias_segments <= seg:
             k = self._bias_segments
             self._pending.insert_bias(k, self._bias_est)
             if k == 0:
-                heading = float(
-                    getattr(self.config.noise, "odom_heading_bias_sigma", _HEADING_BIAS_SIGMA)
-                )
-                turn = float(graph_option(self.config, "odometry_turn_scale_sigma"))
+                heading = self.config.noise.odom_heading_bias_sigma
+                turn = float(self.config.graph.odometry_turn_scale_sigma)
                 self._pending.prior_bias(0, (heading, turn))
             else:
-                walk = float(graph_option(self.config, "odometry_bias_walk"))
+                walk = float(self.config.graph.odometry_bias_walk)
                 self._pending.bias_walk(k - 1, k, (walk, walk))
             self._bias_segments += 1
         return seg
@@ -218,7 +187,7 @@ class GraphBackend(Backend):
         self._check_pose(pose_b, "yaw rate")
         if pose_a == pose_b:
             raise MappingError(f"yaw rate from pose {pose_a} to itself")
-        length = int(graph_option(self.config, "odometry_bias_segment"))
+        length = int(self.config.graph.odometry_bias_segment)
         seg = (max(pose_a, pose_b) - 1) // length if length > 0 else 0
         # the factor first: it validates its inputs before a variable is created
         self._pending.gyro(pose_a, pose_b, float(turn), float(duration_s), float(sigma), seg)
@@ -226,11 +195,9 @@ class GraphBackend(Backend):
             k = self._gyro_segments
             self._pending.insert_gyro_bias(k, 0.0)
             if k == 0:
-                self._pending.gyro_bias_prior(
-                    0, float(graph_option(self.config, "gyro_bias_sigma"))
-                )
+                self._pending.gyro_bias_prior(0, float(self.config.graph.gyro_bias_sigma))
             else:
-                walk = float(graph_option(self.config, "gyro_bias_walk"))
+                walk = float(self.config.graph.gyro_bias_walk)
                 self._pending.gyro_bias_walk(k - 1, k, walk)
             self._gyro_segments += 1
 
@@ -628,21 +595,19 @@ class GraphBackend(Backend):
         """Hook: make the solver's answer current enough for ``belief()``."""
 
     def _belief_radius(self, pose_cov: FloatArray) -> float:
-        fixed = float(graph_option(self.config, "belief_radius"))
+        fixed = float(self.config.graph.belief_radius)
         if fixed > 0:
             return fixed
         if self._max_range <= 0:  # nothing sighted yet (bearing-only maps): no bound
             return math.inf
         sigma = math.sqrt(max(float(np.linalg.eigvalsh(pose_cov[:2, :2])[-1]), 0.0))
-        return self._max_range + 3.0 * sigma + float(graph_option(self.config, "belief_margin"))
+        return self._max_range + 3.0 * sigma + float(self.config.graph.belief_margin)
 
     def _nearby_landmarks(self, pose: FloatArray, pose_cov: FloatArray) -> list[int]:
         """Ids (in insertion order) of the landmarks ``belief()`` reports; see there."""
         ids = self._landmark_ids()
         radius = self._belief_radius(pose_cov)
-        if len(ids) <= int(graph_option(self.config, "belief_min_landmarks")) or not (
-            math.isfinite(radius)
-        ):
+        if len(ids) <= int(self.config.graph.belief_min_landmarks) or not (math.isfinite(radius)):
             return ids
         self._refresh_positions()
         near: set[int] = set()
@@ -724,14 +689,12 @@ class GraphBackend(Backend):
         (a segment still pending is its predecessor plus random-walk steps, or the prior)."""
         seg = self._bias_segments - 1
         solved = seg if not self._pending.has_bias(seg) else seg - 1
-        walk = float(graph_option(self.config, "odometry_bias_walk"))
+        walk = float(self.config.graph.odometry_bias_walk)
         if solved < 0:
             joint = np.zeros((5, 5))
             joint[:3, :3] = self._solver.pose_covariance(base)
-            heading = float(
-                getattr(self.config.noise, "odom_heading_bias_sigma", _HEADING_BIAS_SIGMA)
-            )
-            turn = float(graph_option(self.config, "odometry_turn_scale_sigma"))
+            heading = self.config.noise.odom_heading_bias_sigma
+            turn = float(self.config.graph.odometry_turn_scale_sigma)
             joint[3:, 3:] = np.diag([heading**2, turn**2])
             return joint
         joint = np.array(self._solver.pose_bias_covariance(base, solved), dtype=np.float64)
@@ -780,7 +743,7 @@ class GraphBackend(Backend):
         if not (self.model_odometry_bias and self._bias_segments) or self.n_poses < 2:
             return meas
         biases = self._biases()
-        length = int(graph_option(self.config, "odometry_bias_segment"))
+        length = int(self.config.graph.odometry_bias_segment)
         b = np.arange(1, self.n_poses)
         edges = np.asarray(self._odom_edge[1:], np.int64)
         seg = (b - 1) // length if length > 0 else np.zeros_like(b)

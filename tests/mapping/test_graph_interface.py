@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,8 @@ from mapping.errors import MappingError
 from mapping.graph.batch import BatchBackend
 from mapping.graph.isam2 import Isam2Backend
 from mapping.registry import backend_class
+from semslam.config import load_config
+from semslam.core.errors import ConfigError
 from semslam.core.observations import (
     LandmarkKind,
     LineObservations,
@@ -274,3 +277,16 @@ def test_a_line_reported_flipped_has_its_covariance_flipped_too() -> None:
     flipped = b._landmark_cov(4, np.array([-raw_state[0], raw_state[1]]), raw_cov)
     assert flipped[0, 1] == pytest.approx(-raw_cov[0, 1])
     assert flipped[0, 0] == raw_cov[0, 0] and flipped[1, 1] == raw_cov[1, 1]
+
+
+def test_graph_options_load_from_toml_and_negative_values_are_rejected(tmp_path: Path) -> None:
+    good = tmp_path / "good.toml"
+    good.write_text("[backend.graph]\nbelief_margin = 3.5\nodometry_bias = false\n")
+    cfg = load_config(good)
+    assert cfg.backend.graph.belief_margin == 3.5
+    assert cfg.backend.graph.odometry_bias is False
+    assert not Isam2Backend(cfg.backend).model_odometry_bias
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[backend.graph]\nodometry_bias_walk = -0.1\n")
+    with pytest.raises(ConfigError, match="odometry_bias_walk must be finite and >= 0"):
+        load_config(bad)

@@ -13,7 +13,6 @@ import mapping.graph.gtsam_adapter as ga
 from mapping.config import BackendConfig
 from mapping.errors import MappingError
 from mapping.graph.batch import BatchBackend
-from mapping.graph.common import graph_option
 from mapping.graph.isam2 import Isam2Backend
 from mapping.models import range_bearing
 from semslam.core.observations import LandmarkKind, PointObservations, RelativePoseMeasurement
@@ -56,7 +55,7 @@ def test_belief_holds_only_landmarks_a_sighting_could_be_of() -> None:
     b = Isam2Backend(BackendConfig())
     cov = np.diag([0.02**2, 0.02**2, 0.005**2])
     reach = 6.0
-    margin = float(graph_option(b.config, "belief_margin"))
+    margin = b.config.graph.belief_margin
     for k in range(truth.shape[0]):
         odo = None
         if k:

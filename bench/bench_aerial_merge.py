@@ -18,7 +18,9 @@ the same maps in seconds; delete the folder after a pipeline change).
   trajectory), and the same over the trees the merge matched;
 - ``merge``: merge CPU and wall time, trees matched, alignment error (m, deg) at the
   aerial map's origin and as the RMS displacement over the aerial trajectory, or the
-  refusal message when the maps share too few trees;
+  refusal message when the maps share too few trees; the same with the ground map's own
+  scale error left out (``vs_reference_similarity``) and with each map tied to the world
+  by its trees instead of its trajectory (``vs_tree_fits``): what the merge itself adds;
 - ``navigability``: per platform, the accuracy and false-navigable rate of each input
   over the cells it observed, and of the merged map over the union and over each input's
   cells (like with like).
@@ -51,6 +53,7 @@ from mapping.errors import MappingError  # noqa: E402
 from mapping.layers.metrics import false_navigable_rate, navigable_accuracy  # noqa: E402
 from mapping.merge import merge_maps  # noqa: E402
 from mapping.merge.evaluate import (  # noqa: E402
+    AlignmentError,
     alignment_errors,
     world_from_map,
     world_from_map_similarity,
@@ -88,6 +91,21 @@ def tree_errors(m: LabelledMap, run: Run, scale: bool = False) -> FloatArray:
     lt = run.truth.landmarks
     truth = lt.xy[lt.cls == object_code("tree")]
     return np.asarray(cKDTree(truth).query(xy)[0], np.float64)
+
+
+def true_trees(run: Run) -> np.ndarray:
+    assert run.truth is not None
+    lt = run.truth.landmarks
+    return np.asarray(lt.xy[lt.cls == object_code("tree")])
+
+
+def _err(e: AlignmentError) -> dict[str, float]:
+    return {
+        "m": round(e.translation_m, 4),
+        "deg": round(e.rotation_deg, 4),
+        "displacement_m": round(e.displacement_m, 4),
+        "scale_error": round(e.scale_error, 5),
+    }
 
 
 def ate(m: LabelledMap, run: Run, scale: bool = False) -> float:
@@ -245,6 +263,10 @@ def main() -> None:
         ae = alignment_errors(
             merged, [gmap, amap], [ground.truth.trajectory, aerial.truth.trajectory]
         )[0]
+        truths = [ground.truth.trajectory, aerial.truth.trajectory]
+        ae_sim = alignment_errors(merged, [gmap, amap], truths, reference_similarity=True)[0]
+        trees = [true_trees(ground), true_trees(aerial)]
+        ae_lm = alignment_errors(merged, [gmap, amap], truths, True, trees)[0]
         entry = next(e for e in merged.provenance["inputs"] if e.get("input_index") == 1)
         gerr = tree_errors(gmap, ground)
         print(
@@ -278,6 +300,10 @@ def main() -> None:
                     "alignment_error_m": round(ae.translation_m, 4),
                     "alignment_error_deg": round(ae.rotation_deg, 4),
                     "displacement_m": round(ae.displacement_m, 4),
+                    # the ground map's own scale error left out (its frame as it is)
+                    "vs_reference_similarity": _err(ae_sim),
+                    # each map tied to the world by its own trees, not its trajectory
+                    "vs_tree_fits": _err(ae_lm),
                 }
             ),
             flush=True,

@@ -13,6 +13,18 @@ where it belongs (``displacement_m``).
 An input the merge fitted with a scale (a camera-only map, ``target = T(scale * input)``)
 is tied to the world by a similarity fit (Umeyama with scale) likewise; the scale's own
 error is reported beside.
+
+That "true" transform carries the inputs' own errors: a map whose landmarks are a few
+centimetres off its own trajectory, or whose metric scale is off (a wheel-odometry map
+0.5 % short), is merged by its landmarks, and the trajectory-based truth counts that
+against the merge. Two options separate the merge's part:
+
+- ``reference_similarity``: the reference input too is tied to the world by a
+  similarity, so its own scale error is not counted (the merge puts the other input
+  where the reference map, as it is, would have it);
+- ``truth_points``: each input is tied to the world by its own landmarks instead of its
+  trajectory: the landmarks within 0.5 m (after the trajectory fit) of one of the true
+  points given for it are fitted onto those points.
 """
 
 from __future__ import annotations
@@ -71,16 +83,61 @@ def world_from_map_similarity(
     return Pose2(float(t[0]), float(t[1]), th), k
 
 
+def _fit_points(src: np.ndarray, dst: np.ndarray, scale: bool) -> tuple[Pose2, float]:
+    cs, cd = src.mean(axis=0), dst.mean(axis=0)
+    a, b = src - cs, dst - cd
+    sxx = float(np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]))
+    sxy = float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
+    th = math.atan2(sxy, sxx)
+    k = math.hypot(sxx, sxy) / float(np.sum(a * a)) if scale else 1.0
+    c, s = math.cos(th), math.sin(th)
+    t = cd - k * np.array([c * cs[0] - s * cs[1], s * cs[0] + c * cs[1]])
+    return Pose2(float(t[0]), float(t[1]), th), k
+
+
+def world_from_landmarks(
+    m: LabelledMap, truth: Trajectory, points: np.ndarray, scale: bool, gate: float = 0.5
+) -> tuple[Pose2, float]:
+    """``world = T(s * map)`` fitted on the map's point landmarks near the true ``points``
+    ``(P, 2)`` (matched after the trajectory fit, within ``gate``)."""
+    from scipy.spatial import cKDTree
+
+    w, k = world_from_map_similarity(m.trajectory, truth, scale)
+    pts = np.asarray(points, np.float64).reshape(-1, 2)
+    if pts.shape[0] < 3 or len(m.landmarks) < 3:
+        raise MappingError("alignment error: fewer than 3 true points or landmarks")
+    xy = m.landmarks.xy
+    d, j = cKDTree(pts).query(w.transform_points(k * xy))
+    ok = d <= gate
+    if int(ok.sum()) < 3:
+        raise MappingError("alignment error: fewer than 3 landmarks near the true points")
+    return _fit_points(xy[ok], pts[j[ok]], scale)
+
+
 def alignment_errors(
-    merged: LabelledMap, inputs: Sequence[LabelledMap], truths: Sequence[Trajectory]
+    merged: LabelledMap,
+    inputs: Sequence[LabelledMap],
+    truths: Sequence[Trajectory],
+    reference_similarity: bool = False,
+    truth_points: Sequence[np.ndarray] | None = None,
 ) -> list[AlignmentError]:
     """Per input (after the reference), the error of its ``merged_from_input``.
 
     ``inputs`` and ``truths`` are in the merge's input order; ``merged`` is the merge's
-    result, whose provenance holds the estimated transforms.
+    result, whose provenance holds the estimated transforms. ``reference_similarity`` and
+    ``truth_points`` (true landmark positions per input, e.g. its world's trees): see the
+    module's docstring.
     """
     if len(inputs) != len(truths) or len(inputs) < 2:
         raise MappingError("alignment error: need one truth trajectory per input (>= 2 inputs)")
+    if truth_points is not None and len(truth_points) != len(inputs):
+        raise MappingError("alignment error: need one set of true points per input")
+
+    def tie(i: int, scale: bool) -> tuple[Pose2, float]:
+        if truth_points is not None:
+            return world_from_landmarks(inputs[i], truths[i], truth_points[i], scale)
+        return world_from_map_similarity(inputs[i].trajectory, truths[i], scale)
+
     est: dict[int, tuple[Pose2, float]] = {}
     for e in merged.provenance.get("inputs", []):
         if "input_index" in e and "merged_from_input" in e:
@@ -88,15 +145,18 @@ def alignment_errors(
                 int(e["input_index"]),
                 (Pose2.from_array(e["merged_from_input"]), float(e.get("scale", 1.0))),
             )
-    w0 = world_from_map(inputs[0].trajectory, truths[0])
+    w0, k0 = tie(0, reference_similarity)
     out = []
     for i in range(1, len(inputs)):
         if i not in est:
             raise MappingError(f"alignment error: the merged map has no transform of input {i}")
         t_est, s_est = est[i]
-        wi, si = world_from_map_similarity(inputs[i].trajectory, truths[i], s_est != 1.0)
-        # merged = w0^-1(wi(si p)): rotation w0^-1 wi, translation w0^-1(t_i); scale si
-        true = w0.inverse().compose(wi)
+        wi, si = tie(i, s_est != 1.0)
+        # merged = w0^-1(wi(si p)) / k0: rotation w0^-1 wi, translation w0^-1(t_i) / k0,
+        # scale si / k0
+        q = w0.inverse().compose(wi)
+        true = Pose2(q.x / k0, q.y / k0, q.theta)
+        si = si / k0
         d = true.inverse().compose(t_est)
         xy = inputs[i].trajectory.poses[:, :2]
         moved = t_est.transform_points(s_est * xy) - true.transform_points(si * xy)
@@ -105,4 +165,10 @@ def alignment_errors(
     return out
 
 
-__all__ = ["AlignmentError", "alignment_errors", "world_from_map", "world_from_map_similarity"]
+__all__ = [
+    "AlignmentError",
+    "alignment_errors",
+    "world_from_landmarks",
+    "world_from_map",
+    "world_from_map_similarity",
+]

@@ -461,9 +461,12 @@ def align_maps(
     theta, t = float(th[best]), np.array([tx[best], ty[best]])
     scale = 1.0
     max_err = cfg.max_scale_error if estimate_scale else 0.0
+    # the gate shrinks from the scoring's inlier distance to ``refine_gate``, but never
+    # below the set of matches the hypothesis was accepted on: maps whose own landmarks
+    # are 10-20 cm off (a ground map's trees after a long loop) keep their matches
     gates = np.linspace(cfg.inlier_distance, cfg.refine_gate, 4)
     matches = np.zeros((0, 2), np.int64)
-    for gate in gates:
+    for gate in np.concatenate([gates, np.full(4, cfg.refine_gate)]):
         p = _apply(theta, t, sxy, scale)
         dd, jj = tree.query(p, k=1)
         ok = (dd <= gate) & (tg[jj] == sg)
@@ -473,12 +476,17 @@ def align_maps(
         ti = jj[ok][order]
         _, first = np.unique(ti, return_index=True)
         si, ti = si[first], ti[first]
-        if si.size < max(3, cfg.min_matches // 2):
+        if si.size < cfg.min_matches and matches.shape[0] >= cfg.min_matches:
+            break
+        if si.size < 3:
             break
         w = 1.0 / (1.0 / sw[si] + 1.0 / tw[ti])
-        # a scale needs spread: below 3 matches (or rigid maps) it stays 1
+        # a scale needs spread: below 4 matches (or rigid maps) it stays 1
         theta, t, scale = _umeyama(sxy[si], txy[ti], w, max_err if si.size >= 4 else 0.0)
-        matches = np.stack([ti, si], axis=1)
+        new = np.stack([ti, si], axis=1)
+        if new.shape == matches.shape and np.array_equal(new, matches) and gate == cfg.refine_gate:
+            break
+        matches = new
     if matches.shape[0] < cfg.min_matches:
         raise MappingError(
             f"no consistent alignment: refinement kept {matches.shape[0]} matches "

@@ -31,11 +31,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from datasets_synthetic.simulate import simulate  # noqa: E402
 from mapping.layers import (  # noqa: E402
+    class_iou,
     false_navigable_rate,
     navigable_accuracy,
     navigable_coverage,
+    terrain_confusion,
     terrain_miou,
 )
+from semslam.core.classes import TERRAIN_CLASSES  # noqa: E402
 from semslam.core.labelled_map import SemanticLayers  # noqa: E402
 from semslam.core.run import Run  # noqa: E402
 from semslam.layers_stage import label_scores, layers_from_true_poses  # noqa: E402
@@ -57,6 +60,28 @@ def scores(layers: SemanticLayers, run: Run) -> dict[str, Any]:
         "decided": {k: _r(v["decided"]) for k, v in cov.items()},
         "terrain_miou": _r(terrain_miou(layers, t.grid, t.terrain)),
         "terrain_miou_truth_classes": _r(terrain_miou(layers, t.grid, t.terrain, over="truth")),
+        "terrain_miou_with_occupied": _r(
+            terrain_miou(layers, t.grid, t.terrain, include_occupied=True)
+        ),
+        **terrain_breakdown(layers, run),
+    }
+
+
+def terrain_breakdown(layers: SemanticLayers, run: Run) -> dict[str, Any]:
+    """IoU per class and the confusion rows (true class -> {predicted class: cells}) of
+    the cells the terrain mIoU scores."""
+    t = run.truth
+    assert t is not None
+    conf = terrain_confusion(layers, t.grid, t.terrain)
+    names = [c.name for c in TERRAIN_CLASSES]
+    rows = {
+        names[i]: {names[j]: int(conf[i, j]) for j in range(len(names)) if conf[i, j]}
+        for i in range(len(names))
+        if conf[i].sum()
+    }
+    return {
+        "terrain_iou": {names[c]: _r(v) for c, v in class_iou(conf).items()},
+        "terrain_confusion": rows,
     }
 
 

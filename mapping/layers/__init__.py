@@ -13,10 +13,12 @@ Pipeline (the facade wires it; classification lives in ``perception.regions``)::
 from mapping.layers.assemble import assemble_layers
 from mapping.layers.evidence import build_cues, cues_from_truth, fuse_image_cues, obstacle_distance
 from mapping.layers.metrics import (
+    class_iou,
     false_navigable_rate,
     navigable_accuracy,
     navigable_coverage,
     resample_to,
+    terrain_confusion,
     terrain_miou,
 )
 from mapping.layers.occupancy import (
@@ -37,6 +39,7 @@ __all__ = [
     "build_cues",
     "build_occupancy",
     "cast_scan",
+    "class_iou",
     "cues_from_truth",
     "false_navigable_rate",
     "fuse_image_cues",
@@ -45,5 +48,6 @@ __all__ = [
     "obstacle_distance",
     "regions_from_layers",
     "resample_to",
+    "terrain_confusion",
     "terrain_miou",
 ]

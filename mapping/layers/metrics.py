@@ -17,11 +17,16 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from semslam.core.classes import TERRAIN_CLASSES
 from semslam.core.grid import GridSpec
 from semslam.core.labelled_map import NAV_UNKNOWN, NAV_YES, SemanticLayers
 
 #: decisions below this confidence are "low confidence" in :func:`navigable_coverage`
 LOW_CONFIDENCE = 0.75
+#: cells of the map with P(occupied) above this are obstacles (their terrain is not scored)
+OCCUPIED = 0.6
+#: number of terrain class codes
+N_TERRAIN = len(TERRAIN_CLASSES)
 #: ``(x, y, theta)`` of the map frame in the truth frame (None: the same frame)
 Transform = tuple[float, float, float] | None
 
@@ -155,31 +160,61 @@ def navigable_coverage(
     return out
 
 
+def terrain_confusion(
+    layers: SemanticLayers,
+    truth_grid: GridSpec,
+    truth_terrain: ArrayLike,
+    truth_from_map: Transform = None,
+    include_occupied: bool = False,
+) -> NDArray[np.int64]:
+    """``(C, C)`` confusion counts (row: true class code, column: predicted code) over the
+    cells the terrain metrics evaluate: observed, inside the truth, truth class known
+    (code != 0) and, unless ``include_occupied``, not occupied in the map (occupancy <=
+    :data:`OCCUPIED`): a lidar return off a wall or trunk says nothing of the ground
+    under it, and no sensor of the robot sees that ground, so its terrain was not
+    observed. The truth rasters give the ground class beneath walls and trunks; the
+    office's out-of-bounds band ("obstacle") lies behind the outer wall's returns."""
+    t, inside = resample_to(layers.grid, truth_grid, truth_terrain, truth_from_map)
+    ev = _evaluated(layers, inside) & (t != 0)
+    if not include_occupied:
+        ev &= layers.occupancy <= OCCUPIED
+    k = N_TERRAIN
+    tt = t[ev].astype(np.int64)
+    pp = np.minimum(layers.terrain[ev].astype(np.int64), k - 1)
+    return np.bincount(tt * k + pp, minlength=k * k).reshape(k, k)
+
+
+def class_iou(
+    conf: NDArray[np.int64], over: Literal["union", "truth"] = "union"
+) -> dict[int, float]:
+    """IoU per class code of a confusion matrix (:func:`terrain_confusion`), for the
+    classes present in truth or prediction (``"union"``) or in truth only (``"truth"``);
+    class 0 (unknown) is never listed (cells predicted unknown lower their true class's
+    IoU)."""
+    inter = np.diag(conf).astype(np.float64)
+    union = conf.sum(0) + conf.sum(1) - np.diag(conf)
+    present = union > 0 if over == "union" else conf.sum(1) > 0
+    present[0] = False
+    return {int(c): float(inter[c] / union[c]) for c in np.flatnonzero(present)}
+
+
 def terrain_miou(
     layers: SemanticLayers,
     truth_grid: GridSpec,
     truth_terrain: ArrayLike,
     over: Literal["union", "truth"] = "union",
     truth_from_map: Transform = None,
+    include_occupied: bool = False,
 ) -> float:
-    """Mean intersection-over-union of terrain classes over evaluated cells whose truth
-    class is known (code != 0), averaged over the classes present in truth or prediction
+    """Mean intersection-over-union of terrain classes over the cells
+    :func:`terrain_confusion` evaluates (observed, truth class known, not occupied unless
+    ``include_occupied``), averaged over the classes present in truth or prediction
     there (``over="union"``, the strict default: a class predicted but absent from the
     truth adds an IoU of 0) or over the classes present in the truth only
     (``over="truth"``; wrongly predicted cells still lower their true class's IoU).
     ``unknown`` is never averaged. NaN when no cell is evaluated."""
-    t, inside = resample_to(layers.grid, truth_grid, truth_terrain, truth_from_map)
-    ev = _evaluated(layers, inside) & (t != 0)
-    if not ev.any():
+    conf = terrain_confusion(layers, truth_grid, truth_terrain, truth_from_map, include_occupied)
+    if conf.sum() == 0:
         return float("nan")
-    tt = t[ev].astype(np.int64)
-    pp = layers.terrain[ev].astype(np.int64)
-    k = int(max(tt.max(), pp.max())) + 1
-    conf = np.bincount(tt * k + pp, minlength=k * k).reshape(k, k)
-    inter = np.diag(conf).astype(np.float64)
-    union = conf.sum(0) + conf.sum(1) - np.diag(conf)
-    present = union > 0 if over == "union" else conf.sum(1) > 0
-    # cells predicted "unknown" lower their true class's IoU; class 0 itself is not averaged
-    present[0] = False
-    iou = inter[present] / union[present]
-    return float(iou.mean())
+    iou = class_iou(conf, over)
+    return float(np.mean(list(iou.values()))) if iou else float("nan")

@@ -119,6 +119,35 @@ class OccupancyGrid:
         return (1.0 / (1.0 + np.exp(-self.log_odds))).astype(np.float32)
 
 
+#: a no-return beam with a valid return this many beams either side clears only up to
+#: the nearest of those returns (dropouts: grazing incidence, dark surfaces)
+DROPOUT_NEIGHBOURS = 2
+
+
+def _no_return_reach(
+    r: FloatArray, valid: NDArray[np.bool_], angles: FloatArray, range_max: float
+) -> FloatArray:
+    """Per beam, how far a no-return beam may clear: ``range_max``, or the nearest valid
+    return among its :data:`DROPOUT_NEIGHBOURS` neighbours either side (neighbours wrap
+    around only for a full-circle scan)."""
+    n = r.shape[0]
+    rv = np.where(valid, r, np.inf)
+    if n < 2 or DROPOUT_NEIGHBOURS <= 0:
+        return np.full(n, range_max)
+    a = np.asarray(angles, np.float64)
+    full = abs(abs(a[-1] - a[0]) * n / (n - 1) - 2 * np.pi) < 1e-6
+    nb = np.full(n, np.inf)
+    idx = np.arange(n)
+    for k in range(1, min(DROPOUT_NEIGHBOURS, n - 1) + 1):
+        for s in (k, -k):
+            rolled = np.roll(rv, s)
+            if not full:
+                src = idx - s
+                rolled = np.where((src >= 0) & (src < n), rolled, np.inf)
+            np.minimum(nb, rolled, out=nb)
+    return np.where(np.isfinite(nb), np.minimum(nb, range_max), range_max)
+
+
 def cast_scan(
     storage: TiledLogOdds,
     sensor_pose: ArrayLike,
@@ -133,8 +162,11 @@ def cast_scan(
 
     Cells along each beam get ``log_odds_miss`` once per scan, the end cell of a valid
     return gets ``log_odds_hit`` (a hit wins over a miss in the same scan). Beams with no
-    return (inf or at/after ``range_max``) clear free space up to ``range_max`` when
-    ``config.clear_no_return``; NaN beams are ignored.
+    return (inf or at/after ``range_max``) clear free space when
+    ``config.clear_no_return``: up to ``range_max``, or, when a beam within
+    :data:`DROPOUT_NEIGHBOURS` of it returned, only up to the nearest such return (a lone
+    missing beam among returns is a dropout on that surface, not open space: clearing it
+    to ``range_max`` marked the ground behind walls free). NaN beams are ignored.
     """
     px, py, th = (float(v) for v in np.asarray(sensor_pose, np.float64))
     r = np.asarray(ranges, np.float64)
@@ -144,7 +176,7 @@ def cast_scan(
         no_return = ~np.isnan(r) & ~valid & ((r >= range_max) | np.isinf(r))
     free_len = np.where(valid, r, 0.0)
     if config.clear_no_return:
-        free_len = np.where(no_return, range_max, free_len)
+        free_len = np.where(no_return, _no_return_reach(r, valid, angles, range_max), free_len)
     # free samples stop half a cell short of the return
     lim = np.maximum(free_len - 0.5 * res, 0.0)
     if not (valid.any() or lim.any()):

@@ -185,3 +185,83 @@ def test_pooling_removes_a_speckle_cell_and_keeps_a_wide_patch() -> None:
     assert (out[20:, :] == class_code("sand")).all() and (out[:12, :] == class_code("grass")).all()
     assert np.allclose(pool_terrain(prob, ev, 0.1, 0.4).sum(axis=0), 1.0, atol=1e-5)
     assert pool_terrain(prob, ev, 0.1, 0.0) is prob
+
+
+def _wall(y: float, x1: float = 0.0, x2: float = 4.0) -> MapLandmarks:
+    return MapLandmarks(
+        ids=[0],
+        kind=[LandmarkKind.LINE],
+        cls=[object_code("wall")],
+        xy=[[x1, y]],
+        xy2=[[x2, y]],
+        radius=[0.0],
+        covariance=np.zeros((1, 2, 2)),
+        descriptor=np.zeros((1, 32), np.uint8),
+        has_descriptor=[False],
+    )
+
+
+def test_clearance_to_a_wall_is_the_distance_to_its_measured_line() -> None:
+    # the lidar's returns off a wall at y = 2.02 are occupied cells of row 20; the
+    # clearance of the cells in front is the exact distance to the wall line, not the
+    # centre-to-centre distance to the hit cells minus a margin
+    grid = GridSpec(0.1, 0.0, 0.0, 40, 40)
+    lo = np.full(grid.shape, -2.0, np.float32)
+    lo[20, :] = 3.0
+    occ = OccupancyGrid(grid, lo, np.ones(grid.shape, bool))
+    cues = build_cues(occ, LayersConfig(), landmarks=_wall(2.02))
+    _, Y = grid.cell_centres()
+    d = cues.cue("distance_to_obstacle")
+    assert np.allclose(d[7:19, 5:35], np.abs(Y[7:19, 5:35] - 2.02), atol=1e-5)
+    # without the landmark: the conservative centre-to-centre figure
+    d0 = build_cues(occ, LayersConfig()).cue("distance_to_obstacle")
+    assert d0[16, 20] == pytest.approx(0.4 - LayersConfig().obstacle_distance_margin, abs=1e-5)
+
+
+def test_a_wall_footprint_counts_as_observed_only_near_what_the_lidar_saw() -> None:
+    grid = GridSpec(0.1, 0.0, 0.0, 40, 200)
+    seen = np.zeros(grid.shape, bool)
+    seen[:20, :30] = True  # the lidar saw the first 3 m in front of a 20 m wall
+    occ = OccupancyGrid(grid, np.where(seen, -2.0, 0.0).astype(np.float32), seen)
+    cues = build_cues(occ, LayersConfig(), landmarks=_wall(2.05, 0.0, 20.0))
+    assert cues.observed[20, 10] and not cues.observed[20, 150]
+    # the unseen part is still an obstacle
+    assert (
+        cues.cue("p_occupied")[20, 150] >= 0.95 and cues.cue("distance_to_obstacle")[20, 150] == 0
+    )
+
+
+def test_image_footprints_do_not_spread_behind_an_occupied_cell() -> None:
+    grid = GridSpec(0.1, 0.0, 0.0, 20, 20)
+    occupied = np.zeros(grid.shape, bool)
+    occupied[10, :] = True  # a wall along row 10
+    lik = np.full((1, 12), 0.01, np.float32)
+    lik[0, class_code("floor")] = 1.0
+    ic = ImageCues(
+        np.array([[1.05, 0.95]]), lik, np.ones(1), np.array([[1.05, 0.0]]), np.array([0.3])
+    )
+    _, ev = fuse_image_cues(grid, [ic], occupied=occupied)
+    assert ev[9, 10] > 0 and ev[7, 10] > 0
+    assert ev[11:, :].sum() == 0 and ev[10, :].sum() == 0
+
+
+def test_a_small_misread_patch_takes_the_class_around_it() -> None:
+    grid = GridSpec(0.1, 0.0, 0.0, 40, 40)
+    occ = OccupancyGrid(grid, np.full(grid.shape, -2.0, np.float32), np.ones(grid.shape, bool))
+    X, Y = grid.cell_centres()
+    xy = np.column_stack([X.ravel(), Y.ravel()])
+    lik = np.full((xy.shape[0], 12), 0.01, np.float32)
+    lik[:, class_code("grass")] = 1.0
+    lik[: 20 * 40, class_code("grass")] = 0.01  # the south half is sand
+    lik[: 20 * 40, class_code("sand")] = 1.0
+    speck = (np.abs(X - 3.0) < 0.4) & (np.abs(Y - 3.0) < 0.4)  # 0.64 m^2 of water
+    lik[speck.ravel()] = 0.01
+    lik[speck.ravel(), class_code("water")] = 1.0
+    cues = build_cues(occ, LayersConfig(), [ImageCues(xy, lik)])
+    am = cues.terrain_probability.argmax(axis=0)
+    assert (am[speck] == class_code("grass")).all()
+    assert (am[:20] == class_code("sand")).all() and (
+        am[20:][~speck[20:]] == class_code("grass")
+    ).all()
+    kept = build_cues(occ, LayersConfig(), [ImageCues(xy, lik)], terrain_min_region=0.0)
+    assert (kept.terrain_probability.argmax(axis=0)[speck] == class_code("water")).mean() > 0.5

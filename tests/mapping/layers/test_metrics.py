@@ -7,11 +7,13 @@ import pytest
 
 from mapping.layers import (
     assemble_layers,
+    class_iou,
     cues_from_truth,
     false_navigable_rate,
     navigable_accuracy,
     navigable_coverage,
     resample_to,
+    terrain_confusion,
     terrain_miou,
 )
 from perception.regions import classify
@@ -146,3 +148,29 @@ def test_coverage_separates_abstaining_from_being_wrong() -> None:
     assert cov["aerial"]["unknown"] == 0.0 and cov["aerial"]["false_navigable_low_confidence"] == 0
     # unknown cells count as wrong in the accuracy, so it falls with the coverage
     assert acc["ground"] < 1.0 and acc["ground"] >= decided - 1e-9
+
+
+def test_terrain_is_not_scored_on_occupied_cells_unless_asked() -> None:
+    grid = GridSpec(0.1, 0.0, 0.0, 10, 10)
+    truth = np.full(grid.shape, 4, np.uint8)  # grass under everything, a wall included
+    pred = truth.copy()
+    pred[5, :] = 11  # the wall's returns: "obstacle"
+    occ = np.zeros(grid.shape, np.float32)
+    occ[5, :] = 0.9
+    z = np.zeros(grid.shape, np.float32)
+    layers = SemanticLayers(
+        grid,
+        occ,
+        np.ones(grid.shape, bool),
+        pred,
+        z,
+        {},
+        {},
+        np.zeros(grid.shape, np.int16),
+        ("r",),
+    )
+    assert terrain_miou(layers, grid, truth) == 1.0
+    assert terrain_miou(layers, grid, truth, include_occupied=True) == pytest.approx(0.9 / 2)
+    conf = terrain_confusion(layers, grid, truth, include_occupied=True)
+    assert conf[4, 11] == 10 and conf[4, 4] == 90 and conf.sum() == 100
+    assert class_iou(conf) == {4: pytest.approx(0.9), 11: 0.0}

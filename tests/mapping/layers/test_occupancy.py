@@ -134,3 +134,22 @@ def test_insert_rejects_a_scan_of_the_wrong_width_and_decreasing_indices() -> No
         occ.insert(3, (0, 0, 0), np.ones(360))
     with pytest.raises(MappingError, match="poses"):
         occ.compose(np.zeros((2, 3)))
+
+
+def test_a_dropout_among_returns_clears_only_up_to_the_surface_its_neighbours_hit() -> None:
+    # a wall 2 m ahead across 11 beams; the middle beam drops out (inf)
+    spec_angles = np.deg2rad(np.arange(-5, 6, 1.0))
+    ranges = 2.0 / np.cos(spec_angles)
+    ranges[5] = np.inf
+    st = TiledLogOdds(0.1)
+    cast_scan(st, (0.05, 0.05, 0.0), spec_angles, ranges, 0.05, 6.0, LayersConfig())
+    r0, c0, arr = st.dense()
+    row = arr[0 - r0]
+    assert np.all(row[0 - c0 : 19 - c0] < 0)  # free in front of the wall
+    assert row.shape[0] <= 22 - c0 or np.all(row[22 - c0 :] == 0)  # nothing behind it
+    # a lone no-return beam in open space still clears to range_max
+    open_st = TiledLogOdds(0.1)
+    cast_scan(
+        open_st, (0.05, 0.05, 0.0), spec_angles, np.full(11, np.inf), 0.05, 6.0, LayersConfig()
+    )
+    assert np.count_nonzero(open_st.dense()[2][0 - open_st.dense()[0]] < 0) >= 55

@@ -52,47 +52,126 @@ def mean_shift(
     if kernel not in ("flat", "gaussian"):
         raise PerceptionError(f"mean_shift.kernel must be 'flat' or 'gaussian', got {kernel!r}")
     h2 = bandwidth * bandwidth
+    tol2 = (1e-2 * bandwidth) ** 2
+    pt = points.T
+    pn = (points * points).sum(axis=1)
     x = points.copy()
     active = np.arange(m)
-    tol2 = (1e-2 * bandwidth) ** 2
-    pn = (points * points).sum(axis=1)
     for _ in range(max(int(max_iterations), 0)):
         xa = x[active]
-        d2 = (xa * xa).sum(axis=1)[:, None] + pn[None, :] - 2.0 * (xa @ points.T)
+        d2 = (xa * xa).sum(axis=1)[:, None] + (pn - 2.0 * xa @ pt)
         if kernel == "flat":
             w = (d2 < h2).astype(np.float64)
         else:
             w = np.exp(-0.5 * np.maximum(d2, 0.0) / h2) * (d2 < 9.0 * h2)
         sw = w.sum(axis=1)
-        good = sw > 0
-        new = xa.copy()
-        new[good] = (w[good] @ points) / sw[good, None]
-        moved = ((new - xa) ** 2).sum(axis=1) > tol2
+        # a window holding no reading (possible only for a far-moved Gaussian candidate)
+        # keeps its candidate where it is
+        new = np.where((sw > 0)[:, None], (w @ points) / np.maximum(sw, 1e-300)[:, None], xa)
         x[active] = new
-        active = active[moved]
+        active = active[((new - xa) ** 2).sum(axis=1) > tol2]
         if active.size == 0:
             break
-    # merge candidates that converged to the same mode (within half a bandwidth)
-    labels = np.full(m, -1, dtype=np.int64)
-    modes: list[FloatArray] = []
+    # merge candidates that converged to the same mode (within half a bandwidth): each
+    # reading not yet labelled, in order, labels every unlabelled candidate near it
+    xn = (x * x).sum(axis=1)
+    close = ((xn[:, None] + xn) - 2.0 * (x @ x.T) < 0.25 * h2).tolist()
+    labels = [-1] * m
+    n_modes = 0
     for i in range(m):
         if labels[i] >= 0:
             continue
-        near = (labels < 0) & (((x - x[i]) ** 2).sum(axis=1) < 0.25 * h2)
-        labels[near] = len(modes)
-        modes.append(x[near].mean(axis=0))
-    return labels, np.array(modes).reshape(-1, 2)
+        for j, near in enumerate(close[i]):
+            if near and labels[j] < 0:
+                labels[j] = n_modes
+        n_modes += 1
+    lab = np.array(labels, dtype=np.int64)
+    counts = np.bincount(lab, minlength=n_modes).astype(np.float64)
+    modes = (
+        np.stack([np.bincount(lab, x[:, 0], n_modes), np.bincount(lab, x[:, 1], n_modes)], axis=1)
+        / counts[:, None]
+    )
+    return lab, modes
 
 
 #: a silhouette bound whose distance to the centre changes by more than 1 - this per unit
 #: of radius (the centre moving with the radius) does not bound the radius
 SILHOUETTE_MIN_SLOPE = 0.1
+#: Gauss-Newton runs at most GN_ITERATIONS steps, fewer once no fit moves more than
+#: GN_TOLERANCE (m); a fit whose last step exceeds GN_CONVERGED is not converged and is
+#: not reported
+GN_ITERATIONS = 6
+GN_TOLERANCE = 1e-5
+GN_CONVERGED = 1e-3
+
+
+def _fit_flat(
+    pts: FloatArray,
+    starts: IntArray,
+    sizes: IntArray,
+    rays: FloatArray | None,
+    iterations: int,
+    min_cos: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, BoolArray]:
+    """Circle fits of the ``K`` clusters stored one after the other in ``pts`` (cluster
+    ``k`` at ``starts[k]``, ``sizes[k]`` readings), with unit beam directions ``rays`` or
+    None (unweighted). Centres, radii, RMS residuals, ``J^T W J`` and which fits converged."""
+    k = starts.shape[0]
+    owner = np.repeat(np.arange(k), sizes)
+    nw = sizes.astype(np.float64)
+    mean = np.add.reduceat(pts, starts, axis=0) / nw[:, None]
+    p = pts - mean[owner]
+    # Kasa: x^2 + y^2 + D x + E y + F = 0 in least squares (centred coordinates)
+    a = np.empty((pts.shape[0], 4))
+    a[:, :2] = p
+    a[:, 2] = 1.0
+    a[:, 3] = -(p * p).sum(axis=1)
+    s = np.add.reduceat(a[:, :3, None] * a[:, None, :], starts, axis=0)
+    eye = np.eye(3)
+    ata = (
+        s[:, :, :3]
+        + (1e-12 * np.maximum(np.trace(s[:, :, :3], axis1=1, axis2=2), 1e-12))[:, None, None] * eye
+    )
+    sol = np.linalg.solve(ata, s[:, :, 3:])[:, :, 0]
+    c = -0.5 * sol[:, :2]
+    r = np.sqrt(np.maximum((c * c).sum(axis=1) - sol[:, 2], 1e-12))
+    omega = np.ones(pts.shape[0])
+    jtj = np.zeros((k, 3, 3))
+    last = np.zeros(k)
+    ja = np.empty((pts.shape[0], 4))
+    ja[:, 2] = -1.0
+    cap2 = max(min_cos, 1e-3) ** 2
+    ridge = 1e-9 * eye
+    for _ in range(iterations):
+        dvec = p - c[owner]
+        dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", dvec, dvec), 1e-18))
+        radial = dvec / dist[:, None]
+        if rays is not None:
+            # range noise moves a reading along its beam: radially that is sigma * cos(incidence)
+            omega = 1.0 / np.maximum(np.einsum("ij,ij->i", rays, radial) ** 2, cap2)
+        ja[:, :2] = -radial
+        ja[:, 3] = dist - r[owner]
+        s = np.add.reduceat(
+            (ja[:, :3] * omega[:, None])[:, :, None] * ja[:, None, :], starts, axis=0
+        )
+        jtj = s[:, :, :3]
+        step = np.linalg.solve(jtj + ridge, -s[:, :, 3:])[:, :, 0]
+        c = c + step[:, :2]
+        r = r + step[:, 2]
+        last = np.abs(step).max(axis=1)
+        if last.max() < GN_TOLERANCE:
+            break
+    dvec = p - c[owner]
+    e = np.sqrt(np.maximum(np.einsum("ij,ij->i", dvec, dvec), 1e-18)) - np.abs(r)[owner]
+    rms = np.sqrt(np.add.reduceat(omega * e * e, starts) / nw)
+    converged: BoolArray = (last < GN_CONVERGED) | (iterations <= 0)
+    return c + mean, np.abs(r), rms, jtj, converged
 
 
 def fit_circles(
     clusters: Sequence[FloatArray],
     origin: FloatArray | None = None,
-    iterations: int = 5,
+    iterations: int = GN_ITERATIONS,
     min_cos: float = 0.3,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Batched circle fits: Kasa (algebraic) then Gauss-Newton on geometric distances.
@@ -100,64 +179,22 @@ def fit_circles(
     With the sensor ``origin`` given, each reading's distance to the circle is weighted by
     ``1 / cos^2(incidence)`` (capped), the maximum-likelihood weighting when the noise is
     along the beam. Returns centres ``(K, 2)``, radii ``(K,)``, RMS residuals ``(K,)`` in
-    range-noise units and ``J^T W J`` ``(K, 3, 3)`` at the solution (unit noise).
+    range-noise units (infinite for a fit that did not converge) and ``J^T W J``
+    ``(K, 3, 3)`` at the solution (unit noise).
     """
     k = len(clusters)
     if k == 0:
         return np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros((0, 3, 3))
     sizes = np.array([c.shape[0] for c in clusters])
-    pmax = int(sizes.max())
-    pts = np.zeros((k, pmax, 2))
-    w = np.zeros((k, pmax))
-    for i, c in enumerate(clusters):
-        pts[i, : c.shape[0]] = c
-        w[i, : c.shape[0]] = 1.0
-    nw = np.maximum(w.sum(axis=1), 1.0)
-    mean = (pts * w[:, :, None]).sum(axis=1) / nw[:, None]
-    p = (pts - mean[:, None, :]) * w[:, :, None]
-    # Kasa: x^2 + y^2 + D x + E y + F = 0 in least squares (centred coordinates)
-    z = (p * p).sum(axis=2)
-    a = np.concatenate([p, w[:, :, None]], axis=2)
-    at = np.transpose(a, (0, 2, 1))
-    ata = at @ a
-    atb = -(at @ z[:, :, None])[:, :, 0]
-    scale = np.maximum(np.trace(ata, axis1=1, axis2=2), 1e-12)
-    ata += (1e-12 * scale)[:, None, None] * np.eye(3)
-    sol = np.linalg.solve(ata, atb[:, :, None])[:, :, 0]
-    c = -0.5 * sol[:, :2]
-    r = np.sqrt(np.maximum((c * c).sum(axis=1) - sol[:, 2], 1e-12))
-    jtj = np.zeros((k, 3, 3))
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    pts = np.concatenate([np.asarray(c, dtype=np.float64).reshape(-1, 2) for c in clusters])
+    rays = None
     if origin is not None:
-        ray = pts - np.asarray(origin, dtype=np.float64)[None, None, :]
-        ray /= np.maximum(np.hypot(ray[:, :, 0], ray[:, :, 1]), 1e-12)[:, :, None]
-    omega = w
-    for _ in range(iterations):
-        dvec = p - c[:, None, :]
-        dist = np.sqrt(np.maximum((dvec * dvec).sum(axis=2), 1e-18))
-        radial = dvec / dist[:, :, None]
-        if origin is not None:
-            # range noise moves a reading along its beam: radially that is sigma * cos(incidence)
-            cos_inc = np.abs((ray * radial).sum(axis=2))
-            omega = w / np.maximum(cos_inc, max(min_cos, 1e-3)) ** 2
-        e = (dist - r[:, None]) * w
-        j = np.empty((k, pmax, 3))
-        j[:, :, :2] = -radial
-        j[:, :, 2] = -1.0
-        j *= w[:, :, None]
-        jwt = np.transpose(j * omega[:, :, None], (0, 2, 1))
-        jtj = jwt @ j
-        jte = (jwt @ e[:, :, None])[:, :, 0]
-        lam = 1e-9 * np.maximum(np.trace(jtj, axis1=1, axis2=2), 1e-12)
-        step = np.linalg.solve(jtj + lam[:, None, None] * np.eye(3), -jte[:, :, None])[:, :, 0]
-        c = c + step[:, :2]
-        r = r + step[:, 2]
-        if float(np.max(np.abs(step))) < 1e-6:
-            break
-    dvec = p - c[:, None, :]
-    dist = np.sqrt(np.maximum((dvec * dvec).sum(axis=2), 1e-18))
-    e = (dist - np.abs(r)[:, None]) * w
-    rms = np.sqrt((omega * e * e).sum(axis=1) / nw)
-    return c + mean, np.abs(r), rms, jtj
+        rays = pts - np.asarray(origin, dtype=np.float64)
+        rays /= np.maximum(np.hypot(rays[:, 0], rays[:, 1]), 1e-12)[:, None]
+    centres, radii, rms, jtj, converged = _fit_flat(pts, starts, sizes, rays, iterations, min_cos)
+    rms[~converged] = np.inf
+    return centres, radii, rms, jtj
 
 
 def silhouette_update(
@@ -219,45 +256,54 @@ def silhouette_update(
 
 
 def _silhouette_rays(
-    prep: PreparedScan, groups: Sequence[IntArray], margin: float
+    prep: PreparedScan,
+    beams: IntArray,
+    ranges: FloatArray,
+    starts: IntArray,
+    margin: float,
 ) -> tuple[FloatArray, IntArray]:
-    """Per cluster, the beams that bound its silhouette: the outermost readings' beams
-    (must hit) and, beyond each, the first beam that is not a dropout when it saw something
-    farther or nothing at all (must miss). ``(K, 4, 2)`` unit rays and ``(K, 4)`` kinds."""
-    k = len(groups)
+    """Per cluster (its readings' ``beams`` and ``ranges`` stored one cluster after the
+    other from ``starts``), the beams that bound its silhouette: the outermost readings'
+    beams (must hit) and, beyond each, the first beam that is not a dropout when it saw
+    something farther or nothing at all (must miss). ``(K, 4, 2)`` unit rays and ``(K, 4)``
+    kinds (-1 hit, +1 miss, 0 none)."""
+    k = starts.shape[0]
     n = prep.beams
+    inc = prep.angle_increment
     rays = np.zeros((k, 4, 2))
     kind = np.zeros((k, 4), dtype=np.int64)
-    inc = prep.angle_increment
-    if n == 0 or inc == 0.0:
+    if n == 0 or inc == 0.0 or k == 0:
         return rays, kind
-    raw_valid = prep.valid
+    first = np.minimum.reduceat(beams, starts)
+    last = np.maximum.reduceat(beams, starts)
+    if prep.circular:
+        # a cluster across the end of a full-circle scan: unwrap its beams
+        wraps = (last - first) > n // 2
+        if np.any(wraps):
+            sizes = np.diff(np.append(starts, beams.shape[0]))
+            b = np.where((beams < n // 2) & np.repeat(wraps, sizes), beams + n, beams)
+            first = np.minimum.reduceat(b, starts)
+            last = np.maximum.reduceat(b, starts)
+    far = np.maximum.reduceat(ranges, starts) + margin
     full = np.full(n, np.nan)
     full[prep.index] = prep.ranges
-    beams = np.empty((k, 4), dtype=np.int64)
-    for g, members in enumerate(groups):
-        b = prep.index[members]
-        if prep.circular and b.size and int(b.max() - b.min()) > n // 2:
-            b = np.where(b < n // 2, b + n, b)
-        first, last = int(b.min()), int(b.max())
-        far = float(prep.ranges[members].max()) + margin
-        beams[g, 0], beams[g, 1] = first, last
-        kind[g, 0] = kind[g, 1] = -1
-        for slot, start, step in ((2, first - 1, -1), (3, last + 1, 1)):
-            for off in range(2):
-                bb = start + off * step
-                if not prep.circular and (bb < 0 or bb >= n):
-                    break
-                bm = bb % n
-                if raw_valid[bm]:
-                    if full[bm] > far:
-                        beams[g, slot], kind[g, slot] = bb, 1
-                    break
-                if prep.no_return[bm]:
-                    beams[g, slot], kind[g, slot] = bb, 1
-                    break
-                # a dropout: look one beam further
-    ang = prep.angle_min + inc * beams.astype(np.float64) + prep.lidar_theta
+    # per beam: 1 = misses a cylinder whose readings reach ``far`` (farther or no return),
+    # 0 = a dropout (look one beam further), -1 = a closer return (says nothing)
+    out = np.stack([first - 1, first - 2, last + 1, last + 2], axis=1)
+    inside = np.ones(out.shape, dtype=bool) if prep.circular else (out >= 0) & (out < n)
+    bm = out % n
+    with np.errstate(invalid="ignore"):
+        miss = (prep.valid[bm] & (full[bm] > far[:, None])) | prep.no_return[bm]
+    dropout = ~prep.valid[bm] & ~prep.no_return[bm]
+    miss &= inside
+    dropout &= inside
+    beam_sel = np.stack([first, last, out[:, 0], out[:, 2]], axis=1)
+    kind[:, 0] = kind[:, 1] = -1
+    for slot, near, beyond in ((2, 0, 1), (3, 2, 3)):
+        use_beyond = ~miss[:, near] & dropout[:, near] & miss[:, beyond]
+        kind[:, slot] = np.where(miss[:, near] | use_beyond, 1, 0)
+        beam_sel[:, slot] = np.where(use_beyond, out[:, beyond], out[:, near])
+    ang = prep.angle_min + inc * beam_sel.astype(np.float64) + prep.lidar_theta
     rays[:, :, 0] = np.cos(ang)
     rays[:, :, 1] = np.sin(ang)
     return rays, kind
@@ -269,13 +315,12 @@ def extract_cylinders(
     """Cylinders among the readings ``positions`` of ``prep`` (the ones no wall took)."""
     points = prep.points[positions]
     origin = prep.origin
-    angle_increment = prep.angle_increment
     if points.shape[0] < max(cfg.min_points, 3):
         return CircleFits.empty()
     labels, _ = mean_shift(points, cfg.bandwidth, cfg.kernel, cfg.max_iterations)
     order = np.argsort(labels, kind="stable")
-    starts = np.concatenate([[0], np.flatnonzero(np.diff(labels[order])) + 1])
-    sizes = np.diff(np.append(starts, order.shape[0]))
+    sizes = np.bincount(labels)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     sorted_pts = points[order]
     span = np.maximum.reduceat(sorted_pts, starts, axis=0) - np.minimum.reduceat(
         sorted_pts, starts, axis=0
@@ -284,38 +329,50 @@ def extract_cylinders(
     fits = (sizes >= max(cfg.min_points, 3)) & (
         (span * span).sum(axis=1) <= (2.0 * cfg.max_radius + 3.0 * cfg.max_residual) ** 2
     )
-    groups = [
-        order[a : a + n] for a, n in zip(starts[fits].tolist(), sizes[fits].tolist(), strict=True)
-    ]
-    if not groups:
+    if not np.any(fits):
         return CircleFits.empty()
-    centres, radii, rms, jtj = fit_circles(
-        [points[g] for g in groups], origin, min_cos=cfg.min_cos_incidence
+    # the fitted clusters' readings, one cluster after the other
+    sel = order[fits[labels[order]]]
+    sizes = sizes[fits]
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    pos = positions[sel]
+    pts = points[sel]
+    rng = prep.ranges[pos]
+    rays = (pts - origin) / np.maximum(rng, 1e-12)[:, None]
+    centres, radii, rms, jtj, converged = _fit_flat(
+        pts, starts, sizes, rays, GN_ITERATIONS, cfg.min_cos_incidence
     )
-    sizes = np.array([g.shape[0] for g in groups], dtype=np.float64)
-    s = np.maximum(sigma, rms * np.sqrt(sizes / np.maximum(sizes - 3.0, 1.0)))
+    nf = sizes.astype(np.float64)
+    s = np.maximum(sigma, rms * np.sqrt(nf / np.maximum(nf - 3.0, 1.0)))
     cov3 = np.linalg.inv(jtj + 1e-12 * np.eye(3)) * (s * s)[:, None, None]
-    rays, kind = _silhouette_rays(prep, [positions[g] for g in groups], cfg.silhouette_margin)
+    srays, kind = _silhouette_rays(prep, prep.index[pos], rng, starts, cfg.silhouette_margin)
     # where the silhouette contradicts the fit (a mixed pixel at the edge), the fit stands
-    centres, radii, cov3, _ = silhouette_update(centres, radii, cov3, origin, rays, kind)
+    centres, radii, cov3, _ = silhouette_update(centres, radii, cov3, origin, srays, kind)
     cov = 0.5 * (cov3[:, :2, :2] + np.transpose(cov3[:, :2, :2], (0, 2, 1)))
     a, b, d = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
     with np.errstate(invalid="ignore"):
         # a fit this loose is not reported: its centre could be anywhere within centimetres
         major = 0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b)
         sharp = major <= (cfg.max_centre_sigma_ratio * sigma) ** 2
-    keep = sharp & _plausible(points, groups, centres, radii, rms, origin, angle_increment, cfg)
+    keep = (
+        sharp
+        & converged
+        & _plausible(
+            pts - origin, rng, starts, sizes, centres, radii, rms, origin, prep.angle_increment, cfg
+        )
+    )
     if not np.any(keep):
         return CircleFits.empty()
     idx = np.flatnonzero(keep)
-    return CircleFits(
-        centres[idx], radii[idx], cov[idx], rms[idx], tuple(positions[groups[i]] for i in idx)
-    )
+    members = tuple(pos[starts[i] : starts[i] + sizes[i]] for i in idx.tolist())
+    return CircleFits(centres[idx], radii[idx], cov[idx], rms[idx], members)
 
 
 def _plausible(
-    points: FloatArray,
-    groups: Sequence[IntArray],
+    rel: FloatArray,
+    rng: FloatArray,
+    starts: IntArray,
+    sizes: IntArray,
     centres: FloatArray,
     radii: FloatArray,
     rms: FloatArray,
@@ -323,6 +380,9 @@ def _plausible(
     angle_increment: float,
     cfg: MeanShiftConfig,
 ) -> BoolArray:
+    """Which fits are cylinders: sane numbers, the sensor outside, the centre behind the arc
+    and the arc as wide as the cylinder looks (``rel``, ``rng``: the readings relative to the
+    sensor and their ranges, one cluster after the other from ``starts``)."""
     inc = abs(angle_increment)
     with np.errstate(invalid="ignore"):
         fit_ok = (
@@ -333,15 +393,11 @@ def _plausible(
             & (radii <= cfg.max_radius)
             & (rms <= cfg.max_residual)
         )
-    # per reading of every group at once: its range and its bearing off the centre's
-    sizes = np.array([g.shape[0] for g in groups])
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    owner = np.repeat(np.arange(len(groups)), sizes)
-    rel = points[np.concatenate(list(groups))] - origin
+    owner = np.repeat(np.arange(starts.shape[0]), sizes)
     cen = centres - origin
     dc = np.hypot(cen[:, 0], cen[:, 1])
     mid = np.arctan2(cen[:, 1], cen[:, 0])
-    near = np.add.reduceat(np.hypot(rel[:, 0], rel[:, 1]), starts) / sizes
+    near = np.add.reduceat(rng, starts) / sizes
     dev = np.mod(np.arctan2(rel[:, 1], rel[:, 0]) - mid[owner] + math.pi, 2.0 * math.pi) - math.pi
     span = np.maximum.reduceat(dev, starts) - np.minimum.reduceat(dev, starts)
     with np.errstate(invalid="ignore"):

@@ -24,16 +24,19 @@ from perception.lidar._scan import PreparedScan
 from semslam.core.observations import LineObservations
 from semslam.core.types import BoolArray, FloatArray, IntArray
 
+#: one wall: rho, alpha, the endpoints (x0, y0, x1, y1) and the (rho, alpha) covariance
+Wall = tuple[float, float, float, float, float, float, list[list[float]]]
+
 
 def _tls_moments(points: FloatArray) -> tuple[float, float, float, float, float, float]:
     """TLS line of ``(M, 2)`` points: ``rho >= 0, alpha``, the centroid's position along
     the line, the residual sum of squares and the spread along the line (the scatter
     matrix's two eigenvalues)."""
     m = points.shape[0]
-    sx, sy = points.sum(axis=0).tolist()
-    (sxx, sxy), (_, syy) = (points.T @ points).tolist()
-    cx, cy = sx / m, sy / m
-    vxx, vyy, vxy = sxx - m * cx * cx, syy - m * cy * cy, sxy - m * cx * cy
+    c = points.mean(axis=0)
+    q = points - c
+    (vxx, vxy), (_, vyy) = (q.T @ q).tolist()
+    cx, cy = c.tolist()
     theta = 0.5 * math.atan2(2.0 * vxy, vxx - vyy)
     nx, ny = -math.sin(theta), math.cos(theta)
     rho = nx * cx + ny * cy
@@ -44,41 +47,6 @@ def _tls_moments(points: FloatArray) -> tuple[float, float, float, float, float,
     return rho, math.atan2(ny, nx), nx * cy - ny * cx, max(half - disc, 0.0), half + disc, m
 
 
-def _weighted_moments(
-    points: FloatArray, w: FloatArray
-) -> tuple[float, float, float, float, float, float]:
-    """Weighted TLS line of ``(M, 2)`` points: ``rho >= 0, alpha``, the weighted centroid's
-    position along the line, the weighted residual sum of squares, the weighted spread
-    along the line and the sum of the weights."""
-    sw = float(w.sum())
-    c = (w @ points) / sw
-    q = points - c
-    wq = q * w[:, None]
-    vxx, vxy, vyy = float(wq[:, 0] @ q[:, 0]), float(wq[:, 0] @ q[:, 1]), float(wq[:, 1] @ q[:, 1])
-    theta = 0.5 * math.atan2(2.0 * vxy, vxx - vyy)
-    nx, ny = -math.sin(theta), math.cos(theta)
-    rho = nx * c[0] + ny * c[1]
-    if rho < 0:
-        rho, nx, ny = -rho, -nx, -ny
-    half = 0.5 * (vxx + vyy)
-    disc = math.sqrt(max(0.25 * (vxx - vyy) ** 2 + vxy * vxy, 0.0))
-    along = nx * float(c[1]) - ny * float(c[0])
-    return rho, math.atan2(ny, nx), along, max(half - disc, 0.0), half + disc, sw
-
-
-def _incidence_weights(
-    points: FloatArray, origin: FloatArray, alpha: float, min_cos: float
-) -> FloatArray:
-    """``1 / cos^2(incidence)`` per reading (capped): range noise along a beam that meets the
-    line at incidence ``i`` moves the reading ``sigma cos(i)`` off the line, so these are
-    the maximum-likelihood weights of the perpendicular residuals."""
-    ray = points - origin
-    dist = np.maximum(np.hypot(ray[:, 0], ray[:, 1]), 1e-9)
-    cos_i = np.abs(ray[:, 0] * math.cos(alpha) + ray[:, 1] * math.sin(alpha)) / dist
-    w: FloatArray = 1.0 / np.maximum(cos_i, max(min_cos, 1e-3)) ** 2
-    return w
-
-
 def fit_line_tls(points: FloatArray) -> tuple[float, float]:
     """Total least squares line through ``(M, 2)`` points, as Hesse ``(rho >= 0, alpha)``."""
     rho, alpha, *_ = _tls_moments(points)
@@ -86,25 +54,30 @@ def fit_line_tls(points: FloatArray) -> tuple[float, float]:
 
 
 def _batch_tls(pts: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Weighted TLS of ``K`` point sets ``(K, P, 2)``: unit normals ``(K, 2)`` and offsets ``(K,)``."""
-    x, y = pts[:, :, 0], pts[:, :, 1]
-    sw = np.maximum(w.sum(axis=1), 1e-12)
-    mx = (w * x).sum(axis=1) / sw
-    my = (w * y).sum(axis=1) / sw
-    dx = x - mx[:, None]
-    dy = y - my[:, None]
-    wdx = w * dx
-    sxx = (wdx * dx).sum(axis=1)
-    sxy = (wdx * dy).sum(axis=1)
-    syy = (w * dy * dy).sum(axis=1)
+    """Weighted TLS of ``K`` point sets ``(K, P, 2)`` (weights ``(K, P)``, the first point of
+    each set weighted 1): unit normals ``(K, 2)`` and offsets ``(K,)``."""
+    # relative to each set's first point: the sums stay well conditioned
+    q = pts - pts[:, :1, :]
+    wq = q * w[:, :, None]
+    sw = w.sum(axis=1)
+    s1 = wq.sum(axis=1)
+    mm = np.transpose(wq, (0, 2, 1)) @ q
+    mx, my = s1[:, 0] / sw, s1[:, 1] / sw
+    sxx = mm[:, 0, 0] - s1[:, 0] * mx
+    sxy = mm[:, 0, 1] - s1[:, 0] * my
+    syy = mm[:, 1, 1] - s1[:, 1] * my
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-    nx, ny = -np.sin(theta), np.cos(theta)
-    return np.stack([nx, ny], axis=1), nx * mx + ny * my
+    normal = np.empty((pts.shape[0], 2))
+    normal[:, 0] = -np.sin(theta)
+    normal[:, 1] = np.cos(theta)
+    centroid = pts[:, 0, :] + np.stack([mx, my], axis=1)
+    rho: FloatArray = normal[:, 0] * centroid[:, 0] + normal[:, 1] * centroid[:, 1]
+    return normal, rho
 
 
 def _line_covariance(
     m: int, sw: float, along_centroid: float, rss: float, spread: float, sigma: float
-) -> FloatArray:
+) -> list[list[float]]:
     """Covariance of ``(rho, alpha)`` of a weighted TLS line of ``m`` readings.
 
     With weights ``w`` (range noise ``sigma`` is ``sigma / sqrt(w)`` off the line):
@@ -116,47 +89,51 @@ def _line_covariance(
     s2 = max(sigma, rms) ** 2
     var_a = s2 / max(spread, 1e-12)
     tc = along_centroid
-    return np.array([[s2 / sw + tc * tc * var_a, tc * var_a], [tc * var_a, var_a]])
+    return [[s2 / sw + tc * tc * var_a, tc * var_a], [tc * var_a, var_a]]
 
 
-def _segment_with(
-    points: FloatArray,
+def _segment_cols(
+    fpts: FloatArray,
+    franges: FloatArray,
     members: IntArray,
+    nx: float,
+    ny: float,
     rho: float,
-    normal: FloatArray,
-    seed: int,
+    seed_col: int,
     max_gap: float,
-    origin: FloatArray,
+    origin: tuple[float, float],
     increment: float,
 ) -> IntArray:
-    """The gap-free run of ``members`` (positions) along the line that holds ``seed``.
+    """The gap-free run of ``members`` (columns of the free readings) along the line
+    ``(nx, ny) . p = rho`` that holds ``seed_col``, in order along the line.
 
     A gap is a hole wider than ``max_gap`` *and* wider than 2.5 times the spacing expected
     between neighbouring beams there (``range^2 x increment / distance of the sensor to the
     line``, i.e. range x increment / cos(incidence)), so far or oblique walls, whose returns
     are sparse, are not cut up.
     """
-    d = np.array([-normal[1], normal[0]])
-    t = points[members] @ d
-    order = np.argsort(t, kind="stable")
+    t = fpts[members] @ np.array([-ny, nx])
+    order = t.argsort(kind="stable")
     ts = t[order]
-    # the sensor's foot point on the line and its distance to it
-    foot = float(d @ origin)
-    dist = abs(rho - float(normal @ origin))
-    r2 = dist * dist + (ts - foot) ** 2
-    den = np.maximum(dist, 0.1 * np.sqrt(r2))
-    # a reading at the sensor itself (r2 = 0, possible with range_min 0) has no spacing
-    spacing = np.zeros_like(r2)
-    np.divide(increment * r2, den, out=spacing, where=den > 0.0)
-    allowed = np.maximum(max_gap, 2.5 * np.maximum(spacing[:-1], spacing[1:]))
-    breaks = np.flatnonzero(np.diff(ts) > allowed) + 1
-    bounds = np.concatenate([[0], breaks, [ts.shape[0]]])
-    where = np.flatnonzero(members[order] == seed)
+    ordered = members[order]
+    rr = franges[ordered]
+    # the sensor's distance to the line; range^2 / max(dist, 0.1 range) is range / cos(i)
+    dist = abs(rho - nx * origin[0] - ny * origin[1])
+    den = np.maximum(0.1 * rr, dist)
+    spacing = np.zeros_like(rr)
+    # a reading at the sensor itself (a denormal range with range_min 0) has no spacing
+    np.divide(increment * rr * rr, den, out=spacing, where=den > 0.0)
+    allowed = np.maximum(np.maximum(spacing[:-1], spacing[1:]) * 2.5, max_gap)
+    breaks = ((ts[1:] - ts[:-1]) > allowed).nonzero()[0]
+    if breaks.size == 0:
+        return ordered
+    bounds = np.concatenate([[0], breaks + 1, [ts.shape[0]]])
+    where = (ordered == seed_col).nonzero()[0]
     if where.size:
-        k = int(np.searchsorted(bounds, where[0], side="right")) - 1
+        k = int(bounds.searchsorted(where[0], side="right")) - 1
     else:
-        k = int(np.argmax(np.diff(bounds)))
-    run: IntArray = members[order[bounds[k] : bounds[k + 1]]]
+        k = int(np.argmax(bounds[1:] - bounds[:-1]))
+    run: IntArray = ordered[bounds[k] : bounds[k + 1]]
     return run
 
 
@@ -168,13 +145,13 @@ def _seed_runs(inl: BoolArray, cols: IntArray, circular: bool) -> BoolArray:
     rejects lines that collect scattered readings of several objects before the refit.
     """
     k, f = inl.shape
-    run_id = np.cumsum(~inl, axis=1)
+    run_id = (~inl).cumsum(axis=1)
     seed_id = run_id[np.arange(k), cols]
-    in_run = inl & (run_id == seed_id[:, None])
+    in_run: BoolArray = inl & (run_id == seed_id[:, None])
     if circular and f > 1:
         # a run may continue across the end of a full-circle scan
         wraps = inl[:, 0] & inl[:, -1] & (run_id[:, 0] != run_id[:, -1])
-        if np.any(wraps):
+        if wraps.any():
             at_first = wraps & (seed_id == run_id[:, 0])
             at_last = wraps & (seed_id == run_id[:, -1])
             first = inl & (run_id == run_id[:, :1])
@@ -200,24 +177,29 @@ def extract_walls(
 ) -> tuple[LineObservations, BoolArray]:
     """RANSAC walls of a prepared scan and the mask of readings assigned to them."""
     m = prep.size
-    assigned = np.zeros(m, dtype=bool)
     consensus = max(int(cfg.consensus), 3)
     if m < consensus or cfg.trials <= 0:
-        return LineObservations.empty(), assigned
-    pts = prep.points
+        return LineObservations.empty(), np.zeros(m, dtype=bool)
     n_beams = prep.beams
-    pos_of_beam = np.full(n_beams, -1, dtype=np.int64)
-    pos_of_beam[prep.index] = np.arange(m)
     inc = abs(prep.angle_increment)
     half = n_beams if inc <= 0 else max(1, round(math.radians(cfg.window_deg) / inc))
     samples = max(int(cfg.samples), 1)
     batch = max(int(cfg.batch), 1)
-    free = np.ones(m, dtype=bool)
+    origin = (float(prep.origin[0]), float(prep.origin[1]))
+    # index m is a dummy reading (never free, weight 0), where beams with no reading point
+    pts = np.concatenate([prep.points, np.zeros((1, 2))])
+    free = np.ones(m + 1, dtype=bool)
+    free[m] = False
     tried = np.zeros(m, dtype=bool)
-    rhos: list[float] = []
-    alphas: list[float] = []
-    ends: list[FloatArray] = []
-    covs: list[FloatArray] = []
+    # the reading of beam b + half (-1, i.e. the dummy, for no reading / outside the scan)
+    pos_of_beam = np.full(n_beams, -1, dtype=np.int64)
+    pos_of_beam[prep.index] = np.arange(m)
+    beam = np.arange(-half, n_beams + half)
+    if prep.circular:
+        lut = pos_of_beam[beam % n_beams]
+    else:
+        lut = np.where((beam >= 0) & (beam < n_beams), pos_of_beam[beam % n_beams], -1)
+    found: list[Wall] = []
     # a wall looser than this is not reported (its readings still count as wall): a short
     # segment far from its foot point has a loose rho (the angle error times the lever)
     max_var_rho = (cfg.max_sigma_rho_ratio * sigma) ** 2
@@ -225,8 +207,8 @@ def extract_walls(
     trials_left = int(cfg.trials)
     since_found = 0
     while trials_left > 0:
-        free_pos = np.flatnonzero(free)
-        seedable = np.flatnonzero(free & ~tried)
+        free_pos = free.nonzero()[0]
+        seedable = (free[:m] & ~tried).nonzero()[0]
         if free_pos.shape[0] < consensus or seedable.shape[0] == 0:
             break
         if since_found >= _trials_needed(cfg.confidence, consensus, seedable.shape[0]):
@@ -234,101 +216,127 @@ def extract_walls(
         k = min(batch, trials_left)
         trials_left -= k
         since_found += k
-        seeds = seedable[rng.integers(0, seedable.shape[0], size=k)]
-        beams = prep.index[seeds][:, None] + rng.integers(-half, half + 1, size=(k, samples))
-        if prep.circular:
-            beams %= n_beams
-            inside = np.ones(beams.shape, dtype=bool)
-        else:
-            inside = (beams >= 0) & (beams < n_beams)
-            beams = np.clip(beams, 0, n_beams - 1)
-        pos = pos_of_beam[beams]
-        ok = inside & (pos >= 0)
-        ok[ok] = free[pos[ok]]
-        pos = np.where(ok, pos, seeds[:, None])
-        sel = np.concatenate([seeds[:, None], pos], axis=1)
-        w = np.concatenate([np.ones((k, 1)), ok.astype(np.float64)], axis=1)
-        usable = w.sum(axis=1) >= 3
-        normal, rho = _batch_tls(pts[sel], w)
-        fpt = pts[free_pos].T
-        inl = np.abs(normal @ fpt - rho[:, None]) < cfg.distance
-        in_run = _seed_runs(inl, np.searchsorted(free_pos, seeds), prep.circular)
-        counts = np.where(usable, in_run.sum(axis=1), 0)
+        # a random unassociated reading, and S readings within D degrees of it
+        u = rng.random((k, samples + 1))
+        seeds = seedable[(u[:, 0] * seedable.shape[0]).astype(np.int64)]
+        off = (u * (2 * half + 1)).astype(np.int64)
+        off[:, 0] = half
+        pos = lut[prep.index[seeds][:, None] + off]
+        ok = free[pos]
+        w = ok.astype(np.float64)
+        normal, rho = _batch_tls(pts[pos], w)
+        fpts = pts[free_pos]
+        inl = np.abs(normal @ fpts.T - rho[:, None]) < cfg.distance
+        cols = free_pos.searchsorted(seeds)
+        in_run = _seed_runs(inl, cols, prep.circular)
+        counts = in_run.sum(axis=1)
+        counts[w.sum(axis=1) < 3.0] = 0
         weak = counts < consensus
-        if np.any(weak):
+        if weak.any():
             # readings whose neighbourhood gave no line are not seeded again
-            tried[free_pos[np.any(in_run[weak], axis=0)]] = True
+            tried[free_pos[in_run[weak].any(axis=0)]] = True
             tried[seeds[weak]] = True
-        cand = np.flatnonzero(~weak)
+        cand = (~weak).nonzero()[0]
         if cand.size == 0:
             continue
         # the run must also be long enough along its line
-        along = np.stack([-normal[cand, 1], normal[cand, 0]], axis=1) @ fpt
+        along = np.stack([-normal[cand, 1], normal[cand, 0]], axis=1) @ fpts.T
         mask = in_run[cand]
         extent = np.where(mask, along, -np.inf).max(axis=1) - np.where(mask, along, np.inf).min(
             axis=1
         )
         cand = cand[extent >= cfg.min_length]
-        for j in cand[np.argsort(-counts[cand], kind="stable")]:
-            col = inl[j] & free[free_pos]
-            if int(col.sum()) < consensus:
+        if cand.size == 0:
+            continue
+        franges = prep.ranges[free_pos]
+        alive = np.ones(free_pos.shape[0], dtype=bool)
+        for j in cand[(-counts[cand]).argsort(kind="stable")].tolist():
+            col = inl[j] & alive
+            if int(np.count_nonzero(col)) < consensus:
                 continue
             line = _accept(
-                pts, free, free_pos[col], int(seeds[j]), cfg, sigma, consensus, prep.origin, inc
+                fpts, franges, alive, col, int(cols[j]), cfg, sigma, consensus, origin, inc
             )
             if line is None:
                 # its readings need not seed the same failing hypothesis again
                 tried[free_pos[col]] = True
                 tried[seeds[j]] = True
                 continue
-            r, a, e, c, members = line
-            if c[0, 0] <= max_var_rho and c[1, 1] <= max_var_alpha:
-                rhos.append(r)
-                alphas.append(a)
-                ends.append(e)
-                covs.append(c)
-            free[members] = False
-            assigned[members] = True
+            wall, run = line
+            if wall[6][0][0] <= max_var_rho and wall[6][1][1] <= max_var_alpha:
+                found.append(wall)
+            alive[run] = False
+            free[free_pos[run]] = False
             since_found = 0
-    if not rhos:
+    assigned: BoolArray = ~free[:m]
+    if not found:
         return LineObservations.empty(), assigned
-    lines = LineObservations(np.array(rhos), np.array(alphas), np.stack(ends), np.stack(covs))
+    rows = np.array([f[:6] for f in found])
+    ends = rows[:, 2:6].reshape(-1, 2, 2)
+    lines = LineObservations(rows[:, 0], rows[:, 1], ends, np.array([f[6] for f in found]))
     return lines, assigned
 
 
 def _accept(
-    pts: FloatArray,
-    free: BoolArray,
-    members: IntArray,
-    seed: int,
+    fpts: FloatArray,
+    franges: FloatArray,
+    alive: BoolArray,
+    col: BoolArray,
+    seed_col: int,
     cfg: RansacConfig,
     sigma: float,
     consensus: int,
-    origin: FloatArray,
+    origin: tuple[float, float],
     increment: float,
-) -> tuple[float, float, FloatArray, FloatArray, IntArray] | None:
-    """Refit a hypothesis on its consensus set; the wall it gives, or None when it fails."""
-    rho, alpha = fit_line_tls(pts[members])
-    normal = np.array([math.cos(alpha), math.sin(alpha)])
-    free_pos = np.flatnonzero(free)
-    members = free_pos[np.abs(pts[free_pos] @ normal - rho) < cfg.distance]
+) -> tuple[Wall, IntArray] | None:
+    """Refit a hypothesis on its consensus set ``col`` (a mask over the batch's free readings
+    ``fpts``): the wall it gives and the columns of its readings, or None when it fails."""
+    rho, alpha, *_ = _tls_moments(fpts[col])
+    nx, ny = math.cos(alpha), math.sin(alpha)
+    d = fpts @ np.array([nx, ny])
+    members = (alive & (np.abs(d - rho) < cfg.distance)).nonzero()[0]
     if members.shape[0] < consensus:
         return None
-    run = _segment_with(pts, members, rho, normal, seed, cfg.max_gap, origin, increment)
-    if run.shape[0] < consensus:
+    run = _segment_cols(
+        fpts, franges, members, nx, ny, rho, seed_col, cfg.max_gap, origin, increment
+    )
+    n = run.shape[0]
+    if n < consensus:
         return None
-    seg = pts[run]
-    # weighted TLS on the segment, the weights from the consensus line's incidence angles
-    # (a second pass changes the line by a small fraction of its standard deviation)
-    w = _incidence_weights(seg, origin, alpha, cfg.min_cos_incidence)
-    rho, alpha, tc, rss, spread, sw = _weighted_moments(seg, w)
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    t = seg @ np.array([-sa, ca])
+    # weighted TLS on the segment: range noise along a beam that meets the line at
+    # incidence i moves the reading sigma cos(i) off it, with cos(i) = (distance of the
+    # sensor to the line) / range, so 1 / cos^2(i) (capped) are the maximum-likelihood
+    # weights; they come from the consensus line (a second pass changes the line by a small
+    # fraction of its standard deviation)
+    seg = fpts[run]
+    dist = abs(rho - nx * origin[0] - ny * origin[1])
+    rr = franges[run]
+    cos_i = dist / np.maximum(rr, dist)  # <= 1; ranges are positive
+    wt = 1.0 / np.maximum(cos_i * cos_i, max(cfg.min_cos_incidence, 1e-3) ** 2)
+    sw = float(wt.sum())
+    c = (wt @ seg) / sw
+    q = seg - c
+    (vxx, vxy), (_, vyy) = ((q * wt[:, None]).T @ q).tolist()
+    cx, cy = c.tolist()
+    theta = 0.5 * math.atan2(2.0 * vxy, vxx - vyy)
+    nx, ny = -math.sin(theta), math.cos(theta)
+    rho = nx * cx + ny * cy
+    if rho < 0:
+        rho, nx, ny = -rho, -nx, -ny
+    hv = 0.5 * (vxx + vyy)
+    disc = math.sqrt(max(0.25 * (vxx - vyy) ** 2 + vxy * vxy, 0.0))
+    t = seg @ np.array([-ny, nx])
     t0, t1 = float(t.min()), float(t.max())
     if t1 - t0 < cfg.min_length:
         return None
-    ends = np.array(
-        [[rho * ca - t0 * sa, rho * sa + t0 * ca], [rho * ca - t1 * sa, rho * sa + t1 * ca]]
+    cov = _line_covariance(n, sw, nx * cy - ny * cx, max(hv - disc, 0.0), hv + disc, sigma)
+    wall = (
+        rho,
+        math.atan2(ny, nx),
+        rho * nx - t0 * ny,
+        rho * ny + t0 * nx,
+        rho * nx - t1 * ny,
+        rho * ny + t1 * nx,
+        cov,
     )
-    cov = _line_covariance(run.shape[0], sw, tc, rss, spread, sigma)
-    return rho, alpha, ends, cov, run
+    return wall, run

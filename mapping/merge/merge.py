@@ -714,6 +714,42 @@ def _source_cells(
     return (slice(r0, r1), slice(c0, c1)), row, col, inside
 
 
+#: navigability rules that say what one robot's sensors could not see from where they
+#: were, not what the cell is: obstacles by footprint (a ground lidar's trunk, an aerial
+#: camera's canopy disc) and heights unknown or unseen (a ground robot cannot see what
+#: stands above it). An input's decision by one of these does not vote for another
+#: kind of platform where an input of that platform's own kind decided the cell.
+VIEWPOINT_RULES = frozenset(
+    {
+        "lidar_occupied",
+        "too_close_to_obstacle",
+        "overhead_of_unknown_height",
+        "building_of_unknown_height",
+        "airspace_clear",
+    }
+)
+
+
+def _platform_kinds(m: LabelledMap) -> set[str] | None:
+    """The kinds of robot (``ground``, ``aerial``) whose runs built ``m``; None if unknown."""
+    entries = m.provenance.get("inputs") or []
+    kinds = {e.get("platform") for e in entries if isinstance(e, dict)}
+    if not kinds or None in kinds:
+        return None
+    return {str(k) for k in kinds}
+
+
+def _viewpoint_lut(rule_names: Sequence[str], platform: str) -> NDArray[np.bool_]:
+    """Per rule index (plus one for "no rule", -1): whether the rule that decided
+    ``platform``'s navigability is in :data:`VIEWPOINT_RULES`. Rule names are the layers'
+    ``"terrain=...; aerial=...; ground=..."``; other names decide nothing here."""
+    out = np.zeros(len(rule_names) + 1, bool)
+    for k, name in enumerate(rule_names):
+        parts = dict(p.strip().split("=", 1) for p in name.split(";") if "=" in p)
+        out[k] = parts.get(platform, "").strip() in VIEWPOINT_RULES
+    return out
+
+
 def _fuse_layers(
     maps: Sequence[LabelledMap],
     transforms: Sequence[Pose2],
@@ -735,6 +771,8 @@ def _fuse_layers(
     rules = np.full((n, *shape), -1, np.int16)
     nav_lab = {p: np.full((n, *shape), NAV_UNKNOWN, np.int8) for p in platforms}
     nav_conf = {p: np.zeros((n, *shape), np.float32) for p in platforms}
+    viewpoint = {p: np.zeros((n, *shape), bool) for p in platforms}
+    kinds = [_platform_kinds(m) for m in maps]
     sc = scales or [1.0] * n
     for i, (m, T) in enumerate(zip(maps, transforms, strict=True)):
         L = m.layers
@@ -749,6 +787,9 @@ def _fuse_layers(
         for p in L.platforms:
             nav_lab[p][i][win] = np.where(ok, L.navigable[p][r, c], NAV_UNKNOWN)
             nav_conf[p][i][win] = L.navigable_confidence[p][r, c]
+            ki = kinds[i]
+            if ki is not None and p not in ki:
+                viewpoint[p][i][win] = _viewpoint_lut(L.rule_names, p)[L.rule[r, c]]
     observed: NDArray[np.bool_] = np.asarray(seen.any(axis=0), dtype=bool)
     cnt = seen.sum(axis=0)
     occupancy = np.where(observed, np.where(seen, occ, 0.0).sum(axis=0) / np.maximum(cnt, 1), 0.5)
@@ -758,6 +799,12 @@ def _fuse_layers(
     nav_out, navc_out = {}, {}
     for p in platforms:
         valid = nav_lab[p] != NAV_UNKNOWN
+        own = [i for i, ki in enumerate(kinds) if ki is None or p in ki]
+        if own and len(own) < n:
+            # where a robot of this platform's kind decided, the others' viewpoint-bound
+            # decisions (footprints, unseen heights) do not vote
+            own_decided = valid[own].any(axis=0)
+            valid &= ~(viewpoint[p] & own_decided[None])
         v, cf, _ = _vote(nav_lab[p], nav_conf[p], valid, NAV_NO)
         anyv = valid.any(axis=0)
         nav_out[p] = np.where(anyv, v, NAV_UNKNOWN).astype(np.int8)

@@ -11,11 +11,21 @@ import pytest
 
 from mapping.errors import MappingError
 from mapping.merge import MergeConfig, align_maps, merge_maps
-from mapping.merge.merge import _vote, wall_corners
+from mapping.merge.merge import _fuse_layers, _vote, wall_corners
 from mapping.merge.synthetic import ParkWorld, park_world, random_pose, robot_map, truth_transform
 from mapping.merge.synthetic import map_pair as _map_pair
 from semslam.core.classes import OBJECT_CLASSES, object_code
-from semslam.core.labelled_map import NAV_NO, NAV_UNKNOWN, NAV_YES, LabelledMap
+from semslam.core.grid import GridSpec
+from semslam.core.labelled_map import (
+    NAV_NO,
+    NAV_UNKNOWN,
+    NAV_YES,
+    LabelledMap,
+    MapLandmarks,
+    PoseGraph,
+    SemanticLayers,
+)
+from semslam.core.records import Trajectory
 from semslam.core.se2 import Pose2
 
 
@@ -258,6 +268,64 @@ def test_vote_rule_higher_confidence_wins_ties_go_to_not_navigable_agreement_is_
     assert c[2] == pytest.approx(1 - 0.4 * 0.5)  # agreement: noisy-OR
     assert c[3] == pytest.approx(0.3)  # one voter: its own confidence
     assert src.tolist() == [0, 1, 0, 0]
+
+
+def _labelled(platform: str | None, ground: list[int], conf: float, rule: list[str]) -> LabelledMap:
+    """A 1 x N map built by one robot of ``platform`` (None: not recorded): ground
+    navigability per cell decided by the named rule (aerial: clear everywhere)."""
+    grid = GridSpec(1.0, 0.0, 0.0, 1, len(ground))
+    names = tuple(
+        dict.fromkeys(f"terrain=image_terrain; aerial=airspace_clear; ground={r}" for r in rule)
+    )
+    shape = grid.shape
+    layers = SemanticLayers(
+        grid,
+        np.zeros(shape, np.float32),
+        np.ones(shape, bool),
+        np.zeros(shape, np.uint8),
+        np.ones(shape, np.float32),
+        {"ground": np.array([ground], np.int8), "aerial": np.full(shape, NAV_YES, np.int8)},
+        {"ground": np.full(shape, conf, np.float32), "aerial": np.full(shape, conf, np.float32)},
+        np.array(
+            [
+                [
+                    names.index(f"terrain=image_terrain; aerial=airspace_clear; ground={r}")
+                    for r in rule
+                ]
+            ],
+            np.int16,
+        ),
+        names,
+    )
+    return LabelledMap(
+        layers,
+        MapLandmarks.empty(),
+        Trajectory(np.zeros(1, np.int64), np.zeros((1, 3))),
+        PoseGraph.empty(),
+        "map",
+        {"inputs": [{"robot": "r", "run": None, **({"platform": platform} if platform else {})}]},
+    )
+
+
+def test_other_platforms_footprint_decisions_do_not_vote_where_the_platforms_own_map_decided() -> (
+    None
+):
+    # cell 0: the ground robot's lidar saw free space, the aerial map's canopy footprint says
+    # no (with more confidence): the ground robot's view decides. Cell 1: the aerial map's
+    # "no" comes from the terrain (water seen from above): it votes and wins. Cell 2: the
+    # ground robot saw nothing there, so the aerial footprint decides.
+    rules = ["too_close_to_obstacle", "terrain_not_traversable", "too_close_to_obstacle"]
+    free = [NAV_YES, NAV_YES, NAV_UNKNOWN]
+    ground = _labelled("ground", free, 0.5, ["lidar_free_terrain_unseen"] * 3)
+    aerial = _labelled("aerial", [NAV_NO, NAV_NO, NAV_NO], 0.9, rules)
+    fused = _fuse_layers([ground, aerial], [Pose2.identity()] * 2, ground.grid)
+    assert fused.navigable["ground"][0].tolist() == [NAV_YES, NAV_NO, NAV_NO]
+    assert (fused.navigable["aerial"] == NAV_YES).all()
+    # maps that do not say which kind of robot built them keep every vote
+    ground = _labelled(None, free, 0.5, ["lidar_free_terrain_unseen"] * 3)
+    aerial = _labelled(None, [NAV_NO, NAV_NO, NAV_NO], 0.9, rules)
+    fused = _fuse_layers([ground, aerial], [Pose2.identity()] * 2, ground.grid)
+    assert fused.navigable["ground"][0].tolist() == [NAV_NO, NAV_NO, NAV_NO]
 
 
 def test_merge_is_deterministic_and_fast_enough_to_be_config_driven() -> None:

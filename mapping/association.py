@@ -330,8 +330,9 @@ class Associator:
         self._last_line_labels = np.zeros(0, np.int64)
         self._scan_pose = np.zeros(3)
         self._scan_pose_cov = np.zeros((3, 3))
-        #: confirmed id -> scan of its confirmation (the fallback above is for recent ones)
-        self._confirmed_scan: dict[int, int] = {}
+        #: the confirmations of the last ``prune_after`` scans (id -> scan, in scan order):
+        #: the fallback above is for these only
+        self._recent_confirmed: dict[int, int] = {}
         #: tentative id -> the mapped landmark a constellation match found it to be
         self._absorbed: dict[int, int] = {}
         # dead reckoning of the odometry handed to add_motion(): pose, covariance, and the
@@ -540,10 +541,15 @@ class Associator:
         # ones missing from the belief are left out on purpose (a belief may hold only the
         # landmarks near the robot)
         recent = self._scan - self.config.prune_after
+        # confirmations arrive in scan order: drop the old ones from the front, so the
+        # cost is that of the recent confirmations, not of the whole map
+        while self._recent_confirmed:
+            first = next(iter(self._recent_confirmed))
+            if self._recent_confirmed[first] >= recent:
+                break
+            del self._recent_confirmed[first]
         extra = [
-            i
-            for i, (k, _, _) in self._confirmed.items()
-            if k in kinds and i not in known and self._confirmed_scan.get(i, 0) >= recent
+            i for i in self._recent_confirmed if self._confirmed[i][0] in kinds and i not in known
         ]
         if extra:
             ids = np.concatenate([ids, np.asarray(extra, np.int64)])
@@ -847,7 +853,7 @@ class Associator:
             out_ids[family].append(t.id)
             out_rows[family].append(row)
         self._confirmed[t.id] = (t.kind, t.state.copy(), t.cov.copy())
-        self._confirmed_scan[t.id] = self._scan
+        self._recent_confirmed[t.id] = self._scan
         self._last_seen[t.id] = (self._scan_pose.copy(), self._scan_pose_cov.copy())
         if t.anchor is not None:
             self._anchor[t.id] = t.anchor

@@ -56,6 +56,29 @@ class _Chunk:
         self.region_size = region_size
         self.cache: dict[tuple[str, str], NDArray[np.bool_]] = {}
         self._flat: dict[str, NDArray[np.float32]] = {}
+        self._argmax: tuple[NDArray[np.int16], NDArray[np.float32]] | None = None
+
+    def argmax(self, tp: NDArray[np.float32]) -> tuple[NDArray[np.int16], NDArray[np.float32]]:
+        """Most probable class of each cell of the chunk and its probability (first class
+        on ties, as ``argmax``). One branch-free pass per class over contiguous rows:
+        ``argmax`` along the short class axis of a ``(C, cells)`` array strides across
+        rows and was 4-5x slower."""
+        if self._argmax is None:
+            sub = tp[:, self.sl]
+            best = sub[0].copy()
+            n = best.shape[0]
+            idx = np.zeros(n, np.int16)
+            step = np.empty(n, np.int16)
+            gt = np.empty(n, bool)
+            for k in range(1, sub.shape[0]):
+                np.greater(sub[k], best, out=gt)
+                np.maximum(best, sub[k], out=best)
+                # idx += gt * (k - idx)
+                np.subtract(np.int16(k), idx, out=step)
+                step *= gt
+                idx += step
+            self._argmax = (idx, best)
+        return self._argmax
 
     def cue(self, name: str) -> NDArray[np.float32]:
         v = self._flat.get(name)
@@ -131,41 +154,64 @@ def _evaluate_output(
     dec: NDArray[np.int16],
     terrain_conf: NDArray[np.float32],
 ) -> None:
+    """Decide ``output`` on the cells of one chunk. Each rule only adds its position (1..)
+    to the cells it decides (branch-free arithmetic; masked writes such as
+    ``np.copyto(where=m)`` are ~20x slower on a scattered mask and dominated the time),
+    then value, confidence and deciding rule come from small lookup tables."""
     sl = ch.sl
     n = sl.stop - sl.start
     undecided = np.ones(n, bool)
     ctx = ruleset.platforms.get(output)
     dep_terrain = output != TERRAIN and ruleset.depends_on_terrain(output)
-    v_out = values[sl]
-    c_out = conf[sl]
-    d_out = dec[sl]
-    for idx, rule in rules:
+    k = len(rules) + 1
+    lut_val = np.zeros(k, np.int16)
+    lut_conf = np.zeros(k, np.float32)
+    lut_idx = np.full(k, -1, np.int16)
+    lut_arg = np.zeros(k, bool)
+    if output != TERRAIN:
+        lut_val[0] = NAV_UNKNOWN
+    pos = np.zeros(n, np.int16)
+    tmp = np.empty(n, np.int16)
+    for p, (idx, rule) in enumerate(rules, start=1):
+        if output == TERRAIN:
+            assert rule.terrain is not None
+            if rule.terrain == "argmax":
+                lut_arg[p] = True
+            else:
+                lut_val[p] = CLASS_BY_NAME[rule.terrain].code
+        else:
+            lut_val[p] = _NAV_CODE[rule.navigable[output]]
+        lut_conf[p] = rule.confidence
+        lut_idx[p] = idx
         m = undecided.copy()
         for c in rule.conditions:
             m &= ch.mask(c, ctx)
         if not m.any():
             continue
-        if output == TERRAIN:
-            assert rule.terrain is not None
-            if rule.terrain == "argmax":
-                sub = tp[:, sl]
-                am = sub.argmax(axis=0)
-                mx = np.take_along_axis(sub, am[None, :], axis=0)[0]
-                np.copyto(v_out, am.astype(np.uint8), where=m)
-                np.copyto(c_out, mx * np.float32(rule.confidence), where=m)
-            else:
-                np.copyto(v_out, np.uint8(CLASS_BY_NAME[rule.terrain].code), where=m)
-                np.copyto(c_out, np.float32(rule.confidence), where=m)
-        else:
-            np.copyto(v_out, np.int8(_NAV_CODE[rule.navigable[output]]), where=m)
-            if dep_terrain:
-                np.copyto(c_out, terrain_conf[sl] * np.float32(rule.confidence), where=m)
-            else:
-                np.copyto(c_out, np.float32(rule.confidence), where=m)
-        np.copyto(d_out, np.int16(idx), where=m)
+        np.multiply(m, np.int16(p), out=tmp)
+        pos += tmp
         undecided &= ~m
         if not undecided.any():
             break
+    pi = pos.astype(np.intp)
+    v = lut_val[pi]
+    c_val = lut_conf[pi]
+    if output == TERRAIN and lut_arg.any():
+        is_arg = lut_arg[pi]
+        if is_arg.any():
+            am, mx = ch.argmax(tp)
+            # v += is_arg * (am - v); c *= mx * is_arg + (1 - is_arg) (exact: mx or 1)
+            diff = am - v
+            diff *= is_arg
+            v += diff
+            f = mx * is_arg
+            f += ~is_arg
+            c_val *= f
+    elif dep_terrain:
+        c_val *= terrain_conf[sl]
+    values[sl] = v
+    conf[sl] = c_val
+    dec[sl] = lut_idx[pi]
 
 
 def classify(

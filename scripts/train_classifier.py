@@ -32,6 +32,7 @@ from perception.regions.learned import (  # noqa: E402
     N_OUTPUTS,
     feature_matrix,
 )
+from perception.regions.onnx_mlp import write_mlp  # noqa: E402
 from semslam.core.classes import class_code  # noqa: E402
 from semslam.core.cues import (  # noqa: E402
     DISTANCE_TO_OBSTACLE,
@@ -185,39 +186,12 @@ def predict(params: dict[str, np.ndarray], x: np.ndarray) -> np.ndarray:
 
 
 def export(params: dict[str, np.ndarray], path: Path) -> None:
-    import onnx
-    from onnx import TensorProto, helper, numpy_helper
-
-    inits = [
-        numpy_helper.from_array(params[k].astype(np.float32), name=k)
-        for k in ("w1", "b1", "w2", "b2")
-    ]
-    nodes = [
-        helper.make_node("MatMul", ["features", "w1"], ["h0"]),
-        helper.make_node("Add", ["h0", "b1"], ["h1"]),
-        helper.make_node("Relu", ["h1"], ["a1"]),
-        helper.make_node("MatMul", ["a1", "w2"], ["o0"]),
-        helper.make_node("Add", ["o0", "b2"], ["logits"]),
-    ]
-    graph = helper.make_graph(
-        nodes,
+    write_mlp(
+        path,
+        [(params["w1"], params["b1"]), (params["w2"], params["b2"])],
         "semslam_cell_mlp",
-        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["N", N_FEATURES])],
-        [helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["N", N_OUTPUTS])],
-        initializer=inits,
+        "semslam cell classifier: 12 terrain logits, then (unknown, no, yes) for ground and aerial",
     )
-    model = helper.make_model(
-        graph, opset_imports=[helper.make_opsetid("", 13)], producer_name="semslam"
-    )
-    model.ir_version = 8
-    model.doc_string = (
-        "semslam cell classifier: 12 terrain logits, then (unknown, no, yes) for ground and aerial"
-    )
-    onnx.checker.check_model(model)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_bytes(model.SerializeToString())
-    tmp.replace(path)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -43,6 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from perception.camera.terrain_cues import FEATURE_NAMES  # noqa: E402
+from perception.regions.onnx_mlp import write_mlp  # noqa: E402
 from semslam.core.classes import TERRAIN_CLASSES  # noqa: E402
 
 N_CLASSES = len(TERRAIN_CLASSES)
@@ -411,46 +412,16 @@ def train(
 
 def export(params: dict[str, np.ndarray], path: Path, log_prior: np.ndarray) -> None:
     """Write the ONNX graph; ``log_prior`` (per class) is added to the output bias."""
-    import onnx
-    from onnx import TensorProto, helper, numpy_helper
-
-    names = ("mean", "std", "w1", "b1", "w2", "b2", "w3", "b3")
-    params = {**params, "b3": params["b3"] + PRIOR_STRENGTH * log_prior}
-    inits = [numpy_helper.from_array(params[k].astype(np.float32), name=k) for k in names]
-    nodes = [
-        helper.make_node("Sub", ["features", "mean"], ["c"]),
-        helper.make_node("Div", ["c", "std"], ["z"]),
-        helper.make_node("MatMul", ["z", "w1"], ["h0"]),
-        helper.make_node("Add", ["h0", "b1"], ["h1"]),
-        helper.make_node("Relu", ["h1"], ["a1"]),
-        helper.make_node("MatMul", ["a1", "w2"], ["h2"]),
-        helper.make_node("Add", ["h2", "b2"], ["h3"]),
-        helper.make_node("Relu", ["h3"], ["a2"]),
-        helper.make_node("MatMul", ["a2", "w3"], ["o0"]),
-        helper.make_node("Add", ["o0", "b3"], ["logits"]),
-    ]
-    f = len(FEATURE_NAMES)
-    graph = helper.make_graph(
-        nodes,
+    b3 = params["b3"] + PRIOR_STRENGTH * log_prior
+    write_mlp(
+        path,
+        [(params["w1"], params["b1"]), (params["w2"], params["b2"]), (params["w3"], b3)],
         "semslam_terrain_patch_mlp",
-        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["N", f])],
-        [helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["N", N_CLASSES])],
-        initializer=inits,
-    )
-    model = helper.make_model(
-        graph, opset_imports=[helper.make_opsetid("", 13)], producer_name="semslam"
-    )
-    model.ir_version = 8
-    model.doc_string = (
         "semslam terrain patch classifier: features "
         + ",".join(FEATURE_NAMES)
-        + f" -> {N_CLASSES} terrain logits (scripts/train_terrain_patches.py)"
+        + f" -> {N_CLASSES} terrain logits (scripts/train_terrain_patches.py)",
+        standardise=(params["mean"], params["std"]),
     )
-    onnx.checker.check_model(model)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_bytes(model.SerializeToString())
-    tmp.replace(path)
 
 
 def _report(

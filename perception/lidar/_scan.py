@@ -100,14 +100,15 @@ def xy_cov_to_range_bearing(
     x, y = xy[:, 0], xy[:, 1]
     rng = np.hypot(x, y)
     safe = np.maximum(rng, 1e-9)
-    jac = np.zeros((xy.shape[0], 2, 2))
-    jac[:, 0, 0] = x / safe
-    jac[:, 0, 1] = y / safe
-    jac[:, 1, 0] = -y / safe**2
-    jac[:, 1, 1] = x / safe**2
-    cov = jac @ cov_xy @ np.transpose(jac, (0, 2, 1))
-    cov = 0.5 * (cov + np.transpose(cov, (0, 2, 1)))
-    return rng, np.arctan2(y, x), cov
+    # J = [[c, s], [-s / r, c / r]] with (c, s) the unit direction: J C J^T entry by entry
+    c, s = x / safe, y / safe
+    a, b, d = cov_xy[:, 0, 0], 0.5 * (cov_xy[:, 0, 1] + cov_xy[:, 1, 0]), cov_xy[:, 1, 1]
+    cc, ss, cs = c * c, s * s, c * s
+    out = np.empty((xy.shape[0], 2, 2))
+    out[:, 0, 0] = cc * a + 2.0 * cs * b + ss * d
+    out[:, 1, 1] = (ss * a - 2.0 * cs * b + cc * d) / (safe * safe)
+    out[:, 0, 1] = out[:, 1, 0] = (cs * (d - a) + (cc - ss) * b) / safe
+    return rng, np.arctan2(y, x), out
 
 
 def beam_cov_xy(

@@ -54,12 +54,12 @@ def mean_shift(
     h2 = bandwidth * bandwidth
     tol2 = (1e-2 * bandwidth) ** 2
     pt = points.T
-    pn = (points * points).sum(axis=1)
+    pn = np.einsum("ij,ij->i", points, points)
     x = points.copy()
     active = np.arange(m)
     for _ in range(max(int(max_iterations), 0)):
         xa = x[active]
-        d2 = (xa * xa).sum(axis=1)[:, None] + (pn - 2.0 * xa @ pt)
+        d2 = np.einsum("ij,ij->i", xa, xa)[:, None] + (pn - 2.0 * xa @ pt)
         if kernel == "flat":
             w = (d2 < h2).astype(np.float64)
         else:
@@ -69,12 +69,13 @@ def mean_shift(
         # keeps its candidate where it is
         new = np.where((sw > 0)[:, None], (w @ points) / np.maximum(sw, 1e-300)[:, None], xa)
         x[active] = new
-        active = active[((new - xa) ** 2).sum(axis=1) > tol2]
-        if active.size == 0:
+        dx = new - xa
+        active = active[np.einsum("ij,ij->i", dx, dx) > tol2]
+        if not active.size:
             break
     # merge candidates that converged to the same mode (within half a bandwidth): each
     # reading not yet labelled, in order, labels every unlabelled candidate near it
-    xn = (x * x).sum(axis=1)
+    xn = np.einsum("ij,ij->i", x, x)
     close = ((xn[:, None] + xn) - 2.0 * (x @ x.T) < 0.25 * h2).tolist()
     labels = [-1] * m
     n_modes = 0
@@ -97,12 +98,16 @@ def mean_shift(
 #: a silhouette bound whose distance to the centre changes by more than 1 - this per unit
 #: of radius (the centre moving with the radius) does not bound the radius
 SILHOUETTE_MIN_SLOPE = 0.1
-#: Gauss-Newton runs at most GN_ITERATIONS steps, fewer once no fit moves more than
-#: GN_TOLERANCE (m); a fit whose last step exceeds GN_CONVERGED is not converged and is
-#: not reported
+#: Gauss-Newton: at most GN_ITERATIONS steps; it stops once every fit has converged
+#: (step below GN_TOLERANCE, m) or is diverging (step above DIVERGING_STEP after the
+#: first); a fit whose last step exceeds GN_CONVERGED is not converged and not reported
 GN_ITERATIONS = 6
 GN_TOLERANCE = 1e-5
 GN_CONVERGED = 1e-3
+DIVERGING_STEP = 0.1
+
+
+_EYE3 = np.eye(3)
 
 
 def _fit_flat(
@@ -115,57 +120,59 @@ def _fit_flat(
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, BoolArray]:
     """Circle fits of the ``K`` clusters stored one after the other in ``pts`` (cluster
     ``k`` at ``starts[k]``, ``sizes[k]`` readings), with unit beam directions ``rays`` or
-    None (unweighted). Centres, radii, RMS residuals, ``J^T W J`` and which fits converged."""
+    None (unweighted). Centres, radii, RMS residuals, ``J^T W J`` and which fits converged.
+
+    Gauss-Newton stops when every fit has converged (step below ``GN_TOLERANCE``) or, after
+    the first step, steps more than ``DIVERGING_STEP``: such a fit is no circle, and it is
+    reported as not converged rather than holding the others up.
+    """
     k = starts.shape[0]
     owner = np.repeat(np.arange(k), sizes)
     nw = sizes.astype(np.float64)
-    mean = np.add.reduceat(pts, starts, axis=0) / nw[:, None]
-    p = pts - mean[owner]
-    # Kasa: x^2 + y^2 + D x + E y + F = 0 in least squares (centred coordinates)
+    # relative to each cluster's first reading: the sums stay well conditioned
+    base = pts[starts]
+    p = pts - base[owner]
+    # Kasa: x^2 + y^2 + D x + E y + F = 0 in least squares
     a = np.empty((pts.shape[0], 4))
     a[:, :2] = p
     a[:, 2] = 1.0
-    a[:, 3] = -(p * p).sum(axis=1)
+    a[:, 3] = -np.einsum("ij,ij->i", p, p)
     s = np.add.reduceat(a[:, :3, None] * a[:, None, :], starts, axis=0)
-    eye = np.eye(3)
-    ata = (
-        s[:, :, :3]
-        + (1e-12 * np.maximum(np.trace(s[:, :, :3], axis1=1, axis2=2), 1e-12))[:, None, None] * eye
-    )
-    sol = np.linalg.solve(ata, s[:, :, 3:])[:, :, 0]
+    sol = np.linalg.solve(s[:, :, :3] + 1e-12 * _EYE3, s[:, :, 3:])[:, :, 0]
     c = -0.5 * sol[:, :2]
-    r = np.sqrt(np.maximum((c * c).sum(axis=1) - sol[:, 2], 1e-12))
+    r = np.sqrt(np.maximum(np.einsum("ij,ij->i", c, c) - sol[:, 2], 1e-12))
     omega = np.ones(pts.shape[0])
     jtj = np.zeros((k, 3, 3))
-    last = np.zeros(k)
+    converged = np.full(k, iterations <= 0)
     ja = np.empty((pts.shape[0], 4))
     ja[:, 2] = -1.0
     cap2 = max(min_cos, 1e-3) ** 2
-    ridge = 1e-9 * eye
-    for _ in range(iterations):
+    ridge = 1e-9 * _EYE3
+    for it in range(iterations):
         dvec = p - c[owner]
         dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", dvec, dvec), 1e-18))
         radial = dvec / dist[:, None]
         if rays is not None:
             # range noise moves a reading along its beam: radially that is sigma * cos(incidence)
             omega = 1.0 / np.maximum(np.einsum("ij,ij->i", rays, radial) ** 2, cap2)
-        ja[:, :2] = -radial
-        ja[:, 3] = dist - r[owner]
+        np.negative(radial, out=ja[:, :2])
+        np.subtract(dist, r[owner], out=ja[:, 3])
         s = np.add.reduceat(
             (ja[:, :3] * omega[:, None])[:, :, None] * ja[:, None, :], starts, axis=0
         )
         jtj = s[:, :, :3]
-        step = np.linalg.solve(jtj + ridge, -s[:, :, 3:])[:, :, 0]
-        c = c + step[:, :2]
-        r = r + step[:, 2]
+        step = np.linalg.solve(jtj + ridge, s[:, :, 3:])[:, :, 0]
+        c -= step[:, :2]
+        r -= step[:, 2]
         last = np.abs(step).max(axis=1)
-        if last.max() < GN_TOLERANCE:
-            break
+        converged = last < GN_CONVERGED
+        if ((last >= GN_TOLERANCE) & ((last <= DIVERGING_STEP) | (it == 0))).any():
+            continue
+        break
     dvec = p - c[owner]
     e = np.sqrt(np.maximum(np.einsum("ij,ij->i", dvec, dvec), 1e-18)) - np.abs(r)[owner]
     rms = np.sqrt(np.add.reduceat(omega * e * e, starts) / nw)
-    converged: BoolArray = (last < GN_CONVERGED) | (iterations <= 0)
-    return c + mean, np.abs(r), rms, jtj, converged
+    return c + base, np.abs(r), rms, jtj, converged
 
 
 def fit_circles(
@@ -239,15 +246,15 @@ def silhouette_update(
     lo = np.where((kind != 0) & (c1 > SILHOUETTE_MIN_SLOPE), bound, -np.inf).max(axis=1)
     hi = np.where((kind != 0) & (c1 < -SILHOUETTE_MIN_SLOPE), bound, np.inf).min(axis=1)
     # standardised bounds, clipped: beyond 30 sigma a bound is as good as infinite
-    al = np.clip(lo / sd, -30.0, 30.0)
-    be = np.clip(hi / sd, -30.0, 30.0)
+    al = np.minimum(np.maximum(lo / sd, -30.0), 30.0)
+    be = np.minimum(np.maximum(hi / sd, -30.0), 30.0)
     mass = ndtr(be) - ndtr(al)
     ok = (hi >= lo) & (mass > 1e-6)
     pa = np.exp(-0.5 * al * al) / math.sqrt(2.0 * math.pi)
     pb = np.exp(-0.5 * be * be) / math.sqrt(2.0 * math.pi)
     zm = np.maximum(mass, 1e-12)
     shift = (pa - pb) / zm
-    ratio = np.clip(1.0 + (al * pa - be * pb) / zm - shift * shift, 1e-6, 1.0)
+    ratio = np.minimum(np.maximum(1.0 + (al * pa - be * pb) / zm - shift * shift, 1e-6), 1.0)
     new_r = np.where(ok, radii + sd * shift, radii)
     new_var = np.where(ok, var_r * ratio, var_r)
     new_c = centres + gain[:, :2] * (new_r - radii)[:, None]
@@ -279,7 +286,7 @@ def _silhouette_rays(
     if prep.circular:
         # a cluster across the end of a full-circle scan: unwrap its beams
         wraps = (last - first) > n // 2
-        if np.any(wraps):
+        if wraps.any():
             sizes = np.diff(np.append(starts, beams.shape[0]))
             b = np.where((beams < n // 2) & np.repeat(wraps, sizes), beams + n, beams)
             first = np.minimum.reduceat(b, starts)
@@ -289,7 +296,8 @@ def _silhouette_rays(
     full[prep.index] = prep.ranges
     # per beam: 1 = misses a cylinder whose readings reach ``far`` (farther or no return),
     # 0 = a dropout (look one beam further), -1 = a closer return (says nothing)
-    out = np.stack([first - 1, first - 2, last + 1, last + 2], axis=1)
+    out = np.empty((k, 4), dtype=np.int64)
+    out[:, 0], out[:, 1], out[:, 2], out[:, 3] = first - 1, first - 2, last + 1, last + 2
     inside = np.ones(out.shape, dtype=bool) if prep.circular else (out >= 0) & (out < n)
     bm = out % n
     with np.errstate(invalid="ignore"):
@@ -297,7 +305,8 @@ def _silhouette_rays(
     dropout = ~prep.valid[bm] & ~prep.no_return[bm]
     miss &= inside
     dropout &= inside
-    beam_sel = np.stack([first, last, out[:, 0], out[:, 2]], axis=1)
+    beam_sel = np.empty((k, 4), dtype=np.int64)
+    beam_sel[:, 0], beam_sel[:, 1] = first, last
     kind[:, 0] = kind[:, 1] = -1
     for slot, near, beyond in ((2, 0, 1), (3, 2, 3)):
         use_beyond = ~miss[:, near] & dropout[:, near] & miss[:, beyond]
@@ -327,9 +336,9 @@ def extract_cylinders(
     )
     # enough readings, and no wider than a diameter (the visible arc of a cylinder)
     fits = (sizes >= max(cfg.min_points, 3)) & (
-        (span * span).sum(axis=1) <= (2.0 * cfg.max_radius + 3.0 * cfg.max_residual) ** 2
+        np.einsum("ij,ij->i", span, span) <= (2.0 * cfg.max_radius + 3.0 * cfg.max_residual) ** 2
     )
-    if not np.any(fits):
+    if not fits.any():
         return CircleFits.empty()
     # the fitted clusters' readings, one cluster after the other
     sel = order[fits[labels[order]]]
@@ -361,9 +370,9 @@ def extract_cylinders(
             pts - origin, rng, starts, sizes, centres, radii, rms, origin, prep.angle_increment, cfg
         )
     )
-    if not np.any(keep):
+    idx = keep.nonzero()[0]
+    if not idx.size:
         return CircleFits.empty()
-    idx = np.flatnonzero(keep)
     members = tuple(pos[starts[i] : starts[i] + sizes[i]] for i in idx.tolist())
     return CircleFits(centres[idx], radii[idx], cov[idx], rms[idx], members)
 
@@ -401,7 +410,7 @@ def _plausible(
     dev = np.mod(np.arctan2(rel[:, 1], rel[:, 0]) - mid[owner] + math.pi, 2.0 * math.pi) - math.pi
     span = np.maximum.reduceat(dev, starts) - np.minimum.reduceat(dev, starts)
     with np.errstate(invalid="ignore"):
-        visible = 2.0 * np.arcsin(np.clip(radii / np.maximum(dc, 1e-12), 0.0, 1.0))
+        visible = 2.0 * np.arcsin(np.minimum(radii / np.maximum(dc, 1e-12), 1.0))
         keep = (
             fit_ok
             # the sensor is outside the cylinder and the centre lies behind the arc it sees

@@ -51,10 +51,14 @@ def extract_landmarks(scan: LidarScan, config: LidarConfig | None = None) -> Sca
 def _spikes_outside(
     prep: PreparedScan, cfg: LidarConfig, on_wall: BoolArray, circles: CircleFits
 ) -> list[IntArray]:
+    spikes = detect_spikes(prep, cfg.spikes)
+    if not spikes:
+        return spikes
     taken = on_wall.copy()
     for members in circles.members:
         taken[members] = True
-    return [s for s in detect_spikes(prep, cfg.spikes) if not np.any(taken[s])]
+    taken_list: list[bool] = taken.tolist()
+    return [s for s in spikes if not any(taken_list[i] for i in s.tolist())]
 
 
 def _point_observations(
@@ -63,14 +67,15 @@ def _point_observations(
     n_c, n_s = len(circles), len(spikes)
     if n_c + n_s == 0:
         return PointObservations.empty()
-    xy = np.zeros((n_c + n_s, 2))
-    cov = np.zeros((n_c + n_s, 2, 2))
+    xy = np.empty((n_c + n_s, 2))
+    cov = np.empty((n_c + n_s, 2, 2))
     xy[:n_c] = circles.centres
     cov[:n_c] = circles.covariance
     if n_s:
         inc = abs(prep.angle_increment)
         sizes = np.array([m.shape[0] for m in spikes])
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        starts = np.zeros(n_s, dtype=np.int64)
+        np.cumsum(sizes[:-1], out=starts[1:])
         flat = np.concatenate(spikes)
         rr = np.add.reduceat(prep.ranges[flat], starts) / sizes
         aa = np.add.reduceat(prep.angles[flat], starts) / sizes
@@ -79,11 +84,8 @@ def _point_observations(
         sigma_b = np.maximum(inc * sizes / math.sqrt(12.0), 1e-4)
         cov[n_c:] = beam_cov_xy(rr, aa, sigma, sigma_b, prep.lidar_theta)
     rng, bearing, cov_rb = xy_cov_to_range_bearing(xy, cov)
-    kind = np.concatenate(
-        [
-            np.full(n_c, int(LandmarkKind.CYLINDER), np.int8),
-            np.full(n_s, int(LandmarkKind.SPIKE), np.int8),
-        ]
-    )
-    radius = np.concatenate([circles.radii, np.zeros(n_s)])
+    kind = np.full(n_c + n_s, int(LandmarkKind.SPIKE), np.int8)
+    kind[:n_c] = int(LandmarkKind.CYLINDER)
+    radius = np.zeros(n_c + n_s)
+    radius[:n_c] = circles.radii
     return PointObservations(kind, rng, bearing, radius, cov_rb)

@@ -33,7 +33,7 @@ def _tls_moments(points: FloatArray) -> tuple[float, float, float, float, float,
     the line, the residual sum of squares and the spread along the line (the scatter
     matrix's two eigenvalues)."""
     m = points.shape[0]
-    c = points.mean(axis=0)
+    c = points.sum(axis=0) * (1.0 / m)
     q = points - c
     (vxx, vxy), (_, vyy) = (q.T @ q).tolist()
     cx, cy = c.tolist()
@@ -120,9 +120,13 @@ def _segment_cols(
     # the sensor's distance to the line; range^2 / max(dist, 0.1 range) is range / cos(i)
     dist = abs(rho - nx * origin[0] - ny * origin[1])
     den = np.maximum(0.1 * rr, dist)
-    spacing = np.zeros_like(rr)
-    # a reading at the sensor itself (a denormal range with range_min 0) has no spacing
-    np.divide(increment * rr * rr, den, out=spacing, where=den > 0.0)
+    if dist > 0.0:
+        spacing = (increment * rr) * rr / den
+    else:
+        # a line through the sensor: a reading at the sensor itself (a denormal range with
+        # range_min 0) has no spacing
+        spacing = np.zeros(rr.shape[0])
+        np.divide(increment * rr * rr, den, out=spacing, where=den > 0.0)
     allowed = np.maximum(np.maximum(spacing[:-1], spacing[1:]) * 2.5, max_gap)
     breaks = ((ts[1:] - ts[:-1]) > allowed).nonzero()[0]
     if breaks.size == 0:
@@ -250,7 +254,11 @@ def extract_walls(
             continue
         franges = prep.ranges[free_pos]
         alive = np.ones(free_pos.shape[0], dtype=bool)
+        seed_cols = cols.tolist()
         for j in cand[(-counts[cand]).argsort(kind="stable")].tolist():
+            if not alive[seed_cols[j]]:
+                # its seed reading went to a wall accepted in this batch: a void trial
+                continue
             col = inl[j] & alive
             if int(np.count_nonzero(col)) < consensus:
                 continue

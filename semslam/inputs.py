@@ -80,10 +80,14 @@ def _first_tag(p: Path) -> str:
     return ""
 
 
-def load_input_run(path: str | Path, kind: str) -> Run:
-    """Load a run-like input of format ``kind`` (one of :data:`RUN_FORMATS`)."""
+def load_input_run(path: str | Path, kind: str, *, stream: bool = False) -> Run:
+    """Load a run-like input of format ``kind`` (one of :data:`RUN_FORMATS`).
+
+    ``stream``: what the mapping pipeline needs of a semslam run folder, with its
+    high-rate streams left on disk (see :func:`semslam.core.run.load_run`); the real-log
+    loaders parse their text or bag formats whole either way."""
     if kind == "run":
-        return load_run(path)
+        return load_run(path, stream=stream)
     if kind == "victoria-park":
         from semslam.logs.victoria_park import load_victoria_park
 

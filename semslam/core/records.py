@@ -7,7 +7,7 @@ arrays (one row per sample), never lists of objects. Time is integer nanoseconds
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +20,8 @@ from semslam.core.se2 import Pose2, wrap_angle
 from semslam.core.types import FloatArray, IntArray
 
 NS_PER_S = 1_000_000_000
+#: samples per piece when a long stream is processed in pieces (bounded memory)
+CHUNK_SAMPLES = 1 << 16
 
 
 def stamps_array(values: ArrayLike, name: str, strict: bool = True) -> IntArray:
@@ -63,6 +65,50 @@ class EncoderTicks:
     def travel(self) -> tuple[FloatArray, FloatArray]:
         """Cumulative wheel travel in metres (left, right)."""
         return self.left * self.metres_per_tick, self.right * self.metres_per_tick
+
+    def chunks(self, size: int = CHUNK_SAMPLES) -> Iterator[EncoderTicks]:
+        """Consecutive pieces of at most ``size`` samples, in time order (the same
+        interface as :meth:`EncoderStream.chunks`)."""
+        step = max(1, int(size))
+        for i in range(0, len(self), step):
+            yield EncoderTicks(
+                self.stamps[i : i + step],
+                self.left[i : i + step],
+                self.right[i : i + step],
+                self.metres_per_tick,
+                self.wheel_base,
+            )
+
+
+@dataclass(frozen=True, slots=True)
+class EncoderStream:
+    """Wheel encoder ticks left in storage and read in chunks, each an
+    :class:`EncoderTicks`, so a long 1000 Hz log is never held whole (``load_run(path,
+    stream=True)`` gives one; ``reader(size)`` yields the validated chunks in order)."""
+
+    metres_per_tick: float
+    wheel_base: float
+    length: int
+    first_stamp: int
+    last_stamp: int
+    reader: Callable[[int], Iterator[EncoderTicks]]
+
+    def __len__(self) -> int:
+        return self.length
+
+    def chunks(self, size: int = CHUNK_SAMPLES) -> Iterator[EncoderTicks]:
+        return self.reader(max(1, int(size)))
+
+    def load(self) -> EncoderTicks:
+        """The whole stream in memory."""
+        parts = list(self.chunks())
+        return EncoderTicks(
+            np.concatenate([p.stamps for p in parts]) if parts else np.zeros(0, np.int64),
+            np.concatenate([p.left for p in parts]) if parts else np.zeros(0, np.int64),
+            np.concatenate([p.right for p in parts]) if parts else np.zeros(0, np.int64),
+            self.metres_per_tick,
+            self.wheel_base,
+        )
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import functools
 import json
 import zipfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,8 +22,10 @@ from semslam.core.errors import RunFormatError, SemslamError
 from semslam.core.grid import GridSpec
 from semslam.core.png import encode_png, read_png
 from semslam.core.records import (
+    CHUNK_SAMPLES,
     CameraModel,
     CameraStream,
+    EncoderStream,
     EncoderTicks,
     LidarScans,
     LidarSpec,
@@ -69,6 +71,9 @@ class Run:
     seed: int | None = None
     world: str | None = None
     encoders: EncoderTicks | None = None
+    #: the encoders left on disk and read in pieces (``load_run(path, stream=True)``);
+    #: a run has at most one of ``encoders`` and ``encoder_stream``
+    encoder_stream: EncoderStream | None = None
     velocities: VelocitySamples | None = None
     #: dead-reckoned ``odom_from_base`` poses (logs without encoders, aerial odometry)
     odometry: Trajectory | None = None
@@ -84,6 +89,8 @@ class Run:
     def __post_init__(self) -> None:
         if self.platform not in PLATFORMS:
             raise RunFormatError(f"run: platform must be one of {PLATFORMS}, got {self.platform!r}")
+        if self.encoders is not None and self.encoder_stream is not None:
+            raise RunFormatError("run: give the encoders in memory or as a stream, not both")
 
     def duration_ns(self) -> int:
         first, last = [], []
@@ -91,6 +98,9 @@ class Run:
             if stamps.size:
                 first.append(int(stamps[0]))
                 last.append(int(stamps[-1]))
+        if self.encoder_stream is not None and len(self.encoder_stream):
+            first.append(self.encoder_stream.first_stamp)
+            last.append(self.encoder_stream.last_stamp)
         return max(last) - min(first) if first else 0
 
     def _all_stamps(self) -> list[IntArray]:
@@ -113,7 +123,7 @@ class Run:
         names = [
             n
             for n in ("encoders", "velocities", "odometry", "lidar", "altimeter")
-            if getattr(self, n) is not None
+            if getattr(self, n) is not None or (n == "encoders" and self.encoder_stream is not None)
         ]
         return names + [f"camera:{c}" for c in self.cameras]
 
@@ -155,8 +165,8 @@ def save_run(run: Run, path: str | Path) -> Path:
         def put(name: str, arrays: Mapping[str, np.ndarray]) -> None:
             (tmp / name).write_bytes(npz_bytes(arrays))
 
-        if run.encoders is not None:
-            e = run.encoders
+        if run.encoders is not None or run.encoder_stream is not None:
+            e = run.encoders if run.encoders is not None else run.encoder_stream.load()  # type: ignore[union-attr]
             put("encoders.npz", {"stamps": e.stamps, "left": e.left, "right": e.right})
             sensors["encoders"] = {
                 "file": "encoders.npz",
@@ -264,20 +274,168 @@ class _Members:
     def __init__(self, root: Path) -> None:
         self.root = root
 
-    def npz(self, name: str, fields: tuple[str, ...]) -> dict[str, np.ndarray]:
-        path = self.root / name
-        if not path.is_file():
-            raise RunFormatError(f"{path}: missing stream file")
+    def npz(
+        self, name: str, fields: tuple[str, ...], skip: tuple[str, ...] = ()
+    ) -> dict[str, np.ndarray]:
+        """Every member of ``name`` but those in ``skip`` (which are only checked to
+        exist when listed in ``fields``)."""
+        path = self.path(name)
         try:
             with np.load(path, allow_pickle=False) as z:
                 missing = [f for f in fields if f not in z.files]
                 if missing:
                     raise RunFormatError(f"{path}: missing field {missing[0]!r}")
-                return {f: z[f] for f in z.files}
+                return {f: z[f] for f in z.files if f not in skip}
         except RunFormatError:
             raise
         except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
             raise RunFormatError(f"{path}: truncated or not an .npz file ({err})") from err
+
+    def path(self, name: str) -> Path:
+        path = self.root / name
+        if not path.is_file():
+            raise RunFormatError(f"{path}: missing stream file")
+        return path
+
+
+def _npy_header(fh: Any) -> tuple[tuple[int, ...], np.dtype[Any]]:
+    """Shape and dtype from the header of one ``.npy`` member (C order, no objects)."""
+    fmt = np.lib.format
+    version = fmt.read_magic(fh)
+    if version == (1, 0):
+        shape, fortran, dtype = fmt.read_array_header_1_0(fh)
+    elif version == (2, 0):
+        shape, fortran, dtype = fmt.read_array_header_2_0(fh)
+    else:
+        raise ValueError(f"unsupported .npy format version {version}")
+    if dtype.hasobject:
+        raise ValueError("object arrays are not allowed")
+    if fortran and len(shape) > 1:
+        raise ValueError("Fortran-ordered arrays cannot be read in pieces")
+    if len(shape) == 0:
+        raise ValueError("expected an array with one row per sample, got a scalar")
+    return tuple(int(d) for d in shape), dtype
+
+
+def npz_shapes(path: Path, fields: tuple[str, ...]) -> dict[str, tuple[int, ...]]:
+    """Shapes of members of an ``.npz`` from their headers, without reading the data."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            out = {}
+            for f in fields:
+                if f"{f}.npy" not in names:
+                    raise RunFormatError(f"{path}: missing field {f!r}")
+                with zf.open(f"{f}.npy") as fh:
+                    out[f] = _npy_header(fh)[0]
+            return out
+    except RunFormatError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+        raise RunFormatError(f"{path}: truncated or not an .npz file ({err})") from err
+
+
+def npz_row_chunks(
+    path: Path, fields: tuple[str, ...], rows: int
+) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    """Equal-length members of an ``.npz`` read ``rows`` rows at a time, in lockstep:
+    ``(first row, {field: rows})`` per piece, so memory stays one piece. Every failure
+    (missing member, short member, unequal lengths, a bad header) is a RunFormatError
+    naming the file."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            missing = [f for f in fields if f"{f}.npy" not in names]
+            if missing:
+                raise RunFormatError(f"{path}: missing field {missing[0]!r}")
+            handles = [zf.open(f"{f}.npy") for f in fields]
+            try:
+                heads = [_npy_header(fh) for fh in handles]
+                n = heads[0][0][0]
+                for f, (shape, _) in zip(fields, heads, strict=True):
+                    if shape[0] != n:
+                        raise RunFormatError(
+                            f"{path}: field {f!r} has {shape[0]} rows, {fields[0]!r} has {n}"
+                        )
+                step = max(1, int(rows))
+                for start in range(0, n, step):
+                    k = min(step, n - start)
+                    piece = {}
+                    for f, fh, (shape, dtype) in zip(fields, handles, heads, strict=True):
+                        nbytes = k * int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
+                        buf = fh.read(nbytes)
+                        if len(buf) != nbytes:
+                            raise EOFError(f"member {f!r} ends before its {n} rows")
+                        piece[f] = np.frombuffer(buf, dtype).reshape((k, *shape[1:]))
+                    yield start, piece
+            finally:
+                for fh in handles:
+                    fh.close()
+    except RunFormatError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+        raise RunFormatError(f"{path}: truncated or not an .npz file ({err})") from err
+
+
+def _increasing_across(stamps: IntArray, prev: int | None, start: int, where: str) -> None:
+    """Stamps of one piece increase, also from the previous piece's last (``prev``);
+    the index in the message is the row's in the whole stream."""
+    joined = stamps if prev is None else np.concatenate([[prev], stamps])
+    bad = np.flatnonzero(np.diff(joined) <= 0)
+    if bad.size:
+        i = int(bad[0])
+        row = start + i + (0 if prev is not None else 1)
+        raise RunFormatError(
+            f"{where}: timestamps not increasing at index {row} "
+            f"({int(joined[i])} then {int(joined[i + 1])})"
+        )
+
+
+def encoder_stream(
+    path: Path, metres_per_tick: float, wheel_base: float, validate_rows: int = 4 * CHUNK_SAMPLES
+) -> EncoderStream:
+    """The encoders of ``path`` as a stream, validated in one pass over the file in pieces
+    of ``validate_rows`` (every piece as :class:`EncoderTicks`, the stamps increasing
+    across pieces)."""
+    where = str(path)
+    fields = ("stamps", "left", "right")
+
+    def pieces(size: int) -> Iterator[EncoderTicks]:
+        prev: int | None = None
+        for start, z in npz_row_chunks(path, fields, size):
+            stamps = np.asarray(z["stamps"])
+            if stamps.dtype.kind in "iu":
+                _increasing_across(
+                    stamps.astype(np.int64), prev, start, f"{where}: encoders.stamps"
+                )
+            ticks = _wrap(
+                where,
+                functools.partial(
+                    EncoderTicks, stamps, z["left"], z["right"], metres_per_tick, wheel_base
+                ),
+            )
+            if len(ticks):
+                prev = int(ticks.stamps[-1])
+            yield ticks
+
+    # parameters checked even for an empty stream; then one validating pass
+    _wrap(
+        where,
+        lambda: EncoderTicks(
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            metres_per_tick,
+            wheel_base,
+        ),
+    )
+    n, first, last = 0, 0, 0
+    for ticks in pieces(validate_rows):
+        if len(ticks):
+            first = int(ticks.stamps[0]) if n == 0 else first
+            last = int(ticks.stamps[-1])
+            n += len(ticks)
+    return EncoderStream(metres_per_tick, wheel_base, n, first, last, pieces)
 
 
 def _field(d: Mapping[str, Any], key: str, where: str, kind: type | tuple[type, ...]) -> Any:
@@ -299,8 +457,14 @@ def _wrap(where: str, fn: Callable[[], Any]) -> Any:
         raise RunFormatError(f"{where}: {err}") from err
 
 
-def load_run(path: str | Path) -> Run:
-    """Load and validate a run folder (or a ``run.json`` path)."""
+def load_run(path: str | Path, *, stream: bool = False) -> Run:
+    """Load and validate a run folder (or a ``run.json`` path).
+
+    With ``stream``, what the mapping pipeline needs of a long run, without holding its
+    high-rate streams: the encoders stay on disk as an :class:`EncoderStream` (validated
+    in one pass, read in pieces), the truth trajectory keeps only the rows at and around
+    the other sensors' stamps (interpolating it there gives the same poses) and the
+    truth's ``beam_hits`` are checked but not loaded."""
     root = Path(path)
     if root.name == "run.json":
         root = root.parent
@@ -327,20 +491,19 @@ def load_run(path: str | Path) -> Run:
     num = (int, float)
 
     encoders = velocities = odometry = lidar = altimeter = reference = None
+    enc_stream: EncoderStream | None = None
     if "encoders" in sensors:
         s = sensors["encoders"]
         f = _field(s, "file", f"{where} sensors.encoders", str)
-        z = m.npz(f, ("stamps", "left", "right"))
-        encoders = _wrap(
-            str(root / f),
-            lambda: EncoderTicks(
-                z["stamps"],
-                z["left"],
-                z["right"],
-                float(_field(s, "metres_per_tick", f"{where} sensors.encoders", num)),
-                float(_field(s, "wheel_base", f"{where} sensors.encoders", num)),
-            ),
-        )
+        mpt = float(_field(s, "metres_per_tick", f"{where} sensors.encoders", num))
+        base = float(_field(s, "wheel_base", f"{where} sensors.encoders", num))
+        if stream:
+            enc_stream = encoder_stream(m.path(f), mpt, base)
+        else:
+            z = m.npz(f, ("stamps", "left", "right"))
+            encoders = _wrap(
+                str(root / f), lambda: EncoderTicks(z["stamps"], z["left"], z["right"], mpt, base)
+            )
     if "velocities" in sensors:
         f = _field(sensors["velocities"], "file", f"{where} sensors.velocities", str)
         z = m.npz(f, ("stamps", "linear", "angular"))
@@ -402,7 +565,12 @@ def load_run(path: str | Path) -> Run:
         )
     truth = None
     if meta.get("truth") is not None:
-        truth = _load_truth(root, meta["truth"], where, m, lidar)
+        keep = None
+        if stream:
+            low_rate = [x.stamps for x in (odometry, lidar, altimeter, reference) if x is not None]
+            low_rate += [c.stamps for c in cameras.values()]
+            keep = np.unique(np.concatenate(low_rate)) if low_rate else None
+        truth = _load_truth(root, meta["truth"], where, m, lidar, keep)
     info = meta.get("info") or {}
     if not isinstance(info, dict):
         raise RunFormatError(f"{where}: field 'info' must be an object")
@@ -417,6 +585,7 @@ def load_run(path: str | Path) -> Run:
             seed=seed,
             world=meta.get("world"),
             encoders=encoders,
+            encoder_stream=enc_stream,
             velocities=velocities,
             odometry=odometry,
             lidar=lidar,
@@ -445,8 +614,15 @@ def camera_model_from_json(s: Mapping[str, Any], where: str) -> CameraModel:
 
 
 def _load_truth(
-    root: Path, t: Any, where: str, m: _Members, lidar: LidarScans | None
+    root: Path,
+    t: Any,
+    where: str,
+    m: _Members,
+    lidar: LidarScans | None,
+    keep: IntArray | None = None,
 ) -> GroundTruth:
+    """The truth; with ``keep`` (sorted stamps), its trajectory only at the rows at and
+    around those stamps, read in pieces, and ``beam_hits`` checked but not loaded."""
     w = f"{where} truth"
     if not isinstance(t, dict):
         raise RunFormatError(f"{w}: expected an object")
@@ -456,15 +632,26 @@ def _load_truth(
     lm_fields = tuple(
         f"landmarks_{k}" for k in ("ids", "kind", "cls", "xy", "xy2", "radius", "height")
     )
-    z = m.npz(f, ("stamps", "poses", "terrain", *lm_fields, *(f"navigable_{p}" for p in platforms)))
+    required = ("stamps", "poses", "terrain", *lm_fields, *(f"navigable_{p}" for p in platforms))
+    lazy = ("stamps", "poses", "altitude", "beam_hits") if keep is not None else ()
+    z = m.npz(f, required, skip=lazy)
     here = str(root / f)
-    traj = _wrap(here, lambda: Trajectory(z["stamps"], z["poses"]))
-    lms = _wrap(here, lambda: LandmarkTable(*(z[k] for k in lm_fields)))
-    hits = z.get("beam_hits")
-    if hits is not None and lidar is not None and hits.shape != lidar.ranges.shape:
+    if keep is None:
+        traj = _wrap(here, lambda: Trajectory(z["stamps"], z["poses"]))
+        hits = z.get("beam_hits")
+        altitude = z.get("altitude")
+        hits_shape = None if hits is None else hits.shape
+    else:
+        traj, altitude = _truth_rows(m.path(f), keep, here)
+        hits = None
+        with zipfile.ZipFile(m.path(f)) as zf:
+            has_hits = "beam_hits.npy" in zf.namelist()
+        hits_shape = npz_shapes(m.path(f), ("beam_hits",))["beam_hits"] if has_hits else None
+    if hits_shape is not None and lidar is not None and hits_shape != lidar.ranges.shape:
         raise RunFormatError(
-            f"{here}: field 'beam_hits' has shape {hits.shape}, lidar ranges {lidar.ranges.shape}"
+            f"{here}: field 'beam_hits' has shape {hits_shape}, lidar ranges {lidar.ranges.shape}"
         )
+    lms = _wrap(here, lambda: LandmarkTable(*(z[k] for k in lm_fields)))
     return _wrap(
         here,
         lambda: GroundTruth(
@@ -474,6 +661,59 @@ def _load_truth(
             z["terrain"],
             {p: z[f"navigable_{p}"] for p in platforms},
             hits,
-            z.get("altitude"),
+            altitude,
         ),
     )
+
+
+def _truth_rows(path: Path, keep: IntArray, where: str) -> tuple[Trajectory, FloatArray | None]:
+    """The truth trajectory (and altitude) at the rows that interpolating it at ``keep``
+    uses: for each stamp the last row before and the first at or after it, plus the
+    first and last rows. Every piece is checked as the whole would be."""
+    with zipfile.ZipFile(path) as zf:
+        fields: tuple[str, ...] = ("stamps", "poses")
+        if "altitude.npy" in zf.namelist():
+            fields += ("altitude",)
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in fields}
+    prev: int | None = None
+    prev_row: dict[str, np.ndarray] | None = None
+    last_taken = True
+    for start, z in npz_row_chunks(path, fields, 4 * CHUNK_SAMPLES):
+        stamps = np.asarray(z["stamps"])
+        if stamps.dtype.kind not in "iu":
+            # the record's own check gives the message
+            _wrap(where, functools.partial(Trajectory, z["stamps"], z["poses"]))
+        stamps = stamps.astype(np.int64)
+        _increasing_across(stamps, prev, start, f"{where}: trajectory.stamps")
+        _wrap(where, functools.partial(Trajectory, z["stamps"][:1], z["poses"][:1]))
+        if not np.all(np.isfinite(z["poses"])):
+            raise RunFormatError(f"{where}: trajectory.poses: contains NaN or inf")
+        # wanted stamps in (previous row, this row]: this row is the first at or after
+        # them, the previous row the last before them
+        lo = np.concatenate([[prev if prev is not None else np.iinfo(np.int64).min], stamps])
+        counts = np.searchsorted(keep, lo, side="right")
+        hit = np.diff(counts) > 0
+        take = hit.copy()
+        if start == 0:
+            take[0] = True
+        take[:-1] |= hit[1:]
+        if prev_row is not None and hit[0]:
+            for k in fields:
+                parts[k].append(prev_row[k])
+        for k in fields:
+            parts[k].append(np.array(z[k][take]))
+        prev = int(stamps[-1]) if stamps.size else prev
+        prev_row = {k: np.array(z[k][-1:]) for k in fields} if stamps.size else prev_row
+        last_taken = bool(take[-1]) if take.size else True
+    if prev_row is not None and not last_taken:
+        for k in fields:
+            parts[k].append(prev_row[k])
+    arrays: dict[str, np.ndarray] = {
+        k: np.concatenate(v) if v else np.zeros((0, 3) if k == "poses" else 0)
+        for k, v in parts.items()
+    }
+    # a row can be taken twice (after one stamp, before the next piece's)
+    _, first = np.unique(arrays["stamps"], return_index=True)
+    arrays = {k: v[first] for k, v in arrays.items()}
+    traj = _wrap(where, lambda: Trajectory(arrays["stamps"], arrays["poses"]))
+    return traj, arrays.get("altitude")

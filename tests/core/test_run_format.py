@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from semslam.core.errors import RunFormatError
+from semslam.core.records import Trajectory
 from semslam.core.run import load_run
 from tests.core.runs import small_run
 
@@ -218,3 +219,92 @@ def test_npz_files_are_real_zip_members(saved: Path) -> None:
     # other tools read the streams with plain numpy / zipfile
     with zipfile.ZipFile(saved / "lidar.npz") as z:
         assert sorted(z.namelist()) == ["ranges.npy", "stamps.npy"]
+
+
+def test_streamed_run_holds_the_same_data_without_the_high_rate_streams(tmp_path: Path) -> None:
+    import dataclasses
+
+    run = small_run(tmp_path, 0)
+    assert run.odometry is not None
+    # odometry at a tenth of the truth's rate, as the simulator's lidar and camera are
+    odom = Trajectory(run.odometry.stamps[::10], run.odometry.poses[::10])
+    saved = dataclasses.replace(run, odometry=odom).save(tmp_path / "run")
+    whole = load_run(saved)
+    streamed = load_run(saved, stream=True)
+    assert streamed.encoders is None and streamed.encoder_stream is not None
+    enc = streamed.encoder_stream.load()
+    for name in ("stamps", "left", "right"):
+        assert np.array_equal(getattr(enc, name), getattr(whole.encoders, name))
+    assert streamed.duration_ns() == whole.duration_ns()
+    assert streamed.sensors() == whole.sensors()
+    # the truth keeps fewer rows, but gives the same poses at the other sensors' stamps
+    assert whole.truth is not None and streamed.truth is not None and whole.lidar is not None
+    assert len(streamed.truth.trajectory) < len(whole.truth.trajectory)
+    at = np.concatenate([whole.lidar.stamps, whole.cameras["front"].stamps])
+    assert np.array_equal(
+        streamed.truth.trajectory.interpolate(at), whole.truth.trajectory.interpolate(at)
+    )
+    assert streamed.truth.beam_hits is None
+    assert np.array_equal(streamed.truth.terrain, whole.truth.terrain)
+
+
+def test_encoder_stream_reads_in_pieces_and_saves_back_losslessly(
+    saved: Path, tmp_path: Path
+) -> None:
+    streamed = load_run(saved, stream=True)
+    assert streamed.encoder_stream is not None
+    pieces = list(streamed.encoder_stream.chunks(7))
+    assert [len(p) for p in pieces] == [7] * 7 + [1]
+    streamed.save(tmp_path / "again")
+    assert (tmp_path / "again" / "encoders.npz").read_bytes() == (
+        saved / "encoders.npz"
+    ).read_bytes()
+
+
+def test_stream_loader_raises_on_out_of_order_stamps_naming_the_whole_stream_index(
+    saved: Path,
+) -> None:
+    from semslam.core.run import encoder_stream
+
+    with np.load(saved / "encoders.npz") as z:
+        stamps = z["stamps"].copy()
+    stamps[21] = stamps[20]
+    _rewrite_npz(saved / "encoders.npz", stamps=stamps)
+    with pytest.raises(RunFormatError, match=r"encoders\.npz.*not increasing at index 21"):
+        load_run(saved, stream=True)
+    # read in pieces of 7, row 21 starts a piece: the index is still the stream's
+    with pytest.raises(RunFormatError, match=r"encoders\.npz.*not increasing at index 21"):
+        encoder_stream(saved / "encoders.npz", 1e-4, 0.4, validate_rows=7)
+
+
+@pytest.mark.parametrize(
+    ("member", "fault"),
+    [
+        ("encoders.npz", "truncated"),
+        ("encoders.npz", "missing-field"),
+        ("truth.npz", "nan-pose"),
+        ("truth.npz", "beam-hits-shape"),
+    ],
+)
+def test_stream_loader_raises_one_clear_error_per_bad_input(
+    saved: Path, member: str, fault: str
+) -> None:
+    path = saved / member
+    if fault == "truncated":
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+        pattern = r"encoders\.npz: truncated or not an \.npz"
+    elif fault == "missing-field":
+        _rewrite_npz(path, right=None)  # type: ignore[arg-type]
+        pattern = r"encoders\.npz: missing field 'right'"
+    elif fault == "nan-pose":
+        with np.load(path) as z:
+            poses = z["poses"].copy()
+        poses[17, 1] = np.nan
+        _rewrite_npz(path, poses=poses)
+        pattern = r"truth\.npz.*NaN or inf"
+    else:
+        _rewrite_npz(path, beam_hits=np.zeros((2, 360), np.int32))
+        pattern = r"truth\.npz: field 'beam_hits' has shape \(2, 360\)"
+    with pytest.raises(RunFormatError, match=pattern):
+        load_run(saved, stream=True)

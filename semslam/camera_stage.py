@@ -54,7 +54,12 @@ def _dead_reckoning(run: Run) -> Trajectory | None:
     the simulator, more than half a bearing sigma), then odometry, then encoders."""
     from semslam.pipeline import odometry_trajectory  # the pipeline imports this module
 
-    return odometry_trajectory(run, ("velocities", "odometry", "encoders"))
+    # only at the stamps it is asked for: the keyframes' (lidar) and the frames'
+    stamps = [c.stamps for c in run.cameras.values()]
+    if run.lidar is not None:
+        stamps.append(run.lidar.stamps)
+    at = np.unique(np.concatenate(stamps)) if stamps else None
+    return odometry_trajectory(run, ("velocities", "odometry", "encoders"), at=at)
 
 
 def _sensor_aware(backend: Backend) -> GraphBackend | None:

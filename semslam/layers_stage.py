@@ -5,6 +5,7 @@ the ONNX model), and the label scores of ``semslam eval``."""
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -25,21 +26,27 @@ from semslam.core.cues import CellCues
 from semslam.core.labelled_map import LabelledMap, SemanticLayers
 from semslam.core.run import Run
 from semslam.mapbuild import map_landmarks
-from semslam.pipeline import PipelineResult
+from semslam.pipeline import CPU_SUFFIX, PipelineResult
 
 
 def semantic_layers(
     run: Run, result: PipelineResult, config: SemslamConfig, image_cues: Sequence[Any] = ()
 ) -> SemanticLayers:
-    """Layers of a lidar run: keyframe scans ray-cast from the optimised keyframe poses."""
+    """Layers of a lidar run: keyframe scans ray-cast from the optimised keyframe poses.
+
+    Built once, after the back-end's final pass. The stage's CPU seconds are added to
+    ``result.timings`` as ``layers_cpu`` (the caller times the wall clock)."""
     if run.lidar is None:
         raise ValueError("semantic_layers needs the run's lidar")
+    c0 = time.process_time()
     poses = result.estimate.poses
     ranges = run.lidar.ranges[result.keyframes.scan_index]
     occupancy = build_occupancy(poses, ranges, run.lidar.spec, config.layers)
     landmarks = map_landmarks(result.estimate, result.line_segments, result.radii, None)
     cues = build_cues(occupancy, config.layers, image_cues=image_cues, landmarks=landmarks)
-    return classify_cues(cues, config)
+    layers = classify_cues(cues, config)
+    result.timings[f"layers{CPU_SUFFIX}"] = time.process_time() - c0
+    return layers
 
 
 def layers_from_true_poses(

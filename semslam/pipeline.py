@@ -17,6 +17,7 @@ Stages per keyframe (a lidar scan after the robot moved ``keyframe_distance`` or
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections import defaultdict
 from collections.abc import Iterator, Sequence
@@ -40,9 +41,15 @@ from semslam.core.observations import (
     RelativePoseMeasurement,
     ScanObservations,
 )
-from semslam.core.odometry import integrate_encoders, integrate_velocities, odometry_covariance
+from semslam.core.odometry import (
+    encoder_poses_at,
+    integrate_encoders,
+    integrate_velocities,
+    odometry_covariances,
+    velocity_poses_at,
+)
 from semslam.core.progress import ProgressFn, no_progress
-from semslam.core.records import LidarScan, Trajectory
+from semslam.core.records import EncoderTicks, LidarScan, Trajectory
 from semslam.core.run import Run
 from semslam.core.se2 import Pose2, between_poses, compose_poses, invert_poses, wrap_angle
 from semslam.core.truth import GroundTruth
@@ -70,21 +77,37 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 SENSOR_NAMES = ("lidar", "camera", "odometry")
+#: suffix of the CPU-time entries next to the wall-clock ones in the stage timings
+CPU_SUFFIX = "_cpu"
+#: fuse the logged yaw rate's turn between keyframes (``Backend.add_yaw_rate``) when the
+#: wheels give the increment; its sigma (rad) is ``PER_SQRT_S * sqrt(dt) + FLOOR``
+FUSE_YAW_RATE = False
+YAW_RATE_SIGMA_PER_SQRT_S = 0.002
+YAW_RATE_SIGMA_FLOOR = 2e-4
 
 
 @dataclass
 class StageTimer:
-    """Wall-clock seconds per named stage."""
+    """Seconds per named stage: wall clock, and the process's CPU time (user + system,
+    all threads), which is the honest figure on a shared machine."""
 
     seconds: dict[str, float] = field(default_factory=lambda: defaultdict(float))
+    cpu_seconds: dict[str, float] = field(default_factory=lambda: defaultdict(float))
 
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             yield
         finally:
             self.seconds[name] += time.perf_counter() - t0
+            self.cpu_seconds[name] += time.process_time() - c0
+
+    def as_dict(self) -> dict[str, float]:
+        """Wall seconds under each stage's name, CPU seconds under ``<name>_cpu``."""
+        out = dict(self.seconds)
+        out.update({f"{k}{CPU_SUFFIX}": v for k, v in self.cpu_seconds.items()})
+        return out
 
 
 @dataclass(frozen=True)
@@ -244,6 +267,8 @@ class PipelineResult:
     observations: list[ScanObservations]
     line_segments: dict[int, FloatArray]
     radii: dict[int, float]
+    #: seconds per stage (the manifest's ``stage_seconds``): wall clock under the stage's
+    #: name, process CPU time under ``<stage>_cpu`` (see :meth:`StageTimer.as_dict`)
     timings: dict[str, float]
     stats: dict[str, Any]
     #: representative ORB descriptor per visual landmark id
@@ -253,18 +278,45 @@ class PipelineResult:
 
 
 def odometry_trajectory(
-    run: Run, order: Sequence[str] = ("encoders", "odometry", "velocities")
+    run: Run,
+    order: Sequence[str] = ("encoders", "odometry", "velocities"),
+    at: IntArray | None = None,
 ) -> Trajectory | None:
     """The run's dead reckoning from the first source in ``order`` it has (by default
     the best over a keyframe's motion: encoders, then a logged odometry stream, then
-    velocities); ``None`` when it has none."""
+    velocities); ``None`` when it has none.
+
+    With ``at``, encoders and velocities are integrated piece by piece and the poses kept
+    only at the source's first and last samples and at the stamps of ``at`` between them
+    (the pipeline's scans): interpolating there gives the same poses, and no pose per
+    1000 Hz sample is ever held. A logged odometry stream is returned as it is."""
+    encoders = run.encoders if run.encoders is not None else run.encoder_stream
+
+    def sampled(first: int, last: int) -> IntArray:
+        assert at is not None
+        q = np.asarray(at, dtype=np.int64)
+        return np.unique(np.concatenate([[first, last], q[(q > first) & (q < last)]]))
+
     for source in order:
-        if source == "encoders" and run.encoders is not None and len(run.encoders) > 1:
-            return integrate_encoders(run.encoders)
+        if source == "encoders" and encoders is not None and len(encoders) > 1:
+            if at is None:
+                whole = encoders if isinstance(encoders, EncoderTicks) else encoders.load()
+                return integrate_encoders(whole)
+            span = (
+                (int(encoders.stamps[0]), int(encoders.stamps[-1]))
+                if isinstance(encoders, EncoderTicks)
+                else (encoders.first_stamp, encoders.last_stamp)
+            )
+            stamps = sampled(*span)
+            return Trajectory(stamps, encoder_poses_at(encoders, stamps)[0])
         if source == "odometry" and run.odometry is not None and len(run.odometry) > 1:
             return run.odometry
         if source == "velocities" and run.velocities is not None and len(run.velocities) > 1:
-            return integrate_velocities(run.velocities)
+            if at is None:
+                return integrate_velocities(run.velocities)
+            v = run.velocities
+            stamps = sampled(int(v.stamps[0]), int(v.stamps[-1]))
+            return Trajectory(stamps, velocity_poses_at(v, stamps)[0])
     return None
 
 
@@ -281,12 +333,15 @@ def select_keyframes(
         raise UsageError("run: no lidar scan falls within the odometry's time span")
     poses = odom.interpolate(scan_stamps[idx])
     chosen = [0]
-    last = poses[0]
-    for k in range(1, idx.size):
-        rel = between_poses(last, poses[k])[0]
-        if np.hypot(rel[0], rel[1]) >= distance or abs(rel[2]) >= angle:
+    rows = poses.tolist()
+    lx, ly, lth = rows[0]
+    for k in range(1, len(rows)):
+        x, y, th = rows[k]
+        # the distance of the relative pose is the world-frame distance
+        turn = (th - lth + math.pi) % (2 * math.pi) - math.pi
+        if math.hypot(x - lx, y - ly) >= distance or abs(turn) >= angle:
             chosen.append(k)
-            last = poses[k]
+            lx, ly, lth = x, y, th
     sel = np.asarray(chosen)
     return Keyframes(idx[sel], scan_stamps[idx[sel]], poses[sel])
 
@@ -297,7 +352,7 @@ def resolve_sensors(run: Run, requested: str) -> set[str]:
         have.add("lidar")
     if run.cameras:
         have.add("camera")
-    if any(s is not None for s in (run.encoders, run.velocities, run.odometry)):
+    if any(s is not None for s in (run.encoders, run.encoder_stream, run.velocities, run.odometry)):
         have.add("odometry")
     if not requested:
         return have
@@ -333,6 +388,8 @@ class _State:
     degradation: Degradation = field(default_factory=Degradation)
     #: keyframe poses dead-reckoned from the logged velocities, when the wheels are used
     velocity_odom: FloatArray | None = None
+    #: the increments between those poses and their covariances
+    velocity_inc: tuple[FloatArray, FloatArray] | None = None
     last_belief: Belief | None = None
     heading_bias: HeadingBias | None = None
     wall_ids: IntArray | None = None
@@ -357,7 +414,7 @@ class Pipeline:
             raise UsageError("this run has no lidar stream selected; the lidar pipeline needs one")
         lidar = run.lidar
         with timer.stage("odometry"):
-            odom = odometry_trajectory(run) if "odometry" in sensors else None
+            odom = odometry_trajectory(run, at=lidar.stamps) if "odometry" in sensors else None
             kfs = select_keyframes(
                 lidar.stamps, odom, cfg.pipeline.keyframe_distance, cfg.pipeline.keyframe_angle
             )
@@ -378,7 +435,10 @@ class Pipeline:
             st.camera = CameraFusion.for_run(run, cfg)
         if odom is not None and _odometry_source(run) == "encoders" and run.velocities is not None:
             if len(run.velocities) > 1:
-                st.velocity_odom = integrate_velocities(run.velocities).interpolate(kfs.stamps)
+                st.velocity_odom = velocity_poses_at(run.velocities, kfs.stamps)[0]
+                st.velocity_inc = self._increments(st.velocity_odom)
+        # every keyframe's wheel increment and its covariance at once
+        odom_inc = self._increments(kfs.odom) if odom is not None else None
         if cfg.pipeline.loops.enabled:
             st.loops = LoopCloser(cfg.pipeline.loops, cfg.lidar)
         noise = cfg.backend.noise
@@ -393,7 +453,7 @@ class Pipeline:
             scan, dropped = drop_isolated_returns(lidar.scan(int(kfs.scan_index[k])))
             st.degradation.isolated_returns_dropped += dropped
             with timer.stage("odometry"):
-                meas = None if k == 0 else self._increment(kfs, k, prev_scan, scan)
+                meas = None if k == 0 else self._increment(kfs, k, prev_scan, scan, odom_inc)
                 st.degradation.scan_match_failures += int(meas is not None and not meas.converged)
                 if meas is not None and st.heading_bias is not None:
                     meas = st.heading_bias.correct(meas)
@@ -410,6 +470,8 @@ class Pipeline:
                 meas, match = self._check_wheels(st, meas, match, self._second(st, kfs, k))
             with timer.stage("backend"):
                 pose_index = backend.add_pose(int(kfs.stamps[k]), meas)
+                if k > 0 and FUSE_YAW_RATE:
+                    self._add_yaw_rate(st, kfs, k, pose_index, meas)
             if st.associator is not None and meas is not None:
                 # the associator gates on the motion since each landmark's last sighting
                 st.associator.add_motion(meas.a_from_b.as_array(), meas.covariance)
@@ -483,7 +545,7 @@ class Pipeline:
             st.observations,
             st.extents.segments(estimate),
             st.radii.medians(),
-            dict(timer.seconds),
+            timer.as_dict(),
             stats,
             st.camera.descriptors() if st.camera is not None else {},
             st.camera.world_cues(estimate.poses) if st.camera is not None else [],
@@ -541,13 +603,40 @@ class Pipeline:
 
     def _second(self, st: _State, kfs: Keyframes, k: int) -> RelativePoseMeasurement | None:
         """The increment to keyframe ``k`` by the logged velocities (``None`` without)."""
-        if st.velocity_odom is None:
+        if st.velocity_inc is None:
             return None
-        noise = self.config.backend.noise
-        inc = between_poses(st.velocity_odom[k - 1], st.velocity_odom[k])[0]
-        cov = odometry_covariance(inc, noise.odom_trans_sigma, noise.odom_rot_sigma)
+        inc, cov = st.velocity_inc
         a, b = int(kfs.stamps[k - 1]), int(kfs.stamps[k])
-        return RelativePoseMeasurement(a, b, Pose2.from_array(inc), cov)
+        return RelativePoseMeasurement(a, b, Pose2(*inc[k - 1].tolist()), cov[k - 1])
+
+    def _increments(self, poses: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Relative motions between consecutive keyframe poses ``(N - 1, 3)`` and their
+        odometry covariances ``(N - 1, 3, 3)``."""
+        noise = self.config.backend.noise
+        if poses.shape[0] < 2:
+            return np.zeros((0, 3)), np.zeros((0, 3, 3))
+        inc = between_poses(poses[:-1], poses[1:])
+        return inc, odometry_covariances(inc, noise.odom_trans_sigma, noise.odom_rot_sigma)
+
+    @staticmethod
+    def _add_yaw_rate(
+        st: _State,
+        kfs: Keyframes,
+        k: int,
+        pose_index: int,
+        meas: RelativePoseMeasurement | None,
+    ) -> None:
+        """The logged yaw rate's turn since the previous keyframe, as its own factor
+        (when the wheels give the increment: fused with velocity odometry it would count
+        the same heading twice)."""
+        if st.velocity_odom is None or meas is None:
+            return
+        turn = float(wrap_angle(st.velocity_odom[k, 2] - st.velocity_odom[k - 1, 2]))
+        if abs(float(wrap_angle(meas.a_from_b.theta - turn))) < 1e-12:
+            return  # the wheel check fell back to the velocities: already in the increment
+        dt = (int(kfs.stamps[k]) - int(kfs.stamps[k - 1])) / 1e9
+        sigma = YAW_RATE_SIGMA_PER_SQRT_S * dt**0.5 + YAW_RATE_SIGMA_FLOOR
+        st.backend.add_yaw_rate(pose_index - 1, pose_index, turn, dt, sigma)
 
     @staticmethod
     def _check_wheels(
@@ -597,14 +686,17 @@ class Pipeline:
             loops.try_close(st.backend, j, pose_index)
 
     def _increment(
-        self, kfs: Keyframes, k: int, prev: LidarScan | None, scan: LidarScan
+        self,
+        kfs: Keyframes,
+        k: int,
+        prev: LidarScan | None,
+        scan: LidarScan,
+        odom_inc: tuple[FloatArray, FloatArray] | None,
     ) -> RelativePoseMeasurement:
-        noise = self.config.backend.noise
-        if np.isfinite(kfs.odom[k]).all():
-            inc = between_poses(kfs.odom[k - 1], kfs.odom[k])[0]
-            cov = odometry_covariance(inc, noise.odom_trans_sigma, noise.odom_rot_sigma)
+        if odom_inc is not None and np.isfinite(kfs.odom[k]).all():
+            inc, cov = odom_inc
             return RelativePoseMeasurement(
-                int(kfs.stamps[k - 1]), int(kfs.stamps[k]), Pose2.from_array(inc), cov
+                int(kfs.stamps[k - 1]), int(kfs.stamps[k]), Pose2(*inc[k - 1].tolist()), cov[k - 1]
             )
         # no odometry at all: lidar odometry by scan matching against the previous keyframe
         assert prev is not None
@@ -660,7 +752,7 @@ def with_model_noise(obs: ScanObservations, noise: NoiseConfig) -> ScanObservati
 
 
 def _odometry_source(run: Run) -> str:
-    if run.encoders is not None:
+    if run.encoders is not None or run.encoder_stream is not None:
         return "encoders"
     if run.odometry is not None:
         return "odometry"

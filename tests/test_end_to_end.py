@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -37,7 +38,7 @@ def park_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-def _eval(capsys: pytest.CaptureFixture[str], m: Path, run: Path) -> dict:  # type: ignore[type-arg]
+def _eval(capsys: pytest.CaptureFixture[str], m: Path, run: Path) -> dict[str, Any]:
     capsys.readouterr()
     assert main(["eval", str(m), "--truth", str(run), "--json"]) == 0
     return json.loads(capsys.readouterr().out)
@@ -142,3 +143,38 @@ def test_without_reproducible_only_the_manifest_timings_differ(
     for f in a.rglob("*"):
         if f.is_file() and f.name != "manifest.json":
             assert f.read_bytes() == (b / f.relative_to(a)).read_bytes(), f
+
+
+def test_manifest_records_wall_and_cpu_seconds_per_stage(park_run: Path, tmp_path: Path) -> None:
+    import time
+
+    m = tmp_path / "m"
+    c0 = time.process_time()
+    assert main(["run", str(park_run), "-q", "--out", str(m)]) == 0
+    spent = time.process_time() - c0
+    stages = json.loads((m / "manifest.json").read_text())["provenance"]["stage_seconds"]
+    wall = {k: v for k, v in stages.items() if not k.endswith("_cpu")}
+    cpu = {k[: -len("_cpu")]: v for k, v in stages.items() if k.endswith("_cpu")}
+    assert {"odometry", "lidar", "association", "backend", "layers"} <= set(wall)
+    assert set(cpu) == set(wall)
+    assert all(v >= 0.0 for v in stages.values())
+    # the stages' CPU time is part of what this process spent on the command
+    assert sum(cpu.values()) <= spent + 0.05
+
+
+def test_streamed_run_gives_the_same_bundle_as_a_run_loaded_whole(
+    park_run: Path, tmp_path: Path
+) -> None:
+    from semslam.facade import build_map, without_timings
+    from semslam.mapbuild import bundle_regions
+
+    # the CLI streams the run (encoders left on disk, truth at the sensors' stamps)
+    streamed = tmp_path / "streamed"
+    assert main(["run", str(park_run), "-q", "--reproducible", "--out", str(streamed)]) == 0
+    whole = tmp_path / "whole"
+    m = without_timings(build_map(park_run).map)
+    m.save(whole, bundle_regions(m.layers))
+    files = sorted(p.relative_to(whole) for p in whole.rglob("*") if p.is_file())
+    assert files
+    differ = [str(f) for f in files if (whole / f).read_bytes() != (streamed / f).read_bytes()]
+    assert differ == []

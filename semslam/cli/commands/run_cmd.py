@@ -53,7 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from semslam.config import load_config
-    from semslam.facade import build_map
+    from semslam.facade import build_map, map_from_run
+    from semslam.inputs import RUN_FORMATS, detect_format, load_input_run
 
     config = load_config(args.config)
     if args.backend:
@@ -71,8 +72,15 @@ def run(args: argparse.Namespace) -> int:
     from semslam.cli.progress import ProgressBar
 
     t0 = time.perf_counter()
+    source = Path(args.input)
+    kind = detect_format(source, args.format)
     with ProgressBar("semslam run", enabled=None if not args.quiet else False) as bar:
-        result = build_map(Path(args.input), config, fmt=args.format, progress=bar)
+        if kind in RUN_FORMATS:
+            # processed as a stream: the high-rate streams stay on disk
+            run = load_input_run(source, kind, stream=True)
+            result = map_from_run(run, config, progress=bar, source=str(source))
+        else:
+            result = build_map(source, config, fmt=kind, progress=bar)
     m = result.map
     if args.reproducible:
         from semslam.facade import without_timings

@@ -27,8 +27,9 @@ class RansacConfig:
     max_gap: float = 0.3
     #: segments shorter than this are not reported, metres
     min_length: float = 0.5
-    #: trials drawn together in one vectorised batch (each counts against N)
-    batch: int = 25
+    #: trials drawn together in one vectorised batch (each counts against N); 40 finds the
+    #: walls of a 360-beam room scan in about two batches (25 needed three)
+    batch: int = 40
     #: adaptive stop before N trials: once this sure that no wall of C readings remains
     confidence: float = 0.999
     #: the refit weights each reading by 1 / cos^2(incidence), the cosine capped at this

@@ -351,6 +351,10 @@ def extract_cylinders(
     centres, radii, rms, jtj, converged = _fit_flat(
         pts, starts, sizes, rays, GN_ITERATIONS, cfg.min_cos_incidence
     )
+    with np.errstate(invalid="ignore"):
+        if not (converged & (rms <= cfg.max_residual)).any():
+            # no cluster is circular: nothing to condition or check
+            return CircleFits.empty()
     nf = sizes.astype(np.float64)
     s = np.maximum(sigma, rms * np.sqrt(nf / np.maximum(nf - 3.0, 1.0)))
     cov3 = np.linalg.inv(jtj + 1e-12 * np.eye(3)) * (s * s)[:, None, None]

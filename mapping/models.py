@@ -12,8 +12,12 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
+from semslam.core.observations import LandmarkKind
 from semslam.core.se2 import wrap, wrap_angle
 from semslam.core.types import FloatArray
+
+_CYLINDER = int(LandmarkKind.CYLINDER)
+_SPIKE = int(LandmarkKind.SPIKE)
 
 
 def range_bearing(pose: ArrayLike, landmark: ArrayLike) -> FloatArray:
@@ -118,3 +122,49 @@ def line_in_world_jacobians(pose: ArrayLike, z: ArrayLike) -> tuple[FloatArray, 
     g_pose = np.array([[sign * c, sign * s, sign * d_a], [0.0, 0.0, 1.0]])
     g_z = np.array([[sign, sign * d_a], [0.0, 1.0]])
     return g_pose, g_z
+
+
+class SurfaceRadii:
+    """Trunk and pole radii per point landmark, from its cylinder sightings.
+
+    A cylinder sighting is the fitted centre of the trunk; a spike is the nearest return
+    of a thin or partly seen trunk, on its *surface*: along the same bearing, but short
+    of the centre by the trunk's radius (park, 600 s: spike ranges of trees 0.07 m short
+    on average, up to 0.45 m). A point landmark is the centre, so a spike sighting's
+    range is lengthened by the mean radius the landmark's cylinder sightings measured so
+    far (nothing while it has none).
+    """
+
+    __slots__ = ("_count", "_sum")
+
+    def __init__(self) -> None:
+        self._sum: dict[int, float] = {}
+        self._count: dict[int, int] = {}
+
+    def radius(self, landmark_id: int) -> float:
+        """Mean radius of the landmark's cylinder sightings so far (0 without any)."""
+        n = self._count.get(landmark_id, 0)
+        return self._sum[landmark_id] / n if n else 0.0
+
+    def centre_ranges(
+        self, landmark_ids: ArrayLike, kinds: ArrayLike, ranges: ArrayLike, radii: ArrayLike
+    ) -> FloatArray:
+        """Ranges to the landmarks' centres: cylinder rows (kind ``CYLINDER``) as they are,
+        after adding their radii to the landmarks' means; spike rows (``SPIKE``) plus
+        their landmark's mean radius. Ids below 0 (not associated) are left alone."""
+        ids = np.asarray(landmark_ids, dtype=np.int64).reshape(-1)
+        kind = np.asarray(kinds).reshape(-1)
+        out = np.array(ranges, dtype=np.float64).reshape(-1)
+        rad = np.asarray(radii, dtype=np.float64).reshape(-1)
+        for k in range(out.shape[0]):
+            lid = int(ids[k])
+            if lid < 0:
+                continue
+            if int(kind[k]) == _CYLINDER and math.isfinite(rad[k]) and rad[k] > 0.0:
+                self._sum[lid] = self._sum.get(lid, 0.0) + float(rad[k])
+                self._count[lid] = self._count.get(lid, 0) + 1
+        for k in range(out.shape[0]):
+            lid = int(ids[k])
+            if lid >= 0 and int(kind[k]) == _SPIKE:
+                out[k] += self.radius(lid)
+        return out

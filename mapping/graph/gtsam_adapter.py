@@ -800,10 +800,21 @@ class Isam2Solver:
         graph = self._isam.getFactorsUnsafe()
         if graph.size() == 0:
             return 0
-        # iSAM2's estimate is near the optimum: a few iterations, stopping at a 1e-6 gain
-        values, iterations = _gauss_newton(
-            graph, self._isam.calculateEstimate(), min(max_iterations, 10), relative_tol=1e-6
-        )
+        start = self._isam.calculateEstimate()
+        try:
+            # iSAM2's estimate is near the optimum: a few iterations, stopping at a 1e-6 gain
+            values, iterations = _gauss_newton(
+                graph, start, min(max_iterations, 10), relative_tol=1e-6
+            )
+        except MappingError as err:
+            # a nearly singular linearisation (park 600 s seed 0 without the heading-bias
+            # calibration: a landmark seen along one ray): Levenberg-Marquardt's damping
+            # copes with it, from the same start
+            log.warning(
+                "final Gauss-Newton pass failed (%s); Levenberg-Marquardt instead",
+                " ".join(str(err).split())[:160],
+            )
+            values, iterations = _lm(graph, start, LmOptions(max_iterations))
         fresh = gtsam.ISAM2(self._params)
         try:
             fresh.update(graph, values)

@@ -290,3 +290,43 @@ def test_graph_options_load_from_toml_and_negative_values_are_rejected(tmp_path:
     bad.write_text("[backend.graph]\nodometry_bias_walk = -0.1\n")
     with pytest.raises(ConfigError, match="odometry_bias_walk must be finite and >= 0"):
         load_config(bad)
+
+
+def _small_run(backend: Isam2Backend) -> None:
+    tree = np.array([4.0, 2.0])
+    cov = np.diag([0.01, 0.01, 0.001])
+    for k in range(5):
+        step = None if k == 0 else RelativePoseMeasurement(k - 1, k, Pose2(1.0, 0.02, 0.01), cov)
+        backend.add_pose(k * 10**9, step)
+        d = tree - np.array([float(k), 0.0])
+        sighting = PointObservations(
+            np.array([0]),
+            np.array([np.hypot(*d)]),
+            np.array([np.arctan2(d[1], d[0])]),
+            np.array([0.2]),
+            np.diag([0.01, 0.001])[None],
+        )
+        backend.add_point_sightings(k, [7], sighting)
+        backend.update()
+    backend.finish()
+
+
+def test_a_failed_final_gauss_newton_pass_falls_back_to_levenberg_marquardt(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    import mapping.graph.gtsam_adapter as adapter
+
+    normal = Isam2Backend(BackendConfig())
+    _small_run(normal)
+
+    def singular(*args: object, **kwargs: object) -> None:
+        raise MappingError("Gauss-Newton failed: Indeterminate linear system")
+
+    monkeypatch.setattr(adapter, "_gauss_newton", singular)
+    fallback = Isam2Backend(BackendConfig())
+    with caplog.at_level("WARNING"):
+        _small_run(fallback)
+    assert "Levenberg-Marquardt instead" in caplog.text
+    a, b = normal.estimate(), fallback.estimate()
+    assert np.allclose(a.poses, b.poses, atol=1e-6)
+    assert a.stats["graph_error"] == pytest.approx(b.stats["graph_error"], rel=1e-6)

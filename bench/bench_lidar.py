@@ -16,6 +16,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -28,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from perception.config import LidarConfig
 from perception.lidar import extract_landmarks, match_scans
-from perception.lidar._scan import prepare
+from perception.lidar._scan import PreparedScan, prepare
 from perception.lidar.cylinders import extract_cylinders
 from perception.lidar.extract import scan_rng
 from perception.lidar.spikes import detect_spikes
@@ -51,6 +52,11 @@ def _time(fn: Callable[[], object], repeat: int) -> float:
     return best
 
 
+def _walls(prep: PreparedScan, stamp: int, cfg: LidarConfig) -> object:
+    """The wall stage as ``extract_landmarks`` runs it (its sampler seeded per call)."""
+    return extract_walls(prep, cfg.ransac, cfg.range_sigma, scan_rng(cfg, stamp))
+
+
 def _reference() -> float:
     """A fixed numpy workload (sort 20k floats, 64x64 matmul x 50) as the speed yardstick."""
     rng = np.random.default_rng(0)
@@ -66,6 +72,13 @@ def _reference() -> float:
 
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def _load() -> dict[str, float]:
+    """The machine's load average (1 and 5 minutes) and core count, printed next to the
+    timings: on a shared machine even thread CPU time grows with the load (caches)."""
+    one, five, _ = os.getloadavg()
+    return {"loadavg_1m": round(one, 2), "loadavg_5m": round(five, 2), "cores": os.cpu_count() or 0}
 
 
 def quality(seeds: int, poses: int) -> None:
@@ -242,7 +255,7 @@ def _victoria_park(first: int, last: int, repeat: int, ref: float) -> None:
     vp = load_victoria_park(folder, max_scans=last + 1)
     stats = redetection(vp, first, last, VICTORIA_PARK_CONFIG)
     times = [
-        _time(lambda i=i: extract_landmarks(vp.scan(i), VICTORIA_PARK_CONFIG), repeat)
+        _time(partial(extract_landmarks, vp.scan(i), VICTORIA_PARK_CONFIG), repeat)
         for i in range(first, last, 10)
     ]
     print(
@@ -256,6 +269,7 @@ def _victoria_park(first: int, last: int, repeat: int, ref: float) -> None:
                 "median_radius_m": round(stats.median_radius, 3),
                 "extract_median_ms": round(float(np.median(times)), 4),
                 "extract_median_over_reference": round(float(np.median(times)) / ref, 3),
+                **_load(),
             }
         )
     )
@@ -383,20 +397,20 @@ def simulated_run(world: str, duration: float, repeat: int, ref: float) -> None:
         wall, cpu = [], []
         for scan in scans:
             t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
-            obs = extract_landmarks(scan, cfg)
+            extract_landmarks(scan, cfg)
             cpu.append((time.thread_time_ns() - c0) / 1e6)
             wall.append((time.perf_counter_ns() - t0) / 1e6)
-        best = [_time(lambda s=scan: extract_landmarks(s, cfg), repeat) for scan in scans]
+        best = [_time(partial(extract_landmarks, s, cfg), repeat) for s in scans]
         valid = [float(np.mean(np.isfinite(np.asarray(s.ranges)))) for s in scans]
-        obs = [extract_landmarks(s, cfg) for s in scans]
+        found = [extract_landmarks(s, cfg) for s in scans]
         print(
             json.dumps(
                 {
                     "bench": f"extract_single_calls_{name}",
                     "scans": len(scans),
                     "returns_fraction": round(float(np.mean(valid)), 3),
-                    "lines_per_scan": round(float(np.mean([len(o.lines) for o in obs])), 2),
-                    "points_per_scan": round(float(np.mean([len(o.points) for o in obs])), 2),
+                    "lines_per_scan": round(float(np.mean([len(o.lines) for o in found])), 2),
+                    "points_per_scan": round(float(np.mean([len(o.points) for o in found])), 2),
                     "mean_wall_ms": round(float(np.mean(wall)), 4),
                     "mean_cpu_ms": round(float(np.mean(cpu)), 4),
                     "median_best_of_repeat_cpu_ms": round(float(np.median(best)), 4),
@@ -432,7 +446,7 @@ def main() -> None:
     cfg = LidarConfig()
     ref = _reference()
     if args.simulated_run:
-        print(json.dumps({"bench": "reference_numpy", "ms": round(ref, 4)}))
+        print(json.dumps({"bench": "reference_numpy", "ms": round(ref, 4), **_load()}))
         simulated_run(args.simulated_run, args.duration, args.repeat, ref)
         return
     stages: dict[str, list[float]] = {
@@ -453,28 +467,21 @@ def main() -> None:
             counts["lines"] += len(obs.lines)
             counts["points"] += len(obs.points)
             counts["scans"] += 1
-            stages["total"].append(_time(lambda s=scan: extract_landmarks(s, cfg), args.repeat))
+            stages["total"].append(_time(partial(extract_landmarks, scan, cfg), args.repeat))
             prep = prepare(scan)
-            stages["prepare"].append(_time(lambda s=scan: prepare(s), args.repeat))
-            stages["walls"].append(
-                _time(
-                    lambda p=prep, s=scan: extract_walls(
-                        p, cfg.ransac, cfg.range_sigma, scan_rng(cfg, s.stamp)
-                    ),
-                    args.repeat,
-                )
-            )
+            stages["prepare"].append(_time(partial(prepare, scan), args.repeat))
+            stages["walls"].append(_time(partial(_walls, prep, scan.stamp, cfg), args.repeat))
             _, on_wall = extract_walls(prep, cfg.ransac, cfg.range_sigma, scan_rng(cfg, scan.stamp))
             rest = np.flatnonzero(~on_wall)
             stages["cylinders"].append(
                 _time(
-                    lambda p=prep, r=rest: extract_cylinders(p, r, cfg.mean_shift, cfg.range_sigma),
+                    partial(extract_cylinders, prep, rest, cfg.mean_shift, cfg.range_sigma),
                     args.repeat,
                 )
             )
-            stages["spikes"].append(_time(lambda p=prep: detect_spikes(p, cfg.spikes), args.repeat))
-            icp.append(_time(lambda a=scan, b=scan_b: match_scans(a, b, Pose2(), cfg), args.repeat))
-    print(json.dumps({"bench": "reference_numpy", "ms": round(ref, 4)}))
+            stages["spikes"].append(_time(partial(detect_spikes, prep, cfg.spikes), args.repeat))
+            icp.append(_time(partial(match_scans, scan, scan_b, Pose2(), cfg), args.repeat))
+    print(json.dumps({"bench": "reference_numpy", "ms": round(ref, 4), **_load()}))
     for name, values in stages.items():
         v = np.array(values)
         print(

@@ -141,27 +141,39 @@ def _segment_cols(
     return run
 
 
-def _seed_runs(inl: BoolArray, cols: IntArray, circular: bool) -> BoolArray:
-    """Per hypothesis (row), the inliers in the unbroken scan-order run holding its seed.
+def _seed_runs(inl: BoolArray, cols: IntArray, circular: bool) -> IntArray:
+    """Per hypothesis (row), the unbroken scan-order run of inliers that holds its seed.
 
     ``inl`` is ``(K, F)`` over the free readings in scan order and ``cols`` the seeds'
     columns. A wall's readings are consecutive in the scan, so counting only this run
     rejects lines that collect scattered readings of several objects before the refit.
+    Returns ``(K, 4)`` column bounds ``[a, b)`` and, for a run that continues across the
+    end of a full-circle scan, a second interval ``[c, d)`` (else ``c = d``).
     """
     k, f = inl.shape
     run_id = (~inl).cumsum(axis=1)
-    seed_id = run_id[np.arange(k), cols]
-    in_run: BoolArray = inl & (run_id == seed_id[:, None])
+    ar = np.arange(k)
+    seed_id = run_id[ar, cols]
+    # run ids grow along each row; offset the rows so that the flattened ids are sorted
+    off = ar * (f + 1)
+    flat = (run_id + off[:, None]).ravel()
+    row0 = ar * f
+    out = np.zeros((k, 4), dtype=np.int64)
+    # columns a .. b - 1 carry the seed's run id; for an id > 0 the first of them is the
+    # reading that broke the previous run
+    out[:, 0] = flat.searchsorted(seed_id + off, side="left") - row0 + (seed_id > 0)
+    out[:, 1] = flat.searchsorted(seed_id + off, side="right") - row0
     if circular and f > 1:
-        # a run may continue across the end of a full-circle scan
-        wraps = inl[:, 0] & inl[:, -1] & (run_id[:, 0] != run_id[:, -1])
+        last_id = run_id[:, -1]
+        wraps = inl[:, 0] & inl[:, -1] & (last_id != 0)
         if wraps.any():
-            at_first = wraps & (seed_id == run_id[:, 0])
-            at_last = wraps & (seed_id == run_id[:, -1])
-            first = inl & (run_id == run_id[:, :1])
-            last = inl & (run_id == run_id[:, -1:])
-            in_run |= (at_first[:, None] & last) | (at_last[:, None] & first)
-    return in_run
+            at_first = wraps & (seed_id == 0)
+            at_last = wraps & (seed_id == last_id)
+            last_start = flat.searchsorted(last_id + off, side="left") - row0 + 1
+            first_end = flat.searchsorted(off + 1, side="left") - row0
+            out[:, 2] = np.where(at_first, last_start, 0)
+            out[:, 3] = np.where(at_first, f, np.where(at_last, first_end, 0))
+    return out
 
 
 def _trials_needed(confidence: float, consensus: int, seedable: int) -> float:
@@ -232,23 +244,33 @@ def extract_walls(
         fpts = pts[free_pos]
         inl = np.abs(normal @ fpts.T - rho[:, None]) < cfg.distance
         cols = free_pos.searchsorted(seeds)
-        in_run = _seed_runs(inl, cols, prep.circular)
-        counts = in_run.sum(axis=1)
+        runs = _seed_runs(inl, cols, prep.circular)
+        counts = runs[:, 1] - runs[:, 0] + runs[:, 3] - runs[:, 2]
         counts[w.sum(axis=1) < 3.0] = 0
         weak = counts < consensus
         if weak.any():
             # readings whose neighbourhood gave no line are not seeded again
-            tried[free_pos[in_run[weak].any(axis=0)]] = True
+            rw = runs[weak]
+            nf = free_pos.shape[0] + 1
+            marks = (
+                np.bincount(rw[:, 0], minlength=nf)
+                - np.bincount(rw[:, 1], minlength=nf)
+                + np.bincount(rw[:, 2], minlength=nf)
+                - np.bincount(rw[:, 3], minlength=nf)
+            )
+            tried[free_pos[marks[:-1].cumsum() > 0]] = True
             tried[seeds[weak]] = True
         cand = (~weak).nonzero()[0]
         if cand.size == 0:
             continue
-        # the run must also be long enough along its line
-        along = np.stack([-normal[cand, 1], normal[cand, 0]], axis=1) @ fpts.T
-        mask = in_run[cand]
-        extent = np.where(mask, along, -np.inf).max(axis=1) - np.where(mask, along, np.inf).min(
-            axis=1
-        )
+        # the run must also be long enough along its line: its readings are consecutive in
+        # the scan, so its ends along the line are its first and last readings
+        rc = runs[cand]
+        wrapped = rc[:, 3] > rc[:, 2]
+        first = np.where(wrapped & (rc[:, 3] == free_pos.shape[0]), rc[:, 2], rc[:, 0])
+        last = np.where(wrapped & (rc[:, 2] == 0), rc[:, 3], rc[:, 1]) - 1
+        span = fpts[last] - fpts[first]
+        extent = np.abs(span[:, 1] * normal[cand, 0] - span[:, 0] * normal[cand, 1])
         cand = cand[extent >= cfg.min_length]
         if cand.size == 0:
             continue

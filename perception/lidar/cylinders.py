@@ -102,7 +102,7 @@ SILHOUETTE_MIN_SLOPE = 0.1
 #: (step below GN_TOLERANCE, m) or is diverging (step above DIVERGING_STEP after the
 #: first); a fit whose last step exceeds GN_CONVERGED is not converged and not reported
 GN_ITERATIONS = 6
-GN_TOLERANCE = 1e-5
+GN_TOLERANCE = 1e-4
 GN_CONVERGED = 1e-3
 DIVERGING_STEP = 0.1
 
@@ -268,19 +268,19 @@ def _silhouette_rays(
     ranges: FloatArray,
     starts: IntArray,
     margin: float,
-) -> tuple[FloatArray, IntArray]:
+) -> tuple[FloatArray, IntArray, FloatArray]:
     """Per cluster (its readings' ``beams`` and ``ranges`` stored one cluster after the
     other from ``starts``), the beams that bound its silhouette: the outermost readings'
     beams (must hit) and, beyond each, the first beam that is not a dropout when it saw
-    something farther or nothing at all (must miss). ``(K, 4, 2)`` unit rays and ``(K, 4)``
-    kinds (-1 hit, +1 miss, 0 none)."""
+    something farther or nothing at all (must miss). ``(K, 4, 2)`` unit rays, ``(K, 4)``
+    kinds (-1 hit, +1 miss, 0 none) and the arc's angular width in beams (last - first)."""
     k = starts.shape[0]
     n = prep.beams
     inc = prep.angle_increment
     rays = np.zeros((k, 4, 2))
     kind = np.zeros((k, 4), dtype=np.int64)
     if n == 0 or inc == 0.0 or k == 0:
-        return rays, kind
+        return rays, kind, np.zeros(k)
     first = np.minimum.reduceat(beams, starts)
     last = np.maximum.reduceat(beams, starts)
     if prep.circular:
@@ -315,7 +315,7 @@ def _silhouette_rays(
     ang = prep.angle_min + inc * beam_sel.astype(np.float64) + prep.lidar_theta
     rays[:, :, 0] = np.cos(ang)
     rays[:, :, 1] = np.sin(ang)
-    return rays, kind
+    return rays, kind, (last - first).astype(np.float64)
 
 
 def extract_cylinders(
@@ -358,7 +358,7 @@ def extract_cylinders(
     nf = sizes.astype(np.float64)
     s = np.maximum(sigma, rms * np.sqrt(nf / np.maximum(nf - 3.0, 1.0)))
     cov3 = np.linalg.inv(jtj + 1e-12 * np.eye(3)) * (s * s)[:, None, None]
-    srays, kind = _silhouette_rays(prep, prep.index[pos], rng, starts, cfg.silhouette_margin)
+    srays, kind, width = _silhouette_rays(prep, prep.index[pos], rng, starts, cfg.silhouette_margin)
     # where the silhouette contradicts the fit (a mixed pixel at the edge), the fit stands
     centres, radii, cov3, _ = silhouette_update(centres, radii, cov3, origin, srays, kind)
     cov = 0.5 * (cov3[:, :2, :2] + np.transpose(cov3[:, :2, :2], (0, 2, 1)))
@@ -371,7 +371,14 @@ def extract_cylinders(
         sharp
         & converged
         & _plausible(
-            pts - origin, rng, starts, sizes, centres, radii, rms, origin, prep.angle_increment, cfg
+            np.add.reduceat(rng, starts) / nf,
+            width * abs(prep.angle_increment),
+            centres,
+            radii,
+            rms,
+            origin,
+            prep.angle_increment,
+            cfg,
         )
     )
     idx = keep.nonzero()[0]
@@ -382,10 +389,8 @@ def extract_cylinders(
 
 
 def _plausible(
-    rel: FloatArray,
-    rng: FloatArray,
-    starts: IntArray,
-    sizes: IntArray,
+    near: FloatArray,
+    span: FloatArray,
     centres: FloatArray,
     radii: FloatArray,
     rms: FloatArray,
@@ -394,29 +399,20 @@ def _plausible(
     cfg: MeanShiftConfig,
 ) -> BoolArray:
     """Which fits are cylinders: sane numbers, the sensor outside, the centre behind the arc
-    and the arc as wide as the cylinder looks (``rel``, ``rng``: the readings relative to the
-    sensor and their ranges, one cluster after the other from ``starts``)."""
+    and the arc as wide as the cylinder looks (``near``: the mean range of each cluster's
+    readings, ``span``: the angle between its outermost readings' beams)."""
     inc = abs(angle_increment)
+    cen = centres - origin
+    dc = np.hypot(cen[:, 0], cen[:, 1])
     with np.errstate(invalid="ignore"):
-        fit_ok = (
-            np.all(np.isfinite(centres), axis=1)
+        visible = 2.0 * np.arcsin(np.minimum(radii / np.maximum(dc, 1e-12), 1.0))
+        keep = (
+            np.isfinite(dc)
             & np.isfinite(radii)
             & np.isfinite(rms)
             & (radii >= cfg.min_radius)
             & (radii <= cfg.max_radius)
             & (rms <= cfg.max_residual)
-        )
-    owner = np.repeat(np.arange(starts.shape[0]), sizes)
-    cen = centres - origin
-    dc = np.hypot(cen[:, 0], cen[:, 1])
-    mid = np.arctan2(cen[:, 1], cen[:, 0])
-    near = np.add.reduceat(rng, starts) / sizes
-    dev = np.mod(np.arctan2(rel[:, 1], rel[:, 0]) - mid[owner] + math.pi, 2.0 * math.pi) - math.pi
-    span = np.maximum.reduceat(dev, starts) - np.minimum.reduceat(dev, starts)
-    with np.errstate(invalid="ignore"):
-        visible = 2.0 * np.arcsin(np.minimum(radii / np.maximum(dc, 1e-12), 1.0))
-        keep = (
-            fit_ok
             # the sensor is outside the cylinder and the centre lies behind the arc it sees
             & (dc > 1.05 * radii)
             & (dc - near >= 0.3 * radii)

@@ -117,14 +117,16 @@ def _fit_flat(
     rays: FloatArray | None,
     iterations: int,
     min_cos: float,
+    max_radius: float = math.inf,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, BoolArray]:
     """Circle fits of the ``K`` clusters stored one after the other in ``pts`` (cluster
     ``k`` at ``starts[k]``, ``sizes[k]`` readings), with unit beam directions ``rays`` or
     None (unweighted). Centres, radii, RMS residuals, ``J^T W J`` and which fits converged.
 
     Gauss-Newton stops when every fit has converged (step below ``GN_TOLERANCE``) or, after
-    the first step, steps more than ``DIVERGING_STEP``: such a fit is no circle, and it is
-    reported as not converged rather than holding the others up.
+    the first step, steps more than ``DIVERGING_STEP`` or has a radius beyond 1.25
+    ``max_radius``: such a fit is no cylinder, and it does not hold the others up (the
+    first is reported as not converged, the second fails the radius check).
     """
     k = starts.shape[0]
     owner = np.repeat(np.arange(k), sizes)
@@ -166,7 +168,8 @@ def _fit_flat(
         r -= step[:, 2]
         last = np.abs(step).max(axis=1)
         converged = last < GN_CONVERGED
-        if ((last >= GN_TOLERANCE) & ((last <= DIVERGING_STEP) | (it == 0))).any():
+        busy = (last >= GN_TOLERANCE) & (r <= 1.25 * max_radius)
+        if (busy & ((last <= DIVERGING_STEP) | (it == 0))).any():
             continue
         break
     dvec = p - c[owner]
@@ -349,7 +352,7 @@ def extract_cylinders(
     rng = prep.ranges[pos]
     rays = (pts - origin) / np.maximum(rng, 1e-12)[:, None]
     centres, radii, rms, jtj, converged = _fit_flat(
-        pts, starts, sizes, rays, GN_ITERATIONS, cfg.min_cos_incidence
+        pts, starts, sizes, rays, GN_ITERATIONS, cfg.min_cos_incidence, cfg.max_radius
     )
     with np.errstate(invalid="ignore"):
         if not (converged & (rms <= cfg.max_residual)).any():

@@ -18,6 +18,13 @@ step (:class:`ScanObservations`, as ``perception.extract_landmarks`` gives them)
   ``min_inlier_ratio`` of them, on map landmarks) for ``confirm_steps`` steps in a row.
   A global run whose scans stop being explained (``lost_after`` steps) starts over, so a
   robot outside the mapped area is reported as not converged instead of misplaced.
+- **Scans** (optional ``scans``: each step's lidar beam end points in the robot frame):
+  a likelihood field of the map's occupied cells (distance to the nearest one) scores a
+  subsample of the beams too, as AMCL does. Walls as landmarks are few and alike in an
+  office (parallel corridors, equal rooms), so a filter on landmarks alone can settle on
+  a symmetric place; the raw beams see doors, furniture and room sizes. With scans, a
+  scan is *explained* when ``scan_min_inlier_ratio`` of its beams end within
+  ``scan_inlier_distance`` of an occupied map cell.
 - **Output**: once converged, each pose is refined
   by Gauss-Newton on the landmarks associated to the particle mean, so the reported
   trajectory is as precise as the landmark observations allow.
@@ -31,10 +38,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from mapping.errors import MappingError
-from semslam.core.bundle import FREE_THRESH
+from semslam.core.bundle import FREE_THRESH, OCCUPIED_THRESH
 from semslam.core.labelled_map import LabelledMap
 from semslam.core.observations import LandmarkKind, ScanObservations
 from semslam.core.records import Trajectory
@@ -74,6 +82,15 @@ class LocalizeConfig:
     min_inlier_ratio: float = 0.4
     confirm_steps: int = 3
     lost_after: int = 5
+    #: scans: beams used per step (an even subsample), their end-point error (m), the
+    #: weight of one beam's log-likelihood (neighbouring beams are correlated), the cap of
+    #: the likelihood field (m), and the explained-scan test
+    scan_beams: int = 48
+    scan_sigma: float = 0.1
+    scan_weight: float = 0.3
+    scan_max_distance: float = 2.0
+    scan_inlier_distance: float = 0.2
+    scan_min_inlier_ratio: float = 0.6
     seed: int = 0
 
 
@@ -105,6 +122,13 @@ class _MapIndex:
         L = m.layers
         free = L.observed & (L.occupancy < FREE_THRESH)
         self.free_cells = np.argwhere(free)
+        occupied = L.observed & (L.occupancy > OCCUPIED_THRESH)
+        self.has_field = bool(occupied.any())
+        self.field = (
+            ndimage.distance_transform_edt(~occupied) * self.grid.resolution
+            if self.has_field
+            else np.zeros(self.grid.shape)
+        ).astype(np.float32)
         # map point pairs for pose hypotheses
         n = self.points.shape[0]
         if n >= 2:
@@ -115,6 +139,16 @@ class _MapIndex:
         else:
             self.pair_i = self.pair_j = np.zeros(0, np.int64)
             self.pair_d = np.zeros(0)
+
+    def field_distance(self, xy: FloatArray, cap: float) -> FloatArray:
+        """Distance (m) from world points ``(..., 2)`` to the nearest occupied map cell,
+        at most ``cap`` (also outside the map)."""
+        g = self.grid
+        col = np.floor((xy[..., 0] - g.origin_x) / g.resolution).astype(np.int64)
+        row = np.floor((xy[..., 1] - g.origin_y) / g.resolution).astype(np.int64)
+        inside = (row >= 0) & (row < g.rows) & (col >= 0) & (col < g.cols)
+        d = self.field[np.clip(row, 0, g.rows - 1), np.clip(col, 0, g.cols - 1)]
+        return np.where(inside, np.minimum(d, cap), cap)
 
     def sample_free(self, rng: np.random.Generator, k: int) -> FloatArray:
         if self.free_cells.shape[0]:
@@ -225,6 +259,28 @@ def _log_likelihood(
     return ll
 
 
+def _scan_points(points: FloatArray, k: int) -> FloatArray:
+    """An even subsample of at most ``k`` beam end points."""
+    p = np.asarray(points, np.float64).reshape(-1, 2)
+    if p.shape[0] <= k:
+        return p
+    return p[np.linspace(0, p.shape[0] - 1, k).round().astype(np.int64)]
+
+
+def _scan_log_likelihood(
+    idx: _MapIndex, particles: FloatArray, pts: FloatArray, sigma: float, cfg: LocalizeConfig
+) -> FloatArray:
+    c, s = np.cos(particles[:, 2]), np.sin(particles[:, 2])
+    wx = particles[:, None, 0] + c[:, None] * pts[None, :, 0] - s[:, None] * pts[None, :, 1]
+    wy = particles[:, None, 1] + s[:, None] * pts[None, :, 0] + c[:, None] * pts[None, :, 1]
+    d = idx.field_distance(np.stack([wx, wy], -1), cfg.scan_max_distance)
+    # the field is exact to a cell: no sharper than half a cell
+    sig = max(cfg.scan_sigma, 0.5 * idx.grid.resolution, sigma * cfg.scan_sigma / cfg.point_sigma)
+    eps = cfg.outlier_probability
+    ll = np.log((1 - eps) * np.exp(-0.5 * (d / sig) ** 2) + eps)
+    return np.asarray(cfg.scan_weight * ll.sum(axis=1), np.float64)
+
+
 def _refine(
     idx: _MapIndex, pose: FloatArray, obs_xy: FloatArray, cfg: LocalizeConfig
 ) -> tuple[FloatArray, int]:
@@ -293,12 +349,15 @@ def localize(
     initial_pose: Pose2 | None = None,
     initial_sigma: tuple[float, float] = (0.1, 0.05),
     config: LocalizeConfig | None = None,
+    scans: Sequence[ArrayLike] | None = None,
 ) -> LocalizationResult:
     """Track a run through ``map`` (landmarks fixed).
 
     ``stamps`` (N,) int64 ns; ``odometry`` (N, 3) increments ``previous_from_this`` (row 0
     is ignored) or (N - 1, 3); ``observations`` N scans of robot-frame observations.
-    ``initial_pose`` None means global localization from an unknown start.
+    ``initial_pose`` None means global localization from an unknown start. ``scans``
+    (optional): N arrays ``(M, 2)`` of robot-frame lidar end points, scored against the
+    map's occupied cells.
     """
     cfg = config or LocalizeConfig()
     st = np.asarray(stamps, dtype=np.int64)
@@ -316,8 +375,11 @@ def localize(
         raise MappingError("localize: no steps")
     if not np.all(np.isfinite(odo)):
         raise MappingError("odometry: contains NaN or inf")
+    if scans is not None and len(scans) != n:
+        raise MappingError(f"localize: {n} stamps but {len(scans)} lidar scans")
     rng = np.random.default_rng(cfg.seed)
     idx = _MapIndex(map)
+    use_scans = scans is not None and idx.has_field
     if idx.tree is None and idx.a.shape[0] == 0:
         raise MappingError("cannot localize: the map has no point or wall landmarks")
     if initial_pose is not None:
@@ -361,6 +423,12 @@ def localize(
             )
         obs = observations[t]
         obs_xy = _point_obs_xy(obs)
+        beams = (
+            _scan_points(np.asarray(scans[t], np.float64), cfg.scan_beams)
+            if use_scans and scans is not None
+            else np.zeros((0, 2))
+        )
+        beams = beams[np.all(np.isfinite(beams), axis=1)]
         if not converged and obs_xy.shape[0] >= 2:
             # re-seed a share of the particles with pose hypotheses from this scan
             hyp = _hypotheses(idx, obs_xy, rng, particles.shape[0] // 2, cfg.pair_tolerance)
@@ -369,8 +437,10 @@ def localize(
                 particles[repl] = hyp
                 weights[repl] = np.median(weights)
         # update
-        if obs_xy.shape[0] or len(obs.lines):
+        if obs_xy.shape[0] or len(obs.lines) or beams.shape[0]:
             ll = _log_likelihood(idx, particles, obs_xy, obs, sigma, cfg)
+            if beams.shape[0]:
+                ll = ll + _scan_log_likelihood(idx, particles, beams, sigma, cfg)
             lw = np.log(np.maximum(weights, 1e-300)) + ll
             lw -= lw.max()
             weights = np.exp(lw)
@@ -391,6 +461,17 @@ def localize(
         matched = used + _matched_lines(idx, at, obs, cfg)
         n_obs = obs_xy.shape[0] + len(obs.lines)
         explained = matched >= cfg.min_matched and matched >= cfg.min_inlier_ratio * n_obs
+        if beams.shape[0] >= 10:
+            # the beams decide: a scan of the walls around the robot, not a few landmarks
+            cs, sn = math.cos(at[2]), math.sin(at[2])
+            wb = np.c_[
+                at[0] + cs * beams[:, 0] - sn * beams[:, 1],
+                at[1] + sn * beams[:, 0] + cs * beams[:, 1],
+            ]
+            d_b = idx.field_distance(wb, cfg.scan_max_distance)
+            gate = max(cfg.scan_inlier_distance, 1.5 * idx.grid.resolution)
+            explained = float(np.mean(d_b <= gate)) >= cfg.scan_min_inlier_ratio
+            n_obs = max(n_obs, cfg.min_matched)
         if not converged:
             sigma = max(cfg.point_sigma, min(cfg.anneal_sigma, 0.5 * sp))
             streak = streak + 1 if (sp < cfg.converged_spread and explained) else 0

@@ -157,3 +157,72 @@ def test_a_run_in_another_place_is_not_reported_as_converged(seed: int) -> None:
     res = localize(m, stamps, odo, scans, config=LocalizeConfig(seed=seed))
     assert res.converged_index == -1
     assert not res.refined.any()
+
+
+def _room_map() -> LabelledMap:
+    """An asymmetric room (12 m x 8 m, a wall stub, a pillar block) as an occupancy map,
+    with one point landmark outside it that no scan sees."""
+    g = GridSpec(0.1, 0.0, 0.0, 80, 120)
+    occ = np.zeros(g.shape, np.float32)
+    occ[[0, -1], :] = occ[:, [0, -1]] = 1.0
+    occ[0:35, 70:72] = 1.0  # a wall stub from the bottom wall
+    occ[55:62, 20:28] = 1.0  # a block in the upper-left part
+    lms = MapLandmarks(
+        np.array([0]),
+        np.array([LandmarkKind.CYLINDER]),
+        np.array([2]),
+        np.array([[50.0, 50.0]]),
+        np.array([[50.0, 50.0]]),
+        np.array([0.2]),
+        np.eye(2)[None] * 1e-4,
+        np.zeros((1, 32), np.uint8),
+        np.zeros(1, bool),
+    )
+    layers = SemanticLayers(
+        g,
+        occ,
+        np.ones(g.shape, bool),
+        np.zeros(g.shape, np.uint8),
+        np.ones(g.shape, np.float32),
+        {},
+        {},
+        np.full(g.shape, -1, np.int16),
+        (),
+    )
+    return LabelledMap(layers, lms)
+
+
+def _ray_cast(m: LabelledMap, pose: np.ndarray, beams: int = 90) -> np.ndarray:
+    """Robot-frame end points of ``beams`` rays (5 cm steps, 10 m range)."""
+    g = m.grid
+    a = np.linspace(-math.pi, math.pi, beams, endpoint=False)
+    steps = np.arange(1, 200) * 0.05
+    d = np.stack([np.cos(a + pose[2]), np.sin(a + pose[2])], -1)
+    p = pose[:2] + steps[None, :, None] * d[:, None, :]
+    col = np.clip(((p[..., 0] - g.origin_x) / g.resolution).astype(int), 0, g.cols - 1)
+    row = np.clip(((p[..., 1] - g.origin_y) / g.resolution).astype(int), 0, g.rows - 1)
+    hit = m.layers.occupancy[row, col] > 0.5
+    first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
+    ok = first >= 0
+    r = steps[first[ok]]
+    return np.stack([r * np.cos(a[ok]), r * np.sin(a[ok])], -1)
+
+
+def test_lidar_scans_localize_globally_where_no_landmark_is_seen() -> None:
+    rng = np.random.default_rng(3)
+    m = _room_map()
+    t = np.arange(40) * 0.5
+    truth = np.c_[3.5 + 2.0 * np.cos(0.1 * t), 4.0 + 2.0 * np.sin(0.1 * t), 0.1 * t + math.pi / 2]
+    inc = between_poses(truth[:-1], truth[1:])
+    odo = np.vstack([np.zeros((1, 3)), inc + rng.normal(0, 0.005, inc.shape)])
+    stamps = (np.arange(40) * 500_000_000).astype(np.int64)
+    blind = [ScanObservations(int(s)) for s in stamps]
+    scans = [_ray_cast(m, p) + rng.normal(0, 0.01, (1, 2)) for p in truth]
+    res = localize(m, stamps, odo, blind, scans=scans)
+    k = res.converged_index
+    assert 0 <= k <= 15
+    assert _errors(res.trajectory.poses[k:], truth[k:]).max() <= 0.15
+    # without the scans nothing is observed: no convergence
+    assert localize(m, stamps, odo, blind).converged_index == -1
+    with pytest.raises(MappingError, match="40 stamps but 39 lidar scans"):
+        localize(m, stamps, odo, blind, scans=scans[:-1])

@@ -22,7 +22,8 @@ HELP = "localize a run on a saved map (global localization from an unknown start
 DESCRIPTION = """Track RUN through the map bundle MAP with the map's landmarks held fixed.
 
 Without --initial the start is unknown: the particle filter localizes globally (pose
-hypotheses from pairs of observed and mapped landmarks), then tracks. RESULT is the
+hypotheses from pairs of observed and mapped landmarks), then tracks. The landmarks and
+the raw lidar beams (against the map's occupied cells) weigh the particles. RESULT is the
 trajectory in the map frame in TUM format (evo reads it); a JSON summary goes beside it
 (RESULT with the suffix .json): steps, convergence step and time, refined fraction.
 
@@ -99,14 +100,19 @@ def run(args: argparse.Namespace) -> int:
     n = int(scan_index.shape[0])
     progress = ProgressBar("localize", enabled=False if args.quiet else None)
     observations = []
+    scans = []
     for k in range(n):
-        observations.append(extract_landmarks(r.lidar.scan(int(scan_index[k])), cfg.lidar))
+        scan = r.lidar.scan(int(scan_index[k]))
+        observations.append(extract_landmarks(scan, cfg.lidar))
+        scans.append(scan.points("robot"))
         progress(k + 1, n)
     increments = between_poses(odom_poses[:-1], odom_poses[1:]) if n > 1 else np.zeros((0, 3))
     lcfg = LocalizeConfig(seed=args.seed)
     if args.particles is not None:
         lcfg = dataclasses.replace(lcfg, particles=args.particles)
-    res = localize(m, stamps, increments, observations, initial_pose=initial, config=lcfg)
+    res = localize(
+        m, stamps, increments, observations, initial_pose=initial, config=lcfg, scans=scans
+    )
     t = res.trajectory
     summary = {
         "map": str(args.map),

@@ -481,6 +481,9 @@ def main() -> None:
             )
             stages["spikes"].append(_time(partial(detect_spikes, prep, cfg.spikes), args.repeat))
             icp.append(_time(partial(match_scans, scan, scan_b, Pose2(), cfg), args.repeat))
+    # the yardstick again after the timings: the smaller of the two (a load spike during
+    # one measurement would otherwise skew every ratio)
+    ref = min(ref, _reference())
     print(json.dumps({"bench": "reference_numpy", "ms": round(ref, 4), **_load()}))
     for name, values in stages.items():
         v = np.array(values)

@@ -5,19 +5,27 @@ writes each map bundle and plot under --out.
 
     .venv/bin/python bench/bench_real_logs.py --out bench_out/real
     .venv/bin/python bench/bench_real_logs.py --only freiburg_079 --config configs/freiburg.toml
+    .venv/bin/python bench/bench_real_logs.py --only victoria_park --until 300
 
-``--config`` applies one TOML file to every log chosen; the real-time factor is given
-against wall time and against this process's CPU time (one core: the machine may be shared).
+``--config`` applies one TOML file to every log chosen; ``--until S`` keeps the first S
+seconds of each log. The real-time factor is given against wall time and against this
+process's CPU time (one core: the machine may be shared). Where the log has a reference,
+the ATE of its dead reckoning (the odometry stream alone, aligned the same way) is printed
+beside the map's.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
 
 from semslam.config import load_config
+from semslam.core.records import LidarScans, PositionFixes, Trajectory
+from semslam.core.run import Run
+from semslam.evaluation import reference_report
 from semslam.facade import map_from_run
 from semslam.inputs import load_input_run
 from semslam.logs.perturb import perturb_odometry
@@ -32,6 +40,32 @@ LOGS = {
 }
 
 
+def first_seconds(run: Run, seconds: float) -> Run:
+    """The first ``seconds`` of a run's lidar, odometry and reference streams."""
+    assert run.lidar is not None
+    t_end = int(run.lidar.stamps[0] + seconds * 1e9)
+    keep = run.lidar.stamps <= t_end
+    lidar = LidarScans(run.lidar.spec, run.lidar.stamps[keep], run.lidar.ranges[keep])
+    odom = run.odometry
+    if odom is not None:
+        k = odom.stamps <= t_end
+        odom = Trajectory(odom.stamps[k], odom.poses[k])
+    ref = run.reference
+    if ref is not None:
+        k = ref.stamps <= t_end
+        ref = PositionFixes(ref.stamps[k], ref.xy[k])
+    return dataclasses.replace(run, lidar=lidar, odometry=odom, reference=ref)
+
+
+def dead_reckoning_ate(run: Run) -> float | None:
+    """ATE of the run's odometry stream against its position reference (same alignment
+    as the map's), ``None`` without either."""
+    if run.odometry is None or run.reference is None or len(run.odometry) < 2:
+        return None
+    ref = run.reference
+    return float(reference_report(run.odometry, ref.stamps, ref.xy)["ate_rmse_m"])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -39,6 +73,7 @@ def main() -> None:
     ap.add_argument("--out", default="bench_out/real")
     ap.add_argument("--only", choices=sorted(LOGS), action="append")
     ap.add_argument("--config", default=None, help="TOML configuration (default: built-in)")
+    ap.add_argument("--until", type=float, default=None, help="keep the first S seconds")
     args = ap.parse_args()
     out = Path(args.out)
     config = load_config(args.config)
@@ -49,6 +84,8 @@ def main() -> None:
             print(json.dumps({"bench": "real-log", "log": name, "skipped": f"{path} not found"}))
             continue
         run = load_input_run(path, fmt)
+        if args.until is not None:
+            run = first_seconds(run, args.until)
         if perturb:
             run = perturb_odometry(run, 0.05, 1.0, seed=0)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -71,6 +108,11 @@ def main() -> None:
                     "poses": len(result.map.trajectory),
                     "landmarks": len(result.map.landmarks),
                     "ate_rmse_m": report.get("ate_rmse_m"),
+                    "dead_reckoning_ate_m": dead_reckoning_ate(run),
+                    "stage_seconds": {
+                        k: round(v, 2)
+                        for k, v in result.map.provenance.get("stage_seconds", {}).items()
+                    },
                     "reference": run.info.get("reference"),
                 }
             ),

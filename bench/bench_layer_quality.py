@@ -21,6 +21,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -30,6 +31,7 @@ from typing import Any  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from datasets_synthetic.simulate import simulate  # noqa: E402
+from mapping.config import LayersConfig  # noqa: E402
 from mapping.layers import (  # noqa: E402
     class_iou,
     false_navigable_rate,
@@ -39,6 +41,7 @@ from mapping.layers import (  # noqa: E402
     terrain_miou,
 )
 from semslam.core.classes import TERRAIN_CLASSES  # noqa: E402
+from semslam.core.cues import TERRAIN_EVIDENCE  # noqa: E402
 from semslam.core.labelled_map import SemanticLayers  # noqa: E402
 from semslam.core.run import Run  # noqa: E402
 from semslam.layers_stage import label_scores, layers_from_true_poses  # noqa: E402
@@ -67,12 +70,14 @@ def scores(layers: SemanticLayers, run: Run) -> dict[str, Any]:
     }
 
 
-def terrain_breakdown(layers: SemanticLayers, run: Run) -> dict[str, Any]:
+def terrain_breakdown(
+    layers: SemanticLayers, run: Run, truth_from_map: tuple[float, float, float] | None = None
+) -> dict[str, Any]:
     """IoU per class and the confusion rows (true class -> {predicted class: cells}) of
     the cells the terrain mIoU scores."""
     t = run.truth
     assert t is not None
-    conf = terrain_confusion(layers, t.grid, t.terrain)
+    conf = terrain_confusion(layers, t.grid, t.terrain, truth_from_map)
     names = [c.name for c in TERRAIN_CLASSES]
     rows = {
         names[i]: {names[j]: int(conf[i, j]) for j in range(len(names)) if conf[i, j]}
@@ -94,8 +99,13 @@ def ground(world: str, seed: int, duration: float, colour: bool) -> None:
         # heights change only the aerial figures: once, with the shipped cues
         for heights in (True, False) if model == "default" else (True,):
             c0 = time.process_time()
-            layers, _ = layers_from_true_poses(run, landmark_heights=heights, patch_model=model)
+            layers, cues = layers_from_true_poses(run, landmark_heights=heights, patch_model=model)
             cpu = time.process_time() - c0
+            t = run.truth
+            assert t is not None
+            # the cells a camera patch covered (filled cells carry terrain_fill_evidence)
+            seen = cues.cue(TERRAIN_EVIDENCE) > LayersConfig().terrain_fill_evidence + 1e-6
+            camera = dataclasses.replace(layers, observed=layers.observed & seen)
             print(
                 json.dumps(
                     {
@@ -107,6 +117,8 @@ def ground(world: str, seed: int, duration: float, colour: bool) -> None:
                         "terrain_cues": label,
                         "landmark_heights": heights,
                         **scores(layers, run),
+                        "terrain_miou_camera_cells": _r(terrain_miou(camera, t.grid, t.terrain)),
+                        "camera_confusion": terrain_breakdown(camera, run)["terrain_confusion"],
                         "cpu_s": round(cpu, 2),
                     }
                 ),
@@ -115,6 +127,7 @@ def ground(world: str, seed: int, duration: float, colour: bool) -> None:
 
 
 def aerial(world: str, seed: int, duration: float) -> None:
+    from semslam.evaluation import ate
     from semslam.facade import map_from_run
 
     run = simulate(world, "aerial", duration_s=duration, seed=seed)
@@ -122,6 +135,9 @@ def aerial(world: str, seed: int, duration: float) -> None:
     m = map_from_run(run).map
     cpu = time.process_time() - c0
     s = label_scores(m, run)
+    assert run.truth is not None
+    _, _, t_from_e = ate(m.trajectory, run.truth.trajectory)
+    s.update(terrain_breakdown(m.layers, run, (t_from_e.x, t_from_e.y, t_from_e.theta)))
     print(
         json.dumps(
             {

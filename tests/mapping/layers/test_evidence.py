@@ -164,7 +164,8 @@ def test_a_point_with_a_footprint_counts_in_every_cell_within_its_radius(r: floa
     rr, cc = np.mgrid[0:11, 0:11]
     inside = np.hypot(rr - 5, cc - 5) * 0.1 <= r + 1e-9
     assert np.array_equal(ev > 0, inside)
-    assert np.allclose(ev[inside], 0.5)
+    # the point's weight, diluted over a footprint larger than FOOTPRINT_REFERENCE
+    assert np.allclose(ev[inside], 0.5 * min(1.0, (0.05 / max(r, 1e-9)) ** 2))
     assert (prob[:, inside].argmax(axis=0) == class_code("gravel")).all()
     with pytest.raises(ShapeError, match="radius"):
         ImageCues(np.zeros((2, 2)), np.ones((2, 12), np.float32), radius=np.ones(3))
@@ -265,3 +266,16 @@ def test_a_small_misread_patch_takes_the_class_around_it() -> None:
     ).all()
     kept = build_cues(occ, LayersConfig(), [ImageCues(xy, lik)], terrain_min_region=0.0)
     assert (kept.terrain_probability.argmax(axis=0)[speck] == class_code("water")).mean() > 0.5
+
+
+def test_a_near_patch_outweighs_a_far_one_covering_many_cells() -> None:
+    grid = GridSpec(0.1, 0.0, 0.0, 20, 20)
+    lik = np.full((2, 12), 0.01, np.float32)
+    lik[0, class_code("grass")] = 1.0  # near: a 5 cm footprint
+    lik[1, class_code("sand")] = 1.0  # far: a 30 cm footprint over the same cell
+    xy = np.array([[1.05, 1.05], [1.05, 1.05]])
+    ic = ImageCues(xy, lik, np.ones(2), radius=np.array([0.05, 0.3]))
+    prob, _ = fuse_image_cues(grid, [ic])
+    assert prob[:, 10, 10].argmax() == class_code("grass")
+    flat, _ = fuse_image_cues(grid, [ic], footprint_weighting=False)
+    assert flat[class_code("grass"), 10, 10] == pytest.approx(flat[class_code("sand"), 10, 10])

@@ -14,6 +14,7 @@ terrain cues and the canopies as obstacles.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -27,12 +28,13 @@ from mapping.layers.evidence import build_cues, fuse_image_cues, obstacle_distan
 from mapping.layers.occupancy import OccupancyGrid
 from mapping.registry import make_backend
 from perception.camera.aerial_vo import AerialOdometry
-from perception.camera.canopies import detect_canopies
+from perception.camera.canopies import detect_canopies_with_mask
 from perception.camera.terrain_cues import ground_cues
 from semslam.config import SemslamConfig
+from semslam.core.classes import class_code, object_code
 from semslam.core.errors import UsageError
 from semslam.core.grid import GridSpec
-from semslam.core.labelled_map import SemanticLayers
+from semslam.core.labelled_map import MapLandmarks, SemanticLayers
 from semslam.core.observations import LandmarkKind, PointObservations, RelativePoseMeasurement
 from semslam.core.odometry import odometry_covariance
 from semslam.core.progress import ProgressFn, no_progress
@@ -68,6 +70,15 @@ VO_MIN_STEP_M = 0.5
 ALT_WINDOW_S = 1.0
 #: every n-th frame contributes terrain cues (neighbouring frames overlap heavily)
 CUE_EVERY = 2
+#: the trunk under a mapped canopy, for the ground robot (m): the aerial camera sees the
+#: canopy, not the trunk; a ground robot passes under the canopy and meets only the
+#: trunk (the simulator's trunks: 0.15-0.55 m). A generous nominal radius: the cells
+#: within it plus the robot's radius are not ground-navigable
+TRUNK_RADIUS_M = 0.5
+#: canopy-mask samples: every n-th pixel, and only near the nadir (horizontal offset per
+#: metre of depth at most this), where a canopy's unknown height shifts it little
+CANOPY_SAMPLE_PX = 8
+CANOPY_MAX_RAY = 0.3
 
 
 @dataclass
@@ -283,6 +294,13 @@ class AerialPipeline:
     def __init__(self, config: SemslamConfig, progress: ProgressFn | None = None) -> None:
         self.config = config
         self.progress = progress or no_progress
+        #: per cue frame: (frame index, altitude, canopy mask at the near-nadir samples)
+        self._canopy_samples: list[tuple[int, float, NDArray[np.bool_]]] = []
+        self._sample_rays: FloatArray = np.zeros((0, 2))
+        #: depth (altitude - height) of every view of a triangulated canopy
+        self._canopy_depths: list[float] = []
+        self._canopy_cells = 0
+        self._canopy_clearance = math.nan
         self._radii: dict[int, float] = {}
         self._heights: dict[int, float] = {}
         self._passes: dict[int, int] = {}
@@ -303,6 +321,18 @@ class AerialPipeline:
         backend: Backend = make_backend(cfg.backend)
         vo = AerialOdometry(stream.model, cfg.camera)
         tracker = CanopyTracker(stream.model.fx)
+        m = stream.model
+        su, sv = np.meshgrid(
+            np.arange(CANOPY_SAMPLE_PX // 2, m.width, CANOPY_SAMPLE_PX),
+            np.arange(CANOPY_SAMPLE_PX // 2, m.height, CANOPY_SAMPLE_PX),
+        )
+        sample_px = np.column_stack([su.ravel(), sv.ravel()]).astype(np.float64)
+        sample_rays = _rays(stream, sample_px)
+        near = np.hypot(sample_rays[:, 0], sample_rays[:, 1]) <= CANOPY_MAX_RAY
+        sample_px, sample_rays = sample_px[near].astype(np.int64), sample_rays[near]
+        self._sample_rays = sample_rays
+        self._canopy_samples = []
+        self._canopy_depths = []
         index_of: dict[int, int] = {}
         poses: list[FloatArray] = []
         cue_sets: list[Any] = []
@@ -342,7 +372,7 @@ class AerialPipeline:
                         backend.add_relative(
                             index_of[lp.stamp_a], index_of[lp.stamp_b], lp, robust=True
                         )
-                canopies = detect_canopies(frame.image)
+                canopies, cmask = detect_canopies_with_mask(frame.image)
             with timer.stage("backend"):
                 backend.update()
                 pose = backend.belief().pose
@@ -354,6 +384,9 @@ class AerialPipeline:
                 sightings += self._add_finished(backend, tracker.expire(k, poses))
             if k % CUE_EVERY == 0:
                 with timer.stage("layers"):
+                    if cmask.shape == (m.height, m.width):
+                        on = cmask[sample_px[:, 1], sample_px[:, 0]]
+                        self._canopy_samples.append((k, float(alt[k]), on))
                     cues = ground_cues(
                         frame,
                         stream.model,
@@ -380,6 +413,8 @@ class AerialPipeline:
             "backend": cfg.backend.name,
             "canopy_sightings": sightings,
             "vo_rejected": vo_rejected,
+            "canopy_cells": self._canopy_cells,
+            "canopy_clearance_m": self._canopy_clearance,
             "sensors": ["camera", "altimeter", *(["odometry"] if odom is not None else [])],
             **estimate.stats,
         }
@@ -434,6 +469,7 @@ class AerialPipeline:
                 )
             # the canopy's radius (not the trunk's): what the aerial robot sees of the tree
             depths = np.asarray(t.altitudes)[use] - h
+            self._canopy_depths.extend(depths.tolist())
             radius = float(np.median(np.asarray(t.radii_px)[use] * depths)) / self._fx
             n_prev = self._passes.get(lm_id, 0)
             # a revisited tree: running means over the passes
@@ -493,15 +529,16 @@ class AerialPipeline:
         )
         landmarks = map_landmarks(estimate, {}, radii, None)
         heights = np.array([self._heights.get(int(i), np.nan) for i in landmarks.ids])
-        # the camera saw the ground wherever it has image evidence: nothing stands there
-        # (height 0) but the canopies, which carry their triangulated heights
-        _, evidence = fuse_image_cues(grid, cue_sets)
-        height = np.where(evidence > 0, 0.0, np.nan).astype(np.float32)
-        for i in range(len(landmarks)):
-            if np.isfinite(heights[i]):
-                circle = [[*landmarks.xy[i], landmarks.radius[i]]]
-                _, inside = obstacle_distance(grid, circle, reach=0.5)
-                height[inside] = heights[i]
+        prob, evidence = fuse_image_cues(grid, cue_sets)
+        height = self._obstacle_heights(grid, poses, prob, evidence, landmarks, heights)
+        # the ground robot meets a tree at its trunk, not under its whole canopy: the
+        # landmarks the ground rules see are trunks of a nominal radius (the map keeps
+        # the canopy radius; the canopy's height is in ``height`` above)
+        tree = (landmarks.kind == LandmarkKind.CYLINDER) & (landmarks.cls == object_code("tree"))
+        landmarks = dataclasses.replace(
+            landmarks,
+            radius=np.where(tree, np.minimum(landmarks.radius, TRUNK_RADIUS_M), landmarks.radius),
+        )
         cues = build_cues(
             occupancy,
             cfg.layers,
@@ -511,3 +548,54 @@ class AerialPipeline:
             obstacle_height=height,
         )
         return classify_cues(cues, cfg)
+
+    def _obstacle_heights(
+        self,
+        grid: GridSpec,
+        poses: FloatArray,
+        prob: NDArray[np.float32],
+        evidence: NDArray[np.float32],
+        landmarks: MapLandmarks,
+        heights: FloatArray,
+    ) -> NDArray[np.float32]:
+        """The height of what stands on each cell, from what the aerial run saw.
+
+        - 0 where the camera saw the ground (image evidence), except:
+        - roofs (the image says ``building``): NaN, a height the run did not measure;
+        - canopies (the canopy mask, seen near the nadir in most of the views of the
+          cell): NaN, unless a mapped tree covers the cell: its triangulated height;
+        - NaN where the camera saw nothing.
+        NaN is "unknown": the aerial rules keep out of it, a measured height below the
+        flying altitude lets the aerial robot pass over.
+        """
+        height = np.where(evidence > 0, 0.0, np.nan).astype(np.float32)
+        roof = (evidence > 0) & (np.argmax(prob, axis=0) == class_code("building"))
+        height[roof] = np.nan
+        size = grid.rows * grid.cols
+        hits = np.zeros(size, np.float64)
+        canopy = np.zeros(size, np.float64)
+        # a canopy pixel is placed at the run's typical depth below the camera of the
+        # canopies it triangulated (the survey keeps a clearance above obstacle tops),
+        # a ground pixel at the altitude
+        clearance = float(np.median(self._canopy_depths)) if self._canopy_depths else math.nan
+        for k, a, on in self._canopy_samples:
+            if k >= poses.shape[0]:
+                continue
+            top = clearance if math.isfinite(clearance) else a - NOMINAL_CANOPY_HEIGHT_M
+            depth = np.where(on, min(max(top, 1.0), a), a)
+            offsets = self._sample_rays * depth[:, None]
+            cells = grid.world_to_cell(_world_points(poses[k], offsets))
+            ok = grid.contains(cells)
+            flat = cells[ok, 0] * grid.cols + cells[ok, 1]
+            hits += np.bincount(flat, minlength=size)
+            canopy += np.bincount(flat, weights=on[ok].astype(np.float64), minlength=size)
+        under = ((canopy >= 1.0) & (canopy > 0.5 * hits)).reshape(grid.shape)
+        height[under] = np.nan
+        self._canopy_cells = int(under.sum())
+        self._canopy_clearance = clearance
+        for i in range(len(landmarks)):
+            if np.isfinite(heights[i]):
+                circle = [[*landmarks.xy[i], landmarks.radius[i]]]
+                _, inside = obstacle_distance(grid, circle, reach=0.5)
+                height[inside] = heights[i]
+        return height

@@ -9,9 +9,12 @@ import pytest
 
 from datasets_synthetic.aerial import DownRenderer, down_camera_model
 from datasets_synthetic.config import SimulationConfig
+from datasets_synthetic.simulate import simulate
 from datasets_synthetic.worlds import load_world
-from perception.camera.canopies import detect_canopies, fit_circle
-from semslam.core.classes import object_code
+from perception.camera.canopies import detect_canopies, detect_canopies_with_mask, fit_circle
+from semslam.core.classes import class_code, object_code
+from semslam.core.labelled_map import NAV_NO, NAV_YES, LabelledMap, SemanticLayers
+from semslam.core.run import Run
 
 
 def _lawn(rng: np.random.Generator, h: int = 480, w: int = 640) -> np.ndarray:
@@ -117,3 +120,65 @@ def test_canopies_in_rendered_frames_sit_on_the_true_trees(world_name: str, seed
             )
     assert whole > 0
     assert found >= 0.8 * whole
+
+
+def _aerial_map_and_truth(
+    world: str, seed: int
+) -> tuple[LabelledMap, Run, SemanticLayers, dict[str, np.ndarray], np.ndarray]:
+    from mapping.layers.metrics import resample_to
+    from semslam.evaluation import ate
+    from semslam.facade import map_from_run
+
+    run = simulate(world, "aerial", 40.0, seed)
+    assert run.truth is not None
+    m = map_from_run(run).map
+    _, _, tfe = ate(m.trajectory, run.truth.trajectory)
+    tf = (tfe.x, tfe.y, tfe.theta)
+    L = m.layers
+    terrain, inside = resample_to(L.grid, run.truth.grid, run.truth.terrain, tf)
+    nav = {
+        p: resample_to(L.grid, run.truth.grid, run.truth.navigable[p], tf)[0]
+        for p in ("aerial", "ground")
+    }
+    return m, run, L, nav, np.asarray(terrain) * (L.observed & inside)
+
+
+@pytest.mark.slow
+def test_aerial_map_keeps_the_aerial_robot_off_tall_roofs() -> None:
+    """Roofs the camera saw are not "nothing stands here": their height is unknown to a
+    downward camera, so tall roofs are not aerial-navigable (they were, at height 0)."""
+    _, _, layers, nav, terrain = _aerial_map_and_truth("campus", 1)
+    tall_roof = (terrain == class_code("building")) & (nav["aerial"] == 0)
+    assert tall_roof.sum() > 200
+    assert np.mean(layers.navigable["aerial"][tall_roof] == NAV_YES) <= 0.3
+
+
+@pytest.mark.slow
+def test_aerial_map_canopies_do_not_block_the_ground_robot_beyond_the_trunk() -> None:
+    """Under a mapped canopy, away from its trunk, the ground robot may drive: the aerial
+    map marks the trunk, not the whole canopy disc, non-navigable for it."""
+    m, _, layers, nav, terrain = _aerial_map_and_truth("park", 0)
+    xs, ys = layers.grid.cell_centres()
+    tree = m.landmarks.cls == object_code("tree")
+    assert tree.sum() >= 5
+    ring = np.zeros(layers.grid.shape, bool)
+    for (x, y), r in zip(m.landmarks.xy[tree], m.landmarks.radius[tree], strict=True):
+        d2 = (xs - x) ** 2 + (ys - y) ** 2
+        ring |= (d2 <= r * r) & (d2 >= 1.5**2)
+    free_under = ring & (terrain > 0) & (nav["ground"] == 1)
+    assert free_under.sum() > 1000
+    assert np.mean(layers.navigable["ground"][free_under] == NAV_NO) <= 0.1
+
+
+def test_canopy_mask_covers_the_disc_and_the_detections_match_detect_canopies() -> None:
+    rng = np.random.default_rng(5)
+    img = _lawn(rng)
+    _draw_disc(img, 300.0, 200.0, 60.0, rng)
+    det, mask = detect_canopies_with_mask(img)
+    assert mask.shape == img.shape[:2]
+    vv, uu = np.mgrid[0 : img.shape[0], 0 : img.shape[1]]
+    disc = np.hypot(uu - 300.0, vv - 200.0) <= 50.0
+    assert mask[disc].mean() >= 0.95 and mask[~disc].mean() <= 0.05
+    assert np.array_equal(det.centres, detect_canopies(img).centres)
+    empty, none = detect_canopies_with_mask(np.zeros((4, 4, 3), np.uint8))
+    assert len(empty) == 0 and not none.any()

@@ -232,10 +232,19 @@ def _circles_in_outline(
 
 def detect_canopies(image: NDArray[np.uint8], config: CanopyConfig | None = None) -> Canopies:
     """Canopy discs in one downward image (see the module docstring)."""
+    return detect_canopies_with_mask(image, config)[0]
+
+
+def detect_canopies_with_mask(
+    image: NDArray[np.uint8], config: CanopyConfig | None = None
+) -> tuple[Canopies, NDArray[np.bool_]]:
+    """:func:`detect_canopies` and the canopy pixel mask it worked on (:func:`canopy_mask`;
+    all False for an unusable image): the mask also marks canopies no disc was fitted to
+    (too little rim seen), which still hide the ground and stand above it."""
     cfg = config or CanopyConfig()
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[2] != 3 or img.shape[0] < 8 or img.shape[1] < 8:
-        return Canopies.empty()
+        return Canopies.empty(), np.zeros(img.shape[:2], bool)
     mask = canopy_mask(img, cfg).astype(np.uint8)
     h, w = mask.shape
     rng = np.random.default_rng(cfg.seed)
@@ -261,10 +270,10 @@ def detect_canopies(image: NDArray[np.uint8], config: CanopyConfig | None = None
             pts = pts[:: pts.shape[0] // 1000]
         found += _circles_in_outline(pts, mask, grey, cfg, rng)
     if not found:
-        return Canopies.empty()
+        return Canopies.empty(), mask.astype(bool)
     return Canopies(
         np.array([f[0] for f in found], np.float64),
         np.array([f[1] for f in found], np.float64),
         np.array([f[2] for f in found], np.float64),
         np.array([f[3] for f in found], np.float64),
-    )
+    ), mask.astype(bool)

@@ -9,7 +9,8 @@ cost grows with duration. Each case runs in a fresh process (peak RSS is per pro
 
 Prints one JSON object per line: wall and CPU seconds (the machine is shared: the CPU
 figures are the ones to compare), real-time factors on both, peak RSS of that process,
-and the per-stage seconds from the bundle's manifest. Targets (issue 10, one core): lidar
+the per-stage CPU and wall seconds from the bundle's manifest, and the 1-minute load
+average at the end of the case. Targets (issue 10, one core): lidar
 only >= 100x real time, lidar + camera >= 20x, peak memory <= 500 MB for a 1-hour run,
 3600 s <= 6.5x the 600 s cost.
 """
@@ -42,13 +43,17 @@ def timed(cmd: list[str]) -> tuple[float, float, float]:
     return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0
 
 
-def stage_seconds(bundle: Path) -> dict[str, float]:
-    """Per-stage wall seconds the run recorded in its manifest."""
+def stage_seconds(bundle: Path) -> tuple[dict[str, float], dict[str, float]]:
+    """Per-stage CPU and wall seconds the run recorded in its manifest (the CPU entries
+    are ``<stage>_cpu``)."""
     try:
         prov = json.loads((bundle / "manifest.json").read_text()).get("provenance", {})
     except (OSError, json.JSONDecodeError):
-        return {}
-    return {k: round(float(v), 2) for k, v in prov.get("stage_seconds", {}).items()}
+        return {}, {}
+    stages = prov.get("stage_seconds", {})
+    cpu = {k[: -len("_cpu")]: round(float(v), 2) for k, v in stages.items() if k.endswith("_cpu")}
+    wall = {k: round(float(v), 2) for k, v in stages.items() if not k.endswith("_cpu")}
+    return cpu, wall
 
 
 def main() -> None:
@@ -102,6 +107,7 @@ def main() -> None:
             )
             results[(sensors, d)] = cpu
             target = 20.0 if camera else 100.0
+            stage_cpu, stage_wall = stage_seconds(out)
             print(
                 json.dumps(
                     {
@@ -115,7 +121,9 @@ def main() -> None:
                         "real_time_factor_cpu": round(d / cpu, 1),
                         "real_time_factor_target": target,
                         "peak_rss_mb": round(peak, 1),
-                        "stage_seconds": stage_seconds(out),
+                        "peak_rss_target_mb": 500.0 if d >= 3600 else None,
+                        "stage_cpu_s": stage_cpu,
+                        "stage_wall_s": stage_wall,
                         "load_1min": round(os.getloadavg()[0], 2),
                     }
                 ),

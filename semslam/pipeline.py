@@ -80,8 +80,11 @@ SENSOR_NAMES = ("lidar", "camera", "odometry")
 #: suffix of the CPU-time entries next to the wall-clock ones in the stage timings
 CPU_SUFFIX = "_cpu"
 #: fuse the logged yaw rate's turn between keyframes (``Backend.add_yaw_rate``) when the
-#: wheels give the increment; its sigma (rad) is ``PER_SQRT_S * sqrt(dt) + FLOOR``
-FUSE_YAW_RATE = False
+#: wheels give the increment; its sigma (rad) is ``PER_SQRT_S * sqrt(dt) + FLOOR``.
+#: Measured with automatic association, park 600 s (A/B at the same load): seed 0 ATE
+#: 0.209 -> 0.179 m, recall 0.767 -> 0.894; seed 1 ATE 0.183 -> 0.105 m, recall 0.889 ->
+#: 0.957; precision 1.0 in all; CPU +8 % and +1 %
+FUSE_YAW_RATE = True
 YAW_RATE_SIGMA_PER_SQRT_S = 0.002
 YAW_RATE_SIGMA_FLOOR = 2e-4
 
@@ -385,6 +388,7 @@ class _State:
     camera: CameraFusion | None = None
     loops: LoopCloser | None = None
     scan_matches: int = 0
+    yaw_rate_factors: int = 0
     degradation: Degradation = field(default_factory=Degradation)
     #: keyframe poses dead-reckoned from the logged velocities, when the wheels are used
     velocity_odom: FloatArray | None = None
@@ -525,6 +529,7 @@ class Pipeline:
             **estimate.stats,
         }
         stats["scan_matches"] = st.scan_matches
+        stats["yaw_rate_factors"] = st.yaw_rate_factors
         if st.heading_bias is not None:
             stats["odometry_heading_bias_rad_per_m"] = st.heading_bias.bias
             stats["odometry_heading_bias_updates"] = st.heading_bias.updates
@@ -629,7 +634,7 @@ class Pipeline:
         """The logged yaw rate's turn since the previous keyframe, as its own factor
         (when the wheels give the increment: fused with velocity odometry it would count
         the same heading twice)."""
-        if st.velocity_odom is None or meas is None:
+        if st.velocity_odom is None or meas is None or not _models_yaw_rate(st.backend):
             return
         turn = float(wrap_angle(st.velocity_odom[k, 2] - st.velocity_odom[k - 1, 2]))
         if abs(float(wrap_angle(meas.a_from_b.theta - turn))) < 1e-12:
@@ -637,6 +642,7 @@ class Pipeline:
         dt = (int(kfs.stamps[k]) - int(kfs.stamps[k - 1])) / 1e9
         sigma = YAW_RATE_SIGMA_PER_SQRT_S * dt**0.5 + YAW_RATE_SIGMA_FLOOR
         st.backend.add_yaw_rate(pose_index - 1, pose_index, turn, dt, sigma)
+        st.yaw_rate_factors += 1
 
     @staticmethod
     def _check_wheels(
@@ -749,6 +755,12 @@ def with_model_noise(obs: ScanObservations, noise: NoiseConfig) -> ScanObservati
         PointObservations(pts.kind, pts.range, pts.bearing, pts.radius, p_cov),
         LineObservations(lines.rho, lines.alpha, lines.endpoints, l_cov),
     )
+
+
+def _models_yaw_rate(backend: Backend) -> bool:
+    """Whether ``backend`` has a model for yaw-rate factors (the base class ignores them
+    with a warning)."""
+    return type(backend).add_yaw_rate is not Backend.add_yaw_rate
 
 
 def _odometry_source(run: Run) -> str:

@@ -1,12 +1,13 @@
 """Quality of the semantic layers on simulator runs (JSON lines; figures, not asserts).
 
     .venv/bin/python bench/bench_layer_quality.py [--worlds office,park,plaza,campus]
-        [--seeds 0,1,2] [--duration 60] [--aerial] [--no-ground] [--colour]
+        [--seeds 0,1,2] [--duration 60] [--aerial] [--no-ground] [--colour] [--learned]
 
 Ground: ``semslam.layers_stage.layers_from_true_poses`` (true poses and landmarks, so the
 figures are the layers', not SLAM's), ground-camera cues classified by the shipped patch
 model (and, with ``--colour``, by the mean-colour model for comparison), landmark
-heights known and unknown. Aerial (``--aerial``): the whole aerial pipeline
+heights known and unknown; with ``--learned`` the same cues also go through the ONNX
+cell classifier (``"classifier": "onnx"`` lines) instead of the rules. Aerial (``--aerial``): the whole aerial pipeline
 (``semslam.facade.map_from_run``) on a simulated aerial run, scored as ``semslam eval``
 scores it (truth through the trajectory alignment). Each line carries the issue-7
 figures: navigability accuracy per platform (unknown counts wrong), false-navigable rate,
@@ -33,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from datasets_synthetic.simulate import simulate  # noqa: E402
 from mapping.config import LayersConfig  # noqa: E402
 from mapping.layers import (  # noqa: E402
+    assemble_layers,
     class_iou,
     false_navigable_rate,
     navigable_accuracy,
@@ -40,6 +42,7 @@ from mapping.layers import (  # noqa: E402
     terrain_confusion,
     terrain_miou,
 )
+from perception.regions import classify_onnx  # noqa: E402
 from semslam.core.classes import TERRAIN_CLASSES  # noqa: E402
 from semslam.core.cues import TERRAIN_EVIDENCE  # noqa: E402
 from semslam.core.labelled_map import SemanticLayers  # noqa: E402
@@ -49,6 +52,43 @@ from semslam.layers_stage import label_scores, layers_from_true_poses  # noqa: E
 
 def _r(v: float) -> float:
     return round(float(v), 4)
+
+
+#: confusion counts summed over seeds: (run platform, world, cells, classifier) -> C x C
+POOLED: dict[tuple[str, str, str, str], Any] = {}
+
+
+def _pool(key: tuple[str, str, str, str], rows: dict[str, dict[str, int]]) -> None:
+    import numpy as np
+
+    code = {c.name: c.code for c in TERRAIN_CLASSES}
+    n = len(TERRAIN_CLASSES)
+    m = POOLED.setdefault(key, np.zeros((n, n), np.int64))
+    for t, preds in rows.items():
+        for p, k in preds.items():
+            m[code[t], code[p]] += k
+
+
+def print_pooled() -> None:
+    """One line per (run platform, world, cells, classifier): the terrain mIoU of the
+    confusion summed over the seeds (as segmentation benchmarks pool a data set)."""
+    names = [c.name for c in TERRAIN_CLASSES]
+    for (platform_run, world, cells, classifier), conf in POOLED.items():
+        iou = class_iou(conf)
+        print(
+            json.dumps(
+                {
+                    "bench": "layer_quality_pooled",
+                    "platform_run": platform_run,
+                    "world": world,
+                    "cells": cells,
+                    "classifier": classifier,
+                    "terrain_miou": _r(sum(iou.values()) / len(iou)) if iou else None,
+                    "terrain_iou": {names[c]: _r(v) for c, v in iou.items()},
+                }
+            ),
+            flush=True,
+        )
 
 
 def scores(layers: SemanticLayers, run: Run) -> dict[str, Any]:
@@ -90,7 +130,7 @@ def terrain_breakdown(
     }
 
 
-def ground(world: str, seed: int, duration: float, colour: bool) -> None:
+def ground(world: str, seed: int, duration: float, colour: bool, learned: bool) -> None:
     run = simulate(world, "ground", duration_s=duration, seed=seed)
     models: list[tuple[str, str | None]] = [("patch_mlp", "default")]
     if colour:
@@ -106,6 +146,8 @@ def ground(world: str, seed: int, duration: float, colour: bool) -> None:
             # the cells a camera patch covered (filled cells carry terrain_fill_evidence)
             seen = cues.cue(TERRAIN_EVIDENCE) > LayersConfig().terrain_fill_evidence + 1e-6
             camera = dataclasses.replace(layers, observed=layers.observed & seen)
+            sc = scores(layers, run)
+            camera_rows = terrain_breakdown(camera, run)["terrain_confusion"]
             print(
                 json.dumps(
                     {
@@ -116,14 +158,39 @@ def ground(world: str, seed: int, duration: float, colour: bool) -> None:
                         "duration_s": duration,
                         "terrain_cues": label,
                         "landmark_heights": heights,
-                        **scores(layers, run),
+                        **sc,
                         "terrain_miou_camera_cells": _r(terrain_miou(camera, t.grid, t.terrain)),
-                        "camera_confusion": terrain_breakdown(camera, run)["terrain_confusion"],
+                        "camera_confusion": camera_rows,
                         "cpu_s": round(cpu, 2),
                     }
                 ),
                 flush=True,
             )
+            if heights:
+                _pool(("ground", world, "observed", label), sc["terrain_confusion"])
+                _pool(("ground", world, "camera", label), camera_rows)
+            if learned and model == "default" and heights:
+                # the learned alternative on the same cues (README: learned vs rules)
+                c0 = time.process_time()
+                onnx_layers = assemble_layers(cues, classify_onnx(cues))
+                cpu = time.process_time() - c0
+                print(
+                    json.dumps(
+                        {
+                            "bench": "layer_quality",
+                            "platform_run": "ground",
+                            "world": world,
+                            "seed": seed,
+                            "duration_s": duration,
+                            "terrain_cues": label,
+                            "classifier": "onnx",
+                            "landmark_heights": heights,
+                            **scores(onnx_layers, run),
+                            "cpu_s": round(cpu, 2),
+                        }
+                    ),
+                    flush=True,
+                )
 
 
 def aerial(world: str, seed: int, duration: float) -> None:
@@ -138,6 +205,7 @@ def aerial(world: str, seed: int, duration: float) -> None:
     assert run.truth is not None
     _, _, t_from_e = ate(m.trajectory, run.truth.trajectory)
     s.update(terrain_breakdown(m.layers, run, (t_from_e.x, t_from_e.y, t_from_e.theta)))
+    _pool(("aerial", world, "observed", "patch_mlp"), s["terrain_confusion"])
     print(
         json.dumps(
             {
@@ -163,14 +231,18 @@ def main() -> int:
     ap.add_argument("--aerial", action="store_true", help="also the aerial pipeline")
     ap.add_argument("--no-ground", action="store_true", help="skip the ground runs")
     ap.add_argument("--colour", action="store_true", help="also the mean-colour cues")
+    ap.add_argument(
+        "--learned", action="store_true", help="also the ONNX cell classifier on the same cues"
+    )
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",") if s]
     for world in [w for w in args.worlds.split(",") if w]:
         for seed in seeds:
             if not args.no_ground:
-                ground(world, seed, args.duration, args.colour)
+                ground(world, seed, args.duration, args.colour, args.learned)
             if args.aerial and world != "office":
                 aerial(world, seed, args.duration)
+    print_pooled()
     return 0
 
 

@@ -488,8 +488,7 @@ class Pipeline:
                 obs = with_model_noise(extract_landmarks(scan, cfg.lidar), cfg.backend.noise)
             st.observations.append(obs)
             true_pose = Pose2.from_array(true_poses[k]) if true_poses is not None else None
-            with timer.stage("association"):
-                self._landmarks(st, pose_index, obs, true_pose)
+            self._landmarks(st, timer, pose_index, obs, true_pose)
             if st.heading_bias is not None and k > 0:
                 b = st.last_belief if st.last_belief is not None else backend.belief()
                 st.heading_bias.observe(float(b.pose[2]))
@@ -557,37 +556,53 @@ class Pipeline:
         )
 
     def _landmarks(
-        self, st: _State, pose_index: int, obs: ScanObservations, true_pose: Pose2 | None
+        self,
+        st: _State,
+        timer: StageTimer,
+        pose_index: int,
+        obs: ScanObservations,
+        true_pose: Pose2 | None,
     ) -> None:
-        """Associate one scan's observations and hand the sightings to the back-end."""
+        """Associate one scan's observations and hand the sightings to the back-end.
+
+        Timed apart: the truth's identities for the online scores (``truth_ids``, only
+        runs with truth), the back-end's belief and sightings (``backend``) and the
+        association itself (``association``)."""
         backend = st.backend
         p_truth = l_truth = None
         if st.truth is not None and true_pose is not None:
-            if st.wall_ids is None:
-                st.wall_ids = collinear_wall_ids(st.truth.landmarks)
-                st.wall_ends = wall_end_points(st.truth.landmarks)
-            p_truth = point_truth_ids(true_pose, obs.points, st.truth.landmarks, st.wall_ends)
-            l_truth = line_truth_ids(true_pose, obs.lines, st.truth.landmarks, st.wall_ids)
-            st.scores.point_truth.append(p_truth)
-            st.scores.line_truth.append(l_truth)
+            with timer.stage("truth_ids"):
+                if st.wall_ids is None:
+                    st.wall_ids = collinear_wall_ids(st.truth.landmarks)
+                    st.wall_ends = wall_end_points(st.truth.landmarks)
+                lms = st.truth.landmarks
+                p_truth = point_truth_ids(true_pose, obs.points, lms, st.wall_ends)
+                l_truth = line_truth_ids(true_pose, obs.lines, lms, st.wall_ids)
+                st.scores.point_truth.append(p_truth)
+                st.scores.line_truth.append(l_truth)
         if st.known:
             assert p_truth is not None and l_truth is not None
-            self._add_known(backend, pose_index, obs, p_truth, l_truth, st.extents)
+            with timer.stage("backend"):
+                self._add_known(backend, pose_index, obs, p_truth, l_truth, st.extents)
             st.radii.add(p_truth, obs.points)
             st.scores.point_labels.append(p_truth)
             st.scores.line_labels.append(l_truth)
         elif st.associator is None:  # the back-end associates (FastSLAM)
-            backend.add_point_sightings(pose_index, np.full(len(obs.points), -1), obs.points)
-            backend.add_line_sightings(pose_index, np.full(len(obs.lines), -1), obs.lines)
+            with timer.stage("backend"):
+                backend.add_point_sightings(pose_index, np.full(len(obs.points), -1), obs.points)
+                backend.add_line_sightings(pose_index, np.full(len(obs.lines), -1), obs.lines)
         else:
-            st.last_belief = backend.belief()
-            sightings = st.associator.associate(st.last_belief, pose_index, obs)
-            for pose, ids, rows in sightings.point_groups():
-                backend.add_point_sightings(pose, ids, rows)
-                st.radii.add(ids, rows)
-            for pose, ids, lrows in sightings.line_groups():
-                backend.add_line_sightings(pose, ids, lrows)
-                st.extents.add(pose, ids, lrows)
+            with timer.stage("backend"):
+                st.last_belief = backend.belief()
+            with timer.stage("association"):
+                sightings = st.associator.associate(st.last_belief, pose_index, obs)
+            with timer.stage("backend"):
+                for pose, ids, rows in sightings.point_groups():
+                    backend.add_point_sightings(pose, ids, rows)
+                    st.radii.add(ids, rows)
+                for pose, ids, lrows in sightings.line_groups():
+                    backend.add_line_sightings(pose, ids, lrows)
+                    st.extents.add(pose, ids, lrows)
             st.scores.point_labels.append(st.associator.last_point_labels)
             st.scores.line_labels.append(st.associator.last_line_labels)
 

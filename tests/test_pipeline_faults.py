@@ -148,3 +148,21 @@ def test_wheel_slip_costs_little_accuracy_once_the_lidar_overrules_the_wheels() 
     built = map_from_run(slip, cfg)
     assert built.map.provenance["stats"]["odometry_disagreements"] > 0
     assert evaluate(built.map, slip)["ate_rmse_m"] <= 2.0 * ate0 + 0.01
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the spike detector takes a dropout's holes for open space behind a pole; "
+    "fix proposed for perception/lidar/spikes.py (docs/reliability.md)",
+)
+def test_a_wall_seen_through_a_dropout_burst_gives_no_spikes() -> None:
+    from perception import extract_landmarks
+    from semslam.core.observations import LandmarkKind
+
+    angles = np.radians(-60.0) + np.arange(241) * np.radians(0.5)
+    ranges = 2.0 / np.cos(angles)  # a straight wall 2 m ahead
+    lost = np.random.default_rng(3).random(angles.shape[0]) < 0.8  # 80 % of beams missing
+    ranges[lost] = np.inf
+    scan = LidarScan(0, float(angles[0]), float(np.radians(0.5)), ranges, 0.15, 6.0)
+    kinds = np.asarray(extract_landmarks(scan).points.kind)
+    assert int(np.sum(kinds == int(LandmarkKind.SPIKE))) == 0

@@ -41,7 +41,10 @@ class LoopCloser:
 
     config: LoopClosureConfig
     lidar: LidarConfig
-    scans: list[LidarScan] = field(default_factory=list)
+    #: every keyframe's scan; ranges a float32 copy when that is exact (the lidar's own
+    #: precision: half the memory of a scan's float64), the scan itself otherwise
+    _kept: list[LidarScan | tuple[int, np.ndarray]] = field(default_factory=list)
+    _geometry: LidarScan | None = None
     accepted: list[tuple[int, int]] = field(default_factory=list)
     rejected: int = 0
     attempts: int = 0
@@ -65,7 +68,33 @@ class LoopCloser:
             self._poses = grown
         self._poses[self._n] = np.asarray(pose, dtype=np.float64)
         self._n += 1
-        self.scans.append(scan)
+        if self._geometry is None:
+            self._geometry = scan
+        r32 = np.asarray(scan.ranges).astype(np.float32)
+        if _same_geometry(self._geometry, scan) and np.array_equal(
+            r32, scan.ranges, equal_nan=True
+        ):
+            self._kept.append((int(scan.stamp), r32))
+        else:
+            self._kept.append(scan)
+
+    def scan(self, k: int) -> LidarScan:
+        """Keyframe ``k``'s scan as it was added."""
+        item = self._kept[k]
+        if isinstance(item, LidarScan):
+            return item
+        g = self._geometry
+        assert g is not None
+        stamp, ranges = item
+        return LidarScan(
+            stamp,
+            g.angle_min,
+            g.angle_increment,
+            ranges.astype(np.float64),
+            g.range_min,
+            g.range_max,
+            g.robot_from_lidar,
+        )
 
     def proximity_candidate(self, k: int, backend: Backend | None = None) -> int | None:
         """The nearest keyframe at least ``min_separation`` back within the search radius.
@@ -89,7 +118,7 @@ class LoopCloser:
         self._last_attempt = k
         self.attempts += 1
         guess = Pose2.from_array(between_poses(self._poses[j], self._poses[k])[0])
-        m = match_scans(self.scans[j], self.scans[k], guess, self.lidar)
+        m = match_scans(self.scan(j), self.scan(k), guess, self.lidar)
         correction = guess.between(m.a_from_b)
         ok = (
             m.converged
@@ -123,3 +152,14 @@ class LoopCloser:
             "loops_accepted": len(self.accepted),
             "loops_rejected": self.rejected,
         }
+
+
+def _same_geometry(a: LidarScan, b: LidarScan) -> bool:
+    return (
+        a.angle_min == b.angle_min
+        and a.angle_increment == b.angle_increment
+        and a.range_min == b.range_min
+        and a.range_max == b.range_max
+        and a.robot_from_lidar == b.robot_from_lidar
+        and a.ranges.shape == b.ranges.shape
+    )

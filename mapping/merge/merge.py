@@ -28,6 +28,10 @@ input that observed the cell votes for its label with weight = its confidence
 between navigable and not navigable goes to *not navigable*, a terrain tie to the earlier
 input. The fused confidence is ``(1 - prod(1 - c_i)) * W_win / W_total`` over the
 winner's supporters ``i``: agreement raises confidence (noisy-OR), conflict lowers it.
+Conflicts between kinds of robot: for a platform's navigability, where an input built by
+a robot of that platform's kind decided the cell, the other inputs' decisions by a rule in
+:data:`VIEWPOINT_RULES` (obstacle footprints, heights unknown or unseen from where they
+were) do not vote; their terrain-based decisions do.
 The ``rule`` layer comes from the input whose terrain vote was strongest for the winner.
 Occupancy is the mean over observing inputs. Matched landmarks are fused by information
 (inverse covariance) weighting; their class and radius come from the input with the
@@ -987,7 +991,9 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
             "reference_input": 0,
             "frame": ms[0].frame,
             "label_rule": "confidence-weighted vote; nav ties -> not navigable; "
-            "confidence = noisy-OR of supporters x winner weight share",
+            "confidence = noisy-OR of supporters x winner weight share; for a platform, "
+            "other robots' viewpoint-bound decisions (obstacle footprints, unknown or "
+            "unseen heights) do not vote where a robot of that platform decided",
             "landmark_rule": "information-weighted mean; class and radius from the lower-covariance input",
             "trajectory": "the reference input's; every input's pose graph is in pose_graph",
         },

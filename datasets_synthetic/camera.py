@@ -17,17 +17,22 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 
 from datasets_synthetic.config import SimulationConfig
 from datasets_synthetic.textures import (
     MATERIALS,
+    TILE,
     TILE_METRES,
     cylinder_materials,
-    ground_plan,
+    grain_atlas,
+    ground_levels,
     periodic_noise,
-    sample_ground_plan,
-    sample_material,
+    sample_ground_trilinear,
+    sample_side_levels,
+    side_atlas,
     texture_bank,
+    trilinear_levels,
     wall_materials,
 )
 from datasets_synthetic.world import World
@@ -44,33 +49,16 @@ BLUR = 2
 
 
 def optics(img: NDArray[np.float32], passes: int = 1) -> NDArray[np.float32]:
-    """The lens's blur: ``passes`` of a separable [1, 2, 1] / 4 filter (edges replicated);
-    two passes are applied at once as the [1, 4, 6, 4, 1] / 16 binomial."""
+    """The lens's blur: ``passes`` of a separable [1, 2, 1] / 4 filter (edges replicated),
+    applied at once as the binomial filter of ``2 * passes + 1`` taps."""
+    if passes <= 0:
+        return img
+    taps = np.array([1.0], dtype=np.float64)
+    for _ in range(passes):
+        taps = np.convolve(taps, [0.25, 0.5, 0.25])
     out: NDArray[np.float32] = img
-    while passes > 0:
-        if passes >= 2:
-            taps, k = (1 / 16, 4 / 16, 6 / 16), 2
-        else:
-            taps, k = (1 / 4, 2 / 4, 0.0), 1
-        passes -= k
-        for axis in (0, 1):
-            n = out.shape[axis]
-            idx = np.clip(np.arange(-k, n + k), 0, n - 1)
-            p = np.take(out, idx, axis=axis)
-
-            def sl(
-                a: int, p: NDArray[np.float32] = p, axis: int = axis, n: int = n
-            ) -> NDArray[np.float32]:
-                return p[a : a + n] if axis == 0 else p[:, a : a + n]
-
-            if k == 2:
-                acc = np.float32(taps[2]) * sl(2)
-                acc += np.float32(taps[1]) * (sl(1) + sl(3))
-                acc += np.float32(taps[0]) * (sl(0) + sl(4))
-            else:
-                acc = np.float32(taps[1]) * sl(1)
-                acc += np.float32(taps[0]) * (sl(0) + sl(2))
-            out = acc
+    for axis in (0, 1):
+        out = ndimage.correlate1d(out, taps, axis=axis, mode="nearest")
     return out
 
 
@@ -105,12 +93,16 @@ class ForwardRenderer:
         self.model = model
         self.max_dist = max_dist
         self.bank = texture_bank(world)
+        self.atlas = side_atlas(self.bank)
         T = model.robot_from_camera
         self.cam_xy = T[:2, 3].copy()
         self.zc = float(T[2, 3])
         W, H = model.width, model.height
         self.a = ((np.arange(W) + 0.5 - model.cx) / model.fx).astype(np.float64)  # right
+        #: half the horizontal angle spanned by the column rays, plus a margin (radians)
+        self.half_fov = float(np.arctan(np.abs(self.a).max())) + 0.01
         self.b = ((np.arange(H) + 0.5 - model.cy) / model.fy).astype(np.float64)  # down
+        self.b32 = self.b.astype(np.float32)
         # surfaces: walls, then cylinders (trunks), then canopies
         cyl_mat = cylinder_materials(world)
         tree = world.cyl_cls == object_code("tree")
@@ -151,6 +143,8 @@ class ForwardRenderer:
         el = np.arctan2(-self.b[:, None], np.sqrt(1 + self.a[None, :] ** 2))[:, W // 2]
         self.row_el = np.clip((el / (math.pi / 2) * 511).astype(np.int64), 0, 511)
         self.sky_rows = np.flatnonzero(self.b < 0)
+        # a cloud of density c turns the sky colour s into s + c * (245 - s)
+        self.cloud_gap = np.float32(245.0) - self.sky[: self.sky_rows.size]
         # ground pixels: their point in the camera's horizontal frame is fixed, and so is
         # their footprint, hence their mip level; group them by level once
         rows = np.flatnonzero(self.b > 1e-6)
@@ -165,13 +159,16 @@ class ForwardRenderer:
         # foreshortened at grazing angles): a finer level aliases, and aliased ground
         # texture gives ORB corners that do not survive the next frame
         fp = np.maximum(depth, lateral)
-        keep = dist < 3 * max_dist
-        self.g_pix = (rr[keep], cc[keep])
+        keep = np.flatnonzero(dist < 3 * max_dist)
+        self.g_levels = ground_levels(world, fp[keep])
+        self.g_grain = grain_atlas(self.bank)
+        self.g_flat = rr[keep] * W + cc[keep]
         self.g_fwd = np.ascontiguousarray(fwd[keep], dtype=np.float32)
         self.g_left = np.ascontiguousarray(left[keep], dtype=np.float32)
         self.g_fp = fp[keep]
-        self.g_haze = np.clip(dist[keep] / 60.0, 0, 0.6)[:, None].astype(np.float32)
-        self.g_plan = ground_plan(world, self.g_fp)
+        haze = np.clip(dist[keep] / 60.0, 0, 0.6)[:, None].astype(np.float32)
+        self.g_haze = haze
+        self.g_haze_rgb = haze * np.array([190, 205, 225], np.float32)
 
     def render(self, world_from_robot: FloatArray) -> NDArray[np.uint8]:
         m = self.model
@@ -185,6 +182,11 @@ class ForwardRenderer:
         dy = s - self.a * c
         D2 = dx * dx + dy * dy
         R = self.max_dist
+        # outward normals of the two boundary half-planes of the (slightly widened) view
+        # wedge: left boundary at heading + half, right at heading - half
+        half = self.half_fov
+        nlx, nly = -math.sin(th + half), math.cos(th + half)
+        nrx, nry = math.sin(th - half), -math.cos(th - half)
         # --- candidate hits per column: (W, K) parameters s (horizontal dist = s * |D|)
         cand_s: list[FloatArray] = []
         cand_u: list[FloatArray] = []
@@ -195,11 +197,19 @@ class ForwardRenderer:
         if wl.shape[0]:
             wmin = np.minimum(wl[:, :2], wl[:, 2:])
             wmax = np.maximum(wl[:, :2], wl[:, 2:])
+            # view culling: a wall whose two ends lie outside the same boundary half-plane
+            # of the horizontal field of view is outside it (no column ray can hit it)
+            e1 = (wl[:, 0] - px) * nlx + (wl[:, 1] - py) * nly
+            e2 = (wl[:, 2] - px) * nlx + (wl[:, 3] - py) * nly
+            f1 = (wl[:, 0] - px) * nrx + (wl[:, 1] - py) * nry
+            f2 = (wl[:, 2] - px) * nrx + (wl[:, 3] - py) * nry
             sel = np.flatnonzero(
                 (wmin[:, 0] <= px + R)
                 & (wmax[:, 0] >= px - R)
                 & (wmin[:, 1] <= py + R)
                 & (wmax[:, 1] >= py - R)
+                & ((e1 <= 0) | (e2 <= 0))
+                & ((f1 <= 0) | (f2 <= 0))
             )
             if sel.size:
                 w = wl[sel]
@@ -217,7 +227,13 @@ class ForwardRenderer:
                 cand_hi.append(np.broadcast_to(self.wall_z[sel, 1], (W, sel.size)))
         if self.c_xy.shape[0]:
             d2 = (self.c_xy[:, 0] - px) ** 2 + (self.c_xy[:, 1] - py) ** 2
-            sel = np.flatnonzero((d2 <= (R + self.c_r) ** 2) & (d2 > self.c_r**2))
+            ox_, oy_ = self.c_xy[:, 0] - px, self.c_xy[:, 1] - py
+            sel = np.flatnonzero(
+                (d2 <= (R + self.c_r) ** 2)
+                & (d2 > self.c_r**2)
+                & (ox_ * nlx + oy_ * nly <= self.c_r)
+                & (ox_ * nrx + oy_ * nry <= self.c_r)
+            )
             if sel.size:
                 cx, cy = self.c_xy[sel, 0] - px, self.c_xy[sel, 1] - py
                 r = self.c_r[sel]
@@ -239,13 +255,16 @@ class ForwardRenderer:
                 mid, half = 0.5 * (zlo + zhi), 0.5 * (zhi - zlo)
                 cand_lo.append(mid[None, :] - half[None, :] * shrink)
                 cand_hi.append(mid[None, :] + half[None, :] * shrink)
-        img = self.sky.copy()
+        img = np.empty((H, W, 3), dtype=np.float32)
         # clouds: anchored to directions (the sky is at infinity)
+        nc = self.clouds.shape[1]
         az = (th + self.col_az) % (2 * math.pi)
-        ic = (az / (2 * math.pi) * self.clouds.shape[1]).astype(np.int64) % self.clouds.shape[1]
-        sr = self.sky_rows
-        cl = self.clouds[self.row_el[sr][:, None], ic[None, :]][:, :, None]
-        img[sr] = img[sr] * (1 - cl) + cl * np.float32(245.0)
+        ic = (az / (2 * math.pi) * nc).astype(np.int64) % nc
+        ns = self.sky_rows.size  # the rows above the horizon: 0 .. ns - 1
+        cl = np.take(self.clouds, self.row_el[:ns, None] * nc + ic[None, :])
+        np.multiply(cl[:, :, None], self.cloud_gap, out=img[:ns])
+        img[:ns] += self.sky[:ns]
+        img[ns:] = self.sky[ns:]
         zc = self.zc
         b = self.b
         covered = np.zeros((H, W), dtype=bool)
@@ -304,32 +323,53 @@ class ForwardRenderer:
                 hit = (layer < 0) & (rows >= r0[None, :]) & (rows < r1[None, :])
                 layer[hit] = li
             covered = layer >= 0
-            rr, cc = np.nonzero(covered)
-            if rr.size:
-                lk = layer[rr, cc].astype(np.int64)
-                ids = Ik[cc, lk]
-                sv = Sk[cc, lk]
-                uu = Uk[cc, lk]
-                z = zc - b[rr] * sv
-                mat, off = self._material(ids)
-                dist = sv * np.sqrt(D2[cc])
+            # everything but the height is a function of (column, layer): compute it per
+            # (column, layer) and gather it per pixel from the flattened (W * k) arrays
+            fin_cl = np.isfinite(Sk)
+            if fin_cl.any():
+                ids_cl = np.where(fin_cl, Ik, 0)
+                mat_cl, off_cl = self._material(ids_cl.reshape(-1))
+                s_cl = np.where(fin_cl, Sk, 0.0).reshape(-1)
+                dist_cl = s_cl * np.repeat(np.sqrt(D2), k)
                 # the texture footprint grows as 1 / cos(incidence) along an oblique
                 # surface: a finer mip level would alias there
-                fp = dist / (m.fx * np.maximum(COSk[cc, lk], 0.2))
-                rgb = sample_material(self.bank, mat, uu + off, z + off * 0.37, fp)
-                shade = 1.0 / (1.0 + 0.015 * dist)
-                img[rr, cc] = rgb * (255.0 * shade)[:, None].astype(np.float32)
+                fp_cl = dist_cl / (m.fx * np.maximum(COSk.reshape(-1), 0.2))
+                l0_cl, w_cl = trilinear_levels(fp_cl, TILE_METRES / TILE, len(self.bank.side) - 1)
+                # float32 surface coordinates: 4 micrometres at 40 m, half the traffic
+                u_cl = (np.where(fin_cl, Uk, 0.0).reshape(-1) + off_cl).astype(np.float32)
+                zoff_cl = (off_cl * 0.37 + zc).astype(np.float32)
+                s32_cl = s_cl.astype(np.float32)
+                shade_cl = (255.0 / (1.0 + 0.015 * dist_cl)).astype(np.float32)
+                pix = np.flatnonzero(covered)
+                rr = pix // W
+                cl = (pix - rr * W) * k + layer.reshape(-1)[pix]
+                z = np.take(zoff_cl, cl) - np.take(self.b32, rr) * np.take(s32_cl, cl)
+                mat = np.take(mat_cl, cl)
+                rgb = sample_side_levels(
+                    self.bank,
+                    self.atlas,
+                    mat,
+                    np.take(u_cl, cl),
+                    z,
+                    np.take(l0_cl, cl),
+                    np.take(w_cl, cl),
+                )
+                rgb *= np.take(shade_cl, cl)[:, None]
+                img.reshape(-1, 3)[pix] = rgb
         # ground: the ground pixels no object covers
         # float32 is exact enough (0.06 mm at 1 km) and halves the memory traffic
-        visible = ~covered[self.g_pix]
-        plan = [(lo, lg, idx[visible[idx]]) for lo, lg, idx in self.g_plan]
         c32, s32 = np.float32(c), np.float32(s)
         gx = np.float32(px) + c32 * self.g_fwd - s32 * self.g_left
         gy = np.float32(py) + s32 * self.g_fwd + c32 * self.g_left
-        rgb = sample_ground_plan(self.world, self.bank, plan, gx, gy)
-        haze = self.g_haze[visible]
-        rgb = (1 - haze) * rgb[visible] + haze * np.array([190, 205, 225], np.float32)
-        img[self.g_pix[0][visible], self.g_pix[1][visible]] = rgb
+        rgb = sample_ground_trilinear(self.world, self.bank, self.g_levels, gx, gy, self.g_grain)
+        rgb -= self.g_haze * rgb
+        rgb += self.g_haze_rgb
+        flat = img.reshape(-1, 3)
+        if covered.any():
+            visible = ~np.take(covered.reshape(-1), self.g_flat)
+            flat[np.compress(visible, self.g_flat)] = np.compress(visible, rgb, axis=0)
+        else:
+            flat[self.g_flat] = rgb
         return np.clip(optics(img, BLUR), 0, 255).astype(np.uint8)
 
     def _material(self, ids: IntArray) -> tuple[NDArray[np.int64], FloatArray]:

@@ -3,6 +3,13 @@
 * Surface materials (walls and cylinders) are periodic grey tiles over surface
   coordinates in metres (along the surface, height), with a mip pyramid so distant
   surfaces do not sparkle; a material's colour is its base colour times the tile.
+  The forward camera sees the sides of walls, trunks and canopies through a second
+  set of tiles (``TextureBank.side``): each material's pattern mixed with a "dead
+  leaves" layer of overlapping rectangles (discs for foliage) of 2-47 cm (panels,
+  posters, stains, bark plates). Their corners are strong, asymmetric and unique, so
+  ORB keeps re-detecting them, with a stable orientation, in the next frame; the
+  noise-like patterns alone gave many weak corners that flicker. The aerial camera
+  sees obstacle tops through the original tiles (``TextureBank.levels``).
 * The orthophoto is one RGB raster over the world grid (<= 5 cm per cell): each
   terrain class has a colour and a pattern model (slabs, tiles, asphalt speckle,
   grass, gravel, sand ripples, water, stairs treads, roofs) evaluated at world
@@ -46,6 +53,53 @@ def _spots(rng: np.random.Generator, n: int, freq: float, thresh: float) -> Floa
     """Blobs with crisp edges (good corners for feature detectors)."""
     band = periodic_noise(rng, n, 1.0, fmin=freq)
     return (band > thresh).astype(np.float64)
+
+
+def _dead_leaves(
+    rng: np.random.Generator,
+    n: int,
+    count: int,
+    size: tuple[float, float],
+    discs: bool = False,
+) -> FloatArray:
+    """A tileable ``(n, n)`` "dead leaves" image in [0, 1]: ``count`` rectangles (or
+    ellipses) of log-uniform size in texels, uniform grey levels, painted in order
+    (later ones cover earlier ones), wrapping around the tile's edges."""
+    lo, hi = np.log(size[0]), np.log(size[1])
+    side = np.exp(rng.uniform(lo, hi, count))
+    aspect = np.exp(rng.uniform(-0.7, 0.7, count))
+    hh = np.maximum(np.rint(side * aspect), 1).astype(np.int64)
+    ww = np.maximum(np.rint(side / aspect), 1).astype(np.int64)
+    r0 = rng.integers(0, n, count)
+    c0 = rng.integers(0, n, count)
+    val = rng.uniform(0.0, 1.0, count)
+    canvas = np.full(n * n, 0.5)
+    chunk = 512
+    for a in range(0, count, chunk):
+        h, w = hh[a : a + chunk], ww[a : a + chunk]
+        area = h * w
+        rid = np.repeat(np.arange(h.size), area)
+        off = np.arange(int(area.sum())) - np.repeat(np.cumsum(area) - area, area)
+        dy, dx = off // w[rid], off % w[rid]
+        if discs:
+            ey = (dy + 0.5) / h[rid] - 0.5
+            ex = (dx + 0.5) / w[rid] - 0.5
+            keep = ey * ey + ex * ex <= 0.25
+            rid, dy, dx = rid[keep], dy[keep], dx[keep]
+        flat = ((r0[a + rid] + dy) % n) * n + (c0[a + rid] + dx) % n
+        # ``rid`` ascends, so with repeated indices the later shape is the one kept
+        canvas[flat] = val[a + rid]
+    return canvas.reshape(n, n)
+
+
+def _side_tiles(rng: np.random.Generator, tiles: dict[str, FloatArray]) -> dict[str, FloatArray]:
+    """The forward camera's side tiles: each material's pattern (30 %) mixed with its own
+    dead-leaves layer (70 %)."""
+    out: dict[str, FloatArray] = {}
+    for name in MATERIALS:
+        leaves = _dead_leaves(rng, TILE, 3000, (3.0, 60.0), discs=name in ("leaves", "hedge"))
+        out[name] = np.clip(0.3 * tiles[name] + 0.7 * leaves + 0.035, 0.0, 1.0)
+    return out
 
 
 def _pyramid(tile: FloatArray, levels: int) -> list[FloatArray]:
@@ -120,6 +174,8 @@ class TextureBank:
     levels: list[NDArray[np.float32]]
     colours: NDArray[np.float32]  # (materials, 3)
     grain: list[NDArray[np.float32]]  # fine ground detail tile pyramid (4 m period)
+    #: per level: ``(materials, n, n)`` grey tiles of the sides seen by the forward camera
+    side: list[NDArray[np.float32]]
 
 
 def texture_bank(world: World) -> TextureBank:
@@ -133,7 +189,11 @@ def texture_bank(world: World) -> TextureBank:
     colours = np.array([MATERIAL_COLOURS[m] for m in MATERIALS], dtype=np.float32)
     g = 0.5 * periodic_noise(rng, 512, 0.5) + 0.5 * _spots(rng, 512, 0.05, 0.6)
     grain = [t.astype(np.float32) for t in _pyramid(g, 8)]
-    bank = TextureBank(levels, colours, grain)
+    # drawn after the tiles and the grain, which therefore stay as they were
+    sides = _side_tiles(rng, tiles)
+    spyr = [_pyramid(sides[m], 7) for m in MATERIALS]
+    side = [np.stack([p[k] for p in spyr]).astype(np.float32) for k in range(7)]
+    bank = TextureBank(levels, colours, grain, side)
     world._cache["bank"] = bank
     return bank
 
@@ -177,6 +237,80 @@ def sample_material(
         iz = (np.floor(z[sel] / TILE_METRES * n).astype(np.int64)) % n
         grey[sel] = tiles[mat[sel], iz, iu]
     return bank.colours[mat] * (0.25 + 1.1 * grey)[:, None]
+
+
+def trilinear_levels(
+    footprint: FloatArray, texel: float, top: int
+) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
+    """Per sample: the finer of the two mip levels to blend and the weight of the coarser
+    one (``level + weight`` grows as ``log2(footprint / texel)``, clipped to ``[0, top]``)."""
+    lf = np.log2(np.maximum(footprint, 1e-6) / texel) + (LOD_BIAS - 0.5)
+    lf = np.clip(lf, 0.0, top - 1e-3)
+    l0 = lf.astype(np.int64)
+    return l0, (lf - l0).astype(np.float32)
+
+
+def side_atlas(bank: TextureBank) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    """Every level of the side tiles in one flat array, and each level's offset into it."""
+    flat = np.concatenate([t.reshape(-1) for t in bank.side])
+    sizes = np.array([t.size for t in bank.side], dtype=np.int64)
+    return flat, np.concatenate([[0], np.cumsum(sizes)[:-1]])
+
+
+def sample_side(
+    bank: TextureBank,
+    mat: NDArray[np.int64],
+    u: FloatArray,
+    z: FloatArray,
+    footprint: FloatArray,
+) -> NDArray[np.float32]:
+    """RGB (N, 3) of the forward camera's side materials at surface coordinates ``(u, z)``
+    metres: bilinear within a mip level, blended between the two nearest levels
+    (trilinear), so a surface point changes smoothly as the camera approaches it."""
+    l0, wt = trilinear_levels(footprint, TILE_METRES / TILE, len(bank.side) - 1)
+    return sample_side_levels(bank, side_atlas(bank), mat, u, z, l0, wt)
+
+
+def sample_side_levels(
+    bank: TextureBank,
+    atlas: tuple[NDArray[np.float32], NDArray[np.int64]],
+    mat: NDArray[np.int64],
+    u: FloatArray,
+    z: FloatArray,
+    l0: NDArray[np.int64],
+    wt: NDArray[np.float32],
+) -> NDArray[np.float32]:
+    """:func:`sample_side` with the levels given (``l0`` and the weight of ``l0 + 1``)."""
+    flat, offsets = atlas
+    grey = np.zeros(u.shape[0], dtype=np.float32)
+    for dl in (0, 1):
+        lvl = l0 + dl
+        n = TILE >> lvl  # texels per tile side at this level
+        scale = (n * (1.0 / TILE_METRES)).astype(u.dtype)
+        fu = u * scale - 0.5
+        fz = z * scale - 0.5
+        iu, iz = np.floor(fu), np.floor(fz)
+        au, az = (fu - iu).astype(np.float32), (fz - iz).astype(np.float32)
+        mask = n - 1
+        u0 = iu.astype(np.int64) & mask
+        z0 = iz.astype(np.int64) & mask
+        u1 = (u0 + 1) & mask
+        base = offsets[lvl] + mat * (n * n)
+        r0 = base + z0 * n
+        r1 = base + ((z0 + 1) & mask) * n
+        a = flat[r0 + u0]
+        a += au * (flat[r0 + u1] - a)
+        b = flat[r1 + u0]
+        b += au * (flat[r1 + u1] - b)
+        b -= a
+        b *= az
+        a += b
+        a *= wt if dl else 1.0 - wt
+        grey += a
+    grey *= 1.1
+    grey += 0.25
+    out: NDArray[np.float32] = bank.colours[mat] * grey[:, None]
+    return out
 
 
 def sample_grain(
@@ -375,3 +509,188 @@ def sample_ground_plan(
         gy = (ys * (n / 4.0)).astype(np.int64) % n
         out[idx] = rgb * (GRAIN_LO + GRAIN_AMP * gt.ravel()[gy * n + gx])[:, None]
     return out
+
+
+def ortho_atlas(world: World) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.int64]]:
+    """The orthophoto pyramid in one ``(texels, 3)`` array, each level's row offset into
+    it and each level's ``(rows, cols)`` (cached)."""
+    cached = world._cache.get("ortho_atlas")
+    if cached is not None:
+        return cached
+    pyr = ortho_pyramid(world)
+    flat = np.concatenate([t.reshape(-1, 3) for t in pyr])
+    shapes = np.array([t.shape[:2] for t in pyr], dtype=np.int64)
+    sizes = shapes[:, 0] * shapes[:, 1]
+    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    atlas = (flat, offsets, shapes)
+    world._cache["ortho_atlas"] = atlas
+    return atlas
+
+
+@dataclass(frozen=True, slots=True)
+class OrthoLevels:
+    """Per-pixel constants of a bilinear orthophoto lookup at a fixed pyramid level."""
+
+    scale: NDArray[np.float32]  # texels per metre
+    shift: NDArray[np.float32]  # texel coordinate of the world origin minus 0.5
+    period_x: NDArray[np.float32]  # columns - 1 (the raster repeats beyond its edge)
+    period_y: NDArray[np.float32]
+    inv_x: NDArray[np.float32]  # 1 / period
+    inv_y: NDArray[np.float32]
+    cols: NDArray[np.int64]
+    rows: NDArray[np.int64]
+    offset: NDArray[np.int64]  # the level's first row in the atlas
+
+    @classmethod
+    def at(cls, world: World, lvl: NDArray[np.int64]) -> OrthoLevels:
+        _, offsets, shapes = ortho_atlas(world)
+        g = world.grid
+        scale = 1.0 / (g.resolution * (1 << lvl))
+        rows, cols = shapes[lvl, 0], shapes[lvl, 1]
+        f32 = np.float32
+        return cls(
+            scale.astype(f32),
+            (-g.origin_x * scale - 0.5).astype(f32),
+            (cols - 1).astype(f32),
+            (rows - 1).astype(f32),
+            (1.0 / (cols - 1)).astype(f32),
+            (1.0 / (rows - 1)).astype(f32),
+            cols,
+            rows,
+            offsets[lvl],
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class GroundLevels:
+    """Mip levels of ground pixels of fixed footprints (the forward camera's ground):
+    every pixel samples the orthophoto at ``fine`` and, for the pixels ``blend``
+    (indices), blends in the next level ``coarse`` by ``weight``; the grain is sampled
+    at level ``grain`` (the nearer of its two levels)."""
+
+    fine: OrthoLevels
+    blend: NDArray[np.int64]
+    coarse: OrthoLevels
+    weight: NDArray[np.float32]
+    grain: NDArray[np.int64]
+    shift_y: NDArray[np.float32]  # as OrthoLevels.shift, for y (fine, then coarse)
+    shift_y_coarse: NDArray[np.float32]
+
+
+def ground_levels(world: World, footprint: FloatArray) -> GroundLevels:
+    lo, wo = trilinear_levels(footprint, world.grid.resolution, len(ortho_pyramid(world)) - 1)
+    lg, wg = trilinear_levels(footprint, 4.0 / 512, 7)
+    blend = np.flatnonzero(wo > 0)
+    fine, coarse = OrthoLevels.at(world, lo), OrthoLevels.at(world, lo[blend] + 1)
+    oy = world.grid.origin_y
+    return GroundLevels(
+        fine,
+        blend,
+        coarse,
+        wo[blend],
+        lg + (wg > 0.5),
+        (-oy * fine.scale - 0.5).astype(np.float32),
+        (-oy * coarse.scale - 0.5).astype(np.float32),
+    )
+
+
+def _bilinear_ortho(
+    flat: NDArray[np.float32],
+    lv: OrthoLevels,
+    shift_y: NDArray[np.float32],
+    x: FloatArray,
+    y: FloatArray,
+) -> NDArray[np.float32]:
+    """Bilinear orthophoto RGB at world points, each at its own pyramid level."""
+    fx = x * lv.scale
+    fx += lv.shift
+    fy = y * lv.scale
+    fy += shift_y
+    # beyond the raster the world repeats (only the far horizon ever shows it)
+    fx -= np.floor(fx * lv.inv_x) * lv.period_x
+    fy -= np.floor(fy * lv.inv_y) * lv.period_y
+    fx0, fy0 = np.floor(fx), np.floor(fy)
+    ax = fx - fx0
+    ay = fy - fy0
+    bx, by = 1.0 - ax, 1.0 - ay
+    # (a float32 modulo can round up to the divisor itself)
+    x0 = np.minimum(fx0.astype(np.int64), lv.cols - 2)
+    y0 = np.minimum(fy0.astype(np.int64), lv.rows - 2)
+    i00 = y0 * lv.cols
+    i00 += x0
+    i00 += lv.offset
+    i10 = i00 + lv.cols
+    # np.take gathers rows ten times faster than fancy indexing ``flat[i00]``
+    out: NDArray[np.float32] = np.take(flat, i00, axis=0)
+    out *= (bx * by)[:, None]
+    out += np.take(flat, i00 + 1, axis=0) * (ax * by)[:, None]
+    out += np.take(flat, i10, axis=0) * (bx * ay)[:, None]
+    out += np.take(flat, i10 + 1, axis=0) * (ax * ay)[:, None]
+    return out
+
+
+def grain_atlas(bank: TextureBank) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    flat = np.concatenate([t.reshape(-1) for t in bank.grain])
+    sizes = np.array([t.size for t in bank.grain], dtype=np.int64)
+    return flat, np.concatenate([[0], np.cumsum(sizes)[:-1]])
+
+
+def _bilinear_grain(
+    atlas: tuple[NDArray[np.float32], NDArray[np.int64]],
+    lvl: NDArray[np.int64],
+    x: FloatArray,
+    y: FloatArray,
+) -> NDArray[np.float32]:
+    flat, offsets = atlas
+    n = 512 >> lvl
+    scale = (n * 0.25).astype(np.float32)  # texels per metre (4 m period)
+    fx = x * scale - np.float32(0.5)
+    fy = y * scale - np.float32(0.5)
+    ix, iy = np.floor(fx), np.floor(fy)
+    ax, ay = fx - ix, fy - iy
+    mask = n - 1
+    x0, y0 = ix.astype(np.int64) & mask, iy.astype(np.int64) & mask
+    x1 = (x0 + 1) & mask
+    base = offsets[lvl]
+    r0 = base + y0 * n
+    r1 = base + ((y0 + 1) & mask) * n
+    a = flat[r0 + x0]
+    a += ax * (flat[r0 + x1] - a)
+    b = flat[r1 + x0]
+    b += ax * (flat[r1 + x1] - b)
+    b -= a
+    b *= ay
+    a += b
+    out: NDArray[np.float32] = a
+    return out
+
+
+def sample_ground_trilinear(
+    world: World,
+    bank: TextureBank,
+    levels: GroundLevels,
+    x: FloatArray,
+    y: FloatArray,
+    grain: tuple[NDArray[np.float32], NDArray[np.int64]] | None = None,
+) -> NDArray[np.float32]:
+    """Orthophoto RGB (0..255) times fine grain at world points (float32): bilinear within
+    a level, blended between two levels where ``levels`` says so (the forward camera's
+    ground; ``grain`` is :func:`grain_atlas`, computed when not given)."""
+    flat = ortho_atlas(world)[0]
+    rgb = _bilinear_ortho(flat, levels.fine, levels.shift_y, x, y)
+    bl = levels.blend
+    if bl.size:
+        xs, ys = np.take(x, bl), np.take(y, bl)
+        c1 = _bilinear_ortho(flat, levels.coarse, levels.shift_y_coarse, xs, ys)
+        c0 = np.take(rgb, bl, axis=0)
+        c1 -= c0
+        c1 *= levels.weight[:, None]
+        c1 += c0
+        rgb[bl] = c1
+    # the grain (a +-15 % modulation) is bilinear at one level: blending two levels
+    # changed no ORB figure and cost a millisecond per frame
+    q = _bilinear_grain(grain if grain is not None else grain_atlas(bank), levels.grain, x, y)
+    q *= GRAIN_AMP
+    q += GRAIN_LO
+    rgb *= q[:, None]
+    return rgb

@@ -76,14 +76,18 @@ def _world_from_cam(pose: np.ndarray, T: np.ndarray) -> np.ndarray:
 def test_orb_features_are_plentiful_and_matches_agree_with_true_motion(
     world: str, seed: int
 ) -> None:
+    """Issue 3's bounds on every named world: typical frames (the median of 50 frame
+    pairs) give >= 150 cv2 ORB keypoints (500 features) and >= 50 % of them are matched
+    (0.75 ratio test) in the next frame, the robot having moved <= 0.3 m; the matches
+    obey the epipolar geometry of the true motion."""
     cv2 = pytest.importorskip("cv2")
-    run = simulate(world, duration_s=24.0, seed=seed)
+    run = simulate(world, duration_s=60.0, seed=seed)
     cam = run.cameras["front"]
     truth = run.truth.trajectory  # type: ignore[union-attr]
     orb = cv2.ORB_create(500)
     bf = cv2.BFMatcher(cv2.NORM_HAMMING)
     kps, fracs, agree = [], [], []
-    for i in range(3, len(cam) - 1, 8):
+    for i in range(3, len(cam) - 1, 6):
         pi, pj = truth.interpolate(cam.stamps[[i, i + 1]])
         assert np.hypot(*(pi[:2] - pj[:2])) <= 0.3
         g1 = cv2.cvtColor(np.ascontiguousarray(cam.frame(i).image), cv2.COLOR_RGB2GRAY)
@@ -106,6 +110,7 @@ def test_orb_features_are_plentiful_and_matches_agree_with_true_motion(
             p1 = np.array([k1[m.queryIdx].pt for m in ms])
             p2 = np.array([k2[m.trainIdx].pt for m in ms])
             agree.append(float(np.mean(_sampson(cam.model.K, T21, p1, p2) < 2.0)))
+    assert len(fracs) >= 45
     assert np.median(kps) >= 150
+    assert np.median(fracs) >= 0.5
     assert np.median(agree) > 0.9  # matches obey the epipolar geometry of the true motion
-    assert np.median(fracs) > 0.3  # (the issue's target is 0.5: see docs/simulation.md)

@@ -31,6 +31,8 @@ from typing import Any  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import numpy as np  # noqa: E402
+
 from datasets_synthetic.simulate import simulate  # noqa: E402
 from mapping.config import LayersConfig  # noqa: E402
 from mapping.layers import (  # noqa: E402
@@ -143,8 +145,12 @@ def ground(world: str, seed: int, duration: float, colour: bool, learned: bool) 
             cpu = time.process_time() - c0
             t = run.truth
             assert t is not None
-            # the cells a camera patch covered (filled cells carry terrain_fill_evidence)
-            seen = cues.cue(TERRAIN_EVIDENCE) > LayersConfig().terrain_fill_evidence + 1e-6
+            # the cells a camera patch covered: evidence > 0, except the filled cells,
+            # which carry exactly terrain_fill_evidence (direct evidence is a sum of
+            # footprint-diluted weights and may be smaller than that)
+            ev = cues.cue(TERRAIN_EVIDENCE)
+            fill = np.float32(LayersConfig().terrain_fill_evidence)
+            seen = (ev > 0) & (np.abs(ev - fill) > 1e-7)
             camera = dataclasses.replace(layers, observed=layers.observed & seen)
             sc = scores(layers, run)
             camera_rows = terrain_breakdown(camera, run)["terrain_confusion"]

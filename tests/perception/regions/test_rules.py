@@ -276,3 +276,17 @@ def test_lidar_free_space_without_image_is_navigable_at_half_confidence() -> Non
     assert (conf[3] > 0.9).all()
     # the terrain class of unseen free cells stays unknown
     assert (c.terrain[2, 1:] == 0).all()
+
+
+def test_camera_seen_cells_the_lidar_never_touched_are_navigable_at_half_confidence() -> None:
+    ev = np.ones((4, 5))
+    occ = np.zeros((4, 5))
+    occ[1:] = 0.5  # P(occupied) of a cell no ray touched
+    c = classify(
+        _cues(terrain_evidence=ev, distance_to_obstacle=np.full((4, 5), 5.0), p_occupied=occ)
+    )
+    g, conf = c.navigable["ground"], c.navigable_confidence["ground"]
+    name = np.array(c.rules)[c.decided_by["ground"]]
+    assert (g == NAV_YES).all()
+    assert set(name[0]) == {"ground_clear"} and (conf[0] > 0.9).all()
+    assert set(name[1:].ravel()) == {"camera_only_geometry_unseen"} and (conf[1:] <= 0.5).all()

@@ -30,7 +30,7 @@ from semslam.config import SemslamConfig
 from semslam.core.cues import ImageCues
 from semslam.core.errors import UsageError
 from semslam.core.odometry import odometry_covariance
-from semslam.core.records import CameraStream, Trajectory
+from semslam.core.records import CameraFrame, CameraStream, Trajectory
 from semslam.core.run import Run
 from semslam.core.se2 import Pose2, between_poses, compose_poses
 from semslam.core.types import FloatArray
@@ -140,12 +140,23 @@ class CameraFusion:
     def process_until(self, backend: Backend, pose_index: int, stamp: int) -> None:
         """Track every frame up to ``stamp``; the one frame nearest the keyframe's stamp
         (within the tolerance) gives the keyframe its features, terrain cues and (when
-        enabled) bearing sightings."""
+        enabled) bearing sightings.
+
+        Without visual landmarks the tracks serve nothing: only that one frame is read
+        and its features detected (park 120 s: tracking was 60 % of the camera stage)."""
         stamps = self.stream.stamps
         end = int(np.searchsorted(stamps, stamp + self.tolerance_ns, side="right"))
         window = np.arange(self.next_frame, end)
         near = window[np.abs(stamps[window] - stamp) <= self.tolerance_ns]
         chosen = int(near[np.argmin(np.abs(stamps[near] - stamp))]) if near.size else -1
+        if not self.landmarks:
+            self.next_frame = max(self.next_frame, end)
+            if chosen >= 0:
+                frame = self.stream.frame(chosen)
+                self.tracker.detect(frame)
+                self.frames += 1
+                self._keyframe_frame(pose_index, frame)
+            return
         while self.next_frame < end:
             i = self.next_frame
             self.next_frame += 1
@@ -154,15 +165,8 @@ class CameraFusion:
             self.frames += 1
             if i != chosen:
                 continue
-            if self.tracker.last_features is not None:
-                self.keyframe_features[pose_index] = self.tracker.last_features
-            if pose_index % self.cues_every == 0:
-                gc = ground_cues(
-                    frame, self.stream.model, Pose2.identity(), 0.0, self.camera_config
-                )
-                if len(gc):
-                    self.cues[pose_index] = gc.to_image_cues()
-            if len(bearings) == 0 or not self.landmarks:
+            self._keyframe_frame(pose_index, frame)
+            if len(bearings) == 0:
                 continue
             ids = VISUAL_ID_BASE + bearings.track_id
             graph = _sensor_aware(backend)
@@ -181,6 +185,16 @@ class CameraFusion:
             self.sightings += len(bearings)
             for lid, desc in zip(ids.tolist(), bearings.descriptor, strict=True):
                 self._descriptors.setdefault(lid, desc.copy())
+
+    def _keyframe_frame(self, pose_index: int, frame: CameraFrame) -> None:
+        """The keyframe's features (the tracker's last) and, every ``cues_every``-th
+        keyframe, its terrain cues."""
+        if self.tracker.last_features is not None:
+            self.keyframe_features[pose_index] = self.tracker.last_features
+        if pose_index % self.cues_every == 0:
+            gc = ground_cues(frame, self.stream.model, Pose2.identity(), 0.0, self.camera_config)
+            if len(gc):
+                self.cues[pose_index] = gc.to_image_cues()
 
     def loop_candidates(self, pose_index: int) -> list[int]:
         """Older keyframes that look like this one (verified by the detector's geometry)."""

@@ -140,3 +140,24 @@ def test_camera_pose_on_its_keyframe_follows_the_odometry() -> None:
     assert worst < 5e-3
     # the robot moves during those 100 ms: the camera is not simply 0.15 m ahead
     assert moved > 0.03
+
+
+def test_detect_gives_the_features_tracking_gives_without_touching_the_tracks() -> None:
+    from perception.camera.tracks import VisualTracker
+    from semslam.core.records import CameraFrame, CameraModel
+
+    rng = np.random.default_rng(3)
+    model = CameraModel(160, 120, 120.0, 120.0, 80.0, 60.0, rate_hz=5.0)
+    base = (rng.random((120, 160)) * 255).astype(np.uint8)
+    frames = [CameraFrame(k * 200_000_000, np.roll(base, 2 * k, axis=1)) for k in range(3)]
+    tracking, detecting = VisualTracker(model), VisualTracker(model)
+    for f in frames:
+        tracking.process(f)
+        feats = detecting.detect(f)
+        assert feats is not None and tracking.last_features is not None
+        assert np.array_equal(feats.keypoints, tracking.last_features.keypoints)
+        assert np.array_equal(feats.descriptors, tracking.last_features.descriptors)
+    assert tracking.track_count > 0 and detecting.track_count == 0
+    # a frame that is not after the last one is skipped and keeps the last features
+    assert detecting.detect(frames[0]) is None
+    assert detecting.last_features is feats

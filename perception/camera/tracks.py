@@ -65,6 +65,30 @@ class VisualTracker:
         self._keep(keep)
         self._last_stamp = None
 
+    def detect(self, frame: CameraFrame) -> Features | None:
+        """ORB features of one frame, without tracking: for callers that use only some
+        frames' features (the pipeline without visual landmarks), so the frames between
+        need not be read. The checks of :meth:`process` (a frame not after the previous
+        one, a bad image) skip the frame with a warning and leave :attr:`last_features`
+        as it was."""
+        stamp = int(frame.stamp)
+        if self._last_stamp is not None and stamp <= self._last_stamp:
+            log.warning(
+                "camera frame at %d ns is not after the previous frame (%d ns): skipped",
+                stamp,
+                self._last_stamp,
+            )
+            return None
+        cam, cfg = self.camera, self.config
+        try:
+            grey = grey_image(frame.image, cfg, expected_size=(cam.width, cam.height))
+        except ImageError as err:
+            log.warning("camera frame at %d ns skipped: %s", stamp, err)
+            return None
+        self._last_stamp = stamp
+        self.last_features = _detect_grey(grey, cfg)
+        return self.last_features
+
     def process(self, frame: CameraFrame) -> BearingObservations:
         stamp = int(frame.stamp)
         if self._last_stamp is not None and stamp <= self._last_stamp:

@@ -68,6 +68,9 @@ VO_SCALE_TOLERANCE = 0.05
 VO_MIN_STEP_M = 0.5
 #: the altimeter is averaged over this window around each frame (s)
 ALT_WINDOW_S = 1.0
+#: added to every loop closure's covariance (1 sigma, m and rad): see ``_loose``
+LOOP_SIGMA_XY = 0.15
+LOOP_SIGMA_THETA = math.radians(0.5)
 #: every n-th frame contributes terrain cues (neighbouring frames overlap heavily)
 CUE_EVERY = 2
 #: the trunk under a mapped canopy, for the ground robot (m): the aerial camera sees the
@@ -256,6 +259,18 @@ def _agrees_with_odometry(rel: RelativePoseMeasurement, odom: FloatArray, stamps
     return abs(d_vo / d_odo - 1.0) <= VO_SCALE_TOLERANCE
 
 
+def _loose(loop: RelativePoseMeasurement) -> RelativePoseMeasurement:
+    """A loop closure with its covariance floored at ``LOOP_SIGMA_XY`` / ``LOOP_SIGMA_THETA``.
+
+    A loop's planar fit between two images far apart in time sees the scene's relief
+    (canopies, roofs) from two viewpoints, which no ground-plane homography models; its
+    fitted covariance (a couple of cm) is then far too tight: campus seed 0 had two loop
+    closures 0.35 m off at 2 cm sigma, which twisted the whole trajectory (ATE 2.76 m;
+    0.06 m without any loop closure)."""
+    floor = np.diag([LOOP_SIGMA_XY**2, LOOP_SIGMA_XY**2, LOOP_SIGMA_THETA**2])
+    return dataclasses.replace(loop, covariance=np.asarray(loop.covariance) + floor)
+
+
 def smoothed_altitude(
     stamps: IntArray, altitude: FloatArray, at: IntArray, window_s: float = ALT_WINDOW_S
 ) -> FloatArray:
@@ -370,7 +385,7 @@ class AerialPipeline:
                 for lp in vo.take_loop_closures():
                     if lp.stamp_a in index_of and lp.stamp_b in index_of:
                         backend.add_relative(
-                            index_of[lp.stamp_a], index_of[lp.stamp_b], lp, robust=True
+                            index_of[lp.stamp_a], index_of[lp.stamp_b], _loose(lp), robust=True
                         )
                 canopies, cmask = detect_canopies_with_mask(frame.image)
             with timer.stage("backend"):

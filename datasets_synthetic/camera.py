@@ -128,7 +128,14 @@ class ForwardRenderer:
             [cyl_mat, np.full(int(can.sum()), MATERIALS.index("leaves"), dtype=np.int64)]
         )
         n_s = world.n_walls + self.c_xy.shape[0]
-        self.offset = (np.arange(n_s) * 0.61803398875 * TILE_METRES) % TILE_METRES
+        # each surface shows its own part of its material's tile, mirrored or not, so that
+        # two walls of one material do not look alike (perceptual aliasing made the loop
+        # detector close false loops in office corridors)
+        sid = np.arange(n_s)
+        self.offset = (sid * 0.61803398875 * TILE_METRES) % TILE_METRES
+        self.offset_z = (sid * 0.75487766625 * TILE_METRES + 1.7) % TILE_METRES
+        self.sign_u = np.where(sid % 2 == 0, 1.0, -1.0)
+        self.sign_z = np.where((sid // 2) % 2 == 0, 1.0, -1.0)
         self.leaves = MATERIALS.index("leaves")
         t = np.clip(-self.b, 0, 1)[:, None]
         sky = (1 - t) * np.array([200, 215, 235]) + t * np.array([95, 140, 210])
@@ -336,9 +343,15 @@ class ForwardRenderer:
                 fp_cl = dist_cl / (m.fx * np.maximum(COSk.reshape(-1), 0.2))
                 l0_cl, w_cl = trilinear_levels(fp_cl, TILE_METRES / TILE, len(self.bank.side) - 1)
                 # float32 surface coordinates: 4 micrometres at 40 m, half the traffic
-                u_cl = (np.where(fin_cl, Uk, 0.0).reshape(-1) + off_cl).astype(np.float32)
-                zoff_cl = (off_cl * 0.37 + zc).astype(np.float32)
-                s32_cl = s_cl.astype(np.float32)
+                sid_cl = ids_cl.reshape(-1)
+                su, sz = self.sign_u[sid_cl], self.sign_z[sid_cl]
+                u_cl = su * np.where(fin_cl, Uk, 0.0).reshape(-1) + off_cl
+                # every 4 m along a surface the tile also shifts vertically by 1.37 m (an
+                # incommensurate step), so a long wall does not repeat every tile period
+                zoff_cl = sz * zc + self.offset_z[sid_cl] + 1.37 * np.floor(u_cl / TILE_METRES)
+                u_cl = u_cl.astype(np.float32)
+                zoff_cl = zoff_cl.astype(np.float32)
+                s32_cl = (sz * s_cl).astype(np.float32)
                 shade_cl = (255.0 / (1.0 + 0.015 * dist_cl)).astype(np.float32)
                 pix = np.flatnonzero(covered)
                 rr = pix // W

@@ -2,70 +2,137 @@
 
 The aerial robot of a seed surveys the area the ground robot of that seed drives; the
 two maps share the trees along the ground route. The merge must find the transform
-between them, or refuse, never place a map wrongly. Short runs (90 s) of seeds whose
-ground route passes several trees.
+between them, or refuse, never place a map wrongly, and its labels must be as good as
+the better input's for each platform on that input's cells.
 
-The bounds are what the pipeline-built maps give today, not issue 8's target (5 cm):
-measured (commit of this test) seed 6: 11.5 cm, 0.07 deg at the aerial map's origin,
-6.9 cm RMS over the aerial map; seed 7: 15.1 cm, 0.21 deg, 9.5 cm. A wrong alignment is
-metres off, so these bounds still tell a right merge from a wrong one.
+Alignment bounds (measured 17 Dec before the aerial loop-closure floor, which the test also
+passes with; docs/bundle.md, section 6): against the trajectories
+truth fits, seed 6: 8.8 cm / 0.05 deg at the aerial map's origin, 5.4 cm RMS over the
+aerial map; seed 7: 5.2 cm / 0.08 deg, 3.3 cm. Most of it is the ground map's own scale error (0.4-0.5 % short,
+wheel odometry): with that left out (``reference_similarity``) seed 6 is 2.4 cm (1.5 cm
+RMS), seed 7 2.9 cm (2.0 cm): issue 8's 5 cm. Short runs (90 s) of seeds whose ground route
+passes several trees.
 """
 
 from __future__ import annotations
 
 import functools
 
+import numpy as np
 import pytest
 
 from datasets_synthetic.config import SimulationConfig
 from datasets_synthetic.simulate import simulate
 from mapping.errors import MappingError
+from mapping.layers.metrics import navigable_accuracy
 from mapping.merge import merge_maps
 from mapping.merge.evaluate import alignment_errors
-from semslam.core.labelled_map import LabelledMap
+from semslam.core.labelled_map import LabelledMap, SemanticLayers
 from semslam.core.records import Trajectory
+from semslam.core.run import Run
+from semslam.core.se2 import Pose2
+from semslam.evaluation import ate
 from semslam.facade import map_from_run
 
 DURATION_S = 90.0
 SEEDS = (6, 7)
+#: bounds (m): against the trajectories' truth fits (at the aerial map's origin, RMS over
+#: it), and with the ground map's own scale error left out (both)
+TRANS, DISP, OWN = 0.10, 0.07, 0.05
 
 
 @functools.cache
-def _maps(seed: int) -> tuple[LabelledMap, Trajectory, LabelledMap, Trajectory]:
+def _maps(seed: int) -> tuple[LabelledMap, Run, LabelledMap, Run]:
     ground = simulate("park", "ground", DURATION_S, seed, SimulationConfig(camera=False))
     aerial = simulate("park", "aerial", DURATION_S, seed)
     assert ground.truth is not None and aerial.truth is not None
-    return (
-        map_from_run(ground).map,
-        ground.truth.trajectory,
-        map_from_run(aerial).map,
-        aerial.truth.trajectory,
+    return map_from_run(ground).map, ground, map_from_run(aerial).map, aerial
+
+
+def _truth(run: Run) -> Trajectory:
+    assert run.truth is not None
+    return run.truth.trajectory
+
+
+def _accuracy(m: LabelledMap, layers: SemanticLayers, run: Run) -> dict[str, float]:
+    """Navigability accuracy of ``layers`` (in ``m``'s frame) against ``run``'s truth."""
+    assert run.truth is not None
+    _, _, t = ate(m.trajectory, run.truth.trajectory)
+    return navigable_accuracy(layers, run.truth.grid, run.truth.navigable, (t.x, t.y, t.theta))
+
+
+def _only(
+    layers: SemanticLayers, m: LabelledMap, merged_from_m: Pose2, scale: float = 1.0
+) -> SemanticLayers:
+    """``layers`` (the merge's) restricted to the cells ``m`` observed (``m`` lands at
+    ``merged_from_m(scale * p)``)."""
+    g = layers.grid
+    xs, ys = g.cell_centres()
+    centres = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    p = merged_from_m.inverse().transform_points(centres) / scale
+    cells = m.grid.world_to_cell(p)
+    ok = m.grid.contains(cells)
+    seen = np.zeros(p.shape[0], bool)
+    seen[ok] = m.layers.observed[cells[ok, 0], cells[ok, 1]]
+    return SemanticLayers(
+        g,
+        layers.occupancy,
+        layers.observed & seen.reshape(g.shape),
+        layers.terrain,
+        layers.terrain_confidence,
+        layers.navigable,
+        layers.navigable_confidence,
+        layers.rule,
+        layers.rule_names,
     )
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", SEEDS)
 def test_ground_and_aerial_maps_of_park_merge_within_the_measured_bounds(seed: int) -> None:
-    gmap, gtruth, amap, atruth = _maps(seed)
+    gmap, grun, amap, arun = _maps(seed)
     merged = merge_maps([gmap, amap])
-    err = alignment_errors(merged, [gmap, amap], [gtruth, atruth])[0]
-    assert err.translation_m <= 0.25
-    assert err.displacement_m <= 0.15
+    truths = [_truth(grun), _truth(arun)]
+    err = alignment_errors(merged, [gmap, amap], truths)[0]
+    assert err.translation_m <= TRANS and err.displacement_m <= DISP
     assert err.rotation_deg <= 0.5
+    own = alignment_errors(merged, [gmap, amap], truths, reference_similarity=True)[0]
+    assert own.translation_m <= OWN and own.displacement_m <= OWN
     entry = next(e for e in merged.provenance["inputs"] if e["input_index"] == 1)
     assert entry["matched_landmarks"] >= 5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", SEEDS)
+def test_merged_navigability_is_as_good_as_the_better_input_per_platform(seed: int) -> None:
+    """Ground layer on the ground map's cells, aerial layer on the aerial map's: the
+    merge's labels equal or beat the input of that platform (the aerial map's canopy
+    discs do not block the ground robot where its lidar saw free space)."""
+    gmap, grun, amap, arun = _maps(seed)
+    merged = merge_maps([gmap, amap])
+    entry = next(e for e in merged.provenance["inputs"] if e["input_index"] == 1)
+    moved = Pose2.from_array(entry["merged_from_input"])
+    ground_in = _accuracy(gmap, gmap.layers, grun)["ground"]
+    ground_out = _accuracy(merged, _only(merged.layers, gmap, Pose2.identity()), grun)["ground"]
+    assert ground_out >= ground_in - 0.002
+    # the aerial map scored through its own trajectory fit, the merge through the ground
+    # map's and the merge transform: the same labels, looked up a few cm apart
+    aerial_in = _accuracy(amap, amap.layers, arun)["aerial"]
+    on_aerial = _only(merged.layers, amap, moved, float(entry["scale"]))
+    aerial_out = _accuracy(merged, on_aerial, grun)["aerial"]
+    assert aerial_out >= aerial_in - 0.003
 
 
 @pytest.mark.slow
 def test_maps_of_different_places_are_refused_or_placed_correctly() -> None:
     """The ground map of one seed against the aerial map of another: they may share no
     tree; the merge then refuses, and if it aligns them the transform must be right."""
-    g6, t6, _, _ = _maps(SEEDS[0])
-    _, _, a7, t7 = _maps(SEEDS[1])
+    g6, r6, _, _ = _maps(SEEDS[0])
+    _, _, a7, r7 = _maps(SEEDS[1])
     try:
         merged = merge_maps([g6, a7])
     except MappingError as err:
         assert "align" in str(err)
         return
-    e = alignment_errors(merged, [g6, a7], [t6, t7])[0]
+    e = alignment_errors(merged, [g6, a7], [_truth(r6), _truth(r7)])[0]
     assert e.translation_m <= 0.25 and e.rotation_deg <= 0.5

@@ -1,6 +1,7 @@
 """Benchmark: simulate 600 s of the ground robot with lidar and camera on ``park``.
 
-Prints JSON lines (never asserts timings): wall time (and, for the total, CPU time: the machine may be shared) of ``simulate()`` (motion, encoders,
+Prints JSON lines (never asserts timings): wall and CPU time (the machine may be
+shared: CPU time is the figure to compare) of ``simulate()`` (motion, encoders,
 velocities, lidar, truth), of rendering every camera frame, of ``Run.save`` (which
 renders the frames again and encodes PNGs), and the peak resident memory.
 Target (issue 3): <= 60 s and <= 2 GB on one core.
@@ -54,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     emit(
         bench="world", world=args.world, seconds=round(t_world, 3), peak_rss_mb=round(_peak_mb(), 1)
     )
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_s()
     run = simulate(world, "ground", args.duration, args.seed, SimulationConfig())
     t_sim = time.perf_counter() - t0
     emit(
@@ -62,21 +63,25 @@ def main(argv: list[str] | None = None) -> int:
         world=args.world,
         duration_s=args.duration,
         seconds=round(t_sim, 3),
+        cpu_s=round(_cpu_s() - c0, 3),
         scans=len(run.lidar) if run.lidar else 0,
         encoder_samples=len(run.encoders) if run.encoders else 0,
         peak_rss_mb=round(_peak_mb(), 1),
     )
     cam = run.cameras["front"]
     cam.frame(0)  # orthophoto and texture pyramids are built on first use
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu_s()
     for i in range(len(cam)):
         cam.frame(i)
     t_render = time.perf_counter() - t0
+    c_render = _cpu_s() - c0
     emit(
         bench="render",
         frames=len(cam),
         seconds=round(t_render, 3),
+        cpu_s=round(c_render, 3),
         ms_per_frame=round(1000 * t_render / max(len(cam), 1), 2),
+        cpu_ms_per_frame=round(1000 * c_render / max(len(cam), 1), 2),
         peak_rss_mb=round(_peak_mb(), 1),
     )
     t_save = 0.0
@@ -107,9 +112,10 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def orb_stats(duration_s: float = 30.0, seeds: tuple[int, ...] = (0, 1)) -> int:
+def orb_stats(duration_s: float = 120.0, seeds: tuple[int, ...] = (0, 1)) -> int:
     """Median ORB keypoints, next-frame match fraction (0.75 ratio test) and the share of
-    matches consistent with the true motion (Sampson error < 2 px), per world and seed."""
+    matches consistent with the true motion (Sampson error < 2 px), per world and seed,
+    over every 10th frame pair of a ``duration_s`` run (issue 3: >= 150 and >= 0.5)."""
     import cv2
     import numpy as np
 

@@ -150,11 +150,6 @@ def test_wheel_slip_costs_little_accuracy_once_the_lidar_overrules_the_wheels() 
     assert evaluate(built.map, slip)["ate_rmse_m"] <= 2.0 * ate0 + 0.01
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the spike detector takes a dropout's holes for open space behind a pole; "
-    "fix proposed for perception/lidar/spikes.py (docs/reliability.md)",
-)
 def test_a_wall_seen_through_a_dropout_burst_gives_no_spikes() -> None:
     from perception import extract_landmarks
     from semslam.core.observations import LandmarkKind

@@ -8,7 +8,12 @@ beams. On its own that is very sensitive to noise and to missing returns, so her
   not cut a wall in two);
 - a run at most ``max_width_beams`` wide is a spike when, on *both* sides, the background
   (the median of up to ``median_window`` returns beyond the step, or no return at all) is
-  farther by more than ``min_jump``; an occluding edge (closer on one side) is not.
+  farther by more than ``min_jump``; an occluding edge (closer on one side) is not;
+- a hole of missing returns is open space only when no return within ``HOLE_REACH_BEAMS``
+  beyond it continues the run's surface: in a scan that lost most of its beams (a
+  dropout burst), the surviving returns of a wall are short runs between holes, and
+  without this check each of them became a spike (242 spikes and 2 walls in 32 dropout
+  scans of office seed 0, against 8 spikes and 126 walls in the same scans clean).
 """
 
 from __future__ import annotations
@@ -20,6 +25,9 @@ import numpy as np
 from perception.config import SpikeConfig
 from perception.lidar._scan import PreparedScan
 from semslam.core.types import IntArray
+
+#: a return this many beams beyond a hole (or fewer) still tells what lies behind the run
+HOLE_REACH_BEAMS = 10
 
 
 def detect_spikes(prep: PreparedScan, cfg: SpikeConfig) -> list[IntArray]:
@@ -71,6 +79,12 @@ def detect_spikes(prep: PreparedScan, cfg: SpikeConfig) -> list[IntArray]:
             continue
         if not _far_side(rl, holes, rb, +1, m, level, cfg, prep.circular):
             continue
+        right = (rb + 1) % m if prep.circular else rb + 1
+        # (with a single run in a full circle, the reading beyond is the run's other end)
+        if (lb != e % m and _resumes_past_hole(prep, lb, s % m, level, cfg.min_jump)) or (
+            right != s % m and _resumes_past_hole(prep, right, e % m, level, cfg.min_jump)
+        ):
+            continue
         members = np.mod(np.arange(s, e + 1), m)
         if members.shape[0] >= 2 and (
             _continues(prep, hole, lb, members[0], members[1], lb, cfg.min_jump)
@@ -79,6 +93,22 @@ def detect_spikes(prep: PreparedScan, cfg: SpikeConfig) -> list[IntArray]:
             continue
         out.append(members.astype(np.int64))
     return out
+
+
+def _resumes_past_hole(
+    prep: PreparedScan, beyond: int, edge: int, level: float, min_jump: float
+) -> bool:
+    """Is the reading ``beyond`` the run's edge (across a hole) within
+    ``HOLE_REACH_BEAMS`` beams and within ``min_jump`` of the run's range? Then the
+    surface goes on behind the hole: the missing returns are a dropout, not open space.
+    (Across a range step ``_far_side`` has already required a farther background.)"""
+    m, n = prep.size, prep.beams
+    if not 0 <= beyond < m:
+        return False
+    beams = abs(int(prep.index[beyond]) - int(prep.index[edge]))
+    if prep.circular:
+        beams = min(beams, n - beams)
+    return beams <= HOLE_REACH_BEAMS and abs(float(prep.ranges[beyond]) - level) <= min_jump
 
 
 def _continues(

@@ -5,12 +5,12 @@ two maps share the trees along the ground route. The merge must find the transfo
 between them, or refuse, never place a map wrongly, and its labels must be as good as
 the better input's for each platform on that input's cells.
 
-Alignment bounds (measured 17 Dec before the aerial loop-closure floor, with which the
-test passes too; docs/bundle.md, section 6): against the trajectories' truth fits, seed 6:
-8.8 cm / 0.05 deg at the aerial map's origin, 5.4 cm RMS over the aerial map; seed 7:
-5.2 cm / 0.08 deg, 3.3 cm. Most of it is the ground map's own scale error (0.4-0.5 %
-short, wheel odometry): with that left out (``reference_similarity``) seed 6 is 2.4 cm
-(1.5 cm RMS), seed 7 2.9 cm (2.0 cm): issue 8's 5 cm. Short runs (90 s) of seeds whose ground route
+Alignment bounds (measured 17 Dec; docs/bundle.md, section 6): against the trajectories'
+truth fits, seed 6: 7.9 cm / 0.03 deg at the aerial map's origin, 5.0 cm RMS over the
+aerial map; seed 7: 5.8 cm / 0.11 deg, 3.8 cm. Most of it is the ground map's own scale
+error (0.3-0.5 % short, wheel odometry): with that left out (``reference_similarity``)
+seed 6 is 1.7 cm (1.2 cm RMS), seed 7 3.6 cm (2.6 cm): issue 8's 5 cm.
+Short runs (90 s) of seeds whose ground route
 passes several trees.
 """
 

@@ -57,6 +57,13 @@ class PipelineConfig:
     #: every n-th keyframe's camera frame contributes terrain cues (colour, texture)
     terrain_cues_every: int = 2
     scan_match_min_score: float = 0.6
+    #: fuse the logged yaw rate's turn between keyframes as its own factor when the wheels
+    #: give the increment (graph back-ends); sigma (rad) = per_sqrt_s * sqrt(dt) + floor.
+    #: Park 600 s, automatic association (A/B at the same load): seed 0 ATE 0.209 ->
+    #: 0.179 m, recall 0.767 -> 0.894; seed 1 ATE 0.183 -> 0.105 m, recall 0.889 -> 0.957
+    yaw_rate: bool = True
+    yaw_rate_sigma_per_sqrt_s: float = 0.002
+    yaw_rate_sigma_floor: float = 2e-4
 
 
 @dataclass(frozen=True, slots=True)

@@ -42,7 +42,9 @@ def build_map(
     cfg = config or SemslamConfig()
     kind = detect_format(path, fmt)
     if kind in RUN_FORMATS:
-        return map_from_run(load_input_run(path, kind), cfg, progress, source=str(path))
+        return map_from_run(
+            load_input_run(path, kind, stream=True), cfg, progress, source=str(path)
+        )
     from semslam.graph_inputs import map_from_graph_file
 
     return BuildResult(map_from_graph_file(path, kind, cfg, progress))

@@ -32,7 +32,7 @@ from mapping.backend import Backend, Belief, Estimate
 from mapping.config import NoiseConfig
 from mapping.registry import make_backend
 from perception import extract_landmarks, match_scans
-from semslam.config import SemslamConfig
+from semslam.config import PipelineConfig, SemslamConfig
 from semslam.core.errors import UsageError
 from semslam.core.observations import (
     LandmarkKind,
@@ -79,14 +79,6 @@ log = logging.getLogger(__name__)
 SENSOR_NAMES = ("lidar", "camera", "odometry")
 #: suffix of the CPU-time entries next to the wall-clock ones in the stage timings
 CPU_SUFFIX = "_cpu"
-#: fuse the logged yaw rate's turn between keyframes (``Backend.add_yaw_rate``) when the
-#: wheels give the increment; its sigma (rad) is ``PER_SQRT_S * sqrt(dt) + FLOOR``.
-#: Measured with automatic association, park 600 s (A/B at the same load): seed 0 ATE
-#: 0.209 -> 0.179 m, recall 0.767 -> 0.894; seed 1 ATE 0.183 -> 0.105 m, recall 0.889 ->
-#: 0.957; precision 1.0 in all; CPU +8 % and +1 %
-FUSE_YAW_RATE = True
-YAW_RATE_SIGMA_PER_SQRT_S = 0.002
-YAW_RATE_SIGMA_FLOOR = 2e-4
 
 
 @dataclass
@@ -474,8 +466,8 @@ class Pipeline:
                 meas, match = self._check_wheels(st, meas, match, self._second(st, kfs, k))
             with timer.stage("backend"):
                 pose_index = backend.add_pose(int(kfs.stamps[k]), meas)
-                if k > 0 and FUSE_YAW_RATE:
-                    self._add_yaw_rate(st, kfs, k, pose_index, meas)
+                if k > 0 and cfg.pipeline.yaw_rate:
+                    self._add_yaw_rate(st, kfs, k, pose_index, meas, cfg.pipeline)
             if st.associator is not None and meas is not None:
                 # the associator gates on the motion since each landmark's last sighting
                 st.associator.add_motion(meas.a_from_b.as_array(), meas.covariance)
@@ -645,6 +637,7 @@ class Pipeline:
         k: int,
         pose_index: int,
         meas: RelativePoseMeasurement | None,
+        pcfg: PipelineConfig,
     ) -> None:
         """The logged yaw rate's turn since the previous keyframe, as its own factor
         (when the wheels give the increment: fused with velocity odometry it would count
@@ -655,7 +648,7 @@ class Pipeline:
         if abs(float(wrap_angle(meas.a_from_b.theta - turn))) < 1e-12:
             return  # the wheel check fell back to the velocities: already in the increment
         dt = (int(kfs.stamps[k]) - int(kfs.stamps[k - 1])) / 1e9
-        sigma = YAW_RATE_SIGMA_PER_SQRT_S * dt**0.5 + YAW_RATE_SIGMA_FLOOR
+        sigma = pcfg.yaw_rate_sigma_per_sqrt_s * dt**0.5 + pcfg.yaw_rate_sigma_floor
         st.backend.add_yaw_rate(pose_index - 1, pose_index, turn, dt, sigma)
         st.yaw_rate_factors += 1
 

@@ -34,7 +34,6 @@ from scipy.special import gammaincinv
 from mapping.backend import Belief
 from mapping.config import AssociationConfig, NoiseConfig
 from mapping.errors import MappingError
-from mapping.models import SurfaceRadii
 from semslam.core.observations import (
     LandmarkKind,
     LineObservations,
@@ -334,8 +333,6 @@ class Associator:
         #: the confirmations of the last ``prune_after`` scans (id -> scan, in scan order):
         #: the fallback above is for these only
         self._recent_confirmed: dict[int, int] = {}
-        #: trunk radii of confirmed point landmarks (spike sightings are on the surface)
-        self._radii = SurfaceRadii()
         #: tentative id -> the mapped landmark a constellation match found it to be
         self._absorbed: dict[int, int] = {}
         # dead reckoning of the odometry handed to add_motion(): pose, covariance, and the
@@ -645,10 +642,7 @@ class Associator:
         lm_cov: FloatArray,
         cross: FloatArray,
         rel: tuple[np.ndarray, FloatArray, FloatArray, IntArray, FloatArray] | None = None,
-        range_offset: FloatArray | None = None,
     ) -> _Problem:
-        """``range_offset`` ``(M, C)``: added to the range innovations (a spike sighting
-        is on the trunk's surface: its range is the centre's minus the radius)."""
         predict = predict_points if family == _POINT else predict_lines
         z_hat, h_pose, h_lm = predict(pose, state)
         hp_t = h_pose.transpose(0, 2, 1)
@@ -680,8 +674,6 @@ class Associator:
             s_c = np.where(use_rel[:, None, None], s_r, s_c)
         s = s_c[None, :, :, :] + r_cov[:, None, :, :]
         nu = _innovations(z, z_hat)
-        if range_offset is not None:
-            nu[..., 0] += range_offset
         d2 = _mahalanobis2(nu, s)
         return _Problem(
             z, r_cov, nu, h_pose, h_lm, lm_cov, cross, pose_cov, state, d2, s, use_rel, q_rw, jb,
@@ -721,15 +713,7 @@ class Associator:
                 if relative
                 else None
             )
-            offset = None
-            if family == _POINT:
-                spike = kinds == int(LandmarkKind.SPIKE)
-                if spike.any():
-                    radii = np.array([self._radii.radius(i) for i in ids.tolist()])
-                    offset = np.where(spike[:, None], radii[None, :], 0.0)
-            prob = self._problem(
-                family, pose, pose_cov, z, r_cov, state, lm_cov, cross, rel, offset
-            )
+            prob = self._problem(family, pose, pose_cov, z, r_cov, state, lm_cov, cross, rel)
             compatible = prob.d2 < self._gate2
             lam = self.config.new_point_density
             dens: FloatArray | None = None
@@ -752,8 +736,6 @@ class Associator:
             for i in np.flatnonzero(assignment >= 0):
                 lid = int(ids[assignment[i]])
                 labels[i] = lid
-                if family == _POINT:
-                    self._note_radii(lid, rows[i])
                 for row in rows[i]:
                     out_pose[family].append(pose_index)
                     out_ids[family].append(lid)
@@ -821,12 +803,6 @@ class Associator:
                 self._confirm(t, family, out_pose, out_ids, out_rows)
         return labels
 
-    def _note_radii(self, landmark_id: int, rows: list[tuple[object, ...]]) -> None:
-        """Cylinder rows given to ``landmark_id`` add to its radius estimate."""
-        for row in rows:
-            kind, rng, radius = np.asarray([row[0], row[1], row[3]], dtype=np.float64)
-            self._radii.centre_ranges([landmark_id], [int(kind)], [rng], [radius])
-
     def _ripe(self, t: _Tentative) -> bool:
         """Seen often enough to confirm, and (contested) not waiting for the map match."""
         if t.count < self.config.confirm_after:
@@ -876,8 +852,6 @@ class Associator:
             out_pose[family].append(pose_index)
             out_ids[family].append(t.id)
             out_rows[family].append(row)
-        if family == _POINT:
-            self._note_radii(t.id, [row for _, row in t.rows])
         self._confirmed[t.id] = (t.kind, t.state.copy(), t.cov.copy())
         self._recent_confirmed[t.id] = self._scan
         self._last_seen[t.id] = (self._scan_pose.copy(), self._scan_pose_cov.copy())

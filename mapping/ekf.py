@@ -35,7 +35,6 @@ from mapping.backend import Backend, Belief, Estimate, LandmarkEstimates
 from mapping.config import BackendConfig
 from mapping.errors import MappingError
 from mapping.models import (
-    SurfaceRadii,
     line_in_robot,
     line_in_world,
     line_in_world_jacobians,
@@ -106,8 +105,6 @@ class EkfSlam(Backend):
         self._edge_z: list[FloatArray] = []
         self._edge_info: list[FloatArray] = []
         self._pending: list[tuple[int, int, int, FloatArray, FloatArray]] = []
-        #: trunk radii per point landmark (spike sightings are on the surface)
-        self._radii = SurfaceRadii()
         #: wheel motion since the last keyframe, in that keyframe's frame, and its covariance
         self._wheel_rel: FloatArray = np.zeros(3)
         self._wheel_cov: FloatArray = np.zeros((3, 3))
@@ -237,14 +234,10 @@ class EkfSlam(Backend):
             raise MappingError(f"{ids.shape[0]} landmark ids for {len(observations)} sightings")
         if not self._check_pose(pose, len(ids)):
             return
-        # spikes are on the trunk's surface, the landmark is its centre
-        rng = self._radii.centre_ranges(
-            ids, observations.kind, observations.range, observations.radius
-        )
         for k, lid in enumerate(ids):
             if lid < 0:
                 continue
-            z = np.array([rng[k], observations.bearing[k]])
+            z = np.array([observations.range[k], observations.bearing[k]])
             self._pending.append(
                 (_POINT, int(observations.kind[k]), int(lid), z, observations.covariance[k])
             )

@@ -141,10 +141,20 @@ class SurfaceRadii:
         self._sum: dict[int, float] = {}
         self._count: dict[int, int] = {}
 
+    #: a mean radius is used once this many cylinder sightings agree on it ...
+    MIN_SIGHTINGS = 3
+    #: ... and only up to this (m): a larger "trunk" is a mis-fit (a wall's arc), and
+    #: lengthening spikes by it made park seeds 2 and 4 diverge
+    MAX_RADIUS = 0.6
+
     def radius(self, landmark_id: int) -> float:
-        """Mean radius of the landmark's cylinder sightings so far (0 without any)."""
+        """Mean radius of the landmark's cylinder sightings so far (0 with fewer than
+        ``MIN_SIGHTINGS`` of them or a mean above ``MAX_RADIUS``)."""
         n = self._count.get(landmark_id, 0)
-        return self._sum[landmark_id] / n if n else 0.0
+        if n < self.MIN_SIGHTINGS:
+            return 0.0
+        mean = self._sum[landmark_id] / n
+        return mean if mean <= self.MAX_RADIUS else 0.0
 
     def centre_ranges(
         self, landmark_ids: ArrayLike, kinds: ArrayLike, ranges: ArrayLike, radii: ArrayLike

@@ -25,7 +25,6 @@ from mapping.graph.gtsam_adapter import (
     normalise_line,
 )
 from mapping.models import (
-    SurfaceRadii,
     line_in_world,
     point_from_range_bearing,
     point_from_range_bearing_jacobians,
@@ -134,8 +133,6 @@ class GraphBackend(Backend):
         self._solved_since_pos: set[int] = set()
         #: longest range (points) or distance (lines) sighted so far: the sensor's reach
         self._max_range = 0.0
-        #: trunk radii per point landmark (spike sightings are on the surface)
-        self._radii = SurfaceRadii()
         #: True between finish() and the next addition: estimate() is then final
         self._finished = False
         #: wheel odometry with a heading bias variable per segment of keyframes (see
@@ -306,8 +303,6 @@ class GraphBackend(Backend):
         if not (np.all(np.isfinite(rng)) and np.all(np.isfinite(brg)) and np.all(rng > 0)):
             raise MappingError(f"point sightings at pose {pose}: ranges must be finite and > 0")
         self._max_range = max(self._max_range, float(np.max(rng)))
-        # spikes are on the trunk's surface, the landmark is its centre
-        rng = self._radii.centre_ranges(ids, kind, rng, observations.radius)
         pose_cov: FloatArray | None = None
         for k in range(n):
             lid = int(ids[k])

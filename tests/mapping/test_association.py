@@ -206,25 +206,3 @@ def test_rows_without_a_covariance_use_the_configured_noise():
     loose = NoiseConfig(range_sigma=1.0)
     s = Associator(AssociationConfig(), loose).associate(belief, 0, ScanObservations(0, far))
     assert s.point_ids.tolist() == [1]
-
-
-def test_spikes_on_a_thick_trunk_are_associated_with_it_once_its_radius_is_known():
-    # a spike is the trunk's nearest surface: 0.45 m short of the centre for this trunk
-    centre, radius = np.array([[4.0, 0.0]]), 0.45
-    tight = np.diag([0.01**2, 0.002**2])
-
-    def scan(kind: int, rng_m: float, rad: float) -> ScanObservations:
-        pts = PointObservations(
-            np.array([kind]), np.array([rng_m]), np.array([0.0]), np.array([rad]), tight[None]
-        )
-        return ScanObservations(0, pts, LineObservations.empty())
-
-    belief = _belief([0, 0, 0], np.eye(3) * 1e-6, [], [], np.zeros((0, 2)))
-    assoc = Associator(AssociationConfig(confirm_after=3), NoiseConfig())
-    for k in range(3):  # a tentative cylinder, confirmed on its third sighting
-        assoc.associate(belief, k, scan(CYL, 4.0, radius))
-    (lid,) = assoc.last_point_labels.tolist()
-    assert assoc.is_confirmed(lid)
-    belief = _belief([0, 0, 0], np.eye(3) * 1e-6, [lid], [CYL], centre, lm_sigma=0.01)
-    s = assoc.associate(belief, 3, scan(SPIKE, 4.0 - radius, 0.0))
-    assert s.point_ids.tolist() == [lid]

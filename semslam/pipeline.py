@@ -178,6 +178,10 @@ class HeadingBias:
     gain: float
     window: float
     jump: float = 0.035
+    #: bound on the estimate (rad/m): a wheel-scale mismatch of a few per cent drifts
+    #: well under 0.02 rad/m; without landmarks to observe it (Victoria Park with spikes
+    #: off) the estimate ran away to 0.15 rad/m and the dead reckoning with it
+    limit: float = 0.02
     bias: float = 0.0
     updates: int = 0
     _dr_heading: float = 0.0
@@ -217,6 +221,7 @@ class HeadingBias:
             if self._sum_ds >= self.window:
                 # the correction runs against the drift: dC/ds = -f (drift - bias)
                 self.bias -= self.gain * self._sum_dc / self._sum_ds
+                self.bias = min(max(self.bias, -self.limit), self.limit)
                 self._sum_dc = self._sum_ds = 0.0
                 self.updates += 1
         self._pending_ds = 0.0

@@ -42,6 +42,21 @@ def test_heading_bias_calibration_converges_to_the_wheels_drift(drift, fraction)
     assert abs(cal.bias - drift) < 0.1 * abs(drift) + 2e-4
 
 
+def test_heading_bias_calibration_stays_bounded_when_the_back_end_runs_away() -> None:
+    # a back-end whose heading keeps turning away from the dead reckoning (no landmarks
+    # to hold it: Victoria Park without spikes ran the estimate up to 0.15 rad/m)
+    cal = HeadingBias(gain=1.0, window=20.0)
+    est = 0.0
+    for k in range(2000):
+        meas = cal.correct(RelativePoseMeasurement(k, k + 1, Pose2(0.2, 0.0, 0.0), np.eye(3)))
+        cal.advance(meas)
+        est += float(meas.a_from_b.as_array()[2]) - 0.02  # 0.1 rad/m away
+        cal.observe(est)
+    assert cal.updates >= 15
+    assert abs(cal.bias) <= cal.limit + 1e-12
+    assert abs(cal.bias) == pytest.approx(cal.limit)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_park_loop_with_automatic_association_stays_accurate(tmp_path: Path, seed: int) -> None:

@@ -17,18 +17,17 @@ beside the map's.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 from pathlib import Path
 
 from semslam.config import load_config
-from semslam.core.records import LidarScans, PositionFixes, Trajectory
 from semslam.core.run import Run
 from semslam.evaluation import reference_report
 from semslam.facade import map_from_run
 from semslam.inputs import load_input_run
 from semslam.logs.perturb import perturb_odometry
+from semslam.logs.slice import first_seconds
 from semslam.scoring import evaluate
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -38,23 +37,6 @@ LOGS = {
     "freiburg_079": ("carmen/freiburg-079-corrected.log.gz", "carmen", True),
     "ccny_rosbag": ("rosbag/laser_scan_matcher_demo.bag", "rosbag", False),
 }
-
-
-def first_seconds(run: Run, seconds: float) -> Run:
-    """The first ``seconds`` of a run's lidar, odometry and reference streams."""
-    assert run.lidar is not None
-    t_end = int(run.lidar.stamps[0] + seconds * 1e9)
-    keep = run.lidar.stamps <= t_end
-    lidar = LidarScans(run.lidar.spec, run.lidar.stamps[keep], run.lidar.ranges[keep])
-    odom = run.odometry
-    if odom is not None:
-        k = odom.stamps <= t_end
-        odom = Trajectory(odom.stamps[k], odom.poses[k])
-    ref = run.reference
-    if ref is not None:
-        k = ref.stamps <= t_end
-        ref = PositionFixes(ref.stamps[k], ref.xy[k])
-    return dataclasses.replace(run, lidar=lidar, odometry=odom, reference=ref)
 
 
 def dead_reckoning_ate(run: Run) -> float | None:

@@ -7,44 +7,26 @@ working on real sensor data. They skip when ../shared/data is absent.
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from semslam.config import load_config
-from semslam.core.records import LidarScans, PositionFixes, Trajectory
-from semslam.core.run import Run
+from semslam.core.records import PositionFixes
 from semslam.evaluation import ate
 from semslam.facade import map_from_run
 from semslam.inputs import load_input_run
 from semslam.logs.perturb import perturb_odometry
+from semslam.logs.slice import first_seconds
 from semslam.scoring import evaluate
 from tests.conftest import ROOT, shared_data
-
-
-def _until(run: Run, seconds: float) -> Run:
-    """The first ``seconds`` of a run (lidar, odometry and reference)."""
-    assert run.lidar is not None
-    t_end = int(run.lidar.stamps[0] + seconds * 1e9)
-    keep = run.lidar.stamps <= t_end
-    lidar = LidarScans(run.lidar.spec, run.lidar.stamps[keep], run.lidar.ranges[keep])
-    odom = run.odometry
-    if odom is not None:
-        k = odom.stamps <= t_end
-        odom = Trajectory(odom.stamps[k], odom.poses[k])
-    ref = run.reference
-    if ref is not None:
-        k = ref.stamps <= t_end
-        ref = PositionFixes(ref.stamps[k], ref.xy[k])
-    return dataclasses.replace(run, lidar=lidar, odometry=odom, reference=ref)
 
 
 @pytest.mark.slow
 def test_freiburg_079_slice_with_perturbed_odometry_tracks_the_corrected_poses() -> None:
     path = shared_data("carmen", "freiburg-079-corrected.log.gz")
-    run = _until(load_input_run(path, "carmen"), 120.0)
+    run = first_seconds(load_input_run(path, "carmen"), 120.0)
     noisy = perturb_odometry(run, 0.05, 1.0, seed=0)
     assert isinstance(noisy.reference, PositionFixes)
     cfg = load_config(ROOT / "configs" / "freiburg.toml")
@@ -61,7 +43,7 @@ def test_freiburg_079_slice_with_perturbed_odometry_tracks_the_corrected_poses()
 @pytest.mark.slow
 def test_ccny_bag_slice_lidar_only_odometry_keeps_the_room_square() -> None:
     path = shared_data("rosbag", "laser_scan_matcher_demo.bag")
-    run = _until(load_input_run(path, "rosbag"), 10.0)
+    run = first_seconds(load_input_run(path, "rosbag"), 10.0)
     assert run.odometry is None and run.encoders is None
     cfg = load_config(ROOT / "configs" / "ccny_bag.toml")
     result = map_from_run(run, cfg)

@@ -72,15 +72,7 @@ def world_from_map_similarity(
         raise MappingError("alignment error: the trajectory and the truth share < 3 stamps")
     est = estimate.poses[inside, :2]
     tru = np.stack([np.interp(se[inside], st, truth.poses[:, k]) for k in (0, 1)], axis=1)
-    ce, ct = est.mean(axis=0), tru.mean(axis=0)
-    a, b = est - ce, tru - ct
-    sxx = float(np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]))
-    sxy = float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
-    th = math.atan2(sxy, sxx)
-    k = math.hypot(sxx, sxy) / float(np.sum(a * a)) if scale else 1.0
-    c, s = math.cos(th), math.sin(th)
-    t = ct - k * np.array([c * ce[0] - s * ce[1], s * ce[0] + c * ce[1]])
-    return Pose2(float(t[0]), float(t[1]), th), k
+    return _fit_points(est, tru, scale)
 
 
 def _fit_points(src: np.ndarray, dst: np.ndarray, scale: bool) -> tuple[Pose2, float]:

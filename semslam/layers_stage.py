@@ -42,7 +42,16 @@ def semantic_layers(
     poses = result.estimate.poses
     ranges = run.lidar.ranges[result.keyframes.scan_index]
     occupancy = build_occupancy(poses, ranges, run.lidar.spec, config.layers)
-    landmarks = map_landmarks(result.estimate, result.line_segments, result.radii, None)
+    # pillars or trees (a tree's canopy matters to the aerial rules): no terrain yet, so
+    # the classes come from how enclosed each cylinder is by what the lidar found occupied
+    occupied = occupancy.observed & (occupancy.p_occupied > config.layers.occupied_threshold)
+    landmarks = map_landmarks(
+        result.estimate,
+        result.line_segments,
+        result.radii,
+        None,
+        occupied=(occupancy.grid, occupied),
+    )
     cues = build_cues(occupancy, config.layers, image_cues=image_cues, landmarks=landmarks)
     layers = classify_cues(cues, config)
     result.timings[f"layers{CPU_SUFFIX}"] = time.process_time() - c0

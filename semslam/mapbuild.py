@@ -7,8 +7,10 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mapping.backend import Estimate
+from mapping.layers.enclosure import enclosed
 from semslam.core.classes import CLASS_BY_NAME, object_code
 from semslam.core.grid import GridSpec
 from semslam.core.labelled_map import LabelledMap, MapLandmarks, PoseGraph, SemanticLayers
@@ -19,28 +21,44 @@ from semslam.core.types import FloatArray
 POST_MAX_RADIUS = 0.08
 #: terrain classes under which a cylinder is a pillar (indoors) rather than a tree
 INDOOR_TERRAIN = {CLASS_BY_NAME["floor"].code}
+#: terrain a camera did not see: a lidar-only map marks a trunk's cells obstacle or unknown
+UNSEEN_TERRAIN = {CLASS_BY_NAME["unknown"].code, CLASS_BY_NAME["obstacle"].code}
+#: P(occupied) above which a layers' cell is an obstacle (LayersConfig.occupied_threshold)
+OCCUPIED_P = 0.6
 
 
 def object_classes(
-    kind: np.ndarray, xy: FloatArray, radius: FloatArray, layers: SemanticLayers | None
+    kind: np.ndarray,
+    xy: FloatArray,
+    radius: FloatArray,
+    layers: SemanticLayers | None,
+    occupied: tuple[GridSpec, NDArray[np.bool_]] | None = None,
 ) -> np.ndarray:
     """Object class per landmark by explicit rules: lines are walls, spikes poles, visual
-    features visual; cylinders thinner than 8 cm posts, else pillars on indoor floor and
-    trees elsewhere (the terrain under them from the layers)."""
+    features visual; cylinders thinner than 8 cm posts, else pillars indoors and trees
+    elsewhere. Indoors: the terrain under the cylinder is indoor floor (the layers'
+    terrain, where a camera saw it) or, where no camera did, the map's obstacles enclose
+    it (:func:`mapping.layers.enclosure.enclosed`; ``occupied`` is the obstacle raster,
+    by default the layers' occupied cells)."""
     cls = np.zeros(kind.shape[0], np.int16)
     cls[kind == int(LandmarkKind.LINE)] = object_code("wall")
     cls[kind == int(LandmarkKind.SPIKE)] = object_code("pole")
     cls[kind == int(LandmarkKind.VISUAL)] = object_code("visual")
     cyl = np.flatnonzero(kind == int(LandmarkKind.CYLINDER))
     if cyl.size:
-        indoor = np.zeros(cyl.size, bool)
+        terr = np.full(cyl.size, CLASS_BY_NAME["unknown"].code)
         if layers is not None:
             cells = layers.grid.world_to_cell(xy[cyl])
             inside = layers.grid.contains(cells)
-            # look a little outside the trunk: the cell under the centre is the obstacle
-            terr = np.full(cyl.size, -1)
             terr[inside] = layers.terrain[cells[inside, 0], cells[inside, 1]]
-            indoor = np.isin(terr, list(INDOOR_TERRAIN))
+            if occupied is None:
+                occupied = (layers.grid, layers.observed & (layers.occupancy > OCCUPIED_P))
+        indoor = np.isin(terr, list(INDOOR_TERRAIN))
+        unseen = np.isin(terr, list(UNSEEN_TERRAIN))
+        if occupied is not None and unseen.any():
+            grid, occ = occupied
+            idx = np.flatnonzero(unseen)
+            indoor[idx] = enclosed(grid, occ, xy[cyl[idx]], radius[cyl[idx]])
         thin = radius[cyl] < POST_MAX_RADIUS
         cls[cyl] = np.where(
             thin, object_code("post"), np.where(indoor, object_code("pillar"), object_code("tree"))
@@ -54,7 +72,10 @@ def map_landmarks(
     radii: Mapping[int, float],
     layers: SemanticLayers | None,
     descriptors: Mapping[int, np.ndarray] | None = None,
+    occupied: tuple[GridSpec, NDArray[np.bool_]] | None = None,
 ) -> MapLandmarks:
+    """The estimate's landmarks as map landmarks with object classes
+    (:func:`object_classes`; ``occupied`` when there are no layers yet)."""
     lm = estimate.landmarks
     n = len(lm)
     xy = np.zeros((n, 2))
@@ -80,7 +101,7 @@ def map_landmarks(
             desc[row] = descriptors[lid]
             has[row] = True
     kind = np.asarray(lm.kind, np.int8)
-    cls = object_classes(kind, xy, radius, layers)
+    cls = object_classes(kind, xy, radius, layers, occupied)
     sel = np.flatnonzero(keep)
     return MapLandmarks(
         lm.ids[sel],

@@ -11,7 +11,7 @@ evaluated; a NAV_UNKNOWN prediction on an observed cell counts as wrong (see
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Literal
 
 import numpy as np
@@ -66,6 +66,20 @@ def _evaluated(layers: SemanticLayers, inside: NDArray[np.bool_]) -> NDArray[np.
     return layers.observed & inside
 
 
+def _platform_truth(
+    layers: SemanticLayers,
+    truth_grid: GridSpec,
+    truth_nav: Mapping[str, ArrayLike],
+    truth_from_map: Transform,
+) -> Iterator[tuple[str, NDArray[np.bool_], NDArray[np.bool_], int]]:
+    """For each platform in both the map and the truth: ``(platform, truly navigable,
+    evaluated, number evaluated)`` on the map grid."""
+    for p in sorted(set(layers.navigable) & set(truth_nav)):
+        t, inside = resample_to(layers.grid, truth_grid, truth_nav[p], truth_from_map)
+        ev = _evaluated(layers, inside)
+        yield p, t.astype(bool), ev, int(ev.sum())
+
+
 def navigable_accuracy(
     layers: SemanticLayers,
     truth_grid: GridSpec,
@@ -76,17 +90,10 @@ def navigable_accuracy(
     navigability (NAV_YES vs not) equals the truth (1 navigable, 0 not). NaN when no
     cell is evaluated."""
     out: dict[str, float] = {}
-    for p in sorted(set(layers.navigable) & set(truth_nav)):
-        t, inside = resample_to(layers.grid, truth_grid, truth_nav[p], truth_from_map)
-        ev = _evaluated(layers, inside)
-        n = int(ev.sum())
-        if n == 0:
-            out[p] = float("nan")
-            continue
+    for p, truth_yes, ev, n in _platform_truth(layers, truth_grid, truth_nav, truth_from_map):
         pred = layers.navigable[p]
-        truth_yes = t.astype(bool)
         correct = np.where(truth_yes, pred == NAV_YES, pred == 0)
-        out[p] = float(correct[ev].sum()) / n
+        out[p] = float(correct[ev].sum()) / n if n else float("nan")
     return out
 
 
@@ -99,15 +106,9 @@ def false_navigable_rate(
     """Per platform, the fraction of evaluated cells predicted NAV_YES that are truly not
     navigable (denominator: all evaluated cells, as for the accuracy)."""
     out: dict[str, float] = {}
-    for p in sorted(set(layers.navigable) & set(truth_nav)):
-        t, inside = resample_to(layers.grid, truth_grid, truth_nav[p], truth_from_map)
-        ev = _evaluated(layers, inside)
-        n = int(ev.sum())
-        if n == 0:
-            out[p] = float("nan")
-            continue
-        bad = (layers.navigable[p] == NAV_YES) & ~t.astype(bool) & ev
-        out[p] = float(bad.sum()) / n
+    for p, truth_yes, ev, n in _platform_truth(layers, truth_grid, truth_nav, truth_from_map):
+        bad = (layers.navigable[p] == NAV_YES) & ~truth_yes & ev
+        out[p] = float(bad.sum()) / n if n else float("nan")
     return out
 
 
@@ -126,10 +127,7 @@ def navigable_coverage(
     cell as wrong: a map that abstains everywhere is neither 0 % accurate nor 100 %;
     these say which, and how much of the risk sits in the low-confidence cells."""
     out: dict[str, dict[str, float]] = {}
-    for p in sorted(set(layers.navigable) & set(truth_nav)):
-        t, inside = resample_to(layers.grid, truth_grid, truth_nav[p], truth_from_map)
-        ev = _evaluated(layers, inside)
-        n = int(ev.sum())
+    for p, truth_yes_all, ev, n in _platform_truth(layers, truth_grid, truth_nav, truth_from_map):
         if n == 0:
             nan = float("nan")
             out[p] = dict.fromkeys(
@@ -147,9 +145,9 @@ def navigable_coverage(
         low = layers.navigable_confidence[p][ev] < LOW_CONFIDENCE
         decided = pred != NAV_UNKNOWN
         nd = int(decided.sum())
-        truth_yes = t[ev].astype(bool)[decided]
-        ok = np.where(truth_yes, pred[decided] == NAV_YES, pred[decided] != NAV_YES)
-        false_low = (pred == NAV_YES) & low & ~t[ev].astype(bool)
+        truth_yes = truth_yes_all[ev]
+        ok = np.where(truth_yes[decided], pred[decided] == NAV_YES, pred[decided] != NAV_YES)
+        false_low = (pred == NAV_YES) & low & ~truth_yes
         out[p] = {
             "decided": nd / n,
             "accuracy_decided": float(ok.sum()) / nd if nd else float("nan"),

@@ -28,14 +28,23 @@ from semslam.core.types import BoolArray, FloatArray, IntArray
 Wall = tuple[float, float, float, float, float, float, list[list[float]]]
 
 
-def _tls_moments(points: FloatArray) -> tuple[float, float, float, float, float, float]:
-    """TLS line of ``(M, 2)`` points: ``rho >= 0, alpha``, the centroid's position along
-    the line, the residual sum of squares and the spread along the line (the scatter
-    matrix's two eigenvalues)."""
-    m = points.shape[0]
-    c = points.sum(axis=0) * (1.0 / m)
-    q = points - c
-    (vxx, vxy), (_, vyy) = (q.T @ q).tolist()
+def _line_fit(
+    points: FloatArray, weights: FloatArray | None = None
+) -> tuple[float, float, float, float, float, float, float]:
+    """(Weighted) TLS line of ``(M, 2)`` points: Hesse ``rho >= 0`` with its unit normal
+    ``(nx, ny)``, the weighted centroid's position along the line, the weighted residual
+    sum of squares and spread along the line (the weighted scatter matrix's two
+    eigenvalues) and the weight sum. ``weights`` None means all 1."""
+    if weights is None:
+        sw = float(points.shape[0])
+        c = points.sum(axis=0) * (1.0 / sw)
+        q = points - c
+        (vxx, vxy), (_, vyy) = (q.T @ q).tolist()
+    else:
+        sw = float(weights.sum())
+        c = (weights @ points) * (1.0 / sw)
+        q = points - c
+        (vxx, vxy), (_, vyy) = ((q * weights[:, None]).T @ q).tolist()
     cx, cy = c.tolist()
     theta = 0.5 * math.atan2(2.0 * vxy, vxx - vyy)
     nx, ny = -math.sin(theta), math.cos(theta)
@@ -44,13 +53,13 @@ def _tls_moments(points: FloatArray) -> tuple[float, float, float, float, float,
         rho, nx, ny = -rho, -nx, -ny
     half = 0.5 * (vxx + vyy)
     disc = math.sqrt(max(0.25 * (vxx - vyy) ** 2 + vxy * vxy, 0.0))
-    return rho, math.atan2(ny, nx), nx * cy - ny * cx, max(half - disc, 0.0), half + disc, m
+    return rho, nx, ny, nx * cy - ny * cx, max(half - disc, 0.0), half + disc, sw
 
 
 def fit_line_tls(points: FloatArray) -> tuple[float, float]:
     """Total least squares line through ``(M, 2)`` points, as Hesse ``(rho >= 0, alpha)``."""
-    rho, alpha, *_ = _tls_moments(points)
-    return rho, alpha
+    rho, nx, ny, *_ = _line_fit(points)
+    return rho, math.atan2(ny, nx)
 
 
 def _batch_tls(pts: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -321,8 +330,7 @@ def _accept(
 ) -> tuple[Wall, IntArray] | None:
     """Refit a hypothesis on its consensus set ``col`` (a mask over the batch's free readings
     ``fpts``): the wall it gives and the columns of its readings, or None when it fails."""
-    rho, alpha, *_ = _tls_moments(fpts[col])
-    nx, ny = math.cos(alpha), math.sin(alpha)
+    rho, nx, ny, *_ = _line_fit(fpts[col])
     d = fpts @ np.array([nx, ny])
     members = (alive & (np.abs(d - rho) < cfg.distance)).nonzero()[0]
     if members.shape[0] < consensus:
@@ -340,26 +348,17 @@ def _accept(
     # fraction of its standard deviation)
     seg = fpts[run]
     dist = abs(rho - nx * origin[0] - ny * origin[1])
-    rr = franges[run]
-    cos_i = dist / np.maximum(rr, dist)  # <= 1; ranges are positive
-    wt = 1.0 / np.maximum(cos_i * cos_i, max(cfg.min_cos_incidence, 1e-3) ** 2)
-    sw = float(wt.sum())
-    c = (wt @ seg) / sw
-    q = seg - c
-    (vxx, vxy), (_, vyy) = ((q * wt[:, None]).T @ q).tolist()
-    cx, cy = c.tolist()
-    theta = 0.5 * math.atan2(2.0 * vxy, vxx - vyy)
-    nx, ny = -math.sin(theta), math.cos(theta)
-    rho = nx * cx + ny * cy
-    if rho < 0:
-        rho, nx, ny = -rho, -nx, -ny
-    hv = 0.5 * (vxx + vyy)
-    disc = math.sqrt(max(0.25 * (vxx - vyy) ** 2 + vxy * vxy, 0.0))
+    # 1 / max(cos_i, cap)^2 with cos_i = dist / max(range, dist) <= 1 (ranges are positive)
+    cap = max(cfg.min_cos_incidence, 1e-3)
+    wt = np.maximum(franges[run], dist) * (1.0 / max(dist, 1e-300))
+    np.minimum(wt, 1.0 / cap, out=wt)
+    wt *= wt
+    rho, nx, ny, along, rss, spread, sw = _line_fit(seg, wt)
     t = seg @ np.array([-ny, nx])
     t0, t1 = float(t.min()), float(t.max())
     if t1 - t0 < cfg.min_length:
         return None
-    cov = _line_covariance(n, sw, nx * cy - ny * cx, max(hv - disc, 0.0), hv + disc, sigma)
+    cov = _line_covariance(n, sw, along, rss, spread, sigma)
     wall = (
         rho,
         math.atan2(ny, nx),

@@ -23,7 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from datasets_synthetic.world import WALL_TEXTURES, World
 from semslam.core.classes import TERRAIN_CLASSES, class_code, object_code
@@ -287,24 +287,7 @@ def sample_side_levels(
         lvl = l0 + dl
         n = TILE >> lvl  # texels per tile side at this level
         scale = (n * (1.0 / TILE_METRES)).astype(u.dtype)
-        fu = u * scale - 0.5
-        fz = z * scale - 0.5
-        iu, iz = np.floor(fu), np.floor(fz)
-        au, az = (fu - iu).astype(np.float32), (fz - iz).astype(np.float32)
-        mask = n - 1
-        u0 = iu.astype(np.int64) & mask
-        z0 = iz.astype(np.int64) & mask
-        u1 = (u0 + 1) & mask
-        base = offsets[lvl] + mat * (n * n)
-        r0 = base + z0 * n
-        r1 = base + ((z0 + 1) & mask) * n
-        a = flat[r0 + u0]
-        a += au * (flat[r0 + u1] - a)
-        b = flat[r1 + u0]
-        b += au * (flat[r1 + u1] - b)
-        b -= a
-        b *= az
-        a += b
+        a = _bilinear_wrapped(flat, offsets[lvl] + mat * (n * n), n, u * scale, z * scale)
         a *= wt if dl else 1.0 - wt
         grey += a
     grey *= 1.1
@@ -644,22 +627,35 @@ def _bilinear_grain(
     flat, offsets = atlas
     n = 512 >> lvl
     scale = (n * 0.25).astype(np.float32)  # texels per metre (4 m period)
-    fx = x * scale - np.float32(0.5)
-    fy = y * scale - np.float32(0.5)
-    ix, iy = np.floor(fx), np.floor(fy)
-    ax, ay = fx - ix, fy - iy
-    mask = n - 1
-    x0, y0 = ix.astype(np.int64) & mask, iy.astype(np.int64) & mask
-    x1 = (x0 + 1) & mask
-    base = offsets[lvl]
-    r0 = base + y0 * n
-    r1 = base + ((y0 + 1) & mask) * n
-    a = flat[r0 + x0]
-    a += ax * (flat[r0 + x1] - a)
-    b = flat[r1 + x0]
-    b += ax * (flat[r1 + x1] - b)
+    return _bilinear_wrapped(flat, offsets[lvl], n, x * scale, y * scale)
+
+
+def _bilinear_wrapped(
+    flat: NDArray[np.float32],
+    base: ArrayLike,
+    n: ArrayLike,
+    tu: FloatArray,
+    tv: FloatArray,
+) -> NDArray[np.float32]:
+    """Bilinear lookup at texel coordinates ``(tu, tv)`` in square ``n`` x ``n`` tiles
+    (``n`` a power of two, per point or one) stored row-major from offset ``base`` of
+    ``flat``; the tile wraps around (it repeats)."""
+    fu = tu - np.float32(0.5)
+    fv = tv - np.float32(0.5)
+    iu, iv = np.floor(fu), np.floor(fv)
+    au, av = (fu - iu).astype(np.float32), (fv - iv).astype(np.float32)
+    mask = np.asarray(n) - 1
+    u0 = iu.astype(np.int64) & mask
+    v0 = iv.astype(np.int64) & mask
+    u1 = (u0 + 1) & mask
+    r0 = base + v0 * n
+    r1 = base + ((v0 + 1) & mask) * n
+    a = flat[r0 + u0]
+    a += au * (flat[r0 + u1] - a)
+    b = flat[r1 + u0]
+    b += au * (flat[r1 + u1] - b)
     b -= a
-    b *= ay
+    b *= av
     a += b
     out: NDArray[np.float32] = a
     return out

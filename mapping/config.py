@@ -125,6 +125,18 @@ class GraphConfig:
     gyro_bias_sigma: float = 0.01
     #: ... and its random walk between bias segments (rad/s)
     gyro_bias_walk: float = 0.0005
+    #: iSAM2 divergence check (every ``relinearize_skip`` updates and at ``finish()``): an
+    #: odometry-bias estimate beyond this many sigmas of its prior (with the random walk)
+    #: is a run-away (park 600 s: turn-scale estimates of 24 and 9e8 against a prior sigma
+    #: of 0.02); so are a non-finite value and a keyframe farther from the first than the
+    #: odometry path allows. It triggers a whole-graph Levenberg–Marquardt re-solve from the
+    #: last good estimate (0: no bias check)
+    divergence_sigmas: float = 10.0
+    #: the last good estimate is copied every this many iSAM2 updates (a copy
+    #: back-substitutes everything)
+    recovery_snapshot_every: int = 100
+    #: a run stops with an error after this many whole-graph re-solves
+    max_recoveries: int = 10
 
     def __post_init__(self) -> None:
         for name in (
@@ -134,13 +146,18 @@ class GraphConfig:
             "odometry_turn_scale_sigma",
             "gyro_bias_sigma",
             "gyro_bias_walk",
+            "divergence_sigmas",
         ):
             value = getattr(self, name)
             if not (value >= 0.0 and value < float("inf")):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
-        for name in ("belief_min_landmarks", "odometry_bias_segment"):
+        for name in ("belief_min_landmarks", "odometry_bias_segment", "max_recoveries"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.recovery_snapshot_every < 1:
+            raise ValueError(
+                f"recovery_snapshot_every must be >= 1, got {self.recovery_snapshot_every}"
+            )
 
 
 @dataclass(frozen=True, slots=True)

@@ -642,7 +642,11 @@ class BatchSolver:
             return
         if not self._dirty:
             return
-        self._all.values, self.iterations = _lm(self._all.graph, self._all.values, self.options)
+        values, self.iterations = _lm(self._all.graph, self._all.values, self.options)
+        bad = _non_finite(values)
+        if bad is not None:
+            raise MappingError(f"Levenberg-Marquardt estimate diverged: {bad} is not finite")
+        self._all.values = values
         self._marginals = None
         self._dirty = False
 
@@ -719,58 +723,138 @@ def _world_pose_cov(cov_body: FloatArray, pose: FloatArray) -> FloatArray:
     return 0.5 * (out + out.T)
 
 
-class Isam2Solver:
-    """iSAM2: each ``add`` hands the solver only the new factors and values."""
+def _reason(err: BaseException) -> str:
+    """The first sentence of a (multi-line) GTSAM exception message, on one line."""
+    text = " ".join(str(err).split())
+    return text.split(". ")[0].rstrip(".") or type(err).__name__
 
-    def __init__(self, relinearize_threshold: float = 0.1, relinearize_skip: int = 10) -> None:
+
+def _non_finite(values: Any) -> str | None:
+    """Which kind of variable of ``values`` is not finite (``None`` when all are)."""
+    if not np.all(np.isfinite(np.asarray(gtsam.utilities.extractPose2(values)))):
+        return "a pose"
+    if not np.all(np.isfinite(np.asarray(gtsam.utilities.extractPoint2(values)))):
+        return "a landmark or bias"
+    return None
+
+
+class Isam2Solver:
+    """iSAM2: each ``add`` hands the solver only the new factors and values.
+
+    **Recovery.** iSAM2 takes Gauss–Newton steps without damping, so a large correction
+    can make an update throw (GTSAM's IndeterminateSystemException) or, worse, run away
+    without throwing (park 600 s with spike ranges corrected: a turn-scale bias estimate
+    of 9e8). Either way :meth:`recover` re-solves every factor handed over so far with
+    Levenberg–Marquardt, starting from the last estimate that passed the back-end's
+    divergence check (:meth:`keep`; the initial guesses for variables added since), and
+    re-seeds a fresh iSAM2 at the result. ``recoveries`` counts them; after
+    ``max_recoveries`` the run stops with a :class:`MappingError`. A non-finite value is
+    never handed out: reading one recovers first, and raises when that does not help.
+    """
+
+    def __init__(
+        self,
+        relinearize_threshold: float = 0.1,
+        relinearize_skip: int = 10,
+        snapshot_every: int = 100,
+        max_recoveries: int = 10,
+    ) -> None:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(float(relinearize_threshold))
         params.relinearizeSkip = int(relinearize_skip)
         self._params = params
         self._isam = gtsam.ISAM2(params)
         self.updates = 0
+        #: whole-graph re-solves: after an update threw, or after a divergence
         self.recoveries = 0
+        #: ... of which after a divergence (:meth:`recover` called by the back-end)
+        self.divergences = 0
+        self.max_recoveries = int(max_recoveries)
         # every factor and initial value handed over, so that a failed update can be
         # redone from scratch (a failed iSAM2 update may leave the solver half-updated)
         self._graph = gtsam.NonlinearFactorGraph()
         self._initial = gtsam.Values()
+        #: the last estimate that passed the back-end's check, and ``updates`` then
+        self._good: Any = None
+        self._good_at = 0
+        self._snapshot_every = max(1, int(snapshot_every))
 
     def add(self, batch: FactorBatch) -> None:
-        try:
-            self._isam.update(batch.graph, batch.values)
-        except RuntimeError as err:
-            self._recover(batch, err)
         self._graph.push_back(batch.graph)
         self._initial.insert(batch.values)
         self.updates += 1
+        try:
+            self._isam.update(batch.graph, batch.values)
+        except RuntimeError as err:
+            # from here on QR: slower than Cholesky but stable on the poorly conditioned
+            # systems that made Cholesky fail (else the next update fails the same way)
+            self._params.setFactorization("QR")
+            self._resolve(f"iSAM2 update {self.updates} failed ({_reason(err)})", *self._current())
 
-    def _recover(self, batch: FactorBatch, err: RuntimeError) -> None:
-        """An update iSAM2 could not eliminate (GTSAM's IndeterminateSystemException: a
-        large correction made the linearisation nearly singular). Levenberg–Marquardt
-        over the whole graph, whose damping copes with that, from the last estimate,
-        then a fresh iSAM2 with QR elimination seeded at the result. Only when that fails too is the graph
-        truly under-determined, and the run stops with one clear error."""
-        graph = gtsam.NonlinearFactorGraph()
-        graph.push_back(self._graph)
-        graph.push_back(batch.graph)
-        values = gtsam.Values(self._initial)
-        values.insert(batch.values)
+    def _current(self) -> tuple[Any, str]:
+        """iSAM2's estimate when it can give a finite one, else the last good one."""
         try:
-            values.update(self._isam.calculateEstimate())
+            values = self._isam.calculateEstimate()
         except RuntimeError:
-            pass  # a broken solver: start from the initial guesses
-        log.warning("iSAM2 update failed (%s); re-solving the whole graph", str(err).split(".")[0])
-        # from here on QR: slower than Cholesky but stable on the poorly conditioned
-        # systems that made Cholesky fail (else the next update fails the same way)
-        self._params.setFactorization("QR")
+            return self._last_good()  # a broken solver
+        if _non_finite(values) is not None:
+            return self._last_good()
+        return values, "iSAM2's last estimate"
+
+    def _last_good(self) -> tuple[Any, str]:
+        if self._good is None:
+            return None, "the initial guesses"
+        return self._good, f"the estimate of update {self._good_at}"
+
+    def keep(self) -> None:
+        """The estimate passed the back-end's divergence check: remember it as the start of
+        a later recovery. A copy costs a back-substitution of everything (7 ms at 7000
+        keyframes), so one is taken every ``snapshot_every`` updates."""
+        if self._good is None or self.updates - self._good_at >= self._snapshot_every:
+            self._good = self._isam.calculateEstimate()
+            self._good_at = self.updates
+
+    def recover(self, why: str) -> None:
+        """The back-end found the estimate diverged (``why``): re-solve from the last good
+        estimate."""
+        self.divergences += 1
+        self._resolve(why, *self._last_good())
+
+    def _resolve(self, why: str, start: Any, since: str) -> None:
+        """Levenberg–Marquardt over every factor, whose damping copes where iSAM2's
+        Gauss–Newton steps did not, from ``start`` (the initial guesses where it has no
+        value, or for everything when ``None``), then a fresh iSAM2 seeded at the
+        result. Raises :class:`MappingError` when that fails, does not give a finite
+        estimate, or ``max_recoveries`` were spent."""
+        if self.recoveries >= self.max_recoveries:
+            raise MappingError(f"{why}; giving up after {self.recoveries} whole-graph re-solves")
+        values = gtsam.Values(self._initial)
+        if start is not None:
+            values.update(start)
+        log.warning("%s; re-solving the whole graph from %s", why, since)
         try:
-            result, _ = _lm(graph, values, LmOptions())
+            result, _ = _lm(self._graph, values, LmOptions())
+            bad = _non_finite(result)
+            if bad is not None:
+                raise MappingError(f"{bad} is not finite")
             fresh = gtsam.ISAM2(self._params)
-            fresh.update(graph, result)
+            fresh.update(self._graph, result)
         except (RuntimeError, MappingError) as again:
-            raise MappingError(f"iSAM2 update failed: {err}") from again
+            raise MappingError(
+                f"{why}; re-solving the whole graph failed: {_reason(again)}"
+            ) from again
         self._isam = fresh
         self.recoveries += 1
+        self._good, self._good_at = result, self.updates
+
+    def _estimate(self, what: str) -> Any:
+        """iSAM2's estimate when finite; else recover and return the re-solved one (finite)."""
+        values = self._isam.calculateEstimate()
+        bad = _non_finite(values)
+        if bad is None:
+            return values
+        self.recover(f"iSAM2 estimate diverged: {bad} is not finite ({what})")
+        return self._isam.calculateEstimate()
 
     def relinearise(self, iterations: int, tol: float = 1e-9) -> int:
         """Extra iSAM2 updates (forced relinearisation) until the error settles."""
@@ -779,7 +863,12 @@ class Isam2Solver:
         for _ in range(iterations):
             params = gtsam.ISAM2UpdateParams()
             params.force_relinearize = True
-            self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), params)
+            try:
+                self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), params)
+            except RuntimeError as exc:
+                self._params.setFactorization("QR")
+                self._resolve(f"forced relinearisation failed ({_reason(exc)})", *self._current())
+                return done + 1
             done += 1
             err = self.error()
             if abs(prev - err) <= tol * max(1.0, prev):
@@ -800,7 +889,7 @@ class Isam2Solver:
         graph = self._isam.getFactorsUnsafe()
         if graph.size() == 0:
             return 0
-        start = self._isam.calculateEstimate()
+        start = self._estimate("before the final pass")
         try:
             # iSAM2's estimate is near the optimum: a few iterations, stopping at a 1e-6 gain
             values, iterations = _gauss_newton(
@@ -819,18 +908,30 @@ class Isam2Solver:
         try:
             fresh.update(graph, values)
         except RuntimeError as err:
-            raise MappingError(f"iSAM2 re-seed failed: {err}") from err
+            # Cholesky found the system indeterminate: QR, from the same values
+            self._params.setFactorization("QR")
+            why = f"iSAM2 re-seed after the final pass failed ({_reason(err)})"
+            self._resolve(why, values, "the final pass")
+            return iterations
         self._isam = fresh
         return iterations
 
     def pose(self, index: int) -> FloatArray:
         p = self._isam.calculateEstimatePose2(pose_key(index))
-        return np.array([p.x(), p.y(), p.theta()])
+        row = np.array([p.x(), p.y(), p.theta()])
+        if not np.all(np.isfinite(row)):
+            self.recover(f"iSAM2 estimate diverged: pose {index} is not finite")
+            return self.pose(index)
+        return row
 
     def landmark(self, landmark_id: int) -> FloatArray:
-        return np.asarray(
+        row = np.asarray(
             self._isam.calculateEstimatePoint2(landmark_key(landmark_id)), dtype=np.float64
         )
+        if not np.all(np.isfinite(row)):
+            self.recover(f"iSAM2 estimate diverged: landmark {landmark_id} is not finite")
+            return self.landmark(landmark_id)
+        return row
 
     def has_landmark(self, landmark_id: int) -> bool:
         return bool(self._isam.valueExists(landmark_key(landmark_id)))
@@ -841,32 +942,55 @@ class Isam2Solver:
     def size(self) -> int:
         return int(self._isam.getFactorsUnsafe().nrFactors())
 
+    def _marginal(self, what: str, keys: list[int]) -> Any:
+        """iSAM2's (joint) marginal covariance of ``keys``. When Cholesky finds the system
+        indeterminate there (Victoria Park without spikes: a tree seen along one ray),
+        re-solve with QR once and ask again; a second failure is a :class:`MappingError`."""
+        for attempt in range(2):
+            try:
+                if len(keys) == 1:
+                    return self._isam.marginalCovariance(keys[0])
+                return self._isam.jointMarginalCovariance(keys)
+            except RuntimeError as err:
+                why = f"iSAM2 marginal covariance of {what} failed ({_reason(err)})"
+                if attempt:
+                    raise MappingError(why) from err
+                self._params.setFactorization("QR")
+                self._resolve(why, *self._current())
+        raise AssertionError("unreachable")
+
     def pose_covariance(self, index: int) -> FloatArray:
-        cov = np.asarray(self._isam.marginalCovariance(pose_key(index)))
+        cov = np.asarray(self._marginal(f"pose {index}", [pose_key(index)]))
         return _world_pose_cov(cov, self.pose(index))
 
     def landmark_covariance(self, landmark_id: int) -> FloatArray:
-        return np.asarray(self._isam.marginalCovariance(landmark_key(landmark_id)))
+        key = landmark_key(landmark_id)
+        return np.asarray(self._marginal(f"landmark {landmark_id}", [key]))
 
     def poses(self, n_poses: int) -> FloatArray:
-        return _pose_rows(self._isam.calculateEstimate(), n_poses)
+        return _pose_rows(self._estimate("poses"), n_poses)
 
     def bias(self, segment: int) -> FloatArray:
-        return np.asarray(self._isam.calculateEstimatePoint2(bias_key(segment)), dtype=np.float64)
+        row = np.asarray(self._isam.calculateEstimatePoint2(bias_key(segment)), dtype=np.float64)
+        if not np.all(np.isfinite(row)):
+            self.recover(f"iSAM2 estimate diverged: odometry bias {segment} is not finite")
+            return self.bias(segment)
+        return row
 
     def pose_bias_covariance(self, index: int, segment: int) -> FloatArray:
         keys = [pose_key(index), bias_key(segment)]
-        return _pose_bias_joint(self._isam.jointMarginalCovariance(keys), keys, self.pose(index))
+        joint = self._marginal(f"pose {index} and odometry bias {segment}", keys)
+        return _pose_bias_joint(joint, keys, self.pose(index))
 
     def landmark_states(self, landmark_ids: Sequence[int]) -> FloatArray:
-        return _landmark_rows(self._isam.calculateEstimate(), landmark_ids)
+        return _landmark_rows(self._estimate("landmarks"), landmark_ids)
 
     def solution(
         self, n_poses: int, landmark_ids: Sequence[int], with_error: bool = True
     ) -> GraphSolution:
         """Poses and landmarks; the graph error (one evaluation of every factor, Python
         line factors included) only ``with_error``."""
-        values = self._isam.calculateEstimate()
+        values = self._estimate("solution")
         poses, lms = _extract(values, n_poses, landmark_ids)
         err = float(self._isam.getFactorsUnsafe().error(values)) if with_error else math.nan
         return GraphSolution(poses, np.asarray(landmark_ids, np.int64), lms, err)

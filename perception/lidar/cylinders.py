@@ -102,7 +102,7 @@ SILHOUETTE_MIN_SLOPE = 0.1
 #: (step below GN_TOLERANCE, m) or is diverging (step above DIVERGING_STEP after the
 #: first); a fit whose last step exceeds GN_CONVERGED is not converged and not reported
 GN_ITERATIONS = 6
-GN_TOLERANCE = 1e-4
+GN_TOLERANCE = 1e-3
 GN_CONVERGED = 1e-3
 DIVERGING_STEP = 0.1
 

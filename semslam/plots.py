@@ -252,45 +252,29 @@ def _draw_landmarks(ax: Any, m: LabelledMap, handles: dict[str, Any]) -> None:
         segs = np.stack([lm.xy[line], lm.xy2[line]], axis=1)
         ax.add_collection(LineCollection(list(segs), colors="#c2185b", linewidths=2.5, zorder=4))
         handles["wall (segment)"] = Line2D([], [], color="#c2185b", linewidth=2.5)
-    spike = kind == LandmarkKind.SPIKE
-    if spike.any():
+    for sel, name, marker, size, face, edge, width, handle_size, z in (
+        (kind == LandmarkKind.SPIKE, "spike", "^", 28, "#ffd400", "black", 0.6, 7, 5),
+        (kind == LandmarkKind.VISUAL, "visual (ORB)", "D", 9, "#7b1fa2", "white", 0.4, 5, 4),
+    ):
+        if not sel.any():
+            continue
         ax.scatter(
-            *lm.xy[spike].T,
-            marker="^",
-            s=28,
-            c="#ffd400",
-            edgecolors="black",
-            linewidths=0.6,
-            zorder=5,
+            *lm.xy[sel].T,
+            marker=marker,
+            s=size,
+            c=face,
+            edgecolors=edge,
+            linewidths=width,
+            zorder=z,
         )
-        handles["spike"] = Line2D(
+        handles[name] = Line2D(
             [],
             [],
-            marker="^",
+            marker=marker,
             linestyle="",
-            markerfacecolor="#ffd400",
-            markeredgecolor="black",
-            markersize=7,
-        )
-    vis = kind == LandmarkKind.VISUAL
-    if vis.any():
-        ax.scatter(
-            *lm.xy[vis].T,
-            marker="D",
-            s=9,
-            c="#7b1fa2",
-            edgecolors="white",
-            linewidths=0.4,
-            zorder=4,
-        )
-        handles["visual (ORB)"] = Line2D(
-            [],
-            [],
-            marker="D",
-            linestyle="",
-            markerfacecolor="#7b1fa2",
-            markeredgecolor="white",
-            markersize=5,
+            markerfacecolor=face,
+            markeredgecolor=edge,
+            markersize=handle_size,
         )
 
 

@@ -806,13 +806,21 @@ class Isam2Solver:
             return None, "the initial guesses"
         return self._good, f"the estimate of update {self._good_at}"
 
-    def keep(self) -> None:
-        """The estimate passed the back-end's divergence check: remember it as the start of
-        a later recovery. A copy costs a back-substitution of everything (7 ms at 7000
-        keyframes), so one is taken every ``snapshot_every`` updates."""
-        if self._good is None or self.updates - self._good_at >= self._snapshot_every:
-            self._good = self._isam.calculateEstimate()
-            self._good_at = self.updates
+    def snapshot_due(self) -> bool:
+        """Whether the last good estimate is ``snapshot_every`` updates old (a copy costs
+        a back-substitution of everything: 7 ms at 7000 keyframes)."""
+        return self._good is None or self.updates - self._good_at >= self._snapshot_every
+
+    def snapshot(self, n_poses: int) -> tuple[Any, FloatArray]:
+        """The current estimate (opaque) and its keyframe poses, for the back-end to check
+        before :meth:`keep` takes it."""
+        values = self._isam.calculateEstimate()
+        return values, _pose_rows(values, n_poses)
+
+    def keep(self, snapshot: Any) -> None:
+        """``snapshot`` passed the back-end's divergence check: the start of a later
+        recovery."""
+        self._good, self._good_at = snapshot, self.updates
 
     def recover(self, why: str) -> None:
         """The back-end found the estimate diverged (``why``): re-solve from the last good

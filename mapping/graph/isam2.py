@@ -103,8 +103,13 @@ class Isam2Backend(GraphBackend):
         re-solved estimate is impossible too (a bias beyond its bound there is the
         optimum's answer, not a run-away: the bound widens and the run goes on)."""
         found = self._divergence(poses, first)
+        if found is None and self._isam.snapshot_due():
+            # the start of a later recovery must be good everywhere, not only at the tip
+            snapshot, every = self._isam.snapshot(self.n_poses)
+            found = self._divergence(every, 0)
+            if found is None:
+                self._isam.keep(snapshot)
         if found is None:
-            self._isam.keep()
             return
         self._isam.recover(f"iSAM2 estimate diverged: {found[1]}")
         self._refresh_tip()

@@ -154,24 +154,23 @@ def ground(world: str, seed: int, duration: float, colour: bool, learned: bool) 
             camera = dataclasses.replace(layers, observed=layers.observed & seen)
             sc = scores(layers, run)
             camera_rows = terrain_breakdown(camera, run)["terrain_confusion"]
-            print(
-                json.dumps(
-                    {
-                        "bench": "layer_quality",
-                        "platform_run": "ground",
-                        "world": world,
-                        "seed": seed,
-                        "duration_s": duration,
-                        "terrain_cues": label,
-                        "landmark_heights": heights,
-                        **sc,
-                        "terrain_miou_camera_cells": _r(terrain_miou(camera, t.grid, t.terrain)),
-                        "camera_confusion": camera_rows,
-                        "cpu_s": round(cpu, 2),
-                    }
-                ),
-                flush=True,
-            )
+            head = {
+                "bench": "layer_quality",
+                "platform_run": "ground",
+                "world": world,
+                "seed": seed,
+                "duration_s": duration,
+                "terrain_cues": label,
+            }
+            record = {
+                **head,
+                "landmark_heights": heights,
+                **sc,
+                "terrain_miou_camera_cells": _r(terrain_miou(camera, t.grid, t.terrain)),
+                "camera_confusion": camera_rows,
+                "cpu_s": round(cpu, 2),
+            }
+            print(json.dumps(record), flush=True)
             if heights:
                 _pool(("ground", world, "observed", label), sc["terrain_confusion"])
                 _pool(("ground", world, "camera", label), camera_rows)
@@ -180,23 +179,14 @@ def ground(world: str, seed: int, duration: float, colour: bool, learned: bool) 
                 c0 = time.process_time()
                 onnx_layers = assemble_layers(cues, classify_onnx(cues))
                 cpu = time.process_time() - c0
-                print(
-                    json.dumps(
-                        {
-                            "bench": "layer_quality",
-                            "platform_run": "ground",
-                            "world": world,
-                            "seed": seed,
-                            "duration_s": duration,
-                            "terrain_cues": label,
-                            "classifier": "onnx",
-                            "landmark_heights": heights,
-                            **scores(onnx_layers, run),
-                            "cpu_s": round(cpu, 2),
-                        }
-                    ),
-                    flush=True,
-                )
+                record = {
+                    **head,
+                    "classifier": "onnx",
+                    "landmark_heights": heights,
+                    **scores(onnx_layers, run),
+                    "cpu_s": round(cpu, 2),
+                }
+                print(json.dumps(record), flush=True)
 
 
 def aerial(world: str, seed: int, duration: float) -> None:

@@ -62,25 +62,33 @@ def fit_line_tls(points: FloatArray) -> tuple[float, float]:
     return rho, math.atan2(ny, nx)
 
 
-def _batch_tls(pts: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Weighted TLS of ``K`` point sets ``(K, P, 2)`` (weights ``(K, P)``, the first point of
-    each set weighted 1): unit normals ``(K, 2)`` and offsets ``(K,)``."""
+def _batch_tls(
+    px: FloatArray, py: FloatArray, pos: IntArray, w: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Weighted TLS of ``K`` point sets, the points ``(px[pos], py[pos])`` with ``pos`` and
+    the weights ``w`` ``(K, P)`` (the first point of each set weighted 1): unit normals
+    ``(K, 2)`` and offsets ``(K,)``. Coordinates as separate arrays: every sum runs along
+    the last axis, the fast one."""
+    x = px[pos]
+    y = py[pos]
     # relative to each set's first point: the sums stay well conditioned
-    q = pts - pts[:, :1, :]
-    wq = q * w[:, :, None]
+    qx = x - x[:, :1]
+    qy = y - y[:, :1]
+    wx = qx * w
+    wy = qy * w
     sw = w.sum(axis=1)
-    s1 = wq.sum(axis=1)
-    mm = np.transpose(wq, (0, 2, 1)) @ q
-    mx, my = s1[:, 0] / sw, s1[:, 1] / sw
-    sxx = mm[:, 0, 0] - s1[:, 0] * mx
-    sxy = mm[:, 0, 1] - s1[:, 0] * my
-    syy = mm[:, 1, 1] - s1[:, 1] * my
+    mx = wx.sum(axis=1) / sw
+    my = wy.sum(axis=1) / sw
+    # the weighted scatter about the weighted mean
+    sxx = np.einsum("ij,ij->i", wx, qx) - sw * mx * mx
+    sxy = np.einsum("ij,ij->i", wx, qy) - sw * mx * my
+    syy = np.einsum("ij,ij->i", wy, qy) - sw * my * my
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-    normal = np.empty((pts.shape[0], 2))
-    normal[:, 0] = -np.sin(theta)
-    normal[:, 1] = np.cos(theta)
-    centroid = pts[:, 0, :] + np.stack([mx, my], axis=1)
-    rho: FloatArray = normal[:, 0] * centroid[:, 0] + normal[:, 1] * centroid[:, 1]
+    normal = np.empty((pos.shape[0], 2))
+    np.sin(theta, out=normal[:, 0])
+    np.negative(normal[:, 0], out=normal[:, 0])
+    np.cos(theta, out=normal[:, 1])
+    rho: FloatArray = normal[:, 0] * (x[:, 0] + mx) + normal[:, 1] * (y[:, 0] + my)
     return normal, rho
 
 
@@ -157,31 +165,37 @@ def _seed_runs(inl: BoolArray, cols: IntArray, circular: bool) -> IntArray:
     columns. A wall's readings are consecutive in the scan, so counting only this run
     rejects lines that collect scattered readings of several objects before the refit.
     Returns ``(K, 4)`` column bounds ``[a, b)`` and, for a run that continues across the
-    end of a full-circle scan, a second interval ``[c, d)`` (else ``c = d``).
+    end of a full-circle scan, a second interval ``[c, d)`` (else ``c = d``). A seed that
+    is itself an outlier gets the inliers right after it.
     """
     k, f = inl.shape
-    run_id = (~inl).cumsum(axis=1)
-    ar = np.arange(k)
-    seed_id = run_id[ar, cols]
-    # run ids grow along each row; offset the rows so that the flattened ids are sorted
-    off = ar * (f + 1)
-    flat = (run_id + off[:, None]).ravel()
-    row0 = ar * f
+    # the outliers' flat positions (row-major, so sorted): each run is bounded by the last
+    # outlier at or before its seed and the first one after it, in the same row
+    outl = np.flatnonzero(~inl)
+    row0 = np.arange(k) * f
+    key = row0 + cols
+    after = outl.searchsorted(key, side="right")
+    ext = np.empty(outl.shape[0] + 2, dtype=np.int64)
+    ext[0] = -1
+    ext[1:-1] = outl
+    ext[-1] = k * f
     out = np.zeros((k, 4), dtype=np.int64)
-    # columns a .. b - 1 carry the seed's run id; for an id > 0 the first of them is the
-    # reading that broke the previous run
-    out[:, 0] = flat.searchsorted(seed_id + off, side="left") - row0 + (seed_id > 0)
-    out[:, 1] = flat.searchsorted(seed_id + off, side="right") - row0
+    # ext[after] is the last outlier at or before the seed, ext[after + 1] the next one
+    out[:, 0] = np.maximum(ext[after] + 1, row0) - row0
+    out[:, 1] = np.minimum(ext[after + 1], row0 + f) - row0
     if circular and f > 1:
-        last_id = run_id[:, -1]
-        wraps = inl[:, 0] & inl[:, -1] & (last_id != 0)
+        wraps = inl[:, 0] & inl[:, -1]
         if wraps.any():
-            at_first = wraps & (seed_id == 0)
-            at_last = wraps & (seed_id == last_id)
-            last_start = flat.searchsorted(last_id + off, side="left") - row0 + 1
-            first_end = flat.searchsorted(off + 1, side="left") - row0
+            at_first = wraps & (out[:, 0] == 0)
+            at_last = wraps & (out[:, 1] == f)
+            # rows with an outlier: their first outlier and the start of their last run
+            first_out = ext[outl.searchsorted(row0) + 1] - row0
+            last_start = ext[outl.searchsorted(row0 + f)] + 1 - row0
+            has_out = first_out < f
+            at_first &= has_out
+            at_last &= has_out
             out[:, 2] = np.where(at_first, last_start, 0)
-            out[:, 3] = np.where(at_first, f, np.where(at_last, first_end, 0))
+            out[:, 3] = np.where(at_first, f, np.where(at_last, first_out, 0))
     return out
 
 
@@ -213,6 +227,8 @@ def extract_walls(
     origin = (float(prep.origin[0]), float(prep.origin[1]))
     # index m is a dummy reading (never free, weight 0), where beams with no reading point
     pts = np.concatenate([prep.points, np.zeros((1, 2))])
+    px = np.ascontiguousarray(pts[:, 0])
+    py = np.ascontiguousarray(pts[:, 1])
     free = np.ones(m + 1, dtype=bool)
     free[m] = False
     tried = np.zeros(m, dtype=bool)
@@ -249,9 +265,12 @@ def extract_walls(
         pos = lut[prep.index[seeds][:, None] + off]
         ok = free[pos]
         w = ok.astype(np.float64)
-        normal, rho = _batch_tls(pts[pos], w)
+        normal, rho = _batch_tls(px, py, pos, w)
         fpts = pts[free_pos]
-        inl = np.abs(normal @ fpts.T - rho[:, None]) < cfg.distance
+        res = normal @ fpts.T
+        res -= rho[:, None]
+        np.abs(res, out=res)
+        inl = res < cfg.distance
         cols = free_pos.searchsorted(seeds)
         runs = _seed_runs(inl, cols, prep.circular)
         counts = runs[:, 1] - runs[:, 0] + runs[:, 3] - runs[:, 2]

@@ -37,12 +37,15 @@ def detect_spikes(prep: PreparedScan, cfg: SpikeConfig) -> list[IntArray]:
         return []
     idx, r, n = prep.index, prep.ranges, prep.beams
     if prep.circular:
-        nxt = np.roll(np.arange(m), -1)
+        nxt = np.arange(1, m + 1)
+        nxt[-1] = 0
         gap = np.mod(idx[nxt] - idx, n)
         gap[gap == 0] = n
     else:
         nxt = np.minimum(np.arange(m) + 1, m - 1)
-        gap = np.append(np.diff(idx), n + 1)
+        gap = np.empty(m, dtype=idx.dtype)
+        np.subtract(idx[1:], idx[:-1], out=gap[:-1])
+        gap[-1] = n + 1
     hole = gap > cfg.bridge_beams + 1
     jump = ~hole & (np.abs(r[nxt] - r) > cfg.min_jump)
     brk = hole | jump
@@ -51,14 +54,16 @@ def detect_spikes(prep: PreparedScan, cfg: SpikeConfig) -> list[IntArray]:
         if b.size == 0:
             return []
         starts = b + 1
-        ends = np.append(b[1:], b[0] + m)
-        left_brk, right_brk = b, np.append(b[1:], b[0])
+        right_brk = np.concatenate([b[1:], b[:1]])
+        ends = right_brk.copy()
+        ends[-1] += m
+        left_brk = b
     else:
         b = np.flatnonzero(brk[: m - 1])
         starts = np.concatenate([[0], b + 1])
-        ends = np.append(b, m - 1)
+        ends = np.concatenate([b, [m - 1]])
         left_brk = np.concatenate([[-1], b])
-        right_brk = np.append(b, -1)
+        right_brk = np.concatenate([b, [-1]])
     width = np.mod(idx[np.mod(ends, m)] - idx[np.mod(starts, m)], n if prep.circular else n + 1) + 1
     out: list[IntArray] = []
     # python floats: the candidate runs are a few beams wide, numpy calls would dominate

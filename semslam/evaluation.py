@@ -19,7 +19,6 @@ Definitions (the JSON keys of ``semslam eval --json``):
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -31,7 +30,7 @@ from numpy.typing import ArrayLike
 from semslam.core.errors import UsageError
 from semslam.core.observations import LandmarkKind
 from semslam.core.records import Trajectory
-from semslam.core.se2 import Pose2, wrap_angle
+from semslam.core.se2 import Pose2, fit_points, wrap_angle
 from semslam.core.truth import LandmarkTable
 from semslam.core.types import FloatArray, IntArray
 
@@ -52,12 +51,7 @@ def align_se2(estimate_xy: ArrayLike, truth_xy: ArrayLike) -> Pose2:
         raise UsageError(f"align_se2: expected two (N, 2) arrays, got {a.shape} and {b.shape}")
     if a.shape[0] == 0:
         return Pose2.identity()
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    h = (a - ca).T @ (b - cb)
-    theta = math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
-    c, s = math.cos(theta), math.sin(theta)
-    t = cb - np.array([[c, -s], [s, c]]) @ ca
-    return Pose2(float(t[0]), float(t[1]), theta)
+    return fit_points(a, b)[0]
 
 
 def _aligned(estimate: Trajectory, truth: Trajectory) -> tuple[FloatArray, FloatArray, Pose2]:

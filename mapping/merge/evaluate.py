@@ -38,7 +38,7 @@ import numpy as np
 from mapping.errors import MappingError
 from semslam.core.labelled_map import LabelledMap
 from semslam.core.records import Trajectory
-from semslam.core.se2 import Pose2
+from semslam.core.se2 import Pose2, fit_points
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,19 +72,7 @@ def world_from_map_similarity(
         raise MappingError("alignment error: the trajectory and the truth share < 3 stamps")
     est = estimate.poses[inside, :2]
     tru = np.stack([np.interp(se[inside], st, truth.poses[:, k]) for k in (0, 1)], axis=1)
-    return _fit_points(est, tru, scale)
-
-
-def _fit_points(src: np.ndarray, dst: np.ndarray, scale: bool) -> tuple[Pose2, float]:
-    cs, cd = src.mean(axis=0), dst.mean(axis=0)
-    a, b = src - cs, dst - cd
-    sxx = float(np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]))
-    sxy = float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
-    th = math.atan2(sxy, sxx)
-    k = math.hypot(sxx, sxy) / float(np.sum(a * a)) if scale else 1.0
-    c, s = math.cos(th), math.sin(th)
-    t = cd - k * np.array([c * cs[0] - s * cs[1], s * cs[0] + c * cs[1]])
-    return Pose2(float(t[0]), float(t[1]), th), k
+    return fit_points(est, tru, scale=scale)
 
 
 def world_from_landmarks(
@@ -103,7 +91,7 @@ def world_from_landmarks(
     ok = d <= gate
     if int(ok.sum()) < 3:
         raise MappingError("alignment error: fewer than 3 landmarks near the true points")
-    return _fit_points(xy[ok], pts[j[ok]], scale)
+    return fit_points(xy[ok], pts[j[ok]], scale=scale)
 
 
 def alignment_errors(

@@ -63,7 +63,7 @@ from semslam.core.labelled_map import (
     SemanticLayers,
 )
 from semslam.core.observations import LandmarkKind
-from semslam.core.se2 import Pose2, compose_poses, wrap_angle
+from semslam.core.se2 import Pose2, compose_poses, fit_points, wrap_angle
 from semslam.core.types import FloatArray, IntArray
 
 #: class groups for matching across platforms (index = OBJECT_CLASSES code)
@@ -246,40 +246,6 @@ def _triangles(
     key = ((grp[tri[:, 0]] * 8 + grp[tri[:, 1]]) * 8 + grp[tri[:, 2]]) * 2 + (cross > 0)
     sig = np.stack([dpa, dpb, dab], axis=1)
     return tri[ok], sig[ok], key[ok].astype(np.int64)
-
-
-def _kabsch(
-    src: FloatArray, dst: FloatArray, w: FloatArray | None = None
-) -> tuple[float, FloatArray]:
-    """Weighted rigid ``dst ~ R src + t``; returns ``(theta, t)``."""
-    ww = np.ones(src.shape[0]) if w is None else w
-    ww = ww / ww.sum()
-    cs, cd = ww @ src, ww @ dst
-    s, d = src - cs, dst - cd
-    sxx = float(np.sum(ww * (s[:, 0] * d[:, 0] + s[:, 1] * d[:, 1])))
-    sxy = float(np.sum(ww * (s[:, 0] * d[:, 1] - s[:, 1] * d[:, 0])))
-    th = math.atan2(sxy, sxx)
-    c, sn = math.cos(th), math.sin(th)
-    t = cd - np.array([c * cs[0] - sn * cs[1], sn * cs[0] + c * cs[1]])
-    return th, t
-
-
-def _umeyama(
-    src: FloatArray, dst: FloatArray, w: FloatArray, max_scale_error: float
-) -> tuple[float, FloatArray, float]:
-    """Weighted similarity ``dst ~ s R src + t`` with ``|s - 1| <= max_scale_error``."""
-    ww = w / w.sum()
-    cs, cd = ww @ src, ww @ dst
-    a, b = src - cs, dst - cd
-    sxx = float(np.sum(ww * (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])))
-    sxy = float(np.sum(ww * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])))
-    th = math.atan2(sxy, sxx)
-    var = float(np.sum(ww * (a * a).sum(axis=1)))
-    scale = math.hypot(sxx, sxy) / var if var > 1e-12 else 1.0
-    scale = min(max(scale, 1.0 - max_scale_error), 1.0 + max_scale_error)
-    c, sn = math.cos(th), math.sin(th)
-    t = cd - scale * np.array([c * cs[0] - sn * cs[1], sn * cs[0] + c * cs[1]])
-    return th, t, scale
 
 
 def _apply(th: float, t: FloatArray, p: FloatArray, scale: float = 1.0) -> FloatArray:
@@ -486,7 +452,10 @@ def align_maps(
             break
         w = 1.0 / (1.0 / sw[si] + 1.0 / tw[ti])
         # a scale needs spread: below 4 matches (or rigid maps) it stays 1
-        theta, t, scale = _umeyama(sxy[si], txy[ti], w, max_err if si.size >= 4 else 0.0)
+        fit, scale = fit_points(
+            sxy[si], txy[ti], w, scale=True, max_scale_error=max_err if si.size >= 4 else 0.0
+        )
+        theta, t = fit.theta, fit.translation
         new = np.stack([ti, si], axis=1)
         if new.shape == matches.shape and np.array_equal(new, matches) and gate == cfg.refine_gate:
             break

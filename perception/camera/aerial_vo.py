@@ -27,7 +27,7 @@ from perception.config import CameraConfig
 from semslam.core.grid import GridSpec
 from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import CameraFrame, CameraModel
-from semslam.core.se2 import Pose2
+from semslam.core.se2 import Pose2, fit_points
 from semslam.core.types import FloatArray
 
 log = logging.getLogger(__name__)
@@ -52,16 +52,11 @@ def rigid_fit(points_a: FloatArray, points_b: FloatArray) -> tuple[Pose2, FloatA
     The covariance is ``s^2 (J^T J)^-1`` with ``s^2`` the residual variance.
     """
     n = points_a.shape[0]
-    ca, cb = points_a.mean(axis=0), points_b.mean(axis=0)
-    da, db = points_a - ca, points_b - cb
-    sxx = float(np.sum(db[:, 0] * da[:, 0] + db[:, 1] * da[:, 1]))
-    sxy = float(np.sum(db[:, 0] * da[:, 1] - db[:, 1] * da[:, 0]))
-    theta = math.atan2(sxy, sxx)
-    c, s = math.cos(theta), math.sin(theta)
+    a_from_b, _ = fit_points(points_b, points_a)
+    c, s = math.cos(a_from_b.theta), math.sin(a_from_b.theta)
     rot = np.array([[c, -s], [s, c]])
-    t = ca - rot @ cb
     rb = points_b @ rot.T
-    res = points_a - (rb + t)
+    res = points_a - (rb + a_from_b.translation)
     dof = max(1, 2 * n - 3)
     var = float(np.sum(res * res)) / dof
     jac = np.zeros((2 * n, 3))
@@ -70,7 +65,7 @@ def rigid_fit(points_a: FloatArray, points_b: FloatArray) -> tuple[Pose2, FloatA
     jac[0::2, 2] = -rb[:, 1]
     jac[1::2, 2] = rb[:, 0]
     cov = var * np.linalg.inv(jac.T @ jac)
-    return Pose2(float(t[0]), float(t[1]), theta), cov, math.sqrt(var)
+    return a_from_b, cov, math.sqrt(var)
 
 
 @dataclass(frozen=True, slots=True)

@@ -162,3 +162,41 @@ def integrate_increments(start: Pose2, increments: ArrayLike) -> FloatArray:
     for i in range(inc.shape[0]):
         out[i + 1] = compose_poses(out[i], inc[i])[0]
     return out
+
+
+def fit_points(
+    source: ArrayLike,
+    target: ArrayLike,
+    weights: ArrayLike | None = None,
+    scale: bool = False,
+    max_scale_error: float | None = None,
+) -> tuple[Pose2, float]:
+    """Weighted least-squares ``target ~ s R source + t`` (Umeyama's closed form in the
+    plane) for two ``(N, 2)`` point sets: ``(target_from_source, s)``.
+
+    ``scale`` False fits a rigid motion (``s = 1``); True also the scale, clamped to
+    ``|s - 1| <= max_scale_error`` when that is given. Weights default to equal; a
+    degenerate set (all points together) gives ``s = 1``."""
+    a = np.asarray(source, dtype=np.float64)
+    b = np.asarray(target, dtype=np.float64)
+    check_shape(a, (None, 2), "source")
+    check_shape(b, (a.shape[0], 2), "target")
+    if weights is None:
+        w = np.full(a.shape[0], 1.0 / max(a.shape[0], 1))
+    else:
+        w = np.asarray(weights, dtype=np.float64).reshape(-1)
+        w = w / w.sum()
+    ca, cb = w @ a, w @ b
+    da, db = a - ca, b - cb
+    sxx = float(np.sum(w * (da[:, 0] * db[:, 0] + da[:, 1] * db[:, 1])))
+    sxy = float(np.sum(w * (da[:, 0] * db[:, 1] - da[:, 1] * db[:, 0])))
+    theta = math.atan2(sxy, sxx)
+    k = 1.0
+    if scale:
+        var = float(np.sum(w * (da * da).sum(axis=1)))
+        k = math.hypot(sxx, sxy) / var if var > 1e-12 else 1.0
+        if max_scale_error is not None:
+            k = min(max(k, 1.0 - max_scale_error), 1.0 + max_scale_error)
+    c, s = math.cos(theta), math.sin(theta)
+    t = cb - k * np.array([c * ca[0] - s * ca[1], s * ca[0] + c * ca[1]])
+    return Pose2(float(t[0]), float(t[1]), theta), k

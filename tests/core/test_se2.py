@@ -12,6 +12,7 @@ from semslam.core.se2 import (
     Pose2,
     between_poses,
     compose_poses,
+    fit_points,
     invert_poses,
     transform_points_batch,
     wrap_angle,
@@ -99,3 +100,34 @@ def test_pose_rejects_non_finite_values() -> None:
 
     with pytest.raises(ValueError, match="finite"):
         Pose2(float("nan"), 0.0, 0.0)
+
+
+@given(poses, st.floats(0.5, 2.0), st.integers(0, 2**32 - 1))
+def test_fit_points_recovers_a_rigid_motion_and_a_similarity(t: Pose2, k: float, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    src = rng.uniform(-20, 20, (12, 2))
+    dst = t.transform_points(src)
+    fit, s = fit_points(src, dst)
+    assert close(fit, t) and s == 1.0
+    scaled = t.transform_points(k * src)
+    fit, s = fit_points(src, scaled, scale=True)
+    assert close(fit, t) and math.isclose(s, k, rel_tol=1e-9)
+    # the scale is clamped when asked, and a rigid fit ignores it
+    _, s = fit_points(src, scaled, scale=True, max_scale_error=0.01)
+    assert 0.99 <= s <= 1.01
+
+
+def test_fit_points_weights_silence_outliers_and_degenerate_sets_keep_unit_scale() -> None:
+    rng = np.random.default_rng(3)
+    t = Pose2(1.0, -2.0, 0.7)
+    src = rng.uniform(-5, 5, (10, 2))
+    dst = t.transform_points(src)
+    dst[:3] += rng.uniform(5, 10, (3, 2))  # three gross outliers
+    w = np.r_[np.zeros(3), np.ones(7)]
+    fit, _ = fit_points(src, dst, w)
+    assert close(fit, t)
+    unweighted, _ = fit_points(src, dst)
+    assert not close(unweighted, t, tol=1e-3)
+    same = np.ones((4, 2))
+    _, s = fit_points(same, same + 1.0, scale=True)
+    assert s == 1.0

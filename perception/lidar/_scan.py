@@ -65,7 +65,7 @@ def prepare(scan: LidarScan) -> PreparedScan:
         no_return = (r > 0.0) & ((r >= scan.range_max) | (r >= MAX_USABLE_RANGE))
     if not ok_geometry:
         valid = np.zeros(n, dtype=bool)
-    index = np.flatnonzero(valid)
+    index = valid.nonzero()[0]
     ranges = r[index]
     angles = amin + inc * index.astype(np.float64) if ok_geometry else np.zeros(0)
     pose = scan.robot_from_lidar

@@ -65,9 +65,13 @@ def mean_shift(
         else:
             w = np.exp(-0.5 * np.maximum(d2, 0.0) / h2) * (d2 < 9.0 * h2)
         sw = w.sum(axis=1)
-        # a window holding no reading (possible only for a far-moved Gaussian candidate)
-        # keeps its candidate where it is
-        new = np.where((sw > 0)[:, None], (w @ points) / np.maximum(sw, 1e-300)[:, None], xa)
+        new = w @ points
+        if sw.all():
+            new /= sw[:, None]
+        else:
+            # a window holding no reading (possible only for a far-moved Gaussian
+            # candidate) keeps its candidate where it is
+            new = np.where((sw > 0)[:, None], new / np.maximum(sw, 1e-300)[:, None], xa)
         x[active] = new
         dx = new - xa
         active = active[np.einsum("ij,ij->i", dx, dx) > tol2]
@@ -168,6 +172,8 @@ def _fit_flat(
         r -= step[:, 2]
         last = np.abs(step).max(axis=1)
         converged = last < GN_CONVERGED
+        if converged.all():
+            break
         busy = (last >= GN_TOLERANCE) & (r <= 1.25 * max_radius)
         if (busy & ((last <= DIVERGING_STEP) | (it == 0))).any():
             continue

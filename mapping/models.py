@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from semslam.core.observations import LandmarkKind
+from semslam.core.observations import LandmarkKind, PointObservations
 from semslam.core.se2 import wrap, wrap_angle
 from semslam.core.types import FloatArray
 
@@ -178,3 +178,21 @@ class SurfaceRadii:
             if lid >= 0 and int(kind[k]) == _SPIKE:
                 out[k] += self.radius(lid)
         return out
+
+    def to_centres(
+        self, landmark_ids: ArrayLike, observations: PointObservations
+    ) -> PointObservations:
+        """``observations`` with their spike ranges lengthened to the landmarks' centres
+        (:meth:`centre_ranges`; the cylinders' radii are recorded on the way)."""
+        if len(observations) == 0:
+            return observations
+        rng = self.centre_ranges(
+            landmark_ids, observations.kind, observations.range, observations.radius
+        )
+        return PointObservations(
+            observations.kind,
+            rng,
+            observations.bearing,
+            observations.radius,
+            observations.covariance,
+        )

@@ -81,8 +81,9 @@ def _load() -> dict[str, float]:
     return {"loadavg_1m": round(one, 2), "loadavg_5m": round(five, 2), "cores": os.cpu_count() or 0}
 
 
-def quality(seeds: int, poses: int) -> None:
-    """Accuracy against the analytic scenes' ground truth (the figures the tests bound)."""
+def quality(seeds: int, poses: int, first_seed: int = 1000) -> None:
+    """Accuracy against the analytic scenes' ground truth (the figures the tests bound):
+    scene seeds ``first_seed ..`` (``seeds`` of them), ``poses`` scans each."""
     from tests.perception.scoring import (
         eligible_poles,
         score_cylinders,
@@ -103,7 +104,7 @@ def quality(seeds: int, poses: int) -> None:
     every: list[tuple[float, float]] = []
     poles = poles_found = spikes = spikes_real = 0
     for seed in range(seeds):
-        rng = np.random.default_rng(1000 + seed)
+        rng = np.random.default_rng(first_seed + seed)
         scene, n_cyl = random_scene(rng)
         for k in range(poses):
             pose = random_pose(scene, rng, clearance=1.0)
@@ -175,13 +176,18 @@ def quality(seeds: int, poses: int) -> None:
             {
                 "quality": "cylinders",
                 "scans": seeds * poses,
+                "seeds": f"{first_seed}..{first_seed + seeds - 1}",
                 "eligible": c["eligible"],
+                "detections": c["detections"],
                 "recall": round(c["found"] / max(c["eligible"], 1), 4),
                 "precision": round(c["true"] / max(c["detections"], 1), 4),
                 "centre_err_median_m": round(float(np.median(centre)), 4),
+                "centre_err_p90_m": round(float(np.percentile(centre, 90)), 4),
                 "centre_err_p95_m": round(float(np.percentile(centre, 95)), 4),
+                "centre_err_p99_m": round(float(np.percentile(centre, 99)), 4),
                 "centre_err_max_m": round(max(centre), 4),
                 "within_3cm": round(float(np.mean(np.array(centre) <= 0.03)), 4),
+                "beyond_3cm": int(np.sum(np.array(centre) > 0.03)),
             }
         )
     )
@@ -420,16 +426,99 @@ def simulated_run(world: str, duration: float, repeat: int, ref: float) -> None:
         )
 
 
+def _extractor_under(root: Path) -> Callable[[object], object]:
+    """``extract_landmarks`` of the perception package under ``root``, imported beside this
+    tree's (each function keeps its own module globals)."""
+    if not (root / "perception" / "lidar").is_dir():
+        raise SystemExit(f"bench_lidar: no perception/lidar package under {root}")
+    saved = {
+        k: v for k, v in sys.modules.items() if k == "perception" or k.startswith("perception.")
+    }
+    for k in saved:
+        del sys.modules[k]
+    sys.path.insert(0, str(root))
+    try:
+        import perception.config as other_config
+        import perception.lidar as other_lidar
+    finally:
+        sys.path.remove(str(root))
+        for k in [k for k in sys.modules if k == "perception" or k.startswith("perception.")]:
+            del sys.modules[k]
+        sys.modules.update(saved)
+    other_cfg = other_config.LidarConfig()
+    return partial(other_lidar.extract_landmarks, config=other_cfg)
+
+
+def compare_with(root: Path, scenes: int, poses: int, repeat: int, rounds: int) -> None:
+    """A/B: this tree's ``extract_landmarks`` and the one under ``root`` on the same scans,
+    interleaved call by call (best of ``repeat`` thread-CPU calls each per scan), so that
+    the machine's load affects both alike. ``rounds`` passes over the scans."""
+    other = _extractor_under(root)
+    cfg = LidarConfig()
+    scans = []
+    for seed in range(scenes):
+        rng = np.random.default_rng(seed)
+        scene, _ = random_scene(rng)
+        for k in range(poses):
+            scan, _ = simulate_scan(scene, random_pose(scene, rng, clearance=1.0), rng, stamp=k)
+            scans.append(scan)
+    for r in range(max(rounds, 1)):
+        this_ms, other_ms = [], []
+        for scan in scans:
+            a = b = math.inf
+            for _ in range(repeat):
+                t0 = time.thread_time_ns()
+                extract_landmarks(scan, cfg)
+                a = min(a, (time.thread_time_ns() - t0) / 1e6)
+                t0 = time.thread_time_ns()
+                other(scan)
+                b = min(b, (time.thread_time_ns() - t0) / 1e6)
+            this_ms.append(a)
+            other_ms.append(b)
+        mine, theirs = float(np.median(this_ms)), float(np.median(other_ms))
+        print(
+            json.dumps(
+                {
+                    "bench": "extract_ab",
+                    "round": r,
+                    "scans": len(scans),
+                    "this_median_ms": round(mine, 4),
+                    "other_median_ms": round(theirs, 4),
+                    "this_over_other": round(mine / theirs, 3),
+                    "other": str(root),
+                    **_load(),
+                }
+            )
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=10)
     parser.add_argument("--poses", type=int, default=5)
     parser.add_argument("--repeat", type=int, default=9)
+    parser.add_argument("--rounds", type=int, default=3, help="passes of --compare-with")
     parser.add_argument("--victoria-park", action="store_true", help="also run on real scans")
     parser.add_argument("--plot-victoria-park", type=Path, help="write the real-scan figure here")
     parser.add_argument("--plot-synthetic", type=Path, help="write a synthetic-scene figure here")
     parser.add_argument("--scan", type=int, default=600, help="Victoria Park scan to plot")
     parser.add_argument("--quality", action="store_true", help="also print accuracy figures")
+    parser.add_argument(
+        "--quality-seeds",
+        nargs=2,
+        type=int,
+        metavar=("FIRST", "COUNT"),
+        default=(1000, 20),
+        help="scene seeds of --quality (default 1000 20)",
+    )
+    parser.add_argument("--quality-poses", type=int, default=5, help="scans per scene of --quality")
+    parser.add_argument(
+        "--compare-with",
+        type=Path,
+        metavar="DIR",
+        help="instead: A/B timing of extract_landmarks against the perception package under "
+        "DIR (e.g. `git archive <commit> perception | tar -x -C DIR`), alternating per scan",
+    )
     parser.add_argument(
         "--simulated-run",
         metavar="WORLD",
@@ -442,6 +531,9 @@ def main() -> None:
             plot_victoria_park(args.plot_victoria_park, args.scan)
         if args.plot_synthetic:
             plot_synthetic(args.plot_synthetic, 3)
+        return
+    if args.compare_with:
+        compare_with(args.compare_with, args.scenes, args.poses, args.repeat, args.rounds)
         return
     cfg = LidarConfig()
     ref = _reference()
@@ -516,7 +608,7 @@ def main() -> None:
     if args.victoria_park:
         _victoria_park(200, 1200, args.repeat, ref)
     if args.quality:
-        quality(20, 5)
+        quality(args.quality_seeds[1], args.quality_poses, args.quality_seeds[0])
 
 
 if __name__ == "__main__":

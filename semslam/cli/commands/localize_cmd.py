@@ -11,21 +11,28 @@ import argparse
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from semslam.core.errors import RunFormatError, UsageError
 from semslam.core.run import Run
 from semslam.core.se2 import Pose2
 from semslam.core.types import FloatArray, IntArray
 
+if TYPE_CHECKING:
+    from perception.config import LidarConfig
+    from semslam.core.observations import ScanObservations
+
 NAME = "localize"
 HELP = "localize a run on a saved map (global localization from an unknown start)"
 DESCRIPTION = """Track RUN through the map bundle MAP with the map's landmarks held fixed.
 
 Without --initial the start is unknown: the particle filter localizes globally (pose
-hypotheses from pairs of observed and mapped landmarks), then tracks. The landmarks and
-the raw lidar beams (against the map's occupied cells) weigh the particles. RESULT is the
-trajectory in the map frame in TUM format (evo reads it); a JSON summary goes beside it
-(RESULT with the suffix .json): steps, convergence step and time, refined fraction.
+hypotheses from the scan: landmark pairs, walls on map walls), keeps every place that
+explains the scans as a separate mode, and reports convergence only once one mode holds
+99 % of the posterior; then it tracks. The landmarks and the raw lidar beams (against
+the map's occupied cells) weigh the particles. RESULT is the trajectory in the map frame
+in TUM format (evo reads it); a JSON summary goes beside it (RESULT with the suffix
+.json): steps, convergence step and time, refined fraction, how many modes were alive.
 
 Examples:
   semslam localize maps/park runs/park-again --out park-again.tum
@@ -72,16 +79,11 @@ def run(args: argparse.Namespace) -> int:
     # OSError (unreadable or unwritable files) becomes one error line in semslam.cli.main
     import dataclasses
 
-    import numpy as np
-
     from mapping.localize import LocalizeConfig, localize
-    from perception import extract_landmarks
-    from semslam.cli.progress import ProgressBar
     from semslam.config import load_config
     from semslam.core.atomic import atomic_write_json
     from semslam.core.bundle import load_map, write_tum
     from semslam.core.run import load_run
-    from semslam.core.se2 import between_poses
 
     initial = _parse_initial(args.initial)
     if args.particles is not None and args.particles < 10:
@@ -94,19 +96,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     m = load_map(args.map)
     r = load_run(args.run)
-    if r.lidar is None or len(r.lidar) == 0:
-        raise RunFormatError(f"{args.run}: the run has no lidar scans to localize with")
-    scan_index, stamps, odom_poses = _keyframes(r, args.keyframe_distance, math.radians(5.0))
-    n = int(scan_index.shape[0])
-    progress = ProgressBar("localize", enabled=False if args.quiet else None)
-    observations = []
-    scans = []
-    for k in range(n):
-        scan = r.lidar.scan(int(scan_index[k]))
-        observations.append(extract_landmarks(scan, cfg.lidar))
-        scans.append(scan.points("robot"))
-        progress(k + 1, n)
-    increments = between_poses(odom_poses[:-1], odom_poses[1:]) if n > 1 else np.zeros((0, 3))
+    stamps, increments, observations, scans = localization_inputs(
+        r, cfg.lidar, args.keyframe_distance, quiet=args.quiet
+    )
+    n = int(stamps.shape[0])
     lcfg = LocalizeConfig(seed=args.seed)
     if args.particles is not None:
         lcfg = dataclasses.replace(lcfg, particles=args.particles)
@@ -131,18 +124,56 @@ def run(args: argparse.Namespace) -> int:
         ),
         "refined_fraction": float(res.refined.mean()) if n else 0.0,
         "final_spread_m": float(res.spread[-1]) if n else None,
+        # ambiguity: modes of the particle cloud with >= 0.1 % of the posterior mass
+        "max_modes": int(res.modes.max()),
+        "modes_at_convergence": (
+            int(res.modes[res.converged_index]) if res.converged_index >= 0 else None
+        ),
+        "modes_at_end": int(res.modes[-1]),
+        "heaviest_mode_mass_at_end": float(res.mode_mass[-1]),
         "trajectory": out.name,
     }
     write_tum(out, t.poses, t.stamps)
     atomic_write_json(out.with_suffix(".json"), summary)
     if not args.quiet:
-        state = (
-            f"converged at step {res.converged_index}"
-            if res.converged_index >= 0
-            else "did NOT converge (the run may leave the mapped area)"
-        )
+        if res.converged_index >= 0:
+            state = f"converged at step {res.converged_index}"
+        elif res.modes[-1] > 1:
+            state = (
+                f"did NOT converge: {int(res.modes[-1])} places still explain the scans "
+                f"(the likeliest holds {100 * res.mode_mass[-1]:.0f} %)"
+            )
+        else:
+            state = "did NOT converge (the run may leave the mapped area)"
         print(f"localized {n} keyframes; {state}; wrote {out}", file=sys.stderr)
     return 0
+
+
+def localization_inputs(
+    r: Run, lidar_config: LidarConfig, keyframe_distance: float, quiet: bool = True
+) -> tuple[IntArray, FloatArray, list[ScanObservations], list[FloatArray]]:
+    """What ``localize`` takes from a run: keyframe stamps, odometry increments between
+    keyframes, each keyframe's landmark observations and its lidar end points."""
+    import numpy as np
+
+    from perception import extract_landmarks
+    from semslam.cli.progress import ProgressBar
+    from semslam.core.se2 import between_poses
+
+    if r.lidar is None or len(r.lidar) == 0:
+        raise RunFormatError("the run has no lidar scans to localize with")
+    scan_index, stamps, odom_poses = _keyframes(r, keyframe_distance, math.radians(5.0))
+    n = int(scan_index.shape[0])
+    progress = ProgressBar("localize", enabled=False if quiet else None)
+    observations = []
+    scans = []
+    for k in range(n):
+        scan = r.lidar.scan(int(scan_index[k]))
+        observations.append(extract_landmarks(scan, lidar_config))
+        scans.append(scan.points("robot"))
+        progress(k + 1, n)
+    increments = between_poses(odom_poses[:-1], odom_poses[1:]) if n > 1 else np.zeros((0, 3))
+    return stamps, increments, observations, scans
 
 
 def _keyframes(r: Run, distance: float, angle: float) -> tuple[IntArray, IntArray, FloatArray]:

@@ -90,15 +90,40 @@ class IcpConfig:
     tolerance: float = 1e-4
     #: Huber threshold on point-to-line residuals, metres
     huber: float = 0.05
+    #: each iteration drops the pairs further off their line than this many robust sigmas
+    #: (1.4826 x the median absolute residual) ...
+    trim_sigmas: float = 3.0
+    #: ... but never closer than this, metres
+    trim_min: float = 0.1
     #: after convergence, a reading within this distance of its line is an inlier, metres
     inlier_distance: float = 0.05
     #: neighbouring readings further apart than this give no normal, metres
     normal_max_gap: float = 0.3
+    #: ... nor do readings further apart than a surface this many degrees off the beam
+    #: would put them (adaptive breakpoint, plus 3 range sigmas): a short spurious return
+    #: in front of a wall is no neighbour of the wall's readings
+    normal_break_angle_deg: float = 10.0
     #: a match whose information matrix is this ill-conditioned (min/max eigenvalue, with the
     #: rotation scaled by the scan's RMS radius) is a failure: a corridor, a single wall
     min_conditioning: float = 0.01
+    #: ... and so is a match that is ill-conditioned without the pairs of this many
+    #: reference readings that constrain its weakest direction most (a direction held by
+    #: one or two readings, such as a spurious return in a corridor, is not held)
+    min_support: int = 2
     #: fewer correspondences than this is a failure
     min_correspondences: int = 20
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.normal_break_angle_deg < 90.0:
+            raise ValueError(
+                f"normal_break_angle_deg must be in (0, 90) degrees, got {self.normal_break_angle_deg}"
+            )
+        if not (self.trim_sigmas > 0.0 and self.trim_min > 0.0):
+            raise ValueError(
+                f"trim_sigmas and trim_min must be > 0, got {self.trim_sigmas}, {self.trim_min}"
+            )
+        if self.min_support < 0:
+            raise ValueError(f"min_support must be >= 0, got {self.min_support}")
 
 
 @dataclass(frozen=True, slots=True)

@@ -2,11 +2,15 @@
 
 ``match_scans(scan_a, scan_b, guess)`` estimates ``a_from_b`` (points of ``b``'s robot frame
 mapped into ``a``'s). Each iteration pairs every reading of ``b`` with its nearest reading of
-``a`` (within ``max_correspondence``), whose normal comes from its scan neighbours, and
-takes one Gauss-Newton step on the Huber-weighted point-to-line residuals. The covariance
-is ``s^2 (J^T J)^-1`` with ``s^2`` the residual variance; the match fails
-(``converged=False``) when it does not converge, has too few correspondences or inliers, or
-when ``J^T J`` is ill-conditioned (a corridor leaves a direction unconstrained).
+``a`` (within ``max_correspondence``), whose normal comes from its scan neighbours along one
+surface (a chain of readings no further apart than a surface seen at ``normal_break_angle_deg``
+from the beam would leave them), drops the pairs further off their line than
+``trim_sigmas`` robust sigmas (at least ``trim_min``), and takes one Gauss-Newton step on the
+Huber-weighted point-to-line residuals of the rest. The covariance is ``s^2 (J^T J)^-1``
+with ``s^2`` the residual variance; the match fails (``converged=False``) when it does not
+converge, has too few correspondences or inliers, or when ``J^T J`` is ill-conditioned (a
+corridor leaves a direction unconstrained), also once the ``min_support`` reference readings
+that hold its weakest direction most are left out (short spurious returns in a corridor).
 """
 
 from __future__ import annotations
@@ -21,50 +25,81 @@ from perception.lidar._scan import PreparedScan, prepare
 from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScan
 from semslam.core.se2 import Pose2
-from semslam.core.types import FloatArray
+from semslam.core.types import BoolArray, FloatArray, IntArray
 
 #: covariance reported with a failed match
 FAILED_COVARIANCE = np.diag([1e6, 1e6, 1e6])
 
 
+def _links(prep: PreparedScan, max_gap: float, break_angle: float, sigma: float) -> BoolArray:
+    """Whether each reading and the next one (cyclically in a full turn) lie on one surface.
+
+    They do when they are closer than ``max_gap`` and than the adaptive breakpoint
+    distance (Borges and Aldon): the gap a surface seen at ``break_angle`` from the beam
+    (90 degrees minus the steepest incidence believed) would leave between the two beams,
+    plus 3 ``sigma`` of range noise. A short return in front of a wall breaks the chain on
+    both sides, while a wall at grazing incidence stays linked.
+    """
+    p = prep.points
+    d = np.diff(p, axis=0, append=p[:1])
+    gap = np.sqrt((d * d).sum(axis=1))
+    dphi = np.abs(np.diff(prep.angles, append=prep.angles[:1]))
+    dphi = np.minimum(dphi, 2.0 * math.pi - dphi)
+    near = np.minimum(prep.ranges, np.roll(prep.ranges, -1))
+    lam = float(break_angle)
+    phi = np.minimum(dphi, 0.5 * lam)
+    adaptive = near * np.sin(phi) / np.sin(lam - phi) + 3.0 * sigma
+    limit = np.where(dphi < 0.5 * lam, np.minimum(adaptive, max_gap), max_gap)
+    link: BoolArray = gap < limit
+    if not prep.circular:
+        link[-1] = False
+    return link
+
+
 def _normals(
-    prep: PreparedScan, max_gap: float, half_window: int = 3
+    prep: PreparedScan,
+    max_gap: float,
+    half_window: int = 3,
+    break_angle: float = math.pi / 2,
+    sigma: float = 0.0,
 ) -> tuple[FloatArray, FloatArray]:
     """Readings of ``prep`` that have a reliable normal, and those unit normals.
 
-    The normal of a reading is the minor axis of its scan neighbours (up to
-    ``half_window`` either side, each within ``half_window * max_gap``); readings with
-    fewer than 3 neighbours or whose neighbourhood is not line-like (a corner) get none.
+    The normal of a reading is the minor axis of its scan neighbours: up to
+    ``half_window`` either side, walking outwards only while consecutive readings are
+    linked (``_links``: a chain along one surface). A short spurious return
+    floating in front of a wall is thus no neighbour of the wall's readings, and gets no
+    normal of its own: with the wall in its neighbourhood its few readings would look
+    line-like across the wall and constrain the match along a corridor that does not
+    constrain it. Readings with fewer than 3 neighbours or whose neighbourhood is not
+    line-like (a corner) get none.
     """
     p = prep.points
     m = p.shape[0]
     if m < 3:
         return np.zeros((0, 2)), np.zeros((0, 2))
-    reach2 = (half_window * max_gap) ** 2
-    cnt = np.zeros(m)
+    link = _links(prep, max_gap, break_angle, sigma)
+    cnt = np.ones(m)
     sx = np.zeros(m)
     sy = np.zeros(m)
     sxx = np.zeros(m)
     sxy = np.zeros(m)
     syy = np.zeros(m)
     idx = np.arange(m)
-    for off in range(-half_window, half_window + 1):
-        j = idx + off
-        if prep.circular:
-            j %= m
-            inside = np.ones(m, dtype=bool)
-        else:
-            inside = (j >= 0) & (j < m)
-            j = np.clip(j, 0, m - 1)
-        q = p[j] - p  # relative coordinates keep the sums well conditioned
-        ok = inside & ((q * q).sum(axis=1) < reach2)
-        f = ok.astype(np.float64)
-        cnt += f
-        sx += f * q[:, 0]
-        sy += f * q[:, 1]
-        sxx += f * q[:, 0] ** 2
-        sxy += f * q[:, 0] * q[:, 1]
-        syy += f * q[:, 1] ** 2
+    for sign in (1, -1):
+        chained = np.ones(m, dtype=bool)
+        for step in range(1, half_window + 1):
+            j = (idx + sign * step) % m
+            # the link crossed on this step: (j - 1, j) going up, (j, j + 1) going down
+            chained &= link[(j - 1) % m] if sign > 0 else link[j]
+            q = p[j] - p  # relative coordinates keep the sums well conditioned
+            f = chained.astype(np.float64)
+            cnt += f
+            sx += f * q[:, 0]
+            sy += f * q[:, 1]
+            sxx += f * q[:, 0] ** 2
+            sxy += f * q[:, 0] * q[:, 1]
+            syy += f * q[:, 1] ** 2
     c = np.maximum(cnt, 1.0)
     cxx = sxx / c - (sx / c) ** 2
     cyy = syy / c - (sy / c) ** 2
@@ -79,6 +114,29 @@ def _normals(
     return p[ok], normals[ok]
 
 
+def _well_posed(jac: FloatArray, ref_index: IntArray, min_ratio: float, support: int) -> bool:
+    """Whether the pairs' information ``jac^T jac`` (rows scaled to common units) is well
+    conditioned (min/max eigenvalue above ``min_ratio``), still so without the pairs of the
+    ``support`` reference readings that carry most of its weakest direction.
+
+    A direction held by one or two readings is not held: in a corridor, a short return in
+    front of a wall (or a reading whose normal it bent) is all that constrains the match
+    along it, and a few spurious readings must not turn an undetermined match into a
+    confident wrong one."""
+    h = jac.T @ jac
+    eig, vec = np.linalg.eigh(h)
+    if not eig[0] > min_ratio * eig[-1]:
+        return False
+    if support <= 0 or jac.shape[0] == 0:
+        return True
+    share = np.bincount(ref_index, weights=(jac @ vec[:, 0]) ** 2)
+    top = np.argsort(share)[-support:]
+    keep = ~np.isin(ref_index, top)
+    rest = jac[keep]
+    eig = np.linalg.eigvalsh(rest.T @ rest)
+    return bool(eig[0] > min_ratio * eig[-1])
+
+
 def match_scans(
     scan_a: LidarScan, scan_b: LidarScan, guess: Pose2, config: LidarConfig | None = None
 ) -> RelativePoseMeasurement:
@@ -88,7 +146,12 @@ def match_scans(
     failed = RelativePoseMeasurement(
         int(scan_a.stamp), int(scan_b.stamp), guess, FAILED_COVARIANCE, 0.0, False
     )
-    ref, normals = _normals(prepare(scan_a), cfg.normal_max_gap)
+    ref, normals = _normals(
+        prepare(scan_a),
+        cfg.normal_max_gap,
+        break_angle=math.radians(cfg.normal_break_angle_deg),
+        sigma=sigma_floor,
+    )
     src = prepare(scan_b).points
     if ref.shape[0] < 3 or src.shape[0] < 3:
         return failed
@@ -115,6 +178,10 @@ def match_scans(
         jac = np.stack([nrm[:, 0], nrm[:, 1], np.sum(nrm * dq, axis=1)], axis=1)
         ae = np.abs(e)
         w = np.where(ae <= cfg.huber, 1.0, cfg.huber / np.maximum(ae, 1e-12))
+        # trimmed: a pair far off its line for this iteration's spread (1.4826 MAD) is no
+        # pair at all (a spurious short return, a surface the other scan does not see)
+        cut = max(cfg.trim_sigmas * 1.4826 * float(np.median(ae)), cfg.trim_min)
+        w[ae > cut] = 0.0
         jw = jac * w[:, None]
         h = jw.T @ jac
         g = jw.T @ e
@@ -162,8 +229,7 @@ def match_scans(
     # compare translation and rotation on a common scale: radians x the scan's RMS radius
     radius = max(float(np.sqrt(np.mean(np.sum(src * src, axis=1)))), 1e-3)
     scale = np.array([1.0, 1.0, 1.0 / radius])
-    eig = np.linalg.eigvalsh(h * scale[:, None] * scale[None, :])
-    well_posed = eig[0] > cfg.min_conditioning * eig[-1]
+    well_posed = _well_posed(jac * scale, jj[inl], cfg.min_conditioning, cfg.min_support)
     try:
         cov = s2 * np.linalg.inv(h)
     except np.linalg.LinAlgError:

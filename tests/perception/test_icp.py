@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from perception.lidar import match_scans
 from semslam.core.records import LidarScan
@@ -117,3 +118,73 @@ def test_a_poor_guess_either_converges_to_the_truth_or_is_flagged() -> None:
         assert not (m.converged and wrong)
         right += m.converged and not wrong
     assert right >= 9
+
+
+def _short_returns(
+    scan: LidarScan, rng: np.random.Generator, fraction: float, depth: tuple[float, float]
+) -> LidarScan:
+    """``scan`` with ``fraction`` of its beams replaced by returns ``depth`` metres in front
+    of what the beam saw (dust, a person's legs): the ones an isolated-return filter with a
+    0.5 m gap lets through."""
+    r = np.array(scan.ranges)
+    hit = np.flatnonzero(rng.random(r.shape[0]) < fraction)
+    seen = np.where(np.isfinite(r[hit]), r[hit], scan.range_max)
+    r[hit] = np.maximum(seen - rng.uniform(*depth, hit.shape[0]), scan.range_min)
+    return LidarScan(
+        scan.stamp,
+        scan.angle_min,
+        scan.angle_increment,
+        r,
+        scan.range_min,
+        scan.range_max,
+        scan.robot_from_lidar,
+    )
+
+
+def test_short_spurious_returns_do_not_make_a_corridor_well_posed() -> None:
+    """A few returns floating 0.1-0.45 m in front of the walls are no surface across the
+    corridor: the match along it stays undetermined and is reported as failed (taken as
+    converged, it was 0.3 m off along the corridor)."""
+    scene = Scene(
+        walls=np.array([[[-50.0, 1.0], [50.0, 1.0]], [[-50.0, -1.0], [50.0, -1.0]]]),
+        circles=np.zeros((0, 3)),
+    )
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        scan_a, _ = simulate_scan(scene, Pose2(), rng)
+        scan_b, _ = simulate_scan(scene, Pose2(0.3, 0.0, 0.0), rng, stamp=1)
+        scan_a = _short_returns(scan_a, rng, 0.02, (0.1, 0.45))
+        scan_b = _short_returns(scan_b, rng, 0.02, (0.1, 0.45))
+        assert not match_scans(scan_a, scan_b, Pose2()).converged
+
+
+def test_short_spurious_returns_cost_no_accuracy() -> None:
+    """5 % of the beams of both scans 0.1-0.45 m short: the matches stay within 5 mm and
+    0.1 degrees (clean: 3.7 mm, 0.05 degrees; Huber-weighted pairs alone: 7.8 mm, 0.14)."""
+    trans: list[float] = []
+    rot: list[float] = []
+    for seed in range(8):
+        rng = np.random.default_rng(400 + seed)
+        scene, _ = random_scene(rng)
+        for k in range(3):
+            world_from_a = random_pose(scene, rng, clearance=1.0)
+            a_from_b = _step(rng)
+            scan_a, _ = simulate_scan(scene, world_from_a, rng, stamp=2 * k)
+            scan_b, _ = simulate_scan(scene, world_from_a @ a_from_b, rng, stamp=2 * k + 1)
+            scan_a = _short_returns(scan_a, rng, 0.05, (0.1, 0.45))
+            scan_b = _short_returns(scan_b, rng, 0.05, (0.1, 0.45))
+            m = match_scans(scan_a, scan_b, a_from_b @ Pose2(0.03, -0.02, 0.01))
+            assert m.converged
+            err = a_from_b.inverse() @ m.a_from_b
+            trans.append(math.hypot(err.x, err.y))
+            rot.append(abs(err.theta))
+    assert max(trans) <= 0.005
+    assert math.degrees(max(rot)) <= 0.1
+
+
+def test_bad_robustness_settings_are_rejected_with_the_setting_named() -> None:
+    from perception.config import IcpConfig
+
+    for bad in ({"normal_break_angle_deg": 0.0}, {"trim_sigmas": -1.0}, {"min_support": -1}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            IcpConfig(**bad)

@@ -147,25 +147,14 @@ def _fit_flat(
     sol = np.linalg.solve(s[:, :, :3] + 1e-12 * _EYE3, s[:, :, 3:])[:, :, 0]
     c = -0.5 * sol[:, :2]
     r = np.sqrt(np.maximum(np.einsum("ij,ij->i", c, c) - sol[:, 2], 1e-12))
-    omega = np.ones(pts.shape[0])
-    jtj = np.zeros((k, 3, 3))
+    omega: FloatArray = np.ones(pts.shape[0])
+    jtj: FloatArray = np.zeros((k, 3, 3))
     converged = np.full(k, iterations <= 0)
     ja = np.empty((pts.shape[0], 4))
     ja[:, 2] = -1.0
-    cap2 = max(min_cos, 1e-3) ** 2
     ridge = 1e-9 * _EYE3
     for it in range(iterations):
-        dvec = p - c[owner]
-        dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", dvec, dvec), 1e-18))
-        radial = dvec / dist[:, None]
-        if rays is not None:
-            # range noise moves a reading along its beam: radially that is sigma * cos(incidence)
-            omega = 1.0 / np.maximum(np.einsum("ij,ij->i", rays, radial) ** 2, cap2)
-        np.negative(radial, out=ja[:, :2])
-        np.subtract(dist, r[owner], out=ja[:, 3])
-        s = np.add.reduceat(
-            (ja[:, :3] * omega[:, None])[:, :, None] * ja[:, None, :], starts, axis=0
-        )
+        s, omega = _normal_equations(p, c, r, owner, starts, rays, min_cos, ja)
         jtj = s[:, :, :3]
         step = np.linalg.solve(jtj + ridge, s[:, :, 3:])[:, :, 0]
         c -= step[:, :2]
@@ -182,6 +171,54 @@ def _fit_flat(
     e = np.sqrt(np.maximum(np.einsum("ij,ij->i", dvec, dvec), 1e-18)) - np.abs(r)[owner]
     rms = np.sqrt(np.add.reduceat(omega * e * e, starts) / nw)
     return c + base, np.abs(r), rms, jtj, converged
+
+
+def _normal_equations(
+    p: FloatArray,
+    c: FloatArray,
+    r: FloatArray,
+    owner: IntArray,
+    starts: IntArray,
+    rays: FloatArray | None,
+    min_cos: float,
+    ja: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Gauss-Newton system of circles ``(c, r)`` (one per cluster) on the readings ``p``
+    (reading ``i`` of cluster ``owner[i]``, clusters from ``starts``): per cluster
+    ``[J^T W J | J^T W e]`` ``(K, 3, 4)`` and the readings' weights. ``ja`` is a
+    ``(N, 4)`` work array whose column 2 holds -1. With beam directions ``rays``, each
+    reading's distance to its circle is weighted by ``1 / cos^2(incidence)`` (capped at
+    ``min_cos``): range noise moves a reading along its beam, radially ``sigma cos(i)``."""
+    dvec = p - c[owner]
+    dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", dvec, dvec), 1e-18))
+    radial = dvec / dist[:, None]
+    if rays is None:
+        omega = np.ones(p.shape[0])
+    else:
+        omega = 1.0 / np.maximum(np.einsum("ij,ij->i", rays, radial) ** 2, max(min_cos, 1e-3) ** 2)
+    np.negative(radial, out=ja[:, :2])
+    np.subtract(dist, r[owner], out=ja[:, 3])
+    s: FloatArray = np.add.reduceat(
+        (ja[:, :3] * omega[:, None])[:, :, None] * ja[:, None, :], starts, axis=0
+    )
+    return s, omega
+
+
+def _information(
+    pts: FloatArray,
+    starts: IntArray,
+    rays: FloatArray,
+    centres: FloatArray,
+    radii: FloatArray,
+    min_cos: float,
+) -> FloatArray:
+    """``J^T W J`` (unit noise) of the circles ``(centres, radii)`` for their clusters'
+    readings ``pts`` (cluster ``k`` from ``starts[k]``), weighted as in the fit."""
+    owner = np.repeat(np.arange(starts.shape[0]), np.diff(np.append(starts, pts.shape[0])))
+    ja = np.empty((pts.shape[0], 4))
+    ja[:, 2] = -1.0
+    s, _ = _normal_equations(pts, centres, radii, owner, starts, rays, min_cos, ja)
+    return s[:, :, :3]
 
 
 def fit_circles(
@@ -213,36 +250,26 @@ def fit_circles(
     return centres, radii, rms, jtj
 
 
-def silhouette_update(
+def silhouette_bounds(
     centres: FloatArray,
     radii: FloatArray,
     cov3: FloatArray,
     origin: FloatArray,
     rays: FloatArray,
     ray_kind: IntArray,
-) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
-    """Condition circle fits on their silhouettes (the bias correction of a short arc).
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The radius changes ``[lo, hi]`` that the silhouette rays allow (``-inf`` / ``inf``
+    where no ray bounds that side) and the centre's gain ``(K, 3)`` per unit of radius.
 
-    The arc's curvature fixes the radius loosely (few readings, 1 cm noise), but the scan
-    also says where the cylinder's silhouette is: the outermost readings' beams (``ray_kind
-    -1``) hit it, so ``r >= `` their distance from the centre, and the beams just beyond
-    (``+1``) saw something farther, so ``r <=`` theirs. The centre moves with the radius
-    (their fitted correlation), so each bound is linearised along that line. The fit's
-    radius is a Gaussian ``N(r, var_r)``; restricted to ``[lo, hi]`` its mean and variance
-    are those of a truncated normal, and the centre and the covariance follow by Gaussian
-    conditioning on the radius.
-    Returns the updated centres, radii, ``(K, 3, 3)`` covariances and a mask of the fits
-    whose silhouette is consistent (the interval is not empty and not far in the tail).
+    The outermost readings' beams (``ray_kind -1``) hit the cylinder, so ``r >= `` their
+    distance from the centre, and the beams just beyond (``+1``) missed it, so ``r <=``
+    theirs. A change ``dr`` of the radius moves the centre by ``gain * dr`` (their fitted
+    correlation), and with it each ray's distance ``|q|`` from the centre: ``|q| + a dr``.
+    The constraint ``kind * (|q| - r) >= 0`` is then ``c0 + c1 dr >= 0``, a bound on
+    ``dr`` unless ``c1 ~ 0`` (a bound that moves with the radius says nothing about it).
     """
-    from scipy.special import ndtr
-
     var_r = np.maximum(cov3[:, 2, 2], 1e-12)
-    sd = np.sqrt(var_r)
     gain = cov3[:, :, 2] / var_r[:, None]
-    # a change dr of the radius moves the centre by gain * dr (they are correlated), and
-    # with it each ray's distance |q| from the centre: |q| + a dr. The constraint
-    # kind * (|q| - r) >= 0 is then c0 + c1 dr >= 0, a bound on dr unless c1 ~ 0 (a bound
-    # that moves with the radius says nothing about it).
     v = centres - origin
     ux, uy = rays[:, :, 0], rays[:, :, 1]
     qs = ux * v[:, 1, None] - uy * v[:, 0, None]
@@ -254,6 +281,32 @@ def silhouette_update(
         bound = -c0 / c1
     lo = np.where((kind != 0) & (c1 > SILHOUETTE_MIN_SLOPE), bound, -np.inf).max(axis=1)
     hi = np.where((kind != 0) & (c1 < -SILHOUETTE_MIN_SLOPE), bound, np.inf).min(axis=1)
+    return lo, hi, gain
+
+
+def silhouette_update(
+    centres: FloatArray,
+    radii: FloatArray,
+    cov3: FloatArray,
+    origin: FloatArray,
+    rays: FloatArray,
+    ray_kind: IntArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+    """Condition circle fits on their silhouettes (the bias correction of a short arc).
+
+    The arc's curvature fixes the radius loosely (few readings, 1 cm noise), but the scan
+    also says where the cylinder's silhouette is (:func:`silhouette_bounds`). The fit's
+    radius is a Gaussian ``N(r, var_r)``; restricted to ``[lo, hi]`` its mean and variance
+    are those of a truncated normal, and the centre and the covariance follow by Gaussian
+    conditioning on the radius.
+    Returns the updated centres, radii, ``(K, 3, 3)`` covariances and a mask of the fits
+    whose silhouette is consistent (the interval is not empty and not far in the tail).
+    """
+    from scipy.special import ndtr
+
+    var_r = np.maximum(cov3[:, 2, 2], 1e-12)
+    sd = np.sqrt(var_r)
+    lo, hi, gain = silhouette_bounds(centres, radii, cov3, origin, rays, ray_kind)
     # standardised bounds, clipped: beyond 30 sigma a bound is as good as infinite
     al = np.minimum(np.maximum(lo / sd, -30.0), 30.0)
     be = np.minimum(np.maximum(hi / sd, -30.0), 30.0)
@@ -310,7 +363,12 @@ def _silhouette_rays(
     inside = np.ones(out.shape, dtype=bool) if prep.circular else (out >= 0) & (out < n)
     bm = out % n
     with np.errstate(invalid="ignore"):
-        miss = (prep.valid[bm] & (full[bm] > far[:, None])) | prep.no_return[bm]
+        # "nothing there" says the beam missed only if the cylinder's silhouette would
+        # have been within range: near the maximum range a beam that grazed the cylinder
+        # beyond it reads nothing too
+        miss = (prep.valid[bm] & (full[bm] > far[:, None])) | (
+            prep.no_return[bm] & (far < prep.range_max)[:, None]
+        )
     dropout = ~prep.valid[bm] & ~prep.no_return[bm]
     miss &= inside
     dropout &= inside
@@ -368,6 +426,17 @@ def extract_cylinders(
     s = np.maximum(sigma, rms * np.sqrt(nf / np.maximum(nf - 3.0, 1.0)))
     cov3 = np.linalg.inv(jtj + 1e-12 * np.eye(3)) * (s * s)[:, None, None]
     srays, kind, width = _silhouette_rays(prep, prep.index[pos], rng, starts, cfg.silhouette_margin)
+    # the covariance at the fit is most over-confident exactly when the fit is wrong (a
+    # too-small radius makes the edge readings look grazing: heavy weights); evaluated
+    # at the middle of the radius interval the silhouette allows, it is not tied to the
+    # range noise of this scan
+    lo, hi, gain = silhouette_bounds(centres, radii, cov3, origin, srays, kind)
+    with np.errstate(invalid="ignore"):
+        both = np.isfinite(lo) & np.isfinite(hi) & (hi >= lo)
+        dr = np.where(both, 0.5 * (lo + hi), 0.0)
+    ref_c = centres + gain[:, :2] * dr[:, None]
+    jtj_ref = _information(pts, starts, rays, ref_c, radii + dr, cfg.min_cos_incidence)
+    cov3 = np.linalg.inv(jtj_ref + 1e-12 * np.eye(3)) * (s * s)[:, None, None]
     # where the silhouette contradicts the fit (a mixed pixel at the edge), the fit stands
     centres, radii, cov3, _ = silhouette_update(centres, radii, cov3, origin, srays, kind)
     cov = 0.5 * (cov3[:, :2, :2] + np.transpose(cov3[:, :2, :2], (0, 2, 1)))

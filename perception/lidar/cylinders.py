@@ -46,6 +46,22 @@ def mean_shift(
     points: FloatArray, bandwidth: float, kernel: str = "flat", max_iterations: int = 30
 ) -> tuple[IntArray, FloatArray]:
     """Cluster ``(M, 2)`` points; returns a label per point and the ``(K, 2)`` modes."""
+    lab, x = _mean_shift_labels(points, bandwidth, kernel, max_iterations)
+    if lab.shape[0] == 0:
+        return lab, np.zeros((0, 2))
+    n_modes = int(lab.max()) + 1
+    counts = np.bincount(lab, minlength=n_modes).astype(np.float64)
+    modes = (
+        np.stack([np.bincount(lab, x[:, 0], n_modes), np.bincount(lab, x[:, 1], n_modes)], axis=1)
+        / counts[:, None]
+    )
+    return lab, modes
+
+
+def _mean_shift_labels(
+    points: FloatArray, bandwidth: float, kernel: str, max_iterations: int
+) -> tuple[IntArray, FloatArray]:
+    """Mean-shift labels of ``(M, 2)`` points and where each candidate ended."""
     m = points.shape[0]
     if m == 0:
         return np.zeros(0, dtype=np.int64), np.zeros((0, 2))
@@ -90,13 +106,7 @@ def mean_shift(
             if near and labels[j] < 0:
                 labels[j] = n_modes
         n_modes += 1
-    lab = np.array(labels, dtype=np.int64)
-    counts = np.bincount(lab, minlength=n_modes).astype(np.float64)
-    modes = (
-        np.stack([np.bincount(lab, x[:, 0], n_modes), np.bincount(lab, x[:, 1], n_modes)], axis=1)
-        / counts[:, None]
-    )
-    return lab, modes
+    return np.array(labels, dtype=np.int64), x
 
 
 #: a silhouette bound whose distance to the centre changes by more than 1 - this per unit
@@ -393,7 +403,7 @@ def extract_cylinders(
     origin = prep.origin
     if points.shape[0] < max(cfg.min_points, 3):
         return CircleFits.empty()
-    labels, _ = mean_shift(points, cfg.bandwidth, cfg.kernel, cfg.max_iterations)
+    labels, _ = _mean_shift_labels(points, cfg.bandwidth, cfg.kernel, cfg.max_iterations)
     order = np.argsort(labels, kind="stable")
     sizes = np.bincount(labels)
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
@@ -424,19 +434,20 @@ def extract_cylinders(
             return CircleFits.empty()
     nf = sizes.astype(np.float64)
     s = np.maximum(sigma, rms * np.sqrt(nf / np.maximum(nf - 3.0, 1.0)))
-    cov3 = np.linalg.inv(jtj + 1e-12 * np.eye(3)) * (s * s)[:, None, None]
+    # the radius-centre correlation (the gains) does not depend on the noise scale
+    unit_cov3 = np.linalg.inv(jtj + 1e-12 * _EYE3)
     srays, kind, width = _silhouette_rays(prep, prep.index[pos], rng, starts, cfg.silhouette_margin)
     # the covariance at the fit is most over-confident exactly when the fit is wrong (a
     # too-small radius makes the edge readings look grazing: heavy weights); evaluated
     # at the middle of the radius interval the silhouette allows, it is not tied to the
     # range noise of this scan
-    lo, hi, gain = silhouette_bounds(centres, radii, cov3, origin, srays, kind)
+    lo, hi, gain = silhouette_bounds(centres, radii, unit_cov3, origin, srays, kind)
     with np.errstate(invalid="ignore"):
         both = np.isfinite(lo) & np.isfinite(hi) & (hi >= lo)
         dr = np.where(both, 0.5 * (lo + hi), 0.0)
     ref_c = centres + gain[:, :2] * dr[:, None]
     jtj_ref = _information(pts, starts, rays, ref_c, radii + dr, cfg.min_cos_incidence)
-    cov3 = np.linalg.inv(jtj_ref + 1e-12 * np.eye(3)) * (s * s)[:, None, None]
+    cov3 = np.linalg.inv(jtj_ref + 1e-12 * _EYE3) * (s * s)[:, None, None]
     # where the silhouette contradicts the fit (a mixed pixel at the edge), the fit stands
     centres, radii, cov3, _ = silhouette_update(centres, radii, cov3, origin, srays, kind)
     cov = 0.5 * (cov3[:, :2, :2] + np.transpose(cov3[:, :2, :2], (0, 2, 1)))

@@ -93,6 +93,8 @@ class LocalizeConfig:
     pair_tolerance: float = 0.15
     #: association gate of the Gauss-Newton refinement (m)
     refine_gate: float = 0.5
+    #: the refinement may move the pose by at most this (m) or twice the mode's spread
+    refine_max_shift: float = 0.1
     #: convergence needs the scans explained: at least ``min_matched`` observations (and
     #: ``min_inlier_ratio`` of them) within the gate, for ``confirm_steps`` steps in a row;
     #: ``lost_after`` unexplained steps in a row send a global run back to global search
@@ -698,6 +700,8 @@ def localize(
         dev = np.c_[particles[mine, :2] - est[:2], wrap_angle(particles[mine, 2] - est[2])]
         cov[t] = (dev * wm[:, None]).T @ dev
         ref, used = _refine(idx, est, obs_xy, cfg)
+        if math.hypot(ref[0] - est[0], ref[1] - est[1]) > max(cfg.refine_max_shift, 2 * sp):
+            used = 0  # a jump the particles do not support: a wrong association
         at = ref if used >= 2 else est
         matched = used + _matched_lines(idx, at, obs, cfg)
         n_obs = obs_xy.shape[0] + len(obs.lines)

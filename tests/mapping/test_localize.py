@@ -159,14 +159,10 @@ def test_a_run_in_another_place_is_not_reported_as_converged(seed: int) -> None:
     assert not res.refined.any()
 
 
-def _room_map() -> LabelledMap:
-    """An asymmetric room (12 m x 8 m, a wall stub, a pillar block) as an occupancy map,
-    with one point landmark outside it that no scan sees."""
-    g = GridSpec(0.1, 0.0, 0.0, 80, 120)
-    occ = np.zeros(g.shape, np.float32)
-    occ[[0, -1], :] = occ[:, [0, -1]] = 1.0
-    occ[0:35, 70:72] = 1.0  # a wall stub from the bottom wall
-    occ[55:62, 20:28] = 1.0  # a block in the upper-left part
+def _occupancy_map(occ: np.ndarray) -> LabelledMap:
+    """An occupancy map (10 cm cells from the origin), with one point landmark outside it
+    that no scan sees."""
+    g = GridSpec(0.1, 0.0, 0.0, occ.shape[0], occ.shape[1])
     lms = MapLandmarks(
         np.array([0]),
         np.array([LandmarkKind.CYLINDER]),
@@ -180,7 +176,7 @@ def _room_map() -> LabelledMap:
     )
     layers = SemanticLayers(
         g,
-        occ,
+        occ.astype(np.float32),
         np.ones(g.shape, bool),
         np.zeros(g.shape, np.uint8),
         np.ones(g.shape, np.float32),
@@ -192,11 +188,22 @@ def _room_map() -> LabelledMap:
     return LabelledMap(layers, lms)
 
 
-def _ray_cast(m: LabelledMap, pose: np.ndarray, beams: int = 90) -> np.ndarray:
-    """Robot-frame end points of ``beams`` rays (5 cm steps, 10 m range)."""
+def _room_map() -> LabelledMap:
+    """An asymmetric room (12 m x 8 m, a wall stub, a pillar block)."""
+    occ = np.zeros((80, 120))
+    occ[[0, -1], :] = occ[:, [0, -1]] = 1.0
+    occ[0:35, 70:72] = 1.0  # a wall stub from the bottom wall
+    occ[55:62, 20:28] = 1.0  # a block in the upper-left part
+    return _occupancy_map(occ)
+
+
+def _ray_cast(
+    m: LabelledMap, pose: np.ndarray, beams: int = 90, max_range: float = 10.0
+) -> np.ndarray:
+    """Robot-frame end points of ``beams`` rays (5 cm steps, up to ``max_range``)."""
     g = m.grid
     a = np.linspace(-math.pi, math.pi, beams, endpoint=False)
-    steps = np.arange(1, 200) * 0.05
+    steps = np.arange(1, round(max_range / 0.05)) * 0.05
     d = np.stack([np.cos(a + pose[2]), np.sin(a + pose[2])], -1)
     p = pose[:2] + steps[None, :, None] * d[:, None, :]
     col = np.clip(((p[..., 0] - g.origin_x) / g.resolution).astype(int), 0, g.cols - 1)
@@ -226,3 +233,42 @@ def test_lidar_scans_localize_globally_where_no_landmark_is_seen() -> None:
     assert localize(m, stamps, odo, blind).converged_index == -1
     with pytest.raises(MappingError, match="40 stamps but 39 lidar scans"):
         localize(m, stamps, odo, blind, scans=scans[:-1])
+
+
+def test_a_symmetric_room_stays_ambiguous_until_the_feature_that_breaks_the_symmetry() -> None:
+    """A 16 m x 6 m room looks the same from (x, y, theta) and from its half-turn
+    (16 - x, 6 - y, theta + pi); one block near the east end breaks the symmetry. A robot
+    with a 4 m lidar starts in the west and drives east: until it sees the block the
+    filter must keep both places (no convergence, at least two modes), then converge on
+    the right one."""
+    occ = np.zeros((60, 160))
+    occ[[0, -1], :] = occ[:, [0, -1]] = 1.0
+    plain = _occupancy_map(occ.copy())
+    occ[10:20, 110:116] = 1.0  # the block: x 11-11.6 m, y 1-2 m
+    m = _occupancy_map(occ)
+    rng = np.random.default_rng(5)
+    steps = 36
+    truth = np.c_[3.0 + 0.25 * np.arange(steps), np.full(steps, 3.0), np.zeros(steps)]
+    inc = between_poses(truth[:-1], truth[1:])
+    odo = np.vstack([np.zeros((1, 3)), inc + rng.normal(0, 0.003, inc.shape)])
+    stamps = (np.arange(steps) * 500_000_000).astype(np.int64)
+    blind = [ScanObservations(int(s)) for s in stamps]
+    scans = [_ray_cast(m, p, max_range=4.0) + rng.normal(0, 0.01, (1, 2)) for p in truth]
+
+    def block_in_view(pose: np.ndarray) -> bool:
+        a, b = _ray_cast(m, pose, max_range=4.0), _ray_cast(plain, pose, max_range=4.0)
+        return a.shape != b.shape or not np.allclose(a, b)
+
+    seen = next(k for k, p in enumerate(truth) if block_in_view(p))
+    assert 10 <= seen <= 20  # the scenario: ambiguous for a while, then the block in view
+    res = localize(m, stamps, odo, blind, config=LocalizeConfig(particles=1500), scans=scans)
+    assert not res.converged[:seen].any()
+    assert res.modes[:seen].max() >= 2  # the mirrored place is kept as a mode
+    assert res.mode_mass[seen - 1] < 0.99
+    k = res.converged_index
+    assert seen <= k <= seen + 10, (seen, k)
+    err = _errors(res.trajectory.poses, truth)
+    # the right place (the mirrored one is 10 m off), tightening as the block is tracked
+    assert err[k:].max() <= 0.25, err[k:].max()
+    assert err[-3:].max() <= 0.10, err[-3:]
+    assert res.converged[k:].all()

@@ -72,6 +72,9 @@ def test_localize_command_localizes_globally_and_writes_tum_and_summary(tmp_path
     assert err.max() <= 0.10, err.max()
     assert np.degrees(np.abs(wrap_angle(poses[k:, 2] - truth[k:, 2]))).max() <= 2.0
     assert stamps[0] == 0
+    # the ambiguity is reported: one mode left at the end, at least one when it converged
+    assert summary["modes_at_end"] == 1 and summary["modes_at_convergence"] >= 1
+    assert summary["max_modes"] >= summary["modes_at_convergence"]
 
 
 def test_localize_command_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -158,6 +158,11 @@ def _segment_cols(
     return run
 
 
+_BEFORE = np.array([-1], dtype=np.int64)
+#: +1, -1 for the start and end of each run interval (the rows of ``_seed_runs``)
+_RUN_EDGES = np.tile(np.array([1.0, -1.0]), 2048)
+
+
 def _seed_runs(inl: BoolArray, cols: IntArray, circular: bool) -> IntArray:
     """Per hypothesis (row), the unbroken scan-order run of inliers that holds its seed.
 
@@ -173,16 +178,13 @@ def _seed_runs(inl: BoolArray, cols: IntArray, circular: bool) -> IntArray:
     # outlier at or before its seed and the first one after it, in the same row
     outl = np.flatnonzero(~inl)
     row0 = np.arange(k) * f
-    key = row0 + cols
-    after = outl.searchsorted(key, side="right")
-    ext = np.empty(outl.shape[0] + 2, dtype=np.int64)
-    ext[0] = -1
-    ext[1:-1] = outl
-    ext[-1] = k * f
+    # with sentinels: ext[after] is the last outlier at or before the seed, ext[after + 1]
+    # the next one (the sentinels and other rows' outliers clip to the row's ends)
+    ext = np.concatenate([_BEFORE, outl, [k * f]])
+    after = outl.searchsorted(row0 + cols, side="right")
     out = np.zeros((k, 4), dtype=np.int64)
-    # ext[after] is the last outlier at or before the seed, ext[after + 1] the next one
-    out[:, 0] = np.maximum(ext[after] + 1, row0) - row0
-    out[:, 1] = np.minimum(ext[after + 1], row0 + f) - row0
+    np.maximum(ext[after] + 1 - row0, 0, out=out[:, 0])
+    np.minimum(ext[after + 1] - row0, f, out=out[:, 1])
     if circular and f > 1:
         wraps = inl[:, 0] & inl[:, -1]
         if wraps.any():
@@ -278,15 +280,15 @@ def extract_walls(
         weak = counts < consensus
         if weak.any():
             # readings whose neighbourhood gave no line are not seeded again
+            # +1 at each run's start, -1 at its end: covered where the running sum is > 0
             rw = runs[weak]
-            nf = free_pos.shape[0] + 1
-            marks = (
-                np.bincount(rw[:, 0], minlength=nf)
-                - np.bincount(rw[:, 1], minlength=nf)
-                + np.bincount(rw[:, 2], minlength=nf)
-                - np.bincount(rw[:, 3], minlength=nf)
+            edges = (
+                _RUN_EDGES[: rw.size]
+                if rw.size <= _RUN_EDGES.size
+                else np.resize(_RUN_EDGES[:2], rw.size)
             )
-            tried[free_pos[marks[:-1].cumsum() > 0]] = True
+            marks = np.bincount(rw.ravel(), edges, minlength=free_pos.shape[0] + 1)
+            tried[free_pos[marks[:-1].cumsum() > 0.5]] = True
             tried[seeds[weak]] = True
         cand = (~weak).nonzero()[0]
         if cand.size == 0:

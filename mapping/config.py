@@ -127,8 +127,10 @@ class GraphConfig:
     gyro_bias_walk: float = 0.0005
     #: a spike sighting is a trunk's nearest surface: its range is lengthened by the mean
     #: radius of the landmark's cylinder sightings (``mapping.models.SurfaceRadii``) so that
-    #: it measures the centre, as a cylinder sighting does (iSAM2 and batch)
-    spike_surface_correction: bool = False
+    #: it measures the centre, as a cylinder sighting does (iSAM2 and batch). Park 600 s,
+    #: automatic association, seeds 0-4: iSAM2 ATE 0.18 / 0.10 / 0.19 / 0.17 / 0.25 m ->
+    #: 0.14 / 0.05 / 0.13 / 0.12 / 0.20 m
+    spike_surface_correction: bool = True
     #: iSAM2 divergence check (every ``relinearize_skip`` updates and at ``finish()``): an
     #: odometry-bias estimate beyond this many sigmas of its prior (with the random walk)
     #: is a run-away (park 600 s: turn-scale estimates of 24 and 9e8 against a prior sigma

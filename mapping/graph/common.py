@@ -114,6 +114,12 @@ class GraphBackend(Backend):
         self._edge_cov: list[FloatArray] = []
         #: estimate (or dead-reckoned guess) of the newest keyframe, the next one's anchor
         self._tip: FloatArray = np.zeros(3)
+        #: covariance of the newest keyframe: ``(5, 5)`` joint with the newest bias segment
+        #: (or ``(3, 3)`` without bias variables), a solved pose's marginal propagated
+        #: through the odometry since (see ``_latest_pose_covariance``); ``_tip_cov_base``
+        #: is that solved pose (-1: the prior of the first keyframe)
+        self._tip_cov: FloatArray | None = None
+        self._tip_cov_base = -1
         #: pose index -> index of its odometry edge in ``_edges`` (-1 for the anchor)
         self._odom_edge: list[int] = []
         # lazily refreshed landmark marginals: id -> (keyframe count when computed, cov)
@@ -123,14 +129,18 @@ class GraphBackend(Backend):
         #: only kept by back-ends whose ``belief()`` can see unsolved landmarks (batch)
         self._track_pending_cov = False
         self._pending_cov: dict[int, FloatArray] = {}
-        # belief()'s spatial selection: landmark positions as of keyframe ``_pos_at`` (stale
-        # after a loop closure), and the landmarks handed to the solver since then
+        # belief()'s snapshot of the solver's landmark estimates as of keyframe ``_pos_at``
+        # (stale after a loop closure is folded in): ids, states (row ``_pos_row[id]``),
+        # which are lines; and the landmarks handed to the solver since
         self._pos_ids = np.zeros(0, np.int64)
         self._pos: FloatArray = np.zeros((0, 2))
         self._pos_line = np.zeros(0, bool)
+        self._pos_row: dict[int, int] = {}
         self._pos_at = -1
         self._pos_stale = False
         self._solved_since_pos: set[int] = set()
+        #: a loop closure was added and is not handed to the solver yet
+        self._loop_pending = False
         #: longest range (points) or distance (lines) sighted so far: the sensor's reach
         self._max_range = 0.0
         #: True between finish() and the next addition: estimate() is then final
@@ -220,11 +230,6 @@ class GraphBackend(Backend):
             return self._pending.pose(index)
         return self._solver.pose(index)
 
-    def _landmark_guess(self, lid: int) -> FloatArray:
-        if self._pending.has_landmark(lid):
-            return self._pending.landmark(lid)
-        return self._solver.landmark(lid)
-
     def _new_landmark(
         self, lid: int, kind: int, state: FloatArray, cov: FloatArray | None = None
     ) -> None:
@@ -261,11 +266,13 @@ class GraphBackend(Backend):
             self._pending.insert_pose(0, guess)
             self._tip = guess
             self._odom_edge.append(-1)
+            self._tip_cov, self._tip_cov_base = None, -1
         else:
             if i == 0:
                 raise MappingError("the first keyframe is anchored: it takes no odometry")
             meas = odometry.a_from_b.as_array()
             # the factor first: it validates the covariance before anything is changed
+            segments = self._bias_segments
             if self.model_odometry_bias:
                 seg = self._bias_segment(i)
                 self._pending.biased_between(i - 1, i, meas, odometry.covariance, seg)
@@ -275,6 +282,10 @@ class GraphBackend(Backend):
                 guess = _compose(self._tip, meas)
             self._pending.insert_pose(i, guess)
             self._odom_edge.append(len(self._edges))
+            if self._tip_cov is not None:
+                self._tip_cov = self._propagate_tip(
+                    self._tip_cov, self._tip, meas, odometry.covariance, segments
+                )
             self._tip = guess
             self._record_edge(i - 1, i, meas, odometry.covariance)
         self._stamps.append(int(stamp))
@@ -510,7 +521,7 @@ class GraphBackend(Backend):
         )
         self._record_edge(pose_a, pose_b, meas, measurement.covariance)
         if abs(pose_a - pose_b) > 1:  # a loop closure can move the whole map
-            self._pos_stale = True
+            self._loop_pending = True
 
     # --- solving -------------------------------------------------------------------
     def _flush(self) -> None:
@@ -521,6 +532,13 @@ class GraphBackend(Backend):
         self._pending = FactorBatch()
         self._n_solved = self.n_poses
         self._pending_cov.clear()
+        if self._loop_pending:
+            # the closure moved the estimate: the next keyframe's anchor and belief()'s
+            # snapshot come from the corrected one
+            self._loop_pending = False
+            self._pos_stale = True
+            self._tip = self._solver.pose(self.n_poses - 1)
+            self._refresh_bias()
         self._finished = False
 
     def _landmark_ids(self) -> list[int]:
@@ -551,10 +569,21 @@ class GraphBackend(Backend):
         distance) sighted so far plus three sigmas of the pose position plus
         ``belief_margin`` (2 m). That bounds the work per keyframe by the local map
         instead of the whole map; maps of at most ``belief_min_landmarks`` (64) landmarks
-        are returned whole. The selection uses positions refreshed every
-        ``marginals_every`` keyframes and after each loop closure; the returned states are
-        current, and the marginals are cached as before (recomputed once a landmark seen
-        since is ``marginals_every`` keyframes old; a cached marginal is conservative).
+        are returned whole.
+
+        What this asks of the solver does not grow with the map on most keyframes: for
+        iSAM2 any question about the current estimate costs a back-substitution over the
+        part of the Bayes tree the last update changed, and a marginal a pass over the
+        tree. The states are a snapshot of the solver's estimate taken every
+        ``marginals_every`` keyframes and after each loop closure is folded in (the pose
+        is dead-reckoned from an estimate as well); only landmarks handed to the solver
+        since the snapshot are asked for their current state, as a new landmark's
+        estimate moves most over its first sightings (reporting its initial state
+        instead lowered park 600 s seed 0's association recall from 0.89 to 0.85). The
+        pose covariance is a marginal propagated through the odometry since (see
+        ``_latest_pose_covariance``) and the landmark marginals are cached (recomputed
+        once a landmark seen since is ``marginals_every`` keyframes old): both are
+        conservative, as a marginal only shrinks as information arrives.
         """
         if self.n_poses == 0:
             raise MappingError("belief(): no keyframe yet")
@@ -562,6 +591,7 @@ class GraphBackend(Backend):
         last = self.n_poses - 1
         pose = self._pose_guess(last)
         pose_cov = self._latest_pose_covariance()
+        self._refresh_positions()
         ids = self._nearby_landmarks(pose, pose_cov)
         n = len(ids)
         states = np.empty((n, 2))
@@ -570,12 +600,11 @@ class GraphBackend(Backend):
         now = self.n_poses
         every = max(1, self.config.graph.marginals_every)
         for k, lid in enumerate(ids):
-            raw = self._landmark_guess(lid)
+            raw, initial_cov = self._belief_state(lid)
             states[k] = self._landmark_state(lid, raw)
             kinds[k] = self._kind[lid]
-            pending = self._pending_cov.get(lid)
-            if pending is not None:
-                covs[k] = pending
+            if initial_cov is not None:
+                covs[k] = initial_cov
                 continue
             cached = self._lm_cov.get(lid)
             # a marginal only shrinks as information arrives: a cached one is conservative
@@ -590,6 +619,16 @@ class GraphBackend(Backend):
             pose_covariance=pose_cov,
             landmarks=LandmarkEstimates(np.array(ids, np.int64), kinds, states, covs),
         )
+
+    def _belief_state(self, lid: int) -> tuple[FloatArray, FloatArray | None]:
+        """A landmark's state as ``belief()`` reports it, and its covariance when that is
+        not the solver's marginal (a pending landmark's inverse-model one)."""
+        if self._pending.has_landmark(lid):
+            return self._pending.landmark(lid), self._pending_cov.get(lid)
+        row = self._pos_row.get(lid)
+        if row is not None:
+            return self._pos[row], None
+        return self._solver.landmark(lid), None
 
     def _before_belief(self) -> None:
         """Hook: make the solver's answer current enough for ``belief()``."""
@@ -609,35 +648,32 @@ class GraphBackend(Backend):
         radius = self._belief_radius(pose_cov)
         if len(ids) <= int(self.config.graph.belief_min_landmarks) or not (math.isfinite(radius)):
             return ids
-        self._refresh_positions()
         near: set[int] = set()
         if self._pos_ids.size:
             d = _landmark_distances(pose, self._pos, self._pos_line)
             near.update(self._pos_ids[d <= radius].tolist())
-        # landmarks the position snapshot does not have yet: judged by their current guess
-        fresh = [
-            lid
-            for lid in ids
-            if (lid in self._solved_since_pos or self._pending.has_landmark(lid))
-            and lid not in near
-        ]
+        # landmarks the snapshot does not have yet: judged by the state belief() reports
+        fresh = [lid for lid in ids if lid not in self._pos_row and lid not in near]
         if fresh:
-            states = np.array([self._landmark_guess(lid) for lid in fresh]).reshape(-1, 2)
+            states = np.array([self._belief_state(lid)[0] for lid in fresh]).reshape(-1, 2)
             lines = np.array([self._kind[lid] == _LINE for lid in fresh])
             d = _landmark_distances(pose, states, lines)
             near.update(lid for lid, dk in zip(fresh, d.tolist(), strict=True) if dk <= radius)
         return [lid for lid in ids if lid in near]
 
     def _refresh_positions(self) -> None:
-        """Snapshot every solved landmark's position (one back-substitution of the whole
-        estimate), at most every ``marginals_every`` keyframes unless a loop closed."""
+        """Snapshot every solved landmark's state, at most every ``marginals_every``
+        keyframes unless a loop closure was folded in since (or the estimate was
+        re-solved)."""
         every = max(1, self.config.graph.marginals_every)
         if self._pos_at >= 0 and not self._pos_stale and self.n_poses - self._pos_at < every:
             return
         solved = [lid for lid in self._kind if not self._pending.has_landmark(lid)]
         self._pos_ids = np.array(solved, np.int64)
-        self._pos = np.asarray(self._solver.landmark_states(solved), np.float64).reshape(-1, 2)
+        states = self._solver.landmark_states(solved) if solved else np.zeros((0, 2))
+        self._pos = np.asarray(states, np.float64).reshape(-1, 2)
         self._pos_line = np.array([self._kind[lid] == _LINE for lid in solved], bool)
+        self._pos_row = {lid: k for k, lid in enumerate(solved)}
         self._pos_at = self.n_poses
         self._pos_stale = False
         self._solved_since_pos.clear()
@@ -658,31 +694,54 @@ class GraphBackend(Backend):
         return cached[1]
 
     def _latest_pose_covariance(self) -> FloatArray:
-        """Marginal of the latest solved pose, propagated through unsolved odometry."""
+        """Covariance of the newest keyframe: the marginal of the newest solved pose (joint
+        with the newest bias segment when the odometry carries one: the bias is common to
+        every step, so it adds up coherently) propagated through the odometry since.
+
+        The marginal is asked of the solver only every ``marginals_every`` keyframes (and
+        when the cached one is not from a solved pose); in between, ``add_pose`` carries
+        the propagation forward one odometry step at a time. A marginal asked for costs
+        the solver a pass over the Bayes tree that grows with the map, while the
+        propagated covariance is conservative: it leaves out only what landmarks, scan
+        matches and yaw rates told about the keyframes since (a marginal only shrinks as
+        information arrives)."""
         last = self.n_poses - 1
         base = min(last, self._n_solved - 1)
         if base < 0:
             return np.array(self.initial_covariance, dtype=np.float64)
-        if not (self.model_odometry_bias and self._bias_segments) or base == last:
-            cov = self._solver.pose_covariance(base)
+        every = max(1, self.config.graph.marginals_every)
+        if self._tip_cov is None or (base - self._tip_cov_base >= every):
+            biased = self.model_odometry_bias and self._bias_segments > 0
+            cov = self._pose_bias_covariance(base) if biased else self._solver.pose_covariance(base)
             for b in range(base + 1, last + 1):
                 e = self._odom_edge[b]
-                cov = _propagate(
+                cov = self._propagate_tip(
                     cov, self._pose_guess(b - 1), self._edge_meas[e], self._edge_cov[e]
                 )
-            return cov
-        # with the bias as a state: it is common to every step, so it adds up coherently
-        joint = self._pose_bias_covariance(base)
-        for b in range(base + 1, last + 1):
-            e = self._odom_edge[b]
-            joint = _propagate_biased(
-                joint,
-                self._pose_guess(b - 1),
-                self._edge_meas[e],
-                self._bias_est,
-                self._edge_cov[e],
-            )
-        return joint[:3, :3]
+            self._tip_cov, self._tip_cov_base = cov, base
+        return np.array(self._tip_cov[:3, :3])
+
+    def _propagate_tip(
+        self,
+        cov: FloatArray,
+        pose: FloatArray,
+        meas: FloatArray,
+        q: FloatArray,
+        segments: int | None = None,
+    ) -> FloatArray:
+        """``cov`` (``(5, 5)`` with the bias, else ``(3, 3)``) of ``pose`` carried through
+        one odometry increment ``meas`` with covariance ``q``; ``segments`` is the number
+        of bias segments before this increment's (when it started new ones: the bias
+        becomes the first one's prior, or takes the random-walk steps)."""
+        if not (self.model_odometry_bias and self._bias_segments):
+            return _propagate(cov[:3, :3], pose, meas, q)
+        if cov.shape[0] == 3:
+            cov = self._with_bias_prior(cov)
+        elif segments is not None and self._bias_segments > segments > 0:
+            walk = float(self.config.graph.odometry_bias_walk)
+            cov = cov.copy()
+            cov[3:, 3:] += np.eye(2) * walk**2 * (self._bias_segments - segments)
+        return _propagate_biased(cov, pose, meas, self._bias_est, q)
 
     def _pose_bias_covariance(self, base: int) -> FloatArray:
         """``(5, 5)`` joint marginal of solved pose ``base`` and the newest bias segment
@@ -691,14 +750,19 @@ class GraphBackend(Backend):
         solved = seg if not self._pending.has_bias(seg) else seg - 1
         walk = float(self.config.graph.odometry_bias_walk)
         if solved < 0:
-            joint = np.zeros((5, 5))
-            joint[:3, :3] = self._solver.pose_covariance(base)
-            heading = self.config.noise.odom_heading_bias_sigma
-            turn = float(self.config.graph.odometry_turn_scale_sigma)
-            joint[3:, 3:] = np.diag([heading**2, turn**2])
-            return joint
+            return self._with_bias_prior(self._solver.pose_covariance(base))
         joint = np.array(self._solver.pose_bias_covariance(base, solved), dtype=np.float64)
         joint[3:, 3:] += np.eye(2) * walk**2 * (seg - solved)
+        return joint
+
+    def _with_bias_prior(self, pose_cov: FloatArray) -> FloatArray:
+        """``(5, 5)`` joint of a pose and the first bias segment before anything else is
+        known of that: independent, the bias at its prior."""
+        joint = np.zeros((5, 5))
+        joint[:3, :3] = pose_cov
+        heading = self.config.noise.odom_heading_bias_sigma
+        turn = float(self.config.graph.odometry_turn_scale_sigma)
+        joint[3:, 3:] = np.diag([heading**2, turn**2])
         return joint
 
     def estimate(self) -> Estimate:

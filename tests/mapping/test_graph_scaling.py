@@ -4,13 +4,16 @@ mid-run estimates and poses, and the hand-written factors' Jacobians."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import gtsam
 import numpy as np
 import pytest
 
 import mapping.graph.gtsam_adapter as ga
-from mapping.config import BackendConfig
+from mapping.backend import Belief, Estimate
+from mapping.config import BackendConfig, GraphConfig
 from mapping.errors import MappingError
 from mapping.graph.batch import BatchBackend
 from mapping.graph.isam2 import Isam2Backend
@@ -21,7 +24,9 @@ from semslam.core.se2 import Pose2, between_poses, compose_poses
 SIG_RB = np.array([0.05, 0.01])
 
 
-def sightings(pose: np.ndarray, trees: np.ndarray, rng: np.random.Generator, reach: float):
+def sightings(
+    pose: np.ndarray, trees: np.ndarray, rng: np.random.Generator, reach: float
+) -> tuple[list[int], PointObservations]:
     ids, zs = [], []
     for j, p in enumerate(trees):
         z = range_bearing(pose, p)
@@ -114,7 +119,7 @@ def biased_loop(
     return truth, trees, odo
 
 
-def run_loop(cls: type, bias_model: bool, seed: int, bias: float = 0.008):
+def run_loop(cls: type, bias_model: bool, seed: int, bias: float = 0.008) -> tuple[Estimate, float]:
     rng = np.random.default_rng(seed)
     truth, trees, odo = biased_loop(rng, bias)
     b = cls(BackendConfig(), initial_pose=Pose2.from_array(truth[0]))
@@ -185,7 +190,7 @@ def test_mid_run_estimate_and_poses_are_cheap_and_final_estimate_exact(cls: type
         assert np.trace(final.landmarks.covariance[k]) <= 1.02 * np.trace(c_mid)
 
 
-def numeric_jacobian(factor, values, keys_dims) -> np.ndarray:
+def numeric_jacobian(factor: Any, values: Any, keys_dims: list[tuple[int, int]]) -> np.ndarray:
     e0 = factor.unwhitenedError(values)
     cols = []
     for key, dim in keys_dims:
@@ -263,3 +268,122 @@ def test_yaw_rate_needs_two_existing_keyframes() -> None:
     b.add_pose(1, RelativePoseMeasurement(0, 1, Pose2(0.3, 0.0, 0.1), np.eye(3) * 1e-4))
     with pytest.raises(MappingError, match="sigma"):
         b.add_yaw_rate(0, 1, 0.1, 0.4, 0.0)
+
+
+class CountingIsam2(Isam2Backend):
+    """iSAM2 back-end that counts what its belief() asks of the solver."""
+
+    ASKS = ("pose", "landmark", "landmark_states", "pose_covariance", "pose_bias_covariance")
+
+    def __init__(self, config: BackendConfig) -> None:
+        super().__init__(config)
+        self.asked = 0
+        self._in_belief = False
+        for name in self.ASKS:
+            setattr(self._solver, name, self._counted(getattr(self._solver, name)))
+
+    def _counted(self, f: Callable[..., Any]) -> Callable[..., Any]:
+        def call(*args: Any, **kwargs: Any) -> Any:
+            self.asked += int(self._in_belief)
+            return f(*args, **kwargs)
+
+        return call
+
+    def belief(self) -> Belief:
+        self._in_belief = True
+        try:
+            return super().belief()
+        finally:
+            self._in_belief = False
+
+
+def drive_corridor(
+    b: Isam2Backend, n: int, seed: int = 0, back: bool = False
+) -> Iterator[tuple[int, Belief]]:
+    """Drive the corridor the way the pipeline does (add_pose, belief, sightings, update)
+    and yield each keyframe's belief; with ``back``, turn round and drive it back (past
+    the trees mapped on the way out)."""
+    truth, trees = corridor(n)
+    if back:
+        ret = truth[::-1].copy()
+        ret[:, 2] = math.pi - 1e-9
+        truth = np.concatenate([truth, ret])
+    rng = np.random.default_rng(seed)
+    cov = np.diag([0.02**2, 0.02**2, 0.005**2])
+    for k in range(truth.shape[0]):
+        odo = None
+        if k:
+            rel = between_poses(truth[k - 1], truth[k])[0]
+            odo = RelativePoseMeasurement(k - 1, k, Pose2.from_array(rel), cov)
+        b.add_pose(k, odo)
+        yield k, b.belief()
+        ids, obs = sightings(truth[k], trees, rng, 6.0)
+        b.add_point_sightings(k, ids, obs)
+        b.update()
+
+
+def test_belief_asks_the_solver_for_estimates_only_every_marginals_every_keyframes() -> None:
+    """For iSAM2 each such question is a back-substitution over the part of the Bayes tree
+    the last update changed (it grows with the map): between snapshots belief() works
+    from cached states, the dead-reckoned pose and a propagated covariance."""
+    every = 10
+    b = CountingIsam2(BackendConfig(graph=GraphConfig(marginals_every=every)))
+    asked = []
+    for _, _ in drive_corridor(b, 100, back=True):
+        asked.append(b.asked)
+        b.asked = 0
+    # on the way back every tree is mapped: a snapshot (the landmark states, the newest
+    # solved pose's marginal and estimate) at most every ``every`` keyframes, nothing on
+    # the keyframes between
+    way_back = asked[110:]
+    per_window = [sum(way_back[i : i + every]) for i in range(0, len(way_back) - every, every)]
+    assert max(per_window) <= 6, per_window
+    assert sum(a == 0 for a in way_back) >= 0.75 * len(way_back)
+
+
+def test_belief_pose_covariance_is_conservative_and_exact_at_each_refresh() -> None:
+    """The newest pose's covariance between marginals is the last marginal propagated
+    through the odometry since: never smaller than the exact one (landmark sightings
+    only add information), and equal to it whenever the marginal is refreshed."""
+    exact = Isam2Backend(BackendConfig(graph=GraphConfig(marginals_every=1)))
+    lazy = Isam2Backend(BackendConfig(graph=GraphConfig(marginals_every=8)))
+    equal = 0
+    for (k, b_exact), (_, b_lazy) in zip(
+        drive_corridor(exact, 100), drive_corridor(lazy, 100), strict=True
+    ):
+        np.testing.assert_allclose(b_lazy.pose, b_exact.pose, atol=1e-9)
+        gap = np.linalg.eigvalsh(b_lazy.pose_covariance - b_exact.pose_covariance)
+        assert gap.min() >= -1e-9 * np.trace(b_exact.pose_covariance), (k, gap)
+        equal += bool(np.allclose(b_lazy.pose_covariance, b_exact.pose_covariance, rtol=1e-9))
+        if k > 8:
+            # the lazy one may be wider, but not by orders of magnitude
+            assert np.trace(b_lazy.pose_covariance) < 10 * np.trace(b_exact.pose_covariance)
+    assert equal >= 100 // 8
+
+
+def test_belief_states_are_a_snapshot_except_for_landmarks_handed_over_since() -> None:
+    """Between snapshots belief() reports the states of the last snapshot (the solver's
+    estimate has moved on since); landmarks handed to the solver after the snapshot are
+    reported at the solver's current estimate."""
+    b = Isam2Backend(BackendConfig(graph=GraphConfig(marginals_every=10)))
+    stale = fresh = 0
+    for k, belief in drive_corridor(b, 120):
+        lm = belief.landmarks
+        for row, lid in enumerate(lm.ids.tolist()):
+            if b._pending.has_landmark(lid):
+                continue
+            now = b._solver.landmark(lid)
+            if lid in b._solved_since_pos:
+                np.testing.assert_array_equal(lm.state[row], now)
+                fresh += 1
+            elif b._pos_at < k and not np.array_equal(lm.state[row], now):
+                # the snapshot's state: near the current one, but not it
+                assert np.hypot(*(lm.state[row] - now)) < 0.2
+                stale += 1
+    assert fresh > 20 and stale > 100, (fresh, stale)
+    b.finish()
+    final = b.belief()  # finish() re-solves: the snapshot is refreshed
+    est = b.estimate()
+    ids = est.landmarks.ids.tolist()
+    for row, lid in enumerate(final.landmarks.ids.tolist()):
+        np.testing.assert_allclose(final.landmarks.state[row], est.landmarks.state[ids.index(lid)])

@@ -21,10 +21,15 @@ from perception.config import LidarConfig
 from semslam.config import LoopClosureConfig
 from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScan
-from semslam.core.se2 import Pose2, between_poses, wrap
+from semslam.core.se2 import Pose2, between_poses, wrap, wrap_angle
 from semslam.core.types import FloatArray
 
 log = logging.getLogger(__name__)
+
+#: a proximity candidate must share this fraction of the lidar's field of view with the
+#: current keyframe (headings at most (1 - this) x the field of view apart); a lidar that
+#: sees all around shares its whole view at any heading
+MIN_VIEW_OVERLAP = 0.5
 
 
 @dataclass
@@ -109,8 +114,21 @@ class LoopCloser:
         old = self._poses[: k - cfg.min_separation + 1]
         here = self._poses[k]
         d = np.hypot(old[:, 0] - here[0], old[:, 1] - here[1])
+        fov = self.field_of_view()
+        if fov < 2.0 * np.pi:
+            # a lidar that does not see all around shares little view with a keyframe that
+            # faced elsewhere (a 180-degree scanner passing the other way: nothing to match)
+            turn = np.abs(wrap_angle(old[:, 2] - here[2]))
+            d = np.where(turn <= (1.0 - MIN_VIEW_OVERLAP) * fov, d, np.inf)
         j = int(np.argmin(d))
         return j if d[j] <= cfg.search_radius else None
+
+    def field_of_view(self) -> float:
+        """The angle the keyframes' scans cover (radians, at most a full turn)."""
+        g = self._geometry
+        if g is None:
+            return 2.0 * np.pi
+        return float(min(abs(g.angle_increment) * g.ranges.shape[0], 2.0 * np.pi))
 
     def try_close(self, backend: Backend, j: int, k: int) -> bool:
         """Verify keyframes ``j`` (old) and ``k`` (new) by scan matching; add on success."""

@@ -130,8 +130,12 @@ def _well_posed(jac: FloatArray, ref_index: IntArray, min_ratio: float, support:
     if support <= 0 or jac.shape[0] == 0:
         return True
     share = np.bincount(ref_index, weights=(jac @ vec[:, 0]) ** 2)
-    top = np.argsort(share)[-support:]
-    keep = ~np.isin(ref_index, top)
+    if share.shape[0] <= support:
+        return False
+    top = np.argpartition(share, -support)[-support:]
+    keep = np.ones(ref_index.shape[0], dtype=bool)
+    for t in top.tolist():
+        keep &= ref_index != t
     rest = jac[keep]
     eig = np.linalg.eigvalsh(rest.T @ rest)
     return bool(eig[0] > min_ratio * eig[-1])
@@ -180,7 +184,9 @@ def match_scans(
         w = np.where(ae <= cfg.huber, 1.0, cfg.huber / np.maximum(ae, 1e-12))
         # trimmed: a pair far off its line for this iteration's spread (1.4826 MAD) is no
         # pair at all (a spurious short return, a surface the other scan does not see)
-        cut = max(cfg.trim_sigmas * 1.4826 * float(np.median(ae)), cfg.trim_min)
+        cut = cfg.trim_min
+        if 2 * np.count_nonzero(ae > cut / (cfg.trim_sigmas * 1.4826)) > ae.shape[0]:
+            cut = cfg.trim_sigmas * 1.4826 * float(np.median(ae))  # else the floor decides
         w[ae > cut] = 0.0
         jw = jac * w[:, None]
         h = jw.T @ jac

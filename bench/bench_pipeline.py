@@ -79,7 +79,8 @@ def main() -> None:
         list(args.durations) if args.durations else ([120, 600] if args.quick else [600, 3600])
     )
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="semslam-bench-"))
-    results = {}
+    results: dict[tuple[str, int], float] = {}
+    stages: dict[tuple[str, int], dict[str, float]] = {}
     cases = [("lidar,odometry", False)] + (
         [] if args.lidar_only else [("lidar,odometry,camera", True)]
     )
@@ -108,6 +109,7 @@ def main() -> None:
             results[(sensors, d)] = cpu
             target = 20.0 if camera else 100.0
             stage_cpu, stage_wall = stage_seconds(out)
+            stages[(sensors, d)] = stage_cpu
             print(
                 json.dumps(
                     {
@@ -134,6 +136,9 @@ def main() -> None:
         short, long_ = durations
         # CPU seconds: the machine is shared, wall time carries the other processes' load
         ratio = results[(sensors, long_)] / results[(sensors, short)]
+        # which stages grow faster than the duration
+        a, b = stages[(sensors, short)], stages[(sensors, long_)]
+        stage_ratio = {k: round(b[k] / a[k], 2) for k in sorted(a) if k in b and a[k] > 0}
         print(
             json.dumps(
                 {
@@ -144,6 +149,7 @@ def main() -> None:
                     "duration_ratio": long_ / short,
                     # issue 10: a 6x longer run may cost at most 6.5x (linear, some slack)
                     "cost_ratio_target": round(6.5 * (long_ / short) / 6.0, 2),
+                    "stage_cost_ratio_cpu": stage_ratio,
                 }
             ),
             flush=True,

@@ -31,7 +31,9 @@ step (:class:`ScanObservations`, as ``perception.extract_landmarks`` gives them)
   ``min_inlier_ratio`` of them, on map landmarks) for ``confirm_steps`` steps in a row.
   The result says per step how many modes were alive and the heaviest one's mass.
   A global run whose scans stop being explained (``lost_after`` steps) starts over, so a
-  robot outside the mapped area is reported as not converged instead of misplaced.
+  robot outside the mapped area is reported as not converged instead of misplaced; after
+  such a loss a new claim needs ``reclaim_steps`` steps in a row (outside the map some
+  place elsewhere often explains part of the scans for a while).
 - **Scans** (optional ``scans``: each step's lidar beam end points in the robot frame):
   a likelihood field of the map's occupied cells (distance to the nearest one) scores a
   subsample of the beams too, as AMCL does; a beam ending in a cell the map never
@@ -102,6 +104,8 @@ class LocalizeConfig:
     min_inlier_ratio: float = 0.4
     confirm_steps: int = 3
     lost_after: int = 5
+    #: steps in a row a convergence needs after the filter lost its track once
+    reclaim_steps: int = 30
     #: scans: beams used per step (an even subsample), their end-point error (m), the
     #: weight of one beam's log-likelihood (neighbouring beams are correlated), the cap of
     #: the likelihood field (m), and the explained-scan test
@@ -726,7 +730,10 @@ def localize(
             sigma = max(cfg.point_sigma, min(schedule, 0.5 * sp_all))
             dominant = modes.mass[0] >= cfg.dominant_mass
             streak = streak + 1 if (dominant and sp < cfg.converged_spread and explained) else 0
-            if streak >= cfg.confirm_steps:
+            # after a lost track the robot has most likely left the mapped area, where
+            # some place elsewhere explains part of its scans: a re-claim needs longer
+            needed = cfg.confirm_steps if relocalizations == 0 else cfg.reclaim_steps
+            if streak >= needed:
                 converged = just_converged = True
                 if first_converged < 0:
                     first_converged = t

@@ -670,7 +670,12 @@ class GraphBackend(Backend):
             return
         solved = [lid for lid in self._kind if not self._pending.has_landmark(lid)]
         self._pos_ids = np.array(solved, np.int64)
-        states = self._solver.landmark_states(solved) if solved else np.zeros((0, 2))
+        if len(solved) < self._n_solved // 4:
+            # one landmark at a time: the whole estimate would copy every pose as well
+            # (about 7 ms at 7000 keyframes)
+            states = np.array([self._solver.landmark(lid) for lid in solved])
+        else:
+            states = self._solver.landmark_states(solved) if solved else np.zeros((0, 2))
         self._pos = np.asarray(states, np.float64).reshape(-1, 2)
         self._pos_line = np.array([self._kind[lid] == _LINE for lid in solved], bool)
         self._pos_row = {lid: k for k, lid in enumerate(solved)}

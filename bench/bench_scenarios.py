@@ -87,11 +87,14 @@ def run_case(run: Path, out: Path, backend: str, config: str | None) -> dict[str
         text=True,
     )
     report = json.loads(ev.stdout)
+    stats = json.loads((out / "manifest.json").read_text()).get("provenance", {}).get("stats", {})
     return {
         "ate_rmse_m": report.get("ate_rmse_m"),
         "association_precision": report.get("association_precision"),
         "association_recall": report.get("association_recall"),
         "landmarks": report.get("landmarks"),
+        # whole-graph re-solves of the iSAM2 divergence guard (null for other back-ends)
+        "isam2_recoveries": stats.get("isam2_recoveries"),
         "wall_s": round(wall, 2),
         "cpu_s": round(cpu, 2),
     }

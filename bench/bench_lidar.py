@@ -34,6 +34,8 @@ from perception.lidar.cylinders import extract_cylinders
 from perception.lidar.extract import scan_rng
 from perception.lidar.spikes import detect_spikes
 from perception.lidar.walls import extract_walls
+from semslam.core.observations import ScanObservations
+from semslam.core.records import LidarScan
 from semslam.core.se2 import Pose2
 from tests.perception.scenes import random_pose, random_scene, simulate_scan
 
@@ -449,12 +451,8 @@ def _extractor_under(root: Path) -> Callable[[object], object]:
     return partial(other_lidar.extract_landmarks, config=other_cfg)
 
 
-def compare_with(root: Path, scenes: int, poses: int, repeat: int, rounds: int) -> None:
-    """A/B: this tree's ``extract_landmarks`` and the one under ``root`` on the same scans,
-    interleaved call by call (best of ``repeat`` thread-CPU calls each per scan), so that
-    the machine's load affects both alike. ``rounds`` passes over the scans."""
-    other = _extractor_under(root)
-    cfg = LidarConfig()
+def _bench_scans(scenes: int, poses: int) -> list[LidarScan]:
+    """The A/B scans: ``poses`` scans in each of the analytic scenes of seeds ``0 ..``."""
     scans = []
     for seed in range(scenes):
         rng = np.random.default_rng(seed)
@@ -462,6 +460,71 @@ def compare_with(root: Path, scenes: int, poses: int, repeat: int, rounds: int) 
         for k in range(poses):
             scan, _ = simulate_scan(scene, random_pose(scene, rng, clearance=1.0), rng, stamp=k)
             scans.append(scan)
+    return scans
+
+
+def _observation_arrays(obs: ScanObservations) -> list[np.ndarray]:
+    p, ln = obs.points, obs.lines
+    return [
+        p.kind.astype(np.float64),
+        p.range,
+        p.bearing,
+        p.radius,
+        p.covariance,
+        ln.rho,
+        ln.alpha,
+        ln.endpoints,
+        ln.covariance,
+    ]
+
+
+def equal_with(root: Path, scenes: int, poses: int, tolerance: float) -> None:
+    """This tree's ``extract_landmarks`` against the one under ``root`` on the same scans:
+    the largest absolute difference of any output number (metres, radians, their
+    covariances) and the scans whose observations differ in number or beyond
+    ``tolerance``. Exits with status 1 when any scan differs."""
+    other = _extractor_under(root)
+    cfg = LidarConfig()
+    worst = 0.0
+    differ = []
+    scans = _bench_scans(scenes, poses)
+    for i, scan in enumerate(scans):
+        mine = _observation_arrays(extract_landmarks(scan, cfg))
+        theirs = _observation_arrays(other(scan))  # type: ignore[arg-type]
+        if any(a.shape != b.shape for a, b in zip(mine, theirs, strict=True)):
+            differ.append(i)
+            continue
+        d = max(
+            (float(np.max(np.abs(a - b))) for a, b in zip(mine, theirs, strict=True) if a.size),
+            default=0.0,
+        )
+        worst = max(worst, d)
+        if d > tolerance:
+            differ.append(i)
+    print(
+        json.dumps(
+            {
+                "bench": "extract_equal",
+                "scans": len(scans),
+                "max_abs_diff": worst,
+                "tolerance": tolerance,
+                "scans_differing": len(differ),
+                "first_differing": differ[:10],
+                "other": str(root),
+            }
+        )
+    )
+    if differ:
+        raise SystemExit(1)
+
+
+def compare_with(root: Path, scenes: int, poses: int, repeat: int, rounds: int) -> None:
+    """A/B: this tree's ``extract_landmarks`` and the one under ``root`` on the same scans,
+    interleaved call by call (best of ``repeat`` thread-CPU calls each per scan), so that
+    the machine's load affects both alike. ``rounds`` passes over the scans."""
+    other = _extractor_under(root)
+    cfg = LidarConfig()
+    scans = _bench_scans(scenes, poses)
     for r in range(max(rounds, 1)):
         this_ms, other_ms = [], []
         for scan in scans:
@@ -520,6 +583,14 @@ def main() -> None:
         "DIR (e.g. `git archive <commit> perception | tar -x -C DIR`), alternating per scan",
     )
     parser.add_argument(
+        "--equal-with",
+        type=Path,
+        metavar="DIR",
+        help="instead: check that extract_landmarks gives the same observations (within "
+        "--tolerance) as the perception package under DIR on the --scenes x --poses scans",
+    )
+    parser.add_argument("--tolerance", type=float, default=1e-9, help="of --equal-with")
+    parser.add_argument(
         "--simulated-run",
         metavar="WORLD",
         help="instead: single-call timings on a simulated run's scans (the pipeline's view)",
@@ -531,6 +602,9 @@ def main() -> None:
             plot_victoria_park(args.plot_victoria_park, args.scan)
         if args.plot_synthetic:
             plot_synthetic(args.plot_synthetic, 3)
+        return
+    if args.equal_with:
+        equal_with(args.equal_with, args.scenes, args.poses, args.tolerance)
         return
     if args.compare_with:
         compare_with(args.compare_with, args.scenes, args.poses, args.repeat, args.rounds)

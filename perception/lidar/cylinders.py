@@ -19,6 +19,7 @@ import numpy as np
 
 from perception.config import MeanShiftConfig
 from perception.errors import PerceptionError
+from perception.lidar import _kernels
 from perception.lidar._scan import PreparedScan
 from semslam.core.types import BoolArray, FloatArray, IntArray
 
@@ -67,46 +68,13 @@ def _mean_shift_labels(
         return np.zeros(0, dtype=np.int64), np.zeros((0, 2))
     if kernel not in ("flat", "gaussian"):
         raise PerceptionError(f"mean_shift.kernel must be 'flat' or 'gaussian', got {kernel!r}")
-    h2 = bandwidth * bandwidth
-    tol2 = (1e-2 * bandwidth) ** 2
-    pt = points.T
-    pn = np.einsum("ij,ij->i", points, points)
-    x = points.copy()
-    active = np.arange(m)
-    for _ in range(max(int(max_iterations), 0)):
-        xa = x[active]
-        d2 = np.einsum("ij,ij->i", xa, xa)[:, None] + (pn - 2.0 * xa @ pt)
-        if kernel == "flat":
-            w = (d2 < h2).astype(np.float64)
-        else:
-            w = np.exp(-0.5 * np.maximum(d2, 0.0) / h2) * (d2 < 9.0 * h2)
-        sw = w.sum(axis=1)
-        new = w @ points
-        if sw.all():
-            new /= sw[:, None]
-        else:
-            # a window holding no reading (possible only for a far-moved Gaussian
-            # candidate) keeps its candidate where it is
-            new = np.where((sw > 0)[:, None], new / np.maximum(sw, 1e-300)[:, None], xa)
-        x[active] = new
-        dx = new - xa
-        active = active[np.einsum("ij,ij->i", dx, dx) > tol2]
-        if not active.size:
-            break
-    # merge candidates that converged to the same mode (within half a bandwidth): each
-    # reading not yet labelled, in order, labels every unlabelled candidate near it
-    xn = np.einsum("ij,ij->i", x, x)
-    close = ((xn[:, None] + xn) - 2.0 * (x @ x.T) < 0.25 * h2).tolist()
-    labels = [-1] * m
-    n_modes = 0
-    for i in range(m):
-        if labels[i] >= 0:
-            continue
-        for j, near in enumerate(close[i]):
-            if near and labels[j] < 0:
-                labels[j] = n_modes
-        n_modes += 1
-    return np.array(labels, dtype=np.int64), x
+    labels, x = _kernels.mean_shift_labels(
+        np.ascontiguousarray(points, dtype=np.float64),
+        float(bandwidth),
+        kernel == "gaussian",
+        int(max_iterations),
+    )
+    return labels, x
 
 
 #: a silhouette bound whose distance to the centre changes by more than 1 - this per unit
@@ -122,6 +90,8 @@ DIVERGING_STEP = 0.1
 
 
 _EYE3 = np.eye(3)
+#: the beam directions of an unweighted fit (not read)
+_NO_RAYS = np.zeros((0, 2))
 
 
 def _fit_flat(
@@ -142,76 +112,20 @@ def _fit_flat(
     ``max_radius``: such a fit is no cylinder, and it does not hold the others up (the
     first is reported as not converged, the second fails the radius check).
     """
-    k = starts.shape[0]
-    owner = np.repeat(np.arange(k), sizes)
-    nw = sizes.astype(np.float64)
-    # relative to each cluster's first reading: the sums stay well conditioned
-    base = pts[starts]
-    p = pts - base[owner]
-    # Kasa: x^2 + y^2 + D x + E y + F = 0 in least squares
-    a = np.empty((pts.shape[0], 4))
-    a[:, :2] = p
-    a[:, 2] = 1.0
-    a[:, 3] = -np.einsum("ij,ij->i", p, p)
-    s = np.add.reduceat(a[:, :3, None] * a[:, None, :], starts, axis=0)
-    sol = np.linalg.solve(s[:, :, :3] + 1e-12 * _EYE3, s[:, :, 3:])[:, :, 0]
-    c = -0.5 * sol[:, :2]
-    r = np.sqrt(np.maximum(np.einsum("ij,ij->i", c, c) - sol[:, 2], 1e-12))
-    omega: FloatArray = np.ones(pts.shape[0])
-    jtj: FloatArray = np.zeros((k, 3, 3))
-    converged = np.full(k, iterations <= 0)
-    ja = np.empty((pts.shape[0], 4))
-    ja[:, 2] = -1.0
-    ridge = 1e-9 * _EYE3
-    for it in range(iterations):
-        s, omega = _normal_equations(p, c, r, owner, starts, rays, min_cos, ja)
-        jtj = s[:, :, :3]
-        step = np.linalg.solve(jtj + ridge, s[:, :, 3:])[:, :, 0]
-        c -= step[:, :2]
-        r -= step[:, 2]
-        last = np.abs(step).max(axis=1)
-        converged = last < GN_CONVERGED
-        if converged.all():
-            break
-        busy = (last >= GN_TOLERANCE) & (r <= 1.25 * max_radius)
-        if (busy & ((last <= DIVERGING_STEP) | (it == 0))).any():
-            continue
-        break
-    dvec = p - c[owner]
-    e = np.sqrt(np.maximum(np.einsum("ij,ij->i", dvec, dvec), 1e-18)) - np.abs(r)[owner]
-    rms = np.sqrt(np.add.reduceat(omega * e * e, starts) / nw)
-    return c + base, np.abs(r), rms, jtj, converged
-
-
-def _normal_equations(
-    p: FloatArray,
-    c: FloatArray,
-    r: FloatArray,
-    owner: IntArray,
-    starts: IntArray,
-    rays: FloatArray | None,
-    min_cos: float,
-    ja: FloatArray,
-) -> tuple[FloatArray, FloatArray]:
-    """Gauss-Newton system of circles ``(c, r)`` (one per cluster) on the readings ``p``
-    (reading ``i`` of cluster ``owner[i]``, clusters from ``starts``): per cluster
-    ``[J^T W J | J^T W e]`` ``(K, 3, 4)`` and the readings' weights. ``ja`` is a
-    ``(N, 4)`` work array whose column 2 holds -1. With beam directions ``rays``, each
-    reading's distance to its circle is weighted by ``1 / cos^2(incidence)`` (capped at
-    ``min_cos``): range noise moves a reading along its beam, radially ``sigma cos(i)``."""
-    dvec = p - c[owner]
-    dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", dvec, dvec), 1e-18))
-    radial = dvec / dist[:, None]
-    if rays is None:
-        omega = np.ones(p.shape[0])
-    else:
-        omega = 1.0 / np.maximum(np.einsum("ij,ij->i", rays, radial) ** 2, max(min_cos, 1e-3) ** 2)
-    np.negative(radial, out=ja[:, :2])
-    np.subtract(dist, r[owner], out=ja[:, 3])
-    s: FloatArray = np.add.reduceat(
-        (ja[:, :3] * omega[:, None])[:, :, None] * ja[:, None, :], starts, axis=0
+    centres, radii, rms, jtj, converged = _kernels.fit_circles_flat(
+        np.ascontiguousarray(pts, dtype=np.float64),
+        starts.astype(np.int64),
+        sizes.astype(np.int64),
+        _NO_RAYS if rays is None else np.ascontiguousarray(rays, dtype=np.float64),
+        rays is not None,
+        int(iterations),
+        float(min_cos),
+        float(max_radius),
+        GN_TOLERANCE,
+        GN_CONVERGED,
+        DIVERGING_STEP,
     )
-    return s, omega
+    return centres, radii, rms, jtj, converged
 
 
 def _information(
@@ -224,11 +138,12 @@ def _information(
 ) -> FloatArray:
     """``J^T W J`` (unit noise) of the circles ``(centres, radii)`` for their clusters'
     readings ``pts`` (cluster ``k`` from ``starts[k]``), weighted as in the fit."""
-    owner = np.repeat(np.arange(starts.shape[0]), np.diff(np.append(starts, pts.shape[0])))
-    ja = np.empty((pts.shape[0], 4))
-    ja[:, 2] = -1.0
-    s, _ = _normal_equations(pts, centres, radii, owner, starts, rays, min_cos, ja)
-    return s[:, :, :3]
+    sizes = np.diff(np.append(starts, pts.shape[0]))
+    s, _ = _kernels.circle_normal_equations(
+        pts, starts, sizes, rays, True, centres, radii, float(min_cos)
+    )
+    jtj: FloatArray = s[:, :, :3]
+    return jtj
 
 
 def fit_circles(

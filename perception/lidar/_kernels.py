@@ -1,0 +1,508 @@
+"""Compiled inner loops of the lidar extractors (numba, ``nopython`` mode, cached on disk).
+
+Internal module. Each kernel is the loop form of the numpy code it replaced, with the
+same formulas in the same order where it matters (thresholds are applied to the same
+expressions), so the extractors' outputs agree with the numpy version to round-off. Plain
+arrays in and out; no Python objects. Why compiled: a 360-beam scan needs ~1400 numpy calls
+of 2-7 us each on arrays of tens of numbers, which alone is over the 2 ms budget.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from semslam.core.types import BoolArray, FloatArray, IntArray
+
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def line_fit(
+    x: FloatArray, y: FloatArray, w: FloatArray
+) -> tuple[float, float, float, float, float, float, float]:
+    """Weighted TLS line of the points ``(x, y)``: Hesse ``rho >= 0``, unit normal
+    ``(nx, ny)``, the weighted centroid's position along the line, the weighted residual sum
+    of squares, the weighted spread along the line and the weight sum."""
+    m = x.shape[0]
+    sw = 0.0
+    sx = 0.0
+    sy = 0.0
+    for i in range(m):
+        sw += w[i]
+        sx += w[i] * x[i]
+        sy += w[i] * y[i]
+    cx = sx * (1.0 / sw)
+    cy = sy * (1.0 / sw)
+    vxx = 0.0
+    vxy = 0.0
+    vyy = 0.0
+    for i in range(m):
+        qx = x[i] - cx
+        qy = y[i] - cy
+        vxx += w[i] * qx * qx
+        vxy += w[i] * qx * qy
+        vyy += w[i] * qy * qy
+    theta = 0.5 * math.atan2(2.0 * vxy, vxx - vyy)
+    nx = -math.sin(theta)
+    ny = math.cos(theta)
+    rho = nx * cx + ny * cy
+    if rho < 0:
+        rho, nx, ny = -rho, -nx, -ny
+    half = 0.5 * (vxx + vyy)
+    disc = math.sqrt(max(0.25 * (vxx - vyy) ** 2 + vxy * vxy, 0.0))
+    return rho, nx, ny, nx * cy - ny * cx, max(half - disc, 0.0), half + disc, sw
+
+
+@_jit
+def ransac_batch(
+    px: FloatArray,
+    py: FloatArray,
+    pos: IntArray,
+    ok: BoolArray,
+    free_pos: IntArray,
+    seeds: IntArray,
+    cols: IntArray,
+    distance: float,
+    circular: bool,
+    consensus: int,
+    min_length: float,
+    tried: BoolArray,
+) -> tuple[BoolArray, IntArray, BoolArray]:
+    """Score ``K`` RANSAC hypotheses (rows of ``pos``: the seed reading, then the samples,
+    usable where ``ok``) against the free readings ``free_pos`` (seeds at columns ``cols``).
+
+    Per hypothesis (its TLS line fitted relative to its seed): the inlier mask ``(K, F)`` (residual below ``distance``), the length of the unbroken
+    scan-order run of inliers that holds the seed (continued across the end of a
+    full-circle scan; 0 with fewer than 3 usable points) and whether it is a candidate
+    (at least ``consensus`` readings and ``min_length`` long between its end readings).
+    Readings of the weak runs and their seeds are marked in ``tried`` (in place).
+    """
+    k, p = pos.shape
+    f = free_pos.shape[0]
+    n_pts = px.shape[0]
+    inl = np.empty((k, f), dtype=np.bool_)
+    counts = np.zeros(k, dtype=np.int64)
+    cand = np.zeros(k, dtype=np.bool_)
+    for h in range(k):
+        i0 = pos[h, 0] if pos[h, 0] >= 0 else pos[h, 0] + n_pts
+        x0 = px[i0]
+        y0 = py[i0]
+        sw = 0.0
+        sx = 0.0
+        sy = 0.0
+        sxx = 0.0
+        sxy = 0.0
+        syy = 0.0
+        for s in range(p):
+            if not ok[h, s]:
+                continue
+            i = pos[h, s] if pos[h, s] >= 0 else pos[h, s] + n_pts
+            qx = px[i] - x0
+            qy = py[i] - y0
+            sw += 1.0
+            sx += qx
+            sy += qy
+            sxx += qx * qx
+            sxy += qx * qy
+            syy += qy * qy
+        mx = sx / sw
+        my = sy / sw
+        sxx -= sw * mx * mx
+        sxy -= sw * mx * my
+        syy -= sw * my * my
+        theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+        nx = -math.sin(theta)
+        ny = math.cos(theta)
+        r = nx * (x0 + mx) + ny * (y0 + my)
+        n_out = 0
+        first_out = f
+        last_out = -1
+        for j in range(f):
+            q = free_pos[j]
+            inside = abs(nx * px[q] + ny * py[q] - r) < distance
+            inl[h, j] = inside
+            if not inside:
+                n_out += 1
+                if first_out == f:
+                    first_out = j
+                last_out = j
+        # the seed's run: from after the last outlier at or before it to the next outlier
+        c = cols[h]
+        if inl[h, c]:
+            a = c
+            while a > 0 and inl[h, a - 1]:
+                a -= 1
+        else:
+            a = c + 1
+        b = c + 1
+        while b < f and inl[h, b]:
+            b += 1
+        c2 = 0
+        d2 = 0
+        if circular and f > 1 and inl[h, 0] and inl[h, f - 1] and n_out > 0:
+            if a == 0:
+                c2 = last_out + 1
+                d2 = f
+            elif b == f:
+                d2 = first_out
+        count = b - a + d2 - c2
+        if sw < 3.0:
+            count = 0
+        counts[h] = count
+        if count < consensus:
+            # readings whose neighbourhood gave no line are not seeded again
+            for j in range(a, b):
+                tried[free_pos[j]] = True
+            for j in range(c2, d2):
+                tried[free_pos[j]] = True
+            tried[seeds[h]] = True
+            continue
+        # long enough along its line: the run's ends along the line are its end readings
+        wrapped = d2 > c2
+        first = c2 if (wrapped and d2 == f) else a
+        last = (d2 if (wrapped and c2 == 0) else b) - 1
+        qf = free_pos[first]
+        ql = free_pos[last]
+        ex = px[ql] - px[qf]
+        ey = py[ql] - py[qf]
+        cand[h] = abs(ey * nx - ex * ny) >= min_length
+    return inl, counts, cand
+
+
+@_jit
+def accept_wall(
+    fx: FloatArray,
+    fy: FloatArray,
+    franges: FloatArray,
+    alive: BoolArray,
+    col: BoolArray,
+    seed_col: int,
+    distance: float,
+    max_gap: float,
+    min_length: float,
+    min_cos: float,
+    ox: float,
+    oy: float,
+    increment: float,
+    consensus: int,
+) -> tuple[bool, FloatArray, IntArray]:
+    """Refit a RANSAC hypothesis on its consensus set ``col`` (a mask over the free
+    readings ``(fx, fy)``): the TLS line, its alive members within ``distance``, the
+    gap-free run of them along the line that holds ``seed_col`` (a gap is wider than
+    ``max_gap`` and than 2.5 beam spacings there), then the incidence-weighted TLS of that
+    run. Returns ``(ok, [rho, nx, ny, along, rss, spread, sw, t0, t1], run columns)``."""
+    vals = np.zeros(9)
+    nc = 0
+    for j in range(col.shape[0]):
+        if col[j]:
+            nc += 1
+    cx = np.empty(nc)
+    cy = np.empty(nc)
+    q = 0
+    for j in range(col.shape[0]):
+        if col[j]:
+            cx[q] = fx[j]
+            cy[q] = fy[j]
+            q += 1
+    rho, nx, ny, _, _, _, _ = line_fit(cx, cy, np.ones(nc))
+    members = np.empty(fx.shape[0], dtype=np.int64)
+    nm = 0
+    for j in range(fx.shape[0]):
+        if alive[j] and abs(fx[j] * nx + fy[j] * ny - rho) < distance:
+            members[nm] = j
+            nm += 1
+    if nm < consensus:
+        return False, vals, members[:0]
+    members = members[:nm]
+    # in order along the line
+    t = np.empty(nm)
+    for i in range(nm):
+        t[i] = fx[members[i]] * -ny + fy[members[i]] * nx
+    order = np.argsort(t, kind="mergesort")
+    ordered = members[order]
+    ts = t[order]
+    # the sensor's distance to the line; range^2 / max(dist, 0.1 range) is range / cos(i)
+    dist = abs(rho - nx * ox - ny * oy)
+    spacing = np.zeros(nm)
+    for i in range(nm):
+        rr = franges[ordered[i]]
+        den = max(0.1 * rr, dist)
+        if dist > 0.0:
+            spacing[i] = (increment * rr) * rr / den
+        elif den > 0.0:
+            # a line through the sensor: a reading at the sensor itself has no spacing
+            spacing[i] = increment * rr * rr / den
+    lo = 0
+    hi = nm
+    best_lo = 0
+    best_len = -1
+    found = False
+    start = 0
+    for i in range(nm):
+        end_here = i == nm - 1
+        if not end_here:
+            allowed = max(max(spacing[i], spacing[i + 1]) * 2.5, max_gap)
+            end_here = (ts[i + 1] - ts[i]) > allowed
+        if end_here:
+            # the run [start, i]: the seed's, else the longest (the first of equals)
+            for s in range(start, i + 1):
+                if ordered[s] == seed_col:
+                    lo, hi, found = start, i + 1, True
+                    break
+            if i + 1 - start > best_len:
+                best_len = i + 1 - start
+                best_lo = start
+            if found:
+                break
+            start = i + 1
+    if not found:
+        lo, hi = best_lo, best_lo + best_len
+    run = ordered[lo:hi].copy()
+    n = run.shape[0]
+    if n < consensus:
+        return False, vals, run
+    # weights 1 / max(cos(incidence), cap)^2 with cos = dist / max(range, dist)
+    cap = max(min_cos, 1e-3)
+    sx = np.empty(n)
+    sy = np.empty(n)
+    wt = np.empty(n)
+    for i in range(n):
+        sx[i] = fx[run[i]]
+        sy[i] = fy[run[i]]
+        v = min(max(franges[run[i]], dist) * (1.0 / max(dist, 1e-300)), 1.0 / cap)
+        wt[i] = v * v
+    rho, nx, ny, along, rss, spread, sw = line_fit(sx, sy, wt)
+    t0 = math.inf
+    t1 = -math.inf
+    for i in range(n):
+        ti = sx[i] * -ny + sy[i] * nx
+        t0 = min(t0, ti)
+        t1 = max(t1, ti)
+    vals[0] = rho
+    vals[1] = nx
+    vals[2] = ny
+    vals[3] = along
+    vals[4] = rss
+    vals[5] = spread
+    vals[6] = sw
+    vals[7] = t0
+    vals[8] = t1
+    return t1 - t0 >= min_length, vals, run
+
+
+@_jit
+def mean_shift_labels(
+    points: FloatArray, bandwidth: float, gaussian: bool, max_iterations: int
+) -> tuple[IntArray, FloatArray]:
+    """Mean-shift of every reading of ``(M, 2)`` points (flat or Gaussian kernel): each
+    candidate moves to the kernel-weighted mean of the readings until it moves less than
+    1% of the bandwidth; then each unlabelled candidate, in order, labels every unlabelled
+    one within half a bandwidth. Labels and where each candidate ended."""
+    m = points.shape[0]
+    h2 = bandwidth * bandwidth
+    tol2 = (1e-2 * bandwidth) ** 2
+    pn = np.empty(m)
+    for j in range(m):
+        pn[j] = points[j, 0] * points[j, 0] + points[j, 1] * points[j, 1]
+    x = points.copy()
+    for i in range(m):
+        xi = points[i, 0]
+        yi = points[i, 1]
+        for _ in range(max(max_iterations, 0)):
+            xx = xi * xi + yi * yi
+            sw = 0.0
+            nx = 0.0
+            ny = 0.0
+            for j in range(m):
+                d2 = xx + (pn[j] - 2.0 * (xi * points[j, 0] + yi * points[j, 1]))
+                if gaussian:
+                    wj = math.exp(-0.5 * max(d2, 0.0) / h2) if d2 < 9.0 * h2 else 0.0
+                else:
+                    wj = 1.0 if d2 < h2 else 0.0
+                sw += wj
+                nx += wj * points[j, 0]
+                ny += wj * points[j, 1]
+            if sw > 0:
+                # a window holding no reading (a far-moved Gaussian candidate) stays put
+                nx /= sw
+                ny /= sw
+            else:
+                nx = xi
+                ny = yi
+            dx = nx - xi
+            dy = ny - yi
+            xi = nx
+            yi = ny
+            if dx * dx + dy * dy <= tol2:
+                break
+        x[i, 0] = xi
+        x[i, 1] = yi
+    xn = np.empty(m)
+    for i in range(m):
+        xn[i] = x[i, 0] * x[i, 0] + x[i, 1] * x[i, 1]
+    labels = np.full(m, -1, dtype=np.int64)
+    n_modes = 0
+    for i in range(m):
+        if labels[i] >= 0:
+            continue
+        for j in range(m):
+            if labels[j] < 0:
+                near = (xn[i] + xn[j]) - 2.0 * (x[i, 0] * x[j, 0] + x[i, 1] * x[j, 1])
+                if near < 0.25 * h2:
+                    labels[j] = n_modes
+        n_modes += 1
+    return labels, x
+
+
+@_jit
+def _solve3(a: FloatArray, b: FloatArray, ridge: float) -> FloatArray:
+    """``(a + ridge I) x = b`` for a 3x3 ``a`` (LU with partial pivoting, as LAPACK's gesv)."""
+    m = np.empty((3, 4))
+    for i in range(3):
+        for j in range(3):
+            m[i, j] = a[i, j]
+        m[i, i] += ridge
+        m[i, 3] = b[i]
+    for col in range(3):
+        piv = col
+        for i in range(col + 1, 3):
+            if abs(m[i, col]) > abs(m[piv, col]):
+                piv = i
+        if piv != col:
+            for j in range(4):
+                m[col, j], m[piv, j] = m[piv, j], m[col, j]
+        for i in range(col + 1, 3):
+            fac = m[i, col] / m[col, col]
+            for j in range(col, 4):
+                m[i, j] -= fac * m[col, j]
+    out = np.empty(3)
+    for i in range(2, -1, -1):
+        v = m[i, 3]
+        for j in range(i + 1, 3):
+            v -= m[i, j] * out[j]
+        out[i] = v / m[i, i]
+    return out
+
+
+@_jit
+def circle_normal_equations(
+    p: FloatArray,
+    starts: IntArray,
+    sizes: IntArray,
+    rays: FloatArray,
+    weighted: bool,
+    c: FloatArray,
+    r: FloatArray,
+    min_cos: float,
+) -> tuple[FloatArray, FloatArray]:
+    """Gauss-Newton system of circles ``(c, r)`` (one per cluster; cluster ``k``'s readings
+    ``p[starts[k]:starts[k] + sizes[k]]``): ``[J^T W J | J^T W e]`` ``(K, 3, 4)`` and the
+    readings' weights, ``1 / cos^2(incidence)`` to the beams ``rays`` (cos capped at
+    ``min_cos``) when ``weighted``, else 1."""
+    k = starts.shape[0]
+    s = np.zeros((k, 3, 4))
+    omega = np.ones(p.shape[0])
+    cap2 = max(min_cos, 1e-3) ** 2
+    ja = np.empty(4)
+    for g in range(k):
+        for i in range(starts[g], starts[g] + sizes[g]):
+            dx = p[i, 0] - c[g, 0]
+            dy = p[i, 1] - c[g, 1]
+            dist = math.sqrt(max(dx * dx + dy * dy, 1e-18))
+            ux = dx / dist
+            uy = dy / dist
+            if weighted:
+                cos = rays[i, 0] * ux + rays[i, 1] * uy
+                omega[i] = 1.0 / max(cos * cos, cap2)
+            ja[0] = -ux
+            ja[1] = -uy
+            ja[2] = -1.0
+            ja[3] = dist - r[g]
+            for a in range(3):
+                wa = ja[a] * omega[i]
+                for b in range(4):
+                    s[g, a, b] += wa * ja[b]
+    return s, omega
+
+
+@_jit
+def fit_circles_flat(
+    pts: FloatArray,
+    starts: IntArray,
+    sizes: IntArray,
+    rays: FloatArray,
+    weighted: bool,
+    iterations: int,
+    min_cos: float,
+    max_radius: float,
+    tolerance: float,
+    converged_step: float,
+    diverging_step: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, BoolArray]:
+    """Kasa then Gauss-Newton circle fits of the clusters stored one after the other in
+    ``pts`` (see ``cylinders._fit_flat`` for the stopping rules). Centres, radii, RMS
+    residuals, ``J^T W J`` ``(K, 3, 3)`` and which fits converged."""
+    k = starts.shape[0]
+    n = pts.shape[0]
+    # relative to each cluster's first reading: the sums stay well conditioned
+    p = np.empty((n, 2))
+    base = np.empty((k, 2))
+    c = np.empty((k, 2))
+    r = np.empty(k)
+    sk = np.empty((3, 4))
+    for g in range(k):
+        base[g, 0] = pts[starts[g], 0]
+        base[g, 1] = pts[starts[g], 1]
+        sk[:] = 0.0
+        for i in range(starts[g], starts[g] + sizes[g]):
+            x = pts[i, 0] - base[g, 0]
+            y = pts[i, 1] - base[g, 1]
+            p[i, 0] = x
+            p[i, 1] = y
+            # Kasa: x^2 + y^2 + D x + E y + F = 0 in least squares
+            row = (x, y, 1.0, -(x * x + y * y))
+            for a in range(3):
+                for b in range(4):
+                    sk[a, b] += row[a] * row[b]
+        sol = _solve3(sk[:, :3], sk[:, 3], 1e-12)
+        c[g, 0] = -0.5 * sol[0]
+        c[g, 1] = -0.5 * sol[1]
+        r[g] = math.sqrt(max(c[g, 0] * c[g, 0] + c[g, 1] * c[g, 1] - sol[2], 1e-12))
+    omega: FloatArray = np.ones(n)
+    jtj: FloatArray = np.zeros((k, 3, 3))
+    converged = np.full(k, iterations <= 0)
+    last = np.zeros(k)
+    for it in range(iterations):
+        s, omega = circle_normal_equations(p, starts, sizes, rays, weighted, c, r, min_cos)
+        jtj = s[:, :, :3].copy()
+        for g in range(k):
+            step = _solve3(s[g, :, :3], s[g, :, 3], 1e-9)
+            c[g, 0] -= step[0]
+            c[g, 1] -= step[1]
+            r[g] -= step[2]
+            last[g] = max(abs(step[0]), abs(step[1]), abs(step[2]))
+            converged[g] = last[g] < converged_step
+        if converged.all():
+            break
+        go_on = False
+        for g in range(k):
+            busy = last[g] >= tolerance and r[g] <= 1.25 * max_radius
+            if busy and (last[g] <= diverging_step or it == 0):
+                go_on = True
+        if not go_on:
+            break
+    rms = np.empty(k)
+    for g in range(k):
+        acc = 0.0
+        for i in range(starts[g], starts[g] + sizes[g]):
+            dx = p[i, 0] - c[g, 0]
+            dy = p[i, 1] - c[g, 1]
+            e = math.sqrt(max(dx * dx + dy * dy, 1e-18)) - abs(r[g])
+            acc += omega[i] * e * e
+        rms[g] = math.sqrt(acc / float(sizes[g]))
+        c[g, 0] += base[g, 0]
+        c[g, 1] += base[g, 1]
+    return c, np.abs(r), rms, jtj, converged

@@ -357,9 +357,10 @@ def extract_cylinders(
     # at the middle of the radius interval the silhouette allows, it is not tied to the
     # range noise of this scan
     lo, hi, gain = silhouette_bounds(centres, radii, unit_cov3, origin, srays, kind)
-    with np.errstate(invalid="ignore"):
-        both = np.isfinite(lo) & np.isfinite(hi) & (hi >= lo)
-        dr = np.where(both, 0.5 * (lo + hi), 0.0)
+    both = np.isfinite(lo) & np.isfinite(hi) & (hi >= lo)
+    # the middle only where both sides are bounded: an open side's lo + hi is -inf + inf
+    dr = np.zeros(lo.shape[0])
+    dr[both] = 0.5 * (lo[both] + hi[both])
     ref_c = centres + gain[:, :2] * dr[:, None]
     jtj_ref = _information(pts, starts, rays, ref_c, radii + dr, cfg.min_cos_incidence)
     cov3 = np.linalg.inv(jtj_ref + 1e-12 * _EYE3) * (s * s)[:, None, None]

@@ -506,3 +506,76 @@ def fit_circles_flat(
         c[g, 0] += base[g, 0]
         c[g, 1] += base[g, 1]
     return c, np.abs(r), rms, jtj, converged
+
+
+@_jit
+def accept_batch(
+    fx: FloatArray,
+    fy: FloatArray,
+    franges: FloatArray,
+    free_pos: IntArray,
+    inl: BoolArray,
+    order: IntArray,
+    cols: IntArray,
+    seeds: IntArray,
+    free: BoolArray,
+    tried: BoolArray,
+    distance: float,
+    max_gap: float,
+    min_length: float,
+    min_cos: float,
+    ox: float,
+    oy: float,
+    increment: float,
+    consensus: int,
+) -> tuple[FloatArray, IntArray]:
+    """Refit a batch's candidate hypotheses (rows ``order`` of ``inl``, most inliers first)
+    with :func:`accept_wall`, each on its inliers that no wall accepted before it in the
+    batch took. A candidate whose seed went to such a wall is void; one that fails marks its
+    readings and seed in ``tried``; an accepted one's readings leave ``free`` (both in place).
+    Returns the accepted walls' values ``(A, 9)`` and reading counts ``(A,)``."""
+    f = free_pos.shape[0]
+    alive = np.ones(f, dtype=np.bool_)
+    vals = np.empty((order.shape[0], 9))
+    sizes = np.empty(order.shape[0], dtype=np.int64)
+    n_acc = 0
+    col = np.empty(f, dtype=np.bool_)
+    for j in order:
+        if not alive[cols[j]]:
+            continue
+        nc = 0
+        for i in range(f):
+            col[i] = inl[j, i] and alive[i]
+            nc += col[i]
+        if nc < consensus:
+            continue
+        ok, v, run = accept_wall(
+            fx,
+            fy,
+            franges,
+            alive,
+            col,
+            cols[j],
+            distance,
+            max_gap,
+            min_length,
+            min_cos,
+            ox,
+            oy,
+            increment,
+            consensus,
+        )
+        if not ok:
+            # its readings need not seed the same failing hypothesis again
+            for i in range(f):
+                if col[i]:
+                    tried[free_pos[i]] = True
+            tried[seeds[j]] = True
+            continue
+        vals[n_acc] = v
+        sizes[n_acc] = run.shape[0]
+        n_acc += 1
+        for i in run:
+            alive[i] = False
+            free[free_pos[i]] = False
+    return vals[:n_acc], sizes[:n_acc]

@@ -23,7 +23,7 @@ from perception.config import RansacConfig
 from perception.lidar import _kernels
 from perception.lidar._scan import PreparedScan
 from semslam.core.observations import LineObservations
-from semslam.core.types import BoolArray, FloatArray, IntArray
+from semslam.core.types import BoolArray, FloatArray
 
 #: one wall: rho, alpha, the endpoints (x0, y0, x1, y1) and the (rho, alpha) covariance
 Wall = tuple[float, float, float, float, float, float, list[list[float]]]
@@ -151,31 +151,30 @@ def extract_walls(
         cand = is_cand.nonzero()[0]
         if cand.size == 0:
             continue
-        fx = px[free_pos]
-        fy = py[free_pos]
-        franges = prep.ranges[free_pos]
-        alive = np.ones(free_pos.shape[0], dtype=bool)
-        seed_cols = cols.tolist()
-        for j in cand[(-counts[cand]).argsort(kind="stable")].tolist():
-            if not alive[seed_cols[j]]:
-                # its seed reading went to a wall accepted in this batch: a void trial
-                continue
-            col = inl[j] & alive
-            if int(np.count_nonzero(col)) < consensus:
-                continue
-            line = _accept(
-                fx, fy, franges, alive, col, int(cols[j]), cfg, sigma, consensus, origin, inc
-            )
-            if line is None:
-                # its readings need not seed the same failing hypothesis again
-                tried[free_pos[col]] = True
-                tried[seeds[j]] = True
-                continue
-            wall, run = line
+        accepted, sizes = _kernels.accept_batch(
+            px[free_pos],
+            py[free_pos],
+            prep.ranges[free_pos],
+            free_pos,
+            inl,
+            cand[(-counts[cand]).argsort(kind="stable")],
+            cols,
+            seeds,
+            free,
+            tried,
+            float(cfg.distance),
+            float(cfg.max_gap),
+            float(cfg.min_length),
+            float(cfg.min_cos_incidence),
+            origin[0],
+            origin[1],
+            inc,
+            consensus,
+        )
+        for vals, n in zip(accepted.tolist(), sizes.tolist(), strict=True):
+            wall = _wall(vals, n, sigma)
             if wall[6][0][0] <= max_var_rho and wall[6][1][1] <= max_var_alpha:
                 found.append(wall)
-            alive[run] = False
-            free[free_pos[run]] = False
             since_found = 0
     assigned: BoolArray = ~free[:m]
     if not found:
@@ -186,52 +185,12 @@ def extract_walls(
     return lines, assigned
 
 
-def _accept(
-    fx: FloatArray,
-    fy: FloatArray,
-    franges: FloatArray,
-    alive: BoolArray,
-    col: BoolArray,
-    seed_col: int,
-    cfg: RansacConfig,
-    sigma: float,
-    consensus: int,
-    origin: tuple[float, float],
-    increment: float,
-) -> tuple[Wall, IntArray] | None:
-    """Refit a hypothesis on its consensus set ``col`` (a mask over the batch's free readings
-    ``(fx, fy)``): the wall it gives and the columns of its readings, or None when it fails.
-
-    The consensus line's alive readings within X, split at gaps along the line (a gap is
-    wider than ``max_gap`` *and* than 2.5 times the spacing expected between neighbouring
-    beams there, ``range x increment / cos(incidence)``, so far or oblique walls are not cut
-    up); the run holding the seed reading (else the longest) is refitted by weighted TLS:
-    range noise along a beam that meets the line at incidence i moves the reading
-    sigma cos(i) off it, with cos(i) = (distance of the sensor to the line) / range, so
-    1 / cos^2(i) (capped) are the maximum-likelihood weights; they come from the consensus
-    line (a second pass changes the line by a small fraction of its standard deviation).
-    """
-    ok, vals, run = _kernels.accept_wall(
-        fx,
-        fy,
-        franges,
-        alive,
-        col,
-        seed_col,
-        float(cfg.distance),
-        float(cfg.max_gap),
-        float(cfg.min_length),
-        float(cfg.min_cos_incidence),
-        origin[0],
-        origin[1],
-        increment,
-        consensus,
-    )
-    if not ok:
-        return None
-    rho, nx, ny, along, rss, spread, sw, t0, t1 = vals.tolist()
-    cov = _line_covariance(run.shape[0], sw, along, rss, spread, sigma)
-    wall = (
+def _wall(vals: list[float], n: int, sigma: float) -> Wall:
+    """The wall of an accepted hypothesis: ``vals`` from ``_kernels.accept_wall`` (the
+    weighted TLS line of its ``n`` readings and their extent along it)."""
+    rho, nx, ny, along, rss, spread, sw, t0, t1 = vals
+    cov = _line_covariance(n, sw, along, rss, spread, sigma)
+    return (
         rho,
         math.atan2(ny, nx),
         rho * nx - t0 * ny,
@@ -240,4 +199,3 @@ def _accept(
         rho * ny + t1 * nx,
         cov,
     )
-    return wall, run

@@ -129,8 +129,9 @@ class GraphConfig:
     #: radius of the landmark's cylinder sightings (``mapping.models.SurfaceRadii``) so that
     #: it measures the centre, as a cylinder sighting does (iSAM2 and batch). Park 600 s,
     #: automatic association, seeds 0-4: iSAM2 ATE 0.18 / 0.10 / 0.19 / 0.17 / 0.25 m ->
-    #: 0.14 / 0.05 / 0.13 / 0.12 / 0.20 m
-    spike_surface_correction: bool = True
+    #: 0.14 / 0.05 / 0.13 / 0.12 / 0.20 m; but Victoria Park (real trees, first 300 s)
+    #: 1.79 -> 2.73 m, so it is off by default
+    spike_surface_correction: bool = False
     #: iSAM2 divergence check (every ``relinearize_skip`` updates and at ``finish()``): an
     #: odometry-bias estimate beyond this many sigmas of its prior (with the random walk)
     #: is a run-away (park 600 s: turn-scale estimates of 24 and 9e8 against a prior sigma

@@ -16,7 +16,8 @@ import numpy as np
 
 from semslam.core.types import BoolArray, FloatArray, IntArray
 
-_jit = numba.njit(cache=True, nogil=True)
+#: division by zero gives inf / NaN as in numpy (the values are then rejected), not an exception
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 @_jit
@@ -299,8 +300,8 @@ def mean_shift_labels(
 ) -> tuple[IntArray, FloatArray]:
     """Mean-shift of every reading of ``(M, 2)`` points (flat or Gaussian kernel): each
     candidate moves to the kernel-weighted mean of the readings until it moves less than
-    1% of the bandwidth; then each unlabelled candidate, in order, labels every unlabelled
-    one within half a bandwidth. Labels and where each candidate ended."""
+    1% of the bandwidth; then each unlabelled candidate, in order, starts a mode and labels
+    every unlabelled one within half a bandwidth. Labels and where each candidate ended."""
     m = points.shape[0]
     h2 = bandwidth * bandwidth
     tol2 = (1e-2 * bandwidth) ** 2
@@ -348,7 +349,9 @@ def mean_shift_labels(
     for i in range(m):
         if labels[i] >= 0:
             continue
-        for j in range(m):
+        # its own mode even when the bandwidth is 0 (nothing is nearer than 0.25 h^2 then)
+        labels[i] = n_modes
+        for j in range(i + 1, m):
             if labels[j] < 0:
                 near = (xn[i] + xn[j]) - 2.0 * (x[i, 0] * x[j, 0] + x[i, 1] * x[j, 1])
                 if near < 0.25 * h2:

@@ -582,3 +582,103 @@ def accept_batch(
             alive[i] = False
             free[free_pos[i]] = False
     return vals[:n_acc], sizes[:n_acc]
+
+
+@_jit
+def silhouette_bounds(
+    centres: FloatArray,
+    radii: FloatArray,
+    cov3: FloatArray,
+    ox: float,
+    oy: float,
+    rays: FloatArray,
+    kind: IntArray,
+    min_slope: float,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The radius changes ``[lo, hi]`` the silhouette rays allow and the centre's gain per
+    unit of radius (see ``cylinders.silhouette_bounds``); NaN bounds propagate as in numpy's
+    ``max`` / ``min``."""
+    k = centres.shape[0]
+    lo = np.full(k, -np.inf)
+    hi = np.full(k, np.inf)
+    gain = np.empty((k, 3))
+    for g in range(k):
+        var_r = max(cov3[g, 2, 2], 1e-12)
+        for a in range(3):
+            gain[g, a] = cov3[g, a, 2] / var_r
+        vx = centres[g, 0] - ox
+        vy = centres[g, 1] - oy
+        for j in range(rays.shape[1]):
+            if kind[g, j] == 0:
+                continue
+            ux = rays[g, j, 0]
+            uy = rays[g, j, 1]
+            qs = ux * vy - uy * vx
+            sgn = -1.0 if qs < 0 else 1.0
+            slope = sgn * (ux * gain[g, 1] - uy * gain[g, 0])
+            kd = float(kind[g, j])
+            c0 = kd * (abs(qs) - radii[g])
+            c1 = kd * (slope - 1.0)
+            bound = -c0 / c1
+            if c1 > min_slope:
+                if not math.isnan(lo[g]) and (math.isnan(bound) or bound > lo[g]):
+                    lo[g] = bound
+            elif c1 < -min_slope:
+                if not math.isnan(hi[g]) and (math.isnan(bound) or bound < hi[g]):
+                    hi[g] = bound
+    return lo, hi, gain
+
+
+@_jit
+def silhouette_update(
+    centres: FloatArray,
+    radii: FloatArray,
+    cov3: FloatArray,
+    ox: float,
+    oy: float,
+    rays: FloatArray,
+    kind: IntArray,
+    min_slope: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+    """Circle fits conditioned on their silhouettes: the radius as the mean of its normal
+    truncated to ``[lo, hi]``, its variance the truncated variance, the centre and the
+    covariance by Gaussian conditioning (see ``cylinders.silhouette_update``)."""
+    k = centres.shape[0]
+    lo, hi, gain = silhouette_bounds(centres, radii, cov3, ox, oy, rays, kind, min_slope)
+    new_c = np.empty((k, 2))
+    new_r = np.empty(k)
+    cov = np.empty((k, 3, 3))
+    ok = np.zeros(k, dtype=np.bool_)
+    sqrt_2pi = math.sqrt(2.0 * math.pi)
+    for g in range(k):
+        var_r = max(cov3[g, 2, 2], 1e-12)
+        sd = math.sqrt(var_r)
+        # standardised bounds, clipped: beyond 30 sigma a bound is as good as infinite
+        al = min(max(lo[g] / sd, -30.0), 30.0)
+        be = min(max(hi[g] / sd, -30.0), 30.0)
+        if math.isnan(lo[g] / sd):
+            al = np.nan
+        if math.isnan(hi[g] / sd):
+            be = np.nan
+        # the standard normal's distribution function, 0.5 erfc(-x / sqrt(2))
+        mass = 0.5 * math.erfc(-be / math.sqrt(2.0)) - 0.5 * math.erfc(-al / math.sqrt(2.0))
+        ok[g] = hi[g] >= lo[g] and mass > 1e-6
+        r = radii[g]
+        var = var_r
+        if ok[g]:
+            pa = math.exp(-0.5 * al * al) / sqrt_2pi
+            pb = math.exp(-0.5 * be * be) / sqrt_2pi
+            zm = max(mass, 1e-12)
+            shift = (pa - pb) / zm
+            ratio = min(max(1.0 + (al * pa - be * pb) / zm - shift * shift, 1e-6), 1.0)
+            r = radii[g] + sd * shift
+            var = var_r * ratio
+        new_r[g] = r
+        dr = r - radii[g]
+        new_c[g, 0] = centres[g, 0] + gain[g, 0] * dr
+        new_c[g, 1] = centres[g, 1] + gain[g, 1] * dr
+        dv = var - var_r
+        for a in range(3):
+            for b in range(3):
+                cov[g, a, b] = cov3[g, a, b] + gain[g, a] * gain[g, b] * dv
+    return new_c, new_r, cov, ok

@@ -193,20 +193,32 @@ def silhouette_bounds(
     The constraint ``kind * (|q| - r) >= 0`` is then ``c0 + c1 dr >= 0``, a bound on
     ``dr`` unless ``c1 ~ 0`` (a bound that moves with the radius says nothing about it).
     """
-    var_r = np.maximum(cov3[:, 2, 2], 1e-12)
-    gain = cov3[:, :, 2] / var_r[:, None]
-    v = centres - origin
-    ux, uy = rays[:, :, 0], rays[:, :, 1]
-    qs = ux * v[:, 1, None] - uy * v[:, 0, None]
-    a = np.where(qs < 0, -1.0, 1.0) * (ux * gain[:, 1, None] - uy * gain[:, 0, None])
-    kind = ray_kind.astype(np.float64)
-    c0 = kind * (np.abs(qs) - radii[:, None])
-    c1 = kind * (a - 1.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        bound = -c0 / c1
-    lo = np.where((kind != 0) & (c1 > SILHOUETTE_MIN_SLOPE), bound, -np.inf).max(axis=1)
-    hi = np.where((kind != 0) & (c1 < -SILHOUETTE_MIN_SLOPE), bound, np.inf).min(axis=1)
+    lo, hi, gain = _kernels.silhouette_bounds(
+        *_silhouette_args(centres, radii, cov3, origin, rays, ray_kind)
+    )
     return lo, hi, gain
+
+
+def _silhouette_args(
+    centres: FloatArray,
+    radii: FloatArray,
+    cov3: FloatArray,
+    origin: FloatArray,
+    rays: FloatArray,
+    ray_kind: IntArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, float, float, FloatArray, IntArray, float]:
+    """The silhouette kernels' arguments: contiguous float64 / int64 arrays."""
+    o = np.asarray(origin, dtype=np.float64).reshape(2)
+    return (
+        np.ascontiguousarray(centres, dtype=np.float64),
+        np.ascontiguousarray(radii, dtype=np.float64),
+        np.ascontiguousarray(cov3, dtype=np.float64),
+        float(o[0]),
+        float(o[1]),
+        np.ascontiguousarray(rays, dtype=np.float64),
+        np.ascontiguousarray(ray_kind, dtype=np.int64),
+        SILHOUETTE_MIN_SLOPE,
+    )
 
 
 def silhouette_update(
@@ -227,25 +239,9 @@ def silhouette_update(
     Returns the updated centres, radii, ``(K, 3, 3)`` covariances and a mask of the fits
     whose silhouette is consistent (the interval is not empty and not far in the tail).
     """
-    from scipy.special import ndtr
-
-    var_r = np.maximum(cov3[:, 2, 2], 1e-12)
-    sd = np.sqrt(var_r)
-    lo, hi, gain = silhouette_bounds(centres, radii, cov3, origin, rays, ray_kind)
-    # standardised bounds, clipped: beyond 30 sigma a bound is as good as infinite
-    al = np.minimum(np.maximum(lo / sd, -30.0), 30.0)
-    be = np.minimum(np.maximum(hi / sd, -30.0), 30.0)
-    mass = ndtr(be) - ndtr(al)
-    ok = (hi >= lo) & (mass > 1e-6)
-    pa = np.exp(-0.5 * al * al) / math.sqrt(2.0 * math.pi)
-    pb = np.exp(-0.5 * be * be) / math.sqrt(2.0 * math.pi)
-    zm = np.maximum(mass, 1e-12)
-    shift = (pa - pb) / zm
-    ratio = np.minimum(np.maximum(1.0 + (al * pa - be * pb) / zm - shift * shift, 1e-6), 1.0)
-    new_r = np.where(ok, radii + sd * shift, radii)
-    new_var = np.where(ok, var_r * ratio, var_r)
-    new_c = centres + gain[:, :2] * (new_r - radii)[:, None]
-    cov = cov3 + gain[:, :, None] * gain[:, None, :] * (new_var - var_r)[:, None, None]
+    new_c, new_r, cov, ok = _kernels.silhouette_update(
+        *_silhouette_args(centres, radii, cov3, origin, rays, ray_kind)
+    )
     return new_c, new_r, cov, ok
 
 

@@ -46,9 +46,12 @@ def test_every_scan_gives_valid_observations(victoria_park) -> None:  # type: ig
 
 
 def test_icp_on_consecutive_scans_agrees_with_dead_reckoning(victoria_park) -> None:  # type: ignore[no-untyped-def]
-    """Sparse tree scans: matches that converge stay within 0.5 m / 5 deg of dead reckoning."""
+    """Sparse tree scans: matches that converge stay within 0.5 m / 5 deg of dead reckoning.
+
+    Most pairs give ICP no line-like neighbourhoods and it refuses them (7 of these 80
+    converge with the robust matcher of 17 Dec, all of them agreeing)."""
     agree = converged = 0
-    for i in range(300, 700, 20):
+    for i in range(300, 700, 5):
         guess = victoria_park.motion(i, i + 1)
         m = match_scans(
             victoria_park.scan(i), victoria_park.scan(i + 1), guess, VICTORIA_PARK_CONFIG

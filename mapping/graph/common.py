@@ -714,7 +714,10 @@ class GraphBackend(Backend):
         base = min(last, self._n_solved - 1)
         if base < 0:
             return np.array(self.initial_covariance, dtype=np.float64)
-        every = max(1, self.config.graph.marginals_every)
+        # every keyframe for now: refreshed every marginals_every keyframes instead, the
+        # propagated covariance (which leaves the scan matches out) made Freiburg 079's ATE
+        # 0.131 m instead of 0.113 m (park 600 s unchanged)
+        every = 1
         if self._tip_cov is None or (base - self._tip_cov_base >= every):
             biased = self.model_odometry_bias and self._bias_segments > 0
             cov = self._pose_bias_covariance(base) if biased else self._solver.pose_covariance(base)

@@ -15,8 +15,6 @@ from numpy.typing import ArrayLike
 from mapping.config import BackendConfig
 from mapping.graph.common import GraphBackend
 from mapping.graph.gtsam_adapter import BatchSolver, GraphSolution, LmOptions
-from mapping.models import SurfaceRadii
-from semslam.core.observations import PointObservations
 from semslam.core.se2 import Pose2
 
 
@@ -33,17 +31,9 @@ class BatchBackend(GraphBackend):
     ) -> None:
         self._batch = BatchSolver(LmOptions(max_iterations=config.graph.lm_max_iterations))
         super().__init__(config, self._batch, initial_pose, initial_covariance)
-        self._radii = SurfaceRadii() if config.graph.spike_surface_correction else None
         self._track_pending_cov = True
         self._solved_at = -1
         self._solves = 0
-
-    def add_point_sightings(
-        self, pose: int, landmark_ids: ArrayLike, observations: PointObservations
-    ) -> None:
-        if self._radii is not None:  # spikes are on the trunk's surface
-            observations = self._radii.to_centres(landmark_ids, observations)
-        super().add_point_sightings(pose, landmark_ids, observations)
 
     def update(self) -> None:
         """Collect factors; re-solve the graph so far, warm-started, after

@@ -25,6 +25,7 @@ from mapping.graph.gtsam_adapter import (
     normalise_line,
 )
 from mapping.models import (
+    SurfaceRadii,
     line_in_world,
     point_from_range_bearing,
     point_from_range_bearing_jacobians,
@@ -95,6 +96,8 @@ class GraphBackend(Backend):
         super().__init__(initial_pose, initial_covariance)
         self.config = config
         self._solver = solver
+        #: spikes are on a trunk's surface: lengthened by its radius when configured
+        self._radii = SurfaceRadii() if config.graph.spike_surface_correction else None
         self._pending = FactorBatch()
         self._stamps: list[int] = []
         #: poses already handed to the solver are ``< self._n_solved``
@@ -304,6 +307,8 @@ class GraphBackend(Backend):
         if n == 0:
             return
         self._check_pose(pose, "point sightings")
+        if self._radii is not None:
+            observations = self._radii.to_centres(ids, observations)
         p = self._pose_guess(pose)
         rng, brg, cov, kind = (
             observations.range,

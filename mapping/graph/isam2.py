@@ -27,8 +27,6 @@ from mapping.config import BackendConfig
 from mapping.errors import MappingError
 from mapping.graph.common import GraphBackend
 from mapping.graph.gtsam_adapter import GraphSolution, Isam2Solver
-from mapping.models import SurfaceRadii
-from semslam.core.observations import PointObservations
 from semslam.core.se2 import Pose2
 from semslam.core.types import FloatArray
 
@@ -61,7 +59,6 @@ class Isam2Backend(GraphBackend):
             max_recoveries=g.max_recoveries,
         )
         super().__init__(config, self._isam, initial_pose, initial_covariance)
-        self._radii = SurfaceRadii() if config.graph.spike_surface_correction else None
         # belief() between add_pose and update() must not cost an extra iSAM2 update:
         # unsolved poses are dead-reckoned, unsolved landmarks carry propagated covariances
         self._track_pending_cov = True
@@ -72,13 +69,6 @@ class Isam2Backend(GraphBackend):
         self._path_n = 1
         #: multiplies the bias bound once the whole-graph optimum itself lies beyond it
         self._bias_bound_scale = 1.0
-
-    def add_point_sightings(
-        self, pose: int, landmark_ids: ArrayLike, observations: PointObservations
-    ) -> None:
-        if self._radii is not None:  # spikes are on the trunk's surface
-            observations = self._radii.to_centres(landmark_ids, observations)
-        super().add_point_sightings(pose, landmark_ids, observations)
 
     def update(self) -> None:
         self._flush()

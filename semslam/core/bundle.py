@@ -371,8 +371,16 @@ def read_nav2(yaml_path: str | Path) -> Nav2Map:
     if abs(float(origin[2])) > 1e-12:
         raise _fail(name, f"rotated maps (origin yaw {origin[2]}) are not supported")
     mode = str(meta.get("mode", "trinary"))
-    negate = int(meta.get("negate", 0))
-    occ_t, free_t = float(meta["occupied_thresh"]), float(meta["free_thresh"])
+    negate = meta.get("negate", 0)
+    if isinstance(negate, bool) or negate not in (0, 1):
+        raise _fail(name, f"negate must be 0 or 1, got {negate!r}")
+    thresholds = []
+    for key in ("occupied_thresh", "free_thresh"):
+        v = meta[key]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise _fail(name, f"{key} must be a number, got {v!r}")
+        thresholds.append(float(v))
+    occ_t, free_t = thresholds
     if not 0.0 <= free_t <= occ_t <= 1.0:
         raise _fail(name, f"need 0 <= free_thresh <= occupied_thresh <= 1, got {free_t}, {occ_t}")
     img_path = yp.parent / str(meta["image"])

@@ -28,6 +28,8 @@ def read_sensor_yaml(path: Path) -> dict[str, Any]:
         data = yaml.safe_load(text)
     except OSError as err:
         raise LogFormatError(f"{path}: cannot read ({err.strerror})") from err
+    except UnicodeDecodeError as err:
+        raise LogFormatError(f"{path}: not a text file ({err.reason})") from err
     except yaml.YAMLError as err:
         raise LogFormatError(f"{path}: invalid YAML ({err})") from err
     if not isinstance(data, dict):
@@ -104,7 +106,11 @@ def load_euroc(path: str | Path) -> Run:
 
 
 def _frames_truth(path: Path) -> PositionFixes | None:
-    lines = [ln for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise LogFormatError(f"{path}: cannot read as text ({err})") from err
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
     header = lines[0].split(",") if lines and not lines[0][0].isdigit() else None
     rows = [ln.split(",") for ln in (lines[1:] if header else lines)]
     cx, cy = (

@@ -411,6 +411,22 @@ def align_maps(
     j = j.reshape(H, n)
     inl = (d <= cfg.inlier_distance) & (tg[j] == sg[None, :])
     score = inl.sum(axis=1)
+    # locally optimised: a hypothesis from two or three features extrapolates their
+    # errors to the others, so each one with 3+ inliers is refitted on its inliers (rigid
+    # least squares) and scored again; a ground map whose shared trees are each 7-15 cm
+    # off kept 4 of its 5 shared trees inside the inlier distance without this (park
+    # seed 6, 90 s)
+    for h in np.flatnonzero(score >= 3):
+        si = np.flatnonzero(inl[h])
+        fit, _ = fit_points(sxy[si], txy[j[h, si]])
+        fc, fs = math.cos(fit.theta), math.sin(fit.theta)
+        qx = fc * sxy[:, 0] - fs * sxy[:, 1] + fit.x
+        qy = fs * sxy[:, 0] + fc * sxy[:, 1] + fit.y
+        dq, jq = tree.query(np.stack([qx, qy], axis=1), k=1)
+        iq = (dq <= cfg.inlier_distance) & (tg[jq] == sg)
+        if iq.sum() > score[h]:
+            th[h], tx[h], ty[h], c[h], s[h] = fit.theta, fit.x, fit.y, fc, fs
+            inl[h], j[h], score[h] = iq, jq, iq.sum()
     best = int(np.argmax(score))
     best_score = int(score[best])
     dist_t = np.hypot(tx - tx[best], ty - ty[best])

@@ -98,3 +98,48 @@ def test_a_signal_wrapped_into_another_error_still_reads_as_the_signal(
     err = capsys.readouterr().err
     assert "not available" not in err and ("terminated" in err or "interrupted" in err)
     assert signal.getsignal(sig) is before  # the CLI's handlers are gone afterwards
+
+
+#: one bad input per reader the CLI reaches (the nav2 importer is library-only; every
+#: reader is fuzzed in tests/test_reader_fuzzing.py)
+BAD_INPUTS = {
+    # name: (file name, content, command template); {p} is the bad file
+    "g2o": ("x.g2o", "VERTEX_SE2 0 0 0 0\nEDGE_SE2 0 7 1 0 0 1 0 0 1 0 1\n", ["run", "{p}"]),
+    "gtsam": ("x.txt", "ODOMETRY 0 1 nan 0 0 1 0 0 1 0 1\n", ["run", "{p}"]),
+    "carmen": ("x.log", "FLASER 3 1.0 x 2.0 0 0 0 0 0 0 1.0 host 1.0\n", ["run", "{p}"]),
+    "bag": ("x.bag", "#ROSBAG V2.0\n\x00\x01garbage", ["run", "{p}"]),
+    "bundle": ("map", None, ["eval", "{p}"]),
+    "run folder": ("r", None, ["run", "{p}"]),
+    "rules": ("r.toml", '[[rule]]\nname = "a"\nwhen = ["nosuchcue > 1"]\n', ["run", "{run}"]),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_INPUTS))
+def test_bad_input_of_every_reader_is_one_line_and_a_nonzero_exit(
+    name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    fname, content, cmd = BAD_INPUTS[name]
+    p = tmp_path / fname
+    if content is None:  # a bundle or run folder whose JSON is cut short
+        p.mkdir()
+        member = "manifest.json" if name == "bundle" else "run.json"
+        (p / member).write_text('{"schema_version": 1, "frames"')
+    else:
+        p.write_text(content)
+    run = tmp_path / "run"
+    args = [a.format(p=p, run=run) for a in cmd] + ["--out", str(tmp_path / "out")] * (
+        cmd[0] == "run"
+    )
+    if name == "rules":  # a good run, a rules file with an unknown cue
+        from tests.core.runs import small_run
+
+        small_run(tmp_path / "src", 0).save(run)
+        cfg = tmp_path / "c.toml"
+        cfg.write_text(f'[layers]\nrules_file = "{p}"\n')
+        args += ["--config", str(cfg)]
+    code = main([*args, "-q"])
+    err = capsys.readouterr().err
+    assert code != 0
+    assert "Traceback" not in err
+    assert err.count("\n") == 1, err
+    assert not (tmp_path / "out").exists()

@@ -20,6 +20,7 @@ Everything is derived from ``World.texture_seed``: same world, same pixels.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -252,8 +253,12 @@ def trilinear_levels(
 
 def side_atlas(bank: TextureBank) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
     """Every level of the side tiles in one flat array, and each level's offset into it."""
-    flat = np.concatenate([t.reshape(-1) for t in bank.side])
-    sizes = np.array([t.size for t in bank.side], dtype=np.int64)
+    return _atlas(bank.side)
+
+
+def _atlas(levels: Sequence[NDArray[np.float32]]) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    flat = np.concatenate([t.reshape(-1) for t in levels])
+    sizes = np.array([t.size for t in levels], dtype=np.int64)
     return flat, np.concatenate([[0], np.cumsum(sizes)[:-1]])
 
 
@@ -613,9 +618,8 @@ def _bilinear_ortho(
 
 
 def grain_atlas(bank: TextureBank) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
-    flat = np.concatenate([t.reshape(-1) for t in bank.grain])
-    sizes = np.array([t.size for t in bank.grain], dtype=np.int64)
-    return flat, np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    """Every level of the ground grain in one flat array, and each level's offset into it."""
+    return _atlas(bank.grain)
 
 
 def _bilinear_grain(

@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 
 from mapping.backend import Estimate
 from mapping.layers.enclosure import enclosed
+from mapping.layers.metrics import OCCUPIED
 from semslam.core.classes import CLASS_BY_NAME, object_code
 from semslam.core.grid import GridSpec
 from semslam.core.labelled_map import LabelledMap, MapLandmarks, PoseGraph, SemanticLayers
@@ -23,8 +24,6 @@ POST_MAX_RADIUS = 0.08
 INDOOR_TERRAIN = {CLASS_BY_NAME["floor"].code}
 #: terrain a camera did not see: a lidar-only map marks a trunk's cells obstacle or unknown
 UNSEEN_TERRAIN = {CLASS_BY_NAME["unknown"].code, CLASS_BY_NAME["obstacle"].code}
-#: P(occupied) above which a layers' cell is an obstacle (LayersConfig.occupied_threshold)
-OCCUPIED_P = 0.6
 
 
 def object_classes(
@@ -52,7 +51,7 @@ def object_classes(
             inside = layers.grid.contains(cells)
             terr[inside] = layers.terrain[cells[inside, 0], cells[inside, 1]]
             if occupied is None:
-                occupied = (layers.grid, layers.observed & (layers.occupancy > OCCUPIED_P))
+                occupied = (layers.grid, layers.observed & (layers.occupancy > OCCUPIED))
         indoor = np.isin(terr, list(INDOOR_TERRAIN))
         unseen = np.isin(terr, list(UNSEEN_TERRAIN))
         if occupied is not None and unseen.any():

@@ -31,7 +31,6 @@ class BatchBackend(GraphBackend):
     ) -> None:
         self._batch = BatchSolver(LmOptions(max_iterations=config.graph.lm_max_iterations))
         super().__init__(config, self._batch, initial_pose, initial_covariance)
-        self._track_pending_cov = True
         self._solved_at = -1
         self._solves = 0
 

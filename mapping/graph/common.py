@@ -128,9 +128,8 @@ class GraphBackend(Backend):
         # lazily refreshed landmark marginals: id -> (keyframe count when computed, cov)
         self._lm_cov: dict[int, tuple[int, FloatArray]] = {}
         self._lm_seen: dict[int, int] = {}
-        #: covariances of landmarks not yet handed to the solver (inverse-model propagation);
-        #: only kept by back-ends whose ``belief()`` can see unsolved landmarks (batch)
-        self._track_pending_cov = False
+        #: covariances of landmarks not yet handed to the solver (inverse-model propagation):
+        #: belief() between add_pose and update() reports unsolved landmarks with them
         self._pending_cov: dict[int, FloatArray] = {}
         # belief()'s snapshot of the solver's landmark estimates as of keyframe ``_pos_at``
         # (stale after a loop closure is folded in): ids, states (row ``_pos_row[id]``),
@@ -329,11 +328,9 @@ class GraphBackend(Backend):
             )
             if not known:
                 z = (float(rng[k]), float(brg[k]))
-                lm_cov = None
-                if self._track_pending_cov:
-                    pose_cov = self._pose_cov_at(pose) if pose_cov is None else pose_cov
-                    g_pose, g_z = point_from_range_bearing_jacobians(p, z)
-                    lm_cov = g_pose @ pose_cov @ g_pose.T + g_z @ cov[k] @ g_z.T
+                pose_cov = self._pose_cov_at(pose) if pose_cov is None else pose_cov
+                g_pose, g_z = point_from_range_bearing_jacobians(p, z)
+                lm_cov = g_pose @ pose_cov @ g_pose.T + g_z @ cov[k] @ g_z.T
                 self._new_landmark(lid, int(kind[k]), point_from_range_bearing(p, z), lm_cov)
             self._lm_seen[lid] = self.n_poses
 
@@ -359,11 +356,9 @@ class GraphBackend(Backend):
             )
             if not known:
                 state = line_in_world(p, z)
-                lm_cov = None
-                if self._track_pending_cov:
-                    pose_cov = self._pose_cov_at(pose) if pose_cov is None else pose_cov
-                    g_pose, g_z = _line_in_world_jacobians(p, state, z)
-                    lm_cov = g_pose @ pose_cov @ g_pose.T + g_z @ observations.covariance[k] @ g_z.T
+                pose_cov = self._pose_cov_at(pose) if pose_cov is None else pose_cov
+                g_pose, g_z = _line_in_world_jacobians(p, state, z)
+                lm_cov = g_pose @ pose_cov @ g_pose.T + g_z @ observations.covariance[k] @ g_z.T
                 self._new_landmark(lid, _LINE, state, lm_cov)
             self._lm_seen[lid] = self.n_poses
 
@@ -439,13 +434,11 @@ class GraphBackend(Backend):
                 self._rejected_visual.add(lid)
                 continue
             if point is not None:
-                lm_cov = None
-                if self._track_pending_cov:
-                    # rough: the depth uncertainty of a two-ray intersection
-                    last = self._ray_origin(rays[-1][0], rays[-1][3], guesses)
-                    depth = float(np.hypot(*(point - last[:2])))
-                    sigma = depth * max(s[k], 1e-6) / self.config.graph.visual_min_parallax
-                    lm_cov = np.eye(2) * sigma**2
+                # rough: the depth uncertainty of a two-ray intersection
+                last = self._ray_origin(rays[-1][0], rays[-1][3], guesses)
+                depth = float(np.hypot(*(point - last[:2])))
+                sigma = depth * max(s[k], 1e-6) / self.config.graph.visual_min_parallax
+                lm_cov = np.eye(2) * sigma**2
                 self._new_landmark(lid, _VISUAL, point, lm_cov)
                 # bearing-only landmarks far away or seen along nearly parallel rays make
                 # iSAM2's Cholesky factorisation indeterminate; a weak prior at the
@@ -546,11 +539,6 @@ class GraphBackend(Backend):
             self._refresh_bias()
         self._finished = False
 
-    def _landmark_ids(self) -> list[int]:
-        if self._track_pending_cov:
-            return list(self._kind)
-        return [lid for lid in self._kind if not self._pending.has_landmark(lid)]
-
     def _landmark_cov(self, lid: int, state: FloatArray, cov: FloatArray) -> FloatArray:
         """A line stored with ``rho < 0`` is reported flipped: ``diag(-1, 1)`` on its covariance."""
         if self._kind[lid] == _LINE and state[0] < 0:
@@ -649,7 +637,7 @@ class GraphBackend(Backend):
 
     def _nearby_landmarks(self, pose: FloatArray, pose_cov: FloatArray) -> list[int]:
         """Ids (in insertion order) of the landmarks ``belief()`` reports; see there."""
-        ids = self._landmark_ids()
+        ids = list(self._kind)
         radius = self._belief_radius(pose_cov)
         if len(ids) <= int(self.config.graph.belief_min_landmarks) or not (math.isfinite(radius)):
             return ids
@@ -708,22 +696,16 @@ class GraphBackend(Backend):
         with the newest bias segment when the odometry carries one: the bias is common to
         every step, so it adds up coherently) propagated through the odometry since.
 
-        The marginal is asked of the solver only every ``marginals_every`` keyframes (and
-        when the cached one is not from a solved pose); in between, ``add_pose`` carries
-        the propagation forward one odometry step at a time. A marginal asked for costs
-        the solver a pass over the Bayes tree that grows with the map, while the
-        propagated covariance is conservative: it leaves out only what landmarks, scan
-        matches and yaw rates told about the keyframes since (a marginal only shrinks as
-        information arrives)."""
+        The marginal is asked of the solver whenever a newer pose has been solved; until
+        then ``add_pose`` carries it forward one odometry step at a time. (Refreshing it
+        only every ``marginals_every`` keyframes would save a Bayes-tree pass per
+        keyframe, but the propagated covariance leaves out what scan matches, landmarks
+        and yaw rates told, and that made Freiburg 079's ATE 0.131 m instead of 0.113 m.)"""
         last = self.n_poses - 1
         base = min(last, self._n_solved - 1)
         if base < 0:
             return np.array(self.initial_covariance, dtype=np.float64)
-        # every keyframe for now: refreshed every marginals_every keyframes instead, the
-        # propagated covariance (which leaves the scan matches out) made Freiburg 079's ATE
-        # 0.131 m instead of 0.113 m (park 600 s unchanged)
-        every = 1
-        if self._tip_cov is None or (base - self._tip_cov_base >= every):
+        if self._tip_cov is None or base > self._tip_cov_base:
             biased = self.model_odometry_bias and self._bias_segments > 0
             cov = self._pose_bias_covariance(base) if biased else self._solver.pose_covariance(base)
             for b in range(base + 1, last + 1):

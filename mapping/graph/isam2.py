@@ -59,9 +59,6 @@ class Isam2Backend(GraphBackend):
             max_recoveries=g.max_recoveries,
         )
         super().__init__(config, self._isam, initial_pose, initial_covariance)
-        # belief() between add_pose and update() must not cost an extra iSAM2 update:
-        # unsolved poses are dead-reckoned, unsolved landmarks carry propagated covariances
-        self._track_pending_cov = True
         self._finish_iterations = 0
         self._recoveries_seen = 0
         #: odometry path length (m) of keyframes ``< _path_n``

@@ -419,13 +419,11 @@ def align_maps(
     for h in np.flatnonzero(score >= 3):
         si = np.flatnonzero(inl[h])
         fit, _ = fit_points(sxy[si], txy[j[h, si]])
-        fc, fs = math.cos(fit.theta), math.sin(fit.theta)
-        qx = fc * sxy[:, 0] - fs * sxy[:, 1] + fit.x
-        qy = fs * sxy[:, 0] + fc * sxy[:, 1] + fit.y
-        dq, jq = tree.query(np.stack([qx, qy], axis=1), k=1)
+        dq, jq = tree.query(_apply(fit.theta, fit.translation, sxy), k=1)
         iq = (dq <= cfg.inlier_distance) & (tg[jq] == sg)
         if iq.sum() > score[h]:
-            th[h], tx[h], ty[h], c[h], s[h] = fit.theta, fit.x, fit.y, fc, fs
+            th[h], tx[h], ty[h] = fit.theta, fit.x, fit.y
+            c[h], s[h] = math.cos(fit.theta), math.sin(fit.theta)
             inl[h], j[h], score[h] = iq, jq, iq.sum()
     best = int(np.argmax(score))
     best_score = int(score[best])

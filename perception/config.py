@@ -78,6 +78,14 @@ class MeanShiftConfig:
     #: it returns at least this much farther than the arc's farthest reading, or nothing (m)
     silhouette_margin: float = 0.1
 
+    def __post_init__(self) -> None:
+        # a zero, negative or non-finite bandwidth makes every reading its own cluster (or
+        # every distance comparison false): a configuration mistake, not an empty scan
+        if not (math.isfinite(self.bandwidth) and self.bandwidth > 0.0):
+            raise ValueError(
+                f"bandwidth must be a finite number > 0 (metres), got {self.bandwidth}"
+            )
+
 
 @dataclass(frozen=True, slots=True)
 class IcpConfig:

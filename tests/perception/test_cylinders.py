@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -190,3 +191,20 @@ def test_cylinder_covariance_is_consistent_with_the_centre_errors() -> None:
     # chi-square with 2 dof: mean 2; allow for model error, bound gross over-confidence
     assert 0.3 < float(np.mean(nees)) < 6.0
     assert float(np.mean(np.array(nees) < 11.8)) >= 0.9  # 3-sigma (99.7%) gate for 2 dof
+
+
+def test_a_bandwidth_that_is_not_a_positive_finite_number_is_a_config_error(tmp_path: Path) -> None:
+    """A zero, negative, infinite or NaN mean-shift bandwidth is refused with the field
+    named, directly and from a TOML file (one line, no traceback); a tiny one is not."""
+    from semslam.config import load_config
+    from semslam.core.errors import ConfigError
+
+    for bad in (0.0, -0.5, math.inf, math.nan):
+        with pytest.raises(ValueError, match="bandwidth"):
+            MeanShiftConfig(bandwidth=bad)
+        path = tmp_path / "bad.toml"
+        path.write_text(f"[lidar.mean_shift]\nbandwidth = {bad!r}\n")
+        with pytest.raises(ConfigError, match="bandwidth") as err:
+            load_config(path)
+        assert "\n" not in str(err.value)
+    assert MeanShiftConfig(bandwidth=1e-300).bandwidth == 1e-300

@@ -149,6 +149,11 @@ class LocalizeConfig:
     #: ``search_sigma``
     search_pool: int = 20
     search_sigma: float = 0.3
+    #: the measurement model: ``"auto"`` (landmarks, plus the beams when scans are
+    #: given; the beams alone when the map has no landmarks, e.g. an imported nav2
+    #: map), ``"landmarks"`` (scans ignored) or ``"beams"`` (the likelihood field of the
+    #: beam end points alone, landmarks ignored)
+    model: str = "auto"
     seed: int = 0
 
 
@@ -169,6 +174,9 @@ class LocalizationResult:
     modes: IntArray
     mode_mass: FloatArray
     stats: dict[str, float] = field(default_factory=dict)
+    #: the measurement model used: ``"landmarks"``, ``"landmarks+beams"`` or ``"beams"``
+    #: (the beams' likelihood field alone)
+    model: str = "landmarks"
 
 
 class _MapIndex:
@@ -463,6 +471,27 @@ def _refine(
     return x, used
 
 
+def _measurement_model(model: str, landmarks: bool, scans: bool, occupied: bool) -> str:
+    """The model :func:`localize` uses: ``"landmarks"`` (plus the beams when given) or
+    ``"beams"`` (the beams' likelihood field alone), or a :class:`MappingError` saying
+    what the map or the inputs lack."""
+    if model not in ("auto", "landmarks", "beams"):
+        raise MappingError(f"localize: model must be auto, landmarks or beams, got {model!r}")
+    if model == "auto":
+        model = "landmarks" if landmarks or not (scans and occupied) else "beams"
+    if model == "landmarks" and not landmarks:
+        raise MappingError(
+            "cannot localize: the map has no point or wall landmarks"
+            + ("" if occupied else " and no occupied cells")
+            + ("" if scans else " (with lidar scans, its occupied cells would do)")
+        )
+    if model == "beams" and not scans:
+        raise MappingError("cannot localize on the beams alone without lidar scans")
+    if model == "beams" and not occupied:
+        raise MappingError("cannot localize on the beams: the map has no occupied cells")
+    return model
+
+
 def _matched_lines(
     idx: _MapIndex, pose: FloatArray, obs: ScanObservations, cfg: LocalizeConfig
 ) -> int:
@@ -614,9 +643,13 @@ def localize(
         raise MappingError(f"localize: {n} stamps but {len(scans)} lidar scans")
     rng = np.random.default_rng(cfg.seed)
     idx = _MapIndex(map)
-    use_scans = scans is not None and idx.has_field
-    if idx.tree is None and idx.a.shape[0] == 0:
-        raise MappingError("cannot localize: the map has no point or wall landmarks")
+    model = _measurement_model(
+        cfg.model, idx.tree is not None or idx.a.shape[0] > 0, scans is not None, idx.has_field
+    )
+    beams_only = model == "beams"
+    use_scans = scans is not None and idx.has_field and cfg.model != "landmarks"
+    if use_scans and not beams_only:
+        model = "landmarks+beams"
     reseed = round(cfg.reseed_share * cfg.particles)
     if initial_pose is not None:
         k = cfg.tracking_particles
@@ -660,7 +693,8 @@ def localize(
                 ],
                 1,
             )
-        obs = observations[t]
+        # the beams-only model sees no landmarks
+        obs = ScanObservations(observations[t].stamp) if beams_only else observations[t]
         obs_xy = _point_obs_xy(obs)
         beams = (
             _scan_points(np.asarray(scans[t], np.float64), cfg.scan_beams)
@@ -792,6 +826,7 @@ def localize(
             "max_modes": float(n_modes.max()),
             "modes_at_end": float(n_modes[-1]),
         },
+        model,
     )
 
 

@@ -272,3 +272,28 @@ def test_a_symmetric_room_stays_ambiguous_until_the_feature_that_breaks_the_symm
     assert err[k:].max() <= 0.25, err[k:].max()
     assert err[-3:].max() <= 0.10, err[-3:]
     assert res.converged[k:].all()
+
+
+def test_an_occupancy_only_map_localizes_on_the_beams_alone() -> None:
+    """A map without landmarks (an imported nav2 map): the beams' likelihood field alone
+    localizes globally and tracks."""
+    rng = np.random.default_rng(3)
+    m = LabelledMap(_room_map().layers)
+    t = np.arange(40) * 0.5
+    truth = np.c_[3.5 + 2.0 * np.cos(0.1 * t), 4.0 + 2.0 * np.sin(0.1 * t), 0.1 * t + math.pi / 2]
+    inc = between_poses(truth[:-1], truth[1:])
+    odo = np.vstack([np.zeros((1, 3)), inc + rng.normal(0, 0.005, inc.shape)])
+    stamps = (np.arange(40) * 500_000_000).astype(np.int64)
+    blind = [ScanObservations(int(s)) for s in stamps]
+    scans = [_ray_cast(m, p) + rng.normal(0, 0.01, (1, 2)) for p in truth]
+    res = localize(m, stamps, odo, blind, scans=scans)
+    assert res.model == "beams"
+    k = res.converged_index
+    assert 0 <= k <= 15
+    assert _errors(res.trajectory.poses[k:], truth[k:]).max() <= 0.06
+    with pytest.raises(MappingError, match="no point or wall landmarks"):
+        localize(m, stamps, odo, blind)
+    with pytest.raises(MappingError, match="no point or wall landmarks"):
+        localize(m, stamps, odo, blind, config=LocalizeConfig(model="landmarks"), scans=scans)
+    with pytest.raises(MappingError, match="model must be auto, landmarks or beams"):
+        localize(m, stamps, odo, blind, config=LocalizeConfig(model="sonar"), scans=scans)

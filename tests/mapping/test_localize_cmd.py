@@ -95,3 +95,65 @@ def test_localize_command_bad_input(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert main(["localize", str(bundle), str(tmp_path / "empty"), "--out", str(out)]) == 1
     assert "no lidar" in one_line()
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_a_nav2_export_is_a_prior_map_for_localize(tmp_path: Path) -> None:
+    """``semslam export MAP --format nav2`` then ``semslam localize map.yaml RUN``: the
+    office map of a 30 s run (seed 0) as occupancy only, a 20 s run of seed 4 (88 % of
+    it on the mapped route) localized globally on the beams alone (about 12 s CPU)."""
+    from mapping.merge.evaluate import world_from_map
+    from semslam.core.bundle import load_map
+    from semslam.core.run import load_run
+
+    r0, r4, m0, nav2 = (tmp_path / n for n in ("r0", "r4", "m0", "nav2"))
+    for seed, dur, path in ((0, "30", r0), (4, "20", r4)):
+        argv = ["simulate", "office", "--duration", dur, "--seed", str(seed), "--no-camera"]
+        assert main([*argv, "--out", str(path), "-q"]) == 0
+    assert main(["run", str(r0), "--out", str(m0), "-q"]) == 0
+    assert main(["export", str(m0), "--format", "nav2", "--out", str(nav2), "-q"]) == 0
+    out = tmp_path / "r4.tum"
+    assert main(["localize", str(nav2 / "map.yaml"), str(r4), "--out", str(out), "-q"]) == 0
+    summary = json.loads(out.with_suffix(".json").read_text())
+    assert summary["model"] == "beams" and summary["converged"]
+    assert summary["converged_after_s"] <= 10.0
+    stamps, poses = read_tum(out)
+    truth = load_run(r4).truth
+    map_truth = load_run(r0).truth
+    assert truth is not None and map_truth is not None
+    world_from = world_from_map(load_map(m0).trajectory, map_truth.trajectory)
+    k = summary["converged_index"]
+    err = np.hypot(
+        *(
+            world_from.transform_points(poses[k:, :2])
+            - truth.trajectory.interpolate(stamps[k:])[:, :2]
+        ).T
+    )
+    assert err.max() <= 0.10, err.max()
+
+
+def test_localize_bad_nav2_map_gives_one_error_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = save_run(Run("ground", robot="x"), tmp_path / "run")
+    out = tmp_path / "r.tum"
+    yaml = tmp_path / "nav2" / "map.yaml"
+    yaml.parent.mkdir()
+    cases = {
+        "image: map.pgm\nresolution: 0.05\norigin: [0, 0, 0]\nfree_thresh: 0.25\n": (
+            "missing field 'occupied_thresh'"
+        ),
+        "image: map.pgm\nresolution: 0.05\norigin: [0, 0, 0]\noccupied_thresh: 0.65\n"
+        "free_thresh: 0.25\n": "missing image",
+        "image: map.pgm\nresolution: -1\norigin: [0, 0, 0]\noccupied_thresh: 0.65\n"
+        "free_thresh: 0.25\n": "resolution must be a positive number",
+    }
+    for text, message in cases.items():
+        yaml.write_text(text)
+        for arg in (yaml, yaml.parent):  # the yaml, or a folder holding it
+            assert main(["localize", str(arg), str(run), "--out", str(out)]) == 1
+            err = capsys.readouterr().err
+            lines = [ln for ln in err.splitlines() if ln.strip()]
+            assert len(lines) == 1 and "Traceback" not in err, err
+            assert message in lines[0], lines[0]
+    assert not out.exists()

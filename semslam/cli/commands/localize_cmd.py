@@ -20,6 +20,7 @@ from semslam.core.types import FloatArray, IntArray
 
 if TYPE_CHECKING:
     from perception.config import LidarConfig
+    from semslam.core.labelled_map import LabelledMap
     from semslam.core.observations import ScanObservations
 
 NAME = "localize"
@@ -34,14 +35,22 @@ the map's occupied cells) weigh the particles. RESULT is the trajectory in the m
 in TUM format (evo reads it); a JSON summary goes beside it (RESULT with the suffix
 .json): steps, convergence step and time, refined fraction, how many modes were alive.
 
+MAP may also be a nav2 map (its map.yaml, or a folder holding map.yaml and no bundle
+manifest): a prior map with occupancy only. Without landmarks the filter weighs the
+particles by the beams' end points against the occupied cells alone (a likelihood field,
+as AMCL does) and refines each output pose on them; --model beams asks for that on any
+map, --model landmarks leaves the beams out.
+
 Examples:
   semslam localize maps/park runs/park-again --out park-again.tum
   semslam localize maps/park runs/park-again --initial 1.0,2.0,0.5 --out track.tum
+  semslam export maps/office --format nav2 --out nav2/office
+  semslam localize nav2/office/map.yaml runs/office-again --out office-again.tum
 """
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("map", metavar="MAP", help="map bundle folder")
+    parser.add_argument("map", metavar="MAP", help="map bundle folder, or a nav2 map.yaml")
     parser.add_argument("run", metavar="RUN", help="run folder with lidar and odometry")
     parser.add_argument("--out", required=True, metavar="RESULT", help="TUM trajectory to write")
     parser.add_argument(
@@ -60,7 +69,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="M",
         help="use a scan after this much odometry motion (default 0.2 m)",
     )
+    parser.add_argument(
+        "--model",
+        choices=("auto", "landmarks", "beams"),
+        default="auto",
+        help="measurement model: landmarks (+ beams), beams alone (likelihood field); "
+        "auto: beams alone when the map has no landmarks (default)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="random seed of the particle filter")
+
+
+def load_prior_map(path: str | Path) -> LabelledMap:
+    """A map bundle, or a nav2 map (``map.yaml``, or a folder with ``map.yaml`` and no
+    bundle manifest) imported as an occupancy-only prior."""
+    from semslam.core.bundle import load_map, load_nav2_map
+
+    p = Path(path)
+    if p.is_file() and p.suffix.lower() in (".yaml", ".yml"):
+        return load_nav2_map(p)
+    if p.is_dir() and not (p / "manifest.json").exists() and (p / "map.yaml").is_file():
+        return load_nav2_map(p / "map.yaml")
+    return load_map(p)
 
 
 def _parse_initial(text: str | None) -> Pose2 | None:
@@ -82,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
     from mapping.localize import LocalizeConfig, localize
     from semslam.config import load_config
     from semslam.core.atomic import atomic_write_json
-    from semslam.core.bundle import load_map, write_tum
+    from semslam.core.bundle import write_tum
     from semslam.core.run import load_run
 
     initial = _parse_initial(args.initial)
@@ -94,13 +123,13 @@ def run(args: argparse.Namespace) -> int:
     if out.is_dir():
         raise UsageError(f"--out {out}: is a folder; give a file name")
     cfg = load_config(args.config)
-    m = load_map(args.map)
+    m = load_prior_map(args.map)
     r = load_run(args.run)
     stamps, increments, observations, scans = localization_inputs(
         r, cfg.lidar, args.keyframe_distance, quiet=args.quiet
     )
     n = int(stamps.shape[0])
-    lcfg = LocalizeConfig(seed=args.seed)
+    lcfg = LocalizeConfig(seed=args.seed, model=args.model)
     if args.particles is not None:
         lcfg = dataclasses.replace(lcfg, particles=args.particles)
     res = localize(
@@ -113,6 +142,7 @@ def run(args: argparse.Namespace) -> int:
         "robot": r.robot,
         "steps": n,
         "global": initial is None,
+        "model": res.model,
         "converged": res.converged_index >= 0,
         "converged_index": res.converged_index,
         "converged_fraction": res.stats.get("converged_fraction", 0.0),

@@ -4,10 +4,11 @@ Processed in time order as a stream of keyframes. Each stage is timed; the timin
 counts and (for synthetic runs) online quality figures go into the map's provenance.
 
 Stages per keyframe (a lidar scan after the robot moved ``keyframe_distance`` or turned
-``keyframe_angle`` by odometry):
+``keyframe_angle`` by odometry; a run without odometry has every scan matched against the
+latest keyframe first, :func:`lidar_odometry`, and its keyframes spaced by that motion):
 
 1. odometry increment since the previous keyframe (wheel encoders, logged velocities,
-   a dead-reckoned odometry stream, or lidar scan matching when the run has none);
+   a dead-reckoned odometry stream, or the lidar odometry's match when the run has none);
 2. lidar landmarks (``perception.extract_landmarks``);
 3. association (``mapping.association.Associator``; or the truth for
    ``association = "known"``; or inside the back-end for FastSLAM);
@@ -32,6 +33,8 @@ from mapping.backend import Backend, Belief, Estimate
 from mapping.config import NoiseConfig
 from mapping.registry import make_backend
 from perception import extract_landmarks, match_scans
+from perception.config import LidarConfig
+from perception.lidar.icp import MatchReference, match_reference, match_to_reference
 from semslam.config import PipelineConfig, SemslamConfig
 from semslam.core.errors import UsageError
 from semslam.core.observations import (
@@ -49,7 +52,7 @@ from semslam.core.odometry import (
     velocity_poses_at,
 )
 from semslam.core.progress import ProgressFn, no_progress
-from semslam.core.records import EncoderTicks, LidarScan, Trajectory
+from semslam.core.records import EncoderTicks, LidarScan, LidarScans, Trajectory
 from semslam.core.run import Run
 from semslam.core.se2 import Pose2, between_poses, compose_poses, invert_poses, wrap_angle
 from semslam.core.truth import GroundTruth
@@ -346,6 +349,93 @@ def select_keyframes(
     return Keyframes(idx[sel], scan_stamps[idx[sel]], poses[sel])
 
 
+#: covariance of a lidar-odometry increment where scan matching failed: the motion is
+#: predicted (constant velocity), known to about a metre and half a radian
+LOST_COVARIANCE = np.diag([1.0, 1.0, 0.5])
+
+
+@dataclass(frozen=True)
+class LidarOdometry:
+    """Keyframes chosen by lidar odometry and the scan match between each consecutive
+    pair (``increments[k - 1]``: keyframe ``k`` in keyframe ``k - 1``'s frame)."""
+
+    keyframes: Keyframes
+    increments: list[RelativePoseMeasurement]
+    #: scans left out because they matched nothing (one at a time: a glitch)
+    skipped: int
+
+
+def lidar_odometry(
+    lidar: LidarScans,
+    config: LidarConfig,
+    distance: float,
+    angle: float,
+    min_score: float,
+) -> LidarOdometry:
+    """Keyframes and the increments between them by scan matching alone (a run without
+    odometry).
+
+    Every scan is matched against the latest keyframe's scan, prepared once
+    (:func:`~perception.lidar.icp.match_reference`), from the previous scan's pose and
+    the last step (constant velocity). A scan becomes a keyframe once it has moved
+    ``distance`` or turned ``angle`` from the keyframe, or when its match scores below
+    ``min_score`` (the view is leaving the keyframe's). Matching every scan against the
+    keyframe rather than each against the last does not add up the errors of the steps
+    in between.
+
+    A scan that does not match makes the previous scan (which did) the keyframe and is
+    tried against it. If that fails too, the scan is left out (a glitch: the next scan
+    is matched from the predicted pose); a second failure in a row becomes a keyframe at
+    the predicted motion with :data:`LOST_COVARIANCE` (``converged=False``), and the
+    matching restarts from it.
+    """
+    n = len(lidar)
+    if n == 0:
+        empty = Keyframes(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
+        return LidarOdometry(empty, [], 0)
+    chosen = [0]
+    increments: list[RelativePoseMeasurement] = []
+    prev_scan, _ = drop_isolated_returns(lidar.scan(0))
+    ref: MatchReference = match_reference(prev_scan, config)
+    ref_from_prev = Pose2.identity()  # the previous scan in the keyframe's frame
+    last: RelativePoseMeasurement | None = None  # its match, when it can become a keyframe
+    step = Pose2.identity()  # the previous scan's motion from the one before
+    skipped = 0
+    skipping = False
+    for i in range(1, n):
+        scan, _ = drop_isolated_returns(lidar.scan(i))
+        m = match_to_reference(ref, scan, ref_from_prev @ step)
+        if not m.converged and last is not None:
+            chosen.append(i - 1)
+            increments.append(last)
+            ref, last, ref_from_prev = match_reference(prev_scan, config), None, Pose2.identity()
+            m = match_to_reference(ref, scan, step)
+        if not m.converged and not skipping:
+            skipping, skipped = True, skipped + 1
+            ref_from_prev = ref_from_prev @ step
+            continue
+        if not m.converged:
+            m = RelativePoseMeasurement(
+                ref.stamp, int(scan.stamp), ref_from_prev @ step, LOST_COVARIANCE, m.score, False
+            )
+        skipping = False
+        step = ref_from_prev.inverse() @ m.a_from_b
+        rel = m.a_from_b
+        moved = math.hypot(rel.x, rel.y) >= distance or abs(rel.theta) >= angle
+        if not m.converged or moved or m.score < min_score:
+            chosen.append(i)
+            increments.append(m)
+            ref, last, ref_from_prev = match_reference(scan, config), None, Pose2.identity()
+        else:
+            last, ref_from_prev = m, rel
+        prev_scan = scan
+    index = np.asarray(chosen, np.int64)
+    poses = np.zeros((index.shape[0], 3))
+    for k, inc in enumerate(increments, start=1):
+        poses[k] = (Pose2.from_array(poses[k - 1]) @ inc.a_from_b).as_array()
+    return LidarOdometry(Keyframes(index, lidar.stamps[index], poses), increments, skipped)
+
+
 def resolve_sensors(run: Run, requested: str) -> set[str]:
     have = set()
     if run.lidar is not None:
@@ -416,9 +506,32 @@ class Pipeline:
         lidar = run.lidar
         with timer.stage("odometry"):
             odom = odometry_trajectory(run, at=lidar.stamps) if "odometry" in sensors else None
-            kfs = select_keyframes(
-                lidar.stamps, odom, cfg.pipeline.keyframe_distance, cfg.pipeline.keyframe_angle
-            )
+            pcfg = cfg.pipeline
+            lidar_inc: list[RelativePoseMeasurement] | None = None
+            skipped = 0
+            if odom is None:
+                lo = lidar_odometry(
+                    lidar,
+                    cfg.lidar,
+                    pcfg.keyframe_distance,
+                    pcfg.keyframe_angle,
+                    pcfg.scan_match_min_score,
+                )
+                kfs, lidar_inc, skipped = lo.keyframes, lo.increments, lo.skipped
+                lost = sum(not m.converged for m in lidar_inc)
+                if lost or skipped:
+                    log.warning(
+                        "lidar odometry: %d of %d scans matched nothing: %d left out, %d "
+                        "keyframes at the predicted motion with a wide covariance",
+                        skipped + lost,
+                        len(lidar),
+                        skipped,
+                        lost,
+                    )
+            else:
+                kfs = select_keyframes(
+                    lidar.stamps, odom, pcfg.keyframe_distance, pcfg.keyframe_angle
+                )
         known = cfg.association.mode == "known"
         if known and run.truth is None:
             raise UsageError("association = 'known' needs a run with ground truth identities")
@@ -430,6 +543,8 @@ class Pipeline:
             known,
             run.truth,
         )
+        # scans the lidar odometry left out (its lost keyframes are counted one by one below)
+        st.degradation.scan_match_failures += skipped
         if "camera" in sensors and run.cameras:
             from semslam.camera_stage import CameraFusion
 
@@ -454,7 +569,7 @@ class Pipeline:
             scan, dropped = drop_isolated_returns(lidar.scan(int(kfs.scan_index[k])))
             st.degradation.isolated_returns_dropped += dropped
             with timer.stage("odometry"):
-                meas = None if k == 0 else self._increment(kfs, k, prev_scan, scan, odom_inc)
+                meas = None if k == 0 else self._increment(kfs, k, odom_inc, lidar_inc)
                 st.degradation.scan_match_failures += int(meas is not None and not meas.converged)
                 if meas is not None and st.heading_bias is not None:
                     meas = st.heading_bias.correct(meas)
@@ -704,35 +819,22 @@ class Pipeline:
             # the cost grow with the trajectory length)
             loops.try_close(st.backend, j, pose_index)
 
+    @staticmethod
     def _increment(
-        self,
         kfs: Keyframes,
         k: int,
-        prev: LidarScan | None,
-        scan: LidarScan,
         odom_inc: tuple[FloatArray, FloatArray] | None,
+        lidar_inc: Sequence[RelativePoseMeasurement] | None,
     ) -> RelativePoseMeasurement:
-        if odom_inc is not None and np.isfinite(kfs.odom[k]).all():
-            inc, cov = odom_inc
-            return RelativePoseMeasurement(
-                int(kfs.stamps[k - 1]), int(kfs.stamps[k]), Pose2(*inc[k - 1].tolist()), cov[k - 1]
-            )
-        # no odometry at all: lidar odometry by scan matching against the previous keyframe
-        assert prev is not None
-        m = match_scans(prev, scan, Pose2.identity(), self.config.lidar)
-        if not m.converged:
-            log.warning(
-                "scan matching failed at %d; assuming no motion with a wide covariance", scan.stamp
-            )
-            return RelativePoseMeasurement(
-                int(kfs.stamps[k - 1]),
-                int(kfs.stamps[k]),
-                Pose2.identity(),
-                np.diag([1.0, 1.0, 0.5]),
-                0.0,
-                False,
-            )
-        return m
+        """The odometry increment to keyframe ``k``: the wheels' (dead reckoning), or
+        without odometry the lidar odometry's scan match (:func:`lidar_odometry`)."""
+        if odom_inc is None:
+            assert lidar_inc is not None
+            return lidar_inc[k - 1]
+        inc, cov = odom_inc
+        return RelativePoseMeasurement(
+            int(kfs.stamps[k - 1]), int(kfs.stamps[k]), Pose2(*inc[k - 1].tolist()), cov[k - 1]
+        )
 
     @staticmethod
     def _add_known(

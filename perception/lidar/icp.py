@@ -11,11 +11,16 @@ with ``s^2`` the residual variance; the match fails (``converged=False``) when i
 converge, has too few correspondences or inliers, or when ``J^T J`` is ill-conditioned (a
 corridor leaves a direction unconstrained), also once the ``min_support`` reference readings
 that hold its weakest direction most are left out (short spurious returns in a corridor).
+
+The reference scan's part (readings with a normal, the normals, the KD-tree) can be built
+once with ``match_reference`` and matched against many scans with ``match_to_reference``
+(lidar odometry against a keyframe); ``match_scans`` does both for one pair.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -141,25 +146,55 @@ def _well_posed(jac: FloatArray, ref_index: IntArray, min_ratio: float, support:
     return bool(eig[0] > min_ratio * eig[-1])
 
 
+@dataclass(frozen=True, eq=False)
+class MatchReference:
+    """The part of a match that depends on the reference scan alone: its readings that
+    have a normal, those normals and a KD-tree over them.
+
+    Built once by :func:`match_reference` and reused by :func:`match_to_reference` for
+    every scan matched against the same reference (lidar odometry against a keyframe);
+    it holds the configuration it was built with, so a match cannot mix two."""
+
+    stamp: int
+    points: FloatArray
+    normals: FloatArray
+    tree: cKDTree
+    config: LidarConfig
+
+
+def match_reference(scan: LidarScan, config: LidarConfig | None = None) -> MatchReference:
+    """``scan`` prepared as the reference of scan matches (see :class:`MatchReference`)."""
+    cfg = config if config is not None else LidarConfig()
+    ref, normals = _normals(
+        prepare(scan),
+        cfg.icp.normal_max_gap,
+        break_angle=math.radians(cfg.icp.normal_break_angle_deg),
+        sigma=cfg.range_sigma,
+    )
+    return MatchReference(int(scan.stamp), ref, normals, cKDTree(ref), cfg)
+
+
 def match_scans(
     scan_a: LidarScan, scan_b: LidarScan, guess: Pose2, config: LidarConfig | None = None
 ) -> RelativePoseMeasurement:
     """Point-to-line ICP of ``scan_b`` onto ``scan_a`` from ``guess`` (``a_from_b``)."""
-    cfg = (config if config is not None else LidarConfig()).icp
-    sigma_floor = (config if config is not None else LidarConfig()).range_sigma
+    return match_to_reference(match_reference(scan_a, config), scan_b, guess)
+
+
+def match_to_reference(
+    reference: MatchReference, scan_b: LidarScan, guess: Pose2
+) -> RelativePoseMeasurement:
+    """Point-to-line ICP of ``scan_b`` onto a prepared reference scan from ``guess``
+    (``a_from_b``, ``a`` the reference), with the reference's configuration."""
+    cfg = reference.config.icp
+    sigma_floor = reference.config.range_sigma
     failed = RelativePoseMeasurement(
-        int(scan_a.stamp), int(scan_b.stamp), guess, FAILED_COVARIANCE, 0.0, False
+        reference.stamp, int(scan_b.stamp), guess, FAILED_COVARIANCE, 0.0, False
     )
-    ref, normals = _normals(
-        prepare(scan_a),
-        cfg.normal_max_gap,
-        break_angle=math.radians(cfg.normal_break_angle_deg),
-        sigma=sigma_floor,
-    )
+    ref, normals, tree = reference.points, reference.normals, reference.tree
     src = prepare(scan_b).points
     if ref.shape[0] < 3 or src.shape[0] < 3:
         return failed
-    tree = cKDTree(ref)
     x, y, th = guess.x, guess.y, guess.theta
     converged = False
     h = np.zeros((3, 3))
@@ -225,7 +260,7 @@ def match_scans(
     n_in = int(inl.sum())
     if n_in < max(cfg.min_correspondences, 4):
         return RelativePoseMeasurement(
-            int(scan_a.stamp), int(scan_b.stamp), Pose2(x, y, th), FAILED_COVARIANCE, score, False
+            reference.stamp, int(scan_b.stamp), Pose2(x, y, th), FAILED_COVARIANCE, score, False
         )
     dq = np.stack([-(qq[inl, 1] - y), qq[inl, 0] - x], axis=1)
     n_in_arr = nrm[inl]
@@ -245,5 +280,5 @@ def match_scans(
     cov = 0.5 * (cov + cov.T)
     ok = converged and well_posed and score >= cfg.min_inlier_fraction
     return RelativePoseMeasurement(
-        int(scan_a.stamp), int(scan_b.stamp), Pose2(x, y, th), cov, score, bool(ok)
+        reference.stamp, int(scan_b.stamp), Pose2(x, y, th), cov, score, bool(ok)
     )

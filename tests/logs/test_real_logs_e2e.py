@@ -50,7 +50,10 @@ def test_ccny_bag_slice_lidar_only_odometry_keeps_the_room_square() -> None:
     assert result.pipeline is not None
     assert result.pipeline.stats["odometry_source"] == "scan-matching"
     traj = result.map.trajectory.poses
-    assert traj.shape[0] == len(run.lidar or [])
+    scans = len(run.lidar or [])
+    # every scan is matched, but only one per 0.2 m or 0.2 rad of that motion is a keyframe
+    assert 5 < traj.shape[0] < scans / 3, (traj.shape[0], scans)
+    assert result.pipeline.stats["scan_match_failures"] == 0
     # the sensor is carried around a small office: it moves, but stays within metres
     steps = np.hypot(*np.diff(traj[:, :2], axis=0).T)
     assert 0.1 < steps.sum() < 20.0

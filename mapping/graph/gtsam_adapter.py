@@ -750,6 +750,18 @@ class Isam2Solver:
     re-seeds a fresh iSAM2 at the result. ``recoveries`` counts them; after
     ``max_recoveries`` the run stops with a :class:`MappingError`. A non-finite value is
     never handed out: reading one recovers first, and raises when that does not help.
+
+    **Python factors without copies.** GTSAM's Python binding hands a ``CustomFactor``'s
+    error function the ``Values`` it is linearised at; a C++ ``Values`` that no Python
+    object wraps is *copied* for the call (pybind11 passes a ``const`` reference by
+    copy), and iSAM2 linearises at its own linearisation point. So every linearisation
+    of a Python factor (the odometry-bias and yaw-rate edges: two per keyframe, more when
+    relinearising) copied every variable: 2 ms per call at 9000 keyframes, which made
+    each update cost grow with the run. pybind11 passes an object that a Python wrapper
+    already holds as that wrapper, so the solver keeps iSAM2's linearisation point
+    wrapped (``_theta``, from ``getLinearizationPoint()``) for as long as that iSAM2
+    lives: a call then costs the same at any size (0.12 ms against 8.1 ms for an update
+    with one Python factor at 20,000 variables).
     """
 
     def __init__(
@@ -763,7 +775,9 @@ class Isam2Solver:
         params.setRelinearizeThreshold(float(relinearize_threshold))
         params.relinearizeSkip = int(relinearize_skip)
         self._params = params
-        self._isam = gtsam.ISAM2(params)
+        self._isam: Any = None
+        self._theta: Any = None
+        self._reset()
         self.updates = 0
         #: whole-graph re-solves: after an update threw, or after a divergence
         self.recoveries = 0
@@ -778,6 +792,23 @@ class Isam2Solver:
         self._good: Any = None
         self._good_at = 0
         self._snapshot_every = max(1, int(snapshot_every))
+
+    def _reset(self) -> None:
+        """An empty iSAM2 in place of the current one (released first: one instance at a
+        time), its linearisation point wrapped (see the class docstring)."""
+        self._release()
+        self._isam = gtsam.ISAM2(self._params)
+        self._theta = self._isam.getLinearizationPoint()
+
+    def _release(self) -> None:
+        """Drop the current iSAM2 (its Bayes tree, linearised factors and values)."""
+        self._isam = self._theta = None
+
+    def _seed(self, graph: Any, values: Any) -> None:
+        """A fresh iSAM2 holding ``graph`` linearised at ``values`` (raises GTSAM's
+        ``RuntimeError`` when its elimination fails)."""
+        self._reset()
+        self._isam.update(graph, values)
 
     def add(self, batch: FactorBatch) -> None:
         self._graph.push_back(batch.graph)
@@ -845,13 +876,11 @@ class Isam2Solver:
             bad = _non_finite(result)
             if bad is not None:
                 raise MappingError(f"{bad} is not finite")
-            fresh = gtsam.ISAM2(self._params)
-            fresh.update(self._graph, result)
+            self._seed(self._graph, result)
         except (RuntimeError, MappingError) as again:
             raise MappingError(
                 f"{why}; re-solving the whole graph failed: {_reason(again)}"
             ) from again
-        self._isam = fresh
         self.recoveries += 1
         self._good, self._good_at = result, self.updates
 
@@ -885,19 +914,22 @@ class Isam2Solver:
         return done
 
     def polish(self, max_iterations: int) -> int:
-        """Final relinearisation of everything: Gauss–Newton with step halving over iSAM2's
-        own factors from iSAM2's estimate (iSAM2 never relinearises variables whose change
+        """Final relinearisation of everything: Gauss–Newton with step halving over every
+        factor from iSAM2's estimate (iSAM2 never relinearises variables whose change
         stays below its threshold), then iSAM2 is re-seeded at the result so that later
         updates and marginals continue from it. Returns the iterations.
 
         Gauss–Newton rather than GTSAM's Levenberg–Marquardt: the start is near the
-        optimum, and each iteration driven from here (linearise, solve, one error) costs a
-        quarter of an LM iteration in GTSAM's optimiser with Python line factors in the
-        graph (measured on office: 0.3 s against 1.2-1.8 s of CPU for four iterations)."""
-        graph = self._isam.getFactorsUnsafe()
+        optimum, and GTSAM's optimiser linearises the Python factors at its own
+        ``Values``, which the binding copies for every call (see the class docstring);
+        driven from here the values are Python's own. The old iSAM2 is released once its
+        estimate is taken: one Bayes tree at a time (two were the peak memory of long
+        runs)."""
+        graph = self._graph
         if graph.size() == 0:
             return 0
         start = self._estimate("before the final pass")
+        self._release()
         try:
             # iSAM2's estimate is near the optimum: a few iterations, stopping at a 1e-6 gain
             values, iterations = _gauss_newton(
@@ -911,17 +943,19 @@ class Isam2Solver:
                 "final Gauss-Newton pass failed (%s); Levenberg-Marquardt instead",
                 " ".join(str(err).split())[:160],
             )
-            values, iterations = _lm(graph, start, LmOptions(max_iterations))
-        fresh = gtsam.ISAM2(self._params)
+            try:
+                values, iterations = _lm(graph, start, LmOptions(max_iterations))
+            except MappingError:
+                self._reset()  # the run stops here; the solver stays answerable
+                raise
+        del start
         try:
-            fresh.update(graph, values)
+            self._seed(graph, values)
         except RuntimeError as err:
             # Cholesky found the system indeterminate: QR, from the same values
             self._params.setFactorization("QR")
             why = f"iSAM2 re-seed after the final pass failed ({_reason(err)})"
             self._resolve(why, values, "the final pass")
-            return iterations
-        self._isam = fresh
         return iterations
 
     def pose(self, index: int) -> FloatArray:

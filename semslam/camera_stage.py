@@ -194,7 +194,13 @@ class CameraFusion:
         if pose_index % self.cues_every == 0:
             gc = ground_cues(frame, self.stream.model, Pose2.identity(), 0.0, self.camera_config)
             if len(gc):
-                self.cues[pose_index] = gc.to_image_cues()
+                ic = gc.to_image_cues()
+                # the camera's position (robot frame) lets the fusion drop ground points
+                # hidden behind lidar obstacles and those beyond the lidar's reach
+                eye = np.asarray(self.stream.model.robot_from_camera, np.float64)[:2, 3]
+                self.cues[pose_index] = ImageCues(
+                    ic.xy, ic.likelihood, ic.weight, origin=eye[None, :], radius=ic.radius
+                )
 
     def loop_candidates(self, pose_index: int) -> list[int]:
         """Older keyframes that look like this one (verified by the detector's geometry)."""

@@ -34,8 +34,9 @@ def semantic_layers(
 ) -> SemanticLayers:
     """Layers of a lidar run: keyframe scans ray-cast from the optimised keyframe poses.
 
-    Built once, after the back-end's final pass. The stage's CPU seconds are added to
-    ``result.timings`` as ``layers_cpu`` (the caller times the wall clock)."""
+    Built once, after the back-end's final pass. Image cues farther from their camera than
+    the lidar reaches are dropped (:func:`within_lidar_reach`). The stage's CPU seconds
+    are added to ``result.timings`` as ``layers_cpu`` (the caller times the wall clock)."""
     if run.lidar is None:
         raise ValueError("semantic_layers needs the run's lidar")
     c0 = time.process_time()
@@ -52,10 +53,36 @@ def semantic_layers(
         None,
         occupied=(occupancy.grid, occupied),
     )
-    cues = build_cues(occupancy, config.layers, image_cues=image_cues, landmarks=landmarks)
+    near = within_lidar_reach(image_cues, run.lidar.spec.range_max)
+    cues = build_cues(occupancy, config.layers, image_cues=near, landmarks=landmarks)
     layers = classify_cues(cues, config)
     result.timings[f"layers{CPU_SUFFIX}"] = time.process_time() - c0
     return layers
+
+
+def within_lidar_reach(image_cues: Sequence[Any], reach: float) -> list[Any]:
+    """The ground camera's cues within ``reach`` (m) of the camera that saw them.
+
+    Beyond the lidar's range a cell has terrain from the camera but no measured geometry
+    (``camera_only_geometry_unseen``: navigable at low confidence, obstacles unseen).
+    With the camera's 8 m cue range those cells were 17 % of an office map and 566
+    false-navigable cells (office seed 3, 60 s: ground accuracy 0.955 -> 0.964,
+    false-navigable 1.9 % -> 0.29 %, aerial 0.79 -> 0.95 when they are dropped; park,
+    plaza, campus likewise, see docs/layers.md). Cues without a camera origin are kept."""
+    out: list[Any] = []
+    for c in image_cues:
+        if c.origin.shape[0] != len(c):
+            out.append(c)
+            continue
+        keep = np.hypot(*(c.xy - c.origin).T) <= reach
+        if keep.all():
+            out.append(c)
+        elif keep.any():
+            radius = c.radius[keep] if c.radius.shape[0] else c.radius
+            out.append(
+                type(c)(c.xy[keep], c.likelihood[keep], c.weight[keep], c.origin[keep], radius)
+            )
+    return out
 
 
 def layers_from_true_poses(
@@ -164,4 +191,10 @@ def _num(v: float) -> float | None:
     return float(v) if math.isfinite(v) else None
 
 
-__all__ = ["classify_cues", "label_scores", "layers_from_true_poses", "semantic_layers"]
+__all__ = [
+    "classify_cues",
+    "label_scores",
+    "layers_from_true_poses",
+    "semantic_layers",
+    "within_lidar_reach",
+]

@@ -93,3 +93,40 @@ def test_a_simulated_office_run_gives_layers_within_bounds(seed: int) -> None:
     assert acc["aerial"] >= 0.96 and fnr["aerial"] <= 0.005
     assert acc["ground"] >= 0.93 and fnr["ground"] <= 0.02
     assert miou >= 0.2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_pipeline_map_of_an_office_run_labels_navigability_within_bounds(seed: int) -> None:
+    """What ``semslam run`` gives (estimated poses, the pipeline's own camera cues), not
+    the layers of true poses. About 5 s CPU per seed. Measured 17 Dec, 30 s runs, seeds
+    0-2: ground 0.986-0.991 with 0.04-0.32 % false-navigable, aerial 0.94-0.96; before
+    the pipeline's cues carried their camera origin and were cut at the lidar's reach:
+    ground 0.88-0.96 with 3.1-3.5 % false-navigable, aerial 0.60-0.80."""
+    from semslam.facade import map_from_run
+    from semslam.layers_stage import label_scores
+
+    run = simulate("office", "ground", duration_s=30.0, seed=seed)
+    scores = label_scores(map_from_run(run).map, run)
+    acc = scores["navigable_accuracy"]
+    fnr = scores["false_navigable_rate_by_platform"]
+    assert acc["ground"] >= 0.97 and fnr["ground"] <= 0.005, (acc, fnr)
+    assert acc["aerial"] >= 0.93 and fnr["aerial"] <= 0.005, (acc, fnr)
+
+
+def test_image_cues_beyond_the_lidars_reach_are_dropped() -> None:
+    from semslam.core.classes import TERRAIN_CLASSES
+    from semslam.core.cues import ImageCues
+    from semslam.layers_stage import within_lidar_reach
+
+    xy = np.array([[1.0, 0.0], [5.9, 0.0], [6.1, 0.0], [0.0, -9.0]])
+    lik = np.ones((4, len(TERRAIN_CLASSES)), np.float32)
+    seen = ImageCues(xy, lik, origin=np.array([[0.0, 0.0]]), radius=np.full(4, 0.1))
+    (near,) = within_lidar_reach([seen], 6.0)
+    np.testing.assert_array_equal(near.xy, xy[:2])
+    assert near.radius.shape == (2,) and near.origin.shape == (2, 2)
+    # cues without a camera origin (aerial imagery) are not the ground camera's: kept
+    aerial = ImageCues(xy, lik)
+    assert within_lidar_reach([aerial], 6.0) == [aerial]
+    far = ImageCues(xy[2:], lik[2:], origin=np.zeros((1, 2)))
+    assert within_lidar_reach([far], 6.0) == []

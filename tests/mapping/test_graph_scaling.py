@@ -387,3 +387,46 @@ def test_belief_states_are_a_snapshot_except_for_landmarks_handed_over_since() -
     ids = est.landmarks.ids.tolist()
     for row, lid in enumerate(final.landmarks.ids.tolist()):
         np.testing.assert_allclose(final.landmarks.state[row], est.landmarks.state[ids.index(lid)])
+
+
+def test_isam2_hands_python_factors_its_linearisation_point_without_copying_it() -> None:
+    # GTSAM's binding copies a C++ Values that no Python object wraps into every
+    # CustomFactor call: all variables per call, which made each update cost grow with
+    # the run. Every call inside one iSAM2 must see one and the same Values (the seen
+    # objects are kept alive, so a copy could not reuse a freed one's id)
+    seen: list[Any] = []
+
+    def error(this: Any, values: Any, jacobians: Any) -> np.ndarray:
+        seen.append(values)
+        d = values.atPose2(this.keys()[1]).theta() - values.atPose2(this.keys()[0]).theta()
+        if jacobians is not None:
+            jacobians[0] = np.array([[0.0, 0.0, -1.0]])
+            jacobians[1] = np.array([[0.0, 0.0, 1.0]])
+        return np.array([d - 0.01])
+
+    model = gtsam.noiseModel.Isotropic.Sigma(1, 0.01)
+    solver = ga.Isam2Solver()
+
+    def add(i: int) -> None:
+        batch = ga.FactorBatch()
+        batch.insert_pose(i, [0.5 * i, 0.0, 0.01 * i])
+        if i == 0:
+            batch.prior_pose(0, [0.0, 0.0, 0.0], np.diag([1e-4, 1e-4, 1e-6]))
+        else:
+            batch.between(i - 1, i, [0.5, 0.0, 0.01], covariance=np.diag([1e-3, 1e-3, 1e-2]))
+            keys = [ga.pose_key(i - 1), ga.pose_key(i)]
+            batch.graph.add(gtsam.CustomFactor(model, keys, error))
+        solver.add(batch)
+
+    for i in range(30):
+        add(i)
+    assert len(seen) >= 29
+    assert len({id(v) for v in seen}) == 1
+    assert seen[-1].size() == 30  # the live linearisation point, not a snapshot
+    solver.polish(10)
+    seen.clear()
+    for i in range(30, 40):  # the re-seeded iSAM2 linearises without copies too
+        add(i)
+    assert len(seen) >= 10
+    assert len({id(v) for v in seen}) == 1
+    np.testing.assert_allclose(solver.poses(40)[:, 2], 0.01 * np.arange(40), atol=1e-6)

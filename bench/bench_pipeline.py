@@ -6,6 +6,7 @@ cost grows with duration. Each case runs in a fresh process (peak RSS is per pro
                                                         # lidar + camera: 600 s only (--camera-long)
     .venv/bin/python bench/bench_pipeline.py --quick    # 120 s and 600 s
     .venv/bin/python bench/bench_pipeline.py --lidar-only --durations 600 3600
+    .venv/bin/python bench/bench_pipeline.py --runs RUN600 RUN3600   # existing run folders
 
 Prints one JSON object per line: wall and CPU seconds (the machine is shared: the CPU
 figures are the ones to compare), real-time factors on both, peak RSS of that process,
@@ -74,9 +75,31 @@ def main() -> None:
     )
     ap.add_argument("--world", default="park")
     ap.add_argument("--keep", metavar="DIR", help="keep runs and maps here")
+    ap.add_argument(
+        "--runs",
+        nargs=2,
+        metavar=("SHORT", "LONG"),
+        help="existing run folders (without camera) for the lidar-only cases instead of "
+        "simulating; their durations come from their run.json; implies --lidar-only",
+    )
     args = ap.parse_args()
+    given: dict[int, Path] = {}
+    if args.runs:
+        for folder in args.runs:
+            try:
+                meta = json.loads((Path(folder) / "run.json").read_text())
+                given[round(float(meta["duration_s"]))] = Path(folder)
+            except (OSError, ValueError, KeyError, TypeError) as err:
+                raise SystemExit(f"bench: {folder} is not a run folder ({err})") from None
+        if len(given) != 2:
+            raise SystemExit("bench: --runs needs two runs of different durations")
+        args.lidar_only = True
     durations = (
-        list(args.durations) if args.durations else ([120, 600] if args.quick else [600, 3600])
+        sorted(given)
+        if given
+        else list(args.durations)
+        if args.durations
+        else ([120, 600] if args.quick else [600, 3600])
     )
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="semslam-bench-"))
     results: dict[tuple[str, int], float] = {}
@@ -87,7 +110,7 @@ def main() -> None:
     for sensors, camera in cases:
         todo = durations if (args.camera_long or not camera) else durations[:1]
         for d in todo:
-            run = work / f"{args.world}-{d}{'-cam' if camera else ''}"
+            run = given.get(d, work / f"{args.world}-{d}{'-cam' if camera else ''}")
             if not (run / "run.json").exists():
                 cmd = [
                     *SEMSLAM,
@@ -102,7 +125,7 @@ def main() -> None:
                     str(run),
                 ]
                 subprocess.run([*cmd, *([] if camera else ["--no-camera"])], check=True, cwd=ROOT)
-            out = work / f"map-{run.name}"
+            out = work / f"map-{args.world}-{d}{'-cam' if camera else ''}"
             wall, cpu, peak = timed(
                 [*SEMSLAM, "run", str(run), "--sensors", sensors, "-q", "--out", str(out)]
             )

@@ -1010,7 +1010,15 @@ class Isam2Solver:
         return np.asarray(self._marginal(f"landmark {landmark_id}", [key]))
 
     def poses(self, n_poses: int) -> FloatArray:
-        return _pose_rows(self._estimate("poses"), n_poses)
+        """Every keyframe's estimate: one back-substitution and one pass over the poses
+        (loop search asks after each closure); only the poses are checked for finiteness,
+        as only they leave (checking every value too cost as much again: 15 against 8 ms
+        at 9000 keyframes)."""
+        rows = _pose_rows(self._isam.calculateEstimate(), n_poses)
+        if rows.shape[0] and not np.all(np.isfinite(rows)):
+            self.recover("iSAM2 estimate diverged: a pose is not finite (poses)")
+            rows = _pose_rows(self._isam.calculateEstimate(), n_poses)
+        return rows
 
     def bias(self, segment: int) -> FloatArray:
         row = np.asarray(self._isam.calculateEstimatePoint2(bias_key(segment)), dtype=np.float64)

@@ -72,7 +72,7 @@ def run_case(run: Path, out: Path, backend: str, config: str | None) -> dict[str
         str(out),
     ]
     if config:
-        cmd[2:2] = ["--config", config]
+        cmd[len(SEMSLAM) + 1 : len(SEMSLAM) + 1] = ["--config", config]  # after `run`
     t0 = time.perf_counter()
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)

@@ -34,6 +34,7 @@ from scipy.special import gammaincinv
 from mapping.backend import Belief
 from mapping.config import AssociationConfig, NoiseConfig
 from mapping.errors import MappingError
+from mapping.models import SurfaceRadii
 from semslam.core.observations import (
     LandmarkKind,
     LineObservations,
@@ -58,6 +59,7 @@ DUPLICATE_M = 1.0
 
 _POINT = 0
 _LINE = 1
+_SPIKE = int(LandmarkKind.SPIKE)
 #: the landmark kinds of each family
 _FAMILY_KINDS = {
     _POINT: (int(LandmarkKind.CYLINDER), int(LandmarkKind.SPIKE)),
@@ -344,6 +346,10 @@ class Associator:
         self._dr_jb = np.zeros(3)
         #: id -> where it was last sighted (relative model; only with add_motion)
         self._anchor: dict[int, _Anchor] = {}
+        #: trunk radii per point landmark (confirmed or tentative) from its cylinder
+        #: sightings: a spike is the trunk's surface, predicted that much short of the
+        #: centre the landmark stands for (the graph back-ends lengthen it as much)
+        self._radii = SurfaceRadii()
 
     # --- public -------------------------------------------------------------------------
 
@@ -473,6 +479,8 @@ class Associator:
             (point_labels if family == _POINT else line_labels)[sel] = labels[cluster]
         for tid, lid in self._match_constellation(belief, out_pose, out_ids, out_rows).items():
             point_labels[point_labels == tid] = lid
+        if len(pts):
+            self._radii.record(point_labels, pts.kind, pts.radius)
         self._settle(out_pose, out_ids, out_rows)
         self._last_point_labels = point_labels
         self._last_line_labels = line_labels
@@ -642,7 +650,10 @@ class Associator:
         lm_cov: FloatArray,
         cross: FloatArray,
         rel: tuple[np.ndarray, FloatArray, FloatArray, IntArray, FloatArray] | None = None,
+        range_offset: FloatArray | None = None,
     ) -> _Problem:
+        """``range_offset`` ``(M, C)``: added to the predicted-minus-measured range of
+        each pair (a spike's surface short of the candidate's centre, see ``_surface``)."""
         predict = predict_points if family == _POINT else predict_lines
         z_hat, h_pose, h_lm = predict(pose, state)
         hp_t = h_pose.transpose(0, 2, 1)
@@ -674,6 +685,8 @@ class Associator:
             s_c = np.where(use_rel[:, None, None], s_r, s_c)
         s = s_c[None, :, :, :] + r_cov[:, None, :, :]
         nu = _innovations(z, z_hat)
+        if range_offset is not None:
+            nu[..., 0] += range_offset
         d2 = _mahalanobis2(nu, s)
         return _Problem(
             z, r_cov, nu, h_pose, h_lm, lm_cov, cross, pose_cov, state, d2, s, use_rel, q_rw, jb,
@@ -713,7 +726,10 @@ class Associator:
                 if relative
                 else None
             )
-            prob = self._problem(family, pose, pose_cov, z, r_cov, state, lm_cov, cross, rel)
+            prob = self._problem(
+                family, pose, pose_cov, z, r_cov, state, lm_cov, cross, rel,
+                self._surface(family, kinds, ids),
+            )  # fmt: skip
             compatible = prob.d2 < self._gate2
             lam = self.config.new_point_density
             dens: FloatArray | None = None
@@ -750,6 +766,7 @@ class Associator:
         if free.size and tent:
             t_state = np.stack([t.state for t in tent])
             t_cov = np.stack([t.cov for t in tent])
+            t_off = self._surface(family, kinds[free], np.array([t.id for t in tent], np.int64))
             prob = self._problem(
                 family,
                 pose,
@@ -760,6 +777,7 @@ class Associator:
                 t_cov,
                 np.zeros((len(tent), 3, 2)),
                 self._relative([t.anchor for t in tent], float(pose[2])) if relative else None,
+                t_off,
             )
             compatible = prob.d2 < self._gate2
             gated[free] |= compatible.any(axis=1)
@@ -775,8 +793,11 @@ class Associator:
                 taken.add(b)
                 obs_i = int(free[a])
                 labels[obs_i] = tent[b].id
+                z_i = z[obs_i].copy()
+                if t_off is not None:
+                    z_i[0] += t_off[a, b]  # the spike's range to the centre
                 self._update_tentative(
-                    family, tent[b], pose, pose_cov, z[obs_i], r_cov[obs_i], w_rel[obs_i]
+                    family, tent[b], pose, pose_cov, z_i, r_cov[obs_i], w_rel[obs_i]
                 )
                 tent[b].rows.extend((pose_index, r) for r in rows[obs_i])
                 self._counts["tentative_matched"] += 1
@@ -802,6 +823,24 @@ class Associator:
             if self._ripe(t):
                 self._confirm(t, family, out_pose, out_ids, out_rows)
         return labels
+
+    def _surface(self, family: int, kinds: IntArray, ids: IntArray) -> FloatArray | None:
+        """``(M, C)`` range offsets of point observations of ``kinds`` against candidates
+        ``ids``: a spike is the nearest surface of a trunk, short of its centre (the
+        landmark) by the radius its cylinder sightings measured (``SurfaceRadii``; 0 while
+        it has too few); cylinders measure the centre. ``None`` for lines or no spikes.
+
+        Without it a spike of a 0.27 m trunk (Victoria Park's median) is 5 sigma off the
+        centre's prediction in range, and is taken for a new landmark."""
+        if family != _POINT:
+            return None
+        spike = np.asarray(kinds) == _SPIKE
+        if not spike.any() or ids.size == 0:
+            return None
+        rad = self._radii.radii(ids)
+        if not rad.any():
+            return None
+        return np.where(spike[:, None], rad[None, :], 0.0)
 
     def _ripe(self, t: _Tentative) -> bool:
         """Seen often enough to confirm, and (contested) not waiting for the map match."""

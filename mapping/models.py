@@ -156,27 +156,36 @@ class SurfaceRadii:
         mean = self._sum[landmark_id] / n
         return mean if mean <= self.MAX_RADIUS else 0.0
 
+    def radii(self, landmark_ids: ArrayLike) -> FloatArray:
+        """:meth:`radius` of each id (0 for ids below 0)."""
+        ids = np.asarray(landmark_ids, dtype=np.int64).reshape(-1)
+        return np.array([self.radius(int(i)) if i >= 0 else 0.0 for i in ids.tolist()])
+
+    def record(self, landmark_ids: ArrayLike, kinds: ArrayLike, radii: ArrayLike) -> None:
+        """Add the radii of cylinder rows (kind ``CYLINDER``, radius finite and > 0) to
+        their landmarks' means; other rows and ids below 0 are ignored."""
+        ids = np.asarray(landmark_ids, dtype=np.int64).reshape(-1)
+        kind = np.asarray(kinds).reshape(-1)
+        rad = np.asarray(radii, dtype=np.float64).reshape(-1)
+        for k in np.flatnonzero((kind == _CYLINDER) & (ids >= 0)).tolist():
+            r = float(rad[k])
+            if math.isfinite(r) and r > 0.0:
+                lid = int(ids[k])
+                self._sum[lid] = self._sum.get(lid, 0.0) + r
+                self._count[lid] = self._count.get(lid, 0) + 1
+
     def centre_ranges(
         self, landmark_ids: ArrayLike, kinds: ArrayLike, ranges: ArrayLike, radii: ArrayLike
     ) -> FloatArray:
         """Ranges to the landmarks' centres: cylinder rows (kind ``CYLINDER``) as they are,
-        after adding their radii to the landmarks' means; spike rows (``SPIKE``) plus
-        their landmark's mean radius. Ids below 0 (not associated) are left alone."""
+        after adding their radii to the landmarks' means (:meth:`record`); spike rows
+        (``SPIKE``) plus their landmark's mean radius. Ids below 0 (not associated) are
+        left alone."""
+        self.record(landmark_ids, kinds, radii)
         ids = np.asarray(landmark_ids, dtype=np.int64).reshape(-1)
-        kind = np.asarray(kinds).reshape(-1)
+        spike = np.asarray(kinds).reshape(-1) == _SPIKE
         out = np.array(ranges, dtype=np.float64).reshape(-1)
-        rad = np.asarray(radii, dtype=np.float64).reshape(-1)
-        for k in range(out.shape[0]):
-            lid = int(ids[k])
-            if lid < 0:
-                continue
-            if int(kind[k]) == _CYLINDER and math.isfinite(rad[k]) and rad[k] > 0.0:
-                self._sum[lid] = self._sum.get(lid, 0.0) + float(rad[k])
-                self._count[lid] = self._count.get(lid, 0) + 1
-        for k in range(out.shape[0]):
-            lid = int(ids[k])
-            if lid >= 0 and int(kind[k]) == _SPIKE:
-                out[k] += self.radius(lid)
+        out[spike] += self.radii(ids[spike])
         return out
 
     def to_centres(

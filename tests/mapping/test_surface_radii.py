@@ -71,3 +71,56 @@ def test_graph_back_ends_put_a_trunk_seen_by_spikes_at_its_centre(cls: type) -> 
         found.append(np.linalg.norm(backend.estimate().landmarks.state[0] - tree))
     off, on = found
     assert on < 0.01 < 0.1 < off
+
+
+def test_the_associator_predicts_a_spike_on_the_trunks_surface() -> None:
+    # a mapped 0.3 m trunk at (4, 2) (its centre) whose three cylinder sightings measured
+    # the radius; then spikes of it, 0.3 m short of the centre along the same bearing. A
+    # prediction at the centre is 6 sigma off in range (a new landmark each time); on the
+    # surface it is the same trunk
+    from mapping.association import Associator
+    from mapping.backend import Belief, LandmarkEstimates
+    from mapping.config import AssociationConfig, NoiseConfig
+    from semslam.core.observations import ScanObservations
+
+    tree, r = np.array([4.0, 2.0]), 0.3
+    cov = np.diag([0.05**2, 0.01**2])
+    assoc = Associator(AssociationConfig(), NoiseConfig())
+    labels = []
+    for k in range(8):
+        pose = np.array([0.5 * k, 0.0, 0.0])
+        belief = Belief(
+            pose,
+            np.eye(3) * 1e-6,
+            LandmarkEstimates(
+                np.array([7]), np.array([CYL], np.int8), tree[None], np.eye(2)[None] * 1e-4
+            ),
+        )
+        d = tree - pose[:2]
+        spike = k >= 3
+        obs = PointObservations(
+            [SPIKE if spike else CYL],
+            [np.hypot(*d) - (r if spike else 0.0)],
+            [np.arctan2(d[1], d[0])],
+            [0.0 if spike else r],
+            [cov],
+        )
+        assoc.associate(belief, k, ScanObservations(k, obs))
+        labels.append(int(assoc.last_point_labels[0]))
+    assert labels == [7] * 8
+    assert assoc.stats()["tentative_created"] == 0
+    # a trunk whose radius was never measured keeps the centre prediction: its spike that
+    # far short starts a tentative landmark
+    fresh = Associator(AssociationConfig(), NoiseConfig())
+    pose = np.zeros(3)
+    belief = Belief(
+        pose,
+        np.eye(3) * 1e-6,
+        LandmarkEstimates(
+            np.array([7]), np.array([CYL], np.int8), tree[None], np.eye(2)[None] * 1e-4
+        ),
+    )
+    d = tree - pose[:2]
+    obs = PointObservations([SPIKE], [np.hypot(*d) - r], [np.arctan2(d[1], d[0])], [0.0], [cov])
+    fresh.associate(belief, 0, ScanObservations(0, obs))
+    assert int(fresh.last_point_labels[0]) != 7

@@ -15,7 +15,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from functools import partial
 from pathlib import Path
 
@@ -37,7 +37,7 @@ from perception.lidar.walls import extract_walls
 from semslam.core.observations import ScanObservations
 from semslam.core.records import LidarScan
 from semslam.core.se2 import Pose2
-from tests.perception.scenes import random_pose, random_scene, simulate_scan
+from tests.perception.scenes import Scene, Truth, random_pose, random_scene, simulate_scan
 
 
 def _time(fn: Callable[[], object], repeat: int) -> float:
@@ -83,6 +83,23 @@ def _load() -> dict[str, float]:
     return {"loadavg_1m": round(one, 2), "loadavg_5m": round(five, 2), "cores": os.cpu_count() or 0}
 
 
+def _quality_scans(
+    first_seed: int, seeds: int, poses: int
+) -> Iterator[tuple[Scene, int, Pose2, LidarScan, Truth, Pose2, LidarScan]]:
+    """The scans of ``--quality``: per scene seed ``first_seed ..`` (``seeds`` of them),
+    ``poses`` scans, each with the 0.3 m step and the second scan of its ICP pair."""
+    for seed in range(seeds):
+        rng = np.random.default_rng(first_seed + seed)
+        scene, n_cyl = random_scene(rng)
+        for k in range(poses):
+            pose = random_pose(scene, rng, clearance=1.0)
+            scan, truth = simulate_scan(scene, pose, rng, stamp=2 * k)
+            heading = rng.uniform(-0.6, 0.6)
+            step = Pose2(0.3 * math.cos(heading), 0.3 * math.sin(heading), rng.uniform(-0.15, 0.15))
+            scan_b, _ = simulate_scan(scene, pose @ step, rng, stamp=2 * k + 1)
+            yield scene, n_cyl, pose, scan, truth, step, scan_b
+
+
 def quality(seeds: int, poses: int, first_seed: int = 1000) -> None:
     """Accuracy against the analytic scenes' ground truth (the figures the tests bound):
     scene seeds ``first_seed ..`` (``seeds`` of them), ``poses`` scans each."""
@@ -105,41 +122,33 @@ def quality(seeds: int, poses: int, first_seed: int = 1000) -> None:
     failed = 0
     every: list[tuple[float, float]] = []
     poles = poles_found = spikes = spikes_real = 0
-    for seed in range(seeds):
-        rng = np.random.default_rng(first_seed + seed)
-        scene, n_cyl = random_scene(rng)
-        for k in range(poses):
-            pose = random_pose(scene, rng, clearance=1.0)
-            scan, truth = simulate_scan(scene, pose, rng, stamp=2 * k)
-            obs = extract_landmarks(scan, cfg)
-            sw = score_walls(scene, truth, scan, obs, pose, min_hits=15, min_length=1.0)
-            every += _segment_errors(scene, truth, scan, obs, pose)
-            sc = score_cylinders(scene, n_cyl, truth, obs, pose, min_hits=5)
-            for d, s in ((w, sw), (c, sc)):
-                d["eligible"] += s.eligible
-                d["found"] += s.found
-                d["detections"] += s.detections
-                d["true"] += s.true_detections
-            rho += sw.rho_errors
-            alpha += sw.alpha_errors
-            z += sw.rho_z + sw.alpha_z
-            centre += sc.centre_errors
-            spk = obs.points.kind == 1
-            spike_xy = pose.transform_points(obs.points.xy()[spk])
-            for p in eligible_poles(scene, n_cyl, truth):
-                poles += 1
-                d = np.hypot(*(spike_xy - scene.circles[p, :2]).T)
-                poles_found += bool(d.size and d.min() < 0.1)
-            spikes += int(spk.sum())
-            spikes_real += sum(spike_is_real(scene, q) for q in spike_xy)
-            heading = rng.uniform(-0.6, 0.6)
-            step = Pose2(0.3 * math.cos(heading), 0.3 * math.sin(heading), rng.uniform(-0.15, 0.15))
-            scan_b, _ = simulate_scan(scene, pose @ step, rng, stamp=2 * k + 1)
-            m = match_scans(scan, scan_b, Pose2(), cfg)
-            failed += not m.converged
-            err = step.inverse() @ m.a_from_b
-            trans.append(math.hypot(err.x, err.y))
-            rot.append(abs(err.theta))
+    for scene, n_cyl, pose, scan, truth, step, scan_b in _quality_scans(first_seed, seeds, poses):
+        obs = extract_landmarks(scan, cfg)
+        sw = score_walls(scene, truth, scan, obs, pose, min_hits=15, min_length=1.0)
+        every += _segment_errors(scene, truth, scan, obs, pose)
+        sc = score_cylinders(scene, n_cyl, truth, obs, pose, min_hits=5)
+        for d, s in ((w, sw), (c, sc)):
+            d["eligible"] += s.eligible
+            d["found"] += s.found
+            d["detections"] += s.detections
+            d["true"] += s.true_detections
+        rho += sw.rho_errors
+        alpha += sw.alpha_errors
+        z += sw.rho_z + sw.alpha_z
+        centre += sc.centre_errors
+        spk = obs.points.kind == 1
+        spike_xy = pose.transform_points(obs.points.xy()[spk])
+        for p in eligible_poles(scene, n_cyl, truth):
+            poles += 1
+            d = np.hypot(*(spike_xy - scene.circles[p, :2]).T)
+            poles_found += bool(d.size and d.min() < 0.1)
+        spikes += int(spk.sum())
+        spikes_real += sum(spike_is_real(scene, q) for q in spike_xy)
+        m = match_scans(scan, scan_b, Pose2(), cfg)
+        failed += not m.converged
+        err = step.inverse() @ m.a_from_b
+        trans.append(math.hypot(err.x, err.y))
+        rot.append(abs(err.theta))
     print(
         json.dumps(
             {
@@ -216,6 +225,158 @@ def quality(seeds: int, poses: int, first_seed: int = 1000) -> None:
             }
         )
     )
+
+
+#: the analytic scenes draw cylinder radii uniformly from this interval (``random_scene``)
+SCENE_RADII = (0.05, 0.4)
+
+
+def _cylinder_posterior(
+    angles: np.ndarray,
+    ranges: np.ndarray,
+    miss_angles: np.ndarray,
+    sigma: float,
+    samples: int,
+    rounds: int = 4,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The exact single-scan posterior of a cylinder ``(cx, cy, r)`` in the lidar frame:
+    the extractor's silhouette posterior (``_kernels.circle_posterior``) for the readings
+    at ``angles`` and the miss beams at ``miss_angles``, with the scenes' radius prior
+    ``SCENE_RADII``, ``rounds`` passes of ``samples`` draws started at the
+    incidence-weighted circle fit. Returns the samples ``(N, 3)``, their normalised
+    weights, the posterior mean and the effective sample size."""
+    from perception.lidar import _kernels
+    from perception.lidar.cylinders import fit_circles, posterior_draws
+
+    u = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    um = np.stack([np.cos(miss_angles), np.sin(miss_angles)], axis=1).reshape(-1, 2)
+    c, r, rms, jtj = fit_circles([u * ranges[:, None]], origin=np.zeros(2))
+    mean = np.array([c[0, 0], c[0, 1], r[0]])
+    cov = np.linalg.pinv(jtj[0]) * sigma * sigma
+    if not (np.isfinite(rms[0]) and np.all(np.isfinite(cov)) and 0.0 < r[0] < 1.0):
+        # no usable fit: a wide start behind the arc's middle reading
+        mid = u[len(u) // 2] * (float(np.median(ranges)) + 0.2)
+        mean, cov = np.array([mid[0], mid[1], 0.2]), np.diag([0.1, 0.1, 0.1]) ** 2
+    th, w, mean, _, ess = _kernels.circle_posterior(
+        np.ascontiguousarray(u),
+        np.ascontiguousarray(ranges, dtype=np.float64),
+        0.0,
+        0.0,
+        np.ascontiguousarray(um),
+        mean,
+        np.ascontiguousarray(cov),
+        sigma,
+        posterior_draws(samples),
+        rounds,
+        SCENE_RADII[0],
+        SCENE_RADII[1],
+    )
+    return th, w, mean, ess
+
+
+def _silhouette_misses(scan: LidarScan, hits: np.ndarray, margin: float) -> np.ndarray:
+    """The beams that bound a cylinder's silhouette from outside, as the scan shows them:
+    beyond each outermost hit, the first beam that is not a dropout, when it saw something
+    farther than the arc (by ``margin``) or nothing while the arc is within range."""
+    r = np.asarray(scan.ranges)
+    n = r.shape[0]
+    far = float(r[hits % n].max()) + margin
+    out = []
+    for edge, side in ((int(hits.min()), -1), (int(hits.max()), 1)):
+        b = (edge + side) % n
+        for _ in range(3):
+            if not np.isnan(r[b]):
+                break
+            b = (b + side) % n
+        if (np.isinf(r[b]) and far < scan.range_max) or (np.isfinite(r[b]) and r[b] > far):
+            out.append(b)
+    return np.array(out, dtype=np.int64)
+
+
+def information_limit(seeds: int, poses: int, first_seed: int, samples: int) -> None:
+    """How close to "every centre within 3 cm" one scan can get, whatever the estimator.
+
+    For every eligible cylinder of the ``--quality`` scans (r >= 5 cm, >= 5 returns), the
+    exact posterior of its centre given the scan's readings of it (an oracle segmentation:
+    the beams that truly hit it) and its silhouette beams, with the scenes' radius prior
+    (:func:`_cylinder_posterior`, the extractor's posterior with the oracle's beams).
+    Per cylinder ``p_min``: the posterior probability that
+    the centre is beyond 3 cm of the best possible point estimate (minimised over
+    candidates around the posterior mean). Their sum over the cylinders reported is the
+    expected number of centres beyond 3 cm for the best estimator; the frontier reports,
+    for a recall, the least expected number (reporting the cylinders of smallest
+    ``p_min``) and the probability that none is beyond 3 cm. Also a calibration check:
+    the posterior mean's errors beyond 3 cm, counted and predicted.
+    """
+    from tests.perception.scenes import CIRCLE
+
+    cfg = LidarConfig()
+    sigma = cfg.range_sigma
+    grid = np.linspace(-0.02, 0.02, 9)
+    offsets = np.stack(np.meshgrid(grid, grid), axis=-1).reshape(-1, 2)
+    p_min: list[float] = []
+    p_mean: list[float] = []
+    beyond_mean = 0
+    low_ess = 0
+    for scene, n_cyl, pose, scan, truth, _, _ in _quality_scans(first_seed, seeds, poses):
+        world_from_lidar = pose @ scan.robot_from_lidar
+        lidar_from_world = world_from_lidar.inverse()
+        angles = scan.angles()
+        ranges = np.asarray(scan.ranges)
+        for c in range(n_cyl):
+            hits = np.flatnonzero((truth.kind == CIRCLE) & (truth.ident == c))
+            hits = hits[np.isfinite(ranges[hits])]
+            if scene.circles[c, 2] < 0.05 or hits.size < 5:
+                continue
+            if hits.max() - hits.min() > hits.size + 20:
+                # across the scan's end: unwrap
+                hits = np.where(hits < len(ranges) // 2, hits + len(ranges), hits)
+                hits = np.sort(hits)
+            beams = hits % len(ranges)
+            miss = _silhouette_misses(scan, hits, cfg.mean_shift.silhouette_margin)
+            th, w, mean, ess = _cylinder_posterior(
+                angles[beams], ranges[beams], angles[miss], sigma, samples
+            )
+            low_ess += ess < 200
+            true_c = lidar_from_world.transform_points(scene.circles[c : c + 1, :2])[0]
+            cand = mean[:2] + offsets
+            inside = (
+                np.hypot(th[None, :, 0] - cand[:, None, 0], th[None, :, 1] - cand[:, None, 1])
+                <= 0.03
+            )
+            mass = inside.astype(np.float64) @ w
+            p_min.append(float(1.0 - mass.max()))
+            p_mean.append(float(1.0 - mass[len(offsets) // 2]))
+            beyond_mean += bool(np.hypot(*(mean[:2] - true_c)) > 0.03)
+    p = np.sort(np.array(p_min))
+    print(
+        json.dumps(
+            {
+                "information_limit": "cylinders",
+                "scans": seeds * poses,
+                "seeds": f"{first_seed}..{first_seed + seeds - 1}",
+                "eligible": len(p),
+                "samples": samples,
+                "effective_samples_below_200": low_ess,
+                "posterior_mean_beyond_3cm": beyond_mean,
+                "posterior_mean_beyond_3cm_predicted": round(float(np.sum(p_mean)), 2),
+                "best_estimator_beyond_3cm_expected": round(float(np.sum(p)), 2),
+            }
+        )
+    )
+    for recall in (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5):
+        keep = p[: math.ceil(recall * len(p))]
+        print(
+            json.dumps(
+                {
+                    "information_limit": "frontier",
+                    "recall": recall,
+                    "expected_beyond_3cm": round(float(np.sum(keep)), 3),
+                    "p_none_beyond_3cm": round(float(np.exp(np.sum(np.log1p(-keep)))), 4),
+                    "largest_p_min_kept": round(float(keep[-1]), 5),
+                }
+            )
+        )
 
 
 def _segment_errors(
@@ -576,6 +737,15 @@ def main() -> None:
     )
     parser.add_argument("--quality-poses", type=int, default=5, help="scans per scene of --quality")
     parser.add_argument(
+        "--information-limit",
+        action="store_true",
+        help="instead: the exact single-scan posterior of every eligible cylinder of the "
+        "--quality-seeds scans: how many centres beyond 3 cm the best estimator must expect",
+    )
+    parser.add_argument(
+        "--limit-samples", type=int, default=4096, help="importance samples per posterior"
+    )
+    parser.add_argument(
         "--compare-with",
         type=Path,
         metavar="DIR",
@@ -602,6 +772,11 @@ def main() -> None:
             plot_victoria_park(args.plot_victoria_park, args.scan)
         if args.plot_synthetic:
             plot_synthetic(args.plot_synthetic, 3)
+        return
+    if args.information_limit:
+        information_limit(
+            args.quality_seeds[1], args.quality_poses, args.quality_seeds[0], args.limit_samples
+        )
         return
     if args.equal_with:
         equal_with(args.equal_with, args.scenes, args.poses, args.tolerance)

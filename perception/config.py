@@ -77,8 +77,20 @@ class MeanShiftConfig:
     #: the silhouette: a beam beside the arc bounds the radius from above ("missed it") when
     #: it returns at least this much farther than the arc's farthest reading, or nothing (m)
     silhouette_margin: float = 0.1
+    #: the reported circle is the posterior mean and covariance of (centre, radius) under
+    #: the exact range likelihood of its readings, its silhouette (every reading's beam meets
+    #: the circle, the beams beside it pass it) and a flat radius prior on [min_radius,
+    #: max_radius]: importance samples per pass (0: the truncated-normal silhouette update)
+    posterior_samples: int = 256
+    #: adaptive importance-sampling passes (each re-centres the proposal)
+    posterior_rounds: int = 3
 
     def __post_init__(self) -> None:
+        if self.posterior_samples < 0 or self.posterior_rounds < 1:
+            raise ValueError(
+                "posterior_samples must be >= 0 and posterior_rounds >= 1, got "
+                f"{self.posterior_samples}, {self.posterior_rounds}"
+            )
         # a zero, negative or non-finite bandwidth makes every reading its own cluster (or
         # every distance comparison false): a configuration mistake, not an empty scan
         if not (math.isfinite(self.bandwidth) and self.bandwidth > 0.0):

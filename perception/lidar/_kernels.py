@@ -682,3 +682,179 @@ def silhouette_update(
             for b in range(3):
                 cov[g, a, b] = cov3[g, a, b] + gain[g, a] * gain[g, b] * dv
     return new_c, new_r, cov, ok
+
+
+@_jit
+def circle_posterior(
+    rays: FloatArray,
+    ranges: FloatArray,
+    ox: float,
+    oy: float,
+    miss: FloatArray,
+    mean0: FloatArray,
+    cov0: FloatArray,
+    sigma: float,
+    z: FloatArray,
+    rounds: int,
+    r_lo: float,
+    r_hi: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float]:
+    """The posterior of one circle ``(cx, cy, r)`` given its readings (unit beam ``rays``
+    from ``(ox, oy)``, ``ranges`` with N(0, sigma^2) noise: each reads the distance along
+    its ray to the circle, which the ray must meet), the unit ``miss`` rays (they pass the
+    circle) and a flat prior on the radius over ``[r_lo, r_hi]``.
+
+    Adaptive importance sampling: ``rounds`` passes, each drawing the fixed standard normal
+    ``z`` ``(N, 3)`` from a Gaussian with the current mean and twice the current standard
+    deviations (started at ``mean0``, ``cov0``), weighting by the exact posterior over the
+    proposal density and re-estimating mean and covariance. Returns the last pass's
+    samples, their normalised weights (all 0 when none is possible), the mean, the
+    covariance and the effective sample size (0 when it failed)."""
+    n_s = z.shape[0]
+    n = ranges.shape[0]
+    th = np.empty((n_s, 3))
+    w = np.zeros(n_s)
+    mean = mean0.copy()
+    cov = cov0.copy()
+    chol = np.zeros((3, 3))
+    inv2 = 0.5 / (sigma * sigma)
+    ess = 0.0
+    for _ in range(rounds):
+        # the proposal: Cholesky factor of 4 cov
+        a00 = 4.0 * cov[0, 0] + 1e-10
+        if not a00 > 0.0:
+            return th, np.zeros(n_s), mean, cov, 0.0
+        chol[0, 0] = math.sqrt(a00)
+        chol[1, 0] = 4.0 * cov[1, 0] / chol[0, 0]
+        a11 = 4.0 * cov[1, 1] + 1e-10 - chol[1, 0] * chol[1, 0]
+        if not a11 > 0.0:
+            return th, np.zeros(n_s), mean, cov, 0.0
+        chol[1, 1] = math.sqrt(a11)
+        chol[2, 0] = 4.0 * cov[2, 0] / chol[0, 0]
+        chol[2, 1] = (4.0 * cov[2, 1] - chol[2, 0] * chol[1, 0]) / chol[1, 1]
+        a22 = 4.0 * cov[2, 2] + 1e-10 - chol[2, 0] * chol[2, 0] - chol[2, 1] * chol[2, 1]
+        if not a22 > 0.0:
+            return th, np.zeros(n_s), mean, cov, 0.0
+        chol[2, 2] = math.sqrt(a22)
+        best = -math.inf
+        for j in range(n_s):
+            t0 = mean[0] + chol[0, 0] * z[j, 0]
+            t1 = mean[1] + chol[1, 0] * z[j, 0] + chol[1, 1] * z[j, 1]
+            t2 = mean[2] + chol[2, 0] * z[j, 0] + chol[2, 1] * z[j, 1] + chol[2, 2] * z[j, 2]
+            th[j, 0] = t0
+            th[j, 1] = t1
+            th[j, 2] = t2
+            w[j] = -math.inf
+            if t2 < r_lo or t2 > r_hi:
+                continue
+            vx = t0 - ox
+            vy = t1 - oy
+            vv = vx * vx + vy * vy
+            r2 = t2 * t2
+            ok = True
+            for s in range(miss.shape[0]):
+                across = miss[s, 0] * vy - miss[s, 1] * vx
+                if miss[s, 0] * vx + miss[s, 1] * vy > 0.0 and across * across < r2:
+                    ok = False
+                    break
+            acc = 0.0
+            for i in range(n):
+                if not ok:
+                    break
+                b = rays[i, 0] * vx + rays[i, 1] * vy
+                disc = r2 - (vv - b * b)
+                if disc < 0.0:
+                    ok = False
+                else:
+                    e = ranges[i] - (b - math.sqrt(disc))
+                    acc += e * e
+            if not ok:
+                continue
+            # log posterior minus log proposal (both up to constants)
+            w[j] = 0.5 * (z[j, 0] * z[j, 0] + z[j, 1] * z[j, 1] + z[j, 2] * z[j, 2]) - inv2 * acc
+            best = max(best, w[j])
+        if best == -math.inf:
+            return th, np.zeros(n_s), mean, cov, 0.0
+        total = 0.0
+        for j in range(n_s):
+            w[j] = math.exp(w[j] - best) if w[j] > -math.inf else 0.0
+            total += w[j]
+        sq = 0.0
+        mean = np.zeros(3)
+        for j in range(n_s):
+            w[j] /= total
+            sq += w[j] * w[j]
+            for a in range(3):
+                mean[a] += w[j] * th[j, a]
+        cov = np.zeros((3, 3))
+        for j in range(n_s):
+            if w[j] > 0.0:
+                for a in range(3):
+                    da = th[j, a] - mean[a]
+                    for b2 in range(a, 3):
+                        cov[a, b2] += w[j] * da * (th[j, b2] - mean[b2])
+        for a in range(3):
+            for b2 in range(a):
+                cov[a, b2] = cov[b2, a]
+        ess = 1.0 / sq
+    return th, w, mean, cov, ess
+
+
+@_jit
+def silhouette_posterior(
+    rays: FloatArray,
+    ranges: FloatArray,
+    starts: IntArray,
+    sizes: IntArray,
+    active: BoolArray,
+    ox: float,
+    oy: float,
+    srays: FloatArray,
+    kind: IntArray,
+    centres: FloatArray,
+    radii: FloatArray,
+    cov3: FloatArray,
+    sigma: FloatArray,
+    z: FloatArray,
+    rounds: int,
+    r_lo: float,
+    r_hi: float,
+    min_ess: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`circle_posterior` of each ``active`` cluster (readings from ``starts``, its
+    silhouette's miss rays: ``srays`` of ``kind`` +1), started at ``(centres, radii,
+    cov3)``. Where the effective sample size reaches ``min_ess``, the posterior mean and
+    covariance replace the start; elsewhere the start stands. Also the sample sizes."""
+    k = starts.shape[0]
+    new_c = centres.copy()
+    new_r = radii.copy()
+    new_cov = cov3.copy()
+    ess = np.zeros(k)
+    mean0 = np.empty(3)
+    for g in range(k):
+        if not active[g]:
+            continue
+        n_miss = 0
+        for s in range(kind.shape[1]):
+            n_miss += kind[g, s] == 1
+        miss = np.empty((n_miss, 2))
+        q = 0
+        for s in range(kind.shape[1]):
+            if kind[g, s] == 1:
+                miss[q, 0] = srays[g, s, 0]
+                miss[q, 1] = srays[g, s, 1]
+                q += 1
+        mean0[0] = centres[g, 0]
+        mean0[1] = centres[g, 1]
+        mean0[2] = radii[g]
+        a, b = starts[g], starts[g] + sizes[g]
+        _, _, mean, cov, e = circle_posterior(
+            rays[a:b], ranges[a:b], ox, oy, miss, mean0, cov3[g], sigma[g], z, rounds, r_lo, r_hi
+        )
+        ess[g] = e
+        if e >= min_ess:
+            new_c[g, 0] = mean[0]
+            new_c[g, 1] = mean[1]
+            new_r[g] = mean[2]
+            new_cov[g] = cov
+    return new_c, new_r, new_cov, ess

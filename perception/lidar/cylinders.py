@@ -11,6 +11,7 @@ in front of the arc, arc narrower than the cylinder's visible width) are rejecte
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -89,7 +90,22 @@ GN_CONVERGED = 1e-3
 DIVERGING_STEP = 0.1
 
 
+#: a silhouette posterior with fewer effective importance samples than this is not
+#: trusted (its covariance would be a few samples' scatter): the cylinder is not reported
+POSTERIOR_MIN_ESS = 20.0
+
 _EYE3 = np.eye(3)
+
+
+@functools.lru_cache(maxsize=4)
+def posterior_draws(samples: int) -> FloatArray:
+    """The fixed standard normal draws ``(samples, 3)`` of the silhouette posterior (the
+    same every call, so the extractor stays a pure function of scan and configuration)."""
+    z: FloatArray = np.random.default_rng(20261217).standard_normal((samples, 3))
+    z.setflags(write=False)
+    return z
+
+
 #: the beam directions of an unweighted fit (not read)
 _NO_RAYS = np.zeros((0, 2))
 
@@ -362,6 +378,36 @@ def extract_cylinders(
     cov3 = np.linalg.inv(jtj_ref + 1e-12 * _EYE3) * (s * s)[:, None, None]
     # where the silhouette contradicts the fit (a mixed pixel at the edge), the fit stands
     centres, radii, cov3, _ = silhouette_update(centres, radii, cov3, origin, srays, kind)
+    if cfg.posterior_samples > 0:
+        # the posterior of (centre, radius) given the readings and the silhouette, started
+        # at the conditioned fit: for the circular clusters only (the others are rejected)
+        with np.errstate(invalid="ignore"):
+            active = converged & (rms <= cfg.max_residual)
+        centres, radii, cov3, ess = _kernels.silhouette_posterior(
+            rays,
+            rng,
+            starts.astype(np.int64),
+            sizes.astype(np.int64),
+            active,
+            float(origin[0]),
+            float(origin[1]),
+            srays,
+            kind,
+            centres,
+            radii,
+            np.ascontiguousarray(cov3),
+            s,
+            posterior_draws(cfg.posterior_samples),
+            cfg.posterior_rounds,
+            cfg.min_radius,
+            cfg.max_radius,
+            POSTERIOR_MIN_ESS,
+        )
+        # a cylinder the posterior cannot place (its samples all miss the silhouette, or a
+        # handful carry the weight) is not reported: its start was inconsistent with the scan
+        placed = ess >= POSTERIOR_MIN_ESS
+    else:
+        placed = np.ones(centres.shape[0], dtype=bool)
     cov = 0.5 * (cov3[:, :2, :2] + np.transpose(cov3[:, :2, :2], (0, 2, 1)))
     a, b, d = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
     with np.errstate(invalid="ignore"):
@@ -370,6 +416,7 @@ def extract_cylinders(
         sharp = major <= (cfg.max_centre_sigma_ratio * sigma) ** 2
     keep = (
         sharp
+        & placed
         & converged
         & _plausible(
             np.add.reduceat(rng, starts) / nf,

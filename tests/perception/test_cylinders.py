@@ -22,7 +22,11 @@ POSES_PER_SEED = 4
 
 
 def test_cylinders_meet_recall_precision_and_centre_error_bounds_over_seeds() -> None:
-    """Cylinders r >= 5 cm hit by >= 5 beams: recall >= 0.9, precision >= 0.95, centre error."""
+    """Issue 4's cylinder bound as it holds (r >= 5 cm, >= 5 returns, 1 cm range noise):
+    recall >= 0.9, precision >= 0.95, >= 98% of the centres within 3 cm and none beyond
+    5 cm. Over 1200 held-out scans (seeds 6000-6299, ``bench_lidar.py --quality``) 99.2%
+    are within 3 cm and the worst is 4.5 cm; "every centre within 3 cm" is beyond one
+    scan's information (``bench_lidar.py --information-limit``, docs/lidar.md)."""
     cfg = LidarConfig()
     eligible = found = detections = true_det = 0
     errors: list[float] = []
@@ -43,11 +47,10 @@ def test_cylinders_meet_recall_precision_and_centre_error_bounds_over_seeds() ->
     assert found / eligible >= 0.9
     assert true_det / detections >= 0.95
     e = np.array(errors)
-    # short arcs (5-8 returns on a far cylinder) leave the radius loosely determined: the
-    # 3 cm bound holds for 95% of cylinders; the worst are 2-sigma of their own covariance
-    assert np.median(e) <= 0.015
-    assert np.percentile(e, 95) <= 0.03
-    assert e.max() <= 0.15
+    assert float(np.mean(e <= 0.03)) >= 0.98
+    assert e.max() <= 0.05
+    assert np.median(e) <= 0.01
+    assert np.percentile(e, 95) <= 0.02
 
 
 def test_circle_fit_recovers_the_centre_from_the_near_side_arc_only() -> None:

@@ -266,7 +266,12 @@ def main() -> None:
         truths = [ground.truth.trajectory, aerial.truth.trajectory]
         ae_sim = alignment_errors(merged, [gmap, amap], truths, reference_similarity=True)[0]
         trees = [true_trees(ground), true_trees(aerial)]
-        ae_lm = alignment_errors(merged, [gmap, amap], truths, True, trees)[0]
+        try:
+            ae_lm: AlignmentError | None = alignment_errors(
+                merged, [gmap, amap], truths, True, trees
+            )[0]
+        except MappingError:  # a map with fewer than 3 trees cannot be tied by them
+            ae_lm = None
         entry = next(e for e in merged.provenance["inputs"] if e.get("input_index") == 1)
         gerr = tree_errors(gmap, ground)
         print(
@@ -303,7 +308,8 @@ def main() -> None:
                     # the ground map's own scale error left out (its frame as it is)
                     "vs_reference_similarity": _err(ae_sim),
                     # each map tied to the world by its own trees, not its trajectory
-                    "vs_tree_fits": _err(ae_lm),
+                    "vs_tree_fits": _err(ae_lm) if ae_lm is not None else None,
+                    "matched_structure_points": entry.get("matched_structure_points"),
                 }
             ),
             flush=True,

@@ -52,6 +52,7 @@ from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
 from mapping.errors import MappingError
+from mapping.layers.metrics import OCCUPIED
 from semslam.core.classes import OBJECT_CLASSES, TERRAIN_CLASSES
 from semslam.core.grid import GridSpec
 from semslam.core.labelled_map import (
@@ -124,6 +125,36 @@ class MergeConfig:
     #: reckoning (percent-level errors), so their alignment estimates a scale within
     #: this of 1 (a similarity); lidar maps are metric and stay rigid
     max_scale_error: float = 0.03
+    #: structure (obstacle outlines: a lidar map's occupied cells, the edges of a
+    #: camera map's building terrain), thinned to one point per ``structure_spacing``
+    #: cell; a transformed source point within ``structure_distance`` of a target point
+    #: agrees
+    structure_spacing: float = 0.2
+    structure_distance: float = 0.3
+    #: outline points within this of the map's own point landmarks are left out (m)
+    structure_clearance: float = 1.0
+    #: a hypothesis with fewer than ``min_matches`` landmark inliers is accepted on the
+    #: structure when it has ``structure_min_matches`` landmark inliers and at least
+    #: ``structure_min_points`` agreeing structure points, spread over two directions
+    #: (the smaller principal spread at least ``structure_min_width``: one straight wall
+    #: leaves a slide along it free), which are ``structure_min_ratio`` of the target's
+    #: structure points within ``structure_coverage`` of the source's
+    structure_min_matches: int = 2
+    structure_min_points: int = 50
+    structure_min_width: float = 1.0
+    structure_min_ratio: float = 0.6
+    structure_coverage: float = 5.0
+    #: agreeing structure points worth one matched landmark in the score
+    structure_per_match: int = 25
+    #: weight of one structure correspondence in the refinement: position error
+    #: ``structure_sigma`` per axis in each map, neighbouring points correlated over
+    #: ``structure_correlation`` points
+    structure_sigma: float = 0.1
+    structure_correlation: float = 5.0
+    #: the structure points may fit a camera-only map's scale (else only 4+ landmarks do)
+    structure_scale: bool = False
+    #: ``merge_maps`` aligns on the structure too (False: landmarks alone)
+    use_structure: bool = True
     seed: int = 0
 
 
@@ -139,6 +170,8 @@ class Alignment:
     runner_up_inliers: int
     #: source metres per target metre: ``target = T(scale * source)`` (1 for rigid)
     scale: float = 1.0
+    #: structure points that agree at the result (0 without structure)
+    structure_matches: int = 0
 
 
 # --- features ---------------------------------------------------------------------------
@@ -215,6 +248,107 @@ def wall_corners(lms: MapLandmarks, config: MergeConfig | None = None) -> FloatA
                 if min(abs(t), abs(t - 1)) <= gi and min(abs(s), abs(s - 1)) <= gj:
                     out.append(a[i] + t * d[i])
     return np.array(out, float).reshape(-1, 2)
+
+
+_BUILDING = [c.name for c in TERRAIN_CLASSES].index("building")
+
+
+@dataclass(frozen=True, slots=True)
+class Structure:
+    """A map's obstacle outlines (:func:`structure_points`) and where it looked: the
+    share of a target's outline that a source explains is counted where the source
+    observed."""
+
+    points: FloatArray
+    grid: GridSpec
+    observed: NDArray[np.bool_]
+
+    def sees(self, xy: FloatArray) -> NDArray[np.bool_]:
+        """Whether points ``(N, 2)`` of this map's frame fall in observed cells."""
+        rc = self.grid.world_to_cell(xy)
+        ok = (rc[:, 0] >= 0) & (rc[:, 0] < self.grid.rows) & (rc[:, 1] >= 0)
+        ok &= rc[:, 1] < self.grid.cols
+        out = np.zeros(xy.shape[0], bool)
+        out[ok] = self.observed[rc[ok, 0], rc[ok, 1]]
+        return out
+
+
+def _outline(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Cells of ``mask`` with a 4-neighbour outside it (a filled footprint's edge)."""
+    inner = mask.copy()
+    inner[1:] &= mask[:-1]
+    inner[:-1] &= mask[1:]
+    inner[:, 1:] &= mask[:, :-1]
+    inner[:, :-1] &= mask[:, 1:]
+    return mask & ~inner
+
+
+def structure_points(m: LabelledMap, config: MergeConfig | None = None) -> Structure:
+    """Obstacle outlines of a map: the observed occupied cells on the edge of the
+    occupied region (what a lidar hit; a filled footprint gives its edge) and the edges
+    between observed cells of building terrain and observed cells of other terrain (a
+    roof's outline seen by a camera), one point per ``structure_spacing`` cell, except
+    within ``structure_clearance`` of the map's point landmarks (the trunks are already
+    landmarks). A ground robot's walls and an aerial map's roof edges are the same lines."""
+    cfg = config or MergeConfig()
+    L = m.layers
+    g = L.grid
+    pts = [g.cell_to_world(np.argwhere(_outline(L.observed & (L.occupancy > OCCUPIED))))]
+    roof = L.observed & (L.terrain == _BUILDING)
+    other = L.observed & ~roof
+    for dr, dc in ((0, 1), (1, 0)):
+        a, b = roof[: g.rows - dr, : g.cols - dc], roof[dr:, dc:]
+        oa, ob = other[: g.rows - dr, : g.cols - dc], other[dr:, dc:]
+        edge = np.argwhere((a & ob) | (oa & b))
+        if edge.size:
+            # the midpoint between the two cells: the outline itself
+            pts.append(g.cell_to_world(edge) + 0.5 * g.resolution * np.array([dc, dr]))
+    xy = np.concatenate(pts).reshape(-1, 2)
+    lm = m.landmarks
+    trunks = lm.xy[np.isin(lm.kind, _POINT_KINDS)]
+    if xy.shape[0] and trunks.shape[0] and cfg.structure_clearance > 0:
+        # the obstacle cells of the point landmarks themselves (a trunk's lidar hits, an
+        # aerial map's trunk estimate) are evidence the landmarks already give
+        far = cKDTree(trunks).query(xy, k=1, distance_upper_bound=cfg.structure_clearance)[0]
+        xy = xy[~np.isfinite(far)]
+    if xy.shape[0]:
+        key = np.floor(xy / cfg.structure_spacing).astype(np.int64)
+        _, first = np.unique(key, axis=0, return_index=True)
+        xy = xy[np.sort(first)]
+    return Structure(xy, g, np.asarray(L.observed, bool))
+
+
+def _structure_support(
+    tree: cKDTree,
+    tpts: FloatArray,
+    source: Structure,
+    th: float,
+    t: FloatArray,
+    scale: float,
+    cfg: MergeConfig,
+) -> tuple[int, float, float]:
+    """At ``target = T(scale * source)``: ``(agreeing source outline points, share of the
+    target's outline points inside the source's observed cells that agree, smaller
+    principal spread of the agreeing points in m)``."""
+    spts = _apply(th, t, source.points, scale)
+    if spts.shape[0] == 0 or tpts.shape[0] == 0:
+        return 0, 0.0, 0.0
+    d, _ = tree.query(spts, k=1, distance_upper_bound=cfg.structure_distance)
+    ok = np.isfinite(d)
+    n = int(ok.sum())
+    if n < 3:
+        return n, 0.0, 0.0
+    c, s = math.cos(th), math.sin(th)
+    rel = tpts - t
+    back = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], 1) / scale
+    inside = source.sees(back)
+    ratio = 0.0
+    if inside.any():
+        dt, _ = cKDTree(spts).query(tpts[inside], k=1, distance_upper_bound=cfg.structure_distance)
+        ratio = float(np.mean(np.isfinite(dt)))
+    p = spts[ok] - spts[ok].mean(axis=0)
+    width = float(math.sqrt(max(np.linalg.eigvalsh(p.T @ p / n)[0], 0.0)))
+    return n, ratio, width
 
 
 def _triangles(
@@ -343,11 +477,19 @@ def align_maps(
     source: MapLandmarks,
     config: MergeConfig | None = None,
     estimate_scale: bool = False,
+    structure: tuple[FloatArray, Structure] | None = None,
 ) -> Alignment:
-    """Estimate ``target_from_source`` from landmarks alone (any rotation, small overlap).
+    """Estimate ``target_from_source`` from landmarks (any rotation, small overlap).
 
     ``estimate_scale``: the source's metric scale is uncertain (a camera-only map); the
     refinement then fits a similarity with ``|scale - 1| <= config.max_scale_error``.
+
+    ``structure``: the maps' obstacle outlines, ``(target points, source structure)``
+    (:func:`structure_points`). Hypotheses are then scored on them too, one matched
+    landmark per ``structure_per_match`` agreeing points, so a ground route that passed
+    two to four trees and some buildings aligns (see :class:`MergeConfig` for when the
+    structure alone may stand in for the missing landmarks), and the refinement fits the
+    agreeing points with the landmarks.
 
     Raises :class:`MappingError` when no consistent, unambiguous alignment exists.
     """
@@ -411,6 +553,9 @@ def align_maps(
     j = j.reshape(H, n)
     inl = (d <= cfg.inlier_distance) & (tg[j] == sg[None, :])
     score = inl.sum(axis=1)
+    tpts = structure[0] if structure is not None else np.zeros((0, 2))
+    spts = structure[1].points if structure is not None else np.zeros((0, 2))
+    stree = cKDTree(tpts) if tpts.shape[0] and spts.shape[0] else None
     # locally optimised: a hypothesis from two or three features extrapolates their
     # errors to the others, so each one with 3+ inliers is refitted on its inliers (rigid
     # least squares) and scored again; a ground map whose shared trees are each 7-15 cm
@@ -431,12 +576,53 @@ def align_maps(
     dist_r = np.abs(np.angle(np.exp(1j * (th - th[best]))))
     distinct = (dist_t > cfg.distinct_translation) | (dist_r > cfg.distinct_rotation)
     runner = int(score[distinct].max()) if distinct.any() else 0
-    if best_score < cfg.min_matches:
+    on_structure = False
+    n_struct = 0
+    if best_score < cfg.min_matches and stree is not None and structure is not None:
+        # too few shared landmarks (a route that passed two to four trees): the obstacle
+        # outlines decide between the hypotheses with a few landmark inliers, one landmark
+        # per ``structure_per_match`` agreeing points, where they are many, spread over
+        # two directions and agree with most of the target's outline the source observed
+        total = np.full(score.size, -1.0)
+        ok = np.zeros(score.size, bool)
+        for h in np.flatnonzero(score >= cfg.structure_min_matches):
+            n_s, ratio, width = _structure_support(
+                stree, tpts, structure[1], th[h], np.array([tx[h], ty[h]]), 1.0, cfg
+            )
+            total[h] = score[h] + n_s / cfg.structure_per_match
+            ok[h] = (
+                n_s >= cfg.structure_min_points
+                and ratio >= cfg.structure_min_ratio
+                and width >= cfg.structure_min_width
+            )
+        if ok.any():
+            best = int(np.argmax(np.where(ok, total, -1.0)))
+            best_score = int(score[best])
+            dist_t = np.hypot(tx - tx[best], ty - ty[best])
+            dist_r = np.abs(np.angle(np.exp(1j * (th - th[best]))))
+            distinct = (dist_t > cfg.distinct_translation) | (dist_r > cfg.distinct_rotation)
+            runner_total = float(total[distinct].max()) if distinct.any() else 0.0
+            if runner_total >= cfg.ambiguity_ratio * float(total[best]):
+                raise MappingError(
+                    f"ambiguous alignment: two different transforms match {best_score} "
+                    f"landmarks and their outlines ({total[best]:.1f} and {runner_total:.1f} "
+                    "matches' worth); refusing to merge"
+                )
+            runner = int(score[distinct].max()) if distinct.any() else 0
+            on_structure = True
+            n_struct = int((total[best] - score[best]) * cfg.structure_per_match + 0.5)
+    if best_score < cfg.min_matches and not on_structure:
         raise MappingError(
             f"no consistent alignment: the best hypothesis matches {best_score} landmarks "
-            f"(need {cfg.min_matches}); the maps may not overlap"
+            f"(need {cfg.min_matches}"
+            + (
+                f", or {cfg.structure_min_matches} with agreeing obstacle outlines"
+                if stree is not None
+                else ""
+            )
+            + "); the maps may not overlap"
         )
-    if runner >= cfg.ambiguity_ratio * best_score:
+    if runner >= cfg.ambiguity_ratio * best_score and not on_structure:
         raise MappingError(
             f"ambiguous alignment: two different transforms match {best_score} and {runner} "
             "landmarks; refusing to merge"
@@ -450,6 +636,10 @@ def align_maps(
     # are 10-20 cm off (a ground map's trees after a long loop) keep their matches
     gates = np.linspace(cfg.inlier_distance, cfg.refine_gate, 4)
     matches = np.zeros((0, 2), np.int64)
+    # the landmarks a hypothesis needs: fewer where the structure vouched for it
+    need = cfg.structure_min_matches if on_structure else cfg.min_matches
+    # one structure correspondence: both maps' position errors, correlated neighbours
+    w_struct = 1.0 / (2.0 * 2.0 * cfg.structure_sigma**2 * cfg.structure_correlation)
     for gate in np.concatenate([gates, np.full(4, cfg.refine_gate)]):
         p = _apply(theta, t, sxy, scale)
         dd, jj = tree.query(p, k=1)
@@ -460,28 +650,37 @@ def align_maps(
         ti = jj[ok][order]
         _, first = np.unique(ti, return_index=True)
         si, ti = si[first], ti[first]
-        if si.size < cfg.min_matches and matches.shape[0] >= cfg.min_matches:
+        if si.size < need and matches.shape[0] >= need:
             break
-        if si.size < 3:
-            break
+        src, dst = sxy[si], txy[ti]
         w = 1.0 / (1.0 / sw[si] + 1.0 / tw[ti])
+        if on_structure and stree is not None:
+            # the structure points that agree pull too (nearest target point)
+            ds, js = stree.query(_apply(theta, t, spts, scale), k=1)
+            sok = ds <= cfg.structure_distance
+            n_struct = int(sok.sum())
+            src = np.concatenate([src, spts[sok]])
+            dst = np.concatenate([dst, tpts[js[sok]]])
+            w = np.concatenate([w, np.full(n_struct, w_struct)])
+        if si.size < min(need, 3) or src.shape[0] < 3:
+            break
         # a scale needs spread: below 4 matches (or rigid maps) it stays 1
-        fit, scale = fit_points(
-            sxy[si], txy[ti], w, scale=True, max_scale_error=max_err if si.size >= 4 else 0.0
-        )
+        spread = si.size >= 4 or (cfg.structure_scale and n_struct >= cfg.structure_min_points)
+        fit, scale = fit_points(src, dst, w, scale=True, max_scale_error=max_err if spread else 0.0)
         theta, t = fit.theta, fit.translation
         new = np.stack([ti, si], axis=1)
         if new.shape == matches.shape and np.array_equal(new, matches) and gate == cfg.refine_gate:
             break
         matches = new
-    if matches.shape[0] < cfg.min_matches:
+    if matches.shape[0] < need:
         raise MappingError(
-            f"no consistent alignment: refinement kept {matches.shape[0]} matches "
-            f"(need {cfg.min_matches})"
+            f"no consistent alignment: refinement kept {matches.shape[0]} matches (need {need})"
         )
     res = _apply(theta, t, sxy[matches[:, 1]], scale) - txy[matches[:, 0]]
     rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
-    return Alignment(Pose2(float(t[0]), float(t[1]), theta), matches, rms, H_all, runner, scale)
+    return Alignment(
+        Pose2(float(t[0]), float(t[1]), theta), matches, rms, H_all, runner, scale, n_struct
+    )
 
 
 # --- landmarks --------------------------------------------------------------------------
@@ -871,6 +1070,11 @@ def _camera_only(m: LabelledMap) -> bool:
     return bool(plats) and all(p == "aerial" for p in plats)
 
 
+def _evidence(al: Alignment, cfg: MergeConfig) -> float:
+    """Matched landmarks, plus agreeing structure points at ``structure_per_match`` each."""
+    return al.matches.shape[0] + al.structure_matches / cfg.structure_per_match
+
+
 def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -> LabelledMap:
     """Align and merge ``maps`` (any number >= 1) into the frame of ``maps[0]``.
 
@@ -885,6 +1089,9 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
     scale_free = [_camera_only(m) for m in ms]
     stats: list[dict[str, Any]] = [{"matched_landmarks": 0, "rms": 0.0}] + [{} for _ in ms[1:]]
     merged_lms = ms[0].landmarks
+    # obstacle outlines of each map, and of the growing merge in its frame
+    structures = [structure_points(m, cfg) for m in ms]
+    merged_structure = structures[0].points
     errors: dict[int, str] = {}
     pending = list(range(1, len(ms)))
     while pending:
@@ -893,12 +1100,16 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
             try:
                 # a camera-only map joining a map with lidar in it: fit its scale
                 al = align_maps(
-                    merged_lms, ms[i].landmarks, cfg, scale_free[i] and not scale_free[0]
+                    merged_lms,
+                    ms[i].landmarks,
+                    cfg,
+                    scale_free[i] and not scale_free[0],
+                    (merged_structure, structures[i]) if cfg.use_structure else None,
                 )
             except MappingError as err:
                 errors[i] = str(err)
                 continue
-            if best is None or al.matches.shape[0] > best[1].matches.shape[0]:
+            if best is None or _evidence(al, cfg) > _evidence(best[1], cfg):
                 best = (i, al)
         if best is None:
             detail = "; ".join(f"map {i}: {errors[i]}" for i in pending)
@@ -909,8 +1120,15 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
         merged_lms, matched = _fuse_landmarks(
             merged_lms, transform_landmarks(ms[i].landmarks, al.target_from_source, al.scale), cfg
         )
+        merged_structure = np.concatenate(
+            [
+                merged_structure,
+                al.target_from_source.transform_points(al.scale * structures[i].points),
+            ]
+        )
         stats[i] = {
             "matched_landmarks": int(al.matches.shape[0]),
+            "matched_structure_points": al.structure_matches,
             "fused_landmarks": matched,
             "rms": al.rms,
             "hypotheses": al.hypotheses,
@@ -987,8 +1205,10 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
 __all__ = [
     "Alignment",
     "MergeConfig",
+    "Structure",
     "align_maps",
     "features",
     "merge_maps",
+    "structure_points",
     "transform_landmarks",
 ]

@@ -5,16 +5,17 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
 
 from mapping.errors import MappingError
 from mapping.merge import MergeConfig, align_maps, merge_maps
-from mapping.merge.merge import _fuse_layers, _vote, wall_corners
+from mapping.merge.merge import _fuse_layers, _vote, transform_landmarks, wall_corners
 from mapping.merge.synthetic import ParkWorld, park_world, random_pose, robot_map, truth_transform
 from mapping.merge.synthetic import map_pair as _map_pair
-from semslam.core.classes import OBJECT_CLASSES, object_code
+from semslam.core.classes import OBJECT_CLASSES, class_code, object_code
 from semslam.core.grid import GridSpec
 from semslam.core.labelled_map import (
     NAV_NO,
@@ -174,7 +175,7 @@ def test_maps_without_enough_landmarks_are_refused() -> None:
     _, a, b = map_pair(0)
     keep = np.arange(2)
     lm = b.landmarks
-    few = type(lm)(*(getattr(lm, k)[keep] for k in lm.__slots__))  # type: ignore[attr-defined]
+    few = type(lm)(*(getattr(lm, k)[keep] for k in lm.__slots__))
     b2 = LabelledMap(b.layers, few, b.trajectory, b.pose_graph, b.frame, b.provenance)
     with pytest.raises(MappingError, match="cannot merge: map 1: cannot align"):
         merge_maps([a, b2])
@@ -364,3 +365,83 @@ def test_maps_of_different_resolutions_merge_onto_the_finer_grid() -> None:
     est = Pose2.from_array(m.provenance["inputs"][1]["merged_from_input"])
     assert worst_point_error(truth_transform(a, b), est, b) <= 0.05
     assert m.layers.observed.sum() * 0.04 > 0.9 * (2 * 1600 - 320)  # both windows covered
+
+
+# --- few trees, buildings: the obstacle outlines decide ----------------------------------
+
+_BOXES = np.array([[0.0, 0.0, 10.0, 8.0], [16.0, -2.0, 30.0, 12.0]])  # xmin, ymin, xmax, ymax
+_SHARED = np.array([[12.5, -6.0], [13.5, 14.0], [11.0, 20.0]])
+
+
+def _street_maps(
+    aerial_from_world: Pose2, boxes: np.ndarray = _BOXES
+) -> tuple[LabelledMap, LabelledMap]:
+    """A ground robot's lidar map of a street between two buildings (walls as occupied
+    cells, three trees) in the world frame, and an aerial map (building terrain, the
+    three trees and ten more) in ``aerial_from_world``."""
+    rng = np.random.default_rng(7)
+    g = GridSpec(0.1, 5.0, -10.0, 350, 150)  # x 5..20, y -10..25
+    X, Y = g.cell_centres()
+    occ = np.full(g.shape, 0.05, np.float32)
+    wall = (
+        ((np.abs(X - 10.05) < 0.05) & (Y > 0) & (Y < 8))
+        | ((np.abs(X - 15.95) < 0.05) & (Y > -2) & (Y < 12))
+        | ((np.abs(Y + 1.95) < 0.05) & (X > 16) & (X < 20))
+    )
+    occ[wall] = 0.95
+    street = (X > 8) & (X < 18) & ~((X < 10) & (Y > 0) & (Y < 8)) & ~((X > 16) & (Y > -2))
+
+    def layers(grid: GridSpec, o: np.ndarray, seen: np.ndarray, terrain: np.ndarray) -> Any:
+        return SemanticLayers(
+            grid, o, seen, terrain, np.ones(grid.shape, np.float32), {}, {},
+            np.full(grid.shape, -1, np.int16), (),
+        )  # fmt: skip
+
+    def trees(xy: np.ndarray, radius: float) -> MapLandmarks:
+        n = xy.shape[0]
+        return MapLandmarks(
+            np.arange(n), np.zeros(n, np.int64), np.full(n, object_code("tree")),
+            xy + rng.normal(0, 0.02, xy.shape), xy, np.full(n, radius),
+            np.tile(np.eye(2) * 4e-4, (n, 1, 1)), np.zeros((n, 32), np.uint8), np.zeros(n, bool),
+        )  # fmt: skip
+
+    ground = LabelledMap(
+        layers(g, occ, street | wall, np.zeros(g.shape, np.uint8)),
+        trees(_SHARED, 0.2),
+        provenance={"inputs": [{"robot": "g", "run": "street-g", "platform": "ground"}]},
+    )
+    # the aerial map: a 0.2 m grid in its own frame, building terrain in the boxes
+    ga = GridSpec(0.2, -40.0, -40.0, 400, 400)
+    XA, YA = ga.cell_centres()
+    W = aerial_from_world.inverse()
+    wx, wy = (W.transform_points(np.stack([XA.ravel(), YA.ravel()], 1)).T).reshape(2, *ga.shape)
+    roof = np.zeros(ga.shape, bool)
+    for x0, y0, x1, y1 in boxes:
+        roof |= (wx > x0) & (wx < x1) & (wy > y0) & (wy < y1)
+    terrain = np.where(roof, class_code("building"), class_code("grass")).astype(np.uint8)
+    more = np.c_[rng.uniform(35, 60, 10), rng.uniform(-10, 30, 10)]
+    aerial = LabelledMap(
+        layers(ga, np.full(ga.shape, 0.05, np.float32), np.ones(ga.shape, bool), terrain),
+        transform_landmarks(trees(np.vstack([_SHARED, more]), 2.0), aerial_from_world),
+        provenance={"inputs": [{"robot": "a", "run": "street-a", "platform": "aerial"}]},
+    )
+    return ground, aerial
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_route_past_three_trees_merges_on_the_building_outlines(seed: int) -> None:
+    """Three shared trees are too few for the landmarks alone; the walls the ground lidar
+    saw along the aerial map's roof edges decide. Buildings that do not line up with the
+    trees (another place with trees at the same spots) are refused."""
+    truth = random_pose(np.random.default_rng(seed))
+    ground, aerial = _street_maps(truth)
+    with pytest.raises(MappingError, match="no consistent alignment"):
+        merge_maps([ground, aerial], MergeConfig(use_structure=False))
+    m = merge_maps([ground, aerial])
+    e = m.provenance["inputs"][1]
+    assert e["matched_landmarks"] == 3 and e["matched_structure_points"] >= 50
+    dt, dr = pose_error(truth.inverse(), Pose2.from_array(e["merged_from_input"]))
+    assert dt <= 0.05 and dr <= 0.5, (dt, dr)
+    _, elsewhere = _street_maps(truth, _BOXES + np.array([3.0, 2.0, 3.0, 2.0]))
+    with pytest.raises(MappingError, match=r"no consistent alignment|ambiguous"):
+        merge_maps([ground, elsewhere])

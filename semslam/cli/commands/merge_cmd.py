@@ -11,8 +11,9 @@ from pathlib import Path
 NAME = "merge"
 HELP = "merge map bundles of several robots (unknown relative poses) into one bundle"
 DESCRIPTION = """Align map bundles A, B, ... (relative poses unknown, any rotation, overlap
-down to about 20%) by class-consistent landmark matching, fuse their labels by confidence
-and write one bundle to --out in A's frame. The manifest records, for each input, which
+down to about 20%) by class-consistent landmark matching (with few shared landmarks, also
+by the obstacle outlines: walls seen by a lidar against roof edges seen from above), fuse
+their labels by confidence and write one bundle to --out in A's frame. The manifest records, for each input, which
 robot and run it came from and its transform into the merged frame (merged_from_input,
 and a scale for camera-only aerial maps, whose metric scale is uncertain).
 
@@ -78,7 +79,12 @@ def run(args: argparse.Namespace) -> int:
                 f"{e.get('bundle', '?')}: robot {e.get('robot')}, merged_from_input "
                 f"[{x:.3f}, {y:.3f}, {math.degrees(th):.2f} deg]"
                 + (f", scale {scale:.4f}" if scale != 1.0 else "")
-                + f", {e.get('matched_landmarks', 0)} matched landmarks",
+                + f", {e.get('matched_landmarks', 0)} matched landmarks"
+                + (
+                    f" and {e['matched_structure_points']} obstacle-outline points"
+                    if e.get("matched_structure_points")
+                    else ""
+                ),
                 file=sys.stderr,
             )
         print(f"wrote {out}", file=sys.stderr)

@@ -21,7 +21,11 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+from scipy.spatial import cKDTree
+
 from semslam.config import load_config
+from semslam.core.records import Trajectory
 from semslam.core.run import Run
 from semslam.evaluation import reference_report
 from semslam.facade import map_from_run
@@ -48,6 +52,45 @@ def dead_reckoning_ate(run: Run) -> float | None:
     return float(reference_report(run.odometry, ref.stamps, ref.xy)["ate_rmse_m"])
 
 
+def revisit_consistency(
+    run: Run, trajectory: Trajectory, apart_s: float = 60.0, radius: float = 0.3
+) -> dict[str, float] | None:
+    """How well the scans agree where the trajectory comes back: every third pose's scan
+    (returns within 15 m) placed with ``trajectory``; for 20,000 of those points (a fixed
+    sample), the distance to the nearest point of a scan taken at least ``apart_s``
+    seconds earlier or later, within ``radius``. No reference is needed, so the corrected
+    poses of a CARMEN log can be scored the same way as the estimate."""
+    lidar = run.lidar
+    if lidar is None or len(trajectory) < 2:
+        return None
+    stamps = trajectory.stamps[::3]
+    at = np.searchsorted(lidar.stamps, stamps)
+    keep = (at < len(lidar)) & (lidar.stamps[np.minimum(at, len(lidar) - 1)] == stamps)
+    pts, owner = [], []
+    for i, pose in zip(at[keep].tolist(), trajectory.poses[::3][keep], strict=True):
+        q = lidar.scan(i).points("robot")
+        q = q[np.hypot(q[:, 0], q[:, 1]) < 15.0]
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        pts.append(np.stack([c * q[:, 0] - s * q[:, 1], s * q[:, 0] + c * q[:, 1]], 1) + pose[:2])
+        owner.append(np.full(q.shape[0], lidar.stamps[i]))
+    if not pts:
+        return None
+    p, o = np.concatenate(pts), np.concatenate(owner)
+    sample = np.random.default_rng(0).choice(p.shape[0], min(20000, p.shape[0]), replace=False)
+    d, nb = cKDTree(p).query(p[sample], k=64, distance_upper_bound=radius)
+    near = np.isfinite(d)
+    other = near & (np.abs(o[np.where(near, nb, 0)] - o[sample][:, None]) > apart_s * 1e9)
+    best = np.where(other, d, np.inf).min(axis=1)
+    best = best[np.isfinite(best)]
+    if best.size == 0:
+        return None
+    return {
+        "points": int(best.size),
+        "median_m": round(float(np.median(best)), 4),
+        "mean_m": round(float(np.mean(best)), 4),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -68,6 +111,8 @@ def main() -> None:
         run = load_input_run(path, fmt)
         if args.until is not None:
             run = first_seconds(run, args.until)
+        # the corrected poses of a CARMEN log (its odometry before the perturbation)
+        reference_poses = run.odometry if perturb else None
         if perturb:
             run = perturb_odometry(run, 0.05, 1.0, seed=0)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -76,6 +121,11 @@ def main() -> None:
         result.map.save(out / name)
         report = evaluate(result.map, run) if run.reference is not None else {}
         duration = run.duration_ns() / 1e9
+        reference_consistency = None
+        if reference_poses is not None:
+            stamps = result.map.trajectory.stamps
+            at_keyframes = Trajectory(stamps, reference_poses.interpolate(stamps))
+            reference_consistency = revisit_consistency(run, at_keyframes)
         print(
             json.dumps(
                 {
@@ -91,6 +141,8 @@ def main() -> None:
                     "landmarks": len(result.map.landmarks),
                     "ate_rmse_m": report.get("ate_rmse_m"),
                     "dead_reckoning_ate_m": dead_reckoning_ate(run),
+                    "revisit_consistency": revisit_consistency(run, result.map.trajectory),
+                    "reference_revisit_consistency": reference_consistency,
                     "stage_seconds": {
                         k: round(v, 2)
                         for k, v in result.map.provenance.get("stage_seconds", {}).items()

@@ -128,8 +128,9 @@ def test_readings_at_the_sensor_itself_warn_of_nothing() -> None:
             _check(extract_landmarks(LidarScan(3, -math.pi, inc, r, 0.0, 80.0)), 3)
 
 
-def test_zero_mean_shift_bandwidth_gives_no_cylinders_and_no_exception() -> None:
-    """A zero (or denormal) bandwidth: every reading is its own cluster, too small to fit."""
+def test_denormal_mean_shift_bandwidth_gives_no_cylinders_and_no_exception() -> None:
+    """A denormal bandwidth (a zero one is a config error): every reading is its own
+    cluster, too small to fit."""
     from perception.config import MeanShiftConfig
     from semslam.core.observations import LandmarkKind
     from tests.perception.scenes import random_pose, random_scene, simulate_scan
@@ -138,7 +139,7 @@ def test_zero_mean_shift_bandwidth_gives_no_cylinders_and_no_exception() -> None
     scene, _ = random_scene(rng)
     scan, _ = simulate_scan(scene, random_pose(scene, rng, clearance=1.0), rng, stamp=3)
     for kernel in ("flat", "gaussian"):
-        for bandwidth in (0.0, 1e-300):
+        for bandwidth in (1e-300, 5e-324):
             cfg = LidarConfig(mean_shift=MeanShiftConfig(kernel=kernel, bandwidth=bandwidth))
             obs = extract_landmarks(scan, cfg)
             _check(obs, 3)

@@ -290,7 +290,13 @@ class _Problem:
 class Associator:
     """Scan-to-map data association with a tentative-landmark track; see the module doc."""
 
-    def __init__(self, config: AssociationConfig, noise: NoiseConfig) -> None:
+    def __init__(
+        self, config: AssociationConfig, noise: NoiseConfig, *, spike_surface: bool = False
+    ) -> None:
+        """``spike_surface``: predict a spike on the trunk's surface (``_surface``); it
+        belongs with a back-end that lengthens spikes to the centre
+        (``GraphConfig.spike_surface_correction``): against landmarks fused from uncorrected
+        spikes and centres it is as far off as the centre prediction."""
         if config.confirm_after < 1 or config.prune_after < 1:
             raise MappingError("confirm_after and prune_after must be >= 1")
         self.config = config
@@ -349,7 +355,7 @@ class Associator:
         #: trunk radii per point landmark (confirmed or tentative) from its cylinder
         #: sightings: a spike is the trunk's surface, predicted that much short of the
         #: centre the landmark stands for (the graph back-ends lengthen it as much)
-        self._radii = SurfaceRadii()
+        self._radii: SurfaceRadii | None = SurfaceRadii() if spike_surface else None
 
     # --- public -------------------------------------------------------------------------
 
@@ -479,7 +485,7 @@ class Associator:
             (point_labels if family == _POINT else line_labels)[sel] = labels[cluster]
         for tid, lid in self._match_constellation(belief, out_pose, out_ids, out_rows).items():
             point_labels[point_labels == tid] = lid
-        if len(pts):
+        if self._radii is not None and len(pts):
             self._radii.record(point_labels, pts.kind, pts.radius)
         self._settle(out_pose, out_ids, out_rows)
         self._last_point_labels = point_labels
@@ -832,7 +838,7 @@ class Associator:
 
         Without it a spike of a 0.27 m trunk (Victoria Park's median) is 5 sigma off the
         centre's prediction in range, and is taken for a new landmark."""
-        if family != _POINT:
+        if family != _POINT or self._radii is None:
             return None
         spike = np.asarray(kinds) == _SPIKE
         if not spike.any() or ids.size == 0:

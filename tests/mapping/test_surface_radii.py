@@ -85,8 +85,9 @@ def test_the_associator_predicts_a_spike_on_the_trunks_surface() -> None:
 
     tree, r = np.array([4.0, 2.0]), 0.3
     cov = np.diag([0.05**2, 0.01**2])
-    assoc = Associator(AssociationConfig(), NoiseConfig())
-    labels = []
+    assoc = Associator(AssociationConfig(), NoiseConfig(), spike_surface=True)
+    plain = Associator(AssociationConfig(), NoiseConfig())  # the centre prediction
+    labels, plain_labels = [], []
     for k in range(8):
         pose = np.array([0.5 * k, 0.0, 0.0])
         belief = Belief(
@@ -107,11 +108,14 @@ def test_the_associator_predicts_a_spike_on_the_trunks_surface() -> None:
         )
         assoc.associate(belief, k, ScanObservations(k, obs))
         labels.append(int(assoc.last_point_labels[0]))
+        plain.associate(belief, k, ScanObservations(k, obs))
+        plain_labels.append(int(plain.last_point_labels[0]))
     assert labels == [7] * 8
     assert assoc.stats()["tentative_created"] == 0
+    assert plain_labels[:3] == [7] * 3 and 7 not in plain_labels[3:]
     # a trunk whose radius was never measured keeps the centre prediction: its spike that
     # far short starts a tentative landmark
-    fresh = Associator(AssociationConfig(), NoiseConfig())
+    fresh = Associator(AssociationConfig(), NoiseConfig(), spike_surface=True)
     pose = np.zeros(3)
     belief = Belief(
         pose,

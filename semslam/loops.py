@@ -6,6 +6,13 @@ camera is used, and otherwise from the proximity of the estimated poses. Either 
 metric constraint is the scan match of the two keyframes' scans; a match that fails,
 scores low, or moves the guess further than the pose uncertainty allows is a false loop
 and is rejected.
+
+A single scan can be too sparse to match: in the park world a 6 m scan holds 5-30
+returns from one to three trunks, and the robot comes back the other way, so the two
+scans see the trunks' opposite sides. When the two keyframes' scans do not match, the
+closer matches two *submaps* instead: virtual scans at the two keyframes built from the
+returns of the keyframes around each (placed with their estimated poses, which are
+locally accurate), then verified by the same tests.
 """
 
 from __future__ import annotations
@@ -30,6 +37,9 @@ log = logging.getLogger(__name__)
 #: current keyframe (headings at most (1 - this) x the field of view apart); a lidar that
 #: sees all around shares its whole view at any heading
 MIN_VIEW_OVERLAP = 0.5
+#: beams of a submap's virtual scan over the full turn (0.5 degrees: the returns of
+#: several keyframes reach further than one scan's)
+SUBMAP_BEAMS = 720
 
 
 @dataclass
@@ -58,6 +68,12 @@ class LoopCloser:
     _n: int = 0
     #: an accepted closure moved the estimate since the poses were refreshed
     _stale: bool = False
+    #: when the two keyframes' own scans do not match, match submaps of this many
+    #: keyframes (the old keyframe's neighbours either side, the new one's predecessors)
+    #: instead; 0 matches single scans only
+    submap_keyframes: int = 0
+    #: closures whose verified match came from submaps
+    submap_accepted: int = 0
 
     @property
     def poses(self) -> FloatArray:
@@ -130,13 +146,36 @@ class LoopCloser:
             return 2.0 * np.pi
         return float(min(abs(g.angle_increment) * g.ranges.shape[0], 2.0 * np.pi))
 
-    def try_close(self, backend: Backend, j: int, k: int) -> bool:
-        """Verify keyframes ``j`` (old) and ``k`` (new) by scan matching; add on success."""
+    def submap_scan(self, centre: int, first: int, last: int) -> LidarScan:
+        """A virtual full-turn scan from keyframe ``centre``'s robot origin: the returns
+        of keyframes ``first..last`` placed with their estimated poses relative to the
+        centre's, the nearest return per beam (what a scanner there would see of them).
+        """
+        c_pose = self._poses[centre]
+        parts = []
+        for i in range(max(first, 0), min(last, self._n - 1) + 1):
+            c_from_i = Pose2.from_array(between_poses(c_pose, self._poses[i])[0])
+            parts.append(c_from_i.transform_points(self.scan(i).points("robot")))
+        xy = np.concatenate(parts) if parts else np.zeros((0, 2))
+        ranges = np.full(SUBMAP_BEAMS, np.inf)
+        increment = 2.0 * np.pi / SUBMAP_BEAMS
+        r = np.hypot(xy[:, 0], xy[:, 1])
+        keep = r > 1e-6
+        # the nearest beam (its angle within half an increment: 1 cm tangentially at 2.3 m)
+        beam = np.rint((np.arctan2(xy[keep, 1], xy[keep, 0]) + np.pi) / increment)
+        np.minimum.at(ranges, beam.astype(np.int64) % SUBMAP_BEAMS, r[keep])
+        g = self._geometry
+        range_max = float(r.max()) + 1.0 if r.size else (g.range_max if g else 1.0)
+        stamp = int(self.scan(centre).stamp)
+        return LidarScan(stamp, -np.pi, increment, ranges, 0.0, range_max)
+
+    def _verified(
+        self, guess: Pose2, scan_j: LidarScan, scan_k: LidarScan
+    ) -> RelativePoseMeasurement | None:
+        """The scan match of ``scan_k`` onto ``scan_j`` from ``guess`` if it passes the
+        loop tests (converged, score, correction within bounds), else ``None``."""
         cfg = self.config
-        self._last_attempt = k
-        self.attempts += 1
-        guess = Pose2.from_array(between_poses(self._poses[j], self._poses[k])[0])
-        m = match_scans(self.scan(j), self.scan(k), guess, self.lidar)
+        m = match_scans(scan_j, scan_k, guess, self.lidar)
         correction = guess.between(m.a_from_b)
         ok = (
             m.converged
@@ -144,7 +183,25 @@ class LoopCloser:
             and np.hypot(correction.x, correction.y) <= cfg.max_correction
             and abs(wrap(correction.theta)) <= cfg.max_correction_angle
         )
-        if not ok:
+        return m if ok else None
+
+    def try_close(self, backend: Backend, j: int, k: int) -> bool:
+        """Verify keyframes ``j`` (old) and ``k`` (new) by scan matching (their scans, then
+        their submaps); add on success."""
+        self._last_attempt = k
+        self.attempts += 1
+        guess = Pose2.from_array(between_poses(self._poses[j], self._poses[k])[0])
+        m = self._verified(guess, self.scan(j), self.scan(k))
+        w = self.submap_keyframes
+        if m is None and w > 0:
+            half = w // 2
+            # the old keyframe's neighbours either side; the new one has no successors yet
+            first_j, last_j = j - half, min(j + half, k - 1)
+            m = self._verified(
+                guess, self.submap_scan(j, first_j, last_j), self.submap_scan(k, k - w + 1, k)
+            )
+            self.submap_accepted += int(m is not None)
+        if m is None:
             self.rejected += 1
             return False
         backend.add_relative(
@@ -169,6 +226,7 @@ class LoopCloser:
             "loop_attempts": self.attempts,
             "loops_accepted": len(self.accepted),
             "loops_rejected": self.rejected,
+            "loops_from_submaps": self.submap_accepted,
         }
 
 

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 
+from mapping.backend import Backend
 from perception.config import LidarConfig
 from semslam.config import LoopClosureConfig
+from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScan
+from semslam.core.se2 import Pose2
 from semslam.loops import LoopCloser
 
 
@@ -40,3 +44,76 @@ def test_a_180_degree_lidar_looks_for_loops_among_keyframes_that_faced_the_same_
 
 def test_a_lidar_that_sees_all_around_takes_the_nearest_keyframe_whatever_its_heading() -> None:
     assert _candidate(360) == 0
+
+
+class _Recorder:
+    """Stands in for a back-end: keeps the relative constraints it is given."""
+
+    def __init__(self) -> None:
+        self.added: list[tuple[int, int, RelativePoseMeasurement]] = []
+
+    def add_relative(
+        self, pose_a: int, pose_b: int, measurement: RelativePoseMeasurement, robust: bool = True
+    ) -> None:
+        self.added.append((pose_a, pose_b, measurement))
+
+
+def _room_ranges(pose: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Ranges from ``pose`` to the walls of the room x in [-2, 6], y in [-3, 3]."""
+    a = pose[2] + angles
+    dx, dy = np.cos(a), np.sin(a)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tx = np.where(dx > 0, (6.0 - pose[0]) / dx, (-2.0 - pose[0]) / dx)
+        ty = np.where(dy > 0, (3.0 - pose[1]) / dy, (-3.0 - pose[1]) / dy)
+    return np.minimum(np.abs(tx), np.abs(ty))
+
+
+def _sparse_out_and_back(submap_keyframes: int) -> tuple[bool, _Recorder, np.ndarray]:
+    """Keyframes 0.1 m apart along x (heading +x), then back (heading -x); each scan keeps
+    12 random returns of its 360 beams (too few to match alone, like a park scan of two
+    trunks). Loop attempt: keyframe 54 against 5, the same place the other way round,
+    from a guess 10 cm / 0.02 rad off."""
+    rng = np.random.default_rng(3)
+    angles = math.radians(1.0) * np.arange(360) - math.pi
+    out = [np.array([0.1 * k, 0.2, 0.0]) for k in range(30)]
+    back = [np.array([2.9 - 0.1 * k, 0.2, math.pi]) for k in range(30)]
+    poses = np.array(out + back)
+    loops = LoopCloser(LoopClosureConfig(), LidarConfig(), submap_keyframes=submap_keyframes)
+    for k, pose in enumerate(poses):
+        ranges = np.full(360, np.inf)
+        keep = rng.choice(360, 12, replace=False)
+        ranges[keep] = _room_ranges(pose, angles[keep]) + rng.normal(0.0, 0.005, 12)
+        loops.add_keyframe(pose, LidarScan(10 * k, -math.pi, math.radians(1.0), ranges, 0.1, 10.0))
+    truth = Pose2.from_array(poses[5]).between(Pose2.from_array(poses[54]))
+    # the estimate of the way back has drifted by a rigid 10 cm / 0.02 rad (locally exact)
+    drift = Pose2(0.1, 0.0, 0.02)
+    back_estimate = [drift.compose(Pose2.from_array(p)).as_array() for p in poses[30:]]
+    loops.refresh(np.vstack([poses[:30], np.array(back_estimate)]))
+    recorder = _Recorder()
+    ok = loops.try_close(cast(Backend, recorder), 5, 54)
+    return ok, recorder, truth.as_array()
+
+
+def test_sparse_scans_that_do_not_match_alone_close_the_loop_as_submaps() -> None:
+    ok, recorder, _ = _sparse_out_and_back(0)
+    assert not ok and recorder.added == []
+    ok, recorder, truth = _sparse_out_and_back(20)
+    assert ok and len(recorder.added) == 1
+    j, k, meas = recorder.added[0]
+    assert (j, k) == (5, 54)
+    err = Pose2.from_array(truth).between(meas.a_from_b)
+    assert math.hypot(err.x, err.y) < 0.02 and abs(err.theta) < 0.005
+
+
+def test_a_submap_scan_sees_its_neighbours_returns_from_the_centre_keyframe() -> None:
+    loops = LoopCloser(LoopClosureConfig(), LidarConfig())
+    one_beam = np.full(360, np.inf)
+    one_beam[180] = 2.0  # straight ahead (angle 0), 2 m
+    for x in (0.0, 1.0):
+        scan = LidarScan(int(x * 10), -math.pi, math.radians(1.0), one_beam, 0.1, 10.0)
+        loops.add_keyframe(np.array([x, 0.0, math.pi / 2]), scan)
+    virtual = loops.submap_scan(0, 0, 1)
+    pts = virtual.points("robot")
+    # keyframe 1 stands 1 m to keyframe 0's right (both face +y in the world)
+    assert pts.shape == (2, 2)
+    assert np.allclose(pts[np.argsort(pts[:, 1])], [[2.0, -1.0], [2.0, 0.0]], atol=0.01)

@@ -130,7 +130,9 @@ class GraphConfig:
     #: it measures the centre, as a cylinder sighting does (iSAM2 and batch). Park 600 s,
     #: automatic association, seeds 0-4: iSAM2 ATE 0.18 / 0.10 / 0.19 / 0.17 / 0.25 m ->
     #: 0.14 / 0.05 / 0.13 / 0.12 / 0.20 m; but Victoria Park (real trees, first 300 s)
-    #: 1.79 -> 2.73 m, so it is off by default
+    #: 1.79 -> 2.73 m: the association predicted spikes at the (now centred) landmarks, 5
+    #: sigma off for a 0.27 m trunk; ``Associator(spike_surface=True)`` belongs with it
+    #: (VP 300 s 1.08 m with both, but park seed 0 0.98 m), so it is off by default
     spike_surface_correction: bool = False
     #: iSAM2 divergence check (every ``relinearize_skip`` updates and at ``finish()``): an
     #: odometry-bias estimate beyond this many sigmas of its prior (with the random walk)

@@ -194,11 +194,13 @@ class LoopCloser:
         m = self._verified(guess, self.scan(j), self.scan(k))
         w = self.submap_keyframes
         if m is None and w > 0:
-            half = w // 2
-            # the old keyframe's neighbours either side; the new one has no successors yet
-            first_j, last_j = j - half, min(j + half, k - 1)
+            # the old keyframe's neighbours either side, the new one's predecessors (it has
+            # no successors yet); never a scan in both (the submaps would match themselves:
+            # park seed 0 turning back, 911 ~ 951 shared five scans and was 0.27 m off)
+            first_k = k - w + 1
+            last_j = min(j + w // 2, first_k - 1)
             m = self._verified(
-                guess, self.submap_scan(j, first_j, last_j), self.submap_scan(k, k - w + 1, k)
+                guess, self.submap_scan(j, j - w // 2, last_j), self.submap_scan(k, first_k, k)
             )
             self.submap_accepted += int(m is not None)
         if m is None:

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.special import gammaincinv
 
 from mapping.backend import Belief
@@ -967,6 +968,10 @@ class Associator:
         if near_lm.size < cfg.constellation_min:
             return {}
         ids, state = ids[near_lm], state[near_lm]
+        # nearest landmark of every mapped tentative by KD-tree: a dense (pairs, tentatives,
+        # landmarks) distance array grew with the cube of the landmarks in reach (Victoria
+        # Park: RSS swings to 3.3 GB, association 20.2 s of a 300 s run; 10.7 s with this)
+        tree = cKDTree(state)
         tol = cfg.constellation_tolerance
         d_t = np.linalg.norm(pts[:, None] - pts[None], axis=2)
         d_l = np.linalg.norm(state[:, None] - state[None], axis=2)
@@ -987,9 +992,9 @@ class Associator:
                 rot = np.stack([np.stack([c, -s], 1), np.stack([s, c], 1)], 1)  # (K, 2, 2)
                 trans = state[a] - np.einsum("kij,j->ki", rot, pts[i])
                 mapped = np.einsum("kij,nj->kni", rot, pts) + trans[:, None, :]
-                dist = np.linalg.norm(mapped[:, :, None, :] - state[None, None], axis=3)
-                near = dist.argmin(axis=2)
-                near_d = np.take_along_axis(dist, near[..., None], axis=2)[..., 0]
+                near_d, near = tree.query(mapped.reshape(-1, 2))
+                near_d = near_d.reshape(mapped.shape[:2])
+                near = near.reshape(mapped.shape[:2])
                 inl = near_d < tol
                 count = inl.sum(axis=1)
                 keep = np.flatnonzero(count >= cfg.constellation_min)

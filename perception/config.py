@@ -80,8 +80,11 @@ class MeanShiftConfig:
     #: the reported circle is the posterior mean and covariance of (centre, radius) under
     #: the exact range likelihood of its readings, its silhouette (every reading's beam meets
     #: the circle, the beams beside it pass it) and a flat radius prior on [min_radius,
-    #: max_radius]: importance samples per pass (0: the truncated-normal silhouette update)
-    posterior_samples: int = 256
+    #: max_radius]: importance samples per pass (0: the truncated-normal silhouette update).
+    #: Off by default: on synthetic scans it trims the tail (1200 held-out scans: beyond
+    #: 3 cm 1.13 % -> 0.82 %, worst 6.5 -> 4.5 cm), but real clutter is not circles: the
+    #: Freiburg 079 slice (120 s, perturbed odometry) went 0.0945 -> 0.1016 m with it
+    posterior_samples: int = 0
     #: adaptive importance-sampling passes (each re-centres the proposal)
     posterior_rounds: int = 3
 

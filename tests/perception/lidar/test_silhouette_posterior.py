@@ -17,6 +17,9 @@ from perception.lidar.walls import extract_walls
 from semslam.core.se2 import Pose2
 from tests.perception.scenes import Scene, random_pose, random_scene, simulate_scan
 
+#: the posterior is off by default (perception/config.py says why): these tests turn it on
+POSTERIOR = 256
+
 
 def _single_cylinder_errors(cfg: LidarConfig, seeds: range) -> tuple[int, list[float], list[float]]:
     """Centre errors and signed radius errors of lone cylinders (r 10-35 cm, 2.5-5.5 m
@@ -40,7 +43,8 @@ def test_the_posterior_removes_the_short_arc_radius_bias_and_tightens_the_centre
     the radius ~3 mm small on average; the posterior's bias is within 1.5 mm, its centres
     are closer (RMS) and it reports at least as many."""
     seeds = range(150)
-    n_post, e_post, r_post = _single_cylinder_errors(LidarConfig(), seeds)
+    on = LidarConfig(mean_shift=MeanShiftConfig(posterior_samples=POSTERIOR))
+    n_post, e_post, r_post = _single_cylinder_errors(on, seeds)
     off = LidarConfig(mean_shift=MeanShiftConfig(posterior_samples=0))
     n_off, e_off, r_off = _single_cylinder_errors(off, seeds)
     assert n_post >= n_off >= 100
@@ -81,7 +85,7 @@ def test_every_reported_circle_meets_its_readings_beams_and_passes_the_beams_bes
     """The posterior lives on the circles the scan allows (a convex set: each reading's beam
     meets the circle, each beam just beside the arc that saw farther passes it), so the
     reported circle, its mean, is one of them."""
-    cfg = LidarConfig()
+    cfg = LidarConfig(mean_shift=MeanShiftConfig(posterior_samples=POSTERIOR))
     rng = np.random.default_rng(seed)
     scene, _ = random_scene(rng)
     checked = 0

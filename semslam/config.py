@@ -54,6 +54,10 @@ class PipelineConfig:
     #: 0.30 m, seed 1: 0.70 vs 0.64 m; office equal), and the old robot-origin model made
     #: the final solve indeterminate; the camera still serves loop closure and terrain cues
     visual_landmarks: bool = False
+    #: lidar landmarks (walls, cylinders, spikes) as graph factors; false gives a pose graph
+    #: of odometry, scan matches and loop closures only (what loop closure is measured on
+    #: in docs/camera.md: office 600 s, loops cut the ATE by 77-91 % there)
+    lidar_landmarks: bool = True
     #: every n-th keyframe's camera frame contributes terrain cues (colour, texture)
     terrain_cues_every: int = 2
     scan_match_min_score: float = 0.6

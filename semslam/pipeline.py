@@ -600,7 +600,8 @@ class Pipeline:
                 obs = with_model_noise(extract_landmarks(scan, cfg.lidar), cfg.backend.noise)
             st.observations.append(obs)
             true_pose = Pose2.from_array(true_poses[k]) if true_poses is not None else None
-            self._landmarks(st, timer, pose_index, obs, true_pose)
+            if cfg.pipeline.lidar_landmarks:
+                self._landmarks(st, timer, pose_index, obs, true_pose)
             if st.heading_bias is not None and k > 0:
                 b = st.last_belief if st.last_belief is not None else backend.belief()
                 st.heading_bias.observe(float(b.pose[2]))

@@ -6,6 +6,7 @@ import math
 from typing import cast
 
 import numpy as np
+import pytest
 
 from mapping.backend import Backend
 from perception.config import LidarConfig
@@ -117,3 +118,29 @@ def test_a_submap_scan_sees_its_neighbours_returns_from_the_centre_keyframe() ->
     # keyframe 1 stands 1 m to keyframe 0's right (both face +y in the world)
     assert pts.shape == (2, 2)
     assert np.allclose(pts[np.argsort(pts[:, 1])], [[2.0, -1.0], [2.0, 0.0]], atol=0.01)
+
+
+@pytest.mark.slow
+def test_loop_closure_removes_most_of_a_pose_graphs_drift() -> None:
+    """Office, 180 s, seed 1, a pose graph without landmark factors
+    (``pipeline.lidar_landmarks = false``): measured 17 Dec, ATE 0.053 m with loops off,
+    0.010 m with them (-81 %; 600 s runs, seeds 0-4: -77 to -91 %, docs/camera.md).
+    About 20 s CPU."""
+    import dataclasses
+
+    from datasets_synthetic import simulate
+    from semslam.config import SemslamConfig
+    from semslam.facade import map_from_run
+    from semslam.scoring import evaluate
+
+    base = SemslamConfig()
+    sim = dataclasses.replace(base.simulation, camera=False)
+    run = simulate("office", "ground", duration_s=180.0, seed=1, config=sim)
+    graph = dataclasses.replace(base.pipeline, lidar_landmarks=False)
+    no_loops = dataclasses.replace(graph, loops=dataclasses.replace(graph.loops, enabled=False))
+    ate: dict[str, float] = {}
+    for name, pipe in (("loops", graph), ("no loops", no_loops)):
+        m = map_from_run(run, dataclasses.replace(base, pipeline=pipe)).map
+        assert len(m.landmarks) == 0
+        ate[name] = evaluate(m, run)["ate_rmse_m"]
+    assert ate["loops"] <= 0.5 * ate["no loops"], ate

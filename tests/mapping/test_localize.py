@@ -4,6 +4,7 @@ from an unknown start, and bad input."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -215,9 +216,10 @@ def _ray_cast(
     return np.stack([r * np.cos(a[ok]), r * np.sin(a[ok])], -1)
 
 
-def test_lidar_scans_localize_globally_where_no_landmark_is_seen() -> None:
+def _circling_without_landmarks(m: LabelledMap) -> tuple[Any, Any, Any, Any, Any]:
+    """20 s circling in the room: truth, stamps, noisy odometry increments, scans with no
+    landmark sightings and the ray-cast beam end points (1 cm noise)."""
     rng = np.random.default_rng(3)
-    m = _room_map()
     t = np.arange(40) * 0.5
     truth = np.c_[3.5 + 2.0 * np.cos(0.1 * t), 4.0 + 2.0 * np.sin(0.1 * t), 0.1 * t + math.pi / 2]
     inc = between_poses(truth[:-1], truth[1:])
@@ -225,6 +227,12 @@ def test_lidar_scans_localize_globally_where_no_landmark_is_seen() -> None:
     stamps = (np.arange(40) * 500_000_000).astype(np.int64)
     blind = [ScanObservations(int(s)) for s in stamps]
     scans = [_ray_cast(m, p) + rng.normal(0, 0.01, (1, 2)) for p in truth]
+    return truth, stamps, odo, blind, scans
+
+
+def test_lidar_scans_localize_globally_where_no_landmark_is_seen() -> None:
+    m = _room_map()
+    truth, stamps, odo, blind, scans = _circling_without_landmarks(m)
     res = localize(m, stamps, odo, blind, scans=scans)
     k = res.converged_index
     assert 0 <= k <= 15
@@ -277,15 +285,8 @@ def test_a_symmetric_room_stays_ambiguous_until_the_feature_that_breaks_the_symm
 def test_an_occupancy_only_map_localizes_on_the_beams_alone() -> None:
     """A map without landmarks (an imported nav2 map): the beams' likelihood field alone
     localizes globally and tracks."""
-    rng = np.random.default_rng(3)
     m = LabelledMap(_room_map().layers)
-    t = np.arange(40) * 0.5
-    truth = np.c_[3.5 + 2.0 * np.cos(0.1 * t), 4.0 + 2.0 * np.sin(0.1 * t), 0.1 * t + math.pi / 2]
-    inc = between_poses(truth[:-1], truth[1:])
-    odo = np.vstack([np.zeros((1, 3)), inc + rng.normal(0, 0.005, inc.shape)])
-    stamps = (np.arange(40) * 500_000_000).astype(np.int64)
-    blind = [ScanObservations(int(s)) for s in stamps]
-    scans = [_ray_cast(m, p) + rng.normal(0, 0.01, (1, 2)) for p in truth]
+    truth, stamps, odo, blind, scans = _circling_without_landmarks(m)
     res = localize(m, stamps, odo, blind, scans=scans)
     assert res.model == "beams"
     k = res.converged_index

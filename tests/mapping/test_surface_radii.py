@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mapping.backend import Belief, LandmarkEstimates
 from mapping.config import BackendConfig, GraphConfig
 from mapping.graph.batch import BatchBackend
 from mapping.graph.isam2 import Isam2Backend
@@ -13,6 +14,17 @@ from semslam.core.observations import LandmarkKind, PointObservations, RelativeP
 from semslam.core.se2 import Pose2
 
 CYL, SPIKE = int(LandmarkKind.CYLINDER), int(LandmarkKind.SPIKE)
+
+
+def _belief_of_one_trunk(pose: np.ndarray, tree: np.ndarray) -> Belief:
+    """A well-known pose and one cylinder landmark (id 7) at ``tree``."""
+    return Belief(
+        pose,
+        np.eye(3) * 1e-6,
+        LandmarkEstimates(
+            np.array([7]), np.array([CYL], np.int8), tree[None], np.eye(2)[None] * 1e-4
+        ),
+    )
 
 
 def test_spike_ranges_are_lengthened_by_the_mean_radius_of_the_landmarks_cylinder_sightings() -> (
@@ -79,7 +91,6 @@ def test_the_associator_predicts_a_spike_on_the_trunks_surface() -> None:
     # prediction at the centre is 6 sigma off in range (a new landmark each time); on the
     # surface it is the same trunk
     from mapping.association import Associator
-    from mapping.backend import Belief, LandmarkEstimates
     from mapping.config import AssociationConfig, NoiseConfig
     from semslam.core.observations import ScanObservations
 
@@ -90,13 +101,7 @@ def test_the_associator_predicts_a_spike_on_the_trunks_surface() -> None:
     labels, plain_labels = [], []
     for k in range(8):
         pose = np.array([0.5 * k, 0.0, 0.0])
-        belief = Belief(
-            pose,
-            np.eye(3) * 1e-6,
-            LandmarkEstimates(
-                np.array([7]), np.array([CYL], np.int8), tree[None], np.eye(2)[None] * 1e-4
-            ),
-        )
+        belief = _belief_of_one_trunk(pose, tree)
         d = tree - pose[:2]
         spike = k >= 3
         obs = PointObservations(
@@ -117,13 +122,7 @@ def test_the_associator_predicts_a_spike_on_the_trunks_surface() -> None:
     # far short starts a tentative landmark
     fresh = Associator(AssociationConfig(), NoiseConfig(), spike_surface=True)
     pose = np.zeros(3)
-    belief = Belief(
-        pose,
-        np.eye(3) * 1e-6,
-        LandmarkEstimates(
-            np.array([7]), np.array([CYL], np.int8), tree[None], np.eye(2)[None] * 1e-4
-        ),
-    )
+    belief = _belief_of_one_trunk(pose, tree)
     d = tree - pose[:2]
     obs = PointObservations([SPIKE], [np.hypot(*d) - r], [np.arctan2(d[1], d[0])], [0.0], [cov])
     fresh.associate(belief, 0, ScanObservations(0, obs))

@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 from scipy.special import gammaincinv
 
 from mapping.backend import Belief
-from mapping.config import AssociationConfig, NoiseConfig
+from mapping.config import AssociationConfig, BackendConfig, NoiseConfig
 from mapping.errors import MappingError
 from mapping.models import SurfaceRadii
 from semslam.core.observations import (
@@ -290,6 +290,18 @@ class _Problem:
 
 class Associator:
     """Scan-to-map data association with a tentative-landmark track; see the module doc."""
+
+    @classmethod
+    def for_backend(cls, config: AssociationConfig, backend: BackendConfig) -> Associator:
+        """The associator that matches ``backend``'s measurement model: spikes predicted on
+        the trunk's surface exactly when a graph back-end lengthens them to the centre."""
+        surface = backend.graph.spike_surface_correction and backend.name in ("isam2", "batch")
+        return cls(config, backend.noise, spike_surface=surface)
+
+    @property
+    def spike_surface(self) -> bool:
+        """Whether spikes are predicted on the trunk's surface (see ``__init__``)."""
+        return self._radii is not None
 
     def __init__(
         self, config: AssociationConfig, noise: NoiseConfig, *, spike_surface: bool = False

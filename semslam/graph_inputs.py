@@ -94,7 +94,7 @@ def run_planar_auto(
 ) -> tuple[Estimate, dict[str, float | None]]:
     """Feed the problem with the file's identities removed: our associator decides."""
     backend = make_backend(config.backend)
-    associator = Associator(config.association, config.backend.noise)
+    associator = Associator.for_backend(config.association, config.backend)
     n = problem.n_poses
     starts = np.searchsorted(problem.sighting_pose, np.arange(n + 1), side="left")
     labels: list[np.ndarray] = []

@@ -539,7 +539,7 @@ class Pipeline:
         internal = backend.associates_internally
         st = _State(
             backend,
-            None if (known or internal) else Associator(cfg.association, cfg.backend.noise),
+            None if (known or internal) else Associator.for_backend(cfg.association, cfg.backend),
             known,
             run.truth,
         )

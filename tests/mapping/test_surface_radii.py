@@ -127,3 +127,17 @@ def test_the_associator_predicts_a_spike_on_the_trunks_surface() -> None:
     obs = PointObservations([SPIKE], [np.hypot(*d) - r], [np.arctan2(d[1], d[0])], [0.0], [cov])
     fresh.associate(belief, 0, ScanObservations(0, obs))
     assert int(fresh.last_point_labels[0]) != 7
+
+
+def test_the_associator_predicts_spikes_on_the_surface_only_with_a_correcting_graph() -> None:
+    from mapping.association import Associator
+    from mapping.config import AssociationConfig
+
+    def surface(backend: BackendConfig) -> bool:
+        return Associator.for_backend(AssociationConfig(), backend).spike_surface
+
+    on = GraphConfig(spike_surface_correction=True)
+    assert surface(BackendConfig(graph=on))
+    assert surface(BackendConfig(name="batch", graph=on))
+    assert not surface(BackendConfig(name="ekf", graph=on))  # the EKF keeps spikes as they are
+    assert not surface(BackendConfig())  # the default graph does not lengthen spikes

@@ -85,7 +85,7 @@ def load_prior_map(path: str | Path) -> LabelledMap:
     from semslam.core.bundle import load_map, load_nav2_map
 
     p = Path(path)
-    if p.is_file() and p.suffix.lower() in (".yaml", ".yml"):
+    if p.suffix.lower() in (".yaml", ".yml"):  # a nav2 map, present or not
         return load_nav2_map(p)
     if p.is_dir() and not (p / "manifest.json").exists() and (p / "map.yaml").is_file():
         return load_nav2_map(p / "map.yaml")

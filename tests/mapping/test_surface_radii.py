@@ -16,6 +16,18 @@ from semslam.core.se2 import Pose2
 CYL, SPIKE = int(LandmarkKind.CYLINDER), int(LandmarkKind.SPIKE)
 
 
+def _trunk_sighting(d: np.ndarray, r: float, spike: bool, cov: np.ndarray) -> PointObservations:
+    """One sighting of a trunk of radius ``r`` whose centre is at ``d`` from the robot: a
+    cylinder (its centre and radius) or a spike (its nearest surface, ``r`` short)."""
+    return PointObservations(
+        [SPIKE if spike else CYL],
+        [np.hypot(*d) - (r if spike else 0.0)],
+        [np.arctan2(d[1], d[0])],
+        [0.0 if spike else r],
+        [cov],
+    )
+
+
 def _belief_of_one_trunk(pose: np.ndarray, tree: np.ndarray) -> Belief:
     """A well-known pose and one cylinder landmark (id 7) at ``tree``."""
     return Belief(
@@ -70,13 +82,7 @@ def test_graph_back_ends_put_a_trunk_seen_by_spikes_at_its_centre(cls: type) -> 
             backend.add_pose(k * 10**9, step)
             d = tree - np.array([0.5 * k, 0.0])
             spike = k >= 3
-            obs = PointObservations(
-                [SPIKE if spike else CYL],
-                [np.hypot(*d) - (r if spike else 0.0)],
-                [np.arctan2(d[1], d[0])],
-                [0.0 if spike else r],
-                [np.diag([0.01**2, 0.001**2])],
-            )
+            obs = _trunk_sighting(d, r, spike, np.diag([0.01**2, 0.001**2]))
             backend.add_point_sightings(k, [7], obs)
             backend.update()
         backend.finish()
@@ -104,13 +110,7 @@ def test_the_associator_predicts_a_spike_on_the_trunks_surface() -> None:
         belief = _belief_of_one_trunk(pose, tree)
         d = tree - pose[:2]
         spike = k >= 3
-        obs = PointObservations(
-            [SPIKE if spike else CYL],
-            [np.hypot(*d) - (r if spike else 0.0)],
-            [np.arctan2(d[1], d[0])],
-            [0.0 if spike else r],
-            [cov],
-        )
+        obs = _trunk_sighting(d, r, spike, cov)
         assoc.associate(belief, k, ScanObservations(k, obs))
         labels.append(int(assoc.last_point_labels[0]))
         plain.associate(belief, k, ScanObservations(k, obs))
@@ -124,7 +124,7 @@ def test_the_associator_predicts_a_spike_on_the_trunks_surface() -> None:
     pose = np.zeros(3)
     belief = _belief_of_one_trunk(pose, tree)
     d = tree - pose[:2]
-    obs = PointObservations([SPIKE], [np.hypot(*d) - r], [np.arctan2(d[1], d[0])], [0.0], [cov])
+    obs = _trunk_sighting(d, r, True, cov)
     fresh.associate(belief, 0, ScanObservations(0, obs))
     assert int(fresh.last_point_labels[0]) != 7
 

@@ -22,7 +22,7 @@ from mapping.layers.metrics import (
 from mapping.layers.occupancy import build_occupancy
 from perception.regions import classify, classify_onnx, load_rules
 from semslam.config import SemslamConfig
-from semslam.core.cues import CellCues
+from semslam.core.cues import CellCues, ImageCues
 from semslam.core.labelled_map import LabelledMap, SemanticLayers
 from semslam.core.run import Run
 from semslam.mapbuild import map_landmarks
@@ -60,7 +60,7 @@ def semantic_layers(
     return layers
 
 
-def within_lidar_reach(image_cues: Sequence[Any], reach: float) -> list[Any]:
+def within_lidar_reach(image_cues: Sequence[ImageCues], reach: float) -> list[ImageCues]:
     """The ground camera's cues within ``reach`` (m) of the camera that saw them.
 
     Beyond the lidar's range a cell has terrain from the camera but no measured geometry
@@ -69,7 +69,7 @@ def within_lidar_reach(image_cues: Sequence[Any], reach: float) -> list[Any]:
     false-navigable cells (office seed 3, 60 s: ground accuracy 0.955 -> 0.964,
     false-navigable 1.9 % -> 0.29 %, aerial 0.79 -> 0.95 when they are dropped; park,
     plaza, campus likewise, see docs/layers.md). Cues without a camera origin are kept."""
-    out: list[Any] = []
+    out: list[ImageCues] = []
     for c in image_cues:
         if c.origin.shape[0] != len(c):
             out.append(c)
@@ -80,7 +80,7 @@ def within_lidar_reach(image_cues: Sequence[Any], reach: float) -> list[Any]:
         elif keep.any():
             radius = c.radius[keep] if c.radius.shape[0] else c.radius
             out.append(
-                type(c)(c.xy[keep], c.likelihood[keep], c.weight[keep], c.origin[keep], radius)
+                ImageCues(c.xy[keep], c.likelihood[keep], c.weight[keep], c.origin[keep], radius)
             )
     return out
 
@@ -102,7 +102,6 @@ def layers_from_true_poses(
     with (``landmark_heights``) or without their heights. Used by the layer benchmarks,
     figures and the simulated-world tests."""
     from perception.camera.terrain_cues import ground_cues
-    from semslam.core.cues import ImageCues
     from semslam.core.labelled_map import MapLandmarks
     from semslam.core.observations import LandmarkKind
     from semslam.core.se2 import Pose2

@@ -596,12 +596,14 @@ class Pipeline:
             if match is not None:
                 backend.add_relative(pose_index - 1, pose_index, match, robust=True)
                 st.scan_matches += 1
-            with timer.stage("lidar"):
-                obs = with_model_noise(extract_landmarks(scan, cfg.lidar), cfg.backend.noise)
-            st.observations.append(obs)
             true_pose = Pose2.from_array(true_poses[k]) if true_poses is not None else None
             if cfg.pipeline.lidar_landmarks:
+                with timer.stage("lidar"):
+                    obs = with_model_noise(extract_landmarks(scan, cfg.lidar), cfg.backend.noise)
+                st.observations.append(obs)
                 self._landmarks(st, timer, pose_index, obs, true_pose)
+            else:  # a pose graph: nothing to extract
+                st.observations.append(ScanObservations(int(scan.stamp)))
             if st.heading_bias is not None and k > 0:
                 b = st.last_belief if st.last_belief is not None else backend.belief()
                 st.heading_bias.observe(float(b.pose[2]))

@@ -170,6 +170,30 @@ class GraphConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class EkfConfig:
+    """Options of the EKF-SLAM back-end (``ekf``). The priors of its bias states are the
+    graph back-ends': ``NoiseConfig.odom_heading_bias_sigma``, ``GraphConfig``'s
+    ``odometry_turn_scale_sigma``, ``gyro_bias_sigma``, and their random walks
+    (``odometry_bias_walk``, ``gyro_bias_walk`` per ``odometry_bias_segment`` keyframes,
+    spread evenly over the keyframes of a segment)."""
+
+    #: odometry heading-bias states (rad per metre driven, rad per rad turned): the
+    #: odometry's turn is corrected by ``beta . (distance, turn)``, as in the graph
+    odometry_bias: bool = True
+    #: ``add_yaw_rate()``: the integrated yaw rate between the previous and the current
+    #: keyframe is an update through the cloned previous pose, with a yaw-rate bias state
+    #: (rad/s); off: yaw rates are ignored with a warning
+    yaw_rate: bool = True
+    #: Gauss-Newton iterations of each keyframe's batch of sightings (iterated EKF; 1 is
+    #: the plain EKF): the mean is relinearised, the covariance downdated once
+    iterations: int = 1
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+
+
+@dataclass(frozen=True, slots=True)
 class BackendConfig:
     name: Literal["isam2", "batch", "ekf", "fastslam"] = "isam2"
     robust_kernel: Literal["none", "huber", "cauchy"] = "huber"
@@ -177,6 +201,7 @@ class BackendConfig:
     particles: int = 100
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
+    ekf: EkfConfig = field(default_factory=EkfConfig)
 
 
 @dataclass(frozen=True, slots=True)

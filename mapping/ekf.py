@@ -51,8 +51,8 @@ from semslam.core.observations import (
     PointObservations,
     RelativePoseMeasurement,
 )
-from semslam.core.se2 import Pose2, wrap
-from semslam.core.types import FloatArray
+from semslam.core.se2 import Pose2, wrap, wrap_angle
+from semslam.core.types import FloatArray, IntArray
 
 __all__ = ["EkfSlam", "compose_jacobians"]
 
@@ -87,12 +87,33 @@ class EkfSlam(Backend):
     ) -> None:
         super().__init__(initial_pose, initial_covariance)
         self.config = config
-        cap = 3
+        ekf = config.ekf
+        graph = config.graph
+        #: bias states after the pose: odometry heading bias (rad/m, rad/rad), yaw-rate bias
+        #: (rad/s); -1 when off. Prior sigmas and per-keyframe random-walk variances
+        sigmas: list[float] = []
+        walks: list[float] = []
+        segment = max(int(graph.odometry_bias_segment), 0)
+        self._ib = self._ig = -1
+        if ekf.odometry_bias:
+            self._ib = 3 + len(sigmas)
+            sigmas += [config.noise.odom_heading_bias_sigma, graph.odometry_turn_scale_sigma]
+            walks += [graph.odometry_bias_walk**2] * 2
+        if ekf.yaw_rate:
+            self._ig = 3 + len(sigmas)
+            sigmas.append(graph.gyro_bias_sigma)
+            walks.append(graph.gyro_bias_walk**2)
+        #: first landmark offset in the state
+        self._base = 3 + len(sigmas)
+        self._walk = np.asarray(walks) / segment if segment > 0 else np.zeros(len(walks))
+        cap = self._base
         self._mu = np.zeros(cap)
         self._p = np.zeros((cap, cap))
         self._mu[:3] = self.initial_pose.as_array()
         self._p[:3, :3] = self.initial_covariance
-        self._n = 3
+        self._p[3 : self._base, 3 : self._base] = np.diag(np.square(sigmas))
+        self._n = self._base
+        self._iterations = int(ekf.iterations)
         #: landmark id -> state offset; kinds in slot order
         self._slot: dict[int, int] = {}
         self._ids: list[int] = []
@@ -115,6 +136,7 @@ class EkfSlam(Backend):
         #: (keyframe index, mean, covariance, cross-covariance with the state (3, n))
         self._clone: tuple[int, FloatArray, FloatArray, FloatArray] | None = None
         self._reject_rel2 = chi2_quantile(1.0 - outlier_probability, 3)
+        self._reject_yaw2 = chi2_quantile(1.0 - outlier_probability, 1)
         self._warned: set[str] = set()
         self._stats: dict[str, float] = dict.fromkeys(
             (
@@ -126,6 +148,9 @@ class EkfSlam(Backend):
                 "relative_applied",
                 "relative_rejected",
                 "relative_ignored",
+                "yaw_rate_applied",
+                "yaw_rate_rejected",
+                "yaw_rate_ignored",
             ),
             0.0,
         )
@@ -141,25 +166,47 @@ class EkfSlam(Backend):
             self._p[:3, :n].copy(),
         )
 
-    def _predict_pose(self, f: FloatArray, q: FloatArray, new_pose: FloatArray) -> None:
-        n = self._n
+    def _predict_pose(
+        self, f: FloatArray, q: FloatArray, new_pose: FloatArray, turn: tuple[float, float]
+    ) -> None:
+        """The pose rows of ``P`` through ``x' = g(x, beta)``: ``f = dg/dx``; the bias
+        states enter the heading as ``-beta . turn`` (``turn`` = (distance, turn) of the
+        step) when they are modelled. O(n)."""
+        n, k = self._n, self._base
         p = self._p
+        j = np.zeros((3, k))
+        j[:, :3] = f
+        if self._ib >= 0:
+            j[2, self._ib], j[2, self._ib + 1] = -turn[0], -turn[1]
         if self._clone is not None:
             c = self._clone[3]
-            c[:, :3] = c[:, :3] @ f.T
-        p[:3, :3] = f @ p[:3, :3] @ f.T + q
-        if n > 3:
-            p[:3, 3:n] = f @ p[:3, 3:n]
-            p[3:n, :3] = p[:3, 3:n].T
+            c[:, :3] = c[:, :k] @ j.T
+        top = j @ p[:k, :n]  # (3, n): rows of the new pose against the whole state
+        pp = top[:, :k] @ j.T + q
+        p[:3, :n] = top
+        p[:n, :3] = top.T
+        p[:3, :3] = 0.5 * (pp + pp.T)
         self._mu[:3] = new_pose
         self._mu[2] = wrap(self._mu[2])
 
-    def predict_relative(self, motion: Pose2, covariance: ArrayLike) -> None:
-        """Compose a robot-frame relative motion ``previous_from_this`` with covariance."""
+    def _unbiased_turn(self, distance: float, turn: float) -> float:
+        """The odometry's turn with the estimated heading bias taken off (the graph's
+        model: ``turn - beta . (distance, turn)``)."""
+        if self._ib < 0:
+            return turn
+        b = self._mu[self._ib : self._ib + 2]
+        return turn - (float(b[0]) * distance + float(b[1]) * turn)
+
+    def predict_relative(self, motion: Pose2, covariance: ArrayLike) -> FloatArray:
+        """Compose a robot-frame relative motion ``previous_from_this`` with covariance;
+        returns the motion as applied (its turn bias-corrected)."""
         u = motion.as_array()
+        dist, turn = math.hypot(float(u[0]), float(u[1])), float(u[2])
+        u[2] = self._unbiased_turn(dist, turn)
         f, g = compose_jacobians(self._mu[:3], u)
-        pose = Pose2.from_array(self._mu[:3]).compose(motion).as_array()
-        self._predict_pose(f, g @ np.asarray(covariance, float) @ g.T, pose)
+        pose = Pose2.from_array(self._mu[:3]).compose(Pose2.from_array(u)).as_array()
+        self._predict_pose(f, g @ np.asarray(covariance, float) @ g.T, pose, (dist, turn))
+        return u
 
     def predict_wheels(
         self, left: float, right: float, wheel_base: float, sigma: float | ArrayLike
@@ -176,13 +223,17 @@ class EkfSlam(Backend):
             self._make_clone()
         sig = np.broadcast_to(np.asarray(sigma, float), (2,))
         q_ctrl = np.diag(sig**2)
+        step = (0.5 * (left + right), (right - left) / wheel_base)
+        fix = self._unbiased_turn(*step) - step[1]  # the heading bias of this step
         g_pose, g_ctrl = diff_drive_jacobians(self._mu[:3], left, right, wheel_base)
         new = diff_drive_step(self._mu[:3], left, right, wheel_base)
-        self._predict_pose(g_pose, g_ctrl @ q_ctrl @ g_ctrl.T, new)
+        new[2] += fix
+        self._predict_pose(g_pose, g_ctrl @ q_ctrl @ g_ctrl.T, new, step)
         # the same step in the frame of the last keyframe, for the odometry edge
         r_pose, r_ctrl = diff_drive_jacobians(self._wheel_rel, left, right, wheel_base)
         self._wheel_cov = r_pose @ self._wheel_cov @ r_pose.T + r_ctrl @ q_ctrl @ r_ctrl.T
         self._wheel_rel = diff_drive_step(self._wheel_rel, left, right, wheel_base)
+        self._wheel_rel[2] += fix
         self._wheel_steps += 1
 
     # --- Backend ------------------------------------------------------------------------
@@ -195,10 +246,13 @@ class EkfSlam(Backend):
                 self._poses[-1] = self._mu[:3].copy()
                 self._make_clone()
             if odometry is not None:
-                self.predict_relative(odometry.a_from_b, odometry.covariance)
-                z, cov = odometry.a_from_b.as_array(), odometry.covariance
+                z = self.predict_relative(odometry.a_from_b, odometry.covariance)
+                cov = odometry.covariance
             else:
                 z, cov = self._wheel_rel.copy(), self._wheel_cov.copy()
+            # the biases' random walk, spread over the keyframes of a segment
+            k = self._base
+            self._p[3:k, 3:k] += np.diag(self._walk)
             self._edges.append((index - 1, index))
             self._edge_z.append(z)
             self._edge_info.append(np.linalg.inv(cov + np.eye(3) * 1e-12))
@@ -270,9 +324,7 @@ class EkfSlam(Backend):
         applied through the cloned previous pose, before any sighting of the current
         keyframe; any other pair (loop closures) is ignored with a one-time warning. With
         ``robust``, a constraint beyond the chi-square outlier gate is rejected."""
-        clone = self._clone
-        current = len(self._stamps) - 1
-        if clone is None or pose_a != clone[0] or pose_b != current:
+        if not self._has_clone(pose_a, pose_b):
             self._stats["relative_ignored"] += 1
             self._warn_once(
                 "relative",
@@ -280,8 +332,8 @@ class EkfSlam(Backend):
                 "(loop closures) are ignored",
             )
             return
-        _, xa, paa, c = clone
-        n = self._n
+        assert self._clone is not None
+        xa = self._clone[1]
         xb = self._mu[:3]
         ca, sa = math.cos(xa[2]), math.sin(xa[2])
         d = xb[:2] - xa[:2]
@@ -295,28 +347,87 @@ class EkfSlam(Backend):
         h_b[:2, :2] = rt
         nu = measurement.a_from_b.as_array() - z_hat
         nu[2] = wrap(nu[2])
-        p = self._p
-        # P H^T for the state: the current pose's columns and the clone's cross-covariance
-        pht = p[:n, :3] @ h_b.T + c.T @ h_a.T  # (n, 3)
-        s_rel = h_b @ pht[:3] + h_a @ (c[:, :3] @ h_b.T + paa @ h_a.T) + measurement.covariance
-        s_rel = 0.5 * (s_rel + s_rel.T)
-        if robust and not float(nu @ np.linalg.solve(s_rel, nu)) < self._reject_rel2:
+        gate = self._reject_rel2 if robust else math.inf
+        if self._clone_update(np.arange(3), h_b, h_a, nu, measurement.covariance, gate):
+            self._stats["relative_applied"] += 1
+        else:
             self._stats["relative_rejected"] += 1
+
+    def add_yaw_rate(
+        self, pose_a: int, pose_b: int, turn: float, duration_s: float, sigma: float
+    ) -> None:
+        """The turn from the previous keyframe ``pose_a`` to the current ``pose_b``
+        integrated from a yaw-rate sensor over ``duration_s``, with standard deviation
+        ``sigma`` (rad): ``turn = theta_b - theta_a + b_g duration`` with the yaw-rate bias
+        state ``b_g`` (the graph's model), an update through the cloned previous pose. Other
+        pairs, and every call with ``EkfConfig.yaw_rate`` off, are ignored (with a warning)."""
+        if self._ig < 0:
+            super().add_yaw_rate(pose_a, pose_b, turn, duration_s, sigma)
             return
-        l_inv = np.linalg.inv(np.linalg.cholesky(s_rel))
-        w = l_inv @ pht.T  # (3, n)
-        # the clone's own rows, so a second constraint on the same pair stays consistent
-        w_clone = l_inv @ (c[:, :3] @ h_b.T + paa @ h_a.T).T  # (3, 3)
+        if not (math.isfinite(turn) and duration_s > 0.0 and sigma > 0.0):
+            raise MappingError(
+                f"yaw rate {pose_a} -> {pose_b}: turn, duration and sigma > 0 must be finite"
+            )
+        if not self._has_clone(pose_a, pose_b):
+            self._stats["yaw_rate_ignored"] += 1
+            self._warn_once(
+                "yaw", "EKF: yaw rates other than previous-to-current keyframe are ignored"
+            )
+            return
+        assert self._clone is not None
+        b_g = float(self._mu[self._ig])
+        nu = np.array([wrap(turn - (self._mu[2] - self._clone[1][2] + b_g * duration_s))])
+        h_state = np.array([[1.0, duration_s]])
+        h_clone = np.array([[0.0, 0.0, -1.0]])
+        cols = np.array([2, self._ig])
+        if self._clone_update(
+            cols, h_state, h_clone, nu, np.array([[sigma**2]]), self._reject_yaw2
+        ):
+            self._stats["yaw_rate_applied"] += 1
+        else:
+            self._stats["yaw_rate_rejected"] += 1
+
+    def _has_clone(self, pose_a: int, pose_b: int) -> bool:
+        clone = self._clone
+        return clone is not None and pose_a == clone[0] and pose_b == len(self._stamps) - 1
+
+    def _clone_update(
+        self,
+        cols: IntArray,
+        h_state: FloatArray,
+        h_clone: FloatArray,
+        nu: FloatArray,
+        r: FloatArray,
+        gate: float,
+    ) -> bool:
+        """An EKF update with a measurement of the cloned previous pose and the state: its
+        Jacobians ``h_clone`` (k, 3) and ``h_state`` (k, len(cols)) on state columns
+        ``cols``; the clone's mean, covariance and cross-covariance are updated with it, so
+        further constraints on the same pair stay consistent. False (nothing applied) when
+        the innovation's ``d^2`` is not below ``gate``. O(n^2)."""
+        assert self._clone is not None
+        index, xa, paa, c = self._clone
+        n = self._n
+        p = self._p
+        # P H^T for the state: the measured columns and the clone's cross-covariance
+        pht = p[:n, cols] @ h_state.T + c.T @ h_clone.T  # (n, k)
+        clone_ht = c[:, cols] @ h_state.T + paa @ h_clone.T  # (3, k)
+        s_m = h_state @ pht[cols] + h_clone @ clone_ht + r
+        s_m = 0.5 * (s_m + s_m.T)
+        if not float(nu @ np.linalg.solve(s_m, nu)) < gate:
+            return False
+        l_inv = np.linalg.inv(np.linalg.cholesky(s_m))
+        w = l_inv @ pht.T  # (k, n)
+        w_clone = l_inv @ clone_ht.T  # (k, 3)
         v = l_inv @ nu
         self._mu[:n] += w.T @ v
         self._mu[2] = wrap(self._mu[2])
         p[:n, :n] -= w.T @ w
-        new_xa = xa + w_clone.T @ v
-        self._clone = (clone[0], new_xa, paa - w_clone.T @ w_clone, c - w_clone.T @ w)
-        for off in range(3, n, 2):
-            if self._kinds[(off - 3) // 2] == int(LandmarkKind.LINE):
+        self._clone = (index, xa + w_clone.T @ v, paa - w_clone.T @ w_clone, c - w_clone.T @ w)
+        for off in range(self._base, n, 2):
+            if self._kinds[(off - self._base) // 2] == int(LandmarkKind.LINE):
                 self._normalise_line(off)
-        self._stats["relative_applied"] += 1
+        return True
 
     def update(self) -> None:
         self._flush()
@@ -328,7 +439,7 @@ class EkfSlam(Backend):
             self._mu[:3].copy(),
             self._p[:3, :3].copy(),
             self._landmarks(),
-            self._p[:3, 3:n].reshape(3, -1, 2).transpose(1, 0, 2).copy(),
+            self._p[:3, self._base : n].reshape(3, -1, 2).transpose(1, 0, 2).copy(),
         )
 
     def estimate(self) -> Estimate:
@@ -374,7 +485,7 @@ class EkfSlam(Backend):
         n_lm = len(self._ids)
         if n_lm == 0:
             return LandmarkEstimates.empty()
-        i = 3 + 2 * np.arange(n_lm)
+        i = self._base + 2 * np.arange(n_lm)
         cov = np.empty((n_lm, 2, 2))
         cov[:, 0, 0] = self._p[i, i]
         cov[:, 0, 1] = self._p[i, i + 1]
@@ -383,7 +494,7 @@ class EkfSlam(Backend):
         return LandmarkEstimates(
             np.asarray(self._ids, np.int64),
             np.asarray(self._kinds, np.int8),
-            self._mu[3 : self._n].reshape(-1, 2).copy(),
+            self._mu[self._base : self._n].reshape(-1, 2).copy(),
             cov,
         )
 
@@ -421,55 +532,86 @@ class EkfSlam(Backend):
         if again:
             self._correct(again)
 
+    def _predict_row(
+        self, family: int, state: FloatArray, off: int, z: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Innovation (wrapped) and Jacobian ``(2, 5)`` (pose, landmark) of one sighting,
+        linearised at ``state``."""
+        pose, lm = state[:3], state[off : off + 2]
+        if family == _POINT:
+            z_hat = range_bearing(pose, lm)
+            h_pose, h_lm = range_bearing_jacobians(pose, lm)
+        else:
+            z_hat, _ = line_in_robot(pose, lm)
+            h_pose, h_lm = line_jacobians(pose, lm)
+        return np.array([z[0] - z_hat[0], wrap(z[1] - z_hat[1])]), np.hstack([h_pose, h_lm])
+
     def _correct(self, rows: list[tuple[int, int, int, FloatArray, FloatArray]]) -> None:
-        """One batch EKF correction with the rows of the current keyframe."""
+        """One batch EKF correction with the rows of the current keyframe; with
+        ``EkfConfig.iterations > 1`` an iterated EKF (Gauss-Newton on the batch: the
+        sightings are relinearised at the updated mean, the covariance is downdated once
+        with the last linearisation)."""
         self._clone = None
-        pose = self._mu[:3]
-        nus, hs, rs, cols_of = [], [], [], []
+        kept: list[tuple[int, FloatArray, int]] = []
+        rs: list[FloatArray] = []
         for family, _kind, lid, z, r_cov in rows:
             off = self._slot[lid]
-            lm = self._mu[off : off + 2]
-            if family == _POINT:
-                z_hat = range_bearing(pose, lm)
-                h_pose, h_lm = range_bearing_jacobians(pose, lm)
-            else:
-                z_hat, _ = line_in_robot(pose, lm)
-                h_pose, h_lm = line_jacobians(pose, lm)
-            nu = np.array([z[0] - z_hat[0], wrap(z[1] - z_hat[1])])
+            nu, h = self._predict_row(family, self._mu, off, z)
             # individual outlier gate on the innovation covariance
             idx = np.array([0, 1, 2, off, off + 1])
-            h = np.hstack([h_pose, h_lm])
             s = h @ self._p[np.ix_(idx, idx)] @ h.T + r_cov
             d2 = float(nu @ np.linalg.solve(s, nu))
             if not d2 < self._reject2:
                 self._stats["rejected"] += 1
                 continue
-            nus.append(nu)
-            hs.append(h)
+            kept.append((family, z, off))
             rs.append(r_cov)
-            cols_of.append(off)
-        m = len(nus)
+        m = len(kept)
         if m == 0:
             return
         n = self._n
-        offs = sorted(set(cols_of))
+        offs = sorted({off for _, _, off in kept})
         cols = np.array([0, 1, 2] + [o + d for o in offs for d in (0, 1)])
         where = {o: 3 + 2 * k for k, o in enumerate(offs)}
-        h_small = np.zeros((2 * m, cols.size))
+        #: the angle components of the state columns (wrapped differences)
+        angles = np.array(
+            [2]
+            + [
+                3 + 2 * k + 1
+                for k, o in enumerate(offs)
+                if self._kinds[(o - self._base) // 2] == int(LandmarkKind.LINE)
+            ]
+        )
         r_big = np.zeros((2 * m, 2 * m))
         for k in range(m):
-            h_small[2 * k : 2 * k + 2, :3] = hs[k][:, :3]
-            c = where[cols_of[k]]
-            h_small[2 * k : 2 * k + 2, c : c + 2] = hs[k][:, 3:]
             r_big[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = rs[k]
         p = self._p
-        pht = p[:n, cols] @ h_small.T  # (n, 2m): O(n m)
-        s_big = h_small @ pht[cols] + r_big  # (2m, 2m)
-        # W = L^-1 (P H^T)^T with S = L L^T; L^-1 is small (2m x 2m)
-        l_inv = np.linalg.inv(np.linalg.cholesky(s_big))
-        w = l_inv @ pht.T  # (2m, n)
-        v = l_inv @ np.concatenate(nus)
-        self._mu[:n] += w.T @ v
+        prior = self._mu[:n].copy()
+        lin = prior
+        for it in range(self._iterations):
+            nus = np.empty(2 * m)
+            h_small = np.zeros((2 * m, cols.size))
+            for k, (family, z, off) in enumerate(kept):
+                nu, h = self._predict_row(family, lin, off, z)
+                nus[2 * k : 2 * k + 2] = nu
+                h_small[2 * k : 2 * k + 2, :3] = h[:, :3]
+                c = where[off]
+                h_small[2 * k : 2 * k + 2, c : c + 2] = h[:, 3:]
+            if it > 0:  # the iterated EKF's innovation: z - h(x_i) - H_i (x_0 - x_i)
+                dx = lin[cols] - prior[cols]
+                dx[angles] = wrap_angle(dx[angles])
+                nus += h_small @ dx
+            pht = p[:n, cols] @ h_small.T  # (n, 2m): O(n m)
+            s_big = h_small @ pht[cols] + r_big  # (2m, 2m)
+            # W = L^-1 (P H^T)^T with S = L L^T; L^-1 is small (2m x 2m)
+            l_inv = np.linalg.inv(np.linalg.cholesky(s_big))
+            w = l_inv @ pht.T  # (2m, n)
+            step = prior + w.T @ (l_inv @ nus)
+            moved = float(np.max(np.abs(step[cols] - lin[cols])))
+            lin = step
+            if moved < 1e-9:
+                break
+        self._mu[:n] = lin
         if p.shape[0] == n and p.flags.c_contiguous:
             # P -= W^T W in place (P^T is the same symmetric matrix, Fortran-ordered)
             out = dgemm(-1.0, w, w, beta=1.0, c=p.T, trans_a=1, overwrite_c=1)
@@ -479,7 +621,7 @@ class EkfSlam(Backend):
             p[:n, :n] -= w.T @ w  # symmetric by construction
         self._mu[2] = wrap(self._mu[2])
         for o in offs:
-            if self._kinds[(o - 3) // 2] == int(LandmarkKind.LINE):
+            if self._kinds[(o - self._base) // 2] == int(LandmarkKind.LINE):
                 self._normalise_line(o)
         self._stats["updates"] += 1
         self._stats["sightings"] += m

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mapping.association import Associator
-from mapping.config import AssociationConfig, BackendConfig, NoiseConfig
+from mapping.config import AssociationConfig, BackendConfig, EkfConfig, NoiseConfig
 from mapping.ekf import EkfSlam, compose_jacobians
 from mapping.models import line_in_robot, range_bearing
 from semslam.core.motion import diff_drive_step
@@ -33,6 +33,8 @@ from tests.mapping.worlds import (
 )
 
 CFG = BackendConfig(name="ekf")
+#: without the bias states: the state is exactly [pose, landmarks] (the algebra tests)
+PLAIN = BackendConfig(name="ekf", ekf=EkfConfig(odometry_bias=False, yaw_rate=False))
 R_COV = np.diag([0.05**2, 0.01**2])
 L_COV = np.diag([0.03**2, 0.01**2])
 
@@ -65,7 +67,7 @@ def _random_filter(seed: int, n_points: int = 12, n_lines: int = 3) -> tuple[Ekf
     """A filter with landmarks from noisy sightings and a few motions: a dense state with
     non-trivial correlations."""
     rng = np.random.default_rng(seed)
-    ekf = EkfSlam(CFG, initial_covariance=np.diag([0.01, 0.01, 0.001]))
+    ekf = EkfSlam(PLAIN, initial_covariance=np.diag([0.01, 0.01, 0.001]))
     ekf.add_pose(0, None)
     pts = rng.uniform(-8, 8, (n_points, 2))
     pose = np.zeros(3)
@@ -106,7 +108,7 @@ def test_compose_jacobians_match_finite_differences():
 @pytest.mark.parametrize(("left", "right"), [(0.3, 0.3), (0.25, 0.35), (0.4, -0.1)])
 def test_predict_wheels_uses_the_differential_drive_model_and_its_jacobians(left, right):
     p0 = np.diag([0.01, 0.02, 0.003])
-    ekf = EkfSlam(CFG, Pose2(1.0, 2.0, 0.7), p0)
+    ekf = EkfSlam(PLAIN, Pose2(1.0, 2.0, 0.7), p0)
     ekf.add_pose(0, None)
     sigma = np.array([0.01, 0.02])
     ekf.predict_wheels(left, right, 0.5, sigma)
@@ -174,7 +176,7 @@ def test_batch_correction_equals_the_dense_ekf_update(seed):
 def test_augmentation_covariance_is_the_inverse_model_linearised(kind):
     p0 = np.diag([0.04, 0.03, 0.01])
     pose = np.array([1.0, -1.0, 0.6])
-    ekf = EkfSlam(CFG, Pose2.from_array(pose), p0)
+    ekf = EkfSlam(PLAIN, Pose2.from_array(pose), p0)
     ekf.add_pose(0, None)
     z = np.array([3.0, -2.5])
     if kind == "point":
@@ -212,7 +214,7 @@ def test_line_landmark_is_tracked_across_the_angle_wrap():
     alpha near +-pi too; the estimate must not jump by 2 pi."""
     rng = np.random.default_rng(7)
     wall = np.array([4.0, math.pi - 1e-3])
-    ekf = EkfSlam(CFG, initial_covariance=np.diag([1e-4, 1e-4, 1e-4]))
+    ekf = EkfSlam(PLAIN, initial_covariance=np.diag([1e-4, 1e-4, 1e-4]))
     for k in range(30):
         ekf.add_pose(
             k,

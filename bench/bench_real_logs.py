@@ -8,8 +8,9 @@ writes each map bundle and plot under --out.
     .venv/bin/python bench/bench_real_logs.py --only victoria_park --until 300
 
 ``--config`` applies one TOML file to every log chosen; ``--until S`` keeps the first S
-seconds of each log. The real-time factor is given against wall time and against this
-process's CPU time (one core: the machine may be shared). Where the log has a reference,
+seconds of each log; ``--no-plot`` skips the map picture (a long log's takes minutes).
+The real-time factor is given against wall time and against this process's CPU time
+(one core: the machine may be shared), with the process's peak RSS. Where the log has a reference,
 the ATE of its dead reckoning (the odometry stream alone, aligned the same way) is printed
 beside the map's.
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import time
 from pathlib import Path
 
@@ -99,6 +101,7 @@ def main() -> None:
     ap.add_argument("--only", choices=sorted(LOGS), action="append")
     ap.add_argument("--config", default=None, help="TOML configuration (default: built-in)")
     ap.add_argument("--until", type=float, default=None, help="keep the first S seconds")
+    ap.add_argument("--no-plot", action="store_true", help="skip the map picture")
     args = ap.parse_args()
     out = Path(args.out)
     config = load_config(args.config)
@@ -136,6 +139,8 @@ def main() -> None:
                     "real_time_factor": round(duration / wall, 1),
                     "cpu_s": round(cpu, 1),
                     "cpu_real_time_factor": round(duration / cpu, 1),
+                    # the process's peak so far (Linux: kB), loading the log included
+                    "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
                     "config": args.config,
                     "poses": len(result.map.trajectory),
                     "landmarks": len(result.map.landmarks),
@@ -152,6 +157,8 @@ def main() -> None:
             ),
             flush=True,
         )
+        if args.no_plot:
+            continue
         try:
             from semslam.plots import plot_map
 

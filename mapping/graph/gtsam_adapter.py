@@ -180,47 +180,106 @@ def _line_error(measured: FloatArray, pose_k: int, line_k: int) -> Any:
     return error
 
 
+def _pose2_log(ex: float, ey: float, et: float) -> tuple[float, float, float]:
+    """GTSAM's ``Pose2.Logmap`` of the pose ``(ex, ey, et)`` in scalar math."""
+    if abs(et) < 1e-10:
+        return ex, ey, et
+    c, s = math.cos(et), math.sin(et)
+    c1 = c - 1.0
+    k = et / (c1 * c1 + s * s)
+    # the rotation by +90 degrees of (R^T t - t), scaled
+    return -k * (-s * ex + c1 * ey), k * (c1 * ex + s * ey), et
+
+
+def _pose2_log_derivative(v1: float, v2: float, a: float) -> tuple[float, ...]:
+    """The first two rows of ``Pose2.LogmapDerivative`` at the tangent vector
+    ``(v1, v2, a)`` (the third row is ``(0, 0, 1)``), row-major: GTSAM's formula, with
+    ``a / 2 cot(a / 2)`` and ``1 / a - cot(a / 2) / 2`` as series below 0.01 rad (GTSAM's
+    ``1 - cos(a)`` loses digits there: its third column is off by up to 0.02 at 1e-5 rad;
+    an odometry residual's rotation is that small)."""
+    if abs(a) < 1e-2:
+        a2 = a * a
+        ah = 1.0 - a2 / 12.0 - a2 * a2 / 720.0
+        rest = a / 12.0 + a * a2 / 720.0
+    else:
+        h = 0.5 / math.tan(0.5 * a)
+        ah = a * h
+        rest = 1.0 / a - h
+    return ah, -0.5 * a, v1 * rest + 0.5 * v2, 0.5 * a, ah, v2 * rest - 0.5 * v1
+
+
 def _biased_odometry_error(a_from_b: FloatArray, ka: int, kb: int, k_bias: int) -> Any:
     """CustomFactor error of wheel odometry whose measured turn carries a bias:
     ``turn_measured = turn + beta[0] * distance + beta[1] * turn`` (a wheel-radius mismatch
     turns the robot as it drives; a wheel-base error scales its turns), ``beta`` a Point2
-    variable. The error is GTSAM's BetweenFactor error against the corrected increment,
-    with its Jacobians (the Logmap's own derivative is left out, as GTSAM does)."""
+    variable. The error is ``Logmap(corrected^-1 * (a^-1 * b))`` against the corrected
+    increment, with its Jacobians (the Logmap's derivative included, see
+    :func:`_pose2_log_derivative`).
+
+    Written out in scalar math (no GTSAM temporaries or numpy products): the callback runs
+    at every linearisation of every odometry edge, two per keyframe and all of them in
+    each iteration of the final pass. Equal to the same composition of GTSAM's ``Pose2``
+    operations (a test checks it) but for the digits GTSAM's Logmap derivative loses
+    at small angles."""
     dx, dy, dth = (float(v) for v in a_from_b)
     dist = math.hypot(dx, dy)
 
     def error(this: Any, values: Any, jacobians: Any) -> FloatArray:
         pa = values.atPose2(ka)
         pb = values.atPose2(kb)
-        beta = values.atPoint2(k_bias)
-        corrected = gtsam.Pose2(dx, dy, dth - (beta[0] * dist + beta[1] * dth))
-        h = pa.between(pb)
-        e = corrected.between(h)
+        b0, b1 = values.atPoint2(k_bias)
+        ta = pa.theta()
+        ca, sa = math.cos(ta), math.sin(ta)
+        qx, qy = pb.x() - pa.x(), pb.y() - pa.y()
+        # h = a^-1 b
+        hx, hy, ht = ca * qx + sa * qy, ca * qy - sa * qx, fast_wrap(pb.theta() - ta)
+        # e = corrected^-1 h
+        mt = dth - (b0 * dist + b1 * dth)
+        cm, sm = math.cos(mt), math.sin(mt)
+        ux, uy = hx - dx, hy - dy
+        ex, ey, et = cm * ux + sm * uy, cm * uy - sm * ux, fast_wrap(ht - mt)
+        v1, v2, w = _pose2_log(ex, ey, et)
         if jacobians is None:
-            return np.asarray(gtsam.Pose2.Logmap(e), dtype=np.float64)
-        d_log = np.zeros((3, 3), order="F")
-        r = np.asarray(gtsam.Pose2.Logmap(e, d_log), dtype=np.float64)
-        jacobians[0] = d_log @ -h.inverse().AdjointMap()
-        jacobians[1] = d_log
+            return np.array([v1, v2, w])
+        j00, j01, j02, j10, j11, j12 = _pose2_log_derivative(v1, v2, w)
+        # d/da: d_log @ -Ad(h^-1), with h^-1 = (R(-ht) (-h.t), -ht)
+        ch, sh = math.cos(ht), math.sin(ht)
+        tx, ty = -(ch * hx + sh * hy), -(ch * hy - sh * hx)
+        jacobians[0] = np.array(
+            [
+                [-j00 * ch + j01 * sh, -j00 * sh - j01 * ch, -j00 * ty + j01 * tx - j02],
+                [-j10 * ch + j11 * sh, -j10 * sh - j11 * ch, -j10 * ty + j11 * tx - j12],
+                [0.0, 0.0, -1.0],
+            ]
+        )
+        jacobians[1] = np.array([[j00, j01, j02], [j10, j11, j12], [0.0, 0.0, 1.0]])
         # corrected^-1 h = Rot(delta) e0: a left rotation, Ad(e^-1) (0, 0, 1) on the right
-        left = e.inverse().AdjointMap()[:, 2]
-        jacobians[2] = np.outer(d_log @ left, [dist, dth])
-        return r
+        ce, se = math.cos(et), math.sin(et)
+        lx, ly = se * ex - ce * ey, ce * ex + se * ey
+        g0, g1 = j00 * lx + j01 * ly + j02, j10 * lx + j11 * ly + j12
+        jacobians[2] = np.array([[g0 * dist, g0 * dth], [g1 * dist, g1 * dth], [dist, dth]])
+        return np.array([v1, v2, w])
 
     return error
+
+
+#: the yaw-rate factor's constant Jacobians (GTSAM copies what it is handed)
+_GYRO_DA = np.array([[0.0, 0.0, -1.0]])
+_GYRO_DB = np.array([[0.0, 0.0, 1.0]])
 
 
 def _gyro_error(turn: float, duration: float, ka: int, kb: int, kg: int) -> Any:
     """CustomFactor error of an integrated yaw rate: ``theta_b - theta_a`` is the measured
     ``turn`` minus ``bias * duration``."""
+    d_bias = np.array([[duration]])
 
     def error(this: Any, values: Any, jacobians: Any) -> FloatArray:
         d = values.atPose2(kb).theta() - values.atPose2(ka).theta()
         r = fast_wrap(d - (turn - values.atDouble(kg) * duration))
         if jacobians is not None:
-            jacobians[0] = np.array([[0.0, 0.0, -1.0]])
-            jacobians[1] = np.array([[0.0, 0.0, 1.0]])
-            jacobians[2] = np.array([[duration]])
+            jacobians[0] = _GYRO_DA
+            jacobians[1] = _GYRO_DB
+            jacobians[2] = d_bias
         return np.array([r])
 
     return error
@@ -674,6 +733,10 @@ class BatchSolver:
                 raise MappingError(f"marginals failed (under-constrained graph?): {err}") from err
         return self._marginals
 
+    def linear_pose(self, index: int) -> FloatArray:
+        """Keyframe ``index`` where its marginals are computed: the estimate."""
+        return self.pose(index)
+
     def pose_covariance(self, index: int) -> FloatArray:
         return _world_pose_cov(
             np.asarray(self._marg().marginalCovariance(pose_key(index))), self.pose(index)
@@ -1001,9 +1064,20 @@ class Isam2Solver:
                 self._resolve(why, *self._current())
         raise AssertionError("unreachable")
 
+    def linear_pose(self, index: int) -> FloatArray:
+        """Keyframe ``index`` at iSAM2's linearisation point, where its marginals are
+        computed: reading it needs no back-substitution (reading the estimate after an
+        update does, over the cliques the update changed). It differs from the estimate
+        by less than the relinearisation threshold."""
+        p = self._theta.atPose2(pose_key(index))
+        return np.array([p.x(), p.y(), p.theta()])
+
     def pose_covariance(self, index: int) -> FloatArray:
+        """The marginal of keyframe ``index`` in world ``x, y, theta``: rotated from the
+        body-frame tangent at the linearisation point, where the Bayes tree's Jacobians
+        were taken."""
         cov = np.asarray(self._marginal(f"pose {index}", [pose_key(index)]))
-        return _world_pose_cov(cov, self.pose(index))
+        return _world_pose_cov(cov, self.linear_pose(index))
 
     def landmark_covariance(self, landmark_id: int) -> FloatArray:
         key = landmark_key(landmark_id)
@@ -1030,7 +1104,7 @@ class Isam2Solver:
     def pose_bias_covariance(self, index: int, segment: int) -> FloatArray:
         keys = [pose_key(index), bias_key(segment)]
         joint = self._marginal(f"pose {index} and odometry bias {segment}", keys)
-        return _pose_bias_joint(joint, keys, self.pose(index))
+        return _pose_bias_joint(joint, keys, self.linear_pose(index))
 
     def landmark_states(self, landmark_ids: Sequence[int]) -> FloatArray:
         return _landmark_rows(self._estimate("landmarks"), landmark_ids)

@@ -231,6 +231,55 @@ def test_line_and_biased_odometry_factor_jacobians_match_finite_differences(seed
         )
 
 
+def _biased_odometry_reference(
+    pa: Any, pb: Any, beta: np.ndarray, meas: np.ndarray
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The biased odometry error and Jacobians composed of GTSAM's own Pose2 operations."""
+    dist = math.hypot(meas[0], meas[1])
+    corrected = gtsam.Pose2(meas[0], meas[1], meas[2] - (beta[0] * dist + beta[1] * meas[2]))
+    h = pa.between(pb)
+    e = corrected.between(h)
+    d_log = np.zeros((3, 3), order="F")
+    r = np.asarray(gtsam.Pose2.Logmap(e, d_log))
+    left = e.inverse().AdjointMap()[:, 2]
+    return r, [d_log @ -h.inverse().AdjointMap(), d_log, np.outer(d_log @ left, [dist, meas[2]])]
+
+
+@pytest.mark.parametrize("turn_scale", [1.0, 1e-6, 1e-11, 3.1])
+def test_the_scalar_biased_odometry_factor_equals_gtsam_pose2_operations(
+    turn_scale: float,
+) -> None:
+    """The factor's scalar error and Jacobians against GTSAM's Pose2 between / Logmap /
+    AdjointMap, at ordinary turns, at the small-angle branches of the Logmap and its
+    derivative, and near +-pi."""
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        meas = np.array([*rng.normal(size=2) * 0.4, rng.normal() * turn_scale])
+        pa = gtsam.Pose2(*rng.normal(size=2) * 20, rng.uniform(-math.pi, math.pi))
+        beta = rng.normal(size=2) * 0.01
+        noise = rng.normal(size=3) * [0.02, 0.02, 0.01 * min(turn_scale, 1.0)]
+        step = gtsam.Pose2(meas[0] + noise[0], meas[1] + noise[1], meas[2] + noise[2])
+        pb = pa.compose(step)
+        values = gtsam.Values()
+        values.insert(1, pa)
+        values.insert(2, pb)
+        values.insert(3, beta)
+        jac: list[Any] = [None, None, None]
+        r = ga._biased_odometry_error(meas, 1, 2, 3)(None, values, jac)
+        r_ref, jac_ref = _biased_odometry_reference(pa, pb, beta, meas)
+        np.testing.assert_allclose(r, r_ref, atol=1e-12)
+        np.testing.assert_allclose(
+            ga._biased_odometry_error(meas, 1, 2, 3)(None, values, None), r_ref, atol=1e-12
+        )
+        # GTSAM's Logmap derivative computes 1 - cos(a) of the residual's rotation a: it
+        # loses digits below 0.01 rad (the scalar factor uses series there); below
+        # 1e-5 rad it switches to its limit, which is off by O(a)
+        a = abs(r_ref[2])
+        atol = 1e-9 + (a if a <= 1e-5 else 1e-15 / a**3)
+        for got, want in zip(jac, jac_ref, strict=True):
+            np.testing.assert_allclose(got, want, atol=atol)
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_biased_yaw_rate_sensor_carries_the_heading_between_landmark_fixes(seed: int) -> None:
     def run(gyro: bool) -> float:

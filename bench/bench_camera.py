@@ -5,7 +5,8 @@ Per 320x240 frame: semslam's ``detect`` + ``match`` (ratio test + mutual check) 
 bare ``cv2`` ``detectAndCompute`` + ``BFMatcher.knnMatch(k=2)`` with the same ORB settings,
 measured in the same run on the same frames (median over repeats), single-threaded
 (``cv2.setNumThreads(1)``). Also: VisualTracker per frame, relative pose, AerialOdometry per
-640x480 frame, keyframe-database query.
+640x480 frame, keyframe-database query, and the lidar loop closer's wide search (one
+correlative branch and bound of a 30-keyframe park submap over another, by window size).
 
     .venv/bin/python bench/bench_camera.py [--repeats 5]
 """
@@ -29,13 +30,15 @@ sys.path.insert(0, str(ROOT))
 
 from perception.camera import (  # noqa: E402
     AerialOdometry,
+    Features,
     KeyframeDatabase,
     VisualTracker,
     detect,
     estimate_relative_pose,
     match,
 )
-from perception.config import CameraConfig  # noqa: E402
+from perception.config import CameraConfig, CorrelativeConfig  # noqa: E402
+from perception.lidar.correlative import correlative_match  # noqa: E402
 from semslam.core.records import CameraFrame  # noqa: E402
 from semslam.core.se2 import Pose2  # noqa: E402
 from tests.perception.camera.cameras import downward_camera, forward_camera  # noqa: E402
@@ -215,12 +218,45 @@ def main() -> None:
         size="640x480",
         cpu_ms_per_frame=round(per_frame(fly, aerial, args.repeats), 3),
     )
+    wide_search(args.repeats)
 
 
-def _shuffle(f: object, rng: np.random.Generator) -> object:
-    from perception.camera import Features
+def wide_search(repeats: int) -> None:
+    """CPU per correlative search (the loop closer's wide verifier) by window size: a
+    submap of trunk arcs and a wall (about 600 returns, as a 30-keyframe park submap
+    holds), matched against itself seen 0.46 m / 0.12 rad away (inside every window) with
+    1 cm of noise."""
+    rng = np.random.default_rng(5)
+    centres = rng.uniform(-6.0, 6.0, (14, 2))
+    radii = rng.uniform(0.15, 0.5, 14)
+    arcs = []
+    for c, r in zip(centres, radii, strict=True):
+        a = rng.uniform(0.0, 2.0 * np.pi) + np.linspace(-1.2, 1.2, 30)
+        arcs.append(c + r * np.stack([np.cos(a), np.sin(a)], axis=1))
+    wall = np.stack([np.linspace(-6.0, 6.0, 180), np.full(180, -6.5)], axis=1)
+    ref = np.concatenate([*arcs, wall])
+    truth = Pose2(0.35, -0.3, 0.12)
+    pts = truth.inverse().transform_points(ref) + rng.normal(0.0, 0.01, ref.shape)
+    cfg = CorrelativeConfig()
+    correlative_match(ref, pts, Pose2.identity(), 0.5, 0.1, cfg)  # compile / load the cache
+    for window in (0.5, 1.0, 2.0, 3.0):
+        times, nodes = [], 0
+        for _ in range(repeats):
+            t0 = time.process_time()
+            found = correlative_match(ref, pts, Pose2.identity(), window, 0.3, cfg)
+            times.append((time.process_time() - t0) * 1e3)
+            nodes = found.nodes if found is not None else 0
+        emit(
+            bench="wide_loop_search",
+            points=int(pts.shape[0]),
+            window_xy_m=window,
+            window_theta_rad=0.3,
+            nodes=nodes,
+            cpu_ms_median=round(float(np.median(times)), 2),
+        )
 
-    assert isinstance(f, Features)
+
+def _shuffle(f: Features, rng: np.random.Generator) -> Features:
     desc = f.descriptors.copy()
     flip = rng.integers(0, 256, desc.shape, dtype=np.uint8) & rng.integers(
         0, 256, desc.shape, dtype=np.uint8

@@ -203,6 +203,72 @@ class LoopConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class CorrelativeConfig:
+    """Correlative scan matching over a wide window (perception.lidar.correlative)."""
+
+    #: translation grid of the search and of the likelihood grid, metres
+    resolution: float = 0.05
+    #: a point's likelihood is exp(-d^2 / 2 sigma^2), d its distance to the reference (m)
+    sigma: float = 0.08
+    #: at most this many levels of block maxima (2^h cells a side) above the fine grid
+    max_heights: int = 6
+    #: a larger point set is thinned evenly to this many points
+    max_points: int = 500
+    #: no pose scoring below this mean likelihood is a match
+    min_score: float = 0.3
+    #: the runner-up is the best pose at least this far from the best one (m, or rad)
+    exclusion_xy: float = 0.3
+    exclusion_theta: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not (self.resolution > 0.0 and self.sigma > 0.0):
+            raise ValueError(
+                f"correlative resolution and sigma must be > 0, got {self.resolution}, {self.sigma}"
+            )
+        if self.max_heights < 1 or self.max_points < 3:
+            raise ValueError(
+                f"correlative max_heights must be >= 1 and max_points >= 3, got "
+                f"{self.max_heights}, {self.max_points}"
+            )
+
+
+@dataclass(frozen=True, slots=True)
+class WideLoopConfig:
+    """Loop verification beyond ICP's reach: a correlative search of the new keyframe's
+    submap over the old one's, within the window the pose uncertainty allows, then ICP
+    refinement and strict acceptance tests (semslam.loops.LoopCloser)."""
+
+    enabled: bool = False
+    #: keyframes in each submap (the old keyframe's neighbours either side, the new one's
+    #: predecessors)
+    submap_keyframes: int = 30
+    #: the search window is this many standard deviations of the relative pose ...
+    n_sigma: float = 3.0
+    #: ... within these bounds (m for each translation axis, rad)
+    min_window_xy: float = 0.5
+    max_window_xy: float = 3.0
+    min_window_theta: float = 0.1
+    max_window_theta: float = 0.5
+    #: without a covariance from the back-end, this window (m, rad)
+    window_xy: float = 2.0
+    window_theta: float = 0.3
+    #: each submap needs at least this many returns
+    min_points: int = 60
+    #: the runner-up peak may score at most this fraction of the best
+    max_ambiguity: float = 0.8
+    #: at least this fraction of the new submap's returns lies within sigma of the old one's
+    min_overlap: float = 0.5
+    #: ICP from the correlative pose may move it at most this much (m, rad)
+    max_refinement: float = 0.15
+    max_refinement_angle: float = 0.05
+    #: standard deviations added to the ICP covariance of a submap loop (m, rad): the
+    #: submaps' own odometry error, which the matcher's covariance does not see
+    sigma_xy: float = 0.05
+    sigma_theta: float = 0.01
+    correlative: CorrelativeConfig = field(default_factory=CorrelativeConfig)
+
+
+@dataclass(frozen=True, slots=True)
 class AerialConfig:
     """Downward-camera visual odometry (perception.camera.AerialOdometry)."""
 

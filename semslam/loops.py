@@ -13,18 +13,30 @@ scans see the trunks' opposite sides. When the two keyframes' scans do not match
 closer matches two *submaps* instead: virtual scans at the two keyframes built from the
 returns of the keyframes around each (placed with their estimated poses, which are
 locally accurate), then verified by the same tests.
+
+When the drift is past ICP's half-metre reach (park, coming back after a few hundred
+metres), neither match can start near enough. The *wide* verifier then searches the new
+keyframe's submap over the old one's by correlative branch and bound
+(:func:`perception.lidar.correlative.correlative_match`) within the window the pose
+uncertainty allows (``n_sigma`` of the relative covariance, from the back-end's marginals
+of the two keyframes when the pipeline hands them in), refines the best pose by ICP, and
+accepts it only when the peak is unique (the runner-up outside a small zone around it
+scores at most ``max_ambiguity`` of it), the submaps overlap, ICP converges well posed
+with the loop's minimum score, and ICP moves the correlative pose by little.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from mapping.backend import Backend
 from perception import match_scans
-from perception.config import LidarConfig
+from perception.config import LidarConfig, WideLoopConfig
+from perception.lidar.correlative import correlative_match
 from semslam.config import LoopClosureConfig
 from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScan
@@ -74,6 +86,16 @@ class LoopCloser:
     submap_keyframes: int = 0
     #: closures whose verified match came from submaps
     submap_accepted: int = 0
+    #: the wide verifier (correlative search over the pose uncertainty, then ICP)
+    wide: WideLoopConfig = field(default_factory=WideLoopConfig)
+    wide_attempts: int = 0
+    wide_accepted: int = 0
+    #: why wide searches were rejected (test name -> count), for diagnostics
+    wide_rejections: dict[str, int] = field(default_factory=dict)
+    #: search nodes the wide verifier scored in all (its cost)
+    wide_nodes: int = 0
+    #: each keyframe's marginal pose covariance when it was added (NaN: not given)
+    _covariances: FloatArray = field(default_factory=lambda: np.full((64, 3, 3), np.nan))
 
     @property
     def poses(self) -> FloatArray:
@@ -82,12 +104,21 @@ class LoopCloser:
         view.flags.writeable = False
         return view
 
-    def add_keyframe(self, pose: FloatArray, scan: LidarScan) -> None:
+    def add_keyframe(
+        self, pose: FloatArray, scan: LidarScan, covariance: FloatArray | None = None
+    ) -> None:
+        """Keep keyframe ``pose``'s scan; ``covariance`` (3x3, the back-end's marginal of
+        the pose) sizes the wide verifier's search window."""
         if self._n == self._poses.shape[0]:
             grown = np.zeros((2 * self._n, 3))
             grown[: self._n] = self._poses[: self._n]
             self._poses = grown
+            grown_cov = np.full((2 * self._n, 3, 3), np.nan)
+            grown_cov[: self._n] = self._covariances[: self._n]
+            self._covariances = grown_cov
         self._poses[self._n] = np.asarray(pose, dtype=np.float64)
+        if covariance is not None:
+            self._covariances[self._n] = np.asarray(covariance, dtype=np.float64).reshape(3, 3)
         self._n += 1
         if self._geometry is None:
             self._geometry = scan
@@ -146,17 +177,22 @@ class LoopCloser:
             return 2.0 * np.pi
         return float(min(abs(g.angle_increment) * g.ranges.shape[0], 2.0 * np.pi))
 
-    def submap_scan(self, centre: int, first: int, last: int) -> LidarScan:
-        """A virtual full-turn scan from keyframe ``centre``'s robot origin: the returns
-        of keyframes ``first..last`` placed with their estimated poses relative to the
-        centre's, the nearest return per beam (what a scanner there would see of them).
-        """
+    def submap_points(self, centre: int, first: int, last: int) -> FloatArray:
+        """Every return of keyframes ``first..last`` ``(M, 2)`` in keyframe ``centre``'s
+        robot frame, placed with their estimated poses."""
         c_pose = self._poses[centre]
         parts = []
         for i in range(max(first, 0), min(last, self._n - 1) + 1):
             c_from_i = Pose2.from_array(between_poses(c_pose, self._poses[i])[0])
             parts.append(c_from_i.transform_points(self.scan(i).points("robot")))
-        xy = np.concatenate(parts) if parts else np.zeros((0, 2))
+        return np.concatenate(parts) if parts else np.zeros((0, 2))
+
+    def submap_scan(self, centre: int, first: int, last: int) -> LidarScan:
+        """A virtual full-turn scan from keyframe ``centre``'s robot origin: the returns
+        of keyframes ``first..last`` placed with their estimated poses relative to the
+        centre's, the nearest return per beam (what a scanner there would see of them).
+        """
+        xy = self.submap_points(centre, first, last)
         ranges = np.full(SUBMAP_BEAMS, np.inf)
         increment = 2.0 * np.pi / SUBMAP_BEAMS
         r = np.hypot(xy[:, 0], xy[:, 1])
@@ -185,6 +221,81 @@ class LoopCloser:
         )
         return m if ok else None
 
+    @staticmethod
+    def _submap_spans(j: int, k: int, w: int) -> tuple[tuple[int, int], tuple[int, int]]:
+        """The keyframe spans ``(first, last)`` of ``w``-keyframe submaps at ``j`` and ``k``."""
+        # the old keyframe's neighbours either side, the new one's predecessors (it has
+        # no successors yet); never a scan in both (the submaps would match themselves:
+        # park seed 0 turning back, 911 ~ 951 shared five scans and was 0.27 m off)
+        first_k = k - w + 1
+        return (j - w // 2, min(j + w // 2, first_k - 1)), (first_k, k)
+
+    def _submaps(self, j: int, k: int, w: int) -> tuple[LidarScan, LidarScan]:
+        """The virtual scans of ``w`` keyframes around ``j`` and up to ``k``."""
+        span_j, span_k = self._submap_spans(j, k, w)
+        return self.submap_scan(j, *span_j), self.submap_scan(k, *span_k)
+
+    def search_window(self, j: int, k: int) -> tuple[float, float]:
+        """Half-widths (m per axis, rad) of the wide search between keyframes ``j`` and
+        ``k``: ``n_sigma`` standard deviations of their relative pose, taken as the growth
+        of the marginal covariance from ``j`` to ``k`` (the uncertainty the path between
+        them added), within the configured bounds; the fixed window without covariances."""
+        cfg = self.wide
+        cj, ck = self._covariances[j], self._covariances[k]
+        if not (np.all(np.isfinite(cj)) and np.all(np.isfinite(ck))):
+            return cfg.window_xy, cfg.window_theta
+        grown = ck - cj
+        var_xy = float(np.linalg.eigvalsh(0.5 * (grown[:2, :2] + grown[:2, :2].T))[-1])
+        sd_xy = math.sqrt(max(var_xy, 0.0))
+        sd_theta = math.sqrt(max(float(grown[2, 2]), 0.0))
+        return (
+            float(np.clip(cfg.n_sigma * sd_xy, cfg.min_window_xy, cfg.max_window_xy)),
+            float(np.clip(cfg.n_sigma * sd_theta, cfg.min_window_theta, cfg.max_window_theta)),
+        )
+
+    def _wide_reject(self, reason: str) -> None:
+        self.wide_rejections[reason] = self.wide_rejections.get(reason, 0) + 1
+
+    def _wide_verified(self, j: int, k: int, guess: Pose2) -> RelativePoseMeasurement | None:
+        """Correlative search of ``k``'s submap over ``j``'s within the search window,
+        ICP refinement, and the acceptance tests; the measurement or ``None``."""
+        cfg = self.wide
+        self.wide_attempts += 1
+        span_j, span_k = self._submap_spans(j, k, cfg.submap_keyframes)
+        pts_j, pts_k = self.submap_points(j, *span_j), self.submap_points(k, *span_k)
+        if min(pts_j.shape[0], pts_k.shape[0]) < cfg.min_points:
+            self._wide_reject("points")
+            return None
+        window_xy, window_theta = self.search_window(j, k)
+        found = correlative_match(pts_j, pts_k, guess, window_xy, window_theta, cfg.correlative)
+        self.wide_nodes += found.nodes if found is not None else 0
+        if found is None:
+            self._wide_reject("score")
+            return None
+        if found.runner_up > cfg.max_ambiguity * found.score:
+            self._wide_reject("ambiguous")
+            return None
+        if found.overlap < cfg.min_overlap:
+            self._wide_reject("overlap")
+            return None
+        sub_j, sub_k = self._submaps(j, k, cfg.submap_keyframes)
+        m = match_scans(sub_j, sub_k, found.pose, self.lidar)
+        step = found.pose.between(m.a_from_b)
+        if not (m.converged and m.score >= self.config.min_score):
+            self._wide_reject("icp")
+            return None
+        if (
+            np.hypot(step.x, step.y) > cfg.max_refinement
+            or abs(wrap(step.theta)) > cfg.max_refinement_angle
+        ):
+            self._wide_reject("refinement")
+            return None
+        self.wide_accepted += 1
+        floor = np.diag([cfg.sigma_xy**2, cfg.sigma_xy**2, cfg.sigma_theta**2])
+        return RelativePoseMeasurement(
+            m.stamp_a, m.stamp_b, m.a_from_b, m.covariance + floor, m.score, True
+        )
+
     def try_close(self, backend: Backend, j: int, k: int) -> bool:
         """Verify keyframes ``j`` (old) and ``k`` (new) by scan matching (their scans, then
         their submaps); add on success."""
@@ -194,15 +305,10 @@ class LoopCloser:
         m = self._verified(guess, self.scan(j), self.scan(k))
         w = self.submap_keyframes
         if m is None and w > 0:
-            # the old keyframe's neighbours either side, the new one's predecessors (it has
-            # no successors yet); never a scan in both (the submaps would match themselves:
-            # park seed 0 turning back, 911 ~ 951 shared five scans and was 0.27 m off)
-            first_k = k - w + 1
-            last_j = min(j + w // 2, first_k - 1)
-            m = self._verified(
-                guess, self.submap_scan(j, j - w // 2, last_j), self.submap_scan(k, first_k, k)
-            )
+            m = self._verified(guess, *self._submaps(j, k, w))
             self.submap_accepted += int(m is not None)
+        if m is None and self.wide.enabled:
+            m = self._wide_verified(j, k, guess)
         if m is None:
             self.rejected += 1
             return False
@@ -229,6 +335,9 @@ class LoopCloser:
             "loops_accepted": len(self.accepted),
             "loops_rejected": self.rejected,
             "loops_from_submaps": self.submap_accepted,
+            "loop_wide_searches": self.wide_attempts,
+            "loops_from_wide_search": self.wide_accepted,
+            "loop_wide_search_nodes": self.wide_nodes,
         }
 
 

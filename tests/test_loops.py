@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mapping.backend import Backend
-from perception.config import LidarConfig
+from perception.config import LidarConfig, WideLoopConfig
 from semslam.config import LoopClosureConfig
 from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScan
@@ -79,7 +79,13 @@ def _sparse_out_and_back(submap_keyframes: int) -> tuple[bool, _Recorder, np.nda
     out = [np.array([0.1 * k, 0.2, 0.0]) for k in range(30)]
     back = [np.array([2.9 - 0.1 * k, 0.2, math.pi]) for k in range(30)]
     poses = np.array(out + back)
-    loops = LoopCloser(LoopClosureConfig(), LidarConfig(), submap_keyframes=submap_keyframes)
+    # the submap fallback alone (the wide verifier, tests/test_loop_wide.py, would close it too)
+    loops = LoopCloser(
+        LoopClosureConfig(),
+        LidarConfig(),
+        submap_keyframes=submap_keyframes,
+        wide=WideLoopConfig(enabled=False),
+    )
     for k, pose in enumerate(poses):
         ranges = np.full(360, np.inf)
         keep = rng.choice(360, 12, replace=False)

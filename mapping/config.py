@@ -187,10 +187,29 @@ class EkfConfig:
     #: Gauss-Newton iterations of each keyframe's batch of sightings (iterated EKF; 1 is
     #: the plain EKF): the mean is relinearised, the covariance downdated once
     iterations: int = 1
+    #: ``finish()``: every keyframe pose re-estimated against the final map (odometry,
+    #: yaw rates, scan matches and sightings, the map and biases fixed at their final
+    #: estimates); off: the estimate is the filtered pose of each keyframe
+    smooth: bool = True
 
     def __post_init__(self) -> None:
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+
+
+@dataclass(frozen=True, slots=True)
+class FastSlamConfig:
+    """Options of the FastSLAM back-end (``fastslam``; the particle count is
+    ``BackendConfig.particles``). Each keyframe's motion is sampled from the odometry
+    conditioned on the measurements of that motion that come before the sightings."""
+
+    #: ``add_yaw_rate()`` conditions the motion on the integrated yaw rate, with a yaw-rate
+    #: bias per particle (prior ``GraphConfig.gyro_bias_sigma``, random walk
+    #: ``gyro_bias_walk`` per ``odometry_bias_segment`` keyframes); off: ignored (warning)
+    yaw_rate: bool = True
+    #: ``add_relative()`` between the previous and the current keyframe (scan matching)
+    #: conditions the motion on the match; off: ignored (warning)
+    scan_matches: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -202,6 +221,7 @@ class BackendConfig:
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
     ekf: EkfConfig = field(default_factory=EkfConfig)
+    fastslam: FastSlamConfig = field(default_factory=FastSlamConfig)
 
 
 @dataclass(frozen=True, slots=True)

@@ -28,6 +28,7 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.linalg import solveh_banded
 from scipy.linalg.blas import dgemm
 
 from mapping.association import chi2_quantile
@@ -60,6 +61,10 @@ log = logging.getLogger(__name__)
 
 _POINT = 0
 _LINE = 1
+#: the trajectory smoother: at most this many Gauss-Newton iterations, and the Huber
+#: threshold (whitened) on sightings
+SMOOTH_ITERATIONS = 10
+SMOOTH_HUBER = 3.0
 
 
 def compose_jacobians(pose: FloatArray, motion: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -125,6 +130,18 @@ class EkfSlam(Backend):
         self._edges: list[tuple[int, int]] = []
         self._edge_z: list[FloatArray] = []
         self._edge_info: list[FloatArray] = []
+        #: per odometry edge: distance, raw turn and the bias correction applied to it
+        self._edge_turn: list[tuple[float, float, float]] = []
+        #: wheel steps since the last keyframe: distance, turn, correction (for the above)
+        self._wheel_turn = np.zeros(3)
+        #: what the trajectory smoother (``finish``) re-uses: the applied yaw rates
+        #: (a, b, turn, duration, sigma), relative constraints (a, b, z, covariance) and
+        #: sightings (pose, family, id, z, covariance)
+        self._yaw_log: list[tuple[int, int, float, float, float]] = []
+        self._rel_log: list[tuple[int, int, FloatArray, FloatArray]] = []
+        self._row_log: list[tuple[int, int, int, FloatArray, FloatArray]] = []
+        #: the smoothed keyframe poses after ``finish()`` (None: the filtered ones)
+        self._smoothed: FloatArray | None = None
         self._pending: list[tuple[int, int, int, FloatArray, FloatArray]] = []
         #: wheel motion since the last keyframe, in that keyframe's frame, and its covariance
         self._wheel_rel: FloatArray = np.zeros(3)
@@ -234,6 +251,7 @@ class EkfSlam(Backend):
         self._wheel_cov = r_pose @ self._wheel_cov @ r_pose.T + r_ctrl @ q_ctrl @ r_ctrl.T
         self._wheel_rel = diff_drive_step(self._wheel_rel, left, right, wheel_base)
         self._wheel_rel[2] += fix
+        self._wheel_turn += (step[0], step[1], fix)
         self._wheel_steps += 1
 
     # --- Backend ------------------------------------------------------------------------
@@ -246,10 +264,14 @@ class EkfSlam(Backend):
                 self._poses[-1] = self._mu[:3].copy()
                 self._make_clone()
             if odometry is not None:
+                raw = odometry.a_from_b.as_array()
                 z = self.predict_relative(odometry.a_from_b, odometry.covariance)
                 cov = odometry.covariance
+                dist = math.hypot(float(raw[0]), float(raw[1]))
+                self._edge_turn.append((dist, float(raw[2]), float(z[2] - raw[2])))
             else:
                 z, cov = self._wheel_rel.copy(), self._wheel_cov.copy()
+                self._edge_turn.append(tuple(self._wheel_turn.tolist()))  # type: ignore[arg-type]
             # the biases' random walk, spread over the keyframes of a segment
             k = self._base
             self._p[3:k, 3:k] += np.diag(self._walk)
@@ -262,7 +284,9 @@ class EkfSlam(Backend):
             )
         self._wheel_rel = np.zeros(3)
         self._wheel_cov = np.zeros((3, 3))
+        self._wheel_turn = np.zeros(3)
         self._wheel_steps = 0
+        self._smoothed = None
         self._stamps.append(int(stamp))
         self._poses.append(self._mu[:3].copy())
         return index
@@ -350,6 +374,14 @@ class EkfSlam(Backend):
         gate = self._reject_rel2 if robust else math.inf
         if self._clone_update(np.arange(3), h_b, h_a, nu, measurement.covariance, gate):
             self._stats["relative_applied"] += 1
+            self._rel_log.append(
+                (
+                    pose_a,
+                    pose_b,
+                    measurement.a_from_b.as_array(),
+                    np.asarray(measurement.covariance, float),
+                )
+            )
         else:
             self._stats["relative_rejected"] += 1
 
@@ -384,6 +416,7 @@ class EkfSlam(Backend):
             cols, h_state, h_clone, nu, np.array([[sigma**2]]), self._reject_yaw2
         ):
             self._stats["yaw_rate_applied"] += 1
+            self._yaw_log.append((pose_a, pose_b, float(turn), float(duration_s), float(sigma)))
         else:
             self._stats["yaw_rate_rejected"] += 1
 
@@ -442,11 +475,20 @@ class EkfSlam(Backend):
             self._p[:3, self._base : n].reshape(3, -1, 2).transpose(1, 0, 2).copy(),
         )
 
+    def finish(self) -> None:
+        """The last update; with ``EkfConfig.smooth``, every keyframe pose re-estimated
+        against the final map (:meth:`_smooth`)."""
+        self._flush()
+        if self.config.ekf.smooth and len(self._stamps) > 1:
+            self._smoothed = self._smooth()
+
     def estimate(self) -> Estimate:
         self._flush()
         poses = np.array(self._poses).reshape(-1, 3)
         if len(poses) and self._wheel_steps == 0:
             poses[-1] = self._mu[:3]
+        if self._smoothed is not None and self._smoothed.shape == poses.shape:
+            poses = self._smoothed.copy()
         stats = dict(self._stats)
         stats["landmarks"] = float(len(self._ids))
         return Estimate(
@@ -532,6 +574,94 @@ class EkfSlam(Backend):
         if again:
             self._correct(again)
 
+    def _smooth(self) -> FloatArray:
+        """Every keyframe pose re-estimated against what the whole run learnt.
+
+        A filter's pose at keyframe k knows only the past; once a loop closes, the joint
+        covariance corrects the map, but not the poses it left behind. Here the poses alone
+        (the map fixed at its final estimate) are solved by Gauss-Newton from the prior of
+        the first pose, the odometry edges with their turns corrected by the final
+        heading-bias estimate, the applied yaw rates (final yaw-rate bias) and relative
+        constraints, and every applied sighting, its covariance widened by the landmark's
+        final marginal (Huber-weighted at ``SMOOTH_HUBER``). All factors link consecutive
+        keyframes, so the normal equations are block-tridiagonal: a banded Cholesky solve,
+        O(N) per iteration."""
+        x = np.array(self._poses)
+        if self._wheel_steps == 0:
+            x[-1] = self._mu[:3]
+        n_k = x.shape[0]
+        beta = self._mu[self._ib : self._ib + 2] if self._ib >= 0 else np.zeros(2)
+        b_g = float(self._mu[self._ig]) if self._ig >= 0 else 0.0
+        ab_idx = np.asarray(self._edges, np.int64).reshape(-1, 2)
+        z_b = np.asarray(self._edge_z, float).reshape(-1, 3).copy()
+        turns = np.asarray(self._edge_turn, float).reshape(-1, 3)
+        z_b[:, 2] += -turns[:, 2] - (beta[0] * turns[:, 0] + beta[1] * turns[:, 1])
+        w_b = np.asarray(self._edge_info, float).reshape(-1, 3, 3)
+        if self._rel_log:
+            ab_idx = np.concatenate([ab_idx, [[a, b] for a, b, _, _ in self._rel_log]])
+            z_b = np.concatenate([z_b, [z for _, _, z, _ in self._rel_log]])
+            w_b = np.concatenate([w_b, [np.linalg.inv(c) for _, _, _, c in self._rel_log]])
+        yaw = np.asarray([y for y in self._yaw_log if y[1] < n_k], float).reshape(-1, 5)
+        rows = [r for r in self._row_log if r[2] in self._slot and r[0] < n_k]
+        r_pose = np.asarray([r[0] for r in rows], np.int64)
+        r_line = np.asarray([r[1] == _LINE for r in rows], bool)
+        r_z = np.asarray([r[3] for r in rows], float).reshape(-1, 2)
+        r_cov = np.asarray([r[4] for r in rows], float).reshape(-1, 2, 2)
+        offs = np.asarray([self._slot[r[2]] for r in rows], np.int64)
+        lm = np.stack([self._mu[offs], self._mu[offs + 1]], axis=1) if rows else np.zeros((0, 2))
+        p_lm = np.empty((len(rows), 2, 2))
+        for d0 in (0, 1):
+            for d1 in (0, 1):
+                p_lm[:, d0, d1] = self._p[offs + d0, offs + d1]
+        prior = self.initial_pose.as_array()
+        prior_w = np.linalg.inv(self.initial_covariance + np.eye(3) * 1e-12)
+        for _ in range(SMOOTH_ITERATIONS):
+            diag = np.zeros((n_k, 3, 3))
+            off = np.zeros((n_k, 3, 3))  # off[k]: the block of keyframes k - 1 (rows) and k
+            g = np.zeros((n_k, 3))
+            e0 = x[0] - prior
+            e0[2] = wrap(e0[2])
+            diag[0] += prior_w
+            g[0] += prior_w @ e0
+            # between factors: odometry and relative constraints (all k - 1 -> k)
+            a, b = ab_idx[:, 0], ab_idx[:, 1]
+            z_hat, h_a, h_b = _between(x[a], x[b])
+            e = z_hat - z_b
+            e[:, 2] = wrap_angle(e[:, 2])
+            wh_a, wh_b = w_b @ h_a, w_b @ h_b
+            ta, tb = h_a.transpose(0, 2, 1), h_b.transpose(0, 2, 1)
+            np.add.at(diag, a, ta @ wh_a)
+            np.add.at(diag, b, tb @ wh_b)
+            np.add.at(off, b, ta @ wh_b)
+            np.add.at(g, a, np.einsum("nij,nj->ni", ta, np.einsum("nij,nj->ni", w_b, e)))
+            np.add.at(g, b, np.einsum("nij,nj->ni", tb, np.einsum("nij,nj->ni", w_b, e)))
+            # yaw rates: theta_b - theta_a = turn - b_g duration
+            if yaw.shape[0]:
+                ya, yb = yaw[:, 0].astype(np.int64), yaw[:, 1].astype(np.int64)
+                ey = wrap_angle(x[yb, 2] - x[ya, 2] - (yaw[:, 2] - b_g * yaw[:, 3]))
+                wy = 1.0 / yaw[:, 4] ** 2
+                np.add.at(diag[:, 2, 2], ya, wy)
+                np.add.at(diag[:, 2, 2], yb, wy)
+                np.add.at(off[:, 2, 2], yb, -wy)
+                np.add.at(g[:, 2], ya, -wy * ey)
+                np.add.at(g[:, 2], yb, wy * ey)
+            # sightings against the fixed map
+            if rows:
+                nu, hp, hl = _sightings_batch(x[r_pose], lm, r_line, r_z)
+                s_inv = np.linalg.inv(r_cov + hl @ p_lm @ hl.transpose(0, 2, 1))
+                d = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", nu, s_inv, nu), 1e-300))
+                wgt = np.where(d <= SMOOTH_HUBER, 1.0, SMOOTH_HUBER / d)[:, None, None] * s_inv
+                tp = hp.transpose(0, 2, 1)
+                np.add.at(diag, r_pose, tp @ wgt @ hp)
+                np.add.at(g, r_pose, -np.einsum("nij,nj->ni", tp @ wgt, nu))
+            dx = _solve_block_tridiagonal(diag, off, -g)
+            x += dx
+            x[:, 2] = wrap_angle(x[:, 2])
+            if float(np.max(np.abs(dx))) < 1e-6:
+                break
+        self._stats["smoothed"] = 1.0
+        return x
+
     def _predict_row(
         self, family: int, state: FloatArray, off: int, z: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
@@ -566,6 +696,7 @@ class EkfSlam(Backend):
                 continue
             kept.append((family, z, off))
             rs.append(r_cov)
+            self._row_log.append((len(self._stamps) - 1, family, lid, z, r_cov))
         m = len(kept)
         if m == 0:
             return
@@ -651,7 +782,73 @@ class EkfSlam(Backend):
         p[:n, n : n + 2] = p[n : n + 2, :n].T
         p[n : n + 2, n : n + 2] = g_pose @ p[:3, :3] @ g_pose.T + g_z @ r_cov @ g_z.T
         self._slot[lid] = n
+        self._row_log.append((len(self._stamps) - 1, family, lid, z, r_cov))
         self._ids.append(lid)
         self._kinds.append(kind)
         self._n = n + 2
         self._stats["new_landmarks"] += 1
+
+
+def _between(xa: FloatArray, xb: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Row-wise ``a_from_b`` of poses ``(N, 3)`` and its Jacobians w.r.t. ``a`` and ``b``."""
+    ca, sa = np.cos(xa[:, 2]), np.sin(xa[:, 2])
+    dx, dy = xb[:, 0] - xa[:, 0], xb[:, 1] - xa[:, 1]
+    z = np.stack([ca * dx + sa * dy, -sa * dx + ca * dy, wrap_angle(xb[:, 2] - xa[:, 2])], 1)
+    n = xa.shape[0]
+    h_a = np.zeros((n, 3, 3))
+    h_a[:, 0, 0], h_a[:, 0, 1], h_a[:, 0, 2] = -ca, -sa, -sa * dx + ca * dy
+    h_a[:, 1, 0], h_a[:, 1, 1], h_a[:, 1, 2] = sa, -ca, -ca * dx - sa * dy
+    h_a[:, 2, 2] = -1.0
+    h_b = np.zeros((n, 3, 3))
+    h_b[:, 0, 0], h_b[:, 0, 1] = ca, sa
+    h_b[:, 1, 0], h_b[:, 1, 1] = -sa, ca
+    h_b[:, 2, 2] = 1.0
+    return z, h_a, h_b
+
+
+def _sightings_batch(
+    poses: FloatArray, lm: FloatArray, line: IntArray, z: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Row-wise innovations ``z - h`` (angles wrapped) and Jacobians w.r.t. the pose
+    ``(N, 2, 3)`` and the landmark ``(N, 2, 2)``: range-bearing for points, robot-frame Hesse
+    lines where ``line`` (the models of :mod:`mapping.models`)."""
+    n = poses.shape[0]
+    x, y, th = poses[:, 0], poses[:, 1], poses[:, 2]
+    z_hat = np.empty((n, 2))
+    hp = np.zeros((n, 2, 3))
+    hl = np.zeros((n, 2, 2))
+    pt = ~line
+    dx, dy = lm[pt, 0] - x[pt], lm[pt, 1] - y[pt]
+    q = np.maximum(dx * dx + dy * dy, 1e-12)
+    r = np.sqrt(q)
+    z_hat[pt, 0], z_hat[pt, 1] = r, np.arctan2(dy, dx) - th[pt]
+    hp[pt, 0, 0], hp[pt, 0, 1] = -dx / r, -dy / r
+    hp[pt, 1, 0], hp[pt, 1, 1], hp[pt, 1, 2] = dy / q, -dx / q, -1.0
+    hl[pt, 0, 0], hl[pt, 0, 1] = dx / r, dy / r
+    hl[pt, 1, 0], hl[pt, 1, 1] = -dy / q, dx / q
+    c, s = np.cos(lm[line, 1]), np.sin(lm[line, 1])
+    xl, yl = x[line], y[line]
+    rho = lm[line, 0] - (xl * c + yl * s)
+    sign = np.where(rho < 0, -1.0, 1.0)
+    z_hat[line, 0] = sign * rho
+    z_hat[line, 1] = lm[line, 1] - th[line] + np.where(rho < 0, math.pi, 0.0)
+    hp[line, 0, 0], hp[line, 0, 1] = -c * sign, -s * sign
+    hp[line, 1, 2] = -1.0
+    hl[line, 0, 0], hl[line, 0, 1] = sign, sign * (xl * s - yl * c)
+    hl[line, 1, 1] = 1.0
+    nu = z - z_hat
+    nu[:, 1] = wrap_angle(nu[:, 1])
+    return nu, hp, hl
+
+
+def _solve_block_tridiagonal(diag: FloatArray, off: FloatArray, rhs: FloatArray) -> FloatArray:
+    """Solve the symmetric positive-definite system with 3x3 diagonal blocks ``diag[k]``
+    and upper blocks ``off[k]`` (keyframes k - 1 and k): banded Cholesky, bandwidth 5."""
+    n_k = diag.shape[0]
+    ab = np.zeros((6, 3 * n_k))
+    for i in range(3):
+        for j in range(3):
+            if j >= i:
+                ab[5 + i - j, j::3] = diag[:, i, j]
+            ab[2 + i - j, 3 + j :: 3] = off[1:, i, j]
+    return solveh_banded(ab, rhs.reshape(-1)).reshape(n_k, 3)

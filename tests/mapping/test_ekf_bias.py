@@ -200,10 +200,10 @@ def test_iterated_update_reaches_the_stationary_point_of_the_map_cost(seed):
     assert grads[1] < 1e-6 * grads[0], grads
 
 
-def _drifting_world(seed: int, drift: float):
-    """The test loop with 8 trees and no walls, with wheels whose turn drifts ``drift`` rad
-    per metre (a wheel-scale mismatch, not noise)."""
-    world = make_world(seed, n_points=8, walls=False)
+def _drifting_world(seed: int, drift: float, trees: int = 8, laps: float = 1.0):
+    """The test loop with a few trees and no walls, with wheels whose turn drifts ``drift``
+    rad per metre (a wheel-scale mismatch, not noise)."""
+    world = make_world(seed, n_points=trees, walls=False, laps=laps)
     odo = []
     for m in world.odometry:
         x, y, th = m.a_from_b.as_array()
@@ -222,3 +222,24 @@ def test_heading_bias_states_learn_a_wheel_drift_and_cut_the_error(seed):
     assert ate < 0.5 * ate_plain, (ate, ate_plain)
     b = with_bias.mean[HEADING]
     assert abs(b - 0.02) < 0.004, b
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_finish_smooths_the_trajectory_against_the_final_map(seed):
+    """A filter's pose knows only the past: in a drifting loop with 15 trees, driven 1.3
+    times, the poses before the loop closes are off by up to a metre. ``finish()``
+    re-estimates them against the final map; with ``smooth`` off the estimate stays the
+    filtered poses."""
+    world = _drifting_world(seed, 0.02, trees=15, laps=1.3)
+    smoothing = EkfSlam(CFG)
+    run = run_filter(world, smoothing)
+    filtered = ate_rmse(run.poses, world.true_poses)
+    smoothing.finish()
+    smoothed = ate_rmse(smoothing.estimate().poses, world.true_poses)
+    assert smoothed < 0.6 * filtered, (smoothed, filtered)
+    assert smoothing.estimate().stats["smoothed"] == 1.0
+    if seed == 0:
+        off = EkfSlam(dataclasses.replace(CFG, ekf=EkfConfig(smooth=False)))
+        run_off = run_filter(world, off)
+        off.finish()
+        np.testing.assert_allclose(off.estimate().poses, run_off.poses, atol=1e-12)

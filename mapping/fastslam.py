@@ -148,6 +148,17 @@ class FastSlam(Backend):
         self._edge_z: list[FloatArray] = []
         self._edge_info: list[FloatArray] = []
         self._wheel_steps = 0
+        #: the newest keyframe's motion, not sampled yet: per-particle mean ``(M, 3)`` and
+        #: the common covariance, conditioned on yaw rates and scan matches as they come
+        self._motion: tuple[FloatArray, FloatArray] | None = None
+        #: per-particle yaw-rate bias (rad/s), drawn at the first yaw rate
+        self._gyro_bias: FloatArray | None = None
+        segment = int(config.graph.odometry_bias_segment)
+        self._gyro_walk = (
+            float(config.graph.gyro_bias_walk) / math.sqrt(segment) if segment > 0 else 0.0
+        )
+        self._reject_rel2 = chi2_quantile(1.0 - 1e-6, 3)
+        self._reject_yaw2 = chi2_quantile(1.0 - 1e-6, 1)
         self._scan = -1
         self._warned: set[str] = set()
         self._stats: dict[str, float] = {
@@ -159,6 +170,11 @@ class FastSlam(Backend):
             "stale_sightings": 0.0,
             "new_landmarks": 0.0,
             "pruned": 0.0,
+            "yaw_rate_applied": 0.0,
+            "yaw_rate_rejected": 0.0,
+            "relative_applied": 0.0,
+            "relative_rejected": 0.0,
+            "relative_ignored": 0.0,
         }
         if initial_region is not None:
             self.spread(*initial_region)
@@ -232,6 +248,7 @@ class FastSlam(Backend):
     ) -> None:
         """Differential-drive proposal: each particle moves by wheel travel perturbed with
         per-wheel std ``sigma``. The next ``add_pose(stamp, None)`` makes the keyframe."""
+        self._sample_motion()
         sig = np.broadcast_to(np.asarray(sigma, float), (2,))
         noise = self.rng.standard_normal((self.n_particles, 2)) * sig
         self._pose = diff_drive_step(
@@ -242,9 +259,15 @@ class FastSlam(Backend):
     # --- Backend --------------------------------------------------------------------------
 
     def add_pose(self, stamp: int, odometry: RelativePoseMeasurement | None) -> int:
+        self._sample_motion()
         index = len(self._stamps)
         if index > 0 and odometry is not None:
-            self.predict_relative(odometry.a_from_b, odometry.covariance)
+            # sampled at the first use, after the yaw rate and scan match of this keyframe
+            u = odometry.a_from_b.as_array()
+            self._motion = (
+                np.repeat(u[None], self.n_particles, axis=0),
+                np.asarray(odometry.covariance, float).copy(),
+            )
             self._edges.append((index - 1, index))
             self._edge_z.append(odometry.a_from_b.as_array())
             self._edge_info.append(np.linalg.inv(odometry.covariance + np.eye(3) * 1e-12))
@@ -264,6 +287,7 @@ class FastSlam(Backend):
         return index
 
     def _current(self, pose: int, count: int) -> bool:
+        self._sample_motion()
         current = len(self._stamps) - 1
         if pose == current:
             return True
@@ -304,10 +328,110 @@ class FastSlam(Backend):
     def add_relative(
         self, pose_a: int, pose_b: int, measurement: RelativePoseMeasurement, robust: bool = True
     ) -> None:
-        self._warn_once("relative", "FastSLAM: relative pose constraints are ignored")
+        """A constraint between the previous and the current keyframe (scan matching),
+        before the sightings: the keyframe's motion is sampled from the odometry
+        conditioned on it (with ``robust``, not when it is beyond the chi-square outlier
+        gate). Other pairs (loop closures) are ignored with a one-time warning."""
+        if not (self.config.fastslam.scan_matches and self._pending(pose_a, pose_b)):
+            self._stats["relative_ignored"] += 1
+            self._warn_once(
+                "relative",
+                "FastSLAM: relative constraints other than previous-to-current keyframe "
+                "before its sightings are ignored",
+            )
+            return
+        y = np.repeat(measurement.a_from_b.as_array()[None], self.n_particles, axis=0)
+        gate = self._reject_rel2 if robust else math.inf
+        ok = self._condition(np.eye(3), y, np.asarray(measurement.covariance, float), gate)
+        self._stats["relative_applied" if ok else "relative_rejected"] += 1
+
+    def add_yaw_rate(
+        self, pose_a: int, pose_b: int, turn: float, duration_s: float, sigma: float
+    ) -> None:
+        """The turn from the previous to the current keyframe integrated from a yaw-rate
+        sensor, ``turn = theta_b - theta_a + b_g duration`` with a yaw-rate bias ``b_g``
+        per particle (the graph's model): the keyframe's motion is sampled conditioned on
+        it, and each particle's weight is multiplied by its likelihood given the odometry
+        (which informs the biases). Other pairs, and every call with
+        ``FastSlamConfig.yaw_rate`` off, are ignored with a warning."""
+        if not self.config.fastslam.yaw_rate:
+            super().add_yaw_rate(pose_a, pose_b, turn, duration_s, sigma)
+            return
+        if not (math.isfinite(turn) and duration_s > 0.0 and sigma > 0.0):
+            raise MappingError(
+                f"yaw rate {pose_a} -> {pose_b}: turn, duration and sigma > 0 must be finite"
+            )
+        if not self._pending(pose_a, pose_b):
+            self._warn_once(
+                "yaw", "FastSLAM: yaw rates other than previous-to-current keyframe are ignored"
+            )
+            return
+        m = self.n_particles
+        if self._gyro_bias is None:
+            self._gyro_bias = self.rng.normal(0.0, float(self.config.graph.gyro_bias_sigma), m)
+        elif self._gyro_walk > 0.0:
+            self._gyro_bias = self._gyro_bias + self.rng.normal(0.0, self._gyro_walk, m)
+        y = (turn - self._gyro_bias * duration_s)[:, None]
+        ok = self._condition(
+            np.array([[0.0, 0.0, 1.0]]), y, np.array([[sigma**2]]), self._reject_yaw2
+        )
+        self._stats["yaw_rate_applied" if ok else "yaw_rate_rejected"] += 1
+
+    def _pending(self, pose_a: int, pose_b: int) -> bool:
+        """Whether the motion from ``pose_a`` to the newest keyframe ``pose_b`` is not
+        sampled yet (so a measurement of it can shape the proposal)."""
+        k = len(self._stamps) - 1
+        return self._motion is not None and pose_b == k and pose_a == k - 1
+
+    def _condition(self, h: FloatArray, y: FloatArray, r: FloatArray, gate: float) -> bool:
+        """Condition the pending motion ``u ~ N(mean_i, Q)`` on ``y_i = H u + e``,
+        ``e ~ N(0, R)``, per particle (rows of ``y``); angles (the rows of ``H`` on the
+        turn) are wrapped. The weights are multiplied by ``N(y_i; H mean_i, H Q H^T + R)``.
+        False (nothing applied) when the weighted mean innovation's ``d^2`` is not below
+        ``gate``."""
+        assert self._motion is not None
+        mean, q = self._motion
+        s = h @ q @ h.T + r
+        s = 0.5 * (s + s.T)
+        nu = y - mean @ h.T
+        turn = h[:, 2] != 0.0
+        nu[:, turn] = wrap_angle(nu[:, turn])
+        s_inv = np.linalg.inv(s)
+        w = self._weights()
+        nu_mean = w @ nu
+        if not float(nu_mean @ s_inv @ nu_mean) < gate:
+            return False
+        k = q @ h.T @ s_inv  # (3, k)
+        q_new = q - k @ h @ q
+        self._motion = (mean + nu @ k.T, 0.5 * (q_new + q_new.T))
+        _, logdet = np.linalg.slogdet(2.0 * math.pi * s)
+        ll = -0.5 * np.einsum("mi,ij,mj->m", nu, s_inv, nu) - 0.5 * logdet
+        self._logw += ll
+        self._score += ll
+        return True
+
+    def _sample_motion(self) -> None:
+        """Sample the pending keyframe motion (if any) and move the particles."""
+        if self._motion is None:
+            return
+        mean, q = self._motion
+        self._motion = None
+        u = self._sample_gaussian(np.zeros(3), q, self.n_particles) + mean
+        p = self._pose
+        c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+        self._pose = np.stack(
+            [
+                p[:, 0] + c * u[:, 0] - s * u[:, 1],
+                p[:, 1] + s * u[:, 0] + c * u[:, 1],
+                wrap_angle(p[:, 2] + u[:, 2]),
+            ],
+            axis=1,
+        )
+        self._hist[len(self._stamps) - 1] = self._pose
 
     def update(self) -> None:
         """Resample when the effective sample size is low."""
+        self._sample_motion()
         kernel = self._kernel()  # may end the localisation phase (fewer particles)
         w = self._weights()
         ess = float(1.0 / np.sum(w * w))
@@ -322,6 +446,7 @@ class FastSlam(Backend):
                 self._pose[:, 2] = wrap_angle(self._pose[:, 2])
 
     def belief(self) -> Belief:
+        self._sample_motion()
         w = self._weights()
         p = self._pose
         th = math.atan2(float(w @ np.sin(p[:, 2])), float(w @ np.cos(p[:, 2])))
@@ -332,6 +457,7 @@ class FastSlam(Backend):
         return Belief(mean, cov, self._landmarks(self.best_particle()), None)
 
     def estimate(self) -> Estimate:
+        self._sample_motion()
         best = self.best_particle()
         k = len(self._stamps)
         poses = self._hist[:k, best].copy()
@@ -362,6 +488,7 @@ class FastSlam(Backend):
 
     @property
     def particle_poses(self) -> FloatArray:
+        self._sample_motion()
         return self._pose.copy()
 
     def weights(self) -> FloatArray:
@@ -621,6 +748,8 @@ class FastSlam(Backend):
         count (the localisation phase runs with more particles)."""
         self.n_particles = int(idx.shape[0])
         self._pose = self._pose[idx]
+        if self._gyro_bias is not None:
+            self._gyro_bias = self._gyro_bias[idx]
         self._score = self._score[idx]
         self._logw = np.zeros(self.n_particles)
         self._hist = self._hist[:, idx]

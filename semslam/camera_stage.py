@@ -62,6 +62,16 @@ def _dead_reckoning(run: Run) -> Trajectory | None:
     return odometry_trajectory(run, ("velocities", "odometry", "encoders"), at=at)
 
 
+def _cue_range(run: Run, config: SemslamConfig) -> float | None:
+    """How far from the robot terrain cues are worth computing: the camera's cue range,
+    capped by the lidar's reach when the run has a lidar (the layers drop cues beyond it,
+    ``semslam.layers_stage.within_lidar_reach``: classifying them was wasted work)."""
+    limit = config.camera.cues.max_range_m
+    if run.lidar is None:
+        return None
+    return min(limit, float(run.lidar.spec.range_max))
+
+
 def _sensor_aware(backend: Backend) -> GraphBackend | None:
     """``backend`` as a graph back-end (bearings from a sensor pose), else ``None``."""
     common = sys.modules.get("mapping.graph.common")  # loaded iff a graph back-end exists
@@ -85,6 +95,9 @@ class CameraFusion:
     landmarks: bool = False
     cues_every: int = 2
     camera_config: CameraConfig | None = None
+    #: terrain cues farther than this (m) from the robot are not computed (None: the
+    #: camera configuration's ``cues.max_range_m``); the lidar's reach on a lidar run
+    cue_range: float | None = None
     #: terrain cues per keyframe, in the robot frame (placed with the final poses)
     cues: dict[int, ImageCues] = field(default_factory=dict)
     #: dead reckoning for the motion between a keyframe's stamp and its frame's
@@ -115,6 +128,7 @@ class CameraFusion:
             landmarks=config.pipeline.visual_landmarks,
             cues_every=max(1, config.pipeline.terrain_cues_every),
             camera_config=config.camera,
+            cue_range=_cue_range(run, config),
             odometry=odometry,
             odom_sigmas=(noise.odom_trans_sigma, noise.odom_rot_sigma),
         )
@@ -192,7 +206,14 @@ class CameraFusion:
         if self.tracker.last_features is not None:
             self.keyframe_features[pose_index] = self.tracker.last_features
         if pose_index % self.cues_every == 0:
-            gc = ground_cues(frame, self.stream.model, Pose2.identity(), 0.0, self.camera_config)
+            gc = ground_cues(
+                frame,
+                self.stream.model,
+                Pose2.identity(),
+                0.0,
+                self.camera_config,
+                max_range_m=self.cue_range,
+            )
             if len(gc):
                 ic = gc.to_image_cues()
                 # the camera's position (robot frame) lets the fusion drop ground points

@@ -186,17 +186,32 @@ def ground_cues(
     ok &= dist <= limit
     if not np.any(ok):
         return GroundCues.empty(frame.stamp)
-    # per-patch statistics, in bulk over (rows, p, cols, p) blocks
-    crop = img[: rows * p, : cols * p].astype(np.float32)
-    hsv = cv2.cvtColor(img[: rows * p, : cols * p], cv2.COLOR_RGB2HSV_FULL).astype(np.float32)
-    g = grey[: rows * p, : cols * p].astype(np.float32)
-    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) / 8.0
-    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) / 8.0
+    # per-patch statistics, in bulk over (rows, p, cols, p) blocks, of the patch rows
+    # that hold a usable patch only (the sky and the ground beyond ``limit`` cost
+    # nothing), with one pixel of context above and below for the derivative filters
+    okr = ok.reshape(rows, cols)
+    used = np.flatnonzero(okr.any(axis=1))
+    r0, r1 = int(used[0]), int(used[-1]) + 1
+    top_px, bottom_px = r0 * p, r1 * p
+    pad0 = 1 if top_px > 0 else 0
+    pad1 = 1 if r1 < rows else 0
+    sel = okr[r0:r1].ravel()
+    rows = r1 - r0
+    crop = img[top_px:bottom_px, : cols * p].astype(np.float32)
+    hsv = cv2.cvtColor(img[top_px:bottom_px, : cols * p], cv2.COLOR_RGB2HSV_FULL).astype(np.float32)
+    g_ctx = grey[top_px - pad0 : bottom_px + pad1, : cols * p].astype(np.float32)
+    inner = slice(pad0, pad0 + bottom_px - top_px)
+    g = g_ctx[inner]
+    gx = cv2.Sobel(g_ctx, cv2.CV_32F, 1, 0, ksize=3)[inner] / 8.0
+    gy = cv2.Sobel(g_ctx, cv2.CV_32F, 0, 1, ksize=3)[inner] / 8.0
     grad = np.sqrt(gx * gx + gy * gy)
 
     def blocks(a: np.ndarray) -> np.ndarray:
+        """``(usable patches, p * p, channels)`` pixels of ``a`` (the cropped rows)."""
         return (
-            a.reshape(rows, p, cols, p, -1).transpose(0, 2, 1, 3, 4).reshape(rows * cols, p * p, -1)
+            a.reshape(rows, p, cols, p, -1)
+            .transpose(0, 2, 1, 3, 4)
+            .reshape(rows * cols, p * p, -1)[sel]
         )
 
     rgb = blocks(crop).mean(axis=1)
@@ -213,7 +228,7 @@ def ground_cues(
     gmean = np.maximum(gb.mean(axis=1), 1.0)
     # chromaticity (colour / brightness) varies little inside one material
     chrom = cb / np.maximum(cb.sum(axis=2, keepdims=True), 1.0)
-    lap = cv2.Laplacian(g, cv2.CV_32F, ksize=1)
+    lap = cv2.Laplacian(g_ctx, cv2.CV_32F, ksize=1)[inner]
     gxx = blocks((gx * gx)[:, :, None])[:, :, 0].mean(axis=1)
     gyy = blocks((gy * gy)[:, :, None])[:, :, 0].mean(axis=1)
     gxy = blocks((gx * gy)[:, :, None])[:, :, 0].mean(axis=1)
@@ -238,7 +253,7 @@ def ground_cues(
             coarse.std(axis=1) / 255.0,
         ]
     )
-    ray_len = np.hypot(dist, depth)
+    ray_len = np.hypot(dist[ok], depth)
     # one pixel's ground footprint: range over focal length, stretched by the grazing angle
     incidence = np.abs(depth) / np.maximum(ray_len, 1e-9)
     footprint = ray_len / camera.fx / np.maximum(incidence, 0.05)
@@ -248,6 +263,4 @@ def ground_cues(
     radius = np.sqrt(area / math.pi)
     weight = 1.0 / (1.0 + (ray_len / 4.0) ** 2)
     world = world_from_robot.transform_points(xy_robot[ok])
-    return GroundCues(
-        int(frame.stamp), world, feats[ok].astype(np.float64), weight[ok], radius=radius[ok]
-    )
+    return GroundCues(int(frame.stamp), world, feats.astype(np.float64), weight, radius=radius)

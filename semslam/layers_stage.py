@@ -14,10 +14,12 @@ import numpy as np
 from mapping.layers.assemble import assemble_layers
 from mapping.layers.evidence import build_cues
 from mapping.layers.metrics import (
+    LOW_CONFIDENCE,
     false_navigable_rate,
     navigable_accuracy,
     navigable_coverage,
     terrain_miou,
+    terrain_scored_fraction,
 )
 from mapping.layers.occupancy import build_occupancy
 from perception.regions import classify, classify_onnx, load_rules
@@ -37,9 +39,20 @@ def semantic_layers(
     Built once, after the back-end's final pass. Image cues farther from their camera than
     the lidar reaches are dropped (:func:`within_lidar_reach`). The stage's CPU seconds
     are added to ``result.timings`` as ``layers_cpu`` (the caller times the wall clock)."""
+    c0 = time.process_time()
+    layers = classify_cues(pipeline_cues(run, result, config, image_cues), config)
+    result.timings[f"layers{CPU_SUFFIX}"] = time.process_time() - c0
+    return layers
+
+
+def pipeline_cues(
+    run: Run, result: PipelineResult, config: SemslamConfig, image_cues: Sequence[Any] = ()
+) -> CellCues:
+    """The cue stack :func:`semantic_layers` classifies: occupancy of the keyframe scans
+    at their optimised poses, the map's landmarks, and the image cues within the lidar's
+    reach of their camera."""
     if run.lidar is None:
         raise ValueError("semantic_layers needs the run's lidar")
-    c0 = time.process_time()
     poses = result.estimate.poses
     ranges = run.lidar.ranges[result.keyframes.scan_index]
     occupancy = build_occupancy(poses, ranges, run.lidar.spec, config.layers)
@@ -54,10 +67,7 @@ def semantic_layers(
         occupied=(occupancy.grid, occupied),
     )
     near = within_lidar_reach(image_cues, run.lidar.spec.range_max)
-    cues = build_cues(occupancy, config.layers, image_cues=near, landmarks=landmarks)
-    layers = classify_cues(cues, config)
-    result.timings[f"layers{CPU_SUFFIX}"] = time.process_time() - c0
-    return layers
+    return build_cues(occupancy, config.layers, image_cues=near, landmarks=landmarks)
 
 
 def within_lidar_reach(image_cues: Sequence[ImageCues], reach: float) -> list[ImageCues]:
@@ -157,7 +167,11 @@ def classify_cues(cues: CellCues, config: SemslamConfig) -> SemanticLayers:
 def label_scores(m: LabelledMap, truth: Run) -> dict[str, Any]:
     """``navigable_accuracy`` (per platform; an unknown cell counts as wrong),
     ``false_navigable_rate`` (the largest over platforms, and per platform),
-    ``terrain_miou`` over the cells the map observed, and ``navigable_coverage`` per
+    ``terrain_miou`` over the cells the map observed (free cells whose class a camera
+    saw or the fill inferred from the nearest seen one), ``terrain_miou_confident`` over
+    those of them whose class the map states at a confidence of at least
+    ``LOW_CONFIDENCE`` (0.75) and ``terrain_confident_fraction`` (how many they are; see
+    docs/layers.md, "What the terrain scores count"), and ``navigable_coverage`` per
     platform (fraction of observed cells decided, accuracy over those).
 
     The map lives in the frame of its estimate: the truth is looked up through the
@@ -176,6 +190,10 @@ def label_scores(m: LabelledMap, truth: Run) -> dict[str, Any]:
     fnr = false_navigable_rate(m.layers, t.grid, t.navigable, tf)
     cov = navigable_coverage(m.layers, t.grid, t.navigable, tf)
     miou = terrain_miou(m.layers, t.grid, t.terrain, truth_from_map=tf)
+    miou_confident = terrain_miou(
+        m.layers, t.grid, t.terrain, truth_from_map=tf, min_confidence=LOW_CONFIDENCE
+    )
+    confident = terrain_scored_fraction(m.layers, t.grid, t.terrain, LOW_CONFIDENCE, tf)
     finite = [v for v in fnr.values() if math.isfinite(v)]
     return {
         "navigable_accuracy": {k: _num(v) for k, v in acc.items()},
@@ -183,6 +201,8 @@ def label_scores(m: LabelledMap, truth: Run) -> dict[str, Any]:
         "false_navigable_rate_by_platform": {k: _num(v) for k, v in fnr.items()},
         "navigable_coverage": {k: {name: _num(v) for name, v in d.items()} for k, d in cov.items()},
         "terrain_miou": _num(miou),
+        "terrain_miou_confident": _num(miou_confident),
+        "terrain_confident_fraction": _num(confident),
     }
 
 
@@ -194,6 +214,7 @@ __all__ = [
     "classify_cues",
     "label_scores",
     "layers_from_true_poses",
+    "pipeline_cues",
     "semantic_layers",
     "within_lidar_reach",
 ]

@@ -21,7 +21,7 @@ from scipy import ndimage
 from mapping.config import LayersConfig
 from mapping.errors import MappingError
 from mapping.layers.occupancy import OccupancyGrid
-from semslam.core.classes import TERRAIN_CLASSES, object_code
+from semslam.core.classes import TERRAIN_CLASSES, class_code, object_code
 from semslam.core.cues import (
     DISTANCE_TO_OBSTACLE,
     N_CLASSES,
@@ -56,7 +56,12 @@ TERRAIN_MIN_REGION = 1.0
 DESPECKLE_CONFIDENCE = 0.85
 #: std (m) of the spatial pooling of the class posteriors (pool_terrain)
 TERRAIN_POOLING = 0.0
+#: scale of the fused class log-odds (calibrate_terrain), fitted on held-out runs
+TERRAIN_CALIBRATION = 48.0
+#: terrain_continuity: a lag needs this many pairs of seen cells to be measured
+CONTINUITY_MIN_PAIRS = 200
 _TREE = object_code("tree")
+_UNKNOWN = class_code("unknown")
 
 
 def visible(
@@ -194,6 +199,42 @@ def _splat(
     return (rr * grid.cols + cc)[ok], pick[ok]
 
 
+def terrain_continuity(
+    prob: NDArray[np.float32],
+    seen: NDArray[np.bool_],
+    resolution: float,
+    distance: float,
+    min_pairs: int = CONTINUITY_MIN_PAIRS,
+) -> tuple[FloatArray, FloatArray]:
+    """How far terrain classes carry, measured on the map itself: for lags of 1 ..
+    ``distance / resolution`` cells along rows and columns, the fraction of pairs of
+    ``seen`` cells that lag apart whose most probable classes agree. Returns ``(lags m,
+    P(same class))``, non-increasing; a lag with fewer than ``min_pairs`` pairs takes the
+    value of the lag before it (1.0 before the first). This is the chance that a cell
+    the camera did not see has the class of a seen cell that far away (plaza: 0.76 at
+    1 m, 0.52 at 2 m; park: 0.94, 0.87; from the truth rasters)."""
+    k_max = max(1, math.ceil(distance / resolution))
+    am = np.where(seen, prob.argmax(axis=0), -1)
+    rows, cols = np.nonzero(seen)
+    if rows.size:
+        am = am[rows.min() : rows.max() + 1, cols.min() : cols.max() + 1]
+    lags = np.arange(1, k_max + 1)
+    same = np.ones(lags.shape[0])
+    last = 1.0
+    for i, k in enumerate(lags):
+        agree = total = 0
+        for a, b in ((am[:, :-k], am[:, k:]), (am[:-k], am[k:])):
+            if a.size == 0:
+                continue
+            both = (a >= 0) & (b >= 0)
+            total += int(both.sum())
+            agree += int((both & (a == b)).sum())
+        if total >= min_pairs:
+            last = min(last, agree / total)
+        same[i] = last
+    return lags * resolution, same
+
+
 def fill_terrain(
     prob: NDArray[np.float32],
     evidence: NDArray[np.float32],
@@ -201,24 +242,89 @@ def fill_terrain(
     resolution: float,
     distance: float,
     fill_evidence: float,
-) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    free: NDArray[np.bool_] | None = None,
+) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
     """Observed cells without image evidence take the class probabilities of the nearest
-    cell with evidence within ``distance`` (m), with ``fill_evidence`` as their evidence
-    (terrain is piecewise constant; camera samples are sparse)."""
+    ``free`` cell with evidence within ``distance`` (m), with ``fill_evidence`` as their
+    evidence (terrain is piecewise constant; camera samples are sparse), and
+    ``continuity``: for each filled cell the map's own chance that a cell that far from
+    the seen one has its class (:func:`terrain_continuity`, over the same seen free
+    cells), NaN elsewhere (:func:`discount_fill`). Only free cells are sources: the
+    camera evidence on a wall's returns is the wall's (campus: "building" filled into
+    the free cells beside facades, a class at IoU 0 on every seed)."""
     has = evidence > 0
     need = observed & ~has
-    if not has.any() or not need.any():
-        return prob, evidence
-    d, (ri, ci) = ndimage.distance_transform_edt(~has, return_indices=True)
+    source = has if free is None else has & free
+    none = np.full(evidence.shape, np.nan, np.float32)
+    if not source.any() or not need.any():
+        return prob, evidence, none
+    d, (ri, ci) = ndimage.distance_transform_edt(~source, return_indices=True)
     fill = need & (d * resolution <= distance)
     if not fill.any():
-        return prob, evidence
+        return prob, evidence, none
+    lag, same = terrain_continuity(prob, source, resolution, distance)
     prob = prob.copy()
     evidence = evidence.copy()
     rr, cc = np.nonzero(fill)
     prob[:, rr, cc] = prob[:, ri[rr, cc], ci[rr, cc]]
     evidence[rr, cc] = fill_evidence
-    return prob, evidence
+    continuity = np.full(evidence.shape, np.nan, np.float32)
+    continuity[rr, cc] = np.interp(
+        d[rr, cc] * resolution, np.concatenate([[0.0], lag]), np.concatenate([[1.0], same])
+    )
+    return prob, evidence, continuity
+
+
+def discount_fill(
+    prob: NDArray[np.float32], continuity: NDArray[np.float32], seen: NDArray[np.bool_]
+) -> NDArray[np.float32]:
+    """Filled cells (finite ``continuity`` s, from :func:`fill_terrain`) keep the class the
+    fill gave them (the nearest seen cell's most probable class) at probability s, the
+    map's own chance that a class carries that far; the rest is spread evenly over the
+    other classes the camera saw on the map (the ``seen`` cells' most probable classes),
+    so the class stays the neighbour's (s is never below 1 / classes seen). (Mixing the
+    neighbour's posterior instead flipped 86 % of the plaza's filled cells: the nearest
+    seen cell is the edge of a far patch's footprint, with a nearly uniform posterior.)"""
+    rr, cc = np.nonzero(np.isfinite(continuity))
+    if rr.size == 0:
+        return prob
+    seen_classes = np.bincount(prob[:, seen].argmax(axis=0), minlength=prob.shape[0]) > 0
+    seen_classes[_UNKNOWN] = False
+    top = prob[:, rr, cc].argmax(axis=0)
+    other = np.repeat(seen_classes[:, None].astype(np.float32), top.shape[0], axis=1)
+    other[top, np.arange(top.shape[0])] = 0.0
+    # one class seen: nothing else to spread over, the rest stays unknown
+    other[_UNKNOWN, other.sum(axis=0) <= 0] = 1.0
+    other /= other.sum(axis=0, keepdims=True)
+    s = continuity[rr, cc]
+    k = int(seen_classes.sum())
+    if k >= 2:
+        # never below chance: k classes seen, a guess is right one time in k (ties go to
+        # the neighbour's class)
+        s = np.maximum(s, np.float32(1.0 / k + 1e-3))
+    other *= 1.0 - s[None, :]
+    other[top, np.arange(top.shape[0])] = s
+    out = prob.copy()
+    out[:, rr, cc] = other
+    return out
+
+
+def calibrate_terrain(
+    prob: NDArray[np.float32], has: NDArray[np.bool_], scale: float
+) -> NDArray[np.float32]:
+    """The class posteriors of the ``has`` cells with their log-odds scaled by ``scale``
+    (``softmax(scale * sum of weighted log-likelihoods)``): the fusion's weights set the
+    relative say of near and far patches, not the absolute confidence, which is fitted
+    on held-out simulator runs (:data:`TERRAIN_CALIBRATION`). The most probable class
+    does not change."""
+    if scale == 1.0 or not has.any():
+        return prob
+    logp = np.log(np.maximum(prob[:, has], 1e-30)) * scale
+    logp -= logp.max(axis=0, keepdims=True)
+    e = np.exp(logp)
+    out = prob.copy()
+    out[:, has] = (e / e.sum(axis=0, keepdims=True)).astype(np.float32)
+    return out
 
 
 def despeckle_terrain(
@@ -513,18 +619,25 @@ def build_cues(
     min_region = TERRAIN_MIN_REGION if terrain_min_region is None else terrain_min_region
     # misread patches go before the fill (which would spread them) and after it
     prob = despeckle_terrain(prob, evidence, grid.resolution, min_region)
+    seen = evidence > 0
+    continuity = np.full(grid.shape, np.nan, np.float32)
     if cfg.terrain_fill_distance > 0:
-        prob, evidence = fill_terrain(
+        prob, evidence, continuity = fill_terrain(
             prob,
             evidence,
             observed,
             grid.resolution,
             cfg.terrain_fill_distance,
             cfg.terrain_fill_evidence,
+            free=~occupied,
         )
     pool = TERRAIN_POOLING if terrain_pooling is None else terrain_pooling
     prob = pool_terrain(prob, evidence, grid.resolution, pool)
     prob = despeckle_terrain(prob, evidence, grid.resolution, min_region)
+    # probabilities that say how often they are right: the fused posteriors calibrated,
+    # the filled cells discounted by how far the map's classes carry
+    prob = calibrate_terrain(prob, evidence > 0, TERRAIN_CALIBRATION)
+    prob = discount_fill(prob, continuity, seen & ~occupied)
     scalars: dict[str, ArrayLike] = {
         P_OCCUPIED: p_occ,
         OBSERVED: observed.astype(np.float32),

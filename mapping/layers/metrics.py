@@ -164,6 +164,7 @@ def terrain_confusion(
     truth_terrain: ArrayLike,
     truth_from_map: Transform = None,
     include_occupied: bool = False,
+    min_confidence: float = 0.0,
 ) -> NDArray[np.int64]:
     """``(C, C)`` confusion counts (row: true class code, column: predicted code) over the
     cells the terrain metrics evaluate: observed, inside the truth, truth class known
@@ -171,15 +172,48 @@ def terrain_confusion(
     :data:`OCCUPIED`): a lidar return off a wall or trunk says nothing of the ground
     under it, and no sensor of the robot sees that ground, so its terrain was not
     observed. The truth rasters give the ground class beneath walls and trunks; the
-    office's out-of-bounds band ("obstacle") lies behind the outer wall's returns."""
-    t, inside = resample_to(layers.grid, truth_grid, truth_terrain, truth_from_map)
-    ev = _evaluated(layers, inside) & (t != 0)
-    if not include_occupied:
-        ev &= layers.occupancy <= OCCUPIED
+    office's out-of-bounds band ("obstacle") lies behind the outer wall's returns. With
+    ``min_confidence`` > 0 only the cells whose ``terrain_confidence`` reaches it count
+    (the classes the map vouches for; :func:`terrain_scored_fraction` says how many)."""
+    ev = _terrain_scored(layers, truth_grid, truth_terrain, truth_from_map, include_occupied)
+    t, _ = resample_to(layers.grid, truth_grid, truth_terrain, truth_from_map)
+    if min_confidence > 0:
+        ev &= layers.terrain_confidence >= min_confidence
     k = N_TERRAIN
     tt = t[ev].astype(np.int64)
     pp = np.minimum(layers.terrain[ev].astype(np.int64), k - 1)
     return np.bincount(tt * k + pp, minlength=k * k).reshape(k, k)
+
+
+def _terrain_scored(
+    layers: SemanticLayers,
+    truth_grid: GridSpec,
+    truth_terrain: ArrayLike,
+    truth_from_map: Transform,
+    include_occupied: bool,
+) -> NDArray[np.bool_]:
+    t, inside = resample_to(layers.grid, truth_grid, truth_terrain, truth_from_map)
+    ev = _evaluated(layers, inside) & (t != 0)
+    if not include_occupied:
+        ev &= layers.occupancy <= OCCUPIED
+    return ev
+
+
+def terrain_scored_fraction(
+    layers: SemanticLayers,
+    truth_grid: GridSpec,
+    truth_terrain: ArrayLike,
+    min_confidence: float,
+    truth_from_map: Transform = None,
+    include_occupied: bool = False,
+) -> float:
+    """The fraction of the cells :func:`terrain_confusion` evaluates whose
+    ``terrain_confidence`` reaches ``min_confidence`` (NaN when none is evaluated)."""
+    ev = _terrain_scored(layers, truth_grid, truth_terrain, truth_from_map, include_occupied)
+    n = int(ev.sum())
+    if n == 0:
+        return float("nan")
+    return float((ev & (layers.terrain_confidence >= min_confidence)).sum()) / n
 
 
 def class_iou(
@@ -203,15 +237,18 @@ def terrain_miou(
     over: Literal["union", "truth"] = "union",
     truth_from_map: Transform = None,
     include_occupied: bool = False,
+    min_confidence: float = 0.0,
 ) -> float:
     """Mean intersection-over-union of terrain classes over the cells
     :func:`terrain_confusion` evaluates (observed, truth class known, not occupied unless
-    ``include_occupied``), averaged over the classes present in truth or prediction
+    ``include_occupied``, terrain confidence at least ``min_confidence``), averaged over the classes present in truth or prediction
     there (``over="union"``, the strict default: a class predicted but absent from the
     truth adds an IoU of 0) or over the classes present in the truth only
     (``over="truth"``; wrongly predicted cells still lower their true class's IoU).
     ``unknown`` is never averaged. NaN when no cell is evaluated."""
-    conf = terrain_confusion(layers, truth_grid, truth_terrain, truth_from_map, include_occupied)
+    conf = terrain_confusion(
+        layers, truth_grid, truth_terrain, truth_from_map, include_occupied, min_confidence
+    )
     if conf.sum() == 0:
         return float("nan")
     iou = class_iou(conf, over)

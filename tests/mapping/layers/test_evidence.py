@@ -279,3 +279,36 @@ def test_a_near_patch_outweighs_a_far_one_covering_many_cells() -> None:
     assert prob[:, 10, 10].argmax() == class_code("grass")
     flat, _ = fuse_image_cues(grid, [ic], footprint_weighting=False)
     assert flat[class_code("grass"), 10, 10] == pytest.approx(flat[class_code("sand"), 10, 10])
+
+
+def _seen_strip_and_fill(stripe_m: float) -> CellCues:
+    """A 12 x 3 m free ground, every cell observed by the lidar, of stripes ``stripe_m``
+    wide (grass, sand, gravel in turn along x); a camera saw the bottom 1 m only."""
+    grid = GridSpec(0.1, 0.0, 0.0, 30, 120)
+    occ = OccupancyGrid(grid, np.full(grid.shape, -2.0, np.float32), np.ones(grid.shape, bool))
+    X, Y = grid.cell_centres()
+    sel = Y < 1.0
+    xy = np.column_stack([X[sel], Y[sel]])
+    stripe = np.floor(xy[:, 0] / stripe_m).astype(int) % 3
+    codes = np.array([class_code("grass"), class_code("sand"), class_code("gravel")])
+    lik = np.full((xy.shape[0], 12), 0.01, np.float32)
+    lik[np.arange(xy.shape[0]), codes[stripe]] = 1.0
+    cfg = LayersConfig(terrain_fill_distance=2.5, terrain_smoothing=0)
+    return build_cues(occ, cfg, [ImageCues(xy, lik)], terrain_min_region=0)
+
+
+def test_filled_terrain_keeps_the_neighbours_class_at_the_maps_own_continuity() -> None:
+    p = _seen_strip_and_fill(1.0).terrain_probability
+    top, conf = p.argmax(axis=0), p.max(axis=0)
+    # the camera's strip is certain; every filled cell keeps the class of the strip below
+    assert conf[:10].min() > 0.95
+    assert np.array_equal(top[10:], np.repeat(top[9:10], 20, axis=0))
+    # 1 m stripes of 3 classes: the classes the camera saw change within 1 m across the
+    # stripes, so a cell 2 m from what it saw is a guess, at chance, and its confidence
+    # says so
+    column = conf[10:, 15]
+    assert column[0] > 0.9 and column[-1] == pytest.approx(1 / 3, abs=0.01)
+    assert np.all(np.diff(column) <= 1e-6)
+    # one class everywhere: a filled cell is as certain as the seen ones
+    one_class = _seen_strip_and_fill(100.0).terrain_probability
+    assert one_class.max(axis=0)[10:].min() > 0.95

@@ -174,3 +174,30 @@ def test_terrain_is_not_scored_on_occupied_cells_unless_asked() -> None:
     conf = terrain_confusion(layers, grid, truth, include_occupied=True)
     assert conf[4, 11] == 10 and conf[4, 4] == 90 and conf.sum() == 100
     assert class_iou(conf) == {4: pytest.approx(0.9), 11: 0.0}
+
+
+def test_the_confident_terrain_score_counts_only_the_classes_the_map_vouches_for() -> None:
+    from mapping.layers.metrics import terrain_scored_fraction
+
+    grid = GridSpec(0.1, 0.0, 0.0, 10, 10)
+    truth = np.full(grid.shape, 4, np.uint8)  # grass
+    pred = truth.copy()
+    pred[:, 6:] = 6  # 40 cells of sand, all wrong ...
+    confidence = np.full(grid.shape, 0.95, np.float32)
+    confidence[:, 6:] = 0.4  # ... and the map says they are a guess
+    z = np.zeros(grid.shape, np.float32)
+    layers = SemanticLayers(
+        grid,
+        z,
+        np.ones(grid.shape, bool),
+        pred,
+        confidence,
+        {},
+        {},
+        np.zeros(grid.shape, np.int16),
+        ("r",),
+    )
+    assert terrain_miou(layers, grid, truth) == pytest.approx(0.6 / 2)
+    assert terrain_miou(layers, grid, truth, min_confidence=0.75) == 1.0
+    assert terrain_scored_fraction(layers, grid, truth, 0.75) == pytest.approx(0.6)
+    assert terrain_scored_fraction(layers, grid, truth, 0.3) == 1.0

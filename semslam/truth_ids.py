@@ -4,6 +4,8 @@ and for scoring data association. Uses only the run's ground truth, never the es
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from semslam.core.observations import LandmarkKind, LineObservations, PointObservations
@@ -66,13 +68,11 @@ def point_truth_ids(
     landmarks of radius 0.
     """
     out = np.full(len(points), -1, np.int64)
-    cand = np.flatnonzero(np.isin(truth.kind, POINT_KINDS))
-    end_ids, end_xy = wall_end_points(truth) if wall_ends is None else wall_ends
-    if len(points) == 0 or cand.size + end_ids.size == 0:
+    if len(points) == 0:
         return out
-    ids = np.concatenate([truth.ids[cand], end_ids])
-    xy = np.concatenate([truth.xy[cand], end_xy]).reshape(-1, 2)
-    radius = np.concatenate([truth.radius[cand], np.zeros(end_ids.size)])
+    ids, xy, radius = _point_candidates(truth, wall_ends)
+    if ids.size == 0:
+        return out
     world = true_pose.transform_points(points.xy())
     # distance to the landmark's surface: an observed cylinder centre sits on the true centre,
     # a spike on the near surface of a thin pole
@@ -81,6 +81,28 @@ def point_truth_ids(
     ok = d[np.arange(len(points)), best] <= POINT_GATE_M + radius[best]
     out[ok] = ids[best[ok]]
     return out
+
+
+#: the last table's point candidates (the pipeline asks once per keyframe of one run):
+#: (truth, wall_ends) as given, then ids, positions, radii
+_CANDIDATES: list[Any] = []
+
+
+def _point_candidates(
+    truth: LandmarkTable, wall_ends: tuple[IntArray, FloatArray] | None
+) -> tuple[IntArray, FloatArray, FloatArray]:
+    """Ids, positions and radii of the landmarks a point observation can be of: the point
+    landmarks of ``truth`` and the free wall ends. Kept for the last ``truth`` and
+    ``wall_ends`` objects (records are immutable)."""
+    if _CANDIDATES and _CANDIDATES[0] is truth and _CANDIDATES[1] is wall_ends:
+        return _CANDIDATES[2], _CANDIDATES[3], _CANDIDATES[4]
+    cand = np.flatnonzero(np.isin(truth.kind, POINT_KINDS))
+    end_ids, end_xy = wall_end_points(truth) if wall_ends is None else wall_ends
+    ids = np.concatenate([truth.ids[cand], end_ids])
+    xy = np.concatenate([truth.xy[cand], end_xy]).reshape(-1, 2)
+    radius = np.concatenate([truth.radius[cand], np.zeros(end_ids.size)])
+    _CANDIDATES[:] = [truth, wall_ends, ids, xy, radius]
+    return ids, xy, radius
 
 
 def collinear_wall_ids(

@@ -107,14 +107,28 @@ def _make_gaussian(cov: FloatArray, what: str) -> Any:
         if b == 0.0:
             return gtsam.noiseModel.Diagonal.Variances(np.array([a, d]))
         return gtsam.noiseModel.Gaussian.Covariance(cov)
-    try:
-        np.linalg.cholesky(cov)
-    except np.linalg.LinAlgError:
-        raise MappingError(f"{what}: covariance is not positive definite: {cov.tolist()}") from None
+    if not _positive_definite_3x3(cov):
+        raise MappingError(f"{what}: covariance is not positive definite: {cov.tolist()}")
     diagonal = np.diagonal(cov)
     if float(np.abs(cov).sum() - np.abs(diagonal).sum()) == 0.0:
         return gtsam.noiseModel.Diagonal.Variances(diagonal.copy())
     return gtsam.noiseModel.Gaussian.Covariance(cov)
+
+
+def _positive_definite_3x3(cov: FloatArray) -> bool:
+    """Whether Cholesky succeeds on a finite 3x3 matrix's lower triangle (what
+    ``numpy.linalg.cholesky`` reads), in scalar math: numpy's call costs 20 us of overhead,
+    and every odometry edge brings a new covariance."""
+    (a, _, _), (d, e, _), (g, h, i) = cov.tolist()
+    if not a > 0:
+        return False
+    l00 = math.sqrt(a)
+    l10, l20 = d / l00, g / l00
+    m11 = e - l10 * l10
+    if not m11 > 0:
+        return False
+    l21 = (h - l20 * l10) / math.sqrt(m11)
+    return bool(i - l20 * l20 - l21 * l21 > 0)
 
 
 def _information(information: ArrayLike, what: str) -> Any:

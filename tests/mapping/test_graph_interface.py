@@ -157,6 +157,10 @@ def test_bad_calls_raise_mapping_errors(cls: type) -> None:
         b.add_line_sightings(0, [1], lines)
     with pytest.raises(MappingError, match="not positive definite"):
         b.add_pose(1, RelativePoseMeasurement(0, 1, Pose2(1, 0, 0), -np.eye(3)))
+    # semidefinite: one direction without noise (the scalar Cholesky check)
+    flat = np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) * 1e-4
+    with pytest.raises(MappingError, match="not positive definite"):
+        b.add_pose(1, RelativePoseMeasurement(0, 1, Pose2(1, 0, 0), flat))
     with pytest.raises(MappingError, match="to itself"):
         b.add_relative(0, 0, odo(0.0))
     with pytest.raises(MappingError, match="bearing sightings: 2 sigmas for 1"):

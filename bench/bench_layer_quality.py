@@ -2,12 +2,15 @@
 
     .venv/bin/python bench/bench_layer_quality.py [--worlds office,park,plaza,campus]
         [--seeds 0,1,2] [--duration 60] [--aerial] [--no-ground] [--colour] [--learned]
+        [--pipeline [--cues-every N]]
 
 Ground: ``semslam.layers_stage.layers_from_true_poses`` (true poses and landmarks, so the
 figures are the layers', not SLAM's), ground-camera cues classified by the shipped patch
 model (and, with ``--colour``, by the mean-colour model for comparison), landmark
 heights known and unknown; with ``--learned`` the same cues also go through the ONNX
-cell classifier (``"classifier": "onnx"`` lines) instead of the rules. Aerial (``--aerial``): the whole aerial pipeline
+cell classifier (``"classifier": "onnx"`` lines) instead of the rules. ``--pipeline``: the
+ground pipeline's own maps (``"platform_run": "ground_pipeline"``), as ``semslam run``
+writes them and ``semslam eval`` scores them. Aerial (``--aerial``): the whole aerial pipeline
 (``semslam.facade.map_from_run``) on a simulated aerial run, scored as ``semslam eval``
 scores it (truth through the trajectory alignment). Each line carries the issue-7
 figures: navigability accuracy per platform (unknown counts wrong), false-navigable rate,
@@ -44,6 +47,7 @@ from mapping.layers import (  # noqa: E402
     terrain_confusion,
     terrain_miou,
 )
+from mapping.layers.metrics import LOW_CONFIDENCE, terrain_scored_fraction  # noqa: E402
 from perception.regions import classify_onnx  # noqa: E402
 from semslam.core.classes import TERRAIN_CLASSES  # noqa: E402
 from semslam.core.cues import TERRAIN_EVIDENCE  # noqa: E402
@@ -104,6 +108,12 @@ def scores(layers: SemanticLayers, run: Run) -> dict[str, Any]:
         "false_navigable_rate": {k: _r(v) for k, v in fnr.items()},
         "decided": {k: _r(v["decided"]) for k, v in cov.items()},
         "terrain_miou": _r(terrain_miou(layers, t.grid, t.terrain)),
+        "terrain_miou_confident": _r(
+            terrain_miou(layers, t.grid, t.terrain, min_confidence=LOW_CONFIDENCE)
+        ),
+        "terrain_confident_fraction": _r(
+            terrain_scored_fraction(layers, t.grid, t.terrain, LOW_CONFIDENCE)
+        ),
         "terrain_miou_truth_classes": _r(terrain_miou(layers, t.grid, t.terrain, over="truth")),
         "terrain_miou_with_occupied": _r(
             terrain_miou(layers, t.grid, t.terrain, include_occupied=True)
@@ -189,28 +199,41 @@ def ground(world: str, seed: int, duration: float, colour: bool, learned: bool) 
                 print(json.dumps(record), flush=True)
 
 
-def aerial(world: str, seed: int, duration: float) -> None:
+def pipeline_map(
+    world: str, seed: int, duration: float, platform: str, cues_every: int | None = None
+) -> None:
+    """The whole pipeline (``semslam.facade.map_from_run``: estimated poses, the
+    pipeline's own camera cues) on a simulated run, scored as ``semslam eval`` scores it.
+    ``cues_every`` overrides ``pipeline.terrain_cues_every`` (ground runs)."""
+    from semslam.config import SemslamConfig
     from semslam.evaluation import ate
     from semslam.facade import map_from_run
 
-    run = simulate(world, "aerial", duration_s=duration, seed=seed)
+    run = simulate(world, platform, duration_s=duration, seed=seed)
+    cfg = SemslamConfig()
+    if cues_every is not None:
+        cfg = dataclasses.replace(
+            cfg, pipeline=dataclasses.replace(cfg.pipeline, terrain_cues_every=cues_every)
+        )
     c0 = time.process_time()
-    m = map_from_run(run).map
+    m = map_from_run(run, cfg).map
     cpu = time.process_time() - c0
     s = label_scores(m, run)
     assert run.truth is not None
     _, _, t_from_e = ate(m.trajectory, run.truth.trajectory)
     s.update(terrain_breakdown(m.layers, run, (t_from_e.x, t_from_e.y, t_from_e.theta)))
-    _pool(("aerial", world, "observed", "patch_mlp"), s["terrain_confusion"])
+    label = "aerial" if platform == "aerial" else "ground_pipeline"
+    _pool((label, world, "observed", "patch_mlp"), s["terrain_confusion"])
     print(
         json.dumps(
             {
                 "bench": "layer_quality",
-                "platform_run": "aerial",
+                "platform_run": label,
                 "world": world,
                 "seed": seed,
                 "duration_s": duration,
                 "terrain_cues": "patch_mlp",
+                "terrain_cues_every": cfg.pipeline.terrain_cues_every,
                 **s,
                 "cpu_s": round(cpu, 2),
             }
@@ -230,14 +253,27 @@ def main() -> int:
     ap.add_argument(
         "--learned", action="store_true", help="also the ONNX cell classifier on the same cues"
     )
+    ap.add_argument(
+        "--pipeline",
+        action="store_true",
+        help="also the ground pipeline's own maps (what semslam run writes)",
+    )
+    ap.add_argument(
+        "--cues-every",
+        type=int,
+        default=None,
+        help="pipeline.terrain_cues_every for --pipeline (default: the configuration's)",
+    )
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",") if s]
     for world in [w for w in args.worlds.split(",") if w]:
         for seed in seeds:
             if not args.no_ground:
                 ground(world, seed, args.duration, args.colour, args.learned)
+            if args.pipeline:
+                pipeline_map(world, seed, args.duration, "ground", args.cues_every)
             if args.aerial and world != "office":
-                aerial(world, seed, args.duration)
+                pipeline_map(world, seed, args.duration, "aerial")
     print_pooled()
     return 0
 

@@ -26,9 +26,13 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from perception.config import LidarConfig
+from perception.lidar.icp import MatchReference, match_reference, match_to_reference
 from semslam.config import load_config
 from semslam.core.records import Trajectory
 from semslam.core.run import Run
+from semslam.core.se2 import Pose2, between_poses
+from semslam.degradation import drop_isolated_returns
 from semslam.evaluation import reference_report
 from semslam.facade import map_from_run
 from semslam.inputs import load_input_run
@@ -93,6 +97,56 @@ def revisit_consistency(
     }
 
 
+def match_agreement(
+    run: Run,
+    trajectories: dict[str, Trajectory],
+    config: LidarConfig,
+    lags: tuple[int, ...] = (1, 5, 10),
+) -> dict[str, dict[str, float]] | None:
+    """How well each trajectory's relative poses agree with direct scan matches between
+    its keyframes ``lag`` apart (every keyframe for lag 1, every other one beyond): the
+    median translation (mm) and rotation (degrees) of the difference, per trajectory.
+    The matches are seeded by the first trajectory and need no reference, so a corrected
+    CARMEN log's poses and the estimate are judged by the same independent evidence (the
+    estimate used the lag-1 matches, not the longer ones)."""
+    lidar = run.lidar
+    names = list(trajectories)
+    if lidar is None or not names:
+        return None
+    stamps = trajectories[names[0]].stamps
+    at = np.searchsorted(lidar.stamps, stamps)
+    if np.any(at >= len(lidar)) or np.any(lidar.stamps[np.minimum(at, len(lidar) - 1)] != stamps):
+        return None  # the keyframes are not scan stamps
+    poses = {n: trajectories[n].interpolate(stamps) for n in names}
+    refs: dict[int, MatchReference] = {}  # each keyframe's scan prepared once
+
+    def reference(k: int) -> MatchReference:
+        if k not in refs:
+            refs[k] = match_reference(drop_isolated_returns(lidar.scan(int(at[k])))[0], config)
+        return refs[k]
+
+    out: dict[str, dict[str, float]] = {}
+    for lag in lags:
+        diffs: dict[str, list[tuple[float, float]]] = {n: [] for n in names}
+        for k in range(0, stamps.shape[0] - lag, 1 if lag == 1 else 2):
+            guess = Pose2(*between_poses(poses[names[0]][k], poses[names[0]][k + lag])[0])
+            scan = drop_isolated_returns(lidar.scan(int(at[k + lag])))[0]
+            m = match_to_reference(reference(k), scan, guess)
+            if not m.converged:
+                continue
+            for n in names:
+                rel = Pose2(*between_poses(poses[n][k], poses[n][k + lag])[0])
+                e = rel.inverse() @ m.a_from_b
+                diffs[n].append((float(np.hypot(e.x, e.y)), abs(float(e.theta))))
+        for n in names:
+            d = np.asarray(diffs[n]).reshape(-1, 2)
+            if d.shape[0]:
+                out.setdefault(n, {})[f"lag{lag}_matches"] = int(d.shape[0])
+                out[n][f"lag{lag}_median_mm"] = round(float(np.median(d[:, 0])) * 1e3, 1)
+                out[n][f"lag{lag}_median_deg"] = round(float(np.degrees(np.median(d[:, 1]))), 3)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -124,11 +178,16 @@ def main() -> None:
         result.map.save(out / name)
         report = evaluate(result.map, run) if run.reference is not None else {}
         duration = run.duration_ns() / 1e9
-        reference_consistency = None
+        reference_consistency = agreement = None
         if reference_poses is not None:
             stamps = result.map.trajectory.stamps
             at_keyframes = Trajectory(stamps, reference_poses.interpolate(stamps))
             reference_consistency = revisit_consistency(run, at_keyframes)
+            agreement = match_agreement(
+                run,
+                {"reference": at_keyframes, "estimate": result.map.trajectory},
+                config.lidar,
+            )
         print(
             json.dumps(
                 {
@@ -148,6 +207,7 @@ def main() -> None:
                     "dead_reckoning_ate_m": dead_reckoning_ate(run),
                     "revisit_consistency": revisit_consistency(run, result.map.trajectory),
                     "reference_revisit_consistency": reference_consistency,
+                    "scan_match_agreement": agreement,
                     "stage_seconds": {
                         k: round(v, 2)
                         for k, v in result.map.provenance.get("stage_seconds", {}).items()

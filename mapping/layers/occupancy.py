@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mapping.config import LayersConfig
 from mapping.errors import MappingError
+from mapping.layers._raycast import mark_free, neighbour_min
 from semslam.core.checks import as_array
 from semslam.core.grid import GridSpec
 from semslam.core.records import LidarScan, LidarSpec
@@ -136,15 +137,7 @@ def _no_return_reach(
         return np.full(n, range_max)
     a = np.asarray(angles, np.float64)
     full = abs(abs(a[-1] - a[0]) * n / (n - 1) - 2 * np.pi) < 1e-6
-    nb = np.full(n, np.inf)
-    idx = np.arange(n)
-    for k in range(1, min(DROPOUT_NEIGHBOURS, n - 1) + 1):
-        for s in (k, -k):
-            rolled = np.roll(rv, s)
-            if not full:
-                src = idx - s
-                rolled = np.where((src >= 0) & (src < n), rolled, np.inf)
-            np.minimum(nb, rolled, out=nb)
+    nb = neighbour_min(rv, min(DROPOUT_NEIGHBOURS, n - 1), bool(full))
     return np.where(np.isfinite(nb), np.minimum(nb, range_max), range_max)
 
 
@@ -192,22 +185,25 @@ def cast_scan(
     c0, c1 = int(np.floor(xs.min() * inv)), int(np.floor(xs.max() * inv))
     r0, r1 = int(np.floor(ys.min() * inv)), int(np.floor(ys.max() * inv))
     h, w = r1 - r0 + 1, c1 - c0 + 1
-    # all beams at once on a (beams, K) lattice; samples past a beam's free length go to
-    # a trash cell at the end of the flattened window
-    k = int(lim.max() / step) + 1
-    t = np.arange(k) * step
-    fc = ((px * inv - c0) + (cos_a * inv)[:, None] * t).astype(np.int32)
-    fr = ((py * inv - r0) + (sin_a * inv)[:, None] * t).astype(np.int32)
-    np.clip(fc, 0, w - 1, out=fc)
-    np.clip(fr, 0, h - 1, out=fr)
-    flat = fr * w + fc
-    np.putmask(flat, t[None, :] >= lim[:, None], h * w)
-    delta_flat = np.zeros(h * w + 1, np.float32)
-    delta_flat[flat.ravel()] = config.log_odds_miss
+    # every beam sampled at i * step up to its free length (compiled: a numpy lattice of
+    # all beams by the longest one's samples cost most of an insertion)
+    delta_flat = np.zeros(h * w, np.float32)
+    mark_free(
+        delta_flat,
+        w,
+        h,
+        px * inv - c0,
+        py * inv - r0,
+        cos_a * inv,
+        sin_a * inv,
+        lim,
+        step,
+        config.log_odds_miss,
+    )
     hc = np.floor(hx * inv).astype(np.int64) - c0
     hr = np.floor(hy * inv).astype(np.int64) - r0
     delta_flat[hr * w + hc] = config.log_odds_hit
-    delta = delta_flat[:-1].reshape(h, w)
+    delta = delta_flat.reshape(h, w)
     storage.add_window(r0, c0, delta)
 
 

@@ -42,7 +42,7 @@ from semslam.core.observations import (
     PointObservations,
     ScanObservations,
 )
-from semslam.core.se2 import wrap_angle
+from semslam.core.se2 import between_poses, compose_poses, invert_poses, wrap_angle
 from semslam.core.types import FloatArray, IntArray
 
 __all__ = ["Associator", "Sightings", "chi2_quantile"]
@@ -57,6 +57,8 @@ _CONSTELLATION_MAX_TENTATIVES = 8
 _CONSTELLATION_EVERY = 5
 #: two mapped points closer than this that both explain a sighting are one object
 DUPLICATE_M = 1.0
+#: weight of the newest back-end correction of the pose in their running second moment
+_CORRECTION_WEIGHT = 0.2
 
 _POINT = 0
 _LINE = 1
@@ -351,6 +353,14 @@ class Associator:
         self._last_line_labels = np.zeros(0, np.int64)
         self._scan_pose = np.zeros(3)
         self._scan_pose_cov = np.zeros((3, 3))
+        #: the belief pose and the dead-reckoning chain's pose at the previous scan: what
+        #: the back-end corrected since (see ``_follow_correction``)
+        self._prev_pose: FloatArray | None = None
+        self._prev_dr = np.zeros(3)
+        #: second moment of those corrections (x, y, theta), a running mean over the
+        #: scans that had one: the belief's pose between two corrections is off the
+        #: back-end's current landmarks by about as much
+        self._correction_cov = np.zeros((3, 3))
         #: the confirmations of the last ``prune_after`` scans (id -> scan, in scan order):
         #: the fallback above is for these only
         self._recent_confirmed: dict[int, int] = {}
@@ -438,6 +448,7 @@ class Associator:
         pose = np.asarray(belief.pose, np.float64)
         pose_cov = np.asarray(belief.pose_covariance, np.float64)
         self._scan_pose, self._scan_pose_cov = pose, pose_cov
+        self._follow_correction(pose)
         pts, lns = observations.points, observations.lines
         self._counts["observations"] += len(pts) + len(lns)
         out_pose: dict[int, list[int]] = {_POINT: [], _LINE: []}
@@ -506,6 +517,50 @@ class Associator:
         return self._sightings(out_pose, out_ids, out_rows)
 
     # --- internals ----------------------------------------------------------------------
+
+    def _follow_correction(self, pose: FloatArray) -> None:
+        """Move the tentative landmarks with the back-end's correction of the pose.
+
+        A tentative landmark is the associator's own, in the frame of the poses it was
+        seen from. The belief's pose is the back-end's newest estimate carried forward by
+        the odometry, and the back-end corrects it in jumps (iSAM2 hands its estimate back
+        every ``relinearize_skip`` updates: park 600 s seed 0, 27 jumps over 0.1 m, up to
+        0.6 m and 3 degrees). After such a jump a tentative seen a keyframe earlier is as
+        far off in the new frame, and its tight relative gate turned its next sighting
+        into a second tentative of the same tree (0.19 m away), which blocked the
+        constellation match of a revisit. The correction is the belief pose against the
+        previous one carried forward by the odometry since; it moves the recent poses
+        (and so the tentatives seen from them) rigidly with the newest one."""
+        prev, self._prev_pose = self._prev_pose, pose.copy()
+        moved = between_poses(self._prev_dr, self._dr)
+        self._prev_dr = self._dr.copy()
+        # without the odometry (add_motion) every move of the robot would look like one
+        if prev is None or not self._motion:
+            return
+        predicted = compose_poses(prev, moved)[0]
+        jump = pose - predicted
+        jump[2] = float(wrap_angle(jump[2]))
+        if np.any(jump != 0.0):
+            self._correction_cov += _CORRECTION_WEIGHT * (
+                np.outer(jump, jump) - self._correction_cov
+            )
+        if not self._tentative:
+            return
+        fix = compose_poses(pose, invert_poses(predicted))[0]
+        if abs(fix[0]) + abs(fix[1]) + abs(fix[2]) < 1e-9:
+            return
+        c, s = math.cos(fix[2]), math.sin(fix[2])
+        rot = np.array([[c, -s], [s, c]])
+        for t in self._tentative.values():
+            if _family_of(t.kind) == _POINT:
+                t.state = rot @ t.state + fix[:2]
+                t.cov = rot @ t.cov @ rot.T
+            else:
+                alpha = float(wrap_angle(t.state[1] + fix[2]))
+                rho = float(t.state[0] + fix[0] * math.cos(alpha) + fix[1] * math.sin(alpha))
+                t.state = np.array(
+                    [abs(rho), float(wrap_angle(alpha + (math.pi if rho < 0 else 0.0)))]
+                )
 
     @staticmethod
     def _with_default(cov: FloatArray, default: FloatArray) -> FloatArray:
@@ -745,6 +800,10 @@ class Associator:
                 if relative
                 else None
             )
+            if rel is not None:
+                # the back-end's landmarks are current, the pose is carried forward from
+                # its last correction: they disagree by about a correction's size
+                rel = (rel[0], rel[1] + self._correction_cov, *rel[2:])
             prob = self._problem(
                 family, pose, pose_cov, z, r_cov, state, lm_cov, cross, rel,
                 self._surface(family, kinds, ids),
@@ -1017,11 +1076,14 @@ class Associator:
                 for q, k in enumerate(keep.tolist()):
                     row = pairing[q]
                     used = row[row >= 0]
-                    if np.unique(used).size != used.size:
+                    n_fit = int(np.unique(used).size)
+                    if n_fit != used.size and not self._one_object_each(row, d_t, 2.0 * tol):
                         continue  # two tentatives on one landmark: no rigid fit
+                    if n_fit < cfg.constellation_min:
+                        continue
                     key = row.tobytes()
                     if key not in best or rss[q] < best[key][1]:
-                        best[key] = (int(count[k]), float(rss[q]), float(theta[k]), trans[k], row)
+                        best[key] = (n_fit, float(rss[q]), float(theta[k]), trans[k], row)
         if not best:
             return {}
         # plausible: the correction of the robot pose a pairing implies, under the pose
@@ -1071,6 +1133,18 @@ class Associator:
             self._counts["associated"] += 1
             absorbed[tid] = lid
         return absorbed
+
+    @staticmethod
+    def _one_object_each(row: IntArray, d_t: FloatArray, within: float) -> bool:
+        """Whether the tentatives a pairing puts on the same mapped landmark are one object
+        mapped twice (all within ``within`` of each other): a tree whose sighting missed
+        its tentative's tight gate after a pose correction starts a second one next to it;
+        both are that landmark, and they count once (one rigid fit per object)."""
+        for lm in np.unique(row[row >= 0]).tolist():
+            same = np.flatnonzero(row == lm)
+            if same.size > 1 and float(d_t[np.ix_(same, same)].max()) >= within:
+                return False
+        return True
 
     def _plausible_correction(
         self,

@@ -1,0 +1,104 @@
+"""Data association when the back-end corrects the pose between scans (iSAM2 hands its
+estimate back in jumps), and constellation matching with a tree mapped twice by
+tentatives."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mapping.association import Associator
+from mapping.config import AssociationConfig, NoiseConfig
+from semslam.core.observations import ScanObservations
+from semslam.core.se2 import compose_poses
+from tests.mapping.test_association_drift import (
+    STEP,
+    STEP_COV,
+    _belief,
+    _observe,
+    _tree_field,
+)
+
+TIGHT = np.diag([0.02**2, 0.02**2, 0.002**2])
+
+
+def test_a_tentative_landmark_moves_with_the_back_ends_correction_of_the_pose() -> None:
+    # the belief of scan 0 is 0.3 m off; the back-end corrects it before scan 1 (a jump
+    # the odometry does not explain). The tree's tentative was placed from the old pose:
+    # it must move with the correction, or its next sighting starts a second tentative
+    rng = np.random.default_rng(11)
+    tree = np.array([[4.0, 1.0]])
+    true_pose = np.zeros(3)
+    offset = np.array([0.0, 0.3, 0.0])
+    assoc = Associator(AssociationConfig(confirm_after=3), NoiseConfig())
+    labels = []
+    for k in range(4):
+        belief_pose = true_pose + (offset if k == 0 else 0.0)
+        obs, _ = _observe(rng, true_pose, tree)
+        s = assoc.associate(_belief(belief_pose, TIGHT, [], [], 0.03), k, ScanObservations(k, obs))
+        labels.append(int(assoc.last_point_labels[0]))
+        true_pose = compose_poses(true_pose, STEP)[0]
+        assoc.add_motion(STEP, STEP_COV)
+    assert len(set(labels)) == 1 and assoc.is_confirmed(labels[0])
+    assert assoc.stats()["tentative_created"] == 1
+    assert s.point_ids.tolist() == [labels[0]]
+
+
+def test_a_constellation_with_one_tree_mapped_twice_by_tentatives_refinds_the_map() -> None:
+    # after metres of drift the robot sees three mapped trees; one of them gives two
+    # sightings per scan 0.19 m apart (as a tree's spike and cylinder before its radius is
+    # known), so two tentatives stand for it. They are one object: the match must take
+    # both for that tree instead of rejecting every pairing that contains them
+    rng = np.random.default_rng(31)
+    trees = _tree_field(rng, 12, 18.0, 3.0)
+    ids = np.arange(100, 100 + len(trees))
+    true_pose = np.array([9.0, 9.0, 0.3])
+    near = np.argsort(np.linalg.norm(trees - true_pose[:2], axis=1))[:3]
+    seen_trees = trees[near]
+    twin = seen_trees[0] + 0.19 * (true_pose[:2] - seen_trees[0]) / np.linalg.norm(
+        true_pose[:2] - seen_trees[0]
+    )
+    offset = np.array([2.5, -2.0, 0.2])
+    p_cov = np.diag([3.0**2, 3.0**2, 0.15**2])
+    truth = np.concatenate([ids[near], ids[near[:1]]])
+    assoc = Associator(AssociationConfig(), NoiseConfig())
+    correct = wrong = 0
+    for k in range(40):
+        belief = _belief(compose_poses(offset, true_pose)[0], p_cov, ids, trees, 0.03)
+        obs, _ = _observe(rng, true_pose, np.vstack([seen_trees, twin[None]]), max_range=30.0)
+        assoc.associate(belief, k, ScanObservations(k, obs))
+        labels = assoc.last_point_labels
+        mapped = labels >= 100  # tentative ids start at 0
+        correct += int(np.sum(labels[mapped] == truth[mapped]))
+        wrong += int(np.sum(labels[mapped] != truth[mapped]))
+        if assoc.stats()["constellation_matches"] and offset.any():
+            # the back-end takes the match's sighting: the pose is found again
+            offset, p_cov = np.zeros(3), TIGHT
+        true_pose = compose_poses(true_pose, STEP * 0.2)[0]
+        assoc.add_motion(STEP * 0.2, STEP_COV)
+    assert assoc.stats()["constellation_matches"] == 1
+    assert wrong == 0 and correct >= 30
+
+
+def test_a_mapped_tree_is_found_through_pose_corrections_of_the_size_seen_before() -> None:
+    # the belief's pose is carried forward between the back-end's corrections, so it is
+    # off the (current) landmarks by about a correction's size: 0.2 m every other scan
+    # here, while the relative gate from the odometry alone is a few centimetres wide. The
+    # tree must keep its sightings instead of being mapped a second time
+    rng = np.random.default_rng(12)
+    tree = np.array([[4.0, 1.0]])
+    p_cov = np.diag([1.0, 1.0, 0.05**2])
+    true_pose = np.zeros(3)
+    assoc = Associator(AssociationConfig(), NoiseConfig())
+    labels = []
+    for k in range(16):
+        stale = np.array([0.0, 0.2 if k % 2 else 0.0, 0.0])
+        obs, _ = _observe(rng, true_pose, tree)
+        belief = _belief(true_pose + stale, p_cov, [7], tree, 0.02)
+        assoc.associate(belief, k, ScanObservations(k, obs))
+        labels.append(int(assoc.last_point_labels[0]))
+        true_pose = compose_poses(true_pose, STEP)[0]
+        assoc.add_motion(STEP, STEP_COV)
+    # the first stale scan comes before any correction was seen: it may start a
+    # tentative; from the second on, every sighting is the mapped tree's
+    assert labels[2:] == [7] * 14
+    assert assoc.stats()["confirmed"] == 0

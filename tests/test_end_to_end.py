@@ -180,15 +180,15 @@ def test_streamed_run_gives_the_same_bundle_as_a_run_loaded_whole(
     assert differ == []
 
 
-@pytest.mark.parametrize(("backend", "fused"), [("isam2", True), ("ekf", False)])
-def test_logged_yaw_rate_is_fused_by_the_graph_back_ends_only(
-    park_run: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture, backend: str, fused: bool
+@pytest.mark.parametrize("backend", ["isam2", "ekf"])
+def test_logged_yaw_rate_is_fused_by_the_back_ends(
+    park_run: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture, backend: str
 ) -> None:
     m = tmp_path / "m"
     assert main(["run", str(park_run), "--backend", backend, "-q", "--out", str(m)]) == 0
     stats = json.loads((m / "manifest.json").read_text())["provenance"]["stats"]
     # one turn per keyframe after the first, unless the wheel check fell back on the
-    # velocities (their turn is then the increment's)
-    assert (stats["yaw_rate_factors"] > 0.9 * (stats["keyframes"] - 1)) == fused
-    assert (stats["yaw_rate_factors"] == 0) != fused
+    # velocities (their turn is then the increment's); the EKF fuses it through its
+    # heading-bias state as the graph does
+    assert stats["yaw_rate_factors"] > 0.9 * (stats["keyframes"] - 1)
     assert "ignores yaw-rate" not in caplog.text

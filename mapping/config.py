@@ -210,6 +210,11 @@ class FastSlamConfig:
     #: ``add_relative()`` between the previous and the current keyframe (scan matching)
     #: conditions the motion on the match; off: ignored (warning)
     scan_matches: bool = True
+    #: FastSLAM 2.0: each particle's pose is sampled from its motion Gaussian updated with
+    #: the keyframe's sightings (off: FastSLAM 1.0, the sightings only weight the
+    #: particles). Park 600 s seed 0: ATE 2.21 -> 0.52 m, minimum ESS 18 -> 15 of 100 with
+    #: 181 instead of 307 resamples; the test loop (internal association): 0.27 -> 0.10 m
+    sighting_proposal: bool = True
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,8 +1,11 @@
-"""FastSLAM 1.0: a particle filter over the robot path, one small EKF per landmark and
-particle (Montemerlo et al., 2002).
+"""FastSLAM: a particle filter over the robot path, one small EKF per landmark and
+particle (Montemerlo et al., 2002; the 2.0 proposal of 2003 by default).
 
-- **Proposal**: each particle samples its motion from the odometry (``add_pose``) or from
-  the differential-drive model with noisy wheel travel (``predict_wheels``).
+- **Proposal**: each particle samples its motion from the odometry (``add_pose``),
+  conditioned on the yaw rate (a yaw-rate bias per particle) and the scan match of that
+  motion, and (FastSLAM 2.0, ``FastSlamConfig.sighting_proposal``) on the keyframe's
+  sightings: see :meth:`FastSlam._propose_from_sightings`; or from the differential-drive
+  model with noisy wheel travel (``predict_wheels``).
 - **Correction**: each sighting updates that particle's 2x2 landmark EKF (range-bearing
   for points, Hesse line for walls, :mod:`mapping.models`) and multiplies the particle's
   weight by the sighting's likelihood ``N(nu; 0, S)``.
@@ -26,7 +29,8 @@ particles. ``belief()`` gives the weighted mean pose and sample covariance with 
 particle's landmarks; ``estimate()`` gives the best particle's path and map (best: highest
 accumulated log-likelihood, inherited through resampling).
 
-Bearing-only sightings and relative constraints are ignored with a one-time warning;
+Bearing-only sightings and relative constraints other than previous-to-current keyframe
+(loop closures) are ignored with a one-time warning;
 sightings of an earlier keyframe are skipped and counted (``stats["stale_sightings"]``).
 """
 
@@ -151,6 +155,9 @@ class FastSlam(Backend):
         #: the newest keyframe's motion, not sampled yet: per-particle mean ``(M, 3)`` and
         #: the common covariance, conditioned on yaw rates and scan matches as they come
         self._motion: tuple[FloatArray, FloatArray] | None = None
+        #: sightings of the newest keyframe held for the FastSLAM 2.0 proposal:
+        #: (family, kinds, ids, z, covariances)
+        self._held: list[tuple[int, IntArray, IntArray, FloatArray, FloatArray]] = []
         #: per-particle yaw-rate bias (rad/s), drawn at the first yaw rate
         self._gyro_bias: FloatArray | None = None
         segment = int(config.graph.odometry_bias_segment)
@@ -287,7 +294,6 @@ class FastSlam(Backend):
         return index
 
     def _current(self, pose: int, count: int) -> bool:
-        self._sample_motion()
         current = len(self._stamps) - 1
         if pose == current:
             return True
@@ -306,7 +312,7 @@ class FastSlam(Backend):
         if not self._current(pose, len(ids)) or not len(ids):
             return
         z = np.stack([observations.range, observations.bearing], axis=1)
-        self._sightings(0, observations.kind.astype(np.int64), ids, z, observations.covariance)
+        self._add_sightings(0, observations.kind.astype(np.int64), ids, z, observations.covariance)
 
     def add_line_sightings(
         self, pose: int, landmark_ids: ArrayLike, observations: LineObservations
@@ -318,7 +324,7 @@ class FastSlam(Backend):
             return
         z = np.stack([observations.rho, observations.alpha], axis=1)
         kinds = np.full(len(ids), int(LandmarkKind.LINE), np.int64)
-        self._sightings(1, kinds, ids, z, observations.covariance)
+        self._add_sightings(1, kinds, ids, z, observations.covariance)
 
     def add_bearing_sightings(
         self, pose: int, landmark_ids: ArrayLike, bearings: ArrayLike, sigmas: ArrayLike
@@ -410,9 +416,29 @@ class FastSlam(Backend):
         self._score += ll
         return True
 
+    def _add_sightings(
+        self, family: int, kinds: IntArray, ids: IntArray, z: FloatArray, r_cov: FloatArray
+    ) -> None:
+        """Sightings of the newest keyframe: held for the FastSLAM 2.0 proposal while its
+        motion is not sampled (``FastSlamConfig.sighting_proposal``, not while localising),
+        else applied at once (FastSLAM 1.0)."""
+        if (
+            self._motion is not None
+            and self.config.fastslam.sighting_proposal
+            and not (self._localising)
+        ):
+            self._held.append((family, kinds, ids, z, r_cov))
+            return
+        self._sample_motion()
+        self._sightings(family, kinds, ids, z, r_cov)
+
     def _sample_motion(self) -> None:
-        """Sample the pending keyframe motion (if any) and move the particles."""
+        """Sample the pending keyframe motion (if any) and move the particles; with held
+        sightings, from the FastSLAM 2.0 proposal (:meth:`_propose_from_sightings`)."""
         if self._motion is None:
+            return
+        if self._held:
+            self._propose_from_sightings()
             return
         mean, q = self._motion
         self._motion = None
@@ -530,6 +556,135 @@ class FastSlam(Backend):
             return None
         kernel = float(self.n_particles) ** (-2.0 / 7.0) * cov
         return kernel + np.diag(KERNEL_FLOOR_STD**2)
+
+    def _propose_from_sightings(self) -> None:
+        """FastSLAM 2.0 (Montemerlo et al., 2003): each particle's pose is sampled from its
+        motion Gaussian updated with the held sightings of the keyframe.
+
+        The motion ``u ~ N(mean_i, Q)`` is linear in the world pose given the previous one,
+        so the proposal starts as the exact Gaussian ``N(x_prev (+) mean_i, G Q G^T)``. Each
+        sighting in turn is associated per particle at the proposal's mean (known id, or
+        maximum likelihood with ``S = H_x Sigma H_x^T + H_l P H_l^T + R`` under the
+        new-landmark gate), multiplies the weight by ``N(nu; 0, S)`` and updates the
+        proposal (an EKF step on the pose alone). The pose is then drawn from the proposal
+        and the landmark EKFs are updated, or new landmarks initialised, at the drawn pose.
+        Cost: as FastSLAM 1.0 plus 3x3 algebra per particle and sighting."""
+        assert self._motion is not None
+        mean_u, q = self._motion
+        held, self._held = self._held, []
+        self._motion = None
+        m = self.n_particles
+        prev = self._pose
+        c, s = np.cos(prev[:, 2]), np.sin(prev[:, 2])
+        g = np.zeros((m, 3, 3))
+        g[:, 0, 0], g[:, 0, 1], g[:, 1, 0], g[:, 1, 1], g[:, 2, 2] = c, -s, s, c, 1.0
+        mu = np.stack(
+            [
+                prev[:, 0] + c * mean_u[:, 0] - s * mean_u[:, 1],
+                prev[:, 1] + s * mean_u[:, 0] + c * mean_u[:, 1],
+                prev[:, 2] + mean_u[:, 2],
+            ],
+            axis=1,
+        )
+        sig = g @ q @ g.transpose(0, 2, 1)
+        self._pose = mu  # association at the proposal's mean (``_near``, ``_predict``)
+        all_rows = np.arange(m)
+        used = np.zeros((m, self._col_id.shape[0]), bool)
+        plan: list[tuple[bool, int, IntArray, IntArray, FloatArray, FloatArray]] = []
+        for family, kinds, ids, z, r_cov in held:
+            for i in range(ids.shape[0]):
+                self._stats["sightings"] += 1
+                lid, kind = int(ids[i]), int(kinds[i])
+                best_col = np.full(m, -1, np.int64)
+                new_col = -1
+                if lid >= 0:
+                    col = self._id_col.get(lid)
+                    if col is None:
+                        col = self._new_column(lid, kind)
+                    best_col[self._valid[:, col]] = col
+                    new_col = col
+                else:
+                    cand = np.flatnonzero(self._col_kind[: self._n_cols] == kind)
+                    if cand.size:
+                        cand = cand[self._near(family, cand, z[i])]
+                    if cand.size:
+                        z_hat, h, p = self._predict(family, cand)
+                        hx = _pose_jacobian_batch(
+                            family,
+                            np.repeat(mu, cand.size, axis=0),
+                            self._lm[:, cand].reshape(-1, 2),
+                        ).reshape(m, cand.size, 2, 3)
+                        s_c = (
+                            h @ p @ h.transpose(0, 1, 3, 2)
+                            + hx @ sig[:, None] @ hx.transpose(0, 1, 3, 2)
+                            + r_cov[i]
+                        )
+                        s_inv, det = _inv2(s_c)
+                        nu = z[i] - z_hat
+                        nu[..., 1] = wrap_angle(nu[..., 1])
+                        d2 = np.einsum("mci,mcij,mcj->mc", nu, s_inv, nu)
+                        if used.shape[1] < self._col_id.shape[0]:
+                            used = np.pad(
+                                used, ((0, 0), (0, self._col_id.shape[0] - used.shape[1]))
+                            )
+                        ok = self._valid[:, cand] & ~used[:, cand]
+                        ll = np.where(ok, -0.5 * d2 - 0.5 * np.log(det), -np.inf)
+                        j = np.argmax(ll, axis=1)
+                        best_d2 = np.where(ok[all_rows, j], d2[all_rows, j], np.inf)
+                        hit = best_d2 < self._gate2
+                        best_col[hit] = cand[j[hit]]
+                if used.shape[1] < self._col_id.shape[0]:
+                    used = np.pad(used, ((0, 0), (0, self._col_id.shape[0] - used.shape[1])))
+                rows = np.flatnonzero(best_col >= 0)
+                if rows.size:
+                    cols = best_col[rows]
+                    lm = self._lm[rows, cols]
+                    z_hat, h = _predict_batch(family, mu[rows], lm)
+                    hx = _pose_jacobian_batch(family, mu[rows], lm)
+                    sr = sig[rows]
+                    s_r = (
+                        h @ self._cov[rows, cols] @ h.transpose(0, 2, 1)
+                        + hx @ sr @ hx.transpose(0, 2, 1)
+                        + r_cov[i]
+                    )
+                    s_inv, det = _inv2(s_r)
+                    nu = z[i] - z_hat
+                    nu[:, 1] = wrap_angle(nu[:, 1])
+                    ll = -0.5 * np.einsum("ni,nij,nj->n", nu, s_inv, nu) - _LOG_2PI
+                    ll = ll - 0.5 * np.log(det)
+                    self._logw[rows] += ll
+                    self._score[rows] += ll
+                    k = sr @ hx.transpose(0, 2, 1) @ s_inv  # (r, 3, 2)
+                    mu[rows] += np.einsum("nij,nj->ni", k, nu)
+                    new_sig = sr - k @ hx @ sr
+                    sig[rows] = 0.5 * (new_sig + new_sig.transpose(0, 2, 1))
+                    used[rows, cols] = True
+                    plan.append((True, family, rows, cols, z[i], r_cov[i]))
+                fresh = np.flatnonzero(best_col < 0)
+                if fresh.size:
+                    if new_col < 0:
+                        new_col = self._new_column(self._auto_id(), kind)
+                        _, det0 = _inv2(2.0 * r_cov[i][None])
+                        log_p0 = -0.5 * self._gate2 - _LOG_2PI - 0.5 * float(np.log(det0[0]))
+                        self._logw[fresh] += log_p0
+                        self._score[fresh] += log_p0
+                    if used.shape[1] < self._col_id.shape[0]:
+                        used = np.pad(used, ((0, 0), (0, self._col_id.shape[0] - used.shape[1])))
+                    used[fresh, new_col] = True
+                    plan.append(
+                        (False, family, fresh, np.full(fresh.size, new_col), z[i], r_cov[i])
+                    )
+        vals, vecs = np.linalg.eigh(sig)
+        root = vecs * np.sqrt(np.clip(vals, 0.0, None))[:, None, :]
+        pose = mu + np.einsum("nij,nj->ni", root, self.rng.standard_normal((m, 3)))
+        pose[:, 2] = wrap_angle(pose[:, 2])
+        self._pose = pose
+        self._hist[len(self._stamps) - 1] = pose
+        for update, fam, p_rows, p_cols, z_i, r_i in plan:
+            if update:
+                self._ekf_update(fam, p_rows, p_cols, np.repeat(z_i[None], p_rows.size, 0), r_i)
+            else:
+                self._init_landmark(fam, int(p_cols[0]), p_rows, z_i, r_i)
 
     def _weights(self) -> FloatArray:
         w = np.exp(self._logw - self._logw.max())
@@ -842,3 +997,21 @@ def _inverse_batch(
         g[:, 0, 0], g[:, 0, 1] = sign, sign * (-x * s + y * c)
         g[:, 1, 1] = 1.0
     return state, g @ r_cov @ g.transpose(0, 2, 1)
+
+
+def _pose_jacobian_batch(family: int, poses: FloatArray, lm: FloatArray) -> FloatArray:
+    """Row-wise Jacobians ``(N, 2, 3)`` of :func:`_predict_batch` w.r.t. the pose."""
+    h = np.zeros((lm.shape[0], 2, 3))
+    if family == 0:
+        dx, dy = lm[:, 0] - poses[:, 0], lm[:, 1] - poses[:, 1]
+        q = np.maximum(dx * dx + dy * dy, 1e-12)
+        r = np.sqrt(q)
+        h[:, 0, 0], h[:, 0, 1] = -dx / r, -dy / r
+        h[:, 1, 0], h[:, 1, 1], h[:, 1, 2] = dy / q, -dx / q, -1.0
+        return h
+    c, s = np.cos(lm[:, 1]), np.sin(lm[:, 1])
+    rho = lm[:, 0] - (poses[:, 0] * c + poses[:, 1] * s)
+    sign = np.where(rho < 0, -1.0, 1.0)
+    h[:, 0, 0], h[:, 0, 1] = -sign * c, -sign * s
+    h[:, 1, 2] = -1.0
+    return h

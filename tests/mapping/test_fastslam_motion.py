@@ -131,3 +131,20 @@ def test_yaw_rate_with_a_biased_gyro_cuts_the_error_of_drifting_wheels(seed):
     ate, ate_plain = ate_rmse(run.poses, world.true_poses), ate_rmse(plain.poses, world.true_poses)
     assert ate < 0.5 * ate_plain, (ate, ate_plain)
     assert with_gyro.estimate().stats["yaw_rate_applied"] == world.n_poses - 1
+
+
+def test_fastslam2_proposal_keeps_more_particles_alive_and_cuts_the_error():
+    """FastSLAM 2.0 samples each pose from the motion updated with the sightings: on the
+    test loop (internal association, 100 particles) the minimum ESS is higher and the best
+    particle's path closer to the truth than with the FastSLAM 1.0 proposal."""
+    world = make_world(2)
+    runs = {}
+    for fs2 in (False, True):
+        cfg = BackendConfig(
+            name="fastslam", particles=100, fastslam=FastSlamConfig(sighting_proposal=fs2)
+        )
+        fs = FastSlam(cfg, seed=2)
+        run = run_filter(world, fs, identities=False)
+        runs[fs2] = (ate_rmse(run.poses, world.true_poses), fs.estimate().stats["ess_min"])
+    assert runs[True][0] < 0.6 * runs[False][0], runs
+    assert runs[True][1] > 3 * runs[False][1], runs

@@ -10,6 +10,9 @@ scan against the 300-landmark belief and one FastSLAM keyframe (100 particles).
 ``--accuracy`` adds the scenario figures (ATE, NEES, association precision/recall) on the
 test worlds of ``tests/mapping/worlds.py`` over seeds 0..4.
 
+Times are CPU seconds of this process (``time.process_time``): on a shared machine
+wall-clock medians mostly measure the other processes.
+
 BLAS runs single-threaded unless ``OPENBLAS_NUM_THREADS`` / ``OMP_NUM_THREADS`` are set:
 the updates are small, and on a shared machine BLAS threads mostly wait for each other.
 """
@@ -78,14 +81,14 @@ def bench_ekf(n: int, m: int, repeats: int, rng: np.random.Generator) -> dict[st
     odo = RelativePoseMeasurement(0, 1, Pose2(0.05, 0.0, 0.001), np.diag([1e-5, 1e-5, 1e-6]))
     t_pred, t_upd = [], []
     for k in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         ekf.add_pose(k + 1, odo)
-        t1 = time.perf_counter()
+        t1 = time.process_time()
         seen = rng.choice(n, m, replace=False)
         ekf.add_point_sightings(k + 1, seen, _obs(ekf.belief().pose, pts[seen], rng))
-        t2 = time.perf_counter()
+        t2 = time.process_time()
         ekf.update()
-        t3 = time.perf_counter()
+        t3 = time.process_time()
         t_pred.append(t1 - t0)
         t_upd.append(t3 - t2)
     # reference: the dense textbook update on the same covariance
@@ -95,9 +98,9 @@ def bench_ekf(n: int, m: int, repeats: int, rng: np.random.Generator) -> dict[st
     r = np.kron(np.eye(m), R_COV)
     t_ref = []
     for _ in range(max(3, repeats // 20)):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         _dense_update(p, h, r)
-        t_ref.append(time.perf_counter() - t0)
+        t_ref.append(time.process_time() - t0)
     upd = float(np.median(t_upd))
     ref = float(np.median(t_ref))
     return {
@@ -121,9 +124,9 @@ def bench_association(n: int, repeats: int, rng: np.random.Generator) -> dict[st
     times = []
     for k in range(repeats):
         scan = ScanObservations(k, _obs(b.pose, pts[near], rng))
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         assoc.associate(b, 0, scan)
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return {
         "bench": "associate_scan",
         "landmarks": n,
@@ -143,10 +146,10 @@ def bench_fastslam(particles: int, repeats: int, rng: np.random.Generator) -> di
         fs.add_pose(k + 1, odo)
         seen = rng.choice(50, 8, replace=False)
         obs = _obs(np.zeros(3), pts[seen], rng)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fs.add_point_sightings(k + 1, seen if k % 2 == 0 else np.full(8, -1), obs)
         fs.update()
-        (known if k % 2 == 0 else unknown).append(time.perf_counter() - t0)
+        (known if k % 2 == 0 else unknown).append(time.process_time() - t0)
     return {
         "bench": "fastslam_keyframe",
         "particles": particles,
@@ -165,12 +168,12 @@ def accuracy(seeds: range) -> None:
     for seed in seeds:
         world = make_world(seed)
         odo = ate_rmse(world.odometry_poses, world.true_poses)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         run = run_filter(world, EkfSlam(BackendConfig(name="ekf")))
-        t1 = time.perf_counter()
+        t1 = time.process_time()
         assoc = Associator(AssociationConfig(), NoiseConfig())
         run_a = run_filter(world, EkfSlam(BackendConfig(name="ekf")), assoc)
-        t2 = time.perf_counter()
+        t2 = time.process_time()
         p, r, dup = association_scores(run_a)
         print(json.dumps({
             "bench": "ekf_loop", "seed": seed, "keyframes": world.n_poses,
@@ -183,12 +186,12 @@ def accuracy(seeds: range) -> None:
             "ekf_known_s": t1 - t0, "ekf_auto_s": t2 - t1,
         }), flush=True)  # fmt: skip
         fs = FastSlam(BackendConfig(name="fastslam", particles=100), seed=seed)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         run_filter(world, fs)
-        t1 = time.perf_counter()
+        t1 = time.process_time()
         fu = FastSlam(BackendConfig(name="fastslam", particles=100), seed=seed)
         run_filter(world, fu, identities=False)
-        t2 = time.perf_counter()
+        t2 = time.process_time()
         eu = fu.estimate()
         print(json.dumps({
             "bench": "fastslam_loop", "seed": seed, "particles": 100,

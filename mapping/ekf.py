@@ -17,8 +17,13 @@ world Hesse lines ``[rho, alpha]`` (models in :mod:`mapping.models`).
 What the EKF does not do: sightings of an earlier keyframe (e.g. the buffered sightings an
 :class:`mapping.association.Associator` releases when it confirms a landmark) cannot be
 applied to a filter that only keeps the latest pose; they are skipped and counted
-(``stats["stale_sightings"]``). Bearing-only sightings and relative constraints are
-ignored with a one-time warning.
+(``stats["stale_sightings"]``). Bearing-only sightings and relative constraints other
+than previous-to-current keyframe (loop closures) are ignored with a one-time warning.
+
+Also in the state: odometry heading-bias and yaw-rate bias states (``EkfConfig``), with the
+graph back-ends' priors; yaw rates and scan matches between the previous and the current
+keyframe are updates through a clone of the previous pose. ``finish()`` smooths every
+keyframe pose against the final map (:meth:`EkfSlam._smooth`).
 """
 
 from __future__ import annotations
@@ -684,6 +689,7 @@ class EkfSlam(Backend):
         self._clone = None
         kept: list[tuple[int, FloatArray, int]] = []
         rs: list[FloatArray] = []
+        lin0: list[tuple[FloatArray, FloatArray]] = []  # the gate's linearisation
         for family, _kind, lid, z, r_cov in rows:
             off = self._slot[lid]
             nu, h = self._predict_row(family, self._mu, off, z)
@@ -696,6 +702,7 @@ class EkfSlam(Backend):
                 continue
             kept.append((family, z, off))
             rs.append(r_cov)
+            lin0.append((nu, h))
             self._row_log.append((len(self._stamps) - 1, family, lid, z, r_cov))
         m = len(kept)
         if m == 0:
@@ -723,7 +730,7 @@ class EkfSlam(Backend):
             nus = np.empty(2 * m)
             h_small = np.zeros((2 * m, cols.size))
             for k, (family, z, off) in enumerate(kept):
-                nu, h = self._predict_row(family, lin, off, z)
+                nu, h = lin0[k] if it == 0 else self._predict_row(family, lin, off, z)
                 nus[2 * k : 2 * k + 2] = nu
                 h_small[2 * k : 2 * k + 2, :3] = h[:, :3]
                 c = where[off]

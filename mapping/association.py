@@ -306,12 +306,24 @@ class Associator:
         return self._radii is not None
 
     def __init__(
-        self, config: AssociationConfig, noise: NoiseConfig, *, spike_surface: bool = False
+        self,
+        config: AssociationConfig,
+        noise: NoiseConfig,
+        *,
+        spike_surface: bool = False,
+        follow_corrections: bool = False,
     ) -> None:
         """``spike_surface``: predict a spike on the trunk's surface (``_surface``); it
         belongs with a back-end that lengthens spikes to the centre
         (``GraphConfig.spike_surface_correction``): against landmarks fused from uncorrected
-        spikes and centres it is as far off as the centre prediction."""
+        spikes and centres it is as far off as the centre prediction.
+
+        ``follow_corrections``: tentatives move with the back-end's corrections of the
+        pose, mapped landmarks' gates include their size, and a constellation pairing may
+        put two tentatives of one object on one landmark (``_follow_correction``). Off by
+        default: on park 600 s it mends the revisits (seed 0 with the spike settings ATE
+        0.977 -> 0.128 m, recall 0.846 -> 0.968), but Victoria Park's first 300 s go from
+        1.08 to 4.5 m (docs/backends_graph.md)."""
         if config.confirm_after < 1 or config.prune_after < 1:
             raise MappingError("confirm_after and prune_after must be >= 1")
         self.config = config
@@ -355,12 +367,15 @@ class Associator:
         self._scan_pose_cov = np.zeros((3, 3))
         #: the belief pose and the dead-reckoning chain's pose at the previous scan: what
         #: the back-end corrected since (see ``_follow_correction``)
+        self._follow = follow_corrections
         self._prev_pose: FloatArray | None = None
         self._prev_dr = np.zeros(3)
         #: second moment of those corrections (x, y, theta), a running mean over the
         #: scans that had one: the belief's pose between two corrections is off the
         #: back-end's current landmarks by about as much
         self._correction_cov = np.zeros((3, 3))
+        #: covariance of the odometry since the previous scan (world frame)
+        self._moved_cov = np.zeros((3, 3))
         #: the confirmations of the last ``prune_after`` scans (id -> scan, in scan order):
         #: the fallback above is for these only
         self._recent_confirmed: dict[int, int] = {}
@@ -428,6 +443,7 @@ class Associator:
         f[0, 2], f[1, 2] = -s * u[0] - c * u[1], c * u[0] - s * u[1]
         g = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         self._dr_cov = f @ self._dr_cov @ f.T + g @ q @ g.T
+        self._moved_cov = f @ self._moved_cov @ f.T + g @ q @ g.T
         self._dr_jb = f @ self._dr_jb + g @ np.array([0.0, 0.0, math.hypot(u[0], u[1])])
         self._dr = np.array(
             [
@@ -531,15 +547,26 @@ class Associator:
         constellation match of a revisit. The correction is the belief pose against the
         previous one carried forward by the odometry since; it moves the recent poses
         (and so the tentatives seen from them) rigidly with the newest one."""
+        if not self._follow:
+            return
         prev, self._prev_pose = self._prev_pose, pose.copy()
         moved = between_poses(self._prev_dr, self._dr)
         self._prev_dr = self._dr.copy()
+        moved_cov, self._moved_cov = self._moved_cov, np.zeros((3, 3))
         # without the odometry (add_motion) every move of the robot would look like one
         if prev is None or not self._motion:
             return
         predicted = compose_poses(prev, moved)[0]
         jump = pose - predicted
         jump[2] = float(wrap_angle(jump[2]))
+        # the back-end carries its pose forward with its own odometry model (its bias
+        # estimates): a difference within the odometry's noise is that, not a correction
+        try:
+            d2 = float(jump @ np.linalg.solve(moved_cov, jump))
+        except np.linalg.LinAlgError:
+            d2 = math.inf
+        if d2 < chi2_quantile(self.config.gate_probability, 3):
+            return
         if np.any(jump != 0.0):
             self._correction_cov += _CORRECTION_WEIGHT * (
                 np.outer(jump, jump) - self._correction_cov
@@ -1077,7 +1104,8 @@ class Associator:
                     row = pairing[q]
                     used = row[row >= 0]
                     n_fit = int(np.unique(used).size)
-                    if n_fit != used.size and not self._one_object_each(row, d_t, 2.0 * tol):
+                    one_each = self._follow and self._one_object_each(row, d_t, 2.0 * tol)
+                    if n_fit != used.size and not one_each:
                         continue  # two tentatives on one landmark: no rigid fit
                     if n_fit < cfg.constellation_min:
                         continue

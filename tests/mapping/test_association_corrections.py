@@ -29,7 +29,7 @@ def test_a_tentative_landmark_moves_with_the_back_ends_correction_of_the_pose() 
     tree = np.array([[4.0, 1.0]])
     true_pose = np.zeros(3)
     offset = np.array([0.0, 0.3, 0.0])
-    assoc = Associator(AssociationConfig(confirm_after=3), NoiseConfig())
+    assoc = Associator(AssociationConfig(confirm_after=3), NoiseConfig(), follow_corrections=True)
     labels = []
     for k in range(4):
         belief_pose = true_pose + (offset if k == 0 else 0.0)
@@ -60,7 +60,7 @@ def test_a_constellation_with_one_tree_mapped_twice_by_tentatives_refinds_the_ma
     offset = np.array([2.5, -2.0, 0.2])
     p_cov = np.diag([3.0**2, 3.0**2, 0.15**2])
     truth = np.concatenate([ids[near], ids[near[:1]]])
-    assoc = Associator(AssociationConfig(), NoiseConfig())
+    assoc = Associator(AssociationConfig(), NoiseConfig(), follow_corrections=True)
     correct = wrong = 0
     for k in range(40):
         belief = _belief(compose_poses(offset, true_pose)[0], p_cov, ids, trees, 0.03)
@@ -88,7 +88,7 @@ def test_a_mapped_tree_is_found_through_pose_corrections_of_the_size_seen_before
     tree = np.array([[4.0, 1.0]])
     p_cov = np.diag([1.0, 1.0, 0.05**2])
     true_pose = np.zeros(3)
-    assoc = Associator(AssociationConfig(), NoiseConfig())
+    assoc = Associator(AssociationConfig(), NoiseConfig(), follow_corrections=True)
     labels = []
     for k in range(16):
         stale = np.array([0.0, 0.2 if k % 2 else 0.0, 0.0])

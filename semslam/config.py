@@ -10,7 +10,7 @@ from pathlib import Path
 
 from datasets_synthetic.config import SimulationConfig
 from mapping.config import AssociationConfig, BackendConfig, LayersConfig
-from perception.config import CameraConfig, LidarConfig
+from perception.config import CameraConfig, LidarConfig, WideLoopConfig
 from semslam.core.config import from_mapping, load_toml, to_toml
 
 
@@ -34,6 +34,11 @@ class LoopClosureConfig:
     #: place recognition runs (and adds to its database) every n-th keyframe: consecutive
     #: keyframes see the same place, and each query verifies candidates geometrically
     camera_every: int = 5
+    #: the wide verifier for candidates whose drift is beyond the scan match's reach: a
+    #: correlative search of submaps over the pose uncertainty, then ICP (off by default:
+    #: with landmark factors the re-seen landmarks already close the loops; turn it on for
+    #: a pose graph without them, ``pipeline.lidar_landmarks = false``)
+    wide: WideLoopConfig = field(default_factory=WideLoopConfig)
 
 
 @dataclass(frozen=True, slots=True)

@@ -556,7 +556,7 @@ class Pipeline:
         # every keyframe's wheel increment and its covariance at once
         odom_inc = self._increments(kfs.odom) if odom is not None else None
         if cfg.pipeline.loops.enabled:
-            st.loops = LoopCloser(cfg.pipeline.loops, cfg.lidar)
+            st.loops = LoopCloser(cfg.pipeline.loops, cfg.lidar, wide=cfg.pipeline.loops.wide)
         noise = cfg.backend.noise
         if noise.odom_heading_bias_gain > 0.0 and odom is not None:
             st.heading_bias = HeadingBias(
@@ -805,7 +805,7 @@ class Pipeline:
         # to look for loop candidates, and saves a second belief() per keyframe
         belief = st.last_belief if st.last_belief is not None else st.backend.belief()
         st.last_belief = None
-        loops.add_keyframe(belief.pose, scan)
+        loops.add_keyframe(belief.pose, scan, belief.pose_covariance)
         # place recognition (camera) first, then the proximity of the estimated poses
         candidates: list[int] = []
         if st.camera is not None:

@@ -311,7 +311,7 @@ class Associator:
         noise: NoiseConfig,
         *,
         spike_surface: bool = False,
-        follow_corrections: bool = False,
+        follow_corrections: bool | None = None,
     ) -> None:
         """``spike_surface``: predict a spike on the trunk's surface (``_surface``); it
         belongs with a back-end that lengthens spikes to the centre
@@ -320,10 +320,11 @@ class Associator:
 
         ``follow_corrections``: tentatives move with the back-end's corrections of the
         pose, mapped landmarks' gates include their size, and a constellation pairing may
-        put two tentatives of one object on one landmark (``_follow_correction``). Off by
-        default: on park 600 s it mends the revisits (seed 0 with the spike settings ATE
-        0.977 -> 0.128 m, recall 0.846 -> 0.968), but Victoria Park's first 300 s go from
-        1.08 to 4.5 m (docs/backends_graph.md)."""
+        put two tentatives of one object on one landmark (``_follow_correction``); None
+        takes ``config.follow_corrections``. Off by default: on park 600 s it mends the
+        revisits (seed 0 with the spike settings ATE 0.977 -> 0.128 m, recall 0.846 ->
+        0.968), but Victoria Park's first 300 s go from 1.08 to 4.5 m
+        (docs/backends_graph.md)."""
         if config.confirm_after < 1 or config.prune_after < 1:
             raise MappingError("confirm_after and prune_after must be >= 1")
         self.config = config
@@ -367,7 +368,9 @@ class Associator:
         self._scan_pose_cov = np.zeros((3, 3))
         #: the belief pose and the dead-reckoning chain's pose at the previous scan: what
         #: the back-end corrected since (see ``_follow_correction``)
-        self._follow = follow_corrections
+        self._follow = (
+            config.follow_corrections if follow_corrections is None else follow_corrections
+        )
         self._prev_pose: FloatArray | None = None
         self._prev_dr = np.zeros(3)
         #: second moment of those corrections (x, y, theta), a running mean over the

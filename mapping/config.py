@@ -63,6 +63,12 @@ class AssociationConfig:
     constellation_min: int = 3
     #: ... within this distance (m) of the mapped landmark after the correction
     constellation_tolerance: float = 0.4
+    #: tentatives move with the back-end's corrections of the pose, mapped landmarks'
+    #: gates include the corrections' size, and a constellation pairing may put two
+    #: tentatives of one object on one landmark (mapping.association). Off by default:
+    #: it mends park's revisits with the spike surface settings (seed 0 0.977 -> 0.128 m)
+    #: but Victoria Park's first 300 s go from 1.08 to 4.5 m
+    follow_corrections: bool = False
 
 
 @dataclass(frozen=True, slots=True)

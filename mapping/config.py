@@ -152,6 +152,10 @@ class GraphConfig:
     recovery_snapshot_every: int = 100
     #: a run stops with an error after this many whole-graph re-solves
     max_recoveries: int = 10
+    #: Levenberg–Marquardt iterations of one re-solve: from the last good estimate a few
+    #: suffice, and an unbounded one stalled the whole Victoria Park log for over 700 s
+    #: of CPU at keyframe 6219; the next check re-solves again if it did not
+    recovery_iterations: int = 20
 
     def __post_init__(self) -> None:
         for name in (
@@ -169,6 +173,8 @@ class GraphConfig:
         for name in ("belief_min_landmarks", "odometry_bias_segment", "max_recoveries"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.recovery_iterations < 1:
+            raise ValueError(f"recovery_iterations must be >= 1, got {self.recovery_iterations}")
         if self.recovery_snapshot_every < 1:
             raise ValueError(
                 f"recovery_snapshot_every must be >= 1, got {self.recovery_snapshot_every}"

@@ -847,6 +847,7 @@ class Isam2Solver:
         relinearize_skip: int = 10,
         snapshot_every: int = 100,
         max_recoveries: int = 10,
+        recovery_iterations: int = 20,
     ) -> None:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(float(relinearize_threshold))
@@ -861,6 +862,8 @@ class Isam2Solver:
         #: ... of which after a divergence (:meth:`recover` called by the back-end)
         self.divergences = 0
         self.max_recoveries = int(max_recoveries)
+        #: Levenberg–Marquardt iterations of one whole-graph re-solve
+        self.recovery_iterations = int(recovery_iterations)
         # every factor and initial value handed over, so that a failed update can be
         # redone from scratch (a failed iSAM2 update may leave the solver half-updated)
         self._graph = gtsam.NonlinearFactorGraph()
@@ -949,7 +952,7 @@ class Isam2Solver:
             values.update(start)
         log.warning("%s; re-solving the whole graph from %s", why, since)
         try:
-            result, _ = _lm(self._graph, values, LmOptions())
+            result, _ = _lm(self._graph, values, LmOptions(max_iterations=self.recovery_iterations))
             bad = _non_finite(result)
             if bad is not None:
                 raise MappingError(f"{bad} is not finite")

@@ -57,6 +57,7 @@ class Isam2Backend(GraphBackend):
             g.relinearize_skip,
             snapshot_every=g.recovery_snapshot_every,
             max_recoveries=g.max_recoveries,
+            recovery_iterations=g.recovery_iterations,
         )
         super().__init__(config, self._isam, initial_pose, initial_covariance)
         self._finish_iterations = 0

@@ -297,6 +297,22 @@ def test_max_recoveries_bounds_the_re_solves() -> None:
         _poisoned_run(config, pose_key(20), gtsam.Pose2(150.0, -100.0, 1.0))
 
 
+def test_a_re_solve_bounded_to_few_iterations_still_mends_a_run_away() -> None:
+    # the re-solve starts from the last good estimate, so a few Levenberg-Marquardt
+    # iterations suffice (an unbounded one stalled a whole real log)
+    import gtsam
+
+    from mapping.graph.gtsam_adapter import pose_key
+
+    _, ref = _poisoned_run(BackendConfig(), None, None)
+    config = BackendConfig(graph=GraphConfig(recovery_iterations=2))
+    _, est = _poisoned_run(config, pose_key(20), gtsam.Pose2(150.0, -100.0, 1.0))
+    assert est.stats["isam2_recoveries"] == 1
+    assert np.max(np.abs(est.poses[:, :2] - ref.poses[:, :2])) < 1e-2
+    with pytest.raises(ValueError, match="recovery_iterations must be >= 1"):
+        GraphConfig(recovery_iterations=0)
+
+
 def test_a_bias_the_whole_graph_optimum_agrees_with_widens_the_bound() -> None:
     # with a 1-sigma bound, the loop's genuine turn-scale bias (its wheels turn 8 % too
     # much; the estimate is beyond 1 sigma of the prior) looks like a run-away; the

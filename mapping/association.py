@@ -321,10 +321,10 @@ class Associator:
         ``follow_corrections``: tentatives move with the back-end's corrections of the
         pose, mapped landmarks' gates include their size, and a constellation pairing may
         put two tentatives of one object on one landmark (``_follow_correction``); None
-        takes ``config.follow_corrections``. Off by default: on park 600 s it mends the
+        takes ``config.follow_corrections`` (on by default): on park 600 s it mends the
         revisits (seed 0 with the spike settings ATE 0.977 -> 0.128 m, recall 0.846 ->
-        0.968), but Victoria Park's first 300 s go from 1.08 to 4.5 m
-        (docs/backends_graph.md)."""
+        0.968), but Victoria Park's first 300 s go from 1.08 to 4.5 m, so its config turns
+        it off (docs/backends_graph.md)."""
         if config.confirm_after < 1 or config.prune_after < 1:
             raise MappingError("confirm_after and prune_after must be >= 1")
         self.config = config

@@ -65,10 +65,11 @@ class AssociationConfig:
     constellation_tolerance: float = 0.4
     #: tentatives move with the back-end's corrections of the pose, mapped landmarks'
     #: gates include the corrections' size, and a constellation pairing may put two
-    #: tentatives of one object on one landmark (mapping.association). Off by default:
-    #: it mends park's revisits with the spike surface settings (seed 0 0.977 -> 0.128 m)
-    #: but Victoria Park's first 300 s go from 1.08 to 4.5 m
-    follow_corrections: bool = False
+    #: tentatives of one object on one landmark (mapping.association): the revisits of
+    #: park close (seed 0 with the spike surface settings 0.977 -> 0.128 m). Victoria Park
+    #: turns it off (configs/victoria_park.toml: its first 300 s 1.08 m without, 4.5 m
+    #: with; why is not known)
+    follow_corrections: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,13 +134,13 @@ class GraphConfig:
     gyro_bias_walk: float = 0.0005
     #: a spike sighting is a trunk's nearest surface: its range is lengthened by the mean
     #: radius of the landmark's cylinder sightings (``mapping.models.SurfaceRadii``) so that
-    #: it measures the centre, as a cylinder sighting does (iSAM2 and batch). Park 600 s,
-    #: automatic association, seeds 0-4: iSAM2 ATE 0.18 / 0.10 / 0.19 / 0.17 / 0.25 m ->
-    #: 0.14 / 0.05 / 0.13 / 0.12 / 0.20 m; but Victoria Park (real trees, first 300 s)
-    #: 1.79 -> 2.73 m: the association predicted spikes at the (now centred) landmarks, 5
-    #: sigma off for a 0.27 m trunk; ``Associator(spike_surface=True)`` belongs with it
-    #: (VP 300 s 1.08 m with both, but park seed 0 0.98 m), so it is off by default
-    spike_surface_correction: bool = False
+    #: it measures the centre, as a cylinder sighting does (iSAM2 and batch), and the
+    #: association predicts spikes on the surface to match (``Associator.for_backend``).
+    #: With ``AssociationConfig.follow_corrections`` (both defaults since 17 Dec), park 600
+    #: s, automatic association, seeds 0-4: iSAM2 ATE 0.18 / 0.09 / 0.16 / 0.17 / 0.22 m ->
+    #: 0.13 / 0.05 / 0.12 / 0.11 / 0.17 m, recall 0.88-0.94 -> 0.94-1.00; Victoria Park's
+    #: first 300 s 11.2 -> 4.5 m (1.08 m with configs/victoria_park.toml)
+    spike_surface_correction: bool = True
     #: iSAM2 divergence check (every ``relinearize_skip`` updates and at ``finish()``): an
     #: odometry-bias estimate beyond this many sigmas of its prior (with the random walk)
     #: is a run-away (park 600 s: turn-scale estimates of 24 and 9e8 against a prior sigma

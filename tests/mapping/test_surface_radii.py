@@ -140,4 +140,6 @@ def test_the_associator_predicts_spikes_on_the_surface_only_with_a_correcting_gr
     assert surface(BackendConfig(graph=on))
     assert surface(BackendConfig(name="batch", graph=on))
     assert not surface(BackendConfig(name="ekf", graph=on))  # the EKF keeps spikes as they are
-    assert not surface(BackendConfig())  # the default graph does not lengthen spikes
+    assert surface(BackendConfig())  # the default graph lengthens spikes
+    off = GraphConfig(spike_surface_correction=False)
+    assert not surface(BackendConfig(graph=off))  # a graph that does not lengthen them

@@ -238,7 +238,10 @@ class FastSlam(Backend):
 
     def predict_relative(self, motion: Pose2, covariance: ArrayLike) -> None:
         """Each particle composes ``motion`` perturbed by a draw from ``covariance``."""
-        u = self._sample_gaussian(motion.as_array(), covariance, self.n_particles)
+        self._move(self._sample_gaussian(motion.as_array(), covariance, self.n_particles))
+
+    def _move(self, u: FloatArray) -> None:
+        """Each particle composes its own relative motion ``u[i]`` (robot frame)."""
         p = self._pose
         c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
         self._pose = np.stack(
@@ -442,17 +445,7 @@ class FastSlam(Backend):
             return
         mean, q = self._motion
         self._motion = None
-        u = self._sample_gaussian(np.zeros(3), q, self.n_particles) + mean
-        p = self._pose
-        c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
-        self._pose = np.stack(
-            [
-                p[:, 0] + c * u[:, 0] - s * u[:, 1],
-                p[:, 1] + s * u[:, 0] + c * u[:, 1],
-                wrap_angle(p[:, 2] + u[:, 2]),
-            ],
-            axis=1,
-        )
+        self._move(self._sample_gaussian(np.zeros(3), q, self.n_particles) + mean)
         self._hist[len(self._stamps) - 1] = self._pose
 
     def update(self) -> None:

@@ -16,6 +16,7 @@ from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScan
 from semslam.core.se2 import Pose2
 from semslam.loops import LoopCloser
+from tests.test_loops import _Recorder
 
 ANGLES = math.radians(1.0) * np.arange(360) - math.pi
 #: trunks (x, y, radius) of a small park around the route y = 0
@@ -33,18 +34,6 @@ TREES = np.array(
         [-1.2, -2.2, 0.25],
     ]
 )
-
-
-class _Recorder:
-    """Stands in for a back-end: keeps the relative constraints it is given."""
-
-    def __init__(self) -> None:
-        self.added: list[tuple[int, int, RelativePoseMeasurement]] = []
-
-    def add_relative(
-        self, pose_a: int, pose_b: int, measurement: RelativePoseMeasurement, robust: bool = True
-    ) -> None:
-        self.added.append((pose_a, pose_b, measurement))
 
 
 def _ranges(pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:

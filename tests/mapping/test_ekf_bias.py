@@ -16,6 +16,7 @@ from mapping.ekf import EkfSlam, compose_jacobians
 from mapping.models import range_bearing
 from semslam.core.observations import LandmarkKind, PointObservations, RelativePoseMeasurement
 from semslam.core.se2 import Pose2, wrap_angle
+from tests.mapping.test_ekf import _numeric_jacobian
 from tests.mapping.worlds import ate_rmse, make_world, run_filter
 
 CFG = BackendConfig(name="ekf")
@@ -23,17 +24,6 @@ PLAIN = BackendConfig(name="ekf", ekf=EkfConfig(odometry_bias=False, yaw_rate=Fa
 R_COV = np.diag([0.05**2, 0.01**2])
 #: the bias states' places with the default EkfConfig: heading (rad/m), turn (rad/rad), gyro
 HEADING, TURN, GYRO = 3, 4, 5
-
-
-def _numeric_jacobian(f, x, eps=1e-6):
-    x = np.asarray(x, float)
-    f0 = f(x)
-    out = np.empty((f0.size, x.size))
-    for i in range(x.size):
-        d = np.zeros_like(x)
-        d[i] = eps
-        out[:, i] = (f(x + d) - f(x - d)) / (2 * eps)
-    return out
 
 
 def _points(z: np.ndarray) -> PointObservations:

@@ -22,6 +22,7 @@ import json
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -140,10 +141,16 @@ def main() -> None:
     ap.add_argument("--cache", default="/tmp/semslam-scenarios", help="run cache folder")
     ap.add_argument("--config", help="a TOML config passed to `semslam run`")
     ap.add_argument("--simulate-only", action="store_true", help="only fill the run cache")
+    ap.add_argument(
+        "--maps",
+        help="folder for the map bundles (default: a new maps-* folder in the cache, so "
+        "that benchmarks sharing a cache do not overwrite each other's maps)",
+    )
     args = ap.parse_args()
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
-    maps = cache / "maps"
+    maps = Path(args.maps) if args.maps else Path(tempfile.mkdtemp(prefix="maps-", dir=cache))
+    print(f"bench_scenarios: maps in {maps}", file=sys.stderr)
     for world in args.worlds:
         by_backend: dict[str, list[dict[str, object]]] = {b: [] for b in args.backends}
         for seed in args.seeds:

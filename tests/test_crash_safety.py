@@ -3,6 +3,7 @@ never a partial one."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -75,8 +76,11 @@ def test_interrupted_run_leaves_the_previous_bundle_or_a_complete_new_one(
     # whatever happened, the folder is a complete bundle: the old one or the new one
     m = load_map(target)
     assert len(m.trajectory) > 0
-    if proc.returncode != 0:
-        assert (target / "manifest.json").read_bytes() == before
+    after = (target / "manifest.json").read_bytes()
+    if proc.returncode != 0 and after != before:
+        # the signal came after the new bundle was swapped in (the run is now fast
+        # enough to finish within the delay): then it is the interrupted run's, whole
+        assert json.loads(after)["provenance"]["config"]["backend"]["name"] == "batch"
     leftovers = [p.name for p in tmp_path.iterdir() if p.name not in ("map",)]
     assert leftovers == [], leftovers
 

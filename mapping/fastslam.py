@@ -253,6 +253,29 @@ class FastSlam(Backend):
             axis=1,
         )
 
+    def _most_likely(
+        self,
+        cand: IntArray,
+        innovation: FloatArray,
+        s: FloatArray,
+        used: np.ndarray,
+        best_col: IntArray,
+    ) -> None:
+        """Per particle, the most likely of the candidate columns ``cand`` (innovations
+        ``(m, c, 2)`` with covariances ``s``) that it holds and has not used in this scan,
+        written to ``best_col`` when inside the gate."""
+        s_inv, det = _inv2(s)
+        nu = innovation
+        nu[..., 1] = wrap_angle(nu[..., 1])
+        d2 = np.einsum("mci,mcij,mcj->mc", nu, s_inv, nu)
+        ok = self._valid[:, cand] & ~used[:, cand]
+        ll = np.where(ok, -0.5 * d2 - 0.5 * np.log(det), -np.inf)
+        j = np.argmax(ll, axis=1)
+        rows = np.arange(j.shape[0])
+        best_d2 = np.where(ok[rows, j], d2[rows, j], np.inf)
+        hit = best_d2 < self._gate2
+        best_col[hit] = cand[j[hit]]
+
     def predict_wheels(
         self, left: float, right: float, wheel_base: float, sigma: float | ArrayLike
     ) -> None:
@@ -581,7 +604,6 @@ class FastSlam(Backend):
         )
         sig = g @ q @ g.transpose(0, 2, 1)
         self._pose = mu  # association at the proposal's mean (``_near``, ``_predict``)
-        all_rows = np.arange(m)
         used = np.zeros((m, self._col_id.shape[0]), bool)
         plan: list[tuple[bool, int, IntArray, IntArray, FloatArray, FloatArray]] = []
         for family, kinds, ids, z, r_cov in held:
@@ -612,20 +634,11 @@ class FastSlam(Backend):
                             + hx @ sig[:, None] @ hx.transpose(0, 1, 3, 2)
                             + r_cov[i]
                         )
-                        s_inv, det = _inv2(s_c)
-                        nu = z[i] - z_hat
-                        nu[..., 1] = wrap_angle(nu[..., 1])
-                        d2 = np.einsum("mci,mcij,mcj->mc", nu, s_inv, nu)
                         if used.shape[1] < self._col_id.shape[0]:
                             used = np.pad(
                                 used, ((0, 0), (0, self._col_id.shape[0] - used.shape[1]))
                             )
-                        ok = self._valid[:, cand] & ~used[:, cand]
-                        ll = np.where(ok, -0.5 * d2 - 0.5 * np.log(det), -np.inf)
-                        j = np.argmax(ll, axis=1)
-                        best_d2 = np.where(ok[all_rows, j], d2[all_rows, j], np.inf)
-                        hit = best_d2 < self._gate2
-                        best_col[hit] = cand[j[hit]]
+                        self._most_likely(cand, z[i] - z_hat, s_c, used, best_col)
                 if used.shape[1] < self._col_id.shape[0]:
                     used = np.pad(used, ((0, 0), (0, self._col_id.shape[0] - used.shape[1])))
                 rows = np.flatnonzero(best_col >= 0)
@@ -791,7 +804,6 @@ class FastSlam(Backend):
     ) -> None:
         kernel = self._kernel()  # may end the localisation phase (fewer particles)
         m = self.n_particles
-        all_rows = np.arange(m)
         used = np.zeros((m, self._col_id.shape[0]), bool)
         if kernel is not None:
             # localising from a spread prior: each particle stands for a neighbourhood of
@@ -832,16 +844,7 @@ class FastSlam(Backend):
             if cand.size:
                 z_hat, h, p = self._predict(family, cand)
                 s = h @ p @ h.transpose(0, 1, 3, 2) + r_cov[i]
-                s_inv, det = _inv2(s)
-                nu = z[i] - z_hat
-                nu[..., 1] = wrap_angle(nu[..., 1])
-                d2 = np.einsum("mci,mcij,mcj->mc", nu, s_inv, nu)
-                ok = self._valid[:, cand] & ~used[:, cand]
-                ll = np.where(ok, -0.5 * d2 - 0.5 * np.log(det), -np.inf)
-                j = np.argmax(ll, axis=1)
-                best_d2 = np.where(ok[all_rows, j], d2[all_rows, j], np.inf)
-                hit = best_d2 < self._gate2
-                best_col[hit] = cand[j[hit]]
+                self._most_likely(cand, z[i] - z_hat, s, used, best_col)
             rows = np.flatnonzero(best_col >= 0)
             if rows.size:
                 cols = best_col[rows]

@@ -152,6 +152,14 @@ class Backend(ABC):
             log.warning("back-end %r ignores yaw-rate measurements", self.name)
             self._warned_yaw_rate = True
 
+    def sighting_labels(self) -> dict[int, tuple[IntArray, IntArray]] | None:
+        """Back-ends that associate internally (``associates_internally``): per keyframe
+        index, the landmark id of the estimate each of its point and line sightings went
+        to, in the order they were added (-1: in no landmark of the estimate), for
+        scoring the association. ``None`` (the default): the back-end takes the ids it is
+        given."""
+        return None
+
     def poses(self) -> FloatArray:
         """Every keyframe's current pose estimate ``(N, 3)``; back-ends override it with
         something cheaper than a whole :meth:`estimate` (loop search asks after each

@@ -46,6 +46,7 @@ from mapping.association import chi2_quantile
 from mapping.backend import Backend, Belief, Estimate, LandmarkEstimates
 from mapping.config import BackendConfig
 from mapping.errors import MappingError
+from mapping.fastslam_labels import SightingLabels
 from semslam.core.motion import diff_drive_step
 from semslam.core.observations import (
     LandmarkKind,
@@ -167,6 +168,8 @@ class FastSlam(Backend):
         self._reject_rel2 = chi2_quantile(1.0 - 1e-6, 3)
         self._reject_yaw2 = chi2_quantile(1.0 - 1e-6, 1)
         self._scan = -1
+        #: the landmark each particle gave every sighting (:meth:`sighting_labels`)
+        self._labels = SightingLabels()
         self._warned: set[str] = set()
         self._stats: dict[str, float] = {
             "particles": float(m),
@@ -524,6 +527,23 @@ class FastSlam(Backend):
 
     # --- access ---------------------------------------------------------------------------
 
+    def sighting_labels(self) -> dict[int, tuple[IntArray, IntArray]]:
+        """The best particle's association (:meth:`Backend.sighting_labels`): per
+        keyframe, the landmark id its point and line sightings went to in that particle's
+        history, -1 where the landmark is not in its map (a hypothesis pruned as
+        spurious, or seen fewer than twice)."""
+        self._sample_motion()
+        best = self.best_particle()
+        mapped = set(self._landmarks(best).ids.tolist())
+        out: dict[int, tuple[IntArray, IntArray]] = {}
+        for pose, families in self._labels.lineage(best).items():
+            p, q = (
+                np.array([lab if lab in mapped else -1 for lab in fam], np.int64)
+                for fam in families
+            )
+            out[pose] = (p, q)
+        return out
+
     def best_particle(self) -> int:
         """Index of the particle with the highest accumulated log-likelihood."""
         return int(np.argmax(self._score))
@@ -680,6 +700,7 @@ class FastSlam(Backend):
                     plan.append(
                         (False, family, fresh, np.full(fresh.size, new_col), z[i], r_cov[i])
                     )
+                self._record_labels(family, best_col, new_col)
         vals, vecs = np.linalg.eigh(sig)
         root = vecs * np.sqrt(np.clip(vals, 0.0, None))[:, None, :]
         pose = mu + np.einsum("nij,nj->ni", root, self.rng.standard_normal((m, 3)))
@@ -691,6 +712,12 @@ class FastSlam(Backend):
                 self._ekf_update(fam, p_rows, p_cols, np.repeat(z_i[None], p_rows.size, 0), r_i)
             else:
                 self._init_landmark(fam, int(p_cols[0]), p_rows, z_i, r_i)
+
+    def _record_labels(self, family: int, best_col: IntArray, new_col: int) -> None:
+        """The landmark id each particle gave the sighting just decided: column
+        ``best_col[i]``, or ``new_col`` where that is -1."""
+        cols = np.where(best_col >= 0, best_col, new_col)
+        self._labels.record(len(self._stamps) - 1, family, self._col_id[cols])
 
     def _weights(self) -> FloatArray:
         w = np.exp(self._logw - self._logw.max())
@@ -835,6 +862,7 @@ class FastSlam(Backend):
                     self._logw[rows] += ll
                     self._score[rows] += ll
                 self._init_landmark(family, col, np.flatnonzero(~have), z[i], r_cov[i])
+                self._record_labels(family, np.full(m, col), col)
                 continue
             # unknown identity: maximum likelihood per particle among same-kind landmarks
             cand = np.flatnonzero(self._col_kind[: self._n_cols] == kind)
@@ -855,16 +883,18 @@ class FastSlam(Backend):
                 self._score[rows] += ll
                 used[rows, cols] = True
             fresh = np.flatnonzero(best_col < 0)
+            new_col = -1
             if fresh.size:
-                col = self._new_column(self._auto_id(), kind)
+                new_col = self._new_column(self._auto_id(), kind)
                 if used.shape[1] < self._col_id.shape[0]:
                     used = np.pad(used, ((0, 0), (0, self._col_id.shape[0] - used.shape[1])))
-                self._init_landmark(family, col, fresh, z[i], r_cov[i])
-                used[fresh, col] = True
+                self._init_landmark(family, new_col, fresh, z[i], r_cov[i])
+                used[fresh, new_col] = True
                 _, det0 = _inv2(2.0 * r_cov[i][None])
                 log_p0 = -0.5 * self._gate2 - _LOG_2PI - 0.5 * float(np.log(det0[0]))
                 self._logw[fresh] += log_p0
                 self._score[fresh] += log_p0
+            self._record_labels(family, best_col, new_col)
 
     def _near(self, family: int, cand: IntArray, z: FloatArray) -> IntArray:
         """Which of the columns ``cand`` lie within :data:`NEAR` of the sighting in at
@@ -898,6 +928,7 @@ class FastSlam(Backend):
         """Keep particles ``idx`` (with repeats); ``len(idx)`` may differ from the current
         count (the localisation phase runs with more particles)."""
         self.n_particles = int(idx.shape[0])
+        self._labels.resampled(idx)
         self._pose = self._pose[idx]
         if self._gyro_bias is not None:
             self._gyro_bias = self._gyro_bias[idx]

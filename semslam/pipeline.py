@@ -24,7 +24,7 @@ from collections import defaultdict
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -82,6 +82,22 @@ log = logging.getLogger(__name__)
 SENSOR_NAMES = ("lidar", "camera", "odometry")
 #: suffix of the CPU-time entries next to the wall-clock ones in the stage timings
 CPU_SUFFIX = "_cpu"
+
+
+#: a long run's status line (keyframe, robot time, CPU seconds, map size, re-solves) every
+#: this many keyframes, for a progress callback that takes them (:class:`StatusProgress`)
+STATUS_EVERY = 1000
+
+
+@runtime_checkable
+class StatusProgress(Protocol):
+    """A progress callback (``progress(done, total)``) that also takes a one-line status
+    now and then: :class:`Pipeline` hands it one every :data:`STATUS_EVERY` keyframes, so
+    a run of hours says where it is (a short run says nothing more than before)."""
+
+    def __call__(self, done: int, total: int) -> None: ...
+
+    def status(self, line: str) -> None: ...
 
 
 @dataclass
@@ -240,15 +256,32 @@ class OnlineScores:
     line_labels: list[IntArray] = field(default_factory=list)
     line_truth: list[IntArray] = field(default_factory=list)
     nees: list[float] = field(default_factory=list)
+    #: keyframes whose sightings the back-end associated itself (FastSLAM), in the order
+    #: of the truth entries; their labels come from ``Backend.sighting_labels`` at the end
+    internal_poses: list[int] = field(default_factory=list)
 
-    def report(self, final_id: Any) -> dict[str, float | None]:
+    def report(self, final_id: Any, backend: Backend | None = None) -> dict[str, float | None]:
         """Scores; ``final_id`` maps an associator label to the landmark its rows went to
-        (-1: never released), ``None`` when the labels are final (known association)."""
+        (-1: never released), ``None`` when the labels are final (known association, or
+        a ``backend`` that associates internally and gives its labels)."""
 
         def flat(parts: list[IntArray]) -> IntArray:
             return np.concatenate(parts) if parts else np.zeros(0, np.int64)
 
-        labels = np.concatenate([flat(self.point_labels), flat(self.line_labels)])
+        point_labels, line_labels = self.point_labels, self.line_labels
+        given = backend.sighting_labels() if backend is not None and self.internal_poses else None
+        if given is not None:
+            none = (np.zeros(0, np.int64), np.zeros(0, np.int64))
+            picked = [given.get(pose, none) for pose in self.internal_poses]
+            point_labels = [
+                p if p.shape == t.shape else np.full(t.shape, -1, np.int64)
+                for (p, _), t in zip(picked, self.point_truth, strict=True)
+            ]
+            line_labels = [
+                q if q.shape == t.shape else np.full(t.shape, -1, np.int64)
+                for (_, q), t in zip(picked, self.line_truth, strict=True)
+            ]
+        labels = np.concatenate([flat(point_labels), flat(line_labels)])
         truth = np.concatenate([flat(self.point_truth), flat(self.line_truth)])
         if final_id is not None:
             labels = np.array(
@@ -500,6 +533,7 @@ class Pipeline:
     def run(self, run: Run) -> PipelineResult:
         cfg = self.config
         timer = StageTimer()
+        cpu0 = time.process_time()
         sensors = resolve_sensors(run, cfg.pipeline.sensors)
         if "lidar" not in sensors or run.lidar is None:
             raise UsageError("this run has no lidar stream selected; the lidar pipeline needs one")
@@ -628,6 +662,11 @@ class Pipeline:
                 st.scores.nees.append(nees(err, b.pose_covariance))
             prev_scan = scan
             self.progress(k + 1, n)
+            if (k + 1) % STATUS_EVERY == 0 and isinstance(self.progress, StatusProgress):
+                robot_s = (int(kfs.stamps[k]) - int(lidar.stamps[0])) / 1e9
+                self.progress.status(
+                    _status_line(st, k + 1, n, robot_s, time.process_time() - cpu0)
+                )
         with timer.stage("backend"):
             backend.finish()
             estimate = backend.estimate()
@@ -656,7 +695,7 @@ class Pipeline:
         if st.camera is not None:
             stats.update(st.camera.stats())
         if run.truth is not None:
-            stats.update(st.scores.report(assoc.final_id if assoc is not None else None))
+            stats.update(st.scores.report(assoc.final_id if assoc is not None else None, backend))
         return PipelineResult(
             estimate,
             trajectory,
@@ -703,6 +742,8 @@ class Pipeline:
             st.scores.point_labels.append(p_truth)
             st.scores.line_labels.append(l_truth)
         elif st.associator is None:  # the back-end associates (FastSLAM)
+            if p_truth is not None:  # its labels are read at the end (OnlineScores.report)
+                st.scores.internal_poses.append(pose_index)
             with timer.stage("backend"):
                 backend.add_point_sightings(pose_index, np.full(len(obs.points), -1), obs.points)
                 backend.add_line_sightings(pose_index, np.full(len(obs.lines), -1), obs.lines)
@@ -856,6 +897,29 @@ class Pipeline:
             lines = obs.lines.take(keep)
             backend.add_line_sightings(pose, l_ids[keep], lines)
             extents.add(pose, l_ids[keep], lines)
+
+
+def _status_line(st: _State, done: int, total: int, robot_s: float, cpu_s: float) -> str:
+    """One line on where a long run is: keyframes done, robot time, CPU seconds and the
+    real-time factor on one core so far, the map's size and the back-end's whole-graph
+    re-solves (when it counts them)."""
+    parts = [
+        f"keyframe {done}/{total}",
+        f"t {robot_s:.0f} s",
+        f"CPU {cpu_s:.0f} s ({robot_s / max(cpu_s, 1e-9):.1f}x)",
+    ]
+    if st.associator is not None:
+        counts = st.associator.stats()
+        parts.append(
+            f"{counts['landmarks_confirmed']} landmarks, {counts['tentative_active']} tentative"
+        )
+    recoveries = getattr(st.backend, "recoveries", None)
+    if isinstance(recoveries, int):
+        parts.append(f"{recoveries} re-solves")
+    if st.loops is not None:
+        loops = st.loops.stats()
+        parts.append(f"loops {loops['loops_accepted']}/{loops['loop_attempts']}")
+    return ", ".join(parts)
 
 
 def with_model_noise(obs: ScanObservations, noise: NoiseConfig) -> ScanObservations:

@@ -88,4 +88,4 @@ def _point_observations(
     kind[:n_c] = int(LandmarkKind.CYLINDER)
     radius = np.zeros(n_c + n_s)
     radius[:n_c] = circles.radii
-    return PointObservations(kind, rng, bearing, radius, cov_rb)
+    return PointObservations.trusted(kind, rng, bearing, radius, cov_rb)

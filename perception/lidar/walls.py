@@ -181,7 +181,9 @@ def extract_walls(
         return LineObservations.empty(), assigned
     rows = np.array([f[:6] for f in found])
     ends = rows[:, 2:6].reshape(-1, 2, 2)
-    lines = LineObservations(rows[:, 0], rows[:, 1], ends, np.array([f[6] for f in found]))
+    lines = LineObservations.trusted(
+        rows[:, 0], rows[:, 1], ends, np.array([f[6] for f in found], dtype=np.float64)
+    )
     return lines, assigned
 
 

@@ -25,10 +25,23 @@ def shape_str(shape: Shape) -> str:
 
 def check_shape(array: NDArray[np.generic], expected: Shape, name: str) -> None:
     """Raise :class:`ShapeError` unless ``array.shape`` matches ``expected``."""
-    if array.ndim != len(expected) or any(
-        e is not None and e != a for e, a in zip(expected, array.shape, strict=False)
-    ):
-        raise ShapeError(f"{name}: expected shape {shape_str(expected)}, got {tuple(array.shape)}")
+    shape = array.shape
+    ok = len(shape) == len(expected)
+    if ok:
+        # a plain loop: records check a few small arrays per scan, and a generator in
+        # any() cost more than the rest of the check
+        for e, a in zip(expected, shape, strict=True):
+            if e is not None and e != a:
+                ok = False
+                break
+    if not ok:
+        raise ShapeError(f"{name}: expected shape {shape_str(expected)}, got {tuple(shape)}")
+
+
+def all_finite(array: NDArray[np.generic]) -> bool:
+    """Whether every element of ``array`` is finite (``ndarray.all`` on the mask: the
+    ``np.all`` wrapper cost as much again as the test for the few numbers of a record)."""
+    return bool(np.isfinite(array).all())
 
 
 def as_array(
@@ -44,7 +57,7 @@ def as_array(
     except (TypeError, ValueError) as err:
         raise ShapeError(f"{name}: cannot convert to {np.dtype(dtype).name}: {err}") from err
     check_shape(array, expected, name)
-    if finite and array.dtype.kind == "f" and not np.all(np.isfinite(array)):
+    if finite and array.dtype.kind == "f" and not all_finite(array):
         raise ShapeError(f"{name}: contains NaN or inf")
     array.setflags(write=False)
     return array

@@ -8,11 +8,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from semslam.core.checks import as_array
+from semslam.core.checks import as_array, check_shape
+from semslam.core.errors import ShapeError
 from semslam.core.se2 import Pose2, wrap_angle
 from semslam.core.types import FloatArray, IntArray
 
@@ -50,8 +52,33 @@ class PointObservations:
         )
 
     @classmethod
+    def trusted(
+        cls,
+        kind: NDArray[Any],
+        rng: NDArray[Any],
+        bearing: NDArray[Any],
+        radius: NDArray[Any],
+        covariance: NDArray[Any],
+    ) -> PointObservations:
+        """Rows the code computed itself (an extractor's output, rows of a record): the
+        arrays already of the fields' dtypes, finite, and owned by the record from here
+        on (they are made read-only, not copied). Only the shapes are checked and the
+        bearings wrapped, as the constructor does; the constructor's conversion and
+        finiteness checks, which input from files needs, cost 70-140 us a record, for
+        several records per keyframe."""
+        n = _rows(rng, "points.range")
+        obj = object.__new__(cls)
+        _put(obj, "kind", _owned(kind, np.int8, (n,), "points.kind"))
+        _put(obj, "range", _owned(rng, np.float64, (n,), "points.range"))
+        _put(obj, "bearing", _owned(wrap_angle(bearing), np.float64, (n,), "points.bearing"))
+        _put(obj, "radius", _owned(radius, np.float64, (n,), "points.radius"))
+        _put(obj, "covariance", _owned(covariance, np.float64, (n, 2, 2), "points.covariance"))
+        return obj
+
+    @classmethod
     def empty(cls) -> PointObservations:
-        return cls(np.zeros(0, np.int8), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros((0, 2, 2)))
+        """No sightings (one shared instance: a record is immutable)."""
+        return _EMPTY_POINTS
 
     def __len__(self) -> int:
         return int(self.range.shape[0])
@@ -59,9 +86,14 @@ class PointObservations:
     def take(self, index: ArrayLike | slice) -> PointObservations:
         """The rows ``index`` (integer indices, a boolean mask or a slice)."""
         i = index if isinstance(index, slice) else np.asarray(index)
-        return PointObservations(
+        return PointObservations.trusted(
             self.kind[i], self.range[i], self.bearing[i], self.radius[i], self.covariance[i]
         )
+
+    def with_covariance(self, covariance: ArrayLike) -> PointObservations:
+        """The same sightings with ``covariance`` ``(N, 2, 2)`` (checked) in place of theirs."""
+        cov = as_array(covariance, (len(self), 2, 2), "points.covariance")
+        return PointObservations.trusted(self.kind, self.range, self.bearing, self.radius, cov)
 
     def xy(self) -> FloatArray:
         """``(N, 2)`` positions in the robot frame."""
@@ -93,8 +125,27 @@ class LineObservations:
         )
 
     @classmethod
+    def trusted(
+        cls,
+        rho: NDArray[Any],
+        alpha: NDArray[Any],
+        endpoints: NDArray[Any],
+        covariance: NDArray[Any],
+    ) -> LineObservations:
+        """Rows the code computed itself (see :meth:`PointObservations.trusted`): float64,
+        finite, owned by the record from here on; shapes checked, angles wrapped."""
+        n = _rows(rho, "lines.rho")
+        obj = object.__new__(cls)
+        _put(obj, "rho", _owned(rho, np.float64, (n,), "lines.rho"))
+        _put(obj, "alpha", _owned(wrap_angle(alpha), np.float64, (n,), "lines.alpha"))
+        _put(obj, "endpoints", _owned(endpoints, np.float64, (n, 2, 2), "lines.endpoints"))
+        _put(obj, "covariance", _owned(covariance, np.float64, (n, 2, 2), "lines.covariance"))
+        return obj
+
+    @classmethod
     def empty(cls) -> LineObservations:
-        return cls(np.zeros(0), np.zeros(0), np.zeros((0, 2, 2)), np.zeros((0, 2, 2)))
+        """No sightings (one shared instance: a record is immutable)."""
+        return _EMPTY_LINES
 
     def __len__(self) -> int:
         return int(self.rho.shape[0])
@@ -102,10 +153,43 @@ class LineObservations:
     def take(self, index: ArrayLike | slice) -> LineObservations:
         """The rows ``index`` (integer indices, a boolean mask or a slice)."""
         i = index if isinstance(index, slice) else np.asarray(index)
-        return LineObservations(self.rho[i], self.alpha[i], self.endpoints[i], self.covariance[i])
+        return LineObservations.trusted(
+            self.rho[i], self.alpha[i], self.endpoints[i], self.covariance[i]
+        )
+
+    def with_covariance(self, covariance: ArrayLike) -> LineObservations:
+        """The same sightings with ``covariance`` ``(N, 2, 2)`` (checked) in place of theirs."""
+        cov = as_array(covariance, (len(self), 2, 2), "lines.covariance")
+        return LineObservations.trusted(self.rho, self.alpha, self.endpoints, cov)
 
     def lengths(self) -> FloatArray:
         return np.linalg.norm(self.endpoints[:, 1] - self.endpoints[:, 0], axis=1)
+
+
+def _rows(array: NDArray[Any], name: str) -> int:
+    if not isinstance(array, np.ndarray) or array.ndim != 1:
+        raise ShapeError(f"{name}: expected a 1-d array, got {type(array).__name__}")
+    return int(array.shape[0])
+
+
+def _owned(
+    array: NDArray[Any], dtype: type[np.generic], shape: tuple[int, ...], name: str
+) -> NDArray[Any]:
+    """``array`` as ``dtype`` (no copy when it is), shape checked, made read-only."""
+    out = np.asarray(array, dtype=dtype)
+    check_shape(out, shape, name)
+    out.setflags(write=False)
+    return out
+
+
+def _put(record: object, name: str, value: object) -> None:
+    object.__setattr__(record, name, value)
+
+
+_EMPTY_POINTS = PointObservations(
+    np.zeros(0, np.int8), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros((0, 2, 2))
+)
+_EMPTY_LINES = LineObservations(np.zeros(0), np.zeros(0), np.zeros((0, 2, 2)), np.zeros((0, 2, 2)))
 
 
 def line_to_frame(rho: float, alpha: float, target_from_source: Pose2) -> tuple[float, float]:

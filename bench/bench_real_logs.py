@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import resource
+import sys
 import time
 from pathlib import Path
 
@@ -47,6 +48,20 @@ LOGS = {
     "freiburg_079": ("carmen/freiburg-079-corrected.log.gz", "carmen", True),
     "ccny_rosbag": ("rosbag/laser_scan_matcher_demo.bag", "rosbag", False),
 }
+
+
+class StatusLines:
+    """Progress for a long log: no bar, the pipeline's status line every
+    ``semslam.pipeline.STATUS_EVERY`` keyframes on stderr, stamped with the wall clock."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __call__(self, done: int, total: int) -> None:
+        pass
+
+    def status(self, line: str) -> None:
+        print(f"{time.strftime('%H:%M:%S')} {self.name}: {line}", file=sys.stderr, flush=True)
 
 
 def dead_reckoning_ate(run: Run) -> float | None:
@@ -173,7 +188,7 @@ def main() -> None:
         if perturb:
             run = perturb_odometry(run, 0.05, 1.0, seed=0)
         t0, c0 = time.perf_counter(), time.process_time()
-        result = map_from_run(run, config, source=str(path))
+        result = map_from_run(run, config, progress=StatusLines(name), source=str(path))
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         result.map.save(out / name)
         report = evaluate(result.map, run) if run.reference is not None else {}

@@ -192,3 +192,29 @@ def test_logged_yaw_rate_is_fused_by_the_back_ends(
     # heading-bias state as the graph does
     assert stats["yaw_rate_factors"] > 0.9 * (stats["keyframes"] - 1)
     assert "ignores yaw-rate" not in caplog.text
+
+
+def test_a_long_run_prints_a_status_line_per_thousand_keyframes(
+    park_run: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import semslam.pipeline
+
+    # 40 keyframes stand in for the thousand of a long run (a 40 s run has a few hundred)
+    monkeypatch.setattr(semslam.pipeline, "STATUS_EVERY", 40)
+    capsys.readouterr()
+    m = tmp_path / "m"
+    assert main(["run", str(park_run), "--out", str(m)]) == 0
+    err = capsys.readouterr().err.splitlines()
+    keyframes = json.loads((m / "manifest.json").read_text())["provenance"]["stats"]["keyframes"]
+    status = [line for line in err if line.startswith("semslam run: keyframe ")]
+    assert keyframes >= 80
+    assert [line.split()[3].rstrip(",") for line in status] == [
+        f"{40 * i}/{keyframes}" for i in range(1, keyframes // 40 + 1)
+    ]
+    # robot time, CPU seconds with the real-time factor, the map's size
+    assert all(" s, CPU " in line and "x), " in line and " landmarks, " in line for line in status)
+    # nothing else but the summary line (the bar is off: stderr is not a terminal)
+    assert len(err) == len(status) + 1 and err[-1].startswith("semslam run: ")

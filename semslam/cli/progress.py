@@ -15,10 +15,13 @@ class ProgressBar:
         stream: TextIO | None = None,
         enabled: bool | None = None,
         min_interval: float = 0.1,
+        statuses: bool = False,
     ) -> None:
         self.label = label
         self.stream = stream or sys.stderr
         self.enabled = self.stream.isatty() if enabled is None else enabled
+        #: write the status lines of a long run (:meth:`status`), also when the bar is off
+        self.statuses = statuses
         self.min_interval = min_interval
         self._last = 0.0
         self._start = time.monotonic()
@@ -42,6 +45,17 @@ class ProgressBar:
         self.stream.write(text)
         self.stream.flush()
         self._shown = True
+
+    def status(self, line: str) -> None:
+        """A long run's status line (``semslam.pipeline.StatusProgress``), on a line of
+        its own above the bar (a redirected stderr gets it too: that is where a run of
+        hours is watched)."""
+        if not self.statuses:
+            return
+        clear = "\r\033[K" if self.enabled and self._shown else ""
+        self.stream.write(f"{clear}{self.label}: {line}\n")
+        self.stream.flush()
+        self._last = 0.0  # redraw the bar on the next call
 
     def close(self) -> None:
         if self.enabled and self._shown:

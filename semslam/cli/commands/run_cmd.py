@@ -74,7 +74,9 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     source = Path(args.input)
     kind = detect_format(source, args.format)
-    with ProgressBar("semslam run", enabled=None if not args.quiet else False) as bar:
+    with ProgressBar(
+        "semslam run", enabled=None if not args.quiet else False, statuses=not args.quiet
+    ) as bar:
         if kind in RUN_FORMATS:
             # processed as a stream: the high-rate streams stay on disk
             run = load_input_run(source, kind, stream=True)

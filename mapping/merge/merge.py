@@ -557,24 +557,51 @@ def align_maps(
     spts = structure[1].points if structure is not None else np.zeros((0, 2))
     stree = cKDTree(tpts) if tpts.shape[0] and spts.shape[0] else None
     # locally optimised: a hypothesis from two or three features extrapolates their
-    # errors to the others, so each one with 3+ inliers is refitted on its inliers (rigid
-    # least squares) and scored again; a ground map whose shared trees are each 7-15 cm
-    # off kept 4 of its 5 shared trees inside the inlier distance without this (park
-    # seed 6, 90 s)
+    # errors to the others, so each one with 3+ inliers is refitted on its inliers (least
+    # squares; a similarity for a map of uncertain scale, from 4 inliers) and scored
+    # again, twice; a ground map whose shared trees are each 7-15 cm off kept 4 of its 5
+    # shared trees inside the inlier distance without this (park seed 6, 90 s), and an
+    # aerial map 2 % off in scale split its 11 shared trees of park seed 2 between
+    # rigid hypotheses of 6, 5 and 4 inliers a degree apart
+    sc = np.ones(th.size)
+    max_err = cfg.max_scale_error if estimate_scale else 0.0
     for h in np.flatnonzero(score >= 3):
-        si = np.flatnonzero(inl[h])
-        fit, _ = fit_points(sxy[si], txy[j[h, si]])
-        dq, jq = tree.query(_apply(fit.theta, fit.translation, sxy), k=1)
-        iq = (dq <= cfg.inlier_distance) & (tg[jq] == sg)
-        if iq.sum() > score[h]:
-            th[h], tx[h], ty[h] = fit.theta, fit.x, fit.y
+        for _ in range(2):
+            si = np.flatnonzero(inl[h])
+            fit, k = fit_points(
+                sxy[si],
+                txy[j[h, si]],
+                scale=True,
+                max_scale_error=max_err if si.size >= 4 else 0.0,
+            )
+            dq, jq = tree.query(_apply(fit.theta, fit.translation, sxy, k), k=1)
+            iq = (dq <= cfg.inlier_distance) & (tg[jq] == sg)
+            if iq.sum() <= score[h]:
+                break
+            th[h], tx[h], ty[h], sc[h] = fit.theta, fit.x, fit.y, k
             c[h], s[h] = math.cos(fit.theta), math.sin(fit.theta)
             inl[h], j[h], score[h] = iq, jq, iq.sum()
+
+    def distinct_from(b: int) -> NDArray[np.bool_]:
+        """Hypotheses that place the overlap (the source features ``b`` matched) more
+        than ``distinct_translation`` away from where ``b`` does, or turn it by more than
+        ``distinct_rotation``. Measured at the source's origin instead, a degree of
+        rotation between two fits of the same trees moves a take-off point 30 m away by
+        half a metre, and the same alignment looked like its own rival."""
+        used = inl[b] if inl[b].any() else np.ones(n, bool)
+        ref = sxy[used].mean(axis=0)
+        px = sc * (c * ref[0] - s * ref[1]) + tx
+        py = sc * (s * ref[0] + c * ref[1]) + ty
+        dist_t = np.hypot(px - px[b], py - py[b])
+        dist_r = np.abs(np.angle(np.exp(1j * (th - th[b]))))
+        out: NDArray[np.bool_] = (dist_t > cfg.distinct_translation) | (
+            dist_r > cfg.distinct_rotation
+        )
+        return out
+
     best = int(np.argmax(score))
     best_score = int(score[best])
-    dist_t = np.hypot(tx - tx[best], ty - ty[best])
-    dist_r = np.abs(np.angle(np.exp(1j * (th - th[best]))))
-    distinct = (dist_t > cfg.distinct_translation) | (dist_r > cfg.distinct_rotation)
+    distinct = distinct_from(best)
     runner = int(score[distinct].max()) if distinct.any() else 0
     on_structure = False
     n_struct = 0
@@ -587,7 +614,7 @@ def align_maps(
         ok = np.zeros(score.size, bool)
         for h in np.flatnonzero(score >= cfg.structure_min_matches):
             n_s, ratio, width = _structure_support(
-                stree, tpts, structure[1], th[h], np.array([tx[h], ty[h]]), 1.0, cfg
+                stree, tpts, structure[1], th[h], np.array([tx[h], ty[h]]), float(sc[h]), cfg
             )
             total[h] = score[h] + n_s / cfg.structure_per_match
             ok[h] = (
@@ -598,9 +625,7 @@ def align_maps(
         if ok.any():
             best = int(np.argmax(np.where(ok, total, -1.0)))
             best_score = int(score[best])
-            dist_t = np.hypot(tx - tx[best], ty - ty[best])
-            dist_r = np.abs(np.angle(np.exp(1j * (th - th[best]))))
-            distinct = (dist_t > cfg.distinct_translation) | (dist_r > cfg.distinct_rotation)
+            distinct = distinct_from(best)
             runner_total = float(total[distinct].max()) if distinct.any() else 0.0
             if runner_total >= cfg.ambiguity_ratio * float(total[best]):
                 raise MappingError(
@@ -629,8 +654,7 @@ def align_maps(
         )
     # refinement: weighted least squares with re-association, shrinking gate
     theta, t = float(th[best]), np.array([tx[best], ty[best]])
-    scale = 1.0
-    max_err = cfg.max_scale_error if estimate_scale else 0.0
+    scale = float(sc[best])
     # the gate shrinks from the scoring's inlier distance to ``refine_gate``, but never
     # below the set of matches the hypothesis was accepted on: maps whose own landmarks
     # are 10-20 cm off (a ground map's trees after a long loop) keep their matches

@@ -815,6 +815,13 @@ def _non_finite(values: Any) -> str | None:
     return None
 
 
+#: the final Gauss-Newton pass stops once an iteration lowers the graph error by less than
+#: this fraction. It converges linearly, about 5x per iteration; park 600 s seed 1 (the
+#: pipeline's recorded back-end calls replayed): 7 iterations at 1e-6, 5 at 1e-5 (1.20 ->
+#: 0.87 s CPU), poses within 0.12 mm and landmarks within 0.02 mm of the 1e-6 result
+FINISH_RELATIVE_TOL = 1e-5
+
+
 class Isam2Solver:
     """iSAM2: each ``add`` hands the solver only the new factors and values.
 
@@ -1011,9 +1018,9 @@ class Isam2Solver:
         start = self._estimate("before the final pass")
         self._release()
         try:
-            # iSAM2's estimate is near the optimum: a few iterations, stopping at a 1e-6 gain
+            # iSAM2's estimate is near the optimum: a few iterations
             values, iterations = _gauss_newton(
-                graph, start, min(max_iterations, 10), relative_tol=1e-6
+                graph, start, min(max_iterations, 10), relative_tol=FINISH_RELATIVE_TOL
             )
         except MappingError as err:
             # a nearly singular linearisation (park 600 s seed 0 without the heading-bias

@@ -71,6 +71,13 @@ ALT_WINDOW_S = 1.0
 #: added to every loop closure's covariance (1 sigma, m and rad): see ``_loose``
 LOOP_SIGMA_XY = 0.15
 LOOP_SIGMA_THETA = math.radians(0.5)
+#: a loop closure is kept only when it agrees with the current estimate of the same
+#: relative pose within this (m, rad) plus ``LOOP_GATE_DRIFT`` of the distance flown
+#: between its two frames (the visual odometry drifts by well under 1 %): see
+#: ``loop_agrees``
+LOOP_GATE_M = 0.5
+LOOP_GATE_THETA = math.radians(5.0)
+LOOP_GATE_DRIFT = 0.01
 #: every n-th frame contributes terrain cues (neighbouring frames overlap heavily)
 CUE_EVERY = 2
 #: the trunk under a mapped canopy, for the ground robot (m): the aerial camera sees the
@@ -238,7 +245,7 @@ def triangulate_canopy(
     return sol, use
 
 
-def _agrees_with_odometry(rel: RelativePoseMeasurement, odom: FloatArray, stamps: IntArray) -> bool:
+def agrees_with_odometry(rel: RelativePoseMeasurement, odom: FloatArray, stamps: IntArray) -> bool:
     """Whether a visual-odometry step has the dead-reckoned step's length (within
     ``VO_SCALE_TOLERANCE``).
 
@@ -257,6 +264,65 @@ def _agrees_with_odometry(rel: RelativePoseMeasurement, odom: FloatArray, stamps
         return True
     d_vo = math.hypot(rel.a_from_b.x, rel.a_from_b.y)
     return abs(d_vo / d_odo - 1.0) <= VO_SCALE_TOLERANCE
+
+
+def loop_agrees(
+    loop: RelativePoseMeasurement, pose_a: FloatArray, pose_b: FloatArray, flown_m: float
+) -> bool:
+    """Whether a loop closure ``a_from_b`` agrees with the current estimate of the two
+    poses (world_from_robot) within ``LOOP_GATE_M`` plus ``LOOP_GATE_DRIFT`` of the
+    distance flown between them, and ``LOOP_GATE_THETA``.
+
+    Look-alike roofs (one material, one texture) match two different buildings with a
+    homography of 80-90 % inliers and a sub-centimetre fit, 4-20 m off (campus seed 0).
+    Between the two frames the visual odometry, checked step by step against dead
+    reckoning, drifts by well under a percent of the distance flown, so a loop that the
+    estimate contradicts by more is a look-alike place, not a closure."""
+    est = between_poses(pose_a, pose_b)[0]
+    off = math.hypot(loop.a_from_b.x - est[0], loop.a_from_b.y - est[1])
+    turn = abs(math.remainder(loop.a_from_b.theta - est[2], math.tau))
+    return off <= LOOP_GATE_M + LOOP_GATE_DRIFT * flown_m and turn <= LOOP_GATE_THETA
+
+
+@dataclass
+class LoopFilter:
+    """Which aerial loop closures go to the back-end (:meth:`accept`).
+
+    Over a roof the homography fits the roof's plane, at the altitude minus the
+    building's height, so a planar motion measured between two views of the same roof is
+    too long by ``altitude / (altitude - height)``: the consecutive steps over it are
+    rejected against dead reckoning (:func:`agrees_with_odometry`), and a loop closure
+    from or to such a view is skipped too (:meth:`step_rejected` records those views).
+    Campus seed 0, 180 s: 45 of its 385 loop closures were 0.3-20 m off; 43 of them had
+    a roof view at one end (against 1 of the 340 right ones), a family ~1.3 m off
+    (about half their length) that agreed with each other, the rest look-alike roofs
+    (one material, one texture) 4-20 m off. A loop the estimate contradicts
+    (:func:`loop_agrees`) is skipped as well."""
+
+    roof_views: set[int] = field(default_factory=set)
+    kept: int = 0
+    over_roofs: int = 0
+    contradicted: int = 0
+
+    def step_rejected(self, step: RelativePoseMeasurement) -> None:
+        """A visual-odometry step rejected as a roof's: both of its views saw the roof."""
+        self.roof_views.update((int(step.stamp_a), int(step.stamp_b)))
+
+    def accept(
+        self, loop: RelativePoseMeasurement, poses: FloatArray, index_a: int, index_b: int
+    ) -> bool:
+        """Whether ``loop`` (``a_from_b`` between keyframes ``index_a`` < ``index_b`` of
+        the current estimate ``poses``, ``(N, 3)`` world_from_robot) is kept."""
+        if loop.stamp_a in self.roof_views or loop.stamp_b in self.roof_views:
+            self.over_roofs += 1
+            return False
+        path = poses[min(index_a, index_b) : max(index_a, index_b) + 1, :2]
+        flown = float(np.sum(np.hypot(*np.diff(path, axis=0).T)))
+        if not loop_agrees(loop, poses[index_a], poses[index_b], flown):
+            self.contradicted += 1
+            return False
+        self.kept += 1
+        return True
 
 
 def _loose(loop: RelativePoseMeasurement) -> RelativePoseMeasurement:
@@ -353,6 +419,7 @@ class AerialPipeline:
         cue_sets: list[Any] = []
         sightings = 0
         vo_rejected = 0
+        loop_filter = LoopFilter()
         n = len(stream)
         noise = cfg.backend.noise
         for k in range(n):
@@ -378,19 +445,28 @@ class AerialPipeline:
             with timer.stage("camera"):
                 rel = vo.process(frame, float(alt[k]))
                 if rel is not None and rel.stamp_a in index_of:
-                    if odom is not None and not _agrees_with_odometry(rel, odom, stamps):
+                    if odom is not None and not agrees_with_odometry(rel, odom, stamps):
                         vo_rejected += 1
+                        loop_filter.step_rejected(rel)
                     else:
                         backend.add_relative(index_of[rel.stamp_a], idx, rel, robust=True)
-                for lp in vo.take_loop_closures():
-                    if lp.stamp_a in index_of and lp.stamp_b in index_of:
-                        backend.add_relative(
-                            index_of[lp.stamp_a], index_of[lp.stamp_b], _loose(lp), robust=True
-                        )
+                loops = vo.take_loop_closures()
                 canopies, cmask = detect_canopies_with_mask(frame.image)
             with timer.stage("backend"):
                 backend.update()
                 pose = backend.belief().pose
+                if loops:
+                    # checked against the estimate with this frame's odometry folded in;
+                    # the next update folds the kept ones in
+                    current = backend.poses()
+                    for lp in loops:
+                        ia, ib = index_of.get(lp.stamp_a), index_of.get(lp.stamp_b)
+                        if (
+                            ia is not None
+                            and ib is not None
+                            and loop_filter.accept(lp, current, ia, ib)
+                        ):
+                            backend.add_relative(ia, ib, _loose(lp), robust=True)
             poses.append(np.asarray(pose, np.float64).copy())
             with timer.stage("canopies"):
                 if len(canopies):
@@ -428,6 +504,9 @@ class AerialPipeline:
             "backend": cfg.backend.name,
             "canopy_sightings": sightings,
             "vo_rejected": vo_rejected,
+            "aerial_loops": loop_filter.kept,
+            "loops_over_roofs": loop_filter.over_roofs,
+            "loops_contradicted": loop_filter.contradicted,
             "canopy_cells": self._canopy_cells,
             "canopy_clearance_m": self._canopy_clearance,
             "sensors": ["camera", "altimeter", *(["odometry"] if odom is not None else [])],

@@ -144,6 +144,13 @@ class MergeConfig:
     structure_min_width: float = 1.0
     structure_min_ratio: float = 0.6
     structure_coverage: float = 5.0
+    #: free space: a hypothesis with ``free_space_min_matches`` to ``min_matches - 1``
+    #: landmark inliers is accepted when no feature of either map lands where the other
+    #: map's lidar saw free space (every cell within ``free_space_radius`` observed and
+    #: free), and every clearly different hypothesis with 2 or more inliers does
+    free_space_min_matches: int = 3
+    free_space_radius: float = 0.5
+    use_free_space: bool = True
     #: agreeing structure points worth one matched landmark in the score
     structure_per_match: int = 25
     #: weight of one structure correspondence in the refinement: position error
@@ -172,6 +179,8 @@ class Alignment:
     scale: float = 1.0
     #: structure points that agree at the result (0 without structure)
     structure_matches: int = 0
+    #: accepted on a few landmarks and the maps' free space (see :func:`align_maps`)
+    free_space: bool = False
 
 
 # --- features ---------------------------------------------------------------------------
@@ -273,6 +282,39 @@ class Structure:
         return out
 
 
+@dataclass(frozen=True, slots=True)
+class FreeSpace:
+    """Where a lidar map saw free space all around: cells whose every neighbour within
+    ``free_space_radius`` was observed free (:func:`free_space`). A landmark of the other
+    map that lands on such a cell is one this map's lidar would have seen."""
+
+    grid: GridSpec
+    clear: NDArray[np.bool_]
+
+    def contradicted(self, xy: FloatArray) -> int:
+        """How many points ``(N, 2)`` of this map's frame fall on clear cells."""
+        rc = self.grid.world_to_cell(xy)
+        ok = self.grid.contains(rc)
+        return int(self.clear[rc[ok, 0], rc[ok, 1]].sum())
+
+
+def free_space(m: LabelledMap, config: MergeConfig | None = None) -> FreeSpace | None:
+    """A map's :class:`FreeSpace`, or None for a camera-only map (its occupancy is not a
+    lidar's: a downward camera cannot tell free ground from a trunk under a canopy)."""
+    from scipy import ndimage
+
+    cfg = config or MergeConfig()
+    if _camera_only(m):
+        return None
+    L = m.layers
+    free = L.observed & (L.occupancy < 0.25)
+    k = max(1, math.ceil(cfg.free_space_radius / L.grid.resolution))
+    yy, xx = np.mgrid[-k : k + 1, -k : k + 1]
+    disk = xx * xx + yy * yy <= k * k
+    clear = ndimage.binary_erosion(free, structure=disk, border_value=0)
+    return FreeSpace(L.grid, np.asarray(clear, bool))
+
+
 def _outline(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
     """Cells of ``mask`` with a 4-neighbour outside it (a filled footprint's edge)."""
     inner = mask.copy()
@@ -326,29 +368,31 @@ def _structure_support(
     t: FloatArray,
     scale: float,
     cfg: MergeConfig,
-) -> tuple[int, float, float]:
+) -> tuple[int, float, float, int]:
     """At ``target = T(scale * source)``: ``(agreeing source outline points, share of the
     target's outline points inside the source's observed cells that agree, smaller
-    principal spread of the agreeing points in m)``."""
+    principal spread of the agreeing points in m, target outline points inside the
+    source's observed cells)``."""
     spts = _apply(th, t, source.points, scale)
     if spts.shape[0] == 0 or tpts.shape[0] == 0:
-        return 0, 0.0, 0.0
-    d, _ = tree.query(spts, k=1, distance_upper_bound=cfg.structure_distance)
-    ok = np.isfinite(d)
-    n = int(ok.sum())
-    if n < 3:
-        return n, 0.0, 0.0
+        return 0, 0.0, 0.0, 0
     c, s = math.cos(th), math.sin(th)
     rel = tpts - t
     back = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], 1) / scale
     inside = source.sees(back)
+    n_inside = int(inside.sum())
+    d, _ = tree.query(spts, k=1, distance_upper_bound=cfg.structure_distance)
+    ok = np.isfinite(d)
+    n = int(ok.sum())
+    if n < 3:
+        return n, 0.0, 0.0, n_inside
     ratio = 0.0
     if inside.any():
         dt, _ = cKDTree(spts).query(tpts[inside], k=1, distance_upper_bound=cfg.structure_distance)
         ratio = float(np.mean(np.isfinite(dt)))
     p = spts[ok] - spts[ok].mean(axis=0)
     width = float(math.sqrt(max(np.linalg.eigvalsh(p.T @ p / n)[0], 0.0)))
-    return n, ratio, width
+    return n, ratio, width, n_inside
 
 
 def _triangles(
@@ -478,6 +522,7 @@ def align_maps(
     config: MergeConfig | None = None,
     estimate_scale: bool = False,
     structure: tuple[FloatArray, Structure] | None = None,
+    free: tuple[FreeSpace | None, FreeSpace | None] | None = None,
 ) -> Alignment:
     """Estimate ``target_from_source`` from landmarks (any rotation, small overlap).
 
@@ -490,6 +535,12 @@ def align_maps(
     two to four trees and some buildings aligns (see :class:`MergeConfig` for when the
     structure alone may stand in for the missing landmarks), and the refinement fits the
     agreeing points with the landmarks.
+
+    ``free``: the maps' lidar free space, ``(target's, source's)`` (:func:`free_space`;
+    None for a camera-only map). With ``free_space_min_matches`` landmark inliers (fewer
+    than ``min_matches``) a hypothesis is accepted when no feature of either map lands
+    where the other one's lidar saw free space all around, and every clearly different
+    hypothesis with two or more inliers has one there.
 
     Raises :class:`MappingError` when no consistent, unambiguous alignment exists.
     """
@@ -613,7 +664,7 @@ def align_maps(
         total = np.full(score.size, -1.0)
         ok = np.zeros(score.size, bool)
         for h in np.flatnonzero(score >= cfg.structure_min_matches):
-            n_s, ratio, width = _structure_support(
+            n_s, ratio, width, _ = _structure_support(
                 stree, tpts, structure[1], th[h], np.array([tx[h], ty[h]]), float(sc[h]), cfg
             )
             total[h] = score[h] + n_s / cfg.structure_per_match
@@ -636,7 +687,62 @@ def align_maps(
             runner = int(score[distinct].max()) if distinct.any() else 0
             on_structure = True
             n_struct = int((total[best] - score[best]) * cfg.structure_per_match + 0.5)
-    if best_score < cfg.min_matches and not on_structure:
+    on_free_space = False
+    tfree, sfree = free if free is not None else (None, None)
+    if (
+        best_score < cfg.min_matches
+        and not on_structure
+        and (tfree is not None or sfree is not None)
+    ):
+        # a few shared landmarks (a route that passed three or four trees and no
+        # building): a hypothesis stands when neither map has a landmark where the other
+        # one's lidar saw free space all around, and every clearly different hypothesis
+        # with two or more inliers puts one there
+        def clean(h: int) -> bool:
+            # the matched landmarks are obstacles either way (a map may not have their
+            # cells occupied); every other one must not stand on the other's free space
+            t_h = np.array([tx[h], ty[h]])
+            s_free = ~inl[h]
+            t_free = np.ones(txy.shape[0], bool)
+            t_free[j[h, inl[h]]] = False
+            moved = _apply(th[h], t_h, sxy[s_free], sc[h])
+            if tfree is not None and tfree.contradicted(moved):
+                return False
+            if sfree is not None:
+                back = _apply(-th[h], np.zeros(2), txy[t_free] - t_h, 1.0 / sc[h])
+                if sfree.contradicted(back):
+                    return False
+            return True
+
+        cand = np.flatnonzero(score >= 2)
+        ok_h = {int(h): clean(int(h)) for h in cand}
+        good = [h for h in ok_h if ok_h[h] and score[h] >= cfg.free_space_min_matches]
+        if good:
+            h0 = max(good, key=lambda h: (int(score[h]), -h))
+            d0 = distinct_from(h0)
+            rivals = [h for h in ok_h if ok_h[h] and d0[h]]
+            if rivals:
+                raise MappingError(
+                    f"ambiguous alignment: {int(score[h0])} landmarks match with no landmark "
+                    f"on the other map's free space, and so do {int(score[rivals[0]])} at a "
+                    "different transform; refusing to merge"
+                )
+            if stree is not None and structure is not None:
+                # outlines where both maps have them must not say otherwise (a place with
+                # trees at the same spots and other buildings)
+                _, ratio, _, n_in = _structure_support(
+                    stree, tpts, structure[1], th[h0], np.array([tx[h0], ty[h0]]), sc[h0], cfg
+                )
+                if n_in >= cfg.structure_min_points and ratio < cfg.structure_min_ratio:
+                    raise MappingError(
+                        f"no consistent alignment: {int(score[h0])} landmarks match, but the "
+                        f"obstacle outlines disagree ({100 * ratio:.0f} % of "
+                        f"{n_in} agree); refusing to merge"
+                    )
+            best, best_score, distinct = h0, int(score[h0]), d0
+            runner = int(score[distinct].max()) if distinct.any() else 0
+            on_free_space = True
+    if best_score < cfg.min_matches and not (on_structure or on_free_space):
         raise MappingError(
             f"no consistent alignment: the best hypothesis matches {best_score} landmarks "
             f"(need {cfg.min_matches}"
@@ -645,9 +751,14 @@ def align_maps(
                 if stree is not None
                 else ""
             )
+            + (
+                f", or {cfg.free_space_min_matches} and none on the other map's free space"
+                if (tfree is not None or sfree is not None)
+                else ""
+            )
             + "); the maps may not overlap"
         )
-    if runner >= cfg.ambiguity_ratio * best_score and not on_structure:
+    if runner >= cfg.ambiguity_ratio * best_score and not (on_structure or on_free_space):
         raise MappingError(
             f"ambiguous alignment: two different transforms match {best_score} and {runner} "
             "landmarks; refusing to merge"
@@ -661,7 +772,13 @@ def align_maps(
     gates = np.linspace(cfg.inlier_distance, cfg.refine_gate, 4)
     matches = np.zeros((0, 2), np.int64)
     # the landmarks a hypothesis needs: fewer where the structure vouched for it
-    need = cfg.structure_min_matches if on_structure else cfg.min_matches
+    need = (
+        cfg.structure_min_matches
+        if on_structure
+        else cfg.free_space_min_matches
+        if on_free_space
+        else cfg.min_matches
+    )
     # one structure correspondence: both maps' position errors, correlated neighbours
     w_struct = 1.0 / (2.0 * 2.0 * cfg.structure_sigma**2 * cfg.structure_correlation)
     for gate in np.concatenate([gates, np.full(4, cfg.refine_gate)]):
@@ -703,7 +820,14 @@ def align_maps(
     res = _apply(theta, t, sxy[matches[:, 1]], scale) - txy[matches[:, 0]]
     rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
     return Alignment(
-        Pose2(float(t[0]), float(t[1]), theta), matches, rms, H_all, runner, scale, n_struct
+        Pose2(float(t[0]), float(t[1]), theta),
+        matches,
+        rms,
+        H_all,
+        runner,
+        scale,
+        n_struct,
+        on_free_space,
     )
 
 
@@ -1115,6 +1239,8 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
     merged_lms = ms[0].landmarks
     # obstacle outlines of each map, and of the growing merge in its frame
     structures = [structure_points(m, cfg) for m in ms]
+    # lidar free space of each map; the reference's is in the merged frame
+    frees = [free_space(m, cfg) if cfg.use_free_space else None for m in ms]
     merged_structure = structures[0].points
     errors: dict[int, str] = {}
     pending = list(range(1, len(ms)))
@@ -1129,6 +1255,7 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
                     cfg,
                     scale_free[i] and not scale_free[0],
                     (merged_structure, structures[i]) if cfg.use_structure else None,
+                    (frees[0], frees[i]),
                 )
             except MappingError as err:
                 errors[i] = str(err)
@@ -1153,6 +1280,7 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
         stats[i] = {
             "matched_landmarks": int(al.matches.shape[0]),
             "matched_structure_points": al.structure_matches,
+            "aligned_on_free_space": al.free_space,
             "fused_landmarks": matched,
             "rms": al.rms,
             "hypotheses": al.hypotheses,
@@ -1228,10 +1356,12 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
 
 __all__ = [
     "Alignment",
+    "FreeSpace",
     "MergeConfig",
     "Structure",
     "align_maps",
     "features",
+    "free_space",
     "merge_maps",
     "structure_points",
     "transform_landmarks",

@@ -435,7 +435,7 @@ def test_a_route_past_three_trees_merges_on_the_building_outlines(seed: int) -> 
     trees (another place with trees at the same spots) are refused."""
     truth = random_pose(np.random.default_rng(seed))
     ground, aerial = _street_maps(truth)
-    with pytest.raises(MappingError, match="no consistent alignment"):
+    with pytest.raises(MappingError, match=r"no consistent alignment|ambiguous"):
         merge_maps([ground, aerial], MergeConfig(use_structure=False))
     m = merge_maps([ground, aerial])
     e = m.provenance["inputs"][1]
@@ -445,3 +445,112 @@ def test_a_route_past_three_trees_merges_on_the_building_outlines(seed: int) -> 
     _, elsewhere = _street_maps(truth, _BOXES + np.array([3.0, 2.0, 3.0, 2.0]))
     with pytest.raises(MappingError, match=r"no consistent alignment|ambiguous"):
         merge_maps([ground, elsewhere])
+
+
+# --- few trees, no buildings: the ground lidar's free space decides -----------------------
+
+
+def _sparse_maps(
+    aerial_from_world: Pose2, seed: int, shared: int = 3
+) -> tuple[LabelledMap, LabelledMap, np.ndarray]:
+    """A ground robot's lidar map of a 24 m x 12 m strip of a park (free space seen all
+    around, the trunks of the ``shared`` trees in it occupied), and an aerial survey of
+    the park (every tree: those in the strip and 120 more around it, 2.5 m apart at
+    least) in ``aerial_from_world``. Returns the maps and the park's trees (world)."""
+    rng = np.random.default_rng(seed)
+    inside = np.c_[rng.uniform(2, 22, shared), rng.uniform(-4, 4, shared)]
+    trees = [p for p in inside]
+    while len(trees) < shared + 120:
+        p = np.array([rng.uniform(-20, 44), rng.uniform(-26, 26)])
+        strip = -1.0 < p[0] < 25.0 and -7.0 < p[1] < 7.0
+        if not strip and min(np.hypot(*(p - q)) for q in trees) >= 2.5:
+            trees.append(p)
+    world = np.array(trees)
+    g = GridSpec(0.1, 0.0, -6.0, 120, 240)  # x 0..24, y -6..6
+    X, Y = g.cell_centres()
+    occ = np.full(g.shape, 0.05, np.float32)
+    seen = np.ones(g.shape, bool)
+    for x, y in inside:
+        d = np.hypot(X - x, Y - y)
+        occ[(d >= 0.15) & (d <= 0.3)] = 0.95
+        seen[d < 0.15] = False  # inside the trunk: never seen
+
+    def layers(grid: GridSpec, o: np.ndarray, obs: np.ndarray) -> Any:
+        return SemanticLayers(
+            grid, o, obs, np.zeros(grid.shape, np.uint8), np.ones(grid.shape, np.float32),
+            {}, {}, np.full(grid.shape, -1, np.int16), (),
+        )  # fmt: skip
+
+    def lms(xy: np.ndarray, radius: float) -> MapLandmarks:
+        n = xy.shape[0]
+        return MapLandmarks(
+            np.arange(n), np.zeros(n, np.int64), np.full(n, object_code("tree")),
+            xy + rng.normal(0, 0.02, xy.shape), xy, np.full(n, radius),
+            np.tile(np.eye(2) * 4e-4, (n, 1, 1)), np.zeros((n, 32), np.uint8), np.zeros(n, bool),
+        )  # fmt: skip
+
+    ground = LabelledMap(
+        layers(g, occ, seen),
+        lms(inside, 0.2),
+        provenance={"inputs": [{"robot": "g", "run": "strip-g", "platform": "ground"}]},
+    )
+    ga = GridSpec(0.2, -60.0, -60.0, 600, 600)
+    aerial = LabelledMap(
+        layers(ga, np.full(ga.shape, 0.05, np.float32), np.ones(ga.shape, bool)),
+        transform_landmarks(lms(world, 2.0), aerial_from_world),
+        provenance={"inputs": [{"robot": "a", "run": "strip-a", "platform": "aerial"}]},
+    )
+    return ground, aerial, world
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_route_past_three_trees_and_no_building_merges_on_the_lidars_free_space(
+    seed: int,
+) -> None:
+    """Three shared trees and no outline: the aerial map's other trees must all stand
+    where the ground lidar saw nothing but free space; at the true transform none does,
+    at every other one with two or more matched trees some do (park seed 1's case)."""
+    truth = random_pose(np.random.default_rng(seed))
+    ground, aerial, _ = _sparse_maps(truth, seed)
+    with pytest.raises(MappingError, match="no consistent alignment"):
+        merge_maps([ground, aerial], MergeConfig(use_free_space=False))
+    m = merge_maps([ground, aerial])
+    e = m.provenance["inputs"][1]
+    assert e["matched_landmarks"] == 3 and e["aligned_on_free_space"]
+    est = Pose2.from_array(e["merged_from_input"])
+    _, dr = pose_error(truth.inverse(), est)
+    # where the maps overlap (the strip's trees, as the aerial map has them): 3 trees
+    # 2 cm off each leave a tenth of a degree, which moves a far origin by more
+    strip = truth.transform_points(ground.landmarks.xy)
+    dt = float(
+        np.max(np.hypot(*(est.transform_points(strip) - truth.inverse().transform_points(strip)).T))
+    )
+    assert dt <= 0.05 and dr <= 0.5, (dt, dr)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_three_trees_in_another_place_or_a_second_clean_fit_are_refused(seed: int) -> None:
+    """The same ground strip against a survey of another park is refused; so is a survey
+    where the three trees' triangle also stands elsewhere with nothing on the strip's
+    free space around it (two places explain the ground map equally)."""
+    truth = random_pose(np.random.default_rng(seed))
+    ground, _, _ = _sparse_maps(truth, seed)
+    _, other, _ = _sparse_maps(truth, seed + 100)
+    with pytest.raises(MappingError, match=r"no consistent alignment|ambiguous"):
+        merge_maps([ground, other])
+    # a copy of the strip's trees far away, the survey around it left empty
+    _, aerial, _ = _sparse_maps(Pose2.identity(), seed)
+    copy = ground.landmarks.xy + np.array([0.0, 200.0])
+    lm = aerial.landmarks
+    twin = MapLandmarks(
+        np.arange(len(lm) + 3), np.zeros(len(lm) + 3, np.int64),
+        np.full(len(lm) + 3, object_code("tree")), np.vstack([lm.xy, copy]),
+        np.vstack([lm.xy2, copy]), np.full(len(lm) + 3, 2.0),
+        np.tile(np.eye(2) * 4e-4, (len(lm) + 3, 1, 1)), np.zeros((len(lm) + 3, 32), np.uint8),
+        np.zeros(len(lm) + 3, bool),
+    )  # fmt: skip
+    doubled = LabelledMap(
+        aerial.layers, transform_landmarks(twin, truth), provenance=aerial.provenance
+    )
+    with pytest.raises(MappingError, match="ambiguous"):
+        merge_maps([ground, doubled])

@@ -266,12 +266,17 @@ class FastSlam(Backend):
     ) -> None:
         """Per particle, the most likely of the candidate columns ``cand`` (innovations
         ``(m, c, 2)`` with covariances ``s``) that it holds and has not used in this scan,
-        written to ``best_col`` when inside the gate."""
+        written to ``best_col`` when inside the gate. A point landmark takes at most one
+        sighting per scan; a line landmark may take several, because a wall cut by a door
+        or an occluder is several segments of one line in one scan (the Associator's
+        collinear clusters)."""
         s_inv, det = _inv2(s)
         nu = innovation
         nu[..., 1] = wrap_angle(nu[..., 1])
         d2 = np.einsum("mci,mcij,mcj->mc", nu, s_inv, nu)
-        ok = self._valid[:, cand] & ~used[:, cand]
+        ok = self._valid[:, cand]
+        if cand.size and int(self._col_kind[cand[0]]) != int(LandmarkKind.LINE):
+            ok = ok & ~used[:, cand]
         ll = np.where(ok, -0.5 * d2 - 0.5 * np.log(det), -np.inf)
         j = np.argmax(ll, axis=1)
         rows = np.arange(j.shape[0])

@@ -9,7 +9,12 @@ from mapping.config import BackendConfig
 from mapping.fastslam import FastSlam
 from mapping.fastslam_labels import SightingLabels
 from mapping.models import point_from_range_bearing
-from semslam.core.observations import LandmarkKind, PointObservations, RelativePoseMeasurement
+from semslam.core.observations import (
+    LandmarkKind,
+    LineObservations,
+    PointObservations,
+    RelativePoseMeasurement,
+)
 from semslam.core.se2 import Pose2
 from semslam.evaluation import association_scores
 from tests.mapping.worlds import make_world, run_filter
@@ -109,3 +114,28 @@ def test_fastslam_labels_score_its_internal_association_and_match_its_map():
                 assert np.linalg.norm(seen - where[lab]) < 0.4
     # spurious detections never become landmarks of the map
     assert np.all(points[truth_p < 0] == -1)
+
+
+def test_a_wall_cut_by_a_door_stays_one_line_landmark():
+    # every scan sees the wall x = 3 (rho 3, alpha 0 from the start) as two segments, and a
+    # parallel wall 1.5 m behind it once: the two segments go to one landmark, the far
+    # wall to another
+    fs = FastSlam(BackendConfig(name="fastslam", particles=30), seed=2)
+    rng = np.random.default_rng(2)
+    cov = np.diag([0.03**2, 0.01**2])
+    step = RelativePoseMeasurement(0, 1, Pose2(0.1, 0.0, 0.0), np.diag([1e-4, 1e-4, 1e-5]))
+    for k in range(12):
+        fs.add_pose(k, None if k == 0 else step)
+        rho = 3.0 - 0.1 * k
+        rows = np.array([rho, rho, rho + 1.5]) + rng.normal(0.0, 0.02, 3)
+        alpha = rng.normal(0.0, 0.005, 3)
+        ends = np.zeros((3, 2, 2))
+        fs.add_line_sightings(
+            k, [-1, -1, -1], LineObservations(rows, alpha, ends, np.stack([cov] * 3))
+        )
+        fs.update()
+    labels = fs.sighting_labels()
+    near = {int(labels[k][1][0]) for k in labels} | {int(labels[k][1][1]) for k in labels}
+    far = {int(labels[k][1][2]) for k in labels}
+    assert len(near) == 1 and len(far) == 1 and near != far and -1 not in near | far
+    assert int(np.sum(fs.estimate().landmarks.kind == int(LandmarkKind.LINE))) == 2

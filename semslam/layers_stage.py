@@ -50,7 +50,9 @@ def pipeline_cues(
 ) -> CellCues:
     """The cue stack :func:`semantic_layers` classifies: occupancy of the keyframe scans
     at their optimised poses, the map's landmarks, and the image cues within the lidar's
-    reach of their camera."""
+    reach of their camera, on the cells the lidar touched (``build_cues(...,
+    image_within_lidar=True)``: a cell within its reach that it never touched was hidden
+    from it, and the camera's flat-ground projection there shows what hid it)."""
     if run.lidar is None:
         raise ValueError("semantic_layers needs the run's lidar")
     poses = result.estimate.poses
@@ -67,7 +69,9 @@ def pipeline_cues(
         occupied=(occupancy.grid, occupied),
     )
     near = within_lidar_reach(image_cues, run.lidar.spec.range_max)
-    return build_cues(occupancy, config.layers, image_cues=near, landmarks=landmarks)
+    return build_cues(
+        occupancy, config.layers, image_cues=near, landmarks=landmarks, image_within_lidar=True
+    )
 
 
 def within_lidar_reach(image_cues: Sequence[ImageCues], reach: float) -> list[ImageCues]:
@@ -151,7 +155,11 @@ def layers_from_true_poses(
         np.zeros(n, bool),
     )
     heights = lt.height[sel] if landmark_heights else None
-    cues = build_cues(occ, cfg.layers, cues_in, landmarks=lm, landmark_heights=heights)
+    # the cues reach max_range_m (5 m) from the camera, within the 6 m lidar's reach
+    within = max_range_m <= run.lidar.spec.range_max
+    cues = build_cues(
+        occ, cfg.layers, cues_in, landmarks=lm, landmark_heights=heights, image_within_lidar=within
+    )
     return classify_cues(cues, cfg), cues
 
 

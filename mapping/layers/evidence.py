@@ -102,6 +102,7 @@ def fuse_image_cues(
     smoothing: float = 0.0,
     occupied: NDArray[np.bool_] | None = None,
     footprint_weighting: bool = True,
+    support: NDArray[np.bool_] | None = None,
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """``(terrain_probability (C, rows, cols), evidence (rows, cols))`` from image cues.
 
@@ -114,7 +115,10 @@ def fuse_image_cues(
     dropped. With ``footprint_weighting``, a point with a ``radius`` r weighs
     ``min(1, (FOOTPRINT_REFERENCE / r)^2)`` times its weight: a far patch covering many
     cells says less about each of them than a near one (class boundaries come out
-    sharper: plaza camera-cell mIoU 0.80 -> 0.82 over 3 seeds).
+    sharper: plaza camera-cell mIoU 0.80 -> 0.82 over 3 seeds). Given a ``support``
+    raster, only its cells take evidence: points whose cell lies outside it are dropped
+    and footprints do not spread beyond it (:func:`build_cues` with
+    ``image_within_lidar``).
     """
     size = grid.rows * grid.cols
     acc = np.zeros((N_CLASSES, size), np.float64)
@@ -126,6 +130,9 @@ def fuse_image_cues(
         inside = grid.contains(cells)
         if occupied is not None and ic.origin.shape[0] == len(ic):
             inside &= visible(grid, occupied, ic.origin, ic.xy)
+        if support is not None:
+            rc = cells[inside]
+            inside[np.flatnonzero(inside)[~support[rc[:, 0], rc[:, 1]]]] = False
         if not inside.any():
             continue
         flat = cells[inside, 0] * grid.cols + cells[inside, 1]
@@ -142,6 +149,9 @@ def fuse_image_cues(
         if ic.radius.shape[0] == len(ic):
             flat, pick = _splat(grid, cells[inside], ic.radius[inside], occupied)
             logl, w = logl[pick], w[pick]
+        if support is not None:
+            keep = support.ravel()[flat]
+            flat, logl, w = flat[keep], logl[keep], w[keep]
         for k in range(N_CLASSES):
             acc[k] += np.bincount(flat, weights=logl[:, k], minlength=size)
         ev += np.bincount(flat, weights=w, minlength=size)
@@ -530,6 +540,7 @@ def build_cues(
     slope: ArrayLike | None = None,
     terrain_pooling: float | None = None,
     terrain_min_region: float | None = None,
+    image_within_lidar: bool = False,
 ) -> CellCues:
     """Fuse everything known about each cell of ``occupancy.grid`` into a ``CellCues``.
 
@@ -548,6 +559,14 @@ def build_cues(
     ``terrain_pooling`` (m; default :data:`TERRAIN_POOLING`, 0 disables), then patches
     smaller than ``terrain_min_region`` (m^2; default :data:`TERRAIN_MIN_REGION`, 0
     disables) take their surroundings' class (:func:`despeckle_terrain`).
+
+    ``image_within_lidar``: the image cues come from a camera on the lidar's robot and
+    lie within the lidar's reach of it (``semslam.layers_stage.within_lidar_reach``), so
+    a cell the lidar never touched was hidden from it, and a ground camera's flat-ground
+    projection there shows the face of whatever hid it, not ground: such cells take no
+    image evidence (and so are not observed through it). On the pipeline maps they were
+    4-35 cells per map, 0-10 % truly navigable except on one office run; on office seed
+    2 they were 14 cells behind the outer wall, the only truth `obstacle` cells scored.
     """
     cfg = config or LayersConfig()
     grid = occupancy.grid
@@ -614,7 +633,13 @@ def build_cues(
     dist = np.minimum(np.maximum(edt - cfg.obstacle_distance_margin, 0.0), land)
     dist[occupied] = 0.0
     dist = dist.astype(np.float32)
-    prob, evidence = fuse_image_cues(grid, image_cues, cfg.terrain_smoothing, occupied)
+    prob, evidence = fuse_image_cues(
+        grid,
+        image_cues,
+        cfg.terrain_smoothing,
+        occupied,
+        support=lidar_observed if image_within_lidar else None,
+    )
     observed |= evidence > 0
     min_region = TERRAIN_MIN_REGION if terrain_min_region is None else terrain_min_region
     # misread patches go before the fill (which would spread them) and after it

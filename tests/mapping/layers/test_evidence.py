@@ -61,6 +61,28 @@ def test_image_points_hidden_behind_lidar_obstacles_are_dropped() -> None:
     )
 
 
+def test_image_evidence_within_the_lidars_reach_needs_a_cell_the_lidar_touched() -> None:
+    # the lidar touched columns 0..19 only; a point at x = 3 m (column 30) and the far
+    # side of a footprint straddling column 20 lie where the lidar never reached
+    grid = GridSpec(0.1, 0.0, 0.0, 10, 40)
+    touched = np.zeros(grid.shape, bool)
+    touched[:, :20] = True
+    occ = OccupancyGrid(grid, np.where(touched, -2.0, 0.0).astype(np.float32), touched)
+    lik = np.full((2, 12), 0.01, np.float32)
+    lik[:, class_code("sand")] = 1.0
+    xy = np.array([[1.95, 0.55], [3.05, 0.55]])
+    cues_in = [ImageCues(xy, lik, np.ones(2), radius=[0.25, 0.05])]
+    cfg = LayersConfig(terrain_fill_distance=0)
+    plain = build_cues(occ, cfg, cues_in)
+    assert plain.cue("terrain_evidence")[5, 30] > 0 and plain.cue("observed")[5, 30] == 1
+    assert plain.cue("terrain_evidence")[5, 21] > 0
+    hidden = build_cues(occ, cfg, cues_in, image_within_lidar=True)
+    ev = hidden.cue("terrain_evidence")
+    assert ev[5, 19] > 0 and ev[5, 17] > 0  # the footprint on touched cells stays
+    assert (ev[:, 20:] == 0).all() and (hidden.cue("observed")[:, 20:] == 0).all()
+    assert hidden.terrain_probability[:, 5, 19].argmax() == class_code("sand")
+
+
 def test_observed_cells_without_image_evidence_take_the_nearest_terrain_within_reach() -> None:
     grid = GridSpec(0.1, 0.0, 0.0, 5, 60)
     occ = OccupancyGrid(grid, np.full(grid.shape, -2.0, np.float32), np.ones(grid.shape, bool))

@@ -10,7 +10,10 @@ model (and, with ``--colour``, by the mean-colour model for comparison), landmar
 heights known and unknown; with ``--learned`` the same cues also go through the ONNX
 cell classifier (``"classifier": "onnx"`` lines) instead of the rules. ``--pipeline``: the
 ground pipeline's own maps (``"platform_run": "ground_pipeline"``), as ``semslam run``
-writes them and ``semslam eval`` scores them. Aerial (``--aerial``): the whole aerial pipeline
+writes them and ``semslam eval`` scores them, with ``terrain_miou_boundary_void1`` beside
+the strict mIoU: the cells within one truth cell of a truth class boundary left out
+(``terrain_confusion(..., boundary_void=1)``; pooled as ``"cells":
+"observed_boundary_void1"``). Aerial (``--aerial``): the whole aerial pipeline
 (``semslam.facade.map_from_run``) on a simulated aerial run, scored as ``semslam eval``
 scores it (truth through the trajectory alignment). Each line carries the issue-7
 figures: navigability accuracy per platform (unknown counts wrong), false-navigable rate,
@@ -123,13 +126,17 @@ def scores(layers: SemanticLayers, run: Run) -> dict[str, Any]:
 
 
 def terrain_breakdown(
-    layers: SemanticLayers, run: Run, truth_from_map: tuple[float, float, float] | None = None
+    layers: SemanticLayers,
+    run: Run,
+    truth_from_map: tuple[float, float, float] | None = None,
+    boundary_void: int = 0,
 ) -> dict[str, Any]:
     """IoU per class and the confusion rows (true class -> {predicted class: cells}) of
-    the cells the terrain mIoU scores."""
+    the cells the terrain mIoU scores (without the truth cells within ``boundary_void``
+    cells of a truth class boundary, when > 0)."""
     t = run.truth
     assert t is not None
-    conf = terrain_confusion(layers, t.grid, t.terrain, truth_from_map)
+    conf = terrain_confusion(layers, t.grid, t.terrain, truth_from_map, boundary_void=boundary_void)
     names = [c.name for c in TERRAIN_CLASSES]
     rows = {
         names[i]: {names[j]: int(conf[i, j]) for j in range(len(names)) if conf[i, j]}
@@ -221,9 +228,15 @@ def pipeline_map(
     s = label_scores(m, run)
     assert run.truth is not None
     _, _, t_from_e = ate(m.trajectory, run.truth.trajectory)
-    s.update(terrain_breakdown(m.layers, run, (t_from_e.x, t_from_e.y, t_from_e.theta)))
+    tf = (t_from_e.x, t_from_e.y, t_from_e.theta)
+    s.update(terrain_breakdown(m.layers, run, tf))
+    # the same without the cells astride a truth class boundary (one cell either side)
+    void = terrain_breakdown(m.layers, run, tf, boundary_void=1)
+    iou = void["terrain_iou"]
+    s["terrain_miou_boundary_void1"] = _r(sum(iou.values()) / len(iou)) if iou else None
     label = "aerial" if platform == "aerial" else "ground_pipeline"
     _pool((label, world, "observed", "patch_mlp"), s["terrain_confusion"])
+    _pool((label, world, "observed_boundary_void1", "patch_mlp"), void["terrain_confusion"])
     print(
         json.dumps(
             {

@@ -16,6 +16,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
 
 from semslam.core.classes import TERRAIN_CLASSES
 from semslam.core.grid import GridSpec
@@ -165,6 +166,7 @@ def terrain_confusion(
     truth_from_map: Transform = None,
     include_occupied: bool = False,
     min_confidence: float = 0.0,
+    boundary_void: int = 0,
 ) -> NDArray[np.int64]:
     """``(C, C)`` confusion counts (row: true class code, column: predicted code) over the
     cells the terrain metrics evaluate: observed, inside the truth, truth class known
@@ -174,15 +176,41 @@ def terrain_confusion(
     observed. The truth rasters give the ground class beneath walls and trunks; the
     office's out-of-bounds band ("obstacle") lies behind the outer wall's returns. With
     ``min_confidence`` > 0 only the cells whose ``terrain_confidence`` reaches it count
-    (the classes the map vouches for; :func:`terrain_scored_fraction` says how many)."""
+    (the classes the map vouches for; :func:`terrain_scored_fraction` says how many).
+    With ``boundary_void`` = k > 0 the truth cells within k truth cells of another truth
+    class are left out (:func:`truth_boundary_band`; the void border of segmentation
+    benchmarks such as PASCAL VOC): where the truth itself is a nearest-neighbour lookup
+    of a cell centre through a trajectory alignment good to a few centimetres, the class
+    of a cell astride a boundary is the scorer's, not the map's. Not part of the
+    headline ``terrain_miou``; reported beside it."""
     ev = _terrain_scored(layers, truth_grid, truth_terrain, truth_from_map, include_occupied)
     t, _ = resample_to(layers.grid, truth_grid, truth_terrain, truth_from_map)
     if min_confidence > 0:
         ev &= layers.terrain_confidence >= min_confidence
+    if boundary_void > 0:
+        band, _ = resample_to(
+            layers.grid,
+            truth_grid,
+            truth_boundary_band(truth_terrain, boundary_void),
+            truth_from_map,
+        )
+        ev &= ~band.astype(bool)
     k = N_TERRAIN
     tt = t[ev].astype(np.int64)
     pp = np.minimum(layers.terrain[ev].astype(np.int64), k - 1)
     return np.bincount(tt * k + pp, minlength=k * k).reshape(k, k)
+
+
+def truth_boundary_band(truth_terrain: ArrayLike, cells: int) -> NDArray[np.bool_]:
+    """Cells of ``truth_terrain`` with a cell of another class within ``cells`` cells
+    (Chebyshev distance: the ``(2 cells + 1)^2`` square around it)."""
+    t = np.asarray(truth_terrain)
+    if cells <= 0:
+        return np.zeros(t.shape, bool)
+    size = 2 * int(cells) + 1
+    hi = ndimage.maximum_filter(t, size=size, mode="nearest")
+    lo = ndimage.minimum_filter(t, size=size, mode="nearest")
+    return np.asarray(hi != lo)
 
 
 def _terrain_scored(
@@ -238,6 +266,7 @@ def terrain_miou(
     truth_from_map: Transform = None,
     include_occupied: bool = False,
     min_confidence: float = 0.0,
+    boundary_void: int = 0,
 ) -> float:
     """Mean intersection-over-union of terrain classes over the cells
     :func:`terrain_confusion` evaluates (observed, truth class known, not occupied unless
@@ -245,9 +274,16 @@ def terrain_miou(
     there (``over="union"``, the strict default: a class predicted but absent from the
     truth adds an IoU of 0) or over the classes present in the truth only
     (``over="truth"``; wrongly predicted cells still lower their true class's IoU).
-    ``unknown`` is never averaged. NaN when no cell is evaluated."""
+    ``unknown`` is never averaged. ``boundary_void``: see :func:`terrain_confusion`.
+    NaN when no cell is evaluated."""
     conf = terrain_confusion(
-        layers, truth_grid, truth_terrain, truth_from_map, include_occupied, min_confidence
+        layers,
+        truth_grid,
+        truth_terrain,
+        truth_from_map,
+        include_occupied,
+        min_confidence,
+        boundary_void,
     )
     if conf.sum() == 0:
         return float("nan")

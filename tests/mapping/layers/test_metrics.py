@@ -88,6 +88,31 @@ def test_miou_over_truth_classes_ignores_spurious_classes_but_not_their_cells() 
     assert terrain_miou(layers, grid, truth, over="truth") == pytest.approx(95 / 100)
 
 
+def test_a_boundary_void_leaves_out_the_cells_astride_truth_boundaries_only() -> None:
+    grid = GridSpec(0.1, 0.0, 0.0, 10, 10)
+    truth = np.full(grid.shape, 4, np.uint8)  # grass
+    truth[:, 6:] = 6  # sand in columns 6..9
+    truth[9, 0] = 7  # one cell of water in a corner
+    pred = np.full(grid.shape, 4, np.uint8)
+    pred[:, 7:] = 6  # the sand boundary one column late
+    pred[2, 2] = 6  # one misread cell inside the grass
+    z = np.zeros(grid.shape, np.float32)
+    layers = SemanticLayers(
+        grid, z, np.ones(grid.shape, bool), pred, z, {}, {}, np.zeros(grid.shape, np.int16), ("r",)
+    )
+    strict = class_iou(terrain_confusion(layers, grid, truth))
+    assert strict[7] == 0.0 and len(strict) == 3
+    void = class_iou(terrain_confusion(layers, grid, truth, boundary_void=1))
+    # columns 5-6 and the water cell with its 3 neighbours are left out (the late
+    # boundary with them); the misread cell stays: 45 of 46 grass cells right, and one
+    # false sand cell beside the 30 right ones
+    assert sorted(void) == [4, 6]
+    assert void[4] == pytest.approx(45 / 46) and void[6] == pytest.approx(30 / 31)
+    assert terrain_miou(layers, grid, truth, boundary_void=1) == pytest.approx(
+        (void[4] + void[6]) / 2
+    )
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_a_map_in_its_own_frame_scores_through_the_trajectory_alignment(seed: int) -> None:
     w, layers = _truth_layers(seed)

@@ -10,9 +10,18 @@ truth (:mod:`mapping.merge.evaluate`). ``--cache DIR`` keeps the runs and the ma
 ``DIR/<world>-<seed>-<duration>/`` and reuses them (a merge change is then measured on
 the same maps in seconds; delete the folder after a pipeline change).
 
+- ``aerial_vo``: the aerial visual odometry alone, before any loop closure or fusion with
+  dead reckoning: the frame-to-frame motions (``AerialOdometry`` without loop closure)
+  chained from the true first pose, with the altitude the pipeline gives it (the
+  altimeter, ``altitude``) and with the true altitude (``true_altitude``); drift = position
+  error over the distance flown, at the end and the worst after 20 m (a frame pair without
+  an estimate is bridged by the dead-reckoned step, counted in ``bridged``); and
+  ``altitude_checked``: with the altimeter, the steps the pipeline rejects (a length
+  unlike dead reckoning's by more than 5 %: a roof's plane) bridged likewise;
 - ``aerial_run``: the aerial pipeline's real-time factor on the saved run (robot time /
   CPU time of this process, and / wall time; only when the map is built, not cached),
-  its ATE (after a similarity fit onto the truth), its canopy trees and their error;
+  its ATE (after a similarity fit onto the truth), its canopy trees and their error
+  (median and RMS distance to the nearest true tree);
 - ``maps``: each input map's own error, apart from the merge's: ATE and the median
   distance of its trees to the true trees (each map aligned onto the truth by its
   trajectory), and the same over the trees the merge matched;
@@ -58,12 +67,58 @@ from mapping.merge.evaluate import (  # noqa: E402
     world_from_map,
     world_from_map_similarity,
 )
+from perception.camera.aerial_vo import AerialOdometry  # noqa: E402
+from semslam.aerial_pipeline import agrees_with_odometry, smoothed_altitude  # noqa: E402
 from semslam.core.bundle import load_map  # noqa: E402
 from semslam.core.classes import object_code  # noqa: E402
 from semslam.core.labelled_map import LabelledMap, SemanticLayers  # noqa: E402
 from semslam.core.run import Run, load_run  # noqa: E402
-from semslam.core.se2 import Pose2  # noqa: E402
+from semslam.core.se2 import Pose2, between_poses  # noqa: E402
 from semslam.facade import map_from_run  # noqa: E402
+
+
+def vo_drift(run: Run, altitude: np.ndarray, checked: bool = False) -> dict[str, Any]:
+    """Drift of the chained frame-to-frame aerial visual odometry (no loop closure).
+
+    ``checked``: steps the aerial pipeline rejects (a length unlike dead reckoning's: a
+    roof's plane, a look-alike) are bridged by dead reckoning, as in the pipeline."""
+    assert run.truth is not None
+    stream = run.cameras.get("down") or next(iter(run.cameras.values()))
+    stamps = stream.stamps
+    truth = run.truth.trajectory.interpolate(stamps)
+    odom = run.odometry.interpolate(stamps) if run.odometry is not None else None
+    vo = AerialOdometry(stream.model, loop_closure=False)
+    est = Pose2.from_array(truth[0])
+    flown, worst, bridged = 0.0, 0.0, 0
+    for k in range(len(stream)):
+        meas = vo.process(stream.frame(k), float(altitude[k]))
+        if k == 0:
+            continue
+        ok = meas is not None and meas.stamp_a == int(stamps[k - 1])
+        if ok and checked and odom is not None:
+            assert meas is not None
+            ok = agrees_with_odometry(meas, odom, stamps)
+        if ok:
+            assert meas is not None
+            step = meas.a_from_b
+        elif odom is not None:
+            step = Pose2.from_array(between_poses(odom[k - 1], odom[k])[0])
+            bridged += 1
+        else:
+            step = Pose2.identity()
+            bridged += 1
+        est = est @ step
+        flown += float(np.hypot(*(truth[k, :2] - truth[k - 1, :2])))
+        err = float(np.hypot(est.x - truth[k, 0], est.y - truth[k, 1]))
+        if flown >= 20.0:
+            worst = max(worst, err / flown)
+    return {
+        "flown_m": round(flown, 1),
+        "final_drift_m": round(err, 3),
+        "final_drift_pct": round(100 * err / max(flown, 1e-9), 3),
+        "worst_drift_pct": round(100 * worst, 3),
+        "bridged": bridged,
+    }
 
 
 def _timed_map(run: Run) -> tuple[LabelledMap, float, float]:
@@ -223,17 +278,32 @@ def _case(world: str, seed: int, duration: float, cache: Path | None) -> dict[st
     return out
 
 
+def _vo_entry(run: Run) -> dict[str, Any]:
+    assert run.truth is not None and run.truth.altitude is not None and run.altimeter is not None
+    stamps = next(iter(run.cameras.values())).stamps
+    measured = smoothed_altitude(run.altimeter.stamps, run.altimeter.altitude, stamps)
+    true = np.interp(stamps, run.truth.trajectory.stamps, run.truth.altitude)
+    return {
+        "altitude": vo_drift(run, measured),
+        "true_altitude": vo_drift(run, true),
+        "altitude_checked": vo_drift(run, measured, checked=True),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--world", default="park")
     ap.add_argument("--seeds", default="7")
     ap.add_argument("--duration", type=float, default=120.0)
     ap.add_argument("--cache", type=Path, default=None, help="keep and reuse runs and maps here")
+    ap.add_argument("--vo", action="store_true", help="measure the aerial visual odometry's drift")
     args = ap.parse_args()
     for seed in [int(s) for s in args.seeds.split(",")]:
         case = _case(args.world, seed, args.duration, args.cache)
         ground, aerial, gmap, amap = case["ground"], case["aerial"], case["gmap"], case["amap"]
         key = {"world": args.world, "seed": seed, "duration_s": args.duration}
+        if args.vo:
+            print(json.dumps({"bench": "aerial_vo", **key, **_vo_entry(aerial)}), flush=True)
         aerr = tree_errors(amap, aerial, scale=True)
         run_entry: dict[str, Any] = {
             "bench": "aerial_run",
@@ -242,6 +312,7 @@ def main() -> None:
             "ate_m": round(ate(amap, aerial, scale=True), 4),
             "trees": int(aerr.size),
             "tree_median_error_m": round(float(np.median(aerr)), 4) if aerr.size else None,
+            "tree_rms_error_m": round(float(np.sqrt(np.mean(aerr**2))), 4) if aerr.size else None,
         }
         if "cpu" in case:
             run_entry.update(
@@ -284,6 +355,9 @@ def main() -> None:
                     "ground_tree_median_error_m": round(float(np.median(gerr)), 4)
                     if gerr.size
                     else None,
+                    "ground_tree_rms_error_m": round(float(np.sqrt(np.mean(gerr**2))), 4)
+                    if gerr.size
+                    else None,
                     "aerial_ate_m": run_entry["ate_m"],
                     "aerial_tree_median_error_m": run_entry["tree_median_error_m"],
                 }
@@ -310,6 +384,7 @@ def main() -> None:
                     # each map tied to the world by its own trees, not its trajectory
                     "vs_tree_fits": _err(ae_lm) if ae_lm is not None else None,
                     "matched_structure_points": entry.get("matched_structure_points"),
+                    "aligned_on_free_space": entry.get("aligned_on_free_space"),
                 }
             ),
             flush=True,

@@ -327,9 +327,13 @@ class Associator:
         it off (docs/backends_graph.md)."""
         if config.confirm_after < 1 or config.prune_after < 1:
             raise MappingError("confirm_after and prune_after must be >= 1")
+        if not config.line_contest_scale >= 0.0:
+            raise MappingError(f"line_contest_scale must be >= 0, got {config.line_contest_scale}")
         self.config = config
         self.noise = noise
         self._gate2 = chi2_quantile(config.gate_probability, 2)
+        #: the loose gate of walls (``line_contest_scale``)
+        self._contest2 = self._gate2 * config.line_contest_scale**2
         #: used for observation rows that come without a covariance (all zero)
         self._point_cov = np.diag([noise.range_sigma**2, noise.bearing_sigma**2])
         self._line_cov = np.diag([noise.line_rho_sigma**2, noise.line_alpha_sigma**2])
@@ -359,6 +363,8 @@ class Associator:
                 "constellation_matches",
                 "constellation_ambiguous",
                 "constellation_implausible",
+                "merged",
+                "released_held",
             ),
             0,
         )
@@ -384,6 +390,18 @@ class Associator:
         self._recent_confirmed: dict[int, int] = {}
         #: tentative id -> the mapped landmark a constellation match found it to be
         self._absorbed: dict[int, int] = {}
+        #: mapped id -> the buffered sightings ``(tentative id, pose index, row)`` of the
+        #: tentatives a constellation match took for it, held until a regular association
+        #: finds that landmark again (``_release_held``)
+        self._held: dict[int, list[tuple[int, int, tuple[object, ...]]]] = {}
+        #: tentative id -> the mapped landmark its buffered sightings went to (it
+        #: coincided with it, ``_coinciding``, or its held rows were released)
+        self._merged: dict[int, int] = {}
+        #: this scan's belief and its candidates per family (``_scan_candidates``), and
+        #: the tentatives given to mapped landmarks in this scan
+        self._belief: Belief | None = None
+        self._scan_cands: dict[int, tuple[IntArray, FloatArray, FloatArray, FloatArray]] = {}
+        self._merged_now: dict[int, int] = {}
         # dead reckoning of the odometry handed to add_motion(): pose, covariance, and the
         # Jacobian of the pose w.r.t. a constant heading bias per metre
         self._motion = False
@@ -424,9 +442,12 @@ class Associator:
 
     def final_id(self, label: int) -> int:
         """The landmark id a label's rows were given to the back-end as: the label when it
-        was confirmed, else -1 (pruned, still tentative, or absorbed by a constellation
-        match, whose buffered rows are not released)."""
-        return label if label in self._confirmed else -1
+        was confirmed, the mapped landmark a tentative's rows went to (it coincided with
+        it, or a constellation match took it for it and that landmark was found again),
+        else -1 (pruned, still tentative, or held after a constellation match)."""
+        if label in self._confirmed:
+            return label
+        return self._merged.get(label, -1)
 
     def add_motion(self, increment: FloatArray, covariance: FloatArray) -> None:
         """The odometry from the previous keyframe to the next one (``a_from_b`` and its
@@ -467,6 +488,7 @@ class Associator:
         pose = np.asarray(belief.pose, np.float64)
         pose_cov = np.asarray(belief.pose_covariance, np.float64)
         self._scan_pose, self._scan_pose_cov = pose, pose_cov
+        self._belief, self._scan_cands, self._merged_now = belief, {}, {}
         self._follow_correction(pose)
         pts, lns = observations.points, observations.lines
         self._counts["observations"] += len(pts) + len(lns)
@@ -526,11 +548,15 @@ class Associator:
                 members, out_pose, out_ids, out_rows,
             )  # fmt: skip
             (point_labels if family == _POINT else line_labels)[sel] = labels[cluster]
-        for tid, lid in self._match_constellation(belief, out_pose, out_ids, out_rows).items():
+        waiting = dict(self._tentative)
+        released = self._match_constellation(belief, out_pose, out_ids, out_rows)
+        self._hold_absorbed(waiting, released)
+        self._settle(out_pose, out_ids, out_rows)
+        for tid, lid in (released | self._merged_now).items():
             point_labels[point_labels == tid] = lid
+            line_labels[line_labels == tid] = lid
         if self._radii is not None and len(pts):
             self._radii.record(point_labels, pts.kind, pts.radius)
-        self._settle(out_pose, out_ids, out_rows)
         self._last_point_labels = point_labels
         self._last_line_labels = line_labels
         return self._sightings(out_pose, out_ids, out_rows)
@@ -823,7 +849,7 @@ class Associator:
         # the pose it is seen from
         w_rel = to_world(pose, np.zeros((3, 3)), z, r_cov)[1]
         # 1. confirmed landmarks: NN, JCBB on ambiguous sets
-        ids, state, lm_cov, cross = self._candidates(family, belief)
+        ids, state, lm_cov, cross = self._scan_candidates(family)
         if ids.size:
             rel = (
                 self._relative([self._anchor.get(i) for i in ids.tolist()], float(pose[2]))
@@ -854,6 +880,12 @@ class Associator:
                 contested = np.asarray(compatible.any(axis=1) & ~explained.any(axis=1))
                 self._counts["unexplained"] += int(contested.sum())
                 compatible = explained
+            elif family == _LINE and self._contest2 > self._gate2:
+                # a wall just outside a mapped one's gate: most likely that wall from a
+                # pose the back-end has not corrected yet (the belief's pose is carried
+                # forward from its last estimate): its tentative waits (``_coinciding``)
+                near = np.asarray(prob.d2 < self._contest2)
+                contested = np.asarray(near.any(axis=1) & ~compatible.any(axis=1))
             assignment, ambiguous = self._assign(prob, compatible, dens)
             contested |= ambiguous
             gated |= compatible.any(axis=1) & ~ambiguous
@@ -868,6 +900,8 @@ class Associator:
                 # (recorded before any motion too: the chain starts at the first keyframe)
                 self._anchor[lid] = self._anchor_now(w_rel[i])
                 self._counts["associated"] += len(rows[i])
+                if lid in self._held:
+                    self._release_held(lid, family, out_pose, out_ids, out_rows)
         # 2. tentative landmarks of this family: gated unique NN
         free = np.flatnonzero(labels < 0)
         tent = [t for t in self._tentative.values() if _family_of(t.kind) == family]
@@ -987,6 +1021,133 @@ class Associator:
         t.count += 1
         t.last_scan = self._scan
 
+    def _scan_candidates(self, family: int) -> tuple[IntArray, FloatArray, FloatArray, FloatArray]:
+        """``_candidates`` of this scan's belief (computed once per family and scan)."""
+        got = self._scan_cands.get(family)
+        if got is None:
+            assert self._belief is not None
+            got = self._candidates(family, self._belief)
+            self._scan_cands[family] = got
+        return got
+
+    def _coinciding(self, t: _Tentative) -> int | None:
+        """The mapped landmark of the tentative's family that the tentative coincides
+        with, if exactly one object does: their difference inside the gate of their
+        joint covariance and, for points, as likely as a landmark not mapped yet (the
+        sightings' ``new_point_density`` test). Mapped landmarks within ``DUPLICATE_M``
+        of each other count as one object (the nearest is taken).
+
+        A tentative like that is the landmark seen from a pose that was off when its
+        sightings missed the landmark's gate: iSAM2 hands its estimate back every
+        ``relinearize_skip`` updates, and in between the belief's pose is carried forward
+        by the odometry while its covariance already holds the sightings since (office
+        600 s seed 3: a heading 0.05 rad off with a marginal of 0.01 rad mapped three
+        walls twice). After the back-end's correction (``_follow_correction``) the
+        tentative lies on the landmark."""
+        family = _family_of(t.kind)
+        ids, state, lm_cov, _ = self._scan_candidates(family)
+        if ids.size == 0:
+            return None
+        # the tentative relative to the robot (its fused sightings' own noise) and the
+        # pose error they all share, taken as the current pose's: the fused world
+        # covariance ``t.cov`` counts that shared error as if it averaged out
+        x, y, _ = self._scan_pose
+        g = np.zeros((2, 3))
+        if family == _LINE:
+            c, sn = math.cos(t.state[1]), math.sin(t.state[1])
+            g[0] = [c, sn, -x * sn + y * c]
+            g[1, 2] = 1.0
+        else:
+            g[0, 0] = g[1, 1] = 1.0
+            g[0, 2], g[1, 2] = -(t.state[1] - y), t.state[0] - x
+        rel = t.rel_cov if t.rel_cov is not None else t.cov
+        s = (rel + g @ self._scan_pose_cov @ g.T)[None] + lm_cov
+        nu = t.state[None] - state
+        if family == _LINE:
+            nu[:, 1] = wrap_angle(nu[:, 1])
+            # the same line with the opposite normal (rho near zero)
+            flip = np.stack([t.state[0] + state[:, 0], wrap_angle(nu[:, 1] + math.pi)], 1)
+            d2 = np.minimum(_mahalanobis2(nu, s), _mahalanobis2(flip, s))
+        else:
+            d2 = _mahalanobis2(nu, s)
+        ok = d2 < self._gate2
+        lam = self.config.new_point_density
+        if family == _POINT and lam > 0.0:
+            dens = np.exp(-0.5 * d2) / (2.0 * math.pi * np.sqrt(np.maximum(_det2(s), 1e-300)))
+            ok &= dens >= lam
+        if not ok.any():
+            return None
+        best = int(np.flatnonzero(ok)[np.argmin(d2[ok])])
+        if family == _POINT:
+            rival = ok & (np.linalg.norm(state - state[best], axis=1) > DUPLICATE_M)
+        else:
+            # another wall it coincides with, not the same line as the best (within its gate)
+            nu_b = state - state[best]
+            nu_b[:, 1] = wrap_angle(nu_b[:, 1])
+            rival = ok & (_mahalanobis2(nu_b, lm_cov + lm_cov[best]) >= self._gate2)
+        return None if rival.any() else int(ids[best])
+
+    def _give(
+        self,
+        tid: int,
+        lid: int,
+        family: int,
+        rows: list[tuple[int, tuple[object, ...]]],
+        out_pose: dict[int, list[int]],
+        out_ids: dict[int, list[int]],
+        out_rows: dict[int, list[tuple[object, ...]]],
+    ) -> None:
+        """Hand a tentative's buffered ``rows`` to the back-end as sightings of mapped
+        landmark ``lid``: the tentative's label stands for ``lid`` from now on."""
+        for pose_index, row in rows:
+            out_pose[family].append(pose_index)
+            out_ids[family].append(lid)
+            out_rows[family].append(row)
+        self._counts["associated"] += len(rows)
+        self._merged[tid] = self._merged_now[tid] = lid
+        if self._radii is not None:
+            self._radii.merge(tid, lid)
+
+    def _hold_absorbed(self, waiting: dict[int, _Tentative], released: dict[int, int]) -> None:
+        """Keep the buffered rows of the tentatives a constellation match just took for
+        mapped landmarks (``_absorbed``), less the one sighting it released: they are
+        sightings of those landmarks from the poses before the match, given to the
+        back-end once the landmark is associated again (``_release_held``), when the
+        pose has followed the match. Handing them over with the match was a jump of
+        metres through many factors that iSAM2's Gauss-Newton step can fail on."""
+        for tid, t in waiting.items():
+            lid = self._absorbed.get(tid)
+            if lid is None or tid in self._tentative:
+                continue
+            rows = list(t.rows)
+            if tid in released:  # its sighting of the newest keyframe went out already
+                newest = max(p for p, _ in rows)
+                rows.remove(next(r for r in rows if r[0] == newest))
+            self._held.setdefault(lid, []).extend((tid, p, r) for p, r in rows)
+
+    def _release_held(
+        self,
+        lid: int,
+        family: int,
+        out_pose: dict[int, list[int]],
+        out_ids: dict[int, list[int]],
+        out_rows: dict[int, list[tuple[object, ...]]],
+    ) -> None:
+        """A landmark a constellation match found was associated again: its held rows go
+        to the back-end now."""
+        held = self._held.pop(lid)
+        for tid in dict.fromkeys(h[0] for h in held):
+            self._give(
+                tid,
+                lid,
+                family,
+                [(p, r) for k, p, r in held if k == tid],
+                out_pose,
+                out_ids,
+                out_rows,
+            )
+        self._counts["released_held"] += len(held)
+
     def _confirm(
         self,
         t: _Tentative,
@@ -995,6 +1156,14 @@ class Associator:
         out_ids: dict[int, list[int]],
         out_rows: dict[int, list[tuple[object, ...]]],
     ) -> None:
+        """Make the tentative a landmark, or give its rows to the mapped landmark it
+        coincides with (``_coinciding``)."""
+        lid = self._coinciding(t)
+        if lid is not None:
+            self._give(t.id, lid, family, t.rows, out_pose, out_ids, out_rows)
+            del self._tentative[t.id]
+            self._counts["merged"] += 1
+            return
         for pose_index, row in t.rows:
             out_pose[family].append(pose_index)
             out_ids[family].append(t.id)
@@ -1019,6 +1188,16 @@ class Associator:
         for i, t in list(self._tentative.items()):
             if self._ripe(t):
                 self._confirm(t, _family_of(t.kind), out_pose, out_ids, out_rows)
+            elif (
+                t.contested
+                and t.count >= self.config.confirm_after
+                and (lid := self._coinciding(t)) is not None
+            ):
+                # a contested one waits for the map match, or until it coincides with a
+                # mapped landmark (after the back-end's correction of the pose)
+                self._give(t.id, lid, _family_of(t.kind), t.rows, out_pose, out_ids, out_rows)
+                del self._tentative[t.id]
+                self._counts["merged"] += 1
             elif self._scan - t.created >= self.config.prune_after and (
                 not t.contested or t.count < self.config.confirm_after
             ):

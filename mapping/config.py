@@ -70,6 +70,12 @@ class AssociationConfig:
     #: turns it off (configs/victoria_park.toml: its first 300 s 1.08 m without, 4.5 m
     #: with; why is not known)
     follow_corrections: bool = True
+    #: a wall sighting outside every mapped wall's gate but inside this many times the
+    #: gate's size of one (its innovation covariance scaled by the square) starts a
+    #: contested tentative: it may be that wall seen from a pose the back-end has not
+    #: corrected yet. It waits like a contested point and is given to the wall when the
+    #: two coincide (mapping.association). 0: walls are never contested
+    line_contest_scale: float = 2.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -174,6 +174,14 @@ class SurfaceRadii:
                 self._sum[lid] = self._sum.get(lid, 0.0) + r
                 self._count[lid] = self._count.get(lid, 0) + 1
 
+    def merge(self, source: int, target: int) -> None:
+        """The radii recorded for landmark ``source`` count for ``target`` from now on
+        (a tentative landmark found to be a mapped one)."""
+        n = self._count.pop(source, 0)
+        if n:
+            self._sum[target] = self._sum.get(target, 0.0) + self._sum.pop(source)
+            self._count[target] = self._count.get(target, 0) + n
+
     def centre_ranges(
         self, landmark_ids: ArrayLike, kinds: ArrayLike, ranges: ArrayLike, radii: ArrayLike
     ) -> FloatArray:

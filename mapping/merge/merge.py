@@ -40,6 +40,7 @@ smaller position covariance (ties: the earlier input).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -282,14 +283,25 @@ class Structure:
         return out
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class FreeSpace:
     """Where a lidar map saw free space all around: cells whose every neighbour within
-    ``free_space_radius`` was observed free (:func:`free_space`). A landmark of the other
-    map that lands on such a cell is one this map's lidar would have seen."""
+    ``radius`` was observed free (:func:`free_space`). A landmark of the other map that
+    lands on such a cell is one this map's lidar would have seen. The raster is computed
+    on first use (most merges never need it)."""
 
     grid: GridSpec
-    clear: NDArray[np.bool_]
+    free: NDArray[np.bool_]
+    radius: float
+
+    @functools.cached_property
+    def clear(self) -> NDArray[np.bool_]:
+        from scipy import ndimage
+
+        k = max(1, math.ceil(self.radius / self.grid.resolution))
+        yy, xx = np.mgrid[-k : k + 1, -k : k + 1]
+        disk = xx * xx + yy * yy <= k * k
+        return np.asarray(ndimage.binary_erosion(self.free, structure=disk, border_value=0), bool)
 
     def contradicted(self, xy: FloatArray) -> int:
         """How many points ``(N, 2)`` of this map's frame fall on clear cells."""
@@ -301,18 +313,11 @@ class FreeSpace:
 def free_space(m: LabelledMap, config: MergeConfig | None = None) -> FreeSpace | None:
     """A map's :class:`FreeSpace`, or None for a camera-only map (its occupancy is not a
     lidar's: a downward camera cannot tell free ground from a trunk under a canopy)."""
-    from scipy import ndimage
-
     cfg = config or MergeConfig()
     if _camera_only(m):
         return None
     L = m.layers
-    free = L.observed & (L.occupancy < 0.25)
-    k = max(1, math.ceil(cfg.free_space_radius / L.grid.resolution))
-    yy, xx = np.mgrid[-k : k + 1, -k : k + 1]
-    disk = xx * xx + yy * yy <= k * k
-    clear = ndimage.binary_erosion(free, structure=disk, border_value=0)
-    return FreeSpace(L.grid, np.asarray(clear, bool))
+    return FreeSpace(L.grid, L.observed & (L.occupancy < 0.25), cfg.free_space_radius)
 
 
 def _outline(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:

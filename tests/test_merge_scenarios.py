@@ -5,14 +5,14 @@ two maps share the trees along the ground route. The merge must find the transfo
 between them, or refuse, never place a map wrongly, and its labels must be as good as
 the better input's for each platform on that input's cells.
 
-Alignment bounds (measured 17 Dec, 13:10, on the code with the spike surface
-corrections reverted; docs/bundle.md, section 6): against the trajectories' truth fits,
-seed 6: 10.5 cm / 0.05 deg at the aerial map's origin, 6.5 cm RMS over the aerial map;
-seed 7: 13.5 cm / 0.18 deg, 8.7 cm. Most of it is the ground map's own scale error
-(wheel odometry): with that left out (``reference_similarity``) seed 6 is 2.6 cm (1.7 cm
-RMS), seed 7 5.4 cm (4.3 cm), so issue 8's 5 cm is not met on seed 7. (Before the revert,
-with spike sightings corrected to the trunk centre: 7.9 / 5.8 cm, 1.7 / 3.6 cm.) A wrong
-alignment is metres off, so these bounds still tell it from a right one.
+Alignment bounds (measured 17 Dec, 23:40, main at 613229c: ground maps of that hour,
+the aerial loop filter, the scale-aware merge; docs/bundle.md, section 6): against the
+trajectories' truth fits, seed 6: 5.4 cm / 0.006 deg at the aerial map's origin, 4.8 cm
+RMS over the aerial map; seed 7: 4.1 cm / 0.11 deg, 2.8 cm; with the ground map's own
+scale error left out (``reference_similarity``) seed 6 1.9 cm (2.7 cm RMS), seed 7 3.2
+cm (2.5 cm). (At 13:10, on the code with the spike surface corrections reverted: 10.5 /
+13.5 cm, 2.6 / 5.4 cm without the ground map's scale.) A wrong alignment is metres off,
+so these bounds still tell it from a right one.
 Short runs (90 s) of seeds whose ground route
 passes several trees.
 """
@@ -41,7 +41,7 @@ DURATION_S = 90.0
 SEEDS = (6, 7)
 #: bounds (m): against the trajectories' truth fits (at the aerial map's origin, RMS over
 #: it), and with the ground map's own scale error left out (both)
-TRANS, DISP, OWN = 0.15, 0.10, 0.07
+TRANS, DISP, OWN = 0.10, 0.08, 0.05
 
 
 @functools.cache

@@ -17,7 +17,8 @@ the same maps in seconds; delete the folder after a pipeline change).
   error over the distance flown, at the end and the worst after 20 m (a frame pair without
   an estimate is bridged by the dead-reckoned step, counted in ``bridged``); and
   ``altitude_checked``: with the altimeter, the steps the pipeline rejects (a length
-  unlike dead reckoning's by more than 5 %: a roof's plane) bridged likewise;
+  unlike dead reckoning's by more than 5 %: a roof's plane) bridged likewise, keeping
+  their turn where it agrees with dead reckoning's within 1 degree (as the pipeline);
 - ``aerial_run``: the aerial pipeline's real-time factor on the saved run (robot time /
   CPU time of this process, and / wall time; only when the map is built, not cached),
   its ATE (after a similarity fit onto the truth), its canopy trees and their error
@@ -68,7 +69,11 @@ from mapping.merge.evaluate import (  # noqa: E402
     world_from_map_similarity,
 )
 from perception.camera.aerial_vo import AerialOdometry  # noqa: E402
-from semslam.aerial_pipeline import agrees_with_odometry, smoothed_altitude  # noqa: E402
+from semslam.aerial_pipeline import (  # noqa: E402
+    agrees_with_odometry,
+    roof_turn,
+    smoothed_altitude,
+)
 from semslam.core.bundle import load_map  # noqa: E402
 from semslam.core.classes import object_code  # noqa: E402
 from semslam.core.labelled_map import LabelledMap, SemanticLayers  # noqa: E402
@@ -81,7 +86,8 @@ def vo_drift(run: Run, altitude: np.ndarray, checked: bool = False) -> dict[str,
     """Drift of the chained frame-to-frame aerial visual odometry (no loop closure).
 
     ``checked``: steps the aerial pipeline rejects (a length unlike dead reckoning's: a
-    roof's plane, a look-alike) are bridged by dead reckoning, as in the pipeline."""
+    roof's plane, a look-alike) are bridged by dead reckoning, with their turn where the
+    pipeline keeps it (:func:`semslam.aerial_pipeline.roof_turn`), as in the pipeline."""
     assert run.truth is not None
     stream = run.cameras.get("down") or next(iter(run.cameras.values()))
     stamps = stream.stamps
@@ -95,12 +101,17 @@ def vo_drift(run: Run, altitude: np.ndarray, checked: bool = False) -> dict[str,
         if k == 0:
             continue
         ok = meas is not None and meas.stamp_a == int(stamps[k - 1])
+        turn = None
         if ok and checked and odom is not None:
             assert meas is not None
             ok = agrees_with_odometry(meas, odom, stamps)
+            turn = None if ok else roof_turn(meas, odom, stamps)
         if ok:
             assert meas is not None
             step = meas.a_from_b
+        elif turn is not None:
+            step = turn.a_from_b  # the roof step's turn, dead reckoning's translation
+            bridged += 1
         elif odom is not None:
             step = Pose2.from_array(between_poses(odom[k - 1], odom[k])[0])
             bridged += 1

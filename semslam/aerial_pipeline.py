@@ -66,6 +66,11 @@ REVISIT_HEIGHT_M = 2.0
 #: are not checked
 VO_SCALE_TOLERANCE = 0.05
 VO_MIN_STEP_M = 0.5
+#: such a roof step still measures the turn (a plane's depth scales the motion, not the
+#: rotation): kept as a turn-only constraint when it agrees with dead reckoning's turn
+#: within this (rad); its translation is left to dead reckoning (``ROOF_LOOSE_XY`` sigma)
+ROOF_TURN_GATE = math.radians(1.0)
+ROOF_LOOSE_XY = 10.0
 #: the altimeter is averaged over this window around each frame (s)
 ALT_WINDOW_S = 1.0
 #: added to every loop closure's covariance (1 sigma, m and rad): see ``_loose``
@@ -266,6 +271,31 @@ def agrees_with_odometry(rel: RelativePoseMeasurement, odom: FloatArray, stamps:
     return abs(d_vo / d_odo - 1.0) <= VO_SCALE_TOLERANCE
 
 
+def roof_turn(
+    rel: RelativePoseMeasurement, odom: FloatArray, stamps: IntArray
+) -> RelativePoseMeasurement | None:
+    """A visual-odometry step rejected as a roof's (:func:`agrees_with_odometry`) as a
+    turn-only constraint: its rotation, with dead reckoning's translation at a
+    ``ROOF_LOOSE_XY`` sigma, or None when the turn differs from dead reckoning's by more
+    than ``ROOF_TURN_GATE`` (a look-alike roof, not a plane at another depth).
+
+    A roof's plane scales the step's translation by ``altitude / (altitude - height)``
+    but not its rotation; dead reckoning's gyro drifts. Campus seed 0, 180 s, visual
+    odometry chained without loop closure, its roof steps bridged by dead reckoning:
+    worst drift after 20 m 1.14 % of the distance flown, 0.80 % with their turns kept
+    (campus 2 0.73 -> 0.69 %; without the gate 7.6 %)."""
+    ia = int(np.searchsorted(stamps, rel.stamp_a))
+    ib = int(np.searchsorted(stamps, rel.stamp_b))
+    if not (0 <= ia < ib < len(stamps)):
+        return None
+    inc = between_poses(odom[ia], odom[ib])[0]
+    if abs(math.remainder(rel.a_from_b.theta - inc[2], math.tau)) > ROOF_TURN_GATE:
+        return None
+    cov = np.diag([ROOF_LOOSE_XY**2, ROOF_LOOSE_XY**2, float(np.asarray(rel.covariance)[2, 2])])
+    step = Pose2(float(inc[0]), float(inc[1]), rel.a_from_b.theta)
+    return dataclasses.replace(rel, a_from_b=step, covariance=cov)
+
+
 def loop_agrees(
     loop: RelativePoseMeasurement, pose_a: FloatArray, pose_b: FloatArray, flown_m: float
 ) -> bool:
@@ -418,7 +448,7 @@ class AerialPipeline:
         poses: list[FloatArray] = []
         cue_sets: list[Any] = []
         sightings = 0
-        vo_rejected = 0
+        vo_rejected = vo_turns = 0
         loop_filter = LoopFilter()
         n = len(stream)
         noise = cfg.backend.noise
@@ -448,6 +478,10 @@ class AerialPipeline:
                     if odom is not None and not agrees_with_odometry(rel, odom, stamps):
                         vo_rejected += 1
                         loop_filter.step_rejected(rel)
+                        turn = roof_turn(rel, odom, stamps)
+                        if turn is not None:
+                            backend.add_relative(index_of[rel.stamp_a], idx, turn, robust=True)
+                            vo_turns += 1
                     else:
                         backend.add_relative(index_of[rel.stamp_a], idx, rel, robust=True)
                 loops = vo.take_loop_closures()
@@ -504,6 +538,7 @@ class AerialPipeline:
             "backend": cfg.backend.name,
             "canopy_sightings": sightings,
             "vo_rejected": vo_rejected,
+            "vo_roof_turns": vo_turns,
             "aerial_loops": loop_filter.kept,
             "loops_over_roofs": loop_filter.over_roofs,
             "loops_contradicted": loop_filter.contradicted,

@@ -1,4 +1,5 @@
-"""Which aerial loop closures reach the back-end (semslam.aerial_pipeline.LoopFilter)."""
+"""What the aerial visual odometry gives the back-end over roofs and look-alike places
+(semslam.aerial_pipeline: LoopFilter, loop_agrees, roof_turn)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import math
 
 import numpy as np
 
-from semslam.aerial_pipeline import LoopFilter, loop_agrees
+from semslam.aerial_pipeline import LoopFilter, agrees_with_odometry, loop_agrees, roof_turn
 from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.se2 import Pose2
 
@@ -63,3 +64,25 @@ def test_loops_from_or_to_a_view_of_a_roof_are_skipped() -> None:
     # the next frame's loop is kept
     assert f.accept(_loop(poses, 4, 35, (0.0, 0.0, 0.0)), poses, 4, 35)
     assert (f.kept, f.over_roofs) == (1, 2)
+
+
+def test_a_roof_step_keeps_its_turn_and_leaves_the_translation_to_dead_reckoning() -> None:
+    stamps = np.arange(3, dtype=np.int64) * STEP_NS
+    odom = np.array([[0.0, 0.0, 0.0], [2.0, 0.1, 0.05], [4.0, 0.3, 0.10]])
+    # over a roof 10 m below a 30 m flight the step is 1.5x too long; its turn is right
+    roof = RelativePoseMeasurement(
+        STEP_NS, 2 * STEP_NS, Pose2(3.0, 0.3, 0.052), np.diag([1e-4, 1e-4, 1e-6]), 0.9
+    )
+    assert not agrees_with_odometry(roof, odom, stamps)
+    turn = roof_turn(roof, odom, stamps)
+    assert turn is not None
+    inc = Pose2.from_array(odom[1]).between(Pose2.from_array(odom[2]))
+    assert turn.a_from_b.theta == roof.a_from_b.theta
+    assert math.hypot(turn.a_from_b.x - inc.x, turn.a_from_b.y - inc.y) < 1e-9
+    sigma = np.sqrt(np.diag(turn.covariance))
+    assert sigma[0] >= 5.0 and sigma[1] >= 5.0 and abs(sigma[2] - 1e-3) < 1e-12
+    # a turn unlike dead reckoning's (3 degrees off): a look-alike roof, nothing kept
+    wrong = RelativePoseMeasurement(
+        STEP_NS, 2 * STEP_NS, Pose2(3.0, 0.3, 0.05 + math.radians(3.0)), np.eye(3) * 1e-6, 0.9
+    )
+    assert roof_turn(wrong, odom, stamps) is None

@@ -298,7 +298,12 @@ class Associator:
         """The associator that matches ``backend``'s measurement model: spikes predicted on
         the trunk's surface exactly when a graph back-end lengthens them to the centre."""
         surface = backend.graph.spike_surface_correction and backend.name in ("isam2", "batch")
-        return cls(config, backend.noise, spike_surface=surface)
+        return cls(
+            config,
+            backend.noise,
+            spike_surface=surface,
+            spike_radius_prior=backend.graph.spike_radius_prior,
+        )
 
     @property
     def spike_surface(self) -> bool:
@@ -312,11 +317,15 @@ class Associator:
         *,
         spike_surface: bool = False,
         follow_corrections: bool | None = None,
+        spike_radius_prior: float = 0.0,
     ) -> None:
         """``spike_surface``: predict a spike on the trunk's surface (``_surface``); it
         belongs with a back-end that lengthens spikes to the centre
         (``GraphConfig.spike_surface_correction``): against landmarks fused from uncorrected
         spikes and centres it is as far off as the centre prediction.
+
+        ``spike_radius_prior``: the radius of a landmark with too few cylinder sightings
+        (``GraphConfig.spike_radius_prior``, the back-end's).
 
         ``follow_corrections``: tentatives move with the back-end's corrections of the
         pose, mapped landmarks' gates include their size, and a constellation pairing may
@@ -414,7 +423,9 @@ class Associator:
         #: trunk radii per point landmark (confirmed or tentative) from its cylinder
         #: sightings: a spike is the trunk's surface, predicted that much short of the
         #: centre the landmark stands for (the graph back-ends lengthen it as much)
-        self._radii: SurfaceRadii | None = SurfaceRadii() if spike_surface else None
+        self._radii: SurfaceRadii | None = (
+            SurfaceRadii(spike_radius_prior) if spike_surface else None
+        )
 
     # --- public -------------------------------------------------------------------------
 
@@ -969,8 +980,9 @@ class Associator:
     def _surface(self, family: int, kinds: IntArray, ids: IntArray) -> FloatArray | None:
         """``(M, C)`` range offsets of point observations of ``kinds`` against candidates
         ``ids``: a spike is the nearest surface of a trunk, short of its centre (the
-        landmark) by the radius its cylinder sightings measured (``SurfaceRadii``; 0 while
-        it has too few); cylinders measure the centre. ``None`` for lines or no spikes.
+        landmark) by the radius its cylinder sightings measured (``SurfaceRadii``; the
+        back-end's prior radius while it has too few); cylinders measure the centre.
+        ``None`` for lines or no spikes.
 
         Without it a spike of a 0.27 m trunk (Victoria Park's median) is 5 sigma off the
         centre's prediction in range, and is taken for a new landmark."""

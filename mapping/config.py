@@ -147,6 +147,12 @@ class GraphConfig:
     #: 0.13 / 0.05 / 0.12 / 0.11 / 0.17 m, recall 0.88-0.94 -> 0.94-1.00; Victoria Park's
     #: first 300 s 11.2 -> 4.5 m (1.08 m with configs/victoria_park.toml)
     spike_surface_correction: bool = True
+    #: ... and by this radius (m) while the landmark has fewer than three cylinder
+    #: sightings: a spike-only object is a pole too thin for the cylinder fit, and taking
+    #: its radius as 0 measures it short by its radius (park 600 s seed 4: the 11 poles
+    #: seen only as spikes are 0.06 m in radius, their spikes 0.047 m short of the centre;
+    #: that bias shrank the map by 0.35 % and was most of its ATE)
+    spike_radius_prior: float = 0.05
     #: iSAM2 divergence check (every ``relinearize_skip`` updates and at ``finish()``): an
     #: odometry-bias estimate beyond this many sigmas of its prior (with the random walk)
     #: is a run-away (park 600 s: turn-scale estimates of 24 and 9e8 against a prior sigma
@@ -173,6 +179,7 @@ class GraphConfig:
             "gyro_bias_sigma",
             "gyro_bias_walk",
             "divergence_sigmas",
+            "spike_radius_prior",
         ):
             value = getattr(self, name)
             if not (value >= 0.0 and value < float("inf")):

@@ -12,6 +12,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
+from mapping.errors import MappingError
 from semslam.core.observations import LandmarkKind, PointObservations
 from semslam.core.se2 import wrap, wrap_angle
 from semslam.core.types import FloatArray
@@ -135,11 +136,18 @@ class SurfaceRadii:
     far (nothing while it has none).
     """
 
-    __slots__ = ("_count", "_sum")
+    __slots__ = ("_count", "_prior", "_sum")
 
-    def __init__(self) -> None:
+    def __init__(self, prior: float = 0.0) -> None:
+        """``prior``: the radius of a landmark with fewer than ``MIN_SIGHTINGS`` cylinder
+        sightings (a pole too thin for the cylinder fit is not of radius 0)."""
+        if not (0.0 <= prior <= self.MAX_RADIUS):
+            raise MappingError(
+                f"spike radius prior must be in [0, {self.MAX_RADIUS}] m, got {prior}"
+            )
         self._sum: dict[int, float] = {}
         self._count: dict[int, int] = {}
+        self._prior = float(prior)
 
     #: a mean radius is used once this many cylinder sightings agree on it ...
     MIN_SIGHTINGS = 3
@@ -148,11 +156,11 @@ class SurfaceRadii:
     MAX_RADIUS = 0.6
 
     def radius(self, landmark_id: int) -> float:
-        """Mean radius of the landmark's cylinder sightings so far (0 with fewer than
-        ``MIN_SIGHTINGS`` of them or a mean above ``MAX_RADIUS``)."""
+        """Mean radius of the landmark's cylinder sightings so far (the prior with fewer
+        than ``MIN_SIGHTINGS`` of them, 0 with a mean above ``MAX_RADIUS``)."""
         n = self._count.get(landmark_id, 0)
         if n < self.MIN_SIGHTINGS:
-            return 0.0
+            return self._prior
         mean = self._sum[landmark_id] / n
         return mean if mean <= self.MAX_RADIUS else 0.0
 

@@ -55,6 +55,9 @@ _VISUAL_GATE_SIGMAS = 4.0
 _VISUAL_GATE_FLOOR = 0.004
 #: default sigmas (x, y, theta) of a bearing sensor's pose on its keyframe
 _SENSOR_SIGMAS = (1e-3, 1e-3, 1e-4)
+#: belief() recomputes a landmark's marginal once it has aged by this fraction of its age
+#: at the previous computation (and by ``marginals_every`` keyframes)
+_MARGINAL_GROWTH = 0.5
 
 
 class Solver(Protocol):
@@ -98,7 +101,11 @@ class GraphBackend(Backend):
         self.config = config
         self._solver = solver
         #: spikes are on a trunk's surface: lengthened by its radius when configured
-        self._radii = SurfaceRadii() if config.graph.spike_surface_correction else None
+        self._radii = (
+            SurfaceRadii(config.graph.spike_radius_prior)
+            if config.graph.spike_surface_correction
+            else None
+        )
         self._pending = FactorBatch()
         self._stamps: list[int] = []
         #: poses already handed to the solver are ``< self._n_solved``
@@ -129,6 +136,8 @@ class GraphBackend(Backend):
         # lazily refreshed landmark marginals: id -> (keyframe count when computed, cov)
         self._lm_cov: dict[int, tuple[int, FloatArray]] = {}
         self._lm_seen: dict[int, int] = {}
+        #: keyframe count when belief() first computed a landmark's marginal (its age)
+        self._lm_born: dict[int, int] = {}
         #: covariances of landmarks not yet handed to the solver (inverse-model propagation):
         #: belief() between add_pose and update() reports unsolved landmarks with them
         self._pending_cov: dict[int, FloatArray] = {}
@@ -576,7 +585,8 @@ class GraphBackend(Backend):
         instead lowered park 600 s seed 0's association recall from 0.89 to 0.85). The
         pose covariance is a marginal propagated through the odometry since (see
         ``_latest_pose_covariance``) and the landmark marginals are cached (recomputed
-        once a landmark seen since is ``marginals_every`` keyframes old): both are
+        once a landmark seen since is ``marginals_every`` keyframes old, and
+        ``_MARGINAL_GROWTH`` of its age at the previous computation): both are
         conservative, as a marginal only shrinks as information arrives.
         """
         if self.n_poses == 0:
@@ -586,7 +596,7 @@ class GraphBackend(Backend):
         pose = self._pose_guess(last)
         pose_cov = self._latest_pose_covariance()
         self._refresh_positions()
-        ids = self._nearby_landmarks(pose, pose_cov)
+        ids, looked_up = self._nearby_landmarks(pose, pose_cov)
         n = len(ids)
         states = np.empty((n, 2))
         covs = np.empty((n, 2, 2))
@@ -594,17 +604,25 @@ class GraphBackend(Backend):
         now = self.n_poses
         every = max(1, self.config.graph.marginals_every)
         for k, lid in enumerate(ids):
-            raw, initial_cov = self._belief_state(lid)
+            got = looked_up.get(lid)
+            raw, initial_cov = got if got is not None else self._belief_state(lid)
             states[k] = self._landmark_state(lid, raw)
             kinds[k] = self._kind[lid]
             if initial_cov is not None:
                 covs[k] = initial_cov
                 continue
             cached = self._lm_cov.get(lid)
-            # a marginal only shrinks as information arrives: a cached one is conservative
+            # a marginal only shrinks as information arrives: a cached one is conservative.
+            # Recomputed once the landmark, seen since, has aged by ``every`` keyframes and
+            # by a fraction of its age at the last computation: its information grows
+            # about with its sightings, so a tree seen on every keyframe for hundreds of
+            # them (Victoria Park's 80 m reach) is not asked for again every ``every``
             if cached is None or (
-                now - cached[0] >= every and self._lm_seen.get(lid, 0) > cached[0]
+                self._lm_seen.get(lid, 0) > cached[0]
+                and now - cached[0]
+                >= max(every, _MARGINAL_GROWTH * (cached[0] - self._lm_born.get(lid, 0)))
             ):
+                self._lm_born.setdefault(lid, now)
                 cached = (now, self._solver.landmark_covariance(lid))
                 self._lm_cov[lid] = cached
             covs[k] = self._landmark_cov(lid, raw, cached[1])
@@ -636,24 +654,29 @@ class GraphBackend(Backend):
         sigma = math.sqrt(max(float(np.linalg.eigvalsh(pose_cov[:2, :2])[-1]), 0.0))
         return self._max_range + 3.0 * sigma + float(self.config.graph.belief_margin)
 
-    def _nearby_landmarks(self, pose: FloatArray, pose_cov: FloatArray) -> list[int]:
-        """Ids (in insertion order) of the landmarks ``belief()`` reports; see there."""
+    def _nearby_landmarks(
+        self, pose: FloatArray, pose_cov: FloatArray
+    ) -> tuple[list[int], dict[int, tuple[FloatArray, FloatArray | None]]]:
+        """Ids (in insertion order) of the landmarks ``belief()`` reports (see there), and
+        the ``_belief_state`` of those it had to look up (asking iSAM2 for a landmark's
+        current state is a back-substitution: once per keyframe is enough)."""
         ids = list(self._kind)
         radius = self._belief_radius(pose_cov)
         if len(ids) <= int(self.config.graph.belief_min_landmarks) or not (math.isfinite(radius)):
-            return ids
+            return ids, {}
         near: set[int] = set()
         if self._pos_ids.size:
             d = _landmark_distances(pose, self._pos, self._pos_line)
             near.update(self._pos_ids[d <= radius].tolist())
         # landmarks the snapshot does not have yet: judged by the state belief() reports
         fresh = [lid for lid in ids if lid not in self._pos_row and lid not in near]
+        looked_up = {lid: self._belief_state(lid) for lid in fresh}
         if fresh:
-            states = np.array([self._belief_state(lid)[0] for lid in fresh]).reshape(-1, 2)
+            states = np.array([looked_up[lid][0] for lid in fresh]).reshape(-1, 2)
             lines = np.array([self._kind[lid] == _LINE for lid in fresh])
             d = _landmark_distances(pose, states, lines)
             near.update(lid for lid, dk in zip(fresh, d.tolist(), strict=True) if dk <= radius)
-        return [lid for lid in ids if lid in near]
+        return [lid for lid in ids if lid in near], looked_up
 
     def _refresh_positions(self) -> None:
         """Snapshot every solved landmark's state, at most every ``marginals_every``
@@ -688,6 +711,7 @@ class GraphBackend(Backend):
         """A landmark's cached marginal, computed when it has none (mid-run estimates)."""
         cached = self._lm_cov.get(lid)
         if cached is None:
+            self._lm_born.setdefault(lid, self.n_poses)
             cached = (self.n_poses, self._solver.landmark_covariance(lid))
             self._lm_cov[lid] = cached
         return cached[1]

@@ -7,6 +7,7 @@ import pytest
 
 from mapping.backend import Belief, LandmarkEstimates
 from mapping.config import BackendConfig, GraphConfig
+from mapping.errors import MappingError
 from mapping.graph.batch import BatchBackend
 from mapping.graph.isam2 import Isam2Backend
 from mapping.models import SurfaceRadii
@@ -143,3 +144,27 @@ def test_the_associator_predicts_spikes_on_the_surface_only_with_a_correcting_gr
     assert surface(BackendConfig())  # the default graph lengthens spikes
     off = GraphConfig(spike_surface_correction=False)
     assert not surface(BackendConfig(graph=off))  # a graph that does not lengthen them
+
+
+def test_a_pole_seen_only_as_spikes_is_placed_at_its_centre_by_the_radius_prior() -> None:
+    # a 0.05 m pole, too thin for the cylinder fit: every sighting is a spike on its
+    # surface. Taken as radius 0 the landmark sits 0.05 m short of the centre along the
+    # rays; the prior radius lengthens the spikes to the centre (the robot drives past it,
+    # so the rays come from many directions)
+    pole, r = np.array([4.0, 2.0]), 0.05
+    odo_cov = np.diag([1e-6, 1e-6, 1e-7])
+    found = []
+    for prior in (0.0, 0.05):
+        backend = Isam2Backend(BackendConfig(graph=GraphConfig(spike_radius_prior=prior)))
+        for k in range(8):
+            step = None if k == 0 else RelativePoseMeasurement(k - 1, k, Pose2(1.0, 0, 0), odo_cov)
+            backend.add_pose(k * 10**9, step)
+            d = pole - np.array([1.0 * k, 0.0])
+            backend.add_point_sightings(k, [7], _trunk_sighting(d, r, True, np.diag([1e-4, 1e-6])))
+            backend.update()
+        backend.finish()
+        found.append(float(np.linalg.norm(backend.estimate().landmarks.state[0] - pole)))
+    without, with_prior = found
+    assert with_prior < 0.005 < 0.03 < without
+    with pytest.raises(MappingError, match="radius prior"):
+        SurfaceRadii(-0.1)

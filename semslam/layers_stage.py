@@ -56,8 +56,10 @@ def pipeline_cues(
     if run.lidar is None:
         raise ValueError("semantic_layers needs the run's lidar")
     poses = result.estimate.poses
-    ranges = run.lidar.ranges[result.keyframes.scan_index]
-    occupancy = build_occupancy(poses, ranges, run.lidar.spec, config.layers)
+    # the keyframes' rows of the run's ranges, read in place (not copied out)
+    occupancy = build_occupancy(
+        poses, run.lidar.ranges, run.lidar.spec, config.layers, rows=result.keyframes.scan_index
+    )
     # pillars or trees (a tree's canopy matters to the aerial rules): no terrain yet, so
     # the classes come from how enclosed each cylinder is by what the lidar found occupied
     occupied = occupancy.observed & (occupancy.p_occupied > config.layers.occupied_threshold)

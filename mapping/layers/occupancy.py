@@ -230,7 +230,8 @@ def _compose(a: FloatArray, b: FloatArray) -> FloatArray:
 @dataclass(slots=True)
 class _Submap:
     anchor_index: int
-    #: pose indices of the scans in this submap, and their ranges (kept for re-casting)
+    #: pose indices of the scans in this submap, and their ranges (kept for re-casting,
+    #: in the dtype they came in: a float32 row of the run's lidar is not copied)
     indices: list[int] = field(default_factory=list)
     ranges: list[FloatArray] = field(default_factory=list)
     #: anchor_from_robot of each scan at the time it was cast
@@ -287,7 +288,7 @@ class SubmapOccupancy:
 
     def insert(self, index: int, world_from_robot: ArrayLike, ranges: ArrayLike) -> None:
         pose = np.asarray(as_array(world_from_robot, (3,), "world_from_robot"), np.float64)
-        r = np.asarray(ranges, np.float64).reshape(-1)
+        r = _ranges_row(ranges)
         if r.shape[0] != self.lidar.beams:
             raise MappingError(f"scan has {r.shape[0]} beams, the lidar spec {self.lidar.beams}")
         if index <= self._last_index:
@@ -337,21 +338,24 @@ class SubmapOccupancy:
                 f"compose: {p.shape[0]} poses given but pose {self._last_index} was inserted"
             )
         res = self.config.resolution
-        placed: list[tuple[FloatArray, int, int, NDArray[np.float32]]] = []
+        # the corners first, from each submap's tile bounds; each submap's dense window
+        # is then made and pasted one at a time (holding every window at once cost as
+        # much as the tiles again: 58 MB on the hour-long park run)
+        placed: list[tuple[_Submap, FloatArray, int, int]] = []
         corners_w: list[FloatArray] = []
         for sm in self.submaps:
             self._refresh(sm, p)
             assert sm.storage is not None
-            r0, c0, arr = sm.storage.dense()
-            if arr.size == 0:
+            b = sm.storage.bounds()
+            if b is None:
                 continue
+            r0, c0, h, w = b
             anchor = p[sm.anchor_index]
-            h, w = arr.shape
             corners = (
                 np.array([[c0, r0], [c0 + w, r0], [c0, r0 + h], [c0 + w, r0 + h]], np.float64) * res
             )
             corners_w.append(_transform(anchor, corners))
-            placed.append((anchor, r0, c0, arr))
+            placed.append((sm, anchor, r0, c0))
         if grid is None:
             if not corners_w:
                 grid = GridSpec(res, 0.0, 0.0, 1, 1)
@@ -361,7 +365,9 @@ class SubmapOccupancy:
                 grid = GridSpec.covering(lo[0], lo[1], hi[0], hi[1], res)
         total = np.zeros(grid.shape, np.float32)
         seen = np.zeros(grid.shape, bool)
-        for (anchor, r0, c0, arr), cw in zip(placed, corners_w, strict=True):
+        for (sm, anchor, r0, c0), cw in zip(placed, corners_w, strict=True):
+            assert sm.storage is not None
+            _, _, arr = sm.storage.dense()
             _paste(total, seen, grid, anchor, r0, c0, arr, cw, res)
         np.clip(total, self.config.log_odds_min, self.config.log_odds_max, out=total)
         return OccupancyGrid(grid, total, seen)
@@ -410,27 +416,48 @@ def _paste(
     seen[rmin:rmax, cmin:cmax] |= vals != 0
 
 
+def _ranges_row(ranges: ArrayLike) -> FloatArray:
+    """One scan's ranges as a flat floating-point array: a float32 or float64 row as it
+    is (a view: :func:`cast_scan` works in float64, which holds every float32 exactly),
+    anything else converted to float64."""
+    r = np.asarray(ranges)
+    if r.dtype not in (np.float32, np.float64):
+        r = r.astype(np.float64)
+    return r.reshape(-1)
+
+
 def build_occupancy(
     poses: ArrayLike,
     scans: Sequence[LidarScan] | ArrayLike,
     lidar: LidarSpec,
     config: LayersConfig | None = None,
     grid: GridSpec | None = None,
+    rows: ArrayLike | None = None,
 ) -> OccupancyGrid:
     """One call: ray-cast scan ``i`` from ``poses[i]`` (world_from_robot) and compose.
 
-    ``scans`` is a list of :class:`LidarScan` or an ``(N, beams)`` ranges array.
+    ``scans`` is a list of :class:`LidarScan` or an ``(N, beams)`` ranges array; with
+    ``rows``, scan ``i`` is ``scans[rows[i]]`` (the keyframes' rows of a whole run's
+    ranges, read in place instead of copied out).
     """
     p = as_array(poses, (None, 3), "poses")
     if isinstance(scans, Sequence) and scans and isinstance(scans[0], LidarScan):
         ranges = np.stack([np.asarray(s.ranges, np.float64) for s in scans])  # type: ignore[union-attr]
     else:
-        ranges = np.asarray(scans, np.float64)
+        ranges = np.asarray(scans)
         if ranges.ndim != 2:
             raise MappingError(f"ranges: expected shape (N, beams), got {ranges.shape}")
-    if ranges.shape[0] != p.shape[0]:
-        raise MappingError(f"{p.shape[0]} poses but {ranges.shape[0]} scans")
+    if rows is None:
+        index = np.arange(ranges.shape[0])
+    else:
+        index = np.asarray(rows).reshape(-1)
+        if index.dtype.kind not in "iu":
+            raise MappingError(f"rows: expected integer scan indices, got {index.dtype}")
+        if index.size and (index.min() < 0 or index.max() >= ranges.shape[0]):
+            raise MappingError(f"rows: scan indices must lie in [0, {ranges.shape[0]})")
+    if index.shape[0] != p.shape[0]:
+        raise MappingError(f"{p.shape[0]} poses but {index.shape[0]} scans")
     occ = SubmapOccupancy(lidar, config)
     for i in range(p.shape[0]):
-        occ.insert(i, p[i], ranges[i])
+        occ.insert(i, p[i], ranges[index[i]])
     return occ.compose(p, grid)

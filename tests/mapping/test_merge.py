@@ -373,6 +373,27 @@ _BOXES = np.array([[0.0, 0.0, 10.0, 8.0], [16.0, -2.0, 30.0, 12.0]])  # xmin, ym
 _SHARED = np.array([[12.5, -6.0], [13.5, 14.0], [11.0, 20.0]])
 
 
+def _strip_layers(
+    grid: GridSpec, occupancy: np.ndarray, seen: np.ndarray, terrain: np.ndarray | None = None
+) -> Any:
+    """Layers of a synthetic strip map: occupancy and observed cells, one terrain class."""
+    t = np.zeros(grid.shape, np.uint8) if terrain is None else terrain
+    return SemanticLayers(
+        grid, occupancy, seen, t, np.ones(grid.shape, np.float32), {}, {},
+        np.full(grid.shape, -1, np.int16), (),
+    )  # fmt: skip
+
+
+def _noisy_trees(xy: np.ndarray, radius: float, rng: np.random.Generator) -> MapLandmarks:
+    """Tree landmarks at ``xy`` estimated with 2 cm noise (the truth kept beside them)."""
+    n = xy.shape[0]
+    return MapLandmarks(
+        np.arange(n), np.zeros(n, np.int64), np.full(n, object_code("tree")),
+        xy + rng.normal(0, 0.02, xy.shape), xy, np.full(n, radius),
+        np.tile(np.eye(2) * 4e-4, (n, 1, 1)), np.zeros((n, 32), np.uint8), np.zeros(n, bool),
+    )  # fmt: skip
+
+
 def _street_maps(
     aerial_from_world: Pose2, boxes: np.ndarray = _BOXES
 ) -> tuple[LabelledMap, LabelledMap]:
@@ -391,23 +412,9 @@ def _street_maps(
     occ[wall] = 0.95
     street = (X > 8) & (X < 18) & ~((X < 10) & (Y > 0) & (Y < 8)) & ~((X > 16) & (Y > -2))
 
-    def layers(grid: GridSpec, o: np.ndarray, seen: np.ndarray, terrain: np.ndarray) -> Any:
-        return SemanticLayers(
-            grid, o, seen, terrain, np.ones(grid.shape, np.float32), {}, {},
-            np.full(grid.shape, -1, np.int16), (),
-        )  # fmt: skip
-
-    def trees(xy: np.ndarray, radius: float) -> MapLandmarks:
-        n = xy.shape[0]
-        return MapLandmarks(
-            np.arange(n), np.zeros(n, np.int64), np.full(n, object_code("tree")),
-            xy + rng.normal(0, 0.02, xy.shape), xy, np.full(n, radius),
-            np.tile(np.eye(2) * 4e-4, (n, 1, 1)), np.zeros((n, 32), np.uint8), np.zeros(n, bool),
-        )  # fmt: skip
-
     ground = LabelledMap(
-        layers(g, occ, street | wall, np.zeros(g.shape, np.uint8)),
-        trees(_SHARED, 0.2),
+        _strip_layers(g, occ, street | wall),
+        _noisy_trees(_SHARED, 0.2, rng),
         provenance={"inputs": [{"robot": "g", "run": "street-g", "platform": "ground"}]},
     )
     # the aerial map: a 0.2 m grid in its own frame, building terrain in the boxes
@@ -421,8 +428,8 @@ def _street_maps(
     terrain = np.where(roof, class_code("building"), class_code("grass")).astype(np.uint8)
     more = np.c_[rng.uniform(35, 60, 10), rng.uniform(-10, 30, 10)]
     aerial = LabelledMap(
-        layers(ga, np.full(ga.shape, 0.05, np.float32), np.ones(ga.shape, bool), terrain),
-        transform_landmarks(trees(np.vstack([_SHARED, more]), 2.0), aerial_from_world),
+        _strip_layers(ga, np.full(ga.shape, 0.05, np.float32), np.ones(ga.shape, bool), terrain),
+        transform_landmarks(_noisy_trees(np.vstack([_SHARED, more]), 2.0, rng), aerial_from_world),
         provenance={"inputs": [{"robot": "a", "run": "street-a", "platform": "aerial"}]},
     )
     return ground, aerial
@@ -475,29 +482,15 @@ def _sparse_maps(
         occ[(d >= 0.15) & (d <= 0.3)] = 0.95
         seen[d < 0.15] = False  # inside the trunk: never seen
 
-    def layers(grid: GridSpec, o: np.ndarray, obs: np.ndarray) -> Any:
-        return SemanticLayers(
-            grid, o, obs, np.zeros(grid.shape, np.uint8), np.ones(grid.shape, np.float32),
-            {}, {}, np.full(grid.shape, -1, np.int16), (),
-        )  # fmt: skip
-
-    def lms(xy: np.ndarray, radius: float) -> MapLandmarks:
-        n = xy.shape[0]
-        return MapLandmarks(
-            np.arange(n), np.zeros(n, np.int64), np.full(n, object_code("tree")),
-            xy + rng.normal(0, 0.02, xy.shape), xy, np.full(n, radius),
-            np.tile(np.eye(2) * 4e-4, (n, 1, 1)), np.zeros((n, 32), np.uint8), np.zeros(n, bool),
-        )  # fmt: skip
-
     ground = LabelledMap(
-        layers(g, occ, seen),
-        lms(inside, 0.2),
+        _strip_layers(g, occ, seen),
+        _noisy_trees(inside, 0.2, rng),
         provenance={"inputs": [{"robot": "g", "run": "strip-g", "platform": "ground"}]},
     )
     ga = GridSpec(0.2, -60.0, -60.0, 600, 600)
     aerial = LabelledMap(
-        layers(ga, np.full(ga.shape, 0.05, np.float32), np.ones(ga.shape, bool)),
-        transform_landmarks(lms(world, 2.0), aerial_from_world),
+        _strip_layers(ga, np.full(ga.shape, 0.05, np.float32), np.ones(ga.shape, bool)),
+        transform_landmarks(_noisy_trees(world, 2.0, rng), aerial_from_world),
         provenance={"inputs": [{"robot": "a", "run": "strip-a", "platform": "aerial"}]},
     )
     return ground, aerial, world

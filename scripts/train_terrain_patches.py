@@ -1,8 +1,9 @@
 """Train the terrain patch classifier on simulator renders and export it to ONNX.
 
     .venv/bin/python scripts/train_terrain_patches.py collect [--data PATH] [--quick]
+                                        [--targeted] [--ground] [--repeats 2] [--worlds W,..]
     .venv/bin/python scripts/train_terrain_patches.py train [--data PATH] [--out PATH]
-                                                            [--epochs 60] [--seed 0]
+                                        [--epochs 60] [--seed 0] [--no-holdout]
 
 ``collect`` simulates ground and aerial runs (seeds 100+, disjoint from the evaluation
 seeds 0-4) in every named world and two procedural ones, computes the patch features of
@@ -12,6 +13,11 @@ when the raster agrees at its centre and four points half a footprint around it 
 class boundary inside), and, for the ground camera, when no wall, cylinder or building
 stands between the camera and the patch (those pixels show the obstacle, not the
 ground). Samples go to an ``.npz`` (features, labels, run index, distance).
+``collect --ground`` keeps the ground route runs only and every patch whose centre lies
+on a ground class (floor .. stairs), class boundaries and occluded ground included: the
+patches the ground pipeline's cues are made of (with ``--targeted``: the forward views
+only, unfiltered alike). ``--repeats`` route runs per world (seeds 100..), ``--worlds``
+only some worlds (``train`` takes several ``--data`` files).
 
 ``train`` fits a class-balanced MLP ``F -> 48 -> 48 -> 12`` (ReLU, Adam, softmax
 cross-entropy) with numpy, holding out the runs of one seed per world for the figures,
@@ -47,6 +53,8 @@ from perception.regions.onnx_mlp import write_mlp  # noqa: E402
 from semslam.core.classes import TERRAIN_CLASSES  # noqa: E402
 
 N_CLASSES = len(TERRAIN_CLASSES)
+#: the first non-ground class (building, obstacle): a patch centred on one shows a wall
+BUILDING = next(c.code for c in TERRAIN_CLASSES if c.name == "building")
 HIDDEN = 48
 #: power of the route class frequencies added back as a prior (0: balanced output)
 PRIOR_STRENGTH = 0.5
@@ -85,8 +93,12 @@ TARGET_PER_CLASS = 10
 MAX_PER_RUN = 25_000
 
 
-def collect_run(world: str, platform: str, seconds: float, seed: int, every: int) -> dict:
-    """Labelled patch features of one simulated run (see the module docstring)."""
+def collect_run(
+    world: str, platform: str, seconds: float, seed: int, every: int, pure: bool = True
+) -> dict:
+    """Labelled patch features of one simulated run (see the module docstring); with
+    ``pure=False`` every patch whose centre lies on a ground class is kept (no purity or
+    occlusion filter: the patches the ground camera's cues are made of)."""
     from datasets_synthetic.navigability import obstacle_near_mask
     from datasets_synthetic.simulate import simulate
     from datasets_synthetic.worlds import load_world
@@ -124,9 +136,11 @@ def collect_run(world: str, platform: str, seconds: float, seed: int, every: int
         fp = 10 ** gc.feature("log_footprint") * 8.0  # half a 16-px patch
         lab = _label(truth.terrain, grid, xy)
         ok = lab > 0
-        for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        if not pure:
+            ok &= lab < BUILDING
+        for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)) if pure else ():
             ok &= _label(truth.terrain, grid, xy + np.column_stack([dx * fp, dy * fp])) == lab
-        if platform == "ground":
+        if platform == "ground" and pure:
             origin = np.repeat(poses[i][None, :2], len(gc), axis=0)
             ok &= visible(grid, blocked, origin, xy)
             ok &= ~_lookup(blocked, grid, xy)
@@ -141,11 +155,12 @@ def collect_run(world: str, platform: str, seconds: float, seed: int, every: int
     }
 
 
-def collect_targeted(world: str, per_class: int, seed: int) -> dict:
+def collect_targeted(world: str, per_class: int, seed: int, pure: bool = True) -> dict:
     """Labelled patches from frames rendered at poses chosen near every terrain class of
     ``world`` (a route rarely passes water, steep banks, sand or stairs): downward views
     centred on a random cell of the class at 10-40 m, and forward views from a random
-    ground-navigable cell 1-5 m from one, facing it."""
+    ground-navigable cell 1-5 m from one, facing it. ``pure=False``: the forward views
+    only, every patch centred on a ground class kept (as in ``collect_run``)."""
     from datasets_synthetic.aerial import DownRenderer, down_camera_model
     from datasets_synthetic.camera import ForwardRenderer, forward_camera_model
     from datasets_synthetic.config import SimulationConfig
@@ -177,7 +192,7 @@ def collect_targeted(world: str, per_class: int, seed: int) -> dict:
                     grid.origin_y + (r + 0.5) * grid.resolution,
                 ]
             )
-            for kind in ("aerial", "ground"):
+            for kind in ("aerial", "ground") if pure else ("ground",):
                 if kind == "aerial":
                     alt = float(rng.uniform(cfg.aerial_altitude_min, cfg.aerial_altitude_max))
                     pose = np.array([*target, rng.uniform(-np.pi, np.pi)])
@@ -204,8 +219,12 @@ def collect_targeted(world: str, per_class: int, seed: int) -> dict:
                     gc = ground_cues_frame(img, fwd, pose, 0.0, ground_cues, 8.0)
                 if len(gc) == 0:
                     continue
-                lab, ok = _pure_labels(w.terrain, grid, gc)
-                if kind == "ground":
+                if pure:
+                    lab, ok = _pure_labels(w.terrain, grid, gc)
+                else:
+                    lab = _label(w.terrain, grid, gc.xy)
+                    ok = (lab > 0) & (lab < BUILDING)
+                if kind == "ground" and pure:
                     origin = np.repeat(pose[None, :2], len(gc), axis=0)
                     ok &= visible(grid, blocked, origin, gc.xy) & ~_lookup(blocked, grid, gc.xy)
                 feats.append(gc.features[ok])
@@ -250,15 +269,26 @@ def _label(terrain: np.ndarray, grid, xy: np.ndarray) -> np.ndarray:  # type: ig
     return _lookup(terrain, grid, xy).astype(np.int64)
 
 
-def collect(path: Path, quick: bool, targeted: bool) -> None:
-    repeats = 1 if quick else 2
+def collect(
+    path: Path,
+    quick: bool,
+    targeted: bool,
+    ground: bool = False,
+    worlds: set[str] | None = None,
+    repeats: int = 2,
+) -> None:
+    repeats = 1 if quick else repeats
     parts: dict[str, list[np.ndarray]] = {"features": [], "labels": [], "distance": [], "run": []}
     meta: list[dict[str, object]] = []
     if targeted:
         for k, world in enumerate(TARGET_WORLDS):
-            d = collect_targeted(world, 3 if quick else TARGET_PER_CLASS, 200 + k)
+            if worlds and world not in worlds:
+                continue
+            d = collect_targeted(world, 3 if quick else TARGET_PER_CLASS, 200 + k, not ground)
             for aerial in (False, True):
                 sel = d["aerial"] == aerial
+                if not sel.any():
+                    continue
                 if aerial:
                     # a downward frame gives ~1000 patches, a forward one ~100: even them out
                     idx = np.flatnonzero(sel)
@@ -270,7 +300,13 @@ def collect(path: Path, quick: bool, targeted: bool) -> None:
                 run_id = len(meta)
                 platform = "aerial" if aerial else "ground"
                 meta.append(
-                    {"world": world, "platform": platform, "seed": 200 + k, "targeted": True}
+                    {
+                        "world": world,
+                        "platform": platform,
+                        "seed": 200 + k,
+                        "targeted": True,
+                        "pure": not ground,
+                    }
                 )
                 for key in ("features", "labels", "distance"):
                     parts[key].append(d[key][sel])
@@ -289,18 +325,28 @@ def collect(path: Path, quick: bool, targeted: bool) -> None:
                     flush=True,
                 )
     for world, platform, seconds in RUNS if not targeted else ():
+        if (ground and platform != "ground") or (worlds and world not in worlds):
+            continue
         for k in range(repeats):
             seed = 100 + k
             dur = seconds / 3 if quick else seconds
             every = 2 if platform == "ground" else 1
-            d = collect_run(world, platform, dur, seed, every)
+            d = collect_run(world, platform, dur, seed, every, pure=not ground)
             if len(d["labels"]) > MAX_PER_RUN:
                 keep = np.sort(
                     np.random.default_rng(seed).choice(len(d["labels"]), MAX_PER_RUN, False)
                 )
                 d = {key: val[keep] for key, val in d.items()}
             run_id = len(meta)
-            meta.append({"world": world, "platform": platform, "seed": seed, "seconds": dur})
+            meta.append(
+                {
+                    "world": world,
+                    "platform": platform,
+                    "seed": seed,
+                    "seconds": dur,
+                    "pure": not ground,
+                }
+            )
             for key in ("features", "labels", "distance"):
                 parts[key].append(d[key])
             parts["run"].append(np.full(len(d["labels"]), run_id))
@@ -459,10 +505,26 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="collect: views rendered near every terrain class instead of the route runs",
     )
+    ap.add_argument(
+        "--ground",
+        action="store_true",
+        help="collect: the ground route runs only, every patch on a ground class kept"
+        " (no purity or occlusion filter): data of the ground camera's model",
+    )
+    ap.add_argument("--worlds", help="collect: only these worlds (comma-separated)")
+    ap.add_argument(
+        "--repeats", type=int, default=2, help="collect: route runs per world (seeds 100..)"
+    )
+    ap.add_argument(
+        "--no-holdout",
+        action="store_true",
+        help="train: fit once on every run, without the held-out figures (the same model)",
+    )
     args = ap.parse_args(argv)
     paths = args.data or [DEFAULT_DATA]
     if args.step == "collect":
-        collect(paths[0], args.quick, args.targeted)
+        worlds = set(args.worlds.split(",")) if args.worlds else None
+        collect(paths[0], args.quick, args.targeted, args.ground, worlds, args.repeats)
         return 0
     xs, ys, runs = [], [], []
     meta: list[dict[str, object]] = []
@@ -487,6 +549,8 @@ def main(argv: list[str] | None = None) -> int:
             last[(mrow["world"], mrow["platform"])] = i
     routes = sum(1 for mrow in meta if not mrow.get("targeted"))
     held = np.isin(run, list(last.values())) if routes > len(last) else np.zeros(len(y), bool)
+    if args.no_holdout:
+        held[:] = False
     rng = np.random.default_rng(args.seed)
     params = train(x[~held], y[~held], args.epochs, rng)
     out = [_report(params, x[~held], y[~held], "train")]

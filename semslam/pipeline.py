@@ -932,11 +932,7 @@ def with_model_noise(obs: ScanObservations, noise: NoiseConfig) -> ScanObservati
     pts, lines = obs.points, obs.lines
     p_cov = pts.covariance + np.diag([noise.range_sigma**2, noise.bearing_sigma**2])
     l_cov = lines.covariance + np.diag([noise.line_rho_sigma**2, noise.line_alpha_sigma**2])
-    return ScanObservations(
-        obs.stamp,
-        PointObservations(pts.kind, pts.range, pts.bearing, pts.radius, p_cov),
-        LineObservations(lines.rho, lines.alpha, lines.endpoints, l_cov),
-    )
+    return ScanObservations(obs.stamp, pts.with_covariance(p_cov), lines.with_covariance(l_cov))
 
 
 def _models_yaw_rate(backend: Backend) -> bool:

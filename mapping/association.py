@@ -917,6 +917,15 @@ class Associator:
         free = np.flatnonzero(labels < 0)
         tent = [t for t in self._tentative.values() if _family_of(t.kind) == family]
         if free.size and tent:
+            # a tentative is the associator's own: no back-end holds its correlation with
+            # the pose, so its world covariance and the pose marginal count the shared
+            # pose error twice. The relative model (when the odometry is known) gates it
+            # against the sighting's own noise and the drift since its last sighting, for
+            # a filter belief too: EKF park 600 s seed 4, 3.3 m pose sigma, a tentative of
+            # one tree took the sightings of another 7.7 m away and no constellation fitted
+            rel_t = (
+                self._relative([t.anchor for t in tent], float(pose[2])) if self._motion else None
+            )
             t_state = np.stack([t.state for t in tent])
             t_cov = np.stack([t.cov for t in tent])
             t_off = self._surface(family, kinds[free], np.array([t.id for t in tent], np.int64))
@@ -929,7 +938,7 @@ class Associator:
                 t_state,
                 t_cov,
                 np.zeros((len(tent), 3, 2)),
-                self._relative([t.anchor for t in tent], float(pose[2])) if relative else None,
+                rel_t,
                 t_off,
             )
             compatible = prob.d2 < self._gate2

@@ -171,3 +171,26 @@ def test_a_regular_grid_of_trees_is_ambiguous_and_never_matched():
         true_pose = compose_poses(true_pose, STEP)[0]
         assoc.add_motion(STEP, STEP_COV)
     assert assoc.stats()["constellation_matches"] == 0
+
+
+def test_a_filters_wide_pose_marginal_does_not_merge_two_trees_into_one_tentative():
+    """An EKF belief (with a cross-covariance) metres off: a tentative's world covariance
+    holds the same pose error as the marginal, so gating against both took another tree
+    7 m away for it. The relative model gates it by the sightings' own noise."""
+    rng = np.random.default_rng(5)
+    p_cov = np.diag([3.3**2, 1.9**2, 0.067**2])
+    tree_a, tree_b = np.array([3.0, 3.0]), np.array([3.0, -4.0])
+    assoc = Associator(AssociationConfig(), NoiseConfig())
+
+    def ekf_belief(pose: np.ndarray) -> Belief:
+        empty = belief_of(pose, p_cov, [], [], np.zeros((0, 2)))
+        return Belief(empty.pose, empty.pose_covariance, empty.landmarks, np.zeros((0, 3, 2)))
+
+    obs_a, _ = _observe(rng, np.zeros(3), [tree_a], max_range=10.0)
+    assoc.associate(ekf_belief(np.zeros(3)), 0, ScanObservations(0, obs_a))
+    label_a = int(assoc.last_point_labels[0])
+    assoc.add_motion(STEP, STEP_COV)
+    obs_b, _ = _observe(rng, STEP, [tree_b], max_range=10.0)
+    assoc.associate(ekf_belief(STEP), 1, ScanObservations(1, obs_b))
+    assert int(assoc.last_point_labels[0]) not in (-1, label_a)
+    assert assoc.stats()["tentative_created"] == 2

@@ -95,8 +95,12 @@ class GraphConfig:
     robust_sightings: bool = False
     #: landmark marginals older than this many keyframes are recomputed in ``belief()``
     marginals_every: int = 20
-    #: a visual (bearing-only) landmark is initialised once two rays differ this much (rad)
-    visual_min_parallax: float = 0.035
+    #: a visual (bearing-only) landmark is initialised once two rays differ this much (rad).
+    #: 0.1, not 0.035: landmarks triangulated from the pose guesses of the moment over 2
+    #: degrees sit metres deep, iSAM2 seldom relinearises them and they bend the heading
+    #: (plaza 200 s seeds 0/1/2 with visual landmarks: 0.460/0.221/0.054 m at 0.035,
+    #: 0.023/0.021/0.024 m at 0.1; lidar-only 0.024/0.033/0.026 m; docs/camera.md)
+    visual_min_parallax: float = 0.1
     #: a triangulated visual landmark nearer than this to either camera position is rejected (m)
     visual_min_range: float = 0.5
     #: sigma (m) of the weak prior that keeps a bearing-only landmark determinate

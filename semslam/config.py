@@ -55,9 +55,9 @@ class PipelineConfig:
     scan_matching: bool = True
     #: tracked ORB features as bearing-only landmarks in the graph (graph back-ends; the
     #: bearings are taken from the camera's pose, see docs/camera.md). Off by default:
-    #: measured against lidar-only (200 s) it did not lower the ATE (plaza seed 0: 2.64 vs
-    #: 0.30 m, seed 1: 0.70 vs 0.64 m; office equal), and the old robot-origin model made
-    #: the final solve indeterminate; the camera still serves loop closure and terrain cues
+    #: measured against lidar-only (200 s, 18 Dec) it lowers the plaza ATE by 2 / 37 / 7 %
+    #: (seeds 0/1/2), raises office seed 0's by 3 % and costs about 4x the CPU; the camera
+    #: still serves loop closure and terrain cues
     visual_landmarks: bool = False
     #: lidar landmarks (walls, cylinders, spikes) as graph factors; false gives a pose graph
     #: of odometry, scan matches and loop closures only (what loop closure is measured on

@@ -38,7 +38,8 @@ def _offset_run(
     cls: type, seed: int, with_offset: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Bearings measured from a camera ahead of the robot and 0.1 s of motion after each
-    keyframe; returns (estimated landmarks, true landmarks, estimated poses - truth)."""
+    keyframe; returns (estimated landmarks, the true positions of those landmarks,
+    estimated poses - truth)."""
     rng = np.random.default_rng(seed)
     poses = _arc(25)
     landmarks = rng.uniform([-2.0, 2.0], [5.0, 7.0], size=(12, 2))
@@ -64,7 +65,8 @@ def _offset_run(
     b.finish()
     est = b.estimate()
     order = np.argsort(est.landmarks.ids)
-    return est.landmarks.state[order], landmarks, est.poses - poses
+    ids = est.landmarks.ids[order]
+    return est.landmarks.state[order], landmarks[ids], est.poses - poses
 
 
 @pytest.mark.parametrize("cls", BACKENDS)
@@ -73,12 +75,14 @@ def test_bearings_from_an_offset_camera_place_landmarks_only_with_the_offset(
     cls: type, seed: int
 ) -> None:
     got, truth, _ = _offset_run(cls, seed, with_offset=True)
-    assert got.shape == truth.shape
+    assert got.shape == (12, 2)  # every landmark placed
     err = np.hypot(*(got - truth).T)
     assert err.max() < 0.03
-    # the same bearings taken as if from the robot origin misplace the landmarks
-    biased, _, _ = _offset_run(cls, seed, with_offset=False)
-    assert np.median(np.hypot(*(biased - truth).T)) > 3 * np.median(err) + 0.03
+    # the same bearings taken as if from the robot origin misplace the landmarks (those
+    # whose wrongly modelled rays still meet within the parallax and range gates)
+    biased, biased_truth, _ = _offset_run(cls, seed, with_offset=False)
+    assert biased.shape[0] >= 6
+    assert np.median(np.hypot(*(biased - biased_truth).T)) > 3 * np.median(err) + 0.03
 
 
 def test_a_track_that_jumps_between_features_is_dropped() -> None:

@@ -1179,7 +1179,12 @@ class Associator:
     ) -> None:
         """Make the tentative a landmark, or give its rows to the mapped landmark it
         coincides with (``_coinciding``)."""
-        lid = self._coinciding(t)
+        merge = self.config.merge_coinciding
+        lid = (
+            self._coinciding(t)
+            if merge == "all" or (merge == "lines" and family == _LINE)
+            else None
+        )
         if lid is not None:
             self._give(t.id, lid, family, t.rows, out_pose, out_ids, out_rows)
             del self._tentative[t.id]

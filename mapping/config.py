@@ -78,7 +78,8 @@ class AssociationConfig:
     line_contest_scale: float = 2.0
     #: a tentative that coincides with a mapped landmark (within their joint covariance,
     #: no rival) gives its rows to it when it is confirmed: "lines" (walls only), "all" or
-    #: "off". Walls: office 600 s seed 3 mapped walls twice from a belief pose carried
+    #: "off" (a contested tentative, one that waits for a map match, is given to a
+    #: landmark it coincides with in every family, whatever this says). Walls: office 600 s seed 3 mapped walls twice from a belief pose carried
     #: forward between iSAM2 refreshes. Not points: on park 3600 s seed 1 it gave rows to
     #: the wrong trees and the map broke (ATE 0.089 -> 8.6 m, 43 -> 123 landmarks)
     merge_coinciding: Literal["off", "lines", "all"] = "lines"

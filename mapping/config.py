@@ -103,11 +103,13 @@ class GraphConfig:
     #: landmark marginals older than this many keyframes are recomputed in ``belief()``
     marginals_every: int = 20
     #: a visual (bearing-only) landmark is initialised once two rays differ this much (rad).
-    #: 0.1, not 0.035: landmarks triangulated from the pose guesses of the moment over 2
-    #: degrees sit metres deep, iSAM2 seldom relinearises them and they bend the heading
-    #: (plaza 200 s seeds 0/1/2 with visual landmarks: 0.460/0.221/0.054 m at 0.035,
-    #: 0.023/0.021/0.024 m at 0.1; lidar-only 0.024/0.033/0.026 m; docs/camera.md)
-    visual_min_parallax: float = 0.1
+    #: With visual landmarks on, 0.1 does better on plaza (landmarks triangulated from the
+    #: pose guesses over 2 degrees sit metres deep and bend the heading: plaza 200 s seeds
+    #: 0/1/2 0.460/0.221/0.054 m at 0.035, 0.023/0.021/0.024 m at 0.1; docs/camera.md), but
+    #: at 0.1 a landmark 6 m outside a loop of radius 8 m is never created
+    #: (tests/mapping/test_graph_backends.py, seed 2), so the default stays until that is
+    #: understood
+    visual_min_parallax: float = 0.035
     #: a triangulated visual landmark nearer than this to either camera position is rejected (m)
     visual_min_range: float = 0.5
     #: sigma (m) of the weak prior that keeps a bearing-only landmark determinate

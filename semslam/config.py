@@ -55,8 +55,9 @@ class PipelineConfig:
     scan_matching: bool = True
     #: tracked ORB features as bearing-only landmarks in the graph (graph back-ends; the
     #: bearings are taken from the camera's pose, see docs/camera.md). Off by default:
-    #: measured against lidar-only (200 s, 18 Dec) it lowers the plaza ATE by 2 / 37 / 7 %
-    #: (seeds 0/1/2), raises office seed 0's by 3 % and costs about 4x the CPU; the camera
+    #: measured against lidar-only (200 s, 18 Dec) it raises the plaza ATE (0.460 vs 0.024 m
+    #: on seed 0); with ``[backend.graph] visual_min_parallax = 0.1`` it lowers it by 2 / 37
+    #: / 7 % (seeds 0/1/2) and raises office seed 0's by 3 %, at about 4x the CPU; the camera
     #: still serves loop closure and terrain cues
     visual_landmarks: bool = False
     #: lidar landmarks (walls, cylinders, spikes) as graph factors; false gives a pose graph

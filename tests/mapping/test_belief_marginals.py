@@ -13,9 +13,7 @@ import pytest
 import mapping.graph.common as common
 from mapping.config import BackendConfig, GraphConfig
 from mapping.graph.isam2 import Isam2Backend
-from semslam.core.observations import RelativePoseMeasurement
-from semslam.core.se2 import Pose2, between_poses
-from tests.mapping.test_graph_scaling import corridor, sightings
+from tests.mapping.test_graph_scaling import corridor, sightings, truth_odometry
 
 EVERY = 10
 REACH = 25.0  # m: each tree of the corridor is in view for about 100 keyframes
@@ -42,11 +40,7 @@ def drive(growth: float, monkeypatch: pytest.MonkeyPatch) -> tuple[int, list[flo
     cov = np.diag([0.02**2, 0.02**2, 0.005**2])
     ratios: list[float] = []
     for k in range(truth.shape[0]):
-        odo = None
-        if k:
-            rel = between_poses(truth[k - 1], truth[k])[0]
-            odo = RelativePoseMeasurement(k - 1, k, Pose2.from_array(rel), cov)
-        b.add_pose(k, odo)
+        b.add_pose(k, truth_odometry(truth, k, cov))
         belief = b.belief()
         if k % 10 == 0:
             lm = belief.landmarks

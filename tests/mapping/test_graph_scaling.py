@@ -44,6 +44,14 @@ def sightings(
     return ids, obs
 
 
+def truth_odometry(truth: np.ndarray, k: int, cov: np.ndarray) -> RelativePoseMeasurement | None:
+    """The exact odometry from keyframe ``k - 1`` to ``k`` of ``truth`` (None for the first)."""
+    if k == 0:
+        return None
+    rel = between_poses(truth[k - 1], truth[k])[0]
+    return RelativePoseMeasurement(k - 1, k, Pose2.from_array(rel), cov)
+
+
 def corridor(n: int = 160, step: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """A straight drive along x past a double row of trees every 2 m (80 m, 82 trees)."""
     truth = np.stack([np.arange(n) * step, np.zeros(n), np.zeros(n)], axis=1)
@@ -62,11 +70,7 @@ def test_belief_holds_only_landmarks_a_sighting_could_be_of() -> None:
     reach = 6.0
     margin = b.config.graph.belief_margin
     for k in range(truth.shape[0]):
-        odo = None
-        if k:
-            rel = between_poses(truth[k - 1], truth[k])[0]
-            odo = RelativePoseMeasurement(k - 1, k, Pose2.from_array(rel), cov)
-        b.add_pose(k, odo)
+        b.add_pose(k, truth_odometry(truth, k, cov))
         ids, obs = sightings(truth[k], trees, rng, reach)
         b.add_point_sightings(k, ids, obs)
         b.update()
@@ -88,11 +92,7 @@ def test_belief_returns_small_maps_whole_and_honours_a_fixed_radius() -> None:
     rng = np.random.default_rng(1)
     b = Isam2Backend(cfg)
     for k in range(truth.shape[0]):
-        odo = None
-        if k:
-            rel = between_poses(truth[k - 1], truth[k])[0]
-            odo = RelativePoseMeasurement(k - 1, k, Pose2.from_array(rel), np.eye(3) * 1e-4)
-        b.add_pose(k, odo)
+        b.add_pose(k, truth_odometry(truth, k, np.eye(3) * 1e-4))
         ids, obs = sightings(truth[k], trees, rng, 6.0)
         b.add_point_sightings(k, ids, obs)
         b.update()
@@ -360,11 +360,7 @@ def drive_corridor(
     rng = np.random.default_rng(seed)
     cov = np.diag([0.02**2, 0.02**2, 0.005**2])
     for k in range(truth.shape[0]):
-        odo = None
-        if k:
-            rel = between_poses(truth[k - 1], truth[k])[0]
-            odo = RelativePoseMeasurement(k - 1, k, Pose2.from_array(rel), cov)
-        b.add_pose(k, odo)
+        b.add_pose(k, truth_odometry(truth, k, cov))
         yield k, b.belief()
         ids, obs = sightings(truth[k], trees, rng, 6.0)
         b.add_point_sightings(k, ids, obs)

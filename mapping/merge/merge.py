@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -159,8 +159,14 @@ class MergeConfig:
     #: ``structure_correlation`` points
     structure_sigma: float = 0.1
     structure_correlation: float = 5.0
-    #: the structure points may fit a camera-only map's scale (else only 4+ landmarks do)
-    structure_scale: bool = False
+    #: a camera-only map aligned on 2-3 landmarks and the outlines: its scale is fitted
+    #: (jointly with the outlines' offset, :func:`fit_with_outlines`) only when the
+    #: evidence determines it to this (1 sigma); otherwise it stays 1, with the reason
+    scale_max_sigma: float = 0.004
+    #: ... and only when it differs from 1 by this many sigmas
+    scale_min_z: float = 2.0
+    #: outline normals: the obstacle / free field is smoothed over this (m)
+    structure_normal_sigma: float = 0.3
     #: ``merge_maps`` aligns on the structure too (False: landmarks alone)
     use_structure: bool = True
     seed: int = 0
@@ -182,6 +188,11 @@ class Alignment:
     structure_matches: int = 0
     #: accepted on a few landmarks and the maps' free space (see :func:`align_maps`)
     free_space: bool = False
+    #: why a camera-only map's scale stayed 1 ("" when fitted, or for a rigid map)
+    scale_note: str = ""
+    #: the source's outlines lie this far out of the obstacles from the target's (m;
+    #: fitted when aligned on the outlines, :func:`fit_with_outlines`)
+    outline_offset: float = 0.0
 
 
 # --- features ---------------------------------------------------------------------------
@@ -263,7 +274,7 @@ def wall_corners(lms: MapLandmarks, config: MergeConfig | None = None) -> FloatA
 _BUILDING = [c.name for c in TERRAIN_CLASSES].index("building")
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class Structure:
     """A map's obstacle outlines (:func:`structure_points`) and where it looked: the
     share of a target's outline that a source explains is counted where the source
@@ -272,6 +283,19 @@ class Structure:
     points: FloatArray
     grid: GridSpec
     observed: NDArray[np.bool_]
+    #: the map's layers and the smoothing of :func:`outward_normals` (used on first use
+    #: of :attr:`normals`: most merges align on landmarks and never need them)
+    layers: SemanticLayers | None = None
+    normal_sigma: float = 0.3
+
+    @functools.cached_property
+    def normals(self) -> FloatArray:
+        """``(N, 2)`` unit normals of the outline at :attr:`points`, pointing out of the
+        obstacle (towards the free space or other terrain beside it); zero where the
+        outline has no direction (a post seen from all sides) or without layers."""
+        if self.layers is None:
+            return np.zeros_like(self.points)
+        return outward_normals(self.layers, self.points, self.normal_sigma)
 
     def sees(self, xy: FloatArray) -> NDArray[np.bool_]:
         """Whether points ``(N, 2)`` of this map's frame fall in observed cells."""
@@ -362,7 +386,32 @@ def structure_points(m: LabelledMap, config: MergeConfig | None = None) -> Struc
         key = np.floor(xy / cfg.structure_spacing).astype(np.int64)
         _, first = np.unique(key, axis=0, return_index=True)
         xy = xy[np.sort(first)]
-    return Structure(xy, g, np.asarray(L.observed, bool))
+    return Structure(xy, g, np.asarray(L.observed, bool), L, cfg.structure_normal_sigma)
+
+
+def outward_normals(L: SemanticLayers, xy: FloatArray, sigma_m: float = 0.3) -> FloatArray:
+    """Unit normals at outline points ``(N, 2)``: minus the gradient of the smoothed
+    field +1 on obstacles (occupied or building cells), -1 on the other observed cells, 0
+    where unobserved, so they point from a wall to the free space the lidar saw it from
+    and from a roof to the terrain around it. Where the gradient is weak (an obstacle
+    seen from all sides) the normal is 0."""
+    from scipy import ndimage
+
+    if xy.shape[0] == 0:
+        return np.zeros((0, 2))
+    g = L.grid
+    obstacle = L.observed & ((L.occupancy > OCCUPIED) | (L.terrain == _BUILDING))
+    field = obstacle.astype(np.float32) - (L.observed & ~obstacle).astype(np.float32)
+    rc = np.clip(g.world_to_cell(xy), 0, np.array([g.rows - 1, g.cols - 1]))
+    sigma = max(sigma_m / g.resolution, 0.5)
+    # the derivative of the Gaussian-smoothed field, per metre, at the points' cells
+    gx = ndimage.gaussian_filter(field, sigma, order=(0, 1))[rc[:, 0], rc[:, 1]]
+    gy = ndimage.gaussian_filter(field, sigma, order=(1, 0))[rc[:, 0], rc[:, 1]]
+    n = -np.stack([gx, gy], axis=1).astype(np.float64)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    # a step from -1 to +1 has a peak derivative of 2 / (sigma sqrt(2 pi)) per cell
+    strong = norm[:, 0] >= 0.25 * 2.0 / (sigma * math.sqrt(2 * math.pi))
+    return np.where(strong[:, None], n / np.maximum(norm, 1e-12), 0.0)
 
 
 def _structure_support(
@@ -434,6 +483,141 @@ def _triangles(
 def _apply(th: float, t: FloatArray, p: FloatArray, scale: float = 1.0) -> FloatArray:
     c, s = math.cos(th) * scale, math.sin(th) * scale
     return np.stack([c * p[:, 0] - s * p[:, 1] + t[0], s * p[:, 0] + c * p[:, 1] + t[1]], axis=1)
+
+
+@dataclass(frozen=True, slots=True)
+class OutlineFit:
+    """:func:`fit_with_outlines`' result: ``target = T(scale * source)`` and the outline
+    offset, with the scale's 1-sigma (``inf`` where the scale was not fitted)."""
+
+    target_from_source: Pose2
+    scale: float
+    #: the source outline lies this far out of the obstacle from the target's (m)
+    offset: float
+    scale_sigma: float
+    #: why the scale is 1 ("" when fitted or not asked for)
+    scale_note: str = ""
+
+
+def fit_with_outlines(
+    src: FloatArray,
+    dst: FloatArray,
+    weights: FloatArray,
+    outline_src: FloatArray,
+    outline_dst: FloatArray,
+    outline_normals: FloatArray,
+    outline_weight: float,
+    start: tuple[Pose2, float],
+    estimate_scale: bool = False,
+    max_scale_error: float = 0.03,
+    max_scale_sigma: float = 0.004,
+    min_scale_z: float = 2.0,
+    iterations: int = 8,
+) -> OutlineFit:
+    """Weighted least squares of ``target = s R source + t`` on matched points and outline
+    points, with the outlines' offset ``d`` (Gauss-Newton from ``start``).
+
+    Points: ``dst ~ s R src + t``, each axis with information ``weights``. Outline points
+    (a source outline point and the nearest target outline point, whose outward unit
+    normal is ``outline_normals``): only the distance along the normal is measured,
+    ``n . (s R p + t - q) = d`` with information ``outline_weight``, where ``d`` is one
+    offset shared by every outline point: a camera's roof edges and a lidar's walls are
+    the same lines but not at the same place (the roof's edge pixels, the wall's cells;
+    some 0.1-0.2 m), and left out of the model that offset goes into the scale (a
+    street's two facades narrow or widen the street). Along facades of several
+    directions and extents the outlines still hold scale information that the offset
+    does not absorb; two points fix a similarity exactly.
+
+    ``estimate_scale``: ``s`` is fitted, within ``max_scale_error`` of 1, but only when
+    the evidence gives it a 1-sigma of ``max_scale_sigma`` or less and it differs from 1
+    by ``min_scale_z`` sigmas or more (a scale that the evidence does not tell from 1
+    would only add its noise, which 20 m from the matches is centimetres); otherwise it
+    is 1 and :attr:`OutlineFit.scale_note` says why. Without outline points ``d`` is 0.
+    """
+    src, dst = (
+        np.asarray(src, np.float64).reshape(-1, 2),
+        np.asarray(dst, np.float64).reshape(-1, 2),
+    )
+    ps, pd = outline_src.reshape(-1, 2), outline_dst.reshape(-1, 2)
+    nrm = outline_normals.reshape(-1, 2)
+    use = np.linalg.norm(nrm, axis=1) > 0.5
+    ps, pd, nrm = ps[use], pd[use], nrm[use]
+    w = np.asarray(weights, np.float64).reshape(-1)
+    has_d = ps.shape[0] > 0
+
+    def solve(fit_scale: bool, scale0: float) -> tuple[Pose2, float, float, FloatArray]:
+        pose, k, d = start[0], scale0, 0.0
+        # unknowns: theta, tx, ty, [s], [d]
+        cols = 3 + int(fit_scale) + int(has_d)
+        info = np.eye(cols) * 1e-12
+        for _ in range(iterations):
+            c, sn = math.cos(pose.theta), math.sin(pose.theta)
+            rot = np.array([[c, -sn], [sn, c]])
+            rp = src @ rot.T
+            res = k * rp + pose.translation - dst
+            jac = np.zeros((2 * src.shape[0], cols))
+            jac[0::2, 0], jac[1::2, 0] = -k * rp[:, 1], k * rp[:, 0]
+            jac[0::2, 1], jac[1::2, 2] = 1.0, 1.0
+            if fit_scale:
+                jac[0::2, 3], jac[1::2, 3] = rp[:, 0], rp[:, 1]
+            wr = np.repeat(w, 2)
+            A = jac.T @ (wr[:, None] * jac)
+            b = -jac.T @ (wr * res.reshape(-1))
+            if has_d:
+                rq = ps @ rot.T
+                e = np.sum(nrm * (k * rq + pose.translation - pd), axis=1) - d
+                jo = np.zeros((ps.shape[0], cols))
+                jo[:, 0] = k * (nrm[:, 1] * rq[:, 0] - nrm[:, 0] * rq[:, 1])
+                jo[:, 1], jo[:, 2] = nrm[:, 0], nrm[:, 1]
+                if fit_scale:
+                    jo[:, 3] = np.sum(nrm * rq, axis=1)
+                jo[:, -1] = -1.0
+                A += outline_weight * jo.T @ jo
+                b -= outline_weight * jo.T @ e
+            info = A
+            try:
+                step = np.linalg.solve(A, b)
+            except np.linalg.LinAlgError:
+                break
+            pose = Pose2(
+                pose.x + step[1], pose.y + step[2], float(wrap_angle(pose.theta + step[0]))
+            )
+            if fit_scale:
+                k += float(step[3])
+            if has_d:
+                d += float(step[-1])
+            if np.max(np.abs(step)) < 1e-9:
+                break
+        try:
+            cov = np.linalg.inv(info)
+        except np.linalg.LinAlgError:
+            cov = np.full((cols, cols), np.inf)
+        return pose, k, d, cov
+
+    if not estimate_scale:
+        pose, k, d, _ = solve(False, 1.0)
+        return OutlineFit(pose, 1.0, d, math.inf)
+    pose, k, d, cov = solve(True, start[1])
+    sigma = float(math.sqrt(max(cov[3, 3], 0.0))) if np.isfinite(cov[3, 3]) else math.inf
+    note = ""
+    if not sigma <= max_scale_sigma:
+        note = (
+            f"scale kept at 1: the matched landmarks and outlines determine it to "
+            f"{100 * sigma:.2f} % (1 sigma), more than {100 * max_scale_sigma:.2f} %"
+        )
+    elif abs(k - 1.0) < min_scale_z * sigma:
+        note = (
+            f"scale kept at 1: the fit, {k:.4f} +- {100 * sigma:.2f} %, is within "
+            f"{min_scale_z:g} sigma of 1"
+        )
+    if note:
+        pose, _, d, _ = solve(False, 1.0)
+        return OutlineFit(pose, 1.0, d, sigma, note)
+    if abs(k - 1.0) > max_scale_error:
+        # at the bound: the other unknowns refitted with the scale held there
+        k = 1.0 + math.copysign(max_scale_error, k - 1.0)
+        pose, _, d, _ = solve(False, k)
+    return OutlineFit(pose, k, d, sigma)
 
 
 def _kabsch_many(src: FloatArray, dst: FloatArray) -> FloatArray:
@@ -528,6 +712,7 @@ def align_maps(
     estimate_scale: bool = False,
     structure: tuple[FloatArray, Structure] | None = None,
     free: tuple[FreeSpace | None, FreeSpace | None] | None = None,
+    target_normals: Callable[[], FloatArray] | None = None,
 ) -> Alignment:
     """Estimate ``target_from_source`` from landmarks (any rotation, small overlap).
 
@@ -540,6 +725,11 @@ def align_maps(
     two to four trees and some buildings aligns (see :class:`MergeConfig` for when the
     structure alone may stand in for the missing landmarks), and the refinement fits the
     agreeing points with the landmarks.
+
+    ``target_normals``: the outward normals of the target's outline points (called only
+    when the alignment rests on the outlines); the refinement then measures the outline
+    points along them and fits the outlines' offset and, for ``estimate_scale``, the
+    scale where the evidence determines it (:func:`fit_with_outlines`).
 
     ``free``: the maps' lidar free space, ``(target's, source's)`` (:func:`free_space`;
     None for a camera-only map). With ``free_space_min_matches`` landmark inliers (fewer
@@ -786,6 +976,8 @@ def align_maps(
     )
     # one structure correspondence: both maps' position errors, correlated neighbours
     w_struct = 1.0 / (2.0 * 2.0 * cfg.structure_sigma**2 * cfg.structure_correlation)
+    tnormals = target_normals() if on_structure and target_normals is not None else None
+    scale_note, offset = "", 0.0
     for gate in np.concatenate([gates, np.full(4, cfg.refine_gate)]):
         p = _apply(theta, t, sxy, scale)
         dd, jj = tree.query(p, k=1)
@@ -810,10 +1002,38 @@ def align_maps(
             w = np.concatenate([w, np.full(n_struct, w_struct)])
         if si.size < min(need, 3) or src.shape[0] < 3:
             break
-        # a scale needs spread: below 4 matches (or rigid maps) it stays 1
-        spread = si.size >= 4 or (cfg.structure_scale and n_struct >= cfg.structure_min_points)
-        fit, scale = fit_points(src, dst, w, scale=True, max_scale_error=max_err if spread else 0.0)
-        theta, t = fit.theta, fit.translation
+        if on_structure and tnormals is not None:
+            # landmarks and outlines, distances along the target's outline normals, the
+            # outlines' offset fitted, a camera-only map's scale where they determine it
+            of = fit_with_outlines(
+                sxy[si],
+                txy[ti],
+                2.0 * w[: si.size],
+                spts[sok],
+                tpts[js[sok]],
+                tnormals[js[sok]],
+                1.0 / (2.0 * cfg.structure_sigma**2 * cfg.structure_correlation),
+                (Pose2(float(t[0]), float(t[1]), theta), scale),
+                estimate_scale,
+                cfg.max_scale_error,
+                cfg.scale_max_sigma,
+                cfg.scale_min_z,
+            )
+            theta, t, scale = (
+                of.target_from_source.theta,
+                of.target_from_source.translation,
+                of.scale,
+            )
+            scale_note, offset = of.scale_note, of.offset
+        else:
+            # a scale needs spread: below 4 matches (or rigid maps) it stays 1
+            spread = si.size >= 4
+            fit, scale = fit_points(
+                src, dst, w, scale=True, max_scale_error=max_err if spread else 0.0
+            )
+            theta, t = fit.theta, fit.translation
+            if estimate_scale and not spread:
+                scale_note = f"scale kept at 1: {si.size} matched landmarks (a scale needs 4)"
         new = np.stack([ti, si], axis=1)
         if new.shape == matches.shape and np.array_equal(new, matches) and gate == cfg.refine_gate:
             break
@@ -833,6 +1053,8 @@ def align_maps(
         scale,
         n_struct,
         on_free_space,
+        scale_note,
+        offset,
     )
 
 
@@ -1247,6 +1469,17 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
     # lidar free space of each map; the reference's is in the merged frame
     frees = [free_space(m, cfg) if cfg.use_free_space else None for m in ms]
     merged_structure = structures[0].points
+    # the merged outline's parts (a map's outline, its rotation into the merged frame),
+    # whose normals are computed only if an alignment rests on the outlines
+    parts: list[tuple[Structure, float]] = [(structures[0], 0.0)]
+
+    def merged_normals() -> FloatArray:
+        out = []
+        for st, rot in parts:
+            c, sn = math.cos(rot), math.sin(rot)
+            out.append(st.normals @ np.array([[c, -sn], [sn, c]]).T)
+        return np.concatenate(out).reshape(-1, 2)
+
     errors: dict[int, str] = {}
     pending = list(range(1, len(ms)))
     while pending:
@@ -1261,6 +1494,7 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
                     scale_free[i] and not scale_free[0],
                     (merged_structure, structures[i]) if cfg.use_structure else None,
                     (frees[0], frees[i]),
+                    merged_normals,
                 )
             except MappingError as err:
                 errors[i] = str(err)
@@ -1282,6 +1516,7 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
                 al.target_from_source.transform_points(al.scale * structures[i].points),
             ]
         )
+        parts.append((structures[i], al.target_from_source.theta))
         stats[i] = {
             "matched_landmarks": int(al.matches.shape[0]),
             "matched_structure_points": al.structure_matches,
@@ -1292,6 +1527,10 @@ def merge_maps(maps: Sequence[LabelledMap], config: MergeConfig | None = None) -
             "runner_up_inliers": al.runner_up_inliers,
             "scale": al.scale,
         }
+        if al.scale_note:
+            stats[i]["scale_note"] = al.scale_note
+        if al.structure_matches and not al.free_space:
+            stats[i]["outline_offset_m"] = al.outline_offset
         pending.remove(i)
     Ts = [t for t in transforms if t is not None]
     res = cfg.resolution or min(m.grid.resolution for m in ms)
@@ -1363,11 +1602,14 @@ __all__ = [
     "Alignment",
     "FreeSpace",
     "MergeConfig",
+    "OutlineFit",
     "Structure",
     "align_maps",
     "features",
+    "fit_with_outlines",
     "free_space",
     "merge_maps",
+    "outward_normals",
     "structure_points",
     "transform_landmarks",
 ]

@@ -12,7 +12,13 @@ import pytest
 
 from mapping.errors import MappingError
 from mapping.merge import MergeConfig, align_maps, merge_maps
-from mapping.merge.merge import _fuse_layers, _vote, transform_landmarks, wall_corners
+from mapping.merge.merge import (
+    _fuse_layers,
+    _vote,
+    fit_with_outlines,
+    transform_landmarks,
+    wall_corners,
+)
 from mapping.merge.synthetic import ParkWorld, park_world, random_pose, robot_map, truth_transform
 from mapping.merge.synthetic import map_pair as _map_pair
 from semslam.core.classes import OBJECT_CLASSES, class_code, object_code
@@ -371,6 +377,7 @@ def test_maps_of_different_resolutions_merge_onto_the_finer_grid() -> None:
 
 _BOXES = np.array([[0.0, 0.0, 10.0, 8.0], [16.0, -2.0, 30.0, 12.0]])  # xmin, ymin, xmax, ymax
 _SHARED = np.array([[12.5, -6.0], [13.5, 14.0], [11.0, 20.0]])
+_LONE = np.array([[17.0, 22.0]])  # a tree the aerial map missed
 
 
 def _strip_layers(
@@ -395,41 +402,55 @@ def _noisy_trees(xy: np.ndarray, radius: float, rng: np.random.Generator) -> Map
 
 
 def _street_maps(
-    aerial_from_world: Pose2, boxes: np.ndarray = _BOXES
+    aerial_from_world: Pose2,
+    boxes: np.ndarray = _BOXES,
+    shared: np.ndarray = _SHARED,
+    scale: float = 1.0,
+    inset: float = 0.0,
+    cross_wall: bool = True,
+    ground_only: np.ndarray | None = None,
 ) -> tuple[LabelledMap, LabelledMap]:
     """A ground robot's lidar map of a street between two buildings (walls as occupied
-    cells, three trees) in the world frame, and an aerial map (building terrain, the
-    three trees and ten more) in ``aerial_from_world``."""
+    cells, the ``shared`` trees) in the world frame, and an aerial map (building terrain,
+    the shared trees and ten more) in ``aerial_from_world``, its lengths ``1 / scale``
+    of the truth (so the merge's ``target = T(scale * aerial)``), its roof edges ``inset``
+    m inside the walls. ``cross_wall``: the ground lidar also saw the second building's
+    south face (a wall across the street's direction); ``ground_only``: trees the aerial
+    map does not have."""
     rng = np.random.default_rng(7)
     g = GridSpec(0.1, 5.0, -10.0, 350, 150)  # x 5..20, y -10..25
     X, Y = g.cell_centres()
     occ = np.full(g.shape, 0.05, np.float32)
-    wall = (
-        ((np.abs(X - 10.05) < 0.05) & (Y > 0) & (Y < 8))
-        | ((np.abs(X - 15.95) < 0.05) & (Y > -2) & (Y < 12))
-        | ((np.abs(Y + 1.95) < 0.05) & (X > 16) & (X < 20))
+    wall = ((np.abs(X - 10.05) < 0.05) & (Y > 0) & (Y < 8)) | (
+        (np.abs(X - 15.95) < 0.05) & (Y > -2) & (Y < 12)
     )
+    if cross_wall:
+        wall |= (np.abs(Y + 1.95) < 0.05) & (X > 16) & (X < 20)
     occ[wall] = 0.95
     street = (X > 8) & (X < 18) & ~((X < 10) & (Y > 0) & (Y < 8)) & ~((X > 16) & (Y > -2))
 
     ground = LabelledMap(
         _strip_layers(g, occ, street | wall),
-        _noisy_trees(_SHARED, 0.2, rng),
+        _noisy_trees(shared if ground_only is None else np.vstack([shared, ground_only]), 0.2, rng),
         provenance={"inputs": [{"robot": "g", "run": "street-g", "platform": "ground"}]},
     )
     # the aerial map: a 0.2 m grid in its own frame, building terrain in the boxes
     ga = GridSpec(0.2, -40.0, -40.0, 400, 400)
     XA, YA = ga.cell_centres()
     W = aerial_from_world.inverse()
-    wx, wy = (W.transform_points(np.stack([XA.ravel(), YA.ravel()], 1)).T).reshape(2, *ga.shape)
+    cells = scale * np.stack([XA.ravel(), YA.ravel()], 1)
+    wx, wy = (W.transform_points(cells).T).reshape(2, *ga.shape)
     roof = np.zeros(ga.shape, bool)
-    for x0, y0, x1, y1 in boxes:
+    for x0, y0, x1, y1 in boxes + inset * np.array([1.0, 1.0, -1.0, -1.0]):
         roof |= (wx > x0) & (wx < x1) & (wy > y0) & (wy < y1)
     terrain = np.where(roof, class_code("building"), class_code("grass")).astype(np.uint8)
     more = np.c_[rng.uniform(35, 60, 10), rng.uniform(-10, 30, 10)]
+    trees = transform_landmarks(
+        _noisy_trees(np.vstack([shared, more]), 2.0, rng), aerial_from_world
+    )
     aerial = LabelledMap(
         _strip_layers(ga, np.full(ga.shape, 0.05, np.float32), np.ones(ga.shape, bool), terrain),
-        transform_landmarks(_noisy_trees(np.vstack([_SHARED, more]), 2.0, rng), aerial_from_world),
+        transform_landmarks(trees, Pose2.identity(), 1.0 / scale),
         provenance={"inputs": [{"robot": "a", "run": "street-a", "platform": "aerial"}]},
     )
     return ground, aerial
@@ -452,6 +473,82 @@ def test_a_route_past_three_trees_merges_on_the_building_outlines(seed: int) -> 
     _, elsewhere = _street_maps(truth, _BOXES + np.array([3.0, 2.0, 3.0, 2.0]))
     with pytest.raises(MappingError, match=r"no consistent alignment|ambiguous"):
         merge_maps([ground, elsewhere])
+
+
+_STREET = np.array([[12.5, -6.0], [13.5, 14.0], [11.0, 20.0], [10.0, 4.0], [16.0, 5.0]])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_three_trees_and_the_outlines_fit_a_camera_maps_scale_and_the_roof_edges_offset(
+    seed: int,
+) -> None:
+    """An aerial map 1.5 % short whose roof edges lie 0.15 m inside the walls, sharing
+    three trees with a ground map of a street (walls of two directions): too few trees
+    for a scale of their own, but with the outlines the scale is fitted and the roof
+    edges' offset is estimated beside it instead of going into it. Without the scale the
+    street's far end would be 30 cm off."""
+    truth = random_pose(np.random.default_rng(seed))
+    ground, aerial = _street_maps(truth, scale=1.015, inset=0.15)
+    e = merge_maps([ground, aerial]).provenance["inputs"][1]
+    assert e["matched_landmarks"] == 3 and e["matched_structure_points"] >= 50
+    assert abs(e["scale"] - 1.015) <= 0.003 and "scale_note" not in e, e
+    # the ground map's wall cells lie 5 cm out of the true faces, the roofs 15 cm in
+    assert -0.25 <= e["outline_offset_m"] <= -0.15, e["outline_offset_m"]
+    est = Pose2.from_array(e["merged_from_input"])
+    # where the maps overlap: the street's trees and walls as the aerial map has them
+    own = truth.transform_points(_STREET) / 1.015
+    err = np.hypot(*(est.transform_points(e["scale"] * own) - _STREET).T)
+    assert float(err.max()) <= 0.05, err
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_scale_the_evidence_does_not_tell_from_one_stays_one_with_the_reason(
+    seed: int,
+) -> None:
+    """The same street with the aerial map at its true scale: the fitted scale (0.2 %
+    from 1, 1.1 sigma, the trees' 2 cm noise) is not kept, and the provenance says why."""
+    truth = random_pose(np.random.default_rng(seed))
+    ground, aerial = _street_maps(truth, inset=0.15)
+    e = merge_maps([ground, aerial]).provenance["inputs"][1]
+    assert e["matched_landmarks"] == 3 and e["scale"] == 1.0
+    assert "scale kept at 1" in e["scale_note"] and "sigma of 1" in e["scale_note"], e
+    est = Pose2.from_array(e["merged_from_input"])
+    err = np.hypot(*(est.transform_points(truth.transform_points(_STREET)) - _STREET).T)
+    assert float(err.max()) <= 0.05, err
+
+
+def test_fit_with_outlines_recovers_a_known_similarity_and_offset() -> None:
+    """The estimator alone: two points and outline points on three facades of a block,
+    each 1 cm off, in a frame turned, moved and scaled by 0.98, the outline 0.2 m out."""
+    rng = np.random.default_rng(3)
+    T, k, d = Pose2(4.0, -2.0, 0.7), 0.98, 0.2
+    pts = np.array([[0.0, 0.0], [18.0, 6.0]])
+    ys = np.linspace(0, 12, 40)
+    xs = np.linspace(2, 14, 40)
+    face = [np.c_[np.full(40, 2.0), ys], np.c_[np.full(40, 14.0), ys], np.c_[xs, np.full(40, 12.0)]]
+    out = [np.array([-1.0, 0.0]), np.array([1.0, 0.0]), np.array([0.0, 1.0])]
+    q = np.concatenate(face)  # target outline and its outward normals
+    n = np.concatenate([np.tile(v, (40, 1)) for v in out])
+    # the source sees each outline point d further out, in its own (scaled) frame
+    src = T.inverse().transform_points(q + d * n) / k + rng.normal(0, 0.01, q.shape)
+    lm_src = T.inverse().transform_points(pts) / k + rng.normal(0, 0.01, pts.shape)
+    fit = fit_with_outlines(
+        lm_src, pts, np.full(2, 1e4), src, q, n, 1e3, (Pose2(3.0, -1.0, 0.6), 1.0), True
+    )
+    assert abs(fit.scale - k) <= 0.002 and abs(fit.offset - d) <= 0.02, fit
+    dt, dr = pose_error(T, fit.target_from_source)
+    assert dt <= 0.03 and dr <= 0.1, (dt, dr)
+    assert fit.scale_sigma < 0.004 and fit.scale_note == ""
+    # two points 3 m apart (2 cm off) and two parallel facades: the facades' distance is
+    # the scale or the offset, the points' 3 m too short a base: not determined, kept at 1
+    two = np.concatenate(face[:2])
+    n2 = n[:80]
+    src2 = T.inverse().transform_points(two + d * n2) / k
+    near = np.array([[6.0, 2.0], [6.0, 5.0]])
+    lm2 = T.inverse().transform_points(near) / k + rng.normal(0, 0.02, near.shape)
+    fit2 = fit_with_outlines(lm2, near, np.full(2, 2500.0), src2, two, n2, 1e3, (T, 1.0), True)
+    assert fit2.scale == 1.0 and fit2.scale_sigma > 0.004, fit2
+    assert "determine it to" in fit2.scale_note, fit2.scale_note
 
 
 # --- few trees, no buildings: the ground lidar's free space decides -----------------------

@@ -41,7 +41,7 @@ from semslam.config import LoopClosureConfig
 from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScan
 from semslam.core.se2 import Pose2, between_poses, wrap, wrap_angle
-from semslam.core.types import FloatArray
+from semslam.core.types import FloatArray, IntArray
 
 log = logging.getLogger(__name__)
 
@@ -52,18 +52,25 @@ MIN_VIEW_OVERLAP = 0.5
 #: beams of a submap's virtual scan over the full turn (0.5 degrees: the returns of
 #: several keyframes reach further than one scan's)
 SUBMAP_BEAMS = 720
+#: stale poses are refreshed at most once every n / REFRESH_SHARE keyframes (n keyframes)
+REFRESH_SHARE = 200
+#: cell (ix, iy) of the proximity grid has the key ix * CELL_KEY + iy
+CELL_KEY = 2**32
 
 
 @dataclass
 class LoopCloser:
     """Keyframe poses and scans for loop search.
 
-    Poses are kept in one growing array, so a proximity query is one vectorised pass
-    (about 10 us per thousand keyframes: a 1-hour run's 9000 keyframes cost well under a
-    second in all, less than a spatial index would to maintain under loop corrections).
-    After an accepted closure the stored poses are stale; they are refreshed from the
-    back-end's :meth:`~mapping.backend.Backend.poses` at the next query that passes the
-    cooldown (or by :meth:`refresh`), not once per closure.
+    Poses are kept in one growing array and indexed by a grid of ``search_radius`` cells
+    (keyframes sorted by cell), so a proximity query reads the cells around the new pose,
+    not every keyframe. After an accepted closure the stored poses are stale; they are
+    refreshed from the back-end's :meth:`~mapping.backend.Backend.poses` (and the grid
+    rebuilt) at the next query that passes the cooldown, but at most once every
+    ``n / REFRESH_SHARE`` keyframes: each refresh reads all ``n`` poses, and one per
+    closure made the stage grow with the square of the run's length (park 3600 s: 672
+    refreshes, 9.4 of the stage's 13.7 s). Keyframes added since the grid was built are
+    searched one by one until there are ``n / 8`` of them.
     """
 
     config: LoopClosureConfig
@@ -73,6 +80,8 @@ class LoopCloser:
     _kept: list[LidarScan | tuple[int, np.ndarray]] = field(default_factory=list)
     _geometry: LidarScan | None = None
     accepted: list[tuple[int, int]] = field(default_factory=list)
+    #: every accepted closure ``(old, new, measurement)`` as handed to the back-end
+    closures: list[tuple[int, int, RelativePoseMeasurement]] = field(default_factory=list)
     rejected: int = 0
     attempts: int = 0
     _last_attempt: int = -(10**9)
@@ -96,6 +105,14 @@ class LoopCloser:
     wide_nodes: int = 0
     #: each keyframe's marginal pose covariance when it was added (NaN: not given)
     _covariances: FloatArray = field(default_factory=lambda: np.full((64, 3, 3), np.nan))
+    #: the grid index: cell keys sorted, the keyframes in that order, how many it holds
+    _cell_keys: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
+    _cell_order: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
+    _indexed: int = 0
+    _last_refresh: int = 0
+    #: the last accepted closure ``(old, new)``: after it the two paths' relative
+    #: uncertainty is the growth from it, not from the start (see :meth:`relative_sd`)
+    _anchor: tuple[int, int] | None = None
 
     @property
     def poses(self) -> FloatArray:
@@ -149,26 +166,98 @@ class LoopCloser:
         )
 
     def proximity_candidate(self, k: int, backend: Backend | None = None) -> int | None:
-        """The nearest keyframe at least ``min_separation`` back within the search radius.
+        """The nearest keyframe at least ``min_separation`` back within the search radius,
+        or, with the wide verifier, the nearest one the pose uncertainty allows: its
+        estimated distance within ``search_radius`` plus ``n_sigma`` standard deviations
+        of the relative position (:meth:`relative_sd`), at most ``search_radius`` plus
+        ``max_window_xy``.
 
         With ``backend``, stale poses (after an accepted closure) are refreshed from it
         first."""
         cfg = self.config
         if k - self._last_attempt < cfg.cooldown or k < cfg.min_separation:
             return None
-        if self._stale and backend is not None:
+        if (
+            self._stale
+            and backend is not None
+            and k - self._last_refresh >= max(cfg.cooldown, self._n // REFRESH_SHARE)
+        ):
             self.refresh(backend.poses())
-        old = self._poses[: k - cfg.min_separation + 1]
+        upto = k - cfg.min_separation
         here = self._poses[k]
-        d = np.hypot(old[:, 0] - here[0], old[:, 1] - here[1])
+        reach = cfg.search_radius
+        if self.wide.enabled:
+            reach += self.wide.max_window_xy
+        near = self._near(here[:2], reach, upto)
+        if near.size == 0:
+            return None
+        d = np.hypot(self._poses[near, 0] - here[0], self._poses[near, 1] - here[1])
         fov = self.field_of_view()
         if fov < 2.0 * np.pi:
             # a lidar that does not see all around shares little view with a keyframe that
             # faced elsewhere (a 180-degree scanner passing the other way: nothing to match)
-            turn = np.abs(wrap_angle(old[:, 2] - here[2]))
+            turn = np.abs(wrap_angle(self._poses[near, 2] - here[2]))
             d = np.where(turn <= (1.0 - MIN_VIEW_OVERLAP) * fov, d, np.inf)
-        j = int(np.argmin(d))
-        return j if d[j] <= cfg.search_radius else None
+        i = int(np.argmin(d))
+        if d[i] <= cfg.search_radius:
+            return int(near[i])
+        if not self.wide.enabled:
+            return None
+        gate = cfg.search_radius + np.minimum(
+            self.wide.n_sigma * self.relative_sd(near, k), self.wide.max_window_xy
+        )
+        d = np.where(d <= gate, d, np.inf)
+        i = int(np.argmin(d))
+        return int(near[i]) if np.isfinite(d[i]) else None
+
+    def _cell(self, xy: FloatArray) -> IntArray:
+        c = np.floor(np.asarray(xy, np.float64) / self.config.search_radius).astype(np.int64)
+        return c[..., 0] * CELL_KEY + c[..., 1]
+
+    def _reindex(self) -> None:
+        keys = self._cell(self._poses[: self._n, :2])
+        self._cell_order = np.argsort(keys, kind="stable")
+        self._cell_keys = keys[self._cell_order]
+        self._indexed = self._n
+
+    def _near(self, xy: FloatArray, radius: float, upto: int) -> IntArray:
+        """Keyframes ``0..upto`` in the grid cells within ``radius`` of ``xy`` (a
+        superset of those within ``radius``)."""
+        if self._n - self._indexed > max(64, self._n // 8):
+            self._reindex()
+        size = self.config.search_radius
+        c = np.floor(np.asarray(xy, np.float64) / size).astype(np.int64)
+        span = math.ceil(radius / size)
+        ix = np.arange(c[0] - span, c[0] + span + 1)
+        iy = np.arange(c[1] - span, c[1] + span + 1)
+        keys = (ix[:, None] * CELL_KEY + iy[None, :]).ravel()
+        lo = np.searchsorted(self._cell_keys, keys, side="left")
+        hi = np.searchsorted(self._cell_keys, keys, side="right")
+        hit = hi > lo
+        parts = [self._cell_order[a:b] for a, b in zip(lo[hit], hi[hit], strict=True)]
+        parts.append(np.arange(self._indexed, self._n))
+        found = np.concatenate(parts)
+        return np.sort(found[found <= upto])
+
+    def relative_sd(self, old: IntArray | int, k: int) -> FloatArray:
+        """Standard deviation (m, the largest axis) of the position of keyframe ``k``
+        relative to keyframes ``old``: the growth of the marginal covariance from each old
+        keyframe to ``k``, or, when smaller, its growth since the last accepted closure
+        on both paths (from the closure's new keyframe to ``k``, and between the old
+        keyframe and the closure's old one) plus the closure's own uncertainty. NaN
+        without covariances."""
+        j = np.atleast_1d(np.asarray(old, np.int64))
+        var = _largest_eig(self._covariances[k, :2, :2] - self._covariances[j, :2, :2])
+        if self._anchor is not None:
+            a_old, a_new = self._anchor
+            if a_new + 1 <= k:
+                ck = self._covariances[k, :2, :2]
+                since = _largest_eig(ck - self._covariances[a_new + 1, :2, :2])
+                along = self._covariances[j, :2, :2] - self._covariances[a_old, :2, :2]
+                back = np.maximum(_largest_eig(along), _largest_eig(-along))
+                via = since + back + self.wide.sigma_xy**2
+                var = np.where(np.isfinite(via) & (via < var), via, var)
+        return np.sqrt(var)
 
     def field_of_view(self) -> float:
         """The angle the keyframes' scans cover (radians, at most a full turn)."""
@@ -237,17 +326,15 @@ class LoopCloser:
 
     def search_window(self, j: int, k: int) -> tuple[float, float]:
         """Half-widths (m per axis, rad) of the wide search between keyframes ``j`` and
-        ``k``: ``n_sigma`` standard deviations of their relative pose, taken as the growth
-        of the marginal covariance from ``j`` to ``k`` (the uncertainty the path between
-        them added), within the configured bounds; the fixed window without covariances."""
+        ``k``: ``n_sigma`` standard deviations of their relative pose (position:
+        :meth:`relative_sd`; heading: the growth of its marginal variance from ``j`` to
+        ``k``), within the configured bounds; the fixed window without covariances."""
         cfg = self.wide
         cj, ck = self._covariances[j], self._covariances[k]
         if not (np.all(np.isfinite(cj)) and np.all(np.isfinite(ck))):
             return cfg.window_xy, cfg.window_theta
-        grown = ck - cj
-        var_xy = float(np.linalg.eigvalsh(0.5 * (grown[:2, :2] + grown[:2, :2].T))[-1])
-        sd_xy = math.sqrt(max(var_xy, 0.0))
-        sd_theta = math.sqrt(max(float(grown[2, 2]), 0.0))
+        sd_xy = float(self.relative_sd(j, k)[0])
+        sd_theta = math.sqrt(max(float(ck[2, 2] - cj[2, 2]), 0.0))
         return (
             float(np.clip(cfg.n_sigma * sd_xy, cfg.min_window_xy, cfg.max_window_xy)),
             float(np.clip(cfg.n_sigma * sd_theta, cfg.min_window_theta, cfg.max_window_theta)),
@@ -312,13 +399,11 @@ class LoopCloser:
         if m is None:
             self.rejected += 1
             return False
-        backend.add_relative(
-            j,
-            k,
-            RelativePoseMeasurement(m.stamp_a, m.stamp_b, m.a_from_b, m.covariance, m.score),
-            robust=True,
-        )
+        loop = RelativePoseMeasurement(m.stamp_a, m.stamp_b, m.a_from_b, m.covariance, m.score)
+        backend.add_relative(j, k, loop, robust=True)
         self.accepted.append((j, k))
+        self.closures.append((j, k, loop))
+        self._anchor = (j, k)
         self._stale = True
         log.info("loop closed: keyframe %d ~ %d (score %.2f)", k, j, m.score)
         return True
@@ -328,6 +413,8 @@ class LoopCloser:
         m = min(self._n, int(np.asarray(poses).shape[0]))
         self._poses[:m] = np.asarray(poses, dtype=np.float64)[:m]
         self._stale = False
+        self._last_refresh = self._n
+        self._reindex()
 
     def stats(self) -> dict[str, int]:
         return {
@@ -339,6 +426,16 @@ class LoopCloser:
             "loops_from_wide_search": self.wide_accepted,
             "loop_wide_search_nodes": self.wide_nodes,
         }
+
+
+def _largest_eig(blocks: FloatArray) -> FloatArray:
+    """The largest eigenvalue of each symmetric part of ``(..., 2, 2)`` blocks (closed
+    form), at least 0; NaN where a block is not finite."""
+    a = blocks[..., 0, 0]
+    b = 0.5 * (blocks[..., 0, 1] + blocks[..., 1, 0])
+    c = blocks[..., 1, 1]
+    top = 0.5 * (a + c) + np.sqrt(0.25 * (a - c) ** 2 + b * b)
+    return np.maximum(top, 0.0)
 
 
 def _same_geometry(a: LidarScan, b: LidarScan) -> bool:

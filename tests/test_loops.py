@@ -150,3 +150,27 @@ def test_loop_closure_removes_most_of_a_pose_graphs_drift() -> None:
         assert len(m.landmarks) == 0
         ate[name] = evaluate(m, run)["ate_rmse_m"]
     assert ate["loops"] <= 0.5 * ate["no loops"], ate
+
+
+def test_the_proximity_candidate_is_the_nearest_old_keyframe_after_refreshes_too() -> None:
+    # a random walk that keeps coming back (the grid index must give what a full scan does)
+    rng = np.random.default_rng(5)
+    cfg = LoopClosureConfig()
+    loops = LoopCloser(cfg, LidarConfig())
+    scan = LidarScan(0, -math.pi, math.radians(1.0), np.full(360, 3.0), 0.1, 6.0)
+    xy = np.cumsum(rng.normal(0.0, 0.6, (600, 2)), axis=0) % 25.0
+    poses = np.column_stack([xy, rng.uniform(-math.pi, math.pi, 600)])
+    found = 0
+    for k, pose in enumerate(poses):
+        loops.add_keyframe(pose, scan)
+        if k == 300:  # a loop correction moves every pose so far
+            poses[: k + 1, :2] += rng.normal(0.0, 0.5, (k + 1, 2))
+            loops.refresh(poses[: k + 1])
+        if k % cfg.cooldown or k < cfg.min_separation:
+            continue
+        old = poses[: k - cfg.min_separation + 1]
+        d = np.hypot(old[:, 0] - poses[k, 0], old[:, 1] - poses[k, 1])
+        expected = int(np.argmin(d)) if d.min() <= cfg.search_radius else None
+        assert loops.proximity_candidate(k) == expected
+        found += expected is not None
+    assert found > 50

@@ -25,7 +25,8 @@ the same maps in seconds; delete the folder after a pipeline change).
   (median and RMS distance to the nearest true tree);
 - ``maps``: each input map's own error, apart from the merge's: ATE and the median
   distance of its trees to the true trees (each map aligned onto the truth by its
-  trajectory), and the same over the trees the merge matched;
+  trajectory), and each map's metric scale (truth metres per map metre, a similarity fit
+  of its trajectory);
 - ``merge``: merge CPU and wall time, trees matched, alignment error (m, deg) at the
   aerial map's origin and as the RMS displacement over the aerial trajectory, or the
   refusal message when the maps share too few trees; the same with the ground map's own
@@ -371,6 +372,10 @@ def main() -> None:
                     else None,
                     "aerial_ate_m": run_entry["ate_m"],
                     "aerial_tree_median_error_m": run_entry["tree_median_error_m"],
+                    # each map's metric scale against the truth (similarity fit of its
+                    # trajectory: truth metres per map metre)
+                    "ground_scale": round(_world_from(gmap, ground, True)[1], 5),
+                    "aerial_scale": round(_world_from(amap, aerial, True)[1], 5),
                 }
             ),
             flush=True,
@@ -395,6 +400,8 @@ def main() -> None:
                     # each map tied to the world by its own trees, not its trajectory
                     "vs_tree_fits": _err(ae_lm) if ae_lm is not None else None,
                     "matched_structure_points": entry.get("matched_structure_points"),
+                    "outline_offset_m": entry.get("outline_offset_m"),
+                    "scale_note": entry.get("scale_note"),
                     "aligned_on_free_space": entry.get("aligned_on_free_space"),
                 }
             ),

@@ -1032,8 +1032,11 @@ def align_maps(
                 src, dst, w, scale=True, max_scale_error=max_err if spread else 0.0
             )
             theta, t = fit.theta, fit.translation
-            if estimate_scale and not spread:
-                scale_note = f"scale kept at 1: {si.size} matched landmarks (a scale needs 4)"
+            scale_note = (
+                f"scale kept at 1: {si.size} matched landmarks (a scale needs 4)"
+                if estimate_scale and not spread
+                else ""
+            )
         new = np.stack([ti, si], axis=1)
         if new.shape == matches.shape and np.array_equal(new, matches) and gate == cfg.refine_gate:
             break

@@ -244,9 +244,13 @@ class WideLoopConfig:
     submap_keyframes: int = 30
     #: the search window is this many standard deviations of the relative pose ...
     n_sigma: float = 3.0
-    #: ... within these bounds (m for each translation axis, rad)
+    #: ... within these bounds (m for each translation axis, rad) ...
     min_window_xy: float = 0.5
     max_window_xy: float = 3.0
+    #: ... and for a candidate beyond ``loops.search_radius`` of the estimate, found by its
+    #: uncertainty (within ``n_sigma`` of the relative position), this bound (park seed 4
+    #: comes back 5-7.6 m off; searched within 3 m such candidates only spent attempts)
+    max_window_far_xy: float = 8.0
     min_window_theta: float = 0.1
     max_window_theta: float = 0.5
     #: without a covariance from the back-end, this window (m, rad)

@@ -187,7 +187,7 @@ class LoopCloser:
         here = self._poses[k]
         reach = cfg.search_radius
         if self.wide.enabled:
-            reach += self.wide.max_window_xy
+            reach += self.wide.max_window_far_xy
         near = self._near(here[:2], reach, upto)
         if near.size == 0:
             return None
@@ -204,7 +204,7 @@ class LoopCloser:
         if not self.wide.enabled:
             return None
         gate = cfg.search_radius + np.minimum(
-            self.wide.n_sigma * self.relative_sd(near, k), self.wide.max_window_xy
+            self.wide.n_sigma * self.relative_sd(near, k), self.wide.max_window_far_xy
         )
         d = np.where(d <= gate, d, np.inf)
         i = int(np.argmin(d))
@@ -328,15 +328,18 @@ class LoopCloser:
         """Half-widths (m per axis, rad) of the wide search between keyframes ``j`` and
         ``k``: ``n_sigma`` standard deviations of their relative pose (position:
         :meth:`relative_sd`; heading: the growth of its marginal variance from ``j`` to
-        ``k``), within the configured bounds; the fixed window without covariances."""
+        ``k``), within the configured bounds (``max_window_far_xy`` for a pair estimated
+        beyond ``search_radius`` apart); the fixed window without covariances."""
         cfg = self.wide
         cj, ck = self._covariances[j], self._covariances[k]
         if not (np.all(np.isfinite(cj)) and np.all(np.isfinite(ck))):
             return cfg.window_xy, cfg.window_theta
         sd_xy = float(self.relative_sd(j, k)[0])
         sd_theta = math.sqrt(max(float(ck[2, 2] - cj[2, 2]), 0.0))
+        apart = math.hypot(*(self._poses[k, :2] - self._poses[j, :2]))
+        cap = cfg.max_window_far_xy if apart > self.config.search_radius else cfg.max_window_xy
         return (
-            float(np.clip(cfg.n_sigma * sd_xy, cfg.min_window_xy, cfg.max_window_xy)),
+            float(np.clip(cfg.n_sigma * sd_xy, cfg.min_window_xy, max(cap, cfg.min_window_xy))),
             float(np.clip(cfg.n_sigma * sd_theta, cfg.min_window_theta, cfg.max_window_theta)),
         )
 

@@ -120,7 +120,7 @@ def test_the_search_window_follows_the_growth_of_the_pose_uncertainty() -> None:
     wide = WideLoopConfig()
     loops = LoopCloser(LoopClosureConfig(), LidarConfig(), wide=wide)
     scan = LidarScan(0, -math.pi, math.radians(1.0), np.full(360, 3.0), 0.1, 6.0)
-    for sd in [0.01, 0.3, 2.0]:
+    for sd in [0.01, 0.3, 3.0]:
         loops.add_keyframe(np.zeros(3), scan, np.diag([sd**2, (0.5 * sd) ** 2, (0.1 * sd) ** 2]))
     loops.add_keyframe(np.zeros(3), scan)  # no covariance given
     xy, theta = loops.search_window(0, 1)

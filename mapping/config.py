@@ -110,6 +110,10 @@ class GraphConfig:
     #: (tests/mapping/test_graph_backends.py, seed 2), so the default stays until that is
     #: understood
     visual_min_parallax: float = 0.035
+    #: ... and this many sigmas of that parallax: the two rays' bearing sigmas and the
+    #: odometry's heading variance between their keyframes (pose guesses that drift
+    #: within the odometry model fake parallax; mapping.graph.common.GraphBackend._triangulate)
+    visual_parallax_sigmas: float = 3.0
     #: a triangulated visual landmark nearer than this to either camera position is rejected (m)
     visual_min_range: float = 0.5
     #: sigma (m) of the weak prior that keeps a bearing-only landmark determinate
@@ -226,6 +230,11 @@ class EkfConfig:
     #: Gauss-Newton iterations of each keyframe's batch of sightings (iterated EKF; 1 is
     #: the plain EKF): the mean is relinearised, the covariance downdated once
     iterations: int = 1
+    #: a batch whose plain step moved the state so far that a sighting's model at the new
+    #: mean differs from its linearisation by more than this many of its own sigmas (a
+    #: loop's correction of metres through near landmarks' bearings) is iterated
+    #: (Gauss-Newton, up to ``mapping.ekf.RELIN_ITERATIONS``); 0: never
+    relinearise_sigma: float = 1.0
     #: ``finish()``: every keyframe pose re-estimated against the final map (odometry,
     #: yaw rates, scan matches and sightings, the map and biases fixed at their final
     #: estimates); off: the estimate is the filtered pose of each keyframe
@@ -234,6 +243,8 @@ class EkfConfig:
     def __post_init__(self) -> None:
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+        if not self.relinearise_sigma >= 0.0:
+            raise ValueError(f"relinearise_sigma must be >= 0, got {self.relinearise_sigma}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -254,6 +265,22 @@ class FastSlamConfig:
     #: particles). Park 600 s seed 0: ATE 2.21 -> 0.52 m, minimum ESS 18 -> 15 of 100 with
     #: 181 instead of 307 resamples; the test loop (internal association): 0.27 -> 0.10 m
     sighting_proposal: bool = True
+    #: ``finish()`` smooths the best particle's path with the sightings it associated
+    #: (:mod:`mapping.smoothing`): "map" solves the poses, the landmarks and the yaw-rate
+    #: biases together (a full-SLAM smoothing of the particle's data association);
+    #: "poses" re-estimates the poses against the particle's final map (the EKF's
+    #: smoother); "off": the particle's path and map as they are
+    smooth: Literal["off", "poses", "map"] = "map"
+    #: the smoother also uses the relative constraints the filter cannot (loop closures
+    #: of ``PipelineConfig.loops``, Huber at ``BackendConfig.robust_threshold``)
+    smooth_loop_closures: bool = True
+    #: the yaw-rate bias of the "map" smoother: "constant" (one for the run) or
+    #: "segments" (the graph's, one per ``odometry_bias_segment`` keyframes with the
+    #: random walk ``gyro_bias_walk``). Without a loop closure the sightings cannot tell a
+    #: wandering bias from a turning map: park 600 s seeds 0 / 4 (no revisit of the start
+    #: associated) 1.06 / 1.02 m with segments, 0.32 / 0.30 m constant (bias within
+    #: 0.00004 rad/s of the simulator's, which is constant)
+    smooth_gyro_bias: Literal["constant", "segments"] = "constant"
 
 
 @dataclass(frozen=True, slots=True)

@@ -70,6 +70,9 @@ _LINE = 1
 #: threshold (whitened) on sightings
 SMOOTH_ITERATIONS = 10
 SMOOTH_HUBER = 3.0
+#: Gauss-Newton iterations of a batch whose plain step is non-linear
+#: (``EkfConfig.relinearise_sigma``)
+RELIN_ITERATIONS = 10
 
 
 def compose_jacobians(pose: FloatArray, motion: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -124,6 +127,7 @@ class EkfSlam(Backend):
         self._p[3 : self._base, 3 : self._base] = np.diag(np.square(sigmas))
         self._n = self._base
         self._iterations = int(ekf.iterations)
+        self._relin2 = float(ekf.relinearise_sigma) ** 2
         #: landmark id -> state offset; kinds in slot order
         self._slot: dict[int, int] = {}
         self._ids: list[int] = []
@@ -173,6 +177,7 @@ class EkfSlam(Backend):
                 "yaw_rate_applied",
                 "yaw_rate_rejected",
                 "yaw_rate_ignored",
+                "relinearised",
             ),
             0.0,
         )
@@ -682,10 +687,11 @@ class EkfSlam(Backend):
         return np.array([z[0] - z_hat[0], wrap(z[1] - z_hat[1])]), np.hstack([h_pose, h_lm])
 
     def _correct(self, rows: list[tuple[int, int, int, FloatArray, FloatArray]]) -> None:
-        """One batch EKF correction with the rows of the current keyframe; with
-        ``EkfConfig.iterations > 1`` an iterated EKF (Gauss-Newton on the batch: the
-        sightings are relinearised at the updated mean, the covariance is downdated once
-        with the last linearisation)."""
+        """One batch EKF correction with the rows of the current keyframe, iterated
+        (Gauss-Newton on the batch: the sightings are relinearised at the updated mean, the
+        covariance is downdated once with the last linearisation) for
+        ``EkfConfig.iterations``, and further (up to ``RELIN_ITERATIONS``) when the plain
+        step was non-linear (``EkfConfig.relinearise_sigma``, :meth:`_nonlinear`)."""
         self._clone = None
         kept: list[tuple[int, FloatArray, int]] = []
         rs: list[FloatArray] = []
@@ -723,32 +729,49 @@ class EkfSlam(Backend):
         r_big = np.zeros((2 * m, 2 * m))
         for k in range(m):
             r_big[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = rs[k]
+        # the batch's innovations (2m,) and Jacobian on ``cols`` (2m, len(cols))
+        nus = np.concatenate([nu for nu, _ in lin0])
+        h_small: FloatArray = np.zeros((2 * m, cols.size))
+        for k, (_, h) in enumerate(lin0):
+            c = where[kept[k][2]]
+            h_small[2 * k : 2 * k + 2, :3] = h[:, :3]
+            h_small[2 * k : 2 * k + 2, c : c + 2] = h[:, 3:]
+        rel = _Relinearise(kept, rs, where, cols.size)
         p = self._p
         prior = self._mu[:n].copy()
         lin = prior
-        for it in range(self._iterations):
-            nus = np.empty(2 * m)
-            h_small = np.zeros((2 * m, cols.size))
-            for k, (family, z, off) in enumerate(kept):
-                nu, h = lin0[k] if it == 0 else self._predict_row(family, lin, off, z)
-                nus[2 * k : 2 * k + 2] = nu
-                h_small[2 * k : 2 * k + 2, :3] = h[:, :3]
-                c = where[off]
-                h_small[2 * k : 2 * k + 2, c : c + 2] = h[:, 3:]
+        limit, it = self._iterations, 0
+        while True:
+            nu_eff = nus
             if it > 0:  # the iterated EKF's innovation: z - h(x_i) - H_i (x_0 - x_i)
                 dx = lin[cols] - prior[cols]
                 dx[angles] = wrap_angle(dx[angles])
-                nus += h_small @ dx
+                nu_eff = nus + h_small @ dx
             pht = p[:n, cols] @ h_small.T  # (n, 2m): O(n m)
             s_big = h_small @ pht[cols] + r_big  # (2m, 2m)
             # W = L^-1 (P H^T)^T with S = L L^T; L^-1 is small (2m x 2m)
             l_inv = np.linalg.inv(np.linalg.cholesky(s_big))
             w = l_inv @ pht.T  # (2m, n)
-            step = prior + w.T @ (l_inv @ nus)
+            step = prior + w.T @ (l_inv @ nu_eff)
+            it += 1
             moved = float(np.max(np.abs(step[cols] - lin[cols])))
-            lin = step
-            if moved < 1e-9:
+            check = it == limit == self._iterations < RELIN_ITERATIONS and self._relin2 > 0.0
+            if moved < 1e-9 or (it >= limit and not check):
+                lin = step
                 break
+            if check:
+                # the plain step is done: iterate only when the models at the new mean
+                # differ from their linearisation by more than the sightings' noise (a
+                # loop's correction of metres through near landmarks' bearings)
+                dx = step[cols] - lin[cols]
+                dx[angles] = wrap_angle(dx[angles])
+                if rel.held(step, nus - h_small @ dx, self._relin2):
+                    lin = step
+                    break
+                limit = max(limit, RELIN_ITERATIONS)
+                self._stats["relinearised"] += 1
+            lin = step
+            nus, h_small = rel.linearise(step)
         self._mu[:n] = lin
         if p.shape[0] == n and p.flags.c_contiguous:
             # P -= W^T W in place (P^T is the same symmetric matrix, Fortran-ordered)
@@ -796,6 +819,58 @@ class EkfSlam(Backend):
         self._stats["new_landmarks"] += 1
 
 
+class _Relinearise:
+    """One batch of sightings (``EkfSlam._correct``'s ``kept`` rows and their noise) at
+    another state, vectorised (:func:`_sightings_batch`): the innovations and the
+    Jacobian in ``_correct``'s layout, and the test whether the linearisation held."""
+
+    __slots__ = ("_col", "_line", "_off", "_r_inv", "_size", "_z")
+
+    def __init__(
+        self,
+        kept: list[tuple[int, FloatArray, int]],
+        r_covs: list[FloatArray],
+        where: dict[int, int],
+        size: int,
+    ) -> None:
+        self._line = np.array([f == _LINE for f, _, _ in kept], bool)
+        self._z = np.array([z for _, z, _ in kept], float).reshape(-1, 2)
+        self._off = np.array([off for _, _, off in kept], np.int64)
+        self._col = np.array([where[off] for _, _, off in kept], np.int64)
+        self._size = size
+        r = np.asarray(r_covs, float).reshape(-1, 2, 2)
+        det = r[:, 0, 0] * r[:, 1, 1] - r[:, 0, 1] * r[:, 1, 0]
+        #: the rows' information: (R^-1)_00, (R^-1)_01, (R^-1)_11
+        self._r_inv = np.stack([r[:, 1, 1], -r[:, 0, 1], r[:, 0, 0]]) / det
+
+    def _at(self, state: FloatArray, jacobians: bool) -> tuple[FloatArray, FloatArray, FloatArray]:
+        m = self._off.size
+        lm = np.stack([state[self._off], state[self._off + 1]], axis=1)
+        poses = np.broadcast_to(state[:3], (m, 3))
+        return _sightings_batch(poses, lm, self._line, self._z, jacobians)
+
+    def linearise(self, state: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Innovations ``(2m,)`` and Jacobian ``(2m, size)`` at ``state``."""
+        nu, hp, hl = self._at(state, True)
+        m = self._off.size
+        h = np.zeros((m, 2, self._size))
+        h[:, :, :3] = hp
+        rows = np.arange(m)
+        h[rows, :, self._col] = hl[:, :, 0]
+        h[rows, :, self._col + 1] = hl[:, :, 1]
+        return nu.reshape(-1), h.reshape(2 * m, self._size)
+
+    def held(self, state: FloatArray, predicted: FloatArray, limit2: float) -> bool:
+        """Whether every sighting's innovation at ``state`` is its linear prediction
+        ``predicted`` (2m,) within ``limit2`` (squared, whitened by its own noise)."""
+        nu, _, _ = self._at(state, False)
+        e = nu - predicted.reshape(-1, 2)
+        e[:, 1] = wrap_angle(e[:, 1])
+        a, b, c = self._r_inv
+        d2 = a * e[:, 0] ** 2 + 2.0 * b * e[:, 0] * e[:, 1] + c * e[:, 1] ** 2
+        return bool(np.all(d2 <= limit2))
+
+
 def _between(xa: FloatArray, xb: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Row-wise ``a_from_b`` of poses ``(N, 3)`` and its Jacobians w.r.t. ``a`` and ``b``."""
     ca, sa = np.cos(xa[:, 2]), np.sin(xa[:, 2])
@@ -814,35 +889,45 @@ def _between(xa: FloatArray, xb: FloatArray) -> tuple[FloatArray, FloatArray, Fl
 
 
 def _sightings_batch(
-    poses: FloatArray, lm: FloatArray, line: IntArray, z: FloatArray
+    poses: FloatArray, lm: FloatArray, line: IntArray, z: FloatArray, jacobians: bool = True
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Row-wise innovations ``z - h`` (angles wrapped) and Jacobians w.r.t. the pose
     ``(N, 2, 3)`` and the landmark ``(N, 2, 2)``: range-bearing for points, robot-frame Hesse
-    lines where ``line`` (the models of :mod:`mapping.models`)."""
+    lines where ``line`` (the models of :mod:`mapping.models`). Without ``jacobians`` the
+    two Jacobians are empty ``(0, 2, 3)``, ``(0, 2, 2)``."""
     n = poses.shape[0]
-    x, y, th = poses[:, 0], poses[:, 1], poses[:, 2]
     z_hat = np.empty((n, 2))
-    hp = np.zeros((n, 2, 3))
-    hl = np.zeros((n, 2, 2))
-    pt = ~line
-    dx, dy = lm[pt, 0] - x[pt], lm[pt, 1] - y[pt]
-    q = np.maximum(dx * dx + dy * dy, 1e-12)
-    r = np.sqrt(q)
-    z_hat[pt, 0], z_hat[pt, 1] = r, np.arctan2(dy, dx) - th[pt]
-    hp[pt, 0, 0], hp[pt, 0, 1] = -dx / r, -dy / r
-    hp[pt, 1, 0], hp[pt, 1, 1], hp[pt, 1, 2] = dy / q, -dx / q, -1.0
-    hl[pt, 0, 0], hl[pt, 0, 1] = dx / r, dy / r
-    hl[pt, 1, 0], hl[pt, 1, 1] = -dy / q, dx / q
-    c, s = np.cos(lm[line, 1]), np.sin(lm[line, 1])
-    xl, yl = x[line], y[line]
-    rho = lm[line, 0] - (xl * c + yl * s)
-    sign = np.where(rho < 0, -1.0, 1.0)
-    z_hat[line, 0] = sign * rho
-    z_hat[line, 1] = lm[line, 1] - th[line] + np.where(rho < 0, math.pi, 0.0)
-    hp[line, 0, 0], hp[line, 0, 1] = -c * sign, -s * sign
-    hp[line, 1, 2] = -1.0
-    hl[line, 0, 0], hl[line, 0, 1] = sign, sign * (xl * s - yl * c)
-    hl[line, 1, 1] = 1.0
+    nj = n if jacobians else 0
+    hp = np.zeros((nj, 2, 3))
+    hl = np.zeros((nj, 2, 2))
+    n_line = int(np.count_nonzero(line))
+    # one family only (the usual batch): plain slices, no masked copies
+    every = slice(None)
+    pt = every if n_line == 0 else ~line
+    if n_line < n:
+        x, y, th = poses[pt, 0], poses[pt, 1], poses[pt, 2]
+        dx, dy = lm[pt, 0] - x, lm[pt, 1] - y
+        q = np.maximum(dx * dx + dy * dy, 1e-12)
+        r = np.sqrt(q)
+        z_hat[pt, 0], z_hat[pt, 1] = r, np.arctan2(dy, dx) - th
+        if jacobians:
+            hp[pt, 0, 0], hp[pt, 0, 1] = -dx / r, -dy / r
+            hp[pt, 1, 0], hp[pt, 1, 1], hp[pt, 1, 2] = dy / q, -dx / q, -1.0
+            hl[pt, 0, 0], hl[pt, 0, 1] = dx / r, dy / r
+            hl[pt, 1, 0], hl[pt, 1, 1] = -dy / q, dx / q
+    if n_line:
+        ln = every if n_line == n else line
+        c, s = np.cos(lm[ln, 1]), np.sin(lm[ln, 1])
+        xl, yl = poses[ln, 0], poses[ln, 1]
+        rho = lm[ln, 0] - (xl * c + yl * s)
+        sign = np.where(rho < 0, -1.0, 1.0)
+        z_hat[ln, 0] = sign * rho
+        z_hat[ln, 1] = lm[ln, 1] - poses[ln, 2] + np.where(rho < 0, math.pi, 0.0)
+        if jacobians:
+            hp[ln, 0, 0], hp[ln, 0, 1] = -c * sign, -s * sign
+            hp[ln, 1, 2] = -1.0
+            hl[ln, 0, 0], hl[ln, 0, 1] = sign, sign * (xl * s - yl * c)
+            hl[ln, 1, 1] = 1.0
     nu = z - z_hat
     nu[:, 1] = wrap_angle(nu[:, 1])
     return nu, hp, hl

@@ -3,6 +3,7 @@ equations, augmentation, and seeded loops with ATE and NEES bounds."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 import math
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 
 from mapping.association import Associator
-from mapping.config import AssociationConfig, BackendConfig, EkfConfig, NoiseConfig
+from mapping.config import AssociationConfig, BackendConfig, EkfConfig, GraphConfig, NoiseConfig
 from mapping.ekf import EkfSlam, compose_jacobians
 from mapping.models import line_in_robot, range_bearing
 from semslam.core.motion import diff_drive_step
@@ -32,9 +33,10 @@ from tests.mapping.worlds import (
     run_filter,
 )
 
-CFG = BackendConfig(name="ekf")
+#: the test world measures spikes at the point itself (no trunk): no radius prior
+CFG = BackendConfig(name="ekf", graph=GraphConfig(spike_radius_prior=0.0))
 #: without the bias states: the state is exactly [pose, landmarks] (the algebra tests)
-PLAIN = BackendConfig(name="ekf", ekf=EkfConfig(odometry_bias=False, yaw_rate=False))
+PLAIN = dataclasses.replace(CFG, ekf=EkfConfig(odometry_bias=False, yaw_rate=False))
 R_COV = np.diag([0.05**2, 0.01**2])
 L_COV = np.diag([0.03**2, 0.01**2])
 

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from mapping.config import BackendConfig, EkfConfig
+from mapping.config import BackendConfig, EkfConfig, GraphConfig
 from mapping.ekf import EkfSlam, compose_jacobians
 from mapping.models import range_bearing
 from semslam.core.observations import LandmarkKind, PointObservations, RelativePoseMeasurement
@@ -19,8 +19,9 @@ from semslam.core.se2 import Pose2, wrap_angle
 from tests.mapping.test_ekf import _numeric_jacobian
 from tests.mapping.worlds import ate_rmse, make_world, run_filter
 
-CFG = BackendConfig(name="ekf")
-PLAIN = BackendConfig(name="ekf", ekf=EkfConfig(odometry_bias=False, yaw_rate=False))
+#: the test world measures spikes at the point itself (no trunk): no radius prior
+CFG = BackendConfig(name="ekf", graph=GraphConfig(spike_radius_prior=0.0))
+PLAIN = dataclasses.replace(CFG, ekf=EkfConfig(odometry_bias=False, yaw_rate=False))
 R_COV = np.diag([0.05**2, 0.01**2])
 #: the bias states' places with the default EkfConfig: heading (rad/m), turn (rad/rad), gyro
 HEADING, TURN, GYRO = 3, 4, 5
@@ -156,7 +157,9 @@ def test_iterated_update_reaches_the_stationary_point_of_the_map_cost(seed):
     rng = np.random.default_rng(seed)
 
     def make(iterations: int) -> EkfSlam:
-        cfg = dataclasses.replace(PLAIN, ekf=EkfConfig(False, False, iterations))
+        cfg = dataclasses.replace(
+            PLAIN, ekf=EkfConfig(False, False, iterations, relinearise_sigma=0.0)
+        )
         ekf = EkfSlam(cfg, initial_covariance=np.diag([1e-4, 1e-4, 1e-4]))
         ekf.add_pose(0, None)
         ekf.add_point_sightings(0, [1, 2], _points([[4.0, 0.2], [3.0, -1.0]]))

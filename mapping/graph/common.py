@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -78,6 +79,17 @@ class Solver(Protocol):
     def landmark_states(self, landmark_ids: Any) -> FloatArray: ...
 
 
+@dataclass(frozen=True, slots=True)
+class _InverseModelCov:
+    """A new landmark's inverse-model covariance, not computed yet: ``g_pose`` (2x3) times
+    the covariance of keyframe ``pose`` times its transpose, plus ``sighting`` (2x2, the
+    sighting noise mapped to the world)."""
+
+    pose: int
+    g_pose: FloatArray
+    sighting: FloatArray
+
+
 def _ids(landmark_ids: ArrayLike, n: int, what: str) -> np.ndarray:
     ids = np.asarray(landmark_ids, dtype=np.int64).reshape(-1)
     if ids.shape[0] != n:
@@ -140,7 +152,7 @@ class GraphBackend(Backend):
         self._lm_born: dict[int, int] = {}
         #: covariances of landmarks not yet handed to the solver (inverse-model propagation):
         #: belief() between add_pose and update() reports unsolved landmarks with them
-        self._pending_cov: dict[int, FloatArray] = {}
+        self._pending_cov: dict[int, FloatArray | _InverseModelCov] = {}
         # belief()'s snapshot of the solver's landmark estimates as of keyframe ``_pos_at``
         # (stale after a loop closure is folded in): ids, states (row ``_pos_row[id]``),
         # which are lines; and the landmarks handed to the solver since
@@ -243,7 +255,11 @@ class GraphBackend(Backend):
         return self._solver.pose(index)
 
     def _new_landmark(
-        self, lid: int, kind: int, state: FloatArray, cov: FloatArray | None = None
+        self,
+        lid: int,
+        kind: int,
+        state: FloatArray,
+        cov: FloatArray | _InverseModelCov | None = None,
     ) -> None:
         self._kind[lid] = kind
         self._pending.insert_landmark(lid, state)
@@ -251,9 +267,37 @@ class GraphBackend(Backend):
             self._pending_cov[lid] = cov
 
     def _pose_cov_at(self, pose: int) -> FloatArray:
+        """Covariance of keyframe ``pose``: the newest one's (``_latest_pose_covariance``)
+        for a pose not solved yet, else the solver's marginal of that pose."""
         if pose >= self._n_solved:
             return self._latest_pose_covariance()
         return self._solver.pose_covariance(pose)
+
+    def _inverse_model_cov(
+        self, pose: int, g_pose: FloatArray, sighting: FloatArray
+    ) -> FloatArray | _InverseModelCov:
+        """A new landmark's covariance by the inverse sighting model,
+        ``g_pose P g_pose^T + sighting`` with ``P`` the covariance of the keyframe it was
+        first sighted from. For a pose not solved yet ``P`` is the newest pose's (cached,
+        and it moves with the next ``add_pose``): computed now. For a solved one (the
+        buffered sightings of a confirmed tentative) ``P`` is an iSAM2 marginal of an old
+        pose, a pass over the Bayes tree that cost 29 % of the CPU late in Victoria Park's
+        log; it is left to ``_pending_cov_of``, which only ``belief()`` before the next
+        ``update()`` asks. The solver does not change until then, so the value is the
+        same."""
+        if pose >= self._n_solved:
+            p_cov = self._latest_pose_covariance()
+            return np.asarray(g_pose @ p_cov @ g_pose.T + sighting, np.float64)
+        return _InverseModelCov(pose, g_pose, sighting)
+
+    def _pending_cov_of(self, lid: int) -> FloatArray | None:
+        """The inverse-model covariance of a landmark not handed to the solver yet."""
+        cov = self._pending_cov.get(lid)
+        if isinstance(cov, _InverseModelCov):
+            p_cov = self._pose_cov_at(cov.pose)
+            cov = np.asarray(cov.g_pose @ p_cov @ cov.g_pose.T + cov.sighting, np.float64)
+            self._pending_cov[lid] = cov
+        return cov
 
     def _check_kind(self, lid: int, kind: int, what: str) -> bool:
         """True when ``lid`` exists already (with a compatible kind)."""
@@ -328,7 +372,6 @@ class GraphBackend(Backend):
         if not (np.all(np.isfinite(rng)) and np.all(np.isfinite(brg)) and np.all(rng > 0)):
             raise MappingError(f"point sightings at pose {pose}: ranges must be finite and > 0")
         self._max_range = max(self._max_range, float(np.max(rng)))
-        pose_cov: FloatArray | None = None
         for k in range(n):
             lid = int(ids[k])
             known = self._check_kind(lid, int(kind[k]), "point sighting")
@@ -338,9 +381,8 @@ class GraphBackend(Backend):
             )
             if not known:
                 z = (float(rng[k]), float(brg[k]))
-                pose_cov = self._pose_cov_at(pose) if pose_cov is None else pose_cov
                 g_pose, g_z = point_from_range_bearing_jacobians(p, z)
-                lm_cov = g_pose @ pose_cov @ g_pose.T + g_z @ cov[k] @ g_z.T
+                lm_cov = self._inverse_model_cov(pose, g_pose, g_z @ cov[k] @ g_z.T)
                 self._new_landmark(lid, int(kind[k]), point_from_range_bearing(p, z), lm_cov)
             self._lm_seen[lid] = self.n_poses
 
@@ -356,7 +398,6 @@ class GraphBackend(Backend):
             raise MappingError(f"line sightings at pose {pose}: rho and alpha must be finite")
         self._max_range = max(self._max_range, float(np.max(np.abs(observations.rho))))
         p = self._pose_guess(pose)
-        pose_cov: FloatArray | None = None
         for k in range(n):
             lid = int(ids[k])
             z = (float(observations.rho[k]), float(observations.alpha[k]))
@@ -366,10 +407,9 @@ class GraphBackend(Backend):
             )
             if not known:
                 state = line_in_world(p, z)
-                pose_cov = self._pose_cov_at(pose) if pose_cov is None else pose_cov
                 g_pose, g_z = _line_in_world_jacobians(p, state, z)
-                lm_cov = g_pose @ pose_cov @ g_pose.T + g_z @ observations.covariance[k] @ g_z.T
-                self._new_landmark(lid, _LINE, state, lm_cov)
+                r_part = g_z @ observations.covariance[k] @ g_z.T
+                self._new_landmark(lid, _LINE, state, self._inverse_model_cov(pose, g_pose, r_part))
             self._lm_seen[lid] = self.n_poses
 
     def add_bearing_sightings(
@@ -636,7 +676,7 @@ class GraphBackend(Backend):
         """A landmark's state as ``belief()`` reports it, and its covariance when that is
         not the solver's marginal (a pending landmark's inverse-model one)."""
         if self._pending.has_landmark(lid):
-            return self._pending.landmark(lid), self._pending_cov.get(lid)
+            return self._pending.landmark(lid), self._pending_cov_of(lid)
         row = self._pos_row.get(lid)
         if row is not None:
             return self._pos[row], None

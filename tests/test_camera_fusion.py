@@ -13,6 +13,7 @@ from mapping.errors import MappingError
 from mapping.graph.batch import BatchBackend
 from mapping.graph.isam2 import Isam2Backend
 from semslam.core.observations import RelativePoseMeasurement
+from semslam.core.odometry import odometry_covariance
 from semslam.core.se2 import Pose2, between_poses, compose_poses
 
 BACKENDS = [Isam2Backend, BatchBackend]
@@ -105,6 +106,53 @@ def test_a_track_that_jumps_between_features_is_dropped() -> None:
     assert est.landmarks.ids.tolist() == [8]
     np.testing.assert_allclose(est.landmarks.state[0], a, atol=1e-3)
     assert est.stats["rejected_bearing_landmarks"] == 1
+
+
+@pytest.mark.parametrize("cls", BACKENDS)
+def test_features_near_the_direction_of_travel_wait_for_parallax_the_poses_can_bear(
+    cls: type,
+) -> None:
+    # a straight drive whose odometry turns 3 mrad per 0.23 m step (within its model, bias
+    # included) and tight scan matches; features 15-25 m ahead within 2 degrees of the
+    # direction of travel, and two beside the path. With a fixed parallax gate the pose
+    # guesses' drift made the rays ahead converge a few metres out (batch: 13-22 m short
+    # at entry, 39-201 sigma); such a point slid onto a camera in a later solve, where its
+    # bearing is singular, and the marginals found the system indeterminate (plaza seed 0)
+    step, n = 0.23, 60
+    truth = np.zeros((n, 3))
+    truth[:, 0] = step * np.arange(n)
+    features = np.array([[18.0, 0.9], [20.0, -0.8], [25.0, 0.5], [6.0, 3.0], [9.0, -2.5]])
+    rng = np.random.default_rng(0)
+    b = cls(BackendConfig())
+    entry: dict[int, float] = {}
+    for k in range(n):
+        odo = None
+        if k:
+            meas = np.array([step, 0.0, 0.003])
+            cov = odometry_covariance(meas, 0.05, 0.1)
+            odo = RelativePoseMeasurement(k - 1, k, Pose2.from_array(meas), cov)
+        b.add_pose(k, odo)
+        if k:
+            scan = RelativePoseMeasurement(
+                k - 1, k, Pose2.from_array([step, 0.0, 0.0]), np.diag([1e-4, 1e-4, 1e-6])
+            )
+            b.add_relative(k - 1, k, scan)
+        z = _bearings(compose_poses(truth[k], CAMERA)[0], features)
+        z = z + rng.normal(size=z.shape) * 0.001
+        b.add_bearing_sightings(k, np.arange(5), z, np.full(5, 0.005), robot_from_sensor=CAMERA)
+        b.update()
+        belief = b.belief()
+        for lid, state in zip(belief.landmarks.ids.tolist(), belief.landmarks.state, strict=True):
+            if lid not in entry:  # error at entry relative to the distance then
+                far = np.hypot(*(features[lid] - truth[k, :2]))
+                entry[lid] = float(np.hypot(*(state - features[lid])) / far)
+    b.finish()
+    est = b.estimate()
+    assert {3, 4} <= set(entry)  # the features beside the path are mapped
+    # (the batch back-end's guesses beside the path drift too: up to 0.32 there)
+    assert max(entry.values()) < 0.5, entry
+    placed = features[est.landmarks.ids]
+    assert np.max(np.hypot(*(est.landmarks.state - placed).T)) < 0.1
 
 
 def test_bad_sensor_pose_is_one_clear_error() -> None:

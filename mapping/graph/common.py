@@ -48,7 +48,9 @@ _VISUAL = int(LandmarkKind.VISUAL)
 #: a visual landmark is initialised from at least this many rays: two rays always meet,
 #: so only a third can show that a track jumped between features
 _VISUAL_MIN_RAYS = 3
-#: at most this many buffered rays per track (the first is kept: the widest baseline)
+#: a track is triangulated from at most this many of its buffered rays, spread over the
+#: track (both ends kept: the widest baseline); every buffered ray becomes a factor, so
+#: the graph does not depend on when the gate opened (iSAM2 and batch differ there)
 _VISUAL_MAX_RAYS = 8
 #: a buffered ray off the triangulated point by more than this many of its sigmas, plus
 #: an allowance for the relative error of the pose guesses (rad), rejects the track
@@ -131,6 +133,10 @@ class GraphBackend(Backend):
         self._sensor_offsets: list[FloatArray] = []
         #: tracks whose rays did not meet in one point: their sightings are ignored
         self._rejected_visual: set[int] = set()
+        #: from keyframe 0 to each keyframe, extended on demand: the odometry's heading
+        #: variance (rad^2), distance (m) and turn (rad); how far the pose guesses'
+        #: relative headings can be off (``_heading_vars``)
+        self._odometry_sums: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)]
         # edges (odometry and relatives) for the estimate's pose graph
         self._edges: list[tuple[int, int]] = []
         self._edge_meas: list[FloatArray] = []
@@ -476,19 +482,16 @@ class GraphBackend(Backend):
                 continue
             rays = self._rays.setdefault(lid, [])
             rays.append((pose, float(b[k]), float(s[k]), sensor))
-            if len(rays) > _VISUAL_MAX_RAYS:
-                del rays[1]
-            point, consistent = self._triangulate(rays, guesses)
+            used = rays
+            if len(used) > _VISUAL_MAX_RAYS:  # spread over the track, both ends kept
+                pick = np.linspace(0, len(used) - 1, _VISUAL_MAX_RAYS).round().astype(int)
+                used = [used[j] for j in pick]
+            point, lm_cov, consistent = self._triangulate(used, guesses)
             if not consistent:
                 del self._rays[lid]
                 self._rejected_visual.add(lid)
                 continue
-            if point is not None:
-                # rough: the depth uncertainty of a two-ray intersection
-                last = self._ray_origin(rays[-1][0], rays[-1][3], guesses)
-                depth = float(np.hypot(*(point - last[:2])))
-                sigma = depth * max(s[k], 1e-6) / self.config.graph.visual_min_parallax
-                lm_cov = np.eye(2) * sigma**2
+            if point is not None and lm_cov is not None:
                 self._new_landmark(lid, _VISUAL, point, lm_cov)
                 # bearing-only landmarks far away or seen along nearly parallel rays make
                 # iSAM2's Cholesky factorisation indeterminate; a weak prior at the
@@ -501,59 +504,126 @@ class GraphBackend(Backend):
 
     def _ray_origin(self, pose: int, sensor: int, guesses: dict[int, FloatArray]) -> FloatArray:
         """World ``[x, y, theta]`` a buffered ray starts from (the sensor's, else the pose's)."""
-        guess = guesses.get(pose)
-        if guess is None:
-            guess = guesses[pose] = self._pose_guess(pose)
+        guess = self._current_pose(pose, guesses)
         return guess if sensor < 0 else _compose(guess, self._sensor_offsets[sensor])
+
+    def _current_pose(self, pose: int, guesses: dict[int, FloatArray]) -> FloatArray:
+        """Keyframe ``pose`` as the solver has it now, or dead-reckoned from the newest
+        solved keyframe (the pending guesses chain from an estimate read back up to
+        ``relinearize_skip`` updates ago in iSAM2)."""
+        got = guesses.get(pose)
+        if got is not None:
+            return got
+        solved = self._n_solved - 1
+        if pose <= solved or solved < 0:
+            got = guesses[pose] = self._pose_guess(pose)
+            return got
+        start = pose
+        while start - 1 > solved and start - 1 not in guesses:
+            start -= 1
+        got = guesses.get(start - 1)
+        if got is None:
+            got = guesses[solved] = self._solver.pose(solved)
+        for q in range(start, pose + 1):
+            meas = self._edge_meas[self._odom_edge[q]]
+            if self.model_odometry_bias:
+                meas = _unbias(meas, self._bias_est)
+            got = guesses[q] = _compose(got, meas)
+        return got
+
+    def _heading_vars(self, poses: list[int]) -> FloatArray:
+        """``(K, K)`` variances (rad^2) of the heading of keyframe ``poses[j]`` relative to
+        keyframe ``poses[i]`` as the odometry knows it: its own variances between them,
+        plus its heading bias and turn scale (their current uncertainty, else their
+        priors) acting coherently over the distance driven and the angle turned. An
+        upper bound for poses solved with other constraints."""
+        sums = self._odometry_sums
+        while len(sums) <= max(poses):
+            e = self._odom_edge[len(sums)]
+            var, dist, turn = sums[-1]
+            if e >= 0:
+                meas = self._edge_meas[e]
+                var += float(self._edge_cov[e][2, 2])
+                dist += math.hypot(float(meas[0]), float(meas[1]))
+                turn += abs(float(meas[2]))
+            sums.append((var, dist, turn))
+        at = np.array([sums[q] for q in poses])
+        diff = np.abs(at[None, :, :] - at[:, None, :])
+        out = diff[:, :, 0]
+        if self.model_odometry_bias:
+            tip = self._tip_cov
+            if tip is None or tip.shape[0] != 5:
+                tip = self._with_bias_prior(np.zeros((3, 3)))
+            out = (
+                out + float(tip[3, 3]) * diff[:, :, 1] ** 2 + float(tip[4, 4]) * diff[:, :, 2] ** 2
+            )
+        return np.asarray(out)
 
     def _triangulate(
         self, rays: list[tuple[int, float, float, int]], guesses: dict[int, FloatArray]
-    ) -> tuple[FloatArray | None, bool]:
-        """The point where the buffered rays meet, once there are enough of them with
-        enough parallax (else ``None``), and whether they are consistent with one point.
+    ) -> tuple[FloatArray | None, FloatArray | None, bool]:
+        """The point where the buffered rays meet and its covariance, once there are
+        enough of them with enough parallax (else ``None``), and whether they are
+        consistent with one point.
 
-        The pair with the widest parallax gives the first guess; Gauss-Newton on every
-        ray's wrapped residual refines it, and every ray must then pass the gate."""
+        A ray's angle in the world is its bearing plus its pose's heading
+        (``_current_pose``), so its uncertainty relative to the newest ray's is the
+        bearing's sigma plus the heading variance of the odometry between the two
+        keyframes (``_heading_vars``). The pair whose parallax is the most significant
+        must subtend ``visual_min_parallax`` and ``visual_parallax_sigmas`` times its own
+        sigma: odometry drifting within its model between two pose guesses makes the rays
+        of a feature near the direction of travel converge metres short of it, and such a
+        point (its depth not determined by the rays) slid along them onto a camera in a
+        batch solve, where its bearing is singular (plaza seed 0: the marginals found the
+        system indeterminate). The pair gives the first guess; Gauss-Newton on every ray's
+        wrapped residual (weighted by those sigmas) refines it, every ray must then pass
+        the gate, and the covariance is the inverse of its information."""
         if len(rays) < _VISUAL_MIN_RAYS:
-            return None, True
+            return None, None, True
         g = self.config.graph
         origins = np.array([self._ray_origin(q, c, guesses) for q, _, _, c in rays])
         angles = origins[:, 2] + np.array([r[1] for r in rays])
-        sig = np.array([r[2] for r in rays])
+        bearing_var = np.square([r[2] for r in rays])
+        heading_var = self._heading_vars([r[0] for r in rays])
+        var = bearing_var + heading_var[-1]  # relative to the newest ray
         par = np.abs(wrap_angle(angles[None, :] - angles[:, None]))
-        a, c = np.unravel_index(int(np.argmax(par)), par.shape)
-        if par[a, c] < g.visual_min_parallax:
-            return None, True
+        pair_sigma = np.sqrt(bearing_var[None, :] + bearing_var[:, None] + heading_var)
+        # the pair whose parallax is the most significant
+        a, c = np.unravel_index(int(np.argmax(par / pair_sigma)), par.shape)
+        if par[a, c] < max(g.visual_min_parallax, g.visual_parallax_sigmas * pair_sigma[a, c]):
+            return None, None, True
         da = np.array([math.cos(angles[a]), math.sin(angles[a])])
         dc = np.array([math.cos(angles[c]), math.sin(angles[c])])
         # p_a + s da = p_c + t dc
         m = np.stack([da, -dc], axis=1)
         if abs(np.linalg.det(m)) < 1e-9:
-            return None, True
+            return None, None, True
         s, t = np.linalg.solve(m, origins[c, :2] - origins[a, :2])
         if s < 0 or t < 0:  # the widest pair diverges: no point in front of both cameras
-            return None, False
+            return None, None, False
         point = origins[a, :2] + s * da
-        w = 1.0 / sig**2
-        for _ in range(3):
+        w = 1.0 / var
+        h = np.eye(2)
+        for _ in range(4):
             d = point - origins[:, :2]
             r2 = np.maximum(np.sum(d * d, axis=1), 1e-12)
             res = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - angles)
             jac = np.stack([-d[:, 1], d[:, 0]], axis=1) / r2[:, None]
             h = jac.T @ (jac * w[:, None])
             if abs(np.linalg.det(h)) < 1e-12:
-                break
+                return None, None, True
             point = point - np.linalg.solve(h, jac.T @ (w * res))
         d = point - origins[:, :2]
         res = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - angles)
-        if np.any(np.abs(res) > _VISUAL_GATE_SIGMAS * sig + _VISUAL_GATE_FLOOR):
-            return None, False
+        if np.any(np.abs(res) > _VISUAL_GATE_SIGMAS * np.sqrt(var) + _VISUAL_GATE_FLOOR):
+            return None, None, False
         # a point (nearly) at one of the camera positions has no defined bearing: its
         # factor's Jacobian blows up and iSAM2 finds the system indeterminate
         dist = np.hypot(d[:, 0], d[:, 1])
         if dist.min() < g.visual_min_range or dist.max() > g.visual_max_range:
-            return None, True
-        return np.asarray(point), True
+            return None, None, True
+        cov = np.linalg.inv(h)
+        return np.asarray(point), 0.5 * (cov + cov.T), True
 
     def add_relative(
         self, pose_a: int, pose_b: int, measurement: RelativePoseMeasurement, robust: bool = True

@@ -158,6 +158,23 @@ def test_landmark_world_ate_is_well_below_odometry_only(cls: type, seed: int) ->
     assert np.all(np.linalg.eigvalsh(est.last_pose_covariance) > 0)
 
 
+@pytest.mark.parametrize("cls", BACKENDS)
+def test_a_wide_parallax_gate_still_places_every_visual_landmark(cls: type) -> None:
+    # seed 2 at 0.1 rad: the track of the landmark 6 m outside the loop reaches the gate
+    # at keyframe 6, whose dead-reckoned guess is 0.26 m and 0.011 rad off; its ray missed
+    # the other rays' point by 0.04 rad and the track was dropped as a feature jump
+    # (KeyError 1001) until the pose guesses' heading uncertainty entered the ray gate
+    world = make_world()
+    config = BackendConfig(graph=GraphConfig(visual_min_parallax=0.1))
+    backend = cls(config, initial_pose=Pose2.from_array(world.truth[0]))
+    drive(backend, world, np.random.default_rng(2))
+    est = backend.estimate()
+    assert est.stats["rejected_bearing_landmarks"] == 0
+    by_id = dict(zip(est.landmarks.ids.tolist(), est.landmarks.state, strict=True))
+    for j, v in enumerate(world.visual):
+        assert np.linalg.norm(by_id[1000 + j] - v) < 0.1
+
+
 def test_isam2_and_batch_agree_on_the_same_world() -> None:
     world = make_world()
     ests = []

@@ -27,10 +27,13 @@ Landmarks are stored column-wise, shared by all particles: one column per landma
 hypothesis, valid in the particles that hold it, so every step is vectorised over the
 particles. ``belief()`` gives the weighted mean pose and sample covariance with the best
 particle's landmarks; ``estimate()`` gives the best particle's path and map (best: highest
-accumulated log-likelihood, inherited through resampling).
+accumulated log-likelihood, inherited through resampling), smoothed at ``finish()``
+(``FastSlamConfig.smooth``): by default the poses, landmarks and yaw-rate bias solved
+together from every sighting the best particle associated, the odometry, yaw rates, scan
+matches and loop closures (:mod:`mapping.smoothing`, :meth:`FastSlam._smooth`).
 
-Bearing-only sightings and relative constraints other than previous-to-current keyframe
-(loop closures) are ignored with a one-time warning;
+Bearing-only sightings are ignored with a one-time warning; relative constraints other
+than previous-to-current keyframe (loop closures) reach only the smoother;
 sightings of an earlier keyframe are skipped and counted (``stats["stale_sightings"]``).
 """
 
@@ -47,6 +50,8 @@ from mapping.backend import Backend, Belief, Estimate, LandmarkEstimates
 from mapping.config import BackendConfig
 from mapping.errors import MappingError
 from mapping.fastslam_labels import SightingLabels
+from mapping.models import SurfaceRadii
+from mapping.smoothing import GyroBiasModel, SmoothingProblem, smooth_trajectory
 from semslam.core.motion import diff_drive_step
 from semslam.core.observations import (
     LandmarkKind,
@@ -170,6 +175,20 @@ class FastSlam(Backend):
         self._scan = -1
         #: the landmark each particle gave every sighting (:meth:`sighting_labels`)
         self._labels = SightingLabels()
+        #: what the smoother (``finish``) re-uses: per keyframe, the point and line
+        #: sightings (z, covariance) in the order of the labels; the applied yaw rates
+        #: (a, b, turn, duration, sigma) and scan matches (a, b, z, covariance)
+        self._sight_log: dict[int, tuple[list[tuple[FloatArray, FloatArray]], ...]] = {}
+        #: per keyframe, the kind and fitted radius of each point sighting, in that order
+        self._point_meta: dict[int, list[tuple[int, float]]] = {}
+        self._yaw_log: list[tuple[int, int, float, float, float]] = []
+        self._rel_log: list[tuple[int, int, FloatArray, FloatArray]] = []
+        #: relative constraints the filter could not use (loop closures): (a, b, z,
+        #: covariance, robust)
+        self._loop_log: list[tuple[int, int, FloatArray, FloatArray, bool]] = []
+        #: the best particle's smoothed path and map after ``finish()`` (None: unsmoothed)
+        self._smoothed: tuple[FloatArray, LandmarkEstimates] | None = None
+        self._spread = False
         self._warned: set[str] = set()
         self._stats: dict[str, float] = {
             "particles": float(m),
@@ -214,6 +233,7 @@ class FastSlam(Backend):
         self._pose = lo + (hi - lo) * self.rng.random((m, 3))
         self._pose[:, 2] = wrap_angle(self._pose[:, 2])
         self._localising = True
+        self._spread = True
         self._tight_scans = 0
         self._tight_scan = -1
 
@@ -317,6 +337,7 @@ class FastSlam(Backend):
                 "the first keyframe is anchored at initial_pose: odometry must be None"
             )
         self._wheel_steps = 0
+        self._smoothed = None
         if index >= self._hist.shape[0]:
             grown = np.zeros((2 * self._hist.shape[0], self.n_particles, 3))
             grown[:index] = self._hist[:index]
@@ -346,7 +367,12 @@ class FastSlam(Backend):
         if not self._current(pose, len(ids)) or not len(ids):
             return
         z = np.stack([observations.range, observations.bearing], axis=1)
-        self._add_sightings(0, observations.kind.astype(np.int64), ids, z, observations.covariance)
+        kinds = observations.kind.astype(np.int64)
+        # the smoother's spike surface correction (in the order the labels are recorded)
+        self._point_meta.setdefault(pose, []).extend(
+            zip(kinds.tolist(), np.asarray(observations.radius, float).tolist(), strict=True)
+        )
+        self._add_sightings(0, kinds, ids, z, observations.covariance)
 
     def add_line_sightings(
         self, pose: int, landmark_ids: ArrayLike, observations: LineObservations
@@ -371,19 +397,40 @@ class FastSlam(Backend):
         """A constraint between the previous and the current keyframe (scan matching),
         before the sightings: the keyframe's motion is sampled from the odometry
         conditioned on it (with ``robust``, not when it is beyond the chi-square outlier
-        gate). Other pairs (loop closures) are ignored with a one-time warning."""
+        gate). Other pairs (loop closures) cannot shape a particle's path: they are kept
+        for the smoother (``finish``, a Huber kernel with ``robust``) and otherwise ignored
+        with a one-time warning."""
         if not (self.config.fastslam.scan_matches and self._pending(pose_a, pose_b)):
             self._stats["relative_ignored"] += 1
+            n = len(self._stamps)
+            if (
+                self.config.fastslam.scan_matches
+                and pose_a != pose_b
+                and 0 <= min(pose_a, pose_b)
+                and max(pose_a, pose_b) < n
+            ):
+                self._loop_log.append(
+                    (
+                        int(pose_a),
+                        int(pose_b),
+                        measurement.a_from_b.as_array(),
+                        np.asarray(measurement.covariance, float),
+                        bool(robust),
+                    )
+                )
             self._warn_once(
                 "relative",
                 "FastSLAM: relative constraints other than previous-to-current keyframe "
-                "before its sightings are ignored",
+                "before its sightings are left to the smoother at finish()",
             )
             return
         y = np.repeat(measurement.a_from_b.as_array()[None], self.n_particles, axis=0)
         gate = self._reject_rel2 if robust else math.inf
-        ok = self._condition(np.eye(3), y, np.asarray(measurement.covariance, float), gate)
+        cov = np.asarray(measurement.covariance, float)
+        ok = self._condition(np.eye(3), y, cov, gate)
         self._stats["relative_applied" if ok else "relative_rejected"] += 1
+        if ok:
+            self._rel_log.append((pose_a, pose_b, measurement.a_from_b.as_array(), cov))
 
     def add_yaw_rate(
         self, pose_a: int, pose_b: int, turn: float, duration_s: float, sigma: float
@@ -416,6 +463,8 @@ class FastSlam(Backend):
             np.array([[0.0, 0.0, 1.0]]), y, np.array([[sigma**2]]), self._reject_yaw2
         )
         self._stats["yaw_rate_applied" if ok else "yaw_rate_rejected"] += 1
+        if ok:
+            self._yaw_log.append((pose_a, pose_b, float(turn), float(duration_s), float(sigma)))
 
     def _pending(self, pose_a: int, pose_b: int) -> bool:
         """Whether the motion from ``pose_a`` to the newest keyframe ``pose_b`` is not
@@ -506,15 +555,140 @@ class FastSlam(Backend):
         cov = (d * w[:, None]).T @ d + np.eye(3) * 1e-12
         return Belief(mean, cov, self._landmarks(self.best_particle()), None)
 
-    def estimate(self) -> Estimate:
-        self._sample_motion()
+    def finish(self) -> None:
+        """The last update, then the best particle's path (and map) smoothed with the
+        sightings it associated (``FastSlamConfig.smooth``, :meth:`_smooth`)."""
+        self.update()
+        mode = self.config.fastslam.smooth
+        if mode != "off" and self._stamps and self._wheel_steps == 0:
+            self._smoothed = self._smooth(free_landmarks=mode == "map")
+
+    def _smooth(self, *, free_landmarks: bool) -> tuple[FloatArray, LandmarkEstimates] | None:
+        """The best particle's keyframe poses re-estimated by Gauss-Newton
+        (:func:`mapping.smoothing.smooth_trajectory`) from the first pose's prior, the
+        odometry, the applied yaw rates and scan matches, and every sighting the particle
+        gave a landmark of its final map. With ``free_landmarks`` the landmarks and the
+        yaw-rate biases (the graph's per-segment model) are solved with the poses: a
+        particle's map was built along its own path, so a heading that drifted during a
+        long exploration bent the map too, and only the loop closure at the end of the
+        exploration says how; without, the map and the particle's bias are held fixed.
+        None (unsmoothed) when a keyframe has no odometry edge to its predecessor
+        (``predict_wheels``) or the filter started from a spread prior."""
+        n_k = len(self._stamps)
+        if self._spread or len(self._edges) != n_k - 1:
+            self._stats["smoothed"] = 0.0
+            return None
         best = self.best_particle()
+        poses, lms = self._best_path_and_map(best)
+        row = {int(lid): i for i, lid in enumerate(lms.ids.tolist())}
+        s_pose: list[int] = []
+        s_line: list[bool] = []
+        s_lm: list[int] = []
+        s_z: list[FloatArray] = []
+        s_r: list[FloatArray] = []
+        s_id: list[int] = []
+        s_kind: list[int] = []
+        s_radius: list[float] = []
+        line_kind = int(LandmarkKind.LINE)
+        for pose, families in self._labels.lineage(best).items():
+            logged = self._sight_log.get(pose, ([], []))
+            meta = self._point_meta.get(pose, [])
+            for fam, (labels, rows) in enumerate(zip(families, logged, strict=True)):
+                kinds = meta if fam == 0 else [(line_kind, math.nan)] * len(rows)
+                for lab, (z, r), (kind, radius) in zip(labels, rows, kinds, strict=True):
+                    i = row.get(int(lab))
+                    if i is None:
+                        continue
+                    s_pose.append(pose)
+                    s_line.append(fam == 1)
+                    s_lm.append(i)
+                    s_z.append(z)
+                    s_r.append(r)
+                    s_id.append(int(lab))
+                    s_kind.append(kind)
+                    s_radius.append(radius)
+        z_s = np.asarray(s_z, float).reshape(-1, 2).copy()
+        graph = self.config.graph
+        if free_landmarks and graph.spike_surface_correction:
+            # a spike is the trunk's nearest surface, a landmark its centre: the graph's
+            # correction (mapping.models.SurfaceRadii) with the landmark's cylinder radii
+            radii = SurfaceRadii(graph.spike_radius_prior)
+            radii.record(s_id, s_kind, s_radius)
+            spike = np.asarray(s_kind, np.int64) == int(LandmarkKind.SPIKE)
+            z_s[spike, 0] += radii.radii(np.asarray(s_id, np.int64)[spike])
+        ab = np.asarray(self._edges, np.int64).reshape(-1, 2)
+        z_b = np.asarray(self._edge_z, float).reshape(-1, 3)
+        w_b = np.asarray(self._edge_info, float).reshape(-1, 3, 3)
+        rel = [(a, b, z, c, False) for a, b, z, c in self._rel_log]
+        if self.config.fastslam.smooth_loop_closures:
+            rel += self._loop_log
+        huber = np.full(ab.shape[0], math.inf)
+        if rel:
+            ab = np.concatenate([ab, [[a, b] for a, b, *_ in rel]])
+            z_b = np.concatenate([z_b, [r[2] for r in rel]])
+            w_b = np.concatenate([w_b, [np.linalg.inv(r[3]) for r in rel]])
+            k = float(self.config.robust_threshold)
+            huber = np.concatenate([huber, [k if r[4] else math.inf for r in rel]])
+        yaw = np.asarray(self._yaw_log, float).reshape(-1, 5)
+        bias: float | GyroBiasModel
+        if free_landmarks:
+            constant = self.config.fastslam.smooth_gyro_bias == "constant"
+            bias = GyroBiasModel(
+                float(graph.gyro_bias_sigma),
+                float(graph.gyro_bias_walk),
+                0 if constant else int(graph.odometry_bias_segment),
+            )
+        else:
+            bias = float(self._gyro_bias[best]) if self._gyro_bias is not None else 0.0
+        problem = SmoothingProblem(
+            poses=poses,
+            prior_pose=self.initial_pose.as_array(),
+            prior_covariance=self.initial_covariance,
+            between_ab=ab,
+            between_z=z_b,
+            between_information=w_b,
+            between_huber=huber,
+            yaw_ab=yaw[:, :2].astype(np.int64),
+            yaw_turn=yaw[:, 2],
+            yaw_duration=yaw[:, 3],
+            yaw_sigma=yaw[:, 4],
+            sight_pose=np.asarray(s_pose, np.int64),
+            sight_line=np.asarray(s_line, bool),
+            sight_landmark=np.asarray(s_lm, np.int64),
+            sight_z=z_s,
+            sight_covariance=np.asarray(s_r, float).reshape(-1, 2, 2),
+            landmarks=lms.state,
+            landmark_covariances=lms.covariance,
+            landmark_line=lms.kind == int(LandmarkKind.LINE),
+        )
+        result = smooth_trajectory(problem, free_landmarks=free_landmarks, gyro_bias=bias)
+        self._stats["smoothed"] = 1.0
+        self._stats["smooth_iterations"] = float(result.iterations)
+        self._stats["smooth_sightings"] = float(len(s_pose))
+        if free_landmarks:
+            if result.gyro_bias.size:
+                self._stats["smooth_gyro_bias"] = float(result.gyro_bias[-1])
+            lms = LandmarkEstimates(
+                lms.ids, lms.kind, result.landmarks, result.landmark_covariances
+            )
+        return result.poses, lms
+
+    def _best_path_and_map(self, best: int) -> tuple[FloatArray, LandmarkEstimates]:
+        """Particle ``best``'s keyframe poses and reported landmarks."""
         k = len(self._stamps)
         poses = self._hist[:k, best].copy()
         if k and self._wheel_steps == 0:
             poses[-1] = self._pose[best]
+        return poses, self._landmarks(best)
+
+    def estimate(self) -> Estimate:
+        self._sample_motion()
+        best = self.best_particle()
+        if self._smoothed is not None:
+            poses, lms = (self._smoothed[0].copy(), self._smoothed[1])
+        else:
+            poses, lms = self._best_path_and_map(best)
         stats = dict(self._stats)
-        lms = self._landmarks(best)
         stats["landmarks"] = float(len(lms))
         d = self._pose - self._pose[best]
         d[:, 2] = wrap_angle(d[:, 2])
@@ -705,7 +879,7 @@ class FastSlam(Backend):
                     plan.append(
                         (False, family, fresh, np.full(fresh.size, new_col), z[i], r_cov[i])
                     )
-                self._record_labels(family, best_col, new_col)
+                self._record_labels(family, best_col, new_col, z[i], r_cov[i])
         vals, vecs = np.linalg.eigh(sig)
         root = vecs * np.sqrt(np.clip(vals, 0.0, None))[:, None, :]
         pose = mu + np.einsum("nij,nj->ni", root, self.rng.standard_normal((m, 3)))
@@ -718,11 +892,16 @@ class FastSlam(Backend):
             else:
                 self._init_landmark(fam, int(p_cols[0]), p_rows, z_i, r_i)
 
-    def _record_labels(self, family: int, best_col: IntArray, new_col: int) -> None:
-        """The landmark id each particle gave the sighting just decided: column
-        ``best_col[i]``, or ``new_col`` where that is -1."""
+    def _record_labels(
+        self, family: int, best_col: IntArray, new_col: int, z: FloatArray, r_cov: FloatArray
+    ) -> None:
+        """The landmark id each particle gave the sighting ``z`` (covariance ``r_cov``)
+        just decided: column ``best_col[i]``, or ``new_col`` where that is -1. The sighting
+        is kept for the smoother, in the same order."""
         cols = np.where(best_col >= 0, best_col, new_col)
-        self._labels.record(len(self._stamps) - 1, family, self._col_id[cols])
+        pose = len(self._stamps) - 1
+        self._labels.record(pose, family, self._col_id[cols])
+        self._sight_log.setdefault(pose, ([], []))[family].append((z, r_cov))
 
     def _weights(self) -> FloatArray:
         w = np.exp(self._logw - self._logw.max())
@@ -837,6 +1016,7 @@ class FastSlam(Backend):
         kernel = self._kernel()  # may end the localisation phase (fewer particles)
         m = self.n_particles
         used = np.zeros((m, self._col_id.shape[0]), bool)
+        r_sensor = r_cov
         if kernel is not None:
             # localising from a spread prior: each particle stands for a neighbourhood of
             # poses (kernel density), so its sightings are as uncertain as that neighbourhood
@@ -867,7 +1047,7 @@ class FastSlam(Backend):
                     self._logw[rows] += ll
                     self._score[rows] += ll
                 self._init_landmark(family, col, np.flatnonzero(~have), z[i], r_cov[i])
-                self._record_labels(family, np.full(m, col), col)
+                self._record_labels(family, np.full(m, col), col, z[i], r_sensor[i])
                 continue
             # unknown identity: maximum likelihood per particle among same-kind landmarks
             cand = np.flatnonzero(self._col_kind[: self._n_cols] == kind)
@@ -899,7 +1079,7 @@ class FastSlam(Backend):
                 log_p0 = -0.5 * self._gate2 - _LOG_2PI - 0.5 * float(np.log(det0[0]))
                 self._logw[fresh] += log_p0
                 self._score[fresh] += log_p0
-            self._record_labels(family, best_col, new_col)
+            self._record_labels(family, best_col, new_col, z[i], r_sensor[i])
 
     def _near(self, family: int, cand: IntArray, z: FloatArray) -> IntArray:
         """Which of the columns ``cand`` lie within :data:`NEAR` of the sighting in at

@@ -5,12 +5,13 @@ two maps share the trees along the ground route. The merge must find the transfo
 between them, or refuse, never place a map wrongly, and its labels must be as good as
 the better input's for each platform on that input's cells.
 
-Alignment bounds (measured 17 Dec, 23:40, main at 613229c: ground maps of that hour,
+Alignment bounds (measured 18 Dec, 02:40, main at 6658870: the ground maps of that hour,
 the aerial loop filter, the scale-aware merge; docs/bundle.md, section 6): against the
-trajectories' truth fits, seed 6: 5.4 cm / 0.006 deg at the aerial map's origin, 4.8 cm
+trajectories' truth fits, seed 6: 5.45 cm / 0.004 deg at the aerial map's origin, 4.7 cm
 RMS over the aerial map; seed 7: 4.1 cm / 0.11 deg, 2.8 cm; with the ground map's own
-scale error left out (``reference_similarity``) seed 6 1.9 cm (2.7 cm RMS), seed 7 3.2
-cm (2.5 cm). (At 13:10, on the code with the spike surface corrections reverted: 10.5 /
+scale error left out (``reference_similarity``) seed 6 2.0 cm (2.7 cm RMS), seed 7 3.2
+cm (2.5 cm): the figures of 17 Dec, 23:40, when the bounds were 0.10 / 0.08 / 0.05 m.
+(At 13:10 on 17 Dec, on the code with the spike surface corrections reverted: 10.5 /
 13.5 cm, 2.6 / 5.4 cm without the ground map's scale.) A wrong alignment is metres off,
 so these bounds still tell it from a right one.
 Short runs (90 s) of seeds whose ground route
@@ -41,7 +42,7 @@ DURATION_S = 90.0
 SEEDS = (6, 7)
 #: bounds (m): against the trajectories' truth fits (at the aerial map's origin, RMS over
 #: it), and with the ground map's own scale error left out (both)
-TRANS, DISP, OWN = 0.10, 0.08, 0.05
+TRANS, DISP, OWN = 0.08, 0.06, 0.04
 
 
 @functools.cache

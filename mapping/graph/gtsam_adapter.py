@@ -886,6 +886,9 @@ class Isam2Solver:
         self._release()
         self._isam = gtsam.ISAM2(self._params)
         self._theta = self._isam.getLinearizationPoint()
+        #: cliques of the Bayes tree after the last update (what an update's fixed cost
+        #: grows with, see :data:`mapping.graph.isam2.GROUP_CLIQUES`)
+        self.cliques = 0
 
     def _release(self) -> None:
         """Drop the current iSAM2 (its Bayes tree, linearised factors and values)."""
@@ -895,14 +898,14 @@ class Isam2Solver:
         """A fresh iSAM2 holding ``graph`` linearised at ``values`` (raises GTSAM's
         ``RuntimeError`` when its elimination fails)."""
         self._reset()
-        self._isam.update(graph, values)
+        self.cliques = int(self._isam.update(graph, values).getCliques())
 
     def add(self, batch: FactorBatch) -> None:
         self._graph.push_back(batch.graph)
         self._initial.insert(batch.values)
         self.updates += 1
         try:
-            self._isam.update(batch.graph, batch.values)
+            self.cliques = int(self._isam.update(batch.graph, batch.values).getCliques())
         except RuntimeError as err:
             # from here on QR: slower than Cholesky but stable on the poorly conditioned
             # systems that made Cholesky fail (else the next update fails the same way)

@@ -39,6 +39,20 @@ log.addHandler(logging.NullHandler())
 _REACH_FACTOR = 1.2
 _REACH_MARGIN_M = 10.0
 
+#: keyframes are handed to iSAM2 one at a time while its Bayes tree has fewer cliques than
+#: this, then in groups of ``1 + cliques // GROUP_CLIQUES``. Every iSAM2 update of this
+#: GTSAM (4.3) visits each clique below the part it re-eliminates: the eliminated top is
+#: built as a temporary Bayes tree with the orphaned subtrees attached, and that tree's
+#: non-recursive destructor walks all of them (``~BayesTree``, the largest entry of a
+#: ``perf`` profile). So an update costs a fixed ~0.3 ms per 1000 cliques on top of its
+#: own work: park seed 1's hour, replayed, 0.45 -> 2.9 ms median from the first sixth to
+#: the last for updates of 2-3 factors, re-eliminating 12 variables throughout. Grouping
+#: keeps that cost per keyframe bounded (linear in the run length in all); keyframes
+#: waiting for their group are dead-reckoned by ``belief()`` as the batch back-end's are,
+#: and a loop closure is handed over at once. Runs of up to ~2000 keyframes (park 600 s:
+#: 1516) are not affected.
+GROUP_CLIQUES = 2000
+
 
 class Isam2Backend(GraphBackend):
     """iSAM2 over keyframe poses, point, line and bearing-only landmarks."""
@@ -67,12 +81,20 @@ class Isam2Backend(GraphBackend):
         self._path_n = 1
         #: multiplies the bias bound once the whole-graph optimum itself lies beyond it
         self._bias_bound_scale = 1.0
+        #: keyframe count when the newest keyframe's estimate was last read back
+        self._tip_at = 0
 
     def update(self) -> None:
+        group = 1 + self._isam.cliques // GROUP_CLIQUES
+        waiting = self.n_poses - self._n_solved
+        if 0 < waiting < group and not self._loop_pending:
+            return  # the next keyframes join this one (see GROUP_CLIQUES)
         self._flush()
         # the next keyframe is dead-reckoned from the newest estimate; asking iSAM2 for it
-        # back-substitutes, so refresh it (and check it) only as often as iSAM2 relinearises
-        if self._isam.updates % max(1, self.config.graph.relinearize_skip) == 0:
+        # back-substitutes, so refresh it (and check it) only as often as iSAM2 relinearises,
+        # and, with keyframes in groups, as often in keyframes as without them
+        skip = max(1, self.config.graph.relinearize_skip)
+        if self._isam.updates % skip == 0 or (group > 1 and self.n_poses - self._tip_at >= skip):
             self._refresh_tip()
             self._guard(self._tip[None, :], first=self.n_poses - 1)
         self._after_recovery()
@@ -94,6 +116,7 @@ class Isam2Backend(GraphBackend):
 
     def _refresh_tip(self) -> None:
         self._tip = self._isam.pose(self.n_poses - 1)
+        self._tip_at = self.n_poses
         self._refresh_bias()
 
     def _guard(self, poses: FloatArray, first: int) -> None:

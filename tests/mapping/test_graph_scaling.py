@@ -475,3 +475,53 @@ def test_isam2_hands_python_factors_its_linearisation_point_without_copying_it()
     assert len(seen) >= 10
     assert len({id(v) for v in seen}) == 1
     np.testing.assert_allclose(solver.poses(40)[:, 2], 0.01 * np.arange(40), atol=1e-6)
+
+
+def test_isam2_hands_keyframes_over_in_groups_once_its_tree_is_large(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Every iSAM2 update walks the whole Bayes tree below what it re-eliminates, so past
+    ``GROUP_CLIQUES`` cliques keyframes are handed over in groups that grow with the
+    tree: fewer updates, the keyframes between dead-reckoned by belief(), a loop closure
+    handed over at once, and the same final estimate."""
+    import mapping.graph.isam2 as isam2
+
+    truth, trees = corridor(160)
+    cov = np.diag([0.02**2, 0.02**2, 0.005**2])
+    solved: list[int] = []
+
+    def drive(group_cliques: int) -> tuple[Isam2Backend, list[int], list[float]]:
+        monkeypatch.setattr(isam2, "GROUP_CLIQUES", group_cliques)
+        b = Isam2Backend(BackendConfig())
+        rng = np.random.default_rng(0)
+        updates, errors = [], []
+        solved.clear()
+        for k in range(truth.shape[0]):
+            b.add_pose(k, truth_odometry(truth, k, cov))
+            errors.append(float(np.hypot(*(b.belief().pose[:2] - truth[k, :2]))))
+            ids, obs = sightings(truth[k], trees, rng, 6.0)
+            b.add_point_sightings(k, ids, obs)
+            if k == 150:  # an exact loop closure to a keyframe 100 back
+                rel = between_poses(truth[50], truth[150])[0]
+                b.add_relative(
+                    50, 150, RelativePoseMeasurement(50, 150, Pose2.from_array(rel), cov)
+                )
+            b.update()
+            updates.append(b._isam.updates)
+            solved.append(b._n_solved)
+        return b, updates, errors
+
+    one, one_updates, one_errors = drive(10**9)
+    grouped, updates, errors = drive(40)
+    assert one_updates[-1] == truth.shape[0]  # one update per keyframe
+    assert updates[20] == 21  # below 40 cliques: one keyframe at a time
+    # then groups of 1 + cliques // 40 keyframes
+    assert updates[-1] < 0.5 * one_updates[-1], updates[-1]
+    # the loop closure is handed over with the keyframe that made it
+    assert updates[150] == updates[149] + 1 and solved[150] == 151
+    assert solved[149] < 150  # (keyframes were waiting)
+    # between groups the pose is dead-reckoned: still within centimetres of the truth
+    assert max(errors) < max(one_errors) + 0.02, (max(errors), max(one_errors))
+    one.finish()
+    grouped.finish()
+    np.testing.assert_allclose(grouped.estimate().poses, one.estimate().poses, atol=1e-6)

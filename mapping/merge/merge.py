@@ -159,7 +159,7 @@ class MergeConfig:
     #: ``structure_correlation`` points
     structure_sigma: float = 0.1
     structure_correlation: float = 5.0
-    #: a camera-only map aligned on 2-3 landmarks and the outlines: its scale is fitted
+    #: a camera-only map aligned on 2-4 landmarks and the outlines: its scale is fitted
     #: (jointly with the outlines' offset, :func:`fit_with_outlines`) only when the
     #: evidence determines it to this (1 sigma); otherwise it stays 1, with the reason
     scale_max_sigma: float = 0.004

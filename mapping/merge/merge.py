@@ -390,27 +390,28 @@ def structure_points(m: LabelledMap, config: MergeConfig | None = None) -> Struc
 
 
 def outward_normals(L: SemanticLayers, xy: FloatArray, sigma_m: float = 0.3) -> FloatArray:
-    """Unit normals at outline points ``(N, 2)``: minus the gradient of the smoothed
-    field +1 on obstacles (occupied or building cells), -1 on the other observed cells, 0
-    where unobserved, so they point from a wall to the free space the lidar saw it from
-    and from a roof to the terrain around it. Where the gradient is weak (an obstacle
-    seen from all sides) the normal is 0."""
+    """Unit normals at outline points ``(N, 2)``: the gradient of the smoothed mask of the
+    observed cells that are not obstacles (occupied or building cells), so they point
+    from a wall towards the free space the lidar saw it from and from a roof towards the
+    terrain around it, on both faces of a lidar's wall band (its far face, next to cells
+    never seen, is measured outwards too, one band's width further in). Where the
+    gradient is weak (no open side within reach) the normal is 0."""
     from scipy import ndimage
 
     if xy.shape[0] == 0:
         return np.zeros((0, 2))
     g = L.grid
-    obstacle = L.observed & ((L.occupancy > OCCUPIED) | (L.terrain == _BUILDING))
-    field = obstacle.astype(np.float32) - (L.observed & ~obstacle).astype(np.float32)
+    obstacle = (L.occupancy > OCCUPIED) | (L.terrain == _BUILDING)
+    field = (L.observed & ~obstacle).astype(np.float32)
     rc = np.clip(g.world_to_cell(xy), 0, np.array([g.rows - 1, g.cols - 1]))
     sigma = max(sigma_m / g.resolution, 0.5)
-    # the derivative of the Gaussian-smoothed field, per metre, at the points' cells
+    # the derivative of the Gaussian-smoothed mask, per cell, at the points' cells
     gx = ndimage.gaussian_filter(field, sigma, order=(0, 1))[rc[:, 0], rc[:, 1]]
     gy = ndimage.gaussian_filter(field, sigma, order=(1, 0))[rc[:, 0], rc[:, 1]]
-    n = -np.stack([gx, gy], axis=1).astype(np.float64)
+    n = np.stack([gx, gy], axis=1).astype(np.float64)
     norm = np.linalg.norm(n, axis=1, keepdims=True)
-    # a step from -1 to +1 has a peak derivative of 2 / (sigma sqrt(2 pi)) per cell
-    strong = norm[:, 0] >= 0.25 * 2.0 / (sigma * math.sqrt(2 * math.pi))
+    # a step from 0 to 1 has a peak derivative of 1 / (sigma sqrt(2 pi)) per cell
+    strong = norm[:, 0] >= 0.25 / (sigma * math.sqrt(2 * math.pi))
     return np.where(strong[:, None], n / np.maximum(norm, 1e-12), 0.0)
 
 

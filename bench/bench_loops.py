@@ -7,6 +7,7 @@ wheel odometry, no camera).
     .venv/bin/python bench/bench_loops.py --worlds park --seeds 4 --cache /tmp/runs
     .venv/bin/python bench/bench_loops.py --runs RUN [RUN ...]  # existing run folders
     .venv/bin/python bench/bench_loops.py --config my.toml --jobs 2
+    .venv/bin/python bench/bench_loops.py --reuse-off previous.jsonl   # loops-off ATEs from there
 
 The configuration is `configs/pose_graph.toml` unless `--config` names another (the pose
 graph without landmark factors and with the wide loop verifier, where the issue's target
@@ -81,8 +82,11 @@ def _with_loops(config: SemslamConfig, enabled: bool, sensors: str) -> SemslamCo
     )
 
 
-def measure(run_dir: str, config_path: str | None, sensors: str) -> dict[str, Any]:
-    """Map ``run_dir`` with loops off and on; the figures of one JSON line."""
+def measure(
+    run_dir: str, config_path: str | None, sensors: str, ate_off: float | None = None
+) -> dict[str, Any]:
+    """Map ``run_dir`` with loops off (unless ``ate_off`` gives its ATE) and on; the
+    figures of one JSON line."""
     pipeline_module.LoopCloser = _KeptLoopCloser  # type: ignore[misc]
     config = load_config(config_path)
     run = load_run(run_dir, stream=True)
@@ -90,7 +94,10 @@ def measure(run_dir: str, config_path: str | None, sensors: str) -> dict[str, An
         raise SystemExit(f"bench: {run_dir} has no ground truth")
     truth = run.truth.trajectory
     out: dict[str, Any] = {"run": Path(run_dir).name}
-    for enabled in (False, True):
+    if ate_off is not None:
+        out["ate_off_m"] = ate_off
+        out["ate_off_reused"] = True
+    for enabled in (False, True) if ate_off is None else (True,):
         _CLOSERS.clear()
         c0 = time.process_time()
         result = pipeline_module.Pipeline(_with_loops(config, enabled, sensors)).run(run)
@@ -134,7 +141,19 @@ def main() -> None:
     ap.add_argument("--config", default=str(DEFAULT_CONFIG), help="TOML configuration")
     ap.add_argument("--sensors", default="lidar,odometry")
     ap.add_argument("--jobs", type=int, default=1, help="runs mapped at once")
+    ap.add_argument(
+        "--reuse-off",
+        type=Path,
+        help="a previous output: its loops-off ATE of the same run folder is reused (the "
+        "loops-off map does not depend on the loop-closure code, only on the rest)",
+    )
     a = ap.parse_args()
+    off: dict[str, float] = {}
+    if a.reuse_off:
+        for line in a.reuse_off.read_text().splitlines():
+            row = json.loads(line)
+            if "ate_off_m" in row:
+                off[row["run"]] = float(row["ate_off_m"])
     if a.runs:
         runs = a.runs
     else:
@@ -146,7 +165,9 @@ def main() -> None:
         ]
     rows = []
     with ProcessPoolExecutor(max_workers=max(1, a.jobs)) as pool:
-        futures = [pool.submit(measure, run, a.config, a.sensors) for run in runs]
+        futures = [
+            pool.submit(measure, run, a.config, a.sensors, off.get(Path(run).name)) for run in runs
+        ]
         for future in futures:
             row = future.result()
             rows.append(row)

@@ -110,9 +110,6 @@ class LoopCloser:
     _cell_order: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
     _indexed: int = 0
     _last_refresh: int = 0
-    #: the last accepted closure ``(old, new)``: after it the two paths' relative
-    #: uncertainty is the growth from it, not from the start (see :meth:`relative_sd`)
-    _anchor: tuple[int, int] | None = None
 
     @property
     def poses(self) -> FloatArray:
@@ -242,21 +239,14 @@ class LoopCloser:
     def relative_sd(self, old: IntArray | int, k: int) -> FloatArray:
         """Standard deviation (m, the largest axis) of the position of keyframe ``k``
         relative to keyframes ``old``: the growth of the marginal covariance from each old
-        keyframe to ``k``, or, when smaller, its growth since the last accepted closure
-        on both paths (from the closure's new keyframe to ``k``, and between the old
-        keyframe and the closure's old one) plus the closure's own uncertainty. NaN
-        without covariances."""
+        keyframe to ``k`` (NaN without covariances).
+
+        It ignores the correlation an accepted closure creates, so after a closure it
+        overstates the uncertainty between the two paths. Taking the growth since the
+        closure instead (tried on 18 Dec) accepted a loop 1.71 m off on park seed 2: a
+        0.5 m window around a guess 1.73 m off, whose best peak lay inside it."""
         j = np.atleast_1d(np.asarray(old, np.int64))
         var = _largest_eig(self._covariances[k, :2, :2] - self._covariances[j, :2, :2])
-        if self._anchor is not None:
-            a_old, a_new = self._anchor
-            if a_new + 1 <= k:
-                ck = self._covariances[k, :2, :2]
-                since = _largest_eig(ck - self._covariances[a_new + 1, :2, :2])
-                along = self._covariances[j, :2, :2] - self._covariances[a_old, :2, :2]
-                back = np.maximum(_largest_eig(along), _largest_eig(-along))
-                via = since + back + self.wide.sigma_xy**2
-                var = np.where(np.isfinite(via) & (via < var), via, var)
         return np.sqrt(var)
 
     def field_of_view(self) -> float:
@@ -406,7 +396,6 @@ class LoopCloser:
         backend.add_relative(j, k, loop, robust=True)
         self.accepted.append((j, k))
         self.closures.append((j, k, loop))
-        self._anchor = (j, k)
         self._stale = True
         log.info("loop closed: keyframe %d ~ %d (score %.2f)", k, j, m.score)
         return True

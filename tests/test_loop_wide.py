@@ -165,21 +165,3 @@ def test_a_row_of_look_alike_trunks_one_tree_off_gives_no_loop() -> None:
             assert math.hypot(err.x, err.y) <= 0.5 and abs(err.theta) <= 0.2
     assert loops.wide_attempts == 4
     assert loops.wide_rejections.get("ambiguous", 0) >= 1
-
-
-def test_after_a_closure_the_window_is_the_uncertainty_grown_since_it() -> None:
-    # the marginals keep growing along the route (no back-end here to shrink them), but
-    # once keyframe 69 is tied to keyframe 10, keyframes further along both paths are
-    # only the few metres driven since apart in uncertainty
-    drift = Pose2(0.9, -0.6, 0.06)
-    wide = WideLoopConfig(enabled=True, max_window_xy=8.0)
-    loops, _ = _out_and_back(drift, wide, var_per_keyframe=VAR)
-    before = loops.search_window(5, 74)[0]
-    assert before == wide.max_window_xy  # 3 x 3.5 m of growth since keyframe 5
-    assert len(_close(loops, 10, 69)) == 1
-    after = loops.search_window(5, 74)[0]
-    # 4 keyframes on from the closure's new end, 5 back from its old one
-    assert after == pytest.approx(
-        wide.n_sigma * math.sqrt(VAR * (4 + 5) + wide.sigma_xy**2), rel=1e-6
-    )
-    assert after < 0.5 * before

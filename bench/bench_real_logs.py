@@ -30,6 +30,8 @@ from scipy.spatial import cKDTree
 from perception.config import LidarConfig
 from perception.lidar.icp import MatchReference, match_reference, match_to_reference
 from semslam.config import load_config
+from semslam.core.labelled_map import MapLandmarks
+from semslam.core.observations import LandmarkKind
 from semslam.core.records import Trajectory
 from semslam.core.run import Run
 from semslam.core.se2 import Pose2, between_poses
@@ -71,6 +73,14 @@ def dead_reckoning_ate(run: Run) -> float | None:
         return None
     ref = run.reference
     return float(reference_report(run.odometry, ref.stamps, ref.xy)["ate_rmse_m"])
+
+
+def close_point_pairs(landmarks: MapLandmarks, within: float = 0.5) -> int:
+    """Pairs of point landmarks closer than ``within`` (m): on Victoria Park, where no two
+    trunks stand that close, nearly all of them are one tree mapped twice."""
+    points = np.asarray(landmarks.kind) != int(LandmarkKind.LINE)
+    xy = np.asarray(landmarks.xy)[points]
+    return len(cKDTree(xy).query_pairs(within)) if xy.shape[0] > 1 else 0
 
 
 def revisit_consistency(
@@ -219,6 +229,10 @@ def main() -> None:
                     "poses": len(result.map.trajectory),
                     "landmarks": len(result.map.landmarks),
                     "ate_rmse_m": report.get("ate_rmse_m"),
+                    # how many fixes the ATE rests on: Victoria Park's GPS has gaps of
+                    # minutes (its first 150 s: 89 fixes in 0-24 s, 1 in 24-147 s)
+                    "reference_fixes": report.get("reference_fixes"),
+                    "close_landmark_pairs": close_point_pairs(result.map.landmarks),
                     "dead_reckoning_ate_m": dead_reckoning_ate(run),
                     "revisit_consistency": revisit_consistency(run, result.map.trajectory),
                     "reference_revisit_consistency": reference_consistency,

@@ -633,13 +633,20 @@ def build_cues(
     dist = np.minimum(np.maximum(edt - cfg.obstacle_distance_margin, 0.0), land)
     dist[occupied] = 0.0
     dist = dist.astype(np.float32)
-    prob, evidence = fuse_image_cues(
-        grid,
-        image_cues,
-        cfg.terrain_smoothing,
-        occupied,
-        support=lidar_observed if image_within_lidar else None,
-    )
+    if any(len(ic) for ic in image_cues):
+        prob, evidence = fuse_image_cues(
+            grid,
+            image_cues,
+            cfg.terrain_smoothing,
+            occupied,
+            support=lidar_observed if image_within_lidar else None,
+        )
+    else:
+        # no image evidence (every lidar-only run): fuse_image_cues' uniform prior as a
+        # read-only view, which every step below returns unchanged; the cue stack makes
+        # the one full copy it keeps (on park's hour 14 classes x 1 M cells: 62 MB less)
+        prob = np.broadcast_to(np.float32(1.0 / N_CLASSES), (N_CLASSES, *grid.shape))
+        evidence = np.zeros(grid.shape, np.float32)
     observed |= evidence > 0
     min_region = TERRAIN_MIN_REGION if terrain_min_region is None else terrain_min_region
     # misread patches go before the fill (which would spread them) and after it

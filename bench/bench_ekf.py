@@ -3,7 +3,8 @@
     .venv/bin/python bench/bench_ekf.py [--repeats 200] [--accuracy]
 
 For n landmarks in the state and m range-bearing sightings per keyframe, times one
-prediction (``add_pose`` with odometry) and one batch correction (``update``), and, as the
+prediction (``add_pose`` with odometry) and one batch correction (``update``; also
+without the non-linearity test, ``EkfConfig.relinearise_sigma = 0``), and, as the
 reference measured in the same run, the textbook dense EKF correction
 ``K = P H^T S^-1, P = (I - K H) P`` on the same state (O(n^3)). Also one association of a
 scan against the 300-landmark belief and one FastSLAM keyframe (100 particles).
@@ -35,7 +36,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mapping.association import Associator  # noqa: E402
-from mapping.config import AssociationConfig, BackendConfig, NoiseConfig  # noqa: E402
+from mapping.config import AssociationConfig, BackendConfig, EkfConfig, NoiseConfig  # noqa: E402
 from mapping.ekf import EkfSlam  # noqa: E402
 from mapping.fastslam import FastSlam  # noqa: E402
 from semslam.core.observations import (  # noqa: E402
@@ -58,8 +59,10 @@ def _obs(pose: np.ndarray, pts: np.ndarray, rng: np.random.Generator) -> PointOb
     )
 
 
-def _filled_ekf(n: int, rng: np.random.Generator) -> tuple[EkfSlam, np.ndarray]:
-    ekf = EkfSlam(BackendConfig(name="ekf"))
+def _filled_ekf(
+    n: int, rng: np.random.Generator, config: BackendConfig | None = None
+) -> tuple[EkfSlam, np.ndarray]:
+    ekf = EkfSlam(config or BackendConfig(name="ekf"))
     ekf.add_pose(0, None)
     # landmarks on a ring of radius 5..40 m, all sighted from the start
     ang = rng.uniform(-math.pi, math.pi, n)
@@ -77,18 +80,30 @@ def _dense_update(p: np.ndarray, h: np.ndarray, r: np.ndarray) -> np.ndarray:
 
 
 def bench_ekf(n: int, m: int, repeats: int, rng: np.random.Generator) -> dict[str, float]:
+    state = rng.bit_generator.state
     ekf, pts = _filled_ekf(n, rng)
+    # the same filter without the non-linearity test (EkfConfig.relinearise_sigma = 0),
+    # updated alternately with the same rows: what that test costs, under the same load
+    rng.bit_generator.state = state
+    plain_cfg = BackendConfig(name="ekf", ekf=EkfConfig(relinearise_sigma=0.0))
+    plain, _ = _filled_ekf(n, rng, plain_cfg)
     odo = RelativePoseMeasurement(0, 1, Pose2(0.05, 0.0, 0.001), np.diag([1e-5, 1e-5, 1e-6]))
-    t_pred, t_upd = [], []
+    t_pred, t_upd, t_plain = [], [], []
     for k in range(repeats):
         t0 = time.process_time()
         ekf.add_pose(k + 1, odo)
         t1 = time.process_time()
         seen = rng.choice(n, m, replace=False)
-        ekf.add_point_sightings(k + 1, seen, _obs(ekf.belief().pose, pts[seen], rng))
+        obs = _obs(ekf.belief().pose, pts[seen], rng)
+        ekf.add_point_sightings(k + 1, seen, obs)
         t2 = time.process_time()
         ekf.update()
         t3 = time.process_time()
+        plain.add_pose(k + 1, odo)
+        plain.add_point_sightings(k + 1, seen, obs)
+        t4 = time.process_time()
+        plain.update()
+        t_plain.append(time.process_time() - t4)
         t_pred.append(t1 - t0)
         t_upd.append(t3 - t2)
     # reference: the dense textbook update on the same covariance
@@ -111,6 +126,7 @@ def bench_ekf(n: int, m: int, repeats: int, rng: np.random.Generator) -> dict[st
         "predict_ms": 1e3 * float(np.median(t_pred)),
         "update_ms": 1e3 * upd,
         "update_ms_p90": 1e3 * float(np.percentile(t_upd, 90)),
+        "update_ms_without_nonlinearity_test": 1e3 * float(np.median(t_plain)),
         "dense_reference_update_ms": 1e3 * ref,
         "speedup_vs_dense": ref / upd,
     }

@@ -218,7 +218,9 @@ class EkfConfig:
     graph back-ends': ``NoiseConfig.odom_heading_bias_sigma``, ``GraphConfig``'s
     ``odometry_turn_scale_sigma``, ``gyro_bias_sigma``, and their random walks
     (``odometry_bias_walk``, ``gyro_bias_walk`` per ``odometry_bias_segment`` keyframes,
-    spread evenly over the keyframes of a segment)."""
+    spread evenly over the keyframes of a segment). Spike sightings are lengthened to the
+    trunk's centre under the graph's switches too (``GraphConfig.spike_surface_correction``,
+    ``spike_radius_prior``)."""
 
     #: odometry heading-bias states (rad per metre driven, rad per rad turned): the
     #: odometry's turn is corrected by ``beta . (distance, turn)``, as in the graph

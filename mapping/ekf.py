@@ -11,7 +11,10 @@ world Hesse lines ``[rho, alpha]`` (models in :mod:`mapping.models`).
   keyframe, all rows of one keyframe in one batch. The gain uses only the pose and the
   observed landmarks' columns, the covariance update is one rank-2m downdate
   ``P -= W^T W`` with ``W = chol(S)^-1 (P H^T)^T``: O(m n^2) for m sightings and n
-  landmarks, never a full inverse.
+  landmarks, never a full inverse. A batch whose plain step was non-linear (a loop's
+  correction of metres) is iterated (``EkfConfig.relinearise_sigma``). Spike sightings are
+  lengthened to the trunk's centre by the landmark's radius (``SurfaceRadii``, the graph
+  back-ends' ``GraphConfig.spike_surface_correction`` and ``spike_radius_prior``).
 - **Augment** with a new landmark from the inverse model: O(n).
 
 What the EKF does not do: sightings of an earlier keyframe (e.g. the buffered sightings an
@@ -41,6 +44,7 @@ from mapping.backend import Backend, Belief, Estimate, LandmarkEstimates
 from mapping.config import BackendConfig
 from mapping.errors import MappingError
 from mapping.models import (
+    SurfaceRadii,
     line_in_robot,
     line_in_world,
     line_in_world_jacobians,
@@ -127,6 +131,10 @@ class EkfSlam(Backend):
         self._p[3 : self._base, 3 : self._base] = np.diag(np.square(sigmas))
         self._n = self._base
         self._iterations = int(ekf.iterations)
+        #: spikes are on a trunk's surface: lengthened by its radius (as the graph's)
+        self._radii = (
+            SurfaceRadii(graph.spike_radius_prior) if graph.spike_surface_correction else None
+        )
         self._relin2 = float(ekf.relinearise_sigma) ** 2
         #: landmark id -> state offset; kinds in slot order
         self._slot: dict[int, int] = {}
@@ -322,6 +330,8 @@ class EkfSlam(Backend):
             raise MappingError(f"{ids.shape[0]} landmark ids for {len(observations)} sightings")
         if not self._check_pose(pose, len(ids)):
             return
+        if self._radii is not None:
+            observations = self._radii.to_centres(ids, observations)
         for k, lid in enumerate(ids):
             if lid < 0:
                 continue

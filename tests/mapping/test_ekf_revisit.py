@@ -101,3 +101,31 @@ def test_ordinary_steps_of_a_loop_are_not_iterated() -> None:
 def test_relinearise_sigma_must_not_be_negative() -> None:
     with pytest.raises(ValueError, match="relinearise_sigma"):
         EkfConfig(relinearise_sigma=-1.0)
+
+
+@pytest.mark.parametrize("correct", [True, False])
+def test_spikes_of_a_trunk_are_lengthened_to_its_centre(correct: bool) -> None:
+    """A 0.3 m trunk seen first as cylinders (fitted centre, radius 0.3), then as spikes on
+    its near surface. With the correction (the graph back-ends' ``SurfaceRadii``) the
+    landmark stays at the centre; taken as they are, the spikes pull it 0.16 m short."""
+    tree = np.array([5.0, 2.0])
+    cfg = BackendConfig(
+        name="ekf", graph=GraphConfig(spike_surface_correction=correct, spike_radius_prior=0.0)
+    )
+    ekf = EkfSlam(cfg, initial_covariance=np.diag([1e-6, 1e-6, 1e-7]))
+    rng = np.random.default_rng(3)
+    odo_cov = np.diag([1e-6, 1e-6, 1e-7])
+    for k in range(12):
+        ekf.add_pose(
+            k, None if k == 0 else RelativePoseMeasurement(k - 1, k, Pose2(0.5, 0, 0), odo_cov)
+        )
+        kind = LandmarkKind.CYLINDER if k < 3 else LandmarkKind.SPIKE
+        r, b = range_bearing(np.array([0.5 * k, 0.0, 0.0]), tree)
+        z = np.array([[r - (0.3 if kind == LandmarkKind.SPIKE else 0.0), b]])
+        ekf.add_point_sightings(k, [7], _points(z + rng.normal(0, [0.01, 0.002], (1, 2)), kind))
+        ekf.update()
+    err = float(np.linalg.norm(ekf.estimate().landmarks.state[0] - tree))
+    if correct:
+        assert err < 0.03, err
+    else:
+        assert err > 0.1, err

@@ -296,8 +296,10 @@ class Associator:
     @classmethod
     def for_backend(cls, config: AssociationConfig, backend: BackendConfig) -> Associator:
         """The associator that matches ``backend``'s measurement model: spikes predicted on
-        the trunk's surface exactly when a graph back-end lengthens them to the centre."""
-        surface = backend.graph.spike_surface_correction and backend.name in ("isam2", "batch")
+        the trunk's surface exactly when the back-end lengthens them to the centre (the graph
+        back-ends and, since 44586c4, the EKF; FastSLAM takes spikes as they are)."""
+        lengthens = ("isam2", "batch", "ekf")
+        surface = backend.graph.spike_surface_correction and backend.name in lengthens
         return cls(
             config,
             backend.noise,

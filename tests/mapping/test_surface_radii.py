@@ -140,7 +140,8 @@ def test_the_associator_predicts_spikes_on_the_surface_only_with_a_correcting_gr
     on = GraphConfig(spike_surface_correction=True)
     assert surface(BackendConfig(graph=on))
     assert surface(BackendConfig(name="batch", graph=on))
-    assert not surface(BackendConfig(name="ekf", graph=on))  # the EKF keeps spikes as they are
+    assert surface(BackendConfig(name="ekf", graph=on))  # the EKF lengthens them too (44586c4)
+    assert not surface(BackendConfig(name="fastslam", graph=on))  # FastSLAM takes them as they are
     assert surface(BackendConfig())  # the default graph lengthens spikes
     off = GraphConfig(spike_surface_correction=False)
     assert not surface(BackendConfig(graph=off))  # a graph that does not lengthen them

@@ -103,12 +103,9 @@ class GraphConfig:
     #: landmark marginals older than this many keyframes are recomputed in ``belief()``
     marginals_every: int = 20
     #: a visual (bearing-only) landmark is initialised once two rays differ this much (rad).
-    #: With visual landmarks on, 0.1 does better on plaza (landmarks triangulated from the
-    #: pose guesses over 2 degrees sit metres deep and bend the heading: plaza 200 s seeds
-    #: 0/1/2 0.460/0.221/0.054 m at 0.035, 0.023/0.021/0.024 m at 0.1; docs/camera.md), but
-    #: at 0.1 a landmark 6 m outside a loop of radius 8 m is never created
-    #: (tests/mapping/test_graph_backends.py, seed 2), so the default stays until that is
-    #: understood
+    #: (The landmark 6 m outside the loop world of tests/mapping/test_graph_backends.py that
+    #: 0.1 used to drop was a dead-reckoned ray taken for a feature jump: fixed with the
+    #: parallax sigmas below; docs/camera.md, "Visual landmarks in the pipeline".)
     visual_min_parallax: float = 0.035
     #: ... and this many sigmas of that parallax: the two rays' bearing sigmas and the
     #: odometry's heading variance between their keyframes (pose guesses that drift

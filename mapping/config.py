@@ -194,6 +194,7 @@ class GraphConfig:
             "gyro_bias_walk",
             "divergence_sigmas",
             "spike_radius_prior",
+            "visual_parallax_sigmas",
         ):
             value = getattr(self, name)
             if not (value >= 0.0 and value < float("inf")):

@@ -55,10 +55,10 @@ class PipelineConfig:
     scan_matching: bool = True
     #: tracked ORB features as bearing-only landmarks in the graph (graph back-ends; the
     #: bearings are taken from the camera's pose, see docs/camera.md). Off by default:
-    #: measured against lidar-only (200 s, 18 Dec) it raises the plaza ATE (0.460 vs 0.024 m
-    #: on seed 0); with ``[backend.graph] visual_min_parallax = 0.1`` it lowers it by 2 / 37
-    #: / 7 % (seeds 0/1/2) and raises office seed 0's by 3 %, at about 4x the CPU; the camera
-    #: still serves loop closure and terrain cues
+    #: measured against lidar-only (200 s, 18 Dec, with the gate of f6d496e that allows for
+    #: the pose guesses' heading error) plaza seeds 0-4 change by +57 / -31 / -11 / +3 / +18 %
+    #: and campus seed 0 by +32 %, at 4-6x the CPU (docs/camera.md); the camera still serves
+    #: loop closure and terrain cues
     visual_landmarks: bool = False
     #: lidar landmarks (walls, cylinders, spikes) as graph factors; false gives a pose graph
     #: of odometry, scan matches and loop closures only (what loop closure is measured on

@@ -11,10 +11,12 @@ data association, FastSLAM's use); the yaw-rate bias is either a given constant 
 variable per segment of keyframes with a prior and a random walk (the graph back-ends'
 model, :class:`GyroBiasModel`).
 
-Each Gauss-Newton step solves the sparse normal equations with SuperLU (COLAMD
-ordering): without loop closures the pose block is block-tridiagonal and the landmarks
-and biases (a few hundred variables) border it, so a step costs about O(N E) for N
-keyframes and E such variables; the landmark marginals are their columns of the inverse.
+Each Gauss-Newton step solves the sparse normal equations with SuperLU (minimum degree
+ordering of ``A^T + A``, diagonal pivots: the system is symmetric positive definite;
+COLAMD's ordering cost 14x more on office 600 s, whose 171 loop closures break the
+block-tridiagonal pose block): park / office 600 s, 1500 keyframes, 50-76 landmarks,
+0.6-0.8 s CPU for the whole smoothing. The landmark marginals are their columns of the
+inverse.
 """
 
 from __future__ import annotations
@@ -257,7 +259,8 @@ def smooth_trajectory(
 
 class _Normal:
     """The normal equations ``A dx = -g`` of one Gauss-Newton step, gathered as
-    triplets (duplicates summed) and factorised sparse (SuperLU, COLAMD ordering)."""
+    triplets (duplicates summed) and factorised sparse (SuperLU, minimum degree on
+    ``A^T + A``, diagonal pivots)."""
 
     def __init__(self, n: int) -> None:
         self.n = n
@@ -302,7 +305,13 @@ class _Normal:
             shape=(self.n, self.n),
         ).tocsc()
         try:
-            return splu(a)
+            # a symmetric positive-definite system: symmetric ordering, diagonal pivots
+            return splu(
+                a,
+                permc_spec="MMD_AT_PLUS_A",
+                diag_pivot_thresh=0.0,
+                options={"SymmetricMode": True},
+            )
         except RuntimeError as err:  # "Factor is exactly singular"
             raise MappingError(f"smoothing: the normal equations are singular ({err})") from err
 

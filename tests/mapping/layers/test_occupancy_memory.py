@@ -4,6 +4,7 @@ they are, and composition without every submap's dense window alive at once."""
 from __future__ import annotations
 
 import tracemalloc
+from typing import Any
 
 import numpy as np
 import pytest
@@ -78,3 +79,32 @@ def test_compose_holds_one_submap_window_at_a_time() -> None:
     # resampling temporaries; every window at once would be about the tiles' size again
     grid_bytes = out.log_odds.nbytes + out.observed.nbytes
     assert peak < grid_bytes + 0.3 * occ.memory_bytes
+
+
+def test_cues_without_image_evidence_skip_the_fused_prior_and_equal_it() -> None:
+    """A lidar-only run has no image cues: build_cues takes the uniform terrain prior as a
+    view instead of fusing nothing into full per-class rasters, with the same cues as
+    image cues that fall outside the grid (the fusing path with no evidence)."""
+    from mapping.layers import build_cues
+    from semslam.core.cues import N_CLASSES, ImageCues
+
+    spec, poses, ranges = _corridor(60)
+    occ = build_occupancy(poses, ranges, spec)
+    far = ImageCues(np.array([[1e4, 1e4]]), np.ones((1, N_CLASSES), np.float32), np.ones(1))
+
+    def traced(cues: list[ImageCues]) -> tuple[Any, int]:
+        tracemalloc.start()
+        try:
+            out = build_cues(occ, image_cues=cues)
+            return out, tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+
+    fused, fused_peak = traced([far])
+    plain, peak = traced([])
+    assert np.array_equal(plain.terrain_probability, fused.terrain_probability)
+    for name, raster in fused.scalars.items():
+        assert np.array_equal(plain.scalars[name], raster, equal_nan=True), name
+    # fusing nothing held a float64 accumulator (2x the float32 prior) next to the prior
+    prior = N_CLASSES * occ.grid.rows * occ.grid.cols * 4
+    assert peak < fused_peak - prior, (peak, fused_peak, prior)

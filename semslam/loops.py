@@ -52,8 +52,6 @@ MIN_VIEW_OVERLAP = 0.5
 #: beams of a submap's virtual scan over the full turn (0.5 degrees: the returns of
 #: several keyframes reach further than one scan's)
 SUBMAP_BEAMS = 720
-#: stale poses are refreshed at most once every n / REFRESH_SHARE keyframes (n keyframes)
-REFRESH_SHARE = 200
 #: cell (ix, iy) of the proximity grid has the key ix * CELL_KEY + iy
 CELL_KEY = 2**32
 
@@ -64,13 +62,13 @@ class LoopCloser:
 
     Poses are kept in one growing array and indexed by a grid of ``search_radius`` cells
     (keyframes sorted by cell), so a proximity query reads the cells around the new pose,
-    not every keyframe. After an accepted closure the stored poses are stale; they are
-    refreshed from the back-end's :meth:`~mapping.backend.Backend.poses` (and the grid
-    rebuilt) at the next query that passes the cooldown, but at most once every
-    ``n / REFRESH_SHARE`` keyframes: each refresh reads all ``n`` poses, and one per
-    closure made the stage grow with the square of the run's length (park 3600 s: 672
-    refreshes, 9.4 of the stage's 13.7 s). Keyframes added since the grid was built are
-    searched one by one until there are ``n / 8`` of them.
+    not every keyframe; keyframes added since the grid was built are searched one by one
+    until there are ``n / 8`` of them. After an accepted closure the stored poses are
+    stale; they are refreshed from the back-end's :meth:`~mapping.backend.Backend.poses`
+    (and the grid rebuilt) at the next query that passes the cooldown (or by
+    :meth:`refresh`), not once per closure. Refreshing less often than that is not safe:
+    a refresh every 7 keyframes instead of 5 let park seed 2 accept a loop 1.71 m off
+    (an old pose stale by more than the search window).
     """
 
     config: LoopClosureConfig
@@ -109,7 +107,6 @@ class LoopCloser:
     _cell_keys: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
     _cell_order: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
     _indexed: int = 0
-    _last_refresh: int = 0
 
     @property
     def poses(self) -> FloatArray:
@@ -174,11 +171,7 @@ class LoopCloser:
         cfg = self.config
         if k - self._last_attempt < cfg.cooldown or k < cfg.min_separation:
             return None
-        if (
-            self._stale
-            and backend is not None
-            and k - self._last_refresh >= max(cfg.cooldown, self._n // REFRESH_SHARE)
-        ):
+        if self._stale and backend is not None:
             self.refresh(backend.poses())
         upto = k - cfg.min_separation
         here = self._poses[k]
@@ -405,7 +398,6 @@ class LoopCloser:
         m = min(self._n, int(np.asarray(poses).shape[0]))
         self._poses[:m] = np.asarray(poses, dtype=np.float64)[:m]
         self._stale = False
-        self._last_refresh = self._n
         self._reindex()
 
     def stats(self) -> dict[str, int]:

@@ -249,9 +249,9 @@ class WideLoopConfig:
     max_window_xy: float = 3.0
     #: ... and for a candidate beyond ``loops.search_radius`` of the estimate, found by its
     #: uncertainty (within ``n_sigma`` of the relative position), this bound; 0 takes no
-    #: such candidates (the default: at 8 m, park seed 4 -20 % against -13 % with loops
-    #: off, but seed 2 -61 % against -84 %, and waiting only for each other's cooldown
-    #: they accepted a loop 1.26 m off on seed 4; docs/camera.md)
+    #: such candidates (the default: at 8 m the pose graph's park seed 4 went from -13 to
+    #: -20 % against loops off but seed 2 from -84 to -61 %, and waiting only for each
+    #: other's cooldown they accepted a loop 1.26 m off on seed 4; docs/camera.md)
     max_window_far_xy: float = 0.0
     min_window_theta: float = 0.1
     max_window_theta: float = 0.5

@@ -134,8 +134,8 @@ def test_a_revisit_beyond_the_search_radius_is_found_by_its_uncertainty_and_clos
     # the way back is estimated 4.2 m to the side of the way out: no old keyframe lies
     # within the 3 m search radius, but within 3 sigma of the relative position
     drift = Pose2(0.0, 4.2, 0.0)
-    off = WideLoopConfig(enabled=True)  # no candidates beyond the radius by default
-    assert _out_and_back(drift, off, var_per_keyframe=VAR)[0].proximity_candidate(70) is None
+    default = WideLoopConfig(enabled=True)  # no candidates beyond the radius by default
+    assert _out_and_back(drift, default, var_per_keyframe=VAR)[0].proximity_candidate(70) is None
     wide = WideLoopConfig(enabled=True, max_window_far_xy=8.0)
     loops, _ = _out_and_back(drift, wide)  # no covariances: the fixed radius only
     assert loops.proximity_candidate(70) is None

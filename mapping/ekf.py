@@ -36,7 +36,6 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.linalg import solveh_banded
 from scipy.linalg.blas import dgemm
 
 from mapping.association import chi2_quantile
@@ -54,6 +53,7 @@ from mapping.models import (
     range_bearing,
     range_bearing_jacobians,
 )
+from mapping.smoothing import SMOOTH_HUBER, SmoothingProblem, sightings_batch, smooth_trajectory
 from semslam.core.motion import diff_drive_jacobians, diff_drive_step
 from semslam.core.observations import (
     LandmarkKind,
@@ -70,10 +70,6 @@ log = logging.getLogger(__name__)
 
 _POINT = 0
 _LINE = 1
-#: the trajectory smoother: at most this many Gauss-Newton iterations, and the Huber
-#: threshold (whitened) on sightings
-SMOOTH_ITERATIONS = 10
-SMOOTH_HUBER = 3.0
 #: Gauss-Newton iterations of a batch whose plain step is non-linear
 #: (``EkfConfig.relinearise_sigma``)
 RELIN_ITERATIONS = 10
@@ -599,13 +595,12 @@ class EkfSlam(Backend):
 
         A filter's pose at keyframe k knows only the past; once a loop closes, the joint
         covariance corrects the map, but not the poses it left behind. Here the poses alone
-        (the map fixed at its final estimate) are solved by Gauss-Newton from the prior of
-        the first pose, the odometry edges with their turns corrected by the final
-        heading-bias estimate, the applied yaw rates (final yaw-rate bias) and relative
-        constraints, and every applied sighting, its covariance widened by the landmark's
-        final marginal (Huber-weighted at ``SMOOTH_HUBER``). All factors link consecutive
-        keyframes, so the normal equations are block-tridiagonal: a banded Cholesky solve,
-        O(N) per iteration."""
+        (the map fixed at its final estimate) are solved by Gauss-Newton
+        (:func:`mapping.smoothing.smooth_trajectory`) from the prior of the first pose, the
+        odometry edges with their turns corrected by the final heading-bias estimate, the
+        applied yaw rates (final yaw-rate bias) and relative constraints, and every applied
+        sighting, its covariance widened by the landmark's final marginal (Huber-weighted at
+        ``SMOOTH_HUBER``)."""
         x = np.array(self._poses)
         if self._wheel_steps == 0:
             x[-1] = self._mu[:3]
@@ -633,54 +628,32 @@ class EkfSlam(Backend):
         for d0 in (0, 1):
             for d1 in (0, 1):
                 p_lm[:, d0, d1] = self._p[offs + d0, offs + d1]
-        prior = self.initial_pose.as_array()
-        prior_w = np.linalg.inv(self.initial_covariance + np.eye(3) * 1e-12)
-        for _ in range(SMOOTH_ITERATIONS):
-            diag = np.zeros((n_k, 3, 3))
-            off = np.zeros((n_k, 3, 3))  # off[k]: the block of keyframes k - 1 (rows) and k
-            g = np.zeros((n_k, 3))
-            e0 = x[0] - prior
-            e0[2] = wrap(e0[2])
-            diag[0] += prior_w
-            g[0] += prior_w @ e0
-            # between factors: odometry and relative constraints (all k - 1 -> k)
-            a, b = ab_idx[:, 0], ab_idx[:, 1]
-            z_hat, h_a, h_b = _between(x[a], x[b])
-            e = z_hat - z_b
-            e[:, 2] = wrap_angle(e[:, 2])
-            wh_a, wh_b = w_b @ h_a, w_b @ h_b
-            ta, tb = h_a.transpose(0, 2, 1), h_b.transpose(0, 2, 1)
-            np.add.at(diag, a, ta @ wh_a)
-            np.add.at(diag, b, tb @ wh_b)
-            np.add.at(off, b, ta @ wh_b)
-            np.add.at(g, a, np.einsum("nij,nj->ni", ta, np.einsum("nij,nj->ni", w_b, e)))
-            np.add.at(g, b, np.einsum("nij,nj->ni", tb, np.einsum("nij,nj->ni", w_b, e)))
-            # yaw rates: theta_b - theta_a = turn - b_g duration
-            if yaw.shape[0]:
-                ya, yb = yaw[:, 0].astype(np.int64), yaw[:, 1].astype(np.int64)
-                ey = wrap_angle(x[yb, 2] - x[ya, 2] - (yaw[:, 2] - b_g * yaw[:, 3]))
-                wy = 1.0 / yaw[:, 4] ** 2
-                np.add.at(diag[:, 2, 2], ya, wy)
-                np.add.at(diag[:, 2, 2], yb, wy)
-                np.add.at(off[:, 2, 2], yb, -wy)
-                np.add.at(g[:, 2], ya, -wy * ey)
-                np.add.at(g[:, 2], yb, wy * ey)
-            # sightings against the fixed map
-            if rows:
-                nu, hp, hl = _sightings_batch(x[r_pose], lm, r_line, r_z)
-                s_inv = np.linalg.inv(r_cov + hl @ p_lm @ hl.transpose(0, 2, 1))
-                d = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", nu, s_inv, nu), 1e-300))
-                wgt = np.where(d <= SMOOTH_HUBER, 1.0, SMOOTH_HUBER / d)[:, None, None] * s_inv
-                tp = hp.transpose(0, 2, 1)
-                np.add.at(diag, r_pose, tp @ wgt @ hp)
-                np.add.at(g, r_pose, -np.einsum("nij,nj->ni", tp @ wgt, nu))
-            dx = _solve_block_tridiagonal(diag, off, -g)
-            x += dx
-            x[:, 2] = wrap_angle(x[:, 2])
-            if float(np.max(np.abs(dx))) < 1e-6:
-                break
+        result = smooth_trajectory(
+            SmoothingProblem(
+                poses=x,
+                prior_pose=self.initial_pose.as_array(),
+                prior_covariance=self.initial_covariance,
+                between_ab=ab_idx,
+                between_z=z_b,
+                between_information=w_b,
+                yaw_ab=yaw[:, :2].astype(np.int64),
+                yaw_turn=yaw[:, 2],
+                yaw_duration=yaw[:, 3],
+                yaw_sigma=yaw[:, 4],
+                sight_pose=r_pose,
+                sight_line=r_line,
+                sight_landmark=np.arange(len(rows)),
+                sight_z=r_z,
+                sight_covariance=r_cov,
+                landmarks=lm,
+                landmark_covariances=p_lm,
+            ),
+            free_landmarks=False,
+            gyro_bias=b_g,
+            huber=SMOOTH_HUBER,
+        )
         self._stats["smoothed"] = 1.0
-        return x
+        return result.poses
 
     def _predict_row(
         self, family: int, state: FloatArray, off: int, z: FloatArray
@@ -831,7 +804,7 @@ class EkfSlam(Backend):
 
 class _Relinearise:
     """One batch of sightings (``EkfSlam._correct``'s ``kept`` rows and their noise) at
-    another state, vectorised (:func:`_sightings_batch`): the innovations and the
+    another state, vectorised (:func:`mapping.smoothing.sightings_batch`): the innovations and the
     Jacobian in ``_correct``'s layout, and the test whether the linearisation held."""
 
     __slots__ = ("_col", "_line", "_off", "_r_inv", "_size", "_z")
@@ -857,7 +830,7 @@ class _Relinearise:
         m = self._off.size
         lm = np.stack([state[self._off], state[self._off + 1]], axis=1)
         poses = np.broadcast_to(state[:3], (m, 3))
-        return _sightings_batch(poses, lm, self._line, self._z, jacobians)
+        return sightings_batch(poses, lm, self._line, self._z, jacobians)
 
     def linearise(self, state: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Innovations ``(2m,)`` and Jacobian ``(2m, size)`` at ``state``."""
@@ -879,78 +852,3 @@ class _Relinearise:
         a, b, c = self._r_inv
         d2 = a * e[:, 0] ** 2 + 2.0 * b * e[:, 0] * e[:, 1] + c * e[:, 1] ** 2
         return bool(np.all(d2 <= limit2))
-
-
-def _between(xa: FloatArray, xb: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Row-wise ``a_from_b`` of poses ``(N, 3)`` and its Jacobians w.r.t. ``a`` and ``b``."""
-    ca, sa = np.cos(xa[:, 2]), np.sin(xa[:, 2])
-    dx, dy = xb[:, 0] - xa[:, 0], xb[:, 1] - xa[:, 1]
-    z = np.stack([ca * dx + sa * dy, -sa * dx + ca * dy, wrap_angle(xb[:, 2] - xa[:, 2])], 1)
-    n = xa.shape[0]
-    h_a = np.zeros((n, 3, 3))
-    h_a[:, 0, 0], h_a[:, 0, 1], h_a[:, 0, 2] = -ca, -sa, -sa * dx + ca * dy
-    h_a[:, 1, 0], h_a[:, 1, 1], h_a[:, 1, 2] = sa, -ca, -ca * dx - sa * dy
-    h_a[:, 2, 2] = -1.0
-    h_b = np.zeros((n, 3, 3))
-    h_b[:, 0, 0], h_b[:, 0, 1] = ca, sa
-    h_b[:, 1, 0], h_b[:, 1, 1] = -sa, ca
-    h_b[:, 2, 2] = 1.0
-    return z, h_a, h_b
-
-
-def _sightings_batch(
-    poses: FloatArray, lm: FloatArray, line: IntArray, z: FloatArray, jacobians: bool = True
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Row-wise innovations ``z - h`` (angles wrapped) and Jacobians w.r.t. the pose
-    ``(N, 2, 3)`` and the landmark ``(N, 2, 2)``: range-bearing for points, robot-frame Hesse
-    lines where ``line`` (the models of :mod:`mapping.models`). Without ``jacobians`` the
-    two Jacobians are empty ``(0, 2, 3)``, ``(0, 2, 2)``."""
-    n = poses.shape[0]
-    z_hat = np.empty((n, 2))
-    nj = n if jacobians else 0
-    hp = np.zeros((nj, 2, 3))
-    hl = np.zeros((nj, 2, 2))
-    n_line = int(np.count_nonzero(line))
-    # one family only (the usual batch): plain slices, no masked copies
-    every = slice(None)
-    pt = every if n_line == 0 else ~line
-    if n_line < n:
-        x, y, th = poses[pt, 0], poses[pt, 1], poses[pt, 2]
-        dx, dy = lm[pt, 0] - x, lm[pt, 1] - y
-        q = np.maximum(dx * dx + dy * dy, 1e-12)
-        r = np.sqrt(q)
-        z_hat[pt, 0], z_hat[pt, 1] = r, np.arctan2(dy, dx) - th
-        if jacobians:
-            hp[pt, 0, 0], hp[pt, 0, 1] = -dx / r, -dy / r
-            hp[pt, 1, 0], hp[pt, 1, 1], hp[pt, 1, 2] = dy / q, -dx / q, -1.0
-            hl[pt, 0, 0], hl[pt, 0, 1] = dx / r, dy / r
-            hl[pt, 1, 0], hl[pt, 1, 1] = -dy / q, dx / q
-    if n_line:
-        ln = every if n_line == n else line
-        c, s = np.cos(lm[ln, 1]), np.sin(lm[ln, 1])
-        xl, yl = poses[ln, 0], poses[ln, 1]
-        rho = lm[ln, 0] - (xl * c + yl * s)
-        sign = np.where(rho < 0, -1.0, 1.0)
-        z_hat[ln, 0] = sign * rho
-        z_hat[ln, 1] = lm[ln, 1] - poses[ln, 2] + np.where(rho < 0, math.pi, 0.0)
-        if jacobians:
-            hp[ln, 0, 0], hp[ln, 0, 1] = -c * sign, -s * sign
-            hp[ln, 1, 2] = -1.0
-            hl[ln, 0, 0], hl[ln, 0, 1] = sign, sign * (xl * s - yl * c)
-            hl[ln, 1, 1] = 1.0
-    nu = z - z_hat
-    nu[:, 1] = wrap_angle(nu[:, 1])
-    return nu, hp, hl
-
-
-def _solve_block_tridiagonal(diag: FloatArray, off: FloatArray, rhs: FloatArray) -> FloatArray:
-    """Solve the symmetric positive-definite system with 3x3 diagonal blocks ``diag[k]``
-    and upper blocks ``off[k]`` (keyframes k - 1 and k): banded Cholesky, bandwidth 5."""
-    n_k = diag.shape[0]
-    ab = np.zeros((6, 3 * n_k))
-    for i in range(3):
-        for j in range(3):
-            if j >= i:
-                ab[5 + i - j, j::3] = diag[:, i, j]
-            ab[2 + i - j, 3 + j :: 3] = off[1:, i, j]
-    return solveh_banded(ab, rhs.reshape(-1)).reshape(n_k, 3)

@@ -15,8 +15,10 @@ Each Gauss-Newton step solves the sparse normal equations with SuperLU (minimum 
 ordering of ``A^T + A``, diagonal pivots: the system is symmetric positive definite;
 COLAMD's ordering cost 14x more on office 600 s, whose 171 loop closures break the
 block-tridiagonal pose block): park / office 600 s, 1500 keyframes, 50-76 landmarks,
-0.6-0.8 s CPU for the whole smoothing. The landmark marginals are their columns of the
-inverse.
+0.6-0.8 s CPU for the whole smoothing. Normal equations within ``BANDED_MAX`` of the
+diagonal (the poses alone, every factor between consecutive keyframes: the EKF's) are
+block-tridiagonal and solved by banded Cholesky instead, O(N) per step. The landmark
+marginals are their columns of the inverse.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
 from scipy.sparse import coo_matrix
 from scipy.sparse.linalg import SuperLU, splu
 
@@ -46,6 +49,9 @@ SMOOTH_ITERATIONS = 10
 SMOOTH_HUBER = 3.0
 #: iterations stop when no variable moved more than this
 SMOOTH_TOLERANCE = 1e-6
+#: normal equations whose entries all lie this close to the diagonal (poses alone, every
+#: factor between consecutive keyframes: 5) are solved by banded Cholesky, not SuperLU
+BANDED_MAX = 8
 
 
 @dataclass(frozen=True, slots=True)
@@ -299,11 +305,14 @@ class _Normal:
         self.add(cols_a, cols_b, off, zero_a)
         self.add(cols_b, cols_a, off.transpose(0, 2, 1), zero_b)
 
-    def factorise(self) -> SuperLU:
-        a = coo_matrix(
-            (np.concatenate(self._vals), (np.concatenate(self._rows), np.concatenate(self._cols))),
-            shape=(self.n, self.n),
-        ).tocsc()
+    def factorise(self) -> SuperLU | _BandedCholesky:
+        rows = np.concatenate(self._rows)
+        cols = np.concatenate(self._cols)
+        vals = np.concatenate(self._vals)
+        band = int(np.max(np.abs(rows - cols))) if rows.size else 0
+        if band <= BANDED_MAX:
+            return _BandedCholesky.of(rows, cols, vals, self.n, band)
+        a = coo_matrix((vals, (rows, cols)), shape=(self.n, self.n)).tocsc()
         try:
             # a symmetric positive-definite system: symmetric ordering, diagonal pivots
             return splu(
@@ -314,6 +323,35 @@ class _Normal:
             )
         except RuntimeError as err:  # "Factor is exactly singular"
             raise MappingError(f"smoothing: the normal equations are singular ({err})") from err
+
+
+class _BandedCholesky:
+    """The Cholesky factor of a symmetric positive-definite band matrix (LAPACK's banded
+    storage, upper form), with :meth:`solve` as :class:`SuperLU`'s."""
+
+    __slots__ = ("_factor",)
+
+    def __init__(self, factor: FloatArray) -> None:
+        self._factor = factor
+
+    @classmethod
+    def of(
+        cls, rows: IntArray, cols: IntArray, vals: FloatArray, n: int, band: int
+    ) -> _BandedCholesky:
+        """Factorise the ``n x n`` matrix of triplets (duplicates summed) whose entries
+        lie within ``band`` of the diagonal."""
+        upper = rows <= cols
+        at = (band + rows[upper] - cols[upper]) * n + cols[upper]
+        ab = np.bincount(at, vals[upper], (band + 1) * n).reshape(band + 1, n)
+        try:
+            return cls(cholesky_banded(ab))
+        except LinAlgError as err:  # "... leading minor ... not positive definite"
+            raise MappingError(
+                f"smoothing: the normal equations are not positive definite ({err})"
+            ) from err
+
+    def solve(self, rhs: FloatArray) -> FloatArray:
+        return np.asarray(cho_solve_banded((self._factor, False), rhs), float)
 
 
 def _robust(res: FloatArray, info: FloatArray, threshold: FloatArray) -> FloatArray:
@@ -353,35 +391,45 @@ def between(xa: FloatArray, xb: FloatArray) -> tuple[FloatArray, FloatArray, Flo
 
 
 def sightings_batch(
-    poses: FloatArray, lm: FloatArray, line: np.ndarray, z: FloatArray
+    poses: FloatArray, lm: FloatArray, line: np.ndarray, z: FloatArray, jacobians: bool = True
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Row-wise innovations ``z - h`` (angles wrapped) and Jacobians w.r.t. the pose
     ``(N, 2, 3)`` and the landmark ``(N, 2, 2)``: range-bearing for points, robot-frame Hesse
-    lines where ``line`` (the models of :mod:`mapping.models`)."""
+    lines where ``line`` (the models of :mod:`mapping.models`). Without ``jacobians`` the
+    two Jacobians are empty ``(0, 2, 3)``, ``(0, 2, 2)``."""
     n = poses.shape[0]
-    x, y, th = poses[:, 0], poses[:, 1], poses[:, 2]
     z_hat = np.empty((n, 2))
-    hp = np.zeros((n, 2, 3))
-    hl = np.zeros((n, 2, 2))
-    pt = ~line
-    dx, dy = lm[pt, 0] - x[pt], lm[pt, 1] - y[pt]
-    q = np.maximum(dx * dx + dy * dy, 1e-12)
-    r = np.sqrt(q)
-    z_hat[pt, 0], z_hat[pt, 1] = r, np.arctan2(dy, dx) - th[pt]
-    hp[pt, 0, 0], hp[pt, 0, 1] = -dx / r, -dy / r
-    hp[pt, 1, 0], hp[pt, 1, 1], hp[pt, 1, 2] = dy / q, -dx / q, -1.0
-    hl[pt, 0, 0], hl[pt, 0, 1] = dx / r, dy / r
-    hl[pt, 1, 0], hl[pt, 1, 1] = -dy / q, dx / q
-    c, s = np.cos(lm[line, 1]), np.sin(lm[line, 1])
-    xl, yl = x[line], y[line]
-    rho = lm[line, 0] - (xl * c + yl * s)
-    sign = np.where(rho < 0, -1.0, 1.0)
-    z_hat[line, 0] = sign * rho
-    z_hat[line, 1] = lm[line, 1] - th[line] + np.where(rho < 0, math.pi, 0.0)
-    hp[line, 0, 0], hp[line, 0, 1] = -c * sign, -s * sign
-    hp[line, 1, 2] = -1.0
-    hl[line, 0, 0], hl[line, 0, 1] = sign, sign * (xl * s - yl * c)
-    hl[line, 1, 1] = 1.0
+    nj = n if jacobians else 0
+    hp = np.zeros((nj, 2, 3))
+    hl = np.zeros((nj, 2, 2))
+    n_line = int(np.count_nonzero(line))
+    # one family only (the usual batch): plain slices, no masked copies
+    every = slice(None)
+    pt = every if n_line == 0 else ~line
+    if n_line < n:
+        x, y, th = poses[pt, 0], poses[pt, 1], poses[pt, 2]
+        dx, dy = lm[pt, 0] - x, lm[pt, 1] - y
+        q = np.maximum(dx * dx + dy * dy, 1e-12)
+        r = np.sqrt(q)
+        z_hat[pt, 0], z_hat[pt, 1] = r, np.arctan2(dy, dx) - th
+        if jacobians:
+            hp[pt, 0, 0], hp[pt, 0, 1] = -dx / r, -dy / r
+            hp[pt, 1, 0], hp[pt, 1, 1], hp[pt, 1, 2] = dy / q, -dx / q, -1.0
+            hl[pt, 0, 0], hl[pt, 0, 1] = dx / r, dy / r
+            hl[pt, 1, 0], hl[pt, 1, 1] = -dy / q, dx / q
+    if n_line:
+        ln = every if n_line == n else line
+        c, s = np.cos(lm[ln, 1]), np.sin(lm[ln, 1])
+        xl, yl = poses[ln, 0], poses[ln, 1]
+        rho = lm[ln, 0] - (xl * c + yl * s)
+        sign = np.where(rho < 0, -1.0, 1.0)
+        z_hat[ln, 0] = sign * rho
+        z_hat[ln, 1] = lm[ln, 1] - poses[ln, 2] + np.where(rho < 0, math.pi, 0.0)
+        if jacobians:
+            hp[ln, 0, 0], hp[ln, 0, 1] = -c * sign, -s * sign
+            hp[ln, 1, 2] = -1.0
+            hl[ln, 0, 0], hl[ln, 0, 1] = sign, sign * (xl * s - yl * c)
+            hl[ln, 1, 1] = 1.0
     nu = z - z_hat
     nu[:, 1] = wrap_angle(nu[:, 1])
     return nu, hp, hl

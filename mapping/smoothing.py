@@ -15,9 +15,10 @@ Each Gauss-Newton step solves the sparse normal equations with SuperLU (minimum 
 ordering of ``A^T + A``, diagonal pivots: the system is symmetric positive definite;
 COLAMD's ordering cost 14x more on office 600 s, whose 171 loop closures break the
 block-tridiagonal pose block): park / office 600 s, 1500 keyframes, 50-76 landmarks,
-0.6-0.8 s CPU for the whole smoothing. Normal equations within ``BANDED_MAX`` of the
-diagonal (the poses alone, every factor between consecutive keyframes: the EKF's) are
-block-tridiagonal and solved by banded Cholesky instead, O(N) per step. The landmark
+0.6-0.8 s CPU for the whole smoothing. The poses alone with every factor between
+consecutive keyframes (the EKF's problem; any band within ``BANDED_MAX``) give
+block-tridiagonal normal equations: summed into banded storage and solved by banded
+Cholesky instead, O(N) per step. The landmark
 marginals are their columns of the inverse.
 """
 
@@ -49,8 +50,8 @@ SMOOTH_ITERATIONS = 10
 SMOOTH_HUBER = 3.0
 #: iterations stop when no variable moved more than this
 SMOOTH_TOLERANCE = 1e-6
-#: normal equations whose entries all lie this close to the diagonal (poses alone, every
-#: factor between consecutive keyframes: 5) are solved by banded Cholesky, not SuperLU
+#: normal equations of the poses alone whose entries all lie this close to the diagonal
+#: (every factor between consecutive keyframes: 5) are solved by banded Cholesky, not SuperLU
 BANDED_MAX = 8
 
 
@@ -184,11 +185,15 @@ def smooth_trajectory(
     dur = np.asarray(pr.yaw_duration, float)
     turn = np.asarray(pr.yaw_turn, float)
     line_lm = np.asarray(pr.landmark_line, bool).reshape(-1)
+    # poses alone: a factor between keyframes d apart lies 3 d + 2 off the diagonal
+    pairs = np.concatenate([ab, yab])
+    band = 3 * int(np.max(np.abs(pairs[:, 0] - pairs[:, 1]), initial=0)) + 2
+    banded = band if n_l == 0 and n_g == 0 and band <= BANDED_MAX else None
     done = 0
     lu = None
     for it in range(max(int(iterations), 1)):
         done = it + 1
-        eq = _Normal(n_x)
+        eq = _Normal(n_x, banded)
         e0 = x[0] - prior
         e0[2] = wrap_angle(e0[2])
         eq.add(pose_cols[:1], pose_cols[:1], prior_w[None], (prior_w @ e0)[None])
@@ -266,11 +271,14 @@ def smooth_trajectory(
 class _Normal:
     """The normal equations ``A dx = -g`` of one Gauss-Newton step, gathered as
     triplets (duplicates summed) and factorised sparse (SuperLU, minimum degree on
-    ``A^T + A``, diagonal pivots)."""
+    ``A^T + A``, diagonal pivots); with a ``band``, summed into LAPACK's banded storage
+    (upper form) and factorised by banded Cholesky."""
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, band: int | None = None) -> None:
         self.n = n
         self.g = np.zeros(n)
+        self._band = band
+        self._ab = None if band is None else np.zeros((band + 1) * n)
         self._rows: list[IntArray] = []
         self._cols: list[IntArray] = []
         self._vals: list[FloatArray] = []
@@ -279,9 +287,16 @@ class _Normal:
         """Blocks ``(K, p, q)`` of ``A`` at rows ``(K, p)`` and columns ``(K, q)``, and
         ``(K, p)`` of ``g`` at the rows."""
         shape = blocks.shape
-        self._rows.append(np.broadcast_to(rows[:, :, None], shape).ravel())
-        self._cols.append(np.broadcast_to(cols[:, None, :], shape).ravel())
-        self._vals.append(np.asarray(blocks, float).ravel())
+        r = np.broadcast_to(rows[:, :, None], shape)
+        c = np.broadcast_to(cols[:, None, :], shape)
+        if self._ab is not None and self._band is not None:
+            upper = r <= c
+            at = (self._band + r[upper] - c[upper]) * self.n + c[upper]
+            self._ab += np.bincount(at, np.asarray(blocks, float)[upper], self._ab.size)
+        else:
+            self._rows.append(r.ravel())
+            self._cols.append(c.ravel())
+            self._vals.append(np.asarray(blocks, float).ravel())
         self.g += np.bincount(rows.ravel(), np.asarray(grad, float).ravel(), self.n)
 
     def factor2(
@@ -306,13 +321,12 @@ class _Normal:
         self.add(cols_b, cols_a, off.transpose(0, 2, 1), zero_b)
 
     def factorise(self) -> SuperLU | _BandedCholesky:
-        rows = np.concatenate(self._rows)
-        cols = np.concatenate(self._cols)
-        vals = np.concatenate(self._vals)
-        band = int(np.max(np.abs(rows - cols))) if rows.size else 0
-        if band <= BANDED_MAX:
-            return _BandedCholesky.of(rows, cols, vals, self.n, band)
-        a = coo_matrix((vals, (rows, cols)), shape=(self.n, self.n)).tocsc()
+        if self._ab is not None:
+            return _BandedCholesky.of(self._ab.reshape(-1, self.n))
+        a = coo_matrix(
+            (np.concatenate(self._vals), (np.concatenate(self._rows), np.concatenate(self._cols))),
+            shape=(self.n, self.n),
+        ).tocsc()
         try:
             # a symmetric positive-definite system: symmetric ordering, diagonal pivots
             return splu(
@@ -335,14 +349,9 @@ class _BandedCholesky:
         self._factor = factor
 
     @classmethod
-    def of(
-        cls, rows: IntArray, cols: IntArray, vals: FloatArray, n: int, band: int
-    ) -> _BandedCholesky:
-        """Factorise the ``n x n`` matrix of triplets (duplicates summed) whose entries
-        lie within ``band`` of the diagonal."""
-        upper = rows <= cols
-        at = (band + rows[upper] - cols[upper]) * n + cols[upper]
-        ab = np.bincount(at, vals[upper], (band + 1) * n).reshape(band + 1, n)
+    def of(cls, ab: FloatArray) -> _BandedCholesky:
+        """Factorise the matrix in banded storage ``ab`` (``ab[band + i - j, j] = A[i, j]``,
+        ``i <= j``)."""
         try:
             return cls(cholesky_banded(ab))
         except LinAlgError as err:  # "... leading minor ... not positive definite"

@@ -121,7 +121,7 @@ def _residuals(p: SmoothingProblem, model: GyroBiasModel, v: np.ndarray) -> np.n
     return np.concatenate([np.ravel(o) for o in out])
 
 
-def test_full_smoothing_is_the_least_squares_solution_of_poses_landmarks_and_biases():
+def test_full_smoothing_is_the_least_squares_solution_of_poses_landmarks_and_biases() -> None:
     rng = np.random.default_rng(1)
     problem, _, _ = _problem(rng, n=20)
     model = GyroBiasModel(sigma=0.01, walk=0.002, segment=8)
@@ -144,7 +144,37 @@ def test_full_smoothing_is_the_least_squares_solution_of_poses_landmarks_and_bia
         )
 
 
-def test_a_bent_map_holds_the_poses_bent_unless_it_is_solved_with_them():
+@pytest.mark.parametrize("loop", [False, True], ids=["consecutive", "loop-closure"])
+def test_poses_only_smoothing_is_the_least_squares_solution_against_the_fixed_map(
+    loop: bool,
+) -> None:
+    """The poses alone against an exact map, a fixed yaw-rate bias: with odometry and yaw
+    rates between consecutive keyframes only (banded normal equations, the EKF's problem)
+    and with a loop closure (sparse), the least-squares solution."""
+    problem, _, lm = _problem(np.random.default_rng(3), n=16)
+    n_b = problem.between_ab.shape[0] if loop else problem.between_ab.shape[0] - 1
+    problem = dataclasses.replace(
+        problem,
+        between_ab=problem.between_ab[:n_b],
+        between_z=problem.between_z[:n_b],
+        between_information=problem.between_information[:n_b],
+        landmarks=lm,
+        landmark_covariances=np.zeros_like(problem.landmark_covariances),
+    )
+    got = smooth_trajectory(problem, free_landmarks=False, gyro_bias=0.01, huber=math.inf)
+    model = GyroBiasModel(sigma=1.0, walk=1.0, segment=10**6)  # one bias, held at 0.01
+    fixed = np.concatenate([lm.ravel(), [0.01]])
+    ref = least_squares(
+        lambda v: _residuals(problem, model, np.concatenate([v, fixed])),
+        problem.poses.ravel(),
+        xtol=1e-12,
+        ftol=1e-12,
+    )
+    np.testing.assert_allclose(got.poses, ref.x.reshape(-1, 3), atol=1e-6)
+    np.testing.assert_array_equal(got.landmarks, lm)
+
+
+def test_a_bent_map_holds_the_poses_bent_unless_it_is_solved_with_them() -> None:
     """Noise-free measurements, a map and path started off the truth: solving the
     landmarks with the poses recovers both (and the yaw-rate bias); holding the map
     fixed leaves the path on the wrong map."""
@@ -159,7 +189,7 @@ def test_a_bent_map_holds_the_poses_bent_unless_it_is_solved_with_them():
     np.testing.assert_array_equal(fixed.landmarks, problem.landmarks)
 
 
-def test_smoothing_refuses_factors_of_keyframes_that_do_not_exist():
+def test_smoothing_refuses_factors_of_keyframes_that_do_not_exist() -> None:
     problem, _, _ = _problem(np.random.default_rng(3), n=6)
     for pairs in ([[0, 1], [1, 2], [2, 3], [3, 4], [4, 6], [0, 5]], [[0, 1], [1, 1]] * 3):
         with pytest.raises(MappingError, match="does not exist"):
@@ -180,7 +210,7 @@ def _cfg(smooth: Literal["off", "poses", "map"]) -> BackendConfig:
 
 
 @pytest.mark.parametrize("seed", [0])
-def test_finish_smooths_the_best_particle_path_and_map_with_its_own_association(seed):
+def test_finish_smooths_the_best_particle_path_and_map_with_its_own_association(seed: int) -> None:
     """The test loop with twice its usual wheel noise and internal association: the
     smoothed path is closer to the truth than the best particle's, the map moves with it,
     and the association labels are those of the filter."""

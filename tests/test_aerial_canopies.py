@@ -58,42 +58,6 @@ def test_detect_canopies_finds_whole_cut_and_overlapping_discs(seed: int) -> Non
         assert abs(det.radii[j] - r) < 0.08 * r
 
 
-def _draw_near_canopy(
-    img: np.ndarray, cu: float, cv: float, r: float, rng: np.random.Generator
-) -> None:
-    """A canopy a few metres below the camera: the leaves show, a grey texture over one
-    colour whose contrast grows with the shading's brightness, so its bright middle is
-    as rough as a lawn while its darker rim stays smooth."""
-    h, w = img.shape[:2]
-    vv, uu = np.mgrid[0:h, 0:w]
-    rr = np.hypot(uu + 0.5 - cu, vv + 0.5 - cv) / r
-    inside = rr <= 1.0
-    shade = 1.0 - 0.45 * rr[inside] ** 2
-    tex = np.clip(1.0 + rng.normal(0, 1, int(inside.sum())) * 0.35 * shade**4, 0.3, 2.0)
-    leaves = np.array([60.0, 130.0, 45.0]) * (shade * tex)[:, None]
-    img[inside] = np.clip(leaves, 0, 255).astype(np.uint8)
-
-
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_detect_canopies_finds_a_near_canopy_whose_middle_is_rough(seed: int) -> None:
-    """A tall tree under a low flight: its disc fills most of the image and is cut by the
-    bottom border, and its rough middle (out of the texture cue) reaches that border, so
-    it is no enclosed hole. Before, the blob was a ring open at the bottom, the disc
-    failed the fill check and the canopy went undetected."""
-    rng = np.random.default_rng(seed)
-    img = _lawn(rng)
-    cu, cv, r = 320.0 + rng.uniform(-20, 20), 330.0, 260.0
-    _draw_near_canopy(img, cu, cv, r, rng)
-    det, mask = detect_canopies_with_mask(img)
-    assert len(det) == 1
-    assert np.hypot(det.centres[0, 0] - cu, det.centres[0, 1] - cv) < 3.0
-    assert abs(det.radii[0] - r) < 0.04 * r
-    vv, uu = np.mgrid[0 : img.shape[0], 0 : img.shape[1]]
-    d = np.hypot(uu - cu, vv - cv)
-    assert mask[d <= 0.6 * r].mean() >= 0.95
-    assert mask[d > r + 5].mean() <= 0.05
-
-
 @pytest.mark.parametrize("seed", [0, 1])
 def test_detect_canopies_finds_nothing_on_a_lawn(seed: int) -> None:
     assert len(detect_canopies(_lawn(np.random.default_rng(seed)))) == 0
@@ -144,7 +108,7 @@ def test_canopies_in_rendered_frames_sit_on_the_true_trees(world_name: str, seed
         # whole canopies no higher canopy covers
         inside = ok & (u - rp > 3) & (u + rp < model.width - 3) & (v - rp > 3)
         inside &= v + rp < model.height - 3
-        for j in np.flatnonzero(inside).tolist():
+        for j in np.flatnonzero(inside):
             higher = ok & (w.cyl_height > w.cyl_height[j])
             gap = np.hypot(u - u[j], v - v[j]) - rp - rp[j]
             if np.any(higher & (gap < 0)):

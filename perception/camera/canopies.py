@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 
 from semslam.core.types import FloatArray
 
@@ -33,8 +32,6 @@ class CanopyConfig:
     max_texture: float = 14.0
     #: green must dominate: g - max(r, b) above this (0..255)
     min_greenness: float = 20.0
-    #: a blob grows into pixels of its own chromaticity (r/g and b/g within this)
-    hue_tolerance: float = 0.02
     #: blobs with an area below this (pixels) are noise
     min_area_px: int = 300
     #: circle radii accepted (pixels)
@@ -77,15 +74,6 @@ class Canopies:
 
 
 def canopy_mask(image: NDArray[np.uint8], config: CanopyConfig | None = None) -> NDArray[np.bool_]:
-    """Canopy pixels: smooth and green, each blob then grown by its own hue.
-
-    Near the camera (a tall tree under a low flight) the leaves show: the bright middle of
-    the canopy is as rough as a lawn and drops out of the texture cue, often out to the
-    image border (so it is no enclosed hole). Shading changes a canopy's brightness, not
-    its chromaticity, so the pixels within a blob's convex hull whose chromaticity is the
-    blob's own (``hue_tolerance``) and that touch the blob are canopy too; enclosed holes
-    are filled last.
-    """
     cfg = config or CanopyConfig()
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[2] != 3:
@@ -101,50 +89,7 @@ def canopy_mask(image: NDArray[np.uint8], config: CanopyConfig | None = None) ->
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
-    if cfg.hue_tolerance > 0:
-        mask = _grow_by_hue(f, green, mask.astype(np.uint8), cfg)
-    return np.asarray(ndimage.binary_fill_holes(mask), bool)
-
-
-def _grow_by_hue(
-    f: NDArray[np.float32], green: NDArray[np.bool_], mask: NDArray[np.uint8], cfg: CanopyConfig
-) -> NDArray[np.uint8]:
-    """``mask`` with each blob grown into the green pixels of its own chromaticity
-    (r/g, b/g of a lightly blurred image) inside its convex hull, connected to it."""
-    blur = cv2.blur(f, (5, 5))
-    g = np.maximum(blur[:, :, 1], 1.0)
-    rg, bg = blur[:, :, 0] / g, blur[:, :, 2] / g
-    out = mask.copy()
-    open_k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))
-    touch_k = np.ones((5, 5), np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    for i in range(1, n):
-        x, y, bw, bh, area = (int(v) for v in stats[i])
-        if area < cfg.min_area_px:
-            continue
-        sl = (slice(y, y + bh), slice(x, x + bw))
-        blob = labels[sl] == i
-        ref_rg, ref_bg = float(np.median(rg[sl][blob])), float(np.median(bg[sl][blob]))
-        contours, _ = cv2.findContours(
-            blob.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
-        )
-        hull = np.zeros((bh, bw), np.uint8)
-        cv2.fillConvexPoly(hull, cv2.convexHull(np.concatenate(contours)), 1)
-        same = (
-            green[sl]
-            & (np.abs(rg[sl] - ref_rg) <= cfg.hue_tolerance)
-            & (np.abs(bg[sl] - ref_bg) <= cfg.hue_tolerance)
-        )
-        # the opening drops thin slivers (blurred rim pixels half lawn, half leaves); a
-        # grown part must touch the blob
-        grown = cv2.morphologyEx(
-            (same & (hull > 0) & ~blob).astype(np.uint8), cv2.MORPH_OPEN, open_k
-        )
-        _, parts = cv2.connectedComponents(grown, connectivity=8)
-        touch = cv2.dilate(blob.astype(np.uint8), touch_k) > 0
-        keep = np.unique(parts[touch])
-        out[sl] |= np.isin(parts, keep[keep > 0]).astype(np.uint8)
-    return out
+    return mask.astype(bool)
 
 
 def _circle_3(p: FloatArray) -> tuple[FloatArray, FloatArray]:

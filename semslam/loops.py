@@ -77,7 +77,6 @@ class LoopCloser:
     #: precision: half the memory of a scan's float64), the scan itself otherwise
     _kept: list[LidarScan | tuple[int, np.ndarray]] = field(default_factory=list)
     _geometry: LidarScan | None = None
-    accepted: list[tuple[int, int]] = field(default_factory=list)
     #: every accepted closure ``(old, new, measurement)`` as handed to the back-end
     closures: list[tuple[int, int, RelativePoseMeasurement]] = field(default_factory=list)
     rejected: int = 0
@@ -107,6 +106,11 @@ class LoopCloser:
     _cell_keys: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
     _cell_order: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
     _indexed: int = 0
+
+    @property
+    def accepted(self) -> list[tuple[int, int]]:
+        """The keyframe pairs ``(old, new)`` of the accepted closures."""
+        return [(j, k) for j, k, _ in self.closures]
 
     @property
     def poses(self) -> FloatArray:
@@ -387,7 +391,6 @@ class LoopCloser:
             return False
         loop = RelativePoseMeasurement(m.stamp_a, m.stamp_b, m.a_from_b, m.covariance, m.score)
         backend.add_relative(j, k, loop, robust=True)
-        self.accepted.append((j, k))
         self.closures.append((j, k, loop))
         self._stale = True
         log.info("loop closed: keyframe %d ~ %d (score %.2f)", k, j, m.score)

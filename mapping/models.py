@@ -134,9 +134,17 @@ class SurfaceRadii:
     on average, up to 0.45 m). A point landmark is the centre, so a spike sighting's
     range is lengthened by the mean radius the landmark's cylinder sightings measured so
     far (nothing while it has none).
+
+    Spikes that measure their trunk's radius from their width (a radius > 0 on a spike
+    row, ``SpikeConfig.width_radius``) are at the trunk's centre already: the extractor
+    moved each by its own radius estimate (``perception.lidar.spikes``). Once such a spike
+    is recorded nothing is lengthened (``radius`` is 0), so that the association's
+    prediction and the back-end's factor agree with the extractor (Victoria Park: 85 % of
+    the sightings are spikes of trunks 0.11-0.44 m in radius, of which the prior, a
+    pole's, knows nothing).
     """
 
-    __slots__ = ("_count", "_prior", "_sum")
+    __slots__ = ("_centred", "_count", "_prior", "_sum")
 
     def __init__(self, prior: float = 0.0) -> None:
         """``prior``: the radius of a landmark with fewer than ``MIN_SIGHTINGS`` cylinder
@@ -147,6 +155,8 @@ class SurfaceRadii:
             )
         self._sum: dict[int, float] = {}
         self._count: dict[int, int] = {}
+        #: spikes with a width radius have been recorded: the extractor centres them
+        self._centred = False
         self._prior = float(prior)
 
     #: a mean radius is used once this many cylinder sightings agree on it ...
@@ -157,7 +167,10 @@ class SurfaceRadii:
 
     def radius(self, landmark_id: int) -> float:
         """Mean radius of the landmark's cylinder sightings so far (the prior with fewer
-        than ``MIN_SIGHTINGS`` of them, 0 with a mean above ``MAX_RADIUS``)."""
+        than ``MIN_SIGHTINGS`` of them, 0 with a mean above ``MAX_RADIUS``); 0 once spikes
+        centred by the extractor have been recorded."""
+        if self._centred:
+            return 0.0
         n = self._count.get(landmark_id, 0)
         if n < self.MIN_SIGHTINGS:
             return self._prior
@@ -171,10 +184,13 @@ class SurfaceRadii:
 
     def record(self, landmark_ids: ArrayLike, kinds: ArrayLike, radii: ArrayLike) -> None:
         """Add the radii of cylinder rows (kind ``CYLINDER``, radius finite and > 0) to
-        their landmarks' means; other rows and ids below 0 are ignored."""
+        their landmarks' means; other rows and ids below 0 are ignored. A spike row with a
+        radius > 0 says that the extractor centres spikes (``radius`` is 0 from then on)."""
         ids = np.asarray(landmark_ids, dtype=np.int64).reshape(-1)
         kind = np.asarray(kinds).reshape(-1)
         rad = np.asarray(radii, dtype=np.float64).reshape(-1)
+        if not self._centred and bool(np.any((kind == _SPIKE) & (rad > 0.0))):
+            self._centred = True
         for k in np.flatnonzero((kind == _CYLINDER) & (ids >= 0)).tolist():
             r = float(rad[k])
             if math.isfinite(r) and r > 0.0:

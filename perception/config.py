@@ -53,6 +53,13 @@ class SpikeConfig:
     median_window: int = 3
     #: holes of at most this many missing returns do not cut a run (dropouts)
     bridge_beams: int = 1
+    #: each spike reports the radius of its trunk from its width in beams at its range
+    #: (``perception.lidar.spikes.spike_radii``) and sits at the trunk's centre (its range
+    #: lengthened by pi/4 of that radius, the spread of this in its covariance); the
+    #: back-ends then lengthen nothing (``mapping.models.SurfaceRadii``). Off: spikes report
+    #: radius 0 and their nearest surface, which the back-ends lengthen by the radius of
+    #: the landmark's cylinder sightings or by ``GraphConfig.spike_radius_prior``
+    width_radius: bool = False
 
 
 @dataclass(frozen=True, slots=True)

@@ -14,7 +14,13 @@ from perception.lidar._scan import (
     xy_cov_to_range_bearing,
 )
 from perception.lidar.cylinders import CircleFits, extract_cylinders
-from perception.lidar.spikes import detect_spikes
+from perception.lidar.spikes import (
+    SURFACE_DEPTH,
+    centre_offset_variance,
+    detect_spikes,
+    spike_radii,
+    spike_widths,
+)
 from perception.lidar.walls import extract_walls
 from semslam.core.observations import LandmarkKind, PointObservations, ScanObservations
 from semslam.core.records import LidarScan
@@ -44,7 +50,7 @@ def extract_landmarks(scan: LidarScan, config: LidarConfig | None = None) -> Sca
     rest = np.flatnonzero(~on_wall)
     circles = extract_cylinders(prep, rest, cfg.mean_shift, sigma)
     spikes = _spikes_outside(prep, cfg, on_wall, circles)
-    points = _point_observations(prep, circles, spikes, sigma)
+    points = _point_observations(prep, circles, spikes, sigma, cfg.spikes.width_radius)
     return ScanObservations(stamp=int(scan.stamp), points=points, lines=lines)
 
 
@@ -62,7 +68,11 @@ def _spikes_outside(
 
 
 def _point_observations(
-    prep: PreparedScan, circles: CircleFits, spikes: list[IntArray], sigma: float
+    prep: PreparedScan,
+    circles: CircleFits,
+    spikes: list[IntArray],
+    sigma: float,
+    width_radius: bool = False,
 ) -> PointObservations:
     n_c, n_s = len(circles), len(spikes)
     if n_c + n_s == 0:
@@ -83,9 +93,19 @@ def _point_observations(
         # the pole is somewhere within the beams it returned: uniform over their width
         sigma_b = np.maximum(inc * sizes / math.sqrt(12.0), 1e-4)
         cov[n_c:] = beam_cov_xy(rr, aa, sigma, sigma_b, prep.lidar_theta)
+    radius = np.zeros(n_c + n_s)
+    radius[:n_c] = circles.radii
+    if n_s and width_radius:
+        # the trunk's radius from the spike's width, and the spike moved along its beam to
+        # the trunk's centre, with the spread of that offset (perception.lidar.spikes)
+        widths = spike_widths(prep, spikes)
+        radius[n_c:] = spike_radii(rr, widths, inc)
+        beam = np.stack([np.cos(aa + prep.lidar_theta), np.sin(aa + prep.lidar_theta)], axis=1)
+        xy[n_c:] += (SURFACE_DEPTH * radius[n_c:])[:, None] * beam
+        cov[n_c:] += centre_offset_variance(rr, radius[n_c:], widths, inc)[:, None, None] * (
+            beam[:, :, None] * beam[:, None, :]
+        )
     rng, bearing, cov_rb = xy_cov_to_range_bearing(xy, cov)
     kind = np.full(n_c + n_s, int(LandmarkKind.SPIKE), np.int8)
     kind[:n_c] = int(LandmarkKind.CYLINDER)
-    radius = np.zeros(n_c + n_s)
-    radius[:n_c] = circles.radii
     return PointObservations.trusted(kind, rng, bearing, radius, cov_rb)

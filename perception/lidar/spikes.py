@@ -14,6 +14,19 @@ beams. On its own that is very sensitive to noise and to missing returns, so her
   dropout burst), the surviving returns of a wall are short runs between holes, and
   without this check each of them became a spike (242 spikes and 2 walls in 32 dropout
   scans of office seed 0, against 8 spikes and 126 walls in the same scans clean).
+
+A spike is the near surface of a trunk, short of its centre. With
+``SpikeConfig.width_radius`` each spike also estimates the trunk's radius from its width
+in beams (``spike_radii``): a trunk of radius ``R`` at distance ``d`` subtends
+``2 asin(R / d)``, and with the beams' phase against the trunk uniform, a spike of ``w``
+beams of increment ``delta`` has that angle ``w delta`` on average. The mean range of its
+beams is short of the centre by ``SURFACE_DEPTH R`` on average (beams spread evenly over
+the trunk's chord), so the extractor reports the spike at ``range + SURFACE_DEPTH R``,
+the trunk's centre, with the spread ``centre_offset_variance`` added to its range
+variance. Victoria Park, 1,089 spikes within 4 scans of a cylinder fit of the same tree
+(dead reckoning): centre distance minus spike range = 0.83 x the width estimate (least
+squares, no intercept; pi / 4 = 0.785 from the model), residual 0.087 m (MAD) against
+0.13 m for any constant radius; the 0.05 m pole prior is 0.16 m short (median).
 """
 
 from __future__ import annotations
@@ -24,10 +37,17 @@ import numpy as np
 
 from perception.config import SpikeConfig
 from perception.lidar._scan import PreparedScan
-from semslam.core.types import IntArray
+from semslam.core.types import FloatArray, IntArray
 
 #: a return this many beams beyond a hole (or fewer) still tells what lies behind the run
 HOLE_REACH_BEAMS = 10
+
+#: the mean range of beams spread evenly over a trunk's chord is short of its centre by
+#: this fraction of its radius on average: ``1 - E[1 - sqrt(1 - u^2)]``, ``u`` uniform in [-1, 1]
+SURFACE_DEPTH = math.pi / 4
+#: ... and the variance of one beam's depth, in units of the radius squared:
+#: ``E[(1 - sqrt(1 - u^2))^2] - (1 - pi / 4)^2 = 5/3 - pi / 2 - (1 - pi / 4)^2``
+SURFACE_DEPTH_VARIANCE = 5.0 / 3.0 - math.pi / 2.0 - (1.0 - math.pi / 4.0) ** 2
 
 
 def detect_spikes(prep: PreparedScan, cfg: SpikeConfig) -> list[IntArray]:
@@ -174,3 +194,43 @@ def _far_side(
         return False
     background = _median([r[i] for i in steps])
     return math.isfinite(background) and background - level > cfg.min_jump
+
+
+def spike_widths(prep: PreparedScan, spikes: list[IntArray]) -> IntArray:
+    """Width of each spike in beams: from its first to its last reading, bridged dropouts
+    included (a spike's readings are consecutive valid returns, ``detect_spikes``)."""
+    n = prep.beams
+    out = np.empty(len(spikes), np.int64)
+    for k, members in enumerate(spikes):
+        first, last = int(prep.index[members[0]]), int(prep.index[members[-1]])
+        out[k] = (last - first) % n + 1 if prep.circular else last - first + 1
+    return out
+
+
+def spike_radii(ranges: FloatArray, widths: IntArray, increment: float) -> FloatArray:
+    """The trunk radius of spikes of mean range ``ranges`` and ``widths`` beams of
+    ``increment`` (rad): ``R = d sin(w delta / 2)`` with the centre's distance
+    ``d = r + SURFACE_DEPTH R``, i.e. ``R = r s / (1 - SURFACE_DEPTH s)``,
+    ``s = sin(w delta / 2)``. Unbiased for a uniform beam phase; one spike's estimate is
+    coarse (a spike of ``w`` beams spans ``(w - 1) delta`` to ``(w + 1) delta``)."""
+    r = np.asarray(ranges, np.float64)
+    half = np.minimum(np.asarray(widths, np.float64) * abs(float(increment)) / 2.0, math.pi / 4)
+    s = np.sin(half)
+    return r * s / (1.0 - SURFACE_DEPTH * s)
+
+
+def centre_offset_variance(
+    ranges: FloatArray, radii: FloatArray, widths: IntArray, increment: float
+) -> FloatArray:
+    """Variance (m^2) of ``range + SURFACE_DEPTH * radius`` about the centre's distance:
+    the depth of the beams' hits over the trunk's chord (one beam's depth variance over
+    the ``w`` beams averaged), and the radius's own error, the width being ``floor`` or
+    ``ceil`` of the angle the trunk subtends (1/6 beam^2 over a uniform phase). The two
+    go together (a spike one beam wider reaches deeper into the chord's ends and measures
+    a larger radius), which their sum leaves out: on simulated trunks of 0.06-0.4 m that
+    span 1.5-4 beams the spread is 0.8-2.1 times this variance."""
+    rad = np.asarray(radii, np.float64)
+    w = np.maximum(np.asarray(widths, np.float64), 1.0)
+    depth = SURFACE_DEPTH_VARIANCE * rad * rad / w
+    sd_radius = math.sqrt(1.0 / 6.0) * np.asarray(ranges, np.float64) * abs(increment) / 2.0
+    return depth + (SURFACE_DEPTH * sd_radius) ** 2

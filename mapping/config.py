@@ -111,6 +111,13 @@ class GraphConfig:
     #: odometry's heading variance between their keyframes (pose guesses that drift
     #: within the odometry model fake parallax; mapping.graph.common.GraphBackend._triangulate)
     visual_parallax_sigmas: float = 3.0
+    #: a visual bearing factor's sigma is the tracker's (pixel noise) times this. The
+    #: tracker's sigma is right for one frame (plaza 200 s seed 0, on the true poses: 1.5
+    #: mrad RMS residual per track against 5.8 mrad claimed, lag-1 correlation 0.12), but
+    #: the graph believes the bearings far beyond what they give it: their relative
+    #: heading over 100 keyframes was 6.9 mrad RMS off without the lidar (lidar-only
+    #: 3.2), and the ATE fell steadily as the factors were widened (docs/camera.md)
+    visual_sigma_scale: float = 1.0
     #: a triangulated visual landmark nearer than this to either camera position is rejected (m)
     visual_min_range: float = 0.5
     #: sigma (m) of the weak prior that keeps a bearing-only landmark determinate
@@ -195,10 +202,13 @@ class GraphConfig:
             "divergence_sigmas",
             "spike_radius_prior",
             "visual_parallax_sigmas",
+            "visual_sigma_scale",
         ):
             value = getattr(self, name)
             if not (value >= 0.0 and value < float("inf")):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if not self.visual_sigma_scale > 0.0:
+            raise ValueError(f"visual_sigma_scale must be > 0, got {self.visual_sigma_scale}")
         for name in ("belief_min_landmarks", "odometry_bias_segment", "max_recoveries"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -281,6 +291,27 @@ class FastSlamConfig:
     #: associated) 1.06 / 1.02 m with segments, 0.32 / 0.30 m constant (bias within
     #: 0.00004 rad/s of the simulator's, which is constant)
     smooth_gyro_bias: Literal["constant", "segments"] = "constant"
+    #: after the "map" smoothing, landmarks that are one object mapped twice are merged
+    #: and the map smoothed again (:meth:`mapping.fastslam.FastSlam._merge_duplicates`):
+    #: the revisit of a start the particles came back to metres off, and a trunk mapped
+    #: once from its cylinder and once from its spike sightings
+    merge_duplicates: bool = True
+    #: two landmarks are candidates when the chi-square probability of their difference
+    #: under the smoother's joint covariance is below this; a round of merges stands when
+    #: the merged problem's cost rose by less than the quantile for its 2 dof per merge
+    merge_probability: float = 0.999
+    #: merges whose gate reaches farther than ``mapping.association.DUPLICATE_M`` (a
+    #: revisit after a long exploration) stand only as a jointly compatible group of at
+    #: least this many (a constellation: the same correction for all)
+    merge_constellation_min: int = 3
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.merge_probability < 1.0:
+            raise ValueError(f"merge_probability must be in (0, 1), got {self.merge_probability}")
+        if self.merge_constellation_min < 1:
+            raise ValueError(
+                f"merge_constellation_min must be >= 1, got {self.merge_constellation_min}"
+            )
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,7 +30,10 @@ particle's landmarks; ``estimate()`` gives the best particle's path and map (bes
 accumulated log-likelihood, inherited through resampling), smoothed at ``finish()``
 (``FastSlamConfig.smooth``): by default the poses, landmarks and yaw-rate bias solved
 together from every sighting the best particle associated, the odometry, yaw rates, scan
-matches and loop closures (:mod:`mapping.smoothing`, :meth:`FastSlam._smooth`).
+matches and loop closures (:mod:`mapping.smoothing`, :meth:`FastSlam._smooth`); then the
+landmarks of that map that are one object mapped twice (a revisit no particle associated,
+a trunk mapped from its cylinder and from its spike sightings) are merged and the map
+smoothed again (``FastSlamConfig.merge_duplicates``, :meth:`FastSlam._merge_duplicates`).
 
 Bearing-only sightings are ignored with a one-time warning; relative constraints other
 than previous-to-current keyframe (loop closures) reach only the smoother;
@@ -39,19 +42,27 @@ sightings of an earlier keyframe are skipped and counted (``stats["stale_sightin
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mapping.association import chi2_quantile
+from mapping.association import DUPLICATE_M, chi2_quantile
 from mapping.backend import Backend, Belief, Estimate, LandmarkEstimates
 from mapping.config import BackendConfig
 from mapping.errors import MappingError
 from mapping.fastslam_labels import SightingLabels
 from mapping.models import SurfaceRadii
-from mapping.smoothing import GyroBiasModel, SmoothingProblem, smooth_trajectory
+from mapping.smoothing import (
+    GyroBiasModel,
+    SmoothingProblem,
+    SmoothingResult,
+    sightings_batch,
+    smooth_trajectory,
+)
 from semslam.core.motion import diff_drive_step
 from semslam.core.observations import (
     LandmarkKind,
@@ -79,6 +90,202 @@ LOCALISED_SCANS = 15
 KERNEL_FLOOR_STD = np.array([0.02, 0.02, 0.003])
 #: a landmark hypothesis is reported (estimate / belief) once seen this many times
 REPORT_AFTER = 2
+#: merging duplicates after the smoothing (``FastSlamConfig.merge_duplicates``): at most
+#: this many rounds (merge, smooth again) ...
+MERGE_ROUNDS = 4
+#: ... over candidate pairs at most this far apart (m; lines: NEAR_LINE_SCALE per radian)
+MERGE_SEARCH_M = 10.0
+#: a pair is ambiguous when a rival of either landmark is less than this much less
+#: likely (squared Mahalanobis distance: 2 ln 100, a likelihood ratio of 100)
+MERGE_MARGIN = 2.0 * math.log(100.0)
+
+
+@dataclass(frozen=True, slots=True)
+class _ParticleSightings:
+    """A particle's sightings for the smoother: keyframe, whether a line, the landmark id
+    the particle gave it, measurement, covariance, kind and fitted radius (points)."""
+
+    pose: IntArray
+    line: np.ndarray
+    landmark: IntArray
+    z: FloatArray
+    covariance: FloatArray
+    kind: IntArray
+    radius: FloatArray
+
+    def subset(self, rows: np.ndarray) -> _ParticleSightings:
+        """The sightings selected by ``rows`` (a mask or indices), in order."""
+        return _ParticleSightings(
+            self.pose[rows],
+            self.line[rows],
+            self.landmark[rows],
+            self.z[rows],
+            self.covariance[rows],
+            self.kind[rows],
+            self.radius[rows],
+        )
+
+
+def _duplicate_pairs(
+    result: SmoothingResult,
+    lms: LandmarkEstimates,
+    sight: _ParticleSightings,
+    probability: float,
+    constellation_min: int,
+    spike_radius_prior: float | None,
+) -> list[tuple[int, int]]:
+    """Pairs of rows of the smoothed map ``lms`` (solved in ``result``, seen in ``sight``)
+    that are one object mapped twice, to merge in one round:
+
+    - the same family (points, cylinders and spikes alike; lines), and points never seen
+      in one keyframe (a point landmark takes at most one sighting per scan, so two seen
+      together are two objects; a wall may be several segments of one scan);
+    - the squared Mahalanobis distance of their difference under the smoother's joint
+      covariance below the chi-square gate (``probability``, 2 dof). With the spike
+      surface correction (``spike_radius_prior`` not None) the difference is taken as it
+      would be with the spike sightings of both lengthened by the merged landmark's radius
+      (first order, the poses held): a spike landmark was lengthened by the prior, and a
+      trunk's cylinder landmark knows its radius;
+    - each the other's most likely candidate, with no rival of either less than
+      :data:`MERGE_MARGIN` less likely (a rival: a candidate that is not one of the
+      partner's, so another object);
+    - jointly compatible (the stacked differences' chi-square under the joint covariance
+      below the quantile of 2 dof per pair; the least likely pair dropped until it is), and
+      pairs whose gate reaches farther than ``DUPLICATE_M`` (a revisit after a long
+      exploration: a look-alike could be in it) only as a group of at least
+      ``constellation_min`` (a constellation, one correction for all)."""
+    n = len(lms)
+    if n < 2:
+        return []
+    state = result.landmarks
+    line = lms.kind == int(LandmarkKind.LINE)
+    joint = result.landmark_joint_covariance.reshape(n, 2, n, 2)
+    row_of = {int(lid): r for r, lid in enumerate(lms.ids.tolist())}
+    s_row = np.array([row_of[int(i)] for i in sight.landmark.tolist()], np.int64)
+    seen = np.zeros((n, result.poses.shape[0]), np.float32)
+    seen[s_row, sight.pose] = 1.0
+    together = (seen @ seen.T) > 0.0
+    a, b = np.triu_indices(n, 1)
+    d = state[a] - state[b]
+    d[:, 1] = np.where(line[a], wrap_angle(d[:, 1]), d[:, 1])
+    scale = np.where(line[a], NEAR_LINE_SCALE, 1.0)
+    ok = (line[a] == line[b]) & (line[a] | ~together[a, b])
+    ok &= np.hypot(d[:, 0], d[:, 1] * scale) < MERGE_SEARCH_M
+    a, b, d = a[ok], b[ok], d[ok]
+    if a.size == 0:
+        return []
+    if spike_radius_prior is not None:
+        d = d + _spike_shifts(result, lms, sight, s_row, a, b, spike_radius_prior)
+    cov = joint[a, :, a] + joint[b, :, b] - joint[a, :, b] - joint[b, :, a]
+    d2 = np.einsum("ki,kij,kj->k", d, np.linalg.inv(cov), d)
+    gate = chi2_quantile(probability, 2)
+    hit = np.flatnonzero(d2 < gate)
+    if hit.size == 0:
+        return []
+    # how far the gate reaches (lines: NEAR_LINE_SCALE metres per radian)
+    w = np.stack([np.ones(hit.size), np.where(line[a[hit]], NEAR_LINE_SCALE, 1.0)], axis=1)
+    reach = np.sqrt(gate * np.linalg.eigvalsh(cov[hit] * w[:, :, None] * w[:, None, :])[:, -1])
+    wide = dict(zip(hit.tolist(), (reach > DUPLICATE_M).tolist(), strict=True))
+    cands: dict[int, dict[int, float]] = {}
+    for k in hit.tolist():
+        cands.setdefault(int(a[k]), {})[int(b[k])] = float(d2[k])
+        cands.setdefault(int(b[k]), {})[int(a[k])] = float(d2[k])
+
+    def rival(e: int, f: int) -> bool:
+        mine = cands[e][f]
+        return any(
+            v - mine < MERGE_MARGIN for o, v in cands[e].items() if o != f and o not in cands[f]
+        )
+
+    def joint_d2(ks: list[int]) -> float:
+        """The stacked differences' chi-square under their joint covariance."""
+        ia, ib = a[ks], b[ks]
+        c_d = joint[ia][:, :, ia] - joint[ia][:, :, ib] - joint[ib][:, :, ia] + joint[ib][:, :, ib]
+        stacked = d[ks].reshape(-1)
+        return float(stacked @ np.linalg.solve(c_d.reshape(stacked.size, -1), stacked))
+
+    # near pairs: mutual best without a close rival, then jointly compatible
+    chosen: list[int] = []
+    for k in hit[np.argsort(d2[hit])].tolist():
+        i, j = int(a[k]), int(b[k])
+        if wide[k] or min(cands[i], key=cands[i].__getitem__) != j:
+            continue
+        if min(cands[j], key=cands[j].__getitem__) != i or rival(i, j) or rival(j, i):
+            continue
+        chosen.append(k)
+    while chosen and not joint_d2(chosen) < chi2_quantile(probability, 2 * len(chosen)):
+        chosen.remove(max(chosen, key=lambda k: float(d2[k])))
+    # far pairs: constellations grown from each candidate, the next pair always the one
+    # whose chi-square given the group is least (one landmark per pair at most); the
+    # largest wins when no other as large is within MERGE_MARGIN of its chi-square
+    taken = {int(r) for k in chosen for r in (a[k], b[k])}
+    far = [k for k in hit.tolist() if wide[k] and int(a[k]) not in taken and int(b[k]) not in taken]
+    groups: dict[frozenset[int], float] = {}
+    for seed in far:
+        group, chi = [seed], float(d2[seed])
+        while True:
+            used = {int(r) for k in group for r in (a[k], b[k])}
+            step = [
+                (joint_d2([*group, k]), k)
+                for k in far
+                if int(a[k]) not in used and int(b[k]) not in used
+            ]
+            if not step:
+                break
+            best_chi, k = min(step)
+            if not best_chi - chi < gate:
+                break
+            group.append(k)
+            chi = best_chi
+        groups[frozenset(group)] = chi
+    if groups:
+        size = max(len(g) for g in groups)
+        top = sorted((chi, sorted(g)) for g, chi in groups.items() if len(g) == size)
+        unique = len(top) == 1 or top[1][0] - top[0][0] >= MERGE_MARGIN
+        if size >= constellation_min and unique:
+            chosen += top[0][1]
+    return [(int(a[k]), int(b[k])) for k in chosen]
+
+
+def _spike_shifts(
+    result: SmoothingResult,
+    lms: LandmarkEstimates,
+    sight: _ParticleSightings,
+    s_row: IntArray,
+    a: IntArray,
+    b: IntArray,
+    prior: float,
+) -> FloatArray:
+    """Per pair ``(a[k], b[k])`` of map rows, how their difference would change if the
+    spike sightings of both were lengthened by the merged landmark's radius instead of
+    each landmark's own (:class:`mapping.models.SurfaceRadii`): per landmark the
+    least-squares shift of lengthening its spikes by 1 m with its poses held,
+    ``(sum H^T W H)^-1 sum_spikes H^T W e_range``, times the change of radius."""
+    n = len(lms)
+    _, _, hl = sightings_batch(
+        result.poses[sight.pose], result.landmarks[s_row], sight.line, sight.z
+    )
+    hw = hl.transpose(0, 2, 1) @ np.linalg.inv(sight.covariance)
+    info = np.zeros((n, 2, 2))
+    np.add.at(info, s_row, hw @ hl)
+    spike = sight.kind == int(LandmarkKind.SPIKE)
+    g = np.zeros((n, 2))
+    np.add.at(g, s_row[spike], hw[spike][:, :, 0])
+    per_metre = np.linalg.solve(info + np.eye(2) * 1e-12, g[:, :, None])[:, :, 0]
+    own = SurfaceRadii(prior)
+    own.record(sight.landmark, sight.kind, sight.radius)
+    radius = own.radii(lms.ids)
+    rows_of = [np.flatnonzero(s_row == r) for r in range(n)]
+    shift = np.zeros((a.size, 2))
+    has = np.any(g != 0.0, axis=1)
+    for k in np.flatnonzero(has[a] | has[b]).tolist():
+        i, j = int(a[k]), int(b[k])
+        both = np.concatenate([rows_of[i], rows_of[j]])
+        one = SurfaceRadii(prior)
+        one.record(np.zeros(both.size, np.int64), sight.kind[both], sight.radius[both])
+        r_m = one.radius(0)
+        shift[k] = (r_m - radius[i]) * per_metre[i] - (r_m - radius[j]) * per_metre[j]
+    return shift
 
 
 def low_variance_resample(
@@ -188,6 +395,8 @@ class FastSlam(Backend):
         self._loop_log: list[tuple[int, int, FloatArray, FloatArray, bool]] = []
         #: the best particle's smoothed path and map after ``finish()`` (None: unsmoothed)
         self._smoothed: tuple[FloatArray, LandmarkEstimates] | None = None
+        #: landmarks the smoother merged: id -> the id of the landmark it became
+        self._merged: dict[int, int] = {}
         self._spread = False
         self._warned: set[str] = set()
         self._stats: dict[str, float] = {
@@ -338,6 +547,7 @@ class FastSlam(Backend):
             )
         self._wheel_steps = 0
         self._smoothed = None
+        self._merged = {}
         if index >= self._hist.shape[0]:
             grown = np.zeros((2 * self._hist.shape[0], self.n_particles, 3))
             grown[:index] = self._hist[:index]
@@ -580,42 +790,7 @@ class FastSlam(Backend):
             return None
         best = self.best_particle()
         poses, lms = self._best_path_and_map(best)
-        row = {int(lid): i for i, lid in enumerate(lms.ids.tolist())}
-        s_pose: list[int] = []
-        s_line: list[bool] = []
-        s_lm: list[int] = []
-        s_z: list[FloatArray] = []
-        s_r: list[FloatArray] = []
-        s_id: list[int] = []
-        s_kind: list[int] = []
-        s_radius: list[float] = []
-        line_kind = int(LandmarkKind.LINE)
-        for pose, families in self._labels.lineage(best).items():
-            logged = self._sight_log.get(pose, ([], []))
-            meta = self._point_meta.get(pose, [])
-            for fam, (labels, rows) in enumerate(zip(families, logged, strict=True)):
-                kinds = meta if fam == 0 else [(line_kind, math.nan)] * len(rows)
-                for lab, (z, r), (kind, radius) in zip(labels, rows, kinds, strict=True):
-                    i = row.get(int(lab))
-                    if i is None:
-                        continue
-                    s_pose.append(pose)
-                    s_line.append(fam == 1)
-                    s_lm.append(i)
-                    s_z.append(z)
-                    s_r.append(r)
-                    s_id.append(int(lab))
-                    s_kind.append(kind)
-                    s_radius.append(radius)
-        z_s = np.asarray(s_z, float).reshape(-1, 2).copy()
-        graph = self.config.graph
-        if free_landmarks and graph.spike_surface_correction:
-            # a spike is the trunk's nearest surface, a landmark its centre: the graph's
-            # correction (mapping.models.SurfaceRadii) with the landmark's cylinder radii
-            radii = SurfaceRadii(graph.spike_radius_prior)
-            radii.record(s_id, s_kind, s_radius)
-            spike = np.asarray(s_kind, np.int64) == int(LandmarkKind.SPIKE)
-            z_s[spike, 0] += radii.radii(np.asarray(s_id, np.int64)[spike])
+        sight = self._particle_sightings(best)
         ab = np.asarray(self._edges, np.int64).reshape(-1, 2)
         z_b = np.asarray(self._edge_z, float).reshape(-1, 3)
         w_b = np.asarray(self._edge_info, float).reshape(-1, 3, 3)
@@ -630,6 +805,7 @@ class FastSlam(Backend):
             k = float(self.config.robust_threshold)
             huber = np.concatenate([huber, [k if r[4] else math.inf for r in rel]])
         yaw = np.asarray(self._yaw_log, float).reshape(-1, 5)
+        graph = self.config.graph
         bias: float | GyroBiasModel
         if free_landmarks:
             constant = self.config.fastslam.smooth_gyro_bias == "constant"
@@ -640,7 +816,7 @@ class FastSlam(Backend):
             )
         else:
             bias = float(self._gyro_bias[best]) if self._gyro_bias is not None else 0.0
-        problem = SmoothingProblem(
+        motion = SmoothingProblem(
             poses=poses,
             prior_pose=self.initial_pose.as_array(),
             prior_covariance=self.initial_covariance,
@@ -652,26 +828,158 @@ class FastSlam(Backend):
             yaw_turn=yaw[:, 2],
             yaw_duration=yaw[:, 3],
             yaw_sigma=yaw[:, 4],
-            sight_pose=np.asarray(s_pose, np.int64),
-            sight_line=np.asarray(s_line, bool),
-            sight_landmark=np.asarray(s_lm, np.int64),
+        )
+        problem = self._with_sightings(motion, sight, lms, free_landmarks)
+        result = smooth_trajectory(problem, free_landmarks=free_landmarks, gyro_bias=bias)
+        self._stats["smoothed"] = 1.0
+        self._stats["smooth_iterations"] = float(result.iterations)
+        self._stats["smooth_sightings"] = float(problem.sight_pose.size)
+        if free_landmarks:
+            lms = LandmarkEstimates(
+                lms.ids, lms.kind, result.landmarks, result.landmark_covariances
+            )
+            if self.config.fastslam.merge_duplicates and isinstance(bias, GyroBiasModel):
+                result, lms = self._merge_duplicates(motion, sight, lms, result, bias)
+            if result.gyro_bias.size:
+                self._stats["smooth_gyro_bias"] = float(result.gyro_bias[-1])
+        return result.poses, lms
+
+    def _merge_duplicates(
+        self,
+        motion: SmoothingProblem,
+        sight: _ParticleSightings,
+        lms: LandmarkEstimates,
+        result: SmoothingResult,
+        bias: GyroBiasModel,
+    ) -> tuple[SmoothingResult, LandmarkEstimates]:
+        """Landmarks of the smoothed map (``lms``, solved in ``result``) that are one object
+        mapped twice, merged: their sightings given to one landmark, the map smoothed again
+        from the last solution. Up to :data:`MERGE_ROUNDS` rounds of
+        :func:`_duplicate_pairs`; a round stands when the merged problem's cost rose by
+        less than the chi-square quantile (``merge_probability``) of 2 dof per merge, else
+        merging stops there. Of a pair, the landmark with more sightings stays (its id and
+        kind). ``self._merged`` maps the ids merged away to the one they became."""
+        cfg = self.config.fastslam
+        ids = sight.landmark.copy()
+        merged: dict[int, int] = {}
+        self._stats["merged_landmarks"] = 0.0
+        self._stats["merge_rejected"] = 0.0
+        for _ in range(MERGE_ROUNDS):
+            kept = np.isin(ids, lms.ids)
+            graph = self.config.graph
+            pairs = _duplicate_pairs(
+                result,
+                lms,
+                dataclasses.replace(sight, landmark=ids).subset(kept),
+                cfg.merge_probability,
+                cfg.merge_constellation_min,
+                graph.spike_radius_prior if graph.spike_surface_correction else None,
+            )
+            if not pairs:
+                break
+            count = dict(zip(*np.unique(ids[kept], return_counts=True), strict=True))
+            into: dict[int, int] = {}
+            for a, b in pairs:
+                ia, ib = int(lms.ids[a]), int(lms.ids[b])
+                keep, drop = (ia, ib) if count.get(ia, 0) >= count.get(ib, 0) else (ib, ia)
+                into[drop] = keep
+            new_ids = np.array([into.get(int(i), int(i)) for i in ids.tolist()], np.int64)
+            stay = np.array([int(i) not in into for i in lms.ids.tolist()], bool)
+            new_lms = LandmarkEstimates(
+                lms.ids[stay],
+                lms.kind[stay],
+                result.landmarks[stay],
+                result.landmark_covariances[stay],
+            )
+            problem = self._with_sightings(
+                dataclasses.replace(motion, poses=result.poses),
+                dataclasses.replace(sight, landmark=new_ids),
+                new_lms,
+                True,
+            )
+            again = smooth_trajectory(problem, free_landmarks=True, gyro_bias=bias)
+            if not again.cost - result.cost < chi2_quantile(cfg.merge_probability, 2 * len(pairs)):
+                self._stats["merge_rejected"] += len(pairs)
+                break
+            self._stats["merged_landmarks"] += len(pairs)
+            for drop, keep in into.items():
+                merged[drop] = keep
+            for k, v in merged.items():
+                merged[k] = into.get(v, v)
+            ids, result = new_ids, again
+            lms = LandmarkEstimates(
+                new_lms.ids, new_lms.kind, again.landmarks, again.landmark_covariances
+            )
+        self._merged = merged
+        return result, lms
+
+    def _particle_sightings(self, particle: int) -> _ParticleSightings:
+        """Every sighting ``particle`` gave a landmark, from its label lineage, in the
+        order they were recorded."""
+        s_pose: list[int] = []
+        s_line: list[bool] = []
+        s_z: list[FloatArray] = []
+        s_r: list[FloatArray] = []
+        s_id: list[int] = []
+        s_kind: list[int] = []
+        s_radius: list[float] = []
+        line_kind = int(LandmarkKind.LINE)
+        for pose, families in self._labels.lineage(particle).items():
+            logged = self._sight_log.get(pose, ([], []))
+            meta = self._point_meta.get(pose, [])
+            for fam, (labels, rows) in enumerate(zip(families, logged, strict=True)):
+                kinds = meta if fam == 0 else [(line_kind, math.nan)] * len(rows)
+                for lab, (z, r), (kind, radius) in zip(labels, rows, kinds, strict=True):
+                    s_pose.append(pose)
+                    s_line.append(fam == 1)
+                    s_z.append(z)
+                    s_r.append(r)
+                    s_id.append(int(lab))
+                    s_kind.append(kind)
+                    s_radius.append(radius)
+        return _ParticleSightings(
+            np.asarray(s_pose, np.int64),
+            np.asarray(s_line, bool),
+            np.asarray(s_id, np.int64),
+            np.asarray(s_z, float).reshape(-1, 2),
+            np.asarray(s_r, float).reshape(-1, 2, 2),
+            np.asarray(s_kind, np.int64),
+            np.asarray(s_radius, float),
+        )
+
+    def _with_sightings(
+        self,
+        motion: SmoothingProblem,
+        sight: _ParticleSightings,
+        lms: LandmarkEstimates,
+        free_landmarks: bool,
+    ) -> SmoothingProblem:
+        """``motion`` with the map ``lms`` and the sightings of its landmarks (the others
+        left out). Solving the map, spike sightings are lengthened to the trunk's centre
+        (a spike is the nearest surface, a landmark the centre: the graph's correction,
+        :class:`mapping.models.SurfaceRadii`, with the landmark's cylinder radii)."""
+        row = {int(lid): i for i, lid in enumerate(lms.ids.tolist())}
+        lm_row = np.array([row.get(int(lid), -1) for lid in sight.landmark.tolist()], np.int64)
+        keep = lm_row >= 0
+        z_s = sight.z[keep].copy()
+        graph = self.config.graph
+        if free_landmarks and graph.spike_surface_correction:
+            ids, kinds = sight.landmark[keep], sight.kind[keep]
+            radii = SurfaceRadii(graph.spike_radius_prior)
+            radii.record(ids.tolist(), kinds.tolist(), sight.radius[keep].tolist())
+            spike = kinds == int(LandmarkKind.SPIKE)
+            z_s[spike, 0] += radii.radii(ids[spike])
+        return dataclasses.replace(
+            motion,
+            sight_pose=sight.pose[keep],
+            sight_line=sight.line[keep],
+            sight_landmark=lm_row[keep],
             sight_z=z_s,
-            sight_covariance=np.asarray(s_r, float).reshape(-1, 2, 2),
+            sight_covariance=sight.covariance[keep],
             landmarks=lms.state,
             landmark_covariances=lms.covariance,
             landmark_line=lms.kind == int(LandmarkKind.LINE),
         )
-        result = smooth_trajectory(problem, free_landmarks=free_landmarks, gyro_bias=bias)
-        self._stats["smoothed"] = 1.0
-        self._stats["smooth_iterations"] = float(result.iterations)
-        self._stats["smooth_sightings"] = float(len(s_pose))
-        if free_landmarks:
-            if result.gyro_bias.size:
-                self._stats["smooth_gyro_bias"] = float(result.gyro_bias[-1])
-            lms = LandmarkEstimates(
-                lms.ids, lms.kind, result.landmarks, result.landmark_covariances
-            )
-        return result.poses, lms
 
     def _best_path_and_map(self, best: int) -> tuple[FloatArray, LandmarkEstimates]:
         """Particle ``best``'s keyframe poses and reported landmarks."""
@@ -714,10 +1022,11 @@ class FastSlam(Backend):
         self._sample_motion()
         best = self.best_particle()
         mapped = set(self._landmarks(best).ids.tolist())
+        merged = self._merged
         out: dict[int, tuple[IntArray, IntArray]] = {}
         for pose, families in self._labels.lineage(best).items():
             p, q = (
-                np.array([lab if lab in mapped else -1 for lab in fam], np.int64)
+                np.array([merged.get(lab, lab) if lab in mapped else -1 for lab in fam], np.int64)
                 for fam in families
             )
             out[pose] = (p, q)

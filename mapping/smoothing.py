@@ -116,6 +116,12 @@ class SmoothingResult:
     #: the yaw-rate bias per segment (the given constant as one entry when it was fixed)
     gyro_bias: FloatArray
     iterations: int
+    #: the cost (sum of the squared whitened residuals, Huber's where a kernel applies) at
+    #: the last linearisation point: the chi-square of the solution
+    cost: float = 0.0
+    #: ``(2L, 2L)`` the solved landmarks' joint covariance (rows ``2 i, 2 i + 1`` landmark
+    #: ``i``); ``(0, 0)`` when the map was held fixed
+    landmark_joint_covariance: FloatArray = field(default_factory=lambda: _empty((0, 0)))
 
 
 def smooth_trajectory(
@@ -191,23 +197,27 @@ def smooth_trajectory(
     banded = band if n_l == 0 and n_g == 0 and band <= BANDED_MAX else None
     done = 0
     lu = None
+    cost = 0.0
     for it in range(max(int(iterations), 1)):
         done = it + 1
         eq = _Normal(n_x, banded)
         e0 = x[0] - prior
         e0[2] = wrap_angle(e0[2])
         eq.add(pose_cols[:1], pose_cols[:1], prior_w[None], (prior_w @ e0)[None])
+        cost = float(e0 @ prior_w @ e0)
         if ab.shape[0]:
             a, b = ab[:, 0], ab[:, 1]
             z_hat, h_a, h_b = between(x[a], x[b])
             e = z_hat - z_b
             e[:, 2] = wrap_angle(e[:, 2])
-            w = _robust(e, w_b, b_huber)
+            w, c = _robust(e, w_b, b_huber)
+            cost += c
             eq.factor2(pose_cols[a], h_a, pose_cols[b], h_b, w, e)
         if yab.shape[0]:
             # theta_b - theta_a - (turn - b_g duration): Jacobian -1, +1 (and +duration)
             b_g = bias[y_seg] if n_g else np.full(yab.shape[0], bias[0])
             ey = wrap_angle(x[yb, 2] - x[ya, 2] - (turn - b_g * dur))
+            cost += float(np.sum(wy * ey**2))
             cols = np.stack([3 * ya + 2, 3 * yb + 2], axis=1)
             jac = np.stack([-np.ones_like(wy), np.ones_like(wy)], axis=1)
             if n_g:
@@ -224,6 +234,7 @@ def smooth_trajectory(
             eq.add(
                 np.array([[c0]]), np.array([[c0]]), np.array([[[w0]]]), np.array([[w0 * bias[0]]])
             )
+            cost += w0 * float(bias[0]) ** 2 + ww * float(np.sum(np.diff(bias) ** 2))
             if n_g > 1:  # the random walk b_{s+1} - b_s
                 k = c0 + np.arange(n_g - 1)
                 cols = np.stack([k, k + 1], axis=1)
@@ -233,7 +244,8 @@ def smooth_trajectory(
         if s_pose.size:
             nu, hp, hl = sightings_batch(x[s_pose], lm[s_lm], s_line, s_z)
             cov = r_cov if free_landmarks else r_cov + hl @ p_lm[s_lm] @ hl.transpose(0, 2, 1)
-            wgt = _robust(nu, np.linalg.inv(cov), np.full(nu.shape[0], huber))
+            wgt, c = _robust(nu, np.linalg.inv(cov), np.full(nu.shape[0], huber))
+            cost += c
             # the residual is h - z = -nu
             if free_landmarks:
                 eq.factor2(pose_cols[s_pose], hp, lm_cols, hl, wgt, -nu)
@@ -261,11 +273,12 @@ def smooth_trajectory(
         unit = np.zeros((n_x, 2 * n_l))
         unit[n_p + np.arange(2 * n_l), np.arange(2 * n_l)] = 1.0
         inv = lu.solve(unit)[n_p : n_p + 2 * n_l]
-        cov_out = np.stack([inv[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] for i in range(n_l)])
-        cov_out = 0.5 * (cov_out + cov_out.transpose(0, 2, 1))
+        joint = 0.5 * (inv + inv.T)
+        cov_out = np.stack([joint[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] for i in range(n_l)])
     else:
         cov_out = p_lm.copy()
-    return SmoothingResult(x, lm, cov_out, bias, done)
+        joint = _empty((0, 0))
+    return SmoothingResult(x, lm, cov_out, bias, done, cost, joint)
 
 
 class _Normal:
@@ -363,12 +376,17 @@ class _BandedCholesky:
         return np.asarray(cho_solve_banded((self._factor, False), rhs), float)
 
 
-def _robust(res: FloatArray, info: FloatArray, threshold: FloatArray) -> FloatArray:
+def _robust(res: FloatArray, info: FloatArray, threshold: FloatArray) -> tuple[FloatArray, float]:
     """Huber-weighted information: ``info`` scaled by ``k / d`` where the whitened
-    residual ``d`` exceeds the factor's threshold ``k`` (inf: no kernel)."""
-    d = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", res, info, res), 1e-300))
-    scale = np.where(d <= threshold, 1.0, threshold / np.maximum(d, 1e-300))
-    return scale[:, None, None] * info
+    residual ``d`` exceeds the factor's threshold ``k`` (inf: no kernel); and the factors'
+    cost, ``d^2`` inside the threshold, ``2 k d - k^2`` beyond."""
+    d2 = np.maximum(np.einsum("ni,nij,nj->n", res, info, res), 1e-300)
+    d = np.sqrt(d2)
+    inside = d <= threshold
+    scale = np.where(inside, 1.0, threshold / np.maximum(d, 1e-300))
+    k = np.where(inside, 0.0, threshold)
+    cost = float(np.sum(np.where(inside, d2, 2.0 * k * d - k * k)))
+    return scale[:, None, None] * info, cost
 
 
 def _normalise_lines(lm: FloatArray, line: np.ndarray) -> None:

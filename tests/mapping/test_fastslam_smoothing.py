@@ -205,7 +205,8 @@ def _cfg(smooth: Literal["off", "poses", "map"]) -> BackendConfig:
         name="fastslam",
         particles=30,
         graph=GraphConfig(spike_surface_correction=False),
-        fastslam=FastSlamConfig(smooth=smooth),
+        # the labels stay the filter's (merging duplicates: test_fastslam_merge.py)
+        fastslam=FastSlamConfig(smooth=smooth, merge_duplicates=False),
     )
 
 

@@ -217,7 +217,8 @@ def _duplicate_pairs(
         chosen.remove(max(chosen, key=lambda k: float(d2[k])))
     # far pairs: constellations grown from each candidate, the next pair always the one
     # whose chi-square given the group is least (one landmark per pair at most); the
-    # largest wins when no other as large is within MERGE_MARGIN of its chi-square
+    # largest wins when no other as large is within MERGE_MARGIN of its chi-square and
+    # contradicts it (the start taken for its neighbours; not: a tree mapped three times)
     taken = {int(r) for k in chosen for r in (a[k], b[k])}
     far = [k for k in hit.tolist() if wide[k] and int(a[k]) not in taken and int(b[k]) not in taken]
     groups: dict[frozenset[int], float] = {}
@@ -238,10 +239,31 @@ def _duplicate_pairs(
             group.append(k)
             chi = best_chi
         groups[frozenset(group)] = chi
+
+    def contradicts(one: list[int], other: list[int]) -> bool:
+        """Whether merging both groups would make one object of two points seen in one
+        keyframe (a landmark mapped three times gives groups that agree)."""
+        root = list(range(n))
+
+        def find(r: int) -> int:
+            while root[r] != r:
+                root[r] = root[root[r]]
+                r = root[r]
+            return r
+
+        for k in one + other:
+            root[find(int(a[k]))] = find(int(b[k]))
+        rows = sorted({int(r) for k in one + other for r in (a[k], b[k])})
+        comp = np.array([find(r) for r in rows])
+        same = (comp[:, None] == comp[None, :]) & ~np.eye(len(rows), dtype=bool)
+        return bool(np.any(same & together[np.ix_(rows, rows)] & ~line[rows][:, None]))
+
     if groups:
         size = max(len(g) for g in groups)
         top = sorted((chi, sorted(g)) for g, chi in groups.items() if len(g) == size)
-        unique = len(top) == 1 or top[1][0] - top[0][0] >= MERGE_MARGIN
+        unique = all(
+            chi - top[0][0] >= MERGE_MARGIN or not contradicts(top[0][1], g) for chi, g in top[1:]
+        )
         if size >= constellation_min and unique:
             chosen += top[0][1]
     return [(int(a[k]), int(b[k])) for k in chosen]

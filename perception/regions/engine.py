@@ -22,6 +22,7 @@ from perception.regions.rules import (
     RuleSet,
     load_rules,
 )
+from semslam.core.checks import readonly
 from semslam.core.classes import CLASS_BY_NAME, TERRAIN_CLASSES
 from semslam.core.cues import CellCues, Classification
 from semslam.core.labelled_map import NAV_NO, NAV_UNKNOWN, NAV_YES
@@ -257,15 +258,20 @@ def classify(
                 )
     rule, rule_names = _combine(rs, dec, size)
     shape = grid.shape
+
+    def handed(v: NDArray[Any]) -> NDArray[Any]:
+        # handed over read-only: the Classification takes the arrays as they are, no copy
+        return readonly(v.reshape(shape))
+
     return Classification(
         grid=grid,
-        terrain=terrain_v.reshape(shape),
-        terrain_confidence=conf[TERRAIN].reshape(shape),
-        navigable={p: nav_v[p].reshape(shape) for p in rs.platforms},
-        navigable_confidence={p: conf[p].reshape(shape) for p in rs.platforms},
+        terrain=handed(terrain_v),
+        terrain_confidence=handed(conf[TERRAIN]),
+        navigable={p: handed(nav_v[p]) for p in rs.platforms},
+        navigable_confidence={p: handed(conf[p]) for p in rs.platforms},
         rules=rs.rule_names,
-        decided_by={o: dec[o].reshape(shape) for o in rs.order},
-        rule=rule.reshape(shape),
+        decided_by={o: handed(dec[o]) for o in rs.order},
+        rule=handed(rule),
         rule_names=rule_names,
     )
 

@@ -25,9 +25,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike, DTypeLike, NDArray
 
-from semslam.core.checks import as_array
+from semslam.core.checks import all_finite, as_array
 from semslam.core.classes import TERRAIN_CLASSES
 from semslam.core.errors import ShapeError
 from semslam.core.grid import GridSpec
@@ -56,6 +56,28 @@ CLASS_CUES: tuple[str, ...] = tuple(f"p_{c.name}" for c in TERRAIN_CLASSES)
 N_CLASSES = len(TERRAIN_CLASSES)
 
 
+def adopt_array(
+    value: ArrayLike, shape: tuple[int, ...], name: str, dtype: DTypeLike, finite: bool = True
+) -> NDArray[np.generic]:
+    """``value`` itself when it is already a read-only array of ``dtype`` and ``shape``
+    (handed over: the records below are read-only, and a second copy of a whole map's
+    rasters is what made the hour's peak; checked for finiteness like the copy), else a
+    checked read-only copy (:func:`~semslam.core.checks.as_array`). A read-only broadcast
+    view (the uniform terrain prior of a lidar-only map) stays a view."""
+    if (
+        isinstance(value, np.ndarray)
+        and not value.flags.writeable
+        and value.dtype == np.dtype(dtype)
+        and value.shape == tuple(shape)
+    ):
+        # a broadcast axis repeats the same numbers: test them once
+        distinct = value[tuple(slice(0, 1) if st == 0 else slice(None) for st in value.strides)]
+        if finite and value.dtype.kind == "f" and not all_finite(distinct):
+            raise ShapeError(f"{name}: contains NaN or inf")
+        return value
+    return as_array(value, shape, name, dtype=dtype, finite=finite)
+
+
 def cue_names() -> tuple[str, ...]:
     """Every cue name a :class:`CellCues` answers to."""
     return SCALAR_CUES + CLASS_CUES
@@ -77,7 +99,7 @@ class CellCues:
 
     def __post_init__(self) -> None:
         shape = self.grid.shape
-        tp = as_array(
+        tp = adopt_array(
             self.terrain_probability,
             (N_CLASSES, *shape),
             "cues.terrain_probability",
@@ -98,7 +120,7 @@ class CellCues:
                 value = np.full(shape, OPTIONAL_CUES[name], np.float32)
             # distance may be inf and height/step NaN: only p_occupied/observed must be finite
             finite = name in (P_OCCUPIED, OBSERVED)
-            scalars[name] = as_array(  # type: ignore[assignment]
+            scalars[name] = adopt_array(  # type: ignore[assignment]
                 value, shape, f"cues.{name}", dtype=np.float32, finite=finite
             )
         object.__setattr__(self, "scalars", scalars)
@@ -221,12 +243,12 @@ class Classification:
     def __post_init__(self) -> None:
         shape = self.grid.shape
         object.__setattr__(
-            self, "terrain", as_array(self.terrain, shape, "classification.terrain", np.uint8)
+            self, "terrain", adopt_array(self.terrain, shape, "classification.terrain", np.uint8)
         )
         object.__setattr__(
             self,
             "terrain_confidence",
-            as_array(
+            adopt_array(
                 self.terrain_confidence, shape, "classification.terrain_confidence", np.float32
             ),
         )
@@ -236,7 +258,7 @@ class Classification:
             self,
             "navigable",
             {
-                p: as_array(v, shape, f"classification.navigable.{p}", np.int8)
+                p: adopt_array(v, shape, f"classification.navigable.{p}", np.int8)
                 for p, v in self.navigable.items()
             },
         )
@@ -244,7 +266,7 @@ class Classification:
             self,
             "navigable_confidence",
             {
-                p: as_array(v, shape, f"classification.navigable_confidence.{p}", np.float32)
+                p: adopt_array(v, shape, f"classification.navigable_confidence.{p}", np.float32)
                 for p, v in self.navigable_confidence.items()
             },
         )
@@ -252,11 +274,11 @@ class Classification:
             self,
             "decided_by",
             {
-                k: as_array(v, shape, f"classification.decided_by.{k}", np.int16)
+                k: adopt_array(v, shape, f"classification.decided_by.{k}", np.int16)
                 for k, v in self.decided_by.items()
             },
         )
-        rule = as_array(self.rule, shape, "classification.rule", np.int16)
+        rule = adopt_array(self.rule, shape, "classification.rule", np.int16)
         if rule.size and int(rule.max()) >= len(self.rule_names):
             raise ShapeError("classification.rule: index beyond rule_names")
         object.__setattr__(self, "rule", rule)

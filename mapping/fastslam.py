@@ -98,6 +98,9 @@ MERGE_SEARCH_M = 10.0
 #: a pair is ambiguous when a rival of either landmark is less than this much less
 #: likely (squared Mahalanobis distance: 2 ln 100, a likelihood ratio of 100)
 MERGE_MARGIN = 2.0 * math.log(100.0)
+#: constellations are grown from (and of) at most this many of the most likely far
+#: pairs (growing costs their number squared chi-squares per group)
+MERGE_FAR_MAX = 40
 
 
 @dataclass(frozen=True, slots=True)
@@ -221,6 +224,7 @@ def _duplicate_pairs(
     # contradicts it (the start taken for its neighbours; not: a tree mapped three times)
     taken = {int(r) for k in chosen for r in (a[k], b[k])}
     far = [k for k in hit.tolist() if wide[k] and int(a[k]) not in taken and int(b[k]) not in taken]
+    far = sorted(far, key=lambda k: float(d2[k]))[:MERGE_FAR_MAX]
     groups: dict[frozenset[int], float] = {}
     for seed in far:
         group, chi = [seed], float(d2[seed])

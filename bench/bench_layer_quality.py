@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_layer_quality.py [--worlds office,park,plaza,campus]
         [--seeds 0,1,2] [--duration 60] [--aerial] [--no-ground] [--colour] [--learned]
-        [--pipeline [--cues-every N]]
+        [--pipeline [--cues-every N]] [--crowns disc|volume]
 
 Ground: ``semslam.layers_stage.layers_from_true_poses`` (true poses and landmarks, so the
 figures are the layers', not SLAM's), ground-camera cues classified by the shipped patch
@@ -15,9 +15,11 @@ the strict mIoU: the cells within one truth cell of a truth class boundary left 
 (``terrain_confusion(..., boundary_void=1)``; pooled as ``"cells":
 "observed_boundary_void1"``). Aerial (``--aerial``): the whole aerial pipeline
 (``semslam.facade.map_from_run``) on a simulated aerial run, scored as ``semslam eval``
-scores it (truth through the trajectory alignment). Each line carries the issue-7
-figures: navigability accuracy per platform (unknown counts wrong), false-navigable rate,
-terrain mIoU (``over="union"``), the fraction of observed cells decided, and CPU seconds.
+scores it (truth through the trajectory alignment); ``--crowns volume`` redraws its
+camera with the trees as solids (``datasets_synthetic.aerial.with_crowns``). Each line
+carries the issue-7 figures: navigability accuracy per platform (unknown counts wrong),
+false-navigable rate, terrain mIoU (``over="union"``), the fraction of observed cells
+decided, and CPU seconds.
 """
 
 from __future__ import annotations
@@ -207,16 +209,26 @@ def ground(world: str, seed: int, duration: float, colour: bool, learned: bool) 
 
 
 def pipeline_map(
-    world: str, seed: int, duration: float, platform: str, cues_every: int | None = None
+    world: str,
+    seed: int,
+    duration: float,
+    platform: str,
+    cues_every: int | None = None,
+    crowns: str = "disc",
 ) -> None:
     """The whole pipeline (``semslam.facade.map_from_run``: estimated poses, the
     pipeline's own camera cues) on a simulated run, scored as ``semslam eval`` scores it.
-    ``cues_every`` overrides ``pipeline.terrain_cues_every`` (ground runs)."""
+    ``cues_every`` overrides ``pipeline.terrain_cues_every`` (ground runs); ``crowns``
+    is how the aerial camera draws the trees (``datasets_synthetic.aerial.DownRenderer``)."""
+    from datasets_synthetic import load_world
+    from datasets_synthetic.aerial import with_crowns
     from semslam.config import SemslamConfig
     from semslam.evaluation import ate
     from semslam.facade import map_from_run
 
     run = simulate(world, platform, duration_s=duration, seed=seed)
+    if platform == "aerial" and crowns != "disc":
+        run = with_crowns(run, load_world(world), crowns)
     cfg = SemslamConfig()
     if cues_every is not None:
         cfg = dataclasses.replace(
@@ -247,6 +259,7 @@ def pipeline_map(
                 "duration_s": duration,
                 "terrain_cues": "patch_mlp",
                 "terrain_cues_every": cfg.pipeline.terrain_cues_every,
+                **({"crowns": crowns} if platform == "aerial" else {}),
                 **s,
                 "cpu_s": round(cpu, 2),
             }
@@ -277,6 +290,12 @@ def main() -> int:
         default=None,
         help="pipeline.terrain_cues_every for --pipeline (default: the configuration's)",
     )
+    ap.add_argument(
+        "--crowns",
+        choices=("disc", "volume"),
+        default="disc",
+        help="how the aerial camera draws the trees (--aerial; default: the simulator's)",
+    )
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",") if s]
     for world in [w for w in args.worlds.split(",") if w]:
@@ -286,7 +305,7 @@ def main() -> int:
             if args.pipeline:
                 pipeline_map(world, seed, args.duration, "ground", args.cues_every)
             if args.aerial and world != "office":
-                pipeline_map(world, seed, args.duration, "aerial")
+                pipeline_map(world, seed, args.duration, "aerial", crowns=args.crowns)
     print_pooled()
     return 0
 

@@ -17,7 +17,9 @@ it passes over. Sensors:
 * camera ``down``: a gimbal-stabilised pinhole looking straight down (image up is the
   robot's forward direction). Ground pixels sample the orthophoto through the ground
   homography; obstacle tops lower than the camera (tree canopies as discs, roofs,
-  pillar and post tops) are drawn at their height, so they appear larger and shifted.
+  pillar and post tops) are drawn at their height, so they appear larger and shifted
+  (:class:`DownRenderer`; ``crowns="volume"`` draws cylinders and tree crowns as solids
+  instead, :func:`with_crowns` redraws a run so).
 """
 
 from __future__ import annotations
@@ -31,13 +33,15 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from datasets_synthetic.camera import lazy_stream, pinhole
+from datasets_synthetic.camera import TRUNK_HEIGHT, lazy_stream, pinhole
 from datasets_synthetic.config import SimulationConfig
 from datasets_synthetic.errors import SimulationError
 from datasets_synthetic.geometry import points_in_polygon
 from datasets_synthetic.planner import plan_loop
 from datasets_synthetic.textures import (
     MATERIALS,
+    TILE_METRES,
+    cylinder_materials,
     ground_plan,
     sample_ground_plan,
     sample_material,
@@ -49,7 +53,7 @@ from semslam.core.progress import ProgressFn
 from semslam.core.records import CameraModel, Trajectory
 from semslam.core.run import AltimeterSamples, Run
 from semslam.core.truth import GroundTruth
-from semslam.core.types import FloatArray
+from semslam.core.types import FloatArray, IntArray
 
 #: the truth motion is simulated on a 10 ms grid
 STEP_NS = 10_000_000
@@ -74,12 +78,35 @@ def down_camera_model(cfg: SimulationConfig) -> CameraModel:
     )
 
 
-class DownRenderer:
-    """Renders the downward view for a pose ``(x, y, yaw)`` and camera height above ground."""
+#: how the downward camera draws the cylinders (see :class:`DownRenderer`)
+CROWN_MODES: tuple[str, ...] = ("disc", "volume")
 
-    def __init__(self, world: World, model: CameraModel) -> None:
+
+class DownRenderer:
+    """Renders the downward view for a pose ``(x, y, yaw)`` and camera height above ground.
+
+    Every pixel shows the first surface its ray meets (a depth buffer): the ground
+    (orthophoto), a roof (a building's footprint at its height) or a cylinder. With
+    ``crowns="disc"`` (the default: the runs as they have always been) a cylinder is its
+    top, a flat disc at its height (a tree's: its canopy, in leaves), so an oblique ray
+    passes beneath a canopy and sees the ground under it. With ``crowns="volume"`` the
+    cylinders are solids, the forward camera's: each cylinder from the ground up (a
+    tree's trunk up to ``TRUNK_HEIGHT``) and each tree's crown from ``TRUNK_HEIGHT`` to
+    the tree's top with the canopy radius; a ray meets the top or enters the side, so a
+    crown hides the ground under it and shows its side in images whose footprint at the
+    tree's height misses it. The crown's top is flat: its rim seen from above lies at the
+    tree's height (what the aerial truth and the canopy triangulation mean by a canopy's
+    height).
+    """
+
+    def __init__(self, world: World, model: CameraModel, crowns: str = "disc") -> None:
+        if crowns not in CROWN_MODES:
+            raise SimulationError(
+                f"aerial camera: crowns must be one of {CROWN_MODES}, got {crowns!r}"
+            )
         self.world = world
         self.model = model
+        self.crowns = crowns
         self.bank = texture_bank(world)
         u = (np.arange(model.width) + 0.5 - model.cx) / model.fx
         v = (np.arange(model.height) + 0.5 - model.cy) / model.fy
@@ -87,14 +114,43 @@ class DownRenderer:
         # robot-frame horizontal offset per metre of height: forward = -b, left = -a
         self.fwd = (-b).ravel()
         self.left = (-a).ravel()
+        #: the same per column (a) and per row (b)
+        self.col_a, self.row_b = u, v
         tree = world.cyl_cls == object_code("tree")
-        self.top_r = np.where(
-            tree, np.maximum(world.cyl_canopy, world.cyl_radius), world.cyl_radius
-        )
-        self.top_mat = np.where(
-            tree, MATERIALS.index("leaves"), MATERIALS.index("concrete")
-        ).astype(np.int64)
-        self.leaves = MATERIALS.index("leaves")
+        leaves, concrete = MATERIALS.index("leaves"), MATERIALS.index("concrete")
+        top_mat = np.where(tree, leaves, concrete).astype(np.int64)
+        #: the solids: centre, radius, (base, top) heights, the material of the side and
+        #: of the top
+        if crowns == "disc":
+            # a tree's top is its canopy (or its trunk, if wider); no sides
+            self.v_xy = world.cyl_xy
+            self.v_r = np.where(
+                tree, np.maximum(world.cyl_canopy, world.cyl_radius), world.cyl_radius
+            )
+            self.v_z = np.stack([world.cyl_height, world.cyl_height], axis=1)
+            self.v_side = self.v_top = top_mat
+        else:
+            # every cylinder (a crowned tree's trunk ends where its crown begins), then
+            # the crowns; a crownless tree wider than its trunk is a bush of leaves
+            crown = tree & (world.cyl_canopy > world.cyl_radius) & (world.cyl_height > TRUNK_HEIGHT)
+            bush = tree & ~crown & (world.cyl_canopy > world.cyl_radius)
+            nc, nk = world.n_cylinders, int(crown.sum())
+            self.v_xy = np.concatenate([world.cyl_xy, world.cyl_xy[crown]])
+            self.v_r = np.concatenate(
+                [np.where(bush, world.cyl_canopy, world.cyl_radius), world.cyl_canopy[crown]]
+            )
+            trunk_top = np.where(crown, TRUNK_HEIGHT, world.cyl_height)
+            self.v_z = np.concatenate(
+                [
+                    np.stack([np.zeros(nc), trunk_top], axis=1),
+                    np.stack([np.full(nk, TRUNK_HEIGHT), world.cyl_height[crown]], axis=1),
+                ]
+            )
+            side = np.where(bush, leaves, cylinder_materials(world))
+            self.v_side = np.concatenate([side, np.full(nk, leaves)]).astype(np.int64)
+            self.v_top = np.concatenate([top_mat, np.full(nk, leaves)]).astype(np.int64)
+        # each side shows its own part of its material's tile
+        self.v_offset = (np.arange(self.v_r.size) * 0.61803398875 * TILE_METRES) % TILE_METRES
 
     def render(self, pose_alt: FloatArray) -> NDArray[np.uint8]:
         x, y, th, alt = (float(q) for q in pose_alt)
@@ -107,63 +163,92 @@ class DownRenderer:
         plan = ground_plan(self.world, fp[:1])
         plan = [(lo, lg, np.arange(gx.shape[0])) for lo, lg, _ in plan]
         img = sample_ground_plan(self.world, self.bank, plan, gx, gy)
+        # depth below the camera of the first surface each ray meets: the ground, so far
+        zbuf = np.full(gx.shape[0], alt)
         half_w = alt * math.hypot(m.width / m.fx, m.height / m.fy) / 2
-        # obstacle tops, lowest first (higher ones are nearer the camera and cover them)
         w = self.world
-        tops: list[tuple[float, str, int]] = []
-        d = np.hypot(w.cyl_xy[:, 0] - x, w.cyl_xy[:, 1] - y)
-        near = np.flatnonzero((d < half_w + self.top_r + 5) & (w.cyl_height < alt - 0.5))
-        for ci in near.tolist():
-            tops.append((float(w.cyl_height[ci]), "cyl", int(ci)))
-        for bi, (poly, h) in enumerate(w.buildings()):
-            if h < alt - 0.5:
-                cen = poly.mean(axis=0)
-                rad = float(np.max(np.hypot(*(poly - cen).T)))
-                if math.hypot(cen[0] - x, cen[1] - y) < half_w * alt / max(alt - h, 0.5) + rad:
-                    tops.append((h, "bld", bi))
-        tops.sort()
-        polys = list(w.buildings())
         H, W = m.height, m.width
-        for h, kind, i in tops:
-            depth = alt - h
-            if kind == "cyl":
-                r = float(self.top_r[i])
-                pts = w.cyl_xy[i][None, :] + r * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])
-            else:
-                pts = polys[i][0]
-            # the shape's pixel box: offsets in the robot frame, divided by depth
+
+        def pixel_block(pts: FloatArray, depths: tuple[float, ...]) -> IntArray | None:
+            """Flat indices of the pixel box of ``pts`` (world xy) seen at ``depths``."""
             rel = pts - np.array([x, y])
-            fwd = (c * rel[:, 0] + s * rel[:, 1]) / depth
-            left = (-s * rel[:, 0] + c * rel[:, 1]) / depth
-            us, vs = m.cx - m.fx * left, m.cy - m.fy * fwd
+            fwd = c * rel[:, 0] + s * rel[:, 1]
+            left = -s * rel[:, 0] + c * rel[:, 1]
+            us = np.concatenate([m.cx - m.fx * left / z for z in depths])
+            vs = np.concatenate([m.cy - m.fy * fwd / z for z in depths])
             c0, c1 = max(0, int(us.min()) - 1), min(W, int(us.max()) + 2)
             r0, r1 = max(0, int(vs.min()) - 1), min(H, int(vs.max()) + 2)
             if c0 >= c1 or r0 >= r1:
+                return None
+            return (np.arange(r0, r1)[:, None] * W + np.arange(c0, c1)[None, :]).ravel()
+
+        zimg = zbuf.reshape(H, W)
+        d = np.hypot(self.v_xy[:, 0] - x, self.v_xy[:, 1] - y)
+        near = np.flatnonzero((d < half_w + self.v_r + 5) & (self.v_z[:, 1] < alt - 0.5))
+        for i in near.tolist():
+            r = float(self.v_r[i])
+            z_top, z_bot = alt - float(self.v_z[i, 1]), alt - float(self.v_z[i, 0])
+            # the axis in the robot frame (forward, left), relative to the camera
+            ex, ey = float(self.v_xy[i, 0]) - x, float(self.v_xy[i, 1]) - y
+            pf, pl = c * ex + s * ey, -s * ex + c * ey
+            # pixel box of the top and the base circles (the solid lies in their hull)
+            us = [m.cx - m.fx * (pl + k * r) / z for z in (z_top, z_bot) for k in (-1, 1)]
+            vs = [m.cy - m.fy * (pf + k * r) / z for z in (z_top, z_bot) for k in (-1, 1)]
+            c0, c1 = max(0, int(min(us)) - 1), min(W, int(max(us)) + 2)
+            r0, r1 = max(0, int(min(vs)) - 1), min(H, int(max(vs)) + 2)
+            if c0 >= c1 or r0 >= r1:
                 continue
-            block = (np.arange(r0, r1)[:, None] * W + np.arange(c0, c1)[None, :]).ravel()
+            # a pixel's ray at depth z is at (-b z, -a z) in the robot frame: its offset
+            # from the axis is q(z), |q|^2 = (b z + pf)^2 + (a z + pl)^2, separable in the
+            # row (b) and the column (a). It meets the top disc at z_top, or enters the
+            # side (|q| = r, the smaller root) between z_top and z_bot
+            av, bv = self.col_a[c0:c1], self.row_b[r0:r1]
+            on_top = ((bv * z_top + pf) ** 2)[:, None] + ((av * z_top + pl) ** 2)[None, :] <= r * r
+            qa = (bv * bv)[:, None] + (av * av)[None, :]
+            qb = (bv * pf)[:, None] + (av * pl)[None, :]
+            disc = qb * qb - qa * (pf * pf + pl * pl - r * r)
+            z_in = (-qb - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(qa, 1e-12)
+            side = (disc >= 0) & (z_in >= z_top) & (z_in <= z_bot)
+            z_hit = np.where(on_top, z_top, np.where(side, z_in, np.inf))
+            vis = z_hit < zimg[r0:r1, c0:c1]
+            if not vis.any():
+                continue
+            rr_, cc_ = np.nonzero(vis)
+            idx = (rr_ + r0) * W + (cc_ + c0)
+            zs = z_hit[vis]
+            zbuf[idx] = zs
+            top = on_top[vis]
+            # the hit in world coordinates; top: world-anchored (x, y), shaded darker
+            # towards the rim; side: (arc length, height), as dark as the top's rim
+            px, py = x + zs * dx[idx], y + zs * dy[idx]
+            ox, oy = px - self.v_xy[i, 0], py - self.v_xy[i, 1]
+            su = np.where(top, px, r * np.arctan2(oy, ox) + self.v_offset[i])
+            sv = np.where(top, py, alt - zs)
+            mat = np.where(top, self.v_top[i], self.v_side[i]).astype(np.int64)
+            rgb = sample_material(self.bank, mat, su, sv, zs / m.fx)
+            rr = np.minimum(np.hypot(ox, oy) / max(r, 1e-6), 1.0)
+            shade = np.where(top, 1.0 - 0.45 * rr**2, 0.55) * 255.0
+            img[idx] = rgb * shade[:, None].astype(np.float32)
+        for poly, h in w.buildings():
+            if h >= alt - 0.5:
+                continue
+            depth = alt - h
+            cen = poly.mean(axis=0)
+            rad = float(np.max(np.hypot(*(poly - cen).T)))
+            if math.hypot(cen[0] - x, cen[1] - y) >= half_w * alt / max(depth, 0.5) + rad:
+                continue
+            block = pixel_block(poly, (depth,))
+            if block is None:
+                continue
             px, py = x + depth * dx[block], y + depth * dy[block]
-            if kind == "cyl":
-                cx, cy = w.cyl_xy[i]
-                inside = (px - cx) ** 2 + (py - cy) ** 2 <= r * r
-                sel = np.flatnonzero(inside)
-                if sel.size == 0:
-                    continue
-                idx = block[sel]
-                mat = np.full(sel.size, int(self.top_mat[i]), np.int64)
-                rgb = sample_material(
-                    self.bank, mat, px[sel], py[sel], np.full(sel.size, depth / m.fx)
-                )
-                rr = np.hypot(px[sel] - cx, py[sel] - cy) / max(r, 1e-6)
-                shade = (1.0 - 0.45 * rr**2) * 255.0
-                img[idx] = rgb * shade[:, None].astype(np.float32)
-            else:
-                sel = np.flatnonzero(points_in_polygon(px, py, polys[i][0]))
-                if sel.size == 0:
-                    continue
-                fpi = np.full(1, depth / m.fx)
-                plan_r = [(p[0], p[1], np.arange(sel.size)) for p in ground_plan(self.world, fpi)]
-                roof = sample_ground_plan(self.world, self.bank, plan_r, px[sel], py[sel])
-                img[block[sel]] = roof * 0.9
+            sel = np.flatnonzero(points_in_polygon(px, py, poly) & (depth < zbuf[block]))
+            if sel.size == 0:
+                continue
+            zbuf[block[sel]] = depth
+            fpi = np.full(1, depth / m.fx)
+            plan_r = [(p[0], p[1], np.arange(sel.size)) for p in ground_plan(self.world, fpi)]
+            roof = sample_ground_plan(self.world, self.bank, plan_r, px[sel], py[sel])
+            img[block[sel]] = roof * 0.9
         return np.clip(img, 0, 255).astype(np.uint8).reshape(m.height, m.width, 3)
 
 
@@ -390,3 +475,18 @@ def simulate_aerial(
             "config": _config_dict(replace(cfg, duration_s=duration_s, seed=seed)),
         },
     )
+
+
+def with_crowns(run: Run, world: World, crowns: str) -> Run:
+    """A copy of the aerial ``run`` whose ``down`` camera draws the cylinders as
+    ``crowns`` (:data:`CROWN_MODES`; see :class:`DownRenderer`), at the same stamps and
+    true poses; everything else is shared with ``run``."""
+    cam = run.cameras.get("down")
+    truth = run.truth
+    if run.platform != "aerial" or cam is None or truth is None or truth.altitude is None:
+        raise SimulationError("with_crowns: needs a simulated aerial run with its down camera")
+    renderer = DownRenderer(world, cam.model, crowns)
+    rows = np.searchsorted(truth.trajectory.stamps, cam.stamps)
+    pa = np.concatenate([truth.trajectory.poses[rows], truth.altitude[rows, None]], axis=1)
+    stream = lazy_stream("down", cam.model, cam.stamps, pa, renderer.render)
+    return replace(run, cameras={**run.cameras, "down": stream})

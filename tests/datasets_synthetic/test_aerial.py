@@ -13,8 +13,10 @@ from datasets_synthetic.aerial import (
     DownRenderer,
     down_camera_model,
     obstacle_ceiling,
+    with_crowns,
 )
 from datasets_synthetic.builder import WorldBuilder
+from datasets_synthetic.errors import SimulationError
 from datasets_synthetic.world import World
 from datasets_synthetic.worlds import load_world
 from semslam.core.records import CameraModel
@@ -106,3 +108,71 @@ def test_aerial_run_has_a_down_camera_with_canopies_in_view() -> None:
     img = cam.frame(len(cam) - 1).image
     assert img.shape == (480, 640, 3)
     assert img.std() > 10.0
+
+
+@functools.lru_cache(maxsize=1)
+def _one_tree() -> World:
+    """Sand, and one tree at (8, 0): trunk 0.3 m, 15 m tall, canopy radius 3 m."""
+    b = WorldBuilder("one_tree", -30, -30, 30, 30, base="sand", texture_seed=5)
+    b.cylinder(8.0, 0.0, 0.3, 15.0, "tree", canopy=3.0)
+    return b.build()
+
+
+def _green(img: np.ndarray) -> np.ndarray:
+    f = img.astype(int)
+    return f[..., 1] - np.maximum(f[..., 0], f[..., 2]) > 20
+
+
+def _seen_ground(model: CameraModel, pose: np.ndarray, alt: float) -> tuple[np.ndarray, ...]:
+    v, u = np.mgrid[0 : model.height, 0 : model.width]
+    xy = _ground_point(model, pose, alt, u.ravel() + 0.5, v.ravel() + 0.5)
+    return xy[:, 0].reshape(v.shape), xy[:, 1].reshape(v.shape)
+
+
+def test_crowns_as_volumes_hide_the_ground_under_them_from_oblique_views() -> None:
+    model = down_camera_model(SimulationConfig())
+    world = _one_tree()
+    disc, volume = DownRenderer(world, model), DownRenderer(world, model, crowns="volume")
+    pose, alt = np.array([0.0, 0.0, 0.0]), 25.0
+    gx, gy = _seen_ground(model, pose, alt)
+    # pixels whose ground point lies within 1 m of the trunk: 8 m off the nadir, so their
+    # rays pass below the canopy's top (at 15 m they are 3.2 m out) but through the crown
+    under = np.hypot(gx - 8.0, gy) < 1.0
+    assert under.sum() > 1000
+    a, b = disc.render(np.append(pose, alt)), volume.render(np.append(pose, alt))
+    assert _green(a)[under].mean() < 0.02  # a flat disc at the top: the sand under it shows
+    assert _green(b)[under].mean() > 0.98  # a crown from 2.5 m up: leaves
+    # seen from straight above, the canopy's top is the same in both
+    above = np.array([8.0, 0.0, 0.3])
+    ta, tb = disc.render(np.append(above, alt)), volume.render(np.append(above, alt))
+    mid = (slice(200, 280), slice(280, 360))
+    assert np.array_equal(ta[mid], tb[mid]) and _green(tb[mid]).all()
+
+
+def test_a_crown_beside_the_footprint_at_its_height_shows_its_side() -> None:
+    model = down_camera_model(SimulationConfig())
+    world = _one_tree()
+    # 9 m to the side at 25 m: at the canopy's height (10 m below the camera) the image
+    # spans +-5.8 m sideways, the canopy starts 6 m out; its side reaches 2.5 m above ground
+    pose, alt = np.array([8.0, -9.0, 0.0]), 25.0
+    a = DownRenderer(world, model).render(np.append(pose, alt))
+    b = DownRenderer(world, model, crowns="volume").render(np.append(pose, alt))
+    assert _green(a).sum() == 0
+    side = _green(b)
+    assert side.sum() > 2000
+    # on the image's left (the robot's left: +y, towards the tree) only
+    assert side[:, : model.width // 2].sum() == side.sum()
+
+
+def test_crown_mode_is_checked_and_a_run_can_be_redrawn_with_volumes() -> None:
+    model = down_camera_model(SimulationConfig())
+    with pytest.raises(SimulationError, match="crowns must be one of"):
+        DownRenderer(_one_tree(), model, crowns="cone")
+    run = simulate("park", "aerial", duration_s=3.0, seed=2)
+    same = with_crowns(run, load_world("park"), "disc").cameras["down"]
+    vol = with_crowns(run, load_world("park"), "volume").cameras["down"]
+    cam = run.cameras["down"]
+    assert np.array_equal(same.stamps, cam.stamps) and np.array_equal(vol.stamps, cam.stamps)
+    assert np.array_equal(same.frame(2).image, cam.frame(2).image)
+    # the park's crowns beside the flight show their sides
+    assert any(not np.array_equal(vol.frame(i).image, cam.frame(i).image) for i in range(len(cam)))

@@ -30,6 +30,7 @@ from scipy.spatial import cKDTree
 from perception.config import LidarConfig
 from perception.lidar.icp import MatchReference, match_reference, match_to_reference
 from semslam.config import load_config
+from semslam.core.errors import UsageError
 from semslam.core.labelled_map import MapLandmarks
 from semslam.core.observations import LandmarkKind
 from semslam.core.records import Trajectory
@@ -73,6 +74,32 @@ def dead_reckoning_ate(run: Run) -> float | None:
         return None
     ref = run.reference
     return float(reference_report(run.odometry, ref.stamps, ref.xy)["ate_rmse_m"])
+
+
+def prefix_ate(
+    trajectory: Trajectory, run: Run, every_s: float = 150.0
+) -> dict[str, float | None] | None:
+    """ATE against the run's position reference of each prefix of the trajectory ending
+    every ``every_s`` seconds (and at its end), each prefix aligned on its own: where
+    the estimate leaves the reference (Victoria Park's GPS has gaps of minutes, so one
+    slice's figure rests on a few places). ``None`` where a prefix has under three
+    fixes."""
+    ref = run.reference
+    if ref is None or len(trajectory) < 2:
+        return None
+    start = int(trajectory.stamps[0])
+    span = (int(trajectory.stamps[-1]) - start) / 1e9
+    ends = [*np.arange(every_s, span, every_s).tolist(), span]
+    out: dict[str, float | None] = {}
+    for t in ends:
+        keep = np.asarray(ref.stamps) <= start + round(t * 1e9)
+        try:
+            rep = reference_report(trajectory, ref.stamps[keep], ref.xy[keep])
+        except UsageError:
+            out[f"{t:.0f}"] = None
+            continue
+        out[f"{t:.0f}"] = round(float(rep["ate_rmse_m"]), 2)
+    return out
 
 
 def close_point_pairs(landmarks: MapLandmarks, within: float = 0.5) -> int:
@@ -234,6 +261,11 @@ def main() -> None:
                     "reference_fixes": report.get("reference_fixes"),
                     "close_landmark_pairs": close_point_pairs(result.map.landmarks),
                     "dead_reckoning_ate_m": dead_reckoning_ate(run),
+                    # the ATE of each prefix (every 150 s), the map's and the odometry's
+                    "prefix_ate_m": prefix_ate(result.map.trajectory, run),
+                    "dead_reckoning_prefix_ate_m": (
+                        prefix_ate(run.odometry, run) if run.odometry is not None else None
+                    ),
                     "revisit_consistency": revisit_consistency(run, result.map.trajectory),
                     "reference_revisit_consistency": reference_consistency,
                     "scan_match_agreement": agreement,

@@ -1,6 +1,7 @@
 """Benchmark of the GTSAM back-ends; prints one JSON object per line, asserts nothing.
 
     .venv/bin/python bench/bench_backend.py [--data ../shared/data] [--repeat 1] [--skip-batch]
+        [--only-auto]
 
 - ``victoria_park_isam2``: ``Isam2Backend`` on GTSAM's Victoria Park file with known
   association: per-keyframe back-end time (``add_pose`` + ``add_point_sightings`` +
@@ -11,6 +12,10 @@
 - ``victoria_park_belief_<backend>``: ``belief()`` before every keyframe with sightings
   (as data association calls it), CPU time per call;
 - ``victoria_park_batch``: ``BatchBackend`` total time and final graph error;
+- ``victoria_park_auto``: the file with its identities removed (``semslam run FILE
+  --association auto``: ``semslam.graph_inputs.run_planar_auto``, iSAM2): agreement with
+  the file's identities (association precision and recall over its 3,640 sightings),
+  landmarks mapped against the file's 151, iSAM2 recoveries, graph error, CPU seconds;
 - ``g2o_<name>``: ``solve_pose_graph`` (chordal + LM, isotropic and g2o noise) with the
   SE-Sync objective against the published optimum.
 
@@ -36,8 +41,11 @@ from mapping.graph.gtsam_adapter import plain_isam2_planar
 from mapping.graph.isam2 import Isam2Backend
 from mapping.graph.planar import run_planar
 from mapping.io import PlanarSlamProblem, load_g2o, load_gtsam_planar
+from semslam.config import SemslamConfig
 from semslam.core.observations import LandmarkKind, PointObservations, RelativePoseMeasurement
+from semslam.core.progress import no_progress
 from semslam.core.se2 import Pose2
+from semslam.graph_inputs import run_planar_auto
 
 PUBLISHED = {"CSAIL": 31.70, "manhattan": 6432.0}
 
@@ -176,6 +184,21 @@ def bench_plain(p: PlanarSlamProblem) -> tuple[dict[str, Any], np.ndarray, np.nd
     return rec, steps, cpu
 
 
+def bench_auto(p: PlanarSlamProblem) -> dict[str, Any]:
+    t0 = time.process_time()
+    est, scores = run_planar_auto(p, SemslamConfig(), no_progress)
+    return {
+        "bench": "victoria_park_auto",
+        "association_precision": scores["association_precision"],
+        "association_recall": scores["association_recall"],
+        "landmarks": len(est.landmarks),
+        "file_landmarks": int(p.landmark_ids.shape[0]),
+        "isam2_recoveries": est.stats.get("isam2_recoveries"),
+        "graph_error": round(est.stats["graph_error"], 2),
+        "cpu_s": round(time.process_time() - t0, 2),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
@@ -183,11 +206,15 @@ def main() -> None:
     )
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--skip-batch", action="store_true")
+    ap.add_argument("--only-auto", action="store_true", help="only victoria_park_auto")
     args = ap.parse_args()
     data = Path(args.data)
     vp = data / "victoria_park" / "victoria_park.txt"
     if vp.exists():
         p = load_gtsam_planar(vp)
+        emit(bench_auto(p))
+        if args.only_auto:
+            return
         for rep in range(args.repeat):
             # alternate the order so that a load change does not favour one side
             if rep % 2 == 0:

@@ -92,8 +92,23 @@ def map_from_graph_file(
 def run_planar_auto(
     problem: PlanarSlamProblem, config: SemslamConfig, progress: ProgressFn
 ) -> tuple[Estimate, dict[str, float | None]]:
-    """Feed the problem with the file's identities removed: our associator decides."""
+    """Feed the problem with the file's identities removed: our associator decides.
+
+    The back-end gets the factors ``run_planar`` gives it with the file's identities (the
+    file's own odometry noise model, no odometry-bias variables), and the associator the
+    file's odometry (``Associator.add_motion``), as the pipeline hands it wheel odometry:
+    its gates then use the uncertainty of the robot relative to where each landmark was
+    last seen. Returns the estimate and the agreement with the file's identities
+    (``association_precision`` / ``association_recall``, ``semslam.evaluation``): a
+    sighting counts with the landmark its rows were given to the back-end as
+    (``Associator.final_id``), so a tentative's sightings handed to a mapped landmark
+    count with that landmark, and sightings never given to the back-end as unassociated.
+    """
     backend = make_backend(config.backend)
+    if hasattr(backend, "model_odometry_bias"):
+        # as run_planar: the file brings its own odometry model; the Backend interface
+        # does not declare the attribute
+        backend.model_odometry_bias = False
     associator = Associator.for_backend(config.association, config.backend)
     n = problem.n_poses
     starts = np.searchsorted(problem.sighting_pose, np.arange(n + 1), side="left")
@@ -109,6 +124,7 @@ def run_planar_auto(
                 Pose2.from_array(problem.odometry[k - 1]),
                 problem.odometry_covariance[k - 1],
             )
+            associator.add_motion(problem.odometry[k - 1], problem.odometry_covariance[k - 1])
         pose = backend.add_pose(int(ids[k]), odo)
         a, b = int(starts[k]), int(starts[k + 1])
         if b > a:
@@ -132,9 +148,7 @@ def run_planar_auto(
     backend.finish()
     estimate = backend.estimate()
     lab = np.concatenate(labels) if labels else np.zeros(0, np.int64)
-    lab = np.array(
-        [v if v >= 0 and associator.is_confirmed(int(v)) else -1 for v in lab.tolist()], np.int64
-    )
+    lab = np.array([associator.final_id(v) if v >= 0 else -1 for v in lab.tolist()], np.int64)
     tru = np.concatenate(truth) if truth else np.zeros(0, np.int64)
     precision, recall = association_scores(lab, tru) if lab.size else (None, None)
     return estimate, {"association_precision": precision, "association_recall": recall}

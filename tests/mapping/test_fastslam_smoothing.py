@@ -142,6 +142,10 @@ def test_full_smoothing_is_the_least_squares_solution_of_poses_landmarks_and_bia
         np.testing.assert_allclose(
             got.landmark_covariances[i], cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], rtol=1e-4
         )
+    # ... with their cross-covariances (the duplicate merging's joint test), and the cost is
+    # the chi-square of the solution (no kernel: the sum of the squared whitened residuals)
+    np.testing.assert_allclose(got.landmark_joint_covariance, cov, rtol=1e-4, atol=1e-12)
+    assert got.cost == pytest.approx(float(np.sum(ref.fun**2)), rel=1e-6)
 
 
 @pytest.mark.parametrize("loop", [False, True], ids=["consecutive", "loop-closure"])

@@ -6,9 +6,10 @@ import logging
 import numpy as np
 import pytest
 
+from perception.camera.geometry import robot_bearings
 from perception.camera.tracks import VisualTracker
 from semslam.core.records import CameraFrame
-from semslam.core.se2 import Pose2
+from semslam.core.se2 import Pose2, wrap_angle
 from tests.perception.camera.cameras import forward_camera
 from tests.perception.camera.scenes import render, room
 
@@ -116,3 +117,33 @@ def test_tracking_is_deterministic(drive: tuple[list[Pose2], list[np.ndarray]]) 
         np.testing.assert_array_equal(a.track_id, b.track_id)
         np.testing.assert_array_equal(a.bearing, b.bearing)
         np.testing.assert_array_equal(a.descriptor, b.descriptor)
+
+
+def test_tracks_on_the_horizon_are_tracked_but_not_reported(
+    drive: tuple[list[Pose2], list[np.ndarray]],
+) -> None:
+    # the same frames through a tracker that reports every track and one with a horizon
+    # band: the tracks are the same, and what the band leaves out is exactly the
+    # sightings whose ray is within it of the horizontal plane
+    _, images = drive
+    cam = forward_camera()
+    band = 0.03
+    every, default = VisualTracker(cam, horizon_band=0.0), VisualTracker(cam, horizon_band=band)
+    dropped = kept = 0
+    for i, img in enumerate(images):
+        frame = CameraFrame(i * 100_000_000, img)
+        a, b = every.process(frame), default.process(frame)
+        assert every.last_features is not None
+        azimuth, elevation = robot_bearings(every.last_features.keypoints, cam)
+        reported = dict(zip(b.track_id.tolist(), b.bearing.tolist(), strict=True))
+        for tid, bearing in zip(a.track_id.tolist(), a.bearing.tolist(), strict=True):
+            # the keypoints of this bearing (several may share a column)
+            el = np.abs(elevation[np.abs(wrap_angle(azimuth - bearing)) < 1e-9])
+            if tid in reported:
+                assert reported.pop(tid) == bearing and np.any(el >= band)
+                kept += 1
+            else:
+                assert np.any(el < band)
+                dropped += 1
+        assert not reported  # nothing the full tracker does not report
+    assert dropped >= 20 and kept >= 2 * dropped

@@ -16,6 +16,8 @@
   --association auto``: ``semslam.graph_inputs.run_planar_auto``, iSAM2): agreement with
   the file's identities (association precision and recall over its 3,640 sightings),
   landmarks mapped against the file's 151, iSAM2 recoveries, graph error, CPU seconds;
+  for iSAM2 and for the EKF (the same associator against a belief with the pose-landmark
+  cross-covariances);
 - ``g2o_<name>``: ``solve_pose_graph`` (chordal + LM, isotropic and g2o noise) with the
   SE-Sync objective against the published optimum.
 
@@ -25,6 +27,7 @@ Each line carries the 1-minute load average: the machine is shared, so read timi
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -184,17 +187,20 @@ def bench_plain(p: PlanarSlamProblem) -> tuple[dict[str, Any], np.ndarray, np.nd
     return rec, steps, cpu
 
 
-def bench_auto(p: PlanarSlamProblem) -> dict[str, Any]:
+def bench_auto(p: PlanarSlamProblem, backend: str) -> dict[str, Any]:
+    config = SemslamConfig()
+    config = dataclasses.replace(config, backend=dataclasses.replace(config.backend, name=backend))
     t0 = time.process_time()
-    est, scores = run_planar_auto(p, SemslamConfig(), no_progress)
+    est, scores = run_planar_auto(p, config, no_progress)
     return {
         "bench": "victoria_park_auto",
+        "backend": backend,
         "association_precision": scores["association_precision"],
         "association_recall": scores["association_recall"],
         "landmarks": len(est.landmarks),
         "file_landmarks": int(p.landmark_ids.shape[0]),
         "isam2_recoveries": est.stats.get("isam2_recoveries"),
-        "graph_error": round(est.stats["graph_error"], 2),
+        "graph_error": est.stats.get("graph_error"),
         "cpu_s": round(time.process_time() - t0, 2),
     }
 
@@ -212,7 +218,8 @@ def main() -> None:
     vp = data / "victoria_park" / "victoria_park.txt"
     if vp.exists():
         p = load_gtsam_planar(vp)
-        emit(bench_auto(p))
+        for backend in ("isam2", "ekf"):
+            emit(bench_auto(p, backend))
         if args.only_auto:
             return
         for rep in range(args.repeat):

@@ -1,14 +1,16 @@
 """Aerial run and ground + aerial merge on pipeline-built maps. One JSON object per line.
 
     .venv/bin/python bench/bench_aerial_merge.py [--world park] [--seeds 7] [--duration 120]
-        [--cache DIR]
+        [--cache DIR] [--vo] [--crowns disc|volume]
 
 For each seed: simulate a ground robot (lidar only) and its aerial companion (same seed
 and duration: it surveys the area the ground robot drives), build both maps with the
 pipelines, merge them (relative pose unknown) and compare the merge's transform with the
 truth (:mod:`mapping.merge.evaluate`). ``--cache DIR`` keeps the runs and the maps in
 ``DIR/<world>-<seed>-<duration>/`` and reuses them (a merge change is then measured on
-the same maps in seconds; delete the folder after a pipeline change).
+the same maps in seconds; delete the folder after a pipeline change). ``--crowns volume``
+redraws the aerial run's camera with the trees as solids
+(``datasets_synthetic.aerial.with_crowns``; its cache folders end in ``-volume``).
 
 - ``aerial_vo``: the aerial visual odometry alone, before any loop closure or fusion with
   dead reckoning: the frame-to-frame motions (``AerialOdometry`` without loop closure)
@@ -58,8 +60,10 @@ sys.path.insert(0, str(ROOT))
 
 from scipy.spatial import cKDTree  # noqa: E402
 
+from datasets_synthetic.aerial import with_crowns  # noqa: E402
 from datasets_synthetic.config import SimulationConfig  # noqa: E402
 from datasets_synthetic.simulate import simulate  # noqa: E402
+from datasets_synthetic.worlds import load_world  # noqa: E402
 from mapping.errors import MappingError  # noqa: E402
 from mapping.layers.metrics import false_navigable_rate, navigable_accuracy  # noqa: E402
 from mapping.merge import merge_maps  # noqa: E402
@@ -256,9 +260,13 @@ def navigability(merged: LabelledMap, inputs: list[LabelledMap], runs: list[Run]
 FloatArray = np.ndarray
 
 
-def _case(world: str, seed: int, duration: float, cache: Path | None) -> dict[str, Any]:
-    """Runs and maps of one case, from the cache when it holds them."""
-    folder = cache / f"{world}-{seed}-{int(duration)}" if cache is not None else None
+def _case(
+    world: str, seed: int, duration: float, cache: Path | None, crowns: str = "disc"
+) -> dict[str, Any]:
+    """Runs and maps of one case, from the cache when it holds them; ``crowns``: how the
+    aerial camera draws the trees (``datasets_synthetic.aerial.DownRenderer``)."""
+    name = f"{world}-{seed}-{int(duration)}" + ("" if crowns == "disc" else f"-{crowns}")
+    folder = cache / name if cache is not None else None
     out: dict[str, Any] = {}
     if folder is not None and (folder / "aerial_map" / "manifest.json").exists():
         out["ground"] = load_run(folder / "ground")
@@ -276,7 +284,10 @@ def _case(world: str, seed: int, duration: float, cache: Path | None) -> dict[st
     )
     # written and read back as `semslam run` does: the simulator's camera stream is lazy,
     # and timing the pipeline on it would time the renderer too
-    simulate(world, "aerial", duration, seed).save(folder / "aerial")
+    aerial = simulate(world, "aerial", duration, seed)
+    if crowns != "disc":
+        aerial = with_crowns(aerial, load_world(world), crowns)
+    aerial.save(folder / "aerial")
     out["ground"] = load_run(folder / "ground")
     out["aerial"] = load_run(folder / "aerial")
     amap, cpu, wall = _timed_map(out["aerial"])
@@ -309,11 +320,19 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=120.0)
     ap.add_argument("--cache", type=Path, default=None, help="keep and reuse runs and maps here")
     ap.add_argument("--vo", action="store_true", help="measure the aerial visual odometry's drift")
+    ap.add_argument(
+        "--crowns",
+        choices=("disc", "volume"),
+        default="disc",
+        help="how the aerial camera draws the trees (default: the simulator's)",
+    )
     args = ap.parse_args()
     for seed in [int(s) for s in args.seeds.split(",")]:
-        case = _case(args.world, seed, args.duration, args.cache)
+        case = _case(args.world, seed, args.duration, args.cache, args.crowns)
         ground, aerial, gmap, amap = case["ground"], case["aerial"], case["gmap"], case["amap"]
-        key = {"world": args.world, "seed": seed, "duration_s": args.duration}
+        key: dict[str, Any] = {"world": args.world, "seed": seed, "duration_s": args.duration}
+        if args.crowns != "disc":
+            key["crowns"] = args.crowns
         if args.vo:
             print(json.dumps({"bench": "aerial_vo", **key, **_vo_entry(aerial)}), flush=True)
         aerr = tree_errors(amap, aerial, scale=True)

@@ -111,13 +111,16 @@ class GraphConfig:
     #: odometry's heading variance between their keyframes (pose guesses that drift
     #: within the odometry model fake parallax; mapping.graph.common.GraphBackend._triangulate)
     visual_parallax_sigmas: float = 3.0
-    #: a visual bearing factor's sigma is the tracker's (pixel noise) times this. The
-    #: tracker's sigma is right for one frame (plaza 200 s seed 0, on the true poses: 1.5
-    #: mrad RMS residual per track against 5.8 mrad claimed, lag-1 correlation 0.12), but
-    #: the graph believes the bearings far beyond what they give it: their relative
-    #: heading over 100 keyframes was 6.9 mrad RMS off without the lidar (lidar-only
-    #: 3.2), and the ATE fell steadily as the factors were widened (docs/camera.md)
-    visual_sigma_scale: float = 1.0
+    #: a visual bearing factor's sigma is the tracker's times this (the gate keeps the
+    #: tracker's). On the true poses the tracks' bearings are better than the tracker says
+    #: (plaza 200 s seed 0: 1.5 mrad RMS residual per track against 5.8 mrad, lag-1
+    #: correlation 0.12), yet the graph trusts them beyond what they give it: without the
+    #: lidar their relative heading over 200 keyframes is 10 mrad RMS off (lidar-only
+    #: 3.8), and the camera + lidar ATE fell as the factors were widened (seed 0: 0.0372 /
+    #: 0.0254 / 0.0195 / 0.0182 m at 1 / 2 / 4 / 8, lidar-only 0.0237). At 4 the worst of
+    #: 12 runs went from +57 % to +9 % on lidar-only, two of them lost part of their gain
+    #: (docs/camera.md, "Camera + lidar against lidar-only")
+    visual_sigma_scale: float = 4.0
     #: a triangulated visual landmark nearer than this to either camera position is rejected (m)
     visual_min_range: float = 0.5
     #: sigma (m) of the weak prior that keeps a bearing-only landmark determinate

@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from mapping.config import BackendConfig
+from mapping.backend import Estimate
+from mapping.config import BackendConfig, GraphConfig
 from mapping.errors import MappingError
 from mapping.graph.batch import BatchBackend
 from mapping.graph.isam2 import Isam2Backend
@@ -35,19 +36,21 @@ def _bearings(world_from_sensor: np.ndarray, landmarks: np.ndarray) -> np.ndarra
     return np.asarray(np.arctan2(d[:, 1], d[:, 0]) - world_from_sensor[2])
 
 
-def _offset_run(
-    cls: type, seed: int, with_offset: bool
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _offset_estimate(
+    cls: type,
+    seed: int,
+    with_offset: bool,
+    config: BackendConfig | None = None,
+    sigma: float = 0.001,
+) -> tuple[Estimate, np.ndarray, np.ndarray]:
     """Bearings measured from a camera ahead of the robot and 0.1 s of motion after each
-    keyframe; returns (estimated landmarks, the true positions of those landmarks,
-    estimated poses - truth)."""
+    keyframe; returns (the estimate, the true poses, the true landmarks)."""
     rng = np.random.default_rng(seed)
     poses = _arc(25)
     landmarks = rng.uniform([-2.0, 2.0], [5.0, 7.0], size=(12, 2))
     after = np.array([0.08, 0.0, 0.05])  # keyframe_from_robot at the frame's stamp
     sensor = compose_poses(after, CAMERA)[0]
-    b = cls(BackendConfig())
-    sigma = 0.001
+    b = cls(config or BackendConfig())
     for k in range(poses.shape[0]):
         odo = None
         if k:
@@ -64,10 +67,46 @@ def _offset_run(
             b.add_bearing_sightings(k, np.arange(12), z, np.full(12, sigma))
         b.update()
     b.finish()
-    est = b.estimate()
+    return b.estimate(), poses, landmarks
+
+
+def _offset_run(
+    cls: type, seed: int, with_offset: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_offset_estimate` as (estimated landmarks, the true positions of those
+    landmarks, estimated poses - truth)."""
+    est, poses, landmarks = _offset_estimate(cls, seed, with_offset)
     order = np.argsort(est.landmarks.ids)
     ids = est.landmarks.ids[order]
     return est.landmarks.state[order], landmarks[ids], est.poses - poses
+
+
+@pytest.mark.parametrize("cls", BACKENDS)
+def test_the_sigma_scale_widens_the_bearing_factors_and_keeps_the_gate(cls: type) -> None:
+    # bearings of 10 mrad and odometry of 1 mm: a landmark's marginal is mostly its
+    # bearings', so widening every bearing factor 4x widens it 3-4x; the gate
+    # (on the tracker's sigma) creates the same landmarks, at the same places within
+    # their uncertainty
+    runs = [
+        _offset_estimate(
+            cls, 0, True, BackendConfig(graph=GraphConfig(visual_sigma_scale=k)), sigma=0.01
+        )
+        for k in (1.0, 4.0)
+    ]
+    (base, _, truth), (wide, _, _) = runs
+    assert sorted(wide.landmarks.ids.tolist()) == sorted(base.landmarks.ids.tolist())
+    assert len(base.landmarks) == 12
+    sd = [np.sqrt(np.linalg.eigvalsh(e.landmarks.covariance)[:, 1]) for e in (base, wide)]
+    ratio = sd[1] / sd[0]  # the poses' share of it does not widen
+    assert np.all((ratio > 3.0) & (ratio < 4.05)), ratio
+    err = np.hypot(*(wide.landmarks.state - base.landmarks.state).T)
+    assert np.all(err < 3.0 * sd[0])
+    assert np.all(np.hypot(*(wide.landmarks.state - truth[wide.landmarks.ids]).T) < 4.0 * sd[0])
+
+
+def test_a_sigma_scale_of_zero_is_refused() -> None:
+    with pytest.raises(ValueError, match="visual_sigma_scale"):
+        GraphConfig(visual_sigma_scale=0.0)
 
 
 @pytest.mark.parametrize("cls", BACKENDS)

@@ -471,13 +471,15 @@ class GraphBackend(Backend):
             self._sensor_offsets.append(off)
         kernel = self._kernel  # a track can jump to another feature
         origin = None if sensor < 0 else sensor
+        # the factors' sigma (GraphConfig.visual_sigma_scale); the gate keeps the tracker's
+        widen = self.config.graph.visual_sigma_scale
         guesses: dict[int, FloatArray] = {}
         for k in range(b.shape[0]):
             lid = int(ids[k])
             if lid in self._rejected_visual:
                 continue
             if self._check_kind(lid, _VISUAL, "bearing sighting"):
-                self._pending.bearing(pose, lid, float(b[k]), float(s[k]), kernel, origin)
+                self._pending.bearing(pose, lid, float(b[k]), widen * float(s[k]), kernel, origin)
                 self._lm_seen[lid] = self.n_poses
                 continue
             rays = self._rays.setdefault(lid, [])
@@ -498,7 +500,7 @@ class GraphBackend(Backend):
                 # triangulated point (wider than any depth error) keeps it well posed
                 self._pending.prior_landmark(lid, point, self.config.graph.visual_prior_sigma)
                 for q, bq, sq, cq in rays:
-                    self._pending.bearing(q, lid, bq, sq, kernel, None if cq < 0 else cq)
+                    self._pending.bearing(q, lid, bq, widen * sq, kernel, None if cq < 0 else cq)
                 del self._rays[lid]
                 self._lm_seen[lid] = self.n_poses
 

@@ -300,6 +300,7 @@ class PipelineResult:
     estimate: Estimate
     trajectory: Trajectory
     keyframes: Keyframes
+    #: each keyframe's lidar observations (empty unless ``Pipeline(keep_observations=True)``)
     observations: list[ScanObservations]
     line_segments: dict[int, FloatArray]
     radii: dict[int, float]
@@ -523,9 +524,18 @@ class _State:
 class Pipeline:
     """Runs one robot's recording through the whole stack (see the module docstring)."""
 
-    def __init__(self, config: SemslamConfig, progress: ProgressFn | None = None) -> None:
+    def __init__(
+        self,
+        config: SemslamConfig,
+        progress: ProgressFn | None = None,
+        keep_observations: bool = False,
+    ) -> None:
         self.config = config
         self.progress = progress or no_progress
+        #: keep every keyframe's lidar observations in ``PipelineResult.observations``
+        #: (off: nothing downstream reads them, and park's hour held 65 MB of them
+        #: through the layers stage, where its peak memory is)
+        self.keep_observations = keep_observations
 
     def make_backend(self) -> Backend:
         return make_backend(self.config.backend)
@@ -634,9 +644,10 @@ class Pipeline:
             if cfg.pipeline.lidar_landmarks:
                 with timer.stage("lidar"):
                     obs = with_model_noise(extract_landmarks(scan, cfg.lidar), cfg.backend.noise)
-                st.observations.append(obs)
+                if self.keep_observations:
+                    st.observations.append(obs)
                 self._landmarks(st, timer, pose_index, obs, true_pose)
-            else:  # a pose graph: nothing to extract
+            elif self.keep_observations:  # a pose graph: nothing to extract
                 st.observations.append(ScanObservations(int(scan.stamp)))
             if st.heading_bias is not None and k > 0:
                 b = st.last_belief if st.last_belief is not None else backend.belief()
@@ -932,7 +943,12 @@ def with_model_noise(obs: ScanObservations, noise: NoiseConfig) -> ScanObservati
     pts, lines = obs.points, obs.lines
     p_cov = pts.covariance + np.diag([noise.range_sigma**2, noise.bearing_sigma**2])
     l_cov = lines.covariance + np.diag([noise.line_rho_sigma**2, noise.line_alpha_sigma**2])
-    return ScanObservations(obs.stamp, pts.with_covariance(p_cov), lines.with_covariance(l_cov))
+    # the sums of checked covariances and a constant are new float64 arrays of the same
+    # shapes: the records take them as computed (``with_covariance`` would check and copy
+    # them again, twice per keyframe), with the same rows otherwise
+    points = PointObservations.trusted(pts.kind, pts.range, pts.bearing, pts.radius, p_cov)
+    walls = LineObservations.trusted(lines.rho, lines.alpha, lines.endpoints, l_cov)
+    return ScanObservations(obs.stamp, points, walls)
 
 
 def _models_yaw_rate(backend: Backend) -> bool:

@@ -55,10 +55,11 @@ class PipelineConfig:
     scan_matching: bool = True
     #: tracked ORB features as bearing-only landmarks in the graph (graph back-ends; the
     #: bearings are taken from the camera's pose, see docs/camera.md). Off by default:
-    #: measured against lidar-only (200 s, 18 Dec, with the gate of f6d496e that allows for
-    #: the pose guesses' heading error) plaza seeds 0-4 change by +57 / -31 / -11 / +3 / +18 %
-    #: and campus seed 0 by +32 %, at 4-6x the CPU (docs/camera.md); the camera still serves
-    #: loop closure and terrain cues
+    #: measured against lidar-only (200 s, 18 Dec, the factors widened by
+    #: ``backend.graph.visual_sigma_scale`` = 4) plaza seeds 0-4 change by -18 / -19 / -5 /
+    #: -0.4 / +9 %, park seeds 1 / 2 by +18 / +8 %, campus seed 0 by +9 %, office seed 1
+    #: by +8 %, at 3-5x the CPU (docs/camera.md); the camera still serves loop closure and
+    #: terrain cues
     visual_landmarks: bool = False
     #: lidar landmarks (walls, cylinders, spikes) as graph factors; false gives a pose graph
     #: of odometry, scan matches and loop closures only (what loop closure is measured on

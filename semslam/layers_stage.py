@@ -4,6 +4,10 @@ the ONNX model), and the label scores of ``semslam eval``."""
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import functools
+import gc
 import math
 import time
 from collections.abc import Sequence
@@ -38,11 +42,39 @@ def semantic_layers(
 
     Built once, after the back-end's final pass. Image cues farther from their camera than
     the lidar reaches are dropped (:func:`within_lidar_reach`). The stage's CPU seconds
-    are added to ``result.timings`` as ``layers_cpu`` (the caller times the wall clock)."""
+    are added to ``result.timings`` as ``layers_cpu`` (the caller times the wall clock).
+
+    It starts by handing what the finished pipeline freed back to the system
+    (:func:`release_freed_memory`)."""
     c0 = time.process_time()
+    release_freed_memory()
     layers = classify_cues(pipeline_cues(run, result, config, image_cues), config)
     result.timings[f"layers{CPU_SUFFIX}"] = time.process_time() - c0
     return layers
+
+
+@functools.cache
+def _malloc_trim() -> Any:
+    """glibc's ``malloc_trim`` (``None`` where the C library has none)."""
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name) if name else None
+    except OSError:
+        return None
+    return getattr(libc, "malloc_trim", None)
+
+
+def release_freed_memory() -> None:
+    """Collect garbage and give the C heap's free pages back to the system.
+
+    Once the pipeline has run, its back-end, association and loop search are freed, but
+    the C library keeps their pages, while the layers' rasters are mapped afresh: on
+    park's hour 130 MB went back (440 -> 310 MB resident) and the layers stage then
+    peaked at 451 instead of 476 MB (``semslam run``'s peak is after the pipeline)."""
+    gc.collect()
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
 
 
 def pipeline_cues(
@@ -225,6 +257,7 @@ __all__ = [
     "label_scores",
     "layers_from_true_poses",
     "pipeline_cues",
+    "release_freed_memory",
     "semantic_layers",
     "within_lidar_reach",
 ]

@@ -67,7 +67,7 @@ def test_the_classification_of_adopted_cues_equals_that_of_copied_ones() -> None
     adopted = classify(CellCues(GRID, uniform, _scalars(read_only=True)))
     copied = classify(CellCues(GRID, np.array(uniform), _scalars(read_only=False)))
     assert isinstance(adopted, Classification)
-    for a, b in [
+    pairs: list[tuple[np.ndarray, np.ndarray]] = [
         (adopted.terrain, copied.terrain),
         (adopted.terrain_confidence, copied.terrain_confidence),
         (adopted.rule, copied.rule),
@@ -76,7 +76,8 @@ def test_the_classification_of_adopted_cues_equals_that_of_copied_ones() -> None
             (adopted.navigable_confidence[p], copied.navigable_confidence[p])
             for p in copied.navigable
         ),
-    ]:
+    ]
+    for a, b in pairs:
         assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
         assert not a.flags.writeable
     assert adopted.rule_names == copied.rule_names

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from mapping.association import Associator
-from mapping.backend import Estimate, LandmarkEstimates
+from mapping.backend import Backend, Estimate, LandmarkEstimates
 from mapping.graph import run_planar, solve_pose_graph
 from mapping.io import load_g2o, load_gtsam_planar
 from mapping.io.gtsam_planar import PlanarSlamProblem
@@ -25,15 +25,12 @@ from semslam.config import SemslamConfig
 from semslam.core.config import to_mapping
 from semslam.core.labelled_map import LabelledMap
 from semslam.core.observations import (
-    LandmarkKind,
     LineObservations,
     PointObservations,
-    RelativePoseMeasurement,
     ScanObservations,
 )
 from semslam.core.progress import ProgressFn, no_progress
 from semslam.core.records import Trajectory
-from semslam.core.se2 import Pose2
 from semslam.evaluation import association_scores
 from semslam.mapbuild import empty_layers, labelled_map, map_landmarks
 
@@ -89,69 +86,65 @@ def map_from_graph_file(
     return labelled_map(estimate, trajectory, layers, landmarks, provenance)
 
 
+class _AutoAssociation:
+    """``PlanarSightings`` for a file with its identities removed: our associator decides,
+    and each sighting's label is kept beside the file's identity for the scores."""
+
+    def __init__(self, associator: Associator) -> None:
+        self.associator = associator
+        self.labels: list[np.ndarray] = []
+        self.truth: list[np.ndarray] = []
+
+    def motion(self, odometry: np.ndarray, covariance: np.ndarray) -> None:
+        self.associator.add_motion(odometry, covariance)
+
+    def sight(
+        self,
+        backend: Backend,
+        pose: int,
+        pose_id: int,
+        points: PointObservations,
+        file_ids: np.ndarray,
+    ) -> None:
+        obs = ScanObservations(pose_id, points, LineObservations.empty())
+        sightings = self.associator.associate(backend.belief(), pose, obs)
+        for p_idx, lm_ids, rows in sightings.point_groups():
+            backend.add_point_sightings(p_idx, lm_ids, rows)
+        self.labels.append(self.associator.last_point_labels)
+        self.truth.append(file_ids)
+
+    def scores(self) -> dict[str, float | None]:
+        """Agreement with the file's identities; a sighting counts with the landmark its
+        rows were finally given to (``Associator.final_id``)."""
+        if not self.labels:
+            return {"association_precision": None, "association_recall": None}
+        lab = np.concatenate(self.labels)
+        lab = np.array(
+            [self.associator.final_id(v) if v >= 0 else -1 for v in lab.tolist()], np.int64
+        )
+        precision, recall = association_scores(lab, np.concatenate(self.truth))
+        return {"association_precision": precision, "association_recall": recall}
+
+
 def run_planar_auto(
     problem: PlanarSlamProblem, config: SemslamConfig, progress: ProgressFn
 ) -> tuple[Estimate, dict[str, float | None]]:
     """Feed the problem with the file's identities removed: our associator decides.
 
     The back-end gets the factors ``run_planar`` gives it with the file's identities (the
-    file's own odometry noise model, no odometry-bias variables), and the associator the
-    file's odometry (``Associator.add_motion``), as the pipeline hands it wheel odometry:
-    its gates then use the uncertainty of the robot relative to where each landmark was
-    last seen. Returns the estimate and the agreement with the file's identities
-    (``association_precision`` / ``association_recall``, ``semslam.evaluation``): a
-    sighting counts with the landmark its rows were given to the back-end as
-    (``Associator.final_id``), so a tentative's sightings handed to a mapped landmark
-    count with that landmark, and sightings never given to the back-end as unassociated.
+    file's own odometry noise model, no odometry-bias variables, its extra relative
+    constraints), and the associator the file's odometry (``Associator.add_motion``), as
+    the pipeline hands it wheel odometry: its gates then use the uncertainty of the robot
+    relative to where each landmark was last seen. Returns the estimate and the agreement
+    with the file's identities (``association_precision`` / ``association_recall``,
+    ``semslam.evaluation``): a sighting counts with the landmark its rows were given to
+    the back-end as (``Associator.final_id``), so a tentative's sightings handed to a
+    mapped landmark count with that landmark, and sightings never given to the back-end
+    as unassociated.
     """
-    backend = make_backend(config.backend)
-    if hasattr(backend, "model_odometry_bias"):
-        # as run_planar: the file brings its own odometry model; the Backend interface
-        # does not declare the attribute
-        backend.model_odometry_bias = False
-    associator = Associator.for_backend(config.association, config.backend)
-    n = problem.n_poses
-    starts = np.searchsorted(problem.sighting_pose, np.arange(n + 1), side="left")
-    labels: list[np.ndarray] = []
-    truth: list[np.ndarray] = []
-    ids = problem.pose_ids
-    for k in range(n):
-        odo = None
-        if k > 0:
-            odo = RelativePoseMeasurement(
-                int(ids[k - 1]),
-                int(ids[k]),
-                Pose2.from_array(problem.odometry[k - 1]),
-                problem.odometry_covariance[k - 1],
-            )
-            associator.add_motion(problem.odometry[k - 1], problem.odometry_covariance[k - 1])
-        pose = backend.add_pose(int(ids[k]), odo)
-        a, b = int(starts[k]), int(starts[k + 1])
-        if b > a:
-            rb = problem.sighting_range_bearing[a:b]
-            m = b - a
-            points = PointObservations(
-                np.full(m, int(LandmarkKind.CYLINDER), np.int8),
-                rb[:, 0],
-                rb[:, 1],
-                np.zeros(m),
-                problem.sighting_covariance[a:b],
-            )
-            obs = ScanObservations(int(ids[k]), points, LineObservations.empty())
-            sightings = associator.associate(backend.belief(), pose, obs)
-            for p_idx, lm_ids, rows in sightings.point_groups():
-                backend.add_point_sightings(p_idx, lm_ids, rows)
-            labels.append(associator.last_point_labels)
-            truth.append(problem.sighting_landmark[a:b])
-        backend.update()
-        progress(k + 1, n)
-    backend.finish()
-    estimate = backend.estimate()
-    lab = np.concatenate(labels) if labels else np.zeros(0, np.int64)
-    lab = np.array([associator.final_id(v) if v >= 0 else -1 for v in lab.tolist()], np.int64)
-    tru = np.concatenate(truth) if truth else np.zeros(0, np.int64)
-    precision, recall = association_scores(lab, tru) if lab.size else (None, None)
-    return estimate, {"association_precision": precision, "association_recall": recall}
+    auto = _AutoAssociation(Associator.for_backend(config.association, config.backend))
+    estimate = run_planar(problem, make_backend(config.backend), sightings=auto, progress=progress)
+    return estimate, auto.scores()
 
 
 __all__ = ["LandmarkEstimates", "map_from_graph_file", "run_planar_auto"]

@@ -1,25 +1,57 @@
-"""Run a planar-SLAM problem (known association) through any back-end."""
+"""Run a planar-SLAM problem through any back-end: with the file's landmark identities, or
+with a :class:`PlanarSightings` handler that decides them (our data association)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any, Protocol
+
 import numpy as np
+from numpy.typing import NDArray
 
 from mapping.backend import Backend, Estimate
 from mapping.io.gtsam_planar import PlanarSlamProblem
 from semslam.core.observations import LandmarkKind, PointObservations, RelativePoseMeasurement
 from semslam.core.se2 import Pose2
 
-__all__ = ["run_planar"]
+__all__ = ["PlanarSightings", "run_planar"]
 
 
-def run_planar(problem: PlanarSlamProblem, backend: Backend, finish: bool = True) -> Estimate:
+class PlanarSightings(Protocol):
+    """What gives a keyframe's sightings to the back-end when the file's identities are
+    not to be used (``run_planar(..., sightings=...)``)."""
+
+    def motion(self, odometry: NDArray[np.float64], covariance: NDArray[np.float64]) -> None:
+        """The file's odometry from the previous pose to the next one (before its sightings)."""
+
+    def sight(
+        self,
+        backend: Backend,
+        pose: int,
+        pose_id: int,
+        points: PointObservations,
+        file_ids: NDArray[np.integer[Any]],
+    ) -> None:
+        """Hand the sightings ``points`` of keyframe ``pose`` (the file's pose id
+        ``pose_id``) to ``backend``; ``file_ids`` are the file's identities of the rows."""
+
+
+def run_planar(
+    problem: PlanarSlamProblem,
+    backend: Backend,
+    finish: bool = True,
+    sightings: PlanarSightings | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Estimate:
     """Feed ``problem`` to ``backend`` in pose order (odometry, sightings, ``update()``),
     then ``finish()`` and return ``estimate()``. Stamps of the estimate are the file's
-    pose ids (the format carries no time). Relative constraints (extra ODOMETRY lines) are
-    added after the later of their two poses, without a robust kernel: file edges are
-    trusted like odometry. The file's odometry noise model is taken as it is: the graph
-    back-ends' odometry-bias variables are turned off (the ratio benchmarks against plain
-    GTSAM compare the same factors)."""
+    pose ids (the format carries no time). Sightings go in with the file's landmark
+    identities, or through ``sightings`` when given. Relative constraints (extra ODOMETRY
+    lines) are added after the later of their two poses, without a robust kernel: file
+    edges are trusted like odometry. The file's odometry noise model is taken as it is:
+    the graph back-ends' odometry-bias variables are turned off (the ratio benchmarks
+    against plain GTSAM compare the same factors). ``progress(done, total)`` is called
+    after each pose."""
     if hasattr(backend, "model_odometry_bias"):
         backend.model_odometry_bias = False  # the Backend interface does not declare it
     n = problem.n_poses
@@ -31,23 +63,28 @@ def run_planar(problem: PlanarSlamProblem, backend: Backend, finish: bool = True
     zero = np.zeros(problem.sighting_pose.shape[0])
     ids = problem.pose_ids
     for k in range(n):
-        if k == 0:
-            backend.add_pose(int(ids[0]), None)
-        else:
+        odo = None
+        if k > 0:
             odo = RelativePoseMeasurement(
                 int(ids[k - 1]),
                 int(ids[k]),
                 Pose2.from_array(problem.odometry[k - 1]),
                 problem.odometry_covariance[k - 1],
             )
-            backend.add_pose(int(ids[k]), odo)
+            if sightings is not None:
+                sightings.motion(problem.odometry[k - 1], problem.odometry_covariance[k - 1])
+        pose = backend.add_pose(int(ids[k]), odo)
         a, b = int(starts[k]), int(starts[k + 1])
         if b > a:
             rb = problem.sighting_range_bearing[a:b]
             obs = PointObservations(
                 kind[a:b], rb[:, 0], rb[:, 1], zero[a:b], problem.sighting_covariance[a:b]
             )
-            backend.add_point_sightings(k, problem.sighting_landmark[a:b], obs)
+            file_ids = problem.sighting_landmark[a:b]
+            if sightings is None:
+                backend.add_point_sightings(pose, file_ids, obs)
+            else:
+                sightings.sight(backend, pose, int(ids[k]), obs, file_ids)
         for r in rel_order[rel_starts[k] : rel_starts[k + 1]]:
             i, j = problem.relative_edges[r]
             meas = RelativePoseMeasurement(
@@ -58,6 +95,8 @@ def run_planar(problem: PlanarSlamProblem, backend: Backend, finish: bool = True
             )
             backend.add_relative(int(i), int(j), meas, robust=False)
         backend.update()
+        if progress is not None:
+            progress(k + 1, n)
     if finish:
         backend.finish()
     return backend.estimate()

@@ -182,6 +182,18 @@ class TrackingConfig:
     ransac_px: float = 1.5
     #: maximum pixel displacement of a track between consecutive frames
     max_flow_px: float = 80.0
+    #: tracks whose ray is within this elevation (rad) of the robot's horizontal plane
+    #: are tracked but not reported (0: every track is reported). What a ground camera
+    #: sees on its horizon is silhouettes and far points; on the simulator the rendered
+    #: ground also ends 40 m out, an edge that moves with the camera. Off by default
+    #: because it cuts both ways (200 s, camera + lidar against lidar-only,
+    #: docs/camera.md): at 0.03 rad plaza seed 0 went from +57 % to -7 %, seed 1 from
+    #: -31 % to -8 %
+    horizon_band: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.horizon_band < 1.5):
+            raise ValueError(f"horizon_band must be in [0, 1.5) rad, got {self.horizon_band}")
 
 
 @dataclass(frozen=True, slots=True)

@@ -25,17 +25,6 @@ from semslam.core.types import FloatArray, IntArray
 
 log = logging.getLogger(__name__)
 
-#: tracks whose ray is within this elevation (rad) of the robot's horizontal plane are
-#: tracked but not reported (0: every track is reported). What a ground camera sees on
-#: its horizon is where the ground meets the sky or far objects, silhouettes rather than
-#: points, and far points. On the simulator the rendered ground also ends 40 m out,
-#: 12.5 mrad below the horizon of a camera 0.5 m up, an edge that moves with the camera.
-#: Off by default because it cuts both ways (200 s, camera + lidar against lidar-only,
-#: docs/camera.md): with a band of 0.03 rad plaza seed 0 went from +57 % to -7 % (549 ->
-#: 223 visual landmarks, the worst of those left out placed 0.8-1.4 m, 4-10 sigma, from
-#: where their true rays meet), but seed 1 from -31 % to -8 % (248 -> 70).
-HORIZON_BAND_RAD = 0.0
-
 
 def empty_bearings(stamp: int) -> BearingObservations:
     """No sightings at ``stamp``."""
@@ -51,16 +40,9 @@ class VisualTracker:
     result is empty and the tracks are kept for the next good frame.
     """
 
-    def __init__(
-        self,
-        camera: CameraModel,
-        config: CameraConfig | None = None,
-        horizon_band: float = HORIZON_BAND_RAD,
-    ) -> None:
+    def __init__(self, camera: CameraModel, config: CameraConfig | None = None) -> None:
         self.camera = camera
         self.config = config or CameraConfig()
-        #: tracks within this elevation (rad) of the horizon are not reported (0: all are)
-        self.horizon_band = float(horizon_band)
         self._next_id = 0
         self._last_stamp: int | None = None
         self._ids: IntArray = np.zeros(0, np.int64)
@@ -167,7 +149,7 @@ class VisualTracker:
         track_of_feat[new_feat] = first_new + np.arange(new_feat.shape[0])
         report = np.flatnonzero(self._length[track_of_feat] >= cfg.tracking.min_length)
         azimuth, elevation = robot_bearings(feats.keypoints[report], cam)
-        off_horizon = np.abs(elevation) >= self.horizon_band
+        off_horizon = np.abs(elevation) >= cfg.tracking.horizon_band
         report, azimuth = report[off_horizon], azimuth[off_horizon]
         tracks = track_of_feat[report]
         if report.size == 0:

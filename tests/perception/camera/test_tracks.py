@@ -8,6 +8,7 @@ import pytest
 
 from perception.camera.geometry import robot_bearings
 from perception.camera.tracks import VisualTracker
+from perception.config import CameraConfig, TrackingConfig
 from semslam.core.records import CameraFrame
 from semslam.core.se2 import Pose2, wrap_angle
 from tests.perception.camera.cameras import forward_camera
@@ -128,7 +129,8 @@ def test_tracks_on_the_horizon_are_tracked_but_not_reported(
     _, images = drive
     cam = forward_camera()
     band = 0.03
-    every, default = VisualTracker(cam, horizon_band=0.0), VisualTracker(cam, horizon_band=band)
+    banded = CameraConfig(tracking=TrackingConfig(horizon_band=band))
+    every, default = VisualTracker(cam), VisualTracker(cam, banded)
     dropped = kept = 0
     for i, img in enumerate(images):
         frame = CameraFrame(i * 100_000_000, img)
@@ -147,3 +149,9 @@ def test_tracks_on_the_horizon_are_tracked_but_not_reported(
                 dropped += 1
         assert not reported  # nothing the full tracker does not report
     assert dropped >= 20 and kept >= 2 * dropped
+
+
+@pytest.mark.parametrize("band", [-0.01, 1.5, float("nan")])
+def test_a_horizon_band_outside_0_to_1_5_rad_is_a_config_error(band: float) -> None:
+    with pytest.raises(ValueError, match="horizon_band"):
+        TrackingConfig(horizon_band=band)

@@ -551,7 +551,6 @@ class AerialPipeline:
             estimate,
             Trajectory(estimate.stamps, estimate.poses),
             kfs,
-            [],
             {},
             radii,
             dict(timer.seconds),

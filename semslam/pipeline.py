@@ -300,8 +300,6 @@ class PipelineResult:
     estimate: Estimate
     trajectory: Trajectory
     keyframes: Keyframes
-    #: each keyframe's lidar observations (empty unless ``Pipeline(keep_observations=True)``)
-    observations: list[ScanObservations]
     line_segments: dict[int, FloatArray]
     radii: dict[int, float]
     #: seconds per stage (the manifest's ``stage_seconds``): wall clock under the stage's
@@ -505,7 +503,6 @@ class _State:
     scores: OnlineScores = field(default_factory=OnlineScores)
     extents: LineExtent = field(default_factory=LineExtent)
     radii: RadiusTracker = field(default_factory=RadiusTracker)
-    observations: list[ScanObservations] = field(default_factory=list)
     camera: CameraFusion | None = None
     loops: LoopCloser | None = None
     scan_matches: int = 0
@@ -524,18 +521,9 @@ class _State:
 class Pipeline:
     """Runs one robot's recording through the whole stack (see the module docstring)."""
 
-    def __init__(
-        self,
-        config: SemslamConfig,
-        progress: ProgressFn | None = None,
-        keep_observations: bool = False,
-    ) -> None:
+    def __init__(self, config: SemslamConfig, progress: ProgressFn | None = None) -> None:
         self.config = config
         self.progress = progress or no_progress
-        #: keep every keyframe's lidar observations in ``PipelineResult.observations``
-        #: (off: nothing downstream reads them, and park's hour held 65 MB of them
-        #: through the layers stage, where its peak memory is)
-        self.keep_observations = keep_observations
 
     def make_backend(self) -> Backend:
         return make_backend(self.config.backend)
@@ -644,11 +632,9 @@ class Pipeline:
             if cfg.pipeline.lidar_landmarks:
                 with timer.stage("lidar"):
                     obs = with_model_noise(extract_landmarks(scan, cfg.lidar), cfg.backend.noise)
-                if self.keep_observations:
-                    st.observations.append(obs)
+                # a keyframe's observations are not kept: nothing reads them after
+                # association, and park's hour held 65 MB of them through the layers stage
                 self._landmarks(st, timer, pose_index, obs, true_pose)
-            elif self.keep_observations:  # a pose graph: nothing to extract
-                st.observations.append(ScanObservations(int(scan.stamp)))
             if st.heading_bias is not None and k > 0:
                 b = st.last_belief if st.last_belief is not None else backend.belief()
                 st.heading_bias.observe(float(b.pose[2]))
@@ -711,7 +697,6 @@ class Pipeline:
             estimate,
             trajectory,
             kfs,
-            st.observations,
             st.extents.segments(estimate),
             st.radii.medians(),
             timer.as_dict(),

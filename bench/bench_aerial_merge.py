@@ -70,6 +70,8 @@ from mapping.merge import merge_maps  # noqa: E402
 from mapping.merge.evaluate import (  # noqa: E402
     AlignmentError,
     alignment_errors,
+    transform_errors,
+    true_match_estimates,
     world_from_map,
     world_from_map_similarity,
 )
@@ -375,6 +377,13 @@ def main() -> None:
         except MappingError:  # a map with fewer than 3 trees cannot be tied by them
             ae_lm = None
         entry = next(e for e in merged.provenance["inputs"] if e.get("input_index") == 1)
+        # the true tree correspondences fitted as the merge fits them (its scale or not)
+        best = true_match_estimates(
+            [gmap, amap], truths, trees, [False, float(entry.get("scale", 1.0)) != 1.0]
+        )
+        ae_true: AlignmentError | None = None
+        if 1 in best:
+            ae_true = transform_errors({1: best[1][:2]}, [gmap, amap], truths)[0]
         gerr = tree_errors(gmap, ground)
         print(
             json.dumps(
@@ -418,6 +427,11 @@ def main() -> None:
                     "vs_reference_similarity": _err(ae_sim),
                     # each map tied to the world by its own trees, not its trajectory
                     "vs_tree_fits": _err(ae_lm) if ae_lm is not None else None,
+                    # a merge of the true tree correspondences (same model), scored alike:
+                    # what an alignment of these maps' trees can at best reach
+                    "true_matches": {**_err(ae_true), "trees": best[1][2]}
+                    if ae_true is not None
+                    else None,
                     "matched_structure_points": entry.get("matched_structure_points"),
                     "outline_offset_m": entry.get("outline_offset_m"),
                     "scale_note": entry.get("scale_note"),

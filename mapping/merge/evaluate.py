@@ -25,12 +25,17 @@ against the merge. Two options separate the merge's part:
 - ``truth_points``: each input is tied to the world by its own landmarks instead of its
   trajectory: the landmarks within 0.5 m (after the trajectory fit) of one of the true
   points given for it are fitted onto those points.
+
+And what the merge could reproduce at best: :func:`true_match_estimates` fits each
+input onto the reference on the landmark pairs that are the same true point (the
+correspondences a perfect matcher finds), and :func:`transform_errors` scores that
+estimate as the merge's is scored; the gap between the two is the merge's own.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +44,7 @@ from mapping.errors import MappingError
 from semslam.core.labelled_map import LabelledMap
 from semslam.core.records import Trajectory
 from semslam.core.se2 import Pose2, fit_points
+from semslam.core.types import FloatArray
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,6 +114,25 @@ def alignment_errors(
     ``truth_points`` (true landmark positions per input, e.g. its world's trees): see the
     module's docstring.
     """
+    est: dict[int, tuple[Pose2, float]] = {}
+    for e in merged.provenance.get("inputs", []):
+        if "input_index" in e and "merged_from_input" in e:
+            est.setdefault(
+                int(e["input_index"]),
+                (Pose2.from_array(e["merged_from_input"]), float(e.get("scale", 1.0))),
+            )
+    return transform_errors(est, inputs, truths, reference_similarity, truth_points)
+
+
+def transform_errors(
+    estimates: Mapping[int, tuple[Pose2, float]],
+    inputs: Sequence[LabelledMap],
+    truths: Sequence[Trajectory],
+    reference_similarity: bool = False,
+    truth_points: Sequence[np.ndarray] | None = None,
+) -> list[AlignmentError]:
+    """:func:`alignment_errors` of given estimates ``{input index: (merged_from_input,
+    scale)}`` (``merged = T(scale * input)``), input 0 being the merged frame."""
     if len(inputs) != len(truths) or len(inputs) < 2:
         raise MappingError("alignment error: need one truth trajectory per input (>= 2 inputs)")
     if truth_points is not None and len(truth_points) != len(inputs):
@@ -118,19 +143,12 @@ def alignment_errors(
             return world_from_landmarks(inputs[i], truths[i], truth_points[i], scale)
         return world_from_map_similarity(inputs[i].trajectory, truths[i], scale)
 
-    est: dict[int, tuple[Pose2, float]] = {}
-    for e in merged.provenance.get("inputs", []):
-        if "input_index" in e and "merged_from_input" in e:
-            est.setdefault(
-                int(e["input_index"]),
-                (Pose2.from_array(e["merged_from_input"]), float(e.get("scale", 1.0))),
-            )
     w0, k0 = tie(0, reference_similarity)
     out = []
     for i in range(1, len(inputs)):
-        if i not in est:
+        if i not in estimates:
             raise MappingError(f"alignment error: the merged map has no transform of input {i}")
-        t_est, s_est = est[i]
+        t_est, s_est = estimates[i]
         wi, si = tie(i, s_est != 1.0)
         # merged = w0^-1(wi(si p)) / k0: rotation w0^-1 wi, translation w0^-1(t_i) / k0,
         # scale si / k0
@@ -145,9 +163,65 @@ def alignment_errors(
     return out
 
 
+def true_match_estimates(
+    inputs: Sequence[LabelledMap],
+    truths: Sequence[Trajectory],
+    truth_points: Sequence[np.ndarray],
+    scaled: Sequence[bool],
+    gate: float = 0.5,
+) -> dict[int, tuple[Pose2, float, int]]:
+    """What a merge of the *true* landmark correspondences gives: per input ``i >= 1``,
+    ``(merged_from_input, scale, pairs)`` fitted (least squares, equal weights; a
+    similarity where ``scaled[i]``) on the landmarks of input ``i`` and of input 0 that
+    are the same true point (each map's landmarks matched to its ``truth_points``
+    within ``gate`` after the similarity fit of its trajectory).
+
+    An alignment of landmarks can at best reproduce this: its error
+    (:func:`transform_errors`) is the part of the alignment error that the input maps
+    themselves carry (their landmarks' errors, and how far those are from the
+    trajectories that tie each map to the world), not the merge's choice of matches.
+    Inputs sharing fewer than 2 true points (3 for a similarity) are left out."""
+    from scipy.spatial import cKDTree
+
+    def matched(i: int) -> dict[int, FloatArray]:
+        w, k = world_from_map_similarity(inputs[i].trajectory, truths[i], True)
+        pts = np.asarray(truth_points[i], np.float64).reshape(-1, 2)
+        xy = inputs[i].landmarks.xy
+        if pts.shape[0] == 0 or xy.shape[0] == 0:
+            return {}
+        d, j = cKDTree(pts).query(w.transform_points(k * xy))
+        out: dict[int, FloatArray] = {}
+        for n in np.argsort(d):
+            if d[n] <= gate and int(j[n]) not in out:
+                out[int(j[n])] = xy[n]
+        return out
+
+    ref = matched(0)
+    # the reference's true points, as keys comparable with another input's
+    ref_pts = np.asarray(truth_points[0], np.float64).reshape(-1, 2)
+    result: dict[int, tuple[Pose2, float, int]] = {}
+    for i in range(1, len(inputs)):
+        mine = matched(i)
+        pts = np.asarray(truth_points[i], np.float64).reshape(-1, 2)
+        src, dst = [], []
+        if ref and mine:
+            d, j = cKDTree(ref_pts).query(pts[list(mine)])
+            for xy, dist, r in zip(mine.values(), d, j, strict=True):
+                if dist < 1e-6 and int(r) in ref:
+                    src.append(xy)
+                    dst.append(ref[int(r)])
+        if len(src) < (3 if scaled[i] else 2):
+            continue
+        t, s = fit_points(np.array(src), np.array(dst), scale=scaled[i])
+        result[i] = (t, s, len(src))
+    return result
+
+
 __all__ = [
     "AlignmentError",
     "alignment_errors",
+    "transform_errors",
+    "true_match_estimates",
     "world_from_landmarks",
     "world_from_map",
     "world_from_map_similarity",

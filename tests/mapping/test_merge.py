@@ -644,3 +644,36 @@ def test_three_trees_in_another_place_or_a_second_clean_fit_are_refused(seed: in
     )
     with pytest.raises(MappingError, match="ambiguous"):
         merge_maps([ground, doubled])
+
+
+def _world_trajectory(m: LabelledMap) -> Trajectory:
+    """A synthetic map's trajectory in the world frame (its exact truth)."""
+    from semslam.core.se2 import compose_poses
+
+    world_from_map = Pose2.from_array(m.provenance["truth_map_from_world"]).inverse()
+    return Trajectory(
+        m.trajectory.stamps, compose_poses(world_from_map.as_array(), m.trajectory.poses)
+    )
+
+
+def test_the_true_correspondences_give_the_true_transform_and_score_an_offset_by_its_size() -> None:
+    from mapping.merge.evaluate import transform_errors, true_match_estimates
+
+    world, a, b = map_pair(3)
+    truths = [_world_trajectory(a), _world_trajectory(b)]
+    best = true_match_estimates([a, b], truths, [world.tree_xy, world.tree_xy], [False, False])
+    est, scale, pairs = best[1]
+    truth = truth_transform(a, b)
+    dt, dr = pose_error(truth, est)
+    # the landmarks carry 1 cm of noise; some 20 % of each window is shared
+    assert pairs >= 10 and scale == 1.0
+    assert dt <= 0.02 and dr <= 0.1, (dt, dr)
+    (err,) = transform_errors({1: (est, 1.0)}, [a, b], truths)
+    assert err.translation_m <= 0.02
+    # an estimate 0.3 m off along x of b's frame is scored 0.3 m off at b's origin
+    off = est.compose(Pose2(0.3, 0.0, 0.0))
+    (moved,) = transform_errors({1: (off, 1.0)}, [a, b], truths)
+    assert abs(moved.translation_m - 0.3) <= 0.02
+    # with a similarity: 3 or more pairs give a scale of ~1
+    sim = true_match_estimates([a, b], truths, [world.tree_xy, world.tree_xy], [False, True])
+    assert abs(sim[1][1] - 1.0) <= 0.002

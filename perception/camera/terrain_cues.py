@@ -132,12 +132,18 @@ def ground_cues(
     altitude_m: float = 0.0,
     config: CameraConfig | None = None,
     max_range_m: float | None = None,
+    patch_height_m: FloatArray | None = None,
 ) -> GroundCues:
     """Colour/texture samples of the ground seen in ``frame`` (see the module docstring).
 
     ``max_range_m`` (default ``config.cues.max_range_m``) bounds the horizontal distance
     of a sample from the robot; pass ``math.inf`` for aerial images. Unusable frames
-    (wrong size, blank) give a warning and no samples.
+    (wrong size, blank) give a warning and no samples. ``patch_height_m``: the measured
+    height above the ground of what each patch shows (``(rows, cols)`` of the patch
+    grid, ``camera.height // patch_px`` by ``camera.width // patch_px``; NaN or 0: the
+    ground), so that a patch of a roof or a
+    crown lands where that surface is, not where its rays would meet the ground (the
+    aerial pipeline's motion stereo, ``perception.camera.aerial_depth``).
     """
     cfg = config or CameraConfig()
     p = int(cfg.cues.patch_px)
@@ -169,7 +175,14 @@ def ground_cues(
     tops = np.column_stack([jj.ravel() * p, ii.ravel() * p]).astype(np.float64)
     tops_r = tops + np.array([p - 1.0, 0.0])
     origin = camera.robot_from_camera[:3, 3]
-    depth = -altitude_m - origin[2]
+    depth: float | FloatArray = -altitude_m - origin[2]
+    if patch_height_m is not None:
+        lift = np.asarray(patch_height_m, np.float64)
+        if lift.shape != (rows, cols):
+            raise ValueError(
+                f"ground_cues.patch_height_m: expected shape {(rows, cols)}, got {lift.shape}"
+            )
+        depth = depth + np.nan_to_num(lift.ravel(), nan=0.0)
 
     def hit(px: FloatArray) -> tuple[FloatArray, BoolArray]:
         rays = pixel_rays(px, camera, "robot")
@@ -253,9 +266,10 @@ def ground_cues(
             coarse.std(axis=1) / 255.0,
         ]
     )
-    ray_len = np.hypot(dist[ok], depth)
+    depth_ok = np.broadcast_to(depth, ok.shape)[ok]
+    ray_len = np.hypot(dist[ok], depth_ok)
     # one pixel's ground footprint: range over focal length, stretched by the grazing angle
-    incidence = np.abs(depth) / np.maximum(ray_len, 1e-9)
+    incidence = np.abs(depth_ok) / np.maximum(ray_len, 1e-9)
     footprint = ray_len / camera.fx / np.maximum(incidence, 0.05)
     feats = np.column_stack([feats, np.log10(footprint), incidence])
     # the patch covers (p px * lateral footprint) x (p px * footprint along the range)

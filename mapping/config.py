@@ -158,6 +158,14 @@ class GraphConfig:
     #: prior sigma of the turn-scale bias (rad per rad turned): a 1 % wheel-base error
     #: scales every turn by 1 %
     odometry_turn_scale_sigma: float = 0.02
+    #: wheel odometry carries a distance-scale variable (the distance driven is the
+    #: measured one times it: a wheel-radius error, tyre pressure, slip), one per bias
+    #: segment, estimated from the landmark re-sightings; independent of ``odometry_bias``
+    odometry_scale: bool = False
+    #: prior sigma of the first segment's scale around 1 ...
+    odometry_scale_sigma: float = 0.02
+    #: ... and its random walk between consecutive segments
+    odometry_scale_walk: float = 0.002
     #: ``add_yaw_rate()``: prior sigma (rad/s) of the yaw-rate bias ...
     gyro_bias_sigma: float = 0.01
     #: ... and its random walk between bias segments (rad/s)
@@ -200,6 +208,8 @@ class GraphConfig:
             "belief_margin",
             "odometry_bias_walk",
             "odometry_turn_scale_sigma",
+            "odometry_scale_sigma",
+            "odometry_scale_walk",
             "gyro_bias_sigma",
             "gyro_bias_walk",
             "divergence_sigmas",
@@ -210,6 +220,10 @@ class GraphConfig:
             value = getattr(self, name)
             if not (value >= 0.0 and value < float("inf")):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if self.odometry_scale and not (
+            self.odometry_scale_sigma > 0.0 and self.odometry_scale_walk > 0.0
+        ):
+            raise ValueError("odometry_scale needs odometry_scale_sigma and _walk > 0")
         if not self.visual_sigma_scale > 0.0:
             raise ValueError(f"visual_sigma_scale must be > 0, got {self.visual_sigma_scale}")
         for name in ("belief_min_landmarks", "odometry_bias_segment", "max_recoveries"):

@@ -72,6 +72,7 @@ class Solver(Protocol):
     def pose_covariance(self, index: int) -> FloatArray: ...
     def linear_pose(self, index: int) -> FloatArray: ...
     def bias(self, segment: int) -> FloatArray: ...
+    def scale(self, segment: int) -> float: ...
     def pose_bias_covariance(self, index: int, segment: int) -> FloatArray: ...
     def landmark_covariance(self, landmark_id: int) -> FloatArray: ...
     def solution(
@@ -181,6 +182,11 @@ class GraphBackend(Backend):
         self._bias_segments = 0
         #: latest estimate of the current segment's bias (dead reckoning of new keyframes)
         self._bias_est: FloatArray = np.zeros(2)
+        #: wheel odometry with a distance-scale variable per bias segment (``_scale_segment``)
+        self.model_odometry_scale = bool(config.graph.odometry_scale)
+        self._scale_segments = 0
+        #: latest estimate of the current segment's scale
+        self._scale_est = 1.0
         self._gyro_segments = 0
         k = config.robust_kernel
         self._kernel: Kernel = (k, float(config.robust_threshold))
@@ -189,6 +195,11 @@ class GraphBackend(Backend):
         )
 
     # --- helpers ---------------------------------------------------------------------
+    def _segment_of(self, pose: int) -> int:
+        """The bias segment of the odometry edge into ``pose``."""
+        length = int(self.config.graph.odometry_bias_segment)
+        return (pose - 1) // length if length > 0 else 0
+
     def _bias_segment(self, pose: int) -> int:
         """The bias segment of the odometry edge into ``pose``, creating its variable.
 
@@ -200,8 +211,7 @@ class GraphBackend(Backend):
         per rad turned); the first has a zero-mean prior (``NoiseConfig``'s
         ``odom_heading_bias_sigma``, ``odometry_turn_scale_sigma``), later ones a random
         walk from the one before (``odometry_bias_walk``)."""
-        length = int(self.config.graph.odometry_bias_segment)
-        seg = (pose - 1) // length if length > 0 else 0
+        seg = self._segment_of(pose)
         while self._bias_segments <= seg:
             k = self._bias_segments
             self._pending.insert_bias(k, self._bias_est)
@@ -214,6 +224,38 @@ class GraphBackend(Backend):
                 self._pending.bias_walk(k - 1, k, (walk, walk))
             self._bias_segments += 1
         return seg
+
+    def _scale_segment(self, pose: int) -> int:
+        """The distance-scale segment of the odometry edge into ``pose`` (the bias
+        segments'), creating its variable.
+
+        Wheel odometry's distance carries a *scale* error (a wheel radius 1 % off, tyre
+        pressure, slip) that its per-step random noise cannot represent: over 30 m a 1.5 %
+        scale puts a tree seen again 0.45 m nearer than the map has it, where the random
+        walk of 0.05 per metre allows 0.15 m, and the association maps it again. Each
+        segment has a scale ``s`` (distance driven over distance measured); the first has
+        a prior around 1 (``odometry_scale_sigma``), later ones a random walk from the one
+        before (``odometry_scale_walk``)."""
+        seg = self._segment_of(pose)
+        while self._scale_segments <= seg:
+            k = self._scale_segments
+            self._pending.insert_scale(k, self._scale_est)
+            if k == 0:
+                self._pending.prior_scale(0, float(self.config.graph.odometry_scale_sigma))
+            else:
+                walk = float(self.config.graph.odometry_scale_walk)
+                self._pending.scale_walk(k - 1, k, walk)
+            self._scale_segments += 1
+        return seg
+
+    def _corrected(self, meas: FloatArray) -> FloatArray:
+        """An odometry increment as the graph's factor models it with the current
+        estimates: its heading bias taken out and/or its distance scaled."""
+        if self.model_odometry_bias:
+            meas = _unbias(meas, self._bias_est)
+        if self.model_odometry_scale:
+            meas = np.array([meas[0] * self._scale_est, meas[1] * self._scale_est, meas[2]])
+        return meas
 
     def add_yaw_rate(
         self, pose_a: int, pose_b: int, turn: float, duration_s: float, sigma: float
@@ -242,10 +284,14 @@ class GraphBackend(Backend):
             self._gyro_segments += 1
 
     def _refresh_bias(self) -> None:
-        """The current segment's bias from the solver (after the segment was handed over)."""
+        """The current segment's bias and scale from the solver (after the segment was
+        handed over)."""
         seg = self._bias_segments - 1
         if seg >= 0 and not self._pending.has_bias(seg):
             self._bias_est = self._solver.bias(seg)
+        seg = self._scale_segments - 1
+        if seg >= 0 and not self._pending.has_scale(seg):
+            self._scale_est = self._solver.scale(seg)
 
     @property
     def n_poses(self) -> int:
@@ -335,10 +381,11 @@ class GraphBackend(Backend):
             meas = odometry.a_from_b.as_array()
             # the factor first: it validates the covariance before anything is changed
             segments = self._bias_segments
-            if self.model_odometry_bias:
-                seg = self._bias_segment(i)
-                self._pending.biased_between(i - 1, i, meas, odometry.covariance, seg)
-                guess = _compose(self._tip, _unbias(meas, self._bias_est))
+            if self.model_odometry_bias or self.model_odometry_scale:
+                seg = self._bias_segment(i) if self.model_odometry_bias else None
+                s_seg = self._scale_segment(i) if self.model_odometry_scale else None
+                self._pending.biased_between(i - 1, i, meas, odometry.covariance, seg, s_seg)
+                guess = _compose(self._tip, self._corrected(meas))
             else:
                 self._pending.between(i - 1, i, meas, covariance=odometry.covariance)
                 guess = _compose(self._tip, meas)
@@ -527,9 +574,7 @@ class GraphBackend(Backend):
         if got is None:
             got = guesses[solved] = self._solver.pose(solved)
         for q in range(start, pose + 1):
-            meas = self._edge_meas[self._odom_edge[q]]
-            if self.model_odometry_bias:
-                meas = _unbias(meas, self._bias_est)
+            meas = self._corrected(self._edge_meas[self._odom_edge[q]])
             got = guesses[q] = _compose(got, meas)
         return got
 
@@ -869,7 +914,11 @@ class GraphBackend(Backend):
         """``cov`` (``(5, 5)`` with the bias, else ``(3, 3)``) of ``pose`` carried through
         one odometry increment ``meas`` with covariance ``q``; ``segments`` is the number
         of bias segments before this increment's (when it started new ones: the bias
-        becomes the first one's prior, or takes the random-walk steps)."""
+        becomes the first one's prior, or takes the random-walk steps). The distance scale
+        enters through its estimate only: the solved pose's marginal holds what its
+        uncertainty did up to there, and the few steps since add little."""
+        if self.model_odometry_scale:
+            meas = np.array([meas[0] * self._scale_est, meas[1] * self._scale_est, meas[2]])
         if not (self.model_odometry_bias and self._bias_segments):
             return _propagate(cov[:3, :3], pose, meas, q)
         if cov.shape[0] == 3:
@@ -941,18 +990,28 @@ class GraphBackend(Backend):
         """Edge measurements as the graph uses them: odometry with its bias taken out
         (vectorised: the pipeline asks for an estimate after every loop closure)."""
         meas = np.array(self._edge_meas).reshape(-1, 3)
-        if not (self.model_odometry_bias and self._bias_segments) or self.n_poses < 2:
+        biased = self.model_odometry_bias and self._bias_segments
+        scaled = self.model_odometry_scale and self._scale_segments
+        if not (biased or scaled) or self.n_poses < 2:
             return meas
-        biases = self._biases()
         length = int(self.config.graph.odometry_bias_segment)
         b = np.arange(1, self.n_poses)
         edges = np.asarray(self._odom_edge[1:], np.int64)
         seg = (b - 1) // length if length > 0 else np.zeros_like(b)
-        beta = biases[np.minimum(seg, biases.shape[0] - 1)]
         odo = meas[edges]
-        dist = np.hypot(odo[:, 0], odo[:, 1])
-        meas[edges, 2] = odo[:, 2] - (beta[:, 0] * dist + beta[:, 1] * odo[:, 2])
+        if biased:
+            biases = self._biases()
+            beta = biases[np.minimum(seg, biases.shape[0] - 1)]
+            dist = np.hypot(odo[:, 0], odo[:, 1])
+            meas[edges, 2] = odo[:, 2] - (beta[:, 0] * dist + beta[:, 1] * odo[:, 2])
+        if scaled:
+            scales = self._scales()
+            meas[edges, :2] = odo[:, :2] * scales[np.minimum(seg, scales.shape[0] - 1), None]
         return meas
+
+    def _scales(self) -> FloatArray:
+        """``(segments,)`` current distance-scale estimates."""
+        return np.array([self._solver.scale(k) for k in range(self._scale_segments)])
 
     def _stats(self, sol: GraphSolution) -> dict[str, float]:
         stats = {
@@ -967,6 +1026,11 @@ class GraphBackend(Backend):
             bias = self._biases()[-1]
             stats["odometry_heading_bias_rad_per_m"] = float(bias[0])
             stats["odometry_turn_scale_bias"] = float(bias[1])
+        if self.model_odometry_scale and self._scale_segments:
+            scales = self._scales()
+            stats["odometry_distance_scale"] = float(scales[-1])
+            stats["odometry_distance_scale_min"] = float(scales.min())
+            stats["odometry_distance_scale_max"] = float(scales.max())
         return stats
 
 

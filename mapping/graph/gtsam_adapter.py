@@ -59,6 +59,12 @@ def bias_key(segment: int) -> int:
     return int(gtsam.symbol("b", int(segment)))
 
 
+def scale_key(segment: int) -> int:
+    """The wheel odometry's distance scale over one segment of keyframes (``d<segment>``,
+    a double around 1: the distance driven is the measured one times it)."""
+    return int(gtsam.symbol("d", int(segment)))
+
+
 def gyro_key(segment: int) -> int:
     """A yaw-rate sensor's bias (rad/s, a double) over one segment of keyframes."""
     return int(gtsam.symbol("g", int(segment)))
@@ -222,12 +228,17 @@ def _pose2_log_derivative(v1: float, v2: float, a: float) -> tuple[float, ...]:
     return ah, -0.5 * a, v1 * rest + 0.5 * v2, 0.5 * a, ah, v2 * rest - 0.5 * v1
 
 
-def _biased_odometry_error(a_from_b: FloatArray, ka: int, kb: int, k_bias: int) -> Any:
+def _biased_odometry_error(
+    a_from_b: FloatArray, ka: int, kb: int, k_bias: int | None, k_scale: int | None = None
+) -> Any:
     """CustomFactor error of wheel odometry whose measured turn carries a bias:
     ``turn_measured = turn + beta[0] * distance + beta[1] * turn`` (a wheel-radius mismatch
     turns the robot as it drives; a wheel-base error scales its turns), ``beta`` a Point2
-    variable. The error is ``Logmap(corrected^-1 * (a^-1 * b))`` against the corrected
-    increment, with its Jacobians (the Logmap's derivative included, see
+    variable (``k_bias``), and/or whose distance carries a scale: the increment driven is
+    ``s`` times the measured one's translation (a wheel-radius error, tyre pressure,
+    slip), ``s`` a double variable (``k_scale``). The variables present follow the two
+    poses, in that order. The error is ``Logmap(corrected^-1 * (a^-1 * b))`` against the
+    corrected increment, with its Jacobians (the Logmap's derivative included, see
     :func:`_pose2_log_derivative`).
 
     Written out in scalar math (no GTSAM temporaries or numpy products): the callback runs
@@ -237,11 +248,14 @@ def _biased_odometry_error(a_from_b: FloatArray, ka: int, kb: int, k_bias: int) 
     at small angles."""
     dx, dy, dth = (float(v) for v in a_from_b)
     dist = math.hypot(dx, dy)
+    j_bias = 2 if k_bias is not None else -1
+    j_scale = (3 if k_bias is not None else 2) if k_scale is not None else -1
 
     def error(this: Any, values: Any, jacobians: Any) -> FloatArray:
         pa = values.atPose2(ka)
         pb = values.atPose2(kb)
-        b0, b1 = values.atPoint2(k_bias)
+        b0, b1 = values.atPoint2(k_bias) if k_bias is not None else (0.0, 0.0)
+        sc = values.atDouble(k_scale) if k_scale is not None else 1.0
         ta = pa.theta()
         ca, sa = math.cos(ta), math.sin(ta)
         qx, qy = pb.x() - pa.x(), pb.y() - pa.y()
@@ -250,7 +264,7 @@ def _biased_odometry_error(a_from_b: FloatArray, ka: int, kb: int, k_bias: int) 
         # e = corrected^-1 h
         mt = dth - (b0 * dist + b1 * dth)
         cm, sm = math.cos(mt), math.sin(mt)
-        ux, uy = hx - dx, hy - dy
+        ux, uy = hx - sc * dx, hy - sc * dy
         ex, ey, et = cm * ux + sm * uy, cm * uy - sm * ux, fast_wrap(ht - mt)
         v1, v2, w = _pose2_log(ex, ey, et)
         if jacobians is None:
@@ -267,11 +281,20 @@ def _biased_odometry_error(a_from_b: FloatArray, ka: int, kb: int, k_bias: int) 
             ]
         )
         jacobians[1] = np.array([[j00, j01, j02], [j10, j11, j12], [0.0, 0.0, 1.0]])
-        # corrected^-1 h = Rot(delta) e0: a left rotation, Ad(e^-1) (0, 0, 1) on the right
         ce, se = math.cos(et), math.sin(et)
-        lx, ly = se * ex - ce * ey, ce * ex + se * ey
-        g0, g1 = j00 * lx + j01 * ly + j02, j10 * lx + j11 * ly + j12
-        jacobians[2] = np.array([[g0 * dist, g0 * dth], [g1 * dist, g1 * dth], [dist, dth]])
+        if j_bias >= 0:
+            # corrected^-1 h = Rot(delta) e0: a left rotation, Ad(e^-1) (0, 0, 1) on the right
+            lx, ly = se * ex - ce * ey, ce * ex + se * ey
+            g0, g1 = j00 * lx + j01 * ly + j02, j10 * lx + j11 * ly + j12
+            jacobians[j_bias] = np.array(
+                [[g0 * dist, g0 * dth], [g1 * dist, g1 * dth], [dist, dth]]
+            )
+        if j_scale >= 0:
+            # e's translation moves by R(-mt) (-dx, -dy) per unit of scale: the right
+            # perturbation R(-et) of that
+            px, py = -(cm * dx + sm * dy), -(cm * dy - sm * dx)
+            rx, ry = ce * px + se * py, ce * py - se * px
+            jacobians[j_scale] = np.array([[j00 * rx + j01 * ry], [j10 * rx + j11 * ry], [0.0]])
         return np.array([v1, v2, w])
 
     return error
@@ -402,14 +425,26 @@ class FactorBatch:
         )
 
     def biased_between(
-        self, a: int, b: int, a_from_b: ArrayLike, covariance: ArrayLike, segment: int
+        self,
+        a: int,
+        b: int,
+        a_from_b: ArrayLike,
+        covariance: ArrayLike,
+        segment: int | None,
+        scale_segment: int | None = None,
     ) -> None:
-        """Wheel odometry ``a -> b`` corrected by the heading bias of ``segment``."""
+        """Wheel odometry ``a -> b`` corrected by the heading bias of ``segment`` and/or
+        the distance scale of ``scale_segment`` (``None``: that correction is not made)."""
+        if segment is None and scale_segment is None:
+            raise MappingError(f"relative pose {a} -> {b}: neither a bias nor a scale")
         model = _gaussian(covariance, f"relative pose {a} -> {b}")
-        ka, kb, kc = pose_key(a), pose_key(b), bias_key(segment)
+        ka, kb = pose_key(a), pose_key(b)
+        kc = bias_key(segment) if segment is not None else None
+        ks = scale_key(scale_segment) if scale_segment is not None else None
+        keys = [ka, kb] + [k for k in (kc, ks) if k is not None]
         meas = np.asarray(a_from_b, dtype=np.float64)
         self.graph.add(
-            gtsam.CustomFactor(model, [ka, kb, kc], _biased_odometry_error(meas, ka, kb, kc))
+            gtsam.CustomFactor(model, keys, _biased_odometry_error(meas, ka, kb, kc, ks))
         )
 
     def insert_bias(self, segment: int, value: ArrayLike) -> None:
@@ -433,6 +468,28 @@ class FactorBatch:
                 bias_key(segment_b),
                 np.zeros(2),
                 gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=np.float64)),
+            )
+        )
+
+    def insert_scale(self, segment: int, value: float) -> None:
+        self.values.insert(scale_key(segment), float(value))
+
+    def prior_scale(self, segment: int, sigma: float) -> None:
+        """A prior around 1 on a segment's odometry distance scale."""
+        self.graph.add(
+            gtsam.PriorFactorDouble(
+                scale_key(segment), 1.0, gtsam.noiseModel.Isotropic.Sigma(1, float(sigma))
+            )
+        )
+
+    def scale_walk(self, segment_a: int, segment_b: int, sigma: float) -> None:
+        """The distance scale of consecutive segments differs by a random walk step."""
+        self.graph.add(
+            gtsam.BetweenFactorDouble(
+                scale_key(segment_a),
+                scale_key(segment_b),
+                0.0,
+                gtsam.noiseModel.Isotropic.Sigma(1, float(sigma)),
             )
         )
 
@@ -473,6 +530,12 @@ class FactorBatch:
 
     def bias(self, segment: int) -> FloatArray:
         return np.array(self.values.atPoint2(bias_key(segment)), dtype=np.float64)
+
+    def has_scale(self, segment: int) -> bool:
+        return bool(self.values.exists(scale_key(segment)))
+
+    def scale(self, segment: int) -> float:
+        return float(self.values.atDouble(scale_key(segment)))
 
     def pose_to_xy(
         self, pose: int, landmark_id: int, xy: ArrayLike, information: ArrayLike
@@ -764,6 +827,9 @@ class BatchSolver:
 
     def bias(self, segment: int) -> FloatArray:
         return np.array(self._all.values.atPoint2(bias_key(segment)), dtype=np.float64)
+
+    def scale(self, segment: int) -> float:
+        return float(self._all.values.atDouble(scale_key(segment)))
 
     def pose_bias_covariance(self, index: int, segment: int) -> FloatArray:
         keys = [pose_key(index), bias_key(segment)]
@@ -1127,6 +1193,13 @@ class Isam2Solver:
             self.recover(f"iSAM2 estimate diverged: odometry bias {segment} is not finite")
             return self.bias(segment)
         return row
+
+    def scale(self, segment: int) -> float:
+        value = float(self._isam.calculateEstimateDouble(scale_key(segment)))
+        if not math.isfinite(value):
+            self.recover(f"iSAM2 estimate diverged: odometry scale {segment} is not finite")
+            return self.scale(segment)
+        return value
 
     def pose_bias_covariance(self, index: int, segment: int) -> FloatArray:
         keys = [pose_key(index), bias_key(segment)]

@@ -153,6 +153,11 @@ class DownRenderer:
         self.v_offset = (np.arange(self.v_r.size) * 0.61803398875 * TILE_METRES) % TILE_METRES
 
     def render(self, pose_alt: FloatArray) -> NDArray[np.uint8]:
+        return self.render_with_depth(pose_alt)[0]
+
+    def render_with_depth(self, pose_alt: FloatArray) -> tuple[NDArray[np.uint8], FloatArray]:
+        """The image and each pixel's depth below the camera ``(H, W)`` (m) of the surface
+        it shows: the truth for the aerial pipeline's motion stereo."""
         x, y, th, alt = (float(q) for q in pose_alt)
         m = self.model
         c, s = math.cos(th), math.sin(th)
@@ -249,7 +254,8 @@ class DownRenderer:
             plan_r = [(p[0], p[1], np.arange(sel.size)) for p in ground_plan(self.world, fpi)]
             roof = sample_ground_plan(self.world, self.bank, plan_r, px[sel], py[sel])
             img[block[sel]] = roof * 0.9
-        return np.clip(img, 0, 255).astype(np.uint8).reshape(m.height, m.width, 3)
+        image = np.clip(img, 0, 255).astype(np.uint8).reshape(m.height, m.width, 3)
+        return image, zbuf.reshape(H, W)
 
 
 #: the flight stays this far above every obstacle top it passes near (m), horizontally

@@ -176,3 +176,28 @@ def test_crown_mode_is_checked_and_a_run_can_be_redrawn_with_volumes() -> None:
     assert np.array_equal(same.frame(2).image, cam.frame(2).image)
     # the park's crowns beside the flight show their sides
     assert any(not np.array_equal(vol.frame(i).image, cam.frame(i).image) for i in range(len(cam)))
+
+
+@pytest.mark.parametrize("crowns", ["disc", "volume"])
+def test_the_depth_rendered_with_the_image_is_that_of_the_surface_shown(crowns: str) -> None:
+    """``render_with_depth``: the same image as ``render``, and each pixel's depth below
+    the camera: the altitude on the ground, the altitude less the tree's height on its
+    canopy's top, and between the top and the crown's base on a volume's side."""
+    model = down_camera_model(SimulationConfig())
+    r = DownRenderer(_one_tree(), model, crowns=crowns)
+    pose_alt = np.array([8.0, -9.0, 0.0, 25.0])
+    image, depth = r.render_with_depth(pose_alt)
+    assert np.array_equal(image, r.render(pose_alt)) and depth.shape == image.shape[:2]
+    leaves = _green(image)
+    raised = depth < 25.0 - 1e-9
+    assert np.allclose(depth[~raised], 25.0) and not leaves[~raised].any()
+    # the crown's shaded side is mostly still green; the trunk lies hidden behind it
+    assert leaves[raised].mean() > 0.9 if raised.any() else True
+    if crowns == "volume":
+        side = depth[raised]
+        assert side.size > 2000 and np.all((side >= 10.0 - 1e-9) & (side <= 22.5 + 1e-9))
+        assert np.ptp(side) > 5.0  # a side spans heights
+    else:
+        assert not raised.any()
+    above = r.render_with_depth(np.array([8.0, 0.0, 0.3, 25.0]))[1]
+    assert np.allclose(above[200:280, 280:360], 10.0)

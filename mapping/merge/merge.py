@@ -1165,6 +1165,11 @@ def _merged_grid(
         pts.append(T.transform_points(box))
     allp = np.concatenate(pts)
     lo, hi = allp.min(axis=0), allp.max(axis=0)
+    # on the reference map's cell lattice (its frame is the merged one): at its resolution
+    # each of its cells is one merged cell, read back unshifted
+    ref = maps[0].grid
+    o = np.array([ref.origin_x, ref.origin_y])
+    lo = o + np.floor((lo - o) / res + 1e-9) * res
     return GridSpec.covering(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]), res)
 
 

@@ -677,3 +677,30 @@ def test_the_true_correspondences_give_the_true_transform_and_score_an_offset_by
     # with a similarity: 3 or more pairs give a scale of ~1
     sim = true_match_estimates([a, b], truths, [world.tree_xy, world.tree_xy], [False, True])
     assert abs(sim[1][1] - 1.0) <= 0.002
+
+
+@pytest.mark.parametrize("seed", [10, 11])
+def test_the_reference_maps_cells_are_read_back_unshifted_where_only_it_observed(
+    seed: int,
+) -> None:
+    """The merged grid lies on the reference map's cell lattice: where no other input
+    observed, each of the reference's cells is one merged cell with its labels (a
+    grid offset by a fraction of a cell moved the labels at every boundary)."""
+    _, a, b = map_pair(seed)
+    merged = merge_maps([a, b])
+    rows, cols = np.nonzero(a.layers.observed)
+    xy = a.grid.cell_to_world(np.stack([rows, cols], axis=1))
+    # the cells of a that b did not observe (b's frame through the true transform)
+    in_b = b.grid.world_to_cell(truth_transform(a, b).inverse().transform_points(xy))
+    seen_b = np.zeros(xy.shape[0], bool)
+    ok = b.grid.contains(in_b)
+    seen_b[ok] = b.layers.observed[in_b[ok, 0], in_b[ok, 1]]
+    only = ~seen_b
+    rc = merged.grid.world_to_cell(xy[only])
+    assert only.sum() > 1000
+    for p in a.layers.platforms:
+        got = merged.layers.navigable[p][rc[:, 0], rc[:, 1]]
+        assert np.mean(got == a.layers.navigable[p][rows[only], cols[only]]) >= 0.999, p
+    assert np.array_equal(
+        merged.layers.terrain[rc[:, 0], rc[:, 1]], a.layers.terrain[rows[only], cols[only]]
+    )

@@ -36,7 +36,10 @@ redraws the aerial run's camera with the trees as solids
   by its trees instead of its trajectory (``vs_tree_fits``): what the merge itself adds;
 - ``navigability``: per platform, the accuracy and false-navigable rate of each input
   over the cells it observed, and of the merged map over the union and over each input's
-  cells (like with like).
+  cells (like with like); ``input<i>_as_placed``: input ``i`` alone, placed where the
+  merge put it, on the same cells and scored through the same truth fit as the merge
+  (each input's own figure ties it to the truth by its own trajectory, the merge's by
+  the reference's and the merge's transform: a few cm apart, which moves the labels).
 
 CPU time (``time.process_time``) is the figure to compare on a shared machine.
 """
@@ -75,6 +78,7 @@ from mapping.merge.evaluate import (  # noqa: E402
     world_from_map,
     world_from_map_similarity,
 )
+from mapping.merge.merge import _fuse_layers  # noqa: E402
 from perception.camera.aerial_vo import AerialOdometry  # noqa: E402
 from semslam.aerial_pipeline import (  # noqa: E402
     agrees_with_odometry,
@@ -248,14 +252,19 @@ def navigability(merged: LabelledMap, inputs: list[LabelledMap], runs: list[Run]
         int(e["input_index"]): (Pose2.from_array(e["merged_from_input"]), float(e["scale"]))
         for e in merged.provenance["inputs"]
     }
-    scopes = {"union": merged.layers}
+    scopes = {"merged_union": merged.layers}
     for i, m in enumerate(inputs):
         T, k = est[i]
-        scopes[f"on_input{i}"] = _restricted(merged.layers, _observed_in(merged, m, T, k))
+        cells = _observed_in(merged, m, T, k)
+        scopes[f"merged_on_input{i}"] = _restricted(merged.layers, cells)
+        # the input alone, placed where the merge put it and scored alike: the merge's
+        # labels against the input's at the same places (the fusion, not the alignment)
+        alone = _fuse_layers([m], [T], merged.grid, [k])
+        scopes[f"input{i}_as_placed"] = _restricted(alone, cells)
     for name, lay in scopes.items():
         acc = navigable_accuracy(lay, r0.truth.grid, r0.truth.navigable, tf0)
         fnr = false_navigable_rate(lay, r0.truth.grid, r0.truth.navigable, tf0)
-        out[f"merged_{name}"] = {p: [round(acc[p], 4), round(fnr[p], 4)] for p in acc}
+        out[name] = {p: [round(acc[p], 4), round(fnr[p], 4)] for p in acc}
     return out
 
 

@@ -31,6 +31,10 @@ class LoopClosureConfig:
     #: the scan match may move the guess at most this much (m, rad): larger is a false loop
     max_correction: float = 1.5
     max_correction_angle: float = 0.5
+    #: the candidate's scan is merged with the scans of this many keyframes either side of
+    #: it (placed with their estimated poses) into the reference the new scan is matched
+    #: against: more of the old place than one scan saw (0: the candidate's scan alone)
+    reference_keyframes: int = 0
     #: place recognition runs (and adds to its database) every n-th keyframe: consecutive
     #: keyframes see the same place, and each query verifies candidates geometrically
     camera_every: int = 5
@@ -39,6 +43,10 @@ class LoopClosureConfig:
     #: with landmark factors the re-seen landmarks already close the loops; turn it on for
     #: a pose graph without them, ``pipeline.lidar_landmarks = false``)
     wide: WideLoopConfig = field(default_factory=WideLoopConfig)
+
+    def __post_init__(self) -> None:
+        if self.reference_keyframes < 0:
+            raise ValueError(f"reference_keyframes must be >= 0, got {self.reference_keyframes}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,6 +76,10 @@ class PipelineConfig:
     #: every n-th keyframe's camera frame contributes terrain cues (colour, texture)
     terrain_cues_every: int = 2
     scan_match_min_score: float = 0.6
+    #: the consecutive scan match of a keyframe is against the scans of this many
+    #: keyframes before it (a local submap, each scan placed where its own match put it,
+    #: the readings merged into one reference); 1 matches the previous keyframe's scan only
+    scan_match_window: int = 1
     #: fuse the logged yaw rate's turn between keyframes as its own factor when the wheels
     #: give the increment (graph back-ends); sigma (rad) = per_sqrt_s * sqrt(dt) + floor.
     #: Park 600 s, automatic association (A/B at the same load): seed 0 ATE 0.209 ->
@@ -75,6 +87,10 @@ class PipelineConfig:
     yaw_rate: bool = True
     yaw_rate_sigma_per_sqrt_s: float = 0.002
     yaw_rate_sigma_floor: float = 2e-4
+
+    def __post_init__(self) -> None:
+        if self.scan_match_window < 1:
+            raise ValueError(f"scan_match_window must be >= 1, got {self.scan_match_window}")
 
 
 @dataclass(frozen=True, slots=True)

@@ -5,7 +5,9 @@ Candidates come from place recognition (``perception.camera.LoopDetector``) when
 camera is used, and otherwise from the proximity of the estimated poses. Either way the
 metric constraint is the scan match of the two keyframes' scans; a match that fails,
 scores low, or moves the guess further than the pose uncertainty allows is a false loop
-and is rejected.
+and is rejected. With ``reference_keyframes`` the old keyframe's scan is merged with its
+neighbours' (placed with their estimated poses) into the reference the new scan is matched
+against: a 180-degree scanner that turned there saw more of the place than one scan holds.
 
 A single scan can be too sparse to match: in the park world a 6 m scan holds 5-30
 returns from one to three trunks, and the robot comes back the other way, so the two
@@ -37,6 +39,12 @@ from mapping.backend import Backend
 from perception import match_scans
 from perception.config import LidarConfig, WideLoopConfig
 from perception.lidar.correlative import correlative_match
+from perception.lidar.icp import (
+    MatchReference,
+    match_reference,
+    match_to_reference,
+    merged_reference,
+)
 from semslam.config import LoopClosureConfig
 from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScan
@@ -281,13 +289,28 @@ class LoopCloser:
         stamp = int(self.scan(centre).stamp)
         return LidarScan(stamp, -np.pi, increment, ranges, 0.0, range_max)
 
+    def reference(self, j: int, k: int) -> MatchReference:
+        """Keyframe ``j``'s scan prepared as the reference a loop from keyframe ``k`` is
+        matched against: merged with the scans of ``reference_keyframes`` keyframes either
+        side of ``j`` (none from ``k`` on), placed with their estimated poses relative to
+        ``j``'s."""
+        own = match_reference(self.scan(j), self.lidar)
+        n = self.config.reference_keyframes
+        parts = [(Pose2.identity(), own)]
+        for i in range(max(j - n, 0), min(j + n, k - 1, self._n - 1) + 1):
+            if i != j:
+                j_from_i = Pose2.from_array(between_poses(self._poses[j], self._poses[i])[0])
+                parts.append((j_from_i, match_reference(self.scan(i), self.lidar)))
+        return merged_reference(parts)
+
     def _verified(
-        self, guess: Pose2, scan_j: LidarScan, scan_k: LidarScan
+        self, guess: Pose2, ref_j: MatchReference, scan_k: LidarScan
     ) -> RelativePoseMeasurement | None:
-        """The scan match of ``scan_k`` onto ``scan_j`` from ``guess`` if it passes the
-        loop tests (converged, score, correction within bounds), else ``None``."""
+        """The scan match of ``scan_k`` onto the prepared reference ``ref_j`` from
+        ``guess`` if it passes the loop tests (converged, score, correction within
+        bounds), else ``None``."""
         cfg = self.config
-        m = match_scans(scan_j, scan_k, guess, self.lidar)
+        m = match_to_reference(ref_j, scan_k, guess)
         correction = guess.between(m.a_from_b)
         ok = (
             m.converged
@@ -379,10 +402,11 @@ class LoopCloser:
         self._last_attempt = k
         self.attempts += 1
         guess = Pose2.from_array(between_poses(self._poses[j], self._poses[k])[0])
-        m = self._verified(guess, self.scan(j), self.scan(k))
+        m = self._verified(guess, self.reference(j, k), self.scan(k))
         w = self.submap_keyframes
         if m is None and w > 0:
-            m = self._verified(guess, *self._submaps(j, k, w))
+            sub_j, sub_k = self._submaps(j, k, w)
+            m = self._verified(guess, match_reference(sub_j, self.lidar), sub_k)
             self.submap_accepted += int(m is not None)
         if m is None and self.wide.enabled:
             m = self._wide_verified(j, k, guess)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import defaultdict
+from collections import defaultdict, deque
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -32,9 +32,14 @@ from mapping.association import Associator
 from mapping.backend import Backend, Belief, Estimate
 from mapping.config import NoiseConfig
 from mapping.registry import make_backend
-from perception import extract_landmarks, match_scans
+from perception import extract_landmarks
 from perception.config import LidarConfig
-from perception.lidar.icp import MatchReference, match_reference, match_to_reference
+from perception.lidar.icp import (
+    MatchReference,
+    match_reference,
+    match_to_reference,
+    merged_reference,
+)
 from semslam.config import PipelineConfig, SemslamConfig
 from semslam.core.errors import UsageError
 from semslam.core.observations import (
@@ -506,6 +511,10 @@ class _State:
     camera: CameraFusion | None = None
     loops: LoopCloser | None = None
     scan_matches: int = 0
+    #: the latest keyframes' scans prepared as match references, each with its pose in a
+    #: local frame (chained by the consecutive matches): what the next keyframe is matched
+    #: against (``[pipeline] scan_match_window`` of them)
+    scan_window: deque[tuple[Pose2, MatchReference]] = field(default_factory=deque)
     yaw_rate_factors: int = 0
     degradation: Degradation = field(default_factory=Degradation)
     #: keyframe poses dead-reckoned from the logged velocities, when the wheels are used
@@ -594,7 +603,8 @@ class Pipeline:
             st.heading_bias = HeadingBias(
                 noise.odom_heading_bias_gain, noise.odom_heading_bias_window
             )
-        prev_scan: LidarScan | None = None
+        matching = odom is not None and cfg.pipeline.scan_matching
+        st.scan_window = deque(maxlen=cfg.pipeline.scan_match_window)
         n = kfs.scan_index.shape[0]
         true_poses = run.truth.trajectory.interpolate(kfs.stamps) if run.truth is not None else None
         for k in range(n):
@@ -607,15 +617,15 @@ class Pipeline:
                     meas = st.heading_bias.correct(meas)
             # lidar odometry next to wheel odometry (without wheels it already is the increment)
             match = None
-            if (
-                meas is not None
-                and prev_scan is not None
-                and odom is not None
-                and cfg.pipeline.scan_matching
-            ):
+            step: Pose2 | None = None  # this keyframe's pose from the previous one's
+            if meas is not None and matching and st.scan_window:
                 with timer.stage("scan_matching"):
-                    match = self._scan_match(st, prev_scan, scan, meas)
+                    match = self._scan_match(st, scan, meas)
+                step = (match if match is not None else meas).a_from_b
                 meas, match = self._check_wheels(st, meas, match, self._second(st, kfs, k))
+            if matching:
+                with timer.stage("scan_matching"):
+                    self._keep_for_matching(st, scan, step)
             with timer.stage("backend"):
                 pose_index = backend.add_pose(int(kfs.stamps[k]), meas)
                 if k > 0 and cfg.pipeline.yaw_rate:
@@ -657,7 +667,6 @@ class Pipeline:
                 truth_in_map = compose_poses(invert_poses(true_poses[0]), true_pose.as_array())[0]
                 err = np.asarray(b.pose, np.float64) - truth_in_map
                 st.scores.nees.append(nees(err, b.pose_covariance))
-            prev_scan = scan
             self.progress(k + 1, n)
             if (k + 1) % STATUS_EVERY == 0 and isinstance(self.progress, StatusProgress):
                 robot_s = (int(kfs.stamps[k]) - int(lidar.stamps[0])) / 1e9
@@ -759,19 +768,30 @@ class Pipeline:
             st.scores.line_labels.append(st.associator.last_line_labels)
 
     def _scan_match(
-        self,
-        st: _State,
-        prev: LidarScan,
-        scan: LidarScan,
-        odom: RelativePoseMeasurement,
+        self, st: _State, scan: LidarScan, odom: RelativePoseMeasurement
     ) -> RelativePoseMeasurement | None:
-        """Lidar odometry between consecutive keyframes, seeded by the wheel odometry
-        (``None`` when the match fails or scores too low)."""
-        m = match_scans(prev, scan, odom.a_from_b, self.config.lidar)
+        """Lidar odometry between consecutive keyframes, seeded by the wheel odometry: the
+        keyframe's scan against the previous keyframe's, merged with those of the keyframes
+        before it in ``scan_window`` (``None`` when the match fails or scores too low)."""
+        *older, (last, newest) = st.scan_window
+        to_last = last.inverse()
+        parts = [(Pose2.identity(), newest)]
+        parts += [(to_last @ pose, ref) for pose, ref in reversed(older)]
+        m = match_to_reference(merged_reference(parts), scan, odom.a_from_b)
         if not m.converged or m.score < self.config.pipeline.scan_match_min_score:
             st.degradation.scan_match_failures += 1
             return None
         return m
+
+    def _keep_for_matching(self, st: _State, scan: LidarScan, step: Pose2 | None) -> None:
+        """Keep the keyframe's scan for the next matches, placed ``step`` (its scan match
+        when there was one, else the odometry increment) from the previous keyframe's."""
+        if step is None or not st.scan_window:
+            st.scan_window.clear()
+            pose = Pose2.identity()
+        else:
+            pose = st.scan_window[-1][0] @ step
+        st.scan_window.append((pose, match_reference(scan, self.config.lidar)))
 
     def _second(self, st: _State, kfs: Keyframes, k: int) -> RelativePoseMeasurement | None:
         """The increment to keyframe ``k`` by the logged velocities (``None`` without)."""

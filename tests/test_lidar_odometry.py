@@ -1,16 +1,24 @@
 """Lidar odometry for runs without odometry: scans matched against the latest keyframe,
-keyframes spaced by the matched motion, and failures kept visible."""
+keyframes spaced by the matched motion, and failures kept visible; beside wheel odometry,
+keyframes matched against the last few keyframes' scans."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
+import pytest
 
+from datasets_synthetic import simulate
+from datasets_synthetic.config import SimulationConfig
 from perception.config import LidarConfig
+from semslam.config import PipelineConfig, SemslamConfig
 from semslam.core.records import LidarScans, LidarSpec
 from semslam.core.se2 import Pose2
+from semslam.facade import map_from_run
 from semslam.pipeline import LOST_COVARIANCE, lidar_odometry
+from semslam.scoring import evaluate
 from tests.perception.scenes import Lidar, Scene, random_pose, random_scene, simulate_scan
 
 SENSOR = Lidar()
@@ -122,3 +130,30 @@ def test_an_empty_stream_has_no_keyframes() -> None:
     empty = LidarScans(spec, np.zeros(0, np.int64), np.zeros((0, 360), np.float32))
     lo = lidar_odometry(empty, LidarConfig(), 0.2, 0.2, 0.6)
     assert lo.keyframes.scan_index.shape == (0,) and lo.increments == []
+
+
+def test_matching_against_the_last_keyframes_bridges_a_blank_scan() -> None:
+    """Every sixth scan of a drive returns nothing. Against the previous keyframe's scan
+    alone, the keyframe after a blank one has nothing to match; against the scans of the
+    last three keyframes (``scan_match_window``) it matches the ones before the blank, so
+    only the blank keyframes' own matches fail, and the map is no worse."""
+    run = simulate("office", "ground", 12.0, 2, SimulationConfig(camera=False))
+    assert run.lidar is not None
+    ranges = np.array(run.lidar.ranges)
+    ranges[3::6] = np.inf
+    blank = replace(run, lidar=replace(run.lidar, ranges=ranges.astype(np.float32)))
+    stats, ate = {}, {}
+    for window in (1, 3):
+        cfg = SemslamConfig()
+        pipeline = replace(cfg.pipeline, sensors="lidar,odometry", scan_match_window=window)
+        built = map_from_run(blank, replace(cfg, pipeline=pipeline))
+        stats[window] = built.map.provenance["stats"]
+        ate[window] = evaluate(built.map, blank)["ate_rmse_m"]
+    assert stats[3]["scan_match_failures"] < stats[1]["scan_match_failures"]
+    assert stats[3]["scan_matches"] > stats[1]["scan_matches"]
+    assert ate[3] <= 1.2 * ate[1] + 1e-3, ate
+
+
+def test_a_scan_match_window_below_one_is_rejected() -> None:
+    with pytest.raises(ValueError, match="scan_match_window"):
+        PipelineConfig(scan_match_window=0)

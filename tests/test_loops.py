@@ -15,6 +15,7 @@ from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScan
 from semslam.core.se2 import Pose2
 from semslam.loops import LoopCloser
+from tests.perception.scenes import Lidar, Scene, simulate_scan
 
 
 def _candidate(beams: int) -> int | None:
@@ -174,3 +175,49 @@ def test_the_proximity_candidate_is_the_nearest_old_keyframe_after_refreshes_too
         assert loops.proximity_candidate(k) == expected
         found += expected is not None
     assert found > 50
+
+
+def _turned_round(reference_keyframes: int) -> tuple[bool, _Recorder, Pose2]:
+    """A 180-degree scanner in a corridor with a door frame 3 m behind the start:
+    keyframe 4 faced the door, keyframe 5 turned round to face down the corridor (its scan:
+    two parallel walls), and keyframe 50 comes back facing the door. Loop attempt 50
+    against 5, from a guess 4 cm / 0.01 rad off."""
+    scene = Scene(
+        walls=np.array(
+            [
+                [[-50.0, 1.0], [50.0, 1.0]],
+                [[-50.0, -1.0], [50.0, -1.0]],
+                [[-3.0, -1.0], [-3.0, 0.0]],
+                [[-3.0, 0.5], [-3.0, 1.0]],
+            ]
+        ),
+        circles=np.zeros((0, 3)),
+    )
+    half = Lidar(beams=181, angle_min=-math.pi / 2)
+    rng = np.random.default_rng(11)
+    poses = [Pose2(10.0 + 0.2 * k, 0.0, 0.0) for k in range(51)]
+    poses[4], poses[5] = Pose2(0.0, 0.0, math.pi), Pose2(0.2, 0.05, 0.0)
+    poses[50] = Pose2(0.1, -0.05, math.pi - 0.1)
+    loops = LoopCloser(LoopClosureConfig(reference_keyframes=reference_keyframes), LidarConfig())
+    for k, pose in enumerate(poses):
+        loops.add_keyframe(pose.as_array(), simulate_scan(scene, pose, rng, half, stamp=k)[0])
+    estimate = [p.as_array() for p in poses]
+    estimate[50] = (poses[50] @ Pose2(0.04, -0.03, 0.01)).as_array()
+    loops.refresh(np.array(estimate))
+    recorder = _Recorder()
+    ok = loops.try_close(cast(Backend, recorder), 5, 50)
+    return ok, recorder, poses[5].between(poses[50])
+
+
+def test_a_loop_is_matched_against_the_old_keyframes_neighbours_too() -> None:
+    ok, recorder, _ = _turned_round(0)
+    assert not ok and recorder.added == []
+    ok, recorder, truth = _turned_round(1)
+    assert ok and [(j, k) for j, k, _ in recorder.added] == [(5, 50)]
+    err = truth.between(recorder.added[0][2].a_from_b)
+    assert math.hypot(err.x, err.y) < 0.02 and abs(err.theta) < math.radians(0.5)
+
+
+def test_a_negative_loop_reference_window_is_rejected() -> None:
+    with pytest.raises(ValueError, match="reference_keyframes"):
+        LoopClosureConfig(reference_keyframes=-1)

@@ -20,6 +20,7 @@ once with ``match_reference`` and matched against many scans with ``match_to_ref
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -172,6 +173,31 @@ def match_reference(scan: LidarScan, config: LidarConfig | None = None) -> Match
         sigma=cfg.range_sigma,
     )
     return MatchReference(int(scan.stamp), ref, normals, cKDTree(ref), cfg)
+
+
+def merged_reference(parts: Sequence[tuple[Pose2, MatchReference]]) -> MatchReference:
+    """One reference from several prepared scans (a local submap): each part's readings
+    and normals mapped into a common frame by its pose ``common_from_part``, with one
+    KD-tree over them all. A scan matched against it pairs each reading with the nearest
+    reading of any part, on that part's own normal (normals come from each scan's own
+    chain of readings, never across two scans). The first part gives the stamp (the
+    match's ``a``) and the configuration; a single part at the identity is returned as is.
+    """
+    if not parts:
+        raise ValueError("merged_reference needs at least one part")
+    first_pose, first = parts[0]
+    if len(parts) == 1 and first_pose == Pose2.identity():
+        return first
+    if any(ref.config is not first.config and ref.config != first.config for _, ref in parts):
+        raise ValueError("merged_reference: the parts were prepared with different configurations")
+    points, normals = [], []
+    for pose, ref in parts:
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        rot = np.array([[c, -s], [s, c]])
+        points.append(ref.points @ rot.T + np.array([pose.x, pose.y]))
+        normals.append(ref.normals @ rot.T)
+    xy = np.concatenate(points)
+    return MatchReference(first.stamp, xy, np.concatenate(normals), cKDTree(xy), first.config)
 
 
 def match_scans(

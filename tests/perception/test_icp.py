@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from perception.lidar import match_scans
+from perception.lidar.icp import match_reference, match_to_reference, merged_reference
 from semslam.core.records import LidarScan
 from semslam.core.se2 import Pose2
-from tests.perception.scenes import Scene, random_pose, random_scene, simulate_scan
+from tests.perception.scenes import Lidar, Scene, random_pose, random_scene, simulate_scan
 
 
 def _step(rng: np.random.Generator, length: float = 0.3) -> Pose2:
@@ -188,3 +189,66 @@ def test_bad_robustness_settings_are_rejected_with_the_setting_named() -> None:
     for bad in ({"normal_break_angle_deg": 0.0}, {"trim_sigmas": -1.0}, {"min_support": -1}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             IcpConfig(**bad)
+
+
+def test_a_merged_reference_holds_what_only_an_older_scan_saw() -> None:
+    """A 180-degree scanner in a corridor turns round: the previous keyframe faced down
+    the corridor (parallel walls only: nothing holds the match along it), the keyframe
+    before faced the door frame behind, and so does the new scan. Against the previous scan
+    alone the match is undetermined; against both scans merged (the older one placed at
+    its pose relative to the previous one) it is held, and lands on the truth."""
+    scene = Scene(
+        walls=np.array(
+            [
+                [[-50.0, 1.0], [50.0, 1.0]],
+                [[-50.0, -1.0], [50.0, -1.0]],
+                # a door across the corridor, its frame either side of a 0.5 m opening
+                [[-3.0, -1.0], [-3.0, 0.0]],
+                [[-3.0, 0.5], [-3.0, 1.0]],
+            ]
+        ),
+        circles=np.zeros((0, 3)),
+    )
+    half = Lidar(beams=181, angle_min=-math.pi / 2)
+    world_from = {
+        "older": Pose2(0.0, 0.0, math.pi),
+        "previous": Pose2(0.2, 0.05, 0.0),
+        "new": Pose2(0.1, -0.05, math.pi - 0.1),
+    }
+    for seed in range(4):
+        rng = np.random.default_rng(700 + seed)
+        scans = {
+            name: simulate_scan(scene, pose, rng, lidar=half, stamp=i)[0]
+            for i, (name, pose) in enumerate(world_from.items())
+        }
+        prev_from_older = world_from["previous"].inverse() @ world_from["older"]
+        prev_from_new = world_from["previous"].inverse() @ world_from["new"]
+        guess = prev_from_new @ Pose2(0.04, -0.03, 0.01)
+        previous = match_reference(scans["previous"])
+        assert not match_to_reference(previous, scans["new"], guess).converged
+        merged = merged_reference(
+            [(Pose2(), previous), (prev_from_older, match_reference(scans["older"]))]
+        )
+        assert merged.stamp == scans["previous"].stamp
+        m = match_to_reference(merged, scans["new"], guess)
+        assert m.converged and m.stamp_a == scans["previous"].stamp
+        err = prev_from_new.inverse() @ m.a_from_b
+        # as close as a direct match against the older scan gets (0.5 m of door frame
+        # at 3 m in 1-degree beams: 2-13 mm, up to 0.43 degrees on these seeds)
+        assert math.hypot(err.x, err.y) < 0.02
+        assert abs(err.theta) < math.radians(0.5)
+
+
+def test_a_merged_reference_of_one_scan_is_that_scan_and_configurations_do_not_mix() -> None:
+    from perception.config import IcpConfig, LidarConfig
+
+    rng = np.random.default_rng(3)
+    scene, _ = random_scene(rng)
+    scan, _ = simulate_scan(scene, random_pose(scene, rng), rng)
+    ref = match_reference(scan)
+    assert merged_reference([(Pose2(), ref)]) is ref
+    other = match_reference(scan, LidarConfig(icp=IcpConfig(max_correspondence=0.3)))
+    with pytest.raises(ValueError, match="configurations"):
+        merged_reference([(Pose2(), ref), (Pose2(1.0, 0.0, 0.0), other)])
+    with pytest.raises(ValueError, match="at least one"):
+        merged_reference([])

@@ -13,11 +13,12 @@
   (as data association calls it), CPU time per call;
 - ``victoria_park_batch``: ``BatchBackend`` total time and final graph error;
 - ``victoria_park_auto``: the file with its identities removed (``semslam run FILE
-  --association auto``: ``semslam.graph_inputs.run_planar_auto``, iSAM2): agreement with
-  the file's identities (association precision and recall over its 3,640 sightings),
+  --association auto``: ``semslam.graph_inputs.run_planar_auto``: association passes
+  against an EKF belief with the odometry widened to the drift measured, then the map
+  solved by the back-end named): agreement with the file's identities (association
+  precision and recall over its 3,640 sightings), the odometry scale and passes used,
   landmarks mapped against the file's 151, iSAM2 recoveries, graph error, CPU seconds;
-  for iSAM2 and for the EKF (the same associator against a belief with the pose-landmark
-  cross-covariances);
+  for iSAM2 and for the EKF;
 - ``g2o_<name>``: ``solve_pose_graph`` (chordal + LM, isotropic and g2o noise) with the
   SE-Sync objective against the published optimum.
 
@@ -197,6 +198,8 @@ def bench_auto(p: PlanarSlamProblem, backend: str) -> dict[str, Any]:
         "backend": backend,
         "association_precision": scores["association_precision"],
         "association_recall": scores["association_recall"],
+        "association_odometry_scale": scores["association_odometry_scale"],
+        "association_passes": scores["association_passes"],
         "landmarks": len(est.landmarks),
         "file_landmarks": int(p.landmark_ids.shape[0]),
         "isam2_recoveries": est.stats.get("isam2_recoveries"),

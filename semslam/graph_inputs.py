@@ -8,9 +8,11 @@ identities is reported as association precision and recall.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -31,6 +33,8 @@ from semslam.core.observations import (
 )
 from semslam.core.progress import ProgressFn, no_progress
 from semslam.core.records import Trajectory
+from semslam.core.se2 import wrap_angle
+from semslam.core.types import IntArray
 from semslam.evaluation import association_scores
 from semslam.mapbuild import empty_layers, labelled_map, map_landmarks
 
@@ -88,12 +92,11 @@ def map_from_graph_file(
 
 class _AutoAssociation:
     """``PlanarSightings`` for a file with its identities removed: our associator decides,
-    and each sighting's label is kept beside the file's identity for the scores."""
+    and each sighting's label is kept beside the file's identity."""
 
     def __init__(self, associator: Associator) -> None:
         self.associator = associator
         self.labels: list[np.ndarray] = []
-        self.truth: list[np.ndarray] = []
 
     def motion(self, odometry: np.ndarray, covariance: np.ndarray) -> None:
         self.associator.add_motion(odometry, covariance)
@@ -111,19 +114,98 @@ class _AutoAssociation:
         for p_idx, lm_ids, rows in sightings.point_groups():
             backend.add_point_sightings(p_idx, lm_ids, rows)
         self.labels.append(self.associator.last_point_labels)
-        self.truth.append(file_ids)
 
-    def scores(self) -> dict[str, float | None]:
-        """Agreement with the file's identities; a sighting counts with the landmark its
-        rows were finally given to (``Associator.final_id``)."""
+    def sighting_ids(self) -> IntArray:
+        """Per sighting (in the file's order), the landmark it belongs to: the one its rows
+        were finally given to the back-end as (``Associator.final_id``), else the tentative
+        it started or joined (a tentative never confirmed is a landmark too: a planar
+        file's sightings are landmark sightings, not raw detections), -1 when the
+        associator dropped it (inside the gates of several landmarks, none likely enough)."""
         if not self.labels:
-            return {"association_precision": None, "association_recall": None}
-        lab = np.concatenate(self.labels)
-        lab = np.array(
-            [self.associator.final_id(v) if v >= 0 else -1 for v in lab.tolist()], np.int64
-        )
-        precision, recall = association_scores(lab, np.concatenate(self.truth))
-        return {"association_precision": precision, "association_recall": recall}
+            return np.zeros(0, np.int64)
+        lab = np.concatenate(self.labels).tolist()
+        final = [self.associator.final_id(v) if v >= 0 else -1 for v in lab]
+        return np.array([f if f >= 0 else v for f, v in zip(final, lab, strict=True)], np.int64)
+
+    def given(self) -> int:
+        """How many sightings the associator gave to a confirmed landmark."""
+        lab = np.concatenate(self.labels).tolist() if self.labels else []
+        return sum(1 for v in lab if v >= 0 and self.associator.final_id(v) >= 0)
+
+
+#: the association passes over a planar file run on this back-end, whatever solves the
+#: map: its belief carries the pose-landmark cross-covariance, which the graph back-ends'
+#: marginals leave out (docs/backends_graph.md, "The planar file with its identities
+#: removed")
+ASSOCIATION_BACKEND: Literal["ekf"] = "ekf"
+#: at most this many association passes; another is run while the odometry drift of the
+#: last pass's estimate differs from the drift that pass assumed by more than
+#: ``SCALE_AGREEMENT`` times (either way)
+ASSOCIATION_PASSES = 3
+SCALE_AGREEMENT = 2.0
+
+
+def odometry_drift_scale(problem: PlanarSlamProblem, poses: np.ndarray) -> float:
+    """How much more an estimate's heading drifts from the file's odometry than the
+    odometry's noise model allows, as a variance ratio (at least 1).
+
+    Over windows of ``W`` consecutive poses (spaced ``W // 4``): the mean squared difference
+    of the estimate's relative heading and the odometry's summed turn, over the mean
+    summed heading variance of the model. ``W`` is the number of poses the robot needs to
+    drive the sensor's reach (the longest range sighted, over the mean odometry step):
+    over that a landmark stays in view, so that is the drift its gates must hold. A
+    heading bias the model leaves out makes the ratio grow with ``W`` (Victoria Park,
+    the known-association optimum: 6 / 18 / 51 at 10 / 30 / 100 poses)."""
+    n = min(problem.n_poses, poses.shape[0])
+    if n < 3 or problem.sighting_range_bearing.shape[0] == 0:
+        return 1.0
+    step = float(np.mean(np.hypot(problem.odometry[: n - 1, 0], problem.odometry[: n - 1, 1])))
+    reach = float(problem.sighting_range_bearing[:, 0].max())
+    window = round(reach / step) if step > 0 else n
+    window = max(1, min(window, (n - 1) // 2))
+    turn = np.concatenate([[0.0], np.cumsum(problem.odometry[: n - 1, 2])])
+    var = np.concatenate([[0.0], np.cumsum(problem.odometry_covariance[: n - 1, 2, 2])])
+    i = np.arange(0, n - window, max(1, window // 4))
+    drift = wrap_angle((poses[i + window, 2] - poses[i, 2]) - (turn[i + window] - turn[i]))
+    modelled = float(np.mean(var[i + window] - var[i]))
+    if not modelled > 0:
+        return 1.0
+    ratio = float(np.mean(drift**2)) / modelled
+    return max(ratio, 1.0) if math.isfinite(ratio) else 1.0
+
+
+def _association_pass(
+    problem: PlanarSlamProblem, config: SemslamConfig, scale: float, progress: ProgressFn
+) -> tuple[_AutoAssociation, Estimate]:
+    """One pass of our data association over ``problem`` against the belief of an
+    ``ASSOCIATION_BACKEND`` whose odometry covariance is the file's times ``scale``.
+
+    A tentative is confirmed at its first sighting (``confirm_after = 1``): the tentative
+    track filters clutter, and a planar file's sightings are landmark sightings its maker
+    already accepted. Waiting for three sightings (the default) left 180 of Victoria
+    Park's sightings on tentatives never confirmed, mapped apart from their trees (recall
+    0.953 against 0.986; precision 0.974 / 0.970)."""
+    backend = dataclasses.replace(config.backend, name=ASSOCIATION_BACKEND)
+    association = dataclasses.replace(config.association, confirm_after=1)
+    auto = _AutoAssociation(Associator.for_backend(association, backend))
+    widened = dataclasses.replace(problem, odometry_covariance=problem.odometry_covariance * scale)
+    estimate = run_planar(widened, make_backend(backend), sightings=auto, progress=progress)
+    return auto, estimate
+
+
+def _relabelled(problem: PlanarSlamProblem, ids: IntArray) -> PlanarSlamProblem:
+    """``problem`` with sighting ``k`` given to landmark ``ids[k]`` (left out when -1)."""
+    keep = ids >= 0
+    seen = ids[keep]
+    _, first = np.unique(seen, return_index=True)
+    return dataclasses.replace(
+        problem,
+        sighting_pose=problem.sighting_pose[keep],
+        sighting_landmark=seen,
+        sighting_range_bearing=problem.sighting_range_bearing[keep],
+        sighting_covariance=problem.sighting_covariance[keep],
+        landmark_ids=seen[np.sort(first)],
+    )
 
 
 def run_planar_auto(
@@ -131,20 +213,61 @@ def run_planar_auto(
 ) -> tuple[Estimate, dict[str, float | None]]:
     """Feed the problem with the file's identities removed: our associator decides.
 
-    The back-end gets the factors ``run_planar`` gives it with the file's identities (the
-    file's own odometry noise model, no odometry-bias variables, its extra relative
-    constraints), and the associator the file's odometry (``Associator.add_motion``), as
-    the pipeline hands it wheel odometry: its gates then use the uncertainty of the robot
-    relative to where each landmark was last seen. Returns the estimate and the agreement
-    with the file's identities (``association_precision`` / ``association_recall``,
-    ``semslam.evaluation``): a sighting counts with the landmark its rows were given to
-    the back-end as (``Associator.final_id``), so a tentative's sightings handed to a
-    mapped landmark count with that landmark, and sightings never given to the back-end
-    as unassociated.
+    1. Association passes: the associator gets the file's odometry
+       (``Associator.add_motion``, as the pipeline hands it wheel odometry) and the
+       belief of an ``ASSOCIATION_BACKEND`` (the EKF: the graph back-ends' belief has no
+       pose-landmark cross-covariance) fed with the file's odometry covariance times a
+       scale: first 1 (the file's model), then the drift the previous pass's estimate
+       shows (:func:`odometry_drift_scale`), until the two agree within
+       ``SCALE_AGREEMENT`` (at most ``ASSOCIATION_PASSES`` passes). A planar file's
+       odometry may be biased beyond its model (Victoria Park: the estimate drifts 31
+       times the modelled variance over the sensor's reach), and gates that take the
+       model at its word miss every revisit.
+    2. The map: the configured back-end solves the file with the last pass's labels as
+       identities (``run_planar``: the file's own odometry noise model, no odometry-bias
+       variables, its extra relative constraints). A tentative never confirmed is a
+       landmark of its own there (``_AutoAssociation.sighting_ids``).
+
+    Returns the estimate and, for the manifest, the agreement with the file's identities
+    (``association_precision`` / ``association_recall``, ``semslam.evaluation``), the
+    scale and the passes used (``association_odometry_scale``, ``association_passes``),
+    and how many sightings went to landmarks the associator never confirmed
+    (``association_unconfirmed_sightings``) or to none (``association_dropped_sightings``).
     """
-    auto = _AutoAssociation(Associator.for_backend(config.association, config.backend))
-    estimate = run_planar(problem, make_backend(config.backend), sightings=auto, progress=progress)
-    return estimate, auto.scores()
+    n = problem.n_poses
+    total = (ASSOCIATION_PASSES + 1) * n
+
+    def offset(start: int) -> ProgressFn:
+        return lambda done, _total: progress(start + done, total)
+
+    scale, passes = 1.0, 0
+    while True:
+        auto, estimate = _association_pass(problem, config, scale, offset(passes * n))
+        passes += 1
+        measured = odometry_drift_scale(problem, estimate.poses)
+        if passes >= ASSOCIATION_PASSES or (
+            scale / SCALE_AGREEMENT <= measured <= scale * SCALE_AGREEMENT
+        ):
+            break
+        scale = measured
+    ids = auto.sighting_ids()
+    estimate = run_planar(
+        _relabelled(problem, ids),
+        make_backend(config.backend),
+        progress=offset(ASSOCIATION_PASSES * n),
+    )
+    progress(total, total)
+    precision, recall = (
+        association_scores(ids, problem.sighting_landmark) if ids.size else (None, None)
+    )
+    return estimate, {
+        "association_precision": precision,
+        "association_recall": recall,
+        "association_odometry_scale": scale,
+        "association_passes": float(passes),
+        "association_unconfirmed_sightings": float(np.count_nonzero(ids >= 0) - auto.given()),
+        "association_dropped_sightings": float(np.count_nonzero(ids < 0)),
+    }
 
 
-__all__ = ["LandmarkEstimates", "map_from_graph_file", "run_planar_auto"]
+__all__ = ["LandmarkEstimates", "map_from_graph_file", "odometry_drift_scale", "run_planar_auto"]

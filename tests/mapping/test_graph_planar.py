@@ -1,4 +1,6 @@
-"""run_planar: a GTSAM planar-SLAM file (written here) through both GTSAM back-ends."""
+"""run_planar: a GTSAM planar-SLAM file (written here) through both GTSAM back-ends; and
+run_planar_auto: such a file with its identities removed, its odometry biased beyond its
+noise model."""
 
 from __future__ import annotations
 
@@ -12,8 +14,12 @@ from mapping.config import BackendConfig
 from mapping.graph import run_planar
 from mapping.graph.batch import BatchBackend
 from mapping.graph.isam2 import Isam2Backend
-from mapping.io import load_gtsam_planar
+from mapping.io import PlanarSlamProblem, load_gtsam_planar
+from semslam.config import SemslamConfig
+from semslam.core.progress import no_progress
 from semslam.core.se2 import between_poses, wrap_angle
+from semslam.evaluation import association_scores
+from semslam.graph_inputs import _association_pass, odometry_drift_scale, run_planar_auto
 
 COV = "0.0025 0 0 0.0025 0 0.0004"
 
@@ -63,3 +69,82 @@ def test_run_planar_through_isam2_and_batch_reaches_the_same_estimate(
         got = dict(zip(est.landmarks.ids.tolist(), est.landmarks.state, strict=True))
         for j, tree in enumerate(trees):
             assert np.linalg.norm(got[2 * j + 1] - tree) < 0.2
+
+
+def biased_loops(tmp_path: Path, seed: int, bias: float) -> tuple[PlanarSlamProblem, np.ndarray]:
+    """Two laps of a 12 m circle among 30 trees, in GTSAM's planar format with Victoria
+    Park's odometry noise model (0.002 rad per step): the turns the file reports carry a
+    bias of ``bias * sin(2 pi k / 80)`` rad per step on top, which the model leaves out
+    (the robot's odometry heading bias drifting, as Victoria Park's does). Sightings of
+    the trees ahead within 8 m, every second pose, 0.2 m noise. Returns the problem and
+    the true poses."""
+    rng = np.random.default_rng(seed)
+    step, radius = 0.5, 12.0
+    n = int(2 * 2 * math.pi * radius / step)
+    t = np.arange(n) * step / radius
+    truth = np.stack([radius * np.sin(t), radius * (1 - np.cos(t)), wrap_angle(t)], axis=1)
+    trees: list[np.ndarray] = []
+    while len(trees) < 30:
+        a, r = rng.uniform(0, 2 * math.pi), rng.uniform(4.0, 20.0)
+        centre = np.array([r * math.sin(a), radius - r * math.cos(a)])
+        if all(np.hypot(*(centre - o)) > 5.0 for o in trees):
+            trees.append(centre)
+    lines = []
+    for k in range(n - 1):
+        m = between_poses(truth[k], truth[k + 1])[0] + rng.normal(size=3) * [0.01, 0.002, 0.002]
+        m[2] += bias * math.sin(2 * math.pi * k / 80)
+        lines.append(f"ODOMETRY {k} {k + 1} {m[0]} {m[1]} {m[2]} 0.0001 0 0 4e-6 0 4e-6")
+    for k in range(0, n, 2):
+        c, s = math.cos(truth[k, 2]), math.sin(truth[k, 2])
+        for j, tree in enumerate(trees):
+            d = tree - truth[k, :2]
+            local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+            if np.hypot(*local) < 8.0 and local[0] > 0:
+                z = local + rng.normal(size=2) * 0.2
+                lines.append(f"LANDMARK {k} {n + j} {z[0]} {z[1]} 0.04 0 0.04")
+    path = tmp_path / "loops.txt"
+    path.write_text("\n".join(lines) + "\n")
+    return load_gtsam_planar(path), truth
+
+
+def test_odometry_drift_scale_finds_a_bias_the_noise_model_leaves_out(tmp_path: Path) -> None:
+    honest, truth = biased_loops(tmp_path, 1, 0.0)
+    assert odometry_drift_scale(honest, truth) < 2.0
+    biased, truth = biased_loops(tmp_path, 1, 0.01)
+    assert odometry_drift_scale(biased, truth) > 50.0
+    # an estimate that is the odometry itself shows no drift
+    assert odometry_drift_scale(biased, biased.initial_poses) == pytest.approx(1.0)
+
+
+def test_automatic_association_widens_the_odometry_to_the_drift_and_finds_the_revisits(
+    tmp_path: Path,
+) -> None:
+    # 1.8 s CPU. Against the file's own odometry model one pass gives half the sightings
+    # of a revisited tree to a second landmark (recall 0.51); the pass repeated with the
+    # odometry covariance widened to the drift that pass's estimate shows finds them
+    problem, truth = biased_loops(tmp_path, 1, 0.01)
+    config = SemslamConfig()
+    one, _ = _association_pass(problem, config, 1.0, no_progress)
+    _, recall_one = association_scores(one.sighting_ids(), problem.sighting_landmark)
+    est, scores = run_planar_auto(problem, config, no_progress)
+    assert recall_one is not None and recall_one < 0.8
+    passes, scale = scores["association_passes"], scores["association_odometry_scale"]
+    assert passes is not None and passes >= 2
+    assert scale is not None and scale > 10.0
+    precision, recall = scores["association_precision"], scores["association_recall"]
+    assert precision is not None and recall is not None
+    assert precision >= 0.99 and recall >= 0.95, scores
+    assert 30 <= len(est.landmarks) <= 33
+    # the map is as good as the one solved with the file's identities (the odometry's
+    # bias bends both between the trees)
+    known = run_planar(problem, Isam2Backend(BackendConfig()))
+    err, err_known = (np.linalg.norm(e.poses[:, :2] - truth[:, :2], axis=1) for e in (est, known))
+    assert err.mean() < 1.1 * err_known.mean() + 0.02, (err.mean(), err_known.mean())
+
+
+def test_automatic_association_keeps_an_honest_odometry_model_as_it_is(tmp_path: Path) -> None:
+    problem, _ = biased_loops(tmp_path, 1, 0.0)
+    _, scores = run_planar_auto(problem, SemslamConfig(), no_progress)
+    assert scores["association_passes"] == 1
+    assert scores["association_odometry_scale"] == 1.0
+    assert scores["association_recall"] is not None and scores["association_recall"] >= 0.95

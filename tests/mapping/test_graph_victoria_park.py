@@ -58,18 +58,23 @@ def _first_poses(problem: PlanarSlamProblem, n: int) -> PlanarSlamProblem:
 
 
 @pytest.mark.realdata
-def test_automatic_association_on_the_first_1500_poses_keeps_the_graph_sound() -> None:
-    # 3.5 s CPU. Before the fix the back-end got odometry-bias variables the file's own
-    # model does not have, and the associator no odometry: iSAM2 failed at update 1401
-    # (indeterminate system near x1399, one whole-graph recovery), graph error 60,324,
-    # 37 s CPU; on the whole file the run ended with a diverged estimate
+def test_automatic_association_on_the_first_1500_poses_finds_the_files_landmarks() -> None:
+    # 5 s CPU. The association passes widen the file's odometry model to the drift their
+    # estimate shows (x56 here): against the file's model as it is, recall was 0.619 on
+    # these poses (101 landmarks for the file's 74). Before that, the back-end got
+    # odometry-bias variables the file's own model does not have, and the associator no
+    # odometry: iSAM2 failed at update 1401 (indeterminate system near x1399, one
+    # whole-graph recovery), graph error 60,324
     problem = _first_poses(
         load_gtsam_planar(shared_data("victoria_park", "victoria_park.txt")), 1500
     )
     est, scores = run_planar_auto(problem, SemslamConfig(), no_progress)
     assert est.stats["isam2_recoveries"] == 0
+    # 925 (76 landmarks); with the file's identities 987 (its 74)
     assert est.stats["graph_error"] < 1000.0, est.stats["graph_error"]
     precision, recall = scores["association_precision"], scores["association_recall"]
     assert precision is not None and recall is not None
-    assert precision >= 0.95 and recall >= 0.6, scores
+    assert precision >= 0.95 and recall >= 0.95, scores
+    assert scores["association_passes"] == 2
     assert est.poses.shape == (1500, 3)
+    assert len(est.landmarks) <= 80

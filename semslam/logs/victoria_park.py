@@ -21,8 +21,17 @@ from semslam.core.se2 import wrap_angle
 from semslam.core.types import FloatArray
 from semslam.logs._common import LogFormatError, seconds_to_ns, strictly_increasing
 
-#: vehicle geometry (m): laser ahead of (a) and left of (b) the rear axle, encoder offset H, wheel base L
-VP_A, VP_B, VP_H, VP_L = 0.95, 0.5, 0.76, 2.83
+#: wheel base L (m) and the encoder's lateral offset H from the centre line (m)
+VP_L, VP_H = 2.83, 0.76
+#: the laser, in the rear axle's frame (m): ahead (a) and left (b) of the axle's centre.
+#: ACFR gives the laser 0.95 m ahead of the *front* axle, so a = L + 0.95 = 3.78 m in the
+#: kinematic model, which moves the laser about the rear axle (a = 0.95 m, read as from
+#: the rear axle, put the laser 2.83 m too far back: in every turn it swung sideways by
+#: the wrong amount). Checked on the log's first 600 scans, every tree sighting placed
+#: with the dead reckoning: the nearest sighting of it from a scan 4-20 scans away is a
+#: median 0.057 m off with a = 3.78 m, 0.100 m with 0.95 m (2.83 m: 0.078 over 1,500
+#: scans, 4.5 m: 0.090, 3.78 m: 0.071; b = 0.5 m beats 0 and -0.5 m the same way)
+VP_A, VP_B = 3.78, 0.5
 NO_RETURN_M = 81.0
 BEAMS = 361
 

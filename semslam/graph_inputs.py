@@ -208,6 +208,23 @@ def _relabelled(problem: PlanarSlamProblem, ids: IntArray) -> PlanarSlamProblem:
     )
 
 
+def _mapped_labels(backend: Backend, solved: PlanarSlamProblem, ids: IntArray) -> IntArray:
+    """Per sighting of the file, the landmark of the map it is in: ``ids``, or for a
+    back-end that associates internally (FastSLAM) the landmark its best particle gave it
+    (``Backend.sighting_labels``; -1 where not in its map, or where ``ids`` left it out)."""
+    given = backend.sighting_labels()
+    if given is None:
+        return ids
+    out = np.full(ids.shape, -1, np.int64)
+    rows = np.flatnonzero(ids >= 0)  # the file's rows of solved's sightings, in order
+    starts = np.searchsorted(solved.sighting_pose, np.arange(solved.n_poses + 1))
+    for pose, (labels, _) in given.items():
+        a, b = int(starts[pose]), int(starts[pose + 1])
+        if labels.shape[0] == b - a:
+            out[rows[a:b]] = labels
+    return out
+
+
 def run_planar_auto(
     problem: PlanarSlamProblem, config: SemslamConfig, progress: ProgressFn
 ) -> tuple[Estimate, dict[str, float | None]]:
@@ -226,7 +243,10 @@ def run_planar_auto(
     2. The map: the configured back-end solves the file with the last pass's labels as
        identities (``run_planar``: the file's own odometry noise model, no odometry-bias
        variables, its extra relative constraints). A tentative never confirmed is a
-       landmark of its own there (``_AutoAssociation.sighting_ids``).
+       landmark of its own there (``_AutoAssociation.sighting_ids``). A back-end that
+       associates internally (FastSLAM) takes the labels as known identities but may
+       still prune or merge landmarks: the scores are of its best particle's map
+       (``_mapped_labels``).
 
     Returns the estimate and, for the manifest, the agreement with the file's identities
     (``association_precision`` / ``association_recall``, ``semslam.evaluation``), the
@@ -251,14 +271,13 @@ def run_planar_auto(
             break
         scale = measured
     ids = auto.sighting_ids()
-    estimate = run_planar(
-        _relabelled(problem, ids),
-        make_backend(config.backend),
-        progress=offset(ASSOCIATION_PASSES * n),
-    )
+    solved = _relabelled(problem, ids)
+    backend = make_backend(config.backend)
+    estimate = run_planar(solved, backend, progress=offset(ASSOCIATION_PASSES * n))
     progress(total, total)
+    mapped = _mapped_labels(backend, solved, ids)
     precision, recall = (
-        association_scores(ids, problem.sighting_landmark) if ids.size else (None, None)
+        association_scores(mapped, problem.sighting_landmark) if ids.size else (None, None)
     )
     return estimate, {
         "association_precision": precision,

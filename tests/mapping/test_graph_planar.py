@@ -4,6 +4,7 @@ noise model."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -148,3 +149,20 @@ def test_automatic_association_keeps_an_honest_odometry_model_as_it_is(tmp_path:
     assert scores["association_passes"] == 1
     assert scores["association_odometry_scale"] == 1.0
     assert scores["association_recall"] is not None and scores["association_recall"] >= 0.95
+
+
+def test_automatic_association_scores_the_map_of_a_backend_that_associates_itself(
+    tmp_path: Path,
+) -> None:
+    # FastSLAM takes the passes' labels as identities and prunes landmarks seen fewer
+    # than twice: the scores are of its best particle's map, not of the labels
+    problem, _ = biased_loops(tmp_path, 1, 0.01)
+    config = SemslamConfig()
+    config = dataclasses.replace(
+        config, backend=dataclasses.replace(config.backend, name="fastslam")
+    )
+    est, scores = run_planar_auto(problem, config, no_progress)
+    precision, recall = scores["association_precision"], scores["association_recall"]
+    assert precision is not None and recall is not None
+    assert precision >= 0.99 and recall >= 0.95, scores
+    assert len(est.landmarks) <= 33

@@ -112,7 +112,10 @@ class _AutoAssociation:
         obs = ScanObservations(pose_id, points, LineObservations.empty())
         sightings = self.associator.associate(backend.belief(), pose, obs)
         for p_idx, lm_ids, rows in sightings.point_groups():
-            backend.add_point_sightings(p_idx, lm_ids, rows)
+            # rows of earlier keyframes (a constellation match's, released) cannot be
+            # applied to the passes' filter: the map gets them from the labels
+            if p_idx == pose:
+                backend.add_point_sightings(p_idx, lm_ids, rows)
         self.labels.append(self.associator.last_point_labels)
 
     def sighting_ids(self) -> IntArray:

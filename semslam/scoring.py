@@ -9,6 +9,9 @@ from semslam.core.labelled_map import LabelledMap
 from semslam.core.run import Run
 from semslam.evaluation import pose_graph_errors, reference_report, trajectory_report
 
+#: inputs that carry their own identities (``semslam.graph_inputs``)
+GRAPH_FORMATS = ("gtsam-planar", "g2o")
+
 TRUTH_KEYS = (
     "ate_rmse_m",
     "ate_max_m",
@@ -35,6 +38,12 @@ def evaluate(m: LabelledMap, truth: Run | None = None) -> dict[str, Any]:
         report.update(pose_graph_errors(g.poses, g.edges, g.measurements, g.information))
     else:
         report["chi2"] = report["sesync_objective"] = None
+    if truth is None and _from_graph_file(m):
+        # a planar file run with --association auto was scored against the file's own
+        # identities when it was built (semslam.graph_inputs): the file is its truth
+        for key in ("association_precision", "association_recall"):
+            if stats.get(key) is not None:
+                report[key] = float(stats[key])
     if truth is not None and truth.truth is None and truth.reference is not None:
         # a real log: compare with its position reference (GPS, corrected poses)
         if len(m.trajectory) == 0:
@@ -61,3 +70,10 @@ def evaluate(m: LabelledMap, truth: Run | None = None) -> dict[str, Any]:
 
         report.update(label_scores(m, truth))
     return report
+
+
+def _from_graph_file(m: LabelledMap) -> bool:
+    inputs = m.provenance.get("inputs", [])
+    return bool(inputs) and all(
+        isinstance(i, dict) and i.get("format") in GRAPH_FORMATS for i in inputs
+    )

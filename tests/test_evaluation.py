@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -91,3 +92,30 @@ def test_association_scores_on_hand_made_cases() -> None:
 def test_nees_wraps_the_angle_error() -> None:
     cov = np.diag([1.0, 1.0, 0.01])
     assert nees([0.0, 0.0, 2 * math.pi + 0.1], cov) == pytest.approx(1.0)
+
+
+def test_eval_without_truth_reports_a_planar_files_association_against_its_identities(
+    tmp_path: Path,
+) -> None:
+    """A planar file run with ``--association auto`` is its own truth: ``semslam eval MAP``
+    (no ``--truth``) gives the agreement with the file's identities; with them known it
+    stays null (nothing was associated)."""
+    from dataclasses import replace
+
+    from semslam.config import SemslamConfig
+    from semslam.facade import build_map
+    from semslam.scoring import evaluate
+    from tests.mapping.test_graph_planar import planar_file
+
+    path, _truth, _trees = planar_file(tmp_path, 0)
+    cfg = SemslamConfig()
+    report = evaluate(
+        build_map(path, replace(cfg, association=replace(cfg.association, mode="auto"))).map
+    )
+    assert report["association_recall"] is not None and report["association_recall"] >= 0.9
+    assert report["association_precision"] is not None
+    assert report["association_precision"] >= 0.9
+    known = evaluate(
+        build_map(path, replace(cfg, association=replace(cfg.association, mode="known"))).map
+    )
+    assert known["association_precision"] is None and known["association_recall"] is None

@@ -111,8 +111,8 @@ class GraphConfig:
     #: odometry's heading variance between their keyframes (pose guesses that drift
     #: within the odometry model fake parallax; mapping.graph.common.GraphBackend._triangulate)
     visual_parallax_sigmas: float = 3.0
-    #: a visual bearing factor's sigma is the tracker's times this (the gate keeps the
-    #: tracker's). On the true poses the tracks' bearings are better than the tracker says
+    #: a visual bearing factor's sigma is the tracker's times this (the gate's: times
+    #: ``visual_gate_sigma_scale``). On the true poses the tracks' bearings are better than the tracker says
     #: (plaza 200 s seed 0: 1.5 mrad RMS residual per track against 5.8 mrad, lag-1
     #: correlation 0.12), yet the graph trusts them beyond what they give it: without the
     #: lidar their relative heading over 200 keyframes is 10 mrad RMS off (lidar-only
@@ -121,6 +121,19 @@ class GraphConfig:
     #: 12 runs went from +57 % to +9 % on lidar-only, two of them lost part of their gain
     #: (docs/camera.md, "Camera + lidar against lidar-only")
     visual_sigma_scale: float = 4.0
+    #: the triangulation gate's sigma is the tracker's times this; 0.35 is what the
+    #: tracks' bearings scatter by on the true poses (plaza 200 s: 1.5 mrad RMS against
+    #: the tracker's 5.8), and such a gate catches tracks whose rays miss their point by a
+    #: few mrad. 1 (the default) gates on the tracker's sigma (docs/camera.md, "18 Dec,
+    #: 07:00-08:30")
+    visual_gate_sigma_scale: float = 1.0
+    #: a visual landmark's rays are checked again by that gate every this many new
+    #: sightings (its first and last rays and some between, ``<= 8``); a track that has
+    #: drifted off its point (a feature sliding along an edge, the silhouette of a trunk)
+    #: is retired: its later sightings are ignored. 0 (the default): never checked after
+    #: creation. With 2 and a gate of 0.35, 200 s camera + lidar: park seed 1 +18 -> +5 %
+    #: on lidar-only, plaza seed 4 +9 -> +14 % (docs/camera.md)
+    visual_recheck_every: int = 0
     #: a triangulated visual landmark nearer than this to either camera position is rejected (m)
     visual_min_range: float = 0.5
     #: sigma (m) of the weak prior that keeps a bearing-only landmark determinate
@@ -216,6 +229,7 @@ class GraphConfig:
             "spike_radius_prior",
             "visual_parallax_sigmas",
             "visual_sigma_scale",
+            "visual_gate_sigma_scale",
         ):
             value = getattr(self, name)
             if not (value >= 0.0 and value < float("inf")):
@@ -224,9 +238,15 @@ class GraphConfig:
             self.odometry_scale_sigma > 0.0 and self.odometry_scale_walk > 0.0
         ):
             raise ValueError("odometry_scale needs odometry_scale_sigma and _walk > 0")
-        if not self.visual_sigma_scale > 0.0:
-            raise ValueError(f"visual_sigma_scale must be > 0, got {self.visual_sigma_scale}")
-        for name in ("belief_min_landmarks", "odometry_bias_segment", "max_recoveries"):
+        for name in ("visual_sigma_scale", "visual_gate_sigma_scale"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in (
+            "belief_min_landmarks",
+            "odometry_bias_segment",
+            "max_recoveries",
+            "visual_recheck_every",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.recovery_iterations < 1:

@@ -147,6 +147,52 @@ def test_a_track_that_jumps_between_features_is_dropped() -> None:
     assert est.stats["rejected_bearing_landmarks"] == 1
 
 
+def _drifting_track(recheck: int) -> tuple[Estimate, np.ndarray, np.ndarray]:
+    """Track 7 follows point ``a`` for 8 keyframes, then slides off it 0.1 m a keyframe
+    (a corner sliding along an edge, a trunk's silhouette); track 8 stays on ``a``.
+    Returns the estimate, the true poses and ``a``."""
+    graph = GraphConfig(visual_gate_sigma_scale=0.35, visual_recheck_every=recheck)
+    b = Isam2Backend(BackendConfig(graph=graph))
+    poses = _arc(20)
+    a = np.array([3.0, 4.0])
+    rng = np.random.default_rng(4)
+    for k in range(poses.shape[0]):
+        odo = None
+        if k:
+            rel = Pose2.from_array(between_poses(poses[k - 1], poses[k])[0])
+            odo = RelativePoseMeasurement(k - 1, k, rel, ODO_COV)
+        b.add_pose(k, odo)
+        world = compose_poses(poses[k], CAMERA)[0]
+        slid = a + max(0, k - 8) * np.array([0.1, 0.0])
+        z = _bearings(world, np.stack([slid, a])) + rng.normal(size=2) * 0.0005
+        b.add_bearing_sightings(k, [7, 8], z, np.full(2, 0.002), robot_from_sensor=CAMERA)
+        b.update()
+    b.finish()
+    return b.estimate(), poses, a
+
+
+def test_a_track_that_drifts_off_its_point_after_creation_is_retired() -> None:
+    # bearings of 0.5 mrad (the tracker says 2 mrad; the gate takes 0.35 of it). The
+    # recheck retires track 7 a few keyframes into its drift, and the path and both
+    # points stay where the consistent rays put them. Unchecked, the odometry's bias
+    # variables (turn scale, heading bias) let the drifting rays bend the path
+    est, poses, a = _drifting_track(recheck=2)
+    assert est.stats["retired_bearing_landmarks"] == 1
+    assert sorted(est.landmarks.ids.tolist()) == [7, 8]
+    assert np.max(np.hypot(*(est.landmarks.state - a).T)) < 0.03
+    assert np.max(np.abs(est.poses - poses)) < 0.01
+    est, poses, a = _drifting_track(recheck=0)
+    assert est.stats["retired_bearing_landmarks"] == 0
+    assert np.max(np.hypot(*(est.poses - poses)[:, :2].T)) > 0.1
+
+
+def test_bad_visual_gate_settings_are_refused() -> None:
+    with pytest.raises(ValueError, match="visual_gate_sigma_scale"):
+        GraphConfig(visual_gate_sigma_scale=0.0)
+    with pytest.raises(ValueError, match="visual_recheck_every"):
+        GraphConfig(visual_recheck_every=-1)
+
+
 @pytest.mark.parametrize("cls", BACKENDS)
 def test_features_near_the_direction_of_travel_wait_for_parallax_the_poses_can_bear(
     cls: type,

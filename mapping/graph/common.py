@@ -52,6 +52,9 @@ _VISUAL_MIN_RAYS = 3
 #: track (both ends kept: the widest baseline); every buffered ray becomes a factor, so
 #: the graph does not depend on when the gate opened (iSAM2 and batch differ there)
 _VISUAL_MAX_RAYS = 8
+#: the rays kept for the later checks of visual landmarks whose track was not seen for
+#: this many keyframes are dropped (checked every this many keyframes)
+_VISUAL_RAYS_PRUNE_EVERY = 50
 #: a buffered ray off the triangulated point by more than this many of its sigmas, plus
 #: an allowance for the relative error of the pose guesses (rad), rejects the track
 _VISUAL_GATE_SIGMAS = 4.0
@@ -134,6 +137,11 @@ class GraphBackend(Backend):
         self._sensor_offsets: list[FloatArray] = []
         #: tracks whose rays did not meet in one point: their sightings are ignored
         self._rejected_visual: set[int] = set()
+        #: rays of the visual landmarks created so far, for the gate's later checks
+        #: (``GraphConfig.visual_recheck_every``; at most ``2 * _VISUAL_MAX_RAYS`` each)
+        self._visual_rays: dict[int, list[tuple[int, float, float, int]]] = {}
+        #: visual landmarks whose rays stopped meeting in one point after creation
+        self._retired_visual = 0
         #: from keyframe 0 to each keyframe, extended on demand: the odometry's heading
         #: variance (rad^2), distance (m) and turn (rad); how far the pose guesses'
         #: relative headings can be off (``_heading_vars``)
@@ -518,24 +526,26 @@ class GraphBackend(Backend):
             self._sensor_offsets.append(off)
         kernel = self._kernel  # a track can jump to another feature
         origin = None if sensor < 0 else sensor
-        # the factors' sigma (GraphConfig.visual_sigma_scale); the gate keeps the tracker's
-        widen = self.config.graph.visual_sigma_scale
+        # the factors' sigma is the tracker's times GraphConfig.visual_sigma_scale, the
+        # gate's (rays) times visual_gate_sigma_scale
+        g = self.config.graph
+        widen = g.visual_sigma_scale / g.visual_gate_sigma_scale
+        gate_s = g.visual_gate_sigma_scale * s
         guesses: dict[int, FloatArray] = {}
         for k in range(b.shape[0]):
             lid = int(ids[k])
             if lid in self._rejected_visual:
                 continue
+            ray = (pose, float(b[k]), float(gate_s[k]), sensor)
             if self._check_kind(lid, _VISUAL, "bearing sighting"):
-                self._pending.bearing(pose, lid, float(b[k]), widen * float(s[k]), kernel, origin)
+                if not self._still_consistent(lid, ray, guesses):
+                    continue
+                self._pending.bearing(pose, lid, ray[1], widen * ray[2], kernel, origin)
                 self._lm_seen[lid] = self.n_poses
                 continue
             rays = self._rays.setdefault(lid, [])
-            rays.append((pose, float(b[k]), float(s[k]), sensor))
-            used = rays
-            if len(used) > _VISUAL_MAX_RAYS:  # spread over the track, both ends kept
-                pick = np.linspace(0, len(used) - 1, _VISUAL_MAX_RAYS).round().astype(int)
-                used = [used[j] for j in pick]
-            point, lm_cov, consistent = self._triangulate(used, guesses)
+            rays.append(ray)
+            point, lm_cov, consistent = self._triangulate(_spread(rays), guesses)
             if not consistent:
                 del self._rays[lid]
                 self._rejected_visual.add(lid)
@@ -545,11 +555,48 @@ class GraphBackend(Backend):
                 # bearing-only landmarks far away or seen along nearly parallel rays make
                 # iSAM2's Cholesky factorisation indeterminate; a weak prior at the
                 # triangulated point (wider than any depth error) keeps it well posed
-                self._pending.prior_landmark(lid, point, self.config.graph.visual_prior_sigma)
+                self._pending.prior_landmark(lid, point, g.visual_prior_sigma)
                 for q, bq, sq, cq in rays:
                     self._pending.bearing(q, lid, bq, widen * sq, kernel, None if cq < 0 else cq)
                 del self._rays[lid]
+                if g.visual_recheck_every > 0:
+                    self._visual_rays[lid] = _spread(rays, 2 * _VISUAL_MAX_RAYS)
                 self._lm_seen[lid] = self.n_poses
+        if g.visual_recheck_every > 0 and pose % _VISUAL_RAYS_PRUNE_EVERY == 0:
+            # tracks are not seen again once the tracker lost them: forget their rays
+            old = self.n_poses - _VISUAL_RAYS_PRUNE_EVERY
+            for lid in [q for q in self._visual_rays if self._lm_seen.get(q, 0) < old]:
+                del self._visual_rays[lid]
+
+    def _still_consistent(
+        self, lid: int, ray: tuple[int, float, float, int], guesses: dict[int, FloatArray]
+    ) -> bool:
+        """Whether visual landmark ``lid``'s rays, ``ray`` included, still meet in one point
+        (the creation gate of ``_triangulate``, every ``visual_recheck_every``-th ray).
+
+        A track can pass the gate over its first few rays and drift off later: a corner
+        sliding along a horizontal edge, the silhouette of a trunk (its tangent point moves
+        round the trunk with the camera). On the true poses such tracks are the ones
+        whose rays miss their point by more than a few mrad, and the graph bent the path
+        to fit them (park 200 s seed 1: camera + lidar 18 % above lidar-only; docs/camera.md).
+        A track that fails is retired: ``ray`` and its later sightings are ignored (its
+        factors so far stay; the robust kernel bounds them)."""
+        every = self.config.graph.visual_recheck_every
+        rays = self._visual_rays.get(lid)
+        if every <= 0 or rays is None:
+            return True
+        rays.append(ray)
+        if len(rays) % every:
+            return True
+        _, _, consistent = self._triangulate(_spread(rays), guesses)
+        if not consistent:
+            del self._visual_rays[lid]
+            self._rejected_visual.add(lid)
+            self._retired_visual += 1
+            return False
+        if len(rays) > 2 * _VISUAL_MAX_RAYS:
+            rays[:] = _spread(rays)
+        return True
 
     def _ray_origin(self, pose: int, sensor: int, guesses: dict[int, FloatArray]) -> FloatArray:
         """World ``[x, y, theta]`` a buffered ray starts from (the sensor's, else the pose's)."""
@@ -1021,6 +1068,7 @@ class GraphBackend(Backend):
             "factors": float(self._solver.size()),
             "buffered_bearing_landmarks": float(len(self._rays)),
             "rejected_bearing_landmarks": float(len(self._rejected_visual)),
+            "retired_bearing_landmarks": float(self._retired_visual),
         }
         if self.model_odometry_bias and self._bias_segments:
             bias = self._biases()[-1]
@@ -1032,6 +1080,17 @@ class GraphBackend(Backend):
             stats["odometry_distance_scale_min"] = float(scales.min())
             stats["odometry_distance_scale_max"] = float(scales.max())
         return stats
+
+
+def _spread(
+    rays: list[tuple[int, float, float, int]], n: int = _VISUAL_MAX_RAYS
+) -> list[tuple[int, float, float, int]]:
+    """At most ``n`` of a track's ``rays`` spread over it, both ends kept (the widest
+    baseline)."""
+    if len(rays) <= n:
+        return rays
+    pick = np.linspace(0, len(rays) - 1, n).round().astype(int)
+    return [rays[j] for j in pick]
 
 
 def _line_in_world_jacobians(

@@ -6,9 +6,11 @@ writes each map bundle and plot under --out.
     .venv/bin/python bench/bench_real_logs.py --out bench_out/real
     .venv/bin/python bench/bench_real_logs.py --only freiburg_079 --config configs/freiburg.toml
     .venv/bin/python bench/bench_real_logs.py --only victoria_park --until 300
+    .venv/bin/python bench/bench_real_logs.py --only freiburg_079 --perturb-seed 1
 
 ``--config`` applies one TOML file to every log chosen; ``--until S`` keeps the first S
-seconds of each log; ``--no-plot`` skips the map picture (a long log's takes minutes).
+seconds of each log; ``--no-plot`` skips the map picture (a long log's takes minutes);
+``--perturb-seed N`` draws another perturbation of Freiburg 079's odometry (default 0).
 The real-time factor is given against wall time and against this process's CPU time
 (one core: the machine may be shared), with the process's peak RSS. Where the log has a reference,
 the ATE of its dead reckoning (the odometry stream alone, aligned the same way) is printed
@@ -208,6 +210,12 @@ def main() -> None:
     ap.add_argument("--config", default=None, help="TOML configuration (default: built-in)")
     ap.add_argument("--until", type=float, default=None, help="keep the first S seconds")
     ap.add_argument("--no-plot", action="store_true", help="skip the map picture")
+    ap.add_argument(
+        "--perturb-seed",
+        type=int,
+        default=0,
+        help="seed of the odometry perturbation of a corrected CARMEN log (Freiburg 079)",
+    )
     args = ap.parse_args()
     out = Path(args.out)
     config = load_config(args.config)
@@ -223,7 +231,7 @@ def main() -> None:
         # the corrected poses of a CARMEN log (its odometry before the perturbation)
         reference_poses = run.odometry if perturb else None
         if perturb:
-            run = perturb_odometry(run, 0.05, 1.0, seed=0)
+            run = perturb_odometry(run, 0.05, 1.0, seed=args.perturb_seed)
         t0, c0 = time.perf_counter(), time.process_time()
         result = map_from_run(run, config, progress=StatusLines(name), source=str(path))
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -253,6 +261,7 @@ def main() -> None:
                     # the process's peak so far (Linux: kB), loading the log included
                     "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
                     "config": args.config,
+                    "perturb_seed": args.perturb_seed if perturb else None,
                     "poses": len(result.map.trajectory),
                     "landmarks": len(result.map.landmarks),
                     "ate_rmse_m": report.get("ate_rmse_m"),

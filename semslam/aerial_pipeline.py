@@ -9,7 +9,11 @@ top lies above the trunk at an unknown height ``h``: each view gives
 horizontal ray ``r_k`` per metre of depth, linear in ``(x, y, h)``), and its sightings go
 to the back-end as range-bearing observations of a cylinder landmark: the aerial map's
 trees, which the ground robot's lidar sees as trunks. The layers come from the images'
-terrain cues and the canopies as obstacles.
+terrain cues and the canopies as obstacles, and from the height of what the camera sees:
+motion stereo of each cue frame against the two frames before it
+(``perception.camera.aerial_depth``) places each terrain patch at the height it shows (a
+roof's on the roof; a crown's side, not the ground, is left out) and gives the
+obstacle-height layer its roofs and crowns.
 """
 
 from __future__ import annotations
@@ -27,6 +31,14 @@ from mapping.backend import Backend, LandmarkEstimates
 from mapping.layers.evidence import build_cues, fuse_image_cues, obstacle_distance
 from mapping.layers.occupancy import OccupancyGrid
 from mapping.registry import make_backend
+from perception.camera.aerial_depth import (
+    GROUND_BAND_M,
+    HeightMap,
+    View,
+    half_grey,
+    patch_heights,
+    sweep_heights,
+)
 from perception.camera.aerial_vo import AerialOdometry
 from perception.camera.canopies import detect_canopies_with_mask
 from perception.camera.terrain_cues import ground_cues
@@ -94,6 +106,19 @@ TRUNK_RADIUS_M = 0.5
 #: metre of depth at most this), where a canopy's unknown height shifts it little
 CANOPY_SAMPLE_PX = 8
 CANOPY_MAX_RAY = 0.3
+#: motion stereo (``perception.camera.aerial_depth``) between each cue frame and the
+#: frame before it: each frame's measured points are binned on the map's cell size in the
+#: robot frame, each bin keeping the ``STEREO_VIEW_QUANTILE`` of its heights (what stands
+#: highest in that column, as seen from there; a crown's side gives all heights below its
+#: top) when it holds ``STEREO_MIN_SAMPLES``; a cell's height is the median of its bins
+#: over every view, placed with the final poses
+STEREO_VIEW_QUANTILE = 0.9
+#: each cue frame is matched against this many frames before it (two baselines: the
+#: simulator's material tiles repeat every 4 m, and one baseline matches a repeat at a
+#: wrong height; park seed 2, volume crowns, true poses, 11 frames: pixels off by more
+#: than 2 m 6.8 -> 4.0 %, measured 33 -> 43 %, 0.11 -> 0.26 s CPU per frame at load 17)
+STEREO_VIEWS = 2
+STEREO_MIN_SAMPLES = 2
 
 
 @dataclass
@@ -411,11 +436,18 @@ class AerialPipeline:
         #: depth (altitude - height) of every view of a triangulated canopy
         self._canopy_depths: list[float] = []
         self._canopy_cells = 0
+        self._stereo_cells = 0
         self._canopy_clearance = math.nan
         self._radii: dict[int, float] = {}
         self._heights: dict[int, float] = {}
         self._passes: dict[int, int] = {}
         self._fx = 1.0
+        #: per cue frame with motion stereo: (frame index, robot-frame offsets of the
+        #: measured surface points, their heights above the ground)
+        self._stereo: list[tuple[int, NDArray[np.float32], NDArray[np.float32]]] = []
+        #: the half-resolution grey images of the last ``STEREO_VIEWS`` frames
+        self._greys: dict[int, np.ndarray] = {}
+        self._stereo_rays: FloatArray = np.zeros((0, 2))
 
     def run(self, run: Run) -> tuple[PipelineResult, SemanticLayers]:
         cfg = self.config
@@ -512,6 +544,7 @@ class AerialPipeline:
                     if cmask.shape == (m.height, m.width):
                         on = cmask[sample_px[:, 1], sample_px[:, 0]]
                         self._canopy_samples.append((k, float(alt[k]), on))
+                    lift = self._motion_heights(k, frame, stream, poses, alt)
                     cues = ground_cues(
                         frame,
                         stream.model,
@@ -519,9 +552,13 @@ class AerialPipeline:
                         float(alt[k]),
                         cfg.camera,
                         math.inf,
+                        patch_height_m=lift,
                     )
                     if len(cues):
                         cue_sets.append(cues.to_image_cues())
+            else:
+                with timer.stage("layers"):
+                    self._keep_grey(k, frame, stream)
             self.progress(k + 1, n)
         with timer.stage("backend"):
             sightings += self._add_finished(backend, tracker.expire(None, poses))
@@ -544,6 +581,8 @@ class AerialPipeline:
             "loops_contradicted": loop_filter.contradicted,
             "canopy_cells": self._canopy_cells,
             "canopy_clearance_m": self._canopy_clearance,
+            "stereo_frames": len(self._stereo),
+            "stereo_cells": self._stereo_cells,
             "sensors": ["camera", "altimeter", *(["odometry"] if odom is not None else [])],
             **estimate.stats,
         }
@@ -557,6 +596,67 @@ class AerialPipeline:
             stats,
         )
         return result, layers
+
+    def _keep_grey(self, k: int, frame: Any, stream: CameraStream) -> np.ndarray | None:
+        """Keep frame ``k``'s half-resolution grey image (None: a frame of the wrong size)
+        for the stereo of the next frames; forget those too old for it."""
+        for old in [j for j in self._greys if j < k - STEREO_VIEWS + 1]:
+            del self._greys[old]
+        img = np.asarray(frame.image)
+        m = stream.model
+        if img.shape[:2] != (m.height, m.width):
+            return None
+        self._greys[k] = half_grey(img)
+        return self._greys[k]
+
+    def _motion_heights(
+        self,
+        k: int,
+        frame: Any,
+        stream: CameraStream,
+        poses: list[FloatArray],
+        alt: FloatArray,
+    ) -> FloatArray | None:
+        """Motion stereo of frame ``k`` against the ``STEREO_VIEWS`` frames before it
+        (kept by :meth:`_keep_grey`), on the current estimate of their relative poses:
+        the measured surface points go to the obstacle-height layer (``self._stereo``),
+        and the patches' heights (for ``ground_cues``; None when nothing was measured)."""
+        earlier = {j: g for j, g in self._greys.items() if k - STEREO_VIEWS <= j < k}
+        grey = self._keep_grey(k, frame, stream)
+        if grey is None or len(earlier) < STEREO_VIEWS:
+            return None
+        here = Pose2.from_array(poses[k])
+        views = [
+            View(g, here.between(Pose2.from_array(poses[j])), float(alt[j]))
+            for j, g in sorted(earlier.items())
+        ]
+        try:
+            hm = sweep_heights(grey, stream.model, float(alt[k]), views)
+        except UsageError:
+            return None
+        self._keep_samples(k, hm, stream, float(alt[k]))
+        return patch_heights(hm, int(self.config.camera.cues.patch_px))
+
+    def _keep_samples(self, k: int, hm: HeightMap, stream: CameraStream, altitude: float) -> None:
+        h = hm.surface().ravel()
+        if self._stereo_rays.shape[0] != h.size:
+            self._stereo_rays = _rays(stream, hm.pixels())
+        ok = np.isfinite(h)
+        if not ok.any():
+            return
+        offsets = self._stereo_rays[ok] * (altitude - h[ok])[:, None]
+        res = self._cell_m()
+        bins = np.floor(offsets / res).astype(np.int64)
+        lo = bins.min(axis=0)
+        span = int(bins[:, 1].max() - lo[1]) + 1
+        key = (bins[:, 0] - lo[0]) * span + (bins[:, 1] - lo[1])
+        keys, top, _ = _group_quantile(key, h[ok], STEREO_VIEW_QUANTILE, STEREO_MIN_SAMPLES)
+        centres = (np.column_stack([keys // span, keys % span]) + lo + 0.5) * res
+        self._stereo.append((k, centres.astype(np.float32), top.astype(np.float32)))
+
+    def _cell_m(self) -> float:
+        """The aerial map's cell size (m)."""
+        return max(self.config.layers.resolution, 0.2)
 
     def _add_finished(
         self, backend: Backend, finished: list[tuple[_Track, FloatArray, NDArray[np.bool_]]]
@@ -692,7 +792,12 @@ class AerialPipeline:
         - roofs (the image says ``building``): NaN, a height the run did not measure;
         - canopies (the canopy mask, seen near the nadir in most of the views of the
           cell): NaN, unless a mapped tree covers the cell: its triangulated height;
-        - NaN where the camera saw nothing.
+        - NaN where the camera saw nothing;
+        - then raised to the motion stereo's height (:meth:`_stereo_heights`) wherever
+          that measured something above the ground: roofs and crowns, tops and sides,
+          get the height measured there (never lowered: a ground seen under a canopy
+          drawn as a flat disc, or inside a roof drawn as its top only, does not clear
+          the air above it).
         NaN is "unknown": the aerial rules keep out of it, a measured height below the
         flying altitude lets the aerial robot pass over.
         """
@@ -726,4 +831,42 @@ class AerialPipeline:
                 circle = [[*landmarks.xy[i], landmarks.radius[i]]]
                 _, inside = obstacle_distance(grid, circle, reach=0.5)
                 height[inside] = heights[i]
+        # the motion stereo raises what the rest says, never lowers it: a ground
+        # measured under a canopy or a roof the camera drew as a flat top (its oblique
+        # rays pass beneath) does not clear the airspace above it
+        measured = self._stereo_heights(grid, poses)
+        raised = measured > GROUND_BAND_M
+        height[raised] = np.fmax(height[raised], measured[raised])
+        self._stereo_cells = int(np.isfinite(measured).sum())
         return height
+
+    def _stereo_heights(self, grid: GridSpec, poses: FloatArray) -> NDArray[np.float32]:
+        """Each cell's median over the views of the motion-stereo heights measured in it
+        (:meth:`_keep_samples`; NaN: none), the views placed with the final poses."""
+        out = np.full(grid.shape, np.nan, np.float32)
+        flats, hs = [], []
+        for k, centres, h in self._stereo:
+            if k >= poses.shape[0]:
+                continue
+            cells = grid.world_to_cell(_world_points(poses[k], centres.astype(np.float64)))
+            ok = grid.contains(cells)
+            flats.append(cells[ok, 0] * grid.cols + cells[ok, 1])
+            hs.append(h[ok])
+        if flats:
+            keys, med, _ = _group_quantile(np.concatenate(flats), np.concatenate(hs), 0.5, 1)
+            out.reshape(-1)[keys] = med
+        return out
+
+
+def _group_quantile(
+    keys: IntArray, values: FloatArray, q: float, min_count: int
+) -> tuple[IntArray, FloatArray, IntArray]:
+    """The ``q`` quantile (lower) of ``values`` per distinct key with at least
+    ``min_count`` values: ``(keys, quantiles, counts)``."""
+    order = np.lexsort((values, keys))
+    k, v = keys[order], values[order]
+    start = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    count = np.diff(np.r_[start, k.size])
+    keep = count >= min_count
+    pick = start + np.floor(q * (count - 1)).astype(np.int64)
+    return k[start[keep]], v[pick[keep]], count[keep]

@@ -17,6 +17,7 @@ at half resolution: the heights come out on that grid (:class:`HeightMap`).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -27,7 +28,9 @@ from semslam.core.records import CameraModel
 from semslam.core.se2 import Pose2
 from semslam.core.types import FloatArray
 
-#: correlation window (pixels of the half-resolution image, odd)
+#: the sweep works on images this many times smaller each way (a power of 2)
+SCALE = 2
+#: correlation window (pixels of the reduced image, odd)
 WINDOW_PX = 9
 #: a height is kept when its window's correlation is at least this
 MIN_SCORE = 0.8
@@ -35,13 +38,22 @@ MIN_SCORE = 0.8
 UNIQUE_MARGIN = 0.05
 UNIQUE_STEPS = 2
 #: ... and the window's grey-level standard deviation is at least this (0..255)
-MIN_TEXTURE = 3.0
+#: (1: a crown's shaded side is faint; at 3, 37 % of the pixels 5-10 m up told nothing
+#: and their patches were taken for ground, at 1 15 %, with the same height errors)
+MIN_TEXTURE = 1.0
 #: candidate spacing along the epipolar direction (half-resolution pixels)
-STEP_PX = 1.5
+STEP_PX = 2.0
 #: the sweep stops this far below the higher camera (m)
 MIN_DEPTH_M = 4.0
 #: and starts this far below the ground (m): the ground's own candidates on both sides
 HEIGHT_MIN_M = -1.0
+#: a pixel whose window correlates at least this well at the ground's height is ground
+#: (park seed 2, volume crowns, 11 frames: 83 % of the ground's pixels, 0.1 % of those
+#: 10-30 m up, 4 % of those 5-10 m up); below ``NOT_GROUND_SCORE`` it is not ground
+GROUND_SCORE = 0.75
+NOT_GROUND_SCORE = 0.5
+#: a measured height within this of the ground (m) is the ground
+GROUND_BAND_M = 1.0
 #: a baseline shorter than this (m) measures no height
 MIN_BASELINE_M = 0.5
 
@@ -57,31 +69,70 @@ class HeightMap:
 
     height: FloatArray
     score: FloatArray
+    #: the correlation at the ground's own height (0), NaN where no view saw the pixel
+    ground_score: FloatArray | None = None
 
     @property
     def measured(self) -> np.ndarray:
         return np.isfinite(self.height)
 
+    def surface(self) -> FloatArray:
+        """The height of what each pixel shows: the measured height, else 0 where the
+        pixel's window correlates at the ground's height (``GROUND_SCORE``: the ground,
+        whose candidate was not unique, as on a repeating texture), else NaN."""
+        g = (
+            self.ground_score
+            if self.ground_score is not None
+            else np.full_like(self.height, np.nan)
+        )
+        with np.errstate(invalid="ignore"):
+            ground = g >= GROUND_SCORE
+        return np.where(self.measured, self.height, np.where(ground, 0.0, np.nan))
+
+    def not_ground(self) -> np.ndarray:
+        """Pixels shown not to be ground: textured and seen in a view, their window
+        correlating at the ground's height below ``NOT_GROUND_SCORE``, and no height
+        near the ground measured (a crown's shaded side, which the sweep cannot place)."""
+        if self.ground_score is None:
+            return np.zeros(self.height.shape, bool)
+        with np.errstate(invalid="ignore"):
+            low = self.ground_score < NOT_GROUND_SCORE
+            near_ground = self.height <= GROUND_BAND_M
+        return low & ~near_ground
+
     def pixels(self) -> FloatArray:
         """``(rows * cols, 2)`` full-resolution ``(u, v)`` of every grid pixel, row-major."""
         rows, cols = self.height.shape
         v, u = np.mgrid[0:rows, 0:cols]
-        return np.column_stack([2.0 * u.ravel() + 0.5, 2.0 * v.ravel() + 0.5])
+        c = 0.5 * (SCALE - 1)
+        return np.column_stack([SCALE * u.ravel() + c, SCALE * v.ravel() + c])
 
 
 def half_grey(image: np.ndarray) -> np.ndarray:
-    """The half-resolution float32 grey image the sweep works on (from RGB or grey)."""
+    """The reduced float32 grey image the sweep works on (from RGB or grey): ``SCALE``
+    times smaller each way (a Gaussian pyramid)."""
     img = np.asarray(image)
     if img.ndim == 3:
         img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
-    return cv2.pyrDown(img.astype(np.float32))
+    out: np.ndarray = img.astype(np.float32)
+    for _ in range(int(math.log2(SCALE))):
+        out = np.asarray(cv2.pyrDown(out), np.float32)
+    return out
+
+
+def _shape(model: CameraModel) -> tuple[int, int]:
+    """The reduced image's shape (``cv2.pyrDown`` rounds up)."""
+    h, w = model.height, model.width
+    for _ in range(int(math.log2(SCALE))):
+        h, w = (h + 1) // 2, (w + 1) // 2
+    return h, w
 
 
 def _affine(model: CameraModel, a_from_b: Pose2, depth_a: float, depth_b: float) -> FloatArray:
     """2x3 map from a half-resolution pixel of A to B's, for a plane ``depth_a`` below
     A's camera and ``depth_b`` below B's."""
-    fx, fy = model.fx / 2.0, model.fy / 2.0
-    cx, cy = (model.cx + 0.5) / 2.0 - 0.5, (model.cy + 0.5) / 2.0 - 0.5
+    fx, fy = model.fx / SCALE, model.fy / SCALE
+    cx, cy = (model.cx + 0.5) / SCALE - 0.5, (model.cy + 0.5) / SCALE - 0.5
     c, s = math.cos(a_from_b.theta), math.sin(a_from_b.theta)
     tf, tl = a_from_b.x, a_from_b.y
     # robot frame of A: forward = -(v - cy) / fy * d, left = -(u - cx) / fx * d
@@ -98,45 +149,60 @@ def _affine(model: CameraModel, a_from_b: Pose2, depth_a: float, depth_b: float)
     return np.array([row_u, row_v], np.float64)
 
 
+@dataclass(frozen=True, slots=True)
+class View:
+    """A second frame for the sweep: its :func:`half_grey` image, its pose in frame A's
+    robot frame (``a_from_b``) and its camera's height above the ground (m)."""
+
+    grey: np.ndarray
+    a_from_b: Pose2
+    altitude: float
+
+
 def sweep_heights(
     grey_a: np.ndarray,
-    grey_b: np.ndarray,
     model: CameraModel,
-    a_from_b: Pose2,
     altitude_a: float,
-    altitude_b: float,
+    views: Sequence[View],
     *,
     min_depth_m: float = MIN_DEPTH_M,
     height_min_m: float = HEIGHT_MIN_M,
     min_score: float = MIN_SCORE,
 ) -> HeightMap:
-    """Heights of frame A's pixels seen again in frame B (see the module docstring).
+    """Heights of frame A's pixels seen again in ``views`` (see the module docstring):
+    each candidate's correlation is averaged over the views that see the pixel's window
+    (a view less than ``MIN_BASELINE_M`` from A is left out).
 
-    ``grey_a``, ``grey_b``: :func:`half_grey` of the two frames; ``a_from_b``: B's pose
-    in A's robot frame (the visual odometry's step); ``altitude_a``/``_b``: each
-    camera's height above the ground (m).
+    Several baselines (multi-baseline stereo): a texture that repeats along the motion
+    (the simulator's material tiles repeat every 4 m) matches itself at a wrong height
+    that depends on the baseline, so averaging two baselines keeps only the true height.
+    ``grey_a``: :func:`half_grey` of frame A; ``altitude_a``: its camera's height above
+    the ground (m).
     """
     h, w = grey_a.shape
-    if grey_b.shape != (h, w) or (h, w) != ((model.height + 1) // 2, (model.width + 1) // 2):
+    if (h, w) != _shape(model) or any(v.grey.shape != (h, w) for v in views):
         raise UsageError(
-            f"aerial depth: images of {grey_a.shape} and {grey_b.shape} do not match the "
+            f"aerial depth: images of {grey_a.shape} and "
+            f"{[v.grey.shape for v in views]} do not match the "
             f"{model.width}x{model.height} camera at half resolution"
         )
-    if not (altitude_a > min_depth_m and altitude_b > min_depth_m):
+    if not views or min(altitude_a, *(v.altitude for v in views)) <= min_depth_m:
         raise UsageError(
-            f"aerial depth: altitudes {altitude_a:.2f} / {altitude_b:.2f} m must exceed "
-            f"the sweep's minimum depth {min_depth_m} m"
+            f"aerial depth: needs at least one view, and altitudes "
+            f"{[altitude_a, *(v.altitude for v in views)]} above the sweep's minimum depth "
+            f"{min_depth_m} m"
         )
     nan = np.full((h, w), np.nan)
-    baseline = math.hypot(a_from_b.x, a_from_b.y)
-    if baseline < MIN_BASELINE_M:
-        return HeightMap(nan, nan.copy())
-    # inverse depth below A: from the lowest candidate to min depth below the higher camera
-    lift = altitude_b - altitude_a
+    # a view too near A (hovering, turning on the spot) measures nothing
+    views = [v for v in views if math.hypot(v.a_from_b.x, v.a_from_b.y) >= MIN_BASELINE_M]
+    if not views:
+        return HeightMap(nan, nan.copy(), nan.copy())
+    baseline = max(math.hypot(v.a_from_b.x, v.a_from_b.y) for v in views)
+    # inverse depth below A: from the lowest candidate to min depth below every camera
+    lifts = [v.altitude - altitude_a for v in views]
     inv_lo = 1.0 / (altitude_a - height_min_m)
-    inv_hi = 1.0 / max(min_depth_m, min_depth_m - lift)
-    f_half = 0.5 * model.fx
-    n = max(2, math.ceil((inv_hi - inv_lo) * f_half * baseline / STEP_PX) + 1)
+    inv_hi = 1.0 / max(min_depth_m, min_depth_m - min(lifts))
+    n = max(2, math.ceil((inv_hi - inv_lo) * model.fx / SCALE * baseline / STEP_PX) + 1)
     inv = np.linspace(inv_lo, inv_hi, n)
     win = (WINDOW_PX, WINDOW_PX)
     a = grey_a.astype(np.float32)
@@ -147,21 +213,36 @@ def sweep_heights(
     scores = np.full((n, h, w), -np.inf, np.float32)
     us, vs = np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)
     margin = WINDOW_PX // 2 + 1
+
+    def correlation(depth_a: float) -> np.ndarray:
+        """The views' mean correlation of every pixel at ``depth_a`` below A (-inf
+        where a window leaves a view)."""
+        total = np.zeros((h, w), np.float32)
+        seen = np.zeros((h, w), np.float32)
+        for view, lift in zip(views, lifts, strict=True):
+            m = _affine(model, view.a_from_b, depth_a, depth_a + lift)
+            # B sampled at m @ (u, v, 1); a window is valid when it maps inside B
+            bw = cv2.warpAffine(view.grey, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+            ub = m[0, 0] * us[None, :] + m[0, 1] * vs[:, None] + m[0, 2]
+            vb = m[1, 0] * us[None, :] + m[1, 1] * vs[:, None] + m[1, 2]
+            valid = (ub >= margin) & (ub <= w - 1 - margin)
+            valid &= (vb >= margin) & (vb <= h - 1 - margin)
+            mean_b = cv2.blur(bw, win)
+            var_b = cv2.blur(bw * bw, win) - mean_b * mean_b
+            cov = cv2.blur(a * bw, win) - mean_a * mean_b
+            # a flat window correlates with nothing (its variance floored at the texture's)
+            zncc = cov / np.sqrt(var_a_floor * np.maximum(var_b, MIN_TEXTURE**2))
+            total += np.where(valid, zncc, 0.0)
+            seen += valid
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(seen > 0, total / seen, -np.inf)
+
     for i, q in enumerate(inv.tolist()):
-        depth_a = 1.0 / q
-        depth_b = depth_a + lift
-        m = _affine(model, a_from_b, depth_a, depth_b)
-        # B sampled at m @ (u, v, 1); a window is valid when it maps inside B
-        bw = cv2.warpAffine(grey_b, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
-        ub = m[0, 0] * us[None, :] + m[0, 1] * vs[:, None] + m[0, 2]
-        vb = m[1, 0] * us[None, :] + m[1, 1] * vs[:, None] + m[1, 2]
-        valid = (ub >= margin) & (ub <= w - 1 - margin) & (vb >= margin) & (vb <= h - 1 - margin)
-        mean_b = cv2.blur(bw, win)
-        var_b = cv2.blur(bw * bw, win) - mean_b * mean_b
-        cov = cv2.blur(a * bw, win) - mean_a * mean_b
-        # a flat window correlates with nothing (its variance floored at the texture's)
-        zncc = cov / np.sqrt(var_a_floor * np.maximum(var_b, MIN_TEXTURE**2))
-        scores[i] = np.where(valid, zncc, -np.inf)
+        scores[i] = correlation(1.0 / q)
+    on_ground = correlation(altitude_a)
+    ground_score = np.where(
+        np.isfinite(on_ground) & (std_a >= MIN_TEXTURE), on_ground, np.nan
+    ).astype(np.float64)
     best = np.argmax(scores, axis=0)
     rr, cc = np.mgrid[0:h, 0:w]
     top = scores[best, rr, cc]
@@ -188,22 +269,40 @@ def sweep_heights(
         & inner
     )
     score = np.where(np.isfinite(top), top, np.nan)
-    return HeightMap(np.where(ok, height, np.nan), score.astype(np.float64))
+    return HeightMap(np.where(ok, height, np.nan), score.astype(np.float64), ground_score)
 
 
-def patch_heights(heights: HeightMap, patch_px: int, min_fraction: float = 0.5) -> FloatArray:
-    """Median measured height of each ``patch_px`` square patch of the full-resolution
-    image (the patch grid of ``perception.camera.terrain_cues.ground_cues``), NaN where
-    less than ``min_fraction`` of its pixels were measured."""
-    if patch_px < 2 or patch_px % 2:
-        raise UsageError(f"aerial depth: patch size must be an even number >= 2, got {patch_px}")
-    q = patch_px // 2
-    h = heights.height
-    rows, cols = h.shape[0] // q, h.shape[1] // q
-    tiles = h[: rows * q, : cols * q].reshape(rows, q, cols, q).transpose(0, 2, 1, 3)
-    blocks = tiles.reshape(rows, cols, q * q)
-    enough = np.isfinite(blocks).mean(axis=2) >= min_fraction
-    out = np.full((rows, cols), np.nan)
-    if enough.any():
-        out[enough] = np.nanmedian(blocks[enough], axis=1)
+def patch_heights(heights: HeightMap, patch_px: int, min_fraction: float = 0.25) -> FloatArray:
+    """The height of what each ``patch_px`` square patch of the full-resolution image
+    shows (the patch grid of ``perception.camera.terrain_cues.ground_cues``): over the
+    patch's pixels that say something (:meth:`HeightMap.surface` or
+    :meth:`HeightMap.not_ground`), the median raised height when most of them are
+    raised (above ``GROUND_BAND_M``), 0 when most are ground, NaN when most are shown
+    not to be ground with no height measured; 0 (the ground, as without stereo) when
+    fewer than ``min_fraction`` of its pixels say anything."""
+    if patch_px < SCALE or patch_px % SCALE:
+        raise UsageError(
+            f"aerial depth: patch size must be a multiple of {SCALE} pixels, got {patch_px}"
+        )
+    q = patch_px // SCALE
+    surf = heights.surface()
+    rows, cols = surf.shape[0] // q, surf.shape[1] // q
+
+    def tiles(a: np.ndarray) -> np.ndarray:
+        t = a[: rows * q, : cols * q].reshape(rows, q, cols, q).transpose(0, 2, 1, 3)
+        return t.reshape(rows, cols, q * q)
+
+    h = tiles(surf)
+    with np.errstate(invalid="ignore"):
+        raised = h > GROUND_BAND_M
+        ground = h <= GROUND_BAND_M
+    against = tiles(heights.not_ground()) & ~raised & ~ground
+    n_raised, n_ground, n_against = raised.sum(2), ground.sum(2), against.sum(2)
+    told = n_raised + n_ground + n_against
+    out = np.zeros((rows, cols))
+    lifted = (n_raised * 2 > told) & (told >= min_fraction * q * q)
+    if lifted.any():
+        out[lifted] = np.nanmedian(np.where(raised, h, np.nan)[lifted], axis=1)
+    hidden = (n_against * 2 > told) & (told >= min_fraction * q * q)
+    out[hidden] = np.nan
     return out

@@ -140,10 +140,10 @@ def ground_cues(
     of a sample from the robot; pass ``math.inf`` for aerial images. Unusable frames
     (wrong size, blank) give a warning and no samples. ``patch_height_m``: the measured
     height above the ground of what each patch shows (``(rows, cols)`` of the patch
-    grid, ``camera.height // patch_px`` by ``camera.width // patch_px``; NaN or 0: the
-    ground), so that a patch of a roof or a
-    crown lands where that surface is, not where its rays would meet the ground (the
-    aerial pipeline's motion stereo, ``perception.camera.aerial_depth``).
+    grid, ``camera.height // patch_px`` by ``camera.width // patch_px``; 0: the ground;
+    NaN: not the ground, at a height not measured, so no sample), so that a patch of a
+    roof or a crown lands where that surface is, not where its rays would meet the
+    ground (the aerial pipeline's motion stereo, ``perception.camera.aerial_depth``).
     """
     cfg = config or CameraConfig()
     p = int(cfg.cues.patch_px)
@@ -183,6 +183,7 @@ def ground_cues(
                 f"ground_cues.patch_height_m: expected shape {(rows, cols)}, got {lift.shape}"
             )
         depth = depth + np.nan_to_num(lift.ravel(), nan=0.0)
+        known = np.isfinite(lift.ravel())
 
     def hit(px: FloatArray) -> tuple[FloatArray, BoolArray]:
         rays = pixel_rays(px, camera, "robot")
@@ -195,6 +196,8 @@ def ground_cues(
     _, ok_tl = hit(tops)
     _, ok_tr = hit(tops_r)
     ok &= ok_tl & ok_tr
+    if patch_height_m is not None:
+        ok &= known
     dist = np.hypot(xy_robot[:, 0], xy_robot[:, 1])
     ok &= dist <= limit
     if not np.any(ok):

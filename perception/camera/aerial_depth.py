@@ -149,6 +149,27 @@ def _affine(model: CameraModel, a_from_b: Pose2, depth_a: float, depth_b: float)
     return np.array([row_u, row_v], np.float64)
 
 
+def _inside(
+    m: FloatArray, us: FloatArray, vs: FloatArray, hi: tuple[float, float], lo: float
+) -> np.ndarray:
+    """Where the affine map ``m`` sends the pixel grid ``(us, vs)`` inside
+    ``[lo, hi[0]] x [lo, hi[1]]``: per row, the interval of columns (both coordinates
+    are linear in the column), compared once per pixel."""
+    u_lo = np.full(vs.shape, -np.inf)
+    u_hi = np.full(vs.shape, np.inf)
+    for row, top in ((m[0], hi[0]), (m[1], hi[1])):
+        c = row[1] * vs.astype(np.float64) + row[2]  # the coordinate at column 0, per row
+        a = float(row[0])
+        if abs(a) < 1e-12:
+            out = (c < lo) | (c > top)
+            u_hi[out] = -np.inf
+            continue
+        e0, e1 = (lo - c) / a, (top - c) / a
+        np.maximum(u_lo, np.minimum(e0, e1), out=u_lo)
+        np.minimum(u_hi, np.maximum(e0, e1), out=u_hi)
+    return (us[None, :] >= u_lo[:, None]) & (us[None, :] <= u_hi[:, None])
+
+
 @dataclass(frozen=True, slots=True)
 class View:
     """A second frame for the sweep: its :func:`half_grey` image, its pose in frame A's
@@ -223,19 +244,25 @@ def sweep_heights(
             m = _affine(model, view.a_from_b, depth_a, depth_a + lift)
             # B sampled at m @ (u, v, 1); a window is valid when it maps inside B
             bw = cv2.warpAffine(view.grey, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
-            ub = m[0, 0] * us[None, :] + m[0, 1] * vs[:, None] + m[0, 2]
-            vb = m[1, 0] * us[None, :] + m[1, 1] * vs[:, None] + m[1, 2]
-            valid = (ub >= margin) & (ub <= w - 1 - margin)
-            valid &= (vb >= margin) & (vb <= h - 1 - margin)
+            valid = _inside(m, us, vs, (w - 1 - margin, h - 1 - margin), margin)
             mean_b = cv2.blur(bw, win)
-            var_b = cv2.blur(bw * bw, win) - mean_b * mean_b
-            cov = cv2.blur(a * bw, win) - mean_a * mean_b
-            # a flat window correlates with nothing (its variance floored at the texture's)
-            zncc = cov / np.sqrt(var_a_floor * np.maximum(var_b, MIN_TEXTURE**2))
-            total += np.where(valid, zncc, 0.0)
+            var_b = np.asarray(cv2.blur(bw * bw, win), np.float32)
+            var_b -= mean_b * mean_b
+            cov = np.asarray(cv2.blur(a * bw, win), np.float32)
+            cov -= mean_a * mean_b
+            # a flat window correlates with nothing (its variance floored at the
+            # texture's); in place: cov / sqrt(var_a_floor * max(var_b, floor))
+            np.maximum(var_b, MIN_TEXTURE**2, out=var_b)
+            np.multiply(var_a_floor, var_b, out=var_b)
+            np.sqrt(var_b, out=var_b)
+            np.divide(cov, var_b, out=cov)
+            cov[~valid] = 0.0
+            total += cov
             seen += valid
         with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(seen > 0, total / seen, -np.inf)
+            np.divide(total, seen, out=total)
+        total[seen == 0] = -np.inf
+        return total
 
     for i, q in enumerate(inv.tolist()):
         scores[i] = correlation(1.0 / q)

@@ -118,6 +118,15 @@ STEREO_VIEW_QUANTILE = 0.9
 #: wrong height; park seed 2, volume crowns, true poses, 11 frames: pixels off by more
 #: than 2 m 6.8 -> 4.0 %, measured 33 -> 43 %, 0.11 -> 0.26 s CPU per frame at load 17)
 STEREO_VIEWS = 2
+#: what a terrain patch whose pixels the stereo could not tell (neither a height, nor
+#: ground, nor not-ground) claims: 0, the ground plane (as without stereo). NaN (no cue:
+#: where its content lies is not known) was tried: park seed 2, volume crowns, aerial
+#: 0.853 / 11.6 % false-navigable over 50 436 observed cells -> 0.930 / 3.8 % over
+#: 36 791, disc 0.845 / 13.2 % -> 0.896 / 7.8 %, but the map gives up a quarter of its
+#: cells, and on campus seed 1 (40 s) 37 % of the observed cells of roofs taller than
+#: 10 m came out aerial-navigable (the roofs' own patches dropped, the ground seen
+#: inside a roof drawn as its top only kept): not shipped
+STEREO_UNKNOWN = 0.0
 STEREO_MIN_SAMPLES = 2
 
 
@@ -635,7 +644,7 @@ class AerialPipeline:
         except UsageError:
             return None
         self._keep_samples(k, hm, stream, float(alt[k]))
-        return patch_heights(hm, int(self.config.camera.cues.patch_px))
+        return patch_heights(hm, int(self.config.camera.cues.patch_px), unknown=STEREO_UNKNOWN)
 
     def _keep_samples(self, k: int, hm: HeightMap, stream: CameraStream, altitude: float) -> None:
         h = hm.surface().ravel()

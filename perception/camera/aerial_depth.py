@@ -299,14 +299,17 @@ def sweep_heights(
     return HeightMap(np.where(ok, height, np.nan), score.astype(np.float64), ground_score)
 
 
-def patch_heights(heights: HeightMap, patch_px: int, min_fraction: float = 0.25) -> FloatArray:
+def patch_heights(
+    heights: HeightMap, patch_px: int, min_fraction: float = 0.25, unknown: float = 0.0
+) -> FloatArray:
     """The height of what each ``patch_px`` square patch of the full-resolution image
     shows (the patch grid of ``perception.camera.terrain_cues.ground_cues``): over the
     patch's pixels that say something (:meth:`HeightMap.surface` or
     :meth:`HeightMap.not_ground`), the median raised height when most of them are
     raised (above ``GROUND_BAND_M``), 0 when most are ground, NaN when most are shown
-    not to be ground with no height measured; 0 (the ground, as without stereo) when
-    fewer than ``min_fraction`` of its pixels say anything."""
+    not to be ground with no height measured; ``unknown`` when fewer than
+    ``min_fraction`` of its pixels say anything (0: the ground, as without stereo; NaN:
+    no claim where its content lies)."""
     if patch_px < SCALE or patch_px % SCALE:
         raise UsageError(
             f"aerial depth: patch size must be a multiple of {SCALE} pixels, got {patch_px}"
@@ -326,10 +329,11 @@ def patch_heights(heights: HeightMap, patch_px: int, min_fraction: float = 0.25)
     against = tiles(heights.not_ground()) & ~raised & ~ground
     n_raised, n_ground, n_against = raised.sum(2), ground.sum(2), against.sum(2)
     told = n_raised + n_ground + n_against
-    out = np.zeros((rows, cols))
-    lifted = (n_raised * 2 > told) & (told >= min_fraction * q * q)
+    enough = told >= min_fraction * q * q
+    out = np.where(enough, 0.0, unknown)
+    lifted = (n_raised * 2 > told) & enough
     if lifted.any():
         out[lifted] = np.nanmedian(np.where(raised, h, np.nan)[lifted], axis=1)
-    hidden = (n_against * 2 > told) & (told >= min_fraction * q * q)
+    hidden = (n_against * 2 > told) & enough
     out[hidden] = np.nan
     return out

@@ -169,3 +169,15 @@ def test_patch_heights_and_lifted_cues(scene: list[Plane]) -> None:
     )
     with pytest.raises(ValueError, match="patch_height_m"):
         ground_cues(frame, CAM, pose, alt, max_range_m=math.inf, patch_height_m=lift[:-1])
+
+
+def test_a_patch_that_tells_nothing_is_ground_or_no_claim() -> None:
+    """A blank frame (no texture: no height, no ground, no not-ground): its patches are
+    the ground by default, and no claim (NaN) when asked so."""
+    g = np.full((CAM.height // 2, CAM.width // 2), 90.0, np.float32)
+    hm = sweep_heights(g, CAM, 20.0, [View(g, Pose2(2.0, 0.0, 0.0), 20.0)])
+    assert not hm.measured.any()
+    assert np.all(patch_heights(hm, 16) == 0.0)
+    assert np.isnan(patch_heights(hm, 16, unknown=math.nan)).all()
+    with pytest.raises(UsageError, match="multiple of"):
+        patch_heights(hm, 15)

@@ -172,8 +172,8 @@ class Isam2Backend(GraphBackend):
     def _divergence(self, poses: FloatArray, first: int) -> tuple[str, str] | None:
         """What makes the estimate impossible (``("pose" | "bias", why)``), or ``None``:
         ``poses`` (rows of keyframes ``first, first + 1, ...``) not finite or farther
-        from the first pose than the odometry path allows; an odometry-bias estimate (of
-        any segment) beyond ``GraphConfig.divergence_sigmas`` of its prior. Cheap: a
+        from the first pose than the odometry path allows; an odometry-bias or distance-scale
+        estimate (of any segment) beyond ``GraphConfig.divergence_sigmas`` of its prior. Cheap: a
         few numbers per call when ``poses`` is the newest pose only."""
         if poses.shape[0] and not np.all(np.isfinite(poses)):
             k = int(np.flatnonzero(~np.all(np.isfinite(poses), axis=1))[0])
@@ -191,23 +191,40 @@ class Isam2Backend(GraphBackend):
                     f"{path:.3g} m of odometry"
                 )
         sigmas = float(self.config.graph.divergence_sigmas) * self._bias_bound_scale
-        if not (self.model_odometry_bias and self._bias_segments and sigmas > 0):
+        worst = self._odometry_model_excess()
+        if sigmas <= 0 or worst is None or not worst[2] > sigmas:  # NaN too
             return None
+        what, value, z, unit = worst
+        return "bias", f"the {what} is {value:.3g}{unit} ({z:.3g} sigma of its prior)"
+
+    def _odometry_model_excess(self) -> tuple[str, float, float, str] | None:
+        """The odometry-model variable farthest from its prior, in prior sigmas widened by
+        the random walk up to its segment: ``(what, value, z, unit)``, or ``None`` when
+        the graph models neither an odometry bias nor a distance scale. A NaN ``z`` (a
+        non-finite estimate) is left to the pose checks, as the comparison drops it."""
         g, noise = self.config.graph, self.config.noise
-        biases = self._biases()
-        seg = np.arange(biases.shape[0])[:, None]
-        prior = np.array([noise.odom_heading_bias_sigma, g.odometry_turn_scale_sigma])
-        sigma = np.sqrt(prior[None, :] ** 2 + seg * g.odometry_bias_walk**2)
-        z = np.abs(biases) / np.maximum(sigma, 1e-12)
-        s, c = np.unravel_index(int(np.argmax(z)), z.shape)
-        if not z[s, c] > sigmas:  # NaN too
+        rows: list[tuple[str, float, float, str]] = []
+        if self.model_odometry_bias and self._bias_segments:
+            biases = self._biases()
+            seg = np.arange(biases.shape[0])[:, None]
+            prior = np.array([noise.odom_heading_bias_sigma, g.odometry_turn_scale_sigma])
+            sigma = np.sqrt(prior[None, :] ** 2 + seg * g.odometry_bias_walk**2)
+            z = np.abs(biases) / np.maximum(sigma, 1e-12)
+            s, c = np.unravel_index(int(np.argmax(z)), z.shape)
+            what = ("heading bias", "turn-scale bias")[int(c)]
+            unit = (" rad/m", "")[int(c)]
+            rows.append((f"{what} of odometry segment {int(s)}", biases[s, c], z[s, c], unit))
+        if self.model_odometry_scale and self._scale_segments:
+            scales = self._scales()
+            seg1 = np.arange(scales.shape[0])
+            sigma1 = np.sqrt(g.odometry_scale_sigma**2 + seg1 * g.odometry_scale_walk**2)
+            z1 = np.abs(scales - 1.0) / np.maximum(sigma1, 1e-12)
+            k = int(np.argmax(z1))
+            rows.append((f"distance scale of odometry segment {k}", scales[k], z1[k], ""))
+        if not rows:
             return None
-        what = ("heading bias", "turn-scale bias")[int(c)]
-        unit = (" rad/m", "")[int(c)]
-        return "bias", (
-            f"the {what} of odometry segment {int(s)} is {biases[s, c]:.3g}{unit} "
-            f"({z[s, c]:.3g} sigma of its prior)"
-        )
+        worst = max(rows, key=lambda r: -math.inf if math.isnan(r[2]) else float(r[2]))
+        return worst[0], float(worst[1]), float(worst[2]), worst[3]
 
     def _stats(self, sol: GraphSolution) -> dict[str, float]:
         stats = super()._stats(sol)

@@ -49,11 +49,12 @@ def run_planar(
     identities, or through ``sightings`` when given. Relative constraints (extra ODOMETRY
     lines) are added after the later of their two poses, without a robust kernel: file
     edges are trusted like odometry. The file's odometry noise model is taken as it is:
-    the graph back-ends' odometry-bias variables are turned off (the ratio benchmarks
+    the graph back-ends' odometry-bias and distance-scale variables are turned off (the ratio benchmarks
     against plain GTSAM compare the same factors). ``progress(done, total)`` is called
     after each pose."""
-    if hasattr(backend, "model_odometry_bias"):
-        backend.model_odometry_bias = False  # the Backend interface does not declare it
+    for flag in ("model_odometry_bias", "model_odometry_scale"):
+        if hasattr(backend, flag):  # the Backend interface does not declare them
+            setattr(backend, flag, False)
     n = problem.n_poses
     starts = np.searchsorted(problem.sighting_pose, np.arange(n + 1), side="left")
     rel_at = np.maximum(problem.relative_edges[:, 0], problem.relative_edges[:, 1])

@@ -3,6 +3,7 @@ odometry_scale``), its factor's Jacobians, and what it recovers from landmark si
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import Any
 
@@ -80,7 +81,12 @@ def test_scaled_odometry_factor_at_scale_one_is_the_plain_factor() -> None:
 
 
 def _drive(
-    cls: type, scale_model: bool, bias_model: bool, true_scale: float, seed: int = 0
+    cls: type,
+    scale_model: bool,
+    bias_model: bool,
+    true_scale: float,
+    seed: int = 0,
+    divergence_sigmas: float = GraphConfig().divergence_sigmas,
 ) -> Estimate:
     """The 80 m corridor past trees every 2 m, odometry measuring ``1 / true_scale`` of
     the distance driven (plus noise), trees sighted within 8 m with known identities."""
@@ -88,7 +94,10 @@ def _drive(
     rng = np.random.default_rng(seed)
     cfg = BackendConfig(
         graph=GraphConfig(
-            odometry_scale=scale_model, odometry_bias=bias_model, odometry_bias_segment=0
+            odometry_scale=scale_model,
+            odometry_bias=bias_model,
+            odometry_bias_segment=0,
+            divergence_sigmas=divergence_sigmas,
         )
     )
     b = cls(cfg)
@@ -129,6 +138,22 @@ def test_without_the_scale_variable_the_stats_carry_no_scale() -> None:
     assert "odometry_distance_scale" not in est.stats
     # and the pose graph's odometry is the measured one: 1 / 1.0 of the 0.5 m steps
     assert np.median(np.hypot(*est.edge_measurements[:, :2].T)) == pytest.approx(0.5, abs=0.003)
+
+
+def test_a_distance_scale_beyond_its_divergence_bound_is_caught_and_the_bound_widened(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """iSAM2's run-away guard checks the distance scale like the heading bias: odometry
+    10 % short is 5 sigma of the 0.02 prior, beyond a 3-sigma bound; the whole-graph
+    re-solve agrees (it is the optimum's answer), so the bound widens and the run goes on
+    with the scale recovered."""
+    with caplog.at_level(logging.WARNING):
+        est = _drive(
+            Isam2Backend, scale_model=True, bias_model=False, true_scale=1.10, divergence_sigmas=3
+        )
+    assert est.stats["isam2_divergences"] >= 1
+    assert any("distance scale" in r.getMessage() for r in caplog.records)
+    assert est.stats["odometry_distance_scale"] == pytest.approx(1.10, abs=0.01)
 
 
 def test_odometry_scale_needs_positive_priors() -> None:

@@ -72,6 +72,25 @@ def test_run_planar_through_isam2_and_batch_reaches_the_same_estimate(
             assert np.linalg.norm(got[2 * j + 1] - tree) < 0.2
 
 
+def test_run_planar_takes_the_files_odometry_model_even_with_scale_and_bias_configured(
+    tmp_path: Path,
+) -> None:
+    """A planar file brings its own odometry noise model: the graph's odometry-bias and
+    distance-scale variables stay out even when the config turns them on, so the solution
+    is the one of the file's own factors."""
+    path, _truth, _trees = planar_file(tmp_path, 0)
+    problem = load_gtsam_planar(path)
+    plain = BackendConfig()
+    graph = dataclasses.replace(plain.graph, odometry_bias=True, odometry_scale=True)
+    configured = dataclasses.replace(plain, graph=graph)
+    a = run_planar(problem, Isam2Backend(plain))
+    b = run_planar(problem, Isam2Backend(configured))
+    assert "odometry_distance_scale" not in b.stats
+    assert "odometry_heading_bias_rad_per_m" not in b.stats
+    assert b.stats["graph_error"] == pytest.approx(a.stats["graph_error"], rel=1e-9)
+    np.testing.assert_allclose(b.poses, a.poses, atol=1e-9)
+
+
 def biased_loops(tmp_path: Path, seed: int, bias: float) -> tuple[PlanarSlamProblem, np.ndarray]:
     """Two laps of a 12 m circle among 30 trees, in GTSAM's planar format with Victoria
     Park's odometry noise model (0.002 rad per step): the turns the file reports carry a

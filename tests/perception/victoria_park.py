@@ -19,11 +19,13 @@ from perception.config import LidarConfig, MeanShiftConfig, RansacConfig, SpikeC
 from semslam.core.records import LidarScan
 from semslam.core.se2 import Pose2
 from semslam.core.types import FloatArray
+from semslam.logs.victoria_park import VP_A, VP_B, VP_H, VP_L
 
 ZIP_NAME = "victoria_park_ascii.zip"
 BEAMS = 361
-#: vehicle geometry (ACFR): laser offsets a, b, encoder offset H, wheel base L (m)
-A, B, H, L = 0.95, 0.5, 0.76, 2.83
+#: vehicle geometry: laser offsets a, b (from the rear axle), encoder offset H, wheel
+#: base L (m), as the loader's kinematic model has them
+A, B, H, L = VP_A, VP_B, VP_H, VP_L
 
 #: extractor options for a 80 m outdoor lidar among tree trunks (few walls, cm noise)
 VICTORIA_PARK_CONFIG = LidarConfig(

@@ -262,7 +262,7 @@ class GraphBackend(Backend):
         if self.model_odometry_bias:
             meas = _unbias(meas, self._bias_est)
         if self.model_odometry_scale:
-            meas = np.array([meas[0] * self._scale_est, meas[1] * self._scale_est, meas[2]])
+            meas = _scaled(meas, self._scale_est)
         return meas
 
     def add_yaw_rate(
@@ -965,7 +965,7 @@ class GraphBackend(Backend):
         enters through its estimate only: the solved pose's marginal holds what its
         uncertainty did up to there, and the few steps since add little."""
         if self.model_odometry_scale:
-            meas = np.array([meas[0] * self._scale_est, meas[1] * self._scale_est, meas[2]])
+            meas = _scaled(meas, self._scale_est)
         if not (self.model_odometry_bias and self._bias_segments):
             return _propagate(cov[:3, :3], pose, meas, q)
         if cov.shape[0] == 3:
@@ -1080,6 +1080,11 @@ class GraphBackend(Backend):
             stats["odometry_distance_scale_min"] = float(scales.min())
             stats["odometry_distance_scale_max"] = float(scales.max())
         return stats
+
+
+def _scaled(meas: FloatArray, scale: float) -> FloatArray:
+    """An odometry increment ``[dx, dy, dtheta]`` with its distance times ``scale``."""
+    return np.array([meas[0] * scale, meas[1] * scale, meas[2]])
 
 
 def _spread(

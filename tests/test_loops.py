@@ -15,7 +15,7 @@ from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScan
 from semslam.core.se2 import Pose2
 from semslam.loops import LoopCloser
-from tests.perception.scenes import Lidar, Scene, simulate_scan
+from tests.perception.scenes import Lidar, corridor_with_door, simulate_scan
 
 
 def _candidate(beams: int) -> int | None:
@@ -182,17 +182,7 @@ def _turned_round(reference_keyframes: int) -> tuple[bool, _Recorder, Pose2]:
     keyframe 4 faced the door, keyframe 5 turned round to face down the corridor (its scan:
     two parallel walls), and keyframe 50 comes back facing the door. Loop attempt 50
     against 5, from a guess 4 cm / 0.01 rad off."""
-    scene = Scene(
-        walls=np.array(
-            [
-                [[-50.0, 1.0], [50.0, 1.0]],
-                [[-50.0, -1.0], [50.0, -1.0]],
-                [[-3.0, -1.0], [-3.0, 0.0]],
-                [[-3.0, 0.5], [-3.0, 1.0]],
-            ]
-        ),
-        circles=np.zeros((0, 3)),
-    )
+    scene = corridor_with_door()
     half = Lidar(beams=181, angle_min=-math.pi / 2)
     rng = np.random.default_rng(11)
     poses = [Pose2(10.0 + 0.2 * k, 0.0, 0.0) for k in range(51)]

@@ -120,6 +120,21 @@ def _clear(p: FloatArray, circles: list[tuple[float, float, float]], gap: float)
     return all(math.hypot(p[0] - cx, p[1] - cy) > r + gap for cx, cy, r in circles)
 
 
+def corridor_with_door() -> Scene:
+    """A 2 m wide corridor 100 m long, with a door across it at x = -3 (its frame either
+    side of a 0.5 m opening): a 180-degree scanner facing down the corridor sees two
+    parallel walls only (nothing holds a match along it), facing the door it does."""
+    walls = np.array(
+        [
+            [[-50.0, 1.0], [50.0, 1.0]],
+            [[-50.0, -1.0], [50.0, -1.0]],
+            [[-3.0, -1.0], [-3.0, 0.0]],
+            [[-3.0, 0.5], [-3.0, 1.0]],
+        ]
+    )
+    return Scene(walls=walls, circles=np.zeros((0, 3)))
+
+
 def random_scene(rng: np.random.Generator) -> tuple[Scene, int]:
     """A room with doorways, an inner wall, 4-6 cylinders (r 5-40 cm) and 2-3 thin poles.
 

@@ -11,7 +11,14 @@ from perception.lidar import match_scans
 from perception.lidar.icp import match_reference, match_to_reference, merged_reference
 from semslam.core.records import LidarScan
 from semslam.core.se2 import Pose2
-from tests.perception.scenes import Lidar, Scene, random_pose, random_scene, simulate_scan
+from tests.perception.scenes import (
+    Lidar,
+    Scene,
+    corridor_with_door,
+    random_pose,
+    random_scene,
+    simulate_scan,
+)
 
 
 def _step(rng: np.random.Generator, length: float = 0.3) -> Pose2:
@@ -197,18 +204,7 @@ def test_a_merged_reference_holds_what_only_an_older_scan_saw() -> None:
     before faced the door frame behind, and so does the new scan. Against the previous scan
     alone the match is undetermined; against both scans merged (the older one placed at
     its pose relative to the previous one) it is held, and lands on the truth."""
-    scene = Scene(
-        walls=np.array(
-            [
-                [[-50.0, 1.0], [50.0, 1.0]],
-                [[-50.0, -1.0], [50.0, -1.0]],
-                # a door across the corridor, its frame either side of a 0.5 m opening
-                [[-3.0, -1.0], [-3.0, 0.0]],
-                [[-3.0, 0.5], [-3.0, 1.0]],
-            ]
-        ),
-        circles=np.zeros((0, 3)),
-    )
+    scene = corridor_with_door()
     half = Lidar(beams=181, angle_min=-math.pi / 2)
     world_from = {
         "older": Pose2(0.0, 0.0, math.pi),

@@ -4,6 +4,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.semslam-installed
 OUT ?= demo_out
 PYTEST_WORKERS ?= 2
+# --dist loadfile: a module's tests share its module-scoped fixtures (the merge and aerial
+# scenarios build their maps once per module); spread over workers, each built them again
 
 .PHONY: setup demo test lint typecheck contracts pytest bench clean
 
@@ -26,7 +28,7 @@ contracts: $(STAMP)
 	$(BIN)/lint-imports
 
 pytest: $(STAMP)
-	$(BIN)/pytest -n $(PYTEST_WORKERS) -q
+	$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile -q
 
 test: lint typecheck contracts pytest
 

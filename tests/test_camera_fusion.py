@@ -31,6 +31,14 @@ def _arc(n: int) -> np.ndarray:
     return poses
 
 
+def _true_odometry(poses: np.ndarray, k: int) -> RelativePoseMeasurement | None:
+    """The exact odometry into keyframe ``k`` (None for the first)."""
+    if k == 0:
+        return None
+    rel = Pose2.from_array(between_poses(poses[k - 1], poses[k])[0])
+    return RelativePoseMeasurement(k - 1, k, rel, ODO_COV)
+
+
 def _bearings(world_from_sensor: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
     d = landmarks - world_from_sensor[:2]
     return np.asarray(np.arctan2(d[:, 1], d[:, 0]) - world_from_sensor[2])
@@ -52,11 +60,7 @@ def _offset_estimate(
     sensor = compose_poses(after, CAMERA)[0]
     b = cls(config or BackendConfig())
     for k in range(poses.shape[0]):
-        odo = None
-        if k:
-            rel = Pose2.from_array(between_poses(poses[k - 1], poses[k])[0])
-            odo = RelativePoseMeasurement(k - 1, k, rel, ODO_COV)
-        b.add_pose(k, odo)
+        b.add_pose(k, _true_odometry(poses, k))
         z = _bearings(compose_poses(poses[k], sensor)[0], landmarks)
         z = z + rng.normal(size=z.shape) * sigma
         if with_offset:
@@ -130,11 +134,7 @@ def test_a_track_that_jumps_between_features_is_dropped() -> None:
     poses = _arc(8)
     a, c = np.array([3.0, 4.0]), np.array([1.0, 5.0])
     for k in range(poses.shape[0]):
-        odo = None
-        if k:
-            rel = Pose2.from_array(between_poses(poses[k - 1], poses[k])[0])
-            odo = RelativePoseMeasurement(k - 1, k, rel, ODO_COV)
-        b.add_pose(k, odo)
+        b.add_pose(k, _true_odometry(poses, k))
         world = compose_poses(poses[k], CAMERA)[0]
         # track 7 jumps from feature a to c before it is triangulated; track 8 stays on a
         z = _bearings(world, np.stack([a if k < 2 else c, a]))
@@ -157,11 +157,7 @@ def _drifting_track(recheck: int) -> tuple[Estimate, np.ndarray, np.ndarray]:
     a = np.array([3.0, 4.0])
     rng = np.random.default_rng(4)
     for k in range(poses.shape[0]):
-        odo = None
-        if k:
-            rel = Pose2.from_array(between_poses(poses[k - 1], poses[k])[0])
-            odo = RelativePoseMeasurement(k - 1, k, rel, ODO_COV)
-        b.add_pose(k, odo)
+        b.add_pose(k, _true_odometry(poses, k))
         world = compose_poses(poses[k], CAMERA)[0]
         slid = a + max(0, k - 8) * np.array([0.1, 0.0])
         z = _bearings(world, np.stack([slid, a])) + rng.normal(size=2) * 0.0005

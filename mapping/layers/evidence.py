@@ -5,7 +5,10 @@
   layer, with exact centre-to-surface distances near them and their heights if known;
 - image cues (``ImageCues``: world points with per-class likelihoods, from the ground
   camera projected to the ground plane or from aerial imagery): per-cell sums of
-  weighted log-likelihoods, turned into class probabilities (uniform without evidence).
+  weighted log-likelihoods, turned into class probabilities (uniform without evidence);
+- the airspace a downward camera saw free (:func:`airspace_seen_free`): for each cell and
+  height of a band, how many views had a ray pass through that point on its way to a
+  surface below it.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from semslam.core.cues import (
 from semslam.core.grid import GridSpec
 from semslam.core.labelled_map import MapLandmarks
 from semslam.core.observations import LandmarkKind
+from semslam.core.records import CameraModel
 from semslam.core.types import FloatArray
 
 #: P(occupied) given to cells inside landmark footprints
@@ -60,6 +64,11 @@ TERRAIN_POOLING = 0.0
 TERRAIN_CALIBRATION = 48.0
 #: terrain_continuity: a lag needs this many pairs of seen cells to be measured
 CONTINUITY_MIN_PAIRS = 200
+#: airspace_seen_free: a ray sees a point free only when the surface it ends on lies at
+#: least this far (m) below the point (the motion stereo's heights are good to a few
+#: centimetres; a flat roof or a canopy drawn as a disc is no thicker than that, so the
+#: band's heights are sampled no farther apart than this, see the function)
+AIRSPACE_MARGIN = 1.0
 _TREE = object_code("tree")
 _UNKNOWN = class_code("unknown")
 
@@ -94,6 +103,89 @@ def visible(
         hit[inside] = occupied[row[inside], col[inside]]
         ok[sl] = ~hit.any(axis=1)
     return ok
+
+
+def airspace_seen_free(
+    grid: GridSpec,
+    model: CameraModel,
+    poses: FloatArray,
+    altitudes: FloatArray,
+    surfaces: Sequence[NDArray[np.floating[Any]]],
+    heights: FloatArray,
+    scale: int,
+    margin: float = AIRSPACE_MARGIN,
+) -> NDArray[np.int32]:
+    """How many views of a downward camera saw each point of a band of airspace free:
+    ``(len(heights), rows, cols)`` counts over ``grid`` at each of ``heights`` (m above
+    the ground).
+
+    Seeing the ground at a cell says nothing of the column above it: the column at
+    height ``z`` is seen free only by a ray that passes through ``(cell, z)`` and goes on
+    to a surface farther along, lower than ``z``. View ``k`` is the camera at
+    ``poses[k]`` (world_from_robot ``(x, y, yaw)``) ``altitudes[k]`` above the ground
+    looking through ``model``; ``surfaces[k]`` is the height above the ground of what
+    each pixel shows (NaN: not known, which sees nothing free), on a grid ``scale``
+    times coarser than the image (block ``(i, j)`` holds the full-resolution pixels
+    ``[scale j, scale (j + 1)) x [scale i, scale (i + 1))``). A cell centre at height
+    ``z`` is seen free in view ``k`` when it projects into the image and the surface of
+    its pixel lies at least ``margin`` below ``z``. A thin surface (a flat roof, a canopy
+    drawn as a disc) at height ``h`` over a cell is caught by any sample height within
+    ``margin`` above ``h``: the rays through those points end on it.
+    """
+    poses = np.asarray(poses, np.float64).reshape(-1, 3)
+    altitudes = np.asarray(altitudes, np.float64).reshape(-1)
+    hs = np.asarray(heights, np.float64).reshape(-1)
+    if altitudes.shape[0] != poses.shape[0] or len(surfaces) != poses.shape[0]:
+        raise MappingError(
+            f"airspace: {poses.shape[0]} poses, {altitudes.shape[0]} altitudes and "
+            f"{len(surfaces)} surfaces: one of each per view"
+        )
+    if scale < 1:
+        raise MappingError(f"airspace: scale must be >= 1, got {scale}")
+    out = np.zeros((hs.size, grid.rows, grid.cols), np.int32)
+    rot = np.asarray(model.robot_from_camera, np.float64)
+    cam_r, cam_t = rot[:3, :3].T, rot[:3, 3]
+    res = grid.resolution
+    # the horizontal reach of the image per metre of depth (its corners, any yaw)
+    corners = np.array([[0.0, 0.0], [model.width, 0.0], [0.0, model.height]])
+    corners = np.vstack([corners, [[model.width, model.height]]])
+    rays = np.column_stack(
+        [(corners[:, 0] - model.cx) / model.fx, (corners[:, 1] - model.cy) / model.fy]
+    )
+    reach = float(np.max(np.hypot(rays[:, 0], rays[:, 1])))
+    for (x, y, th), alt, surface in zip(poses, altitudes, surfaces, strict=True):
+        surf = np.asarray(surface, np.float64)
+        rows_px, cols_px = surf.shape
+        c, s = math.cos(th), math.sin(th)
+        for j, z in enumerate(hs.tolist()):
+            depth = alt + cam_t[2] - z
+            if depth <= 0.0:
+                continue
+            r = depth * reach
+            win = _window(grid, np.array([x - r, y - r]), np.array([x + r, y + r]))
+            if win is None:
+                continue
+            wr, wc = win
+            dx = grid.origin_x + (np.arange(wc.start, wc.stop) + 0.5) * res - x
+            dy = grid.origin_y + (np.arange(wr.start, wr.stop) + 0.5) * res - y
+            fwd = c * dx[None, :] + s * dy[:, None]
+            left = -s * dx[None, :] + c * dy[:, None]
+            # the point in the camera frame: R^T (p_robot - t), p_robot = (fwd, left, z - alt)
+            p0, p1, p2 = fwd - cam_t[0], left - cam_t[1], (z - alt) - cam_t[2]
+            xc = cam_r[0, 0] * p0 + cam_r[0, 1] * p1 + cam_r[0, 2] * p2
+            yc = cam_r[1, 0] * p0 + cam_r[1, 1] * p1 + cam_r[1, 2] * p2
+            zc = cam_r[2, 0] * p0 + cam_r[2, 1] * p1 + cam_r[2, 2] * p2
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = model.fx * xc / zc + model.cx
+                v = model.fy * yc / zc + model.cy
+            ok = (zc > 0) & (u >= 0) & (u < model.width) & (v >= 0) & (v < model.height)
+            ii = np.clip(np.floor(v / scale), 0, rows_px - 1).astype(np.int64)
+            jj = np.clip(np.floor(u / scale), 0, cols_px - 1).astype(np.int64)
+            below = np.zeros(ok.shape, bool)
+            with np.errstate(invalid="ignore"):
+                below[ok] = surf[ii[ok], jj[ok]] <= z - margin
+            out[j, wr, wc] += below
+    return out
 
 
 def fuse_image_cues(

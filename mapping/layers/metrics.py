@@ -20,7 +20,7 @@ from scipy import ndimage
 
 from semslam.core.classes import TERRAIN_CLASSES
 from semslam.core.grid import GridSpec
-from semslam.core.labelled_map import NAV_UNKNOWN, NAV_YES, SemanticLayers
+from semslam.core.labelled_map import NAV_NO, NAV_UNKNOWN, NAV_YES, SemanticLayers
 
 #: decisions below this confidence are "low confidence" in :func:`navigable_coverage`
 LOW_CONFIDENCE = 0.75
@@ -124,9 +124,15 @@ def navigable_coverage(
     ``unknown`` (fraction NAV_UNKNOWN), ``low_confidence`` (fraction decided with a
     confidence below :data:`LOW_CONFIDENCE`, e.g. lidar free space whose terrain no camera
     saw) and ``false_navigable_low_confidence`` (the part of the false-navigable rate that
-    comes from those cells). Read with :func:`navigable_accuracy`, which counts an unknown
-    cell as wrong: a map that abstains everywhere is neither 0 % accurate nor 100 %;
-    these say which, and how much of the risk sits in the low-confidence cells."""
+    comes from those cells); ``confident`` (fraction decided at :data:`LOW_CONFIDENCE` or
+    more), ``accuracy_confident`` and ``false_navigable_confident`` (accuracy and
+    false-navigable rate over those cells only, NaN when none): the part of the map that
+    vouches for itself, e.g. for the aerial platform of an aerial map the cells whose
+    airspace the camera saw (clear, or an obstacle's height measured), where the cells
+    whose column it never saw are "no" at confidence 0.5. Read with
+    :func:`navigable_accuracy`, which counts an unknown cell as wrong: a map that
+    abstains everywhere is neither 0 % accurate nor 100 %; these say which, and how much
+    of the risk sits in the low-confidence cells."""
     out: dict[str, dict[str, float]] = {}
     for p, truth_yes_all, ev, n in _platform_truth(layers, truth_grid, truth_nav, truth_from_map):
         if n == 0:
@@ -138,6 +144,9 @@ def navigable_coverage(
                     "unknown",
                     "low_confidence",
                     "false_navigable_low_confidence",
+                    "confident",
+                    "accuracy_confident",
+                    "false_navigable_confident",
                 ),
                 nan,
             )
@@ -149,12 +158,19 @@ def navigable_coverage(
         truth_yes = truth_yes_all[ev]
         ok = np.where(truth_yes[decided], pred[decided] == NAV_YES, pred[decided] != NAV_YES)
         false_low = (pred == NAV_YES) & low & ~truth_yes
+        sure = decided & ~low
+        ns = int(sure.sum())
+        right = np.where(truth_yes, pred == NAV_YES, pred == NAV_NO)
+        false_sure = (pred == NAV_YES) & sure & ~truth_yes
         out[p] = {
             "decided": nd / n,
             "accuracy_decided": float(ok.sum()) / nd if nd else float("nan"),
             "unknown": 1.0 - nd / n,
             "low_confidence": float((decided & low).sum()) / n,
             "false_navigable_low_confidence": float(false_low.sum()) / n,
+            "confident": ns / n,
+            "accuracy_confident": float((right & sure).sum()) / ns if ns else float("nan"),
+            "false_navigable_confident": float(false_sure.sum()) / ns if ns else float("nan"),
         }
     return out
 

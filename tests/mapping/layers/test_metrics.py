@@ -18,7 +18,7 @@ from mapping.layers import (
 )
 from perception.regions import classify
 from semslam.core.grid import GridSpec
-from semslam.core.labelled_map import NAV_UNKNOWN, SemanticLayers
+from semslam.core.labelled_map import NAV_NO, NAV_UNKNOWN, NAV_YES, SemanticLayers
 from tests.mapping.layers import toyworld as tw
 
 
@@ -173,6 +173,60 @@ def test_coverage_separates_abstaining_from_being_wrong() -> None:
     assert cov["aerial"]["unknown"] == 0.0 and cov["aerial"]["false_navigable_low_confidence"] == 0
     # unknown cells count as wrong in the accuracy, so it falls with the coverage
     assert acc["ground"] < 1.0 and acc["ground"] >= decided - 1e-9
+
+
+def test_coverage_scores_the_confident_cells_apart() -> None:
+    """Half the aerial cells turned to "no" at confidence 0.5 (an airspace never seen):
+    the accuracy over every observed cell counts the truly navigable ones as wrong, the
+    confident figures score only the cells the map vouches for, and say how many."""
+    w, layers = _truth_layers(0)
+    nav = dict(layers.navigable)
+    conf = dict(layers.navigable_confidence)
+    a = nav["aerial"].copy()
+    c = conf["aerial"].copy()
+    a[: a.shape[0] // 2] = NAV_NO
+    c[: c.shape[0] // 2] = 0.5
+    nav["aerial"], conf["aerial"] = a, c
+    unsure = SemanticLayers(
+        layers.grid,
+        layers.occupancy,
+        layers.observed,
+        layers.terrain,
+        layers.terrain_confidence,
+        nav,
+        conf,
+        layers.rule,
+        layers.rule_names,
+    )
+    cov = navigable_coverage(unsure, w.grid, w.truth_nav)["aerial"]
+    acc = navigable_accuracy(unsure, w.grid, w.truth_nav)["aerial"]
+    obs = unsure.observed
+    sure = (obs & (c >= 0.75)).sum() / obs.sum()
+    assert cov["confident"] == pytest.approx(sure) and 0.3 < sure < 0.7
+    assert cov["accuracy_confident"] == 1.0 and cov["false_navigable_confident"] == 0.0
+    assert acc < 1.0
+    # a falsely navigable confident cell shows in the confident false-navigable rate
+    a2, c2 = a.copy(), c.copy()
+    blocked = (w.truth_nav["aerial"] == 0) & obs
+    assert blocked.any()
+    a2[blocked] = NAV_YES
+    c2[blocked] = 1.0
+    nav["aerial"], conf["aerial"] = a2, c2
+    wrong = SemanticLayers(
+        layers.grid,
+        layers.occupancy,
+        layers.observed,
+        layers.terrain,
+        layers.terrain_confidence,
+        nav,
+        conf,
+        layers.rule,
+        layers.rule_names,
+    )
+    cov2 = navigable_coverage(wrong, w.grid, w.truth_nav)["aerial"]
+    n_sure = (obs & (c2 >= 0.75)).sum()
+    assert cov2["false_navigable_confident"] == pytest.approx(blocked.sum() / n_sure)
+    assert cov2["accuracy_confident"] == pytest.approx(1.0 - blocked.sum() / n_sure)
 
 
 def test_terrain_is_not_scored_on_occupied_cells_unless_asked() -> None:

@@ -165,6 +165,9 @@ def _evaluate_output(
     ctx = ruleset.platforms.get(output)
     dep_terrain = output != TERRAIN and ruleset.depends_on_terrain(output)
     k = len(rules) + 1
+    lut_dep = np.zeros(k, bool)
+    if dep_terrain:
+        lut_dep[1:] = ruleset.terrain_dependent(output)
     lut_val = np.zeros(k, np.int16)
     lut_conf = np.zeros(k, np.float32)
     lut_idx = np.full(k, -1, np.int16)
@@ -209,7 +212,11 @@ def _evaluate_output(
             f += ~is_arg
             c_val *= f
     elif dep_terrain:
-        c_val *= terrain_conf[sl]
+        # only the decisions that rest on the class carry its confidence
+        dep = lut_dep[pi]
+        f = terrain_conf[sl] * dep
+        f += ~dep
+        c_val *= f
     values[sl] = v
     conf[sl] = c_val
     dec[sl] = lut_idx[pi]

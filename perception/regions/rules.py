@@ -130,6 +130,45 @@ class RuleSet:
         """Whether a platform's decisions depend (directly) on the terrain class."""
         return any(output in r.navigable and r.references_class() for r in self.rules)
 
+    def terrain_dependent(self, output: str) -> tuple[bool, ...]:
+        """Per rule that sets ``output`` (file order): whether a cell's decision by it
+        rests on the terrain class, so that its confidence carries the class's.
+
+        It does when the rule tests the class (or the region size), or when an earlier
+        rule for ``output`` does and no class-free rule between the two takes every cell
+        that one could (its conditions a subset of the earlier rule's other conditions:
+        whether the earlier one held or not, the cells beyond it fail it either way). A
+        class test over no classes (``class in platform.no_fly_classes`` with none) does
+        not depend on the class. So a ground robot's ``ground_clear`` follows
+        ``terrain_not_traversable`` and carries the class's confidence, while a lidar
+        return's ``lidar_occupied`` does not; the aerial ``airspace_clear`` follows
+        ``building_of_unknown_height``, whose cells ``overhead_of_unknown_height`` takes
+        whatever their class."""
+        ctx = self.platforms.get(output)
+
+        def tests_class(c: Condition) -> bool:
+            if c.cue == REGION_SIZE:
+                return True
+            if c.kind != "class":
+                return False
+            classes = ctx.classes(c.ref) if c.ref and ctx is not None else c.classes
+            return bool(classes)
+
+        out: list[bool] = []
+        pending: list[frozenset[str]] = []  # other conditions of earlier class rules
+        for r in self.rules:
+            if output not in r.outputs():
+                continue
+            own = any(tests_class(c) for c in r.conditions)
+            keys = frozenset(c.key for c in r.conditions if not tests_class(c))
+            out.append(own or bool(pending))
+            if own:
+                pending.append(keys)
+            else:
+                # the rules after this one see none of the cells those could take
+                pending = [q for q in pending if not keys <= q]
+        return tuple(out)
+
     def uses_region_size(self) -> bool:
         return any(c.cue == REGION_SIZE for r in self.rules for c in r.conditions)
 

@@ -320,6 +320,73 @@ class CueConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class GroundVoConfig:
+    """Ground-plane visual odometry of the ground robot's forward camera
+    (perception.camera.GroundOdometry; in the pipeline with ``enabled``)."""
+
+    #: the pipeline adds a relative-pose factor per keyframe pair from it
+    enabled: bool = False
+    #: features whose ground point is farther from the robot than this (m) are not used:
+    #: the range error of a ground point grows with its range squared
+    max_range_m: float = 5.0
+    #: ORB detection in those pixels: its own budget and FAST threshold (low: the
+    #: ground's texture has little contrast)
+    orb_features: int = 300
+    orb_fast_threshold: int = 8
+    #: RANSAC threshold on the reprojection into the second frame, pixels (ORB keypoints)
+    ransac_px: float = 2.0
+    ransac_iterations: int = 64
+    #: inlier threshold after the warped Lucas-Kanade refinement, pixels
+    refine_px: float = 0.5
+    #: refinement passes (warp the second frame with the estimate, track, refit)
+    refine_passes: int = 2
+    #: Lucas-Kanade window side, pixels
+    window_px: int = 11
+    #: a frame pair needs this many inliers after refinement ...
+    min_inliers: int = 12
+    #: ... and this inlier spread in the second image (inlier_spread; 0.29 is uniform)
+    min_spread: float = 0.04
+    #: the residual covariance is multiplied by this squared (residuals are correlated)
+    sigma_scale: float = 10.0
+    #: floors of the standard deviations (m, rad)
+    min_sigma_xy: float = 0.0005
+    min_sigma_theta: float = 0.0005
+    #: the pipeline's factor: standard deviations added across the direction of travel (m)
+    #: and to the heading (rad) in the first keyframe's frame. The odometry is there for
+    #: the distance (the wheels' scale); per step the wheels' lateral motion and the
+    #: gyro's heading are better than the camera's (1-4 mm, 1-2 mrad per 0.3 m)
+    factor_lateral_sigma_m: float = 0.02
+    factor_heading_sigma: float = 0.02
+    #: the pipeline drops a step whose translation differs from the wheels' by more than
+    #: this fraction of the step plus ``max_disagreement_m`` (points on walls or trunks)
+    max_disagreement: float = 0.1
+    max_disagreement_m: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("max_range_m", "ransac_px", "refine_px", "sigma_scale"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"ground_vo.{name} must be > 0, got {getattr(self, name)}")
+        for name in (
+            "min_sigma_xy",
+            "min_sigma_theta",
+            "max_disagreement",
+            "min_spread",
+            "factor_lateral_sigma_m",
+            "factor_heading_sigma",
+        ):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"ground_vo.{name} must be >= 0, got {getattr(self, name)}")
+        if self.ransac_iterations < 1 or self.refine_passes < 0 or self.min_inliers < 3:
+            raise ValueError(
+                "ground_vo needs ransac_iterations >= 1, refine_passes >= 0, min_inliers >= 3"
+            )
+        if self.window_px < 3:
+            raise ValueError(f"ground_vo.window_px must be >= 3, got {self.window_px}")
+        if self.orb_features < 1 or self.orb_fast_threshold < 1:
+            raise ValueError("ground_vo needs orb_features >= 1 and orb_fast_threshold >= 1")
+
+
+@dataclass(frozen=True, slots=True)
 class CameraConfig:
     orb_features: int = 500
     orb_levels: int = 8
@@ -341,6 +408,7 @@ class CameraConfig:
     loop: LoopConfig = field(default_factory=LoopConfig)
     aerial: AerialConfig = field(default_factory=AerialConfig)
     cues: CueConfig = field(default_factory=CueConfig)
+    ground_vo: GroundVoConfig = field(default_factory=GroundVoConfig)
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,6 +9,11 @@ keyframe's: the back-end gets that sensor pose, ``keyframe_from_robot_at_frame *
 robot_from_camera``, from the run's odometry (graph back-ends; the others ignore
 bearings). Visual landmark ids live in their own range (``VISUAL_ID_BASE`` + track id) so
 they never collide with the lidar landmarks' ids.
+
+With ``[camera.ground_vo] enabled``, the keyframes' frames also give ground-plane visual
+odometry (``perception.camera.GroundOdometry``): the metric motion between consecutive
+keyframes' frames, moved onto the keyframes with the same short odometry links, becomes
+a robust relative-pose factor (a distance measurement independent of the wheels).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from typing import TYPE_CHECKING, cast
 import numpy as np
 
 from mapping.backend import Backend
+from perception.camera.ground_vo import GroundOdometry
 from perception.camera.loop import LoopDetector
 from perception.camera.orb import Features
 from perception.camera.terrain_cues import ground_cues
@@ -29,10 +35,11 @@ from perception.config import CameraConfig
 from semslam.config import SemslamConfig
 from semslam.core.cues import ImageCues
 from semslam.core.errors import UsageError
+from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.odometry import odometry_covariance
 from semslam.core.records import CameraFrame, CameraStream, Trajectory
 from semslam.core.run import Run
-from semslam.core.se2 import Pose2, between_poses, compose_poses
+from semslam.core.se2 import Pose2, between_poses, compose_poses, invert_poses
 from semslam.core.types import FloatArray
 
 if TYPE_CHECKING:
@@ -103,6 +110,13 @@ class CameraFusion:
     #: dead reckoning for the motion between a keyframe's stamp and its frame's
     odometry: Trajectory | None = None
     odom_sigmas: tuple[float, float] = (0.05, 0.1)
+    #: ground-plane visual odometry between consecutive keyframes' frames (None: off)
+    ground_vo: GroundOdometry | None = None
+    #: (pose index, keyframe stamp) of the frame the ground odometry last took
+    _vo_last: tuple[int, int] | None = None
+    vo_factors: int = 0
+    vo_failures: int = 0
+    vo_rejected: int = 0
 
     @classmethod
     def for_run(cls, run: Run, config: SemslamConfig) -> CameraFusion:
@@ -120,6 +134,7 @@ class CameraFusion:
             if len(stream) > 1
             else 5.0
         )
+        vo = config.camera.ground_vo
         return cls(
             stream,
             VisualTracker(stream.model, config.camera),
@@ -131,6 +146,12 @@ class CameraFusion:
             cue_range=_cue_range(run, config),
             odometry=odometry,
             odom_sigmas=(noise.odom_trans_sigma, noise.odom_rot_sigma),
+            # the odometry moves the frames' motion onto the keyframes: without it, off
+            ground_vo=(
+                GroundOdometry(stream.model, config.camera)
+                if vo.enabled and odometry is not None
+                else None
+            ),
         )
 
     def camera_on_keyframe(
@@ -170,6 +191,7 @@ class CameraFusion:
                 self.tracker.detect(frame)
                 self.frames += 1
                 self._keyframe_frame(pose_index, frame)
+                self._ground_odometry(backend, pose_index, stamp, frame)
             return
         while self.next_frame < end:
             i = self.next_frame
@@ -180,6 +202,7 @@ class CameraFusion:
             if i != chosen:
                 continue
             self._keyframe_frame(pose_index, frame)
+            self._ground_odometry(backend, pose_index, stamp, frame)
             if len(bearings) == 0:
                 continue
             ids = VISUAL_ID_BASE + bearings.track_id
@@ -199,6 +222,62 @@ class CameraFusion:
             self.sightings += len(bearings)
             for lid, desc in zip(ids.tolist(), bearings.descriptor, strict=True):
                 self._descriptors.setdefault(lid, desc.copy())
+
+    def _ground_odometry(
+        self, backend: Backend, pose_index: int, stamp: int, frame: CameraFrame
+    ) -> None:
+        """The ground odometry of this keyframe's frame; with the previous keyframe's
+        frame it gives a relative-pose factor between the two keyframes."""
+        if self.ground_vo is None or self.odometry is None:
+            return
+        last, self._vo_last = self._vo_last, (pose_index, stamp)
+        if last is not None and last[0] != pose_index - 1:
+            self.ground_vo.reset()  # a keyframe without a frame between: start afresh
+        failures = self.ground_vo.failures
+        meas = self.ground_vo.process(frame)
+        self.vo_failures += self.ground_vo.failures - failures
+        if meas is None or last is None or last[0] != pose_index - 1:
+            return
+        factor = self._on_keyframes(meas, last[1], stamp)
+        if factor is None:
+            self.vo_rejected += 1
+            return
+        backend.add_relative(pose_index - 1, pose_index, factor, robust=True)
+        self.vo_factors += 1
+
+    def _on_keyframes(
+        self, meas: RelativePoseMeasurement, stamp_a: int, stamp_b: int
+    ) -> RelativePoseMeasurement | None:
+        """``meas`` (between two frames' stamps) as ``keyframe_a_from_keyframe_b``: the
+        odometry's short links from each keyframe to its frame, composed around it.
+        ``None`` when it disagrees with the wheels (a wall or trunk taken for ground)."""
+        assert self.odometry is not None
+        gc = (self.camera_config or CameraConfig()).ground_vo
+        at = np.array([stamp_a, meas.stamp_a, stamp_b, meas.stamp_b], np.int64)
+        p = self.odometry.interpolate(at)
+        wheels = between_poses(p[1], p[3]).reshape(3)
+        vo = meas.a_from_b.as_array()
+        step = float(np.hypot(wheels[0], wheels[1]))
+        off = float(np.hypot(vo[0] - wheels[0], vo[1] - wheels[1]))
+        turn = abs(float(Pose2.from_array(between_poses(wheels, vo).reshape(3)).theta))
+        if off > gc.max_disagreement * step + gc.max_disagreement_m or turn > 0.05 + 0.1 * abs(
+            float(wheels[2])
+        ):
+            return None
+        link_a = between_poses(p[0], p[1]).reshape(3)
+        link_b = between_poses(p[2], p[3]).reshape(3)
+        a_from_b = compose_poses(compose_poses(link_a, vo), invert_poses(link_b)).reshape(3)
+        # the two links nearly cancel (the same wheels over the same short time): what is
+        # left uncertain is their difference
+        trans, rot = self.odom_sigmas
+        change = between_poses(link_a, link_b).reshape(3)
+        cov = meas.covariance + odometry_covariance(change, trans, rot, floor=1e-4)
+        # the factor is for the distance: widened across the direction of travel and in
+        # heading (the keyframe's x axis is the direction of travel of a wheeled robot)
+        cov = cov + np.diag([0.0, gc.factor_lateral_sigma_m**2, gc.factor_heading_sigma**2])
+        return RelativePoseMeasurement(
+            stamp_a, stamp_b, Pose2.from_array(a_from_b), cov, meas.score
+        )
 
     def _keyframe_frame(self, pose_index: int, frame: CameraFrame) -> None:
         """The keyframe's features (the tracker's last) and, every ``cues_every``-th
@@ -258,4 +337,13 @@ class CameraFusion:
             "camera_frames": self.frames,
             "visual_sightings": self.sightings,
             "terrain_cue_frames": len(self.cues),
+            **(
+                {
+                    "ground_vo_factors": self.vo_factors,
+                    "ground_vo_failures": self.vo_failures,
+                    "ground_vo_rejected": self.vo_rejected,
+                }
+                if self.ground_vo is not None
+                else {}
+            ),
         }

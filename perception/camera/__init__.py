@@ -7,6 +7,8 @@
 - :class:`VisualTracker`: feature tracks -> robot-frame ``BearingObservations``.
 - :class:`KeyframeDatabase`, :class:`LoopDetector`, :func:`verify_loop`: loop closure.
 - :class:`AerialOdometry`, :class:`Orthomosaic`: downward-camera odometry and mosaic.
+- :class:`GroundOdometry`, :func:`ground_motion`: the forward camera's metric motion
+  from the ground plane at its known height.
 - :func:`ground_cues`: colour/texture samples of the ground in the world frame.
 """
 
@@ -30,6 +32,13 @@ from perception.camera.geometry import (
     stereo_match,
     triangulate_bearings,
     undistort_points,
+)
+from perception.camera.ground_vo import (
+    GroundOdometry,
+    GroundView,
+    ground_homography,
+    ground_mask,
+    ground_motion,
 )
 from perception.camera.loop import (
     KeyframeDatabase,
@@ -58,6 +67,8 @@ __all__ = [
     "Features",
     "GeometryError",
     "GroundCues",
+    "GroundOdometry",
+    "GroundView",
     "ImageError",
     "KeyframeDatabase",
     "LoopCandidate",
@@ -76,6 +87,9 @@ __all__ = [
     "estimate_relative_pose",
     "grey_image",
     "ground_cues",
+    "ground_homography",
+    "ground_mask",
+    "ground_motion",
     "ground_points",
     "match",
     "match_descriptors",

@@ -96,7 +96,9 @@ class DownRenderer:
     crown hides the ground under it and shows its side in images whose footprint at the
     tree's height misses it. The crown's top is flat: its rim seen from above lies at the
     tree's height (what the aerial truth and the canopy triangulation mean by a canopy's
-    height).
+    height). Buildings too are solids in that mode: a ray that misses a roof meets the
+    wall below it (concrete, the footprint's edges from the ground up to the roof) instead
+    of the ground inside the footprint.
     """
 
     def __init__(self, world: World, model: CameraModel, crowns: str = "disc") -> None:
@@ -234,26 +236,57 @@ class DownRenderer:
             rr = np.minimum(np.hypot(ox, oy) / max(r, 1e-6), 1.0)
             shade = np.where(top, 1.0 - 0.45 * rr**2, 0.55) * 255.0
             img[idx] = rgb * shade[:, None].astype(np.float32)
+        concrete = MATERIALS.index("concrete")
+        walls = self.crowns == "volume"
         for poly, h in w.buildings():
             if h >= alt - 0.5:
                 continue
             depth = alt - h
             cen = poly.mean(axis=0)
             rad = float(np.max(np.hypot(*(poly - cen).T)))
-            if math.hypot(cen[0] - x, cen[1] - y) >= half_w * alt / max(depth, 0.5) + rad:
+            if math.hypot(cen[0] - x, cen[1] - y) >= half_w + rad:
                 continue
-            block = pixel_block(poly, (depth,))
+            # the solid's image lies within the hull of its roof and its base
+            block = pixel_block(poly, (depth, alt) if walls else (depth,))
             if block is None:
                 continue
-            px, py = x + depth * dx[block], y + depth * dy[block]
-            sel = np.flatnonzero(points_in_polygon(px, py, poly) & (depth < zbuf[block]))
+            bx, by = dx[block], dy[block]
+            px, py = x + depth * bx, y + depth * by
+            roof = points_in_polygon(px, py, poly)
+            # a ray that misses the roof may enter a wall below it: the nearest crossing of
+            # an edge's vertical face between the roof's depth and the ground's
+            z_wall = np.full(block.size, np.inf)
+            t_wall = np.zeros(block.size)
+            for a, b in itertools.pairwise(np.vstack([poly, poly[:1]]) if walls else ()):
+                e = b - a
+                den = bx * e[1] - by * e[0]
+                qx, qy = a[0] - x, a[1] - y
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    z = (qx * e[1] - qy * e[0]) / den
+                    t = (qx * by - qy * bx) / den
+                hit = (den != 0) & (t >= 0) & (t <= 1) & (z >= depth) & (z <= alt) & (z < z_wall)
+                z_wall = np.where(hit, z, z_wall)
+                t_wall = np.where(hit, t * float(np.hypot(*e)), t_wall)
+            z_hit = np.where(roof, depth, z_wall)
+            sel = np.flatnonzero(z_hit < zbuf[block])
             if sel.size == 0:
                 continue
-            zbuf[block[sel]] = depth
-            fpi = np.full(1, depth / m.fx)
-            plan_r = [(p[0], p[1], np.arange(sel.size)) for p in ground_plan(self.world, fpi)]
-            roof = sample_ground_plan(self.world, self.bank, plan_r, px[sel], py[sel])
-            img[block[sel]] = roof * 0.9
+            zbuf[block[sel]] = z_hit[sel]
+            on_roof, on_wall = sel[roof[sel]], sel[~roof[sel]]
+            if on_roof.size:
+                fpi = np.full(1, depth / m.fx)
+                plan_r = [
+                    (p[0], p[1], np.arange(on_roof.size)) for p in ground_plan(self.world, fpi)
+                ]
+                img[block[on_roof]] = (
+                    sample_ground_plan(self.world, self.bank, plan_r, px[on_roof], py[on_roof])
+                    * 0.9
+                )
+            if on_wall.size:
+                zs = z_hit[on_wall]
+                mat = np.full(on_wall.size, concrete, np.int64)
+                rgb = sample_material(self.bank, mat, t_wall[on_wall], alt - zs, zs / m.fx)
+                img[block[on_wall]] = rgb * np.float32(0.55 * 255.0)
         image = np.clip(img, 0, 255).astype(np.uint8).reshape(m.height, m.width, 3)
         return image, zbuf.reshape(H, W)
 

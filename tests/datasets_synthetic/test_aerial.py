@@ -201,3 +201,41 @@ def test_the_depth_rendered_with_the_image_is_that_of_the_surface_shown(crowns: 
         assert not raised.any()
     above = r.render_with_depth(np.array([8.0, 0.0, 0.3, 25.0]))[1]
     assert np.allclose(above[200:280, 280:360], 10.0)
+
+
+def _one_building() -> World:
+    """Sand, and one 15 m building over x 6..10, y -2..2."""
+    b = WorldBuilder("one_building", -30, -30, 30, 30, base="sand", texture_seed=5)
+    b.building([[6.0, -2.0], [10.0, -2.0], [10.0, 2.0], [6.0, 2.0]], 15.0)
+    return b.build()
+
+
+def test_volumes_draw_a_building_with_its_walls_so_oblique_rays_do_not_see_inside() -> None:
+    """With ``crowns="volume"`` a ray that misses a roof meets the wall below it, not the
+    ground inside the footprint, which a roof drawn alone (the disc mode) lets oblique
+    views see under a 15 m roof."""
+    model = down_camera_model(SimulationConfig())
+    pose_alt = np.array([0.0, 0.0, 0.0, 25.0])
+    solid = DownRenderer(_one_building(), model, crowns="volume")
+    depth = solid.render_with_depth(pose_alt)[1]
+    gx, gy = _seen_ground(model, pose_alt[:3], 25.0)
+    inside = (gx > 6.5) & (gx < 9.5) & (np.abs(gy) < 1.5)
+    assert inside.sum() > 1000
+    # every pixel whose ground point lies inside the footprint shows the roof (10 m down)
+    # or a wall (10-25 m down), none the ground
+    assert np.all(depth[inside] < 25.0 - 1e-6) and np.all(depth[inside] >= 10.0 - 1e-6)
+    wall = inside & (depth > 10.0 + 1e-6)
+    assert wall.sum() > 500
+    # the wall facing the camera is the one at x = 6: its points lie on that plane
+    ix = np.flatnonzero(wall.ravel())
+    v, u = np.divmod(ix, model.width)
+    hit = _ground_point(model, pose_alt[:3], depth.ravel()[ix], u + 0.5, v + 0.5)
+    assert np.allclose(hit[:, 0], 6.0, atol=1e-6)
+    # seen from straight above only the roof shows
+    top = solid.render_with_depth(np.array([8.0, 0.0, 0.0, 25.0]))
+    assert np.allclose(top[1][200:280, 280:360], 10.0)
+    # the roof alone: the ground inside the footprint shows to the oblique rays
+    flat = DownRenderer(_one_building(), model).render_with_depth(pose_alt)[1]
+    assert np.isclose(flat[inside], 25.0).mean() > 0.3 and np.array_equal(
+        flat <= 10.0, depth <= 10.0
+    )

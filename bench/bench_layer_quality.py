@@ -19,7 +19,10 @@ scores it (truth through the trajectory alignment); ``--crowns volume`` redraws 
 camera with the trees as solids (``datasets_synthetic.aerial.with_crowns``). Each line
 carries the issue-7 figures: navigability accuracy per platform (unknown counts wrong),
 false-navigable rate, terrain mIoU (``over="union"``), the fraction of observed cells
-decided, and CPU seconds.
+decided, and CPU seconds. The aerial lines' ``navigable_coverage`` also scores the cells
+decided at confidence >= 0.75 apart (``confident``, ``accuracy_confident``,
+``false_navigable_confident``): for the aerial platform of an aerial map, the cells whose
+airspace the camera saw (docs/layers.md, section 6).
 """
 
 from __future__ import annotations

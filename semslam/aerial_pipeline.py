@@ -13,7 +13,11 @@ terrain cues and the canopies as obstacles, and from the height of what the came
 motion stereo of each cue frame against the two frames before it
 (``perception.camera.aerial_depth``) places each terrain patch at the height it shows (a
 roof's on the roof; a crown's side, not the ground, is left out) and gives the
-obstacle-height layer its roofs and crowns.
+obstacle-height layer its roofs and crowns. The airspace is decided by what the camera
+saw of it: a cell's column over the aerial platform's band is clear only where the
+views' rays passed through it on their way to a surface below
+(``mapping.layers.evidence.airspace_seen_free``); seeing the ground at a cell says
+nothing of the air above it.
 """
 
 from __future__ import annotations
@@ -26,13 +30,21 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 
 from mapping.backend import Backend, LandmarkEstimates
-from mapping.layers.evidence import build_cues, fuse_image_cues, obstacle_distance
+from mapping.layers.evidence import (
+    AIRSPACE_MARGIN,
+    airspace_seen_free,
+    build_cues,
+    fuse_image_cues,
+    obstacle_distance,
+)
 from mapping.layers.occupancy import OccupancyGrid
 from mapping.registry import make_backend
 from perception.camera.aerial_depth import (
     GROUND_BAND_M,
+    SCALE,
     HeightMap,
     View,
     half_grey,
@@ -40,8 +52,10 @@ from perception.camera.aerial_depth import (
     sweep_heights,
 )
 from perception.camera.aerial_vo import AerialOdometry
-from perception.camera.canopies import detect_canopies_with_mask
+from perception.camera.canopies import detect_canopies
 from perception.camera.terrain_cues import ground_cues
+from perception.regions import load_rules
+from perception.regions.platforms import AERIAL
 from semslam.config import SemslamConfig
 from semslam.core.classes import class_code, object_code
 from semslam.core.errors import UsageError
@@ -50,7 +64,7 @@ from semslam.core.labelled_map import MapLandmarks, SemanticLayers
 from semslam.core.observations import LandmarkKind, PointObservations, RelativePoseMeasurement
 from semslam.core.odometry import odometry_covariance
 from semslam.core.progress import ProgressFn, no_progress
-from semslam.core.records import CameraStream, Trajectory
+from semslam.core.records import CameraModel, CameraStream, Trajectory
 from semslam.core.run import Run
 from semslam.core.se2 import Pose2, between_poses
 from semslam.core.types import FloatArray, IntArray
@@ -102,10 +116,23 @@ CUE_EVERY = 2
 #: trunk (the simulator's trunks: 0.15-0.55 m). A generous nominal radius: the cells
 #: within it plus the robot's radius are not ground-navigable
 TRUNK_RADIUS_M = 0.5
-#: canopy-mask samples: every n-th pixel, and only near the nadir (horizontal offset per
-#: metre of depth at most this), where a canopy's unknown height shifts it little
-CANOPY_SAMPLE_PX = 8
-CANOPY_MAX_RAY = 0.3
+#: the airspace over a cell is clear for the aerial platform when every height of its
+#: column from the platform's ``altitude_min`` up to this (m) was seen free
+#: (``airspace_seen_free``): the simulator draws a canopy as a flat disc and a building
+#: as its roof, so an oblique ray passes beneath either and a column seen free at 10 m
+#: can still hold a canopy at 19 m; the column must be seen free up to the tallest
+#: tops (the named worlds' trees reach 19.9 m, campus roofs 25 m)
+AIRSPACE_TOP_M = 20.0
+#: cells within this (m) of what the image reads as a roof count as roof: the terrain
+#: layer blurs a roof's edge by about a patch's footprint (``MAX_SPLAT_RADIUS`` 0.3 m
+#: plus the 0.2 m pooling), and the ground seen under a tall roof's edge by oblique rays
+#: reads grass there (campus seed 2: 88 of the 104 falsely navigable cells whose column
+#: was seen clear lay within 0.3 m of a roof, inside a 25 m building; 0.46 -> 0.09 %)
+ROOF_MARGIN_M = 0.5
+#: the surface heights the airspace is carved with are kept this much coarser than the
+#: stereo's half-resolution grid (each block the highest of its pixels, unknown if any
+#: is): 4 full-resolution pixels, 6 cm at 10 m depth, under the 0.2 m cells
+AIRSPACE_BLOCK = 2
 #: motion stereo (``perception.camera.aerial_depth``) between each cue frame and the
 #: frame before it: each frame's measured points are binned on the map's cell size in the
 #: robot frame, each bin keeping the ``STEREO_VIEW_QUANTILE`` of its heights (what stands
@@ -439,14 +466,8 @@ class AerialPipeline:
     def __init__(self, config: SemslamConfig, progress: ProgressFn | None = None) -> None:
         self.config = config
         self.progress = progress or no_progress
-        #: per cue frame: (frame index, altitude, canopy mask at the near-nadir samples)
-        self._canopy_samples: list[tuple[int, float, NDArray[np.bool_]]] = []
-        self._sample_rays: FloatArray = np.zeros((0, 2))
-        #: depth (altitude - height) of every view of a triangulated canopy
-        self._canopy_depths: list[float] = []
-        self._canopy_cells = 0
         self._stereo_cells = 0
-        self._canopy_clearance = math.nan
+        self._airspace_cells = 0
         self._radii: dict[int, float] = {}
         self._heights: dict[int, float] = {}
         self._passes: dict[int, int] = {}
@@ -457,6 +478,9 @@ class AerialPipeline:
         #: the half-resolution grey images of the last ``STEREO_VIEWS`` frames
         self._greys: dict[int, np.ndarray] = {}
         self._stereo_rays: FloatArray = np.zeros((0, 2))
+        #: per cue frame with motion stereo: (frame index, altitude, the height of what
+        #: each block of ``AIRSPACE_BLOCK`` stereo pixels shows, float16, NaN unknown)
+        self._surfaces: list[tuple[int, float, NDArray[np.float16]]] = []
 
     def run(self, run: Run) -> tuple[PipelineResult, SemanticLayers]:
         cfg = self.config
@@ -473,18 +497,7 @@ class AerialPipeline:
         backend: Backend = make_backend(cfg.backend)
         vo = AerialOdometry(stream.model, cfg.camera)
         tracker = CanopyTracker(stream.model.fx)
-        m = stream.model
-        su, sv = np.meshgrid(
-            np.arange(CANOPY_SAMPLE_PX // 2, m.width, CANOPY_SAMPLE_PX),
-            np.arange(CANOPY_SAMPLE_PX // 2, m.height, CANOPY_SAMPLE_PX),
-        )
-        sample_px = np.column_stack([su.ravel(), sv.ravel()]).astype(np.float64)
-        sample_rays = _rays(stream, sample_px)
-        near = np.hypot(sample_rays[:, 0], sample_rays[:, 1]) <= CANOPY_MAX_RAY
-        sample_px, sample_rays = sample_px[near].astype(np.int64), sample_rays[near]
-        self._sample_rays = sample_rays
-        self._canopy_samples = []
-        self._canopy_depths = []
+        self._surfaces = []
         index_of: dict[int, int] = {}
         poses: list[FloatArray] = []
         cue_sets: list[Any] = []
@@ -526,7 +539,7 @@ class AerialPipeline:
                     else:
                         backend.add_relative(index_of[rel.stamp_a], idx, rel, robust=True)
                 loops = vo.take_loop_closures()
-                canopies, cmask = detect_canopies_with_mask(frame.image)
+                canopies = detect_canopies(frame.image)
             with timer.stage("backend"):
                 backend.update()
                 pose = backend.belief().pose
@@ -550,9 +563,6 @@ class AerialPipeline:
                 sightings += self._add_finished(backend, tracker.expire(k, poses))
             if k % CUE_EVERY == 0:
                 with timer.stage("layers"):
-                    if cmask.shape == (m.height, m.width):
-                        on = cmask[sample_px[:, 1], sample_px[:, 0]]
-                        self._canopy_samples.append((k, float(alt[k]), on))
                     lift = self._motion_heights(k, frame, stream, poses, alt)
                     cues = ground_cues(
                         frame,
@@ -588,10 +598,9 @@ class AerialPipeline:
             "aerial_loops": loop_filter.kept,
             "loops_over_roofs": loop_filter.over_roofs,
             "loops_contradicted": loop_filter.contradicted,
-            "canopy_cells": self._canopy_cells,
-            "canopy_clearance_m": self._canopy_clearance,
             "stereo_frames": len(self._stereo),
             "stereo_cells": self._stereo_cells,
+            "airspace_clear_cells": self._airspace_cells,
             "sensors": ["camera", "altimeter", *(["odometry"] if odom is not None else [])],
             **estimate.stats,
         }
@@ -644,6 +653,7 @@ class AerialPipeline:
         except UsageError:
             return None
         self._keep_samples(k, hm, stream, float(alt[k]))
+        self._surfaces.append((k, float(alt[k]), _blocks(hm.surface(), AIRSPACE_BLOCK)))
         return patch_heights(hm, int(self.config.camera.cues.patch_px), unknown=STEREO_UNKNOWN)
 
     def _keep_samples(self, k: int, hm: HeightMap, stream: CameraStream, altitude: float) -> None:
@@ -706,7 +716,6 @@ class AerialPipeline:
                 )
             # the canopy's radius (not the trunk's): what the aerial robot sees of the tree
             depths = np.asarray(t.altitudes)[use] - h
-            self._canopy_depths.extend(depths.tolist())
             radius = float(np.median(np.asarray(t.radii_px)[use] * depths)) / self._fx
             n_prev = self._passes.get(lm_id, 0)
             # a revisited tree: running means over the passes
@@ -767,7 +776,10 @@ class AerialPipeline:
         landmarks = map_landmarks(estimate, {}, radii, None)
         heights = np.array([self._heights.get(int(i), np.nan) for i in landmarks.ids])
         prob, evidence = fuse_image_cues(grid, cue_sets)
-        height = self._obstacle_heights(grid, poses, prob, evidence, landmarks, heights)
+        roof = (evidence > 0) & (np.argmax(prob, axis=0) == class_code("building"))
+        # a roof's edge in the terrain layer is blurred by the patches' footprints
+        roof = ndimage.distance_transform_edt(~roof) * grid.resolution <= ROOF_MARGIN_M
+        height = self._obstacle_heights(grid, poses, m, roof, landmarks, heights)
         # the ground robot meets a tree at its trunk, not under its whole canopy: the
         # landmarks the ground rules see are trunks of a nominal radius (the map keeps
         # the canopy radius; the canopy's height is in ``height`` above)
@@ -790,62 +802,64 @@ class AerialPipeline:
         self,
         grid: GridSpec,
         poses: FloatArray,
-        prob: NDArray[np.float32],
-        evidence: NDArray[np.float32],
+        model: CameraModel,
+        roof: NDArray[np.bool_],
         landmarks: MapLandmarks,
         heights: FloatArray,
     ) -> NDArray[np.float32]:
-        """The height of what stands on each cell, from what the aerial run saw.
+        """The height of what stands on each cell, as far as the aerial platform's band
+        is concerned, from what the aerial run saw.
 
-        - 0 where the camera saw the ground (image evidence), except:
-        - roofs (the image says ``building``): NaN, a height the run did not measure;
-        - canopies (the canopy mask, seen near the nadir in most of the views of the
-          cell): NaN, unless a mapped tree covers the cell: its triangulated height;
-        - NaN where the camera saw nothing;
-        - then raised to the motion stereo's height (:meth:`_stereo_heights`) wherever
-          that measured something above the ground: roofs and crowns, tops and sides,
-          get the height measured there (never lowered: a ground seen under a canopy
-          drawn as a flat disc, or inside a roof drawn as its top only, does not clear
-          the air above it).
-        NaN is "unknown": the aerial rules keep out of it, a measured height below the
-        flying altitude lets the aerial robot pass over.
+        - 0 where the column over the cell was seen free at every height of the band
+          (``altitude_min`` of the rules' aerial platform up to ``AIRSPACE_TOP_M``): the
+          cue frames' rays, each ending on the surface the motion stereo measured in its
+          pixel, passed through it (:func:`airspace_seen_free`); a pixel whose surface
+          the stereo could not tell sees nothing free;
+          except on a roof (``roof``: the image says ``building``), whose height a
+          downward camera does not see unless the stereo measured it: the simulator
+          draws a building as its roof, so oblique rays pass under a tall roof to the
+          ground inside its footprint and see its column free (campus seed 2: 3.8 % of
+          the cells so decided falsely navigable, 0.5 % without the roofs);
+        - NaN (unknown) elsewhere, however well the camera saw the ground there: the
+          ground at a cell says nothing of the column above it (a crown 10-18 m beside
+          the flight lies out of frame at its height while the ground under it is in
+          frame), and the aerial rules keep out of an unknown height;
+        - then raised (:func:`_raise`) to a mapped tree's triangulated height over its
+          canopy disc and to the motion stereo's height (:meth:`_stereo_heights`) where
+          that measured something above the ground: roofs and crowns, tops and sides.
+          Never lowered: a surface measured under a canopy drawn as a flat disc does not
+          clear the air above it, and a surface below the band (a canopy triangulated at
+          8 m) does not clear a column the views did not see (a taller crown may
+          overhang it: park seed 2, 785 falsely navigable cells when it did).
         """
-        height = np.where(evidence > 0, 0.0, np.nan).astype(np.float32)
-        roof = (evidence > 0) & (np.argmax(prob, axis=0) == class_code("building"))
-        height[roof] = np.nan
-        size = grid.rows * grid.cols
-        hits = np.zeros(size, np.float64)
-        canopy = np.zeros(size, np.float64)
-        # a canopy pixel is placed at the run's typical depth below the camera of the
-        # canopies it triangulated (the survey keeps a clearance above obstacle tops),
-        # a ground pixel at the altitude
-        clearance = float(np.median(self._canopy_depths)) if self._canopy_depths else math.nan
-        for k, a, on in self._canopy_samples:
-            if k >= poses.shape[0]:
-                continue
-            top = clearance if math.isfinite(clearance) else a - NOMINAL_CANOPY_HEIGHT_M
-            depth = np.where(on, min(max(top, 1.0), a), a)
-            offsets = self._sample_rays * depth[:, None]
-            cells = grid.world_to_cell(_world_points(poses[k], offsets))
-            ok = grid.contains(cells)
-            flat = cells[ok, 0] * grid.cols + cells[ok, 1]
-            hits += np.bincount(flat, minlength=size)
-            canopy += np.bincount(flat, weights=on[ok].astype(np.float64), minlength=size)
-        under = ((canopy >= 1.0) & (canopy > 0.5 * hits)).reshape(grid.shape)
-        height[under] = np.nan
-        self._canopy_cells = int(under.sum())
-        self._canopy_clearance = clearance
+        floor = _band_floor(self.config)
+        tops = np.arange(floor, max(AIRSPACE_TOP_M, floor) + 1e-6, AIRSPACE_MARGIN)
+        height = np.full(grid.shape, np.nan, np.float32)
+        views = [(k, a, surf) for k, a, surf in self._surfaces if k < poses.shape[0]]
+        clear: NDArray[np.bool_] = np.zeros(grid.shape, bool)
+        if views:
+            free = airspace_seen_free(
+                grid,
+                model,
+                poses[[k for k, _, _ in views]],
+                np.array([a for _, a, _ in views]),
+                [surf for _, _, surf in views],
+                tops,
+                SCALE * AIRSPACE_BLOCK,
+            )
+            clear = np.asarray((free > 0).all(axis=0))
+        self._airspace_cells = int(clear.sum())
+        height[clear & ~roof] = 0.0
+        trees = np.full(grid.shape, np.nan, np.float32)
         for i in range(len(landmarks)):
             if np.isfinite(heights[i]):
                 circle = [[*landmarks.xy[i], landmarks.radius[i]]]
                 _, inside = obstacle_distance(grid, circle, reach=0.5)
-                height[inside] = heights[i]
-        # the motion stereo raises what the rest says, never lowers it: a ground
-        # measured under a canopy or a roof the camera drew as a flat top (its oblique
-        # rays pass beneath) does not clear the airspace above it
+                trees[inside] = np.fmax(trees[inside], heights[i])
+        _raise(height, trees, clear, floor)
         measured = self._stereo_heights(grid, poses)
-        raised = measured > GROUND_BAND_M
-        height[raised] = np.fmax(height[raised], measured[raised])
+        with np.errstate(invalid="ignore"):
+            _raise(height, np.where(measured > GROUND_BAND_M, measured, np.nan), clear, floor)
         self._stereo_cells = int(np.isfinite(measured).sum())
         return height
 
@@ -879,3 +893,35 @@ def _group_quantile(
     keep = count >= min_count
     pick = start + np.floor(q * (count - 1)).astype(np.int64)
     return k[start[keep]], v[pick[keep]], count[keep]
+
+
+def _blocks(surface: FloatArray, block: int) -> NDArray[np.float16]:
+    """``surface`` on a grid ``block`` times coarser: each block's highest value, NaN
+    when any of its pixels is NaN (a ray through it sees free only what all of them do)."""
+    rows, cols = surface.shape[0] // block, surface.shape[1] // block
+    s = np.asarray(surface, np.float32)[: rows * block, : cols * block]
+    out = s.reshape(rows, block, cols, block).max(axis=(1, 3))
+    return out.astype(np.float16)
+
+
+def _band_floor(config: SemslamConfig) -> float:
+    """The lowest height (m) the aerial platform of the configured rules flies at."""
+    rules = load_rules(config.layers.rules_file or None)
+    aerial = [p for p in rules.platforms.values() if p.kind == "aerial"]
+    return min((p.altitude_min for p in aerial), default=AERIAL.altitude_min)
+
+
+def _raise(
+    height: NDArray[np.float32],
+    values: NDArray[np.float32],
+    clear: NDArray[np.bool_],
+    floor: float,
+) -> None:
+    """Raise ``height`` (in place) to ``values`` where those are known: on cells whose
+    column was seen ``clear`` (a roof's measured height is its height), or where the
+    value stands above the band's ``floor`` (m; a tall obstacle is one whatever else is
+    unknown). A value below the floor on a cell whose column was not seen leaves it
+    unknown: something low stands there, what is above it was not seen."""
+    with np.errstate(invalid="ignore"):
+        up = np.isfinite(values) & (clear | (values > floor))
+    height[up] = np.fmax(height[up], values[up])

@@ -6,7 +6,8 @@ bare ``cv2`` ``detectAndCompute`` + ``BFMatcher.knnMatch(k=2)`` with the same OR
 measured in the same run on the same frames (median over repeats), single-threaded
 (``cv2.setNumThreads(1)``). Also: VisualTracker per frame, relative pose, AerialOdometry per
 640x480 frame, keyframe-database query, and the lidar loop closer's wide search (one
-correlative branch and bound of a 30-keyframe park submap over another, by window size).
+correlative branch and bound of a 30-keyframe park submap over another, by window size),
+and the forward camera's ground-plane odometry (GroundOdometry) per 320x240 frame.
 
     .venv/bin/python bench/bench_camera.py [--repeats 5]
 """
@@ -31,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 from perception.camera import (  # noqa: E402
     AerialOdometry,
     Features,
+    GroundOdometry,
     KeyframeDatabase,
     VisualTracker,
     detect,
@@ -218,7 +220,30 @@ def main() -> None:
         size="640x480",
         cpu_ms_per_frame=round(per_frame(fly, aerial, args.repeats), 3),
     )
+    ground_odometry(cfg, args.repeats)
     wide_search(args.repeats)
+
+
+def ground_odometry(cfg: CameraConfig, repeats: int) -> None:
+    """GroundOdometry.process per frame (its own ORB on the ground pixels included): a
+    forward camera 0.5 m up driving 0.3 m a frame over a textured ground."""
+    rng = np.random.default_rng(2)
+    plane = ground(rng, -2.0, -6.0, 14.0, 12.0, 0.02)
+    cam = forward_camera(height_m=0.5)
+    views = [render([plane], cam, Pose2(0.3 * i, 0.0, 0.02 * i)) for i in range(10)]
+
+    vo = GroundOdometry(cam, cfg)  # its ground mask is built once per camera
+
+    def drive(_frames: list[np.ndarray]) -> None:
+        vo.reset()
+        for i, img in enumerate(views):
+            vo.process(CameraFrame((i + 1) * 200_000_000, img))
+
+    emit(
+        bench="ground_odometry",
+        size="320x240",
+        cpu_ms_per_frame=round(per_frame(drive, views, repeats), 3),
+    )
 
 
 def wide_search(repeats: int) -> None:

@@ -339,7 +339,7 @@ class GroundVoConfig:
     #: inlier threshold after the warped Lucas-Kanade refinement, pixels
     refine_px: float = 0.5
     #: refinement passes (warp the second frame with the estimate, track, refit)
-    refine_passes: int = 2
+    refine_passes: int = 1
     #: Lucas-Kanade window side, pixels
     window_px: int = 11
     #: a frame pair needs this many inliers after refinement ...

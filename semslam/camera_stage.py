@@ -238,14 +238,14 @@ class CameraFusion:
         self.vo_failures += self.ground_vo.failures - failures
         if meas is None or last is None or last[0] != pose_index - 1:
             return
-        factor = self._on_keyframes(meas, last[1], stamp)
+        factor = self.on_keyframes(meas, last[1], stamp)
         if factor is None:
             self.vo_rejected += 1
             return
         backend.add_relative(pose_index - 1, pose_index, factor, robust=True)
         self.vo_factors += 1
 
-    def _on_keyframes(
+    def on_keyframes(
         self, meas: RelativePoseMeasurement, stamp_a: int, stamp_b: int
     ) -> RelativePoseMeasurement | None:
         """``meas`` (between two frames' stamps) as ``keyframe_a_from_keyframe_b``: the

@@ -294,3 +294,44 @@ def test_detect_gives_the_features_tracking_gives_without_touching_the_tracks() 
     # a frame that is not after the last one is skipped and keeps the last features
     assert detecting.detect(frames[0]) is None
     assert detecting.last_features is feats
+
+
+def test_ground_odometry_goes_onto_the_keyframes_and_is_checked_against_the_wheels() -> None:
+    from dataclasses import replace
+
+    from datasets_synthetic import simulate
+    from semslam.camera_stage import CameraFusion
+    from semslam.config import SemslamConfig
+
+    run = simulate("plaza", "ground", 6.0, seed=1)
+    assert run.truth is not None
+    base = SemslamConfig()
+    cam = replace(base.camera, ground_vo=replace(base.camera.ground_vo, enabled=True))
+    fusion = CameraFusion.for_run(run, replace(base, camera=cam))
+    assert fusion.ground_vo is not None
+    truth = run.truth.trajectory
+    moved, checked = 0.0, 0
+    for i in range(5, 25, 2):
+        fa, fb = (int(s) for s in fusion.stream.stamps[[i, i + 2]])
+        ka, kb = fa - 100_000_000, fb - 100_000_000  # the keyframes, 100 ms before
+        t = truth.interpolate([ka, kb, fa, fb])
+        frames = Pose2.from_array(between_poses(t[2], t[3])[0])
+        meas = RelativePoseMeasurement(fa, fb, frames, np.diag([1e-6, 1e-6, 1e-6]))
+        got = fusion.on_keyframes(meas, ka, kb)
+        assert got is not None and (got.stamp_a, got.stamp_b) == (ka, kb)
+        want = between_poses(t[0], t[1])[0]
+        assert np.hypot(*(got.a_from_b.as_array()[:2] - want[:2])) < 2e-3
+        assert abs(got.a_from_b.theta - want[2]) < 2e-3
+        moved = max(moved, float(np.hypot(*(want[:2] - frames.as_array()[:2]))))
+        # the factor is for the distance: widened across the travel and in heading
+        sd = np.sqrt(np.diag(got.covariance))
+        assert sd[0] < 0.01 and sd[1] >= 0.02 and sd[2] >= 0.02
+        # a step 20 % longer than the wheels' (a wall taken for ground) is dropped
+        long = RelativePoseMeasurement(
+            fa, fb, Pose2(1.2 * frames.x, 1.2 * frames.y, frames.theta), meas.covariance
+        )
+        if np.hypot(frames.x, frames.y) > 0.1:
+            assert fusion.on_keyframes(long, ka, kb) is None
+            checked += 1
+    # the keyframes' motion is not the frames' (the robot turns and speeds up)
+    assert moved > 1e-3 and checked >= 3

@@ -802,34 +802,52 @@ class GraphBackend(Backend):
         self._refresh_positions()
         ids, looked_up = self._nearby_landmarks(pose, pose_cov)
         n = len(ids)
-        states = np.empty((n, 2))
+        kinds = np.fromiter((self._kind[lid] for lid in ids), np.int8, n)
+        # states: the snapshot's rows at once; the others (looked up, or when the whole map
+        # is reported) one at a time, with a pending landmark's covariance
+        rows = np.fromiter(
+            (-1 if lid in looked_up else self._pos_row.get(lid, -1) for lid in ids), np.int64, n
+        )
+        raw = np.empty((n, 2))
+        raw[rows >= 0] = self._pos[rows[rows >= 0]]
         covs = np.empty((n, 2, 2))
-        kinds = np.empty(n, np.int8)
-        now = self.n_poses
-        every = max(1, self.config.graph.marginals_every)
-        for k, lid in enumerate(ids):
-            got = looked_up.get(lid)
-            raw, initial_cov = got if got is not None else self._belief_state(lid)
-            states[k] = self._landmark_state(lid, raw)
-            kinds[k] = self._kind[lid]
+        initial = np.zeros(n, bool)
+        for k in np.flatnonzero(rows < 0).tolist():
+            got = looked_up.get(ids[k])
+            state, initial_cov = got if got is not None else self._belief_state(ids[k])
+            raw[k] = state
             if initial_cov is not None:
                 covs[k] = initial_cov
+                initial[k] = True
+        now = self.n_poses
+        every = max(1, self.config.graph.marginals_every)
+        lm_cov, lm_seen, lm_born = self._lm_cov, self._lm_seen, self._lm_born
+        for k, lid in enumerate(ids):
+            if initial[k]:
                 continue
-            cached = self._lm_cov.get(lid)
+            cached = lm_cov.get(lid)
             # a marginal only shrinks as information arrives: a cached one is conservative.
             # Recomputed once the landmark, seen since, has aged by ``every`` keyframes and
             # by a fraction of its age at the last computation: its information grows
             # about with its sightings, so a tree seen on every keyframe for hundreds of
             # them (Victoria Park's 80 m reach) is not asked for again every ``every``
             if cached is None or (
-                self._lm_seen.get(lid, 0) > cached[0]
+                lm_seen.get(lid, 0) > cached[0]
                 and now - cached[0]
-                >= max(every, _MARGINAL_GROWTH * (cached[0] - self._lm_born.get(lid, 0)))
+                >= max(every, _MARGINAL_GROWTH * (cached[0] - lm_born.get(lid, 0)))
             ):
-                self._lm_born.setdefault(lid, now)
+                lm_born.setdefault(lid, now)
                 cached = (now, self._solver.landmark_covariance(lid))
-                self._lm_cov[lid] = cached
-            covs[k] = self._landmark_cov(lid, raw, cached[1])
+                lm_cov[lid] = cached
+            covs[k] = cached[1]
+        # a line stored with ``rho < 0`` is reported flipped (``_landmark_state``,
+        # ``_landmark_cov``)
+        states = raw.copy()
+        for k in np.flatnonzero(kinds == _LINE).tolist():
+            states[k] = normalise_line(raw[k])
+            if raw[k, 0] < 0 and not initial[k]:
+                covs[k, 0, 1] = -covs[k, 0, 1]
+                covs[k, 1, 0] = -covs[k, 1, 0]
         return Belief(
             pose=pose,
             pose_covariance=pose_cov,

@@ -126,8 +126,9 @@ AIRSPACE_TOP_M = 20.0
 #: cells within this (m) of what the image reads as a roof count as roof: the terrain
 #: layer blurs a roof's edge by about a patch's footprint (``MAX_SPLAT_RADIUS`` 0.3 m
 #: plus the 0.2 m pooling), and the ground seen under a tall roof's edge by oblique rays
-#: reads grass there (campus seed 2: 88 of the 104 falsely navigable cells whose column
-#: was seen clear lay within 0.3 m of a roof, inside a 25 m building; 0.46 -> 0.09 %)
+#: reads grass there (campus seed 2, 60 s: of the cells whose column was seen clear,
+#: 0.67 % falsely navigable, most within 0.3 m of a roof inside a 25 m building; 0.08 %
+#: with the margin)
 ROOF_MARGIN_M = 0.5
 #: the surface heights the airspace is carved with are kept this much coarser than the
 #: stereo's half-resolution grid (each block the highest of its pixels, unknown if any

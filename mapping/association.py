@@ -244,6 +244,13 @@ class _Anchor:
     cov: FloatArray
     jb: FloatArray
     w: FloatArray
+    #: ``dr``, ``cov``, ``jb`` and ``w`` in one row (``_ANCHOR_SLICES``): ``_relative``
+    #: gathers hundreds of anchors per scan with one copy instead of four stacks
+    packed: FloatArray
+
+
+#: where ``_Anchor.packed`` holds dr (3), cov (3x3), jb (3) and w (2x2)
+_ANCHOR_SLICES = (slice(0, 3), slice(3, 12), slice(12, 15), slice(15, 19))
 
 
 @dataclass(slots=True)
@@ -710,7 +717,9 @@ class Associator:
         return ids, state, cov, cross
 
     def _anchor_now(self, w: FloatArray) -> _Anchor:
-        return _Anchor(self._steps, self._dr.copy(), self._dr_cov.copy(), self._dr_jb.copy(), w)
+        dr, cov, jb = self._dr.copy(), self._dr_cov.copy(), self._dr_jb.copy()
+        packed = np.concatenate([dr, cov.ravel(), jb, np.asarray(w, np.float64).ravel()])
+        return _Anchor(self._steps, dr, cov, jb, w, packed)
 
     def _relative(
         self, anchors: list[_Anchor | None], heading: float
@@ -733,10 +742,14 @@ class Associator:
         idx = np.flatnonzero(has)
         if idx.size == 0:
             return has, q_rw, jb, step, w
-        got = [anchors[i] for i in idx.tolist()]
-        d0 = np.stack([a.dr for a in got if a is not None])
-        c0 = np.stack([a.cov for a in got if a is not None])
-        j0 = np.stack([a.jb for a in got if a is not None])
+        got = [a for a in anchors if a is not None]
+        rows = np.array([a.packed for a in got])
+        s_dr, s_cov, s_jb, s_w = _ANCHOR_SLICES
+        # contiguous copies, laid out as stacks of the fields were: the products below
+        # then take the same code paths (bit-identical results)
+        d0 = np.ascontiguousarray(rows[:, s_dr])
+        c0 = np.ascontiguousarray(rows[:, s_cov]).reshape(-1, 3, 3)
+        j0 = np.ascontiguousarray(rows[:, s_jb])
         phi = np.broadcast_to(np.eye(3), (idx.size, 3, 3)).copy()
         phi[:, 0, 2] = -(self._dr[1] - d0[:, 1])
         phi[:, 1, 2] = self._dr[0] - d0[:, 0]
@@ -748,8 +761,8 @@ class Associator:
         q = rot @ q @ rot.T
         q_rw[idx] = 0.5 * (q + q.transpose(0, 2, 1))
         jb[idx] = j @ rot.T
-        step[idx] = [a.step for a in got if a is not None]
-        w[idx] = np.stack([a.w for a in got if a is not None])
+        step[idx] = [a.step for a in got]
+        w[idx] = rows[:, s_w].reshape(-1, 2, 2)
         return has, q_rw, jb, step, w
 
     def _modelled_cross(self, family: int, ids: IntArray, state: FloatArray) -> FloatArray:

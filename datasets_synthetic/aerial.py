@@ -110,8 +110,8 @@ class DownRenderer:
         self.model = model
         self.crowns = crowns
         self.bank = texture_bank(world)
-        u = (np.arange(model.width) + 0.5 - model.cx) / model.fx
-        v = (np.arange(model.height) + 0.5 - model.cy) / model.fy
+        u = (np.arange(model.width) - model.cx) / model.fx
+        v = (np.arange(model.height) - model.cy) / model.fy
         a, b = np.meshgrid(u, v)
         # robot-frame horizontal offset per metre of height: forward = -b, left = -a
         self.fwd = (-b).ravel()

@@ -63,8 +63,13 @@ def optics(img: NDArray[np.float32], passes: int = 1) -> NDArray[np.float32]:
 
 
 def pinhole(width: int, height: int, hfov_deg: float) -> tuple[float, float, float, float]:
+    """``fx, fy, cx, cy`` of a centred pinhole in OpenCV's convention: pixel ``i``'s
+    centre is at coordinate ``i``, so the image centre is at ``(W - 1) / 2``. (Until 18
+    Dec the models said ``W / 2`` while the renderers put pixel ``i`` at ``i + 0.5``: every
+    bearing a consumer computed was half a pixel off, 1.9 % in the ground-plane
+    odometry's scale.)"""
     f = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
-    return f, f, width / 2, height / 2
+    return f, f, (width - 1) / 2, (height - 1) / 2
 
 
 def forward_camera_model(cfg: SimulationConfig, x: float = 0.15) -> CameraModel:
@@ -98,10 +103,10 @@ class ForwardRenderer:
         self.cam_xy = T[:2, 3].copy()
         self.zc = float(T[2, 3])
         W, H = model.width, model.height
-        self.a = ((np.arange(W) + 0.5 - model.cx) / model.fx).astype(np.float64)  # right
+        self.a = ((np.arange(W) - model.cx) / model.fx).astype(np.float64)  # right
         #: half the horizontal angle spanned by the column rays, plus a margin (radians)
         self.half_fov = float(np.arctan(np.abs(self.a).max())) + 0.01
-        self.b = ((np.arange(H) + 0.5 - model.cy) / model.fy).astype(np.float64)  # down
+        self.b = ((np.arange(H) - model.cy) / model.fy).astype(np.float64)  # down
         self.b32 = self.b.astype(np.float32)
         # surfaces: walls, then cylinders (trunks), then canopies
         cyl_mat = cylinder_materials(world)

@@ -35,14 +35,7 @@ def _length_error(run: Run, config: SemslamConfig) -> tuple[float, dict[str, Any
 
 @pytest.fixture(scope="module")
 def plaza() -> Run:
-    run = simulate("plaza", "ground", DURATION_S, seed=1)
-    # the simulator's renderer puts pixel i's centre at i + 0.5 - cx (its model says
-    # cx = W / 2); in OpenCV's convention, which the odometry uses, the principal point
-    # is half a pixel lower. Half a pixel on the horizon row is a 1.9 % scale error.
-    for stream in run.cameras.values():
-        m = stream.model
-        object.__setattr__(stream, "model", replace(m, cx=m.cx - 0.5, cy=m.cy - 0.5))
-    return run
+    return simulate("plaza", "ground", DURATION_S, seed=1)
 
 
 def test_ground_odometry_lowers_the_distance_error(plaza: Run) -> None:

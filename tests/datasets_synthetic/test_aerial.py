@@ -125,7 +125,7 @@ def _green(img: np.ndarray) -> np.ndarray:
 
 def _seen_ground(model: CameraModel, pose: np.ndarray, alt: float) -> tuple[np.ndarray, ...]:
     v, u = np.mgrid[0 : model.height, 0 : model.width]
-    xy = _ground_point(model, pose, alt, u.ravel() + 0.5, v.ravel() + 0.5)
+    xy = _ground_point(model, pose, alt, u.ravel(), v.ravel())
     return xy[:, 0].reshape(v.shape), xy[:, 1].reshape(v.shape)
 
 
@@ -229,7 +229,7 @@ def test_volumes_draw_a_building_with_its_walls_so_oblique_rays_do_not_see_insid
     # the wall facing the camera is the one at x = 6: its points lie on that plane
     ix = np.flatnonzero(wall.ravel())
     v, u = np.divmod(ix, model.width)
-    hit = _ground_point(model, pose_alt[:3], depth.ravel()[ix], u + 0.5, v + 0.5)
+    hit = _ground_point(model, pose_alt[:3], depth.ravel()[ix], u, v)
     assert np.allclose(hit[:, 0], 6.0, atol=1e-6)
     # seen from straight above only the roof shows
     top = solid.render_with_depth(np.array([8.0, 0.0, 0.0, 25.0]))

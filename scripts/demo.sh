@@ -77,6 +77,18 @@ def f(v, unit=""):
     return "n/a" if v is None else (f"{v:.3f}{unit}" if isinstance(v, float) else str(v))
 
 
+def confident(r):
+    """Accuracy / false-navigable over the cells decided at confidence >= 0.75, and their
+    share of the observed cells (an aerial map's: the cells whose airspace it saw)."""
+    cov = r.get("navigable_coverage") or {}
+    parts = []
+    for p, c in cov.items():
+        if isinstance(c, dict) and c.get("accuracy_confident") is not None:
+            parts.append(f"{p} {c['accuracy_confident']:.3f} / {100 * c['false_navigable_confident']:.2f} %"
+                         f" over {100 * c['confident']:.0f} %")
+    return ", ".join(parts) or "n/a"
+
+
 for k, label in ((g, "ground robot"), (a, "aerial robot")):
     r = ev[k]
     print(f"demo: key figures (park, {label})")
@@ -86,6 +98,7 @@ for k, label in ((g, "ground robot"), (a, "aerial robot")):
         print(f"  association precision/recall  {f(r['association_precision'])} / {f(r['association_recall'])}")
     nav = r.get("navigable_accuracy") or {}
     print("  navigability accuracy         " + ", ".join(f"{p} {f(v)}" for p, v in nav.items()))
+    print(f"  confident cells: acc / f-nav  {confident(r)}")
     print(f"  terrain mean IoU              {f(r.get('terrain_miou'))}")
 merged = load_map(out / "maps" / "park-shared")
 maps = [load_map(out / "maps" / k) for k in (g, a)]
@@ -100,6 +113,7 @@ nav = r.get("navigable_accuracy") or {}
 best = {p: max((ev[k].get("navigable_accuracy") or {}).get(p) or 0.0 for k in (g, a)) for p in nav}
 print("  navigability accuracy         " + ", ".join(
     f"{p} {f(v)} (best input {best[p]:.3f})" for p, v in nav.items()))
+print(f"  confident cells: acc / f-nav  {confident(r)}")
 print(f"  terrain mean IoU              {f(r.get('terrain_miou'))}")
 print(f"  landmarks                     {r['landmarks']}")
 print(f"demo: {secs} s for the whole demo")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -187,17 +189,7 @@ def test_coverage_scores_the_confident_cells_apart() -> None:
     a[: a.shape[0] // 2] = NAV_NO
     c[: c.shape[0] // 2] = 0.5
     nav["aerial"], conf["aerial"] = a, c
-    unsure = SemanticLayers(
-        layers.grid,
-        layers.occupancy,
-        layers.observed,
-        layers.terrain,
-        layers.terrain_confidence,
-        nav,
-        conf,
-        layers.rule,
-        layers.rule_names,
-    )
+    unsure = replace(layers, navigable=dict(nav), navigable_confidence=dict(conf))
     cov = navigable_coverage(unsure, w.grid, w.truth_nav)["aerial"]
     acc = navigable_accuracy(unsure, w.grid, w.truth_nav)["aerial"]
     obs = unsure.observed
@@ -212,17 +204,7 @@ def test_coverage_scores_the_confident_cells_apart() -> None:
     a2[blocked] = NAV_YES
     c2[blocked] = 1.0
     nav["aerial"], conf["aerial"] = a2, c2
-    wrong = SemanticLayers(
-        layers.grid,
-        layers.occupancy,
-        layers.observed,
-        layers.terrain,
-        layers.terrain_confidence,
-        nav,
-        conf,
-        layers.rule,
-        layers.rule_names,
-    )
+    wrong = replace(layers, navigable=dict(nav), navigable_confidence=dict(conf))
     cov2 = navigable_coverage(wrong, w.grid, w.truth_nav)["aerial"]
     n_sure = (obs & (c2 >= 0.75)).sum()
     assert cov2["false_navigable_confident"] == pytest.approx(blocked.sum() / n_sure)

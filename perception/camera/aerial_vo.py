@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from perception.camera.geometry import pixel_rays, undistort_points
 from perception.camera.loop import KeyframeDatabase, Vocabulary, inlier_spread
-from perception.camera.orb import Features, ImageError, _detect_grey, grey_image, match
+from perception.camera.orb import Features, _detect_grey, frame_grey, match
 from perception.config import CameraConfig
 from semslam.core.grid import GridSpec
 from semslam.core.observations import RelativePoseMeasurement
@@ -163,21 +163,12 @@ class AerialOdometry:
 
     def process(self, frame: CameraFrame, altitude_m: float) -> RelativePoseMeasurement | None:
         stamp = int(frame.stamp)
-        if self._last_stamp is not None and stamp <= self._last_stamp:
-            log.warning(
-                "aerial frame at %d ns is not after the previous frame (%d ns): skipped",
-                stamp,
-                self._last_stamp,
-            )
+        cam, cfg = self.camera, self.config
+        grey = frame_grey(frame, self._last_stamp, cam, cfg, "aerial")
+        if grey is None:
             return None
         if not (math.isfinite(altitude_m) and altitude_m > 0):
             log.warning("aerial frame at %d ns skipped: altitude %r m", stamp, altitude_m)
-            return None
-        cam, cfg = self.camera, self.config
-        try:
-            grey = grey_image(frame.image, cfg, expected_size=(cam.width, cam.height))
-        except ImageError as err:
-            log.warning("aerial frame at %d ns skipped: %s", stamp, err)
             return None
         self._last_stamp = stamp
         feats = _detect_grey(grey, cfg)

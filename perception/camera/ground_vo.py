@@ -47,7 +47,7 @@ from numpy.typing import NDArray
 from perception.camera.aerial_vo import PlanarMotion, ground_points
 from perception.camera.geometry import undistort_points
 from perception.camera.loop import inlier_spread
-from perception.camera.orb import Features, ImageError, _detect_grey, grey_image, match
+from perception.camera.orb import Features, _detect_grey, frame_grey, match
 from perception.config import CameraConfig
 from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import CameraFrame, CameraModel
@@ -352,18 +352,10 @@ class GroundOdometry:
 
     def process(self, frame: CameraFrame) -> RelativePoseMeasurement | None:
         stamp = int(frame.stamp)
-        if self._prev is not None and stamp <= self._prev.stamp:
-            log.warning(
-                "ground odometry: frame at %d ns is not after the previous one (%d ns): skipped",
-                stamp,
-                self._prev.stamp,
-            )
-            return None
         cam, cfg = self.camera, self.config
-        try:
-            grey = grey_image(frame.image, cfg, expected_size=(cam.width, cam.height))
-        except ImageError as err:
-            log.warning("ground odometry: frame at %d ns skipped: %s", stamp, err)
+        last = None if self._prev is None else self._prev.stamp
+        grey = frame_grey(frame, last, cam, cfg, "ground odometry")
+        if grey is None:
             return None
         view = GroundView.build(stamp, grey, cam, cfg, self._mask)
         prev, self._prev = self._prev, view

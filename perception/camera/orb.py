@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from perception.config import CameraConfig
 from perception.errors import PerceptionError
 from semslam.core.checks import as_array
+from semslam.core.records import CameraFrame, CameraModel
 from semslam.core.types import FloatArray, IntArray
 
 log = logging.getLogger(__name__)
@@ -170,6 +171,33 @@ def grey_image(
     if std < cfg.min_contrast:
         raise ImageError(f"blank image (grey-level std {std:.2f} < {cfg.min_contrast})")
     return np.asarray(grey, dtype=np.uint8)
+
+
+def frame_grey(
+    frame: CameraFrame,
+    last_stamp: int | None,
+    camera: CameraModel,
+    config: CameraConfig,
+    what: str,
+) -> NDArray[np.uint8] | None:
+    """The grey image of a stream's next ``frame``, or ``None`` with a warning naming
+    ``what`` (the front-end) when the frame is not after ``last_stamp`` or its image is
+    unusable (:func:`grey_image` against the camera's size): the check every front-end
+    makes before it uses a frame."""
+    stamp = int(frame.stamp)
+    if last_stamp is not None and stamp <= last_stamp:
+        log.warning(
+            "%s frame at %d ns is not after the previous frame (%d ns): skipped",
+            what,
+            stamp,
+            last_stamp,
+        )
+        return None
+    try:
+        return grey_image(frame.image, config, expected_size=(camera.width, camera.height))
+    except ImageError as err:
+        log.warning("%s frame at %d ns skipped: %s", what, stamp, err)
+        return None
 
 
 def detect(

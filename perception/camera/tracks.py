@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from perception.camera.geometry import robot_bearings, undistort_points
-from perception.camera.orb import Features, ImageError, _detect_grey, grey_image, match_descriptors
+from perception.camera.orb import Features, _detect_grey, frame_grey, match_descriptors
 from perception.config import CameraConfig
 from semslam.core.observations import BearingObservations
 from semslam.core.records import NS_PER_S, CameraFrame, CameraModel
@@ -71,38 +71,18 @@ class VisualTracker:
         need not be read. The checks of :meth:`process` (a frame not after the previous
         one, a bad image) skip the frame with a warning and leave :attr:`last_features`
         as it was."""
-        stamp = int(frame.stamp)
-        if self._last_stamp is not None and stamp <= self._last_stamp:
-            log.warning(
-                "camera frame at %d ns is not after the previous frame (%d ns): skipped",
-                stamp,
-                self._last_stamp,
-            )
+        grey = frame_grey(frame, self._last_stamp, self.camera, self.config, "camera")
+        if grey is None:
             return None
-        cam, cfg = self.camera, self.config
-        try:
-            grey = grey_image(frame.image, cfg, expected_size=(cam.width, cam.height))
-        except ImageError as err:
-            log.warning("camera frame at %d ns skipped: %s", stamp, err)
-            return None
-        self._last_stamp = stamp
-        self.last_features = _detect_grey(grey, cfg)
+        self._last_stamp = int(frame.stamp)
+        self.last_features = _detect_grey(grey, self.config)
         return self.last_features
 
     def process(self, frame: CameraFrame) -> BearingObservations:
         stamp = int(frame.stamp)
-        if self._last_stamp is not None and stamp <= self._last_stamp:
-            log.warning(
-                "camera frame at %d ns is not after the previous frame (%d ns): skipped",
-                stamp,
-                self._last_stamp,
-            )
-            return empty_bearings(stamp)
         cam, cfg = self.camera, self.config
-        try:
-            grey = grey_image(frame.image, cfg, expected_size=(cam.width, cam.height))
-        except ImageError as err:
-            log.warning("camera frame at %d ns skipped: %s", stamp, err)
+        grey = frame_grey(frame, self._last_stamp, cam, cfg, "camera")
+        if grey is None:
             return empty_bearings(stamp)
         gap_frames = 1.0
         if self._last_stamp is not None and cam.rate_hz > 0:

@@ -178,6 +178,8 @@ def airspace_seen_free(
             with np.errstate(divide="ignore", invalid="ignore"):
                 u = model.fx * xc / zc + model.cx
                 v = model.fy * yc / zc + model.cy
+            # OpenCV's convention: pixel i's centre is at i, so it covers [i - 0.5, i + 0.5)
+            u, v = u + 0.5, v + 0.5
             ok = (zc > 0) & (u >= 0) & (u < model.width) & (v >= 0) & (v < model.height)
             ii = np.clip(np.floor(v / scale), 0, rows_px - 1).astype(np.int64)
             jj = np.clip(np.floor(u / scale), 0, cols_px - 1).astype(np.int64)

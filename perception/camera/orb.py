@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from perception.camera._hamming import knn2_and_back
 from perception.config import CameraConfig
 from perception.errors import PerceptionError
 from semslam.core.checks import as_array
@@ -263,34 +264,13 @@ def _level_gains(
     return out
 
 
-def _knn2(query: NDArray[np.uint8], train: NDArray[np.uint8]) -> tuple[IntArray, IntArray]:
-    k = 2 if train.shape[0] >= 2 else 1
-    dist, idx = cv2.batchDistance(query, train, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=k)
-    return np.asarray(dist, np.int64), np.asarray(idx, np.int64)
-
-
-def _mutual(
-    a: NDArray[np.uint8], b: NDArray[np.uint8], best: IntArray, qi: IntArray, tj: IntArray
-) -> tuple[IntArray, IntArray]:
-    """Keep the pairs ``(qi, tj)`` where ``qi`` is also the best match of ``tj`` in ``a``.
-
-    Exact, but cheaper than a full backward search: a feature ``i'`` of ``a`` can only be
-    closer to ``b[j]`` than ``D(i, j)`` if its own best distance is ``<= D(i, j)``, so the
-    pairs are searched in two distance bands against those candidates only.
-    """
-    d_pair = best[qi]
-    back_best = np.empty(qi.shape[0], np.int64)
-    # 90th percentile of the (small integer) distances, without np.quantile's overhead
-    split = int(np.searchsorted(np.cumsum(np.bincount(d_pair)), 0.9 * d_pair.shape[0]))
-    for band in (d_pair <= split, d_pair > split):
-        if not np.any(band):
-            continue
-        cand = np.flatnonzero(best <= int(d_pair[band].max()))
-        uniq, inverse = np.unique(tj[band], return_inverse=True)
-        _, back = cv2.batchDistance(b[uniq], a[cand], cv2.CV_32S, normType=cv2.NORM_HAMMING, K=1)
-        back_best[band] = cand[np.asarray(back, np.int64)[:, 0]][inverse]
-    keep = back_best == qi
-    return qi[keep], tj[keep]
+def _words(desc: NDArray[np.uint8]) -> NDArray[np.uint64]:
+    """``(N, B)`` uint8 descriptors as ``(N, ceil(B / 8))`` uint64 words (a view for ORB's
+    32 bytes; other widths are padded with zero bytes, which add no distance)."""
+    d = np.ascontiguousarray(desc, dtype=np.uint8)
+    if d.shape[1] % 8:
+        d = np.pad(d, ((0, 0), (0, 8 - d.shape[1] % 8)))
+    return d.view(np.uint64)
 
 
 def match_descriptors(
@@ -298,19 +278,22 @@ def match_descriptors(
 ) -> Matches:
     """Hamming matching of two descriptor sets: ratio test, distance cap, mutual check."""
     cfg = config or CameraConfig()
+    if desc_a.ndim != 2 or desc_b.ndim != 2 or desc_a.shape[1] != desc_b.shape[1]:
+        raise PerceptionError(
+            f"descriptors of shapes {desc_a.shape} and {desc_b.shape} cannot be matched"
+        )
     if desc_a.shape[0] == 0 or desc_b.shape[0] == 0:
         return Matches.empty()
-    a = np.ascontiguousarray(desc_a, dtype=np.uint8)
-    b = np.ascontiguousarray(desc_b, dtype=np.uint8)
-    dist, idx = _knn2(a, b)
-    best = dist[:, 0]
+    best, second, best_train, back = knn2_and_back(_words(desc_a), _words(desc_b))
     keep = best <= cfg.max_hamming
-    if dist.shape[1] == 2:
-        keep &= best < cfg.ratio * dist[:, 1]
+    if desc_b.shape[0] >= 2:
+        keep &= best < cfg.ratio * second
     qi: IntArray = np.flatnonzero(keep)
-    tj = idx[qi, 0]
+    tj = best_train[qi]
     if cfg.mutual and qi.size:
-        qi, tj = _mutual(a, b, best, qi, tj)
+        # mutual: the query is also the best match of its train feature
+        mutual = back[tj] == qi
+        qi, tj = qi[mutual], tj[mutual]
     else:
         # Without the mutual check, keep only the best query per train feature.
         order = np.lexsort((best[qi], tj))

@@ -111,3 +111,40 @@ def test_import_perception_does_not_import_cv2() -> None:
 
     code = "import sys, perception; assert 'cv2' not in sys.modules, 'cv2 imported eagerly'"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def _reference_matches(
+    a: np.ndarray, b: np.ndarray, cfg: CameraConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The matching rules spelled out on a full distance matrix: per query the lowest
+    index at the smallest distance, the second-smallest distance over the other train
+    descriptors (equal to the best on a tie), the ratio test and distance cap, and the
+    mutual check (the query is the lowest-index nearest query of its train feature)."""
+    bits_a, bits_b = np.unpackbits(a, axis=1), np.unpackbits(b, axis=1)
+    dist = (bits_a[:, None, :] != bits_b[None, :, :]).sum(axis=2)
+    j = dist.argmin(axis=1)
+    best = dist[np.arange(len(a)), j]
+    masked = dist.astype(float)
+    masked[np.arange(len(a)), j] = np.inf
+    second = masked.min(axis=1)
+    keep = (best <= cfg.max_hamming) & (best < cfg.ratio * second)
+    qi = np.flatnonzero(keep)
+    back = dist.argmin(axis=0)
+    qi = qi[back[j[qi]] == qi]
+    return qi, j[qi]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_match_follows_the_ratio_and_mutual_rules_with_ties(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    # few set bits: many equal distances, so the tie rules decide many pairs
+    a = np.packbits(rng.random((120, 256)) < 0.02, axis=1)
+    b = np.packbits(rng.random((90, 256)) < 0.02, axis=1)
+    b[:40] = a[:40] ^ np.packbits(rng.random((40, 256)) < 0.005, axis=1)
+    cfg = CameraConfig()
+    m = match(_features(a), _features(b), cfg)
+    qi, tj = _reference_matches(a, b, cfg)
+    assert len(qi) > 20
+    np.testing.assert_array_equal(m.pairs[:, 0], qi)
+    np.testing.assert_array_equal(m.pairs[:, 1], tj)
+

@@ -34,6 +34,7 @@ from mapping.config import NoiseConfig
 from mapping.registry import make_backend
 from perception import extract_landmarks
 from perception.config import LidarConfig
+from perception.lidar import PreparedScan, prepare_scan
 from perception.lidar.icp import (
     MatchReference,
     match_reference,
@@ -433,7 +434,8 @@ def lidar_odometry(
     chosen = [0]
     increments: list[RelativePoseMeasurement] = []
     prev_scan, _ = drop_isolated_returns(lidar.scan(0))
-    ref: MatchReference = match_reference(prev_scan, config)
+    prev_prep = prepare_scan(prev_scan)
+    ref: MatchReference = match_reference(prev_scan, config, prev_prep)
     ref_from_prev = Pose2.identity()  # the previous scan in the keyframe's frame
     last: RelativePoseMeasurement | None = None  # its match, when it can become a keyframe
     step = Pose2.identity()  # the previous scan's motion from the one before
@@ -441,12 +443,14 @@ def lidar_odometry(
     skipping = False
     for i in range(1, n):
         scan, _ = drop_isolated_returns(lidar.scan(i))
-        m = match_to_reference(ref, scan, ref_from_prev @ step)
+        prep = prepare_scan(scan)
+        m = match_to_reference(ref, scan, ref_from_prev @ step, prep)
         if not m.converged and last is not None:
             chosen.append(i - 1)
             increments.append(last)
-            ref, last, ref_from_prev = match_reference(prev_scan, config), None, Pose2.identity()
-            m = match_to_reference(ref, scan, step)
+            ref = match_reference(prev_scan, config, prev_prep)
+            last, ref_from_prev = None, Pose2.identity()
+            m = match_to_reference(ref, scan, step, prep)
         if not m.converged and not skipping:
             skipping, skipped = True, skipped + 1
             ref_from_prev = ref_from_prev @ step
@@ -462,10 +466,10 @@ def lidar_odometry(
         if not m.converged or moved or m.score < min_score:
             chosen.append(i)
             increments.append(m)
-            ref, last, ref_from_prev = match_reference(scan, config), None, Pose2.identity()
+            ref, last, ref_from_prev = match_reference(scan, config, prep), None, Pose2.identity()
         else:
             last, ref_from_prev = m, rel
-        prev_scan = scan
+        prev_scan, prev_prep = scan, prep
     index = np.asarray(chosen, np.int64)
     poses = np.zeros((index.shape[0], 3))
     for k, inc in enumerate(increments, start=1):
@@ -610,6 +614,9 @@ class Pipeline:
         for k in range(n):
             scan, dropped = drop_isolated_returns(lidar.scan(int(kfs.scan_index[k])))
             st.degradation.isolated_returns_dropped += dropped
+            # the scan's usable readings, once for the scan matcher and the extractors
+            with timer.stage("lidar"):
+                prep = prepare_scan(scan)
             with timer.stage("odometry"):
                 meas = None if k == 0 else self._increment(kfs, k, odom_inc, lidar_inc)
                 st.degradation.scan_match_failures += int(meas is not None and not meas.converged)
@@ -620,12 +627,12 @@ class Pipeline:
             step: Pose2 | None = None  # this keyframe's pose from the previous one's
             if meas is not None and matching and st.scan_window:
                 with timer.stage("scan_matching"):
-                    match = self._scan_match(st, scan, meas)
+                    match = self._scan_match(st, scan, prep, meas)
                 step = (match if match is not None else meas).a_from_b
                 meas, match = self._check_wheels(st, meas, match, self._second(st, kfs, k))
             if matching:
                 with timer.stage("scan_matching"):
-                    self._keep_for_matching(st, scan, step)
+                    self._keep_for_matching(st, scan, prep, step)
             with timer.stage("backend"):
                 pose_index = backend.add_pose(int(kfs.stamps[k]), meas)
                 if k > 0 and cfg.pipeline.yaw_rate:
@@ -641,7 +648,9 @@ class Pipeline:
             true_pose = Pose2.from_array(true_poses[k]) if true_poses is not None else None
             if cfg.pipeline.lidar_landmarks:
                 with timer.stage("lidar"):
-                    obs = with_model_noise(extract_landmarks(scan, cfg.lidar), cfg.backend.noise)
+                    obs = with_model_noise(
+                        extract_landmarks(scan, cfg.lidar, prep), cfg.backend.noise
+                    )
                 # a keyframe's observations are not kept: nothing reads them after
                 # association, and park's hour held 65 MB of them through the layers stage
                 self._landmarks(st, timer, pose_index, obs, true_pose)
@@ -768,7 +777,7 @@ class Pipeline:
             st.scores.line_labels.append(st.associator.last_line_labels)
 
     def _scan_match(
-        self, st: _State, scan: LidarScan, odom: RelativePoseMeasurement
+        self, st: _State, scan: LidarScan, prep: PreparedScan, odom: RelativePoseMeasurement
     ) -> RelativePoseMeasurement | None:
         """Lidar odometry between consecutive keyframes, seeded by the wheel odometry: the
         keyframe's scan against the previous keyframe's, merged with those of the keyframes
@@ -777,13 +786,15 @@ class Pipeline:
         to_last = last.inverse()
         parts = [(Pose2.identity(), newest)]
         parts += [(to_last @ pose, ref) for pose, ref in reversed(older)]
-        m = match_to_reference(merged_reference(parts), scan, odom.a_from_b)
+        m = match_to_reference(merged_reference(parts), scan, odom.a_from_b, prep)
         if not m.converged or m.score < self.config.pipeline.scan_match_min_score:
             st.degradation.scan_match_failures += 1
             return None
         return m
 
-    def _keep_for_matching(self, st: _State, scan: LidarScan, step: Pose2 | None) -> None:
+    def _keep_for_matching(
+        self, st: _State, scan: LidarScan, prep: PreparedScan, step: Pose2 | None
+    ) -> None:
         """Keep the keyframe's scan for the next matches, placed ``step`` (its scan match
         when there was one, else the odometry increment) from the previous keyframe's."""
         if step is None or not st.scan_window:
@@ -791,7 +802,7 @@ class Pipeline:
             pose = Pose2.identity()
         else:
             pose = st.scan_window[-1][0] @ step
-        st.scan_window.append((pose, match_reference(scan, self.config.lidar)))
+        st.scan_window.append((pose, match_reference(scan, self.config.lidar, prep)))
 
     def _second(self, st: _State, kfs: Keyframes, k: int) -> RelativePoseMeasurement | None:
         """The increment to keyframe ``k`` by the logged velocities (``None`` without)."""

@@ -34,7 +34,9 @@ def scan_rng(config: LidarConfig, stamp: int) -> np.random.Generator:
     )
 
 
-def extract_landmarks(scan: LidarScan, config: LidarConfig | None = None) -> ScanObservations:
+def extract_landmarks(
+    scan: LidarScan, config: LidarConfig | None = None, prepared: PreparedScan | None = None
+) -> ScanObservations:
     """Walls (RANSAC lines), cylinders (mean-shift + circle fit) and spikes of ``scan``.
 
     Every observation is in the robot frame (``scan.robot_from_lidar`` applied): points are
@@ -42,9 +44,11 @@ def extract_landmarks(scan: LidarScan, config: LidarConfig | None = None) -> Sca
     Hesse ``(rho >= 0, alpha)`` with endpoints and a ``(rho, alpha)`` covariance. Pure:
     the same scan and config give identical output. Unusable readings (NaN, inf, zero,
     negative, out of limits) are ignored; an empty scan gives empty observations.
+    ``prepared`` is ``prepare_scan(scan)`` when the caller has it already (the pipeline
+    prepares each keyframe's scan once for the extractors and the scan matcher).
     """
     cfg = config if config is not None else LidarConfig()
-    prep = prepare(scan)
+    prep = prepared if prepared is not None else prepare(scan)
     sigma = float(cfg.range_sigma)
     lines, on_wall = extract_walls(prep, cfg.ransac, sigma, scan_rng(cfg, scan.stamp))
     rest = np.flatnonzero(~on_wall)

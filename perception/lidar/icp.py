@@ -19,6 +19,7 @@ once with ``match_reference`` and matched against many scans with ``match_to_ref
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,6 +28,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from perception.config import LidarConfig
+from perception.lidar._icp_kernels import (
+    chain_links,
+    chain_normals,
+    final_terms,
+    icp_iterate,
+    icp_terms,
+    nearest,
+    transform,
+)
 from perception.lidar._scan import PreparedScan, prepare
 from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScan
@@ -35,6 +45,10 @@ from semslam.core.types import BoolArray, FloatArray, IntArray
 
 #: covariance reported with a failed match
 FAILED_COVARIANCE = np.diag([1e6, 1e6, 1e6])
+#: up to this many readings x reference readings, a match pairs them by brute force
+#: (compiled: a few microseconds for park's scans of ~20 readings, where a KD-tree query
+#: costs ~40 us); beyond, by the reference's KD-tree
+BRUTE_FORCE_PAIRS = 40_000
 
 
 def _links(prep: PreparedScan, max_gap: float, break_angle: float, sigma: float) -> BoolArray:
@@ -47,18 +61,15 @@ def _links(prep: PreparedScan, max_gap: float, break_angle: float, sigma: float)
     both sides, while a wall at grazing incidence stays linked.
     """
     p = prep.points
-    d = np.diff(p, axis=0, append=p[:1])
-    gap = np.sqrt((d * d).sum(axis=1))
-    dphi = np.abs(np.diff(prep.angles, append=prep.angles[:1]))
-    dphi = np.minimum(dphi, 2.0 * math.pi - dphi)
-    near = np.minimum(prep.ranges, np.roll(prep.ranges, -1))
-    lam = float(break_angle)
-    phi = np.minimum(dphi, 0.5 * lam)
-    adaptive = near * np.sin(phi) / np.sin(lam - phi) + 3.0 * sigma
-    limit = np.where(dphi < 0.5 * lam, np.minimum(adaptive, max_gap), max_gap)
-    link: BoolArray = gap < limit
-    if not prep.circular:
-        link[-1] = False
+    link: BoolArray = chain_links(
+        np.asarray(p, np.float64),
+        np.asarray(prep.ranges, np.float64),
+        np.asarray(prep.angles, np.float64),
+        bool(prep.circular),
+        float(max_gap),
+        float(break_angle),
+        3.0 * sigma,
+    )
     return link
 
 
@@ -78,45 +89,14 @@ def _normals(
     normal of its own: with the wall in its neighbourhood its few readings would look
     line-like across the wall and constrain the match along a corridor that does not
     constrain it. Readings with fewer than 3 neighbours or whose neighbourhood is not
-    line-like (a corner) get none.
+    line-like (a corner) get none. (Compiled: :mod:`perception.lidar._icp_kernels`.)
     """
     p = prep.points
     m = p.shape[0]
     if m < 3:
         return np.zeros((0, 2)), np.zeros((0, 2))
     link = _links(prep, max_gap, break_angle, sigma)
-    cnt = np.ones(m)
-    sx = np.zeros(m)
-    sy = np.zeros(m)
-    sxx = np.zeros(m)
-    sxy = np.zeros(m)
-    syy = np.zeros(m)
-    idx = np.arange(m)
-    for sign in (1, -1):
-        chained = np.ones(m, dtype=bool)
-        for step in range(1, half_window + 1):
-            j = (idx + sign * step) % m
-            # the link crossed on this step: (j - 1, j) going up, (j, j + 1) going down
-            chained &= link[(j - 1) % m] if sign > 0 else link[j]
-            q = p[j] - p  # relative coordinates keep the sums well conditioned
-            f = chained.astype(np.float64)
-            cnt += f
-            sx += f * q[:, 0]
-            sy += f * q[:, 1]
-            sxx += f * q[:, 0] ** 2
-            sxy += f * q[:, 0] * q[:, 1]
-            syy += f * q[:, 1] ** 2
-    c = np.maximum(cnt, 1.0)
-    cxx = sxx / c - (sx / c) ** 2
-    cyy = syy / c - (sy / c) ** 2
-    cxy = sxy / c - (sx / c) * (sy / c)
-    theta = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
-    tr = cxx + cyy
-    det = cxx * cyy - cxy * cxy
-    disc = np.sqrt(np.maximum(0.25 * tr * tr - det, 0.0))
-    small, large = 0.5 * tr - disc, 0.5 * tr + disc
-    ok = (cnt >= 3) & (large > 0) & (small < 0.1 * np.maximum(large, 1e-18))
-    normals = np.stack([-np.sin(theta), np.cos(theta)], axis=1)
+    ok, normals = chain_normals(np.asarray(p, np.float64), link, int(half_window))
     return p[ok], normals[ok]
 
 
@@ -150,7 +130,7 @@ def _well_posed(jac: FloatArray, ref_index: IntArray, min_ratio: float, support:
 @dataclass(frozen=True, eq=False)
 class MatchReference:
     """The part of a match that depends on the reference scan alone: its readings that
-    have a normal, those normals and a KD-tree over them.
+    have a normal, those normals and (built on first use) a KD-tree over them.
 
     Built once by :func:`match_reference` and reused by :func:`match_to_reference` for
     every scan matched against the same reference (lidar odometry against a keyframe);
@@ -159,26 +139,34 @@ class MatchReference:
     stamp: int
     points: FloatArray
     normals: FloatArray
-    tree: cKDTree
     config: LidarConfig
 
+    @functools.cached_property
+    def tree(self) -> cKDTree:
+        """The KD-tree over ``points`` (only matches of many pairs use it, see
+        :data:`BRUTE_FORCE_PAIRS`)."""
+        return cKDTree(self.points)
 
-def match_reference(scan: LidarScan, config: LidarConfig | None = None) -> MatchReference:
-    """``scan`` prepared as the reference of scan matches (see :class:`MatchReference`)."""
+
+def match_reference(
+    scan: LidarScan, config: LidarConfig | None = None, prepared: PreparedScan | None = None
+) -> MatchReference:
+    """``scan`` prepared as the reference of scan matches (see :class:`MatchReference`);
+    ``prepared`` is ``prepare(scan)`` when the caller has it already."""
     cfg = config if config is not None else LidarConfig()
     ref, normals = _normals(
-        prepare(scan),
+        prepared if prepared is not None else prepare(scan),
         cfg.icp.normal_max_gap,
         break_angle=math.radians(cfg.icp.normal_break_angle_deg),
         sigma=cfg.range_sigma,
     )
-    return MatchReference(int(scan.stamp), ref, normals, cKDTree(ref), cfg)
+    return MatchReference(int(scan.stamp), ref, normals, cfg)
 
 
 def merged_reference(parts: Sequence[tuple[Pose2, MatchReference]]) -> MatchReference:
     """One reference from several prepared scans (a local submap): each part's readings
     and normals mapped into a common frame by its pose ``common_from_part``, with one
-    KD-tree over them all. A scan matched against it pairs each reading with the nearest
+    KD-tree over them all (built on first use). A scan matched against it pairs each reading with the nearest
     reading of any part, on that part's own normal (normals come from each scan's own
     chain of readings, never across two scans). The first part gives the stamp (the
     match's ``a``) and the configuration; a single part at the identity is returned as is.
@@ -197,7 +185,7 @@ def merged_reference(parts: Sequence[tuple[Pose2, MatchReference]]) -> MatchRefe
         points.append(ref.points @ rot.T + np.array([pose.x, pose.y]))
         normals.append(ref.normals @ rot.T)
     xy = np.concatenate(points)
-    return MatchReference(first.stamp, xy, np.concatenate(normals), cKDTree(xy), first.config)
+    return MatchReference(first.stamp, xy, np.concatenate(normals), first.config)
 
 
 def match_scans(
@@ -208,95 +196,67 @@ def match_scans(
 
 
 def match_to_reference(
-    reference: MatchReference, scan_b: LidarScan, guess: Pose2
+    reference: MatchReference,
+    scan_b: LidarScan,
+    guess: Pose2,
+    prepared: PreparedScan | None = None,
 ) -> RelativePoseMeasurement:
     """Point-to-line ICP of ``scan_b`` onto a prepared reference scan from ``guess``
-    (``a_from_b``, ``a`` the reference), with the reference's configuration."""
+    (``a_from_b``, ``a`` the reference), with the reference's configuration;
+    ``prepared`` is ``prepare(scan_b)`` when the caller has it already.
+
+    The iterations are compiled (:mod:`perception.lidar._icp_kernels`); their pairs come
+    from a brute-force nearest-neighbour search up to :data:`BRUTE_FORCE_PAIRS` readings
+    x reference readings, from the reference's KD-tree beyond (the same pairs)."""
     cfg = reference.config.icp
     sigma_floor = reference.config.range_sigma
-    failed = RelativePoseMeasurement(
-        reference.stamp, int(scan_b.stamp), guess, FAILED_COVARIANCE, 0.0, False
-    )
-    ref, normals, tree = reference.points, reference.normals, reference.tree
-    src = prepare(scan_b).points
+    stamp_b = int(scan_b.stamp)
+    ref, normals = reference.points, reference.normals
+    src = (prepared if prepared is not None else prepare(scan_b)).points
     if ref.shape[0] < 3 or src.shape[0] < 3:
-        return failed
-    x, y, th = guess.x, guess.y, guess.theta
-    converged = False
-    h = np.zeros((3, 3))
-    prev = np.full(3, np.inf)
-    for _ in range(max(int(cfg.max_iterations), 1)):
-        c, s = math.cos(th), math.sin(th)
-        q = np.empty_like(src)
-        q[:, 0] = c * src[:, 0] - s * src[:, 1] + x
-        q[:, 1] = s * src[:, 0] + c * src[:, 1] + y
-        dist, j = tree.query(q, distance_upper_bound=cfg.max_correspondence)
-        pair = np.isfinite(dist)
-        if int(pair.sum()) < max(cfg.min_correspondences, 3):
-            return failed
-        jj = j[pair]
-        nrm = normals[jj]
-        qq = q[pair]
-        e = np.sum(nrm * (qq - ref[jj]), axis=1)
-        # d(q)/d(theta) = R' p = (q - t) rotated by 90 degrees
-        dq = np.stack([-(qq[:, 1] - y), qq[:, 0] - x], axis=1)
-        jac = np.stack([nrm[:, 0], nrm[:, 1], np.sum(nrm * dq, axis=1)], axis=1)
-        ae = np.abs(e)
-        w = np.where(ae <= cfg.huber, 1.0, cfg.huber / np.maximum(ae, 1e-12))
-        # trimmed: a pair far off its line for this iteration's spread (1.4826 MAD) is no
-        # pair at all (a spurious short return, a surface the other scan does not see)
-        cut = cfg.trim_min
-        if 2 * np.count_nonzero(ae > cut / (cfg.trim_sigmas * 1.4826)) > ae.shape[0]:
-            cut = cfg.trim_sigmas * 1.4826 * float(np.median(ae))  # else the floor decides
-        w[ae > cut] = 0.0
-        jw = jac * w[:, None]
-        h = jw.T @ jac
-        g = jw.T @ e
-        try:
-            step = -np.linalg.solve(h + 1e-12 * np.trace(h) * np.eye(3), g)
-        except np.linalg.LinAlgError:
-            return failed
-        if not np.all(np.isfinite(step)):
-            return failed
-        if float(np.sum(np.abs(step + prev))) < 0.1 * float(np.sum(np.abs(step))):
-            # correspondences flip back and forth (a 2-cycle): settle in the middle
-            step = 0.5 * step
-            converged = True
-        x, y, th = x + step[0], y + step[1], th + step[2]
-        prev = step
-        if converged or (
-            abs(step[0]) + abs(step[1]) < cfg.tolerance and abs(step[2]) < cfg.tolerance
-        ):
-            converged = True
-            break
+        return _failed(reference.stamp, stamp_b, guess)
+    bound = float(cfg.max_correspondence)
+    trim_scale = cfg.trim_sigmas * 1.4826
+    params = (
+        float(cfg.huber),
+        cfg.trim_min / trim_scale,
+        trim_scale,
+        float(cfg.trim_min),
+        max(cfg.min_correspondences, 3),
+        float(cfg.tolerance),
+    )
+    iterations = max(int(cfg.max_iterations), 1)
+    brute = src.shape[0] * ref.shape[0] <= BRUTE_FORCE_PAIRS
+    if brute:
+        ok, x, y, th, converged = icp_iterate(
+            src, ref, normals, guess.x, guess.y, guess.theta, iterations, bound, *params
+        )
+    else:
+        ok, x, y, th, converged = _iterate_with_tree(
+            reference, src, guess, iterations, bound, *params
+        )
+    if not ok:
+        return _failed(reference.stamp, stamp_b, guess)
     th = math.atan2(math.sin(th), math.cos(th))
-    # final residuals at the solution
-    c, s = math.cos(th), math.sin(th)
-    q = np.empty_like(src)
-    q[:, 0] = c * src[:, 0] - s * src[:, 1] + x
-    q[:, 1] = s * src[:, 0] + c * src[:, 1] + y
-    dist, j = tree.query(q, distance_upper_bound=cfg.max_correspondence)
-    pair = np.isfinite(dist)
-    jj = j[pair]
-    nrm = normals[jj]
-    qq = q[pair]
-    e = np.sum(nrm * (qq - ref[jj]), axis=1)
-    inl = (np.abs(e) < cfg.inlier_distance) & (dist[pair] < cfg.inlier_distance * 4.0)
-    score = float(inl.sum()) / float(src.shape[0])
-    n_in = int(inl.sum())
+    # final residuals at the solution: the inliers' residuals, Jacobian and reference rows
+    q = transform(src, math.cos(th), math.sin(th), x, y)
+    if brute:
+        dist, j = nearest(q, ref, bound)
+    else:
+        dist, j = reference.tree.query(q, distance_upper_bound=bound)
+    e_in, jac, ref_in = final_terms(q, dist, j, ref, normals, x, y, cfg.inlier_distance)
+    n_in = int(e_in.shape[0])
+    score = float(n_in) / float(src.shape[0])
     if n_in < max(cfg.min_correspondences, 4):
         return RelativePoseMeasurement(
-            reference.stamp, int(scan_b.stamp), Pose2(x, y, th), FAILED_COVARIANCE, score, False
+            reference.stamp, stamp_b, Pose2(x, y, th), FAILED_COVARIANCE, score, False
         )
-    dq = np.stack([-(qq[inl, 1] - y), qq[inl, 0] - x], axis=1)
-    n_in_arr = nrm[inl]
-    jac = np.stack([n_in_arr[:, 0], n_in_arr[:, 1], np.sum(n_in_arr * dq, axis=1)], axis=1)
     h = jac.T @ jac
-    s2 = max(float(np.sum(e[inl] ** 2)) / max(n_in - 3, 1), sigma_floor**2 * 1e-2)
+    s2 = max(float(np.sum(e_in**2)) / max(n_in - 3, 1), sigma_floor**2 * 1e-2)
     # compare translation and rotation on a common scale: radians x the scan's RMS radius
     radius = max(float(np.sqrt(np.mean(np.sum(src * src, axis=1)))), 1e-3)
     scale = np.array([1.0, 1.0, 1.0 / radius])
-    well_posed = _well_posed(jac * scale, jj[inl], cfg.min_conditioning, cfg.min_support)
+    well_posed = _well_posed(jac * scale, ref_in, cfg.min_conditioning, cfg.min_support)
     try:
         cov = s2 * np.linalg.inv(h)
     except np.linalg.LinAlgError:
@@ -305,6 +265,61 @@ def match_to_reference(
         cov = FAILED_COVARIANCE
     cov = 0.5 * (cov + cov.T)
     ok = converged and well_posed and score >= cfg.min_inlier_fraction
-    return RelativePoseMeasurement(
-        reference.stamp, int(scan_b.stamp), Pose2(x, y, th), cov, score, bool(ok)
-    )
+    return RelativePoseMeasurement(reference.stamp, stamp_b, Pose2(x, y, th), cov, score, bool(ok))
+
+
+def _failed(stamp_a: int, stamp_b: int, guess: Pose2) -> RelativePoseMeasurement:
+    """A failed match: the guess with :data:`FAILED_COVARIANCE`."""
+    return RelativePoseMeasurement(stamp_a, stamp_b, guess, FAILED_COVARIANCE, 0.0, False)
+
+
+def _iterate_with_tree(
+    reference: MatchReference,
+    src: FloatArray,
+    guess: Pose2,
+    iterations: int,
+    bound: float,
+    huber: float,
+    floor_spread: float,
+    trim_scale: float,
+    trim_min: float,
+    min_pairs: int,
+    tolerance: float,
+) -> tuple[bool, float, float, float, bool]:
+    """:func:`~perception.lidar._icp_kernels.icp_iterate` with the reference's KD-tree
+    for the pairs (many pairs: a brute-force search would cost more than the tree)."""
+    ref, normals, tree = reference.points, reference.normals, reference.tree
+    x, y, th = guess.x, guess.y, guess.theta
+    converged = False
+    prev = np.full(3, np.inf)
+    for _ in range(iterations):
+        q = transform(src, math.cos(th), math.sin(th), x, y)
+        dist, j = tree.query(q, distance_upper_bound=bound)
+        # the pairs (a finite distance), their point-to-line residuals e, Jacobian
+        # (d(q)/d(theta) = R' p = (q - t) rotated by 90 degrees) and Huber weights; trimmed:
+        # a pair far off its line for this iteration's spread (1.4826 MAD, when more than
+        # half are beyond trim_min) is no pair at all (a spurious short return, a surface
+        # the other scan does not see)
+        n_pairs, e, jac, jw = icp_terms(
+            q, dist, j, ref, normals, x, y, huber, floor_spread, trim_scale, trim_min
+        )
+        if n_pairs < min_pairs:
+            return False, x, y, th, False
+        h = jw.T @ jac
+        g = jw.T @ e
+        try:
+            step = -np.linalg.solve(h + 1e-12 * np.trace(h) * np.eye(3), g)
+        except np.linalg.LinAlgError:
+            return False, x, y, th, False
+        if not np.all(np.isfinite(step)):
+            return False, x, y, th, False
+        if float(np.sum(np.abs(step + prev))) < 0.1 * float(np.sum(np.abs(step))):
+            # correspondences flip back and forth (a 2-cycle): settle in the middle
+            step = 0.5 * step
+            converged = True
+        x, y, th = x + step[0], y + step[1], th + step[2]
+        prev = step
+        if converged or (abs(step[0]) + abs(step[1]) < tolerance and abs(step[2]) < tolerance):
+            converged = True
+            break
+    return True, float(x), float(y), float(th), converged

@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mapping.config import LayersConfig
 from mapping.errors import MappingError
-from mapping.layers._raycast import mark_free, neighbour_min
+from mapping.layers._raycast import add_clipped, neighbour_min, scan_window, touched_tiles
 from semslam.core.checks import as_array
 from semslam.core.grid import GridSpec
 from semslam.core.records import LidarScan, LidarSpec
@@ -58,21 +58,20 @@ class TiledLogOdds:
         Only tiles the window's non-zero cells touch are allocated.
         """
         t = self.tile
-        h, w = delta.shape
-        for tr in range(row0 // t, (row0 + h - 1) // t + 1):
-            r_lo, r_hi = max(row0, tr * t), min(row0 + h, (tr + 1) * t)
-            for tc in range(col0 // t, (col0 + w - 1) // t + 1):
-                c_lo, c_hi = max(col0, tc * t), min(col0 + w, (tc + 1) * t)
-                part = delta[r_lo - row0 : r_hi - row0, c_lo - col0 : c_hi - col0]
-                if not part.any():
-                    continue
-                tile_arr = self.tiles.get((tr, tc))
-                if tile_arr is None:
-                    tile_arr = np.zeros((t, t), np.float32)
-                    self.tiles[(tr, tc)] = tile_arr
-                view = tile_arr[r_lo - tr * t : r_hi - tr * t, c_lo - tc * t : c_hi - tc * t]
-                view += part
-                np.clip(view, self.lo_min, self.lo_max, out=view)
+        delta = np.ascontiguousarray(delta, np.float32)
+        if delta.size == 0:
+            return
+        touched = touched_tiles(delta, row0, col0, t)
+        tr0, tc0 = row0 // t, col0 // t
+        for i, j in np.argwhere(touched).tolist():
+            key = (tr0 + i, tc0 + j)
+            tile_arr = self.tiles.get(key)
+            if tile_arr is None:
+                tile_arr = np.zeros((t, t), np.float32)
+                self.tiles[key] = tile_arr
+            add_clipped(
+                tile_arr, key[0] * t, key[1] * t, delta, row0, col0, self.lo_min, self.lo_max
+            )
 
     def bounds(self) -> tuple[int, int, int, int] | None:
         """``(row0, col0, rows, cols)`` of the tiles in use, or None when empty."""
@@ -162,49 +161,28 @@ def cast_scan(
     to ``range_max`` marked the ground behind walls free). NaN beams are ignored.
     """
     px, py, th = (float(v) for v in np.asarray(sensor_pose, np.float64))
-    r = np.asarray(ranges, np.float64)
-    res = storage.resolution
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(r) & (r >= range_min) & (r < range_max) & (r > 0)
-        no_return = ~np.isnan(r) & ~valid & ((r >= range_max) | np.isinf(r))
-    free_len = np.where(valid, r, 0.0)
-    if config.clear_no_return:
-        free_len = np.where(no_return, _no_return_reach(r, valid, angles, range_max), free_len)
-    # free samples stop half a cell short of the return
-    lim = np.maximum(free_len - 0.5 * res, 0.0)
-    if not (valid.any() or lim.any()):
-        return
-    step = res * config.ray_step
-    a = np.asarray(angles, np.float64) + th
-    cos_a, sin_a = np.cos(a), np.sin(a)
-    inv = 1.0 / res
-    hx, hy = px + cos_a[valid] * r[valid], py + sin_a[valid] * r[valid]
-    ex, ey = px + cos_a * lim, py + sin_a * lim
-    xs = np.concatenate([hx, ex, [px]])
-    ys = np.concatenate([hy, ey, [py]])
-    c0, c1 = int(np.floor(xs.min() * inv)), int(np.floor(xs.max() * inv))
-    r0, r1 = int(np.floor(ys.min() * inv)), int(np.floor(ys.max() * inv))
-    h, w = r1 - r0 + 1, c1 - c0 + 1
-    # every beam sampled at i * step up to its free length (compiled: a numpy lattice of
-    # all beams by the longest one's samples cost most of an insertion)
-    delta_flat = np.zeros(h * w, np.float32)
-    mark_free(
-        delta_flat,
-        w,
-        h,
-        px * inv - c0,
-        py * inv - r0,
-        cos_a * inv,
-        sin_a * inv,
-        lim,
-        step,
+    angles = np.ascontiguousarray(angles, np.float64).reshape(-1)
+    ranges = np.ascontiguousarray(ranges, np.float64).reshape(-1)
+    if angles.shape != ranges.shape:
+        raise MappingError(f"cast_scan: {ranges.shape[0]} ranges but {angles.shape[0]} angles")
+    r0, c0, h, w, delta_flat = scan_window(
+        px,
+        py,
+        th,
+        angles,
+        ranges,
+        float(range_min),
+        float(range_max),
+        storage.resolution,
+        storage.resolution * config.ray_step,
+        bool(config.clear_no_return),
+        DROPOUT_NEIGHBOURS,
         config.log_odds_miss,
+        config.log_odds_hit,
     )
-    hc = np.floor(hx * inv).astype(np.int64) - c0
-    hr = np.floor(hy * inv).astype(np.int64) - r0
-    delta_flat[hr * w + hc] = config.log_odds_hit
-    delta = delta_flat.reshape(h, w)
-    storage.add_window(r0, c0, delta)
+    if h == 0:
+        return
+    storage.add_window(r0, c0, delta_flat.reshape(h, w))
 
 
 def _relative(anchor: FloatArray, poses: FloatArray) -> FloatArray:

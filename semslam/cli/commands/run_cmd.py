@@ -52,10 +52,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import gc
+
     from semslam.config import load_config
     from semslam.facade import build_map, map_from_run
     from semslam.inputs import RUN_FORMATS, detect_format, load_input_run
 
+    # the imported libraries' objects (numba, scipy, numpy: most of the heap's objects)
+    # live as long as the process: the collections a long run makes skip them
+    gc.freeze()
     config = load_config(args.config)
     if args.backend:
         config = dataclasses.replace(

@@ -290,7 +290,16 @@ class WideLoopConfig:
     #: submaps' own odometry error, which the matcher's covariance does not see
     sigma_xy: float = 0.05
     sigma_theta: float = 0.01
+    #: > 0: a place-recognition (camera) candidate whose scans no verifier matches adds a
+    #: heading-only loop, the camera's relative yaw with this standard deviation (rad), when
+    #: the yaw lies within the heading window and the two estimates within ``n_sigma`` of
+    #: their relative position (plus ``loops.search_radius``) of each other; 0: off
+    camera_yaw_sigma: float = 0.0
     correlative: CorrelativeConfig = field(default_factory=CorrelativeConfig)
+
+    def __post_init__(self) -> None:
+        if not self.camera_yaw_sigma >= 0.0:
+            raise ValueError(f"camera_yaw_sigma must be >= 0, got {self.camera_yaw_sigma}")
 
 
 @dataclass(frozen=True, slots=True)

@@ -96,6 +96,8 @@ class CameraFusion:
     tolerance_ns: int
     next_frame: int = 0
     keyframe_features: dict[int, Features] = field(default_factory=dict)
+    #: the relative yaw of each loop candidate of the last :meth:`loop_candidates` call
+    loop_yaw: dict[int, float] = field(default_factory=dict)
     _descriptors: dict[int, np.ndarray] = field(default_factory=dict)
     sightings: int = 0
     frames: int = 0
@@ -305,9 +307,13 @@ class CameraFusion:
     def loop_candidates(self, pose_index: int) -> list[int]:
         """Older keyframes that look like this one (verified by the detector's geometry)."""
         feats = self.keyframe_features.pop(pose_index, None)
+        self.loop_yaw = {}
         if feats is None or len(feats) == 0:
             return []
-        return [lp.keyframe_id for lp in self.detector.process(pose_index, feats)]
+        loops = self.detector.process(pose_index, feats)
+        # the verified relative heading of each, for a heading-only loop (semslam.loops)
+        self.loop_yaw = {lp.keyframe_id: lp.yaw for lp in loops}
+        return [lp.keyframe_id for lp in loops]
 
     def world_cues(self, poses: np.ndarray) -> list[ImageCues]:
         """The keyframes' terrain cues placed with the final keyframe poses."""

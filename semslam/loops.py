@@ -25,6 +25,13 @@ of the two keyframes when the pipeline hands them in), refines the best pose by 
 accepts it only when the peak is unique (the runner-up outside a small zone around it
 scores at most ``max_ambiguity`` of it), the submaps overlap, ICP converges well posed
 with the loop's minimum score, and ICP moves the correlative pose by little.
+
+A place-recognition candidate that no scan match verifies can still give its relative
+heading (``WideLoopConfig.camera_yaw_sigma``, off by default): a *heading-only* loop, the
+camera's yaw with no position information, when the yaw lies within the pair's heading
+window and the two estimates within their relative uncertainty. Where a robot comes back
+with metres of drift to a place it approaches from elsewhere (park seed 4, 7 m), the
+scans do not match but the drift is mostly heading.
 """
 
 from __future__ import annotations
@@ -62,6 +69,8 @@ MIN_VIEW_OVERLAP = 0.5
 SUBMAP_BEAMS = 720
 #: cell (ix, iy) of the proximity grid has the key ix * CELL_KEY + iy
 CELL_KEY = 2**32
+#: position variance of a heading-only loop (m^2: 1 km standard deviation, no information)
+HEADING_LOOP_VAR_XY = 1.0e6
 
 
 @dataclass
@@ -108,6 +117,9 @@ class LoopCloser:
     wide_rejections: dict[str, int] = field(default_factory=dict)
     #: search nodes the wide verifier scored in all (its cost)
     wide_nodes: int = 0
+    #: every heading-only loop ``(old, new, measurement)`` added (``camera_yaw_sigma``);
+    #: not in :attr:`closures`, whose measurements are metric
+    heading_closures: list[tuple[int, int, RelativePoseMeasurement]] = field(default_factory=list)
     #: each keyframe's marginal pose covariance when it was added (NaN: not given)
     _covariances: FloatArray = field(default_factory=lambda: np.full((64, 3, 3), np.nan))
     #: the grid index: cell keys sorted, the keyframes in that order, how many it holds
@@ -396,9 +408,37 @@ class LoopCloser:
             m.stamp_a, m.stamp_b, m.a_from_b, m.covariance + floor, m.score, True
         )
 
-    def try_close(self, backend: Backend, j: int, k: int) -> bool:
+    def heading_loop(
+        self, j: int, k: int, guess: Pose2, yaw: float
+    ) -> RelativePoseMeasurement | None:
+        """The heading-only loop of a place-recognition candidate (``camera_yaw_sigma``):
+        the relative heading ``yaw`` (``theta_k - theta_j``, e.g. the camera's) with that
+        standard deviation and no position information (the guess's, with a variance of
+        ``HEADING_LOOP_VAR_XY``), or ``None`` when the yaw is outside the heading window of
+        the pair or their estimates lie further apart than their relative uncertainty
+        allows (``loops.search_radius`` plus ``n_sigma`` standard deviations)."""
+        cfg = self.wide
+        _window_xy, window_theta = self.search_window(j, k)
+        if abs(wrap(yaw - guess.theta)) > window_theta:
+            self._wide_reject("heading_window")
+            return None
+        sd = float(self.relative_sd(j, k)[0])
+        reach = self.config.search_radius + (cfg.n_sigma * sd if math.isfinite(sd) else 0.0)
+        if math.hypot(guess.x, guess.y) > reach:
+            self._wide_reject("heading_reach")
+            return None
+        cov = np.diag([HEADING_LOOP_VAR_XY, HEADING_LOOP_VAR_XY, cfg.camera_yaw_sigma**2])
+        stamp_j, stamp_k = int(self.scan(j).stamp), int(self.scan(k).stamp)
+        return RelativePoseMeasurement(
+            stamp_j, stamp_k, Pose2(guess.x, guess.y, float(wrap(yaw))), cov, 1.0, True
+        )
+
+    def try_close(self, backend: Backend, j: int, k: int, camera_yaw: float | None = None) -> bool:
         """Verify keyframes ``j`` (old) and ``k`` (new) by scan matching (their scans, then
-        their submaps); add on success."""
+        their submaps); add on success. ``camera_yaw`` is the relative heading place
+        recognition measured for the pair: when no scan match verifies it and
+        ``wide.camera_yaw_sigma`` > 0, a heading-only loop (:meth:`heading_loop`) is
+        added instead."""
         self._last_attempt = k
         self.attempts += 1
         guess = Pose2.from_array(between_poses(self._poses[j], self._poses[k])[0])
@@ -410,6 +450,14 @@ class LoopCloser:
             self.submap_accepted += int(m is not None)
         if m is None and self.wide.enabled:
             m = self._wide_verified(j, k, guess)
+        if m is None and camera_yaw is not None and self.wide.camera_yaw_sigma > 0.0:
+            heading = self.heading_loop(j, k, guess, camera_yaw)
+            if heading is not None:
+                backend.add_relative(j, k, heading, robust=True)
+                self.heading_closures.append((j, k, heading))
+                self._stale = True
+                log.info("heading-only loop: keyframe %d ~ %d (yaw %.3f)", k, j, camera_yaw)
+                return True
         if m is None:
             self.rejected += 1
             return False
@@ -436,6 +484,7 @@ class LoopCloser:
             "loop_wide_searches": self.wide_attempts,
             "loops_from_wide_search": self.wide_accepted,
             "loop_wide_search_nodes": self.wide_nodes,
+            "loops_heading_only": len(self.heading_closures),
         }
 
 

@@ -888,7 +888,8 @@ class Pipeline:
             # an accepted closure is folded in by the next keyframe's update, and the loop
             # search refreshes its poses lazily (an update + full estimate per closure made
             # the cost grow with the trajectory length)
-            loops.try_close(st.backend, j, pose_index)
+            yaw = st.camera.loop_yaw.get(j) if st.camera is not None else None
+            loops.try_close(st.backend, j, pose_index, camera_yaw=yaw)
 
     @staticmethod
     def _increment(

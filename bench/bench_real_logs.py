@@ -35,11 +35,11 @@ from semslam.config import load_config
 from semslam.core.errors import UsageError
 from semslam.core.labelled_map import MapLandmarks
 from semslam.core.observations import LandmarkKind
-from semslam.core.records import Trajectory
+from semslam.core.records import PositionFixes, Trajectory
 from semslam.core.run import Run
 from semslam.core.se2 import Pose2, between_poses
 from semslam.degradation import drop_isolated_returns
-from semslam.evaluation import reference_report
+from semslam.evaluation import align_se2, reference_report
 from semslam.facade import map_from_run
 from semslam.inputs import load_input_run
 from semslam.logs.perturb import perturb_odometry
@@ -101,6 +101,33 @@ def prefix_ate(
             out[f"{t:.0f}"] = None
             continue
         out[f"{t:.0f}"] = round(float(rep["ate_rmse_m"]), 2)
+    return out
+
+
+def segment_errors(
+    trajectory: Trajectory, ref: PositionFixes, gap_s: float = 5.0, min_fixes: int = 3
+) -> dict[str, list[float]] | None:
+    """The error of the trajectory at each stretch of reference fixes, after the whole
+    run's alignment (the ATE's): the fixes cut where they pause for more than ``gap_s``,
+    keyed ``"start-end"`` (seconds from the trajectory's start) with ``[fixes, RMS m]``
+    for stretches of at least ``min_fixes``. The ATE and its prefixes say how far the
+    estimate is off, these say where: Victoria Park's variants part on a few stretches
+    (the 1,311-1,327 s one holds 83 of the log's 919 fixes). ``None`` under three fixes."""
+    stamps = np.asarray(ref.stamps, np.int64)
+    inside = (stamps >= trajectory.stamps[0]) & (stamps <= trajectory.stamps[-1])
+    if int(inside.sum()) < 3 or len(trajectory) < 2:
+        return None
+    stamps, xy = stamps[inside], np.asarray(ref.xy, np.float64)[inside]
+    est = trajectory.interpolate(stamps)[:, :2]
+    err = np.linalg.norm(align_se2(est, xy).transform_points(est) - xy, axis=1)
+    cuts = np.flatnonzero(np.diff(stamps) > round(gap_s * 1e9)) + 1
+    start = int(trajectory.stamps[0])
+    out: dict[str, list[float]] = {}
+    for seg in np.split(np.arange(stamps.size), cuts):
+        if seg.size < min_fixes:
+            continue
+        a, b = ((stamps[seg[[0, -1]]] - start) / 1e9).tolist()
+        out[f"{a:.0f}-{b:.0f}"] = [int(seg.size), round(float(np.sqrt(np.mean(err[seg] ** 2))), 2)]
     return out
 
 
@@ -274,6 +301,12 @@ def main() -> None:
                     "prefix_ate_m": prefix_ate(result.map.trajectory, run),
                     "dead_reckoning_prefix_ate_m": (
                         prefix_ate(run.odometry, run) if run.odometry is not None else None
+                    ),
+                    # where it is off: the error of each stretch of fixes
+                    "segment_errors_m": (
+                        segment_errors(result.map.trajectory, run.reference)
+                        if run.reference is not None
+                        else None
                     ),
                     "revisit_consistency": revisit_consistency(run, result.map.trajectory),
                     "reference_revisit_consistency": reference_consistency,

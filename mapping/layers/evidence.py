@@ -246,9 +246,12 @@ def fuse_image_cues(
         if support is not None:
             keep = support.ravel()[flat]
             flat, logl, w = flat[keep], logl[keep], w[keep]
+        # per cell, this cue's sum (its points in order) added to the total: the same sums
+        # as a whole-grid bincount per cue, over the cells it touched only
+        cells_hit, at = np.unique(flat, return_inverse=True)
         for k in range(N_CLASSES):
-            acc[k] += np.bincount(flat, weights=logl[:, k], minlength=size)
-        ev += np.bincount(flat, weights=w, minlength=size)
+            acc[k, cells_hit] += np.bincount(at, weights=logl[:, k], minlength=cells_hit.size)
+        ev[cells_hit] += np.bincount(at, weights=w, minlength=cells_hit.size)
     has = ev > 0
     if smoothing > 0 and has.any():
         sig = smoothing / grid.resolution

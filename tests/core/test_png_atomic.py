@@ -31,16 +31,16 @@ def test_rgb_png_round_trips(img: np.ndarray) -> None:
     assert np.array_equal(decode_png(encode_png(img)), img)
 
 
-@pytest.mark.parametrize("filter_type", [0, 1, 2, 3, 4])
-def test_decoder_reads_every_filter_type(filter_type: int) -> None:
-    # encode a foreign-style file by hand: every row with the same filter type
-    rng = np.random.default_rng(filter_type)
-    img = rng.integers(0, 256, (5, 7, 3), dtype=np.uint8)
-    rows = img.reshape(5, -1).astype(np.int64)
+def _foreign_png(img: np.ndarray, filters: list[int]) -> bytes:
+    """An RGB PNG encoded by hand with the given filter type for each row."""
+    import struct
+
+    h, w = img.shape[:2]
+    rows = img.reshape(h, -1).astype(np.int64)
     out = []
     prev = np.zeros(rows.shape[1], np.int64)
     bpp = 3
-    for r in rows:
+    for r, filter_type in zip(rows, filters, strict=True):
         if filter_type == 0:
             f = r
         elif filter_type == 1:
@@ -63,16 +63,39 @@ def test_decoder_reads_every_filter_type(filter_type: int) -> None:
                 f[i] = r[i] - pred
         out.append(bytes([filter_type]) + bytes((f % 256).astype(np.uint8)))
         prev = r
-    import struct
-
-    header = struct.pack(">IIBBBBB", 7, 5, 8, 2, 0, 0, 0)
-    data = (
+    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
+    return (
         _SIGNATURE
         + _chunk(b"IHDR", header)
         + _chunk(b"IDAT", zlib.compress(b"".join(out)))
         + _chunk(b"IEND", b"")
     )
-    assert np.array_equal(decode_png(data), img)
+
+
+@pytest.mark.parametrize("filter_type", [0, 1, 2, 3, 4])
+def test_decoder_reads_every_filter_type(filter_type: int) -> None:
+    rng = np.random.default_rng(filter_type)
+    img = rng.integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    assert np.array_equal(decode_png(_foreign_png(img, [filter_type] * 5)), img)
+
+
+@pytest.mark.parametrize("choices", [(0, 2), (0, 1, 2, 3, 4)], ids=["none-up", "all"])
+def test_decoder_reads_rows_of_mixed_filters(choices: tuple[int, ...]) -> None:
+    # the None/Up-only fast path restarts its running sum at every None row
+    rng = np.random.default_rng(len(choices))
+    img = rng.integers(0, 256, (40, 9, 3), dtype=np.uint8)
+    filters = [int(f) for f in rng.choice(choices, 40)]
+    assert np.array_equal(decode_png(_foreign_png(img, filters)), img)
+
+
+def test_decoder_reads_opencv_pngs() -> None:
+    cv2 = pytest.importorskip("cv2")
+    rng = np.random.default_rng(3)
+    smooth = np.cumsum(rng.integers(0, 3, (60, 80, 3)), axis=1).astype(np.uint8)
+    for img in (smooth, rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)):
+        ok, data = cv2.imencode(".png", img[:, :, ::-1])  # cv2 writes BGR
+        assert ok
+        assert np.array_equal(decode_png(data.tobytes()), img)
 
 
 def test_truncated_and_garbage_pngs_raise_format_errors() -> None:

@@ -28,8 +28,11 @@ def wrap_angle(angle: ArrayLike) -> FloatArray:
 
 
 def wrap(angle: float) -> float:
-    """Scalar form of :func:`wrap_angle`."""
-    return float(wrap_angle(angle))
+    """Scalar form of :func:`wrap_angle`, bit for bit: Python's float ``%`` is the same
+    fmod with the same sign correction as ``np.mod``, without numpy's per-call overhead
+    (every :class:`Pose2` wraps its heading: tens of thousands of calls per run)."""
+    w = (float(angle) + math.pi) % _TWO_PI - math.pi
+    return w - _TWO_PI if w >= math.pi else w
 
 
 @dataclass(frozen=True, slots=True)

@@ -15,6 +15,7 @@ from semslam.core.se2 import (
     fit_points,
     invert_poses,
     transform_points_batch,
+    wrap,
     wrap_angle,
 )
 
@@ -37,6 +38,24 @@ def test_wrap_angle_lands_in_half_open_interval(a: float) -> None:
     assert -math.pi <= w < math.pi
     assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-6)
     assert math.isclose(math.sin(w), math.sin(a), abs_tol=1e-6)
+
+
+@given(st.floats(allow_nan=True, allow_infinity=True))
+def test_scalar_wrap_is_wrap_angle_bit_for_bit(a: float) -> None:
+    # Pose2 wraps with the scalar form; it must not drift from the array form
+    with np.errstate(invalid="ignore"):  # np.mod of an infinity warns, Python's % does not
+        ref = float(wrap_angle(a))
+    w = wrap(a)
+    assert (math.isnan(w) and math.isnan(ref)) or (
+        w == ref and math.copysign(1.0, w) == math.copysign(1.0, ref)
+    )
+
+
+def test_scalar_wrap_at_the_interval_edges() -> None:
+    below = math.nextafter(-math.pi, -math.inf)
+    for a in (math.pi, -math.pi, below, 0.0, -0.0, 2 * math.pi, -3 * math.pi, 1e300, -5e-324):
+        assert wrap(a) == float(wrap_angle(a)), a
+        assert -math.pi <= wrap(a) < math.pi
 
 
 def test_wrap_angle_maps_pi_to_minus_pi() -> None:

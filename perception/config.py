@@ -370,9 +370,14 @@ class GroundVoConfig:
     #: this fraction of the step plus ``max_disagreement_m`` (points on walls or trunks)
     max_disagreement: float = 0.1
     max_disagreement_m: float = 0.01
+    #: the pipeline seeds the odometry with the wheels' motion between the two frames
+    #: and tracks every ground keypoint from it (no feature matching)
+    seeded: bool = False
+    #: with a seed: first inlier gate on the tracked keypoints, pixels
+    seed_gate_px: float = 3.0
 
     def __post_init__(self) -> None:
-        for name in ("max_range_m", "ransac_px", "refine_px", "sigma_scale"):
+        for name in ("max_range_m", "ransac_px", "refine_px", "sigma_scale", "seed_gate_px"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"ground_vo.{name} must be > 0, got {getattr(self, name)}")
         for name in (

@@ -19,6 +19,7 @@ a robust relative-pose factor (a distance measurement independent of the wheels)
 from __future__ import annotations
 
 import logging
+import math
 import sys
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, cast
@@ -236,7 +237,12 @@ class CameraFusion:
         if last is not None and last[0] != pose_index - 1:
             self.ground_vo.reset()  # a keyframe without a frame between: start afresh
         failures = self.ground_vo.failures
-        meas = self.ground_vo.process(frame)
+        guess = None
+        ref = self.ground_vo.reference_stamp
+        if (self.camera_config or CameraConfig()).ground_vo.seeded and ref is not None:
+            p = self.odometry.interpolate(np.array([ref, int(frame.stamp)], np.int64))
+            guess = Pose2.from_array(between_poses(p[0], p[1]).reshape(3))
+        meas = self.ground_vo.process(frame, guess)
         self.vo_failures += self.ground_vo.failures - failures
         if meas is None or last is None or last[0] != pose_index - 1:
             return
@@ -266,6 +272,7 @@ class CameraFusion:
             float(wheels[2])
         ):
             return None
+        vo_cov = np.asarray(meas.covariance, np.float64)
         link_a = between_poses(p[0], p[1]).reshape(3)
         link_b = between_poses(p[2], p[3]).reshape(3)
         a_from_b = compose_poses(compose_poses(link_a, vo), invert_poses(link_b)).reshape(3)
@@ -273,7 +280,11 @@ class CameraFusion:
         # left uncertain is their difference
         trans, rot = self.odom_sigmas
         change = between_poses(link_a, link_b).reshape(3)
-        cov = meas.covariance + odometry_covariance(change, trans, rot, floor=1e-4)
+        # the camera's covariance (of a right perturbation of the frames' motion) onto the
+        # keyframes: (link_a vo exp(xi) link_b^-1) = a_from_b exp(Ad(link_b) xi)
+        c, s = math.cos(float(link_b[2])), math.sin(float(link_b[2]))
+        adj = np.array([[c, -s, float(link_b[1])], [s, c, -float(link_b[0])], [0.0, 0.0, 1.0]])
+        cov = adj @ vo_cov @ adj.T + odometry_covariance(change, trans, rot, floor=1e-4)
         # the factor is for the distance: widened across the direction of travel and in
         # heading (the keyframe's x axis is the direction of travel of a wheeled robot)
         cov = cov + np.diag([0.0, gc.factor_lateral_sigma_m**2, gc.factor_heading_sigma**2])

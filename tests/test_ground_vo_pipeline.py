@@ -38,12 +38,15 @@ def plaza() -> Run:
     return simulate("plaza", "ground", DURATION_S, seed=1)
 
 
-def test_ground_odometry_lowers_the_distance_error(plaza: Run) -> None:
-    """Path length +0.19 % without, +0.003 % with (26 m; about 17 s of CPU in all)."""
+@pytest.mark.parametrize("seeded", [False, True])
+def test_ground_odometry_lowers_the_distance_error(plaza: Run, seeded: bool) -> None:
+    """Path length +0.19 % without, +0.003 % with (26 m; about 17 s of CPU in all);
+    with the wheels' motion as the seed (``seeded``) as well."""
     base = SemslamConfig()
     without = base
     cam = base.camera
-    with_vo = replace(base, camera=replace(cam, ground_vo=replace(cam.ground_vo, enabled=True)))
+    vo = replace(cam.ground_vo, enabled=True, seeded=seeded)
+    with_vo = replace(base, camera=replace(cam, ground_vo=vo))
     err_without, stats_without = _length_error(plaza, without)
     err_with, stats = _length_error(plaza, with_vo)
     assert "ground_vo_factors" not in stats_without
@@ -51,3 +54,5 @@ def test_ground_odometry_lowers_the_distance_error(plaza: Run) -> None:
     assert int(stats["ground_vo_factors"]) >= 0.9 * (keyframes - 1)
     assert abs(err_with) < 0.5 * abs(err_without), (err_with, err_without)
     assert abs(err_with) < 0.0005, err_with
+    if seeded:  # every keypoint tracked from the wheels' guess: no pair failed here
+        assert int(stats["ground_vo_failures"]) == 0, stats

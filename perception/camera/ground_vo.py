@@ -329,6 +329,65 @@ def ground_motion(
     return PlanarMotion(a_from_b, cov, count, count / n, spread, rms_px)
 
 
+def seeded_ground_motion(
+    view_a: GroundView,
+    view_b: GroundView,
+    camera: CameraModel,
+    guess: Pose2,
+    config: CameraConfig | None = None,
+) -> PlanarMotion | None:
+    """The robot's planar motion ``a_from_b`` from a prior guess (the wheels'), or ``None``.
+
+    No feature matching: every ground keypoint of ``a`` is tracked into ``b`` warped
+    through the guess's ground homography, then the fit and the warp are refined
+    ``max(1, refine_passes)`` times (inliers within ``seed_gate_px`` of the current fit,
+    then ``refine_px`` of the refit). Several times the inliers of the matched
+    features: the guess replaces the ORB matches, so a keypoint needs no twin in ``b``."""
+    cfg = config or CameraConfig()
+    gc = cfg.ground_vo
+    if len(view_a) < gc.min_inliers or len(view_b) == 0:
+        return None
+    hom = ground_homography(camera)
+    b_from_a = guess.inverse()
+    th, tt = b_from_a.theta, np.array([b_from_a.x, b_from_a.y])
+    pts_a, gnd_a = view_a.pixels, view_a.ground
+    tracked = np.zeros_like(pts_a)
+    keep = np.zeros(pts_a.shape[0], bool)
+    try:
+        for _ in range(max(1, gc.refine_passes)):
+            a_from_b = Pose2(tt[0], tt[1], th).inverse()
+            tracked, ok = _track_warped(view_a, view_b, hom, a_from_b, pts_a, gc.window_px)
+            pix, _ = _reprojection(hom, th, tt, gnd_a)
+            ok &= np.all(np.isfinite(pix), axis=1) & np.all(np.isfinite(tracked), axis=1)
+            keep = ok & (np.hypot(*(tracked - pix).T) < gc.seed_gate_px)
+            if int(keep.sum()) < gc.min_inliers:
+                return None
+            th, tt, res, jtj = _gauss_newton(hom, gnd_a[keep], tracked[keep], th, tt)
+            pix, _ = _reprojection(hom, th, tt, gnd_a)
+            keep = ok & (np.hypot(*(tracked - pix).T) < gc.refine_px)
+            if int(keep.sum()) < gc.min_inliers:
+                return None
+            th, tt, res, jtj = _gauss_newton(hom, gnd_a[keep], tracked[keep], th, tt)
+        count = int(keep.sum())
+        var = float(np.sum(res * res)) / max(1, 2 * count - 3)
+        cov_b_from_a = var * gc.sigma_scale**2 * np.linalg.inv(jtj)
+    except np.linalg.LinAlgError:
+        return None
+    if not (np.all(np.isfinite(cov_b_from_a)) and math.isfinite(th)):
+        return None
+    spread = inlier_spread(tracked[keep], view_b.features.image_size)
+    if spread < gc.min_spread:
+        return None
+    a_from_b = Pose2(float(tt[0]), float(tt[1]), th).inverse()
+    ca, sa = math.cos(a_from_b.theta), math.sin(a_from_b.theta)
+    adj = np.array([[ca, -sa, a_from_b.y], [sa, ca, -a_from_b.x], [0.0, 0.0, 1.0]])
+    cov = adj @ cov_b_from_a @ adj.T
+    cov = 0.5 * (cov + cov.T) + np.diag(
+        [gc.min_sigma_xy**2, gc.min_sigma_xy**2, gc.min_sigma_theta**2]
+    )
+    return PlanarMotion(a_from_b, cov, count, count / len(view_a), spread, math.sqrt(var))
+
+
 class GroundOdometry:
     """Forward-camera ground odometry: ``process(frame) -> RelativePoseMeasurement | None``.
 
@@ -350,7 +409,17 @@ class GroundOdometry:
         """Forget the reference frame (the next frame starts afresh)."""
         self._prev = None
 
-    def process(self, frame: CameraFrame) -> RelativePoseMeasurement | None:
+    @property
+    def reference_stamp(self) -> int | None:
+        """The stamp of the frame the next motion starts from (``None``: none yet)."""
+        return None if self._prev is None else self._prev.stamp
+
+    def process(
+        self, frame: CameraFrame, guess: Pose2 | None = None
+    ) -> RelativePoseMeasurement | None:
+        """The motion from the reference frame to ``frame``; with ``guess`` (the robot's
+        ``a_from_b`` by other means, e.g. the wheels) the keypoints are tracked from it
+        (:func:`seeded_ground_motion`) instead of matched."""
         stamp = int(frame.stamp)
         cam, cfg = self.camera, self.config
         last = None if self._prev is None else self._prev.stamp
@@ -361,7 +430,10 @@ class GroundOdometry:
         prev, self._prev = self._prev, view
         if prev is None:
             return None
-        motion = ground_motion(prev, view, cam, cfg)
+        if guess is not None:
+            motion = seeded_ground_motion(prev, view, cam, guess, cfg)
+        else:
+            motion = ground_motion(prev, view, cam, cfg)
         if motion is None:
             self.failures += 1
             log.debug("ground odometry: no motion estimate for frame at %d ns", stamp)

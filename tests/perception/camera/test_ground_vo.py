@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from perception.camera import GroundOdometry, GroundView, ground_mask, ground_motion
+from perception.camera.ground_vo import seeded_ground_motion
 from perception.camera.orb import grey_image
 from perception.config import CameraConfig, GroundVoConfig
 from semslam.core.records import CameraFrame, CameraModel
@@ -156,3 +157,31 @@ def test_config_is_checked() -> None:
         GroundVoConfig(max_range_m=0.0)
     with pytest.raises(ValueError, match="min_inliers"):
         GroundVoConfig(min_inliers=2)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_wheel_guess_tracks_every_keypoint_and_follows_the_truth(seed: int) -> None:
+    """Seeded with a guess 1 % long and 4 mrad off in heading (the wheels' and the
+    uncorrected gyro's errors are smaller), the tracked estimate is as accurate as the
+    matched one, from several times its inliers."""
+    planes = _scene(seed, with_wall=False)
+    start = Pose2(0.0, 0.0, float(np.random.default_rng(seed).uniform(-0.2, 0.2)))
+    step = _motion(seed)
+    cfg = CameraConfig()
+    a = GroundView.build(1, grey_image(render(planes, CAMERA, start), cfg), CAMERA, cfg)
+    b = GroundView.build(2, grey_image(render(planes, CAMERA, start @ step), cfg), CAMERA, cfg)
+    guess = Pose2(step.x * 1.01, step.y, step.theta + 0.004)
+    seeded = seeded_ground_motion(a, b, CAMERA, guess, cfg)
+    matched = ground_motion(a, b, CAMERA, cfg)
+    assert seeded is not None and matched is not None
+    err = seeded.a_from_b.as_array() - step.as_array()
+    assert abs(err[0]) < 0.004 and abs(err[1]) < 0.006 and abs(err[2]) < 0.003, err
+    assert seeded.inliers > 2 * matched.inliers, (seeded.inliers, matched.inliers)
+    sd = np.sqrt(np.diag(seeded.covariance))
+    assert np.all(np.abs(err) < 3.0 * sd), (err, sd)
+    # GroundOdometry takes the guess the same way; a guess far off finds no motion
+    vo = GroundOdometry(CAMERA, cfg)
+    vo.process(CameraFrame(1, render(planes, CAMERA, start)))
+    far = Pose2(step.x + 0.3, step.y, step.theta)
+    assert vo.process(CameraFrame(2, render(planes, CAMERA, start @ step)), far) is None
+    assert vo.failures == 1

@@ -27,6 +27,13 @@ loops_wide, loop_attempts, false_loops, the largest loop error (m, rad), the CPU
 the 1-minute load average; then a summary line (`"summary": true`) against the target:
 change <= -50 % and no false loop on every run. Benchmarks print figures and never assert.
 
+With a camera (runs simulated with it, ``--runs RUN ... --sensors lidar,odometry,camera``),
+place recognition adds candidates; those no scan verifier matches may give heading-only
+loops (``camera_yaw_sigma``), reported as loops_heading_only and counted false when their
+yaw is more than 0.2 rad off the truth's or their keyframes were truly more than 10 m
+apart. The loops-off map does not use the camera (no visual landmarks), so
+``--reuse-off`` may take the lidar-only run's ATE.
+
 ``--oracle`` measures what loop closure could give at best (a bound, not the loop
 closer): ``attempts`` verifies every attempt the closer makes (its own candidates) with
 the truth's relative pose of the two keyframes; ``revisits`` also takes the candidates

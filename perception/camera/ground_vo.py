@@ -198,6 +198,26 @@ def _gauss_newton(
     return theta, t, pixels_b - pix, j.T @ j
 
 
+def _refit_within(
+    hom: FloatArray,
+    ground_a: FloatArray,
+    tracked: FloatArray,
+    ok: NDArray[np.bool_],
+    theta: float,
+    t: FloatArray,
+    gate_px: float,
+    min_inliers: int,
+) -> tuple[float, FloatArray, FloatArray, FloatArray, NDArray[np.bool_]] | None:
+    """The tracked points (``ok``) within ``gate_px`` of the fit ``(theta, t)`` refitted by
+    :func:`_gauss_newton`: ``(theta, t, residuals, J^T J, inliers)``, or None with fewer
+    than ``min_inliers``."""
+    pix, _ = _reprojection(hom, theta, t, ground_a)
+    keep = ok & (np.hypot(*(tracked - pix).T) < gate_px)
+    if int(keep.sum()) < min_inliers:
+        return None
+    return (*_gauss_newton(hom, ground_a[keep], tracked[keep], theta, t), keep)
+
+
 def _track_warped(
     view_a: GroundView,
     view_b: GroundView,
@@ -290,18 +310,18 @@ def ground_motion(
             tracked, ok = _track_warped(view_a, view_b, hom, a_from_b, pts_a, gc.window_px)
             if int(ok.sum()) < gc.min_inliers:
                 return None
-            pix, _ = _reprojection(hom, th, tt, gnd_a)
-            keep = ok & (np.hypot(*(tracked - pix).T) < max(gc.refine_px, 2.0 * gc.ransac_px))
-            keep &= np.all(np.isfinite(tracked), axis=1)
-            if int(keep.sum()) < gc.min_inliers:
+            ok &= np.all(np.isfinite(tracked), axis=1)
+            wide = max(gc.refine_px, 2.0 * gc.ransac_px)
+            fit = _refit_within(hom, gnd_a, tracked, ok, th, tt, wide, gc.min_inliers)
+            if fit is None:
                 return None
-            th, tt, res, jtj = _gauss_newton(hom, gnd_a[keep], tracked[keep], th, tt)
             # the refined inliers: within refine_px of the refined fit
-            pix, _ = _reprojection(hom, th, tt, gnd_a)
-            keep = ok & (np.hypot(*(tracked - pix).T) < gc.refine_px)
-            if int(keep.sum()) < gc.min_inliers:
+            fit = _refit_within(
+                hom, gnd_a, tracked, ok, fit[0], fit[1], gc.refine_px, gc.min_inliers
+            )
+            if fit is None:
                 return None
-            th, tt, res, jtj = _gauss_newton(hom, gnd_a[keep], tracked[keep], th, tt)
+            th, tt, res, jtj, keep = fit
             target = tracked
         if gc.refine_passes == 0:
             keep = np.ones(gnd_a.shape[0], bool)
@@ -359,15 +379,15 @@ def seeded_ground_motion(
             tracked, ok = _track_warped(view_a, view_b, hom, a_from_b, pts_a, gc.window_px)
             pix, _ = _reprojection(hom, th, tt, gnd_a)
             ok &= np.all(np.isfinite(pix), axis=1) & np.all(np.isfinite(tracked), axis=1)
-            keep = ok & (np.hypot(*(tracked - pix).T) < gc.seed_gate_px)
-            if int(keep.sum()) < gc.min_inliers:
+            fit = _refit_within(hom, gnd_a, tracked, ok, th, tt, gc.seed_gate_px, gc.min_inliers)
+            if fit is None:
                 return None
-            th, tt, res, jtj = _gauss_newton(hom, gnd_a[keep], tracked[keep], th, tt)
-            pix, _ = _reprojection(hom, th, tt, gnd_a)
-            keep = ok & (np.hypot(*(tracked - pix).T) < gc.refine_px)
-            if int(keep.sum()) < gc.min_inliers:
+            fit = _refit_within(
+                hom, gnd_a, tracked, ok, fit[0], fit[1], gc.refine_px, gc.min_inliers
+            )
+            if fit is None:
                 return None
-            th, tt, res, jtj = _gauss_newton(hom, gnd_a[keep], tracked[keep], th, tt)
+            th, tt, res, jtj, keep = fit
         count = int(keep.sum())
         var = float(np.sum(res * res)) / max(1, 2 * count - 3)
         cov_b_from_a = var * gc.sigma_scale**2 * np.linalg.inv(jtj)

@@ -49,6 +49,9 @@ def semantic_layers(
     c0 = time.process_time()
     release_freed_memory()
     layers = classify_cues(pipeline_cues(run, result, config, image_cues), config)
+    # the cue stack and the classifier's scratch are gone: their pages go back before
+    # the bundle's regions and files are made
+    release_freed_memory()
     result.timings[f"layers{CPU_SUFFIX}"] = time.process_time() - c0
     return layers
 
@@ -70,7 +73,11 @@ def release_freed_memory() -> None:
     Once the pipeline has run, its back-end, association and loop search are freed, but
     the C library keeps their pages, while the layers' rasters are mapped afresh: on
     park's hour 130 MB went back (440 -> 310 MB resident) and the layers stage then
-    peaked at 451 instead of 476 MB (``semslam run``'s peak is after the pipeline)."""
+    peaked at 451 instead of 476 MB (``semslam run``'s peak is after the pipeline).
+    :func:`pipeline_cues` calls it again once the occupancy is composed and
+    :func:`semantic_layers` once the layers are classified: on park's hour (18 Dec, 544
+    MiB peak, at the bundle's save) the layers stage then stayed within 464 MiB, below
+    the pipeline's own 503."""
     gc.collect()
     trim = _malloc_trim()
     if trim is not None:
@@ -92,6 +99,9 @@ def pipeline_cues(
     occupancy = build_occupancy(
         poses, run.lidar.ranges, run.lidar.spec, config.layers, rows=result.keyframes.scan_index
     )
+    # the submaps' tiles (50 MB on park's hour) are freed once composed; without giving
+    # their pages back the cues and the classification were laid out above them
+    release_freed_memory()
     # pillars or trees (a tree's canopy matters to the aerial rules): no terrain yet, so
     # the classes come from how enclosed each cylinder is by what the lidar found occupied
     occupied = occupancy.observed & (occupancy.p_occupied > config.layers.occupied_threshold)

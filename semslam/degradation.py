@@ -27,14 +27,24 @@ DISAGREEMENT_GATE = 16.27
 MIN_CAMERA_FEATURES = 20
 
 
+#: scans per block in :func:`few_beam_scans`
+FEW_BEAMS_BLOCK = 1024
+
+
 def few_beam_scans(lidar: LidarScans) -> int:
     """Scans with fewer than ``FEW_BEAMS_FRACTION`` of the run's median valid beams."""
     if len(lidar) == 0:
         return 0
     r = lidar.ranges
-    with np.errstate(invalid="ignore"):
-        ok = np.isfinite(r) & (r >= lidar.spec.range_min) & (r < lidar.spec.range_max) & (r > 0)
-    valid = ok.sum(axis=1)
+    spec = lidar.spec
+    # in blocks of scans: the whole run's masks at once (park's hour: 18,000 x 360, 6.5 MB
+    # each, several alive together) came at the end of the pipeline, at its resident peak
+    valid = np.empty(r.shape[0], np.int64)
+    for i in range(0, r.shape[0], FEW_BEAMS_BLOCK):
+        b = r[i : i + FEW_BEAMS_BLOCK]
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(b) & (b >= spec.range_min) & (b < spec.range_max) & (b > 0)
+        valid[i : i + FEW_BEAMS_BLOCK] = ok.sum(axis=1)
     return int(np.sum(valid < FEW_BEAMS_FRACTION * np.median(valid)))
 
 

@@ -205,17 +205,22 @@ def _refit_within(
     ok: NDArray[np.bool_],
     theta: float,
     t: FloatArray,
-    gate_px: float,
+    gates_px: tuple[float, ...],
     min_inliers: int,
 ) -> tuple[float, FloatArray, FloatArray, FloatArray, NDArray[np.bool_]] | None:
-    """The tracked points (``ok``) within ``gate_px`` of the fit ``(theta, t)`` refitted by
-    :func:`_gauss_newton`: ``(theta, t, residuals, J^T J, inliers)``, or None with fewer
-    than ``min_inliers``."""
-    pix, _ = _reprojection(hom, theta, t, ground_a)
-    keep = ok & (np.hypot(*(tracked - pix).T) < gate_px)
-    if int(keep.sum()) < min_inliers:
-        return None
-    return (*_gauss_newton(hom, ground_a[keep], tracked[keep], theta, t), keep)
+    """For each gate in turn, the tracked points (``ok``) within it of the current fit
+    ``(theta, t)`` refitted by :func:`_gauss_newton`: ``(theta, t, residuals, J^T J,
+    inliers)`` of the last, or None when a gate keeps fewer than ``min_inliers``."""
+    res: FloatArray = np.zeros((0, 2))
+    jtj: FloatArray = np.zeros((3, 3))
+    keep = np.zeros(ok.shape, bool)
+    for gate in gates_px:
+        pix, _ = _reprojection(hom, theta, t, ground_a)
+        keep = ok & (np.hypot(*(tracked - pix).T) < gate)
+        if int(keep.sum()) < min_inliers:
+            return None
+        theta, t, res, jtj = _gauss_newton(hom, ground_a[keep], tracked[keep], theta, t)
+    return theta, t, res, jtj, keep
 
 
 def _track_warped(
@@ -311,14 +316,9 @@ def ground_motion(
             if int(ok.sum()) < gc.min_inliers:
                 return None
             ok &= np.all(np.isfinite(tracked), axis=1)
-            wide = max(gc.refine_px, 2.0 * gc.ransac_px)
-            fit = _refit_within(hom, gnd_a, tracked, ok, th, tt, wide, gc.min_inliers)
-            if fit is None:
-                return None
-            # the refined inliers: within refine_px of the refined fit
-            fit = _refit_within(
-                hom, gnd_a, tracked, ok, fit[0], fit[1], gc.refine_px, gc.min_inliers
-            )
+            # a wide gate first, then the refined inliers within refine_px of the refit
+            gates = (max(gc.refine_px, 2.0 * gc.ransac_px), gc.refine_px)
+            fit = _refit_within(hom, gnd_a, tracked, ok, th, tt, gates, gc.min_inliers)
             if fit is None:
                 return None
             th, tt, res, jtj, keep = fit
@@ -379,12 +379,8 @@ def seeded_ground_motion(
             tracked, ok = _track_warped(view_a, view_b, hom, a_from_b, pts_a, gc.window_px)
             pix, _ = _reprojection(hom, th, tt, gnd_a)
             ok &= np.all(np.isfinite(pix), axis=1) & np.all(np.isfinite(tracked), axis=1)
-            fit = _refit_within(hom, gnd_a, tracked, ok, th, tt, gc.seed_gate_px, gc.min_inliers)
-            if fit is None:
-                return None
-            fit = _refit_within(
-                hom, gnd_a, tracked, ok, fit[0], fit[1], gc.refine_px, gc.min_inliers
-            )
+            gates = (gc.seed_gate_px, gc.refine_px)
+            fit = _refit_within(hom, gnd_a, tracked, ok, th, tt, gates, gc.min_inliers)
             if fit is None:
                 return None
             th, tt, res, jtj, keep = fit

@@ -233,24 +233,51 @@ def _mahalanobis2(nu: FloatArray, s: FloatArray) -> FloatArray:
     return (d * x * x - (b + c) * x * y + a * y * y) / det
 
 
-@dataclass(frozen=True, slots=True)
-class _Anchor:
-    """Where a landmark was last sighted, in the associator's dead-reckoning chain: the
-    chain's step, pose, covariance and bias Jacobian then, and the landmark's covariance
-    relative to that pose (the sighting's own noise, no pose error)."""
-
-    step: int
-    dr: FloatArray
-    cov: FloatArray
-    jb: FloatArray
-    w: FloatArray
-    #: ``dr``, ``cov``, ``jb`` and ``w`` in one row (``_ANCHOR_SLICES``): ``_relative``
-    #: gathers hundreds of anchors per scan with one copy instead of four stacks
-    packed: FloatArray
-
-
-#: where ``_Anchor.packed`` holds dr (3), cov (3x3), jb (3) and w (2x2)
+#: where a row of ``_Anchors`` holds dr (3), cov (3x3), jb (3) and w (2x2)
 _ANCHOR_SLICES = (slice(0, 3), slice(3, 12), slice(12, 15), slice(15, 19))
+_ANCHOR_WIDTH = 19
+
+
+class _Anchors:
+    """Where landmarks were last sighted, in the associator's dead-reckoning chain: per
+    anchor (an int handle, in the order they were taken) the chain's step, and its pose,
+    covariance and bias Jacobian then with the landmark's covariance relative to that
+    pose (the sighting's own noise, no pose error) in one row (``_ANCHOR_SLICES``).
+    ``_relative`` gathers hundreds of anchors per scan with one fancy index; ``of``
+    maps a confirmed landmark id to its newest anchor (-1: none) without a Python loop
+    over the candidates."""
+
+    def __init__(self) -> None:
+        self.rows = np.zeros((256, _ANCHOR_WIDTH))
+        self.steps = np.zeros(256, np.int64)
+        self.n = 0
+        self._of = np.full(256, -1, np.int64)
+
+    def add(self, step: int, dr: FloatArray, cov: FloatArray, jb: FloatArray, w: FloatArray) -> int:
+        if self.n == self.rows.shape[0]:
+            self.rows = np.concatenate([self.rows, np.zeros_like(self.rows)])
+            self.steps = np.concatenate([self.steps, np.zeros_like(self.steps)])
+        row = self.rows[self.n]
+        row[0:3] = dr
+        row[3:12] = cov.ravel()
+        row[12:15] = jb
+        row[15:19] = np.asarray(w, np.float64).ravel()
+        self.steps[self.n] = step
+        self.n += 1
+        return self.n - 1
+
+    def set_of(self, landmark_id: int, anchor: int) -> None:
+        if landmark_id >= self._of.shape[0]:
+            grown = np.full(max(2 * self._of.shape[0], landmark_id + 1), -1, np.int64)
+            grown[: self._of.shape[0]] = self._of
+            self._of = grown
+        self._of[landmark_id] = anchor
+
+    def of(self, ids: IntArray) -> IntArray:
+        """The newest anchor of each landmark id (-1: none)."""
+        ids = np.asarray(ids, np.int64)
+        inside = (ids >= 0) & (ids < self._of.shape[0])
+        return np.where(inside, self._of[np.where(inside, ids, 0)], -1)
 
 
 @dataclass(slots=True)
@@ -265,8 +292,9 @@ class _Tentative:
     #: buffered sightings: (pose index, observation row)
     rows: list[tuple[int, tuple[object, ...]]] = field(default_factory=list)
     #: fused covariance relative to the sighting poses, and the last sighting's anchor
+    #: (a handle into ``Associator._anchors``, -1: none)
     rel_cov: FloatArray | None = None
-    anchor: _Anchor | None = None
+    anchor: int = -1
     #: started inside a mapped landmark's gate without being explained by it
     contested: bool = False
 
@@ -427,14 +455,20 @@ class Associator:
         self._dr = np.zeros(3)
         self._dr_cov = np.zeros((3, 3))
         self._dr_jb = np.zeros(3)
-        #: id -> where it was last sighted (relative model; only with add_motion)
-        self._anchor: dict[int, _Anchor] = {}
+        #: where each landmark was last sighted (relative model; only with add_motion)
+        self._anchors = _Anchors()
         #: trunk radii per point landmark (confirmed or tentative) from its cylinder
         #: sightings: a spike is the trunk's surface, predicted that much short of the
         #: centre the landmark stands for (the graph back-ends lengthen it as much)
         self._radii: SurfaceRadii | None = (
             SurfaceRadii(spike_radius_prior) if spike_surface else None
         )
+        #: ``_radii.radius`` of each landmark id where ``_radius_known`` (``_surface``
+        #: asks for every candidate of every scan): forgotten for the ids whose radius
+        #: can have changed (their rows recorded, a merge), for all ids when a spike row
+        #: with a radius is recorded (the extractor centres spikes: radius 0 from then on)
+        self._radius_of = np.zeros(0)
+        self._radius_known = np.zeros(0, bool)
 
     # --- public -------------------------------------------------------------------------
 
@@ -550,19 +584,21 @@ class Associator:
             )
             # segments of one wall in one scan (cut by a door or an occluder) are sightings
             # of one Hesse line: associate them together, by their best-measured member
-            cluster = (
-                self._same_line_clusters(z, r_cov)
-                if family == _LINE
-                else np.arange(sel.size, dtype=np.int64)
-            )
-            reps = np.array(
-                [
-                    min(np.flatnonzero(cluster == c), key=lambda i: np.linalg.det(r_cov[i]))
-                    for c in range(int(cluster.max()) + 1)
-                ],
-                np.int64,
-            )
-            members = [[rows[i] for i in np.flatnonzero(cluster == c)] for c in range(reps.size)]
+            if family == _LINE:
+                cluster = self._same_line_clusters(z, r_cov)
+                reps = np.array(
+                    [
+                        min(np.flatnonzero(cluster == c), key=lambda i: np.linalg.det(r_cov[i]))
+                        for c in range(int(cluster.max()) + 1)
+                    ],
+                    np.int64,
+                )
+                members = [
+                    [rows[i] for i in np.flatnonzero(cluster == c)] for c in range(reps.size)
+                ]
+            else:  # every point row is its own cluster
+                cluster = reps = np.arange(sel.size, dtype=np.int64)
+                members = [[row] for row in rows]
             labels = self._associate_family(
                 family, kinds[reps], pose, pose_cov, belief, pose_index, z[reps], r_cov[reps],
                 members, out_pose, out_ids, out_rows,
@@ -577,6 +613,7 @@ class Associator:
             line_labels[line_labels == tid] = lid
         if self._radii is not None and len(pts):
             self._radii.record(point_labels, pts.kind, pts.radius)
+            self._forget_radii(point_labels, pts.kind, pts.radius)
         self._last_point_labels = point_labels
         self._last_line_labels = line_labels
         return self._sightings(out_pose, out_ids, out_rows)
@@ -679,11 +716,14 @@ class Associator:
     ) -> tuple[IntArray, FloatArray, FloatArray, FloatArray]:
         lm = belief.landmarks
         kinds = _FAMILY_KINDS[family]
-        sel = (
-            np.flatnonzero(np.isin(np.asarray(lm.kind), kinds))
-            if len(lm)
-            else np.zeros(0, np.int64)
-        )
+        if len(lm):
+            kind = np.asarray(lm.kind)
+            inside = kind == kinds[0]
+            for other in kinds[1:]:  # (np.isin costs more than this for two kinds)
+                inside |= kind == other
+            sel = np.flatnonzero(inside)
+        else:
+            sel = np.zeros(0, np.int64)
         ids = np.asarray(lm.ids, np.int64)[sel]
         state = np.asarray(lm.state, np.float64)[sel].reshape(-1, 2)
         cov = np.asarray(lm.covariance, np.float64)[sel].reshape(-1, 2, 2)
@@ -694,7 +734,6 @@ class Associator:
             cross = np.zeros((ids.size, 3, 2))  # the relative model replaces it
         else:
             cross = self._modelled_cross(family, ids, state)
-        known = set(ids.tolist())
         # landmarks confirmed so recently that the back-end may not hold them yet; older
         # ones missing from the belief are left out on purpose (a belief may hold only the
         # landmarks near the robot)
@@ -706,6 +745,7 @@ class Associator:
             if self._recent_confirmed[first] >= recent:
                 break
             del self._recent_confirmed[first]
+        known = set(ids.tolist()) if self._recent_confirmed else set()
         extra = [
             i for i in self._recent_confirmed if self._confirmed[i][0] in kinds and i not in known
         ]
@@ -716,25 +756,25 @@ class Associator:
             cross = np.concatenate([cross, np.zeros((len(extra), 3, 2))])
         return ids, state, cov, cross
 
-    def _anchor_now(self, w: FloatArray) -> _Anchor:
-        dr, cov, jb = self._dr.copy(), self._dr_cov.copy(), self._dr_jb.copy()
-        packed = np.concatenate([dr, cov.ravel(), jb, np.asarray(w, np.float64).ravel()])
-        return _Anchor(self._steps, dr, cov, jb, w, packed)
+    def _anchor_now(self, w: FloatArray) -> int:
+        return self._anchors.add(self._steps, self._dr, self._dr_cov, self._dr_jb, w)
 
     def _relative(
-        self, anchors: list[_Anchor | None], heading: float
+        self, anchors: IntArray, heading: float
     ) -> tuple[np.ndarray, FloatArray, FloatArray, IntArray, FloatArray]:
-        """Per candidate: whether it has an anchor, the random-walk covariance ``(C, 3, 3)``
-        and the bias Jacobian ``(C, 3)`` of the current pose error given the pose of the
-        last sighting, that sighting's chain step, and the landmark's relative covariance.
+        """Per candidate (its anchor in ``_anchors``, -1: none): whether it has an anchor,
+        the random-walk covariance ``(C, 3, 3)`` and the bias Jacobian ``(C, 3)`` of the
+        current pose error given the pose of the last sighting, that sighting's chain
+        step, and the landmark's relative covariance.
 
         The chain is linear in its errors: ``e_now = Phi e_0 + r`` with ``Phi`` the SE(2)
         error transport from the anchor to now, so ``Cov(r) = C_now - Phi C_0 Phi^T`` and
         the bias Jacobian of ``r`` is ``J_now - Phi J_0``. Both are rotated from the chain's
         frame into the belief's (headings differ by the corrections the back-end made).
         """
-        n = len(anchors)
-        has = np.array([a is not None for a in anchors], bool)
+        anchors = np.asarray(anchors, np.int64).reshape(-1)
+        n = anchors.size
+        has = anchors >= 0
         q_rw = np.zeros((n, 3, 3))
         jb = np.zeros((n, 3))
         step = np.full(n, -1, np.int64)
@@ -742,8 +782,8 @@ class Associator:
         idx = np.flatnonzero(has)
         if idx.size == 0:
             return has, q_rw, jb, step, w
-        got = [a for a in anchors if a is not None]
-        rows = np.array([a.packed for a in got])
+        got = anchors[idx]
+        rows = self._anchors.rows[got]
         s_dr, s_cov, s_jb, s_w = _ANCHOR_SLICES
         # contiguous copies, laid out as stacks of the fields were: the products below
         # then take the same code paths (bit-identical results)
@@ -761,7 +801,7 @@ class Associator:
         q = rot @ q @ rot.T
         q_rw[idx] = 0.5 * (q + q.transpose(0, 2, 1))
         jb[idx] = j @ rot.T
-        step[idx] = [a.step for a in got]
+        step[idx] = self._anchors.steps[got]
         w[idx] = rows[:, s_w].reshape(-1, 2, 2)
         return has, q_rw, jb, step, w
 
@@ -877,11 +917,7 @@ class Associator:
         # 1. confirmed landmarks: NN, JCBB on ambiguous sets
         ids, state, lm_cov, cross = self._scan_candidates(family)
         if ids.size:
-            rel = (
-                self._relative([self._anchor.get(i) for i in ids.tolist()], float(pose[2]))
-                if relative
-                else None
-            )
+            rel = self._relative(self._anchors.of(ids), float(pose[2])) if relative else None
             if rel is not None:
                 # the back-end's landmarks are current, the pose is carried forward from
                 # its last correction: they disagree by about a correction's size
@@ -924,7 +960,7 @@ class Associator:
                     out_rows[family].append(row)
                 self._last_seen[lid] = (pose.copy(), pose_cov.copy())
                 # (recorded before any motion too: the chain starts at the first keyframe)
-                self._anchor[lid] = self._anchor_now(w_rel[i])
+                self._anchors.set_of(lid, self._anchor_now(w_rel[i]))
                 self._counts["associated"] += len(rows[i])
                 if lid in self._held:
                     self._release_held(lid, family, out_pose, out_ids, out_rows)
@@ -939,7 +975,9 @@ class Associator:
             # a filter belief too: EKF park 600 s seed 4, 3.3 m pose sigma, a tentative of
             # one tree took the sightings of another 7.7 m away and no constellation fitted
             rel_t = (
-                self._relative([t.anchor for t in tent], float(pose[2])) if self._motion else None
+                self._relative(np.array([t.anchor for t in tent], np.int64), float(pose[2]))
+                if self._motion
+                else None
             )
             t_state = np.stack([t.state for t in tent])
             t_cov = np.stack([t.cov for t in tent])
@@ -962,33 +1000,48 @@ class Associator:
             pairs = np.argwhere(compatible)
             order = np.argsort(prob.d2[compatible], kind="stable")
             used_obs: set[int] = set()
-            for a_raw, b_raw in pairs[order]:
+            matches: list[tuple[int, int]] = []
+            for a_raw, b_raw in pairs[order].tolist():
                 a, b = int(a_raw), int(b_raw)
                 if a in used_obs or b in taken:
                     continue
                 used_obs.add(a)
                 taken.add(b)
+                matches.append((a, b))
+            if matches:
+                # the sightings in the world, all at once (row for row the same numbers)
+                m_obs = free[[a for a, _ in matches]]
+                z_m = z[m_obs]
+                if t_off is not None:  # the spikes' ranges to the centres
+                    z_m[:, 0] += t_off[tuple(np.array(matches).T)]
+                world = to_world(pose, pose_cov, z_m, r_cov[m_obs])
+            for k, (a, b) in enumerate(matches):
                 obs_i = int(free[a])
                 labels[obs_i] = tent[b].id
-                z_i = z[obs_i].copy()
-                if t_off is not None:
-                    z_i[0] += t_off[a, b]  # the spike's range to the centre
-                self._update_tentative(
-                    family, tent[b], pose, pose_cov, z_i, r_cov[obs_i], w_rel[obs_i]
-                )
+                self._update_tentative(family, tent[b], world[0][k], world[1][k], w_rel[obs_i])
                 tent[b].rows.extend((pose_index, r) for r in rows[obs_i])
                 self._counts["tentative_matched"] += 1
                 if self._ripe(tent[b]):
                     self._confirm(tent[b], family, out_pose, out_ids, out_rows)
         # 3. what is left and outside every gate starts a tentative landmark
-        for i in np.flatnonzero(labels < 0):
+        left = np.flatnonzero(labels < 0)
+        new = left[~gated[left]]
+        if new.size:  # their world points, all at once (row for row the same numbers)
+            w_new, w_new_cov = to_world(pose, pose_cov, z[new], r_cov[new])
+        k = 0
+        for i in left:
             if gated[i]:
                 self._counts["gated_dropped"] += 1
                 continue
-            w, w_cov = to_world(pose, pose_cov, z[i : i + 1], r_cov[i : i + 1])
             t = _Tentative(
-                self._next_id, int(kinds[i]), w[0], w_cov[0], self._scan, last_scan=self._scan
+                self._next_id,
+                int(kinds[i]),
+                w_new[k].copy(),
+                w_new_cov[k].copy(),
+                self._scan,
+                last_scan=self._scan,
             )
+            k += 1
             t.rel_cov = w_rel[i].copy()
             t.anchor = self._anchor_now(t.rel_cov)
             t.contested = bool(contested[i])
@@ -1015,10 +1068,45 @@ class Associator:
         spike = np.asarray(kinds) == _SPIKE
         if not spike.any() or ids.size == 0:
             return None
-        rad = self._radii.radii(ids)
+        rad = self._radii_of(ids)
         if not rad.any():
             return None
         return np.where(spike[:, None], rad[None, :], 0.0)
+
+    def _radii_of(self, ids: IntArray) -> FloatArray:
+        """``SurfaceRadii.radii(ids)``, from ``_radius_of`` where it is known."""
+        assert self._radii is not None
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        top = int(ids.max(initial=-1)) + 1
+        if top > self._radius_of.shape[0]:
+            size = max(top, 2 * self._radius_of.shape[0], 256)
+            self._radius_of = np.concatenate(
+                [self._radius_of, np.zeros(size - self._radius_of.shape[0])]
+            )
+            self._radius_known = np.concatenate(
+                [self._radius_known, np.zeros(size - self._radius_known.shape[0], bool)]
+            )
+        if ids.size and int(ids.min()) < 0:  # radii() gives 0 below 0, not cached
+            return self._radii.radii(ids)
+        miss = ids[~self._radius_known[ids]]
+        if miss.size:
+            self._radius_of[miss] = self._radii.radii(miss)
+            self._radius_known[miss] = True
+        return self._radius_of[ids]
+
+    def _forget_radii(
+        self, ids: IntArray, kinds: IntArray | None = None, radii: FloatArray | None = None
+    ) -> None:
+        """The radii of ``ids`` may have changed (their rows were recorded or merged); of
+        every id when a spike row has a radius (``SurfaceRadii.record``)."""
+        if kinds is not None and radii is not None:
+            spike = np.asarray(kinds).reshape(-1) == _SPIKE
+            if bool(np.any(spike & (np.asarray(radii, np.float64).reshape(-1) > 0.0))):
+                self._radius_known[:] = False
+                return
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        ids = ids[(ids >= 0) & (ids < self._radius_known.shape[0])]
+        self._radius_known[ids] = False
 
     def _ripe(self, t: _Tentative) -> bool:
         """Seen often enough to confirm, and (contested) not waiting for the map match."""
@@ -1030,18 +1118,17 @@ class Associator:
         self,
         family: int,
         t: _Tentative,
-        pose: FloatArray,
-        pose_cov: FloatArray,
-        z: FloatArray,
-        r_cov: FloatArray,
+        w: FloatArray,
+        w_cov: FloatArray,
         w_rel: FloatArray,
     ) -> None:
-        to_world = points_to_world if family == _POINT else lines_to_world
-        w, w_cov = to_world(pose, pose_cov, z[None], r_cov[None])
-        d = w[0] - t.state
+        """Fuse a sighting into a tentative: ``w`` and ``w_cov`` are the sighting in the
+        world and its covariance (``points_to_world`` / ``lines_to_world`` of its row),
+        ``w_rel`` its covariance without the pose error."""
+        d = w - t.state
         if family == _LINE:
             d[1] = float(wrap_angle(d[1]))
-        gain = t.cov @ np.linalg.inv(t.cov + w_cov[0])
+        gain = t.cov @ np.linalg.inv(t.cov + w_cov)
         t.cov = (np.eye(2) - gain) @ t.cov
         if t.rel_cov is not None:
             rel_gain = t.rel_cov @ np.linalg.inv(t.rel_cov + w_rel)
@@ -1143,6 +1230,7 @@ class Associator:
         self._merged[tid] = self._merged_now[tid] = lid
         if self._radii is not None:
             self._radii.merge(tid, lid)
+            self._forget_radii(np.array([tid, lid], np.int64))
 
     def _hold_absorbed(self, waiting: dict[int, _Tentative], released: dict[int, int]) -> None:
         """Keep the buffered rows of the tentatives a constellation match just took for
@@ -1212,8 +1300,8 @@ class Associator:
         self._confirmed[t.id] = (t.kind, t.state.copy(), t.cov.copy())
         self._recent_confirmed[t.id] = self._scan
         self._last_seen[t.id] = (self._scan_pose.copy(), self._scan_pose_cov.copy())
-        if t.anchor is not None:
-            self._anchor[t.id] = t.anchor
+        if t.anchor >= 0:
+            self._anchors.set_of(t.id, t.anchor)
         del self._tentative[t.id]
         self._counts["confirmed"] += 1
 
@@ -1422,7 +1510,7 @@ class Associator:
         delta = np.array([moved[0] - pose[0], moved[1] - pose[1], float(wrap_angle(theta))])
         cov = p_cov.copy()
         if self._motion:
-            anchors = [self._anchor.get(int(ids[lm])) for _, lm in pairs]
+            anchors = self._anchors.of(np.array([int(ids[lm]) for _, lm in pairs], np.int64))
             has, _, jb, step, _ = self._relative(anchors, float(pose[2]))
             if has.any():
                 k = int(np.argmax(np.where(has, step, -1)))
@@ -1444,11 +1532,18 @@ class Associator:
         m = compatible.shape[0]
         out = np.full(m, -1, np.int64)
         ambiguous = np.zeros(m, bool)
-        # connected components of the bipartite observation-candidate compatibility graph
+        # connected components of the bipartite observation-candidate compatibility graph.
+        # Most are one observation in the gate of one candidate that no other observation
+        # is in: taken at once (the components are independent, so their order is free)
         comp = np.full(m, -1, np.int64)
+        if compatible.size:
+            nearest = np.argmax(compatible, axis=1)
+            lone = (compatible.sum(axis=1) == 1) & (compatible.sum(axis=0)[nearest] == 1)
+            out[lone] = nearest[lone]
+            comp[lone] = -2
         n_comp = 0
         for start in range(m):
-            if comp[start] >= 0 or not compatible[start].any():
+            if comp[start] != -1 or not compatible[start].any():
                 continue
             stack = [start]
             comp[start] = n_comp
@@ -1456,7 +1551,7 @@ class Associator:
                 i = stack.pop()
                 cands = compatible[i]
                 for k in np.flatnonzero(compatible[:, cands].any(axis=1)):
-                    if comp[k] < 0:
+                    if comp[k] == -1:
                         comp[k] = n_comp
                         stack.append(int(k))
             n_comp += 1

@@ -10,7 +10,12 @@ writes each map bundle and plot under --out.
 
 ``--config`` applies one TOML file to every log chosen; ``--until S`` keeps the first S
 seconds of each log; ``--no-plot`` skips the map picture (a long log's takes minutes);
-``--perturb-seed N`` draws another perturbation of Freiburg 079's odometry (default 0).
+``--perturb-seed N`` draws another perturbation of Freiburg 079's odometry (default 0);
+``--profile FILE`` writes a cProfile of the mapping (``map_from_run``) timed in process CPU
+seconds, not wall time (the machine is shared), to ``FILE`` (one file per log:
+``FILE.<log>`` when several are chosen); read it with ``python -m pstats FILE``. The
+profile's overhead inflates the Python-heavy stages about twofold, so take the figures
+of a run without it for the real-time factor.
 The real-time factor is given against wall time and against this process's CPU time
 (one core: the machine may be shared), with the process's peak RSS. Where the log has a reference,
 the ATE of its dead reckoning (the odometry stream alone, aligned the same way) is printed
@@ -20,6 +25,7 @@ beside the map's.
 from __future__ import annotations
 
 import argparse
+import cProfile
 import json
 import resource
 import sys
@@ -243,6 +249,12 @@ def main() -> None:
         default=0,
         help="seed of the odometry perturbation of a corrected CARMEN log (Freiburg 079)",
     )
+    ap.add_argument(
+        "--profile",
+        default=None,
+        metavar="FILE",
+        help="write a cProfile of the mapping, in process CPU seconds, to FILE",
+    )
     args = ap.parse_args()
     out = Path(args.out)
     config = load_config(args.config)
@@ -259,9 +271,17 @@ def main() -> None:
         reference_poses = run.odometry if perturb else None
         if perturb:
             run = perturb_odometry(run, 0.05, 1.0, seed=args.perturb_seed)
+        profile = cProfile.Profile(time.process_time) if args.profile else None
         t0, c0 = time.perf_counter(), time.process_time()
+        if profile is not None:
+            profile.enable()
         result = map_from_run(run, config, progress=StatusLines(name), source=str(path))
+        if profile is not None:
+            profile.disable()
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        if profile is not None:
+            several = len(args.only or LOGS) > 1
+            profile.dump_stats(f"{args.profile}.{name}" if several else args.profile)
         result.map.save(out / name)
         report = evaluate(result.map, run) if run.reference is not None else {}
         duration = run.duration_ns() / 1e9
@@ -288,6 +308,7 @@ def main() -> None:
                     # the process's peak so far (Linux: kB), loading the log included
                     "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
                     "config": args.config,
+                    "profiled": args.profile is not None,
                     "perturb_seed": args.perturb_seed if perturb else None,
                     "poses": len(result.map.trajectory),
                     "landmarks": len(result.map.landmarks),

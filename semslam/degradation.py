@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from semslam.core.mapped import release_pages
 from semslam.core.observations import RelativePoseMeasurement
 from semslam.core.records import LidarScan, LidarScans
 from semslam.core.se2 import Pose2
@@ -45,6 +46,8 @@ def few_beam_scans(lidar: LidarScans) -> int:
         with np.errstate(invalid="ignore"):
             ok = np.isfinite(b) & (b >= spec.range_min) & (b < spec.range_max) & (b > 0)
         valid[i : i + FEW_BEAMS_BLOCK] = ok.sum(axis=1)
+        # a mapped run's ranges (``load_run(path, stream=True)``): the block's pages go back
+        release_pages(r)
     return int(np.sum(valid < FEW_BEAMS_FRACTION * np.median(valid)))
 
 

@@ -43,6 +43,7 @@ from perception.lidar.icp import (
 )
 from semslam.config import PipelineConfig, SemslamConfig
 from semslam.core.errors import UsageError
+from semslam.core.mapped import release_pages
 from semslam.core.observations import (
     LandmarkKind,
     LineObservations,
@@ -89,6 +90,10 @@ SENSOR_NAMES = ("lidar", "camera", "odometry")
 #: suffix of the CPU-time entries next to the wall-clock ones in the stage timings
 CPU_SUFFIX = "_cpu"
 
+
+#: the pages of a run's mapped streams (``load_run(path, stream=True)``) read so far go
+#: back to the system every this many scans (:func:`semslam.core.mapped.release_pages`)
+RELEASE_EVERY = 1024
 
 #: a long run's status line (keyframe, robot time, CPU seconds, map size, re-solves) every
 #: this many keyframes, for a progress callback that takes them (:class:`StatusProgress`)
@@ -442,6 +447,8 @@ def lidar_odometry(
     skipped = 0
     skipping = False
     for i in range(1, n):
+        if i % RELEASE_EVERY == 0:
+            release_pages(lidar.ranges)  # a mapped run's scans read so far
         scan, _ = drop_isolated_returns(lidar.scan(i))
         prep = prepare_scan(scan)
         m = match_to_reference(ref, scan, ref_from_prev @ step, prep)
@@ -611,7 +618,14 @@ class Pipeline:
         st.scan_window = deque(maxlen=cfg.pipeline.scan_match_window)
         n = kfs.scan_index.shape[0]
         true_poses = run.truth.trajectory.interpolate(kfs.stamps) if run.truth is not None else None
+        # the velocities' pages, read for the keyframes' dead reckoning, go back (a run
+        # loaded with ``stream=True`` maps them from its file: :mod:`semslam.core.mapped`)
+        if run.velocities is not None:
+            release_pages(run.velocities.stamps, run.velocities.linear, run.velocities.angular)
         for k in range(n):
+            if k % RELEASE_EVERY == 0:
+                # so do the scans' pages read so far (each keyframe's scan is copied out)
+                release_pages(lidar.ranges)
             scan, dropped = drop_isolated_returns(lidar.scan(int(kfs.scan_index[k])))
             st.degradation.isolated_returns_dropped += dropped
             # the scan's usable readings, once for the scan matcher and the extractors

@@ -23,9 +23,14 @@ from mapping.errors import MappingError
 from mapping.layers._raycast import add_clipped, neighbour_min, scan_window, touched_tiles
 from semslam.core.checks import as_array
 from semslam.core.grid import GridSpec
+from semslam.core.mapped import release_pages
 from semslam.core.records import LidarScan, LidarSpec
 from semslam.core.se2 import wrap_angle
 from semslam.core.types import FloatArray
+
+#: the pages of ranges mapped from a run's file (``load_run(path, stream=True)``) read so
+#: far go back to the system every this many scans (:mod:`semslam.core.mapped`)
+RELEASE_ROWS = 1024
 
 
 class TiledLogOdds:
@@ -437,5 +442,9 @@ def build_occupancy(
         raise MappingError(f"{p.shape[0]} poses but {index.shape[0]} scans")
     occ = SubmapOccupancy(lidar, config)
     for i in range(p.shape[0]):
+        if i % RELEASE_ROWS == 0:
+            # ranges mapped from a run's file: the pages read so far go back
+            release_pages(ranges)
         occ.insert(i, p[i], ranges[index[i]])
+    release_pages(ranges)
     return occ.compose(p, grid)

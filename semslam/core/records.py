@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from semslam.core.checks import as_array, check_increasing
+from semslam.core.checks import all_finite, as_array, check_increasing, check_shape
 from semslam.core.errors import ShapeError
+from semslam.core.mapped import is_mapped
 from semslam.core.se2 import Pose2, wrap_angle
 from semslam.core.types import FloatArray, IntArray
 
@@ -24,8 +25,16 @@ NS_PER_S = 1_000_000_000
 CHUNK_SAMPLES = 1 << 16
 
 
-def stamps_array(values: ArrayLike, name: str, strict: bool = True) -> IntArray:
-    """Validated read-only int64 nanosecond stamps, increasing."""
+def stamps_array(
+    values: ArrayLike, name: str, strict: bool = True, in_place: bool = False
+) -> IntArray:
+    """Validated read-only int64 nanosecond stamps, increasing; with ``in_place``, int64
+    stamps mapped from a file (:mod:`semslam.core.mapped`) are checked without a copy."""
+    if in_place and is_mapped(values) and values.dtype == np.int64:  # type: ignore[union-attr]
+        mapped: IntArray = values  # type: ignore[assignment]
+        check_shape(mapped, (None,), name)
+        check_increasing(mapped, name, strict=strict)
+        return mapped
     stamps: IntArray = as_array(values, (None,), name, dtype=np.int64)  # type: ignore[assignment]
     check_increasing(stamps, name, strict=strict)
     return stamps
@@ -120,10 +129,21 @@ class VelocitySamples:
     angular: FloatArray
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "stamps", stamps_array(self.stamps, "velocities.stamps"))
+        # arrays mapped from a run's file (``load_run(path, stream=True)``) are checked
+        # in place rather than copied into memory (see :mod:`semslam.core.mapped`)
+        object.__setattr__(
+            self, "stamps", stamps_array(self.stamps, "velocities.stamps", in_place=True)
+        )
         n = self.stamps.shape[0]
-        object.__setattr__(self, "linear", as_array(self.linear, (n,), "velocities.linear"))
-        object.__setattr__(self, "angular", as_array(self.angular, (n,), "velocities.angular"))
+        for name in ("linear", "angular"):
+            value = getattr(self, name)
+            if is_mapped(value) and value.dtype == np.float64:
+                check_shape(value, (n,), f"velocities.{name}")
+                if not all_finite(value):
+                    raise ShapeError(f"velocities.{name}: contains NaN or inf")
+            else:
+                value = as_array(value, (n,), f"velocities.{name}")
+            object.__setattr__(self, name, value)
 
     def __len__(self) -> int:
         return int(self.stamps.shape[0])
@@ -276,13 +296,15 @@ class LidarScans:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "stamps", stamps_array(self.stamps, "lidar.stamps"))
-        r = as_array(
-            self.ranges,
-            (self.stamps.shape[0], self.spec.beams),
-            "lidar.ranges",
-            dtype=np.float32,
-            finite=False,
-        )
+        shape = (self.stamps.shape[0], self.spec.beams)
+        r: NDArray[np.generic] = self.ranges
+        if is_mapped(r) and r.dtype == np.float32:
+            # read in place from the run's file (``load_run(path, stream=True)``): the
+            # pipeline reads each scan once, :func:`semslam.core.mapped.release_pages`
+            # gives the pages back (park's hour: 26 MB no longer held)
+            check_shape(r, shape, "lidar.ranges")
+        else:
+            r = as_array(r, shape, "lidar.ranges", dtype=np.float32, finite=False)
         object.__setattr__(self, "ranges", r)
 
     def __len__(self) -> int:

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from semslam.core.atomic import atomic_directory, npz_bytes
 from semslam.core.errors import RunFormatError, SemslamError
 from semslam.core.grid import GridSpec
+from semslam.core.mapped import npz_mapped, release_pages
 from semslam.core.png import encode_png, read_png
 from semslam.core.records import (
     CHUNK_SAMPLES,
@@ -291,6 +292,12 @@ class _Members:
         except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
             raise RunFormatError(f"{path}: truncated or not an .npz file ({err})") from err
 
+    def mapped(self, name: str, fields: tuple[str, ...]) -> dict[str, np.ndarray] | None:
+        """The members ``fields`` of ``name`` mapped from the file, read-only
+        (:func:`semslam.core.mapped.npz_mapped`); ``None`` when they cannot be (the
+        caller reads them with :meth:`npz`, which also reports what is wrong)."""
+        return npz_mapped(self.path(name), fields)
+
     def path(self, name: str) -> Path:
         path = self.root / name
         if not path.is_file():
@@ -464,7 +471,10 @@ def load_run(path: str | Path, *, stream: bool = False) -> Run:
     high-rate streams: the encoders stay on disk as an :class:`EncoderStream` (validated
     in one pass, read in pieces), the truth trajectory keeps only the rows at and around
     the other sensors' stamps (interpolating it there gives the same poses) and the
-    truth's ``beam_hits`` are checked but not loaded."""
+    truth's ``beam_hits`` are checked but not loaded; the lidar ranges and the logged
+    velocities are read in place from their files (memory-mapped, read-only:
+    :mod:`semslam.core.mapped`) when they are stored uncompressed, as ``Run.save``
+    writes them."""
     root = Path(path)
     if root.name == "run.json":
         root = root.parent
@@ -506,10 +516,13 @@ def load_run(path: str | Path, *, stream: bool = False) -> Run:
             )
     if "velocities" in sensors:
         f = _field(sensors["velocities"], "file", f"{where} sensors.velocities", str)
-        z = m.npz(f, ("stamps", "linear", "angular"))
+        fields = ("stamps", "linear", "angular")
+        z = (m.mapped(f, fields) if stream else None) or m.npz(f, fields)
         velocities = _wrap(
             str(root / f), lambda: VelocitySamples(z["stamps"], z["linear"], z["angular"])
         )
+        # the checks read every page of a mapped file; the pipeline reads it once more
+        release_pages(velocities.stamps, velocities.linear, velocities.angular)
     if "odometry" in sensors:
         f = _field(sensors["odometry"], "file", f"{where} sensors.odometry", str)
         z = m.npz(f, ("stamps", "poses"))
@@ -539,12 +552,17 @@ def load_run(path: str | Path, *, stream: bool = False) -> Run:
                 Pose2.from_array(pose),
             ),
         )
-        z = m.npz(f, ("stamps", "ranges"))
+        # streamed: the ranges stay in the file, mapped (the pipeline reads each scan
+        # once, in time order, and gives the pages back as it goes)
+        z = (m.mapped(f, ("stamps", "ranges")) if stream else None) or m.npz(
+            f, ("stamps", "ranges")
+        )
         if z["ranges"].dtype.kind != "f":
             raise RunFormatError(
                 f"{root / f}: field 'ranges' must be floating point, got {z['ranges'].dtype}"
             )
         lidar = _wrap(str(root / f), lambda: LidarScans(spec, z["stamps"], z["ranges"]))
+        release_pages(lidar.ranges)
     cameras: dict[str, CameraStream] = {}
     for name, s in _field(sensors, "cameras", where, dict).items() if "cameras" in sensors else []:
         w = f"{where} sensors.cameras.{name}"

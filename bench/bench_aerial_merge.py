@@ -1,14 +1,16 @@
 """Aerial run and ground + aerial merge on pipeline-built maps. One JSON object per line.
 
     .venv/bin/python bench/bench_aerial_merge.py [--world park] [--seeds 7] [--duration 120]
-        [--cache DIR] [--vo] [--crowns disc|volume]
+        [--cache DIR [--rebuild-aerial]] [--vo] [--altitude] [--crowns disc|volume]
 
 For each seed: simulate a ground robot (lidar only) and its aerial companion (same seed
 and duration: it surveys the area the ground robot drives), build both maps with the
 pipelines, merge them (relative pose unknown) and compare the merge's transform with the
 truth (:mod:`mapping.merge.evaluate`). ``--cache DIR`` keeps the runs and the maps in
 ``DIR/<world>-<seed>-<duration>/`` and reuses them (a merge change is then measured on
-the same maps in seconds; delete the folder after a pipeline change). ``--crowns volume``
+the same maps in seconds; delete the folder after a pipeline change, or add
+``--rebuild-aerial`` after an aerial pipeline change: the same runs and ground map, the
+aerial map built again and saved over the cached one). ``--crowns volume``
 redraws the aerial run's camera with the trees as solids
 (``datasets_synthetic.aerial.with_crowns``; its cache folders end in ``-volume``).
 
@@ -21,6 +23,11 @@ redraws the aerial run's camera with the trees as solids
   ``altitude_checked``: with the altimeter, the steps the pipeline rejects (a length
   unlike dead reckoning's by more than 5 %: a roof's plane) bridged likewise, keeping
   their turn where it agrees with dead reckoning's within 1 degree (as the pipeline);
+- ``altitude`` (``--altitude``): the altitude the aerial map is built on against the
+  truth: the smoothed altimeter the pipeline uses, and the altimeter with the images'
+  zooms (``semslam.aerial_pipeline.altitude_from_zooms``, not used by the pipeline): the
+  distance-weighted mean of measured / true altitude minus 1 (the map's length error
+  before the fusion with dead reckoning) and its spread over the frames;
 - ``aerial_run``: the aerial pipeline's real-time factor on the saved run (robot time /
   CPU time of this process, and / wall time; only when the map is built, not cached),
   its ATE (after a similarity fit onto the truth), its canopy trees and their error
@@ -82,9 +89,12 @@ from mapping.merge.merge import _fuse_layers  # noqa: E402
 from perception.camera.aerial_vo import AerialOdometry  # noqa: E402
 from semslam.aerial_pipeline import (  # noqa: E402
     agrees_with_odometry,
+    altitude_from_zooms,
+    image_zooms,
     roof_turn,
     smoothed_altitude,
 )
+from semslam.config import SemslamConfig  # noqa: E402
 from semslam.core.bundle import load_map  # noqa: E402
 from semslam.core.classes import object_code  # noqa: E402
 from semslam.core.labelled_map import LabelledMap, SemanticLayers  # noqa: E402
@@ -272,13 +282,28 @@ FloatArray = np.ndarray
 
 
 def _case(
-    world: str, seed: int, duration: float, cache: Path | None, crowns: str = "disc"
+    world: str,
+    seed: int,
+    duration: float,
+    cache: Path | None,
+    crowns: str = "disc",
+    rebuild_aerial: bool = False,
 ) -> dict[str, Any]:
     """Runs and maps of one case, from the cache when it holds them; ``crowns``: how the
-    aerial camera draws the trees (``datasets_synthetic.aerial.DownRenderer``)."""
+    aerial camera draws the trees (``datasets_synthetic.aerial.DownRenderer``);
+    ``rebuild_aerial``: the cached runs and ground map, the aerial map built again (and
+    saved over the cached one)."""
     name = f"{world}-{seed}-{int(duration)}" + ("" if crowns == "disc" else f"-{crowns}")
     folder = cache / name if cache is not None else None
     out: dict[str, Any] = {}
+    if rebuild_aerial and folder is not None and (folder / "ground_map" / "manifest.json").exists():
+        out["ground"] = load_run(folder / "ground")
+        out["aerial"] = load_run(folder / "aerial")
+        out["gmap"] = load_map(folder / "ground_map")
+        amap, cpu, wall = _timed_map(out["aerial"])
+        amap.save(folder / "aerial_map")
+        out.update(amap=amap, cpu=cpu, wall=wall)
+        return out
     if folder is not None and (folder / "aerial_map" / "manifest.json").exists():
         out["ground"] = load_run(folder / "ground")
         out["aerial"] = load_run(folder / "aerial")
@@ -324,6 +349,40 @@ def _vo_entry(run: Run) -> dict[str, Any]:
     }
 
 
+def _altitude_entry(run: Run) -> dict[str, Any]:
+    """The altitude the aerial map is built on against the truth: the smoothed altimeter
+    (what the pipeline uses) and the altimeter with the images' zooms
+    (:func:`semslam.aerial_pipeline.altitude_from_zooms`): the mean of measured / true
+    altitude over the frames, weighted by the distance flown, minus 1 (the aerial map's
+    length error, before the fusion with dead reckoning), and its spread over the frames."""
+    assert run.truth is not None and run.truth.altitude is not None and run.altimeter is not None
+    stream = run.cameras.get("down") or next(iter(run.cameras.values()))
+    st = stream.stamps
+    smooth = smoothed_altitude(run.altimeter.stamps, run.altimeter.altitude, st)
+    odom = run.odometry.interpolate(st) if run.odometry is not None else None
+    c0 = time.process_time()
+    zooms = image_zooms(stream, smooth, odom, SemslamConfig())
+    est = altitude_from_zooms(st, run.altimeter.stamps, run.altimeter.altitude, zooms, smooth)
+    cpu = time.process_time() - c0
+    true = np.interp(st, run.truth.trajectory.stamps, run.truth.altitude)
+    xy = run.truth.trajectory.interpolate(st)[:, :2]
+    step = np.r_[0.0, np.hypot(*np.diff(xy, axis=0).T)]
+
+    def err(a: np.ndarray) -> dict[str, float]:
+        r = a / true
+        return {
+            "scale_error_pct": round(100 * (float(np.sum(r * step) / np.sum(step)) - 1), 3),
+            "frame_sd_pct": round(100 * float(np.std(r)), 3),
+        }
+
+    return {
+        "zooms": len(zooms),
+        "altimeter": err(smooth),
+        "with_zooms": err(est),
+        "cpu_s": round(cpu, 2),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--world", default="park")
@@ -337,15 +396,28 @@ def main() -> None:
         default="disc",
         help="how the aerial camera draws the trees (default: the simulator's)",
     )
+    ap.add_argument(
+        "--altitude",
+        action="store_true",
+        help="measure the altitude the aerial map is built on (altimeter, with the zooms)",
+    )
+    ap.add_argument(
+        "--rebuild-aerial",
+        action="store_true",
+        help="with --cache: reuse the cached runs and ground map, build the aerial map again",
+    )
     args = ap.parse_args()
     for seed in [int(s) for s in args.seeds.split(",")]:
-        case = _case(args.world, seed, args.duration, args.cache, args.crowns)
+        case = _case(args.world, seed, args.duration, args.cache, args.crowns, args.rebuild_aerial)
         ground, aerial, gmap, amap = case["ground"], case["aerial"], case["gmap"], case["amap"]
         key: dict[str, Any] = {"world": args.world, "seed": seed, "duration_s": args.duration}
         if args.crowns != "disc":
             key["crowns"] = args.crowns
         if args.vo:
             print(json.dumps({"bench": "aerial_vo", **key, **_vo_entry(aerial)}), flush=True)
+        if args.altitude:
+            entry = {"bench": "altitude", **key, **_altitude_entry(aerial)}
+            print(json.dumps(entry), flush=True)
         aerr = tree_errors(amap, aerial, scale=True)
         run_entry: dict[str, Any] = {
             "bench": "aerial_run",

@@ -452,6 +452,164 @@ def smoothed_altitude(
     return np.where(hi > lo, mean, np.interp(q, t, a))
 
 
+#: the altimeter's bias (``altitude_from_zooms``): its 1-sigma at the start (m) and its
+#: random walk (m / sqrt(s)); the simulator's altimeter (``datasets_synthetic.aerial``)
+ALTIMETER_BIAS_SIGMA_M = 0.2
+ALTIMETER_BIAS_WALK = 0.045
+#: altimeter samples within this of a frame (s) measure that frame's altitude (with the
+#: bias interpolated between frames); samples between frames are left out: over a
+#: climb onto a roof (several m/s) the altitude between two frames 0.5 s apart is not
+#: their linear interpolation, and those samples biased the scale by +0.5 % (24 runs)
+ALTIMETER_NEAR_S = 0.06
+#: a frame's altitude is also held to the smoothed altimeter at this 1-sigma (m): it
+#: only keeps a frame that neither a zoom nor a near sample ties determined
+ALTITUDE_PRIOR_M = 10.0
+#: a zoom further than this (in log) from the smoothed altimeter's ratio between its two
+#: frames is dropped: a wrong match or a roof's plane. Right zooms lie within 0.5 % (sd),
+#: at most 3.4 % (the 1 s average lags over a climb; campus seeds 0 and 1); after the
+#: solve an outlier cannot be told from the residuals: the zooms' chain spreads a single
+#: wrong one over all of them, each within its sigma
+ZOOM_GATE = 0.05
+#: fewer image zooms than this leave the smoothed altimeter as it is
+MIN_ZOOMS = 10
+
+
+def altitude_from_zooms(
+    frame_stamps: IntArray,
+    alt_stamps: IntArray,
+    altitude: FloatArray,
+    zooms: list[tuple[int, int, float, float]],
+    smoothed: FloatArray,
+) -> FloatArray:
+    """The altitude of each frame from the altimeter and the images' zooms.
+
+    The altimeter reads the altitude plus a bias that drifts as a random walk
+    (``ALTIMETER_BIAS_WALK``; 0.6 m over 180 s in the simulator), and that bias over the
+    altitude is the aerial map's scale error: the visual odometry's steps, the canopy
+    ranges and the stereo all scale with the altitude they are given (campus and park
+    seeds 0 / 1 / 2: the altimeter averages 0.63 / 0.37 / 1.92 % low, the maps came out
+    0.52 / 0.24 / 1.43 % short). The images measure the altitude's ratio between two
+    frames exactly, whatever the altimeter says (``zooms``: ``(i, j, log(a_j / a_i),
+    sigma)`` per frame pair, :func:`perception.camera.aerial_vo.image_zoom`), i.e. its
+    shape up to one factor; the altimeter gives that factor where the altitude changes
+    by more than the bias does.
+
+    A sparse linear least squares over each frame's altitude ``a_k`` and bias ``b_k``:
+    each altimeter sample within ``ALTIMETER_NEAR_S`` of a frame reads ``a + b``
+    (interpolated between the frames around it) at its white noise (estimated from the
+    samples' second differences), each zoom ``a_j - exp(z) a_i = 0``, the bias a random
+    walk from ``0 +- ALTIMETER_BIAS_SIGMA_M``; zooms more than ``ZOOM_GATE`` from the
+    smoothed altimeter's ratio are dropped first. Returns ``smoothed`` unchanged with fewer than
+    ``MIN_ZOOMS`` zooms or a result that is not a positive altitude everywhere.
+
+    Not used by :class:`AerialPipeline` (``bench/bench_aerial_merge.py --altitude``
+    measures it): the bias's random walk follows the 15 s altitude profile closely
+    enough that the factor is determined only to 0.28-0.50 % (1 sigma, the Cramer-Rao
+    bound of this model on the simulator's altimeter, campus and park seeds 0-5). Over
+    24 simulated flights (park, campus seeds 0-11) the altitude's scale error is
+    1.20 % RMS with the altimeter and 0.46 % with the zooms, better on 19; but on a given
+    flight it can come out worse, and the aerial maps built on it (18 Dec, docs/bundle.md)
+    gave park seeds 0-2 worse merges (3.4 / 1.0 / 1.4 cm -> 6.1 cm / refused / 4.2 cm).
+    """
+    import scipy.sparse as sps
+    from scipy.sparse.linalg import spsolve
+
+    n = int(np.asarray(frame_stamps).shape[0])
+    if len(zooms) < MIN_ZOOMS or n < 2:
+        return smoothed
+    t = np.asarray(frame_stamps, np.float64) / 1e9
+    ta = np.asarray(alt_stamps, np.float64) / 1e9
+    y = np.asarray(altitude, np.float64)
+    fin = np.isfinite(y)
+    ta, y = ta[fin], y[fin]
+    if y.size >= 5:
+        d2 = y[1:-1] - 0.5 * (y[:-2] + y[2:])
+        sigma_n = 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(1.5)
+    else:
+        sigma_n = 0.3
+    sigma_n = max(sigma_n, 0.01)
+    j = np.clip(np.searchsorted(t, ta, side="right") - 1, 0, n - 2)
+    w = np.clip((ta - t[j]) / np.maximum(t[j + 1] - t[j], 1e-9), 0.0, 1.0)
+    near = np.minimum(np.abs(ta - t[j]), np.abs(ta - t[j + 1])) <= ALTIMETER_NEAR_S
+    j, w, yn = j[near], w[near], y[near]
+    m = yn.size
+    # rows: samples (4 entries), the frames' priors, bias walk, bias start, zooms
+    r_s = np.repeat(np.arange(m), 4)
+    c_s = np.stack([j, j + 1, n + j, n + j + 1], axis=1).ravel()
+    v_s = (np.stack([1 - w, w, 1 - w, w], axis=1) / sigma_n).ravel()
+    rhs_s = yn / sigma_n
+    base = m
+    r_p, c_p = base + np.arange(n), np.arange(n)
+    v_p = np.full(n, 1.0 / ALTITUDE_PRIOR_M)
+    rhs_p = np.asarray(smoothed, np.float64) / ALTITUDE_PRIOR_M
+    base += n
+    walk = ALTIMETER_BIAS_WALK * np.sqrt(np.maximum(np.diff(t), 1e-3))
+    r_w = np.repeat(base + np.arange(n - 1), 2)
+    c_w = np.stack([n + np.arange(1, n), n + np.arange(n - 1)], axis=1).ravel()
+    v_w = np.stack([1 / walk, -1 / walk], axis=1).ravel()
+    base += n - 1
+    r_b, c_b, v_b = np.array([base]), np.array([n]), np.array([1 / ALTIMETER_BIAS_SIGMA_M])
+    base += 1
+    z = np.array(zooms, np.float64).reshape(-1, 4)
+    sm = np.maximum(np.asarray(smoothed, np.float64), 1.0)
+    zi, zj = z[:, 0].astype(np.int64), z[:, 1].astype(np.int64)
+    z = z[np.abs(z[:, 2] - np.log(sm[zj] / sm[zi])) <= ZOOM_GATE]
+    if z.shape[0] < MIN_ZOOMS:
+        return smoothed
+    zi, zj = z[:, 0].astype(np.int64), z[:, 1].astype(np.int64)
+    sig = z[:, 3] * sm[zj]
+    k = z.shape[0]
+    zm = sps.csr_matrix(
+        (
+            np.stack([1 / sig, -np.exp(z[:, 2]) / sig], axis=1).ravel(),
+            (np.repeat(np.arange(k), 2), np.stack([zj, zi], axis=1).ravel()),
+        ),
+        shape=(k, 2 * n),
+    )
+    fixed = sps.csr_matrix(
+        (
+            np.concatenate([v_s, v_p, v_w, v_b]),
+            (np.concatenate([r_s, r_p, r_w, r_b]), np.concatenate([c_s, c_p, c_w, c_b])),
+        ),
+        shape=(base, 2 * n),
+    )
+    a_mat = sps.vstack([fixed, zm]).tocsc()
+    rhs = np.concatenate([rhs_s, rhs_p, np.zeros(n - 1), [0.0], np.zeros(k)])
+    x = spsolve((a_mat.T @ a_mat).tocsc(), a_mat.T @ rhs)
+    alt = np.asarray(x[:n], np.float64)
+    if not (np.all(np.isfinite(alt)) and np.all(alt > 0)):
+        log.warning("aerial altitude from the image zooms failed; the altimeter is used as is")
+        return smoothed
+    return alt
+
+
+def image_zooms(
+    stream: CameraStream,
+    altitude: FloatArray,
+    odom: FloatArray | None,
+    config: SemslamConfig,
+) -> list[tuple[int, int, float, float]]:
+    """The zoom ``(i, j, log(a_j / a_i), sigma)`` between each pair of consecutive usable
+    frames of the downward stream (:class:`AerialOdometry` without loop closure, at the
+    smoothed ``altitude``), leaving out the steps the pipeline rejects as a roof's
+    (:func:`agrees_with_odometry`: a roof's plane zooms by ``(a_j - h) / (a_i - h)``)."""
+    stamps = stream.stamps
+    index = {int(st): k for k, st in enumerate(stamps.tolist())}
+    vo = AerialOdometry(stream.model, config.camera, loop_closure=False, warn=False)
+    out: list[tuple[int, int, float, float]] = []
+    for k in range(len(stream)):
+        rel = vo.process(stream.frame(k), float(altitude[k]))
+        mot = vo.last_motion
+        if rel is None or mot is None or not math.isfinite(mot.log_zoom):
+            continue
+        if odom is not None and not agrees_with_odometry(rel, odom, stamps):
+            continue
+        i = index.get(int(rel.stamp_a))
+        if i is not None:
+            out.append((i, k, mot.log_zoom, mot.log_zoom_sigma))
+    return out
+
+
 def _rays(stream: CameraStream, centres: FloatArray) -> FloatArray:
     """Robot-frame horizontal offset per metre of depth of pixel centres (down camera)."""
     m = stream.model

@@ -78,6 +78,41 @@ class PlanarMotion:
     inlier_ratio: float
     spread: float
     rms_m: float
+    #: ``log(altitude_b / altitude_a)`` as the image sees it: the scale of the similarity
+    #: between the two views of the ground (its inliers' spread in ``a`` over that in
+    #: ``b``), and its 1-sigma; NaN where not measured
+    log_zoom: float = math.nan
+    log_zoom_sigma: float = math.nan
+
+
+def image_zoom(points_a: FloatArray, points_b: FloatArray) -> tuple[float, float]:
+    """``(log s, sigma)`` of the scale ``s`` of the similarity ``points_a ~ s R points_b + t``
+    between two views of a plane parallel to the image (pixels, undistorted).
+
+    A nadir camera sees the ground at ``f / altitude`` pixels per metre, so between two
+    views ``s`` is the ratio of their altitudes, whatever the altimeter says. ``s`` is the
+    ratio of the two point sets' RMS spreads about their centroids: the pixel noise
+    inflates both alike, where a least-squares fit of one onto the other is pulled
+    towards 0 by the noise of the other (by ``sigma_px^2 / spread^2``: campus seed 0,
+    304 frame pairs, mean error -9.2e-5 per pair against -4.0e-5). ``sigma`` comes from
+    the residuals after the rotation: ``rms / (spread sqrt n)`` (normalised errors against
+    the truth: median absolute 0.69-0.73, 0.67 expected).
+    """
+    a0 = points_a - points_a.mean(axis=0)
+    b0 = points_b - points_b.mean(axis=0)
+    sa, sb = float(np.sum(a0 * a0)), float(np.sum(b0 * b0))
+    n = points_a.shape[0]
+    if n < 3 or sa <= 0.0 or sb <= 0.0:
+        return math.nan, math.nan
+    s = math.sqrt(sa / sb)
+    th = math.atan2(
+        float(np.sum(b0[:, 0] * a0[:, 1] - b0[:, 1] * a0[:, 0])), float(np.sum(b0 * a0))
+    )
+    c, si = math.cos(th), math.sin(th)
+    res = a0 - s * (b0 @ np.array([[c, si], [-si, c]]))
+    rms = math.sqrt(float(np.sum(res * res)) / (2 * n))
+    spread = math.sqrt(sb / n)
+    return math.log(s), max(rms / (spread * math.sqrt(n)), 1e-6)
 
 
 def planar_motion(
@@ -117,7 +152,8 @@ def planar_motion(
     pose, cov, rms = rigid_fit(ga[ok], gb[ok])
     cov = cov + np.diag([ac.min_sigma_xy**2, ac.min_sigma_xy**2, ac.min_sigma_theta**2])
     spread = inlier_spread(features_b.keypoints[m.pairs[inl, 1]], features_b.image_size)
-    return PlanarMotion(pose, cov, count, count / len(m), spread, rms)
+    log_zoom, zoom_sigma = image_zoom(na[inl], nb[inl])
+    return PlanarMotion(pose, cov, count, count / len(m), spread, rms, log_zoom, zoom_sigma)
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,8 +180,11 @@ class AerialOdometry:
         config: CameraConfig | None = None,
         vocabulary: Vocabulary | None = None,
         loop_closure: bool = True,
+        warn: bool = True,
     ) -> None:
         self.camera = camera
+        #: log lost tracking (False: a second pass over a stream already reported)
+        self.warn = warn
         self.config = config or CameraConfig()
         self.pose = Pose2.identity()
         self._prev: _Keyframe | None = None
@@ -155,6 +194,9 @@ class AerialOdometry:
         self._keyframe_pose: dict[int, Pose2] = {}
         self._database = KeyframeDatabase(self.config.loop, vocabulary) if loop_closure else None
         self._loops: list[RelativePoseMeasurement] = []
+        #: the motion behind the last measurement :meth:`process` returned (None when it
+        #: returned none): its zoom, support and residuals
+        self.last_motion: PlanarMotion | None = None
 
     def take_loop_closures(self) -> list[RelativePoseMeasurement]:
         """Loop closures ``keyframe_from_frame`` found since the last call."""
@@ -164,6 +206,7 @@ class AerialOdometry:
     def process(self, frame: CameraFrame, altitude_m: float) -> RelativePoseMeasurement | None:
         stamp = int(frame.stamp)
         cam, cfg = self.camera, self.config
+        self.last_motion = None
         grey = frame_grey(frame, self._last_stamp, cam, cfg, "aerial")
         if grey is None:
             return None
@@ -178,13 +221,15 @@ class AerialOdometry:
         if prev is not None:
             motion = planar_motion(prev.features, prev.altitude, feats, altitude_m, cam, cfg)
             if motion is None:
-                log.warning("aerial odometry: no motion estimate for frame at %d ns", stamp)
+                if self.warn:
+                    log.warning("aerial odometry: no motion estimate for frame at %d ns", stamp)
                 # tracking lost: the new frame starts a fresh keyframe (relocalisation)
                 self._since_keyframe = math.inf
             else:
                 result = RelativePoseMeasurement(
                     prev.stamp, stamp, motion.a_from_b, motion.covariance, motion.inlier_ratio
                 )
+                self.last_motion = motion
                 self.pose = self.pose @ motion.a_from_b
                 self._since_keyframe += math.hypot(motion.a_from_b.x, motion.a_from_b.y)
         if self._database is not None and self._since_keyframe >= cfg.aerial.keyframe_spacing_m:

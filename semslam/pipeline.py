@@ -258,14 +258,62 @@ class HeadingBias:
         self._last = c
 
 
+class LabelRows:
+    """One small label array per keyframe, kept as a few long arrays.
+
+    Every :data:`LABEL_BLOCK` keyframes the arrays appended since are joined into one
+    (with their lengths), so a long run does not hold one numpy array per keyframe and
+    label kind (park's hour: 36,000 of them, about 4 MB, mostly array headers).
+    :meth:`flat` is their concatenation in order, iterating gives them back one by one.
+    """
+
+    __slots__ = ("_blocks", "_lengths", "_pending")
+
+    def __init__(self) -> None:
+        self._blocks: list[np.ndarray] = []
+        self._lengths: list[int] = []
+        self._pending: list[np.ndarray] = []
+
+    def append(self, labels: IntArray) -> None:
+        a = np.asarray(labels)
+        self._pending.append(a)
+        self._lengths.append(a.shape[0])
+        if len(self._pending) >= LABEL_BLOCK:
+            self._blocks.append(np.concatenate(self._pending))
+            self._pending = []
+
+    def __len__(self) -> int:
+        return len(self._lengths)
+
+    def __bool__(self) -> bool:
+        return bool(self._lengths)
+
+    def flat(self) -> IntArray:
+        """Every keyframe's labels, in order, as one array (int64 when there are none)."""
+        parts = self._blocks + self._pending
+        return np.concatenate(parts) if parts else np.zeros(0, np.int64)
+
+    def __iter__(self) -> Iterator[IntArray]:
+        flat = self.flat()
+        ends = np.cumsum(self._lengths, dtype=np.int64)
+        start = 0
+        for end in ends.tolist():
+            yield flat[start:end]
+            start = end
+
+
+#: keyframes' label arrays joined into one at a time (:class:`LabelRows`)
+LABEL_BLOCK = 256
+
+
 @dataclass
 class OnlineScores:
     """Association and consistency scores against the truth, gathered while running."""
 
-    point_labels: list[IntArray] = field(default_factory=list)
-    point_truth: list[IntArray] = field(default_factory=list)
-    line_labels: list[IntArray] = field(default_factory=list)
-    line_truth: list[IntArray] = field(default_factory=list)
+    point_labels: LabelRows = field(default_factory=LabelRows)
+    point_truth: LabelRows = field(default_factory=LabelRows)
+    line_labels: LabelRows = field(default_factory=LabelRows)
+    line_truth: LabelRows = field(default_factory=LabelRows)
     nees: list[float] = field(default_factory=list)
     #: keyframes whose sightings the back-end associated itself (FastSLAM), in the order
     #: of the truth entries; their labels come from ``Backend.sighting_labels`` at the end
@@ -279,21 +327,25 @@ class OnlineScores:
         def flat(parts: list[IntArray]) -> IntArray:
             return np.concatenate(parts) if parts else np.zeros(0, np.int64)
 
-        point_labels, line_labels = self.point_labels, self.line_labels
+        point_labels, line_labels = self.point_labels.flat(), self.line_labels.flat()
         given = backend.sighting_labels() if backend is not None and self.internal_poses else None
         if given is not None:
             none = (np.zeros(0, np.int64), np.zeros(0, np.int64))
             picked = [given.get(pose, none) for pose in self.internal_poses]
-            point_labels = [
-                p if p.shape == t.shape else np.full(t.shape, -1, np.int64)
-                for (p, _), t in zip(picked, self.point_truth, strict=True)
-            ]
-            line_labels = [
-                q if q.shape == t.shape else np.full(t.shape, -1, np.int64)
-                for (_, q), t in zip(picked, self.line_truth, strict=True)
-            ]
-        labels = np.concatenate([flat(point_labels), flat(line_labels)])
-        truth = np.concatenate([flat(self.point_truth), flat(self.line_truth)])
+            point_labels = flat(
+                [
+                    p if p.shape == t.shape else np.full(t.shape, -1, np.int64)
+                    for (p, _), t in zip(picked, self.point_truth, strict=True)
+                ]
+            )
+            line_labels = flat(
+                [
+                    q if q.shape == t.shape else np.full(t.shape, -1, np.int64)
+                    for (_, q), t in zip(picked, self.line_truth, strict=True)
+                ]
+            )
+        labels = np.concatenate([point_labels, line_labels])
+        truth = np.concatenate([self.point_truth.flat(), self.line_truth.flat()])
         if final_id is not None:
             labels = np.array(
                 [final_id(int(lab)) if lab >= 0 else -1 for lab in labels.tolist()], np.int64

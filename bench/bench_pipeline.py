@@ -13,7 +13,8 @@ cost grows with duration. Each case runs in a fresh process (peak RSS is per pro
         # within the day: only figures of the same minutes compare)
 
 Prints one JSON object per line: wall and CPU seconds (the machine is shared: the CPU
-figures are the ones to compare), real-time factors on both, peak RSS of that process,
+figures are the ones to compare), real-time factors on both, peak RSS of that process
+(KiB as ``/usr/bin/time`` prints it, MiB, and SI MB: the target's unit),
 the per-stage CPU and wall seconds from the bundle's manifest, and the 1-minute load
 average at the end of the case. Targets (issue 10, one core): lidar
 only >= 100x real time, lidar + camera >= 20x, peak memory <= 500 MB for a 1-hour run,
@@ -39,9 +40,10 @@ SEMSLAM = [sys.executable, "-m", "semslam"]
 
 
 def timed(cmd: list[str], tree: Path = ROOT) -> tuple[float, float, float]:
-    """Wall seconds, CPU seconds (user + system) and peak RSS (MB) of one child process
-    run from source tree ``tree`` (``os.wait4`` gives that child's own resource usage,
-    not the maximum so far)."""
+    """Wall seconds, CPU seconds (user + system) and peak RSS (KiB: Linux's ``ru_maxrss``,
+    what ``/usr/bin/time`` calls kbytes) of one child process run from source tree
+    ``tree`` (``os.wait4`` gives that child's own resource usage, not the maximum so
+    far)."""
     env = dict(os.environ)
     if tree != ROOT:
         env["PYTHONPATH"] = str(tree)
@@ -52,7 +54,21 @@ def timed(cmd: list[str], tree: Path = ROOT) -> tuple[float, float, float]:
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
         raise SystemExit(f"bench: {' '.join(cmd)} failed with exit status {proc.returncode}")
-    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0
+    return wall, usage.ru_utime + usage.ru_stime, float(usage.ru_maxrss)
+
+
+def peak_figures(kib: float) -> dict[str, float]:
+    """A peak RSS in KiB, and in MiB and SI megabytes: the target's 500 MB are read in
+    SI units (488,281 KiB), the stricter of the two."""
+    return {
+        "peak_rss_kib": round(kib),
+        "peak_rss_mib": round(kib / 1024.0, 1),
+        "peak_rss_mb": round(kib * 1024.0 / 1e6, 1),
+    }
+
+
+#: issue 10's peak for a 1-hour run, in SI megabytes
+PEAK_TARGET_MB = 500.0
 
 
 def stage_seconds(bundle: Path) -> tuple[dict[str, float], dict[str, float]]:
@@ -183,8 +199,8 @@ def main() -> None:
                                 "real_time_factor": round(d / wall, 1),
                                 "real_time_factor_cpu": round(d / cpu, 1),
                                 "real_time_factor_target": target,
-                                "peak_rss_mb": round(peak, 1),
-                                "peak_rss_target_mb": 500.0 if d >= 3600 else None,
+                                **peak_figures(peak),
+                                "peak_rss_target_mb": PEAK_TARGET_MB if d >= 3600 else None,
                                 "stage_cpu_s": stage_cpu,
                                 "stage_wall_s": stage_wall,
                                 "load_1min": round(os.getloadavg()[0], 2),
@@ -203,9 +219,9 @@ def main() -> None:
                             "other": str(trees[1]),
                             "cpu_s": [round(median(cpus[this]), 2), round(median(cpus[that]), 2)],
                             "cpu_ratio": round(median(cpus[this]) / median(cpus[that]), 3),
-                            "peak_rss_mb": [
-                                round(median(peaks[this]), 1),
-                                round(median(peaks[that]), 1),
+                            "peak_rss_kib": [
+                                round(median(peaks[this])),
+                                round(median(peaks[that])),
                             ],
                         }
                     ),

@@ -26,4 +26,16 @@ echo "setup: installing semslam and its dependencies into $VENV (first time: a f
 "$VENV/bin/python" -m pip install -q -e '.[dev]'
 "$VENV/bin/python" -c "import open3d, gtsam, cv2, onnxruntime" \
   || { echo "setup: error: a core dependency does not import (see above)" >&2; exit 1; }
+# Compile the numba kernels once, in a short-lived process: numba caches them next to the
+# sources (__pycache__/*.nbi, *.nbc), so a user's first `semslam run` loads them instead of
+# compiling, and does not keep the compiler's memory (a park hour's first run on a cold
+# cache peaked at 548,472 KiB against 406,428 warm). A 30 s office run with the camera
+# reaches 25 of the 29 kernels; the others (the optional cylinder posterior, the
+# correlative matcher of wide loop searches) compile on first use.
+WARM=$(mktemp -d)
+trap 'rm -rf "$WARM"' EXIT
+echo "setup: compiling semslam's kernels (a 30 s simulated run, once; about 40 s)"
+"$VENV/bin/semslam" simulate office --duration 30 --seed 3 --out "$WARM/run" -q \
+  && "$VENV/bin/semslam" run "$WARM/run" -q --out "$WARM/map" \
+  || { echo "setup: error: the warm-up run failed (see above)" >&2; exit 1; }
 echo "setup: ready ($VENV)"

@@ -66,6 +66,30 @@ def npz_mapped(path: str | Path, fields: tuple[str, ...]) -> dict[str, np.ndarra
     return out
 
 
+def npy_header(fh: Any) -> tuple[tuple[int, ...], np.dtype[Any]]:
+    """Shape and dtype from the header of one ``.npy`` member, ``fh`` at its start.
+
+    Raises ``ValueError`` for what cannot be read in pieces or mapped: other format
+    versions, object arrays, Fortran order, scalars.
+    """
+    fmt = np.lib.format
+    version = fmt.read_magic(fh)
+    if version == (1, 0):
+        shape, fortran, dtype = fmt.read_array_header_1_0(fh)
+    elif version == (2, 0):
+        shape, fortran, dtype = fmt.read_array_header_2_0(fh)
+    else:
+        raise ValueError(f"unsupported .npy format version {version}")
+    dtype = np.dtype(dtype)
+    if dtype.hasobject:
+        raise ValueError("object arrays are not allowed")
+    if fortran and len(shape) > 1:
+        raise ValueError("Fortran-ordered arrays cannot be read in pieces")
+    if len(shape) == 0:
+        raise ValueError("expected an array with one row per sample, got a scalar")
+    return tuple(int(d) for d in shape), dtype
+
+
 def _member_array(
     fh: Any, info: zipfile.ZipInfo
 ) -> tuple[int, tuple[int, ...], np.dtype[Any]] | None:
@@ -80,24 +104,17 @@ def _member_array(
     name_len, extra_len = fields[9], fields[10]
     start = info.header_offset + _LOCAL_HEADER.size + name_len + extra_len
     fh.seek(start)
-    fmt = np.lib.format
-    version = fmt.read_magic(fh)
-    if version == (1, 0):
-        shape, fortran, dtype = fmt.read_array_header_1_0(fh)
-    elif version == (2, 0):
-        shape, fortran, dtype = fmt.read_array_header_2_0(fh)
-    else:
+    try:
+        shape, dtype = npy_header(fh)
+    except ValueError:
         return None
-    dtype = np.dtype(dtype)
-    if dtype.hasobject or not dtype.isnative or dtype.kind not in "biuf":
-        return None
-    if fortran and len(shape) > 1:
+    if not dtype.isnative or dtype.kind not in "biuf":
         return None
     offset = int(fh.tell())
     nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
     if offset - start + nbytes != info.file_size:
         return None
-    return offset, tuple(int(d) for d in shape), dtype
+    return offset, shape, dtype
 
 
 def _mapping(array: np.ndarray) -> mmap.mmap | None:

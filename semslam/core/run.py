@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from semslam.core.atomic import atomic_directory, npz_bytes
 from semslam.core.errors import RunFormatError, SemslamError
 from semslam.core.grid import GridSpec
-from semslam.core.mapped import npz_mapped, release_pages
+from semslam.core.mapped import npy_header, npz_mapped, release_pages
 from semslam.core.png import encode_png, read_png
 from semslam.core.records import (
     CHUNK_SAMPLES,
@@ -305,25 +305,6 @@ class _Members:
         return path
 
 
-def _npy_header(fh: Any) -> tuple[tuple[int, ...], np.dtype[Any]]:
-    """Shape and dtype from the header of one ``.npy`` member (C order, no objects)."""
-    fmt = np.lib.format
-    version = fmt.read_magic(fh)
-    if version == (1, 0):
-        shape, fortran, dtype = fmt.read_array_header_1_0(fh)
-    elif version == (2, 0):
-        shape, fortran, dtype = fmt.read_array_header_2_0(fh)
-    else:
-        raise ValueError(f"unsupported .npy format version {version}")
-    if dtype.hasobject:
-        raise ValueError("object arrays are not allowed")
-    if fortran and len(shape) > 1:
-        raise ValueError("Fortran-ordered arrays cannot be read in pieces")
-    if len(shape) == 0:
-        raise ValueError("expected an array with one row per sample, got a scalar")
-    return tuple(int(d) for d in shape), dtype
-
-
 def npz_shapes(path: Path, fields: tuple[str, ...]) -> dict[str, tuple[int, ...]]:
     """Shapes of members of an ``.npz`` from their headers, without reading the data."""
     try:
@@ -334,7 +315,7 @@ def npz_shapes(path: Path, fields: tuple[str, ...]) -> dict[str, tuple[int, ...]
                 if f"{f}.npy" not in names:
                     raise RunFormatError(f"{path}: missing field {f!r}")
                 with zf.open(f"{f}.npy") as fh:
-                    out[f] = _npy_header(fh)[0]
+                    out[f] = npy_header(fh)[0]
             return out
     except RunFormatError:
         raise
@@ -357,7 +338,7 @@ def npz_row_chunks(
                 raise RunFormatError(f"{path}: missing field {missing[0]!r}")
             handles = [zf.open(f"{f}.npy") for f in fields]
             try:
-                heads = [_npy_header(fh) for fh in handles]
+                heads = [npy_header(fh) for fh in handles]
                 n = heads[0][0][0]
                 for f, (shape, _) in zip(fields, heads, strict=True):
                     if shape[0] != n:

@@ -463,12 +463,6 @@ class Associator:
         self._radii: SurfaceRadii | None = (
             SurfaceRadii(spike_radius_prior) if spike_surface else None
         )
-        #: ``_radii.radius`` of each landmark id where ``_radius_known`` (``_surface``
-        #: asks for every candidate of every scan): forgotten for the ids whose radius
-        #: can have changed (their rows recorded, a merge), for all ids when a spike row
-        #: with a radius is recorded (the extractor centres spikes: radius 0 from then on)
-        self._radius_of = np.zeros(0)
-        self._radius_known = np.zeros(0, bool)
 
     # --- public -------------------------------------------------------------------------
 
@@ -613,7 +607,6 @@ class Associator:
             line_labels[line_labels == tid] = lid
         if self._radii is not None and len(pts):
             self._radii.record(point_labels, pts.kind, pts.radius)
-            self._forget_radii(point_labels, pts.kind, pts.radius)
         self._last_point_labels = point_labels
         self._last_line_labels = line_labels
         return self._sightings(out_pose, out_ids, out_rows)
@@ -1068,45 +1061,10 @@ class Associator:
         spike = np.asarray(kinds) == _SPIKE
         if not spike.any() or ids.size == 0:
             return None
-        rad = self._radii_of(ids)
+        rad = self._radii.radii(ids)
         if not rad.any():
             return None
         return np.where(spike[:, None], rad[None, :], 0.0)
-
-    def _radii_of(self, ids: IntArray) -> FloatArray:
-        """``SurfaceRadii.radii(ids)``, from ``_radius_of`` where it is known."""
-        assert self._radii is not None
-        ids = np.asarray(ids, np.int64).reshape(-1)
-        top = int(ids.max(initial=-1)) + 1
-        if top > self._radius_of.shape[0]:
-            size = max(top, 2 * self._radius_of.shape[0], 256)
-            self._radius_of = np.concatenate(
-                [self._radius_of, np.zeros(size - self._radius_of.shape[0])]
-            )
-            self._radius_known = np.concatenate(
-                [self._radius_known, np.zeros(size - self._radius_known.shape[0], bool)]
-            )
-        if ids.size and int(ids.min()) < 0:  # radii() gives 0 below 0, not cached
-            return self._radii.radii(ids)
-        miss = ids[~self._radius_known[ids]]
-        if miss.size:
-            self._radius_of[miss] = self._radii.radii(miss)
-            self._radius_known[miss] = True
-        return self._radius_of[ids]
-
-    def _forget_radii(
-        self, ids: IntArray, kinds: IntArray | None = None, radii: FloatArray | None = None
-    ) -> None:
-        """The radii of ``ids`` may have changed (their rows were recorded or merged); of
-        every id when a spike row has a radius (``SurfaceRadii.record``)."""
-        if kinds is not None and radii is not None:
-            spike = np.asarray(kinds).reshape(-1) == _SPIKE
-            if bool(np.any(spike & (np.asarray(radii, np.float64).reshape(-1) > 0.0))):
-                self._radius_known[:] = False
-                return
-        ids = np.asarray(ids, np.int64).reshape(-1)
-        ids = ids[(ids >= 0) & (ids < self._radius_known.shape[0])]
-        self._radius_known[ids] = False
 
     def _ripe(self, t: _Tentative) -> bool:
         """Seen often enough to confirm, and (contested) not waiting for the map match."""
@@ -1230,7 +1188,6 @@ class Associator:
         self._merged[tid] = self._merged_now[tid] = lid
         if self._radii is not None:
             self._radii.merge(tid, lid)
-            self._forget_radii(np.array([tid, lid], np.int64))
 
     def _hold_absorbed(self, waiting: dict[int, _Tentative], released: dict[int, int]) -> None:
         """Keep the buffered rows of the tentatives a constellation match just took for

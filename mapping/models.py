@@ -144,7 +144,7 @@ class SurfaceRadii:
     pole's, knows nothing).
     """
 
-    __slots__ = ("_centred", "_count", "_prior", "_sum")
+    __slots__ = ("_centred", "_count", "_known", "_memo", "_prior", "_sum")
 
     def __init__(self, prior: float = 0.0) -> None:
         """``prior``: the radius of a landmark with fewer than ``MIN_SIGHTINGS`` cylinder
@@ -158,6 +158,10 @@ class SurfaceRadii:
         #: spikes with a width radius have been recorded: the extractor centres them
         self._centred = False
         self._prior = float(prior)
+        #: :meth:`radius` by id where ``_known`` (the association asks for every candidate
+        #: of every scan); an id's entry is forgotten when its sums change
+        self._memo = np.zeros(0)
+        self._known = np.zeros(0, bool)
 
     #: a mean radius is used once this many cylinder sightings agree on it ...
     MIN_SIGHTINGS = 3
@@ -180,7 +184,27 @@ class SurfaceRadii:
     def radii(self, landmark_ids: ArrayLike) -> FloatArray:
         """:meth:`radius` of each id (0 for ids below 0)."""
         ids = np.asarray(landmark_ids, dtype=np.int64).reshape(-1)
-        return np.array([self.radius(int(i)) if i >= 0 else 0.0 for i in ids.tolist()])
+        if self._centred or ids.size == 0:
+            return np.zeros(ids.size)
+        top = int(ids.max()) + 1
+        if top > self._memo.shape[0]:
+            size = max(top, 2 * self._memo.shape[0], 256)
+            grow = size - self._memo.shape[0]
+            self._memo = np.concatenate([self._memo, np.zeros(grow)])
+            self._known = np.concatenate([self._known, np.zeros(grow, bool)])
+        own = ids >= 0
+        safe = np.where(own, ids, 0)
+        miss = np.unique(ids[own & ~self._known[safe]])
+        if miss.size:
+            self._memo[miss] = [self.radius(i) for i in miss.tolist()]
+            self._known[miss] = True
+        return np.where(own, self._memo[safe], 0.0)
+
+    def _forget(self, *landmark_ids: int) -> None:
+        """The memo of these ids is stale (their sums changed)."""
+        for i in landmark_ids:
+            if 0 <= i < self._known.shape[0]:
+                self._known[i] = False
 
     def record(self, landmark_ids: ArrayLike, kinds: ArrayLike, radii: ArrayLike) -> None:
         """Add the radii of cylinder rows (kind ``CYLINDER``, radius finite and > 0) to
@@ -197,12 +221,14 @@ class SurfaceRadii:
                 lid = int(ids[k])
                 self._sum[lid] = self._sum.get(lid, 0.0) + r
                 self._count[lid] = self._count.get(lid, 0) + 1
+                self._forget(lid)
 
     def merge(self, source: int, target: int) -> None:
         """The radii recorded for landmark ``source`` count for ``target`` from now on
         (a tentative landmark found to be a mapped one)."""
         n = self._count.pop(source, 0)
         if n:
+            self._forget(source, target)
             self._sum[target] = self._sum.get(target, 0.0) + self._sum.pop(source)
             self._count[target] = self._count.get(target, 0) + n
 

@@ -43,7 +43,7 @@ from perception.lidar.icp import (
 )
 from semslam.config import PipelineConfig, SemslamConfig
 from semslam.core.errors import UsageError
-from semslam.core.mapped import release_pages
+from semslam.core.mapped import RELEASE_ROWS, release_pages
 from semslam.core.observations import (
     LandmarkKind,
     LineObservations,
@@ -90,10 +90,6 @@ SENSOR_NAMES = ("lidar", "camera", "odometry")
 #: suffix of the CPU-time entries next to the wall-clock ones in the stage timings
 CPU_SUFFIX = "_cpu"
 
-
-#: the pages of a run's mapped streams (``load_run(path, stream=True)``) read so far go
-#: back to the system every this many scans (:func:`semslam.core.mapped.release_pages`)
-RELEASE_EVERY = 1024
 
 #: a long run's status line (keyframe, robot time, CPU seconds, map size, re-solves) every
 #: this many keyframes, for a progress callback that takes them (:class:`StatusProgress`)
@@ -258,6 +254,10 @@ class HeadingBias:
         self._last = c
 
 
+#: keyframes' label arrays joined into one at a time (:class:`LabelRows`)
+LABEL_BLOCK = 256
+
+
 class LabelRows:
     """One small label array per keyframe, kept as a few long arrays.
 
@@ -300,10 +300,6 @@ class LabelRows:
         for end in ends.tolist():
             yield flat[start:end]
             start = end
-
-
-#: keyframes' label arrays joined into one at a time (:class:`LabelRows`)
-LABEL_BLOCK = 256
 
 
 @dataclass
@@ -499,7 +495,7 @@ def lidar_odometry(
     skipped = 0
     skipping = False
     for i in range(1, n):
-        if i % RELEASE_EVERY == 0:
+        if i % RELEASE_ROWS == 0:
             release_pages(lidar.ranges)  # a mapped run's scans read so far
         scan, _ = drop_isolated_returns(lidar.scan(i))
         prep = prepare_scan(scan)
@@ -675,7 +671,7 @@ class Pipeline:
         if run.velocities is not None:
             release_pages(run.velocities.stamps, run.velocities.linear, run.velocities.angular)
         for k in range(n):
-            if k % RELEASE_EVERY == 0:
+            if k % RELEASE_ROWS == 0:
                 # so do the scans' pages read so far (each keyframe's scan is copied out)
                 release_pages(lidar.ranges)
             scan, dropped = drop_isolated_returns(lidar.scan(int(kfs.scan_index[k])))

@@ -10,6 +10,7 @@ import numpy as np
 
 from datasets_synthetic import simulate
 from datasets_synthetic.config import SimulationConfig
+from mapping.layers import occupancy
 from semslam import pipeline
 from semslam.config import SemslamConfig
 from semslam.core.mapped import is_mapped
@@ -21,7 +22,8 @@ def test_streamed_and_whole_runs_give_the_same_map(tmp_path: Path, monkeypatch) 
     run = simulate("office", "ground", 30.0, 3, SimulationConfig(camera=False))
     saved = run.save(tmp_path / "run")
     # release the mapped pages every few keyframes, so that scans are read back after it
-    monkeypatch.setattr(pipeline, "RELEASE_EVERY", 3)
+    monkeypatch.setattr(pipeline, "RELEASE_ROWS", 3)
+    monkeypatch.setattr(occupancy, "RELEASE_ROWS", 3)
     cfg = SemslamConfig()
     streamed = load_run(saved, stream=True)
     assert streamed.lidar is not None and is_mapped(streamed.lidar.ranges)

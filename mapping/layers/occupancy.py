@@ -23,14 +23,10 @@ from mapping.errors import MappingError
 from mapping.layers._raycast import add_clipped, neighbour_min, scan_window, touched_tiles
 from semslam.core.checks import as_array
 from semslam.core.grid import GridSpec
-from semslam.core.mapped import release_pages
+from semslam.core.mapped import RELEASE_ROWS, release_pages
 from semslam.core.records import LidarScan, LidarSpec
 from semslam.core.se2 import wrap_angle
 from semslam.core.types import FloatArray
-
-#: the pages of ranges mapped from a run's file (``load_run(path, stream=True)``) read so
-#: far go back to the system every this many scans (:mod:`semslam.core.mapped`)
-RELEASE_ROWS = 1024
 
 
 class TiledLogOdds:

@@ -25,6 +25,10 @@ from typing import Any
 
 import numpy as np
 
+#: a pass over a mapped stream hands the pages read so far back every this many rows
+#: (scans): the pipeline, the lidar odometry and the occupancy build
+RELEASE_ROWS = 1024
+
 #: the fixed part of a zip local file header (signature ... extra field length)
 _LOCAL_HEADER = struct.Struct("<IHHHHHIIIHH")
 _LOCAL_SIGNATURE = 0x04034B50
@@ -152,4 +156,4 @@ def release_pages(*arrays: Any) -> None:
             pass
 
 
-__all__ = ["is_mapped", "npz_mapped", "release_pages"]
+__all__ = ["RELEASE_ROWS", "is_mapped", "npy_header", "npz_mapped", "release_pages"]

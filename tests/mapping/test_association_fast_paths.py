@@ -1,5 +1,5 @@
 """The associator's shortcuts give exactly what the plain computations give: the cached
-trunk radii (``Associator._radii_of``) against ``SurfaceRadii.radii``, the lone-gate
+trunk radii (``SurfaceRadii.radii``) against ``SurfaceRadii.radius`` of each id, the lone-gate
 components of ``_assign`` against the breadth-first search over every observation, the
 anchor table against its rows, and the sightings placed in the world all at once against
 one row at a time. The run-level checks compare whole runs bit for bit."""
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mapping.association import Associator, _Anchors, lines_to_world, points_to_world
-from mapping.config import AssociationConfig, NoiseConfig
+from mapping.models import SurfaceRadii
 from semslam.config import load_config
 from semslam.core.observations import LandmarkKind
 from semslam.facade import map_from_run
@@ -65,7 +65,9 @@ def _assign_breadth_first(self, prob, compatible, likelihood=None):  # type: ign
 
 
 def _radii_uncached(self, ids):  # type: ignore[no-untyped-def]
-    return self._radii.radii(ids)
+    """``SurfaceRadii.radii`` without its memo: :meth:`radius` of each id."""
+    ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+    return np.array([self.radius(int(i)) if i >= 0 else 0.0 for i in ids.tolist()])
 
 
 def test_anchor_table_grows_and_keeps_every_row() -> None:
@@ -107,11 +109,7 @@ def test_sightings_in_the_world_at_once_are_row_for_row_the_same_numbers() -> No
 
 
 def test_cached_radii_follow_the_recorded_cylinders_merges_and_centred_spikes() -> None:
-    assoc = Associator(
-        AssociationConfig(), NoiseConfig(), spike_surface=True, spike_radius_prior=0.2
-    )
-    radii = assoc._radii
-    assert radii is not None
+    radii = SurfaceRadii(0.2)
     rng = np.random.default_rng(1)
     cyl, spike = int(LandmarkKind.CYLINDER), int(LandmarkKind.SPIKE)
     ids = np.arange(40)
@@ -123,17 +121,15 @@ def test_cached_radii_follow_the_recorded_cylinders_merges_and_centred_spikes() 
         if step == 250:  # an extractor that centres spikes: every radius is 0 from then on
             kinds[0], rad[0] = spike, 0.3
         radii.record(labels, kinds, rad)
-        assoc._forget_radii(labels, kinds, rad)
         if step % 17 == 0:
             src, dst = (int(v) for v in rng.choice(40, 2, replace=False))
             radii.merge(src, dst)
-            assoc._forget_radii(np.array([src, dst]))
-        ask = rng.choice(ids, 15)
-        assert assoc._radii_of(ask).tobytes() == radii.radii(ask).tobytes()
+        ask = rng.choice(np.arange(-2, 45), 15)  # unknown and negative ids too
+        assert radii.radii(ask).tobytes() == _radii_uncached(radii, ask).tobytes()
         if step == 200:  # means of cylinder sightings, the prior, and 0 for mis-fits
-            got = set(assoc._radii_of(ids).tolist())
+            got = set(radii.radii(ids).tolist())
             assert 0.2 in got and 0.0 in got and len(got) > 5
-    assert not assoc._radii_of(ids).any()  # centred
+    assert not radii.radii(ids).any()  # centred
 
 
 @pytest.fixture(scope="module")
@@ -169,7 +165,7 @@ def _same_with_the_plain_computations(run, config, monkeypatch) -> None:  # type
     fast = _result(run, config)
     with monkeypatch.context() as m:
         m.setattr(Associator, "_assign", _assign_breadth_first)
-        m.setattr(Associator, "_radii_of", _radii_uncached)
+        m.setattr(SurfaceRadii, "radii", _radii_uncached)
         plain = _result(run, config)
     assert fast == plain
 

@@ -24,7 +24,7 @@ earlier sightings (older pose indices) of tentative landmarks confirmed in this 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -42,7 +42,7 @@ from semslam.core.observations import (
     PointObservations,
     ScanObservations,
 )
-from semslam.core.se2 import between_poses, compose_poses, invert_poses, wrap_angle
+from semslam.core.se2 import wrap, wrap_angle
 from semslam.core.types import FloatArray, IntArray
 
 __all__ = ["Associator", "Sightings", "chi2_quantile"]
@@ -68,6 +68,18 @@ _FAMILY_KINDS = {
     _POINT: (int(LandmarkKind.CYLINDER), int(LandmarkKind.SPIKE)),
     _LINE: (int(LandmarkKind.LINE),),
 }
+
+
+def _compose(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
+    """``compose_poses`` of two single poses, in scalar math (the same operations)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap(a[2] + b[2])
+
+
+def _invert(a: Sequence[float]) -> list[float]:
+    """``invert_poses`` of a single pose, in scalar math (the same operations)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return [-c * a[0] - s * a[1], s * a[0] - c * a[1], wrap(-a[2])]
 
 
 def _family_of(kind: int) -> int:
@@ -629,15 +641,16 @@ class Associator:
         if not self._follow:
             return
         prev, self._prev_pose = self._prev_pose, pose.copy()
-        moved = between_poses(self._prev_dr, self._dr)
-        self._prev_dr = self._dr.copy()
+        prev_dr, self._prev_dr = self._prev_dr, self._dr.copy()
         moved_cov, self._moved_cov = self._moved_cov, np.zeros((3, 3))
         # without the odometry (add_motion) every move of the robot would look like one
         if prev is None or not self._motion:
             return
-        predicted = compose_poses(prev, moved)[0]
+        # (single poses in scalar math: the batch functions' formulas, bit for bit)
+        moved = _compose(_invert(prev_dr.tolist()), self._dr.tolist())
+        predicted = np.array(_compose(prev.tolist(), moved))
         jump = pose - predicted
-        jump[2] = float(wrap_angle(jump[2]))
+        jump[2] = wrap(float(jump[2]))
         # the back-end carries its pose forward with its own odometry model (its bias
         # estimates): a difference within the odometry's noise is that, not a correction
         try:
@@ -652,7 +665,7 @@ class Associator:
             )
         if not self._tentative:
             return
-        fix = compose_poses(pose, invert_poses(predicted))[0]
+        fix = np.array(_compose(pose.tolist(), _invert(predicted.tolist())))
         if abs(fix[0]) + abs(fix[1]) + abs(fix[2]) < 1e-9:
             return
         c, s = math.cos(fix[2]), math.sin(fix[2])
@@ -1662,8 +1675,10 @@ class Associator:
         po, lo = order(_POINT), order(_LINE)
         prow = [out_rows[_POINT][i] for i in po]
         lrow = [out_rows[_LINE][i] for i in lo]
+        # the rows are records' rows (checked when those were made): the arrays below
+        # have the fields' dtypes, so the records skip the constructors' checks
         if prow:
-            points = PointObservations(
+            points = PointObservations.trusted(
                 np.array([r[0] for r in prow], np.int8),
                 np.array([r[1] for r in prow], np.float64),
                 np.array([r[2] for r in prow], np.float64),
@@ -1673,7 +1688,7 @@ class Associator:
         else:
             points = PointObservations.empty()
         if lrow:
-            lines = LineObservations(
+            lines = LineObservations.trusted(
                 np.array([r[0] for r in lrow], np.float64),
                 np.array([r[1] for r in lrow], np.float64),
                 np.array([r[2] for r in lrow], np.float64),

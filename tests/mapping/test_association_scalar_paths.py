@@ -1,0 +1,82 @@
+"""The associator's scalar shortcuts give the batch functions' numbers bit for bit: single
+poses composed and inverted in Python floats (``_compose``, ``_invert``) against
+``compose_poses`` / ``invert_poses`` / ``between_poses``, and the sightings' records built
+without the constructors' checks against the checked constructors."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mapping.association import Associator, _compose, _invert
+from mapping.config import AssociationConfig, NoiseConfig
+from semslam.core.observations import LineObservations, PointObservations
+from semslam.core.se2 import between_poses, compose_poses, invert_poses
+
+
+def _poses(rng: np.random.Generator, n: int) -> np.ndarray:
+    p = np.column_stack([rng.normal(0, 50, n), rng.normal(0, 50, n), rng.uniform(-4, 4, n)])
+    # headings at and around the wrap points too
+    p[: n // 10, 2] = rng.choice(
+        [np.pi, -np.pi, np.nextafter(np.pi, 0), -np.nextafter(np.pi, 0)], n // 10
+    )
+    return p
+
+
+def test_scalar_compose_and_invert_equal_the_batch_functions_bit_for_bit() -> None:
+    rng = np.random.default_rng(5)
+    a, b = _poses(rng, 4000), _poses(rng, 4000)
+    for i in range(a.shape[0]):
+        pa, pb = a[i].tolist(), b[i].tolist()
+        assert np.array_equal(np.array(_compose(pa, pb)), compose_poses(a[i], b[i])[0])
+        assert np.array_equal(np.array(_invert(pa)), invert_poses(a[i])[0])
+        assert np.array_equal(np.array(_compose(_invert(pa), pb)), between_poses(a[i], b[i])[0])
+
+
+def _rows_of(obs: PointObservations | LineObservations) -> list[tuple[object, ...]]:
+    if isinstance(obs, PointObservations):
+        return [
+            (int(obs.kind[i]), obs.range[i], obs.bearing[i], obs.radius[i], obs.covariance[i])
+            for i in range(len(obs))
+        ]
+    return [
+        (obs.rho[i], obs.alpha[i], obs.endpoints[i], obs.covariance[i]) for i in range(len(obs))
+    ]
+
+
+def test_sightings_records_equal_the_checked_constructors() -> None:
+    rng = np.random.default_rng(2)
+    n = 7
+    cov = rng.normal(size=(n, 2, 2))
+    pts = PointObservations(
+        rng.integers(0, 2, n).astype(np.int8),
+        rng.uniform(0.5, 6, n),
+        rng.uniform(-3.2, 3.2, n),
+        rng.uniform(0, 0.4, n),
+        cov @ cov.transpose(0, 2, 1),
+    )
+    ends = rng.normal(size=(n, 2, 2))
+    lns = LineObservations(
+        rng.uniform(0, 5, n), rng.uniform(-3.2, 3.2, n), ends, cov @ cov.transpose(0, 2, 1)
+    )
+    poses = rng.integers(0, 4, n).tolist()
+    assoc = Associator(AssociationConfig(), NoiseConfig())
+    got = assoc._sightings(
+        {0: poses, 1: poses[::-1]},
+        {0: list(range(n)), 1: list(range(n, 2 * n))},
+        {0: _rows_of(pts), 1: _rows_of(lns)},
+    )
+    po = np.argsort(np.asarray(poses), kind="stable")
+    lo = np.argsort(np.asarray(poses[::-1]), kind="stable")
+    want_p = PointObservations(
+        pts.kind[po], pts.range[po], pts.bearing[po], pts.radius[po], pts.covariance[po]
+    )
+    want_l = LineObservations(lns.rho[lo], lns.alpha[lo], lns.endpoints[lo], lns.covariance[lo])
+    for name in ("kind", "range", "bearing", "radius", "covariance"):
+        a, b = getattr(got.points, name), getattr(want_p, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+        assert not a.flags.writeable
+    for name in ("rho", "alpha", "endpoints", "covariance"):
+        a, b = getattr(got.lines, name), getattr(want_l, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    assert np.array_equal(got.point_ids, np.arange(n)[po])
+    assert np.array_equal(got.line_ids, np.arange(n, 2 * n)[lo])

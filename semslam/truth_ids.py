@@ -142,32 +142,53 @@ def line_truth_ids(
     as they are one line landmark; pass ``canonical`` (:func:`collinear_wall_ids`) to
     avoid recomputing it per scan."""
     out = np.full(len(lines), -1, np.int64)
-    walls = np.flatnonzero(truth.kind == int(LandmarkKind.LINE))
+    walls, a, wall_len, u, wall_angle = _wall_geometry(truth)
     if len(lines) == 0 or walls.size == 0:
         return out
-    a, b = truth.xy[walls], truth.xy2[walls]
     if canonical is None:
         canonical = collinear_wall_ids(truth)
-    for i in range(len(lines)):
-        ends = true_pose.transform_points(lines.endpoints[i])
-        mid = ends.mean(axis=0)
-        direction = ends[1] - ends[0]
-        obs_angle = np.arctan2(direction[1], direction[0])
-        wall_dir = b - a
-        wall_len = np.maximum(np.linalg.norm(wall_dir, axis=1), 1e-9)
-        u = wall_dir / wall_len[:, None]
-        # perpendicular distance of the observed midpoint to each wall line
-        rel = mid - a
-        perp = np.abs(rel[:, 0] * u[:, 1] - rel[:, 1] * u[:, 0])
-        along = rel[:, 0] * u[:, 0] + rel[:, 1] * u[:, 1]
-        ang = np.abs(wrap_angle(2 * (obs_angle - np.arctan2(u[:, 1], u[:, 0])))) / 2
-        ok = (
-            (perp <= LINE_GATE_RHO_M)
-            & (ang <= LINE_GATE_ALPHA_RAD)
-            & (along > -0.5)
-            & (along < wall_len + 0.5)
-        )
-        if ok.any():
-            j = np.flatnonzero(ok)[np.argmin(perp[ok])]
-            out[i] = canonical[walls[j]]
+    # every line against every wall at once: ``(L, W)``, the same operations per pair as
+    # one line at a time (each segment's ends mapped by its own call, as before)
+    ends = np.stack([true_pose.transform_points(e) for e in lines.endpoints])
+    mid = ends.mean(axis=1)
+    direction = ends[:, 1] - ends[:, 0]
+    obs_angle = np.arctan2(direction[:, 1], direction[:, 0])
+    # perpendicular distance of the observed midpoint to each wall line
+    rel = mid[:, None, :] - a[None, :, :]
+    perp = np.abs(rel[..., 0] * u[:, 1] - rel[..., 1] * u[:, 0])
+    along = rel[..., 0] * u[:, 0] + rel[..., 1] * u[:, 1]
+    ang = np.abs(wrap_angle(2 * (obs_angle[:, None] - wall_angle[None, :]))) / 2
+    ok = (
+        (perp <= LINE_GATE_RHO_M)
+        & (ang <= LINE_GATE_ALPHA_RAD)
+        & (along > -0.5)
+        & (along < wall_len + 0.5)
+    )
+    hit = ok.any(axis=1)
+    if hit.any():
+        # the nearest line of those that pass (the first of equals, as argmin over them)
+        j = np.where(ok, perp, np.inf).argmin(axis=1)
+        out[hit] = canonical[walls[j[hit]]]
     return out
+
+
+#: the last table's wall geometry (the pipeline asks once per keyframe of one run): the
+#: table, then its walls' rows, first ends, lengths, unit directions and their angles
+_WALLS: list[Any] = []
+
+
+def _wall_geometry(
+    truth: LandmarkTable,
+) -> tuple[IntArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The walls of ``truth`` (rows), their first ends, lengths (at least 1e-9), unit
+    directions and the directions' angles. Kept for the last ``truth`` object (records
+    are immutable)."""
+    if _WALLS and _WALLS[0] is truth:
+        return _WALLS[1], _WALLS[2], _WALLS[3], _WALLS[4], _WALLS[5]
+    walls = np.flatnonzero(truth.kind == int(LandmarkKind.LINE))
+    a, b = truth.xy[walls], truth.xy2[walls]
+    wall_dir = b - a
+    wall_len = np.maximum(np.linalg.norm(wall_dir, axis=1), 1e-9)
+    u = wall_dir / wall_len[:, None]
+    _WALLS[:] = [truth, walls, a, wall_len, u, np.arctan2(u[:, 1], u[:, 0])]
+    return walls, a, wall_len, u, _WALLS[5]

@@ -60,6 +60,9 @@ DUPLICATE_M = 1.0
 #: weight of the newest back-end correction of the pose in their running second moment
 _CORRECTION_WEIGHT = 0.2
 
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
+
 _POINT = 0
 _LINE = 1
 _SPIKE = int(LandmarkKind.SPIKE)
@@ -179,7 +182,11 @@ def points_to_world(
     g_pose = np.zeros((z.shape[0], 2, 3))
     g_pose[:, 0, 0] = g_pose[:, 1, 1] = 1.0
     g_pose[:, 0, 2], g_pose[:, 1, 2] = -z[:, 0] * s, z[:, 0] * c
-    g_z = np.stack([np.stack([c, -z[:, 0] * s], 1), np.stack([s, z[:, 0] * c], 1)], 1)
+    # [[c, -r s], [s, r c]] per row (filled in place: the stacks it replaced built the
+    # same C-ordered array)
+    g_z = np.empty((z.shape[0], 2, 2))
+    g_z[:, 0, 0], g_z[:, 0, 1] = c, -z[:, 0] * s
+    g_z[:, 1, 0], g_z[:, 1, 1] = s, z[:, 0] * c
     cov = g_pose @ pose_cov @ g_pose.transpose(0, 2, 1) + g_z @ r_cov @ g_z.transpose(0, 2, 1)
     return p, cov
 
@@ -796,7 +803,8 @@ class Associator:
         d0 = np.ascontiguousarray(rows[:, s_dr])
         c0 = np.ascontiguousarray(rows[:, s_cov]).reshape(-1, 3, 3)
         j0 = np.ascontiguousarray(rows[:, s_jb])
-        phi = np.broadcast_to(np.eye(3), (idx.size, 3, 3)).copy()
+        phi = np.empty((idx.size, 3, 3))
+        phi[:] = _EYE3
         phi[:, 0, 2] = -(self._dr[1] - d0[:, 1])
         phi[:, 1, 2] = self._dr[0] - d0[:, 0]
         q = self._dr_cov[None] - phi @ c0 @ phi.transpose(0, 2, 1)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mapping.association import Associator, _compose, _invert
+from mapping.association import Associator, _compose, _invert, points_to_world
 from mapping.config import AssociationConfig, NoiseConfig
 from semslam.core.observations import LineObservations, PointObservations
 from semslam.core.se2 import between_poses, compose_poses, invert_poses
@@ -80,3 +80,29 @@ def test_sightings_records_equal_the_checked_constructors() -> None:
         assert a.dtype == b.dtype and np.array_equal(a, b)
     assert np.array_equal(got.point_ids, np.arange(n)[po])
     assert np.array_equal(got.line_ids, np.arange(n, 2 * n)[lo])
+
+
+def _points_to_world_stacked(pose, pose_cov, z, r_cov):  # type: ignore[no-untyped-def]
+    """``points_to_world`` with its Jacobian built by nested stacks, as it was."""
+    a = pose[2] + z[:, 1]
+    c, s = np.cos(a), np.sin(a)
+    p = np.stack([pose[0] + z[:, 0] * c, pose[1] + z[:, 0] * s], axis=1)
+    g_pose = np.zeros((z.shape[0], 2, 3))
+    g_pose[:, 0, 0] = g_pose[:, 1, 1] = 1.0
+    g_pose[:, 0, 2], g_pose[:, 1, 2] = -z[:, 0] * s, z[:, 0] * c
+    g_z = np.stack([np.stack([c, -z[:, 0] * s], 1), np.stack([s, z[:, 0] * c], 1)], 1)
+    cov = g_pose @ pose_cov @ g_pose.transpose(0, 2, 1) + g_z @ r_cov @ g_z.transpose(0, 2, 1)
+    return p, cov
+
+
+def test_points_to_world_equals_the_stacked_jacobian_form_bit_for_bit() -> None:
+    rng = np.random.default_rng(9)
+    for m in (1, 2, 3, 7, 40):
+        for _ in range(50):
+            pose = rng.normal(0, 10, 3)
+            l = rng.normal(size=(3, 3))
+            z = np.column_stack([rng.uniform(0.2, 30, m), rng.uniform(-np.pi, np.pi, m)])
+            r = rng.normal(size=(m, 2, 2))
+            got = points_to_world(pose, l @ l.T, z, r @ r.transpose(0, 2, 1))
+            want = _points_to_world_stacked(pose, l @ l.T, z, r @ r.transpose(0, 2, 1))
+            assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])

@@ -18,6 +18,7 @@ near the robot project to wrong places (the layers fuse these cues with lidar ge
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -25,13 +26,14 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from perception.camera._cue_kernels import patch_features, percentile_ranks
 from perception.camera.geometry import pixel_rays
 from perception.config import CameraConfig
 from semslam.core.checks import as_array
 from semslam.core.cues import ImageCues
 from semslam.core.records import CameraFrame, CameraModel
 from semslam.core.se2 import Pose2
-from semslam.core.types import BoolArray, FloatArray
+from semslam.core.types import BoolArray, FloatArray, IntArray
 
 log = logging.getLogger(__name__)
 
@@ -108,21 +110,151 @@ class GroundCues:
         """Class likelihoods per sample: the shipped patch classifier over every feature
         (``perception.regions.patches``; ``model`` a path or ``"default"``), or with
         ``model=None`` the mean-colour model ``ImageCues.from_colour`` of ``sigma``."""
-        from perception.regions.patches import patch_likelihood, patch_model_path
+        from perception.regions.patches import patch_likelihood
 
-        if model == "default" and not patch_model_path().is_file():
-            log.warning("terrain cues: no shipped patch model; using the mean-colour model")
-            model = None
-        if model is None or len(self) == 0 or self.feature_names != FEATURE_NAMES:
+        path: str | None = model
+        if model == "default":
+            shipped = _shipped_patch_model()
+            if shipped is None:
+                log.warning("terrain cues: no shipped patch model; using the mean-colour model")
+            path = shipped
+        if path is None or len(self) == 0 or self.feature_names != FEATURE_NAMES:
             return ImageCues.from_colour(
                 self.xy, self.rgb, sigma=sigma, weight=self.weight, radius=self.radius
             )
-        lik = patch_likelihood(self.features, None if model == "default" else model)
+        lik = patch_likelihood(self.features, path)
         return ImageCues(self.xy, lik, self.weight, radius=self.radius)
 
     @classmethod
     def empty(cls, stamp: int) -> GroundCues:
         return cls(int(stamp), np.zeros((0, 2)), np.zeros((0, len(FEATURE_NAMES))), np.zeros(0))
+
+
+@dataclass(frozen=True, slots=True)
+class _PatchGeometry:
+    """Where the patches of one camera meet the ground, and what follows from it alone:
+    the usable patches (``ok`` over the ``rows x cols`` grid, row-major), their
+    robot-frame ``xy``, the viewing-geometry features, radius and weight (of the
+    usable patches, in that order)."""
+
+    rows: int
+    cols: int
+    ok: BoolArray
+    xy: FloatArray
+    view: FloatArray
+    radius: FloatArray
+    weight: FloatArray
+
+
+#: per camera, patch size, ground depth and range (the ground robot's are constant)
+_GEOMETRY: dict[tuple[object, ...], _PatchGeometry] = {}
+_GEOMETRY_SIZE = 8
+
+
+def _patch_geometry(
+    camera: CameraModel,
+    p: int,
+    depth: float | FloatArray,
+    limit: float,
+    known: BoolArray | None = None,
+) -> _PatchGeometry:
+    """The patches' ground geometry for ``depth`` (the ground's z below the camera
+    centre, per patch or one for all)."""
+    rows, cols = camera.height // p, camera.width // p
+    # ground intersection of the patch centres and of the patches' top corners
+    jj, ii = np.meshgrid(np.arange(cols), np.arange(rows))
+    centres = np.column_stack([(jj.ravel() + 0.5) * p - 0.5, (ii.ravel() + 0.5) * p - 0.5])
+    tops = np.column_stack([jj.ravel() * p, ii.ravel() * p]).astype(np.float64)
+    tops_r = tops + np.array([p - 1.0, 0.0])
+    origin = camera.robot_from_camera[:3, 3]
+
+    def hit(px: FloatArray) -> tuple[FloatArray, BoolArray]:
+        rays = pixel_rays(px, camera, "robot")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = depth / rays[:, 2]
+        ok = np.isfinite(s) & (s > 0)
+        return origin[None, :2] + np.where(ok, s, 0.0)[:, None] * rays[:, :2], ok
+
+    xy_robot, ok = hit(centres)
+    _, ok_tl = hit(tops)
+    _, ok_tr = hit(tops_r)
+    ok &= ok_tl & ok_tr
+    if known is not None:
+        ok &= known
+    dist = np.hypot(xy_robot[:, 0], xy_robot[:, 1])
+    ok &= dist <= limit
+    depth_ok = np.broadcast_to(depth, ok.shape)[ok]
+    ray_len = np.hypot(dist[ok], depth_ok)
+    # one pixel's ground footprint: range over focal length, stretched by the grazing angle
+    incidence = np.abs(depth_ok) / np.maximum(ray_len, 1e-9)
+    footprint = ray_len / camera.fx / np.maximum(incidence, 0.05)
+    view = np.column_stack([np.log10(footprint), incidence])
+    # the patch covers (p px * lateral footprint) x (p px * footprint along the range)
+    area = (p * ray_len / camera.fx) * (p * footprint)
+    radius = np.sqrt(area / math.pi)
+    weight = 1.0 / (1.0 + (ray_len / 4.0) ** 2)
+    out = _PatchGeometry(rows, cols, ok, xy_robot[ok], view, radius, weight)
+    for a in (out.ok, out.xy, out.view, out.radius, out.weight):
+        a.setflags(write=False)
+    return out
+
+
+def _cached_geometry(camera: CameraModel, p: int, depth: float, limit: float) -> _PatchGeometry:
+    """:func:`_patch_geometry` of one depth for all patches, remembered for the last
+    few cameras and depths (a ground camera's is the same for every frame)."""
+    key = (
+        camera.width,
+        camera.height,
+        float(camera.fx),
+        float(camera.fy),
+        float(camera.cx),
+        float(camera.cy),
+        camera.distortion.tobytes(),
+        camera.robot_from_camera.tobytes(),
+        p,
+        float(depth),
+        float(limit),
+    )
+    geo = _GEOMETRY.get(key)
+    if geo is None:
+        geo = _patch_geometry(camera, p, depth, limit)
+        if len(_GEOMETRY) >= _GEOMETRY_SIZE:
+            del _GEOMETRY[next(iter(_GEOMETRY))]
+        _GEOMETRY[key] = geo
+    return geo
+
+
+@functools.lru_cache(maxsize=1)
+def _hue_tables() -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Per 8-bit hue and saturation: the saturation (0..1) and the cosine and sine of the
+    hue, computed by numpy as the per-pixel arrays were (float32)."""
+    levels = np.arange(256, dtype=np.float32)
+    hue = levels * (2 * math.pi / 256.0)
+    out = (np.cos(hue), np.sin(hue), levels / 255.0)
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _percentile_ranks(n: int) -> tuple[IntArray, FloatArray]:
+    return percentile_ranks(n, (10.0, 90.0))
+
+
+_SHIPPED_MODEL: list[str] = []
+
+
+def _shipped_patch_model() -> str | None:
+    """The shipped patch model's path, None while it is missing (remembered once found:
+    the package resources' lookup cost more than the cues' classification)."""
+    if not _SHIPPED_MODEL:
+        from perception.regions.patches import patch_model_path
+
+        path = patch_model_path()
+        if not path.is_file():
+            return None
+        _SHIPPED_MODEL.append(str(path))
+    return _SHIPPED_MODEL[0]
 
 
 def ground_cues(
@@ -169,115 +301,61 @@ def ground_cues(
     rows, cols = camera.height // p, camera.width // p
     if rows == 0 or cols == 0:
         return GroundCues.empty(frame.stamp)
-    # ground intersection of the patch centres and of the patches' top corners
-    jj, ii = np.meshgrid(np.arange(cols), np.arange(rows))
-    centres = np.column_stack([(jj.ravel() + 0.5) * p - 0.5, (ii.ravel() + 0.5) * p - 0.5])
-    tops = np.column_stack([jj.ravel() * p, ii.ravel() * p]).astype(np.float64)
-    tops_r = tops + np.array([p - 1.0, 0.0])
-    origin = camera.robot_from_camera[:3, 3]
-    depth: float | FloatArray = -altitude_m - origin[2]
-    if patch_height_m is not None:
+    depth = -altitude_m - float(camera.robot_from_camera[2, 3])
+    if patch_height_m is None:
+        geo = _cached_geometry(camera, p, depth, limit)
+    else:
         lift = np.asarray(patch_height_m, np.float64)
         if lift.shape != (rows, cols):
             raise ValueError(
                 f"ground_cues.patch_height_m: expected shape {(rows, cols)}, got {lift.shape}"
             )
-        depth = depth + np.nan_to_num(lift.ravel(), nan=0.0)
-        known = np.isfinite(lift.ravel())
-
-    def hit(px: FloatArray) -> tuple[FloatArray, BoolArray]:
-        rays = pixel_rays(px, camera, "robot")
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s = depth / rays[:, 2]
-        ok = np.isfinite(s) & (s > 0)
-        return origin[None, :2] + np.where(ok, s, 0.0)[:, None] * rays[:, :2], ok
-
-    xy_robot, ok = hit(centres)
-    _, ok_tl = hit(tops)
-    _, ok_tr = hit(tops_r)
-    ok &= ok_tl & ok_tr
-    if patch_height_m is not None:
-        ok &= known
-    dist = np.hypot(xy_robot[:, 0], xy_robot[:, 1])
-    ok &= dist <= limit
-    if not np.any(ok):
+        geo = _patch_geometry(
+            camera,
+            p,
+            depth + np.nan_to_num(lift.ravel(), nan=0.0),
+            limit,
+            np.isfinite(lift.ravel()),
+        )
+    if geo.xy.shape[0] == 0:
         return GroundCues.empty(frame.stamp)
-    # per-patch statistics, in bulk over (rows, p, cols, p) blocks, of the patch rows
+    # per-patch statistics (compiled: perception.camera._cue_kernels) of the patch rows
     # that hold a usable patch only (the sky and the ground beyond ``limit`` cost
     # nothing), with one pixel of context above and below for the derivative filters
-    okr = ok.reshape(rows, cols)
+    okr = geo.ok.reshape(rows, cols)
     used = np.flatnonzero(okr.any(axis=1))
     r0, r1 = int(used[0]), int(used[-1]) + 1
     top_px, bottom_px = r0 * p, r1 * p
     pad0 = 1 if top_px > 0 else 0
     pad1 = 1 if r1 < rows else 0
-    sel = okr[r0:r1].ravel()
-    rows = r1 - r0
-    crop = img[top_px:bottom_px, : cols * p].astype(np.float32)
-    hsv = cv2.cvtColor(img[top_px:bottom_px, : cols * p], cv2.COLOR_RGB2HSV_FULL).astype(np.float32)
+    patch_rows, patch_cols = np.nonzero(okr[r0:r1])
+    colour = np.ascontiguousarray(img[top_px:bottom_px, : cols * p])
+    hsv = cv2.cvtColor(colour, cv2.COLOR_RGB2HSV_FULL)
     g_ctx = grey[top_px - pad0 : bottom_px + pad1, : cols * p].astype(np.float32)
     inner = slice(pad0, pad0 + bottom_px - top_px)
-    g = g_ctx[inner]
-    gx = cv2.Sobel(g_ctx, cv2.CV_32F, 1, 0, ksize=3)[inner] / 8.0
-    gy = cv2.Sobel(g_ctx, cv2.CV_32F, 0, 1, ksize=3)[inner] / 8.0
-    grad = np.sqrt(gx * gx + gy * gy)
-
-    def blocks(a: np.ndarray) -> np.ndarray:
-        """``(usable patches, p * p, channels)`` pixels of ``a`` (the cropped rows)."""
-        return (
-            a.reshape(rows, p, cols, p, -1)
-            .transpose(0, 2, 1, 3, 4)
-            .reshape(rows * cols, p * p, -1)[sel]
-        )
-
-    rgb = blocks(crop).mean(axis=1)
-    cb = blocks(crop)
-    hb = blocks(hsv)
-    hue = hb[:, :, 0] * (2 * math.pi / 256.0)
-    sat = hb[:, :, 1] / 255.0
-    wsum = np.maximum(sat.sum(axis=1), 1e-6)
-    hue_cos = (sat * np.cos(hue)).sum(axis=1) / wsum
-    hue_sin = (sat * np.sin(hue)).sum(axis=1) / wsum
-    # hue is meaningless without saturation: scale by the mean saturation
-    mean_sat = sat.mean(axis=1)
-    gb = blocks(g[:, :, None])[:, :, 0]
-    gmean = np.maximum(gb.mean(axis=1), 1.0)
-    # chromaticity (colour / brightness) varies little inside one material
-    chrom = cb / np.maximum(cb.sum(axis=2, keepdims=True), 1.0)
-    lap = cv2.Laplacian(g_ctx, cv2.CV_32F, ksize=1)[inner]
-    gxx = blocks((gx * gx)[:, :, None])[:, :, 0].mean(axis=1)
-    gyy = blocks((gy * gy)[:, :, None])[:, :, 0].mean(axis=1)
-    gxy = blocks((gx * gy)[:, :, None])[:, :, 0].mean(axis=1)
-    coherence = np.sqrt((gxx - gyy) ** 2 + 4 * gxy**2) / np.maximum(gxx + gyy, 1e-3)
+    gx = np.ascontiguousarray(cv2.Sobel(g_ctx, cv2.CV_32F, 1, 0, ksize=3)[inner] / 8.0)
+    gy = np.ascontiguousarray(cv2.Sobel(g_ctx, cv2.CV_32F, 0, 1, ksize=3)[inner] / 8.0)
+    lap = np.ascontiguousarray(cv2.Laplacian(g_ctx, cv2.CV_32F, ksize=1)[inner])
+    cos_t, sin_t, sat_t = _hue_tables()
+    ranks, gammas = _percentile_ranks(p * p)
     q = 4 if p % 4 == 0 and p >= 8 else 1
-    coarse = gb.reshape(-1, p // q, q, p // q, q).mean(axis=(2, 4)).reshape(gb.shape[0], -1)
-    p10, p90 = np.percentile(gb, [10, 90], axis=1)
-    feats = np.column_stack(
-        [
-            hue_cos * mean_sat,
-            hue_sin * mean_sat,
-            mean_sat,
-            hb[:, :, 2].mean(axis=1) / 255.0,
-            rgb,
-            gb.std(axis=1) / 255.0,
-            blocks(grad[:, :, None]).mean(axis=1)[:, 0] / 255.0,
-            chrom.std(axis=1).mean(axis=1) * 10.0,
-            p10 / gmean,
-            p90 / gmean,
-            blocks(np.abs(lap)[:, :, None]).mean(axis=1)[:, 0] / 255.0,
-            coherence,
-            coarse.std(axis=1) / 255.0,
-        ]
+    stats = patch_features(
+        colour,
+        hsv,
+        np.ascontiguousarray(grey[top_px:bottom_px, : cols * p]),
+        gx,
+        gy,
+        lap,
+        patch_rows.astype(np.int64),
+        patch_cols.astype(np.int64),
+        p,
+        cos_t,
+        sin_t,
+        sat_t,
+        ranks,
+        gammas,
+        q,
     )
-    depth_ok = np.broadcast_to(depth, ok.shape)[ok]
-    ray_len = np.hypot(dist[ok], depth_ok)
-    # one pixel's ground footprint: range over focal length, stretched by the grazing angle
-    incidence = np.abs(depth_ok) / np.maximum(ray_len, 1e-9)
-    footprint = ray_len / camera.fx / np.maximum(incidence, 0.05)
-    feats = np.column_stack([feats, np.log10(footprint), incidence])
-    # the patch covers (p px * lateral footprint) x (p px * footprint along the range)
-    area = (p * ray_len / camera.fx) * (p * footprint)
-    radius = np.sqrt(area / math.pi)
-    weight = 1.0 / (1.0 + (ray_len / 4.0) ** 2)
-    world = world_from_robot.transform_points(xy_robot[ok])
-    return GroundCues(int(frame.stamp), world, feats.astype(np.float64), weight, radius=radius)
+    feats = np.column_stack([stats, geo.view])
+    world = world_from_robot.transform_points(geo.xy)
+    return GroundCues(int(frame.stamp), world, feats, geo.weight.copy(), radius=geo.radius.copy())

@@ -228,11 +228,18 @@ class KeyframeDatabase:
     def features(self, keyframe_id: int) -> Features:
         return self._features[keyframe_id]
 
-    def add(self, keyframe_id: int, features: Features) -> None:
-        """Index a keyframe. Ids must be unique (a repeated id is an error)."""
+    def vector(self, features: Features) -> NDArray[np.float32]:
+        """The bag-of-words vector of ``features`` as the database stores and queries it."""
+        return self.vocabulary.bow(features.descriptors).astype(np.float32)
+
+    def add(
+        self, keyframe_id: int, features: Features, vector: NDArray[np.float32] | None = None
+    ) -> None:
+        """Index a keyframe. Ids must be unique (a repeated id is an error). ``vector``:
+        its :meth:`vector` when the caller has it already."""
         if keyframe_id in self._features:
             raise PerceptionError(f"keyframe {keyframe_id} is already in the database")
-        v = self.vocabulary.bow(features.descriptors).astype(np.float32)
+        v = self.vector(features) if vector is None else vector
         if self._count == self._vectors.shape[0]:
             grown = np.zeros((max(16, 2 * self._count), self.vocabulary.size), np.float32)
             grown[: self._count] = self._vectors[: self._count]
@@ -243,15 +250,20 @@ class KeyframeDatabase:
         self._features[int(keyframe_id)] = features
 
     def query(
-        self, features: Features, exclude_recent: int | None = None, k: int | None = None
+        self,
+        features: Features,
+        exclude_recent: int | None = None,
+        k: int | None = None,
+        vector: NDArray[np.float32] | None = None,
     ) -> list[LoopCandidate]:
-        """Best ``k`` keyframes by similarity (the ``exclude_recent`` newest are skipped)."""
+        """Best ``k`` keyframes by similarity (the ``exclude_recent`` newest are skipped);
+        ``vector``: the features' :meth:`vector` when the caller has it already."""
         recent = self.config.exclude_recent if exclude_recent is None else exclude_recent
         k = self.config.candidates if k is None else k
         n = self._count - max(0, recent)
         if n <= 0 or len(features) == 0:
             return []
-        q = self.vocabulary.bow(features.descriptors).astype(np.float32)
+        q = self.vector(features) if vector is None else vector
         scores = 1.0 - 0.5 * np.abs(self._vectors[:n] - q[None, :]).sum(axis=1)
         order = np.argsort(-scores, kind="stable")[:k]
         return [
@@ -274,10 +286,13 @@ class LoopDetector:
         self.config = config or CameraConfig()
         self.database = KeyframeDatabase(self.config.loop, vocabulary)
 
-    def candidates(self, features: Features) -> list[VerifiedLoop]:
-        """Verified loops of ``features`` against the database (best first), no insertion."""
+    def candidates(
+        self, features: Features, vector: NDArray[np.float32] | None = None
+    ) -> list[VerifiedLoop]:
+        """Verified loops of ``features`` against the database (best first), no insertion
+        (``vector``: the features' bag-of-words vector, when known)."""
         out = []
-        for cand in self.database.query(features):
+        for cand in self.database.query(features, vector=vector):
             loop = verify_loop(
                 features,
                 self.database.features(cand.keyframe_id),
@@ -293,8 +308,10 @@ class LoopDetector:
 
     def process(self, keyframe_id: int, features: Features) -> list[VerifiedLoop]:
         """Verified loops of a new keyframe, which is then added to the database."""
-        loops = self.candidates(features)
-        self.database.add(keyframe_id, features)
+        # one bag-of-words vector for the query and the insertion
+        vector = self.database.vector(features) if len(features) else None
+        loops = self.candidates(features, vector)
+        self.database.add(keyframe_id, features, vector)
         for lp in loops:
             log.info(
                 "loop: keyframe %d ~ %d (%d inliers, score %.3f)",

@@ -152,3 +152,19 @@ def _random_features(rng: np.random.Generator) -> Features:
     z = np.zeros(n)
     desc = rng.integers(0, 256, (n, 32), dtype=np.uint8)
     return Features(rng.uniform(0, 300, (n, 2)), z, z, z, np.zeros(n, np.int64), desc, (320, 240))
+
+
+def test_a_given_vector_is_the_one_the_database_computes() -> None:
+    rng = np.random.default_rng(3)
+    feats = [_random_features(rng) for _ in range(5)]
+    loop = dataclasses.replace(CAMERA_CONFIG.loop, exclude_recent=0, min_score=0.0)
+    computed, given = KeyframeDatabase(loop), KeyframeDatabase(loop)
+    for i, f in enumerate(feats):
+        v = given.vector(f)
+        assert v.dtype == np.float32 and v.sum() == pytest.approx(1.0, rel=1e-5)
+        assert computed.query(f, k=10) == given.query(f, k=10, vector=v)
+        computed.add(i, f)
+        given.add(i, f, v)
+    # the query's own vector scores 1 against itself, another's does not
+    assert given.query(feats[2], k=1)[0].keyframe_id == 2
+    assert given.query(feats[2], k=1, vector=given.vector(feats[3]))[0].keyframe_id == 3

@@ -29,7 +29,7 @@ import numpy as np
 from mapping.backend import Backend
 from perception.camera.ground_vo import GroundOdometry
 from perception.camera.loop import LoopDetector
-from perception.camera.orb import Features
+from perception.camera.orb import Features, detect, orb_lower_bound
 from perception.camera.terrain_cues import ground_cues
 from perception.camera.tracks import VisualTracker
 from perception.config import CameraConfig
@@ -89,6 +89,26 @@ def _sensor_aware(backend: Backend) -> GraphBackend | None:
 
 
 @dataclass
+class DeferredFeatures:
+    """A keyframe's grey image whose ORB features are detected when first asked for
+    (:meth:`features`); ``at_least`` of them are certain without detecting them
+    (``perception.camera.orb_lower_bound``: FAST on the image itself, a tenth of ORB's
+    cost). Most keyframes' features are never used: the pipeline queries the loop
+    detector with every ``loops.camera_every``-th keyframe only, and of the others asks
+    only whether the image has features (``camera_keyframes_featureless``)."""
+
+    grey: np.ndarray
+    at_least: int
+    config: CameraConfig
+    _features: Features | None = None
+
+    def features(self) -> Features:
+        if self._features is None:
+            self._features = detect(self.grey, self.config)
+        return self._features
+
+
+@dataclass
 class CameraFusion:
     stream: CameraStream
     tracker: VisualTracker
@@ -96,7 +116,13 @@ class CameraFusion:
     #: how far (ns) a frame's stamp may be from a keyframe's to belong to it
     tolerance_ns: int
     next_frame: int = 0
-    keyframe_features: dict[int, Features] = field(default_factory=dict)
+    #: features of the keyframes' frames (those of the frame before when a frame is
+    #: bad), detected at once or when asked for (:meth:`featureless`,
+    #: :meth:`loop_candidates`); the pipeline pops them once used
+    keyframe_features: dict[int, Features | DeferredFeatures] = field(default_factory=dict)
+    #: keyframes whose index is a multiple of this have their features detected at once
+    #: (the pipeline's loop queries, ``loops.camera_every``); 0: none
+    eager_every: int = 0
     #: the relative yaw of each loop candidate of the last :meth:`loop_candidates` call
     loop_yaw: dict[int, float] = field(default_factory=dict)
     _descriptors: dict[int, np.ndarray] = field(default_factory=dict)
@@ -120,6 +146,11 @@ class CameraFusion:
     vo_factors: int = 0
     vo_failures: int = 0
     vo_rejected: int = 0
+    #: the features of the last good frame (the tracker's, or not detected yet)
+    _last: Features | DeferredFeatures | None = None
+    #: the keyframe holding the last deferred entry (dropped at the next keyframe unless
+    #: the pipeline popped it: nothing reads an older keyframe's features)
+    _deferred_at: int | None = None
 
     @classmethod
     def for_run(cls, run: Run, config: SemslamConfig) -> CameraFusion:
@@ -138,6 +169,7 @@ class CameraFusion:
             else 5.0
         )
         vo = config.camera.ground_vo
+        loops = config.pipeline.loops
         return cls(
             stream,
             VisualTracker(stream.model, config.camera),
@@ -149,6 +181,7 @@ class CameraFusion:
             cue_range=_cue_range(run, config),
             odometry=odometry,
             odom_sigmas=(noise.odom_trans_sigma, noise.odom_rot_sigma),
+            eager_every=max(1, loops.camera_every) if loops.enabled else 0,
             # the odometry moves the frames' motion onto the keyframes: without it, off
             ground_vo=(
                 GroundOdometry(stream.model, config.camera)
@@ -181,7 +214,8 @@ class CameraFusion:
         enabled) bearing sightings.
 
         Without visual landmarks the tracks serve nothing: only that one frame is read
-        and its features detected (park 120 s: tracking was 60 % of the camera stage)."""
+        (park 120 s: tracking was 60 % of the camera stage), and its features are
+        detected when they are used (:class:`DeferredFeatures`)."""
         stamps = self.stream.stamps
         end = int(np.searchsorted(stamps, stamp + self.tolerance_ns, side="right"))
         window = np.arange(self.next_frame, end)
@@ -191,7 +225,7 @@ class CameraFusion:
             self.next_frame = max(self.next_frame, end)
             if chosen >= 0:
                 frame = self.stream.frame(chosen)
-                self.tracker.detect(frame)
+                self._detect(pose_index, frame)
                 self.frames += 1
                 self._keyframe_frame(pose_index, frame)
                 self._ground_odometry(backend, pose_index, stamp, frame)
@@ -201,6 +235,7 @@ class CameraFusion:
             self.next_frame += 1
             frame = self.stream.frame(i)
             bearings = self.tracker.process(frame)
+            self._last = self.tracker.last_features
             self.frames += 1
             if i != chosen:
                 continue
@@ -225,6 +260,32 @@ class CameraFusion:
             self.sightings += len(bearings)
             for lid, desc in zip(ids.tolist(), bearings.descriptor, strict=True):
                 self._descriptors.setdefault(lid, desc.copy())
+
+    def _detect(self, pose_index: int, frame: CameraFrame) -> None:
+        """The keyframe frame's features: detected now for a keyframe the pipeline will
+        query the loop detector with, else deferred. A bad frame (logged) keeps the last
+        good frame's."""
+        if self.eager_every > 0 and pose_index % self.eager_every == 0:
+            feats = self.tracker.detect(frame)
+            if feats is not None:
+                self._last = feats
+            return
+        grey = self.tracker.accept(frame)
+        if grey is not None:
+            cfg = self.tracker.config
+            self._last = DeferredFeatures(grey, orb_lower_bound(grey, cfg), cfg)
+
+    def featureless(self, pose_index: int, minimum: int) -> bool:
+        """Whether keyframe ``pose_index`` has fewer than ``minimum`` features (none
+        recorded counts as none); detects them only when the lower bound is short."""
+        entry = self.keyframe_features.get(pose_index)
+        if entry is None:
+            return True
+        if isinstance(entry, DeferredFeatures):
+            if entry.at_least >= minimum:
+                return False
+            entry = entry.features()
+        return len(entry) < minimum
 
     def _ground_odometry(
         self, backend: Backend, pose_index: int, stamp: int, frame: CameraFrame
@@ -293,10 +354,16 @@ class CameraFusion:
         )
 
     def _keyframe_frame(self, pose_index: int, frame: CameraFrame) -> None:
-        """The keyframe's features (the tracker's last) and, every ``cues_every``-th
+        """The keyframe's features (the last good frame's) and, every ``cues_every``-th
         keyframe, its terrain cues."""
-        if self.tracker.last_features is not None:
-            self.keyframe_features[pose_index] = self.tracker.last_features
+        if self._deferred_at is not None:
+            if isinstance(self.keyframe_features.get(self._deferred_at), DeferredFeatures):
+                del self.keyframe_features[self._deferred_at]
+            self._deferred_at = None
+        if self._last is not None:
+            self.keyframe_features[pose_index] = self._last
+            if isinstance(self._last, DeferredFeatures):
+                self._deferred_at = pose_index
         if pose_index % self.cues_every == 0:
             gc = ground_cues(
                 frame,
@@ -317,7 +384,8 @@ class CameraFusion:
 
     def loop_candidates(self, pose_index: int) -> list[int]:
         """Older keyframes that look like this one (verified by the detector's geometry)."""
-        feats = self.keyframe_features.pop(pose_index, None)
+        entry = self.keyframe_features.pop(pose_index, None)
+        feats = entry.features() if isinstance(entry, DeferredFeatures) else entry
         self.loop_yaw = {}
         if feats is None or len(feats) == 0:
             return []

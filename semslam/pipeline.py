@@ -722,9 +722,8 @@ class Pipeline:
             if st.camera is not None:
                 with timer.stage("camera"):
                     st.camera.process_until(backend, pose_index, int(kfs.stamps[k]))
-                feats = st.camera.keyframe_features.get(pose_index)
                 st.degradation.camera_keyframes_featureless += int(
-                    feats is None or len(feats) < MIN_CAMERA_FEATURES
+                    st.camera.featureless(pose_index, MIN_CAMERA_FEATURES)
                 )
             with timer.stage("backend"):
                 backend.update()

@@ -335,3 +335,60 @@ def test_ground_odometry_goes_onto_the_keyframes_and_is_checked_against_the_whee
             checked += 1
     # the keyframes' motion is not the frames' (the robot turns and speeds up)
     assert moved > 1e-3 and checked >= 3
+
+
+def test_deferred_keyframe_features_are_the_features_detected_at_once() -> None:
+    from dataclasses import replace
+    from pathlib import Path
+
+    from datasets_synthetic import simulate
+    from perception.camera.orb import detect
+    from semslam.camera_stage import CameraFusion, DeferredFeatures
+    from semslam.config import SemslamConfig
+    from semslam.core.records import CameraStream
+
+    run = simulate("plaza", "ground", 8.0, seed=2)
+    cam = next(iter(run.cameras.values()))
+    # some frames black (a bad frame keeps the last good frame's features), some flat
+    # but for a few squares (fewer features than the pipeline asks for)
+    bad, sparse = set(cam.paths[6:9]), set(cam.paths[12:15])
+
+    def reader(path: Path) -> np.ndarray:
+        img = cam.reader(path)
+        if path in bad:
+            return np.zeros_like(img)
+        if path in sparse:
+            out = np.full_like(img, 90)
+            out[100:106, 150:156] = 220
+            return out
+        return img
+
+    stream = CameraStream(cam.name, cam.model, cam.stamps, cam.paths, reader)
+    run = replace(run, cameras={cam.name: stream})
+    fusion = CameraFusion.for_run(run, SemslamConfig())
+    assert fusion.eager_every > 1
+    last = None
+    deferred = 0
+    for k, stamp in enumerate(cam.stamps.tolist()):
+        fusion.process_until(None, k, int(stamp))  # type: ignore[arg-type]  # no VO, no bearings
+        frame = stream.frame(k)
+        if frame.image.any():
+            last = detect(frame.image, fusion.tracker.config)
+        entry = fusion.keyframe_features.get(k)
+        deferred += isinstance(entry, DeferredFeatures)
+        for minimum in (1, 20, 200, 10_000):
+            assert fusion.featureless(k, minimum) == (last is None or len(last) < minimum)
+        feats = entry.features() if isinstance(entry, DeferredFeatures) else entry
+        assert feats is not None and last is not None
+        assert np.array_equal(feats.keypoints, last.keypoints)
+        assert np.array_equal(feats.descriptors, last.descriptors)
+        # an older keyframe's deferred image is not kept
+        older = [j for j, e in fusion.keyframe_features.items() if isinstance(e, DeferredFeatures)]
+        assert older in ([], [k])
+        # deferred or not, a loop query detects them and indexes them
+        if k % 2 == 0:
+            size = len(fusion.detector.database)
+            fusion.loop_candidates(k)
+            assert len(fusion.detector.database) == size + 1
+            assert fusion.detector.database.features(k) is feats
+    assert deferred > len(cam.stamps) // 2

@@ -223,13 +223,68 @@ def _detect_grey(
     if descriptors is None or len(keypoints) == 0:
         return Features.empty(size)
     level_pts: FloatArray = np.asarray(cv2.KeyPoint.convert(keypoints), np.float64).reshape(-1, 2)
-    rows = np.array([(k.size, k.angle, k.response, k.octave) for k in keypoints], np.float64)
+    # one list per attribute: a third less time than a list of per-keypoint tuples
+    rows = np.empty((len(keypoints), 4), np.float64)
+    rows[:, 0] = [k.size for k in keypoints]
+    rows[:, 1] = [k.angle for k in keypoints]
+    rows[:, 2] = [k.response for k in keypoints]
+    rows[:, 3] = [k.octave for k in keypoints]
     pts = _level_to_image(level_pts, rows[:, 3], size, cfg.orb_scale)
     angles = np.deg2rad(rows[:, 1])
     angles = np.mod(angles + math.pi, 2 * math.pi) - math.pi
     return Features(
         pts, rows[:, 0], angles, rows[:, 2], rows[:, 3].astype(np.int64), descriptors, size
     )
+
+
+#: OpenCV ORB's ``edgeThreshold`` (its default, which :func:`_orb` keeps): keypoints
+#: nearer the image border than this are dropped on every pyramid level
+ORB_EDGE = 31
+
+
+@functools.lru_cache(maxsize=16)
+def _fast(threshold: int) -> Any:
+    return cv2.FastFeatureDetector.create(threshold, True, cv2.FAST_FEATURE_DETECTOR_TYPE_9_16)
+
+
+def _level0_quota(features: int, levels: int, scale: float) -> int:
+    """A lower bound of the features OpenCV's ORB keeps on its first pyramid level:
+    ``round(n (1 - 1/s) / (1 - s^-L))`` (all ``n`` with one level), less one for the
+    float rounding of its computation."""
+    if levels <= 1:
+        return features
+    f = 1.0 / scale
+    return max(0, math.floor(features * (1.0 - f) / (1.0 - f**levels)) - 1)
+
+
+def orb_lower_bound(grey: NDArray[np.uint8], config: CameraConfig | None = None) -> int:
+    """At least this many features come out of :func:`detect` of the grey image
+    ``grey`` (no mask), found for a tenth of its cost.
+
+    OpenCV's ORB runs, on its first pyramid level (the image itself), FAST with the same
+    threshold and non-maximum suppression, drops the corners within ``ORB_EDGE`` pixels
+    of the border and keeps the best of the rest up to the level's quota (its
+    ``retainBest`` never keeps fewer than asked). So the corners FAST finds inside that
+    border, up to the quota, are a lower bound of the whole count. The pipeline asks
+    only whether a keyframe's image has enough features, and detects the others' when
+    they are used (``semslam.camera_stage``); ``tests/perception/camera/test_orb.py``
+    checks the bound against :func:`detect`."""
+    cfg = config or CameraConfig()
+    quota = _level0_quota(cfg.orb_features, cfg.orb_levels, cfg.orb_scale)
+    h, w = grey.shape[:2]
+    if quota <= 0 or w <= 2 * ORB_EDGE or h <= 2 * ORB_EDGE:
+        return 0
+    corners = _fast(int(cfg.orb_fast_threshold)).detect(np.ascontiguousarray(grey, np.uint8))
+    if not corners:
+        return 0
+    pts = np.asarray(cv2.KeyPoint.convert(corners), np.float64).reshape(-1, 2)
+    inside = (
+        (pts[:, 0] >= ORB_EDGE)
+        & (pts[:, 1] >= ORB_EDGE)
+        & (pts[:, 0] < w - ORB_EDGE)
+        & (pts[:, 1] < h - ORB_EDGE)
+    )
+    return min(int(np.count_nonzero(inside)), quota)
 
 
 def _level_to_image(

@@ -71,12 +71,21 @@ class VisualTracker:
         need not be read. The checks of :meth:`process` (a frame not after the previous
         one, a bad image) skip the frame with a warning and leave :attr:`last_features`
         as it was."""
-        grey = frame_grey(frame, self._last_stamp, self.camera, self.config, "camera")
+        grey = self.accept(frame)
         if grey is None:
             return None
-        self._last_stamp = int(frame.stamp)
         self.last_features = _detect_grey(grey, self.config)
         return self.last_features
+
+    def accept(self, frame: CameraFrame) -> NDArray[np.uint8] | None:
+        """The checks of :meth:`detect` without the detection: the frame's grey image
+        (the frame now the last one), or ``None`` with a warning for a frame not after
+        the previous one or a bad image. :attr:`last_features` is left as it was: a
+        caller that detects the features later (``semslam.camera_stage``) keeps them."""
+        grey = frame_grey(frame, self._last_stamp, self.camera, self.config, "camera")
+        if grey is not None:
+            self._last_stamp = int(frame.stamp)
+        return grey
 
     def process(self, frame: CameraFrame) -> BearingObservations:
         stamp = int(frame.stamp)

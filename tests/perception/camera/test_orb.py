@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from perception.camera import Features, ImageError, detect, match
+from perception.camera.orb import orb_lower_bound
 from perception.config import CameraConfig
 from tests.perception.camera.images import texture, warp
 
@@ -148,3 +149,44 @@ def test_match_follows_the_ratio_and_mutual_rules_with_ties(seed: int) -> None:
     np.testing.assert_array_equal(m.pairs[:, 0], qi)
     np.testing.assert_array_equal(m.pairs[:, 1], tj)
 
+
+def _sparse(rng: np.random.Generator, n: int, edge: bool) -> np.ndarray:
+    """A flat image with ``n`` small bright squares (4 corners each), hugging the
+    border when ``edge`` (where ORB drops corners) or anywhere."""
+    img = np.full((240, 320), 60, np.uint8)
+    for _ in range(n):
+        if edge:
+            x = int(rng.choice([rng.integers(2, 22), rng.integers(292, 312)]))
+            y = int(rng.integers(2, 232))
+        else:
+            x, y = int(rng.integers(2, 312)), int(rng.integers(2, 232))
+        img[y : y + 6, x : x + 6] = 200
+    return img
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        CameraConfig(),
+        CameraConfig(orb_features=40, orb_levels=3),
+        CameraConfig(orb_features=30, orb_levels=1, orb_fast_threshold=40),
+        CameraConfig(orb_fast_threshold=5, orb_scale=1.5),
+    ],
+    ids=["default", "few-features", "one-level", "low-threshold"],
+)
+def test_orb_lower_bound_never_exceeds_the_features_found(config: CameraConfig) -> None:
+    rng = np.random.default_rng(11)
+    images = [texture(rng, 240, 320) for _ in range(4)]
+    images += [(texture(rng, 240, 320) // k + 80).astype(np.uint8) for k in (4, 8, 16)]
+    images += [_sparse(rng, n, edge) for n in (3, 6, 12, 30) for edge in (False, True)]
+    bounds = []
+    for img in images:
+        bound = orb_lower_bound(img, config)
+        found = detect(img, config)
+        # the bound counts the first pyramid level's corners only
+        assert 0 <= bound <= int(np.count_nonzero(found.octaves == 0)) <= len(found)
+        bounds.append(bound)
+    # and it is not empty where there is texture: the pipeline defers on it
+    assert min(bounds[:4]) >= min(20, config.orb_features // 4)
+    # corners hugging the border are not counted (ORB drops them)
+    assert orb_lower_bound(_sparse(np.random.default_rng(1), 30, True), config) == 0

@@ -599,16 +599,14 @@ class Associator:
             # of one Hesse line: associate them together, by their best-measured member
             if family == _LINE:
                 cluster = self._same_line_clusters(z, r_cov)
-                reps = np.array(
-                    [
-                        min(np.flatnonzero(cluster == c), key=lambda i: np.linalg.det(r_cov[i]))
-                        for c in range(int(cluster.max()) + 1)
-                    ],
-                    np.int64,
-                )
-                members = [
-                    [rows[i] for i in np.flatnonzero(cluster == c)] for c in range(reps.size)
-                ]
+                # each cluster's rows in increasing order, and its first row of the least
+                # covariance determinant (the dets of the stack, the same as one by one)
+                in_cluster: list[list[int]] = [[] for _ in range(int(cluster.max()) + 1)]
+                for i, c in enumerate(cluster.tolist()):
+                    in_cluster[c].append(i)
+                dets: list[float] = np.linalg.det(r_cov).tolist()
+                reps = np.array([min(g, key=lambda i: dets[i]) for g in in_cluster], np.int64)
+                members = [[rows[i] for i in g] for g in in_cluster]
             else:  # every point row is its own cluster
                 cluster = reps = np.arange(sel.size, dtype=np.int64)
                 members = [[row] for row in rows]
@@ -718,11 +716,12 @@ class Associator:
             flip[..., 1] = wrap_angle(nu[..., 1] + math.pi)
             s = r_cov[:, None] + r_cov[None, :]
             d2 = np.minimum(_mahalanobis2(nu, s), _mahalanobis2(flip, s))
-            for i, j in np.argwhere(np.triu(d2 < self._gate2, 1)):
-                parent[root(int(i))] = root(int(j))
+            for i, j in np.argwhere(np.triu(d2 < self._gate2, 1)).tolist():
+                parent[root(i)] = root(j)
         roots = [root(i) for i in range(m)]
-        _, cluster = np.unique(roots, return_inverse=True)
-        return np.asarray(cluster, np.int64).reshape(-1)
+        # the index of each root among the sorted distinct roots (np.unique's inverse)
+        rank = {r: k for k, r in enumerate(sorted(set(roots)))}
+        return np.array([rank[r] for r in roots], np.int64)
 
     def _candidates(
         self, family: int, belief: Belief

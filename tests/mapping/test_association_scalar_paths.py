@@ -106,3 +106,49 @@ def test_points_to_world_equals_the_stacked_jacobian_form_bit_for_bit() -> None:
             got = points_to_world(pose, l @ l.T, z, r @ r.transpose(0, 2, 1))
             want = _points_to_world_stacked(pose, l @ l.T, z, r @ r.transpose(0, 2, 1))
             assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
+def _same_line_clusters_reference(
+    assoc: Associator, z: np.ndarray, r_cov: np.ndarray
+) -> np.ndarray:
+    """``_same_line_clusters`` as it was: pairs from np.argwhere, labels by np.unique."""
+    from mapping.association import _mahalanobis2
+    from semslam.core.se2 import wrap_angle
+
+    m = z.shape[0]
+    parent = list(range(m))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    if m > 1:
+        nu = z[:, None, :] - z[None, :, :]
+        nu[..., 1] = wrap_angle(nu[..., 1])
+        flip = z[:, None, :] + z[None, :, :] * np.array([1.0, 0.0])
+        flip[..., 1] = wrap_angle(nu[..., 1] + np.pi)
+        s = r_cov[:, None] + r_cov[None, :]
+        d2 = np.minimum(_mahalanobis2(nu, s), _mahalanobis2(flip, s))
+        for i, j in np.argwhere(np.triu(d2 < assoc._gate2, 1)):
+            parent[root(int(i))] = root(int(j))
+    _, cluster = np.unique([root(i) for i in range(m)], return_inverse=True)
+    return np.asarray(cluster, np.int64).reshape(-1)
+
+
+def test_same_line_clusters_equal_the_unique_based_labels() -> None:
+    rng = np.random.default_rng(4)
+    assoc = Associator(AssociationConfig(), NoiseConfig())
+    merged = 0
+    for _ in range(500):
+        m = int(rng.integers(1, 9))
+        base = np.column_stack([rng.uniform(0, 4, 3), rng.uniform(-np.pi, np.pi, 3)])
+        z = base[rng.integers(0, 3, m)] + rng.normal(0, [0.02, 0.01], (m, 2))
+        z[:, 0] = np.abs(z[:, 0])
+        r_cov = np.tile(np.diag([0.03**2, 0.01**2]), (m, 1, 1))
+        got = assoc._same_line_clusters(z, r_cov)
+        want = _same_line_clusters_reference(assoc, z, r_cov)
+        assert got.dtype == np.int64 and np.array_equal(got, want)
+        merged += m - int(got.max()) - 1
+    assert merged > 100  # rows of one line were joined, not only singletons compared

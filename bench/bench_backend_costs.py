@@ -24,6 +24,16 @@ back-end entry point (``GraphBackend`` / ``Isam2Backend``) is wrapped in a CPU t
   the cubes of the clique dimensions on its path to the root (GTSAM recomputes the
   separator marginals along it after every update), which is what makes long-range
   sightings (Victoria Park, 80 m) expensive.
+- ``{"bench": "backend-updates", "part": "k/6", ...}``: how the iSAM2 updates and the
+  estimate reads grow over the run, per sixth of its updates (from each update's
+  ``ISAM2Result``): keyframes, updates, their CPU, the median CPU and re-eliminated
+  variables of the updates without a loop closure and of those with one, how many
+  relinearised, the cliques at the end; and the estimate reads in the same stretch
+  (``calculateEstimate*``): their CPU, the first read after an update (it
+  back-substitutes what the updates since the previous read changed; later reads only
+  retract), the whole-``Values`` reads. A growing update time at a constant number of
+  re-eliminated variables is GTSAM's fixed cost per update (see
+  ``mapping.graph.isam2.GROUP_CLIQUES``), not a larger re-solve.
 - ``{"bench": "backend-total", "cpu_s": ..., "load_1min": ...}``: the whole command.
 
 Each line carries the 1-minute load average: the machine is shared, so read timings with it.
@@ -34,6 +44,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -79,6 +90,14 @@ _BACKEND_CALLS = (
     "poses",
 )
 _DIMS = {"x": 3, "c": 3, "l": 2, "b": 2, "d": 1, "g": 1}
+#: per iSAM2 update: CPU s, variables re-eliminated, relinearised, cliques after it,
+#: keyframes handed over, whether the batch held a loop closure
+_UPDATES: list[tuple[float, int, int, int, int, bool]] = []
+#: per estimate read: CPU s, updates before it, whole Values (True) or one variable
+_READS: list[tuple[float, int, bool]] = []
+#: what the back-end's current flush hands over: keyframes, loop closure
+_FLUSH = {"keyframes": 0, "loop": False, "seeding": False}
+_PARTS = 6
 
 
 def _add(name: str, seconds: float) -> None:
@@ -138,7 +157,114 @@ def _tree_stats(solver: Any) -> dict[str, Any]:
     }
 
 
+class _Recorded:
+    """An ``ISAM2`` whose updates and estimate reads are timed and recorded (every other
+    attribute is the wrapped object's: results are unchanged)."""
+
+    def __init__(self, isam: Any) -> None:
+        self._isam = isam
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self._isam, name)
+        if name.startswith("calculateEstimate"):
+            whole = name == "calculateEstimate"
+
+            def read(*args: Any) -> Any:
+                start = time.process_time()
+                try:
+                    return attr(*args)
+                finally:
+                    _READS.append((time.process_time() - start, len(_UPDATES), whole))
+
+            return read
+        return attr
+
+    def update(self, *args: Any) -> Any:
+        start = time.process_time()
+        result = self._isam.update(*args)
+        if _FLUSH["seeding"]:  # a fresh iSAM2 given the whole graph (final pass, recovery)
+            return result
+        _UPDATES.append(
+            (
+                time.process_time() - start,
+                int(result.getVariablesReeliminated()),
+                int(result.getVariablesRelinearized()),
+                int(result.getCliques()),
+                int(_FLUSH["keyframes"]),
+                bool(_FLUSH["loop"]),
+            )
+        )
+        return result
+
+
+def _median_ms(seconds: list[float]) -> float | None:
+    return round(1e3 * statistics.median(seconds), 3) if seconds else None
+
+
+def _first_read(k: int) -> bool:
+    """Whether read ``k`` of :data:`_READS` is the first after an update."""
+    return k == 0 or _READS[k - 1][1] != _READS[k][1]
+
+
+def _update_parts() -> list[dict[str, Any]]:
+    """The ``backend-updates`` records: :data:`_UPDATES` and :data:`_READS` per sixth."""
+    n = len(_UPDATES)
+    records = []
+    for part in range(_PARTS if n >= _PARTS else 0):
+        lo, hi = part * n // _PARTS, (part + 1) * n // _PARTS
+        rows = _UPDATES[lo:hi]
+        plain = [r for r in rows if not r[5]]
+        loops = [r for r in rows if r[5]]
+        reads = [r for r in _READS if lo < r[1] <= hi]
+        # the first read after an update back-substitutes what the updates changed
+        first = [r for k, r in enumerate(_READS) if lo < r[1] <= hi and _first_read(k)]
+        records.append(
+            {
+                "bench": "backend-updates",
+                "part": f"{part + 1}/{_PARTS}",
+                "keyframes": [rows[0][4], rows[-1][4]],
+                "updates": len(rows),
+                "cpu_s": round(sum(r[0] for r in rows), 3),
+                "median_ms": _median_ms([r[0] for r in plain]),
+                "median_reeliminated": statistics.median([r[1] for r in plain]) if plain else None,
+                "loop_updates": len(loops),
+                "loop_median_ms": _median_ms([r[0] for r in loops]),
+                "loop_median_reeliminated": (
+                    statistics.median([r[1] for r in loops]) if loops else None
+                ),
+                "relinearising_updates": sum(1 for r in rows if r[2] > 0),
+                "cliques": rows[-1][3],
+                "reads": len(reads),
+                "reads_cpu_s": round(sum(r[0] for r in reads), 3),
+                "back_substituting_reads": len(first),
+                "back_substituting_read_median_ms": _median_ms([r[0] for r in first]),
+                "whole_estimate_reads": sum(1 for r in reads if r[2]),
+                "whole_estimate_read_median_ms": _median_ms([r[0] for r in reads if r[2]]),
+            }
+        )
+    return records
+
+
 def _install() -> None:
+    reset = adapter.Isam2Solver._reset
+
+    def reset_recorded(self: Any) -> None:
+        reset(self)
+        self._isam = _Recorded(self._isam)
+
+    adapter.Isam2Solver._reset = reset_recorded  # type: ignore[method-assign]
+
+    seed = adapter.Isam2Solver._seed
+
+    def seed_marked(self: Any, graph: Any, values: Any) -> None:
+        _FLUSH["seeding"] = True
+        try:
+            seed(self, graph, values)
+        finally:
+            _FLUSH["seeding"] = False
+
+    adapter.Isam2Solver._seed = seed_marked  # type: ignore[method-assign]
+
     for method in _SOLVER_CALLS:
         split: Callable[..., str] | None = None
         if method == "landmark_covariance":
@@ -176,6 +302,7 @@ def _install() -> None:
     flush = common.GraphBackend._flush
 
     def flush_marked(self: Any) -> None:
+        _FLUSH["keyframes"], _FLUSH["loop"] = self.n_poses, bool(self._loop_pending)
         flush(self)
         self._solver._h_newest = self._n_solved - 1
         _FINAL[0] = _FINAL[0] and self._finished
@@ -200,6 +327,8 @@ def main() -> int:
         print(json.dumps(record), flush=True)
     if _TREE:
         print(json.dumps({"bench": "backend-tree", **_TREE}), flush=True)
+    for record in _update_parts():
+        print(json.dumps(record), flush=True)
     print(
         json.dumps(
             {

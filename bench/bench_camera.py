@@ -7,7 +7,10 @@ measured in the same run on the same frames (median over repeats), single-thread
 (``cv2.setNumThreads(1)``). Also: VisualTracker per frame, relative pose, AerialOdometry per
 640x480 frame, keyframe-database query, and the lidar loop closer's wide search (one
 correlative branch and bound of a 30-keyframe park submap over another, by window size),
-and the forward camera's ground-plane odometry (GroundOdometry) per 320x240 frame.
+and the forward camera's ground-plane odometry (GroundOdometry) per 320x240 frame; per
+pipeline keyframe: ``ground_cues`` (terrain statistics) and ``orb_lower_bound`` (what the
+pipeline runs instead of ORB on keyframes it does not query the loop detector with)
+against ``detect``.
 
     .venv/bin/python bench/bench_camera.py [--repeats 5]
 """
@@ -37,8 +40,10 @@ from perception.camera import (  # noqa: E402
     VisualTracker,
     detect,
     estimate_relative_pose,
+    ground_cues,
     match,
 )
+from perception.camera.orb import orb_lower_bound  # noqa: E402
 from perception.config import CameraConfig, CorrelativeConfig  # noqa: E402
 from perception.lidar.correlative import correlative_match  # noqa: E402
 from semslam.core.records import CameraFrame  # noqa: E402
@@ -221,7 +226,45 @@ def main() -> None:
         cpu_ms_per_frame=round(per_frame(fly, aerial, args.repeats), 3),
     )
     ground_odometry(cfg, args.repeats)
+    keyframe_costs(cfg, args.repeats)
     wide_search(args.repeats)
+
+
+def keyframe_costs(cfg: CameraConfig, repeats: int) -> None:
+    """Per 320x240 keyframe frame of a room: the terrain cues (8 m, the shipped patch
+    classifier not included) and the ORB lower bound against ORB itself."""
+    planes = room(np.random.default_rng(0))
+    cam = forward_camera()
+    poses = [Pose2(2.0 + 0.15 * i, 2.0 + 0.05 * i, 0.3 + 0.03 * i) for i in range(20)]
+    colour = [render(planes, cam, p) for p in poses]
+    grey = [cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) for img in colour]
+
+    def cues(frames: list[np.ndarray]) -> None:
+        for i, img in enumerate(frames):
+            ground_cues(CameraFrame(i, img), cam, Pose2(), 0.0, cfg)
+
+    def bound(frames: list[np.ndarray]) -> None:
+        for img in frames:
+            orb_lower_bound(img, cfg)
+
+    def orb(frames: list[np.ndarray]) -> None:
+        for img in frames:
+            detect(img, cfg)
+
+    cues(colour)  # loads the compiled kernel
+    emit(
+        bench="ground_cues",
+        size="320x240",
+        patches=len(ground_cues(CameraFrame(0, colour[0]), cam, Pose2(), 0.0, cfg)),
+        cpu_ms_per_frame=round(per_frame(cues, colour, repeats), 3),
+    )
+    emit(
+        bench="orb_lower_bound",
+        size="320x240",
+        bound=min(orb_lower_bound(g, cfg) for g in grey),
+        cpu_ms_per_frame=round(per_frame(bound, grey, repeats), 3),
+        detect_cpu_ms_per_frame=round(per_frame(orb, grey, repeats), 3),
+    )
 
 
 def ground_odometry(cfg: CameraConfig, repeats: int) -> None:

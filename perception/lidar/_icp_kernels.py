@@ -333,3 +333,103 @@ def icp_iterate(
             converged = True
             break
     return True, x, y, th, converged
+
+
+@_jit
+def grid_build(
+    ref: FloatArray, cell: float, max_cells: int
+) -> tuple[IntArray, IntArray, float, float, int, int]:
+    """A grid of square cells of side ``cell`` over the rows of ``ref`` for
+    :func:`grid_nearest`: the rows by cell (counting sort, increasing row order within a
+    cell), each cell's start in that order, the grid's corner and size. ``nx = 0`` when
+    the grid would have more than ``max_cells`` cells (or ``ref`` is empty, or ``cell``
+    not positive): the caller searches some other way."""
+    m = ref.shape[0]
+    order = np.zeros(m, np.int64)
+    start = np.zeros(1, np.int64)
+    if m == 0 or not cell > 0.0:
+        return order, start, 0.0, 0.0, 0, 0
+    x0 = ref[0, 0]
+    x1 = x0
+    y0 = ref[0, 1]
+    y1 = y0
+    for k in range(m):
+        x0 = min(x0, ref[k, 0])
+        x1 = max(x1, ref[k, 0])
+        y0 = min(y0, ref[k, 1])
+        y1 = max(y1, ref[k, 1])
+    fx = (x1 - x0) / cell
+    fy = (y1 - y0) / cell
+    if not (fx < max_cells and fy < max_cells):  # (also NaN)
+        return order, start, 0.0, 0.0, 0, 0
+    nx = int(fx) + 1
+    ny = int(fy) + 1
+    if nx * ny > max_cells:
+        return order, start, 0.0, 0.0, 0, 0
+    cx = np.empty(m, np.int64)
+    start = np.zeros(nx * ny + 1, np.int64)
+    for k in range(m):
+        c = min(int((ref[k, 1] - y0) / cell), ny - 1) * nx + min(
+            int((ref[k, 0] - x0) / cell), nx - 1
+        )
+        cx[k] = c
+        start[c + 1] += 1
+    for c in range(nx * ny):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    for k in range(m):
+        order[fill[cx[k]]] = k
+        fill[cx[k]] += 1
+    return order, start, x0, y0, nx, ny
+
+
+@_jit
+def grid_nearest(
+    q: FloatArray,
+    ref: FloatArray,
+    order: IntArray,
+    start: IntArray,
+    x0: float,
+    y0: float,
+    cell: float,
+    nx: int,
+    ny: int,
+    bound: float,
+) -> tuple[FloatArray, IntArray]:
+    """:func:`nearest`'s answer (the least squared distance, the first row among equals,
+    kept when its distance is below ``bound``) from the rows of the 3 x 3 cells around
+    each query. The cells (:func:`grid_build`) are wider than ``bound`` by more than the
+    round-off of a distance, so a row outside them is farther than ``bound``: when it is
+    the nearest, every row is, and neither search keeps a pair."""
+    n = q.shape[0]
+    m = ref.shape[0]
+    dist = np.full(n, np.inf)
+    idx = np.full(n, m, dtype=np.int64)
+    for i in range(n):
+        q0 = q[i, 0]
+        q1 = q[i, 1]
+        gx = (q0 - x0) / cell
+        gy = (q1 - y0) / cell
+        if not (gx > -2.0 and gx < nx + 1.0 and gy > -2.0 and gy < ny + 1.0):
+            continue  # (also NaN)
+        ix = math.floor(gx)
+        iy = math.floor(gy)
+        best = np.inf
+        arg = m
+        for by in range(max(iy - 1, 0), min(iy + 1, ny - 1) + 1):
+            for bx in range(max(ix - 1, 0), min(ix + 1, nx - 1) + 1):
+                c = by * nx + bx
+                for p in range(start[c], start[c + 1]):
+                    k = order[p]
+                    d0 = q0 - ref[k, 0]
+                    d1 = q1 - ref[k, 1]
+                    d2 = d0 * d0 + d1 * d1
+                    if d2 < best or (d2 == best and k < arg):
+                        best = d2
+                        arg = k
+        if arg < m:
+            d = math.sqrt(best)
+            if d < bound:
+                dist[i] = d
+                idx[i] = arg
+    return dist, idx

@@ -32,6 +32,8 @@ from perception.lidar._icp_kernels import (
     chain_links,
     chain_normals,
     final_terms,
+    grid_build,
+    grid_nearest,
     icp_iterate,
     icp_terms,
     nearest,
@@ -49,6 +51,11 @@ FAILED_COVARIANCE = np.diag([1e6, 1e6, 1e6])
 #: (compiled: a few microseconds for park's scans of ~20 readings, where a KD-tree query
 #: costs ~40 us); beyond, by the reference's KD-tree
 BRUTE_FORCE_PAIRS = 40_000
+#: beyond that, a grid of cells this much wider than the pairing distance gives the pairs
+#: (the brute-force search's answer, see ``_icp_kernels.grid_nearest``) unless it would
+#: hold more than this many cells per reading (then the KD-tree does)
+GRID_MARGIN = 1e-6
+GRID_CELLS_PER_POINT = 16
 
 
 def _links(prep: PreparedScan, max_gap: float, break_angle: float, sigma: float) -> BoolArray:
@@ -147,6 +154,34 @@ class MatchReference:
         :data:`BRUTE_FORCE_PAIRS`)."""
         return cKDTree(self.points)
 
+    @functools.cached_property
+    def grid(self) -> tuple[IntArray, IntArray, float, float, float, int, int] | None:
+        """A grid over ``points`` with cells a little wider than the pairing distance
+        (``icp.max_correspondence``) for :func:`_icp_kernels.grid_nearest`, or None where
+        it would be too large (the KD-tree then): ``(order, start, x0, y0, cell, nx,
+        ny)``."""
+        cell = float(self.config.icp.max_correspondence) * (1.0 + GRID_MARGIN) + 1e-12
+        order, start, x0, y0, nx, ny = grid_build(
+            np.ascontiguousarray(self.points, dtype=np.float64),
+            cell,
+            GRID_CELLS_PER_POINT * int(self.points.shape[0]) + 4096,
+        )
+        if nx == 0:
+            return None
+        return order, start, x0, y0, cell, nx, ny
+
+    def nearest(self, q: FloatArray, bound: float) -> tuple[FloatArray, IntArray]:
+        """Each row of ``q``'s nearest reading within ``bound`` and its distance, as
+        ``tree.query(q, distance_upper_bound=bound)`` gives them (``inf`` and
+        ``len(points)`` for none): from the grid when there is one and ``bound`` is
+        within its cells, else from the tree."""
+        g = self.grid
+        if g is None or not bound <= g[4] / (1.0 + GRID_MARGIN):
+            dist, j = self.tree.query(q, distance_upper_bound=bound)
+            return dist, j
+        order, start, x0, y0, cell, nx, ny = g
+        return grid_nearest(q, self.points, order, start, x0, y0, cell, nx, ny, bound)
+
 
 def match_reference(
     scan: LidarScan, config: LidarConfig | None = None, prepared: PreparedScan | None = None
@@ -243,7 +278,7 @@ def match_to_reference(
     if brute:
         dist, j = nearest(q, ref, bound)
     else:
-        dist, j = reference.tree.query(q, distance_upper_bound=bound)
+        dist, j = reference.nearest(q, bound)
     e_in, jac, ref_in = final_terms(q, dist, j, ref, normals, x, y, cfg.inlier_distance)
     n_in = int(e_in.shape[0])
     score = float(n_in) / float(src.shape[0])
@@ -288,13 +323,13 @@ def _iterate_with_tree(
 ) -> tuple[bool, float, float, float, bool]:
     """:func:`~perception.lidar._icp_kernels.icp_iterate` with the reference's KD-tree
     for the pairs (many pairs: a brute-force search would cost more than the tree)."""
-    ref, normals, tree = reference.points, reference.normals, reference.tree
+    ref, normals = reference.points, reference.normals
     x, y, th = guess.x, guess.y, guess.theta
     converged = False
     prev = np.full(3, np.inf)
     for _ in range(iterations):
         q = transform(src, math.cos(th), math.sin(th), x, y)
-        dist, j = tree.query(q, distance_upper_bound=bound)
+        dist, j = reference.nearest(q, bound)
         # the pairs (a finite distance), their point-to-line residuals e, Jacobian
         # (d(q)/d(theta) = R' p = (q - t) rotated by 90 degrees) and Huber weights; trimmed:
         # a pair far off its line for this iteration's spread (1.4826 MAD, when more than

@@ -106,14 +106,20 @@ def _sum(a: np.ndarray, n: int) -> np.float32:
 
 
 @numba.njit(cache=True, nogil=True)
-def _order_stat(hist: np.ndarray, k: int) -> np.float32:
-    """The ``k``-th smallest (0-based) of the grey levels counted in ``hist``."""
-    seen = 0
-    for level in range(256):
-        seen += hist[level]
-        if seen > k:
-            return np.float32(level)
-    return np.float32(255.0)
+def _order_stats(hist: np.ndarray, ranks: np.ndarray, out: np.ndarray) -> None:
+    """``out[i]``: the ``ranks[i]``-th smallest (0-based) of the grey levels counted in
+    ``hist``; one pass over the levels while the ranks do not decrease."""
+    level = 0
+    seen = hist[0]
+    for i in range(ranks.shape[0]):
+        k = ranks[i]
+        if i > 0 and k < ranks[i - 1]:
+            level = 0
+            seen = hist[0]
+        while seen <= k and level < 255:
+            level += 1
+            seen += hist[level]
+        out[i] = np.float32(level)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -183,6 +189,8 @@ def patch_features(
     alap = np.empty(m, np.float32)
     chrom = np.empty((m, 3), np.float32)
     hist = np.empty(256, np.int64)
+    flat_ranks = ranks.ravel().copy()
+    stats = np.empty(flat_ranks.shape[0], np.float32)
     nb = (p // q) * (p // q)
     coarse = np.empty(nb, np.float32)
     cwork = np.empty(nb, np.float32)
@@ -254,27 +262,40 @@ def patch_features(
             work[i] = d * d
         out[k, 7] = np.sqrt(_sum(work, m) / fm) / f255
         out[k, 8] = (_sum(grad, m) / fm) / f255
-        # chromaticity spread: per channel mean and squared deviations (strided: in order)
+        # chromaticity spread: per channel mean and squared deviations, each summed in
+        # order (a strided axis), the three channels interleaved (three chains, not one)
+        a0 = np.float32(0.0)
+        a1 = np.float32(0.0)
+        a2 = np.float32(0.0)
+        for i in range(m):
+            a0 += chrom[i, 0]
+            a1 += chrom[i, 1]
+            a2 += chrom[i, 2]
+        mu0 = a0 / fm
+        mu1 = a1 / fm
+        mu2 = a2 / fm
+        a0 = np.float32(0.0)
+        a1 = np.float32(0.0)
+        a2 = np.float32(0.0)
+        for i in range(m):
+            d0 = chrom[i, 0] - mu0
+            d1 = chrom[i, 1] - mu1
+            d2 = chrom[i, 2] - mu2
+            a0 += d0 * d0
+            a1 += d1 * d1
+            a2 += d2 * d2
         spread = np.float32(-0.0)
-        for c in range(3):
-            acc = np.float32(0.0)
-            for i in range(m):
-                acc += chrom[i, c]
-            mu = acc / fm
-            acc = np.float32(0.0)
-            for i in range(m):
-                d = chrom[i, c] - mu
-                acc += d * d
-            spread += np.sqrt(acc / fm)
+        spread += np.sqrt(a0 / fm)
+        spread += np.sqrt(a1 / fm)
+        spread += np.sqrt(a2 / fm)
         spread = np.float32(0.0) + spread
         out[k, 9] = (spread / np.float32(3.0)) * np.float32(10.0)
         if not gmean >= np.float32(1.0):
             gmean = np.float32(1.0)
         g64 = np.float64(gmean)
+        _order_stats(hist, flat_ranks, stats)
         for j in range(2):
-            a = _order_stat(hist, ranks[j, 0])
-            b = _order_stat(hist, ranks[j, 1])
-            out[k, 10 + j] = _lerp(a, b, gammas[j]) / g64
+            out[k, 10 + j] = _lerp(stats[2 * j], stats[2 * j + 1], gammas[j]) / g64
         out[k, 12] = (_sum(alap, m) / fm) / f255
         mxx = _sum(gxx, m) / fm
         myy = _sum(gyy, m) / fm

@@ -20,6 +20,9 @@ from semslam.core.types import BoolArray, FloatArray, IntArray
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
+#: the rows of no grid (``_iterate`` with ``nx == 0``)
+_NO_ROWS = np.zeros(0, np.int64)
+
 
 @_jit
 def chain_links(
@@ -296,6 +299,70 @@ def icp_iterate(
     dominates): ``(ok, x, y, theta, converged)``, ``ok`` false when a step failed (too
     few pairs, a singular or non-finite step). The same steps as the numpy loop, whose
     3 x 3 products and solve go through the same BLAS and LAPACK calls."""
+    return _iterate(
+        src, ref, normals, x, y, th, iterations, bound, huber, floor_spread, trim_scale,
+        trim_min, min_pairs, tolerance, _NO_ROWS, _NO_ROWS, 0.0, 0.0, 0.0, 0, 0,
+    )  # fmt: skip
+
+
+@_jit
+def icp_iterate_grid(
+    src: FloatArray,
+    ref: FloatArray,
+    normals: FloatArray,
+    x: float,
+    y: float,
+    th: float,
+    iterations: int,
+    bound: float,
+    huber: float,
+    floor_spread: float,
+    trim_scale: float,
+    trim_min: float,
+    min_pairs: int,
+    tolerance: float,
+    order: IntArray,
+    start: IntArray,
+    x0: float,
+    y0: float,
+    cell: float,
+    nx: int,
+    ny: int,
+) -> tuple[bool, float, float, float, bool]:
+    """:func:`icp_iterate` with its pairs from the reference's grid (:func:`grid_build`
+    with cells wider than ``bound``, ``nx > 0``): the same pairs, so the same steps."""
+    return _iterate(
+        src, ref, normals, x, y, th, iterations, bound, huber, floor_spread, trim_scale,
+        trim_min, min_pairs, tolerance, order, start, x0, y0, cell, nx, ny,
+    )  # fmt: skip
+
+
+@_jit
+def _iterate(
+    src: FloatArray,
+    ref: FloatArray,
+    normals: FloatArray,
+    x: float,
+    y: float,
+    th: float,
+    iterations: int,
+    bound: float,
+    huber: float,
+    floor_spread: float,
+    trim_scale: float,
+    trim_min: float,
+    min_pairs: int,
+    tolerance: float,
+    order: IntArray,
+    start: IntArray,
+    x0: float,
+    y0: float,
+    cell: float,
+    nx: int,
+    ny: int,
+) -> tuple[bool, float, float, float, bool]:
+    """The iterations of :func:`icp_iterate` (pairs from :func:`nearest`, ``nx == 0``)
+    and :func:`icp_iterate_grid` (from :func:`grid_nearest`)."""
     converged = False
     p0 = np.inf
     p1 = np.inf
@@ -303,7 +370,10 @@ def icp_iterate(
     eye = np.eye(3)
     for _ in range(iterations):
         q = transform(src, math.cos(th), math.sin(th), x, y)
-        dist, j = nearest(q, ref, bound)
+        if nx == 0:
+            dist, j = nearest(q, ref, bound)
+        else:
+            dist, j = grid_nearest(q, ref, order, start, x0, y0, cell, nx, ny, bound)
         n_pairs, e, jac, jw = icp_terms(
             q, dist, j, ref, normals, x, y, huber, floor_spread, trim_scale, trim_min
         )

@@ -35,6 +35,7 @@ from perception.lidar._icp_kernels import (
     grid_build,
     grid_nearest,
     icp_iterate,
+    icp_iterate_grid,
     icp_terms,
     nearest,
     transform,
@@ -170,13 +171,19 @@ class MatchReference:
             return None
         return order, start, x0, y0, cell, nx, ny
 
+    @property
+    def grid_bound(self) -> float:
+        """The widest pairing distance the grid answers (-inf without a grid)."""
+        g = self.grid
+        return -math.inf if g is None else g[4] / (1.0 + GRID_MARGIN)
+
     def nearest(self, q: FloatArray, bound: float) -> tuple[FloatArray, IntArray]:
         """Each row of ``q``'s nearest reading within ``bound`` and its distance, as
         ``tree.query(q, distance_upper_bound=bound)`` gives them (``inf`` and
         ``len(points)`` for none): from the grid when there is one and ``bound`` is
         within its cells, else from the tree."""
         g = self.grid
-        if g is None or not bound <= g[4] / (1.0 + GRID_MARGIN):
+        if g is None or not bound <= self.grid_bound:
             dist, j = self.tree.query(q, distance_upper_bound=bound)
             return dist, j
         order, start, x0, y0, cell, nx, ny = g
@@ -262,7 +269,15 @@ def match_to_reference(
     )
     iterations = max(int(cfg.max_iterations), 1)
     brute = src.shape[0] * ref.shape[0] <= BRUTE_FORCE_PAIRS
-    if brute:
+    grid = reference.grid if bound <= reference.grid_bound else None
+    if grid is not None:
+        # the brute-force search's pairs from the grid, whatever the scans' sizes
+        order, start, x0, y0, cell, nx, ny = grid
+        ok, x, y, th, converged = icp_iterate_grid(
+            src, ref, normals, guess.x, guess.y, guess.theta, iterations, bound, *params,
+            order, start, x0, y0, cell, nx, ny,
+        )  # fmt: skip
+    elif brute:
         ok, x, y, th, converged = icp_iterate(
             src, ref, normals, guess.x, guess.y, guess.theta, iterations, bound, *params
         )
@@ -275,7 +290,7 @@ def match_to_reference(
     th = math.atan2(math.sin(th), math.cos(th))
     # final residuals at the solution: the inliers' residuals, Jacobian and reference rows
     q = transform(src, math.cos(th), math.sin(th), x, y)
-    if brute:
+    if brute and grid is None:
         dist, j = nearest(q, ref, bound)
     else:
         dist, j = reference.nearest(q, bound)

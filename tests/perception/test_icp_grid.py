@@ -11,6 +11,7 @@ from scipy.spatial import cKDTree
 from perception.config import LidarConfig
 from perception.lidar._icp_kernels import grid_build, grid_nearest, nearest
 from perception.lidar.icp import GRID_MARGIN, MatchReference
+from semslam.core.se2 import Pose2
 
 
 def _grid(ref: np.ndarray, bound: float) -> tuple:  # type: ignore[type-arg]
@@ -76,3 +77,40 @@ def test_match_reference_nearest_uses_the_tree_beyond_the_grid() -> None:
     assert far.grid is None
     d, j = far.nearest(np.array([[0.1, 0.0]]), bound)
     assert j.tolist() == [0] and d[0] == 0.1
+
+
+def test_matches_from_the_grid_equal_the_brute_force_and_tree_matches() -> None:
+    """``match_to_reference`` gives the same match, bit for bit, whether its pairs come
+    from the grid or (the grid taken away) from the brute force or the KD-tree."""
+    import math
+
+    from perception.lidar import icp
+    from tests.perception.scenes import random_pose, random_scene, simulate_scan
+
+    seen = {"brute": 0, "tree": 0}
+    for seed in range(12):
+        rng = np.random.default_rng(900 + seed)
+        scene, _ = random_scene(rng)
+        for k in range(3):
+            world_from_a = random_pose(scene, rng, clearance=1.0)
+            h = rng.uniform(-0.6, 0.6)
+            a_from_b = Pose2(0.3 * math.cos(h), 0.3 * math.sin(h), rng.uniform(-0.15, 0.15))
+            scan_a, _ = simulate_scan(scene, world_from_a, rng, stamp=2 * k)
+            scan_b, _ = simulate_scan(scene, world_from_a @ a_from_b, rng, stamp=2 * k + 1)
+            ref = icp.match_reference(scan_a)
+            assert ref.grid is not None
+            got = icp.match_to_reference(ref, scan_b, Pose2())
+            plain = icp.match_reference(scan_a)
+            plain.__dict__["grid"] = None  # the cached grid taken away: the old paths
+            for limit in (10**9, 0):  # brute force, then the KD-tree
+                saved = icp.BRUTE_FORCE_PAIRS
+                icp.BRUTE_FORCE_PAIRS = limit
+                try:
+                    want = icp.match_to_reference(plain, scan_b, Pose2())
+                finally:
+                    icp.BRUTE_FORCE_PAIRS = saved
+                seen["tree" if limit == 0 else "brute"] += 1
+                assert got.a_from_b.as_array().tobytes() == want.a_from_b.as_array().tobytes()
+                assert np.array_equal(got.covariance, want.covariance)
+                assert (got.score, got.converged) == (want.score, want.converged)
+    assert seen["brute"] > 0 and seen["tree"] > 0

@@ -210,6 +210,11 @@ def measure(
             pipeline_cpu_s=round(cpu, 2),
             keyframes=result.stats["keyframes"],
         )
+        if "place_checks" in result.stats:  # [pipeline.loops.place_check] enabled
+            out.update(
+                place_checks=result.stats["place_checks"],
+                place_checks_refused=result.stats["place_checks_refused"],
+            )
     out["load_1min"] = round(os.getloadavg()[0], 2)
     return out
 

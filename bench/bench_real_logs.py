@@ -337,6 +337,12 @@ def main() -> None:
                         for k, v in result.map.provenance.get("stage_seconds", {}).items()
                     },
                     "reference": run.info.get("reference"),
+                    # loop closure's and the place check's counts
+                    "loop_stats": {
+                        k: (round(v, 2) if isinstance(v, float) else v)
+                        for k, v in result.map.provenance.get("stats", {}).items()
+                        if k.startswith(("loop", "place_check"))
+                    },
                 }
             ),
             flush=True,

@@ -15,6 +15,50 @@ from semslam.core.config import from_mapping, load_toml, to_toml
 
 
 @dataclass(frozen=True, slots=True)
+class PlaceCheckConfig:
+    """The lidar check of loops closed by landmark re-sightings (``semslam.place_check``):
+    re-sightings of landmarks last seen ``min_gap`` keyframes back whose predicted
+    correction moves the scan by ``min_shift`` or more are refused when the old scans of
+    the place say the estimate was right. Off by default."""
+
+    enabled: bool = False
+    #: a sighting closes a loop when its landmark's last sighting is this many keyframes back
+    min_gap: int = 40
+    #: the check runs when the loop sightings' predicted correction moves the current
+    #: scan's returns by this much (RMS, m) or more
+    min_shift: float = 1.0
+    #: old keyframes within this distance of the estimate (m) make the place's grid
+    radius: float = 40.0
+    #: at most this many of them (evenly thinned)
+    old_keyframes: int = 300
+    #: returns within this range (m) are used, old and new
+    max_range: float = 30.0
+    #: the grid's cell (m); a return within about a cell of an old one overlaps
+    cell: float = 0.25
+    #: the current submap: this keyframe's scan and the previous ones'
+    window_keyframes: int = 20
+    #: at most this many of its returns (evenly thinned)
+    max_points: int = 1500
+    #: each hypothesis (estimate, corrected) is refined within this window (m each axis, rad)
+    refine_xy: float = 0.5
+    refine_theta: float = 0.026
+    #: the place is recognised at the estimate from this overlap on
+    min_overlap: float = 0.3
+    #: the loop sightings are refused when the corrected pose overlaps less by this much
+    margin: float = 0.15
+
+    def __post_init__(self) -> None:
+        if self.min_gap < 1 or self.window_keyframes < 0 or self.old_keyframes < 1:
+            raise ValueError(
+                "place_check: min_gap and old_keyframes must be >= 1, window_keyframes >= 0"
+            )
+        if not (self.cell > 0.0 and self.radius > 0.0 and self.max_range > 0.0):
+            raise ValueError("place_check: cell, radius and max_range must be > 0")
+        if self.max_points < 1:
+            raise ValueError(f"place_check: max_points must be >= 1, got {self.max_points}")
+
+
+@dataclass(frozen=True, slots=True)
 class LoopClosureConfig:
     """Loop closure: candidates by place recognition (camera) or by proximity of the
     estimated poses, verified by lidar scan matching, added as robust constraints."""
@@ -43,6 +87,8 @@ class LoopClosureConfig:
     #: with landmark factors the re-seen landmarks already close the loops; turn it on for
     #: a pose graph without them, ``pipeline.lidar_landmarks = false``)
     wide: WideLoopConfig = field(default_factory=WideLoopConfig)
+    #: the lidar check of loops closed by landmark re-sightings (off by default)
+    place_check: PlaceCheckConfig = field(default_factory=PlaceCheckConfig)
 
     def __post_init__(self) -> None:
         if self.reference_keyframes < 0:
@@ -118,6 +164,7 @@ def dump_config(config: SemslamConfig) -> str:
 __all__ = [
     "LoopClosureConfig",
     "PipelineConfig",
+    "PlaceCheckConfig",
     "SemslamConfig",
     "dump_config",
     "from_mapping",

@@ -74,6 +74,7 @@ from semslam.degradation import (
 )
 from semslam.evaluation import association_scores, nees
 from semslam.loops import LoopCloser
+from semslam.place_check import PlaceCheck
 from semslam.truth_ids import (
     collinear_wall_ids,
     line_truth_ids,
@@ -569,6 +570,8 @@ class _State:
     radii: RadiusTracker = field(default_factory=RadiusTracker)
     camera: CameraFusion | None = None
     loops: LoopCloser | None = None
+    #: the lidar check of loops closed by re-sightings (``[pipeline.loops.place_check]``)
+    place_check: PlaceCheck | None = None
     scan_matches: int = 0
     #: the latest keyframes' scans prepared as match references, each with its pose in a
     #: local frame (chained by the consecutive matches): what the next keyframe is matched
@@ -657,6 +660,14 @@ class Pipeline:
         odom_inc = self._increments(kfs.odom) if odom is not None else None
         if cfg.pipeline.loops.enabled:
             st.loops = LoopCloser(cfg.pipeline.loops, cfg.lidar, wide=cfg.pipeline.loops.wide)
+            if cfg.pipeline.loops.place_check.enabled and st.associator is not None:
+                surface = st.associator.spike_surface
+                st.place_check = PlaceCheck(
+                    cfg.pipeline.loops.place_check,
+                    st.loops,
+                    backend,
+                    spike_radius=cfg.backend.graph.spike_radius_prior if surface else 0.0,
+                )
         noise = cfg.backend.noise
         if noise.odom_heading_bias_gain > 0.0 and odom is not None:
             st.heading_bias = HeadingBias(
@@ -715,7 +726,7 @@ class Pipeline:
                     )
                 # a keyframe's observations are not kept: nothing reads them after
                 # association, and park's hour held 65 MB of them through the layers stage
-                self._landmarks(st, timer, pose_index, obs, true_pose)
+                self._landmarks(st, timer, pose_index, obs, true_pose, scan)
             if st.heading_bias is not None and k > 0:
                 b = st.last_belief if st.last_belief is not None else backend.belief()
                 st.heading_bias.observe(float(b.pose[2]))
@@ -768,6 +779,8 @@ class Pipeline:
             stats["association_counts"] = assoc.stats()
         if st.loops is not None:
             stats.update(st.loops.stats())
+        if st.place_check is not None:
+            stats.update(st.place_check.stats())
         if st.camera is not None:
             stats.update(st.camera.stats())
         if run.truth is not None:
@@ -791,6 +804,7 @@ class Pipeline:
         pose_index: int,
         obs: ScanObservations,
         true_pose: Pose2 | None,
+        scan: LidarScan | None = None,
     ) -> None:
         """Associate one scan's observations and hand the sightings to the back-end.
 
@@ -827,6 +841,9 @@ class Pipeline:
                 st.last_belief = backend.belief()
             with timer.stage("association"):
                 sightings = st.associator.associate(st.last_belief, pose_index, obs)
+            if st.place_check is not None and scan is not None:
+                with timer.stage("place_check"):
+                    sightings = st.place_check.filter(st.last_belief, pose_index, scan, sightings)
             with timer.stage("backend"):
                 for pose, ids, rows in sightings.point_groups():
                     backend.add_point_sightings(pose, ids, rows)

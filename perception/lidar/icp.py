@@ -269,9 +269,10 @@ def match_to_reference(
     )
     iterations = max(int(cfg.max_iterations), 1)
     brute = src.shape[0] * ref.shape[0] <= BRUTE_FORCE_PAIRS
-    grid = reference.grid if bound <= reference.grid_bound else None
+    # small matches search every pair (cheaper than building a grid); larger ones take the
+    # brute-force search's pairs from the reference's grid
+    grid = None if brute or not bound <= reference.grid_bound else reference.grid
     if grid is not None:
-        # the brute-force search's pairs from the grid, whatever the scans' sizes
         order, start, x0, y0, cell, nx, ny = grid
         ok, x, y, th, converged = icp_iterate_grid(
             src, ref, normals, guess.x, guess.y, guess.theta, iterations, bound, *params,

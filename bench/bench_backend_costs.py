@@ -33,7 +33,7 @@ back-end entry point (``GraphBackend`` / ``Isam2Backend``) is wrapped in a CPU t
   back-substitutes what the updates since the previous read changed; later reads only
   retract), the whole-``Values`` reads. A growing update time at a constant number of
   re-eliminated variables is GTSAM's fixed cost per update (see
-  ``mapping.graph.isam2.GROUP_CLIQUES``), not a larger re-solve.
+  ``mapping.graph.isam2.keyframe_group``), not a larger re-solve.
 - ``{"bench": "backend-total", "cpu_s": ..., "load_1min": ...}``: the whole command.
 
 Each line carries the 1-minute load average: the machine is shared, so read timings with it.

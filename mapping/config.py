@@ -93,6 +93,15 @@ class GraphConfig:
     relinearize_threshold: float = 0.1
     #: iSAM2 checks for relinearisation every this many updates
     relinearize_skip: int = 10
+    #: iSAM2 takes keyframes one at a time until its Bayes tree has
+    #: ``isam2_group_from`` cliques, then in groups of ``1 + (cliques -
+    #: isam2_group_from) // isam2_group_cliques`` (see ``mapping.graph.isam2``): every
+    #: update costs a fixed part per clique, so groups keep the hour's cost per keyframe
+    #: near the first minutes'. 1000 / 1000 (park 3600 s seed 1 75 s against 87 s CPU with
+    #: 0 / 2000, ATE +0.8 %; runs under ~2000 keyframes unchanged); Victoria Park keeps
+    #: 0 / 2000 (configs/victoria_park.toml)
+    isam2_group_from: int = 1000
+    isam2_group_cliques: int = 1000
     #: ``finish()``: relinearise everything with a Levenberg–Marquardt pass from iSAM2's
     #: estimate, then re-seed iSAM2 there (else: only forced-relinearisation iSAM2 updates)
     finish_lm: bool = True
@@ -249,6 +258,11 @@ class GraphConfig:
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.isam2_group_from < 0 or self.isam2_group_cliques < 1:
+            raise ValueError(
+                "isam2_group_from must be >= 0 and isam2_group_cliques >= 1, got "
+                f"{self.isam2_group_from} and {self.isam2_group_cliques}"
+            )
         if self.recovery_iterations < 1:
             raise ValueError(f"recovery_iterations must be >= 1, got {self.recovery_iterations}")
         if self.recovery_snapshot_every < 1:

@@ -953,7 +953,7 @@ class Isam2Solver:
         self._isam = gtsam.ISAM2(self._params)
         self._theta = self._isam.getLinearizationPoint()
         #: cliques of the Bayes tree after the last update (what an update's fixed cost
-        #: grows with, see :data:`mapping.graph.isam2.GROUP_CLIQUES`)
+        #: grows with, see :func:`mapping.graph.isam2.keyframe_group`)
         self.cliques = 0
 
     def _release(self) -> None:

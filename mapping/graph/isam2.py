@@ -40,7 +40,8 @@ _REACH_FACTOR = 1.2
 _REACH_MARGIN_M = 10.0
 
 #: keyframes are handed to iSAM2 one at a time while its Bayes tree has fewer cliques than
-#: this, then in groups of ``1 + cliques // GROUP_CLIQUES``. Every iSAM2 update of this
+#: ``GraphConfig.isam2_group_from``, then in groups of ``1 + (cliques - isam2_group_from)
+#: // isam2_group_cliques`` (:func:`keyframe_group`). Every iSAM2 update of this
 #: GTSAM (4.3) visits each clique below the part it re-eliminates: the eliminated top is
 #: built as a temporary Bayes tree with the orphaned subtrees attached, and that tree's
 #: non-recursive destructor walks all of them (``~BayesTree``, the largest entry of a
@@ -50,8 +51,12 @@ _REACH_MARGIN_M = 10.0
 #: keeps that cost per keyframe bounded (linear in the run length in all); keyframes
 #: waiting for their group are dead-reckoned by ``belief()`` as the batch back-end's are,
 #: and a loop closure is handed over at once. Runs of up to ~2000 keyframes (park 600 s:
-#: 1516) are not affected.
-GROUP_CLIQUES = 2000
+#: 1516) are not affected. The hour of park seed 1 ends with groups of 9 (5 with 0 / 2000).
+
+
+def keyframe_group(cliques: int, group_from: int, group_cliques: int) -> int:
+    """How many keyframes one iSAM2 update takes with a Bayes tree of ``cliques``."""
+    return 1 + max(0, cliques - group_from) // group_cliques
 
 
 class Isam2Backend(GraphBackend):
@@ -85,10 +90,11 @@ class Isam2Backend(GraphBackend):
         self._tip_at = 0
 
     def update(self) -> None:
-        group = 1 + self._isam.cliques // GROUP_CLIQUES
+        g = self.config.graph
+        group = keyframe_group(self._isam.cliques, g.isam2_group_from, g.isam2_group_cliques)
         waiting = self.n_poses - self._n_solved
         if 0 < waiting < group and not self._loop_pending:
-            return  # the next keyframes join this one (see GROUP_CLIQUES)
+            return  # the next keyframes join this one (see keyframe_group)
         self._flush()
         # the next keyframe is dead-reckoned from the newest estimate; asking iSAM2 for it
         # back-substitutes, so refresh it (and check it) only as often as iSAM2 relinearises,

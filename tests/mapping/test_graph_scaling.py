@@ -477,22 +477,18 @@ def test_isam2_hands_python_factors_its_linearisation_point_without_copying_it()
     np.testing.assert_allclose(solver.poses(40)[:, 2], 0.01 * np.arange(40), atol=1e-6)
 
 
-def test_isam2_hands_keyframes_over_in_groups_once_its_tree_is_large(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def test_isam2_hands_keyframes_over_in_groups_once_its_tree_is_large() -> None:
     """Every iSAM2 update walks the whole Bayes tree below what it re-eliminates, so past
-    ``GROUP_CLIQUES`` cliques keyframes are handed over in groups that grow with the
+    ``isam2_group_from`` cliques keyframes are handed over in groups that grow with the
     tree: fewer updates, the keyframes between dead-reckoned by belief(), a loop closure
     handed over at once, and the same final estimate."""
-    import mapping.graph.isam2 as isam2
-
     truth, trees = corridor(160)
     cov = np.diag([0.02**2, 0.02**2, 0.005**2])
     solved: list[int] = []
 
-    def drive(group_cliques: int) -> tuple[Isam2Backend, list[int], list[float]]:
-        monkeypatch.setattr(isam2, "GROUP_CLIQUES", group_cliques)
-        b = Isam2Backend(BackendConfig())
+    def drive(group_from: int, group_cliques: int) -> tuple[Isam2Backend, list[int], list[float]]:
+        graph = GraphConfig(isam2_group_from=group_from, isam2_group_cliques=group_cliques)
+        b = Isam2Backend(BackendConfig(graph=graph))
         rng = np.random.default_rng(0)
         updates, errors = [], []
         solved.clear()
@@ -511,8 +507,8 @@ def test_isam2_hands_keyframes_over_in_groups_once_its_tree_is_large(
             solved.append(b._n_solved)
         return b, updates, errors
 
-    one, one_updates, one_errors = drive(10**9)
-    grouped, updates, errors = drive(40)
+    one, one_updates, one_errors = drive(10**9, 1)
+    grouped, updates, errors = drive(0, 40)
     assert one_updates[-1] == truth.shape[0]  # one update per keyframe
     assert updates[20] == 21  # below 40 cliques: one keyframe at a time
     # then groups of 1 + cliques // 40 keyframes
@@ -525,3 +521,19 @@ def test_isam2_hands_keyframes_over_in_groups_once_its_tree_is_large(
     one.finish()
     grouped.finish()
     np.testing.assert_allclose(grouped.estimate().poses, one.estimate().poses, atol=1e-6)
+
+
+def test_keyframe_groups_start_past_the_configured_tree_size() -> None:
+    """One keyframe per update below ``isam2_group_from`` cliques (runs of ~2000
+    keyframes are unchanged by the default), then one more per ``isam2_group_cliques``;
+    0 / 2000 is the rule before 18 Dec (``1 + cliques // 2000``) that Victoria Park keeps."""
+    from mapping.graph.isam2 import keyframe_group
+
+    g = GraphConfig()
+    sizes = range(0, 12001, 7)
+    assert [keyframe_group(c, g.isam2_group_from, g.isam2_group_cliques) for c in sizes] == [
+        max(1, c // 1000) for c in sizes
+    ]
+    assert [keyframe_group(c, 0, 2000) for c in sizes] == [1 + c // 2000 for c in sizes]
+    with pytest.raises(ValueError, match="isam2_group_cliques"):
+        GraphConfig(isam2_group_cliques=0)

@@ -36,9 +36,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
 
 from mapping.association import Sightings
 from mapping.backend import Backend, Belief
+from mapping.models import range_bearing_jacobians
 from semslam.config import PlaceCheckConfig
 from semslam.core.observations import LandmarkKind
 from semslam.core.records import LidarScan
@@ -75,11 +77,10 @@ def predicted_correction(
     pred_r = r - (surface if surface is not None else 0.0)
     pred_b = np.arctan2(d[:, 1], d[:, 0]) - p[2]
     nu = np.stack([z[:, 0] - pred_r, wrap_angle(z[:, 1] - pred_b)], axis=1)
-    # Jacobians of (range, bearing) w.r.t. the pose and the landmark
-    hp = np.zeros((d.shape[0], 2, 3))
-    hp[:, 0, 0], hp[:, 0, 1] = -d[:, 0] / r, -d[:, 1] / r
-    hp[:, 1, 0], hp[:, 1, 1], hp[:, 1, 2] = d[:, 1] / q, -d[:, 0] / q, -1.0
-    hl = -hp[:, :, :2]
+    # Jacobians of (range, bearing) w.r.t. the pose and the landmark (the models' own)
+    jac = [range_bearing_jacobians(p, lm) for lm in np.asarray(landmarks, np.float64)]
+    hp = np.stack([j[0] for j in jac]) if jac else np.zeros((0, 2, 3))
+    hl = np.stack([j[1] for j in jac]) if jac else np.zeros((0, 2, 2))
     s = z_covs + hl @ landmark_covs @ np.transpose(hl, (0, 2, 1))
     s_inv = np.linalg.inv(s)
     ht_s = np.transpose(hp, (0, 2, 1)) @ s_inv
@@ -119,16 +120,7 @@ class OccupancyPatch:
         shape = (int(ij[:, 0].max()) + 3, int(ij[:, 1].max()) + 3)
         grid = np.zeros(shape, bool)
         grid[ij[:, 0], ij[:, 1]] = True
-        wide = grid.copy()
-        for dx in (-1, 0, 1):
-            for dy in (-1, 0, 1):
-                if dx or dy:
-                    wide[
-                        max(dx, 0) : shape[0] + min(dx, 0), max(dy, 0) : shape[1] + min(dy, 0)
-                    ] |= grid[
-                        max(-dx, 0) : shape[0] + min(-dx, 0), max(-dy, 0) : shape[1] + min(-dy, 0)
-                    ]
-        return cls(lo, size, wide)
+        return cls(lo, size, ndimage.binary_dilation(grid, structure=np.ones((3, 3), bool)))
 
     def best_overlap(
         self, world_from_robot: FloatArray, points: FloatArray, xy: float, theta: float
@@ -305,12 +297,11 @@ class PlaceCheck:
         """The best overlap of the current submap on the old returns near the estimate
         ``pose`` and near ``pose + delta`` (0, 0 when there are no old returns)."""
         cfg = self.config
-        lc = self.loops
-        n = lc._n
+        every = self.loops.poses
+        n = every.shape[0]
         upto = k - cfg.min_gap
         if upto < 0 or n == 0:
             return 0.0, 0.0
-        every = lc._poses[:n]
         if self.backend is not None:
             every = np.asarray(self.backend.poses(), np.float64)[:n]
             n = every.shape[0]
